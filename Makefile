@@ -1,0 +1,30 @@
+# ehas — the two commands a new user needs: `make demo` and `make test`.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+
+.PHONY: demo test bench lint clean
+
+$(BIN)/ehas: pyproject.toml
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	@touch $(BIN)/ehas
+
+$(VENV): $(BIN)/ehas
+
+demo: $(VENV)
+	$(BIN)/ehas compare --out ehas-out/compare
+
+test: $(VENV)
+	$(BIN)/ruff check .
+	MPLBACKEND=Agg EHAS_NO_PLOTS=1 $(BIN)/python -m pytest -q
+
+bench: $(VENV)
+	@for f in benchmarks/bench_*.py; do echo "== $$f" >&2; MPLBACKEND=Agg $(BIN)/python $$f || exit 1; done
+
+lint: $(VENV)
+	$(BIN)/ruff check .
+
+clean:
+	rm -rf $(VENV) ehas-out .pytest_cache .ruff_cache

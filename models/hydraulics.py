@@ -1,0 +1,223 @@
+"""Actuator models: ideal force, load-pressure EH cylinder, two-chamber asymmetric cylinder.
+
+All three share one small interface (vectorised over the four corners, CasADi SX):
+
+- ``n_states``: states of all four actuators together, laid out block by block
+  (e.g. ``[U_1..U_4, x_v1..x_v4]`` for the load-pressure cylinder, DESIGN.md §4);
+- ``rhs(a, stroke, stroke_rate, command)``: the actuator state derivative;
+- ``force(a, command)``: the force U_i that pushes the body up and the wheel down [N];
+- ``pressure_margin(a)``: the smallest orifice/chamber pressure margin [Pa];
+- ``clip_active(a)``: 1 where the physical clip of the orifice pressure drop is active.
+
+The valve command is saturated at ``command_limit`` inside the model: that is the valve's
+own limit, so that a controller can never drive the spool past ``k_v · command_limit``.
+
+The square root of the orifice pressure drop (EQUATIONS.md §2 [fix]) is taken of a smooth
+clip at zero, ``½(Δp + √(Δp² + ε²))`` with ε = ``clip_smoothing``: flow stays physical and
+differentiable when an aggressive command asks for more force than ``A_p P_s``.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from ehas.errors import ParameterError
+from ehas.models.params import HydraulicParams
+
+__all__ = ["IdealActuator", "LoadPressureCylinder", "TwoChamberCylinder", "smooth_positive",
+           "make_actuator", "ACTUATOR_KINDS"]
+
+ACTUATOR_KINDS = ("ideal", "eh", "two-chamber")
+
+
+def smooth_positive(value: ca.SX, width: float) -> ca.SX:
+    """Smooth clip at zero, ½(v + √(v² + w²)); exact max(v, 0) for ``width = 0``."""
+    if width == 0.0:
+        return ca.fmax(value, 0.0)
+    return 0.5 * (value + ca.sqrt(value * value + width * width))
+
+
+def _saturate(value: ca.SX, limit: float) -> ca.SX:
+    return ca.fmin(ca.fmax(value, -limit), limit)
+
+
+class IdealActuator:
+    """An ideal force source: U_i equals the command [N], with no dynamics."""
+
+    kind = "ideal"
+    n_states = 0
+    state_names: tuple[str, ...] = ()
+    command_unit = "N"
+
+    def __init__(self, force_limit: float | None = None) -> None:
+        self.force_limit = force_limit
+
+    def rhs(self, a: ca.SX, stroke: ca.SX, stroke_rate: ca.SX, command: ca.SX) -> ca.SX:
+        return ca.SX(0, 1)
+
+    def force(self, a: ca.SX, command: ca.SX) -> ca.SX:
+        return command if self.force_limit is None else _saturate(command, self.force_limit)
+
+    def pressure_margin(self, a: ca.SX) -> ca.SX | None:
+        return None
+
+    def clip_active(self, a: ca.SX) -> ca.SX:
+        return ca.SX.zeros(4)
+
+    def rest_state(self) -> np.ndarray:
+        return np.zeros(0)
+
+
+class LoadPressureCylinder:
+    """Valve-controlled cylinder in load-pressure form (paper eqs. 8–10, corrected).
+
+    .. math::
+
+        \\dot U = -\\beta U - \\alpha A_p^2 \\dot s
+                  + \\gamma A_p x_v \\sqrt{\\max_\\varepsilon(P_s - \\mathrm{sgn}(x_v) U/A_p)},
+        \\qquad \\dot x_v = (-x_v + k_v\\, \\mathrm{sat}(i_v)) / \\tau
+
+    with the stroke rate ``ṡ = ż_i − ż_ui``.  States ``[U_1..U_4, x_v1..x_v4]`` in N and m.
+    The pressure margin is ``P_s − |U|/A_p`` [Pa] (DESIGN.md §3).
+
+    State scaling: fixed-step RK4 is invariant under a constant linear change of state
+    variables, so scaling U to kN (EQUATIONS.md §2 [choice]) would not change a single
+    digit of the fixed-step results.  It matters for error-controlled integrators; those get
+    per-state absolute tolerances instead (see :func:`ehas.solvers.integrate.state_scales`).
+    """
+
+    kind = "eh"
+    n_states = 8
+    state_names = tuple(f"U_{i}" for i in range(1, 5)) + tuple(f"x_v{i}" for i in range(1, 5))
+    command_unit = "A"
+
+    def __init__(self, params: HydraulicParams) -> None:
+        self.params = params
+
+    def orifice_drop(self, a: ca.SX) -> ca.SX:
+        """P_s − sgn(x_v) U / A_p [Pa], before the clip."""
+        p = self.params
+        return p.supply_pressure - ca.sign(a[4:8]) * a[0:4] / p.piston_area
+
+    def rhs(self, a: ca.SX, stroke: ca.SX, stroke_rate: ca.SX, command: ca.SX) -> ca.SX:
+        p = self.params
+        force, spool = a[0:4], a[4:8]
+        drop = smooth_positive(self.orifice_drop(a), p.clip_smoothing)
+        force_rate = (-p.beta * force - p.alpha * p.piston_area**2 * stroke_rate
+                      + p.gamma * p.piston_area * spool * ca.sqrt(drop))
+        spool_rate = (-spool + p.valve_gain * _saturate(command, p.command_limit)) \
+            / p.spool_time_constant
+        return ca.vertcat(force_rate, spool_rate)
+
+    def force(self, a: ca.SX, command: ca.SX) -> ca.SX:
+        return a[0:4]
+
+    def pressure_margin(self, a: ca.SX) -> ca.SX:
+        p = self.params
+        return p.supply_pressure - ca.fabs(a[0:4]) / p.piston_area
+
+    def clip_active(self, a: ca.SX) -> ca.SX:
+        return ca.if_else(self.orifice_drop(a) < 0, 1.0, 0.0)
+
+    def rest_state(self) -> np.ndarray:
+        return np.zeros(self.n_states)
+
+    def flow_command(self, stroke_rate: ca.SX, force: ca.SX) -> ca.SX:
+        """Valve command whose steady flow matches the stroke rate (inverse valve model).
+
+        ``i = A_p ṡ / (k_v (γ/α) √(P_s − sgn(ṡ) U/A_p))``: the command that makes the spool
+        pass the flow the moving piston displaces, so that the force does not change.  Used
+        as the feed-forward of the force loop.
+        """
+        p = self.params
+        drop = smooth_positive(p.supply_pressure - ca.sign(stroke_rate) * force / p.piston_area,
+                               max(p.clip_smoothing, 1e-3 * p.supply_pressure))
+        return p.alpha * p.piston_area * stroke_rate / (p.valve_gain * p.gamma * ca.sqrt(drop))
+
+
+class TwoChamberCylinder:
+    """Asymmetric cylinder with two chambers and a critically lapped 4-way valve.
+
+    Head area A_1 = A_p, rod-side area A_2 = A_1/r.  States ``[P1_1..4, P2_1..4, x_v1..4]``.
+    For a positive spool, supply feeds chamber 1 and chamber 2 drains to tank (P_r = 0):
+
+    .. math::
+
+        Q_1 = k\\, x_v \\sqrt{P_s - P_1},\\quad Q_2 = k\\, x_v \\sqrt{P_2}\\quad (x_v \\ge 0)
+
+        Q_1 = k\\, x_v \\sqrt{P_1},\\quad Q_2 = k\\, x_v \\sqrt{P_s - P_2}\\quad (x_v < 0)
+
+        \\dot P_1 = \\tfrac{\\alpha}{2} (Q_1 - A_1 \\dot s - Q_{lk}),\\quad
+        \\dot P_2 = \\tfrac{\\alpha}{2} (-Q_2 + A_2 \\dot s + Q_{lk}),\\quad U = A_1P_1 - A_2P_2
+
+    with k = √2 γ/α (so that a symmetric cylinder reduces exactly to the load-pressure form),
+    β_e/V_i = α/2 (each chamber half of V_t) and a piston leakage Q_lk = (β/α) U/A_1 that
+    reduces to the load-pressure leakage.  [choice] The chamber volumes are held constant: the
+    seed's α = 4.515e13 N/m⁵ implies V_t/2 ≈ 33 cm³ (with β_e = 750 MPa), which a ±8 cm
+    stroke of a 13 cm² piston would empty, so a stroke-dependent volume would not be
+    physical with these numbers.  At rest both chambers sit at pressures with zero force,
+    P_10 = 2P_m/(1+r), P_20 = r P_10 (P_m = ``mean_pressure``).
+    """
+
+    kind = "two-chamber"
+    n_states = 12
+    state_names = (tuple(f"P1_{i}" for i in range(1, 5)) + tuple(f"P2_{i}" for i in range(1, 5))
+                   + tuple(f"x_v{i}" for i in range(1, 5)))
+    command_unit = "A"
+
+    def __init__(self, params: HydraulicParams) -> None:
+        self.params = params
+        self.head_area = params.piston_area
+        self.rod_area = params.piston_area / params.area_ratio
+
+    def _drops(self, a: ca.SX) -> tuple[ca.SX, ca.SX]:
+        p = self.params
+        p1, p2, spool = a[0:4], a[4:8], a[8:12]
+        positive = spool >= 0
+        drop1 = ca.if_else(positive, p.supply_pressure - p1, p1)
+        drop2 = ca.if_else(positive, p2, p.supply_pressure - p2)
+        return drop1, drop2
+
+    def rhs(self, a: ca.SX, stroke: ca.SX, stroke_rate: ca.SX, command: ca.SX) -> ca.SX:
+        p = self.params
+        spool = a[8:12]
+        k = np.sqrt(2.0) * p.gamma / p.alpha
+        drop1, drop2 = self._drops(a)
+        flow1 = k * spool * ca.sqrt(smooth_positive(drop1, p.clip_smoothing))
+        flow2 = k * spool * ca.sqrt(smooth_positive(drop2, p.clip_smoothing))
+        leak = (p.beta / p.alpha) * self.force(a, command) / self.head_area
+        dp1 = 0.5 * p.alpha * (flow1 - self.head_area * stroke_rate - leak)
+        dp2 = 0.5 * p.alpha * (-flow2 + self.rod_area * stroke_rate + leak)
+        spool_rate = (-spool + p.valve_gain * _saturate(command, p.command_limit)) \
+            / p.spool_time_constant
+        return ca.vertcat(dp1, dp2, spool_rate)
+
+    def force(self, a: ca.SX, command: ca.SX) -> ca.SX:
+        return self.head_area * a[0:4] - self.rod_area * a[4:8]
+
+    def pressure_margin(self, a: ca.SX) -> ca.SX:
+        p = self.params
+        p1, p2 = a[0:4], a[4:8]
+        return ca.fmin(ca.fmin(p1, p.supply_pressure - p1), ca.fmin(p2, p.supply_pressure - p2))
+
+    def clip_active(self, a: ca.SX) -> ca.SX:
+        drop1, drop2 = self._drops(a)
+        return ca.if_else(ca.fmin(drop1, drop2) < 0, 1.0, 0.0)
+
+    def rest_state(self) -> np.ndarray:
+        p = self.params
+        p10 = 2.0 * p.mean_pressure / (1.0 + p.area_ratio)
+        return np.concatenate([np.full(4, p10), np.full(4, p.area_ratio * p10), np.zeros(4)])
+
+
+def make_actuator(kind: str, params: HydraulicParams
+                  ) -> IdealActuator | LoadPressureCylinder | TwoChamberCylinder:
+    """Actuator by name: ``"ideal"``, ``"eh"`` (load-pressure) or ``"two-chamber"``."""
+    if kind == "ideal":
+        return IdealActuator()
+    if kind == "eh":
+        return LoadPressureCylinder(params)
+    if kind == "two-chamber":
+        return TwoChamberCylinder(params)
+    raise ParameterError(f"actuator kind {kind!r} is unknown; allowed: {list(ACTUATOR_KINDS)}")

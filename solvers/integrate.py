@@ -1,0 +1,385 @@
+"""Compiled fixed-step closed-loop simulator.
+
+The plant is integrated by classical RK4 at ``plant_dt`` (0.1 ms default: the hydraulic
+modes lie near 200 Hz and explicit RK4 goes unstable above about 2 ms).  The controller is
+sampled every ``control_dt`` (1 ms default) and its command is held (zero-order hold).  The
+road is sampled at the midpoint of every plant step and held over it, which keeps the road
+input second-order accurate.
+
+Two paths, one result:
+
+- A controller that offers a CasADi law (:func:`~ehas.solvers.protocol.offers_law`) is
+  compiled *into* the loop: one CasADi function advances law and plant over one controller
+  tick, ``mapaccum`` strings ticks into chunks, and the chunk is compiled to native code
+  through the system C compiler (:mod:`ehas.solvers.compile`, cached on disk) with the VM
+  as fallback.
+- Any other controller (OSQP) is called from Python around the compiled plant tick.
+
+Every chunk is checked: a NaN or a runaway raises :class:`~ehas.errors.SimulationError`
+giving the time, the state index and the controller.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ehas.errors import ParameterError, SimulationError
+from ehas.models.plant import SIGNAL_NAMES, Plant
+from ehas.models.road import RoadProfile
+from ehas.solvers.compile import CompileInfo, compile_function
+from ehas.solvers.protocol import Measurement, offers_law
+
+__all__ = ["SimulationSettings", "SimulationResult", "simulate", "rk4_step_function",
+           "plant_tick_function", "state_scales"]
+
+
+@dataclass(frozen=True)
+class SimulationSettings:
+    """Settings of a closed-loop run."""
+
+    plant_dt: float = 1e-4
+    """Plant RK4 step [s]."""
+    control_dt: float = 1e-3
+    """Controller tick and recording interval [s]; a multiple of ``plant_dt``."""
+    compile: str = "auto"
+    """``"auto"`` (native code when a C compiler exists, else VM), ``"native"`` or ``"vm"``."""
+    chunk: int = 500
+    """Controller ticks per compiled chunk; a runaway is caught at the end of a chunk."""
+    runaway_limit: float = 1.0
+    """A body or wheel displacement above this [m, rad] stops the run as a runaway."""
+
+    def __post_init__(self) -> None:
+        for name in ("plant_dt", "control_dt", "runaway_limit"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ParameterError(f"SimulationSettings.{name} must be > 0, got {value!r}")
+        ratio = self.control_dt / self.plant_dt
+        if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+            raise ParameterError(
+                f"SimulationSettings.control_dt = {self.control_dt!r} s must be a whole "
+                f"multiple of plant_dt = {self.plant_dt!r} s")
+        if self.plant_dt > 2e-3:
+            raise ParameterError(
+                f"SimulationSettings.plant_dt = {self.plant_dt!r} s: RK4 is unstable on the "
+                "~200 Hz hydraulic modes above about 2e-3 s; allowed is plant_dt <= 2e-3")
+        if self.compile not in ("auto", "native", "vm"):
+            raise ParameterError(f"SimulationSettings.compile = {self.compile!r}; allowed: "
+                                 "'auto', 'native', 'vm'")
+        if not (isinstance(self.chunk, int) and self.chunk >= 1):
+            raise ParameterError(f"SimulationSettings.chunk must be an integer >= 1, got "
+                                 f"{self.chunk!r}")
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.control_dt / self.plant_dt))
+
+
+@dataclass
+class SimulationResult:
+    """A closed-loop run, sampled at every controller tick.
+
+    Attributes
+    ----------
+    time : (n,) ndarray
+        Tick times t_k [s].
+    states : (n, n_x) ndarray
+        Plant state at t_k.
+    commands : (n, 4) ndarray
+        Command applied over [t_k, t_k+1) (forces in N or valve commands).
+    road : (n, 4) ndarray
+        Road heights at t_k [m].
+    signals : dict of ndarray
+        The :data:`~ehas.models.plant.SIGNAL_NAMES` signals at t_k.
+    controller, plant : str
+        Names.
+    step_times : ndarray
+        Wall times of controller evaluations [s].
+    meta : dict
+        Settings, compile information, clip count.
+    """
+
+    time: np.ndarray
+    states: np.ndarray
+    commands: np.ndarray
+    road: np.ndarray
+    signals: dict[str, np.ndarray]
+    controller: str
+    plant: str
+    step_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def clip_count(self) -> int:
+        """Number of (sample, corner) pairs where the orifice-drop clip was active."""
+        return int(np.sum(self.signals["clip_active"] > 0.5))
+
+    def save(self, path: str | Path) -> Path:
+        """Save as ``.npz`` (arrays; names and meta as strings)."""
+        path = Path(path)
+        arrays = {f"signal_{k}": v for k, v in self.signals.items()}
+        np.savez_compressed(path, time=self.time, states=self.states, commands=self.commands,
+                            road=self.road, step_times=self.step_times,
+                            controller=np.array(self.controller), plant=np.array(self.plant),
+                            meta=np.array(repr(self.meta)), **arrays)
+        return path if path.suffix == ".npz" else path.with_suffix(path.suffix + ".npz")
+
+    @classmethod
+    def load(cls, path: str | Path) -> SimulationResult:
+        """Load a result written by :meth:`save` (``meta`` comes back as its text)."""
+        with np.load(Path(path)) as data:
+            signals = {k[len("signal_"):]: data[k] for k in data.files if k.startswith("signal_")}
+            return cls(time=data["time"], states=data["states"], commands=data["commands"],
+                       road=data["road"], signals=signals, controller=str(data["controller"]),
+                       plant=str(data["plant"]), step_times=data["step_times"],
+                       meta={"saved": str(data["meta"])})
+
+
+def rk4_step_function(plant: Plant, h: float) -> ca.Function:
+    """One RK4 step of the plant, ``rk4(x, u, q) -> x_next``, road held over the step."""
+    f = plant.dynamics()
+    x, u, q = plant.x, plant.u, plant.q
+    k1 = f(x, u, q)
+    k2 = f(x + 0.5 * h * k1, u, q)
+    k3 = f(x + 0.5 * h * k2, u, q)
+    k4 = f(x + h * k3, u, q)
+    return ca.Function("rk4", [x, u, q], [x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)])
+
+
+def plant_tick_function(plant: Plant, settings: SimulationSettings,
+                        law: ca.Function | None = None) -> ca.Function:
+    """One controller tick: law (optional) then ``substeps`` RK4 steps.
+
+    With a law: ``tick(c, x, Q) -> (c_next, x_next, u, *signals)``; without:
+    ``tick(x, u, Q) -> (x_next, *signals)``.  ``Q`` is (4, substeps): the road at the
+    midpoint of each plant step.
+    """
+    n_sub = settings.substeps
+    steps = rk4_step_function(plant, settings.plant_dt).mapaccum("rk4_steps", n_sub)
+    signals = plant.signal_function()
+    x = ca.MX.sym("x", plant.n_states)
+    road = ca.MX.sym("Q", 4, n_sub)
+    q_now = road[:, 0]
+    if law is None:
+        u = ca.MX.sym("u", plant.n_inputs)
+        x_next = steps(x, ca.repmat(u, 1, n_sub), road)[:, -1]
+        sig = signals(x, u, q_now)
+        return ca.Function("plant_tick", [x, u, road], [x_next, *sig])
+    c = ca.MX.sym("c", law.size1_in(0))
+    c_next, u = law(c, x, q_now)
+    x_next = steps(x, ca.repmat(u, 1, n_sub), road)[:, -1]
+    sig = signals(x, u, q_now)
+    return ca.Function("closed_loop_tick", [c, x, road], [c_next, x_next, u, *sig])
+
+
+def state_scales(plant: Plant) -> np.ndarray:
+    """Typical magnitudes of the plant states, for absolute tolerances of adaptive solvers.
+
+    Body displacements 1e-2 m (rad), velocities 1e-1 m/s (rad/s), forces 1e3 N, pressures
+    1e6 Pa, spool positions 1e-3 m.
+    """
+    scales = []
+    for name in plant.state_names:
+        if name.startswith("U_"):
+            scales.append(1e3)
+        elif name.startswith("P"):
+            scales.append(1e6)
+        elif name.startswith("x_v"):
+            scales.append(1e-3)
+        elif name.endswith("_dot"):
+            scales.append(1e-1)
+        else:
+            scales.append(1e-2)
+    return np.array(scales)
+
+
+def _road_grid(road: RoadProfile, n_ticks: int, settings: SimulationSettings) -> np.ndarray:
+    n = n_ticks * settings.substeps
+    mid = (np.arange(n) + 0.5) * settings.plant_dt
+    return np.asarray(road.at(mid), dtype=float)  # (n, 4)
+
+
+def _check(states: np.ndarray, t0: float, dt: float, controller: str,
+           limit: float, n_check: int) -> None:
+    bad = ~np.isfinite(states)
+    runaway = np.zeros_like(bad)
+    runaway[:, :n_check] = np.abs(np.where(bad[:, :n_check], 0.0, states[:, :n_check])) > limit
+    flags = bad | runaway
+    if flags.any():
+        row, col = np.argwhere(flags)[0]
+        kind = "non-finite value" if bad[row, col] else f"runaway (|x| > {limit:g})"
+        raise SimulationError(
+            f"simulation of controller {controller!r} stopped at t = {t0 + row * dt:.4f} s: "
+            f"{kind} in state index {col} (value {states[row, col]!r}); state = "
+            f"{np.array2string(states[row], precision=4, max_line_width=200)}")
+
+
+def simulate(plant: Plant, controller: Any, road: RoadProfile,
+             settings: SimulationSettings | None = None, *, duration: float | None = None,
+             x0: np.ndarray | None = None) -> SimulationResult:
+    """Run a closed loop.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant model.
+    controller : object
+        Implements :class:`~ehas.solvers.protocol.Controller`; compiled into the loop when
+        it offers a CasADi law whose sample time equals ``settings.control_dt``.
+    road : RoadProfile
+        Road heights at the four wheels.
+    settings : SimulationSettings, optional
+    duration : float, optional
+        Run length [s]; default the road's duration.
+    x0 : ndarray, optional
+        Initial plant state; default the static equilibrium on the road at t = 0.
+
+    Returns
+    -------
+    SimulationResult
+    """
+    settings = settings or SimulationSettings()
+    duration = float(road.time[-1] - road.time[0]) if duration is None else float(duration)
+    if not (math.isfinite(duration) and duration > 0):
+        raise ParameterError(f"simulate: duration must be > 0 s, got {duration!r}")
+    n_ticks = int(math.floor(duration / settings.control_dt + 1e-9))
+    if n_ticks < 1:
+        raise ParameterError(f"simulate: duration {duration!r} s is shorter than one "
+                             f"controller tick ({settings.control_dt} s)")
+    grid = _road_grid(road, n_ticks, settings)
+    if x0 is None:
+        x0 = plant.equilibrium(q0=np.asarray(road.at(np.array([0.0])), float).reshape(-1))
+    x0 = np.asarray(x0, dtype=float).reshape(-1)
+    if x0.shape != (plant.n_states,):
+        raise ParameterError(f"simulate: x0 has {x0.size} entries, the plant has "
+                             f"{plant.n_states} states")
+    name = getattr(controller, "name", type(controller).__name__)
+    sample_time = float(getattr(controller, "sample_time", settings.control_dt))
+    controller.reset(x0)
+    compiled_loop = offers_law(controller) and abs(sample_time - settings.control_dt) < 1e-12
+    runner = _run_compiled if compiled_loop else _run_python
+    t_start = time.perf_counter()
+    out = runner(plant, controller, grid, x0, n_ticks, settings, name, road)
+    out.meta.update(wall_time=time.perf_counter() - t_start, duration=n_ticks *
+                    settings.control_dt, plant_dt=settings.plant_dt,
+                    control_dt=settings.control_dt, clip_count=out.clip_count,
+                    loop="compiled" if compiled_loop else "python")
+    return out
+
+
+def _compile(function: ca.Function, settings: SimulationSettings
+             ) -> tuple[ca.Function, CompileInfo]:
+    if settings.compile == "vm":
+        return function, CompileInfo("vm", 0.0, None, "compile='vm' requested")
+    compiled, info = compile_function(function)
+    if info.mode == "vm" and settings.compile == "native":
+        raise SimulationError(f"native compilation was requested but failed: {info.reason}")
+    return compiled, info
+
+
+def _assemble(times: np.ndarray, states: np.ndarray, commands: np.ndarray,
+              grid: np.ndarray, sig: list[np.ndarray], settings: SimulationSettings,
+              controller: str, plant: Plant, step_times: np.ndarray,
+              meta: dict[str, Any]) -> SimulationResult:
+    road_now = grid[:: settings.substeps]
+    return SimulationResult(time=times, states=states, commands=commands, road=road_now,
+                            signals={k: v for k, v in zip(SIGNAL_NAMES, sig, strict=True)},
+                            controller=controller, plant=plant.name, step_times=step_times,
+                            meta=meta)
+
+
+def _run_compiled(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarray,
+                  n_ticks: int, settings: SimulationSettings, name: str,
+                  road: RoadProfile) -> SimulationResult:
+    law = controller.casadi_law()
+    tick = plant_tick_function(plant, settings, law)
+    chunk = min(settings.chunk, n_ticks)
+    t0 = time.perf_counter()
+    run, info = _compile(tick.mapaccum("closed_loop_chunk", chunk, 2), settings)
+    compile_seconds = time.perf_counter() - t0
+    n_sub = settings.substeps
+    c = np.asarray(controller.initial_law_state(), dtype=float).reshape(-1)
+    x = x0
+    states, commands = [x0[None, :]], []
+    sig_parts: list[list[np.ndarray]] = [[] for _ in SIGNAL_NAMES]
+    for start in range(0, n_ticks, chunk):
+        count = min(chunk, n_ticks - start)
+        block = grid[start * n_sub:(start + count) * n_sub]
+        if count < chunk:  # pad the last chunk with the last road value, then drop it
+            block = np.vstack([block, np.repeat(block[-1:], (chunk - count) * n_sub, 0)])
+        res = run(c, x, block.T)
+        c_hist, x_hist, u_hist = (np.array(r) for r in res[:3])
+        xs = x_hist.T[:count]
+        _check(xs, (start + 1) * settings.control_dt, settings.control_dt, name,
+               settings.runaway_limit, 7)
+        states.append(xs)
+        commands.append(u_hist.T[:count])
+        for parts, r in zip(sig_parts, res[3:], strict=True):
+            parts.append(np.array(r).T[:count])
+        c = c_hist[:, count - 1]
+        x = xs[-1]
+    step_times = _time_law(law, controller, x0)
+    times = np.arange(n_ticks) * settings.control_dt
+    return _assemble(times, np.vstack(states)[:n_ticks], np.vstack(commands), grid,
+                     [np.vstack(p) for p in sig_parts], settings, name, plant, step_times,
+                     {"compile": info.mode, "compile_seconds": compile_seconds,
+                      "compile_reason": info.reason})
+
+
+def _time_law(law: ca.Function, controller: Any, x0: np.ndarray, calls: int = 200
+              ) -> np.ndarray:
+    """Wall time of the law alone, compiled as in the loop (for ``control_step_time``)."""
+    compiled, _ = compile_function(law)
+    c = np.asarray(controller.initial_law_state(), dtype=float).reshape(-1)
+    q = np.zeros(4)
+    out = np.empty(calls)
+    for i in range(calls):
+        t = time.perf_counter()
+        compiled(c, x0, q)
+        out[i] = time.perf_counter() - t
+    return out
+
+
+def _run_python(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarray,
+                n_ticks: int, settings: SimulationSettings, name: str,
+                road: RoadProfile) -> SimulationResult:
+    tick, info = _compile(plant_tick_function(plant, settings), settings)
+    n_sub = settings.substeps
+    period = max(1, int(round(float(getattr(controller, "sample_time", settings.control_dt))
+                              / settings.control_dt)))
+    states = np.empty((n_ticks + 1, plant.n_states))
+    commands = np.empty((n_ticks, plant.n_inputs))
+    sig = [np.empty((n_ticks, n)) for n in (3, 4, 4, 4, 4, 4)]
+    step_times = []
+    states[0] = x = x0
+    u = np.zeros(plant.n_inputs)
+    for k in range(n_ticks):
+        block = grid[k * n_sub:(k + 1) * n_sub]
+        t = k * settings.control_dt
+        if k % period == 0:
+            meas = Measurement(state=x, road=block[0],
+                               road_ahead=lambda ts, t=t: road.at(t + np.asarray(ts)))
+            t_call = time.perf_counter()
+            u = np.asarray(controller.step(t, meas), dtype=float).reshape(-1)
+            step_times.append(time.perf_counter() - t_call)
+            if u.shape != (plant.n_inputs,) or not np.all(np.isfinite(u)):
+                raise SimulationError(f"controller {name!r} returned an invalid command "
+                                      f"{u!r} at t = {t:.4f} s")
+        res = tick(x, u, block.T)
+        x = np.array(res[0]).reshape(-1)
+        for s, r in zip(sig, res[1:], strict=True):
+            s[k] = np.array(r).reshape(-1)
+        commands[k] = u
+        states[k + 1] = x
+        if not np.all(np.isfinite(x)) or np.any(np.abs(x[:7]) > settings.runaway_limit):
+            _check(x[None, :], t + settings.control_dt, settings.control_dt, name,
+                   settings.runaway_limit, 7)
+    times = np.arange(n_ticks) * settings.control_dt
+    return _assemble(times, states[:n_ticks], commands, grid, sig, settings, name, plant,
+                     np.array(step_times), {"compile": info.mode, "compile_reason": info.reason})

@@ -1,0 +1,107 @@
+"""The controller protocol that the simulator drives (DESIGN.md §5).
+
+A controller has a ``name``, a ``sample_time`` [s] and two methods:
+
+- ``reset(plant_state0)``: called once before a run;
+- ``step(t, measurement) -> command``: one sample; the command is held (zero-order hold)
+  until the next sample.
+
+A controller may also offer ``casadi_law() -> casadi.Function`` with the signature
+``(law_state, plant_state, road) -> (law_state_next, command)`` and
+``initial_law_state() -> ndarray``.  Such a controller is compiled into the simulation
+loop and can be exported to C; one that does not (OSQP) is called from a Python loop
+around the compiled plant.  :class:`CasadiLawController` gives the Python ``step`` of a
+law-based controller from its law, so both paths run the very same expressions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["Measurement", "Controller", "LawController", "CasadiLawController",
+           "offers_law", "LAW_INPUTS", "LAW_OUTPUTS"]
+
+LAW_INPUTS = ("law_state", "plant_state", "road")
+LAW_OUTPUTS = ("law_state_next", "command")
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What a controller sees at one sample.
+
+    Attributes
+    ----------
+    state : ndarray
+        The full plant state (body states, then actuator states) [SI].
+    road : ndarray (4,)
+        Road heights under the four wheels now [m].
+    road_ahead : callable or None
+        ``road_ahead(times) -> (len(times), 4)`` heights at future times.  Only a preview
+        controller may use it, and only for the rear wheels, whose road the front wheels
+        have already measured (their input is the front track delayed by wheelbase/speed).
+    """
+
+    state: np.ndarray
+    road: np.ndarray
+    road_ahead: Callable[[np.ndarray], np.ndarray] | None = field(default=None, repr=False)
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """A sampled controller."""
+
+    name: str
+    sample_time: float
+
+    def reset(self, plant_state0: np.ndarray) -> None: ...
+
+    def step(self, t: float, measurement: Measurement) -> np.ndarray: ...
+
+
+@runtime_checkable
+class LawController(Controller, Protocol):
+    """A controller whose law is one CasADi function (compiled loop, C export)."""
+
+    def casadi_law(self) -> ca.Function: ...
+
+    def initial_law_state(self) -> np.ndarray: ...
+
+
+def offers_law(controller: object) -> bool:
+    """True when ``controller`` offers a CasADi law."""
+    return callable(getattr(controller, "casadi_law", None)) and callable(
+        getattr(controller, "initial_law_state", None))
+
+
+class CasadiLawController:
+    """Base class of controllers defined by a CasADi law.
+
+    Subclasses set ``name`` and ``sample_time`` and implement :meth:`casadi_law`
+    (and :meth:`initial_law_state` when the law has states).  The Python :meth:`step`
+    evaluates the same law numerically.
+    """
+
+    name = "law"
+    sample_time = 1e-3
+
+    def casadi_law(self) -> ca.Function:  # pragma: no cover - abstract
+        raise TypeError(f"{type(self).__name__} must implement casadi_law()")
+
+    def initial_law_state(self) -> np.ndarray:
+        return np.zeros(self.casadi_law().size1_in(0))
+
+    def reset(self, plant_state0: np.ndarray) -> None:
+        self._law = self.casadi_law()
+        self._state = np.asarray(self.initial_law_state(), dtype=float).reshape(-1)
+
+    def step(self, t: float, measurement: Measurement) -> np.ndarray:
+        if not hasattr(self, "_law"):
+            self.reset(measurement.state)
+        nxt, command = self._law(self._state, measurement.state, measurement.road)
+        self._state = np.array(nxt, dtype=float).reshape(-1)
+        return np.array(command, dtype=float).reshape(-1)
