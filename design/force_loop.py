@@ -6,14 +6,23 @@ Every active controller of ehas decides *forces*: a :class:`ForceController` off
 :func:`for_plant` turns it into a controller of a given plant:
 
 - ideal actuators: the force is the command;
-- EH actuators: an inner force loop per corner turns the desired force into a valve
-  command, from the measured actuator force and the measured stroke rate.
+- EH actuators: per corner, a force loop turns the desired force into a valve command.
 
-The inner loop is any :class:`InnerLoop`: a function
-``(inner_state, force_error (4), stroke_rate (4), force (4)) -> (inner_state_next,
-valve_command (4))``.  :class:`PIForceLoop` is the plain force-tracking PI with the
-inverse-valve flow feed-forward; the fractional-order PID of :mod:`ehas.design.fopid`
-closes the same loop.
+The force loop has two parts:
+
+1. **Feedback** on the force error, any :class:`ForceFeedback`: a CasADi function
+   ``(state, force_error (4)) -> (state_next, command (4))`` in valve-command units; the
+   fractional-order PID of :mod:`ehas.design.fopid` or the plain :class:`PIForceLoop`.
+2. **Valve servo** (:class:`ValveServo`, model-based, derived from the plant by CasADi):
+   the spool opening whose flow follows the measured stroke rate (the inverse valve
+   model), its rate through the spool lag (phase lead that inverts the first-order spool
+   lag, with the stroke acceleration from the model), and optional spool-position
+   feedback.  The hydraulic stiffness α A_p² is 7.6e7 N/m for the seed set: without the
+   flow feed-forward the closed cylinder is a rigid strut, and the feedback alone cannot
+   make it soft through a 33 ms spool lag.
+
+The spool demand is ``x_vd = x_flow(ṡ, U) + k_v · feedback``; the command is
+``i = (x_vd + τ ẋ_flow + τ g_s (x_vd − x_v)) / k_v``, saturated at the valve limit.
 """
 
 from __future__ import annotations
@@ -32,8 +41,8 @@ from ehas.models.plant import Plant
 from ehas.models.vehicle import N_BODY_STATES
 from ehas.solvers.protocol import CasadiLawController
 
-__all__ = ["ForceController", "InnerLoop", "PIForceLoop", "PIForceLoopSettings",
-           "CascadeController", "for_plant", "flow_feedforward"]
+__all__ = ["ForceController", "ForceFeedback", "PIForceLoop", "PIForceLoopSettings",
+           "ValveServo", "CascadeController", "for_plant", "flow_gain"]
 
 
 class ForceController(Protocol):
@@ -47,8 +56,8 @@ class ForceController(Protocol):
     def initial_law_state(self) -> np.ndarray: ...
 
 
-class InnerLoop(Protocol):
-    """A per-corner force loop: desired force error → valve command."""
+class ForceFeedback(Protocol):
+    """Feedback on the force error, ``(state, error) -> (state_next, command)``."""
 
     name: str
 
@@ -57,10 +66,10 @@ class InnerLoop(Protocol):
     def initial_state(self) -> np.ndarray: ...
 
 
-def flow_feedforward(hydraulics: HydraulicParams, stroke_rate: ca.SX, force: ca.SX) -> ca.SX:
-    """Valve command whose flow follows the stroke rate (see
-    :meth:`~ehas.models.hydraulics.LoadPressureCylinder.flow_command`)."""
-    return LoadPressureCylinder(hydraulics).flow_command(stroke_rate, force)
+def flow_gain(hydraulics: HydraulicParams) -> float:
+    """Force-rate gain of the valve command at no load, K_f = k_v γ A_p √P_s [N/(s·A)]."""
+    h = hydraulics
+    return h.valve_gain * h.gamma * h.piston_area * math.sqrt(h.supply_pressure)
 
 
 @dataclass(frozen=True)
@@ -68,16 +77,14 @@ class PIForceLoopSettings:
     """Gains of the plain force-tracking PI.
 
     The command-to-force path is ``U/i ≈ K_f / (s (τ s + 1))`` with the flow gain
-    ``K_f = k_v γ A_p √P_s``.  The default proportional gain places the crossover at
-    ``crossover`` rad/s (below the spool corner 1/τ), the integral corner a fifth of it.
+    K_f (:func:`flow_gain`).  The proportional gain places the crossover at ``crossover``
+    rad/s, the integral corner at ``integral_ratio`` times it.
     """
 
     crossover: float = 15.0
     """Target loop crossover [rad/s]."""
     integral_ratio: float = 0.2
     """Integral corner as a fraction of the crossover [-]."""
-    feedforward: bool = True
-    """Add the inverse-valve flow feed-forward of the measured stroke rate."""
     dt: float = 1e-3
     """Sample time [s]."""
 
@@ -92,10 +99,9 @@ class PIForceLoopSettings:
 
 
 class PIForceLoop:
-    """Force-tracking PI per corner, with flow feed-forward and clamping anti-windup.
+    """Plain force-tracking PI per corner (the baseline feedback, before the FOPID).
 
-    ``i = k_p e + ∫ k_i e dt + i_ff``; the integrator holds while the command saturates
-    in the direction of the error.
+    ``i = k_p e + ∫ k_i e dt``, with clamping anti-windup at the valve command limit.
     """
 
     name = "pi"
@@ -104,9 +110,7 @@ class PIForceLoop:
                  settings: PIForceLoopSettings | None = None) -> None:
         self.hydraulics = hydraulics
         self.settings = settings or PIForceLoopSettings()
-        h = hydraulics
-        flow_gain = h.valve_gain * h.gamma * h.piston_area * math.sqrt(h.supply_pressure)
-        self.kp = self.settings.crossover / flow_gain
+        self.kp = self.settings.crossover / flow_gain(hydraulics)
         self.ki = self.kp * self.settings.crossover * self.settings.integral_ratio
 
     def initial_state(self) -> np.ndarray:
@@ -115,19 +119,53 @@ class PIForceLoop:
     def casadi_step(self) -> ca.Function:
         s = ca.SX.sym("integral", 4)
         err = ca.SX.sym("force_error", 4)
-        rate = ca.SX.sym("stroke_rate", 4)
-        force = ca.SX.sym("force", 4)
         limit = self.hydraulics.command_limit
-        ff = flow_feedforward(self.hydraulics, rate, force) if self.settings.feedforward \
-            else ca.SX.zeros(4)
-        raw = self.kp * err + s + ff
+        raw = self.kp * err + s
         cmd = ca.fmin(ca.fmax(raw, -limit), limit)
         winding = ca.logic_or(ca.logic_and(raw > limit, err > 0),
                               ca.logic_and(raw < -limit, err < 0))
         s_next = ca.if_else(winding, s, s + self.ki * self.settings.dt * err)
-        return ca.Function("pi_force_loop", [s, err, rate, force], [s_next, cmd],
-                           ["inner_state", "force_error", "stroke_rate", "force"],
-                           ["inner_state_next", "command"])
+        return ca.Function("pi_force_loop", [s, err], [s_next, cmd],
+                           ["state", "force_error"], ["state_next", "command"])
+
+
+@dataclass(frozen=True)
+class ValveServo:
+    """Model-based valve servo of the force loop (see the module docstring)."""
+
+    lead: bool = True
+    """Invert the spool lag: add τ ẋ_flow, with the stroke acceleration from the model."""
+    spool_gain: float = 0.0
+    """Spool-position feedback g_s [1/s] (0: none; needs a spool position sensor)."""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.spool_gain) and self.spool_gain >= 0):
+            raise ParameterError(f"ValveServo.spool_gain must be >= 0 1/s, got "
+                                 f"{self.spool_gain!r}")
+
+    def command(self, plant: Plant, x: ca.SX, q: ca.SX, feedback: ca.SX) -> ca.SX:
+        """Valve command from the plant state, the road and the feedback command."""
+        h = plant.params.hydraulics
+        xb = x[:N_BODY_STATES]
+        xa = x[N_BODY_STATES:]
+        force = plant.force(x, ca.SX.zeros(4))
+        rate = plant.car.deflection_rates(xb)
+        rate_sym = ca.SX.sym("stroke_rate", 4)
+        force_sym = ca.SX.sym("force", 4)
+        flow = LoadPressureCylinder(h).flow_spool(rate_sym, force_sym)
+        flow_fn = ca.Function("flow_spool", [rate_sym, force_sym],
+                              [flow, ca.jacobian(flow, rate_sym)])
+        x_flow, d_flow = flow_fn(rate, force)
+        demand = x_flow + h.valve_gain * feedback
+        lead = ca.SX.zeros(4)
+        if self.lead:
+            acc = plant.car.rhs(xb, force, q)
+            rate_dot = ca.mtimes(plant.car.corner_map(xb[0:3]), acc[7:10]) - acc[10:14]
+            lead = h.spool_time_constant * ca.mtimes(d_flow, rate_dot)
+        servo = h.spool_time_constant * self.spool_gain * (
+            demand - plant.actuator.spool_position(xa))
+        raw = (demand + lead + servo) / h.valve_gain
+        return ca.fmin(ca.fmax(raw, -h.command_limit), h.command_limit)
 
 
 class CascadeController(CasadiLawController):
@@ -137,7 +175,7 @@ class CascadeController(CasadiLawController):
     """
 
     def __init__(self, outer: ForceController, plant: Plant,
-                 inner: InnerLoop | None = None) -> None:
+                 inner: ForceFeedback | None = None, servo: ValveServo | None = None) -> None:
         self.outer = outer
         self.plant = plant
         if plant.kind == "ideal":
@@ -145,6 +183,7 @@ class CascadeController(CasadiLawController):
         elif inner is None:
             inner = PIForceLoop(plant.params.hydraulics)
         self.inner = inner
+        self.servo = servo or ValveServo()
         suffix = "@ideal" if plant.kind == "ideal" else ""
         self.name = f"{outer.name}{suffix}"
         self.sample_time = outer.sample_time
@@ -176,8 +215,8 @@ class CascadeController(CasadiLawController):
             c = ca.SX.sym("law_state", n_outer + n_inner)
             c_outer_next, desired = outer(c[:n_outer], xb, q)
             measured = self.plant.force(x, ca.SX.zeros(4))
-            rate = self.plant.car.deflection_rates(xb)
-            c_inner_next, command = inner(c[n_outer:], desired - measured, rate, measured)
+            c_inner_next, feedback = inner(c[n_outer:], desired - measured)
+            command = self.servo.command(self.plant, x, q, feedback)
             law = ca.Function(f"law_{_cname(self.name)}", [c, x, q],
                               [ca.vertcat(c_outer_next, c_inner_next), command],
                               ["law_state", "plant_state", "road"],
@@ -190,7 +229,11 @@ def _cname(name: str) -> str:
     return "".join(ch if ch.isalnum() else "_" for ch in name)
 
 
-def for_plant(outer: ForceController, plant: Plant,
-              inner: InnerLoop | None = None) -> CascadeController:
-    """The controller that runs ``outer`` on ``plant`` (through ``inner`` for EH plants)."""
-    return CascadeController(outer, plant, inner)
+def for_plant(outer: ForceController, plant: Plant, inner: ForceFeedback | None = None,
+              servo: ValveServo | None = None) -> CascadeController:
+    """The controller that runs ``outer`` on ``plant``.
+
+    For EH plants the force loop is ``inner`` (default :class:`PIForceLoop`) with the
+    valve servo ``servo`` (default :class:`ValveServo`).
+    """
+    return CascadeController(outer, plant, inner, servo)

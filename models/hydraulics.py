@@ -113,6 +113,10 @@ class LoadPressureCylinder:
     def force(self, a: ca.SX, command: ca.SX) -> ca.SX:
         return a[0:4]
 
+    def spool_position(self, a: ca.SX) -> ca.SX:
+        """Spool positions x_v [m]."""
+        return a[4:8]
+
     def pressure_margin(self, a: ca.SX) -> ca.SX:
         p = self.params
         return p.supply_pressure - ca.fabs(a[0:4]) / p.piston_area
@@ -123,17 +127,17 @@ class LoadPressureCylinder:
     def rest_state(self) -> np.ndarray:
         return np.zeros(self.n_states)
 
-    def flow_command(self, stroke_rate: ca.SX, force: ca.SX) -> ca.SX:
-        """Valve command whose steady flow matches the stroke rate (inverse valve model).
+    def flow_spool(self, stroke_rate: ca.SX, force: ca.SX) -> ca.SX:
+        """Spool position whose flow matches the stroke rate (inverse valve model) [m].
 
-        ``i = A_p ṡ / (k_v (γ/α) √(P_s − sgn(ṡ) U/A_p))``: the command that makes the spool
-        pass the flow the moving piston displaces, so that the force does not change.  Used
-        as the feed-forward of the force loop.
+        ``x_v = α A_p ṡ / (γ √(P_s − sgn(ṡ) U/A_p))``: the opening that passes the flow the
+        moving piston displaces, so that the force does not change.  The pressure drop is
+        floored at 1e-3 P_s, so that the inverse stays finite at the stall force.
         """
         p = self.params
-        drop = smooth_positive(p.supply_pressure - ca.sign(stroke_rate) * force / p.piston_area,
-                               max(p.clip_smoothing, 1e-3 * p.supply_pressure))
-        return p.alpha * p.piston_area * stroke_rate / (p.valve_gain * p.gamma * ca.sqrt(drop))
+        drop = ca.fmax(p.supply_pressure - ca.sign(stroke_rate) * force / p.piston_area,
+                       1e-3 * p.supply_pressure)
+        return p.alpha * p.piston_area * stroke_rate / (p.gamma * ca.sqrt(drop))
 
 
 class TwoChamberCylinder:
@@ -195,6 +199,10 @@ class TwoChamberCylinder:
 
     def force(self, a: ca.SX, command: ca.SX) -> ca.SX:
         return self.head_area * a[0:4] - self.rod_area * a[4:8]
+
+    def spool_position(self, a: ca.SX) -> ca.SX:
+        """Spool positions x_v [m]."""
+        return a[8:12]
 
     def pressure_margin(self, a: ca.SX) -> ca.SX:
         p = self.params
