@@ -172,6 +172,11 @@ def discrete_lqr_gain(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray
         raise DesignError(f"discrete LQR: the Riccati equation has no stabilising "
                           f"solution ({exc})") from exc
     k = np.linalg.solve(rd + bd.T @ p @ bd, bd.T @ p @ ad + sd.T)
+    radius = float(np.max(np.abs(np.linalg.eigvals(ad - bd @ k)))) if np.all(
+        np.isfinite(k)) else math.inf
+    if not radius < 1.0:
+        raise DesignError(f"discrete LQR: the Riccati equation has no stabilising solution "
+                          f"(closed-loop spectral radius {radius:.6g}, must be < 1)")
     return k, p
 
 

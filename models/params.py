@@ -171,7 +171,7 @@ class HydraulicParams(_Validated):
     """Spool travel limit |x_v| ≤ spool_limit [m]."""
     command_limit: float = _p("A", 1e-9, 1e3, "[choice] rated command, normalised to 1")
     """Valve command limit |i_v| ≤ command_limit [A, or normalised]."""
-    area_ratio: float = _p("-", 1.0, 10.0, "[choice] two-chamber model only")
+    area_ratio: float = _p("-", 1.0 - 1e-12, 10.0, "[choice] two-chamber model only")
     """Head to rod-side area ratio r = A_1/A_2 of the two-chamber cylinder [-]."""
     mean_pressure: float = _p("Pa", 0.0, 1e9, "[choice] two-chamber model only")
     """Chamber pressure level of the two-chamber model at zero force [Pa] (P_s/2 default)."""

@@ -60,7 +60,7 @@ def cache_directory() -> Path:
 
 
 def compile_function(function: ca.Function, *, compiler: str | None = None,
-                     flags: tuple[str, ...] = ("-O1",), use_cache: bool = True
+                     flags: tuple[str, ...] = ("-O2",), use_cache: bool = True
                      ) -> tuple[ca.Function, CompileInfo]:
     """Compile ``function`` to native code, or fall back to the VM.
 
@@ -71,9 +71,10 @@ def compile_function(function: ca.Function, *, compiler: str | None = None,
     compiler : str, optional
         C compiler; default ``$CC`` or ``gcc``.
     flags : tuple of str
-        Optimisation flags.  ``-O1`` is the default: on the large, flat functions of a
-        closed-loop step it compiles several times faster than ``-O2`` for nearly the same
-        speed.
+        Optimisation flags.  ``-O2`` is the default: measured on the 22-state EH
+        closed-loop chunk, it runs 20 % faster than ``-O1`` (193× against 161× real time
+        per core) and ``-O3`` is slower (137×); it compiles in about 1 s, once, since the
+        library is cached.  No ``-ffast-math``: results stay bitwise those of the VM.
     use_cache : bool
         Look up and store the library in :func:`cache_directory`.
 

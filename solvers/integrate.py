@@ -4,7 +4,8 @@ The plant is integrated by classical RK4 at ``plant_dt`` (0.1 ms default: the hy
 modes lie near 200 Hz and explicit RK4 goes unstable above about 2 ms).  The controller is
 sampled every ``control_dt`` (1 ms default) and its command is held (zero-order hold).  The
 road is sampled at the midpoint of every plant step and held over it, which keeps the road
-input second-order accurate.
+input second-order accurate; the controller and the recorded signals see the road at the
+tick time t_k itself.
 
 Two paths, one result:
 
@@ -50,8 +51,10 @@ class SimulationSettings:
     """Controller tick and recording interval [s]; a multiple of ``plant_dt``."""
     compile: str = "auto"
     """``"auto"`` (native code when a C compiler exists, else VM), ``"native"`` or ``"vm"``."""
-    chunk: int = 500
-    """Controller ticks per compiled chunk; a runaway is caught at the end of a chunk."""
+    chunk: int = 250
+    """Controller ticks per compiled chunk; a runaway is caught at the end of a chunk.
+    Measured (10 s EH skyhook bump, CPU time): 250 ticks runs 88× real time, 1000 ticks
+    57× (the larger output blocks fall out of cache), 25 ticks 77× (call overhead)."""
     runaway_limit: float = 1.0
     """A body or wheel displacement above this [m, rad] stops the run as a runaway."""
 
@@ -157,25 +160,27 @@ def plant_tick_function(plant: Plant, settings: SimulationSettings,
     """One controller tick: law (optional) then ``substeps`` RK4 steps.
 
     With a law: ``tick(c, x, Q) -> (c_next, x_next, u, *signals)``; without:
-    ``tick(x, u, Q) -> (x_next, *signals)``.  ``Q`` is (4, substeps): the road at the
-    midpoint of each plant step.
+    ``tick(x, u, Q) -> (x_next, *signals)``.  ``Q`` is (4, substeps + 1): the road at the
+    midpoint of each plant step, then the road at the tick time (seen by the law and the
+    recorded signals).
     """
     n_sub = settings.substeps
     steps = rk4_step_function(plant, settings.plant_dt).mapaccum("rk4_steps", n_sub)
     signals = plant.signal_function()
     x = ca.MX.sym("x", plant.n_states)
-    road = ca.MX.sym("Q", 4, n_sub)
-    q_now = road[:, 0]
+    q_all = ca.MX.sym("Q", 4, n_sub + 1)
+    road = q_all[:, :n_sub]
+    q_now = q_all[:, n_sub]
     if law is None:
         u = ca.MX.sym("u", plant.n_inputs)
         x_next = steps(x, ca.repmat(u, 1, n_sub), road)[:, -1]
         sig = signals(x, u, q_now)
-        return ca.Function("plant_tick", [x, u, road], [x_next, *sig])
+        return ca.Function("plant_tick", [x, u, q_all], [x_next, *sig])
     c = ca.MX.sym("c", law.size1_in(0))
     c_next, u = law(c, x, q_now)
     x_next = steps(x, ca.repmat(u, 1, n_sub), road)[:, -1]
     sig = signals(x, u, q_now)
-    return ca.Function("closed_loop_tick", [c, x, road], [c_next, x_next, u, *sig])
+    return ca.Function("closed_loop_tick", [c, x, q_all], [c_next, x_next, u, *sig])
 
 
 def state_scales(plant: Plant) -> np.ndarray:
@@ -200,9 +205,12 @@ def state_scales(plant: Plant) -> np.ndarray:
 
 
 def _road_grid(road: RoadProfile, n_ticks: int, settings: SimulationSettings) -> np.ndarray:
-    n = n_ticks * settings.substeps
-    mid = (np.arange(n) + 0.5) * settings.plant_dt
-    return np.asarray(road.at(mid), dtype=float)  # (n, 4)
+    """(n_ticks·(substeps + 1), 4): per tick the plant-step midpoints, then the tick time."""
+    n_sub = settings.substeps
+    k = np.arange(n_ticks)[:, None]
+    j = np.arange(n_sub + 1)[None, :]
+    times = k * settings.control_dt + np.where(j < n_sub, (j + 0.5) * settings.plant_dt, 0.0)
+    return np.asarray(road.at(times.reshape(-1)), dtype=float)
 
 
 def _check(states: np.ndarray, t0: float, dt: float, controller: str,
@@ -287,7 +295,7 @@ def _assemble(times: np.ndarray, states: np.ndarray, commands: np.ndarray,
               grid: np.ndarray, sig: list[np.ndarray], settings: SimulationSettings,
               controller: str, plant: Plant, step_times: np.ndarray,
               meta: dict[str, Any]) -> SimulationResult:
-    road_now = grid[:: settings.substeps]
+    road_now = grid[settings.substeps:: settings.substeps + 1]
     return SimulationResult(time=times, states=states, commands=commands, road=road_now,
                             signals={k: v for k, v in zip(SIGNAL_NAMES, sig, strict=True)},
                             controller=controller, plant=plant.name, step_times=step_times,
@@ -301,27 +309,35 @@ def _run_compiled(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarra
     tick = plant_tick_function(plant, settings, law)
     chunk = min(settings.chunk, n_ticks)
     t0 = time.perf_counter()
-    run, info = _compile(tick.mapaccum("closed_loop_chunk", chunk, 2), settings)
+    mapped = tick.mapaccum("closed_loop_ticks", chunk, 2)
+    sym_in = [ca.MX.sym(mapped.name_in(i), mapped.sparsity_in(i)) for i in range(3)]
+    outs = mapped(*sym_in)
+    sizes = [o.size1() for o in outs]
+    # one stacked output per chunk: a single conversion to numpy instead of one per signal
+    run, info = _compile(ca.Function("closed_loop_chunk", sym_in, [ca.vertcat(*outs)]),
+                         settings)
+    bounds = np.cumsum([0, *sizes])
     compile_seconds = time.perf_counter() - t0
-    n_sub = settings.substeps
+    width = settings.substeps + 1  # grid rows per tick
     c = np.asarray(controller.initial_law_state(), dtype=float).reshape(-1)
     x = x0
     states, commands = [x0[None, :]], []
     sig_parts: list[list[np.ndarray]] = [[] for _ in SIGNAL_NAMES]
     for start in range(0, n_ticks, chunk):
         count = min(chunk, n_ticks - start)
-        block = grid[start * n_sub:(start + count) * n_sub]
+        block = grid[start * width:(start + count) * width]
         if count < chunk:  # pad the last chunk with the last road value, then drop it
-            block = np.vstack([block, np.repeat(block[-1:], (chunk - count) * n_sub, 0)])
-        res = run(c, x, block.T)
-        c_hist, x_hist, u_hist = (np.array(r) for r in res[:3])
+            block = np.vstack([block, np.repeat(block[-1:], (chunk - count) * width, 0)])
+        stacked = run(c, x, block.T).full()
+        res = [stacked[bounds[i]:bounds[i + 1]] for i in range(len(sizes))]
+        c_hist, x_hist, u_hist = res[:3]
         xs = x_hist.T[:count]
         _check(xs, (start + 1) * settings.control_dt, settings.control_dt, name,
                settings.runaway_limit, 7)
         states.append(xs)
         commands.append(u_hist.T[:count])
         for parts, r in zip(sig_parts, res[3:], strict=True):
-            parts.append(np.array(r).T[:count])
+            parts.append(r.T[:count])
         c = c_hist[:, count - 1]
         x = xs[-1]
     step_times = _time_law(law, controller, x0)
@@ -350,7 +366,7 @@ def _run_python(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarray,
                 n_ticks: int, settings: SimulationSettings, name: str,
                 road: RoadProfile) -> SimulationResult:
     tick, info = _compile(plant_tick_function(plant, settings), settings)
-    n_sub = settings.substeps
+    width = settings.substeps + 1  # grid rows per tick
     period = max(1, int(round(float(getattr(controller, "sample_time", settings.control_dt))
                               / settings.control_dt)))
     states = np.empty((n_ticks + 1, plant.n_states))
@@ -360,10 +376,10 @@ def _run_python(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarray,
     states[0] = x = x0
     u = np.zeros(plant.n_inputs)
     for k in range(n_ticks):
-        block = grid[k * n_sub:(k + 1) * n_sub]
+        block = grid[k * width:(k + 1) * width]
         t = k * settings.control_dt
         if k % period == 0:
-            meas = Measurement(state=x, road=block[0],
+            meas = Measurement(state=x, road=block[-1],
                                road_ahead=lambda ts, t=t: road.at(t + np.asarray(ts)))
             t_call = time.perf_counter()
             u = np.asarray(controller.step(t, meas), dtype=float).reshape(-1)

@@ -1,0 +1,442 @@
+"""Named scenarios, named controllers and the comparison study.
+
+Scenario names (DESIGN.md §3): ``bump`` (the paper's road test: one triangular bump per
+track, EQUATIONS.md §3) and ``iso-A`` … ``iso-H`` (random road of that ISO 8608 class).
+
+Controller names: ``passive``, ``skyhook``, ``lqr``, ``rmpc``, ``rmpc-nominal``,
+``qp-mpc`` and ``qp-mpc-preview``.  Every active controller drives the EH actuators through
+the force loop (:mod:`ehas.design.force_loop`); append ``@ideal`` for ideal force
+actuators.  ``passive`` is always the car on its springs and dampers alone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+import tomllib
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ehas.errors import ParameterError
+from ehas.metrics import ride_metrics
+from ehas.models.params import SuspensionParams, load_preset, params_from_mapping
+from ehas.models.plant import Plant
+from ehas.models.road import ISO8608_CLASSES, RoadProfile, bump_road, iso8608_road
+from ehas.solvers.integrate import SimulationResult, SimulationSettings, simulate
+
+__all__ = ["StudyConfig", "CONTROLLER_NAMES", "SCENARIO_NAMES", "parse_controller",
+           "make_road", "build_controller", "check_scenario", "run_one", "compare", "RunOutcome",
+           "load_study_config", "Progress"]
+
+CONTROLLER_NAMES: tuple[str, ...] = ("passive", "skyhook", "lqr", "rmpc", "rmpc-nominal",
+                                     "qp-mpc", "qp-mpc-preview")
+SCENARIO_NAMES: tuple[str, ...] = ("bump",) + tuple(f"iso-{c}" for c in ISO8608_CLASSES)
+
+
+class Progress:
+    """Stage timing lines on stderr (``stage … done in 0.8 s``); silent when disabled."""
+
+    def __init__(self, enabled: bool = True, stream: Any = None) -> None:
+        self.enabled = enabled
+        self.stream = stream or sys.stderr
+
+    @contextmanager
+    def stage(self, label: str) -> Iterator[None]:
+        start = time.perf_counter()
+        if self.enabled:
+            print(f"stage {label} …", end="", file=self.stream, flush=True)
+        try:
+            yield
+        except BaseException:
+            if self.enabled:
+                print(" failed", file=self.stream, flush=True)
+            raise
+        if self.enabled:
+            print(f" done in {time.perf_counter() - start:.1f} s", file=self.stream, flush=True)
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """Settings of a study: parameters, scenarios, controllers and numerics."""
+
+    params: SuspensionParams = field(default_factory=lambda: load_preset("seed"))
+    """Vehicle and actuator parameters."""
+    controllers: tuple[str, ...] = CONTROLLER_NAMES
+    """Controllers to compare (each may carry ``@ideal``)."""
+    scenarios: tuple[str, ...] = ("bump", "iso-C")
+    """Scenarios to run."""
+    bump_speed_kmh: float = 20.0
+    """Speed over the bump [km/h]."""
+    bump_duration: float = 3.0
+    """Length of the bump run [s]."""
+    iso_speed_kmh: float = 72.0
+    """Speed on the random road [km/h]."""
+    iso_duration: float = 20.0
+    """Length of the random-road run [s]."""
+    seed: int = 0
+    """Seed of the random road."""
+    plant_dt: float = 1e-4
+    """Plant RK4 step [s]."""
+    control_dt: float = 1e-3
+    """Controller tick [s]."""
+    force_loop: str = "auto"
+    """Force feedback of the EH loop: ``"fopid"``, ``"pi"``, or ``"auto"`` (FOPID)."""
+
+    def __post_init__(self) -> None:
+        for name in ("bump_speed_kmh", "bump_duration", "iso_speed_kmh", "iso_duration"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ParameterError(f"study.{name} must be > 0, got {value!r}")
+        for name in self.controllers:
+            parse_controller(name)
+        for name in self.scenarios:
+            check_scenario(name)
+        if self.force_loop not in ("auto", "fopid", "pi"):
+            raise ParameterError(f"study.force_loop = {self.force_loop!r}; allowed: 'auto', "
+                                 "'fopid', 'pi'")
+        SimulationSettings(plant_dt=self.plant_dt, control_dt=self.control_dt)
+
+    @property
+    def simulation(self) -> SimulationSettings:
+        return SimulationSettings(plant_dt=self.plant_dt, control_dt=self.control_dt)
+
+    def replace(self, **changes: Any) -> StudyConfig:
+        return dataclasses.replace(self, **changes)
+
+
+def load_study_config(path: str | Path | None) -> StudyConfig:
+    """Read a study configuration (TOML).
+
+    The file may hold the parameter tables of :func:`~ehas.models.params.load_params`
+    (``preset``, ``[vehicle]``, ``[hydraulics]``) and a ``[study]`` table with any field of
+    :class:`StudyConfig` except ``params``.
+    """
+    if path is None:
+        return StudyConfig()
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise ParameterError(f"cannot read config {str(path)!r}: {exc.strerror}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"config {str(path)!r} is not valid TOML: {exc}") from exc
+    study = data.pop("study", {})
+    if not isinstance(study, Mapping):
+        raise ParameterError(f"{path.name}: [study] must be a table")
+    params = params_from_mapping(data, source=path.name)
+    allowed = {f.name for f in dataclasses.fields(StudyConfig)} - {"params"}
+    for key in study:
+        if key not in allowed:
+            raise ParameterError(f"{path.name}: unknown key study.{key}; allowed keys are "
+                                 f"{sorted(allowed)}")
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in study.items()}
+    return StudyConfig(params=params, **values)
+
+
+def parse_controller(name: str) -> tuple[str, bool]:
+    """Split ``"lqr@ideal"`` into ``("lqr", True)``; unknown names raise ParameterError."""
+    if not isinstance(name, str):
+        raise ParameterError(f"controller name must be a string, got {name!r}")
+    base, _, suffix = name.partition("@")
+    if base not in CONTROLLER_NAMES or suffix not in ("", "ideal"):
+        allowed = ", ".join(CONTROLLER_NAMES)
+        raise ParameterError(f"controller {name!r} is unknown; allowed: {allowed}, each "
+                             "optionally with '@ideal'")
+    return base, suffix == "ideal" or base == "passive"
+
+
+def check_scenario(name: str) -> None:
+    """Raise ParameterError unless ``name`` is a scenario name."""
+    if name not in SCENARIO_NAMES:
+        raise ParameterError(f"scenario {name!r} is unknown; allowed: "
+                             f"{', '.join(SCENARIO_NAMES)}")
+
+
+def make_road(scenario: str, params: SuspensionParams, *, speed_kmh: float,
+              duration: float, seed: int = 0, dt: float = 1e-4) -> RoadProfile:
+    """The road of a named scenario at the four wheels."""
+    check_scenario(scenario)
+    speed = speed_kmh / 3.6
+    wheelbase = params.vehicle.wheelbase
+    if scenario == "bump":
+        return bump_road(speed, duration, dt, wheelbase)
+    return iso8608_road(scenario.split("-", 1)[1], speed, duration, dt, wheelbase, seed=seed)
+
+
+def _force_feedback(config: StudyConfig, plant: Plant) -> Any:
+    if config.force_loop == "pi":
+        from ehas.design.force_loop import PIForceLoop
+
+        return PIForceLoop(plant.params.hydraulics)
+    from ehas.design.fopid import default_force_fopid
+
+    return default_force_fopid(plant.params, dt=config.control_dt)
+
+
+# Each builder returns a force controller (ehas.design.force_loop.ForceController) or a
+# plant-level controller (the Python-loop QP-MPC, which runs its own force loop).
+def _build_skyhook(config: StudyConfig, plant: Plant) -> Any:
+    from ehas.design.baselines import Skyhook
+
+    return Skyhook(config.params)
+
+
+def _build_lqr(config: StudyConfig, plant: Plant) -> Any:
+    from ehas.design.baselines import LQR
+
+    return LQR(config.params, sample_time=config.control_dt)
+
+
+def _build_rmpc(config: StudyConfig, plant: Plant, *, robust: bool) -> Any:
+    from ehas.design.rmpc_fullcar import RMPCController
+
+    return RMPCController(config.params, robust=robust, sample_time=config.control_dt)
+
+
+def _build_qp(config: StudyConfig, plant: Plant, *, preview: bool) -> Any:
+    from ehas.design.mpc_controller import QPMPCController
+
+    return QPMPCController(config.params, preview=preview)
+
+
+_BUILDERS: Mapping[str, Callable[[StudyConfig, Plant], Any]] = {
+    "skyhook": _build_skyhook,
+    "lqr": _build_lqr,
+    "rmpc": lambda c, p: _build_rmpc(c, p, robust=True),
+    "rmpc-nominal": lambda c, p: _build_rmpc(c, p, robust=False),
+    "qp-mpc": lambda c, p: _build_qp(c, p, preview=False),
+    "qp-mpc-preview": lambda c, p: _build_qp(c, p, preview=True),
+}
+
+
+def build_controller(name: str, config: StudyConfig) -> tuple[Any, Plant]:
+    """The plant and the simulator-ready controller of a named controller."""
+    from ehas.design.baselines import Passive
+    from ehas.design.force_loop import for_plant
+
+    base, ideal = parse_controller(name)
+    plant = Plant(config.params, "ideal" if ideal else "eh")
+    if base == "passive":
+        return for_plant(Passive(), plant), plant
+    outer = _BUILDERS[base](config, plant)
+    if hasattr(outer, "force_law"):
+        inner = None if ideal else _force_feedback(config, plant)
+        controller = for_plant(outer, plant, inner)
+    else:
+        controller = outer.for_plant(plant, None if ideal else _force_feedback(config, plant))
+    controller.name = name
+    return controller, plant
+
+
+@dataclass
+class RunOutcome:
+    """One run: the simulation result and its metrics."""
+
+    result: SimulationResult
+    metrics: dict[str, float | None]
+
+
+def run_one(name: str, scenario: str, config: StudyConfig, *,
+            speed_kmh: float | None = None, duration: float | None = None) -> RunOutcome:
+    """Run one controller on one scenario and compute its metrics."""
+    check_scenario(scenario)
+    controller, plant = build_controller(name, config)
+    is_bump = scenario == "bump"
+    speed = speed_kmh or (config.bump_speed_kmh if is_bump else config.iso_speed_kmh)
+    length = duration or (config.bump_duration if is_bump else config.iso_duration)
+    road = make_road(scenario, config.params, speed_kmh=speed, duration=length + 0.01,
+                     seed=config.seed, dt=config.plant_dt)
+    result = simulate(plant, controller, road, config.simulation, duration=length)
+    return RunOutcome(result, metrics_of(result, config.params, plant))
+
+
+def metrics_of(result: SimulationResult, params: SuspensionParams,
+               plant: Plant) -> dict[str, float | None]:
+    """DESIGN.md §3 metrics of a run (pressure margin only for EH actuators)."""
+    s = result.signals
+    margin = None if plant.kind == "ideal" else s["pressure_margin"]
+    steps = result.step_times if result.step_times.size else None
+    out = ride_metrics(result.time, s["body_acc"], s["strokes"], s["tyre_loads"],
+                       np.asarray(params.vehicle.static_tyre_loads()), s["forces"],
+                       pressure_margin=margin, step_times=steps)
+    out["clip_count"] = result.clip_count
+    return out
+
+
+def compare(config: StudyConfig, progress: Progress | None = None
+            ) -> dict[str, dict[str, RunOutcome]]:
+    """Run every controller of ``config`` on every scenario.
+
+    Returns ``{scenario: {controller: RunOutcome}}``; ``passive`` is always included, as the
+    reference of the % changes.
+    """
+    progress = progress or Progress(False)
+    names = list(dict.fromkeys(("passive",) + tuple(config.controllers)))
+    out: dict[str, dict[str, RunOutcome]] = {}
+    for scenario in config.scenarios:
+        out[scenario] = {}
+        for name in names:
+            with progress.stage(f"{scenario}: {name}"):
+                out[scenario][name] = run_one(name, scenario, config)
+    return out
+
+
+def lqr_bound(config: StudyConfig, scenario: str) -> dict[str, float] | None:
+    """The LQR stationary RMS (the yardstick) on an ISO scenario, ``None`` for the bump."""
+    if not scenario.startswith("iso-"):
+        return None
+    from ehas.design.baselines import LQR, stationary_rms
+
+    lqr = LQR(config.params, sample_time=config.control_dt, discrete=False)
+    rms = stationary_rms(config.params, lqr.gain, scenario.split("-", 1)[1],
+                         config.iso_speed_kmh / 3.6)
+    return {k: rms[k] for k in ("rms_heave_acc", "rms_pitch_acc", "rms_roll_acc")}
+
+
+def compare_and_report(config: StudyConfig, out_dir: Path, progress: Progress | None = None,
+                       *, plots: bool = True) -> tuple[dict[str, Any], str]:
+    """Run :func:`compare`, write ``results.json``, ``report.md`` and the figures.
+
+    Returns the JSON document and the text of the tables.
+    """
+    from ehas import report
+
+    progress = progress or Progress(False)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    outcomes = compare(config, progress)
+    metrics = {s: {c: o.metrics for c, o in runs.items()} for s, runs in outcomes.items()}
+    sections, bounds = [], {}
+    for scenario, runs in metrics.items():
+        bound = lqr_bound(config, scenario)
+        extra = None
+        if bound is not None:
+            bounds[scenario] = bound
+            extra = {"LQR stationary bound (continuous LQR, linear model, exact Lyapunov)":
+                     bound}
+        sections.append(report.peak_table(scenario, runs))
+        sections.append(report.detail_table(scenario, runs, extra))
+    if plots and report.plots_enabled():
+        with progress.stage("figures"):
+            for scenario, runs in outcomes.items():
+                report.plot_time_histories(runs, scenario, out_dir)
+                report.plot_reductions(metrics[scenario], scenario, out_dir)
+    meta = report.run_meta(params=config.params.name, seed=config.seed,
+                           controllers=list(config.controllers),
+                           scenarios=list(config.scenarios),
+                           bump_speed_kmh=config.bump_speed_kmh,
+                           iso_speed_kmh=config.iso_speed_kmh,
+                           iso_duration=config.iso_duration, bump_duration=config.bump_duration,
+                           force_loop=config.force_loop, lqr_stationary_bound=bounds)
+    doc = report.results_dict(metrics, meta)
+    report.write_json(doc, out_dir / "results.json")
+    text = "\n\n".join(sections)
+    report.write_report(out_dir / "report.md", "ehas compare", [
+        f"Parameters: `{config.params.name}`; road seed {config.seed}; active controllers run "
+        "through the EH actuators and the force loop unless marked `@ideal`.", text])
+    return doc, text
+
+
+def operating_samples(name: str, config: StudyConfig, *, n: int = 1000, seed: int = 0,
+                      duration: float = 1.0) -> list[list[np.ndarray]]:
+    """Law inputs (law state, plant state, road) from the operating region of a controller.
+
+    The region is sampled where the law really runs: a bump run records the triples, and
+    each sample is a recorded triple (at a random tick) perturbed by ±10 % of each signal's
+    recorded range, so that states never visited together are also covered.
+    """
+    controller, plant = build_controller(name, config)
+    law = controller.casadi_law()
+    road = make_road("bump", config.params, speed_kmh=config.bump_speed_kmh,
+                     duration=duration + 0.01, dt=config.plant_dt)
+    result = simulate(plant, controller, road, config.simulation, duration=duration)
+    c = np.asarray(controller.initial_law_state(), float)
+    law_states = np.empty((result.time.size, c.size))
+    for k in range(result.time.size):
+        law_states[k] = c
+        c = np.array(law(c, result.states[k], result.road[k])[0]).reshape(-1)
+    rng = np.random.default_rng(seed)
+    blocks = [law_states, result.states, result.road]
+    spans = [np.ptp(b, axis=0) if b.shape[1] else np.zeros(0) for b in blocks]
+    picks = rng.integers(0, result.time.size, n)
+    return [[b[i] + 0.1 * s * rng.uniform(-1, 1, s.size) for b, s in zip(blocks, spans,
+                                                                        strict=True)]
+            for i in picks]
+
+
+def export_controller(name: str, out_dir: Path, config: StudyConfig, *,
+                      precision: str = "double", compile_and_verify: bool = True,
+                      n_verify: int = 1000) -> dict[str, Any]:
+    """Export a controller's CasADi law as C, then compile it and verify it against Python.
+
+    Returns a summary: files, ``.c`` size, operation count, work sizes and, when compiled,
+    the verification figures.  Raises :class:`~ehas.errors.CodegenError` on a missing
+    compiler, a compile error or a failed verification.
+    """
+    from ehas.design.codegen import (
+        ExportSettings,
+        SignalDoc,
+        compile_shared,
+        export_c,
+        float_rtol,
+        load_ctypes,
+        verify,
+    )
+    from ehas.solvers.protocol import offers_law
+
+    controller, plant = build_controller(name, config)
+    if not offers_law(controller):
+        raise ParameterError(
+            f"controller {name!r} has no CasADi law to export; for qp-mpc use "
+            "ehas.design.codegen.export_osqp (OSQP's own embedded code)")
+    law = controller.casadi_law()
+    cname = "ehas_" + "".join(ch if ch.isalnum() else "_" for ch in name)
+    units = ", ".join(f"{s} [{_state_unit(s)}]" for s in plant.state_names)
+    inputs = [SignalDoc("law_state", law.size1_in(0), "-",
+                        "controller states (force-loop filters, adaptive weights)"),
+              SignalDoc("plant_state", plant.n_states, "SI", f"measured plant state: {units}"),
+              SignalDoc("road", 4, "m", "road heights under the wheels FL, FR, RL, RR")]
+    command_unit = "N" if plant.kind == "ideal" else "A"
+    outputs = [SignalDoc("law_state_next", law.size1_out(0), "-", "next controller states"),
+               SignalDoc("command", 4, command_unit,
+                         "actuator command per corner FL, FR, RL, RR (force or valve "
+                         "command)")]
+    samples = operating_samples(name, config, n=n_verify)
+    example = np.array([np.concatenate(s) for s in samples[:20]])
+    settings = ExportSettings(name=cname, precision=precision)
+    export = export_c(law, out_dir, settings=settings, inputs=inputs, outputs=outputs,
+                      example_inputs_csv=example)
+    summary: dict[str, Any] = {
+        "controller": name, "c_file": str(export.c_file), "header": str(export.h_file),
+        "c_size_bytes": export.c_size_bytes, "n_instructions": export.n_instructions,
+        "work": {"sz_arg": export.sz_arg, "sz_res": export.sz_res, "sz_iw": export.sz_iw,
+                 "sz_w": export.sz_w}, "precision": precision}
+    if compile_and_verify:
+        library = compile_shared(export, settings=settings)
+        compiled = load_ctypes(library, cname)
+        rtol = 1e-12 if precision == "double" else float_rtol(export.function)
+        report = verify(export.function, compiled, samples, rtol=rtol)
+        summary.update(library=str(library), verified_samples=report.n_samples,
+                       max_abs_error=report.max_abs_error, max_rel_error=report.max_rel_error,
+                       rtol=rtol)
+    return summary
+
+
+def _state_unit(name: str) -> str:
+    if name.startswith("U_"):
+        return "N"
+    if name.startswith("P"):
+        return "Pa"
+    if name.startswith("x_v") or name.startswith("z") and not name.endswith("_dot"):
+        return "m"
+    if name in ("theta", "phi"):
+        return "rad"
+    if name in ("theta_dot", "phi_dot"):
+        return "rad/s"
+    return "m/s"
