@@ -603,6 +603,9 @@ def ride_metrics(
         - ``max_stroke`` [m]: max |z_i − z_ui| over time and corners;
         - ``max_tyre_load_ratio`` [-]: max over time and corners of |dynamic load_i| /
           static load_i;
+        - ``max_tyre_unload_ratio`` [-]: max over time and corners of −dynamic load_i /
+          static load_i, the road-holding figure: at 1 the wheel would leave the ground
+          (an extra key beside :data:`METRIC_NAMES`);
         - ``max_actuator_force`` [N]: max |U_i|;
         - ``min_pressure_margin`` [Pa]: min over time and corners, or ``None``;
         - ``control_step_time_median`` [s]: median of ``step_times``, or ``None``.
@@ -667,7 +670,9 @@ def ride_metrics(
         "min_pressure_margin": margin,
         "control_step_time_median": step_median,
     }
-    return {key: values[key] for key in METRIC_NAMES}
+    out = {key: values[key] for key in METRIC_NAMES}
+    out["max_tyre_unload_ratio"] = float(max((-tyre / static).max(), 0.0))
+    return out
 
 
 def percent_change(value: float, reference: float) -> float:

@@ -30,6 +30,7 @@ from ehas.models.params import SuspensionParams, load_preset, params_from_mappin
 from ehas.models.plant import Plant
 from ehas.models.road import ISO8608_CLASSES, RoadProfile, bump_road, iso8608_road
 from ehas.solvers.integrate import SimulationResult, SimulationSettings, simulate
+from ehas.solvers.protocol import CasadiLawController
 
 __all__ = ["StudyConfig", "CONTROLLER_NAMES", "SCENARIO_NAMES", "parse_controller",
            "make_road", "build_controller", "check_scenario", "run_one", "compare", "RunOutcome",
@@ -385,6 +386,7 @@ def export_controller(name: str, out_dir: Path, config: StudyConfig, *,
         compile_shared,
         export_c,
         float_rtol,
+        load_compiled,
         load_ctypes,
         verify,
     )
@@ -398,15 +400,17 @@ def export_controller(name: str, out_dir: Path, config: StudyConfig, *,
     law = controller.casadi_law()
     cname = "ehas_" + "".join(ch if ch.isalnum() else "_" for ch in name)
     units = ", ".join(f"{s} [{_state_unit(s)}]" for s in plant.state_names)
-    inputs = [SignalDoc("law_state", law.size1_in(0), "-",
-                        "controller states (force-loop filters, adaptive weights)"),
-              SignalDoc("plant_state", plant.n_states, "SI", f"measured plant state: {units}"),
-              SignalDoc("road", 4, "m", "road heights under the wheels FL, FR, RL, RR")]
+    state_doc = "controller states (force-loop filters, adaptive weights)"
     command_unit = "N" if plant.kind == "ideal" else "A"
-    outputs = [SignalDoc("law_state_next", law.size1_out(0), "-", "next controller states"),
-               SignalDoc("command", 4, command_unit,
-                         "actuator command per corner FL, FR, RL, RR (force or valve "
-                         "command)")]
+    spec_in = [("law_state", law.size1_in(0), "-", state_doc),
+               ("plant_state", plant.n_states, "SI", f"measured plant state: {units}"),
+               ("road", 4, "m", "road heights under the wheels FL, FR, RL, RR")]
+    spec_out = [("law_state_next", law.size1_out(0), "-", "next " + state_doc),
+                ("command", 4, command_unit, "actuator command per corner FL, FR, RL, RR "
+                 "(force or valve command)")]
+    # a memoryless law has an empty state, which needs no documentation row
+    inputs = [SignalDoc(*spec) for spec in spec_in if spec[1] > 0]
+    outputs = [SignalDoc(*spec) for spec in spec_out if spec[1] > 0]
     samples = operating_samples(name, config, n=n_verify)
     example = np.array([np.concatenate(s) for s in samples[:20]])
     settings = ExportSettings(name=cname, precision=precision)
@@ -425,7 +429,55 @@ def export_controller(name: str, out_dir: Path, config: StudyConfig, *,
         summary.update(library=str(library), verified_samples=report.n_samples,
                        max_abs_error=report.max_abs_error, max_rel_error=report.max_rel_error,
                        rtol=rtol)
+        if precision == "double":
+            summary["closed_loop_max_state_error"] = closed_loop_equivalence(
+                name, config, load_compiled(library, cname))
     return summary
+
+
+class _ExternalLaw(CasadiLawController):
+    """A controller whose law is a compiled (generated-C) function."""
+
+    def __init__(self, law: Any, like: Any) -> None:
+        self._external = law
+        self.name = f"{like.name} (generated C)"
+        self.sample_time = like.sample_time
+        self._initial = np.asarray(like.initial_law_state(), float)
+
+    def casadi_law(self) -> Any:
+        return self._external
+
+    def initial_law_state(self) -> np.ndarray:
+        return self._initial
+
+
+def closed_loop_equivalence(name: str, config: StudyConfig, compiled_law: Any, *,
+                            duration: float = 1.0, tol: float = 1e-9) -> float:
+    """Max state difference, relative to each state's range, between a bump run driven by
+    the generated C law and one driven by the Python (CasADi) law.
+
+    Both runs use the same compiled plant; the laws perform the same floating-point
+    operations, so the trajectories agree to rounding.  ``tol`` (1e-9 of the range) leaves
+    room for the growth of last-bit differences through the lightly damped hydraulic modes
+    over ``duration``.  Raises :class:`~ehas.errors.CodegenError` beyond it.
+    """
+    from ehas.errors import CodegenError
+
+    controller, plant = build_controller(name, config)
+    road = make_road("bump", config.params, speed_kmh=config.bump_speed_kmh,
+                     duration=duration + 0.01, dt=config.plant_dt)
+    # the VM loop calls the generated library directly (a native loop cannot embed it)
+    settings = dataclasses.replace(config.simulation, compile="vm")
+    python_run = simulate(plant, controller, road, settings, duration=duration)
+    c_run = simulate(plant, _ExternalLaw(compiled_law, controller), road, settings,
+                     duration=duration)
+    scale = np.maximum(np.ptp(python_run.states, axis=0), 1e-12)
+    error = float(np.max(np.abs(c_run.states - python_run.states) / scale))
+    if not error <= tol:
+        raise CodegenError(f"closed-loop bump run with the generated C law of {name!r} "
+                           f"departs from the Python run by {error:.3g} of the state range "
+                           f"(allowed {tol:g})")
+    return error
 
 
 def _state_unit(name: str) -> str:

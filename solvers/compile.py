@@ -93,9 +93,13 @@ def compile_function(function: ca.Function, *, compiler: str | None = None,
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="ehas-cg-") as tmp:
         name = function.name()
-        cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-        cg.add(function)
-        source_path = Path(cg.generate(tmp + os.sep))
+        try:
+            cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+            cg.add(function)
+            source_path = Path(cg.generate(tmp + os.sep))
+        except RuntimeError as exc:  # e.g. a function that is itself an external library
+            return function, CompileInfo("vm", time.perf_counter() - start, None,
+                                         f"code generation failed: {str(exc)[-300:]}")
         source = source_path.read_bytes()
         key = hashlib.sha256(source + exe.encode() + " ".join(flags).encode()
                              + ca.__version__.encode()).hexdigest()[:20]
@@ -103,7 +107,11 @@ def compile_function(function: ca.Function, *, compiler: str | None = None,
         if use_cache and target.exists():
             return ca.external(name, str(target)), CompileInfo("cached", 0.0, str(target))
         partial = target.with_suffix(f".{os.getpid()}.tmp")
-        cmd = [exe, "-shared", "-fPIC", *flags, "-o", str(partial), str(source_path), "-lm"]
+        # --no-undefined: a function that calls an external library (casadi.external)
+        # would otherwise build, then kill the process at its first call with a symbol
+        # lookup error; this way it fails to link and falls back to the VM.
+        cmd = [exe, "-shared", "-fPIC", *flags, "-o", str(partial), str(source_path), "-lm",
+               "-Wl,--no-undefined"]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
             return function, CompileInfo("vm", time.perf_counter() - start, None,

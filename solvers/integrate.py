@@ -340,7 +340,7 @@ def _run_compiled(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarra
             parts.append(r.T[:count])
         c = c_hist[:, count - 1]
         x = xs[-1]
-    step_times = _time_law(law, controller, x0)
+    step_times = _time_law(law, controller, x0, settings)
     times = np.arange(n_ticks) * settings.control_dt
     return _assemble(times, np.vstack(states)[:n_ticks], np.vstack(commands), grid,
                      [np.vstack(p) for p in sig_parts], settings, name, plant, step_times,
@@ -348,10 +348,10 @@ def _run_compiled(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarra
                       "compile_reason": info.reason})
 
 
-def _time_law(law: ca.Function, controller: Any, x0: np.ndarray, calls: int = 200
-              ) -> np.ndarray:
+def _time_law(law: ca.Function, controller: Any, x0: np.ndarray,
+              settings: SimulationSettings, calls: int = 200) -> np.ndarray:
     """Wall time of the law alone, compiled as in the loop (for ``control_step_time``)."""
-    compiled, _ = compile_function(law)
+    compiled, _ = _compile(law, settings)
     c = np.asarray(controller.initial_law_state(), dtype=float).reshape(-1)
     q = np.zeros(4)
     out = np.empty(calls)

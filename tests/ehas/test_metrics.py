@@ -335,7 +335,8 @@ def test_ride_metrics_values() -> None:
     margin = np.full((2000, 4), 5e6)
     margin[42, 3] = 1.5e6
     out = ride_metrics(**d, pressure_margin=margin, step_times=[3e-5, 1e-5, 2e-5, 1e-3])
-    assert tuple(out) == METRIC_NAMES
+    assert tuple(out)[:len(METRIC_NAMES)] == METRIC_NAMES
+    assert tuple(out)[len(METRIC_NAMES):] == ("max_tyre_unload_ratio",)
     # Sampled sines over whole periods: peak and RMS are exact up to rounding.
     assert out["peak_heave_acc"] == pytest.approx(2.0, rel=1e-12)
     assert out["peak_pitch_acc"] == pytest.approx(0.5, rel=1e-12)
@@ -350,6 +351,8 @@ def test_ride_metrics_values() -> None:
                                                / SQRT2, rel=0.1)
     assert out["max_stroke"] == pytest.approx(0.07, rel=1e-15)
     assert out["max_tyre_load_ratio"] == pytest.approx(0.6, rel=1e-15)
+    # unloading only: corner 4's −1800 N (0.6) beats corner 1's sine trough (0.375)
+    assert out["max_tyre_unload_ratio"] == pytest.approx(0.6, rel=1e-15)
     assert out["max_actuator_force"] == pytest.approx(950.0, rel=1e-15)
     assert out["min_pressure_margin"] == 1.5e6
     assert out["control_step_time_median"] == pytest.approx(2.5e-5, rel=1e-15)
@@ -422,3 +425,11 @@ def test_percent_change() -> None:
         percent_change(None, 1.0)  # type: ignore[arg-type]
     with pytest.raises(ParameterError, match="reference"):
         percent_change(1.0, np.nan)
+
+
+def test_unload_ratio_ignores_compression() -> None:
+    d = synthetic()
+    d["tyre_loads"][900, 2] = 2400.0  # compression 2400/3000 = 0.8: counts in |.| only
+    out = ride_metrics(**d)
+    assert out["max_tyre_load_ratio"] == pytest.approx(0.8, rel=1e-15)
+    assert out["max_tyre_unload_ratio"] == pytest.approx(0.6, rel=1e-15)
