@@ -1,0 +1,1100 @@
+r"""Constrained linear MPC on a force-input model, solved by OSQP.
+
+The plant is the continuous linear model
+
+.. math::
+
+    \dot x = A x + B u + E q,
+
+with actuator forces :math:`u` [N] and road heights :math:`q` [m].  It is discretised by
+exact zero-order hold at the MPC rate ``dt`` (for both :math:`u` and :math:`q`), and the
+controller solves, at every step, the quadratic programme
+
+.. math::
+
+    \min_{u, x, s}\; \sum_{k=0}^{N-1} \left(z_k^\top Q_z z_k + u_k^\top R u_k\right)
+        + x_N^\top P x_N + \rho_1 \sum_k \mathbf 1^\top s_k + \rho_2 \sum_k s_k^\top s_k
+
+    z_k = C_z x_k + D_{zu} u_k + D_{zq} q_k, \qquad
+    x_{k+1} = A_d x_k + B_d u_k + E_d q_k,
+
+    |u_k| \le u_{\max}, \qquad |u_k - u_{k-1}| \le \Delta u_{\max}, \qquad
+    \left|W_c (C_c x_k + D_{cu} u_k + D_{cq} q_k)\right| \le 1 + s_k, \quad s_k \ge 0,
+
+with :math:`W_c = \mathrm{diag}(1/c_{\max})`, so that the slack :math:`s_k` is dimensionless
+(a fraction of the limit) and one exact-penalty weight :math:`\rho_1` serves constraints of
+different units.  The soft constraints are imposed at :math:`k = 0 .. N`; at :math:`k = N`
+the feedthrough :math:`D_{cu} u_N` is left out (there is no :math:`u_N`).  The terminal
+weight :math:`P` is the solution of the discrete algebraic Riccati equation of the same
+stage weights, with the cross term :math:`S = C_z^\top Q_z D_{zu}`, so that with the
+constraints inactive and :math:`q = 0` the first move equals the discrete LQR
+:math:`u_0 = -K x_0` (:func:`discrete_lqr`).
+
+The road over the horizon is held at the measured :math:`q_0` by default; with
+``MPCSettings(preview=True)`` the caller supplies :math:`q_0 .. q_N`.
+
+The QP is built once.  Its vectors are affine in the parameter
+:math:`\theta = (x_0, q_{0..N}, u_{-1})`; the maps are precomputed, so each step costs three
+sparse matrix-vector products, one ``OSQP.update`` of ``q, l, u`` (the KKT factorisation is
+kept) and a warm-started solve.  Inside the QP the inputs are scaled by :math:`u_{\max}`
+(a well-conditioned Hessian whatever the force units) and the slacks by :math:`1/\rho_1`
+(unit linear cost, so the ADMM duals stay O(1): on one bump step this took OSQP from
+>20000 to ~300 iterations).  OSQP's infeasibility detection is switched off: the QP is
+feasible and bounded by construction, and at tight tolerances it raised false
+"primal infeasible" certificates.  :meth:`QPMPC.qp_matrices` returns the unscaled QP.
+
+Two forms are built from the same data:
+
+* ``"sparse"``: states, inputs and slacks are variables, the dynamics are equality rows;
+* ``"condensed"``: the states are eliminated, :math:`X = \Phi x_0 + \Gamma U + \Psi Q`,
+  leaving inputs and slacks (dense Hessian and dense constraint rows).
+
+Measured with ``benchmarks/bench_mpc_qp.py`` (hand-built full car: 14 states, 4 inputs,
+11 outputs, 8 soft limits; held road; 200 closed-loop steps on a random road with an 8 cm
+bump; OSQP 1.1.3, eps 1e-4, warm start, check_termination 5; shared 2-core machine, load
+average ~1.5), per-step median / p99 wall time, median OSQP iterations, fallbacks:
+
+=========  ================================  ================================
+form       N = 20                            N = 50
+=========  ================================  ================================
+sparse     5.9 ms / 159 ms, 175 it, 29 fb    14.2 ms / 309 ms, 165 it, 29 fb
+condensed  0.84 ms / 67 ms, 20 it, 0 fb      5.3 ms / 537 ms, 20 it, 0 fb
+cvxpy      8.6 ms (10x condensed)            19.1 ms (3.6x condensed)
+=========  ================================  ================================
+
+(The sparse form's fallbacks are "maximum iterations reached" or "solved inaccurate".)
+Under heavier load (average ~4.5) the same run gave condensed 0.94-1.7 ms at N = 20, so
+the figures move by up to 2x.  The **condensed form is the default**: with the states
+eliminated, ADMM needs ~8x fewer iterations on this stiff model (wheel-hop poles, stiff
+tyres, states of very different scales), which outweighs its denser KKT factor at both
+horizons, and it had no fallback.  The p99 comes from the ~40 steps where the bump drives
+a soft limit into violation (slack > 0): ADMM then needs 1000-2500 iterations.  For hard
+real time, lower ``max_iter`` and rely on the fallback.
+
+A solve whose status is not ``solved`` (iteration limit, numerical trouble) never raises:
+the controller falls back to the previous plan shifted by one step, if there is one left,
+else to the saturated LQR :math:`u = \mathrm{clip}(-K x_0)`; the event is counted in
+:attr:`QPMPC.fallback_count` and its reason in :attr:`QPMPC.fallback_reasons`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+import osqp
+import scipy.linalg as sla
+import scipy.sparse as sp
+
+from ehas.errors import DesignError, ParameterError
+
+__all__ = [
+    "MPCWeights",
+    "MPCConstraints",
+    "MPCSettings",
+    "MPCSolution",
+    "QPData",
+    "QPMPC",
+    "discretize_zoh",
+    "discrete_lqr",
+    "stage_weights",
+]
+
+_FORMS = ("sparse", "condensed")
+
+
+# ----------------------------------------------------------------------------- helpers
+def _as_matrix(name: str, value: object, shape: tuple[int | None, int | None]) -> np.ndarray:
+    """Return ``value`` as a finite float 2-D array with the given shape (None: any)."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(f"{name}: cannot convert {value!r} to a float matrix") from exc
+    if arr.ndim == 0 and shape == (1, 1):
+        arr = arr.reshape(1, 1)
+    if arr.ndim != 2:
+        raise ParameterError(f"{name}: expected a 2-D matrix, received shape {arr.shape}")
+    for axis, want in enumerate(shape):
+        if want is not None and arr.shape[axis] != want:
+            raise ParameterError(
+                f"{name}: received shape {arr.shape}, expected {shape} (None = any)"
+            )
+    if not np.all(np.isfinite(arr)):
+        raise ParameterError(f"{name}: contains NaN or inf; all entries must be finite")
+    return arr
+
+
+def _as_vector(name: str, value: object, size: int | None = None) -> np.ndarray:
+    """Return ``value`` as a finite float 1-D array (a scalar broadcasts to ``size``)."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(f"{name}: cannot convert {value!r} to a float vector") from exc
+    if arr.ndim == 0:
+        arr = np.full(1 if size is None else size, float(arr))
+    if arr.ndim != 1:
+        raise ParameterError(f"{name}: expected a 1-D vector, received shape {arr.shape}")
+    if size is not None and arr.size != size:
+        raise ParameterError(f"{name}: received length {arr.size}, expected {size}")
+    if not np.all(np.isfinite(arr)):
+        raise ParameterError(f"{name}: received {arr}, all entries must be finite")
+    return arr
+
+
+def _frozen(arr: np.ndarray) -> np.ndarray:
+    out = np.array(arr, dtype=float)
+    out.flags.writeable = False
+    return out
+
+
+def _check_psd(name: str, M: np.ndarray, strict: bool) -> None:
+    if M.shape[0] != M.shape[1]:
+        raise ParameterError(f"{name}: must be square, received shape {M.shape}")
+    scale = max(1.0, float(np.max(np.abs(M))))
+    if not np.allclose(M, M.T, rtol=1e-10, atol=1e-12 * scale):
+        raise ParameterError(f"{name}: must be symmetric, received {M}")
+    lam_min = float(np.min(np.linalg.eigvalsh(M))) if M.size else 1.0
+    if strict and lam_min <= 0.0:
+        raise ParameterError(
+            f"{name}: must be positive definite, received smallest eigenvalue {lam_min:.3e}"
+        )
+    if not strict and lam_min < -1e-10 * scale:
+        raise ParameterError(
+            f"{name}: must be positive semidefinite, received smallest eigenvalue {lam_min:.3e}"
+        )
+
+
+# ----------------------------------------------------------------------------- settings
+@dataclass(frozen=True)
+class MPCWeights:
+    """Weights of the MPC cost (see the module docstring for the cost)."""
+
+    Q_z: np.ndarray
+    """Weight on the performance outputs z, (nz, nz), symmetric PSD, in 1/(unit of z)²."""
+    R: np.ndarray
+    """Weight on the actuator forces, (nu, nu), symmetric positive definite, in 1/N²."""
+    slack_l1: float = 1.0e4
+    """Exact-penalty (linear) weight ρ₁ on the dimensionless slacks; must exceed the largest
+    constraint multiplier of the hard problem for the soft constraints to be exact."""
+    slack_l2: float = 1.0e1
+    """Small quadratic weight ρ₂ on the slacks (keeps the QP strictly convex), ≥ 0."""
+
+    def __post_init__(self) -> None:
+        Q = _as_matrix("MPCWeights.Q_z", self.Q_z, (None, None))
+        R = _as_matrix("MPCWeights.R", self.R, (None, None))
+        _check_psd("MPCWeights.Q_z", Q, strict=False)
+        _check_psd("MPCWeights.R", R, strict=True)
+        for name, val, lo in (("slack_l1", self.slack_l1, 0.0), ("slack_l2", self.slack_l2, 0.0)):
+            if not np.isfinite(val) or val < lo or (name == "slack_l1" and val <= 0.0):
+                allowed = "> 0" if name == "slack_l1" else ">= 0"
+                raise ParameterError(f"MPCWeights.{name}: received {val}, allowed finite {allowed}")
+        object.__setattr__(self, "Q_z", _frozen(0.5 * (Q + Q.T)))
+        object.__setattr__(self, "R", _frozen(0.5 * (R + R.T)))
+        object.__setattr__(self, "slack_l1", float(self.slack_l1))
+        object.__setattr__(self, "slack_l2", float(self.slack_l2))
+
+
+@dataclass(frozen=True)
+class MPCConstraints:
+    """Constraints of the MPC: hard input limits, optional rate limit, soft output limits."""
+
+    u_max: np.ndarray | float
+    """Hard actuator limit |u_k| ≤ u_max [N], per input (a scalar applies to every input)."""
+    du_max: np.ndarray | float | None = None
+    """Optional rate limit |u_k − u_{k−1}| ≤ du_max [N per MPC step]; None: no limit."""
+    C_c: np.ndarray | None = None
+    """State map of the soft constrained outputs c = C_c x + D_cu u + D_cq q, (nc, nx)."""
+    D_cu: np.ndarray | None = None
+    """Input feedthrough of c, (nc, nu); None: zero."""
+    D_cq: np.ndarray | None = None
+    """Road feedthrough of c, (nc, nq); None: zero."""
+    c_max: np.ndarray | float | None = None
+    """Limits |c| ≤ c_max (units of c, > 0), required with C_c."""
+
+    def __post_init__(self) -> None:
+        u_max = np.atleast_1d(np.array(self.u_max, dtype=float))
+        if u_max.ndim != 1 or not np.all(np.isfinite(u_max)) or np.any(u_max <= 0):
+            raise ParameterError(
+                f"MPCConstraints.u_max: received {self.u_max}, allowed finite values > 0"
+            )
+        object.__setattr__(self, "u_max", _frozen(u_max))
+        if self.du_max is not None:
+            du = np.atleast_1d(np.array(self.du_max, dtype=float))
+            if du.ndim != 1 or not np.all(np.isfinite(du)) or np.any(du <= 0):
+                raise ParameterError(
+                    f"MPCConstraints.du_max: received {self.du_max}, allowed None or finite > 0"
+                )
+            object.__setattr__(self, "du_max", _frozen(du))
+        if self.C_c is None:
+            for name in ("D_cu", "D_cq", "c_max"):
+                if getattr(self, name) is not None:
+                    raise ParameterError(
+                        f"MPCConstraints.{name}: received a value without C_c; give C_c too"
+                    )
+            return
+        C_c = _as_matrix("MPCConstraints.C_c", self.C_c, (None, None))
+        nc = C_c.shape[0]
+        object.__setattr__(self, "C_c", _frozen(C_c))
+        if self.c_max is None:
+            raise ParameterError("MPCConstraints.c_max: received None, required with C_c")
+        c_max = _as_vector("MPCConstraints.c_max", self.c_max, nc)
+        if np.any(c_max <= 0):
+            raise ParameterError(f"MPCConstraints.c_max: received {c_max}, allowed values > 0")
+        object.__setattr__(self, "c_max", _frozen(c_max))
+        for name in ("D_cu", "D_cq"):
+            val = getattr(self, name)
+            if val is not None:
+                object.__setattr__(
+                    self, name, _frozen(_as_matrix(f"MPCConstraints.{name}", val, (nc, None)))
+                )
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Numerical settings of the MPC."""
+
+    dt: float = 0.005
+    """MPC sampling period [s], > 0 (zero-order hold of u and q)."""
+    horizon: int = 20
+    """Prediction horizon N [steps], 1 ≤ N ≤ 100 (the QP is assembled from dense blocks)."""
+    form: str = "condensed"
+    """QP form: "sparse" (states as variables) or "condensed" (states eliminated)."""
+    eps_abs: float = 1.0e-4
+    """OSQP absolute tolerance, in (0, 1)."""
+    eps_rel: float = 1.0e-4
+    """OSQP relative tolerance, in [0, 1)."""
+    max_iter: int = 4000
+    """OSQP iteration limit, ≥ 1; reaching it triggers the fallback."""
+    check_termination: int = 5
+    """OSQP checks convergence every this many iterations, ≥ 1 (OSQP's own default is 25;
+    5 saves ~10 of the ~25 iterations of a warm-started step, see the module docstring)."""
+    warm_start: bool = True
+    """Warm-start OSQP from the previous solution."""
+    polish: bool = False
+    """Polish the OSQP solution (active-set refinement; more accurate, slower)."""
+    preview: bool = False
+    """True: the caller supplies the road q_0..q_N over the horizon; False: q held at q_0."""
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.dt, int | float) and np.isfinite(self.dt) and self.dt > 0):
+            raise ParameterError(f"MPCSettings.dt: received {self.dt!r}, allowed finite > 0 s")
+        if (
+            isinstance(self.horizon, bool)
+            or not isinstance(self.horizon, int | np.integer)
+            or not 1 <= self.horizon <= 100
+        ):
+            raise ParameterError(
+                f"MPCSettings.horizon: received {self.horizon!r}, allowed integer in [1, 100]"
+            )
+        if self.form not in _FORMS:
+            raise ParameterError(f"MPCSettings.form: received {self.form!r}, allowed {_FORMS}")
+        if not (np.isfinite(self.eps_abs) and 0.0 < self.eps_abs < 1.0):
+            raise ParameterError(f"MPCSettings.eps_abs: received {self.eps_abs}, allowed (0, 1)")
+        if not (np.isfinite(self.eps_rel) and 0.0 <= self.eps_rel < 1.0):
+            raise ParameterError(f"MPCSettings.eps_rel: received {self.eps_rel}, allowed [0, 1)")
+        if (
+            isinstance(self.max_iter, bool)
+            or not isinstance(self.max_iter, int | np.integer)
+            or self.max_iter < 1
+        ):
+            raise ParameterError(
+                f"MPCSettings.max_iter: received {self.max_iter!r}, allowed integer >= 1"
+            )
+        if (
+            isinstance(self.check_termination, bool)
+            or not isinstance(self.check_termination, int | np.integer)
+            or self.check_termination < 1
+        ):
+            raise ParameterError(
+                f"MPCSettings.check_termination: received {self.check_termination!r}, "
+                "allowed integer >= 1"
+            )
+        for name in ("warm_start", "polish", "preview"):
+            if not isinstance(getattr(self, name), bool):
+                raise ParameterError(
+                    f"MPCSettings.{name}: received {getattr(self, name)!r}, allowed True/False"
+                )
+        object.__setattr__(self, "dt", float(self.dt))
+        object.__setattr__(self, "horizon", int(self.horizon))
+        object.__setattr__(self, "max_iter", int(self.max_iter))
+
+
+@dataclass(frozen=True)
+class MPCSolution:
+    """Result of one MPC step."""
+
+    u0: np.ndarray
+    """Command to apply now [N], (nu,)."""
+    u_plan: np.ndarray
+    """Planned inputs u_0..u_{N-1} [N], (N, nu)."""
+    x_plan: np.ndarray
+    """Predicted states x_0..x_N, (N+1, nx)."""
+    slack_max: float
+    """Largest soft-constraint slack, as a fraction of its limit c_max (0: all satisfied)."""
+    status: str
+    """Solver status text ("solved", "maximum iterations reached", ...)."""
+    iterations: int
+    """Solver iterations."""
+    solve_time: float
+    """Wall time of the whole step (update, solve, extraction) [s]."""
+    used_fallback: bool
+    """True if the solver failed and u0 comes from the fallback."""
+    slack: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    """Slacks in the units of c, (N+1, nc): |c_k| ≤ c_max + slack_k along the plan."""
+
+
+class QPData(NamedTuple):
+    """A QP ``min ½ wᵀ P w + qᵀ w  s.t.  l ≤ A w ≤ u`` in physical variables.
+
+    The variable is ``w = [x_1..x_N, u_0..u_{N-1}, s_0..s_N]`` (sparse form) or
+    ``w = [u_0..u_{N-1}, s_0..s_N]`` (condensed form), forces in N.
+    """
+
+    P: sp.csc_matrix
+    q: np.ndarray
+    A: sp.csc_matrix
+    l: np.ndarray  # noqa: E741  (OSQP's own name for the lower bound)
+    u: np.ndarray
+
+
+# ----------------------------------------------------------------------------- functions
+def discretize_zoh(
+    A: np.ndarray, B: np.ndarray, E: np.ndarray, dt: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    r"""Exact zero-order-hold discretisation of :math:`\dot x = A x + B u + E q`.
+
+    .. math::
+
+        \exp\left(\begin{bmatrix} A & B & E \\ 0 & 0 & 0 \\ 0 & 0 & 0\end{bmatrix} dt\right)
+        = \begin{bmatrix} A_d & B_d & E_d \\ 0 & I & 0 \\ 0 & 0 & I\end{bmatrix}
+
+    Parameters
+    ----------
+    A : (nx, nx) array_like
+        State matrix [1/s].
+    B : (nx, nu) array_like
+        Input matrix (state units per N per s).
+    E : (nx, nq) array_like
+        Road-input matrix (state units per m per s).
+    dt : float
+        Sampling period [s], > 0.
+
+    Returns
+    -------
+    Ad, Bd, Ed : ndarray
+        Discrete matrices, with u and q held constant over each period.
+    """
+    A = _as_matrix("A", A, (None, None))
+    nx = A.shape[0]
+    if A.shape != (nx, nx):
+        raise ParameterError(f"A: must be square, received shape {A.shape}")
+    B = _as_matrix("B", B, (nx, None))
+    E = _as_matrix("E", E, (nx, None))
+    if not (np.isfinite(dt) and dt > 0):
+        raise ParameterError(f"dt: received {dt}, allowed finite > 0 s")
+    nu, nq = B.shape[1], E.shape[1]
+    M = np.zeros((nx + nu + nq, nx + nu + nq))
+    M[:nx, :nx] = A
+    M[:nx, nx : nx + nu] = B
+    M[:nx, nx + nu :] = E
+    Md = sla.expm(M * dt)
+    return Md[:nx, :nx].copy(), Md[:nx, nx : nx + nu].copy(), Md[:nx, nx + nu :].copy()
+
+
+def stage_weights(
+    C_z: np.ndarray, D_zu: np.ndarray, Q_z: np.ndarray, R: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    r"""State, input and cross weights of the stage cost :math:`z^\top Q_z z + u^\top R u`.
+
+    With :math:`z = C_z x + D_{zu} u`: :math:`Q_x = C_z^\top Q_z C_z`,
+    :math:`R_u = R + D_{zu}^\top Q_z D_{zu}`, :math:`S = C_z^\top Q_z D_{zu}`.
+
+    Returns
+    -------
+    Qx, Ru, S : ndarray
+    """
+    Qx = C_z.T @ Q_z @ C_z
+    Ru = R + D_zu.T @ Q_z @ D_zu
+    S = C_z.T @ Q_z @ D_zu
+    return 0.5 * (Qx + Qx.T), 0.5 * (Ru + Ru.T), S
+
+
+def discrete_lqr(
+    Ad: np.ndarray,
+    Bd: np.ndarray,
+    Qx: np.ndarray,
+    R: np.ndarray,
+    S: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    r"""Discrete infinite-horizon LQR with a cross term.
+
+    Minimises :math:`\sum_k x_k^\top Q_x x_k + 2 x_k^\top S u_k + u_k^\top R u_k` subject to
+    :math:`x_{k+1} = A_d x_k + B_d u_k`.  :math:`P` solves the DARE
+    (``scipy.linalg.solve_discrete_are`` with ``s=S``) and
+
+    .. math:: K = (R + B_d^\top P B_d)^{-1}(B_d^\top P A_d + S^\top), \qquad u = -K x.
+
+    Parameters
+    ----------
+    Ad, Bd : ndarray
+        Discrete model, (nx, nx) and (nx, nu).
+    Qx : ndarray
+        State weight (nx, nx), symmetric.
+    R : ndarray
+        Input weight (nu, nu), symmetric positive definite (includes any feedthrough part).
+    S : ndarray, optional
+        Cross weight (nx, nu); None: zero.
+
+    Returns
+    -------
+    K : ndarray
+        Gain (nu, nx), u = −K x.
+    P : ndarray
+        DARE solution (nx, nx), the infinite-horizon cost-to-go x'Px.
+
+    Raises
+    ------
+    DesignError
+        If the DARE has no stabilising solution.
+    """
+    Ad = _as_matrix("Ad", Ad, (None, None))
+    nx = Ad.shape[0]
+    Bd = _as_matrix("Bd", Bd, (nx, None))
+    nu = Bd.shape[1]
+    Qx = _as_matrix("Qx", Qx, (nx, nx))
+    R = _as_matrix("R", R, (nu, nu))
+    S = np.zeros((nx, nu)) if S is None else _as_matrix("S", S, (nx, nu))
+    try:
+        P = sla.solve_discrete_are(Ad, Bd, Qx, R, s=S)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise DesignError(f"discrete_lqr: the DARE has no stabilising solution ({exc})") from exc
+    P = 0.5 * (P + P.T)
+    K = np.linalg.solve(R + Bd.T @ P @ Bd, Bd.T @ P @ Ad + S.T)
+    rho = float(np.max(np.abs(np.linalg.eigvals(Ad - Bd @ K))))
+    if not np.isfinite(rho) or rho >= 1.0:
+        raise DesignError(
+            f"discrete_lqr: closed-loop spectral radius {rho}, a stabilising gain needs < 1"
+        )
+    return K, P
+
+
+# ----------------------------------------------------------------------------- controller
+class QPMPC:
+    """Constrained linear MPC solved by OSQP (see the module docstring).
+
+    Parameters
+    ----------
+    A, B, E : ndarray
+        Continuous model ẋ = A x + B u + E q, (nx, nx), (nx, nu), (nx, nq).
+    C_z, D_zu, D_zq : ndarray
+        Performance outputs z = C_z x + D_zu u + D_zq q, (nz, nx), (nz, nu), (nz, nq).
+    weights : MPCWeights
+        Cost weights; Q_z is (nz, nz), R is (nu, nu).
+    constraints : MPCConstraints
+        Input, rate and soft output limits.
+    settings : MPCSettings, optional
+        Sampling period, horizon, QP form and OSQP settings.
+
+    Attributes
+    ----------
+    Ad, Bd, Ed : ndarray
+        ZOH-discretised model at ``settings.dt``.
+    lqr_gain : ndarray
+        Discrete LQR gain K (nu, nx) of the same weights, u = −K x.
+    terminal_weight : ndarray
+        DARE solution P used as the terminal cost.
+    fallback_count : int
+        Number of steps that used the fallback since construction or :meth:`reset`.
+    fallback_reasons : dict[str, int]
+        Solver status of each fallback, counted.
+    """
+
+    def __init__(
+        self,
+        A: np.ndarray,
+        B: np.ndarray,
+        E: np.ndarray,
+        C_z: np.ndarray,
+        D_zu: np.ndarray,
+        D_zq: np.ndarray,
+        weights: MPCWeights,
+        constraints: MPCConstraints,
+        settings: MPCSettings | None = None,
+    ) -> None:
+        settings = MPCSettings() if settings is None else settings
+        if not isinstance(weights, MPCWeights):
+            raise ParameterError(f"weights: received {type(weights).__name__}, need MPCWeights")
+        if not isinstance(constraints, MPCConstraints):
+            raise ParameterError(
+                f"constraints: received {type(constraints).__name__}, need MPCConstraints"
+            )
+        if not isinstance(settings, MPCSettings):
+            raise ParameterError(f"settings: received {type(settings).__name__}, need MPCSettings")
+        A = _as_matrix("A", A, (None, None))
+        nx = A.shape[0]
+        if A.shape != (nx, nx):
+            raise ParameterError(f"A: must be square, received shape {A.shape}")
+        B = _as_matrix("B", B, (nx, None))
+        E = _as_matrix("E", E, (nx, None))
+        nu, nq = B.shape[1], E.shape[1]
+        C_z = _as_matrix("C_z", C_z, (None, nx))
+        nz = C_z.shape[0]
+        D_zu = _as_matrix("D_zu", D_zu, (nz, nu))
+        D_zq = _as_matrix("D_zq", D_zq, (nz, nq))
+        if weights.Q_z.shape != (nz, nz):
+            raise ParameterError(f"weights.Q_z: received shape {weights.Q_z.shape}, need {nz}²")
+        if weights.R.shape != (nu, nu):
+            raise ParameterError(f"weights.R: received shape {weights.R.shape}, need {nu}²")
+        u_max = constraints.u_max
+        if u_max.size == 1:
+            u_max = np.full(nu, float(u_max[0]))
+        if u_max.size != nu:
+            raise ParameterError(f"constraints.u_max: received length {u_max.size}, need {nu}")
+        du_max = constraints.du_max
+        if du_max is not None:
+            du_max = np.full(nu, float(du_max[0])) if du_max.size == 1 else du_max
+            if du_max.size != nu:
+                raise ParameterError(
+                    f"constraints.du_max: received length {du_max.size}, need {nu}"
+                )
+        if constraints.C_c is not None:
+            C_c = constraints.C_c
+            if C_c.shape[1] != nx:
+                raise ParameterError(
+                    f"constraints.C_c: received shape {C_c.shape}, need (nc, {nx})"
+                )
+            nc = C_c.shape[0]
+            D_cu = np.zeros((nc, nu)) if constraints.D_cu is None else constraints.D_cu
+            D_cq = np.zeros((nc, nq)) if constraints.D_cq is None else constraints.D_cq
+            if D_cu.shape != (nc, nu):
+                raise ParameterError(f"constraints.D_cu: received {D_cu.shape}, need ({nc}, {nu})")
+            if D_cq.shape != (nc, nq):
+                raise ParameterError(f"constraints.D_cq: received {D_cq.shape}, need ({nc}, {nq})")
+            c_max = constraints.c_max
+        else:
+            nc = 0
+            C_c, D_cu, D_cq = np.zeros((0, nx)), np.zeros((0, nu)), np.zeros((0, nq))
+            c_max = np.zeros(0)
+
+        self.settings = settings
+        self.weights = weights
+        self.constraints = constraints
+        self.nx, self.nu, self.nq, self.nz, self.nc = nx, nu, nq, nz, nc
+        self.N = settings.horizon
+        self.u_max = u_max
+        self.du_max = du_max
+        self.C_z, self.D_zu, self.D_zq = C_z, D_zu, D_zq
+        self.C_c, self.D_cu, self.D_cq, self.c_max = C_c, D_cu, D_cq, c_max
+        self.Ad, self.Bd, self.Ed = discretize_zoh(A, B, E, settings.dt)
+
+        Qx, Ru, S = stage_weights(C_z, D_zu, weights.Q_z, weights.R)
+        _check_psd("R + D_zuᵀ Q_z D_zu", Ru, strict=True)
+        self.Qx, self.Ru, self.S = Qx, Ru, S
+        K, P = discrete_lqr(self.Ad, self.Bd, Qx, Ru, S)
+        self._K = K
+        self.terminal_weight = P
+
+        self._build_sparse()
+        if settings.form == "condensed":
+            self._condense()
+        self._setup_osqp()
+        self.fallback_count = 0
+        self.fallback_reasons: dict[str, int] = {}
+        self._plan: np.ndarray | None = None
+        self._plan_shift = 0
+        self._u_last: np.ndarray | None = None
+        self._theta = np.zeros(self._n_theta)
+        self._last_rate_active = False
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def lqr_gain(self) -> np.ndarray:
+        """Discrete LQR gain K (nu, nx) of the same weights; u = −K x."""
+        return self._K.copy()
+
+    @property
+    def n_variables(self) -> int:
+        """Number of QP variables."""
+        return self._n_var
+
+    @property
+    def n_constraints(self) -> int:
+        """Number of QP constraint rows."""
+        return self._A_phys.shape[0]
+
+    # ------------------------------------------------------------------ construction
+    def _build_sparse(self) -> None:
+        """Build the sparse-form QP with vectors affine in θ = (x0, q_0..q_N, u_prev)."""
+        nx, nu, nq, nc, N = self.nx, self.nu, self.nq, self.nc, self.N
+        Ad, Bd, Ed = self.Ad, self.Bd, self.Ed
+        Qz, Cz, Dzu, Dzq = self.weights.Q_z, self.C_z, self.D_zu, self.D_zq
+        l1, l2 = self.weights.slack_l1, self.weights.slack_l2
+        nX, nU, nS = N * nx, N * nu, (N + 1) * nc
+        n = nX + nU + nS
+        n_th = nx + (N + 1) * nq + nu
+        self._n_theta = n_th
+        self._nX, self._nU, self._nS = nX, nU, nS
+
+        def ix(k: int) -> slice:  # x_k, k = 1..N
+            return slice((k - 1) * nx, k * nx)
+
+        def iu(k: int) -> slice:  # u_k, k = 0..N-1
+            return slice(nX + k * nu, nX + (k + 1) * nu)
+
+        def i_s(k: int) -> slice:  # s_k, k = 0..N
+            return slice(nX + nU + k * nc, nX + nU + (k + 1) * nc)
+
+        th_x = slice(0, nx)
+
+        def th_q(k: int) -> slice:
+            return slice(nx + k * nq, nx + (k + 1) * nq)
+
+        th_up = slice(nx + (N + 1) * nq, n_th)
+
+        # cost: w'Hw + 2 h'w with h = Hth @ theta
+        H = np.zeros((n, n))
+        Hth = np.zeros((n, n_th))
+        Qx, Ru, S = self.Qx, self.Ru, self.S
+        ZQ = Qz @ Dzq  # (nz, nq)
+        H[iu(0), iu(0)] += Ru
+        Hth[iu(0), th_x] += Dzu.T @ Qz @ Cz
+        Hth[iu(0), th_q(0)] += Dzu.T @ ZQ
+        for k in range(1, N):
+            H[ix(k), ix(k)] += Qx
+            H[ix(k), iu(k)] += S
+            H[iu(k), ix(k)] += S.T
+            H[iu(k), iu(k)] += Ru
+            Hth[ix(k), th_q(k)] += Cz.T @ ZQ
+            Hth[iu(k), th_q(k)] += Dzu.T @ ZQ
+        H[ix(N), ix(N)] += self.terminal_weight
+        for k in range(N + 1):
+            H[i_s(k), i_s(k)] += l2 * np.eye(nc)
+        h_const = np.zeros(n)
+        h_const[nX + nU :] = 0.5 * l1
+
+        rows: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+
+        def block(m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+            # (A rows, lower const, upper const, lower θ-map, upper θ-map)
+            return (
+                np.zeros((m, n)),
+                np.zeros(m),
+                np.zeros(m),
+                np.zeros((m, n_th)),
+                np.zeros((m, n_th)),
+            )
+
+        # dynamics: x_{k+1} - Ad x_k - Bd u_k = Ed q_k (+ Ad x0 at k = 0)
+        Ab, lc, uc, lt, ut = block(nX)
+        for k in range(N):
+            r = slice(k * nx, (k + 1) * nx)
+            Ab[r, ix(k + 1)] = np.eye(nx)
+            Ab[r, iu(k)] = -Bd
+            if k > 0:
+                Ab[r, ix(k)] = -Ad
+            else:
+                lt[r, th_x] = Ad
+            lt[r, th_q(k)] = Ed
+        ut[:] = lt
+        rows.append((Ab, lc, uc, lt, ut))
+        self._row_dyn = slice(0, nX)
+        m0 = nX
+
+        # input box
+        Ab, lc, uc, lt, ut = block(nU)
+        for k in range(N):
+            r = slice(k * nu, (k + 1) * nu)
+            Ab[r, iu(k)] = np.eye(nu)
+            lc[r] = -self.u_max
+            uc[r] = self.u_max
+        rows.append((Ab, lc, uc, lt, ut))
+        m0 += nU
+
+        # rate limit: u_0 - u_prev, u_k - u_{k-1}
+        self._row_rate0 = None
+        if self.du_max is not None:
+            Ab, lc, uc, lt, ut = block(nU)
+            for k in range(N):
+                r = slice(k * nu, (k + 1) * nu)
+                Ab[r, iu(k)] = np.eye(nu)
+                if k > 0:
+                    Ab[r, iu(k - 1)] = -np.eye(nu)
+                else:
+                    lt[r, th_up] = np.eye(nu)
+                    ut[r, th_up] = np.eye(nu)
+                lc[r] = -self.du_max
+                uc[r] = self.du_max
+            rows.append((Ab, lc, uc, lt, ut))
+            self._row_rate0 = slice(m0, m0 + nu)
+            m0 += nU
+
+        # soft output limits, normalised by c_max
+        if nc > 0:
+            W = np.diag(1.0 / self.c_max)
+            WC, WDu, WDq = W @ self.C_c, W @ self.D_cu, W @ self.D_cq
+            for sign in (+1.0, -1.0):
+                # sign=+1:  W c - s <= 1   ;   sign=-1:  W c + s >= -1
+                Ab, lc, uc, lt, ut = block(nS)
+                for k in range(N + 1):
+                    r = slice(k * nc, (k + 1) * nc)
+                    if k > 0:
+                        Ab[r, ix(k)] = WC
+                    if k < N:
+                        Ab[r, iu(k)] = WDu
+                    Ab[r, i_s(k)] = -sign * np.eye(nc)
+                    off = np.zeros((nc, n_th))
+                    off[:, th_q(k)] = -WDq
+                    if k == 0:
+                        off[:, th_x] = -WC
+                    if sign > 0:
+                        lc[r], uc[r] = -np.inf, 1.0
+                        ut[r] = off
+                    else:
+                        lc[r], uc[r] = -1.0, np.inf
+                        lt[r] = off
+                rows.append((Ab, lc, uc, lt, ut))
+                m0 += nS
+            # slack >= 0
+            Ab, lc, uc, lt, ut = block(nS)
+            Ab[:, nX + nU :] = np.eye(nS)
+            uc[:] = np.inf
+            rows.append((Ab, lc, uc, lt, ut))
+            m0 += nS
+
+        self._P_phys = sp.csc_matrix(2.0 * H)
+        self._Pdense_phys = 2.0 * H
+        self._qc_phys = 2.0 * h_const
+        self._Qth_phys = 2.0 * Hth
+        self._A_phys = np.vstack([r[0] for r in rows])
+        self._lc_phys = np.concatenate([r[1] for r in rows])
+        self._uc_phys = np.concatenate([r[2] for r in rows])
+        self._Lth_phys = np.vstack([r[3] for r in rows])
+        self._Uth_phys = np.vstack([r[4] for r in rows])
+        self._n_var = n
+        self._n_dyn = nX
+        # offsets to read the solution
+        self._slice_U = slice(nX, nX + nU)
+        self._slice_S = slice(nX + nU, n)
+        self._slice_X: slice | None = slice(0, nX)
+
+    def _condense(self) -> None:
+        """Eliminate the states: w_sparse = T w_cond + Tth θ; drop the dynamics rows."""
+        nx, nu, nq, N = self.nx, self.nu, self.nq, self.N
+        nX, nU, nS = self._nX, self._nU, self._nS
+        n_th = self._n_theta
+        Ad, Bd, Ed = self.Ad, self.Bd, self.Ed
+        # X = Phi x0 + Gam U + Psi Q  (X = x_1..x_N)
+        Gam = np.zeros((nX, nU))
+        Tth = np.zeros((nX, n_th))
+        prev = np.zeros((nx, n_th))
+        prev[:, :nx] = np.eye(nx)  # x_0 = x0
+        prev_u = np.zeros((nx, nU))
+        for k in range(N):
+            cur = Ad @ prev
+            cur[:, nx + k * nq : nx + (k + 1) * nq] += Ed
+            cur_u = Ad @ prev_u
+            cur_u[:, k * nu : (k + 1) * nu] += Bd
+            Tth[k * nx : (k + 1) * nx] = cur
+            Gam[k * nx : (k + 1) * nx] = cur_u
+            prev, prev_u = cur, cur_u
+        self._Gam = Gam
+        self._Xth = Tth
+        nw = nU + nS
+        T = np.zeros((nX + nU + nS, nw))
+        T[:nX, :nU] = Gam
+        T[nX : nX + nU, :nU] = np.eye(nU)
+        T[nX + nU :, nU:] = np.eye(nS)
+        T0 = np.zeros((nX + nU + nS, n_th))
+        T0[:nX] = Tth
+        Ps = self._Pdense_phys
+        Pc = T.T @ Ps @ T
+        Pc = 0.5 * (Pc + Pc.T)
+        qc_const = T.T @ self._qc_phys
+        Qth = T.T @ (Ps @ T0 + self._Qth_phys)
+        Ain = self._A_phys[nX:]
+        Ac = Ain @ T
+        shift = Ain @ T0
+        self._Pdense_phys = Pc
+        self._P_phys = sp.csc_matrix(Pc)
+        self._qc_phys = qc_const
+        self._Qth_phys = Qth
+        self._A_phys = Ac
+        self._lc_phys = self._lc_phys[nX:]
+        self._uc_phys = self._uc_phys[nX:]
+        self._Lth_phys = self._Lth_phys[nX:] - shift
+        self._Uth_phys = self._Uth_phys[nX:] - shift
+        if self._row_rate0 is not None:
+            r = self._row_rate0
+            self._row_rate0 = slice(r.start - nX, r.stop - nX)
+        self._n_var = nw
+        self._n_dyn = 0
+        self._slice_U = slice(0, nU)
+        self._slice_S = slice(nU, nw)
+        self._slice_X = None
+
+    def _setup_osqp(self) -> None:
+        """Scale the inputs by u_max, reduce the θ maps, set up OSQP once."""
+        N, nu = self.N, self.nu
+        d = np.ones(self._n_var)
+        d[self._slice_U] = np.tile(self.u_max, N)
+        # slack in units of 1/ρ₁: its linear cost coefficient becomes 1, which keeps the
+        # ADMM duals O(1) (measured: 20000+ -> ~300 iterations on an active-bump step)
+        d[self._slice_S] = 1.0 / self.weights.slack_l1
+        self._dscale = d
+        D = sp.diags(d)
+        P = (D @ self._P_phys @ D).tocsc()
+        P = sp.triu(P, format="csc")
+        A = sp.csc_matrix(self._A_phys) @ D
+        A = sp.csc_matrix(A)
+        A.eliminate_zeros()
+        self._A_osqp = A
+        # θ-maps; with a held road, q_0..q_N = q0 collapses onto one block
+        nx, nq = self.nx, self.nq
+        if self.settings.preview:
+            R = sp.identity(self._n_theta, format="csr")
+        else:
+            n_red = nx + nq + nu
+            R = np.zeros((self._n_theta, n_red))
+            R[:nx, :nx] = np.eye(nx)
+            for k in range(N + 1):
+                R[nx + k * nq : nx + (k + 1) * nq, nx : nx + nq] = np.eye(nq)
+            R[nx + (N + 1) * nq :, nx + nq :] = np.eye(nu)
+            R = sp.csr_matrix(R)
+        self._theta_reduce = R
+
+        def red(M: np.ndarray) -> sp.csr_matrix:
+            out = sp.csr_matrix(M) @ R
+            out = sp.csr_matrix(out)
+            out.eliminate_zeros()
+            return out
+
+        self._Gq = red(d[:, None] * self._Qth_phys)
+        self._qc = d * self._qc_phys
+        self._Gl = red(self._Lth_phys)
+        self._Gu = red(self._Uth_phys)
+        self._lc = self._lc_phys.copy()
+        self._uc = self._uc_phys.copy()
+        m = A.shape[0]
+        theta0 = np.zeros(R.shape[1])
+        q0, l0, u0 = self._vectors_reduced(theta0, rate_active=False)
+        self._m = m
+        s = self.settings
+        self._osqp_settings = dict(
+            eps_abs=s.eps_abs,
+            eps_rel=s.eps_rel,
+            max_iter=s.max_iter,
+            warm_starting=s.warm_start,
+            polishing=s.polish,
+            check_termination=s.check_termination,
+            # the QP is feasible and bounded by construction (slacks, box on u, strictly
+            # convex in u): any infeasibility certificate is spurious (seen with the
+            # default 1e-4 at tight eps), so detection is made practically inactive
+            eps_prim_inf=1e-15,
+            eps_dual_inf=1e-15,
+            verbose=False,
+        )
+        self._prob = osqp.OSQP()
+        self._prob.setup(P, q0, A, l0, u0, **self._osqp_settings)
+
+    # ------------------------------------------------------------------ vectors
+    def _vectors_reduced(
+        self, theta_red: np.ndarray, rate_active: bool
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        q = self._qc + self._Gq @ theta_red
+        lo = self._lc + self._Gl @ theta_red
+        up = self._uc + self._Gu @ theta_red
+        if self._row_rate0 is not None and not rate_active:
+            # no previous command: the first rate row is made inactive
+            r = self._row_rate0
+            lo[r] = -np.inf
+            up[r] = np.inf
+        return q, lo, up
+
+    def _parse(
+        self,
+        x0: np.ndarray,
+        q0: np.ndarray,
+        q_preview: np.ndarray | None,
+        u_prev: np.ndarray | None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray]:
+        """Validate the step inputs; return x0, Q (N+1, nq), u_prev, rate_active, θ_red."""
+        x0 = _as_vector("x0", x0, self.nx)
+        q0 = _as_vector("q0", q0, self.nq)
+        N, nq = self.N, self.nq
+        if self.settings.preview:
+            if q_preview is None:
+                raise ParameterError(
+                    "q_preview: received None, but MPCSettings.preview=True needs (N+1, nq) road"
+                )
+            Q = np.array(q_preview, dtype=float)
+            if Q.shape != (N + 1, nq) or not np.all(np.isfinite(Q)):
+                raise ParameterError(
+                    f"q_preview: received shape {Q.shape}, need finite ({N + 1}, {nq})"
+                )
+        else:
+            if q_preview is not None:
+                raise ParameterError(
+                    "q_preview: received a road preview, but MPCSettings.preview=False "
+                    "(the road is held at q0); set preview=True to use it"
+                )
+            Q = np.tile(q0, (N + 1, 1))
+        if u_prev is None:
+            up = self._u_last
+        else:
+            up = _as_vector("u_prev", u_prev, self.nu)
+            tol = 1e-9 * self.u_max + 1e-12
+            if np.any(np.abs(up) > self.u_max + tol):
+                raise ParameterError(
+                    f"u_prev: received {up}, allowed |u_prev| <= u_max = {self.u_max}"
+                )
+            up = np.clip(up, -self.u_max, self.u_max)
+        rate_active = up is not None and self.du_max is not None
+        up_vec = np.zeros(self.nu) if up is None else up
+        if self.settings.preview:
+            theta_red = np.concatenate([x0, Q.ravel(), up_vec])
+        else:
+            theta_red = np.concatenate([x0, q0, up_vec])
+        return x0, Q, up_vec, rate_active, theta_red
+
+    def qp_matrices(
+        self,
+        x0: np.ndarray | None = None,
+        q0: np.ndarray | None = None,
+        q_preview: np.ndarray | None = None,
+        u_prev: np.ndarray | None = None,
+    ) -> QPData:
+        """QP data ``(P, q, A, l, u)`` in physical variables (forces in N).
+
+        Without arguments, the vectors are those of the last :meth:`solve` (zeros before
+        the first).  With ``x0`` and ``q0`` (and ``q_preview``, ``u_prev`` as in
+        :meth:`solve`), they are those of that step.  OSQP solves the same QP with the
+        inputs scaled by u_max.  Inactive bounds are ±inf.
+        """
+        if x0 is None:
+            theta = self._theta
+            rate_active = self._last_rate_active
+        else:
+            if q0 is None:
+                raise ParameterError("q0: received None with x0; give both or neither")
+            *_, rate_active, theta_red = self._parse(x0, q0, q_preview, u_prev)
+            theta = self._theta_reduce @ theta_red
+        q = self._qc_phys + self._Qth_phys @ theta
+        lo = self._lc_phys + self._Lth_phys @ theta
+        up = self._uc_phys + self._Uth_phys @ theta
+        if self._row_rate0 is not None and not rate_active:
+            lo[self._row_rate0] = -np.inf
+            up[self._row_rate0] = np.inf
+        return QPData(self._P_phys.copy(), q, sp.csc_matrix(self._A_phys), lo, up)
+
+    # ------------------------------------------------------------------ stepping
+    def reset(self) -> None:
+        """Forget the previous plan, the last command, the warm start and the fallback counts."""
+        self._plan = None
+        self._plan_shift = 0
+        self._u_last = None
+        self._theta = np.zeros(self._n_theta)
+        self._last_rate_active = False
+        self.fallback_count = 0
+        self.fallback_reasons = {}
+        self._prob.warm_start(x=np.zeros(self._n_var), y=np.zeros(self._m))
+
+    def _rollout(self, x0: np.ndarray, U: np.ndarray, Q: np.ndarray) -> np.ndarray:
+        X = np.empty((self.N + 1, self.nx))
+        X[0] = x0
+        for k in range(self.N):
+            X[k + 1] = self.Ad @ X[k] + self.Bd @ U[k] + self.Ed @ Q[k]
+        return X
+
+    def solve(
+        self,
+        x0: np.ndarray,
+        q0: np.ndarray,
+        q_preview: np.ndarray | None = None,
+        u_prev: np.ndarray | None = None,
+    ) -> MPCSolution:
+        """Solve one MPC step.
+
+        Parameters
+        ----------
+        x0 : (nx,) array_like
+            Measured state.
+        q0 : (nq,) array_like
+            Measured road heights [m].
+        q_preview : (N+1, nq) array_like, optional
+            Road q_0..q_N [m]; required with ``preview=True``, refused otherwise.
+        u_prev : (nu,) array_like, optional
+            Previously applied command [N] for the rate limit; None: the u0 of the last
+            step (no rate limit on the first move after construction or :meth:`reset`).
+
+        Returns
+        -------
+        MPCSolution
+            Never raises on a solver failure: see the fallback in the module docstring.
+        """
+        t0 = time.perf_counter()
+        x0, Q, _, rate_active, theta_red = self._parse(x0, q0, q_preview, u_prev)
+        qv, lo, up = self._vectors_reduced(theta_red, rate_active)
+        self._prob.update(q=qv, l=lo, u=up)
+        res = self._prob.solve(raise_error=False)
+        self._theta = self._theta_reduce @ theta_red
+        self._last_rate_active = rate_active
+        info = res.info
+        status = str(info.status)
+        ok = info.status_val == osqp.SolverStatus.OSQP_SOLVED
+        w = None
+        if ok:
+            w = np.asarray(res.x) * self._dscale
+            ok = bool(np.all(np.isfinite(w)))
+            if not ok:
+                status = "non-finite solution"
+        N, nu, nc = self.N, self.nu, self.nc
+        if ok:
+            U = w[self._slice_U].reshape(N, nu)
+            U = np.clip(U, -self.u_max, self.u_max)
+            Sl = w[self._slice_S].reshape(N + 1, nc) if nc else np.zeros((N + 1, 0))
+            Sl = np.maximum(Sl, 0.0)
+            if self._slice_X is not None:
+                X = np.vstack([x0, w[self._slice_X].reshape(N, self.nx)])
+            else:
+                X = self._rollout(x0, U, Q)
+            self._plan = U
+            self._plan_shift = 0
+            used_fallback = False
+        else:
+            self.fallback_count += 1
+            self.fallback_reasons[status] = self.fallback_reasons.get(status, 0) + 1
+            if self._plan is not None and self._plan_shift + 1 < N:
+                self._plan_shift += 1
+                U = np.vstack([self._plan[1:], self._plan[-1:]])
+                self._plan = U
+            else:
+                u_lqr = np.clip(-self._K @ x0, -self.u_max, self.u_max)
+                U = np.tile(u_lqr, (N, 1))
+                self._plan = None
+                self._plan_shift = 0
+            if rate_active and self.du_max is not None:
+                u_ref = theta_red[-nu:]
+                U = U.copy()
+                U[0] = np.clip(U[0], u_ref - self.du_max, u_ref + self.du_max)
+            X = self._rollout(x0, U, Q)
+            Sl = np.zeros((N + 1, nc))
+            if nc:
+                Uext = np.vstack([U, np.zeros((1, nu))])
+                C = X @ self.C_c.T + Uext @ self.D_cu.T + Q @ self.D_cq.T
+                Sl = np.maximum(np.abs(C) / self.c_max - 1.0, 0.0)
+            used_fallback = True
+        self._u_last = U[0].copy()
+        slack_max = float(np.max(Sl)) if Sl.size else 0.0
+        return MPCSolution(
+            u0=U[0].copy(),
+            u_plan=U,
+            x_plan=X,
+            slack_max=slack_max,
+            status=status,
+            iterations=int(info.iter),
+            solve_time=time.perf_counter() - t0,
+            used_fallback=used_fallback,
+            slack=Sl * self.c_max if nc else Sl,
+        )
