@@ -1,0 +1,844 @@
+r"""The full-car closed-form predictive law (RMPC) and its closed-loop mode analysis.
+
+This module applies the generic engine (:func:`ehas.design.rmpc.derive_rmpc`) to the
+suspension (EQUATIONS.md §4–5):
+
+* **Force level (default).**  Model: the 7-DOF car of :class:`~ehas.models.vehicle.FullCar`,
+  inputs the four actuator forces U [N], exogenous input p the four road heights q [m].
+  Outputs z, θ, φ and the four deflections z_i − z_ui, all of relative degree 2, so the
+  decoupling matrix G is 7×4 and the law is the Q-weighted least-squares solution,
+  regularised by R.  The force loop (:func:`ehas.design.force_loop.for_plant`) makes the
+  cylinders follow the commanded forces.
+* **Spool level.**  Model: the car with the load-pressure cylinders
+  (:class:`~ehas.models.plant.Plant` ``"eh"``, 22 states), input the valve commands.  Each
+  actuator lag adds one to the relative degree: displacements have ρ = 4.  For ρ = 4 and
+  r = 0 the nominal error dynamics are Hurwitz but poorly damped (ζ = 0.082); the design
+  warns about it (:class:`DesignWarning`).
+
+Internal dynamics
+-----------------
+The law cancels the modelled suspension forces.  With R = 0 it leaves the unactuated part of
+the car, the tyres, without any damping: the closed loop contains undamped zero dynamics.
+With the four deflections as the only outputs the suspension locks and the body bounces on
+its tyres.  :func:`closed_loop_modes` therefore always reports the eigenvalues of the complete
+linearised closed loop (plant and law), both continuous and sampled at the controller rate
+(zero-order hold, eigenvalues mapped back by :math:`\log(z)/\Delta t`), and warns with a
+:class:`DesignWarning` that names the frequency of every mode with ζ below a threshold
+(0.1 by default).  The default weights are chosen so that every mode has ζ ≥ 0.1.
+
+Road
+----
+The model's exogenous input is the road height under each wheel.  A real car does not measure
+it, so the default is ``road="unknown"``: the law is evaluated with p = 0 and the road acts as
+an unmeasured disturbance, left to the feedback (and, in the robust law, to the FLS and robust
+terms).  ``road="measured"`` feeds the simulator's current road heights q to the law instead.
+
+Saturation
+----------
+The force law is saturated explicitly at ``force_fraction · A_p P_s`` (default 0.8, i.e.
+21.8 kN for the seed set, which keeps 20 % of P_s across the valve orifice so that the valve
+can still pass flow).  The limit is stored in :attr:`FullCarRMPC.force_limit`.
+
+Default tuning
+--------------
+The defaults of :class:`FullCarDesign` come from ``benchmarks/tune_rmpc_defaults.py``: a
+search over (T, Q, R) on the bump test (20 km/h) and the ISO-C road (72 km/h, 20 s, seed 0)
+with ideal actuators, minimising the mean of the peak heave/pitch/roll accelerations and the
+ISO-C RMS heave acceleration relative to passive, subject to every closed-loop mode having
+ζ ≥ 0.1, a tyre-load ratio ≤ 1.1 × passive and strokes ≤ 0.07 m.  Rerun that script to
+reproduce or retune them.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import casadi as ca
+import numpy as np
+import scipy.linalg as sla
+
+from ehas.design.fuzzy import FuzzySettings, RobustRMPCLaw, build_robust_law
+from ehas.design.lie import ControlAffineSystem
+from ehas.design.rmpc import RMPCLaw, derive_rmpc
+from ehas.errors import DesignError, ParameterError
+from ehas.models.params import SuspensionParams
+from ehas.models.plant import Plant
+from ehas.models.vehicle import N_BODY_STATES, FullCar
+from ehas.solvers.protocol import CasadiLawController
+
+__all__ = [
+    "DesignWarning",
+    "OUTPUT_CHOICES",
+    "DEFAULT_OUTPUTS",
+    "FullCarDesign",
+    "FullCarRMPC",
+    "ModeReport",
+    "fullcar_system",
+    "rmpc_fullcar",
+    "closed_loop_modes",
+    "default_fuzzy_settings",
+    "body_velocity_inputs",
+    "lyapunov_weights",
+    "RMPCController",
+    "SpoolRMPCController",
+]
+
+
+class DesignWarning(UserWarning):
+    """A design that works but is questionable: poorly damped or unstable modes."""
+
+
+OUTPUT_CHOICES: tuple[str, ...] = (
+    "z", "theta", "phi",
+    "deflection_1", "deflection_2", "deflection_3", "deflection_4",
+    "heave_acc", "pitch_acc", "roll_acc",
+    "z_u1", "z_u2", "z_u3", "z_u4",
+    "tyre_deflection_1", "tyre_deflection_2", "tyre_deflection_3", "tyre_deflection_4",
+)
+"""Outputs the full-car design accepts: body displacements [m, rad], suspension deflections
+z_i − z_ui [m], body accelerations [m/s², rad/s²] (relative degree 0 at the force level),
+wheel heights [m] and tyre deflections z_ui − q_i [m]."""
+
+DEFAULT_OUTPUTS: tuple[str, ...] = OUTPUT_CHOICES[:7]
+"""The default outputs of EQUATIONS.md §4: z, θ, φ and the four deflections."""
+
+# Result of benchmarks/tune_rmpc_defaults.py (ideal actuators, bump + ISO-C, seed set);
+# see the module docstring.  Q entries in 1/(unit² s), R in 1/(N² s).
+# Optimum of the run (4 starts x 250 evaluations): T 1.997 s (at the search bound of 2 s),
+# q_θ 2.115, q_φ 0.739, q_d 7.15e-9, R 5.14e-6, worst ζ 0.107.  Rounded, with R raised to
+# 5.5e-6 for a damping margin: worst ζ 0.111 (11.7 Hz wheel hop), tyre-load ratios 1.096 and
+# 1.094 x passive (bump, ISO-C).
+_TUNED_HORIZON = 2.0
+_TUNED_Q = (1.0, 2.1, 0.74, 7.0e-9, 7.0e-9, 7.0e-9, 7.0e-9)
+_TUNED_R = 5.5e-6
+
+
+def _finite(name: str, value: object, *, low: float | None = None, strict: bool = False,
+            high: float | None = None) -> float:
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(f"{name}: got {value!r}; allowed: a finite number") from exc
+    if isinstance(value, bool) or not math.isfinite(v):
+        raise ParameterError(f"{name}: got {value!r}; allowed: a finite number")
+    if low is not None and (v < low or (strict and v == low)):
+        rel = ">" if strict else ">="
+        raise ParameterError(f"{name}: got {value!r}; allowed: {rel} {low}")
+    if high is not None and v > high:
+        raise ParameterError(f"{name}: got {value!r}; allowed: <= {high}")
+    return v
+
+
+@dataclass(frozen=True)
+class FullCarDesign:
+    """Choices of the full-car RMPC design (defaults: the tuned force-level design)."""
+
+    level: Literal["force", "spool"] = "force"
+    """``"force"``: inputs the actuator forces U [N] on the 14-state car (the default).
+    ``"spool"``: inputs the valve commands of the EH plant (22 states)."""
+
+    outputs: tuple[str, ...] = DEFAULT_OUTPUTS
+    """Tracked outputs, names from :data:`OUTPUT_CHOICES`; all are regulated to zero."""
+
+    horizon: float = _TUNED_HORIZON
+    """Prediction horizon T [s], > 0.  For ρ = 2, r = 0 the nominal error dynamics have
+    ω_n = 1.826/T and ζ = 0.685."""
+
+    control_order: int = 0
+    """Control order r >= 0 (0: the input is constant over the horizon)."""
+
+    output_weights: tuple[float, ...] | None = _TUNED_Q
+    """Diagonal of Q, one entry >= 0 per output [1/(unit² s)]; None means all ones.  The
+    default belongs to the default outputs; give your own with other outputs."""
+
+    input_weight: float = _TUNED_R
+    """R = input_weight · I, >= 0 [1/(N² s)] at the force level, [1/(A² s)] at the spool
+    level.  R > 0 keeps part of the passive damping that the law would otherwise cancel."""
+
+    road: Literal["unknown", "measured"] = "unknown"
+    """``"unknown"``: the law is evaluated with p = 0 (the honest default: the road under the
+    wheel is not measured).  ``"measured"``: the simulator's current road heights are used."""
+
+    force_fraction: float = 0.8
+    """Saturation of the force law at this fraction of A_p P_s, in (0, 1] (force level)."""
+
+    min_damping: float = 0.1
+    """Damping ratio below which a closed-loop or error-dynamics mode is reported (warned)."""
+
+    def __post_init__(self) -> None:
+        if self.level not in ("force", "spool"):
+            raise ParameterError(f"FullCarDesign.level: got {self.level!r}; allowed: "
+                                 "'force', 'spool'")
+        outs = tuple(self.outputs)
+        if not outs:
+            raise ParameterError("FullCarDesign.outputs: got an empty tuple; allowed: at least "
+                                 "one name from OUTPUT_CHOICES")
+        for name in outs:
+            if name not in OUTPUT_CHOICES:
+                raise ParameterError(f"FullCarDesign.outputs: got {name!r}; allowed: "
+                                     f"{', '.join(OUTPUT_CHOICES)}")
+        if len(set(outs)) != len(outs):
+            raise ParameterError(f"FullCarDesign.outputs: got duplicates in {outs}; allowed: "
+                                 "distinct names")
+        object.__setattr__(self, "outputs", outs)
+        _finite("FullCarDesign.horizon", self.horizon, low=0.0, strict=True)
+        r = self.control_order
+        if isinstance(r, bool) or not isinstance(r, int | np.integer) or r < 0:
+            raise ParameterError(f"FullCarDesign.control_order: got {r!r}; allowed: an "
+                                 "integer >= 0")
+        if self.output_weights is not None:
+            w = tuple(self.output_weights)
+            if len(w) != len(outs):
+                raise ParameterError(
+                    f"FullCarDesign.output_weights: got {len(w)} entries for {len(outs)} "
+                    "outputs; allowed: one weight >= 0 per output (or None)")
+            object.__setattr__(self, "output_weights", tuple(
+                _finite(f"FullCarDesign.output_weights[{i}]", v, low=0.0)
+                for i, v in enumerate(w)))
+        _finite("FullCarDesign.input_weight", self.input_weight, low=0.0)
+        if self.road not in ("unknown", "measured"):
+            raise ParameterError(f"FullCarDesign.road: got {self.road!r}; allowed: "
+                                 "'unknown', 'measured'")
+        _finite("FullCarDesign.force_fraction", self.force_fraction, low=0.0, strict=True,
+                high=1.0)
+        _finite("FullCarDesign.min_damping", self.min_damping, low=0.0, high=1.0)
+
+    @classmethod
+    def spool(cls, **changes: Any) -> FullCarDesign:
+        """The spool-level design: default outputs with unit weights, R = 0, T = 0.2 s."""
+        base: dict[str, Any] = {"level": "spool", "output_weights": None, "input_weight": 0.0,
+                                "horizon": 0.2}
+        base.update(changes)
+        return cls(**base)
+
+
+# --------------------------------------------------------------------------------------------
+# Model
+# --------------------------------------------------------------------------------------------
+
+
+def _output_expressions(car: FullCar, xb: ca.SX, force: ca.SX, q: ca.SX,
+                        names: Sequence[str]) -> ca.SX:
+    acc = car.rhs(xb, force, q)[7:10]
+    defl = car.deflections(xb)
+    table: dict[str, ca.SX] = {"z": xb[0], "theta": xb[1], "phi": xb[2],
+                               "heave_acc": acc[0], "pitch_acc": acc[1], "roll_acc": acc[2]}
+    for i in range(4):
+        table[f"deflection_{i + 1}"] = defl[i]
+        table[f"z_u{i + 1}"] = xb[3 + i]
+        table[f"tyre_deflection_{i + 1}"] = xb[3 + i] - q[i]
+    return ca.vertcat(*[table[n] for n in names])
+
+
+def fullcar_system(params: SuspensionParams, outputs: Sequence[str] = DEFAULT_OUTPUTS,
+                   level: Literal["force", "spool"] = "force", *,
+                   small_angle: bool = True) -> ControlAffineSystem:
+    """The full car as a control-affine system for the RMPC engine.
+
+    Parameters
+    ----------
+    params : SuspensionParams
+        Vehicle (and, for ``level="spool"``, hydraulic) parameters.
+    outputs : sequence of str
+        Names from :data:`OUTPUT_CHOICES`.
+    level : {"force", "spool"}
+        ``"force"``: x = the 14 body states, u = forces U [N].  ``"spool"``: x = the 22 states
+        of the EH plant, u = valve commands [A or normalised].
+    small_angle : bool
+        Small-angle corner kinematics (the linear design model) or exact ``sin``.
+
+    Returns
+    -------
+    ControlAffineSystem
+        With p = the road heights q [m] under the four wheels.
+    """
+    design = FullCarDesign(level=level, outputs=tuple(outputs), output_weights=None)
+    if design.level == "force":
+        car = FullCar(params.vehicle, small_angle=small_angle)
+        x, u, q = car.x, car.u, car.q
+        rhs = car.rhs(x, u, q)
+        h = _output_expressions(car, x, u, q, design.outputs)
+    else:
+        plant = Plant(params, "eh", small_angle=small_angle)
+        x, u, q = plant.x, plant.u, plant.q
+        rhs = plant.rhs(x, u, q)
+        h = _output_expressions(plant.car, x[:N_BODY_STATES], plant.force(x, u), q,
+                                design.outputs)
+    return ControlAffineSystem.from_dynamics(x, u, rhs, h, q)
+
+
+# --------------------------------------------------------------------------------------------
+# Closed-loop modes
+# --------------------------------------------------------------------------------------------
+
+
+def _damping(lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Natural frequency [Hz] and damping ratio of continuous eigenvalues [1/s].
+
+    ζ = −Re λ / |λ|; an eigenvalue at the origin (a pure integrator) is reported as ζ = 0,
+    i.e. undamped.
+    """
+    mag = np.abs(lam)
+    scale = max(float(np.max(mag)) if mag.size else 1.0, 1.0)
+    tiny = mag <= 1e-12 * scale
+    zeta = np.where(tiny, 0.0, -lam.real / np.where(tiny, 1.0, mag))
+    return mag / (2.0 * math.pi), zeta
+
+
+@dataclass(frozen=True, eq=False)
+class ModeReport:
+    """Eigen-analysis of a linearised closed loop (plant and law together).
+
+    Frequencies are natural frequencies |λ|/(2π) [Hz]; damping ratios ζ = −Re λ/|λ|
+    (negative: unstable).  Complex pairs appear twice.
+    """
+
+    eigenvalues: np.ndarray | None
+    """Continuous closed-loop eigenvalues [1/s] (None for a law with internal states, whose
+    continuous closed loop is not defined)."""
+    frequencies_hz: np.ndarray | None
+    """Natural frequencies of ``eigenvalues`` [Hz]."""
+    damping: np.ndarray | None
+    """Damping ratios of ``eigenvalues``."""
+    sampled_eigenvalues_z: np.ndarray
+    """Eigenvalues of the sampled closed loop (ZOH at ``sample_time``), z-plane."""
+    sampled_eigenvalues: np.ndarray
+    """The same mapped back by log(z)/Δt [1/s]."""
+    sampled_frequencies_hz: np.ndarray
+    """Natural frequencies of ``sampled_eigenvalues`` [Hz]."""
+    sampled_damping: np.ndarray
+    """Damping ratios of ``sampled_eigenvalues``."""
+    sample_time: float
+    """Δt [s] of the sampled analysis."""
+    threshold: float
+    """ζ below which a mode counts as poorly damped."""
+
+    @property
+    def worst_damping(self) -> float:
+        """Smallest ζ over the continuous (if available) and the sampled modes."""
+        vals = [float(np.min(self.sampled_damping))]
+        if self.damping is not None:
+            vals.append(float(np.min(self.damping)))
+        return min(vals)
+
+    @property
+    def worst_mode(self) -> tuple[float, float]:
+        """(frequency [Hz], ζ) of the least damped mode (continuous if available)."""
+        if self.damping is not None and self.frequencies_hz is not None:
+            i = int(np.argmin(self.damping))
+            return float(self.frequencies_hz[i]), float(self.damping[i])
+        i = int(np.argmin(self.sampled_damping))
+        return float(self.sampled_frequencies_hz[i]), float(self.sampled_damping[i])
+
+    @property
+    def stable(self) -> bool:
+        """All sampled eigenvalues strictly inside the unit circle (and, if available, all
+        continuous ones in the open left half plane)."""
+        ok = bool(np.all(np.abs(self.sampled_eigenvalues_z) < 1.0))
+        if self.eigenvalues is not None:
+            ok = ok and bool(np.all(self.eigenvalues.real < 0.0))
+        return ok
+
+    def poorly_damped(self) -> list[tuple[float, float]]:
+        """Distinct (frequency [Hz], ζ) with ζ below ``threshold``, continuous or sampled,
+        sorted by ζ (pairs merged to 1e-6 relative)."""
+        found: list[tuple[float, float]] = []
+        sets = [(self.sampled_frequencies_hz, self.sampled_damping)]
+        if self.frequencies_hz is not None and self.damping is not None:
+            sets.insert(0, (self.frequencies_hz, self.damping))
+        for freqs, zetas in sets:
+            for f, z in zip(freqs, zetas, strict=True):
+                if z < self.threshold and not any(
+                        abs(f - g) <= 1e-6 * max(f, 1e-9) + 1e-9 and abs(z - y) <= 1e-6
+                        for g, y in found):
+                    found.append((float(f), float(z)))
+        return sorted(found, key=lambda fz: fz[1])
+
+    @property
+    def all_damped(self) -> bool:
+        """No mode below the threshold."""
+        return not self.poorly_damped()
+
+    def table(self) -> str:
+        """Plain-text table of the distinct modes (frequency, ζ), continuous and sampled."""
+        lines = ["  f [Hz]     zeta   (continuous)     f [Hz]     zeta   (sampled)"]
+        cont = (list(zip(self.frequencies_hz, self.damping, strict=True))
+                if self.frequencies_hz is not None and self.damping is not None else [])
+        samp = list(zip(self.sampled_frequencies_hz, self.sampled_damping, strict=True))
+
+        def distinct(pairs: list) -> list:
+            out: list = []
+            for f, z in sorted(pairs, key=lambda fz: (fz[0], fz[1])):
+                new_f = not out or abs(f - out[-1][0]) > 1e-9 * max(f, 1.0)
+                if new_f or abs(z - out[-1][1]) > 1e-9:
+                    out.append((float(f), float(z)))
+            return out
+
+        cont, samp = distinct(cont), distinct(samp)
+        for k in range(max(len(cont), len(samp))):
+            left = f"{cont[k][0]:9.3f} {cont[k][1]:8.3f}" if k < len(cont) else " " * 18
+            right = f"{samp[k][0]:9.3f} {samp[k][1]:8.3f}" if k < len(samp) else ""
+            lines.append(f"{left}                {right}")
+        return "\n".join(lines)
+
+
+def _zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    n, m = b.shape
+    big = np.zeros((n + m, n + m))
+    big[:n, :n], big[:n, n:] = a, b
+    e = sla.expm(big * dt)
+    return e[:n, :n], e[:n, n:]
+
+
+def _law_function(law: Any) -> tuple[ca.Function, str]:
+    """Normalise ``law`` to a casadi Function (c, x, q) -> (c_next, u) and its kind."""
+    if isinstance(law, FullCarRMPC):
+        law = law.law
+    if isinstance(law, RMPCController):
+        law = law.rmpc.law
+    if isinstance(law, RMPCLaw):
+        fun = law.law_unsaturated
+        x = ca.SX.sym("x", law.n_x)
+        q = ca.SX.sym("q", law.n_p)
+        c = ca.SX.sym("c", 0)
+        u = fun(x, ca.DM.zeros(law.n_w), q)
+        return ca.Function("lin_law", [c, x, q], [c, u]), "memoryless"
+    if callable(getattr(law, "force_law", None)):
+        return law.force_law(), "force"
+    if callable(getattr(law, "casadi_law", None)):
+        return law.casadi_law(), "plant"
+    if isinstance(law, ca.Function):
+        if law.n_in() == 3 and law.n_out() == 2:
+            return law, "plant"
+        if law.n_in() == 3 and law.n_out() == 1:
+            x = ca.SX.sym("x", law.size1_in(0))
+            q = ca.SX.sym("q", law.size1_in(2))
+            c = ca.SX.sym("c", 0)
+            return ca.Function("lin_law", [c, x, q],
+                               [c, law(x, ca.DM.zeros(law.size1_in(1)), q)]), "memoryless"
+    raise ParameterError(
+        f"law: got {type(law).__name__}; allowed: RMPCLaw, FullCarRMPC, RMPCController, a "
+        "ForceController (force_law), a LawController (casadi_law) or a casadi.Function "
+        "(x, w, p) -> u or (law_state, state, road) -> (law_state_next, command)")
+
+
+def _initial_law_state(law: Any, n_c: int) -> np.ndarray:
+    getter = getattr(law, "initial_law_state", None)
+    if callable(getter):
+        c0 = np.asarray(getter(), dtype=float).reshape(-1)
+        if c0.size == n_c:
+            return c0
+    return np.zeros(n_c)
+
+
+def closed_loop_modes(law: Any, plant_or_car: FullCar | Plant, *, sample_time: float = 1e-3,
+                      threshold: float = 0.1, warn: bool = True) -> ModeReport:
+    r"""Eigenvalues of the linearised closed loop of a plant and a law, at the origin.
+
+    The plant is linearised at rest (:meth:`FullCar.linear` or :meth:`Plant.linear`), the
+    law by CasADi Jacobians at the origin with zero reference and zero road
+    (:math:`u = K_x x + K_c c`, :math:`c^+ = F_x x + F_c c` for a law with internal state c).
+
+    * Continuous: :math:`\dot x = (A + B K_x) x`, for laws without internal state.
+    * Sampled: the plant discretised with zero-order hold over :math:`\Delta t`, the law
+      evaluated at the samples, as in the simulator:
+      :math:`x^+ = (A_d + B_d K_x) x + B_d K_c c`, :math:`c^+ = F_x x + F_c c`.  The
+      eigenvalues :math:`z` are mapped back by :math:`\lambda = \log(z)/\Delta t`.
+
+    For an :class:`RMPCController` the nominal law is analysed: with zero initial weights
+    and robust gains the FLS and robust terms vanish at the origin (their local
+    linearisation there is not defined: :math:`|\varphi|` and the projections are not
+    differentiable at zero).
+
+    Parameters
+    ----------
+    law : RMPCLaw, FullCarRMPC, RMPCController, ForceController, LawController or casadi.Function
+        A force-level law (14 body states in, 4 forces out) for a :class:`FullCar` or an ideal
+        :class:`Plant`; a law over the whole plant state (a spool-level law, or a cascade from
+        :func:`~ehas.design.force_loop.for_plant`) for an EH plant.
+    plant_or_car : FullCar or Plant
+    sample_time : float
+        Controller period Δt [s], > 0.
+    threshold : float
+        ζ below which a mode is reported, in [0, 1].
+    warn : bool
+        Emit a :class:`DesignWarning` naming every poorly damped mode's frequency.
+
+    Returns
+    -------
+    ModeReport
+
+    Raises
+    ------
+    ParameterError
+        Bad sizes, a force law given for an EH plant, or bad ``sample_time``/``threshold``.
+    DesignError
+        The linearised law is not finite at the origin.
+    """
+    dt = _finite("sample_time", sample_time, low=0.0, strict=True)
+    thr = _finite("threshold", threshold, low=0.0, high=1.0)
+    fun, _kind = _law_function(law)
+    if isinstance(plant_or_car, FullCar):
+        lin = plant_or_car.linear()
+        n_x, x0, n_body_only = plant_or_car.n_states, np.zeros(plant_or_car.n_states), True
+    elif isinstance(plant_or_car, Plant):
+        lin = plant_or_car.linear()
+        n_x, x0 = plant_or_car.n_states, plant_or_car.rest_state()
+        n_body_only = plant_or_car.n_states == N_BODY_STATES
+    else:
+        raise ParameterError(f"plant_or_car: got {type(plant_or_car).__name__}; allowed: "
+                             "FullCar or Plant")
+    a, b = np.asarray(lin.A), np.asarray(lin.B)
+    n_c = int(fun.size1_in(0))
+    n_law_x = int(fun.size1_in(1))
+    if n_law_x != n_x:
+        hint = (" (a force law on an EH plant: wrap it with ehas.design.force_loop.for_plant)"
+                if n_law_x == N_BODY_STATES and not n_body_only else "")
+        raise ParameterError(f"law: takes a state of size {n_law_x}, the plant has {n_x} "
+                             f"states; allowed: equal sizes{hint}")
+    if int(fun.size1_out(1)) != b.shape[1] or int(fun.size1_in(2)) != 4:
+        raise ParameterError(f"law: gives {fun.size1_out(1)} commands and takes "
+                             f"{fun.size1_in(2)} road inputs; allowed: {b.shape[1]} and 4")
+    c = ca.SX.sym("c", n_c)
+    x = ca.SX.sym("x", n_x)
+    q = ca.SX.sym("q", 4)
+    c_next, u = fun(c, x, q)
+    jac = ca.Function("law_jac", [c, x, q], [ca.jacobian(u, x), ca.jacobian(u, c),
+                                              ca.jacobian(c_next, x), ca.jacobian(c_next, c)])
+    c0 = _initial_law_state(law, n_c)
+    kx, kc, fx, fc = (np.asarray(m, dtype=float).reshape(s) for m, s in zip(
+        jac(c0, x0, np.zeros(4)), [(b.shape[1], n_x), (b.shape[1], n_c), (n_c, n_x),
+                                   (n_c, n_c)], strict=True))
+    for name, m in (("dU/dx", kx), ("dU/dc", kc), ("dc+/dx", fx), ("dc+/dc", fc)):
+        if not np.all(np.isfinite(m)):
+            raise DesignError(f"closed_loop_modes: the law's Jacobian {name} at the origin is "
+                              "not finite; allowed: a law differentiable at rest")
+    cont = None
+    if n_c == 0:
+        cont = np.linalg.eigvals(a + b @ kx)
+    ad, bd = _zoh(a, b, dt)
+    big = np.block([[ad + bd @ kx, bd @ kc], [fx, fc]]) if n_c else ad + bd @ kx
+    zs = np.linalg.eigvals(big).astype(complex)
+    mag = np.maximum(np.abs(zs), 1e-300)
+    mapped = (np.log(mag) + 1j * np.angle(zs)) / dt
+    s_freq, s_zeta = _damping(mapped)
+    c_freq, c_zeta = _damping(cont) if cont is not None else (None, None)
+    report = ModeReport(eigenvalues=cont, frequencies_hz=c_freq, damping=c_zeta,
+                        sampled_eigenvalues_z=zs, sampled_eigenvalues=mapped,
+                        sampled_frequencies_hz=s_freq, sampled_damping=s_zeta,
+                        sample_time=dt, threshold=thr)
+    if warn:
+        bad = report.poorly_damped()
+        if bad:
+            listing = ", ".join(f"{f:.3g} Hz (zeta = {z:.3g})" for f, z in bad[:8])
+            more = f" and {len(bad) - 8} more" if len(bad) > 8 else ""
+            warnings.warn(f"closed loop has modes with damping ratio below {thr:g}: "
+                          f"{listing}{more}", DesignWarning, stacklevel=2)
+    return report
+
+
+# --------------------------------------------------------------------------------------------
+# Design
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class FullCarRMPC:
+    """A derived full-car law with its design report."""
+
+    design: FullCarDesign
+    """The choices it was built from."""
+    system: ControlAffineSystem = field(repr=False)
+    """The design model."""
+    law: RMPCLaw = field(repr=False)
+    """The closed-form law (x, w, p) -> u (saturated at ``force_limit`` at force level)."""
+    relative_degrees: tuple[int, ...]
+    """ρ_i of the outputs."""
+    error_roots: tuple[np.ndarray, ...] = field(repr=False)
+    """Roots of each output's nominal error dynamics [1/s]."""
+    error_damping: float
+    """Smallest ζ of the nominal error dynamics (negative: unstable)."""
+    modes: ModeReport | None = field(repr=False)
+    """Closed-loop modes with the design plant (FullCar or the EH plant), or None."""
+    force_limit: float | None
+    """Saturation |U_i| <= force_limit [N] of a force-level law; None at spool level."""
+    derivation_time: float
+    """Wall time of the symbolic derivation and Function construction [s]."""
+    sample_time: float
+    """Controller period used for the sampled mode analysis [s]."""
+
+    @property
+    def n_operations(self) -> int:
+        """Instruction count of the law."""
+        return self.law.n_operations
+
+    @property
+    def gains(self) -> tuple[np.ndarray, ...]:
+        """Chen gain rows K_i of the outputs."""
+        return self.law.gains
+
+
+def rmpc_fullcar(params: SuspensionParams, design: FullCarDesign | None = None, *,
+                 sample_time: float = 1e-3, check_modes: bool = True) -> FullCarRMPC:
+    """Derive the full-car RMPC law and report its error and closed-loop dynamics.
+
+    Parameters
+    ----------
+    params : SuspensionParams
+    design : FullCarDesign, optional
+        Default: the tuned force-level design (see the module docstring).
+    sample_time : float
+        Controller period [s] for the sampled mode analysis.
+    check_modes : bool
+        Compute :func:`closed_loop_modes` with the design plant (warns on poorly damped
+        modes).
+
+    Returns
+    -------
+    FullCarRMPC
+
+    Warns
+    -----
+    DesignWarning
+        If the nominal error dynamics of (ρ, r) have ζ below ``design.min_damping`` or are
+        unstable, or if a closed-loop mode has ζ below it.
+
+    Raises
+    ------
+    ParameterError, DesignError
+        From the design and the engine (e.g. a singular Hessian with R = 0 and G rank
+        deficient).
+    """
+    design = FullCarDesign() if design is None else design
+    if not isinstance(design, FullCarDesign):
+        raise ParameterError(f"design: got {type(design).__name__}; allowed: FullCarDesign")
+    if not isinstance(params, SuspensionParams):
+        raise ParameterError(f"params: got {type(params).__name__}; allowed: SuspensionParams")
+    dt = _finite("sample_time", sample_time, low=0.0, strict=True)
+    t0 = time.perf_counter()
+    system = fullcar_system(params, design.outputs, design.level)
+    m = system.n_outputs
+    q_w = np.ones(m) if design.output_weights is None else np.asarray(design.output_weights)
+    limit = None
+    u_limits = None
+    if design.level == "force":
+        limit = design.force_fraction * params.hydraulics.max_force
+        u_limits = (-limit, limit)
+    law = derive_rmpc(system, design.horizon, design.control_order, Q=q_w,
+                      R=design.input_weight, u_limits=u_limits)
+    elapsed = time.perf_counter() - t0
+    roots = law.error_roots
+    zetas = [float(np.min(_damping(r_)[1])) for r_ in roots if r_.size]
+    err_zeta = min(zetas) if zetas else 1.0
+    if err_zeta < design.min_damping or not law.hurwitz:
+        worst = int(np.argmin(zetas))
+        what = "unstable" if not law.hurwitz else "poorly damped"
+        warnings.warn(
+            f"nominal error dynamics of output {design.outputs[worst]!r} (rho = "
+            f"{law.relative_degrees[worst]}, r = {design.control_order}) are {what}: "
+            f"zeta = {err_zeta:.3g}, below {design.min_damping:g}; roots "
+            f"{np.array2string(roots[worst], precision=3)} 1/s", DesignWarning, stacklevel=2)
+    modes = None
+    if check_modes:
+        target: FullCar | Plant = (FullCar(params.vehicle) if design.level == "force"
+                                   else Plant(params, "eh"))
+        modes = closed_loop_modes(law, target, sample_time=dt, threshold=design.min_damping,
+                                  warn=False)
+        bad = modes.poorly_damped()
+        if bad:
+            listing = ", ".join(f"{f:.3g} Hz (zeta = {z:.3g})" for f, z in bad[:8])
+            warnings.warn(f"full-car RMPC ({design.level} level, outputs "
+                          f"{', '.join(design.outputs)}): closed-loop modes with damping ratio "
+                          f"below {design.min_damping:g}: {listing}", DesignWarning,
+                          stacklevel=2)
+    return FullCarRMPC(design=design, system=system, law=law,
+                       relative_degrees=law.relative_degrees, error_roots=roots,
+                       error_damping=err_zeta, modes=modes, force_limit=limit,
+                       derivation_time=elapsed, sample_time=dt)
+
+
+# --------------------------------------------------------------------------------------------
+# Controllers
+# --------------------------------------------------------------------------------------------
+
+
+def lyapunov_weights(design: FullCarRMPC) -> list[np.ndarray]:
+    r"""Right-hand sides :math:`Q_{0,i} = Q_i I` of the channels' Lyapunov equations.
+
+    The Lyapunov weight of output i follows its design weight :math:`Q_i` (floored at
+    1e-12 · max Q, so that it stays positive definite).  Then
+    :math:`\varphi_i = B^TP_i\hat e_i` scales with :math:`Q_i`, and channels that the law
+    hardly weights (the deflections, :math:`Q_i \sim 10^{-7}`) hardly drive the adaptation:
+    the FLS and robust terms act where the nominal law acts.
+    """
+    q = np.asarray(design.law.Q, dtype=float).diagonal()
+    q = np.maximum(q, 1e-12 * float(np.max(q)))
+    return [float(qi) * np.eye(rho) for qi, rho in zip(q, design.relative_degrees,
+                                                      strict=True)]
+
+
+def body_velocity_inputs(x: ca.SX, p: ca.SX) -> ca.SX:
+    """FLS inputs of the default robust law: the body velocities [ż, θ̇, φ̇] (m/s, rad/s)."""
+    return x[7:10]
+
+
+def default_fuzzy_settings() -> FuzzySettings:
+    """FLS, adaptation and robust-term settings of the default robust law.
+
+    * Inputs: the body velocities ż, θ̇, φ̇ (:func:`body_velocity_inputs`), the states that
+      a mass error acts through most directly; two sets per input, so 2³ = 8 rules per output
+      channel (7 channels: 56 weights, plus 7 robust gains: 63 law states).
+    * Ranges ±0.3 m/s, ±0.3 rad/s, ±0.6 rad/s: about twice the passive peaks on the bump.
+    * Gains: Γ = 500, M = 20, γ_α = 5e3, ᾱ = 10, η = 0.02, σ_α = 0.1 1/s, with the Lyapunov
+      weights of :func:`lyapunov_weights`.  With the ideal plant, +30 % sprung mass and
+      ISO-C they cut the Q-weighted tracking error by ~50 % against the nominal law, with
+      bump peaks within 5 % of it.  Larger gains (Γ = 2e3, γ_α = 5e4, η = 0.01) cut it by
+      ~90 % but raise the tyre-load peak by 18 %: the terms then also undo the deliberate
+      R-regularisation of the nominal law, which is what keeps the wheel hop damped.
+    """
+    return FuzzySettings(input_ranges=((-0.3, 0.3), (-0.3, 0.3), (-0.6, 0.6)), n_sets=2,
+                         weight_gain=500.0, weight_bound=20.0, alpha_gain=5.0e3,
+                         alpha_bound=10.0, eta=0.02, alpha_sigma=0.1)
+
+
+class RMPCController:
+    """The full-car RMPC as a :class:`~ehas.design.force_loop.ForceController`.
+
+    Parameters
+    ----------
+    params : SuspensionParams
+    robust : bool
+        True: ``"rmpc"``, the composite law U = U_m + U_1 + U_2 with the FLS and robust terms
+        (their adaptive states are the law state).  False: ``"rmpc-nominal"``, U_m alone.
+    sample_time : float
+        Controller period [s]; also the step of the adaptive update.
+    design : FullCarDesign, optional
+        Force-level design (default: the tuned one).
+    fuzzy : FuzzySettings, optional
+        Default :func:`default_fuzzy_settings`.
+    fls_inputs : callable (x, p) -> casadi.SX, optional
+        FLS inputs; default :func:`body_velocity_inputs` (must match ``fuzzy``).
+    check_modes : bool
+        Run :func:`closed_loop_modes` on the design (warns on poorly damped modes).
+    """
+
+    def __init__(self, params: SuspensionParams, *, robust: bool, sample_time: float = 1e-3,
+                 design: FullCarDesign | None = None, fuzzy: FuzzySettings | None = None,
+                 fls_inputs: Callable[[ca.SX, ca.SX], ca.SX] | None = None,
+                 check_modes: bool = True) -> None:
+        if not isinstance(robust, bool):
+            raise ParameterError(f"robust: got {robust!r}; allowed: True or False")
+        design = FullCarDesign() if design is None else design
+        if not isinstance(design, FullCarDesign) or design.level != "force":
+            raise ParameterError(
+                f"design: got {getattr(design, 'level', type(design).__name__)!r}; allowed: a "
+                "force-level FullCarDesign (use SpoolRMPCController for the spool level)")
+        self.params = params
+        self.robust = robust
+        self.sample_time = _finite("sample_time", sample_time, low=0.0, strict=True)
+        self.name = "rmpc" if robust else "rmpc-nominal"
+        self.rmpc = rmpc_fullcar(params, design, sample_time=self.sample_time,
+                                 check_modes=check_modes)
+        self.design = design
+        self.fuzzy: FuzzySettings | None = None
+        self.robust_law: RobustRMPCLaw | None = None
+        if robust:
+            self.fuzzy = default_fuzzy_settings() if fuzzy is None else fuzzy
+            self.robust_law = build_robust_law(
+                self.rmpc.law, self.fuzzy,
+                fls_inputs=body_velocity_inputs if fls_inputs is None else fls_inputs,
+                dt=self.sample_time, Q0=lyapunov_weights(self.rmpc))
+        self._cache: ca.Function | None = None
+
+    @property
+    def force_limit(self) -> float:
+        """Saturation |U_i| <= force_limit [N] of the commanded forces."""
+        return float(self.rmpc.force_limit)  # type: ignore[arg-type]
+
+    @property
+    def modes(self) -> ModeReport | None:
+        """Closed-loop modes of the nominal law with the ideal-force car."""
+        return self.rmpc.modes
+
+    @property
+    def n_operations(self) -> int:
+        """Instruction count of :meth:`force_law`."""
+        return int(self.force_law().n_instructions())
+
+    def initial_law_state(self) -> np.ndarray:
+        """Zero weights and α̂(0) for ``rmpc``; empty for ``rmpc-nominal``."""
+        if self.robust_law is None:
+            return np.zeros(0)
+        return np.array(self.robust_law.initial_state, dtype=float)
+
+    def force_law(self) -> ca.Function:
+        """``(law_state, body_state (14), road (4)) -> (law_state_next, force (4))``."""
+        if self._cache is not None:
+            return self._cache
+        law = self.rmpc.law
+        xb = ca.SX.sym("body_state", N_BODY_STATES)
+        q = ca.SX.sym("road", 4)
+        p = q if self.design.road == "measured" else ca.SX.zeros(4)
+        w = ca.SX.zeros(law.n_w)
+        if self.robust_law is None:
+            c = ca.SX.sym("law_state", 0)
+            c_next, force = c, law.law(xb, w, p)
+        else:
+            c = ca.SX.sym("law_state", self.robust_law.n_adaptive_states)
+            c_next, force = self.robust_law.step(c, xb, w, p)
+        self._cache = ca.Function(f"force_{self.name.replace('-', '_')}", [c, xb, q],
+                                  [c_next, force], ["law_state", "body_state", "road"],
+                                  ["law_state_next", "force"], {"cse": True})
+        return self._cache
+
+
+class SpoolRMPCController(CasadiLawController):
+    """The spool-level full-car RMPC on the EH plant: valve commands from the 22 states.
+
+    A :class:`~ehas.solvers.protocol.LawController` (no force loop; simulate it directly on
+    ``Plant(params, "eh")``).  The command is saturated by the valve model itself.
+
+    Parameters
+    ----------
+    params : SuspensionParams
+    design : FullCarDesign, optional
+        Default :meth:`FullCarDesign.spool`.
+    sample_time : float
+        Controller period [s].
+    """
+
+    def __init__(self, params: SuspensionParams, design: FullCarDesign | None = None, *,
+                 sample_time: float = 1e-3) -> None:
+        design = FullCarDesign.spool() if design is None else design
+        if not isinstance(design, FullCarDesign) or design.level != "spool":
+            raise ParameterError("design: allowed: a spool-level FullCarDesign "
+                                 "(FullCarDesign.spool())")
+        self.params = params
+        self.design = design
+        self.sample_time = _finite("sample_time", sample_time, low=0.0, strict=True)
+        self.name = "rmpc-spool"
+        self.rmpc = rmpc_fullcar(params, design, sample_time=self.sample_time)
+        self._cache: ca.Function | None = None
+
+    def initial_law_state(self) -> np.ndarray:
+        return np.zeros(0)
+
+    def casadi_law(self) -> ca.Function:
+        """``(law_state (0), plant_state (22), road (4)) -> (law_state_next, command (4))``."""
+        if self._cache is not None:
+            return self._cache
+        law = self.rmpc.law
+        x = ca.SX.sym("plant_state", law.n_x)
+        q = ca.SX.sym("road", 4)
+        c = ca.SX.sym("law_state", 0)
+        p = q if self.design.road == "measured" else ca.SX.zeros(4)
+        u = law.law(x, ca.SX.zeros(law.n_w), p)
+        self._cache = ca.Function("law_rmpc_spool", [c, x, q], [c, u],
+                                  ["law_state", "plant_state", "road"],
+                                  ["law_state_next", "command"], {"cse": True})
+        return self._cache

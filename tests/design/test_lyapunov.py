@@ -1,0 +1,394 @@
+"""Tests of ehas.design.lyapunov on small systems built here.
+
+Systems: chains of integrators (Hurwitz table), a scalar integrator with a constant
+disturbance (constants by hand), a mass-spring-damper with force input (ρ = 2) and the same
+with a first-order force lag (ρ = 3), all derived by ``ehas.design.rmpc.derive_rmpc``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from ehas.design.fuzzy import KAPPA, FuzzySettings, build_robust_law
+from ehas.design.lie import ControlAffineSystem
+from ehas.design.lyapunov import (
+    CheckResult,
+    closed_loop_matrix,
+    common_lyapunov,
+    error_dynamics,
+    estimate_residual,
+    hurwitz_check,
+    lyapunov_bound,
+    lyapunov_check,
+    lyapunov_values,
+    polytope_vertices,
+    robust_lmi_check,
+    robust_lmi_margin,
+    sampled_data_analysis,
+    sampled_data_check,
+    simulate_closed_loop,
+    trajectory_check,
+)
+from ehas.design.rmpc import chen_gains, derive_rmpc
+from ehas.errors import ParameterError
+
+DT = 1e-3  # controller sample time of every run here [s]
+P0 = ca.SX.sym("p", 0)
+
+
+def _chain(rho: int) -> tuple[ControlAffineSystem, ca.Function]:
+    """ρ integrators in series, y = x_0."""
+    x = ca.SX.sym("x", rho)
+    u = ca.SX.sym("u", 1)
+    f = ca.vertcat(x[1:], u) if rho > 1 else u
+    return (ControlAffineSystem.from_dynamics(x, u, f, x[0:1], ca.SX(0, 1)),
+            ca.Function("plant", [x, u, P0], [f]))
+
+
+def _scalar(d: float = 0.0) -> tuple[ControlAffineSystem, ca.Function]:
+    """Model ẋ = u; plant ẋ = u + d (constant disturbance d)."""
+    x = ca.SX.sym("x", 1)
+    u = ca.SX.sym("u", 1)
+    sys = ControlAffineSystem.from_dynamics(x, u, u, x, ca.SX(0, 1))
+    return sys, ca.Function("plant", [x, u, P0], [u + d])
+
+
+def _msd(m: float = 1.0, k: float = 4.0, c: float = 0.4
+         ) -> tuple[ControlAffineSystem, ca.Function]:
+    """Mass-spring-damper, force input, y = position (ρ = 2)."""
+    x = ca.SX.sym("x", 2)
+    u = ca.SX.sym("u", 1)
+    f = ca.vertcat(x[1], (-k * x[0] - c * x[1] + u) / m)
+    return (ControlAffineSystem.from_dynamics(x, u, f, x[0:1], ca.SX(0, 1)),
+            ca.Function("plant", [x, u, P0], [f]))
+
+
+def _lagged(m: float = 1.0, k: float = 4.0, c: float = 0.4, gain: float = 1.0
+            ) -> tuple[ControlAffineSystem, ca.Function]:
+    """Mass-spring-damper driven by an integrating actuator, Ḟ = gain·u (the hydraulic
+    cylinder's force-rate behaviour); y = position, ρ = 3."""
+    x = ca.SX.sym("x", 3)
+    u = ca.SX.sym("u", 1)
+    f = ca.vertcat(x[1], (-k * x[0] - c * x[1] + x[2]) / m, gain * u)
+    return (ControlAffineSystem.from_dynamics(x, u, f, x[0:1], ca.SX(0, 1)),
+            ca.Function("plant", [x, u, P0], [f]))
+
+
+def _rate_driven(m: float = 1.0) -> tuple[ControlAffineSystem, ca.Function]:
+    """A mass whose force is driven at a commanded rate, state [position, velocity,
+    acceleration], ȧ = u/m; y = position, ρ = 3."""
+    x = ca.SX.sym("x", 3)
+    u = ca.SX.sym("u", 1)
+    f = ca.vertcat(x[1], x[2], u / m)
+    return (ControlAffineSystem.from_dynamics(x, u, f, x[0:1], ca.SX(0, 1)),
+            ca.Function("plant", [x, u, P0], [f]))
+
+
+# --------------------------------------------------------------------------------------------
+# Hurwitz
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("rho", "r"), [(1, 0), (2, 0), (3, 0), (4, 0), (5, 0), (6, 0),
+                                        (5, 1), (6, 1), (6, 2)])
+def test_hurwitz_matches_numpy_roots(rho: int, r: int) -> None:
+    sys, _ = _chain(rho)
+    law = derive_rmpc(sys, 0.7, r)
+    K = chen_gains(rho, r, 0.7)
+    # independent: numpy's polynomial roots of s^rho + K_{rho-1} s^{rho-1} + ... + K_0
+    roots = np.roots(np.concatenate([[1.0], K[::-1]]))
+    expected = bool(np.all(roots.real < 0))
+    res = hurwitz_check(law)
+    assert isinstance(res, CheckResult)
+    assert res.passed is expected
+    # 1e-8 relative: companion-matrix eigenvalues and np.roots agree to ~1e-12 for these
+    # well-separated roots of degree <= 6; 1e-8 leaves margin for multiple-root sensitivity.
+    assert res.figure == pytest.approx(float(np.max(roots.real)), rel=1e-8, abs=1e-10)
+    got = np.sort_complex(error_dynamics(law)[0].roots)
+    np.testing.assert_allclose(got, np.sort_complex(roots), rtol=1e-8)
+
+
+def test_rho5_r0_is_not_hurwitz_and_rho4_is() -> None:
+    # The Chen gains of (5, 0) put a pair in the right half plane (EQUATIONS.md §4).
+    assert not hurwitz_check(derive_rmpc(_chain(5)[0], 1.0, 0)).passed
+    assert hurwitz_check(derive_rmpc(_chain(4)[0], 1.0, 0)).passed
+
+
+# --------------------------------------------------------------------------------------------
+# Constants by hand
+# --------------------------------------------------------------------------------------------
+
+
+def test_scalar_nominal_constants_by_hand() -> None:
+    T, d = 0.5, 0.3
+    K = 1.5 / T
+    sys, plant = _scalar(d)
+    law = derive_rmpc(sys, T)
+    res = estimate_residual(law, plant, ([-1.0], [1.0]), n_fit=50, n_check=50)
+    # residual P = ė + K e = (u + d) + K x with u = -K x: exactly d everywhere
+    np.testing.assert_allclose(res.eps_bar, [d], rtol=1e-12)
+    q0 = 2.0
+    b = lyapunov_bound(law, res, Q0=q0)
+    QL = q0 / (2 * K)                   # A = -K: -2K QL = -q0
+    c1 = q0 / (2 * QL)                  # n_y = 1 (no robust term): half the rate, = K
+    c2 = QL**2 * d**2 / q0              # ||QL B||^2 eps^2 / lambda_min(Q0)
+    assert b.channels[0].QL[0, 0] == pytest.approx(QL, rel=1e-12)
+    assert b.c1 == pytest.approx(c1, rel=1e-12)
+    assert b.c2 == pytest.approx(c2, rel=1e-12)
+    assert b.c1 == pytest.approx(K, rel=1e-12)
+    # the ultimate bound is exactly d/K, the steady state of ė = -K e + d
+    assert b.ultimate_bound == pytest.approx(d / K, rel=1e-12)
+    traj = simulate_closed_loop(law, plant, [1.0], 10.0, dt=DT)
+    # after 10 s = 30 time constants the error sits at d/K (Euler-exact for a ZOH integrator)
+    assert traj.states[-1, 0] == pytest.approx(d / K, rel=1e-9)
+    assert trajectory_check(law, b, traj).passed
+
+
+def test_scalar_robust_constants_by_hand() -> None:
+    T, d = 0.5, 0.4
+    K = 1.5 / T
+    sys, plant = _scalar(d)
+    law = derive_rmpc(sys, T)
+    st = FuzzySettings(input_ranges=((-1.0, 1.0),), n_sets=3, weight_mode="sigma",
+                       weight_sigma=0.5, weight_gain=2.0, alpha_sigma=2.0, alpha_gain=1.0,
+                       alpha_bound=5.0, eta=0.01)
+    robust = build_robust_law(law, st, dt=DT)
+    res = estimate_residual(robust, plant, ([-1.0], [1.0]), n_fit=200, n_check=200)
+    # The normalised basis sums to 1, so ω* = d·1 fits P = d exactly: ||ω*|| = d √3, ε̄ ≈ 0.
+    assert res.omega_star_norm[0] == pytest.approx(d * math.sqrt(3), rel=1e-9)
+    assert res.eps_bar[0] < 1e-12  # least-squares round-off on O(1) numbers
+    b = lyapunov_bound(robust, res)
+    QL = 1.0 / (2 * K)
+    c_e = 1.0 / QL                      # no Young term: full rate 2K = 6
+    r_w = 0.5 * 2.0                     # σΓ = 1 < 6, weights unbounded: c1 = 1
+    c1 = min(c_e, r_w)
+    r_a = 2.0 * 1.0                     # σ_α γ_α = 2 >= c1: the bounded α block adds 0
+    assert r_a >= c1
+    eps = float(res.eps_bar[0])
+    c2 = 0.5 * 0.5 * 3 * d**2 + 0.5 * 2.0 * eps**2 + KAPPA * 0.01
+    assert b.c1 == pytest.approx(c1, rel=1e-12)
+    assert b.c2 == pytest.approx(c2, rel=1e-9)
+    assert b.ultimate_bound == pytest.approx(math.sqrt(2 * c2 / (c1 * QL)), rel=1e-9)
+    traj = simulate_closed_loop(robust, plant, [0.8], 6.0, dt=DT)
+    assert trajectory_check(robust, b, traj).passed
+    assert lyapunov_check(b).passed
+
+
+# --------------------------------------------------------------------------------------------
+# Residual estimate
+# --------------------------------------------------------------------------------------------
+
+
+def test_residual_of_mass_perturbation_matches_analytic_maximum() -> None:
+    m0, k0, c0, T = 1.0, 4.0, 0.4, 0.5
+    sys, _ = _msd(m0, k0, c0)
+    law = derive_rmpc(sys, T)
+    m, k, c = 1.3, 3.2, 0.5
+    _, plant = _msd(m, k, c)
+    K0, K1 = chen_gains(2, 0, T)
+    # independent: u = m0 (-K0 x - K1 v) + k0 x + c0 v, P = v̇_plant + K0 x + K1 v, linear in
+    # (x, v), so its maximum modulus over the box is at a corner.
+    corners = np.array([[sx, sv] for sx in (-1.0, 1.0) for sv in (-2.0, 2.0)])
+    def P(x: float, v: float) -> float:
+        u = m0 * (-K0 * x - K1 * v) + k0 * x + c0 * v
+        return (-k * x - c * v + u) / m + K0 * x + K1 * v
+    exact = max(abs(P(*cn)) for cn in corners)
+    res = estimate_residual(law, plant, ([-1.0, -2.0], [1.0, 2.0]), n_check=4000, seed=3)
+    assert res.residual_max[0] <= exact * (1 + 1e-12)
+    # 4000 uniform points in 2-D come within ~2 % of a corner in each coordinate with
+    # overwhelming probability; 0.9 of the corner value is a safe floor.
+    assert res.residual_max[0] >= 0.9 * exact
+    assert res.delta_bar[0] == 0.0  # position/velocity chain is shared by model and plant
+
+
+def test_delta_bar_nonzero_when_chain_differs() -> None:
+    sys, _ = _lagged()
+    law = derive_rmpc(sys, 0.5)
+    _, same = _lagged()
+    _, heavy = _lagged(m=1.3)
+    region = ([-0.5, -1.0, -5.0], [0.5, 1.0, 5.0])
+    assert estimate_residual(law, same, region, n_check=200, n_fit=10).delta_bar[0] == 0.0
+    # acceleration row of ê is the model's, d/dt of velocity the plant's: δ ≠ 0
+    assert estimate_residual(law, heavy, region, n_check=200, n_fit=10).delta_bar[0] > 1e-3
+
+
+# --------------------------------------------------------------------------------------------
+# Trajectory check
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("perturbation", [dict(m=1.0), dict(m=1.3, k=3.2), dict(m=0.7, c=0.5)])
+def test_trajectory_bound_holds_nominal_and_perturbed(perturbation: dict) -> None:
+    sys, _ = _msd()
+    law = derive_rmpc(sys, 0.5)
+    _, plant = _msd(**perturbation)
+    region = ([-1.0, -2.0], [1.0, 2.0])
+    b = lyapunov_bound(law, estimate_residual(law, plant, region))
+    traj = simulate_closed_loop(law, plant, [0.5, 0.0], 4.0, dt=DT)
+    res = trajectory_check(law, b, traj, region=region)
+    assert res.passed, res.detail
+    assert "0.0 % of samples outside" in res.detail
+
+
+def test_trajectory_check_fails_with_wrong_c1() -> None:
+    sys, _ = _msd()
+    law = derive_rmpc(sys, 0.5)
+    _, plant = _msd(m=1.3)
+    b = lyapunov_bound(law, estimate_residual(law, plant, ([-1.0, -2.0], [1.0, 2.0])))
+    traj = simulate_closed_loop(law, plant, [0.5, 0.0], 4.0, dt=DT)
+    assert trajectory_check(law, b, traj).passed
+    # A 20 times faster decay than the true closed loop's (slowest pole 2.5 1/s, c1 ~0.3)
+    # and a floor 1000 times lower must be violated by the actual V(t).
+    wrong = [dataclasses.replace(c, c1=20 * c.c1, c2=c.c2 / 50) for c in b.channels]
+    bad = dataclasses.replace(b, channels=tuple(wrong))
+    res = trajectory_check(law, bad, traj)
+    assert not res.passed
+    assert res.figure > 1.5
+
+
+def test_robust_law_trajectory_bound_on_perturbed_plant() -> None:
+    sys, _ = _msd()
+    law = derive_rmpc(sys, 0.5)
+    st = FuzzySettings(input_ranges=((-1.0, 1.0), (-2.0, 2.0)), n_sets=3, weight_bound=10.0,
+                       alpha_bound=10.0, eta=0.01)
+    robust = build_robust_law(law, st, dt=DT)
+    _, plant = _msd(m=1.3, k=3.2)
+    region = ([-1.0, -2.0], [1.0, 2.0])
+    res = estimate_residual(robust, plant, region)
+    # mismatch: G_p G+ = m0/m, |1 - 1/1.3| (M + ᾱ) exactly
+    assert res.mismatch[0] == pytest.approx((1 - 1 / 1.3) * 20.0, rel=1e-9)
+    b = lyapunov_bound(robust, res)
+    traj = simulate_closed_loop(robust, plant, [0.5, 0.0], 3.0, dt=DT)
+    V = lyapunov_values(robust, b, traj)
+    assert V.shape == (traj.time.size, 1) and np.all(V >= 0)
+    assert trajectory_check(robust, b, traj).passed
+
+
+# --------------------------------------------------------------------------------------------
+# Sampled-data check
+# --------------------------------------------------------------------------------------------
+
+
+def _double_integrator_phi(K: np.ndarray, dt: float) -> np.ndarray:
+    """Independent ZOH closed loop of ẍ = u, u = -K0 x - K1 v, by the textbook formulas."""
+    phi = np.array([[1.0, dt], [0.0, 1.0]])
+    gam = np.array([[dt**2 / 2], [dt]])
+    return phi - gam @ K.reshape(1, 2)
+
+
+@pytest.mark.parametrize(("T", "stable"), [(0.2, True), (0.05, True), (1.2e-3, False)])
+def test_sampled_data_matches_textbook_zoh(T: float, stable: bool) -> None:
+    sys, plant = _chain(2)
+    law = derive_rmpc(sys, T)
+    sd = sampled_data_analysis(law, plant, DT)
+    phi = _double_integrator_phi(chen_gains(2, 0, T), DT)
+    # expm of a nilpotent block matrix is exact up to round-off: 1e-10 relative
+    np.testing.assert_allclose(sd.Phi, phi, rtol=1e-10, atol=1e-12)
+    rho = float(np.max(np.abs(np.linalg.eigvals(phi))))
+    assert sd.spectral_radius == pytest.approx(rho, rel=1e-10)
+    res = sampled_data_check(law, plant, DT)
+    assert res.passed is stable
+    if stable:
+        # the discrete Lyapunov equation holds: residual at round-off of ||P||
+        resid = phi.T @ sd.P @ phi - sd.P + np.eye(2)
+        assert np.max(np.abs(resid)) < 1e-8 * np.max(np.abs(sd.P))
+
+
+# --------------------------------------------------------------------------------------------
+# Robust LMI check
+# --------------------------------------------------------------------------------------------
+
+
+def _lagged_vertices(law: object, ranges: dict) -> object:
+    def verts(s: float) -> list[np.ndarray]:
+        out = []
+        for v in polytope_vertices(ranges, s):
+            _, pl = _lagged(m=v.get("mass", 1.0), k=4.0 * v.get("spring", 1.0),
+                            gain=v.get("gain", 1.0))
+            out.append(closed_loop_matrix(law, pl))
+        return out
+    return verts
+
+
+def test_lmi_feasible_small_box_and_certificate_holds_inside() -> None:
+    sys, _ = _lagged()
+    law = derive_rmpc(sys, 0.5)
+    verts = _lagged_vertices(law, {"mass": 0.1, "spring": 0.1})
+    ok, P, info = common_lyapunov(verts(1.0))
+    assert ok, info
+    # independent: the certificate must hold at random interior points of the box
+    # (A is multi-affine in (1/m, k), so the hull argument covers them)
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        fm, fk = 1 + 0.1 * (2 * rng.random() - 1), 1 + 0.1 * (2 * rng.random() - 1)
+        A = closed_loop_matrix(law, _lagged(m=fm, k=4.0 * fk)[1])
+        assert np.max(np.linalg.eigvalsh(A.T @ P + P @ A)) < 0
+    margin = robust_lmi_margin(verts, s_max=3.0, tol=0.05)
+    assert margin.feasible_at_one
+    assert robust_lmi_check(margin).passed
+
+
+def test_lmi_infeasible_for_mass_times_ten() -> None:
+    sys, _ = _rate_driven()
+    law = derive_rmpc(sys, 0.5)
+    A_nom = closed_loop_matrix(law, _rate_driven()[1])
+    A_heavy = closed_loop_matrix(law, _rate_driven(m=10.0)[1])
+    # independent: the loop is s^3 + (m0/m)(K2 s^2 + K1 s + K0); Routh needs
+    # m/m0 < K1 K2 / K0 = c1 c2 / c0 = 2.8 with Chen's (3, 0) gains, so with ten times the
+    # mass it is unstable and no Lyapunov function, common or not, can exist
+    assert np.max(np.linalg.eigvals(A_heavy).real) > 0
+    ok, P, info = common_lyapunov([A_nom, A_heavy])
+    assert not ok and P is None
+    assert common_lyapunov([A_nom])[0]
+
+
+def test_lmi_margin_bisection_brackets_the_stability_limit() -> None:
+    sys, _ = _lagged()
+    law = derive_rmpc(sys, 0.5)
+    verts = _lagged_vertices(law, {"gain": 0.3})
+    res = robust_lmi_margin(verts, s_max=3.0, tol=0.02)
+    # A common P cannot exist beyond the scale where a vertex loses stability: find it
+    # independently by a fine scan of the vertex eigenvalues.
+    s_unstable = next(s for s in np.arange(0.0, 3.0, 0.01)
+                      if any(np.max(np.linalg.eigvals(A).real) >= 0 for A in verts(s)))
+    assert res.scale <= s_unstable
+    assert res.scale > 0.0
+
+
+# --------------------------------------------------------------------------------------------
+# Validation
+# --------------------------------------------------------------------------------------------
+
+
+def test_bad_inputs_raise_parameter_error() -> None:
+    sys, plant = _msd()
+    law = derive_rmpc(sys, 0.5)
+    with pytest.raises(ParameterError, match="region"):
+        estimate_residual(law, plant, ([-1.0], [1.0]))
+    with pytest.raises(ParameterError, match="plant"):
+        estimate_residual(law, _scalar()[1], ([-1.0, -1.0], [1.0, 1.0]))
+    with pytest.raises(ParameterError, match="scale"):
+        polytope_vertices({"mass": 0.3}, 4.0)
+    with pytest.raises(ParameterError, match="dt"):
+        simulate_closed_loop(law, plant, [0.0, 0.0], 1.0, dt=float("nan"))
+    with pytest.raises(ParameterError, match="A_list"):
+        common_lyapunov([np.eye(2), np.eye(3)])
+
+
+def test_lmi_agrees_with_solvers_cvx_formulation() -> None:
+    # second method: ehas.solvers.cvx.common_lyapunov_lmi (P >= I, vertex LMIs <= -eps I,
+    # no balancing) must reach the same verdict on these well-conditioned 3x3 sets
+    from ehas.solvers.cvx import common_lyapunov_lmi
+
+    sys, _ = _rate_driven()
+    law = derive_rmpc(sys, 0.5)
+    small = [closed_loop_matrix(law, _rate_driven(m=f)[1]) for f in (0.9, 1.1)]
+    absurd = [closed_loop_matrix(law, _rate_driven(m=f)[1]) for f in (1.0, 10.0)]
+    for mats in (small, absurd):
+        assert common_lyapunov(mats)[0] is common_lyapunov_lmi(mats)[0]
+    assert common_lyapunov(small)[0] and not common_lyapunov(absurd)[0]

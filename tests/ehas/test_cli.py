@@ -1,0 +1,89 @@
+"""The ``ehas`` command line: exit codes, JSON contracts and usage errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from ehas.cli import main
+from ehas.metrics import METRIC_NAMES
+from ehas.studies import CONTROLLER_NAMES
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "ehas.cli", *args], capture_output=True,
+                          text=True, timeout=600)
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["simulate", "--controller", "fuzzy-pid", "--scenario", "bump"], "fuzzy-pid"),
+    (["simulate", "--controller", "lqr", "--scenario", "iso-Z"], "iso-Z"),
+    (["simulate", "--controller", "lqr@fast", "--scenario", "bump"], "lqr@fast"),
+    (["simulate", "--controller", "lqr", "--scenario", "bump", "--speed", "-3"], "--speed"),
+    (["simulate", "--controller", "lqr", "--scenario", "bump", "--duration", "0"],
+     "--duration"),
+    (["simulate", "--scenario", "bump"], "--controller"),
+    (["compare", "--config", "/nonexistent/ehas.toml"], "ehas.toml"),
+    (["compare", "--controllers", "passive,banana"], "banana"),
+    (["frobnicate"], "frobnicate"),
+])
+def test_usage_errors_exit_2_with_one_line(args: list[str], needle: str, capsys) -> None:
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err
+    assert len(err.splitlines()) == 1
+
+
+def test_bad_config_values_exit_2(tmp_path, capsys) -> None:
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[vehicle]\nsprung_mass = -5.0\n")
+    assert main(["simulate", "--controller", "passive", "--scenario", "bump", "--config",
+                 str(cfg)]) == 2
+    assert "sprung_mass" in capsys.readouterr().err
+    cfg.write_text("[study]\nwarp_speed = 9\n")
+    assert main(["compare", "--config", str(cfg)]) == 2
+    assert "warp_speed" in capsys.readouterr().err
+
+
+def test_help_exits_0() -> None:
+    proc = run_cli("--help")
+    assert proc.returncode == 0 and "compare" in proc.stdout
+    for cmd in ("simulate", "compare", "check", "codegen"):
+        proc = run_cli(cmd, "--help")
+        assert proc.returncode == 0, proc.stderr
+
+
+def test_simulate_json_only_on_stdout(tmp_path) -> None:
+    proc = run_cli("simulate", "--controller", "skyhook@ideal", "--scenario", "bump",
+                   "--duration", "1.0", "--json", "--plot", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)  # nothing but JSON on stdout
+    assert set(METRIC_NAMES) <= set(doc["metrics"])
+    assert doc["metrics"]["min_pressure_margin"] is None  # ideal actuator: not applicable
+    assert "stage" in proc.stderr  # progress goes to stderr
+    assert (tmp_path / "bump_heave_acc.png").exists()
+    assert (tmp_path / "bump_strokes.png").exists()
+
+
+def test_compare_json_schema(tmp_path) -> None:
+    """Every metric key for every controller and scenario (schema, not numbers)."""
+    proc = run_cli("compare", "--json", "--out", str(tmp_path), "--bump-duration", "0.5",
+                   "--iso-duration", "0.5", "--no-plots")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert set(doc) == {"scenarios", "meta"}
+    assert set(doc["scenarios"]) == {"bump", "iso-C"}
+    for scenario in doc["scenarios"].values():
+        controllers = scenario["controllers"]
+        assert set(controllers) == set(CONTROLLER_NAMES)
+        for metrics in controllers.values():
+            assert set(METRIC_NAMES) <= set(metrics)
+            for key in METRIC_NAMES:
+                assert metrics[key] is None or isinstance(metrics[key], int | float)
+    for key in ("ehas", "casadi", "osqp", "params", "seed", "time"):
+        assert key in doc["meta"]
+    assert json.loads((tmp_path / "results.json").read_text()) == doc
+    assert "peak_heave_acc" in (tmp_path / "report.md").read_text()
