@@ -104,8 +104,12 @@ class RideWeights:
     """Acceptable roll acceleration [rad/s²]."""
     stroke: float = 0.04
     """Acceptable stroke [m] (half the 0.08 m limit)."""
-    tyre_deflection: float = 0.01
-    """Acceptable tyre deflection [m] (about half the static deflection)."""
+    tyre_deflection: float = 0.015
+    """Acceptable tyre deflection [m] (about 80 % of the static deflection, 0.0186 m front).
+    Chosen with :func:`stationary_rms` on ISO-C at 72 km/h (seed set): 0.01 m gives the
+    LQR −18 % RMS heave acceleration against passive for +31 % RMS tyre load, 0.015 m
+    gives −31 % for +47 %, 0.02 m −37 % for +59 %; 0.015 m is the smallest scale that
+    clears the −25 % comfort target with margin."""
     force: float = 3000.0
     """Acceptable actuator force [N]."""
 

@@ -1051,25 +1051,28 @@ class PID(FOPID):
 # ValveServo of ehas.design.force_loop (spool feedback g_s = 1000 1/s), seed 0).  Retune
 # when the servo defaults change.
 FORCE_FOPID_GAINS = FOPIDGains(
-    kp=1.8295702873992263, ki=1.017378492287543e-06, kd=1.3496770969282756,
-    lam=0.51606278535346, mu=1.0,
+    kp=1.6823314089036046, ki=1.0239797000179244e-06, kd=1.468799140876394,
+    lam=0.5162303435469302, mu=1.0,
 )
 """Normalised FOPID force-loop gains (see the comment above).
 
-Tuned 2026-12-13 by benchmarks/tune_fopid_defaults.py (480 evaluations, 122 s): criterion
-J = 3.4418 (mean step ITAE 0.810, mean overshoot 10.3 %, random-demand error 1.12 %, valve
-saturated 1.0 % of the time).  λ and K̂_I sit near the lower edges of the search box: the
-optimum has almost no integral action (the flow feed-forward of the valve servo already
-cancels the force disturbance of the stroke motion)."""
+Tuned 2026-12-13 by benchmarks/tune_fopid_defaults.py (480 evaluations, 154 s), with the
+loop-stability constraint of the criterion (every mode of the linearised sampled loop above
+20 Hz decays at >= 5 1/s; measured: >= 14.2 1/s): criterion J = 3.4446 (mean step ITAE
+0.839, mean overshoot 7.9 %, random-demand error 1.21 %, valve saturated 1.00 % of the
+time).  λ and K̂_I sit near the lower edges of the search box: the optimum has almost no
+integral action (the flow feed-forward of the valve servo already cancels the force
+disturbance of the stroke motion).  The first tuning, without the stability constraint,
+returned K̂_D = 1.35 with K̂_P = 1.83, whose 344 Hz oil-column mode grew at 5.4 1/s."""
 
 FORCE_PID_GAINS = FOPIDGains(
-    kp=1.7222359471776794, ki=5.748109491952786e-05, kd=1.007440577849631, lam=1.0, mu=1.0
+    kp=1.7821960730182562, ki=0.00010813733399907243, kd=1.008618379501621, lam=1.0, mu=1.0
 )
 """Normalised integer-PID force-loop gains, tuned by the same procedure.
 
-Tuned 2026-12-13 by benchmarks/tune_fopid_defaults.py (240 evaluations, 57 s): criterion
-J = 3.4928 (mean step ITAE 0.816, mean overshoot 10.1 %, random-demand error 1.18 %, valve
-saturated 0.99 % of the time)."""
+Tuned 2026-12-13 by benchmarks/tune_fopid_defaults.py (240 evaluations, 47 s):
+criterion J = 3.4930 (mean step ITAE 0.811, mean overshoot 11.0 %, random-demand error
+1.14 %, valve saturated 0.99 % of the time; fast modes decay at >= 66.5 1/s)."""
 
 _FORCE_BAND_LOW = 0.1
 """Lower edge of the fractional band of the force loop [rad/s]."""

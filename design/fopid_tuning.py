@@ -66,6 +66,7 @@ import casadi as ca
 import numpy as np
 import scipy.optimize as spo
 
+from ehas.design.baselines import Passive
 from ehas.design.fopid import (
     FOPID,
     FOPIDGains,
@@ -78,7 +79,12 @@ from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
 from ehas.models.road import RoadProfile
 from ehas.models.vehicle import N_BODY_STATES
-from ehas.solvers.integrate import SimulationResult, SimulationSettings, simulate
+from ehas.solvers.integrate import (
+    SimulationResult,
+    SimulationSettings,
+    sampled_loop_matrix,
+    simulate,
+)
 
 __all__ = [
     "StepDemand",
@@ -93,6 +99,8 @@ __all__ = [
     "random_tracking_error",
     "TuningCriterion",
     "CriterionValue",
+    "loop_decay_rates",
+    "loop_is_stable",
     "evaluate_criterion",
     "TuningBounds",
     "TuningResult",
@@ -632,6 +640,15 @@ class TuningCriterion:
     servo: ValveServo = field(default_factory=ValveServo)
     """Valve servo of the cascade (the gains are tuned for this servo: its spool-position
     feedback sets the speed of the spool the feedback acts through)."""
+    min_decay: float = 5.0
+    """Every mode of the linearised sampled force loop above ``fast_mode_frequency`` must
+    decay at least this fast [1/s]; a gain set that violates it counts as diverged.  The
+    step and random runs alone cannot see a slowly growing oil-column oscillation: the
+    first tuning without this constraint returned a loop whose 344 Hz mode grew at
+    5.4 1/s, invisible in a 1 s run, a limit cycle in a 20 s one."""
+    fast_mode_frequency: float = 20.0
+    """Frequency above which ``min_decay`` applies [Hz]; slower modes must only be stable
+    (the body modes of the car on its springs belong to the plant, not to the loop)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.steps, StepDemand):
@@ -649,6 +666,8 @@ class TuningCriterion:
                      "saturation_weight"):
             _non_negative("TuningCriterion", name, getattr(self, name))
         _positive("TuningCriterion", "divergence_value", self.divergence_value)
+        _non_negative("TuningCriterion", "min_decay", self.min_decay)
+        _non_negative("TuningCriterion", "fast_mode_frequency", self.fast_mode_frequency)
         if not isinstance(self.servo, ValveServo):
             raise ParameterError(f"TuningCriterion.servo must be a ValveServo, got "
                                  f"{type(self.servo).__name__}")
@@ -672,6 +691,35 @@ class CriterionValue:
     """True if a run raised SimulationError (then value = divergence_value)."""
 
 
+def loop_decay_rates(params: SuspensionParams, feedback: ForceFeedback,
+                     servo: ValveServo | None = None, dt: float = 1e-3
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Decay rates [1/s] and frequencies [Hz] of the sampled EH force loop's modes.
+
+    The loop is the zero-demand cascade on the EH plant at rest, linearised exactly over
+    one tick (:func:`~ehas.solvers.integrate.sampled_loop_matrix`); a mode z gives the
+    decay rate −ln|z|/dt and the frequency arg(z)/(2π dt).
+    """
+    plant = Plant(params, "eh")
+    settings = SimulationSettings(control_dt=dt)
+    matrix = sampled_loop_matrix(plant, for_plant(Passive(), plant, feedback, servo),
+                                 settings)
+    z = np.linalg.eigvals(matrix)
+    z = z[np.abs(z) > 0]
+    return -np.log(np.abs(z)) / dt, np.abs(np.angle(z)) / (2 * math.pi * dt)
+
+
+def loop_is_stable(params: SuspensionParams, feedback: ForceFeedback,
+                   criterion: TuningCriterion | None = None) -> bool:
+    """Every mode stable, and the fast ones decaying at ``min_decay`` or faster."""
+    crit = criterion or TuningCriterion()
+    if isinstance(feedback, ParametricFOPID):  # its coefficient states are constant
+        feedback = feedback.controller
+    decay, freq = loop_decay_rates(params, feedback, crit.servo, crit.steps.sample_time)
+    fast = freq > crit.fast_mode_frequency
+    return bool(np.all(decay > 0) and np.all(decay[fast] >= crit.min_decay))
+
+
 def evaluate_criterion(params: SuspensionParams, feedback: ForceFeedback,
                        criterion: TuningCriterion | None = None) -> CriterionValue:
     """Run the step (and random) demands with ``feedback`` and return J.
@@ -684,6 +732,8 @@ def evaluate_criterion(params: SuspensionParams, feedback: ForceFeedback,
     criterion : TuningCriterion, optional
     """
     crit = criterion or TuningCriterion()
+    if not loop_is_stable(params, feedback, crit):
+        return CriterionValue(crit.divergence_value, math.inf, math.inf, math.inf, 1.0, True)
     try:
         step_run = ForceTrackingRig(params, crit.steps, servo=crit.servo).run(feedback)
         figures = step_figures(step_run, crit.steps, crit.reference_time)

@@ -154,7 +154,13 @@ class CheckSettings:
     stroke_limit: float = 0.08
     """Suspension stroke limit [m] (EQUATIONS.md §8)."""
     tyre_load_limit: float = 1.0
-    """Limit of the dynamic-to-static tyre-load ratio (road holding)."""
+    """Road holding on the random road: the largest unloading −F_dyn/F_static must stay
+    below this (at 1 the wheel leaves the ground)."""
+    bump_tyre_factor: float = 1.1
+    """Road holding on the bump: the unloading may exceed passive's by this factor at most.
+    The point-contact tyre sees the bump edge sharply and the passive car itself unloads
+    to 1.15 on the default bump (EQUATIONS.md §3), so an absolute limit of 1 would fail
+    every controller, passive included."""
     codegen_samples: int = 200
     """Random states of the generated-C comparison."""
 
@@ -173,7 +179,7 @@ class CheckSettings:
             raise ParameterError(f"CheckSettings.ranges: got {self.ranges!r}; allowed: four "
                                  "relative half-ranges in (0, 1)")
         for name in ("trajectory_duration", "lmi_s_max", "lmi_tol", "cond_limit",
-                     "stroke_limit", "tyre_load_limit"):
+                     "stroke_limit", "tyre_load_limit", "bump_tyre_factor"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ParameterError(f"CheckSettings.{name}: got {v!r}; allowed: a finite "
@@ -577,12 +583,25 @@ def _lmi_check(dm: DesignModel, config: CheckConfig, settings: CheckSettings, qu
 
 
 def constraint_results(metrics: Mapping[str, float | None], params: SuspensionParams,
-                       scenario: str, settings: CheckSettings) -> list[CheckResult]:
-    """The four constraint checks of one run from its metrics (DESIGN.md §3 names)."""
+                       scenario: str, settings: CheckSettings,
+                       passive: Mapping[str, float | None] | None = None
+                       ) -> list[CheckResult]:
+    """The four constraint checks of one run from its metrics (DESIGN.md §3 names).
+
+    Road holding uses the unloading ratio ``max_tyre_unload_ratio``: below
+    ``tyre_load_limit`` on a random road, and at most ``bump_tyre_factor`` times the
+    passive car's on the bump (``passive`` gives its metrics).
+    """
     fmax = params.hydraulics.max_force
+    tyre_limit = settings.tyre_load_limit
+    tyre_rel = "<"
+    if scenario == "bump" and passive is not None \
+            and passive.get("max_tyre_unload_ratio") is not None:
+        tyre_limit = settings.bump_tyre_factor * float(passive["max_tyre_unload_ratio"])
+        tyre_rel = "<="
     rows = [
         ("stroke", "max_stroke", settings.stroke_limit, "<=", "m"),
-        ("tyre_load", "max_tyre_load_ratio", settings.tyre_load_limit, "<", "-"),
+        ("tyre_load", "max_tyre_unload_ratio", tyre_limit, tyre_rel, "-"),
         ("force", "max_actuator_force", fmax, "<=", "N"),
         ("pressure_margin", "min_pressure_margin", 0.0, ">", "Pa"),
     ]
@@ -596,46 +615,22 @@ def constraint_results(metrics: Mapping[str, float | None], params: SuspensionPa
             continue
         v = float(value)
         ok = {"<=": v <= limit, "<": v < limit, ">": v > limit}[rel]
-        out.append(CheckResult(name, bool(ok), v, f"{rel} {limit:g} {unit}", f"{key} = {v:.4g} "
-                               f"{unit}"))
+        out.append(CheckResult(name, bool(ok), v, f"{rel} {limit:.4g} {unit}",
+                               f"{key} = {v:.4g} {unit}"))
     return out
 
 
 def _run_scenario(config: CheckConfig, scenario: str, duration: float | None) -> Any:
-    """run_one for the default design, else the same steps with this design's controller."""
-    from ehas.design.rmpc_fullcar import FullCarDesign
+    """The designed RMPC (through the EH actuators) on one scenario."""
+    from ehas.design.rmpc_fullcar import RMPCController
     from ehas.studies import run_one
 
     name = "rmpc" if config.robust else "rmpc-nominal"
-    if config.design == FullCarDesign():
-        return run_one(name, scenario, config.study, duration=duration)
-    from ehas.design.force_loop import PIForceLoop, for_plant
-    from ehas.design.rmpc_fullcar import RMPCController
-    from ehas.models.plant import Plant
-    from ehas.solvers.integrate import simulate
-    from ehas.studies import RunOutcome, make_road, metrics_of
-
-    study = config.study
-    plant = Plant(study.params, "eh")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        outer = RMPCController(study.params, robust=config.robust,
-                               sample_time=study.control_dt, design=config.design)
-    if study.force_loop == "pi":
-        inner = PIForceLoop(study.params.hydraulics)
-    else:
-        from ehas.design.fopid import default_force_fopid
-
-        inner = default_force_fopid(study.params, dt=study.control_dt)
-    controller = for_plant(outer, plant, inner)
-    controller.name = name
-    is_bump = scenario == "bump"
-    speed = study.bump_speed_kmh if is_bump else study.iso_speed_kmh
-    length = duration or (study.bump_duration if is_bump else study.iso_duration)
-    road = make_road(scenario, study.params, speed_kmh=speed, duration=length + 0.01,
-                     seed=study.seed, dt=study.plant_dt)
-    result = simulate(plant, controller, road, study.simulation, duration=length)
-    return RunOutcome(result, metrics_of(result, study.params, plant))
+        outer = RMPCController(config.study.params, robust=config.robust,
+                               sample_time=config.study.control_dt, design=config.design)
+    return run_one(name, scenario, config.study, duration=duration, outer=outer)
 
 
 def _constraint_checks(config: CheckConfig, settings: CheckSettings, quick: bool
@@ -652,7 +647,11 @@ def _constraint_checks(config: CheckConfig, settings: CheckSettings, quick: bool
             out.append(CheckResult(f"constraints.{scenario}.run", False, "diverged",
                                    "a finite run", str(exc)[:300]))
             continue
-        out.extend(constraint_results(run.metrics, config.params, scenario, settings))
+        from ehas.studies import run_one
+
+        passive = run_one("passive", scenario, config.study, duration=duration).metrics
+        out.extend(constraint_results(run.metrics, config.params, scenario, settings,
+                                      passive))
     return out
 
 

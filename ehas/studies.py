@@ -217,16 +217,23 @@ _BUILDERS: Mapping[str, Callable[[StudyConfig, Plant], Any]] = {
 }
 
 
-def build_controller(name: str, config: StudyConfig) -> tuple[Any, Plant]:
-    """The plant and the simulator-ready controller of a named controller."""
+def build_controller(name: str, config: StudyConfig, *, outer: Any = None
+                     ) -> tuple[Any, Plant]:
+    """The plant and the simulator-ready controller of a named controller.
+
+    ``outer`` replaces the named controller's own design (e.g. an RMPC with another
+    :class:`~ehas.design.rmpc_fullcar.FullCarDesign`); the name still picks the plant
+    (``@ideal`` or EH) and labels the run.
+    """
     from ehas.design.baselines import Passive
     from ehas.design.force_loop import for_plant
 
     base, ideal = parse_controller(name)
     plant = Plant(config.params, "ideal" if ideal else "eh")
-    if base == "passive":
+    if base == "passive" and outer is None:
         return for_plant(Passive(), plant), plant
-    outer = _BUILDERS[base](config, plant)
+    if outer is None:
+        outer = _BUILDERS[base](config, plant)
     if hasattr(outer, "force_law"):
         inner = None if ideal else _force_feedback(config, plant)
         controller = for_plant(outer, plant, inner)
@@ -245,10 +252,15 @@ class RunOutcome:
 
 
 def run_one(name: str, scenario: str, config: StudyConfig, *,
-            speed_kmh: float | None = None, duration: float | None = None) -> RunOutcome:
-    """Run one controller on one scenario and compute its metrics."""
+            speed_kmh: float | None = None, duration: float | None = None,
+            outer: Any = None) -> RunOutcome:
+    """Run one controller on one scenario and compute its metrics.
+
+    ``outer`` optionally replaces the named controller's design (see
+    :func:`build_controller`).
+    """
     check_scenario(scenario)
-    controller, plant = build_controller(name, config)
+    controller, plant = build_controller(name, config, outer=outer)
     is_bump = scenario == "bump"
     speed = speed_kmh or (config.bump_speed_kmh if is_bump else config.iso_speed_kmh)
     length = duration or (config.bump_duration if is_bump else config.iso_duration)

@@ -38,7 +38,7 @@ from ehas.solvers.compile import CompileInfo, compile_function
 from ehas.solvers.protocol import Measurement, offers_law
 
 __all__ = ["SimulationSettings", "SimulationResult", "simulate", "rk4_step_function",
-           "plant_tick_function", "state_scales"]
+           "plant_tick_function", "state_scales", "sampled_loop_matrix"]
 
 
 @dataclass(frozen=True)
@@ -399,3 +399,30 @@ def _run_python(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarray,
     times = np.arange(n_ticks) * settings.control_dt
     return _assemble(times, states[:n_ticks], commands, grid, sig, settings, name, plant,
                      np.array(step_times), {"compile": info.mode, "compile_reason": info.reason})
+
+
+def sampled_loop_matrix(plant: Plant, controller: Any,
+                        settings: SimulationSettings | None = None,
+                        x0: np.ndarray | None = None, q0: np.ndarray | None = None
+                        ) -> np.ndarray:
+    """Jacobian of one closed-loop tick, d(c_next, x_next)/d(c, x), at (initial law state, x0).
+
+    The exact linearisation of what :func:`simulate` computes (RK4 substeps, ZOH law), so
+    its eigenvalues z are the sampled closed-loop modes; ``log(z)/control_dt`` maps them to
+    continuous time.  ``x0`` defaults to the rest state, ``q0`` to a flat road.
+    """
+    if not offers_law(controller):
+        raise ParameterError("sampled_loop_matrix needs a controller with a CasADi law")
+    settings = settings or SimulationSettings()
+    law = controller.casadi_law()
+    tick = plant_tick_function(plant, settings, law)
+    c = ca.MX.sym("c", law.size1_in(0))
+    x = ca.MX.sym("x", plant.n_states)
+    q = np.zeros(4) if q0 is None else np.asarray(q0, float).reshape(4)
+    road = ca.DM(np.repeat(q[:, None], settings.substeps + 1, axis=1))
+    out = tick(c, x, road)
+    z = ca.vertcat(c, x)
+    jac = ca.Function("tick_jacobian", [z], [ca.jacobian(ca.vertcat(out[0], out[1]), z)])
+    x0 = plant.rest_state() if x0 is None else np.asarray(x0, float)
+    z0 = np.concatenate([np.asarray(controller.initial_law_state(), float).reshape(-1), x0])
+    return np.array(jac(z0))

@@ -278,10 +278,10 @@ def test_constraint_results_against_limits() -> None:
     params = load_preset("seed")
     fmax = params.hydraulics.piston_area * params.hydraulics.supply_pressure  # 27.3 kN
     st = CheckSettings()
-    good = {"max_stroke": 0.05, "max_tyre_load_ratio": 0.8, "max_actuator_force": 0.9 * fmax,
+    good = {"max_stroke": 0.05, "max_tyre_unload_ratio": 0.8, "max_actuator_force": 0.9 * fmax,
             "min_pressure_margin": 1e6}
     assert all(r.passed for r in constraint_results(good, params, "bump", st))
-    bad = {"max_stroke": 0.081, "max_tyre_load_ratio": 1.0, "max_actuator_force": 1.01 * fmax,
+    bad = {"max_stroke": 0.081, "max_tyre_unload_ratio": 1.0, "max_actuator_force": 1.01 * fmax,
            "min_pressure_margin": 0.0}
     res = constraint_results(bad, params, "iso-C", st)
     assert [r.name for r in res] == [f"constraints.iso-C.{k}" for k in
@@ -289,6 +289,13 @@ def test_constraint_results_against_limits() -> None:
     assert not any(r.passed for r in res)  # each value sits just outside its limit
     missing = constraint_results({**good, "min_pressure_margin": None}, params, "bump", st)
     assert not missing[-1].passed and missing[-1].figure == "n/a"
+    # on the bump, road holding is judged against passive: 1.1 x its unloading ratio
+    passive = {"max_tyre_unload_ratio": 1.15}
+    within = {**good, "max_tyre_unload_ratio": 1.25}  # 1.25 <= 1.265
+    beyond = {**good, "max_tyre_unload_ratio": 1.27}
+    assert constraint_results(within, params, "bump", st, passive)[1].passed
+    assert not constraint_results(beyond, params, "bump", st, passive)[1].passed
+    assert not constraint_results(within, params, "iso-C", st, passive)[1].passed
 
 
 def test_codegen_hook_is_called_and_default_hook_verifies() -> None:
@@ -341,6 +348,6 @@ def test_full_runner_constraint_figures_match_run_one() -> None:
         # same deterministic run twice: identical figures
         assert results[f"constraints.{scenario}.stroke"].figure == metrics["max_stroke"]
         assert results[f"constraints.{scenario}.tyre_load"].figure == metrics[
-            "max_tyre_load_ratio"]
+            "max_tyre_unload_ratio"]
     margin = results["lmi.robust_margin"]
     assert 0.0 <= margin.figure <= CheckSettings().lmi_s_max
