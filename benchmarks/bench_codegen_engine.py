@@ -25,8 +25,9 @@ import casadi as ca
 import numpy as np
 
 from ehas.design import codegen as cg
+from ehas.errors import ParameterError
 
-__all__ = ["make_law", "timing_main", "main"]
+__all__ = ["make_law", "timing_main", "c_loop_ns", "python_ns", "main"]
 
 
 def make_law(seed: int = 0) -> ca.Function:
@@ -46,8 +47,26 @@ def make_law(seed: int = 0) -> ca.Function:
                        ["command", "hidden"])
 
 
-def timing_main(name: str, n_in_total: int, in_sizes: list[int], out_sizes: list[int]) -> str:
-    """C source of a timing loop around the law ``name`` (static arrays, no allocation)."""
+def timing_main(name: str, n_in_total: int, in_sizes: list[int], out_sizes: list[int],
+                inputs: np.ndarray | None = None) -> str:
+    """C source of a timing loop around the law ``name`` (static arrays, no allocation).
+
+    The inputs are ``inputs`` (all input elements concatenated) if given, else the ramp
+    ``0.01 k - 0.05``; inside the loop ``in[0]`` moves by up to 0.1 (``1e-4 (i & 1023)``)
+    around its initial value, so that the compiler cannot hoist the call out.
+    """
+    if inputs is None:
+        init = f"for (k = 0; k < {n_in_total}; ++k) in[k] = (casadi_real)(0.01 * k - 0.05);"
+        base = 0.0
+    else:
+        values = np.asarray(inputs, dtype=float).ravel()
+        if values.size != n_in_total or not np.all(np.isfinite(values)):
+            raise ParameterError(f"inputs: received {values.size} values (finite: "
+                             f"{bool(np.all(np.isfinite(values)))}); need {n_in_total} finite")
+        table = ", ".join(repr(float(v)) for v in values)
+        init = (f"static const double init[{n_in_total}] = {{{table}}};\n  "
+                f"for (k = 0; k < {n_in_total}; ++k) in[k] = (casadi_real)init[k];")
+        base = float(values[0])
     in_off = np.concatenate(([0], np.cumsum(in_sizes)[:-1])).astype(int).tolist()
     out_off = np.concatenate(([0], np.cumsum(out_sizes)[:-1])).astype(int).tolist()
     set_arg = "\n  ".join(f"arg[{i}] = in + {o};" for i, o in enumerate(in_off))
@@ -72,11 +91,11 @@ int main(int argc, char** argv) {{
   struct timespec t0, t1;
   {set_arg}
   {set_res}
-  for (k = 0; k < {n_in_total}; ++k) in[k] = (casadi_real)(0.01 * k - 0.05);
+  {init}
   for (i = 0; i < n / 10; ++i) {{ {name}(arg, res, iw, w, 0); acc += out[0]; }}
   clock_gettime(CLOCK_MONOTONIC, &t0);
   for (i = 0; i < n; ++i) {{
-    in[0] = (casadi_real)(1e-4 * (double)(i & 1023));
+    in[0] = (casadi_real)({base!r} + 1e-4 * (double)(i & 1023));
     {name}(arg, res, iw, w, 0);
     acc += out[0];
   }}
@@ -88,12 +107,15 @@ int main(int argc, char** argv) {{
 """
 
 
-def _c_loop(export: cg.ExportResult, calls: int) -> float:
+def c_loop_ns(export: cg.ExportResult, calls: int, inputs: np.ndarray | None = None) -> float:
+    """Nanoseconds per call of the exported law in a C loop of ``calls`` calls, built with
+    the export's compiler and flags (best of 3 runs); ``inputs`` as for
+    :func:`timing_main`."""
     law = export.function
     in_sizes = [law.numel_in(i) for i in range(law.n_in())]
     out_sizes = [law.numel_out(i) for i in range(law.n_out())]
     src = export.out_dir / "timing_main.c"
-    src.write_text(timing_main(export.name, sum(in_sizes), in_sizes, out_sizes))
+    src.write_text(timing_main(export.name, sum(in_sizes), in_sizes, out_sizes, inputs))
     exe = export.out_dir / "timing_main"
     cmd = [export.settings.compiler, *export.settings.cflags, "-o", str(exe), str(src),
            str(export.c_file), "-lm"]
@@ -106,7 +128,9 @@ def _c_loop(export: cg.ExportResult, calls: int) -> float:
     return best
 
 
-def _python_ns(fun, args: list[np.ndarray], calls: int) -> float:
+def python_ns(fun, args: list[np.ndarray], calls: int) -> float:
+    """Nanoseconds per call of ``fun(*args)`` from Python (median of 5 loops of ``calls``,
+    after ``calls / 10`` warm-up calls)."""
     for _ in range(calls // 10):
         fun(*args)
     times = []
@@ -155,20 +179,20 @@ def main(argv: list[str] | None = None) -> int:
                 "export_s": t1 - t0,
                 "compile_s": t2 - t1,
                 "export_compile_s": t2 - t0,
-                "c_loop_ns_per_call_O2": _c_loop(export, opts.calls),
+                "c_loop_ns_per_call_O2": c_loop_ns(export, opts.calls),
                 "verify_rtol": report.rtol,
                 "verify_max_rel_error": report.max_rel_error,
                 "verify_passed": report.passed,
                 "verify_worst_error_over_allowed": max(o.worst_ratio for o in report.outputs),
             }
             if precision == "double":
-                entry["python_casadi_external_ns_per_call"] = _python_ns(
+                entry["python_casadi_external_ns_per_call"] = python_ns(
                     compiled, args, opts.py_calls)
             else:
-                entry["python_ctypes_ns_per_call"] = _python_ns(compiled, args, opts.py_calls)
+                entry["python_ctypes_ns_per_call"] = python_ns(compiled, args, opts.py_calls)
             result[precision] = entry
-        result["python_casadi_function_ns_per_call"] = _python_ns(law, args, opts.py_calls)
-        result["python_casadi_function_cse_ns_per_call"] = _python_ns(
+        result["python_casadi_function_ns_per_call"] = python_ns(law, args, opts.py_calls)
+        result["python_casadi_function_cse_ns_per_call"] = python_ns(
             cg.export_c(law, root / "py", settings=cg.ExportSettings(name="bench_py")).function,
             args, opts.py_calls)
     json.dump(result, sys.stdout, indent=2)

@@ -16,11 +16,13 @@ previous solution; the wall time of each call is recorded.  Usage::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
 import sys
 import time
+from collections.abc import Iterator
 
 import casadi as ca
 import cvxpy
@@ -139,16 +141,32 @@ def _dm(M: sp.spmatrix) -> ca.DM:
     return out
 
 
+def qp_scaling(m: QPMPC) -> np.ndarray:
+    """Variable scaling of the condensed QP, as OSQP gets it inside QPMPC: inputs by
+    u_max, slacks by 1/ρ₁ (physical variables = scaling * scaled variables)."""
+    n_s = (m.N + 1) * m.nc
+    return np.concatenate([np.tile(m.u_max, m.N), np.full(n_s, 1.0 / m.weights.slack_l1)])
+
+
+def scaled_qp(m: QPMPC, x0: np.ndarray, q0: np.ndarray, u_prev: np.ndarray | None = None
+              ) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matrix, np.ndarray, np.ndarray]:
+    """``(P, q, A, l, u)`` of the condensed QP at one step, in the scaled variables of
+    :func:`qp_scaling` (P full symmetric)."""
+    dsc = qp_scaling(m)
+    D = sp.diags(dsc)
+    d = m.qp_matrices(x0, q0, u_prev=u_prev)
+    return (D @ d.P @ D).tocsc(), dsc * d.q, sp.csc_matrix(d.A @ D), d.l, d.u
+
+
 def run_casadi(m: QPMPC, plugin: str, seq: list) -> tuple[list[float], np.ndarray, dict]:
     """The same QP through casadi.conic(plugin): the condensed QP of ``qp_matrices``, with
     the same variable scaling OSQP gets inside QPMPC (u by u_max, slacks by 1/ρ₁)."""
     nU = m.N * m.nu
     n_s = (m.N + 1) * m.nc
-    dsc = np.concatenate([np.tile(m.u_max, m.N), np.full(n_s, 1.0 / m.weights.slack_l1)])
-    D = sp.diags(dsc)
-    d0 = m.qp_matrices(*seq[0][:2], u_prev=seq[0][2])
-    H = _dm((D @ d0.P @ D).tocsc())
-    Am = _dm(sp.csc_matrix(d0.A @ D))
+    dsc = qp_scaling(m)
+    P0, _, A0, _, _ = scaled_qp(m, *seq[0])
+    H = _dm(P0)
+    Am = _dm(A0)
     opts: dict = {"error_on_fail": False}
     if plugin == "osqp":
         opts["osqp"] = {"eps_abs": 1e-4, "eps_rel": 1e-4, "verbose": False}
@@ -195,18 +213,27 @@ def main() -> None:
     ap.add_argument("--casadi-steps", type=int, default=60, help="first steps for casadi")
     ap.add_argument("--no-casadi", action="store_true")
     args = ap.parse_args()
-    # C libraries (qpOASES) print banners on fd 1: send fd 1 to stderr while measuring,
-    # so that stdout carries only the JSON
+    with stdout_to_stderr():
+        out = measure(args)
+    print(json.dumps(out, indent=2))
+
+
+@contextlib.contextmanager
+def stdout_to_stderr() -> Iterator[None]:
+    """Send file descriptor 1 to stderr inside the block.
+
+    C libraries (qpOASES) print banners on fd 1; with this around the measurement, stdout
+    carries only the JSON printed after it.
+    """
     sys.stdout.flush()
     saved = os.dup(1)
     os.dup2(2, 1)
     try:
-        out = measure(args)
+        yield
     finally:
         sys.stdout.flush()
         os.dup2(saved, 1)
         os.close(saved)
-    print(json.dumps(out, indent=2))
 
 
 def measure(args: argparse.Namespace) -> dict:

@@ -116,7 +116,10 @@ class QPMPCController:
     def __init__(self, params: SuspensionParams, *, preview: bool = False,
                  settings: MPCSettings | None = None, weights: RideWeights | None = None,
                  control_dt: float = 1e-3) -> None:
-        settings = settings or MPCSettings()
+        # eps 1e-3 (on inputs scaled by the force limit, i.e. ~27 N): measured on ISO-C at
+        # 72 km/h, the same closed loop as 1e-4 (RMS heave 0.4373 against 0.4372 m/s²) at
+        # half the solve time (median 0.69 against 1.33 ms, 10 against 20 iterations).
+        settings = settings or MPCSettings(eps_abs=1e-3, eps_rel=1e-3)
         if settings.preview != preview:
             settings = MPCSettings(**{**settings.__dict__, "preview": preview})
         self.params = params
@@ -143,7 +146,11 @@ class QPMPCController:
             self._loop = None
         else:
             cascade = CascadeController(HeldForce(self.sample_time), plant, feedback)
-            self._loop, _ = compile_function(cascade.casadi_law())
+            law = cascade.casadi_law()
+            sym_in = [ca.MX.sym(law.name_in(i), law.sparsity_in(i)) for i in range(3)]
+            # one stacked output [law_state_next; command]: one conversion per tick
+            self._loop, _ = compile_function(
+                ca.Function("qp_force_loop", sym_in, [ca.vertcat(*law(*sym_in))]))
             self._inner_state = cascade.initial_law_state()[4:]
             self._initial_inner = self._inner_state.copy()
         return self
@@ -152,8 +159,13 @@ class QPMPCController:
     def fallback_count(self) -> int:
         return self.mpc.fallback_count
 
+    def evaluation_times(self) -> np.ndarray:
+        """Wall times of the MPC solves of the last run [s] (the simulator's step time)."""
+        return np.asarray(self._solve_times)
+
     def reset(self, plant_state0: np.ndarray) -> None:
         self.mpc.reset()
+        self._solve_times: list[float] = []
         self._tick = 0
         self._force = np.zeros(4)
         if self._loop is not None:
@@ -175,10 +187,11 @@ class QPMPCController:
             sol = self.mpc.solve(xb, np.asarray(measurement.road, float),
                                  q_preview=self._preview(measurement))
             self._force = sol.u0
+            self._solve_times.append(sol.solve_time)
         self._tick += 1
         if self._loop is None:
             return self._force.copy()
         law_state = np.concatenate([self._force, self._inner_state])
-        nxt, command = self._loop(law_state, measurement.state, measurement.road)
-        self._inner_state = np.array(nxt).reshape(-1)[4:]
-        return np.array(command).reshape(-1)
+        out = self._loop(law_state, measurement.state, measurement.road).full().reshape(-1)
+        self._inner_state = out[4:law_state.size]
+        return out[law_state.size:]

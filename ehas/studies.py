@@ -34,10 +34,14 @@ from ehas.solvers.protocol import CasadiLawController
 
 __all__ = ["StudyConfig", "CONTROLLER_NAMES", "SCENARIO_NAMES", "parse_controller",
            "make_road", "build_controller", "check_scenario", "run_one", "compare", "RunOutcome",
-           "load_study_config", "Progress"]
+           "load_study_config", "Progress", "COMPARED"]
 
 CONTROLLER_NAMES: tuple[str, ...] = ("passive", "skyhook", "lqr", "rmpc", "rmpc-nominal",
                                      "qp-mpc", "qp-mpc-preview")
+COMPARED: tuple[str, ...] = CONTROLLER_NAMES + tuple(
+    f"{n}@ideal" for n in CONTROLLER_NAMES if n != "passive")
+"""What ``ehas compare`` runs by default: every controller through the EH actuators, and
+every active one with ideal actuators too."""
 SCENARIO_NAMES: tuple[str, ...] = ("bump",) + tuple(f"iso-{c}" for c in ISO8608_CLASSES)
 
 
@@ -69,7 +73,7 @@ class StudyConfig:
 
     params: SuspensionParams = field(default_factory=lambda: load_preset("seed"))
     """Vehicle and actuator parameters."""
-    controllers: tuple[str, ...] = CONTROLLER_NAMES
+    controllers: tuple[str, ...] = COMPARED
     """Controllers to compare (each may carry ``@ideal``)."""
     scenarios: tuple[str, ...] = ("bump", "iso-C")
     """Scenarios to run."""
@@ -89,6 +93,8 @@ class StudyConfig:
     """Controller tick [s]."""
     force_loop: str = "auto"
     """Force feedback of the EH loop: ``"fopid"``, ``"pi"``, or ``"auto"`` (FOPID)."""
+    processes: int = 2
+    """Worker processes of :func:`compare` (runs are independent; 1 runs in-process)."""
 
     def __post_init__(self) -> None:
         for name in ("bump_speed_kmh", "bump_duration", "iso_speed_kmh", "iso_duration"):
@@ -103,6 +109,10 @@ class StudyConfig:
             raise ParameterError(f"study.force_loop = {self.force_loop!r}; allowed: 'auto', "
                                  "'fopid', 'pi'")
         SimulationSettings(plant_dt=self.plant_dt, control_dt=self.control_dt)
+        if isinstance(self.processes, bool) or not isinstance(self.processes, int) \
+                or self.processes < 1:
+            raise ParameterError(f"study.processes must be an integer >= 1, got "
+                                 f"{self.processes!r}")
 
     @property
     def simulation(self) -> SimulationSettings:
@@ -288,16 +298,39 @@ def compare(config: StudyConfig, progress: Progress | None = None
     """Run every controller of ``config`` on every scenario.
 
     Returns ``{scenario: {controller: RunOutcome}}``; ``passive`` is always included, as the
-    reference of the % changes.
+    reference of the % changes.  The runs are independent and go to ``config.processes``
+    worker processes (compiled artefacts are shared through the on-disk cache).
     """
     progress = progress or Progress(False)
     names = list(dict.fromkeys(("passive",) + tuple(config.controllers)))
-    out: dict[str, dict[str, RunOutcome]] = {}
-    for scenario in config.scenarios:
-        out[scenario] = {}
-        for name in names:
+    jobs = [(scenario, name) for scenario in config.scenarios for name in names]
+    out: dict[str, dict[str, RunOutcome]] = {s: {} for s in config.scenarios}
+    if config.processes == 1 or len(jobs) == 1:
+        for scenario, name in jobs:
             with progress.stage(f"{scenario}: {name}"):
                 out[scenario][name] = run_one(name, scenario, config)
+        return out
+    import concurrent.futures as cf
+    import multiprocessing
+
+    start = time.perf_counter()
+    ctx = multiprocessing.get_context("spawn")  # no fork of a process holding CasADi state
+    with cf.ProcessPoolExecutor(max_workers=config.processes, mp_context=ctx) as pool:
+        # longest first (Python-loop OSQP runs on the random road), so the pool packs well
+        def cost(job: tuple[str, str]) -> tuple[bool, bool]:
+            return (not job[1].startswith("qp-mpc"), job[0] == "bump")
+
+        futures = {pool.submit(run_one, name, scenario, config): (scenario, name)
+                   for scenario, name in sorted(jobs, key=cost)}
+        results = {}
+        for future in cf.as_completed(futures):
+            scenario, name = futures[future]
+            results[(scenario, name)] = future.result()
+            if progress.enabled:
+                print(f"stage {scenario}: {name} … done at {time.perf_counter() - start:.1f} s",
+                      file=progress.stream, flush=True)
+    for scenario, name in jobs:  # keep the order of the tables
+        out[scenario][name] = results[(scenario, name)]
     return out
 
 

@@ -103,7 +103,9 @@ class SimulationResult:
     controller, plant : str
         Names.
     step_times : ndarray
-        Wall times of controller evaluations [s].
+        Wall times of controller evaluations [s] (a controller may report its own through
+        an ``evaluation_times()`` method, e.g. the OSQP solves of an MPC that runs slower
+        than the force loop).
     meta : dict
         Settings, compile information, clip count.
     """
@@ -365,7 +367,13 @@ def _time_law(law: ca.Function, controller: Any, x0: np.ndarray,
 def _run_python(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarray,
                 n_ticks: int, settings: SimulationSettings, name: str,
                 road: RoadProfile) -> SimulationResult:
-    tick, info = _compile(plant_tick_function(plant, settings), settings)
+    plain = plant_tick_function(plant, settings)
+    sym_in = [ca.MX.sym(plain.name_in(i), plain.sparsity_in(i)) for i in range(3)]
+    outs = plain(*sym_in)
+    bounds = np.cumsum([0, *(o.size1() for o in outs)])
+    # one stacked output: a single conversion to numpy per tick instead of seven
+    tick, info = _compile(ca.Function("plant_tick_stacked", sym_in, [ca.vertcat(*outs)]),
+                          settings)
     width = settings.substeps + 1  # grid rows per tick
     period = max(1, int(round(float(getattr(controller, "sample_time", settings.control_dt))
                               / settings.control_dt)))
@@ -387,18 +395,20 @@ def _run_python(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarray,
             if u.shape != (plant.n_inputs,) or not np.all(np.isfinite(u)):
                 raise SimulationError(f"controller {name!r} returned an invalid command "
                                       f"{u!r} at t = {t:.4f} s")
-        res = tick(x, u, block.T)
-        x = np.array(res[0]).reshape(-1)
-        for s, r in zip(sig, res[1:], strict=True):
-            s[k] = np.array(r).reshape(-1)
+        stacked = tick(x, u, block.T).full().reshape(-1)
+        x = stacked[:bounds[1]]
+        for j, s in enumerate(sig, start=1):
+            s[k] = stacked[bounds[j]:bounds[j + 1]]
         commands[k] = u
         states[k + 1] = x
         if not np.all(np.isfinite(x)) or np.any(np.abs(x[:7]) > settings.runaway_limit):
             _check(x[None, :], t + settings.control_dt, settings.control_dt, name,
                    settings.runaway_limit, 7)
     times = np.arange(n_ticks) * settings.control_dt
+    own = getattr(controller, "evaluation_times", None)  # e.g. the solves of a slower MPC
+    measured = np.asarray(own()) if callable(own) else np.array(step_times)
     return _assemble(times, states[:n_ticks], commands, grid, sig, settings, name, plant,
-                     np.array(step_times), {"compile": info.mode, "compile_reason": info.reason})
+                     measured, {"compile": info.mode, "compile_reason": info.reason})
 
 
 def sampled_loop_matrix(plant: Plant, controller: Any,

@@ -10,7 +10,7 @@ import pytest
 
 from ehas.cli import main
 from ehas.metrics import METRIC_NAMES
-from ehas.studies import CONTROLLER_NAMES
+from ehas.studies import COMPARED
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
@@ -78,7 +78,7 @@ def test_compare_json_schema(tmp_path) -> None:
     assert set(doc["scenarios"]) == {"bump", "iso-C"}
     for scenario in doc["scenarios"].values():
         controllers = scenario["controllers"]
-        assert set(controllers) == set(CONTROLLER_NAMES)
+        assert set(controllers) == set(COMPARED)  # EH and @ideal variants
         for metrics in controllers.values():
             assert set(METRIC_NAMES) <= set(metrics)
             for key in METRIC_NAMES:
