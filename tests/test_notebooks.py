@@ -1,0 +1,72 @@
+"""Every notebook under notebooks/ is executed end to end (plots suppressed).
+
+Each test runs one notebook with nbclient in a fresh kernel and then checks figures that
+the notebook prints against what the library computes independently of it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import nbformat
+import pytest
+from nbclient import NotebookClient
+
+NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
+
+
+def execute(name: str, monkeypatch: pytest.MonkeyPatch) -> str:
+    """Run ``notebooks/name`` (cwd = notebooks/) and return the text it printed."""
+    monkeypatch.setenv("EHAS_NO_PLOTS", "1")
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    path = NOTEBOOKS / name
+    nb = nbformat.read(path, as_version=4)
+    client = NotebookClient(nb, kernel_name="python3", timeout=300,
+                            resources={"metadata": {"path": str(NOTEBOOKS)}})
+    client.execute()  # raises CellExecutionError on the first failing cell
+    return "".join(out.get("text", "") for cell in nb.cells if cell.cell_type == "code"
+                   for out in cell.get("outputs", []))
+
+
+def test_every_notebook_is_tested() -> None:
+    tested = {"01_derive_rmpc.ipynb", "02_fopid_actuator.ipynb",
+              "03_compare_controllers.ipynb", "04_lyapunov_checks.ipynb"}
+    assert {p.name for p in NOTEBOOKS.glob("*.ipynb")} == tested
+
+
+def test_notebook_01_derive_rmpc(monkeypatch: pytest.MonkeyPatch) -> None:
+    outputs = execute("01_derive_rmpc.ipynb", monkeypatch)
+    # the derived relative degrees (force level 2, spool level 4) and the
+    # locked-suspension warning of the deflections-only design
+    assert "'z': 2" in outputs and "'z': 4" in outputs
+    assert "DesignWarning" in outputs
+
+
+def test_notebook_02_fopid_actuator(monkeypatch: pytest.MonkeyPatch) -> None:
+    outputs = execute("02_fopid_actuator.ipynb", monkeypatch)
+    # the published Oustaloup check value, and both step comparisons
+    assert "expected 45.02" in outputs
+    assert "fopid: rise" in outputs and "pid  : rise" in outputs
+
+
+def test_notebook_03_compare_controllers(monkeypatch: pytest.MonkeyPatch) -> None:
+    from ehas.design.baselines import LQR, stationary_rms
+    from ehas.models.params import load_preset
+
+    outputs = execute("03_compare_controllers.ipynb", monkeypatch)
+    assert "bump" in outputs and "iso-C" in outputs and "qp-mpc-preview@ideal" in outputs
+    # the printed LQR bound is the exact stationary RMS, recomputed here
+    p = load_preset("seed")
+    bound = stationary_rms(p, LQR(p, discrete=False).gain, "C", 72 / 3.6)
+    assert f"rms_heave_acc   bound {bound['rms_heave_acc']:.4f}" in outputs
+
+
+def test_notebook_04_lyapunov_checks(monkeypatch: pytest.MonkeyPatch) -> None:
+    outputs = execute("04_lyapunov_checks.ipynb", monkeypatch)
+    # the Hurwitz table marks (5, 0) unstable; the scalar example's code and hand values
+    # agree to the printed digits; each bad design prints a FAIL of its named check
+    assert "      5        NO     yes     yes     yes" in outputs
+    assert "bound    code 0.100000   hand 0.100000" in outputs
+    for name in ("sampled_data", "hurwitz", "decoupling.rank"):
+        assert any(line.startswith("FAIL") and f" {name} " in line
+                   for line in outputs.splitlines()), name
