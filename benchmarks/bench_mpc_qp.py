@@ -83,6 +83,17 @@ def road(n: int, dt: float, seed: int) -> np.ndarray:
     return q
 
 
+def versions() -> dict[str, str]:
+    """Versions of the solvers and of Python, and the machine, for a benchmark's meta."""
+    return {
+        "osqp": osqp.__version__,
+        "cvxpy": cvxpy.__version__,
+        "casadi": ca.__version__,
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+    }
+
+
 def stats(times: list[float]) -> dict[str, float]:
     a = np.asarray(times)
     return {
@@ -245,11 +256,7 @@ def measure(args: argparse.Namespace) -> dict:
             "steps": args.steps,
             "seed": args.seed,
             "dt_s": dt,
-            "osqp": osqp.__version__,
-            "cvxpy": cvxpy.__version__,
-            "casadi": ca.__version__,
-            "python": platform.python_version(),
-            "machine": platform.machine(),
+            **versions(),
             "eps": 1e-4,
             "casadi_steps": args.casadi_steps,
             "note": "casadi plugins time the solver call only, on the condensed QP's data "

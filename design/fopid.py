@@ -1051,28 +1051,29 @@ class PID(FOPID):
 # ValveServo of ehas.design.force_loop (spool feedback g_s = 1000 1/s), seed 0).  Retune
 # when the servo defaults change.
 FORCE_FOPID_GAINS = FOPIDGains(
-    kp=1.6823314089036046, ki=1.0239797000179244e-06, kd=1.468799140876394,
-    lam=0.5162303435469302, mu=1.0,
+    kp=1.6825862687452846, ki=1e-06, kd=0.5357920764120724,
+    lam=0.5195871755811166, mu=1.0,
 )
 """Normalised FOPID force-loop gains (see the comment above).
 
-Tuned 2026-12-13 by benchmarks/tune_fopid_defaults.py (480 evaluations, 154 s), with the
-loop-stability constraint of the criterion (every mode of the linearised sampled loop above
-20 Hz decays at >= 5 1/s; measured: >= 14.2 1/s): criterion J = 3.4446 (mean step ITAE
-0.839, mean overshoot 7.9 %, random-demand error 1.21 %, valve saturated 1.00 % of the
-time).  λ and K̂_I sit near the lower edges of the search box: the optimum has almost no
-integral action (the flow feed-forward of the valve servo already cancels the force
-disturbance of the stroke motion).  The first tuning, without the stability constraint,
-returned K̂_D = 1.35 with K̂_P = 1.83, whose 344 Hz oil-column mode grew at 5.4 1/s."""
+Tuned 2026-12-13 by benchmarks/tune_fopid_defaults.py (480 evaluations, 187 s) with
+the loop-damping constraint of the criterion (every mode of the linearised sampled loop,
+EH plant + servo + feedback, damped with ζ >= 0.1): criterion J = 3.6456 (mean step
+ITAE 0.827, mean overshoot 11.6 %, random-demand error 1.21 %, valve
+saturated 1.03 % of the time).  λ and K̂_I sit at the lower edges of the search box:
+the optimum has almost no integral action (the flow feed-forward of the valve servo already
+cancels the force disturbance of the stroke motion).  History: the first tuning, without
+any loop constraint, returned K̂_P = 1.83, K̂_D = 1.35, whose 344 Hz oil-column mode grew at
+5.4 1/s; a second, with a decay-rate floor only, left that mode at ζ = 0.007."""
 
 FORCE_PID_GAINS = FOPIDGains(
-    kp=1.7821960730182562, ki=0.00010813733399907243, kd=1.008618379501621, lam=1.0, mu=1.0
+    kp=1.3651964072573204, ki=0.00010236979583903148, kd=1.0093283655322145, lam=1.0, mu=1.0
 )
 """Normalised integer-PID force-loop gains, tuned by the same procedure.
 
-Tuned 2026-12-13 by benchmarks/tune_fopid_defaults.py (240 evaluations, 47 s):
-criterion J = 3.4930 (mean step ITAE 0.811, mean overshoot 11.0 %, random-demand error
-1.14 %, valve saturated 0.99 % of the time; fast modes decay at >= 66.5 1/s)."""
+Tuned 2026-12-13 by benchmarks/tune_fopid_defaults.py (239 evaluations, 50 s):
+criterion J = 3.7528 (mean step ITAE 0.961, mean overshoot 5.2 %, random-demand
+error 1.49 %, valve saturated 1.04 % of the time)."""
 
 _FORCE_BAND_LOW = 0.1
 """Lower edge of the fractional band of the force loop [rad/s]."""

@@ -99,7 +99,7 @@ __all__ = [
     "random_tracking_error",
     "TuningCriterion",
     "CriterionValue",
-    "loop_decay_rates",
+    "loop_modes",
     "loop_is_stable",
     "evaluate_criterion",
     "TuningBounds",
@@ -640,15 +640,14 @@ class TuningCriterion:
     servo: ValveServo = field(default_factory=ValveServo)
     """Valve servo of the cascade (the gains are tuned for this servo: its spool-position
     feedback sets the speed of the spool the feedback acts through)."""
-    min_decay: float = 5.0
-    """Every mode of the linearised sampled force loop above ``fast_mode_frequency`` must
-    decay at least this fast [1/s]; a gain set that violates it counts as diverged.  The
-    step and random runs alone cannot see a slowly growing oil-column oscillation: the
-    first tuning without this constraint returned a loop whose 344 Hz mode grew at
-    5.4 1/s, invisible in a 1 s run, a limit cycle in a 20 s one."""
-    fast_mode_frequency: float = 20.0
-    """Frequency above which ``min_decay`` applies [Hz]; slower modes must only be stable
-    (the body modes of the car on its springs belong to the plant, not to the loop)."""
+    min_damping: float = 0.1
+    """Every mode of the linearised sampled force loop (EH plant + valve servo + feedback,
+    zero demand) must have a damping ratio of at least this [-], the limit that
+    ``ehas check`` applies to the closed loop; a gain set that violates it counts as
+    diverged.  The step and random runs alone cannot see a lightly damped or slowly
+    growing oil-column mode: the first tuning without this constraint returned a loop
+    whose 344 Hz mode grew at 5.4 1/s, invisible in a 1 s run, a limit cycle in a 20 s
+    one; a second, with only a decay-rate floor, left that mode at ζ = 0.007."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.steps, StepDemand):
@@ -666,8 +665,9 @@ class TuningCriterion:
                      "saturation_weight"):
             _non_negative("TuningCriterion", name, getattr(self, name))
         _positive("TuningCriterion", "divergence_value", self.divergence_value)
-        _non_negative("TuningCriterion", "min_decay", self.min_decay)
-        _non_negative("TuningCriterion", "fast_mode_frequency", self.fast_mode_frequency)
+        if not 0.0 <= self.min_damping < 1.0:
+            raise ParameterError(f"TuningCriterion.min_damping must be in [0, 1), got "
+                                 f"{self.min_damping!r}")
         if not isinstance(self.servo, ValveServo):
             raise ParameterError(f"TuningCriterion.servo must be a ValveServo, got "
                                  f"{type(self.servo).__name__}")
@@ -691,33 +691,32 @@ class CriterionValue:
     """True if a run raised SimulationError (then value = divergence_value)."""
 
 
-def loop_decay_rates(params: SuspensionParams, feedback: ForceFeedback,
-                     servo: ValveServo | None = None, dt: float = 1e-3
-                     ) -> tuple[np.ndarray, np.ndarray]:
-    """Decay rates [1/s] and frequencies [Hz] of the sampled EH force loop's modes.
+def loop_modes(params: SuspensionParams, feedback: ForceFeedback,
+               servo: ValveServo | None = None, dt: float = 1e-3
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Damping ratios [-] and frequencies [Hz] of the sampled EH force loop's modes.
 
     The loop is the zero-demand cascade on the EH plant at rest, linearised exactly over
-    one tick (:func:`~ehas.solvers.integrate.sampled_loop_matrix`); a mode z gives the
-    decay rate −ln|z|/dt and the frequency arg(z)/(2π dt).
+    one tick (:func:`~ehas.solvers.integrate.sampled_loop_matrix`); a mode z maps to
+    s = ln(z)/dt, with ζ = −Re(s)/|s| and f = |Im(s)|/(2π).
     """
     plant = Plant(params, "eh")
     settings = SimulationSettings(control_dt=dt)
     matrix = sampled_loop_matrix(plant, for_plant(Passive(), plant, feedback, servo),
                                  settings)
     z = np.linalg.eigvals(matrix)
-    z = z[np.abs(z) > 0]
-    return -np.log(np.abs(z)) / dt, np.abs(np.angle(z)) / (2 * math.pi * dt)
+    s = np.log(z[np.abs(z) > 0].astype(complex)) / dt
+    return -s.real / np.abs(s), np.abs(s.imag) / (2 * math.pi)
 
 
 def loop_is_stable(params: SuspensionParams, feedback: ForceFeedback,
                    criterion: TuningCriterion | None = None) -> bool:
-    """Every mode stable, and the fast ones decaying at ``min_decay`` or faster."""
+    """Every mode of the force loop damped with ζ >= ``criterion.min_damping``."""
     crit = criterion or TuningCriterion()
     if isinstance(feedback, ParametricFOPID):  # its coefficient states are constant
         feedback = feedback.controller
-    decay, freq = loop_decay_rates(params, feedback, crit.servo, crit.steps.sample_time)
-    fast = freq > crit.fast_mode_frequency
-    return bool(np.all(decay > 0) and np.all(decay[fast] >= crit.min_decay))
+    zeta, _ = loop_modes(params, feedback, crit.servo, crit.steps.sample_time)
+    return bool(np.all(zeta >= crit.min_damping))
 
 
 def evaluate_criterion(params: SuspensionParams, feedback: ForceFeedback,

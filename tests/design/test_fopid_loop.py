@@ -59,13 +59,12 @@ def step_runs():
 def test_tuned_fopid_against_tuned_pid_on_force_steps(step_runs):
     """What the fractional orders buy on the nonlinear cylinder, measured.
 
-    The issue asked for FOPID <= PID on rise time, overshoot and ITAE alike.  That held
-    (by 0.02 %, 0.4 % and 0.7 %) only for a first tuning whose 344 Hz oil-column mode was
-    unstable; with the loop-stability constraint the tuned FOPID overshoots far less than
-    the tuned PID (16.7 % against 22.3 %) and wins the tuning criterion, but rises 1 %
-    slower (3.67 against 3.63 ms) and has a 3.5 % larger ITAE (0.839 against 0.811).  The
-    test asserts what is true, so that a retune that loses the overshoot or the criterion
-    advantage fails here.
+    The issue asked for FOPID <= PID on rise time, overshoot and ITAE alike.  With both
+    tuned under the loop-damping constraint (every mode of the sampled loop ζ >= 0.1) the
+    FOPID rises faster (3.62 against 3.71 ms), has a 14 % smaller ITAE (0.827 against 0.961)
+    and wins the tuning criterion (3.646 against 3.753), but overshoots more (23.5 % against
+    12.9 %, max over the 8 steps).  The test asserts what is true, so that a retune that
+    loses the rise-time, ITAE or criterion advantage fails here.
     """
     figs = {k: step_figures(run, STEPS) for k, (_, run) in step_runs.items()}
     for k, f in figs.items():
@@ -76,7 +75,8 @@ def test_tuned_fopid_against_tuned_pid_on_force_steps(step_runs):
     fo, pi = figs["fopid"], figs["pid"]
     # Every step reaches 90 % (finite rise times), so the comparison is meaningful.
     assert all(math.isfinite(s.rise_time) for f in figs.values() for s in f.steps)
-    assert fo.overshoot < pi.overshoot
+    assert fo.rise_time < pi.rise_time
+    assert fo.itae < pi.itae
     crit = TuningCriterion()
     j_fo = evaluate_criterion(SEED, step_runs["fopid"][0], crit).value
     j_pi = evaluate_criterion(SEED, step_runs["pid"][0], crit).value
@@ -317,25 +317,26 @@ def test_random_tracking_error_is_one_for_an_actuator_that_does_not_move():
     assert random_tracking_error(run) == 0.0
 
 
-def test_loop_stability_constraint_flags_a_growing_oil_column_mode():
+def test_loop_damping_constraint_flags_a_growing_oil_column_mode():
     """The defaults pass the constraint; the first, unconstrained tuning fails it, and the
     nonlinear simulation confirms the growth that the linearisation predicts."""
     from ehas.design.baselines import Passive
-    from ehas.design.fopid_tuning import loop_decay_rates, loop_is_stable
+    from ehas.design.fopid_tuning import loop_is_stable, loop_modes
     from ehas.solvers.integrate import simulate
 
     assert loop_is_stable(SEED, default_force_fopid(SEED))
     assert loop_is_stable(SEED, default_force_pid(SEED))
-    first = dataclasses.replace(FORCE_FOPID_GAINS, kp=1.8295702873992263,
-                                kd=1.3496770969282756, lam=0.51606278535346)
+    first = dataclasses.replace(FORCE_FOPID_GAINS, kp=1.8295702873992263, ki=1.017378492287543e-06,
+                                kd=1.3496770969282756, lam=0.51606278535346, mu=1.0)
     unstable = force_fopid(SEED, first)
     assert not loop_is_stable(SEED, unstable)
-    decay, freq = loop_decay_rates(SEED, unstable)
-    growth = -decay.min()
-    f_grow = freq[np.argmin(decay)]
-    assert growth > 0 and 300 < f_grow < 400
-    # Nonlinear check: start with a small force offset; over 2 s the force oscillation
-    # near f_grow grows by about exp(growth * 1.5 s) between the two windows compared.
+    zeta, freq = loop_modes(SEED, unstable)
+    worst = int(np.argmin(zeta))
+    assert zeta[worst] < 0 and 300 < freq[worst] < 400
+    growth = -zeta[worst] * 2 * math.pi * freq[worst] / math.sqrt(1 - zeta[worst] ** 2)
+    f_grow = freq[worst]
+    # Nonlinear check: start with a small force offset and compare the amplitude of the
+    # growing mode in two windows 1.5 s apart.
     plant = Plant(SEED, "eh")
     x0 = plant.rest_state()
     x0[14] = 1.0  # 1 N on corner 1
