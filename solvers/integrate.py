@@ -351,7 +351,7 @@ def _run_compiled(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarra
 
 
 def _time_law(law: ca.Function, controller: Any, x0: np.ndarray,
-              settings: SimulationSettings, calls: int = 200) -> np.ndarray:
+              settings: SimulationSettings, calls: int = 50) -> np.ndarray:
     """Wall time of the law alone, compiled as in the loop (for ``control_step_time``)."""
     compiled, _ = _compile(law, settings)
     c = np.asarray(controller.initial_law_state(), dtype=float).reshape(-1)
