@@ -42,11 +42,40 @@ can still pass flow).  The limit is stored in :attr:`FullCarRMPC.force_limit`.
 Default tuning
 --------------
 The defaults of :class:`FullCarDesign` come from ``benchmarks/tune_rmpc_defaults.py``: a
-search over (T, Q, R) on the bump test (20 km/h) and the ISO-C road (72 km/h, 20 s, seed 0)
-with ideal actuators, minimising the mean of the peak heave/pitch/roll accelerations and the
-ISO-C RMS heave acceleration relative to passive, subject to every closed-loop mode having
-ζ ≥ 0.1, a tyre-load ratio ≤ 1.1 × passive and strokes ≤ 0.07 m.  Rerun that script to
-reproduce or retune them.
+search over (T, Q, R) with the outputs z, θ, φ and the four deflections, on the bump test
+(20 km/h) and the ISO-C road (72 km/h, 20 s, seed 0) with ideal actuators.  It minimises the
+shortfall of the reductions against passive from the seed paper's bump figures (32.5, 31.8 and
+45.4 % on the heave, pitch and roll peaks) and from 25 % on the ISO-C RMS heave acceleration,
+subject to every closed-loop mode having ζ ≥ 0.105, a bump tyre-load ratio ≤ 1.098 ×
+passive and strokes ≤ 0.07 m.  Rerun that script to reproduce or retune them.
+
+What changed against the first tuning (T = 2 s, deflection weights ~1e-8, R = 5.5e-6:
+11.6 / 28.1 / 39.7 % on the bump, 10.5 % RMS heave on ISO-C): the deflections now carry
+weight (front 1.9e-5, rear 8.6e-8 against 1 on z) and pitch weighs less against heave.  Every
+body output makes the law cancel part of the passive suspension force, which takes damping
+off the wheel-hop modes (the binding constraints are ζ of the ~11.7 Hz wheel hop and the bump
+tyre load); the front deflection channels give some of it back, so the heave and pitch
+isolation rise at the same wheel-hop damping.  Measured with the simulator, ideal actuators
+(reductions against passive: heave / pitch / roll peaks on the bump; RMS heave on ISO-C):
+
+* ``rmpc-nominal@ideal``: 32.9 / 32.0 / 20.0 %, 27.8 %; stroke 0.034 m, bump tyre-load
+  ratio 1.099 × passive;
+* ``rmpc@ideal``: 32.7 / 32.0 / 20.0 %, 31.2 %; stroke 0.034 m, 1.100 × passive;
+* worst closed-loop mode ζ = 0.122 (11.7 Hz, wheel hop), nominal error dynamics ζ = 0.685.
+
+The heave, pitch and ISO-C targets are met; roll is 25 points short of the paper's 45.4 %:
+along this family of laws roll trades against heave and pitch at the tyre-load limit (the
+first tuning sits at the other end: roll 39.7 %, heave 11.6 %).
+
+Body accelerations as outputs (ρ = 0: they feed through from the forces; the paper's eq. 7
+output vector [z̈, θ̈, φ̈, deflections]) do better under the same constraints:
+:meth:`FullCarDesign.body_accelerations` (tuned with the same objective on a linear model),
+measured with the simulator as ``rmpc-nominal@ideal``: 40.1 / 34.7 / 41.6 % on the bump,
+25.2 % RMS heave on ISO-C, bump tyre-load ratio 1.078 × passive, stroke 0.057 m, worst
+closed-loop ζ = 0.105.  It is not the default because the FLS and robust terms
+(:func:`~ehas.design.fuzzy.build_robust_law`) and the Lyapunov checks of ``ehas check`` are
+defined on error dynamics, which a ρ = 0 output does not have: ``RMPCController(...,
+robust=True)`` rejects it with a :class:`~ehas.errors.DesignError`.
 """
 
 from __future__ import annotations
@@ -108,13 +137,11 @@ DEFAULT_OUTPUTS: tuple[str, ...] = OUTPUT_CHOICES[:7]
 """The default outputs of EQUATIONS.md §4: z, θ, φ and the four deflections."""
 
 # Result of benchmarks/tune_rmpc_defaults.py (ideal actuators, bump + ISO-C, seed set);
-# see the module docstring.  Q entries in 1/(unit² s), R in 1/(N² s).
-# Optimum of the run (4 starts x 250 evaluations): T 1.997 s (at the search bound of 2 s),
-# q_θ 2.115, q_φ 0.739, q_d 7.15e-9, R 5.14e-6, worst ζ 0.107.  Rounded, with R raised to
-# 5.5e-6 for a damping margin: worst ζ 0.111 (11.7 Hz wheel hop), tyre-load ratios 1.096 and
-# 1.094 x passive (bump, ISO-C).
-_TUNED_HORIZON = 2.0
-_TUNED_Q = (1.0, 2.1, 0.74, 7.0e-9, 7.0e-9, 7.0e-9, 7.0e-9)
+# see the module docstring.  Q entries in 1/(unit² s), R in 1/(N² s).  The optimum of the
+# search (T 2.775 s, q_θ 0.631, q_φ 0.0745, q_df 1.87e-5, q_dr 8.6e-8, R 5.51e-6), rounded:
+# worst ζ 0.122 (11.7 Hz wheel hop), bump tyre-load ratio 1.099 x passive.
+_TUNED_HORIZON = 2.78
+_TUNED_Q = (1.0, 0.63, 0.075, 1.9e-5, 1.9e-5, 8.6e-8, 8.6e-8)
 _TUNED_R = 5.5e-6
 
 
@@ -207,6 +234,22 @@ class FullCarDesign:
         _finite("FullCarDesign.force_fraction", self.force_fraction, low=0.0, strict=True,
                 high=1.0)
         _finite("FullCarDesign.min_damping", self.min_damping, low=0.0, high=1.0)
+
+    @classmethod
+    def body_accelerations(cls, **changes: Any) -> FullCarDesign:
+        """The tuned mixed-degree design: outputs z̈, θ̈, φ̈ (ρ = 0) and the deflections (ρ = 2).
+
+        T = 9.3 ms, Q = diag(1, 0.555, 0.164, 1.49e4, 1.49e4, 4.05e4, 4.05e4) (the
+        acceleration entries in s³/m² and s³/rad², the deflections in 1/(m² s)),
+        R = 1.3e-6 · I; figures in the module docstring.  Nominal law only (see there).
+        """
+        base: dict[str, Any] = {
+            "outputs": ("heave_acc", "pitch_acc", "roll_acc") + DEFAULT_OUTPUTS[3:],
+            "horizon": 9.3e-3,
+            "output_weights": (1.0, 0.555, 0.164, 1.49e4, 1.49e4, 4.05e4, 4.05e4),
+            "input_weight": 1.3e-6}
+        base.update(changes)
+        return cls(**base)
 
     @classmethod
     def spool(cls, **changes: Any) -> FullCarDesign:
@@ -673,8 +716,8 @@ def lyapunov_weights(design: FullCarRMPC) -> list[np.ndarray]:
     The Lyapunov weight of output i follows its design weight :math:`Q_i` (floored at
     1e-12 · max Q, so that it stays positive definite).  Then
     :math:`\varphi_i = B^TP_i\hat e_i` scales with :math:`Q_i`, and channels that the law
-    hardly weights (the deflections, :math:`Q_i \sim 10^{-7}`) hardly drive the adaptation:
-    the FLS and robust terms act where the nominal law acts.
+    hardly weights (the deflections, :math:`Q_i \sim 10^{-7}` to :math:`10^{-5}`) hardly
+    drive the adaptation: the FLS and robust terms act where the nominal law acts.
     """
     q = np.asarray(design.law.Q, dtype=float).diagonal()
     q = np.maximum(q, 1e-12 * float(np.max(q)))
@@ -694,15 +737,18 @@ def default_fuzzy_settings() -> FuzzySettings:
       a mass error acts through most directly; two sets per input, so 2³ = 8 rules per output
       channel (7 channels: 56 weights, plus 7 robust gains: 63 law states).
     * Ranges ±0.3 m/s, ±0.3 rad/s, ±0.6 rad/s: about twice the passive peaks on the bump.
-    * Gains: Γ = 500, M = 20, γ_α = 5e3, ᾱ = 10, η = 0.02, σ_α = 0.1 1/s, with the Lyapunov
+    * Gains: Γ = 2, M = 20, γ_α = 20, ᾱ = 10, η = 0.02, σ_α = 0.1 1/s, with the Lyapunov
       weights of :func:`lyapunov_weights`.  With the ideal plant, +30 % sprung mass and
-      ISO-C they cut the Q-weighted tracking error by ~50 % against the nominal law, with
-      bump peaks within 5 % of it.  Larger gains (Γ = 2e3, γ_α = 5e4, η = 0.01) cut it by
-      ~90 % but raise the tyre-load peak by 18 %: the terms then also undo the deliberate
-      R-regularisation of the nominal law, which is what keeps the wheel hop damped.
+      ISO-C (8 s) they cut the Q-weighted tracking error by ~34 % against the nominal law;
+      on the nominal ideal plant the bump peaks stay within 0.2 points of the nominal law's
+      and the ISO-C RMS heave acceleration improves by ~3 points.  Larger gains cut the
+      tracking error further but cost bump performance, because the unmeasured road acts as
+      a residual that the terms then chase: measured with the default design, Γ = 500,
+      γ_α = 5e3 (the gains of the first tuning) cut it by ~52 % but lose 4 points of bump
+      heave reduction and lift the bump tyre-load ratio to 1.12 × passive.
     """
     return FuzzySettings(input_ranges=((-0.3, 0.3), (-0.3, 0.3), (-0.6, 0.6)), n_sets=2,
-                         weight_gain=500.0, weight_bound=20.0, alpha_gain=5.0e3,
+                         weight_gain=2.0, weight_bound=20.0, alpha_gain=20.0,
                          alpha_bound=10.0, eta=0.02, alpha_sigma=0.1)
 
 

@@ -19,7 +19,7 @@ from ehas.design.rmpc_fullcar import (
     fullcar_system,
     rmpc_fullcar,
 )
-from ehas.errors import ParameterError
+from ehas.errors import DesignError, ParameterError
 from ehas.models.params import load_preset
 from ehas.models.plant import Plant
 from ehas.models.road import bump_road, iso8608_road
@@ -159,6 +159,53 @@ def test_sampled_modes_converge_to_continuous():
     assert np.allclose(samp, cont, rtol=1e-3, atol=1e-6)
 
 
+def test_mixed_degree_law_equals_numpy_weighted_least_squares():
+    """Body accelerations (ρ = 0, feedthrough) with deflections (ρ = 2), built in numpy.
+
+    J = ½ Σ_i Q_i ∫ ê_i² dτ + ½ T uᵀRu with ê_i = a_i(x) + D_i u (constant over the horizon)
+    for an acceleration and ê_i = y + τ ẏ + τ²/2 (ÿ_free + G_i u) for a deflection; ∂J/∂u = 0
+    gives H u = −b with H = Σ Q_i Π(ρ_i, ρ_i) G_iᵀG_i + T R and
+    b = Σ Q_i G_iᵀ Σ_k Π(ρ_i, k) y_i^(k)_free, Π(a, b) = T^(a+b+1)/((a+b+1) a! b!).
+    """
+    design = FullCarDesign.body_accelerations()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DesignWarning)
+        res = rmpc_fullcar(PARAMS, design)
+    assert res.relative_degrees == (0, 0, 0, 2, 2, 2, 2)
+    assert res.modes.all_damped and res.modes.worst_damping >= 0.1
+    lin = FullCar(PARAMS.vehicle).linear()
+    T, qw, r = design.horizon, np.asarray(design.output_weights), design.input_weight
+
+    def pi(a, b):
+        return T ** (a + b + 1) / ((a + b + 1) * math.factorial(a) * math.factorial(b))
+
+    cd = np.zeros((4, 14))
+    cd[:, 0:3] = _corner_map(PARAMS.vehicle)
+    cd[:, 3:7] = -np.eye(4)
+    rows = [(lin.C[k], lin.D_u[k]) for k in range(3)]  # heave, pitch, roll acc: rho = 0
+    hess = T * r * np.eye(4)
+    rhs = np.zeros((4, 14))
+    for (c, d), q in zip(rows, qw[:3], strict=True):
+        hess += q * pi(0, 0) * np.outer(d, d)
+        rhs += q * pi(0, 0) * np.outer(d, c)
+    for i in range(4):
+        g = cd[i] @ lin.A @ lin.B
+        hess += qw[3 + i] * pi(2, 2) * np.outer(g, g)
+        rhs += qw[3 + i] * np.outer(g, sum(pi(2, k) * cd[i] @ np.linalg.matrix_power(lin.A, k)
+                                           for k in range(3)))
+    gain = -np.linalg.solve(hess, rhs)
+    x = ca.SX.sym("x", 14)
+    jac = ca.Function("j", [x], [ca.jacobian(res.law.law_unsaturated(
+        x, ca.DM.zeros(res.law.n_w), ca.DM.zeros(4)), x)])
+    # 1e-8 relative: an LDLᵀ solve of a 4x4 Hessian (condition < 1e6) loses ~1e-10; a wrong
+    # Π factor or a missing feedthrough term would be O(1).
+    got = np.asarray(jac(np.zeros(14)))
+    assert np.allclose(got, gain, rtol=0, atol=1e-8 * np.abs(gain).max())
+    # The robust terms need error dynamics, which a ρ = 0 output lacks: a typed refusal.
+    with pytest.raises(DesignError, match="rho"):
+        RMPCController(PARAMS, robust=True, design=design)
+
+
 def test_spool_level_warns_on_poor_error_dynamics():
     # Π-formula gains for ρ = 4, r = 0, computed here: K_k = Π(k, 4)/Π(4, 4).
     T = 0.2
@@ -232,6 +279,51 @@ def test_study_run_of_rmpc_ideal_beats_passive_on_roll():
     assert rm["max_stroke"] <= 0.08
 
 
+@pytest.fixture(scope="module")
+def default_runs():
+    """Bump and ISO-C runs of the default design, ideal actuators, and passive (study
+    defaults: bump 20 km/h 3 s, ISO-C 72 km/h 20 s, seed 0)."""
+    from ehas.studies import StudyConfig, run_one
+
+    cfg = StudyConfig()
+    return {(n, s): run_one(n, s, cfg).metrics
+            for n in ("passive@ideal", "rmpc-nominal@ideal", "rmpc@ideal")
+            for s in ("bump", "iso-C")}
+
+
+def _reduction(runs, name, scenario, key):
+    return 1.0 - runs[(name, scenario)][key] / runs[("passive@ideal", scenario)][key]
+
+
+@pytest.mark.parametrize("name", ["rmpc-nominal@ideal", "rmpc@ideal"])
+def test_default_design_reaches_the_paper_heave_and_pitch_figures(default_runs, name):
+    # Published numbers (seed paper, bump test): 32.5 % heave and 31.8 % pitch peak reduction;
+    # the tuning also asks for >= 25 % RMS heave on ISO-C.  Runs are deterministic, so no
+    # tolerance is added to the published figures.  (Roll, 45.4 % in the paper, is not
+    # reached by this family of laws at the tyre-load limit: ~20 %.)
+    assert _reduction(default_runs, name, "bump", "peak_heave_acc") >= 0.325
+    assert _reduction(default_runs, name, "bump", "peak_pitch_acc") >= 0.318
+    assert _reduction(default_runs, name, "bump", "peak_roll_acc") > 0.0
+    assert _reduction(default_runs, name, "iso-C", "rms_heave_acc") >= 0.25
+    # Constraints of the tuning: stroke <= 0.08 m, bump tyre load <= 1.1 x passive.
+    for scen in ("bump", "iso-C"):
+        assert default_runs[(name, scen)]["max_stroke"] <= 0.08
+    ratio = (default_runs[(name, "bump")]["max_tyre_load_ratio"]
+             / default_runs[("passive@ideal", "bump")]["max_tyre_load_ratio"])
+    assert ratio <= 1.1
+
+
+def test_robust_law_is_not_worse_than_nominal_on_the_ideal_plant(default_runs):
+    # On ISO-C the FLS and robust terms lower the RMS heave acceleration (measured 27.8 % ->
+    # 31.2 % reduction); on the bump, a single transient, they stay within 1 % of the nominal
+    # peaks (measured 0.2 %): the unmeasured road is a residual they partly chase.
+    rob, nom = "rmpc@ideal", "rmpc-nominal@ideal"
+    assert default_runs[(rob, "iso-C")]["rms_heave_acc"] < default_runs[(nom, "iso-C")][
+        "rms_heave_acc"]
+    for key in ("peak_heave_acc", "peak_pitch_acc", "peak_roll_acc"):
+        assert default_runs[(rob, "bump")][key] <= 1.01 * default_runs[(nom, "bump")][key]
+
+
 # ------------------------------------------------------------------------------------------
 # Robustness: +30 % sprung mass and γ × 0.8 in the plant, not in the model
 # ------------------------------------------------------------------------------------------
@@ -243,7 +335,7 @@ PERTURBED = PARAMS.replace(vehicle={"sprung_mass": 1.3 * PARAMS.vehicle.sprung_m
 
 def _tracking_error(res, ctrl) -> float:
     """∫ Σ_i Q_i ‖ê_i‖² dt, ê_i = [e_i, ė_i] from the nominal model, Q the design weights
-    (the cost the law minimises; the deflections weigh ~1e-7 and hardly count)."""
+    (the cost the law minimises; the deflections weigh 1e-7..1e-5 and hardly count)."""
     law = ctrl.rmpc.law
     n = res.states.shape[0]
     e = np.asarray(law.error_states.map(n)(res.states[:, :14].T, np.zeros((law.n_w, n)),
@@ -273,7 +365,7 @@ def test_fls_and_robust_terms_reduce_tracking_error_with_heavier_body():
     print(f"ideal plant, +30 % mass, ISO-C: tracking-error reduction {100 * reduction:.1f} % "
           f"({errors['rmpc-nominal']:.4g} -> {errors['rmpc']:.4g})")
     # A 10 % floor: identical runs agree to round-off (~1e-12), so a robust law that did
-    # nothing, or made the tracking worse, fails; the measured figure is ~50 %.
+    # nothing, or made the tracking worse, fails; the measured figure is ~34 %.
     assert reduction > 0.10
 
 
@@ -282,7 +374,8 @@ def test_fls_and_robust_terms_reduce_tracking_error_with_heavier_body():
     "known limitation: through the EH force loop the tracking error is dominated by the "
     "cascade's own poorly damped ~9 Hz modes (closed_loop_modes of for_plant(..., "
     "Plant('eh')): zeta ~ 0.05-0.09, present even for the passive demand), and the FLS/"
-    "robust terms add gain in that lagged loop: +14 % error measured on ISO-C"))
+    "robust terms add gain in that lagged loop: +0.5 % error measured on ISO-C with the "
+    "default gains (+14 % with the gains of the first tuning)"))
 def test_fls_and_robust_terms_reduce_tracking_error_on_eh_plant():
     errors = _mismatch_errors("eh", 8.0)
     reduction = 1.0 - errors["rmpc"] / errors["rmpc-nominal"]
