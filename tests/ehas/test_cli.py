@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -87,3 +89,46 @@ def test_compare_json_schema(tmp_path) -> None:
         assert key in doc["meta"]
     assert json.loads((tmp_path / "results.json").read_text()) == doc
     assert "peak_heave_acc" in (tmp_path / "report.md").read_text()
+
+
+DATA = Path(__file__).resolve().parents[1] / "data"
+
+
+@pytest.mark.parametrize("config, failing", [
+    ("bad_design_rho5.toml", "hurwitz"),
+    ("bad_design_short_horizon.toml", "sampled_data"),
+    ("bad_design_singular.toml", "decoupling.rank"),
+])
+def test_check_exits_1_naming_the_failing_check(config: str, failing: str) -> None:
+    proc = run_cli("check", "--quick", "--config", str(DATA / config))
+    assert proc.returncode == 1, proc.stderr
+    fail_lines = [line for line in proc.stdout.splitlines() if line.startswith("FAIL")]
+    assert any(line.split()[1] == failing for line in fail_lines), proc.stdout
+    proc = run_cli("check", "--quick", "--json", "--config", str(DATA / config))
+    doc = json.loads(proc.stdout)
+    assert proc.returncode == 1
+    assert failing in {r["name"] for r in doc["checks"] if not r["passed"]}
+
+
+def test_codegen_exports_compiles_and_verifies(tmp_path) -> None:
+    proc = run_cli("codegen", "--controller", "skyhook", "--out", str(tmp_path / "sky"),
+                   "--json")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    # the skyhook law through the EH force loop, compiled from the generated C: the
+    # same operations in the same order as CasADi's VM, so 1000 operating-region samples
+    # agree to 1e-12 relative and the closed-loop bump run to 1e-9 of each state's range
+    assert doc["verified_samples"] == 1000 and doc["max_rel_error"] <= 1e-12
+    assert doc["closed_loop_max_state_error"] <= 1e-9
+    assert (tmp_path / "sky" / "README.md").exists()
+    proc = run_cli("codegen", "--controller", "qp-mpc", "--out", str(tmp_path / "qp"))
+    assert proc.returncode == 2 and "export_osqp" in proc.stderr
+
+
+def test_codegen_missing_compiler_exits_1(tmp_path) -> None:
+    env = {**os.environ, "CC": "no-such-cc-9000"}
+    proc = subprocess.run([sys.executable, "-m", "ehas.cli", "codegen", "--controller",
+                           "skyhook@ideal", "--out", str(tmp_path)], capture_output=True,
+                          text=True, env=env, timeout=600)
+    assert proc.returncode == 1
+    assert "no-such-cc-9000" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
