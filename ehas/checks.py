@@ -69,7 +69,6 @@ import dataclasses
 import math
 import tempfile
 import time
-import tomllib
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -84,7 +83,7 @@ from ehas.design.fuzzy import RobustRMPCLaw
 from ehas.design.lyapunov import CheckResult
 from ehas.design.rmpc import RMPCLaw, chen_gains, error_dynamics_roots
 from ehas.errors import CodegenError, DesignError, ParameterError, SimulationError
-from ehas.models.params import SuspensionParams, params_from_mapping
+from ehas.models.params import SuspensionParams
 from ehas.models.vehicle import FullCar
 
 __all__ = [
@@ -283,31 +282,16 @@ def load_check_config(path: str | Path | None) -> CheckConfig:
         Unreadable file, invalid TOML, unknown keys or bad values (each naming the key).
     """
     from ehas.design.rmpc_fullcar import FullCarDesign
-    from ehas.studies import StudyConfig
+    from ehas.studies import StudyConfig, read_config, study_config_from_mapping
 
     if path is None:
         return CheckConfig(StudyConfig(), FullCarDesign())
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ParameterError(f"cannot read config {str(path)!r}: {exc.strerror}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"config {str(path)!r} is not valid TOML: {exc}") from exc
+    data = read_config(path)
     design_table = data.pop("design", {})
-    study = data.pop("study", {})
-    if not isinstance(study, Mapping):
-        raise ParameterError(f"{path.name}: [study] must be a table")
-    params = params_from_mapping(data, source=path.name)
-    allowed = {f.name for f in dataclasses.fields(StudyConfig)} - {"params"}
-    for key in study:
-        if key not in allowed:
-            raise ParameterError(f"{path.name}: unknown key study.{key}; allowed keys are "
-                                 f"{sorted(allowed)}")
-    values = {k: tuple(v) if isinstance(v, list) else v for k, v in study.items()}
+    study = study_config_from_mapping(data, source=path.name)
     design, robust, declared = design_from_table(design_table, source=path.name)
-    return CheckConfig(StudyConfig(params=params, **values), design, robust, declared,
-                       str(path))
+    return CheckConfig(study, design, robust, declared, str(path))
 
 
 # --------------------------------------------------------------------------------------------

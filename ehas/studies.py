@@ -34,7 +34,8 @@ from ehas.solvers.protocol import CasadiLawController
 
 __all__ = ["StudyConfig", "CONTROLLER_NAMES", "SCENARIO_NAMES", "parse_controller",
            "make_road", "build_controller", "check_scenario", "run_one", "compare", "RunOutcome",
-           "load_study_config", "Progress", "COMPARED"]
+           "load_study_config", "Progress", "COMPARED", "read_config",
+           "study_config_from_mapping"]
 
 CONTROLLER_NAMES: tuple[str, ...] = ("passive", "skyhook", "lqr", "rmpc", "rmpc-nominal",
                                      "qp-mpc", "qp-mpc-preview")
@@ -122,6 +123,33 @@ class StudyConfig:
         return dataclasses.replace(self, **changes)
 
 
+def read_config(path: str | Path) -> dict[str, Any]:
+    """Parse a TOML configuration file; unreadable or invalid files raise ParameterError."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise ParameterError(f"cannot read config {str(path)!r}: {exc.strerror}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"config {str(path)!r} is not valid TOML: {exc}") from exc
+
+
+def study_config_from_mapping(data: Mapping[str, Any], *, source: str) -> StudyConfig:
+    """A :class:`StudyConfig` from parameter tables and an optional ``[study]`` table."""
+    data = dict(data)
+    study = data.pop("study", {})
+    if not isinstance(study, Mapping):
+        raise ParameterError(f"{source}: [study] must be a table")
+    params = params_from_mapping(data, source=source)
+    allowed = {f.name for f in dataclasses.fields(StudyConfig)} - {"params"}
+    for key in study:
+        if key not in allowed:
+            raise ParameterError(f"{source}: unknown key study.{key}; allowed keys are "
+                                 f"{sorted(allowed)}")
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in study.items()}
+    return StudyConfig(params=params, **values)
+
+
 def load_study_config(path: str | Path | None) -> StudyConfig:
     """Read a study configuration (TOML).
 
@@ -131,24 +159,7 @@ def load_study_config(path: str | Path | None) -> StudyConfig:
     """
     if path is None:
         return StudyConfig()
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ParameterError(f"cannot read config {str(path)!r}: {exc.strerror}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"config {str(path)!r} is not valid TOML: {exc}") from exc
-    study = data.pop("study", {})
-    if not isinstance(study, Mapping):
-        raise ParameterError(f"{path.name}: [study] must be a table")
-    params = params_from_mapping(data, source=path.name)
-    allowed = {f.name for f in dataclasses.fields(StudyConfig)} - {"params"}
-    for key in study:
-        if key not in allowed:
-            raise ParameterError(f"{path.name}: unknown key study.{key}; allowed keys are "
-                                 f"{sorted(allowed)}")
-    values = {k: tuple(v) if isinstance(v, list) else v for k, v in study.items()}
-    return StudyConfig(params=params, **values)
+    return study_config_from_mapping(read_config(path), source=Path(path).name)
 
 
 def parse_controller(name: str) -> tuple[str, bool]:
