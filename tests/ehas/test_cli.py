@@ -110,12 +110,14 @@ def test_check_exits_1_naming_the_failing_check(config: str, failing: str) -> No
     assert failing in {r["name"] for r in doc["checks"] if not r["passed"]}
 
 
-def test_codegen_exports_compiles_and_verifies(tmp_path) -> None:
-    proc = run_cli("codegen", "--controller", "skyhook", "--out", str(tmp_path / "sky"),
+@pytest.mark.parametrize("controller", ["skyhook", "rmpc"])
+def test_codegen_exports_compiles_and_verifies(tmp_path, controller: str) -> None:
+    proc = run_cli("codegen", "--controller", controller, "--out", str(tmp_path / "sky"),
                    "--json")
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
-    # the skyhook law through the EH force loop, compiled from the generated C: the
+    # the law (with the FOPID force loop and, for rmpc, the adaptive FLS and robust
+    # states), compiled from the generated C: the
     # same operations in the same order as CasADi's VM, so 1000 operating-region samples
     # agree to 1e-12 relative and the closed-loop bump run to 1e-9 of each state's range
     assert doc["verified_samples"] == 1000 and doc["max_rel_error"] <= 1e-12
