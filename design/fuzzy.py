@@ -104,7 +104,7 @@ import casadi as ca
 import numpy as np
 from scipy.linalg import solve_continuous_lyapunov
 
-from ehas.design.rmpc import RMPCLaw, companion_matrix
+from ehas.design.rmpc import RMPCLaw, companion_matrix, saturate
 from ehas.errors import DesignError, ParameterError
 
 __all__ = [
@@ -804,20 +804,6 @@ class RobustRMPCLaw:
         return weights, alpha
 
 
-def _saturate(u: ca.SX, lo: np.ndarray, hi: np.ndarray) -> ca.SX:
-    """Clip each entry to [lo, hi]: fmax with a finite lower bound, then fmin with a finite
-    upper bound (infinite bounds are skipped), the convention of ``ehas.design.rmpc``."""
-    out = []
-    for k in range(int(u.numel())):
-        uk = u[k]
-        if np.isfinite(lo[k]):
-            uk = ca.fmax(uk, float(lo[k]))
-        if np.isfinite(hi[k]):
-            uk = ca.fmin(uk, float(hi[k]))
-        out.append(uk)
-    return ca.vertcat(*out)
-
-
 def _q0_list(q0: object, rhos: Sequence[int]) -> list[np.ndarray]:
     if q0 is None:
         return [np.eye(r) for r in rhos]
@@ -995,7 +981,7 @@ def build_robust_law(
                 f"u_limits = {nominal.u_limits!r}: need n_u = {n_u} pairs lo <= hi, no NaN"
             )
         if use_fls or use_robust:
-            u = _saturate(u, lo, hi)
+            u = saturate(u, (lo, hi))
     s_out = ca.vertcat(*s_next) if s_next else ca.SX(0, 1)
     step = ca.Function(
         "rmpc_robust_step",

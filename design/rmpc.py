@@ -87,6 +87,7 @@ __all__ = [
     "error_dynamics_roots",
     "derive_rmpc",
     "law_with_limits",
+    "saturate",
 ]
 
 
@@ -473,7 +474,8 @@ def _limits(u_limits: object, n_u: int) -> tuple[np.ndarray, np.ndarray] | None:
     return lo, hi
 
 
-def _saturate(u: ca.SX, limits: tuple[np.ndarray, np.ndarray] | None) -> ca.SX:
+def saturate(u: ca.SX, limits: tuple[np.ndarray, np.ndarray] | None) -> ca.SX:
+    """Clip each entry of ``u`` to [lo, hi] (an infinite bound is skipped); None: no clip."""
     if limits is None:
         return u
     lo, hi = limits
@@ -699,7 +701,7 @@ def derive_rmpc(
     v = _ldl_solve(H, b)
     u = -v[:n_u]
     law_unsat = ca.Function("rmpc_law_unsat", [x, w, p], [u], ["x", "w", "p"], ["u"], opts)
-    law = ca.Function("rmpc_law", [x, w, p], [_saturate(u, limits)], ["x", "w", "p"], ["u"],
+    law = ca.Function("rmpc_law", [x, w, p], [saturate(u, limits)], ["x", "w", "p"], ["u"],
                       opts)
 
     P = _ldl_solve(H, ca.vertcat(*[GtS[j][0] for j in range(r + 1)]))
@@ -760,6 +762,6 @@ def law_with_limits(
     x = ca.SX.sym("x", law.n_x)
     w = ca.SX.sym("w", law.n_w)
     p = ca.SX.sym("p", law.n_p)
-    u = _saturate(fun(x, w, p), limits)
+    u = saturate(fun(x, w, p), limits)
     new = ca.Function("rmpc_law", [x, w, p], [u], ["x", "w", "p"], ["u"], {"cse": True})
     return replace(law, law=new, u_limits=limits, n_operations=int(new.n_instructions()))
