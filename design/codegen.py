@@ -39,6 +39,10 @@ import numpy as np
 import scipy.sparse as sp
 
 from ehas.errors import CodegenError, ParameterError
+from ehas.solvers.compile import NativeFunction
+from ehas.solvers.compile import library_build_info as _build_info
+from ehas.solvers.compile import library_symbol as _symbol
+from ehas.solvers.compile import open_library as _open_library
 
 __all__ = [
     "ExportSettings",
@@ -892,31 +896,6 @@ def run_example(export: ExportResult, inputs: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------------------
 
 
-def _open_library(path: str | os.PathLike[str]) -> ctypes.CDLL:
-    p = Path(path)
-    if not p.exists():
-        raise CodegenError(f"shared library '{p}' does not exist")
-    try:
-        return ctypes.CDLL(str(p.resolve()))
-    except OSError as exc:
-        raise CodegenError(f"cannot load shared library '{p}': {exc}") from exc
-
-
-def _symbol(lib: ctypes.CDLL, sym: str, path: object) -> Any:
-    try:
-        return getattr(lib, sym)
-    except AttributeError as exc:
-        raise CodegenError(f"library '{path}' has no symbol '{sym}'") from exc
-
-
-def _build_info(lib: ctypes.CDLL, name: str, path: object) -> tuple[int, int]:
-    real = _symbol(lib, f"{name}_casadi_real_size", path)
-    real.restype = ctypes.c_int
-    isz = _symbol(lib, f"{name}_casadi_int_size", path)
-    isz.restype = ctypes.c_int
-    return int(real()), int(isz())
-
-
 def load_compiled(path: str | os.PathLike[str], name: str) -> ca.Function:
     """Load a compiled double-precision law as a CasADi Function (``casadi.external``).
 
@@ -942,105 +921,14 @@ def load_compiled(path: str | os.PathLike[str], name: str) -> ca.Function:
             from exc
 
 
-class CompiledLaw:
-    """A compiled law called through ``ctypes``; works for double, float and int builds.
-
-    Calling it with one array per input returns a list of dense output arrays (float64),
-    the way ``casadi.Function`` returns DMs. The library's ``NAME_work`` and
-    ``NAME_sparsity_*`` give the work sizes and shapes; work arrays are allocated once.
-    """
-
-    def __init__(self, path: str | os.PathLike[str], name: str) -> None:
-        _check_identifier("name", name)
-        self.path = Path(path)
-        self.name = name
-        self._lib = _open_library(path)
-        real_size, int_size = _build_info(self._lib, name, path)
-        if real_size not in (4, 8) or int_size not in (4, 8):
-            raise CodegenError(
-                f"library '{path}' has sizeof(casadi_real) = {real_size}, sizeof(casadi_int) "
-                f"= {int_size}; supported are 4 or 8"
-            )
-        self.precision = "double" if real_size == 8 else "float"
-        self._real = ctypes.c_double if real_size == 8 else ctypes.c_float
-        self._np_real = np.float64 if real_size == 8 else np.float32
-        self._int = ctypes.c_longlong if int_size == 8 else ctypes.c_int
-        lib = self._lib
-        for sym in ("n_in", "n_out"):
-            _symbol(lib, f"{name}_{sym}", path).restype = self._int
-        self._n_in = int(getattr(lib, f"{name}_n_in")())
-        self._n_out = int(getattr(lib, f"{name}_n_out")())
-        sizes = [self._int() for _ in range(4)]
-        work = _symbol(lib, f"{name}_work", path)
-        work.restype = ctypes.c_int
-        work(*[ctypes.byref(s) for s in sizes])
-        self.sz_arg, self.sz_res, self.sz_iw, self.sz_w = (int(s.value) for s in sizes)
-        self._shape_in = [self._sparsity(f"{name}_sparsity_in", i) for i in range(self._n_in)]
-        self._shape_out = [self._sparsity(f"{name}_sparsity_out", i)
-                           for i in range(self._n_out)]
-        self._iw = (self._int * max(self.sz_iw, 1))()
-        self._w = (self._real * max(self.sz_w, 1))()
-        self._fun = _symbol(lib, name, path)
-        self._fun.restype = ctypes.c_int
-        ptr = ctypes.POINTER(self._real)
-        self._arg = (ptr * max(self.sz_arg, 1))()
-        self._res = (ptr * max(self.sz_res, 1))()
-        self._out = [np.zeros(r * c, dtype=self._np_real) for r, c in self._shape_out]
-
-    def _sparsity(self, sym: str, i: int) -> tuple[int, int]:
-        f = _symbol(self._lib, sym, self.path)
-        f.restype = ctypes.POINTER(self._int)
-        p = f(self._int(i))
-        nrow, ncol = int(p[0]), int(p[1])
-        dense = int(p[2]) == 1 or (
-            int(p[2 + ncol]) == nrow * ncol
-        )
-        if not dense:
-            raise CodegenError(f"signal {i} of '{self.name}' is sparse; export_c writes dense")
-        return nrow, ncol
-
-    def n_in(self) -> int:
-        """Number of inputs."""
-        return self._n_in
-
-    def n_out(self) -> int:
-        """Number of outputs."""
-        return self._n_out
-
-    def size_in(self, i: int) -> tuple[int, int]:
-        """Shape of input ``i``."""
-        return self._shape_in[i]
-
-    def size_out(self, i: int) -> tuple[int, int]:
-        """Shape of output ``i``."""
-        return self._shape_out[i]
-
-    def __call__(self, *args: Any) -> list[np.ndarray]:
-        if len(args) != self._n_in:
-            raise ParameterError(f"{self.name} takes {self._n_in} inputs; got {len(args)}")
-        bufs = []
-        ptr = ctypes.POINTER(self._real)
-        for i, (a, (r, c)) in enumerate(zip(args, self._shape_in, strict=True)):
-            v = np.asarray(a, dtype=float)
-            if v.size != r * c:
-                raise ParameterError(
-                    f"input {i} of {self.name} has {v.size} elements; expected {r}x{c}"
-                )
-            b = np.ascontiguousarray(v.reshape((r, c), order="F").ravel(order="F"),
-                                     dtype=self._np_real)
-            bufs.append(b)
-            self._arg[i] = b.ctypes.data_as(ptr)
-        for i, o in enumerate(self._out):
-            self._res[i] = o.ctypes.data_as(ptr)
-        flag = self._fun(self._arg, self._res, self._iw, self._w, ctypes.c_int(0))
-        if flag != 0:
-            raise CodegenError(f"compiled law '{self.name}' returned error flag {flag}")
-        return [o.astype(np.float64).reshape((r, c), order="F")
-                for o, (r, c) in zip(self._out, self._shape_out, strict=True)]
+CompiledLaw = NativeFunction
+"""A compiled law called through ``ctypes`` (double, float and int builds); it lives in
+:mod:`ehas.solvers.compile`, where the simulator uses it too."""
 
 
 def load_ctypes(path: str | os.PathLike[str], name: str) -> CompiledLaw:
     """Load a compiled law (any precision) through ``ctypes``; see :class:`CompiledLaw`."""
+    _check_identifier("name", name)
     return CompiledLaw(path, name)
 
 

@@ -34,7 +34,7 @@ import numpy as np
 from ehas.errors import ParameterError, SimulationError
 from ehas.models.plant import SIGNAL_NAMES, Plant
 from ehas.models.road import RoadProfile
-from ehas.solvers.compile import CompileInfo, compile_function
+from ehas.solvers.compile import CompileInfo, compile_native
 from ehas.solvers.protocol import Measurement, offers_law
 
 __all__ = ["SimulationSettings", "SimulationResult", "simulate", "rk4_step_function",
@@ -284,10 +284,13 @@ def simulate(plant: Plant, controller: Any, road: RoadProfile,
 
 
 def _compile(function: ca.Function, settings: SimulationSettings
-             ) -> tuple[ca.Function, CompileInfo]:
+             ) -> tuple[Any, CompileInfo]:
+    """The function as a numpy-in, numpy-out caller: native (ctypes) or the VM."""
     if settings.compile == "vm":
-        return function, CompileInfo("vm", 0.0, None, "compile='vm' requested")
-    compiled, info = compile_function(function)
+        def vm(*args: Any) -> list[np.ndarray]:
+            return [np.array(r) for r in function.call(list(args))]
+        return vm, CompileInfo("vm", 0.0, None, "compile='vm' requested")
+    compiled, info = compile_native(function)
     if info.mode == "vm" and settings.compile == "native":
         raise SimulationError(f"native compilation was requested but failed: {info.reason}")
     return compiled, info
@@ -330,7 +333,7 @@ def _run_compiled(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarra
         block = grid[start * width:(start + count) * width]
         if count < chunk:  # pad the last chunk with the last road value, then drop it
             block = np.vstack([block, np.repeat(block[-1:], (chunk - count) * width, 0)])
-        stacked = run(c, x, block.T).full()
+        stacked = run(c, x, block.T)[0]
         res = [stacked[bounds[i]:bounds[i + 1]] for i in range(len(sizes))]
         c_hist, x_hist, u_hist = res[:3]
         xs = x_hist.T[:count]
@@ -395,7 +398,7 @@ def _run_python(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarray,
             if u.shape != (plant.n_inputs,) or not np.all(np.isfinite(u)):
                 raise SimulationError(f"controller {name!r} returned an invalid command "
                                       f"{u!r} at t = {t:.4f} s")
-        stacked = tick(x, u, block.T).full().reshape(-1)
+        stacked = tick(x, u, block.T)[0].reshape(-1)
         x = stacked[:bounds[1]]
         for j, s in enumerate(sig, start=1):
             s[k] = stacked[bounds[j]:bounds[j + 1]]
