@@ -4,36 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from quarter_car import MS, MU, G, quarter_car
 
 from ehas.errors import ParameterError
 from ehas.solvers.cvx import CvxMPC, common_lyapunov_lmi
 from ehas.solvers.qp_mpc import QPMPC, MPCConstraints, MPCSettings, MPCWeights
 
-MS, MU, K, C, KT = 375.0, 45.0, 14.0e3, 1.6e3, 240.0e3
-G = 9.81
 L1 = 1.0e3
 CLARABEL_TOL = 1e-10
 CLARABEL_OPTS = dict(tol_gap_abs=CLARABEL_TOL, tol_gap_rel=CLARABEL_TOL, tol_feas=CLARABEL_TOL)
 
-
-def quarter_car() -> dict[str, np.ndarray]:
-    """Quarter car, x = [z_s, z_u, ż_s, ż_u]; u pushes the body up and the wheel down."""
-    A = np.array(
-        [
-            [0.0, 0.0, 1.0, 0.0],
-            [0.0, 0.0, 0.0, 1.0],
-            [-K / MS, K / MS, -C / MS, C / MS],
-            [K / MU, -(K + KT) / MU, C / MU, -C / MU],
-        ]
-    )
-    B = np.array([[0.0], [0.0], [1.0 / MS], [-1.0 / MU]])
-    E = np.array([[0.0], [0.0], [0.0], [KT / MU]])
-    C_z = np.vstack([A[2], [1.0, -1.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
-    D_zu = np.vstack([B[2], [0.0], [0.0]])
-    D_zq = np.array([[0.0], [0.0], [-1.0]])
-    C_c = np.array([[1.0, -1.0, 0.0, 0.0], [0.0, KT, 0.0, 0.0]])
-    D_cq = np.array([[0.0], [-KT]])
-    return dict(A=A, B=B, E=E, C_z=C_z, D_zu=D_zu, D_zq=D_zq, C_c=C_c, D_cq=D_cq)
 
 
 def pair(form: str, u_max: float, du_max: float | None, stroke: float, preview: bool = False):
