@@ -22,10 +22,11 @@ import casadi as ca
 import numpy as np
 import scipy.linalg as sla
 
+from ehas.design.force_loop import force_law_function
 from ehas.errors import DesignError, ParameterError
 from ehas.models.params import SuspensionParams
 from ehas.models.road import ISO8608_CLASSES, ou_coefficients
-from ehas.models.vehicle import N_BODY_STATES, PERFORMANCE_NAMES, FullCar
+from ehas.models.vehicle import PERFORMANCE_NAMES, FullCar
 
 __all__ = ["Passive", "Skyhook", "LQR", "RideWeights", "critical_skyhook", "lqr_gain",
            "discrete_lqr_gain", "stationary_rms", "performance_weights"]
@@ -44,11 +45,8 @@ class _StaticForceLaw:
         raise TypeError
 
     def force_law(self) -> ca.Function:
-        c = ca.SX.sym("law_state", 0)
-        xb = ca.SX.sym("body_state", N_BODY_STATES)
-        q = ca.SX.sym("road", 4)
-        return ca.Function(f"force_{self.name}", [c, xb, q], [c, self._force(xb, q)],
-                           ["law_state", "body_state", "road"], ["law_state_next", "force"])
+        return force_law_function(f"force_{self.name}", 0,
+                                  lambda c, xb, q: (c, self._force(xb, q)))
 
 
 class Passive(_StaticForceLaw):
@@ -184,7 +182,7 @@ def discrete_lqr_gain(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray
     return k, p
 
 
-class LQR:
+class LQR(_StaticForceLaw):
     """LQR full-state feedback on the linear force-input full car.
 
     Parameters
@@ -213,16 +211,8 @@ class LQR:
             self.gain, _ = lqr_gain(lin.A, lin.B, qx, r, s)
         self.linear = lin
 
-    def initial_law_state(self) -> np.ndarray:
-        return np.zeros(0)
-
-    def force_law(self) -> ca.Function:
-        c = ca.SX.sym("law_state", 0)
-        xb = ca.SX.sym("body_state", N_BODY_STATES)
-        q = ca.SX.sym("road", 4)
-        force = -ca.mtimes(ca.DM(self.gain), xb)
-        return ca.Function("force_lqr", [c, xb, q], [c, force],
-                           ["law_state", "body_state", "road"], ["law_state_next", "force"])
+    def _force(self, xb: ca.SX, q: ca.SX) -> ca.SX:
+        return -ca.mtimes(ca.DM(self.gain), xb)
 
     def closed_loop(self) -> np.ndarray:
         """A − B K of the linear model (continuous)."""

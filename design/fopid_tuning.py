@@ -73,7 +73,7 @@ from ehas.design.fopid import (
     force_fopid,
     force_gains,
 )
-from ehas.design.force_loop import ForceFeedback, ValveServo, for_plant
+from ehas.design.force_loop import ForceFeedback, ValveServo, for_plant, force_law_function
 from ehas.errors import DesignError, ParameterError, SimulationError
 from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
@@ -155,13 +155,9 @@ class _TimedDemand:
 
     def force_law(self) -> ca.Function:
         """``(law_state (1), body_state (14), road (4)) -> (law_state_next, force (4))``."""
-        c = ca.SX.sym("law_state", 1)
-        xb = ca.SX.sym("body_state", N_BODY_STATES)
-        q = ca.SX.sym("road", 4)
-        force = self._forces(c[0] * self.sample_time)
-        return ca.Function(f"force_{self.name.replace('-', '_')}", [c, xb, q],
-                           [c + 1.0, force], ["law_state", "body_state", "road"],
-                           ["law_state_next", "force"])
+        return force_law_function(
+            f"force_{self.name.replace('-', '_')}", 1,
+            lambda c, xb, q: (c + 1.0, self._forces(c[0] * self.sample_time)))
 
     def demand(self, n_ticks: int) -> np.ndarray:
         """Desired forces at the ticks 0 … n_ticks−1, shape (n_ticks, 4) [N].
@@ -332,16 +328,10 @@ class RandomDemand(_TimedDemand):
 # ------------------------------------------------------------------ parametric FOPID
 def _cascade(coefficients: Sequence[Any], states: Sequence[Any], x: Any
              ) -> tuple[Any, list[Any]]:
-    """Second-order sections in direct form II transposed (as in FOPID), rows of 5."""
-    new = []
-    for i in range(len(coefficients) // 5):
-        b0, b1, b2, a1, a2 = coefficients[5 * i:5 * i + 5]
-        s1, s2 = states[2 * i], states[2 * i + 1]
-        y = b0 * x + s1
-        new.append((b1 * x - a1 * y) + s2)
-        new.append(b2 * x - a2 * y)
-        x = y
-    return x, new
+    """FOPID's second-order sections (DF2T) on symbolic rows (b0, b1, b2, a1, a2)."""
+    rows = [(*coefficients[5 * i:5 * i + 3], 1.0, *coefficients[5 * i + 3:5 * i + 5])
+            for i in range(len(coefficients) // 5)]
+    return FOPID._cascade(tuple(rows), list(states), x)
 
 
 class ParametricFOPID:

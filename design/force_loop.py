@@ -28,6 +28,7 @@ The spool demand is ``x_vd = x_flow(ṡ, U) + k_v · feedback``; the command is
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -42,7 +43,7 @@ from ehas.models.vehicle import N_BODY_STATES
 from ehas.solvers.protocol import CasadiLawController
 
 __all__ = ["ForceController", "ForceFeedback", "PIForceLoop", "PIForceLoopSettings",
-           "ValveServo", "CascadeController", "for_plant", "flow_gain"]
+           "ValveServo", "CascadeController", "for_plant", "flow_gain", "force_law_function"]
 
 
 class ForceController(Protocol):
@@ -54,6 +55,22 @@ class ForceController(Protocol):
     def force_law(self) -> ca.Function: ...
 
     def initial_law_state(self) -> np.ndarray: ...
+
+
+def force_law_function(name: str, n_state: int,
+                       body: Callable[[ca.SX, ca.SX, ca.SX], tuple[ca.SX, ca.SX]],
+                       options: dict | None = None) -> ca.Function:
+    """A :class:`ForceController` law from ``body(law_state, body_state, road)``.
+
+    ``body`` returns ``(law_state_next, force)``; the result has the protocol's signature
+    ``(law_state (n_state), body_state (14), road (4)) -> (law_state_next, force (4))``.
+    """
+    c = ca.SX.sym("law_state", n_state)
+    xb = ca.SX.sym("body_state", N_BODY_STATES)
+    q = ca.SX.sym("road", 4)
+    c_next, force = body(c, xb, q)
+    return ca.Function(name, [c, xb, q], [c_next, force], ["law_state", "body_state", "road"],
+                       ["law_state_next", "force"], options or {})
 
 
 class ForceFeedback(Protocol):

@@ -26,7 +26,7 @@ import casadi as ca
 import numpy as np
 
 from ehas.design.baselines import RideWeights
-from ehas.design.force_loop import CascadeController, ForceFeedback
+from ehas.design.force_loop import CascadeController, ForceFeedback, force_law_function
 from ehas.errors import ParameterError
 from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
@@ -91,11 +91,7 @@ class HeldForce:
         return np.zeros(4)
 
     def force_law(self) -> ca.Function:
-        c = ca.SX.sym("law_state", 4)
-        xb = ca.SX.sym("body_state", N_BODY_STATES)
-        q = ca.SX.sym("road", 4)
-        return ca.Function("held_force", [c, xb, q], [c, c],
-                           ["law_state", "body_state", "road"], ["law_state_next", "force"])
+        return force_law_function("held_force", 4, lambda c, xb, q: (c, c))
 
 
 class QPMPCController:

@@ -91,6 +91,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg as sla
 
+from ehas.design.force_loop import force_law_function
 from ehas.design.fuzzy import FuzzySettings, RobustRMPCLaw, build_robust_law
 from ehas.design.lie import ControlAffineSystem
 from ehas.design.rmpc import RMPCLaw, derive_rmpc
@@ -827,19 +828,18 @@ class RMPCController:
         if self._cache is not None:
             return self._cache
         law = self.rmpc.law
-        xb = ca.SX.sym("body_state", N_BODY_STATES)
-        q = ca.SX.sym("road", 4)
-        p = q if self.design.road == "measured" else ca.SX.zeros(4)
         w = ca.SX.zeros(law.n_w)
-        if self.robust_law is None:
-            c = ca.SX.sym("law_state", 0)
-            c_next, force = c, law.law(xb, w, p)
-        else:
-            c = ca.SX.sym("law_state", self.robust_law.n_adaptive_states)
-            c_next, force = self.robust_law.step(c, xb, w, p)
-        self._cache = ca.Function(f"force_{self.name.replace('-', '_')}", [c, xb, q],
-                                  [c_next, force], ["law_state", "body_state", "road"],
-                                  ["law_state_next", "force"], {"cse": True})
+        robust = self.robust_law
+
+        def body(c: ca.SX, xb: ca.SX, q: ca.SX) -> tuple[ca.SX, ca.SX]:
+            p = q if self.design.road == "measured" else ca.SX.zeros(4)
+            if robust is None:
+                return c, law.law(xb, w, p)
+            return robust.step(c, xb, w, p)
+
+        n_state = 0 if robust is None else robust.n_adaptive_states
+        self._cache = force_law_function(f"force_{self.name.replace('-', '_')}", n_state, body,
+                                         {"cse": True})
         return self._cache
 
 
