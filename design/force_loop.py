@@ -192,7 +192,8 @@ class ValveServo:
 class CascadeController(CasadiLawController):
     """A force controller composed with a plant (and its inner force loop).
 
-    The law state is ``[outer state, inner state]``.
+    The law state is ``[outer state, inner state]``.  ``inner`` defaults as in
+    :func:`for_plant`.
     """
 
     def __init__(self, outer: ForceController, plant: Plant,
@@ -202,7 +203,9 @@ class CascadeController(CasadiLawController):
         if plant.kind == "ideal":
             inner = None
         elif inner is None:
-            inner = PIForceLoop(plant.params.hydraulics)
+            from ehas.design.fopid import default_force_fopid  # fopid imports this module
+
+            inner = default_force_fopid(plant.params, dt=outer.sample_time)
         self.inner = inner
         self.servo = servo or ValveServo()
         suffix = "@ideal" if plant.kind == "ideal" else ""
@@ -254,7 +257,10 @@ def for_plant(outer: ForceController, plant: Plant, inner: ForceFeedback | None 
               servo: ValveServo | None = None) -> CascadeController:
     """The controller that runs ``outer`` on ``plant``.
 
-    For EH plants the force loop is ``inner`` (default :class:`PIForceLoop`) with the
-    valve servo ``servo`` (default :class:`ValveServo`).
+    For EH plants the force loop is ``inner`` with the valve servo ``servo`` (default
+    :class:`ValveServo`).  The default ``inner`` is the tuned fractional-order PID of
+    :func:`ehas.design.fopid.default_force_fopid`, discretised at ``outer.sample_time``; the
+    plain :class:`PIForceLoop` must be asked for by name (on the seed set it leaves ~9 Hz loop
+    modes at ζ ≈ 0.06–0.09, and ζ ≈ 0.008 at ~5 Hz with 20 % less flow gain).
     """
     return CascadeController(outer, plant, inner, servo)

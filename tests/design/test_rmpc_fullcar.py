@@ -369,18 +369,16 @@ def test_fls_and_robust_terms_reduce_tracking_error_with_heavier_body():
     assert reduction > 0.10
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "known limitation: through the EH force loop the tracking error is dominated by the "
-    "cascade's own poorly damped ~9 Hz modes (closed_loop_modes of for_plant(..., "
-    "Plant('eh')): zeta ~ 0.05-0.09, present even for the passive demand), and the FLS/"
-    "robust terms add gain in that lagged loop: +0.5 % error measured on ISO-C with the "
-    "default gains (+14 % with the gains of the first tuning)"))
 def test_fls_and_robust_terms_reduce_tracking_error_on_eh_plant():
+    # Through the EH actuators and the default force loop (tuned FOPID + valve servo, both
+    # built on the nominal model): +30 % sprung mass and γ × 0.8 act in the plant only.
     errors = _mismatch_errors("eh", 8.0)
     reduction = 1.0 - errors["rmpc"] / errors["rmpc-nominal"]
     print(f"EH plant, +30 % mass, γ × 0.8, ISO-C: tracking-error reduction "
-          f"{100 * reduction:.1f} %")
+          f"{100 * reduction:.1f} % ({errors['rmpc-nominal']:.4g} -> {errors['rmpc']:.4g})")
+    # Measured ~10 %; a 5 % floor fails a robust law that does nothing (identical runs agree
+    # to round-off) or that makes the tracking worse, as it did through the plain PI loop
+    # (+0.5 %: its ~9 Hz loop modes fall to ζ ≈ 0.008 with γ × 0.8).
     assert reduction > 0.05
 
 
