@@ -606,6 +606,8 @@ def ride_metrics(
         - ``max_tyre_unload_ratio`` [-]: max over time and corners of −dynamic load_i /
           static load_i, the road-holding figure: at 1 the wheel would leave the ground
           (an extra key beside :data:`METRIC_NAMES`);
+        - ``rms_tyre_load_ratio`` [-]: max over corners of RMS(dynamic load_i) / static
+          load_i, the road-holding figure of a random road (an extra key);
         - ``max_actuator_force`` [N]: max |U_i|;
         - ``min_pressure_margin`` [Pa]: min over time and corners, or ``None``;
         - ``control_step_time_median`` [s]: median of ``step_times``, or ``None``.
@@ -672,6 +674,7 @@ def ride_metrics(
     }
     out = {key: values[key] for key in METRIC_NAMES}
     out["max_tyre_unload_ratio"] = float(max((-tyre / static).max(), 0.0))
+    out["rms_tyre_load_ratio"] = float((np.sqrt(np.mean(tyre * tyre, axis=0)) / static).max())
     return out
 
 

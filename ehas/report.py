@@ -29,12 +29,13 @@ __all__ = ["results_dict", "peak_table", "detail_table", "write_report", "write_
 
 PEAK_KEYS = ("peak_heave_acc", "peak_pitch_acc", "peak_roll_acc")
 DETAIL_KEYS = ("rms_heave_acc", "iso2631_awz", "max_stroke", "max_tyre_load_ratio",
-               "max_tyre_unload_ratio", "max_actuator_force", "min_pressure_margin",
+               "max_tyre_unload_ratio", "rms_tyre_load_ratio", "max_actuator_force",
+               "min_pressure_margin",
                "control_step_time_median")
 _UNITS = {"peak_heave_acc": "m/s²", "peak_pitch_acc": "rad/s²", "peak_roll_acc": "rad/s²",
           "rms_heave_acc": "m/s²", "rms_pitch_acc": "rad/s²", "rms_roll_acc": "rad/s²",
           "iso2631_awz": "m/s²", "max_stroke": "m", "max_tyre_load_ratio": "-",
-          "max_tyre_unload_ratio": "-",
+          "max_tyre_unload_ratio": "-", "rms_tyre_load_ratio": "-",
           "max_actuator_force": "N", "min_pressure_margin": "MPa",
           "control_step_time_median": "µs"}
 

@@ -336,7 +336,7 @@ def test_ride_metrics_values() -> None:
     margin[42, 3] = 1.5e6
     out = ride_metrics(**d, pressure_margin=margin, step_times=[3e-5, 1e-5, 2e-5, 1e-3])
     assert tuple(out)[:len(METRIC_NAMES)] == METRIC_NAMES
-    assert tuple(out)[len(METRIC_NAMES):] == ("max_tyre_unload_ratio",)
+    assert tuple(out)[len(METRIC_NAMES):] == ("max_tyre_unload_ratio", "rms_tyre_load_ratio")
     # Sampled sines over whole periods: peak and RMS are exact up to rounding.
     assert out["peak_heave_acc"] == pytest.approx(2.0, rel=1e-12)
     assert out["peak_pitch_acc"] == pytest.approx(0.5, rel=1e-12)
@@ -353,6 +353,9 @@ def test_ride_metrics_values() -> None:
     assert out["max_tyre_load_ratio"] == pytest.approx(0.6, rel=1e-15)
     # unloading only: corner 4's −1800 N (0.6) beats corner 1's sine trough (0.375)
     assert out["max_tyre_unload_ratio"] == pytest.approx(0.6, rel=1e-15)
+    # RMS per corner: corner 1's whole-period sine gives 0.375/√2; corner 4's single
+    # −1800 N sample only 0.6/√2000
+    assert out["rms_tyre_load_ratio"] == pytest.approx(0.375 / SQRT2, rel=1e-12)
     assert out["max_actuator_force"] == pytest.approx(950.0, rel=1e-15)
     assert out["min_pressure_margin"] == 1.5e6
     assert out["control_step_time_median"] == pytest.approx(2.5e-5, rel=1e-15)
