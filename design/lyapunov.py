@@ -109,9 +109,13 @@ Sampled-data and robust checks
 ------------------------------
 :func:`sampled_data_analysis` linearises plant and law at an operating point, discretises the
 plant by zero-order hold at the controller step and checks the spectral radius of the
-sampled closed loop and the discrete Lyapunov equation.  :func:`robust_lmi_margin` looks
-for a common quadratic Lyapunov function :math:`A_v^TP + PA_v \prec 0` of the linearised
-(continuous) closed loop over the vertices of a parameter box and bisects the box's scale.
+sampled closed loop and the discrete Lyapunov equation.  :func:`robust_lmi_margin` bisects
+the scale of a parameter box over which the linearised (continuous) closed loop has a
+Lyapunov certificate from its vertex matrices: a common quadratic Lyapunov function
+:math:`A_v^TP + PA_v \prec 0` (:func:`common_lyapunov`, which also covers parameters that
+vary arbitrarily fast), or a parameter-dependent one :math:`P(\theta)` affine in the
+parameters (:func:`parameter_dependent_lyapunov`, for constant uncertain parameters; less
+conservative).
 """
 
 from __future__ import annotations
@@ -140,6 +144,7 @@ __all__ = [
     "Trajectory",
     "SampledData",
     "RobustMargin",
+    "LMI_METHODS",
     "ROUNDOFF_RATIO",
     "error_dynamics",
     "hurwitz_check",
@@ -152,6 +157,8 @@ __all__ = [
     "sampled_data_analysis",
     "sampled_data_check",
     "closed_loop_matrix",
+    "parameter_dependent_lyapunov",
+    "lyapunov_matrix_at",
     "common_lyapunov",
     "polytope_vertices",
     "robust_lmi_margin",
@@ -1095,6 +1102,129 @@ def common_lyapunov(A_list: Sequence[np.ndarray], *, margin: float = 0.0,
                              "scale": omega, "n_vertices": len(mats)}
 
 
+def parameter_dependent_lyapunov(A_vertices: Sequence[np.ndarray], *,
+                                 solver: str = "CLARABEL"
+                                 ) -> tuple[bool, list[np.ndarray] | None, dict[str, Any]]:
+    r"""Affine parameter-dependent Lyapunov function of a multi-affine matrix family, by an
+    SDP (cvxpy).
+
+    The family is :math:`A(\sigma)`, :math:`\sigma \in [-1, 1]^p`, multi-affine (affine in
+    each :math:`\sigma_i` with the others fixed), given by its :math:`2^p` vertex matrices
+    in the order of ``itertools.product((-1, 1), repeat=p)`` (that of
+    :func:`polytope_vertices`; a parameter that enters through its inverse, as the mass does,
+    is multi-affine in the inverse, which has the same vertices).  With
+    :math:`P(\sigma) = P_0 + \sum_i \sigma_i P_i` and
+    :math:`L(\sigma) = A^TP + PA`, the SDP is
+
+    .. math::
+
+        t^* = \min t \;\text{s.t.}\; \operatorname{tr}P_0 = n,\; P(v) \succeq 0,\;
+        L(v) \preceq tI \;\forall v,\;
+        D_i(v)^TP_i + P_iD_i(v) \succeq 0 \;\forall i, v,
+
+    with :math:`D_i = \partial A/\partial\sigma_i` (half the difference of the two vertices
+    that differ in :math:`\sigma_i`).  The last constraints make :math:`x^TL(\sigma)x`
+    convex in each :math:`\sigma_i` (its second derivative is :math:`2x^T(D_i^TP_i +
+    P_iD_i)x`, multi-affine in the other parameters, hence non-negative on the box if at its
+    vertices), so its maximum over the box is at a vertex: :math:`t^* < 0` proves
+    :math:`L(\sigma) \prec 0` and :math:`P(\sigma) \succ 0` on the whole box, i.e. every
+    fixed :math:`\sigma` gives a stable :math:`A(\sigma)` with Lyapunov function
+    :math:`x^TP(\sigma)x`.  This is the multi-convexity argument of Gahinet, Apkarian and
+    Chilali (IEEE TAC 41(3), 1996), there for affine A; it holds for multi-affine A as
+    above.  It proves stability for constant (or slowly varying) parameters, which is what
+    mass, stiffness, damping and actuator gain are; with :math:`P_i = 0` it is the common
+    quadratic test, so it is never more conservative.  Balancing, time scaling, the
+    feasibility threshold and the a-posteriori eigenvalue test of every vertex inequality
+    are those of :func:`common_lyapunov`.
+
+    Parameters
+    ----------
+    A_vertices : sequence of 2^p (n, n) arrays
+    solver : str
+        ``"CLARABEL"`` or ``"SCS"``.
+
+    Returns
+    -------
+    feasible : bool
+    P : list of numpy.ndarray or None
+        ``[P_0, P_1, …, P_p]`` in the original coordinates and time scale (up to a common
+        positive factor).
+    info : dict
+        ``status``, ``t_opt``, ``solver``, ``scale`` (ω), ``n_params``.
+    """
+    import cvxpy as cp
+
+    mats = [np.asarray(a, dtype=float) for a in A_vertices]
+    n_v = len(mats)
+    n_p = n_v.bit_length() - 1
+    if n_v < 2 or n_v != 2 ** n_p or any(
+            a.ndim != 2 or a.shape != mats[0].shape or a.shape[0] != a.shape[1]
+            for a in mats) or not all(np.all(np.isfinite(a)) for a in mats):
+        raise ParameterError("A_vertices: got matrices of shapes "
+                             f"{[a.shape for a in mats]}; allowed: 2^p (p >= 1) finite square "
+                             "matrices of one size")
+    if solver not in ("CLARABEL", "SCS"):
+        raise ParameterError(f"solver: got {solver!r}; allowed: 'CLARABEL', 'SCS'")
+    n = mats[0].shape[0]
+    signs = list(itertools.product((-1.0, 1.0), repeat=n_p))
+    _, t = sla.matrix_balance(np.mean(mats, axis=0), permute=False, separate=False)
+    tinv = np.diag(1.0 / np.diag(t))
+    bal = [tinv @ a @ t for a in mats]
+    omega = max(float(np.linalg.norm(a, 2)) for a in bal) or 1.0
+    bal = [a / omega for a in bal]
+    ps = [cp.Variable((n, n), symmetric=True) for _ in range(n_p + 1)]
+    tv = cp.Variable()
+    cons = [cp.trace(ps[0]) == n]
+
+    def sym(m: Any) -> Any:
+        return 0.5 * (m + m.T)
+
+    for a, sg in zip(bal, signs, strict=True):
+        pv = ps[0] + sum(g * pi for g, pi in zip(sg, ps[1:], strict=True))
+        cons += [sym(pv) >> 0, sym(a.T @ pv + pv @ a) << tv * np.eye(n)]
+    for i in range(n_p):
+        bit = 1 << (n_p - 1 - i)  # the index of sigma_i in the product order
+        for v in range(n_v):
+            if v & bit:
+                continue
+            d = 0.5 * (bal[v | bit] - bal[v])
+            cons.append(sym(d.T @ ps[i + 1] + ps[i + 1] @ d) >> 0)
+    prob = cp.Problem(cp.Minimize(tv), cons)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+            prob.solve(solver=solver)
+        status = str(prob.status)
+    except cp.error.SolverError as exc:
+        status = f"solver error: {exc}"
+    t_opt = float(tv.value) if tv.value is not None else math.nan
+    feasible = status in ("optimal", "optimal_inaccurate") and t_opt < -1e-7
+    parts = None
+    if feasible:
+        parts = [tinv.T @ np.asarray(pi.value) @ tinv for pi in ps]
+        worst = -math.inf
+        for a, sg in zip(mats, signs, strict=True):
+            pv = parts[0] + sum(g * pi for g, pi in zip(sg, parts[1:], strict=True))
+            lhs = a.T @ pv + pv @ a
+            worst = max(worst, float(np.max(np.linalg.eigvalsh(0.5 * (lhs + lhs.T)))),
+                        -float(np.min(np.linalg.eigvalsh(0.5 * (pv + pv.T)))))
+        if worst >= 0.0:
+            feasible, parts = False, None
+            status += f" (rejected: max eig of a vertex inequality {worst:.3g} >= 0)"
+    return feasible, parts, {"status": status, "t_opt": t_opt, "solver": solver,
+                             "scale": omega, "n_params": n_p}
+
+
+def lyapunov_matrix_at(parts: Sequence[np.ndarray], sigma: Sequence[float]) -> np.ndarray:
+    r""":math:`P(\sigma) = P_0 + \sum_i \sigma_i P_i` of
+    :func:`parameter_dependent_lyapunov`, at normalised coordinates σ in [−1, 1]^p."""
+    sig = np.asarray(sigma, dtype=float).reshape(-1)
+    if sig.size != len(parts) - 1 or not np.all(np.abs(sig) <= 1.0 + 1e-12):
+        raise ParameterError(f"sigma: got {sig.tolist()}; allowed: {len(parts) - 1} numbers "
+                             "in [-1, 1]")
+    return parts[0] + sum(g * pi for g, pi in zip(sig, parts[1:], strict=True))
+
+
 def polytope_vertices(ranges: Mapping[str, float], scale: float) -> list[dict[str, float]]:
     """Vertices of the box of multiplicative factors :math:`1 \\pm s\\,r_k`.
 
@@ -1137,30 +1267,42 @@ class RobustMargin:
         Upper end of the bisection.
     tol : float
         Bisection resolution in s.
-    P : numpy.ndarray or None
-        Common Lyapunov matrix at ``scale``.
+    P : numpy.ndarray, list of numpy.ndarray, or None
+        The certificate at ``scale``: the common Lyapunov matrix, or ``[P_0, …, P_p]`` of
+        the parameter-dependent one.
     n_solves : int
         LMI solves done.
+    method : str
+        ``"common"`` or ``"parameter-dependent"``.
     """
 
     scale: float
     feasible_at_one: bool
     s_max: float
     tol: float
-    P: np.ndarray | None
+    P: np.ndarray | list[np.ndarray] | None
     n_solves: int
+    method: str = "common"
+
+
+LMI_METHODS: tuple[str, ...] = ("common", "parameter-dependent")
+"""The certificates :func:`robust_lmi_margin` can look for."""
 
 
 def robust_lmi_margin(vertex_matrices: Callable[[float], Sequence[np.ndarray]], *,
                       s_max: float = 3.0, tol: float = 0.02, margin: float = 0.0,
-                      solver: str = "CLARABEL") -> RobustMargin:
-    """Largest box scale s in [0, s_max] with a common quadratic Lyapunov function.
+                      solver: str = "CLARABEL", method: str = "common") -> RobustMargin:
+    """Largest box scale s in [0, s_max] with a Lyapunov certificate from the vertices.
 
+    ``method="common"``: a common quadratic Lyapunov function (:func:`common_lyapunov`).
     When the closed-loop matrix is multi-affine in the box parameters (true for the full car
     in (1/m, k, c, force gain)), it lies in the convex hull of the vertex matrices over the
-    whole box, so a common P of the vertices proves the whole box, and feasibility is
-    monotone in s (a smaller box's vertices lie in the bigger one's hull): bisection
-    applies.
+    whole box, so a common P of the vertices proves the whole box, even for parameters
+    that vary in time.  ``method="parameter-dependent"``: an affine parameter-dependent one
+    (:func:`parameter_dependent_lyapunov`, vertices in :func:`polytope_vertices` order), a
+    proof for constant parameters that is never more conservative.  Either way feasibility
+    is monotone in s (a smaller box lies inside a bigger one, where the certificate holds),
+    so bisection applies.
 
     Parameters
     ----------
@@ -1171,8 +1313,12 @@ def robust_lmi_margin(vertex_matrices: Callable[[float], Sequence[np.ndarray]], 
         Upper end (> 0).
     tol : float
         Resolution of the bisection in s (> 0).
-    margin, solver :
+    margin : float
+        Decay-rate margin of :func:`common_lyapunov` (``"common"`` only).
+    solver : str
         As in :func:`common_lyapunov`.
+    method : str
+        One of :data:`LMI_METHODS`.
 
     Returns
     -------
@@ -1180,23 +1326,35 @@ def robust_lmi_margin(vertex_matrices: Callable[[float], Sequence[np.ndarray]], 
     """
     if not (math.isfinite(s_max) and s_max > 0 and math.isfinite(tol) and tol > 0):
         raise ParameterError(f"s_max, tol: got {s_max!r}, {tol!r}; allowed: finite numbers > 0")
+    if method not in LMI_METHODS:
+        raise ParameterError(f"method: got {method!r}; allowed: {list(LMI_METHODS)}")
+    if method != "common" and margin != 0.0:
+        raise ParameterError(f"margin: got {margin!r} with method {method!r}; allowed: 0 "
+                             "(only the common test offers a decay-rate margin)")
     n_solves = 0
 
-    def test(s: float) -> tuple[bool, np.ndarray | None]:
+    def test(s: float) -> tuple[bool, Any]:
         nonlocal n_solves
         n_solves += 1
-        ok, P, _ = common_lyapunov(list(vertex_matrices(s)), margin=margin, solver=solver)
+        mats = list(vertex_matrices(s))
+        if method == "common":
+            ok, P, _ = common_lyapunov(mats, margin=margin, solver=solver)
+        else:
+            ok, P, _ = parameter_dependent_lyapunov(mats, solver=solver)
         return ok, P
+
+    def result(scale: float, at_one: bool, P: Any) -> RobustMargin:
+        return RobustMargin(scale, at_one, s_max, tol, P, n_solves, method)
 
     ok1, p1 = test(1.0) if s_max >= 1.0 else (False, None)
     ok_top, p_top = test(s_max)
     if ok_top:
-        return RobustMargin(s_max, ok1 or s_max >= 1.0, s_max, tol, p_top, n_solves)
+        return result(s_max, ok1 or s_max >= 1.0, p_top)
     lo, hi, p_lo = (1.0, s_max, p1) if ok1 else (0.0, 1.0 if s_max >= 1.0 else s_max, None)
     if not ok1:
         ok0, p0 = test(0.0)
         if not ok0:
-            return RobustMargin(0.0, False, s_max, tol, None, n_solves)
+            return result(0.0, False, None)
         p_lo = p0
     while hi - lo > tol:
         mid = 0.5 * (lo + hi)
@@ -1205,7 +1363,7 @@ def robust_lmi_margin(vertex_matrices: Callable[[float], Sequence[np.ndarray]], 
             lo, p_lo = mid, P
         else:
             hi = mid
-    return RobustMargin(lo, ok1, s_max, tol, p_lo, n_solves)
+    return result(lo, ok1, p_lo)
 
 
 def robust_lmi_check(result: RobustMargin, *, required: float = 1.0,
@@ -1213,7 +1371,10 @@ def robust_lmi_check(result: RobustMargin, *, required: float = 1.0,
     """PASS when the largest feasible box scale is at least ``required`` (1: the design
     box itself)."""
     passed = result.scale >= required
-    detail = (f"common quadratic Lyapunov function up to s = {result.scale:.3g} (bisection "
-              f"over [0, {result.s_max:g}], resolution {result.tol:g}, {result.n_solves} LMI "
-              "solves); s = 1 is the design box")
+    kind = ("common quadratic Lyapunov function" if result.method == "common" else
+            "parameter-dependent Lyapunov function")
+    detail = (f"{kind} up to s = {result.scale:.3g} (bisection over [0, {result.s_max:g}], "
+              f"resolution {result.tol:g}, {result.n_solves} LMI solves); s = 1 is the "
+              "design box")
     return CheckResult(name, bool(passed), float(result.scale), f">= {required:g}", detail)
+

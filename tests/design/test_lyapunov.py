@@ -25,7 +25,9 @@ from ehas.design.lyapunov import (
     hurwitz_check,
     lyapunov_bound,
     lyapunov_check,
+    lyapunov_matrix_at,
     lyapunov_values,
+    parameter_dependent_lyapunov,
     polytope_vertices,
     robust_lmi_check,
     robust_lmi_margin,
@@ -358,6 +360,70 @@ def test_lmi_margin_bisection_brackets_the_stability_limit() -> None:
                       if any(np.max(np.linalg.eigvals(A).real) >= 0 for A in verts(s)))
     assert res.scale <= s_unstable
     assert res.scale > 0.0
+
+
+def _oscillator(inv_mass: float, damping: float, stiffness: float = 1.0) -> np.ndarray:
+    """ẍ = −(1/m)(k x + c ẋ): multi-affine in (1/m, c), stable for every positive value
+    (s² + (c/m) s + k/m has both roots in the left half-plane)."""
+    return np.array([[0.0, 1.0], [-inv_mass * stiffness, -inv_mass * damping]])
+
+
+def test_parameter_dependent_lyapunov_where_no_common_one_exists() -> None:
+    # 1/m over a factor 25 and c over a factor 4: every member is stable, but the natural
+    # frequency spans a factor 5 at light damping, too wide for one quadratic form; the
+    # energy V = k(1/m) x² + ẋ² is affine in 1/m (V̇ = −2(c/m) ẋ²), so an affine P(σ) can
+    # exist
+    lo_m, hi_m, lo_c, hi_c = 0.2, 5.0, 0.1, 0.4
+    verts = [_oscillator(im, c) for im in (lo_m, hi_m) for c in (lo_c, hi_c)]
+    assert not common_lyapunov(verts)[0]
+    ok, parts, info = parameter_dependent_lyapunov(verts)
+    assert ok, info
+    assert len(parts) == 3 and info["n_params"] == 2
+    # independent of the vertex argument: the certificate at random interior points, with
+    # A computed directly (not interpolated) and σ affine in (1/m, c)
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        sig = 2.0 * rng.random(2) - 1.0
+        im = lo_m + (sig[0] + 1.0) / 2.0 * (hi_m - lo_m)
+        c = lo_c + (sig[1] + 1.0) / 2.0 * (hi_c - lo_c)
+        a, p = _oscillator(im, c), lyapunov_matrix_at(parts, sig)
+        assert np.min(np.linalg.eigvalsh(p)) > 0
+        assert np.max(np.linalg.eigvalsh(a.T @ p + p @ a)) < 0
+
+    # the bisection follows the method
+    def scaled(s: float) -> list[np.ndarray]:
+        c_m, c_c = (lo_m + hi_m) / 2, (lo_c + hi_c) / 2
+        h_m, h_c = s * (hi_m - lo_m) / 2, s * (hi_c - lo_c) / 2
+        return [_oscillator(c_m + a * h_m, c_c + b * h_c) for a in (-1, 1) for b in (-1, 1)]
+    common = robust_lmi_margin(scaled, s_max=1.0, tol=0.05)
+    dependent = robust_lmi_margin(scaled, s_max=1.0, tol=0.05, method="parameter-dependent")
+    assert dependent.scale == 1.0 and dependent.method == "parameter-dependent"
+    assert common.scale < 1.0
+    assert "parameter-dependent" in robust_lmi_check(dependent).detail
+
+
+def test_parameter_dependent_lyapunov_fails_with_an_unstable_member() -> None:
+    sys, _ = _rate_driven()
+    law = derive_rmpc(sys, 0.5)
+    # Routh: unstable beyond 2.8 x the mass (see test_lmi_infeasible_for_mass_times_ten)
+    verts = [closed_loop_matrix(law, _rate_driven(m=m)[1]) for m in (1.0, 10.0)]
+    ok, parts, info = parameter_dependent_lyapunov(verts)
+    assert not ok and parts is None
+    with pytest.raises(ParameterError, match="A_vertices"):
+        parameter_dependent_lyapunov(verts[:1] * 3)
+    with pytest.raises(ParameterError, match="sigma"):
+        lyapunov_matrix_at([np.eye(2)] * 3, [0.5, 1.5])
+    with pytest.raises(ParameterError, match="method"):
+        robust_lmi_margin(lambda s: verts, method="polynomial")
+
+
+def test_parameter_dependent_is_never_more_conservative() -> None:
+    sys, _ = _lagged()
+    law = derive_rmpc(sys, 0.5)
+    verts = _lagged_vertices(law, {"mass": 0.1, "spring": 0.1})
+    common = robust_lmi_margin(verts, s_max=3.0, tol=0.05)
+    dependent = robust_lmi_margin(verts, s_max=3.0, tol=0.05, method="parameter-dependent")
+    assert dependent.scale >= common.scale > 0
 
 
 # --------------------------------------------------------------------------------------------
