@@ -1017,6 +1017,32 @@ def closed_loop_matrix(law: object, plant: ca.Function, *, x0: Sequence[float] |
     return a + b @ k
 
 
+def _balanced(mats: Sequence[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray, float]:
+    """The matrices under one common diagonal similarity (``matrix_balance`` of their mean)
+    and divided by their largest norm ω: (scaled matrices, T⁻¹, ω)."""
+    _, t = sla.matrix_balance(np.mean(mats, axis=0), permute=False, separate=False)
+    tinv = np.diag(1.0 / np.diag(t))
+    bal = [tinv @ a @ t for a in mats]
+    omega = max(float(np.linalg.norm(a, 2)) for a in bal) or 1.0
+    return [a / omega for a in bal], tinv, omega
+
+
+def _solve_min_t(prob: Any, tv: Any, solver: str) -> tuple[str, float, bool]:
+    """Solve a min-t SDP: (status, t*, whether t* < −1e-7 at an optimal status)."""
+    import cvxpy as cp
+
+    try:
+        with warnings.catch_warnings():
+            # cvxpy warns on "optimal_inaccurate"; that status is reported in info instead
+            warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+            prob.solve(solver=solver)
+        status = str(prob.status)
+    except cp.error.SolverError as exc:
+        status = f"solver error: {exc}"
+    t_opt = float(tv.value) if tv.value is not None else math.nan
+    return status, t_opt, status in ("optimal", "optimal_inaccurate") and t_opt < -1e-7
+
+
 def common_lyapunov(A_list: Sequence[np.ndarray], *, margin: float = 0.0,
                     solver: str = "CLARABEL") -> tuple[bool, np.ndarray | None, dict[str, Any]]:
     r"""Common quadratic Lyapunov function of a set of matrices, by an SDP (cvxpy).
@@ -1066,11 +1092,7 @@ def common_lyapunov(A_list: Sequence[np.ndarray], *, margin: float = 0.0,
     if solver not in ("CLARABEL", "SCS"):
         raise ParameterError(f"solver: got {solver!r}; allowed: 'CLARABEL', 'SCS'")
     n = mats[0].shape[0]
-    _, t = sla.matrix_balance(np.mean(mats, axis=0), permute=False, separate=False)
-    tinv = np.diag(1.0 / np.diag(t))
-    bal = [tinv @ a @ t for a in mats]
-    omega = max(float(np.linalg.norm(a, 2)) for a in bal) or 1.0
-    bal = [a / omega for a in bal]
+    bal, tinv, omega = _balanced(mats)
     mu = margin / omega
     P = cp.Variable((n, n), symmetric=True)
     tv = cp.Variable()
@@ -1078,17 +1100,7 @@ def common_lyapunov(A_list: Sequence[np.ndarray], *, margin: float = 0.0,
     for a in bal:
         lhs = a.T @ P + P @ a + 2.0 * mu * P
         cons.append(0.5 * (lhs + lhs.T) << tv * np.eye(n))
-    prob = cp.Problem(cp.Minimize(tv), cons)
-    try:
-        with warnings.catch_warnings():
-            # cvxpy warns on "optimal_inaccurate"; that status is reported in info instead
-            warnings.filterwarnings("ignore", message="Solution may be inaccurate")
-            prob.solve(solver=solver)
-        status = str(prob.status)
-    except cp.error.SolverError as exc:
-        status = f"solver error: {exc}"
-    t_opt = float(tv.value) if tv.value is not None else math.nan
-    feasible = status in ("optimal", "optimal_inaccurate") and t_opt < -1e-7
+    status, t_opt, feasible = _solve_min_t(cp.Problem(cp.Minimize(tv), cons), tv, solver)
     p_out = None
     if feasible:
         pb = np.asarray(P.value)
@@ -1167,11 +1179,7 @@ def parameter_dependent_lyapunov(A_vertices: Sequence[np.ndarray], *,
         raise ParameterError(f"solver: got {solver!r}; allowed: 'CLARABEL', 'SCS'")
     n = mats[0].shape[0]
     signs = list(itertools.product((-1.0, 1.0), repeat=n_p))
-    _, t = sla.matrix_balance(np.mean(mats, axis=0), permute=False, separate=False)
-    tinv = np.diag(1.0 / np.diag(t))
-    bal = [tinv @ a @ t for a in mats]
-    omega = max(float(np.linalg.norm(a, 2)) for a in bal) or 1.0
-    bal = [a / omega for a in bal]
+    bal, tinv, omega = _balanced(mats)
     ps = [cp.Variable((n, n), symmetric=True) for _ in range(n_p + 1)]
     tv = cp.Variable()
     cons = [cp.trace(ps[0]) == n]
@@ -1189,16 +1197,7 @@ def parameter_dependent_lyapunov(A_vertices: Sequence[np.ndarray], *,
                 continue
             d = 0.5 * (bal[v | bit] - bal[v])
             cons.append(sym(d.T @ ps[i + 1] + ps[i + 1] @ d) >> 0)
-    prob = cp.Problem(cp.Minimize(tv), cons)
-    try:
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message="Solution may be inaccurate")
-            prob.solve(solver=solver)
-        status = str(prob.status)
-    except cp.error.SolverError as exc:
-        status = f"solver error: {exc}"
-    t_opt = float(tv.value) if tv.value is not None else math.nan
-    feasible = status in ("optimal", "optimal_inaccurate") and t_opt < -1e-7
+    status, t_opt, feasible = _solve_min_t(cp.Problem(cp.Minimize(tv), cons), tv, solver)
     parts = None
     if feasible:
         parts = [tinv.T @ np.asarray(pi.value) @ tinv for pi in ps]
