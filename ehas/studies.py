@@ -26,7 +26,12 @@ import numpy as np
 
 from ehas.errors import ParameterError
 from ehas.metrics import ride_metrics
-from ehas.models.params import SuspensionParams, load_preset, params_from_mapping
+from ehas.models.params import (
+    DEFAULT_PRESET,
+    SuspensionParams,
+    load_preset,
+    params_from_mapping,
+)
 from ehas.models.plant import Plant
 from ehas.models.road import ISO8608_CLASSES, RoadProfile, bump_road, iso8608_road
 from ehas.solvers.integrate import SimulationResult, SimulationSettings, simulate
@@ -72,7 +77,7 @@ class Progress:
 class StudyConfig:
     """Settings of a study: parameters, scenarios, controllers and numerics."""
 
-    params: SuspensionParams = field(default_factory=lambda: load_preset("seed"))
+    params: SuspensionParams = field(default_factory=lambda: load_preset(DEFAULT_PRESET))
     """Vehicle and actuator parameters."""
     controllers: tuple[str, ...] = COMPARED
     """Controllers to compare (each may carry ``@ideal``)."""

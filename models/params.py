@@ -9,9 +9,21 @@ printed representation all come from one place.  Presets follow EQUATIONS.md §2
 - ``"alleyne-hedrick"``: the seed vehicle with the actuator of Alleyne & Hedrick
   (A_p = 3.35e-4 m², P_s = 10.3425 MPa).
 
+:data:`DEFAULT_PRESET`, the base of every configuration that names none (the command line,
+:class:`~ehas.studies.StudyConfig`), is ``"alleyne-hedrick"``: the seed car with an
+actuator that can follow a force demand.  The seed preset's actuator cannot, measured with
+zero force demand through the tuned force loop (``ehas check`` prints the same figures):
+on the default bump its tyre unloads to 1.75 × the static load against the passive car's
+1.15, on ISO-C at 72 km/h to 1.19 against 0.99, so every force law fails the road-holding
+limits through it.  Its hydraulic set is also not one source's: A_p and P_s are the seed's,
+α and γ (the valve) Alleyne & Hedrick's, made for a 4× smaller piston; the valve passes the
+flow, but its 33 ms spool lag against the 7.6e7 N/m hydraulic stiffness locks the
+cylinder on a sharp bump.  With the Alleyne–Hedrick set the same zero-demand runs give
+1.15 and 0.99, the passive car's.
+
 Configuration files are TOML::
 
-    preset = "seed"            # optional base set, default "seed"
+    preset = "alleyne-hedrick" # optional base set, default DEFAULT_PRESET
     [vehicle]
     sprung_mass = 1600.0       # kg
     [hydraulics]
@@ -38,6 +50,7 @@ __all__ = [
     "HydraulicParams",
     "SuspensionParams",
     "PRESETS",
+    "DEFAULT_PRESET",
     "GRAVITY",
     "load_preset",
     "load_params",
@@ -280,6 +293,9 @@ PRESETS: Mapping[str, SuspensionParams] = {
 }
 """Named parameter sets (EQUATIONS.md §2)."""
 
+DEFAULT_PRESET = "alleyne-hedrick"
+"""The preset of a configuration that names none (module docstring: why not ``"seed"``)."""
+
 
 def load_preset(name: str) -> SuspensionParams:
     """Return a named preset, ``"seed"`` or ``"alleyne-hedrick"``."""
@@ -320,7 +336,7 @@ def params_from_mapping(data: Mapping[str, Any], *, source: str = "mapping") -> 
         if key not in allowed_top:
             raise ParameterError(f"{source}: unknown key {key!r}; allowed top-level keys are "
                                  f"{sorted(allowed_top)}")
-    preset = data.get("preset", "seed")
+    preset = data.get("preset", DEFAULT_PRESET)
     if not isinstance(preset, str):
         raise ParameterError(f"{source}: preset must be a string, got {preset!r}")
     base = load_preset(preset)

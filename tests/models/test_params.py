@@ -9,6 +9,7 @@ import pytest
 
 from ehas.errors import ParameterError
 from ehas.models.params import (
+    DEFAULT_PRESET,
     PRESETS,
     HydraulicParams,
     SuspensionParams,
@@ -114,11 +115,14 @@ def test_valid_toml_changes_only_the_named_fields() -> None:
                 assert getattr(part, f.name) == getattr(ref, f.name), f.name
 
 
-def test_empty_toml_is_the_seed_preset(tmp_path: Path) -> None:
+def test_empty_toml_is_the_default_preset(tmp_path: Path) -> None:
     path = tmp_path / "empty.toml"
     path.write_text("")
     p = load_params(path)
-    assert p.vehicle == PRESETS["seed"].vehicle and p.hydraulics == PRESETS["seed"].hydraulics
+    default = PRESETS[DEFAULT_PRESET]
+    assert p.vehicle == default.vehicle and p.hydraulics == default.hydraulics
+    # the default is the seed car with the Alleyne-Hedrick actuator
+    assert DEFAULT_PRESET == "alleyne-hedrick" and p.vehicle == PRESETS["seed"].vehicle
 
 
 BAD_FILES = [
