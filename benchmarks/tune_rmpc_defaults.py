@@ -18,18 +18,25 @@ Objective: the distance to the seed paper's bump figures and to the ISO-C goal, 
 sum of the relative shortfalls ``max(0, target − reduction)/target`` of the four reductions
 against passive (peak heave, pitch and roll accelerations on the bump: 32.5, 31.8, 45.4 %;
 RMS heave acceleration on ISO-C: 25 %), minus 0.01 × their mean in % (a tie-break towards
-larger reductions).  Constraints, as steep penalties: every closed-loop mode (continuous and
-sampled) with ζ ≥ 0.105 (0.1 plus a margin), bump tyre-load ratio ≤ 1.098 × passive (1.1 minus a
-margin), stroke ≤ 0.07 m on both roads (0.08 m minus a margin for the EH actuators).
+larger reductions).  Constraints, as steep penalties, each a limit of ``ehas check`` less a
+margin: every closed-loop mode (continuous and sampled) with ζ ≥ 0.105 (check: 0.1); on the
+bump the largest tyre unloading −F_dyn/F_static ≤ 1.06 × passive's (check: 1.1 ×, on the
+robust law through the EH actuators, which add ~2 % to the nominal law with ideal
+actuators that this search simulates); on ISO-C the RMS dynamic tyre load ≤ 0.31 of the static
+load at every wheel (check: 1/3); stroke ≤ 0.07 m on both roads (check: 0.08 m).  The
+robust-stability margin of the check (``lmi.robust_margin``, ~40 s) is too slow for the
+search; :func:`verify` reports it for the shipped defaults.
 Nelder–Mead in log-parameters from three starts.
 
-The best point and the shipped defaults are then checked with the real simulator
-(:func:`verify`, through :func:`ehas.studies.run_one`) on the ideal and EH plants (the EH
-runs use the study's default force loop), for ``rmpc-nominal`` and ``rmpc``, together with the
-closed-loop modes of the design (:func:`~ehas.design.rmpc_fullcar.closed_loop_modes`).
+The shipped defaults (the optimum, rounded) are then checked with the real simulator
+(:func:`verify`, through :func:`ehas.studies.run_one`) on the ideal and EH plants of the
+default parameter set (the EH runs use the study's default force loop), for
+``rmpc-nominal`` and ``rmpc``, together with the closed-loop modes of the design
+(:func:`~ehas.design.rmpc_fullcar.closed_loop_modes`) and the ``lmi.robust_margin`` check.
 
 Usage: ``python benchmarks/tune_rmpc_defaults.py [--maxfev N] [--no-verify]``; prints JSON
-(progress on stderr).  About 3 min of search and 1 min of verification on 2 cores.
+(progress on stderr).  About 2 min of search (five starts) and 2 min of verification on 2
+cores.
 """
 
 from __future__ import annotations
@@ -54,11 +61,12 @@ from ehas.design.rmpc_fullcar import (
     closed_loop_modes,
     rmpc_fullcar,
 )
-from ehas.models.params import SuspensionParams, load_preset
+from ehas.models.params import DEFAULT_PRESET, SuspensionParams, load_preset
 from ehas.models.vehicle import FullCar
 from ehas.studies import StudyConfig, make_road, run_one
 
-__all__ = ["LinearEvaluator", "TARGETS", "design_from", "objective_terms", "verify", "main"]
+__all__ = ["LinearEvaluator", "TARGETS", "design_from", "objective_terms",
+           "verify", "main"]
 
 PLANT_DT = 1e-4
 CONTROL_DT = 1e-3
@@ -69,9 +77,10 @@ TARGETS = (32.5, 31.8, 45.4, 25.0)
 and 25 % RMS heave acceleration on ISO-C at 72 km/h."""
 
 MIN_DAMPING = 0.105
-TYRE_RATIO_LIMIT = 1.098
+TYRE_RATIO_LIMIT = 1.06
 STROKE_LIMIT = 0.07
 HORIZON_RANGE = (0.05, 10.0)
+ISO_TYRE_RMS_LIMIT = 0.31
 
 
 class LinearEvaluator:
@@ -129,8 +138,8 @@ class LinearEvaluator:
                 "peak_pitch_acc": float(np.max(np.abs(b[:, 1]))),
                 "peak_roll_acc": float(np.max(np.abs(b[:, 2]))),
                 "max_stroke": float(max(np.max(np.abs(b[:, 3:7])), np.max(np.abs(r[:, 3:7])))),
-                "tyre_bump": float(np.max(np.abs(b[:, 7:11]))),
-                "tyre_iso": float(np.max(np.abs(r[:, 7:11]))),
+                "unload_bump": float(np.max(-b[:, 7:11])),
+                "tyre_rms_iso": float(np.max(np.sqrt(np.mean(r[:, 7:11] ** 2, axis=0)))),
                 "rms_heave_acc_iso": float(np.sqrt(np.mean(r[:, 0] ** 2))),
                 "max_force": float(max(np.max(np.abs(b[:, 11:])), np.max(np.abs(r[:, 11:]))))}
 
@@ -177,7 +186,12 @@ def verify(params: SuspensionParams, config: StudyConfig, design: FullCarDesign
         warnings.simplefilter("ignore", DesignWarning)
         fc = rmpc_fullcar(params, design, sample_time=config.control_dt)
     worst_f, worst_z = fc.modes.worst_mode
+    from ehas.checks import CheckConfig, robust_margin_check
+
+    lmi = robust_margin_check(CheckConfig(config, design))
     results: dict[str, object] = {
+        "lmi_robust_margin": {"scale": lmi.figure, "passed": lmi.passed,
+                              "detail": lmi.detail},
         "force_loop": config.force_loop,
         "modes": {"worst_damping": fc.modes.worst_damping, "worst_mode_hz": worst_f,
                   "worst_mode_zeta": worst_z, "error_damping": fc.error_damping}}
@@ -208,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--maxfev", type=int, default=200, help="evaluations per start")
     ap.add_argument("--no-verify", action="store_true", help="skip the simulator check")
     args = ap.parse_args(argv)
-    params = load_preset("seed")
+    params = load_preset(DEFAULT_PRESET)  # the seed car; the search uses its vehicle only
     config = StudyConfig(params=params)
     ev = LinearEvaluator(params, config)
     ref = ev.metrics(np.zeros((4, 14)))
@@ -226,24 +240,30 @@ def main(argv: list[str] | None = None) -> int:
             return 1e3
         red, j_target = objective_terms(m, ref)
         pen = (300 * max(0.0, MIN_DAMPING - zeta)
-               + 300 * max(0.0, m["tyre_bump"] / ref["tyre_bump"] - TYRE_RATIO_LIMIT)
+               + 300 * max(0.0, m["unload_bump"] / ref["unload_bump"] - TYRE_RATIO_LIMIT)
+               + 300 * max(0.0, m["tyre_rms_iso"] - ISO_TYRE_RMS_LIMIT)
                + 100 * max(0.0, m["max_stroke"] - STROKE_LIMIT))
         j = float(j_target + pen)
         if j < best["J"]:  # type: ignore[operator]
             best.update(J=j, v=v.copy(), zeta=zeta, metrics=m, reductions=red)
             print(f"J {j:.4f}  T {design.horizon:.3f}  Q {design.output_weights[1:]}  "
                   f"R {design.input_weight:.3g}  zeta {zeta:.3f}  reductions "
-                  f"{[round(r, 1) for r in red]}  tyre x{m['tyre_bump'] / ref['tyre_bump']:.3f}",
+                  f"{[round(r, 1) for r in red]}  "
+                  f"unload x{m['unload_bump'] / ref['unload_bump']:.3f} "
+                  f"iso rms {m['tyre_rms_iso']:.3f}",
                   file=sys.stderr, flush=True)
         return j
 
-    # Starts: the previous defaults (outputs as now, deflection weights ~0), the best point of
-    # the exploratory runs that led to the current defaults, and a short-horizon point with
-    # strong deflection weights.  Nelder-Mead is local and the landscape has several basins
-    # (the tyre-load and damping constraints cut it up), so the starts matter.
-    starts = [np.log([2.0, 2.1, 0.74, 1e-8, 1e-8, 5.5e-6]),
+    # Starts: the defaults of the tuning without the random-road tyre-load constraint, the
+    # best point of the exploratory runs that led to those, a short-horizon point with
+    # strong deflection weights, and the optimum with the bump limit at 1.07 (as it is and
+    # with a larger R).  Nelder-Mead is local and the
+    # landscape has several basins (the constraints cut it up), so the starts matter.
+    starts = [np.log([2.78, 0.63, 0.075, 1.9e-5, 8.6e-8, 5.5e-6]),  # the previous defaults
               np.log([2.65, 0.473, 0.0904, 2.2e-5, 2.5e-7, 4.3e-6]),
-              np.log([1.2, 0.1, 0.1, 1.6e-5, 1.6e-5, 1.5e-7])]
+              np.log([1.2, 0.1, 0.1, 1.6e-5, 1.6e-5, 1.5e-7]),
+              np.log([4.45, 0.42, 0.0087, 9.3e-5, 3.4e-6, 3.7e-5]),  # optimum at 1.07
+              np.log([4.45, 0.42, 0.0087, 9.3e-5, 3.4e-6, 5.0e-5])]
     for x0 in starts:
         simplex = np.vstack([x0] + [x0 + np.eye(6)[i] * math.log(3.0) for i in range(6)])
         minimize(objective, x0, method="Nelder-Mead",

@@ -46,36 +46,40 @@ search over (T, Q, R) with the outputs z, θ, φ and the four deflections, on th
 (20 km/h) and the ISO-C road (72 km/h, 20 s, seed 0) with ideal actuators.  It minimises the
 shortfall of the reductions against passive from the seed paper's bump figures (32.5, 31.8 and
 45.4 % on the heave, pitch and roll peaks) and from 25 % on the ISO-C RMS heave acceleration,
-subject to every closed-loop mode having ζ ≥ 0.105, a bump tyre-load ratio ≤ 1.098 ×
-passive and strokes ≤ 0.07 m.  Rerun that script to reproduce or retune them.
+subject to the limits of ``ehas check`` less a margin: every closed-loop mode with
+ζ ≥ 0.105, the bump tyre unloading ≤ 1.06 × passive's (check: 1.1 × for the robust law
+through the EH actuators), the ISO-C RMS dynamic tyre load ≤ 0.31 of the static load
+(check: 1/3) and strokes ≤ 0.07 m.  Rerun that script to reproduce or retune them.
 
-What changed against the first tuning (T = 2 s, deflection weights ~1e-8, R = 5.5e-6:
-11.6 / 28.1 / 39.7 % on the bump, 10.5 % RMS heave on ISO-C): the deflections now carry
-weight (front 1.9e-5, rear 8.6e-8 against 1 on z) and pitch weighs less against heave.  Every
-body output makes the law cancel part of the passive suspension force, which takes damping
-off the wheel-hop modes (the binding constraints are ζ of the ~11.7 Hz wheel hop and the bump
-tyre load); the front deflection channels give some of it back, so the heave and pitch
-isolation rise at the same wheel-hop damping.  Measured with the simulator, ideal actuators
-(reductions against passive: heave / pitch / roll peaks on the bump; RMS heave on ISO-C):
+Measured with the simulator on the default parameter set (reductions against passive:
+heave / pitch / roll peaks on the bump; RMS heave on ISO-C):
 
-* ``rmpc-nominal@ideal``: 32.9 / 32.0 / 20.0 %, 27.8 %; stroke 0.034 m, bump tyre-load
-  ratio 1.099 × passive;
-* ``rmpc@ideal``: 32.7 / 32.0 / 20.0 %, 31.2 %; stroke 0.034 m, 1.100 × passive;
-* worst closed-loop mode ζ = 0.122 (11.7 Hz, wheel hop), nominal error dynamics ζ = 0.685.
+* ``rmpc-nominal@ideal``: 32.5 / 19.0 / 1.3 %, 28.5 %; bump tyre unloading 1.214 (passive
+  1.146), ISO-C RMS tyre load 0.302 of static (passive 0.266);
+* ``rmpc@ideal``: 32.3 / 19.0 / 1.3 %, 35.4 %;
+* ``rmpc`` through the EH actuators: 26.7 / 18.9 / 1.4 %, 32.8 %; unloading 1.238, RMS
+  tyre load 0.305; every check of ``ehas check`` passes;
+* worst closed-loop mode ζ = 0.124 (11.7 Hz, wheel hop), nominal error dynamics ζ = 0.685.
 
-The heave, pitch and ISO-C targets are met; roll is 25 points short of the paper's 45.4 %:
-along this family of laws roll trades against heave and pitch at the tyre-load limit (the
-first tuning sits at the other end: roll 39.7 %, heave 11.6 %).
+Road holding is what binds.  The previous defaults (T = 2.78 s, tuned without the random-
+road limit and with the bump limit at 1.098 × passive for the nominal law with ideal
+actuators) reached 32.9 / 32.0 / 20.0 % and 27.8 %, but unloaded the bump tyre to 1.285 ×
+through the EH actuators and left ISO-C at 0.32; the first tuning (T = 2 s) reached 39.7 %
+on roll with 11.6 % on heave.  Along this family of laws, roll and pitch isolation on the
+bump trade directly against the tyre unloading (a larger q_φ of 0.2 gives 40 % on roll at
+1.12 × passive and 0.34 on ISO-C), so under the check's limits the paper's pitch and roll
+figures are out of reach; heave and ISO-C are met.
 
 Body accelerations as outputs (ρ = 0: they feed through from the forces; the paper's eq. 7
-output vector [z̈, θ̈, φ̈, deflections]) do better under the same constraints:
-:meth:`FullCarDesign.body_accelerations` (tuned with the same objective on a linear model),
-measured with the simulator as ``rmpc-nominal@ideal``: 40.1 / 34.7 / 41.6 % on the bump,
-25.2 % RMS heave on ISO-C, bump tyre-load ratio 1.078 × passive, stroke 0.057 m, worst
-closed-loop ζ = 0.105.  It is not the default because the FLS and robust terms
-(:func:`~ehas.design.fuzzy.build_robust_law`) and the Lyapunov checks of ``ehas check`` are
-defined on error dynamics, which a ρ = 0 output does not have: ``RMPCController(...,
-robust=True)`` rejects it with a :class:`~ehas.errors.DesignError`.
+output vector [z̈, θ̈, φ̈, deflections]) do better:
+:meth:`FullCarDesign.body_accelerations` (tuned with the objective of the previous defaults,
+without the random-road limit, on a linear model), measured with the simulator as
+``rmpc-nominal@ideal``: 40.1 / 34.7 / 41.6 % on the bump, 25.2 % RMS heave on ISO-C, bump
+tyre-load ratio 1.078 × passive, stroke 0.057 m, worst closed-loop ζ = 0.105.  It is not
+the default because the FLS and robust terms (:func:`~ehas.design.fuzzy.build_robust_law`)
+and the Lyapunov checks of ``ehas check`` are defined on error dynamics, which a ρ = 0
+output does not have: ``RMPCController(..., robust=True)`` rejects it with a
+:class:`~ehas.errors.DesignError`.
 """
 
 from __future__ import annotations
@@ -137,13 +141,14 @@ wheel heights [m] and tyre deflections z_ui − q_i [m]."""
 DEFAULT_OUTPUTS: tuple[str, ...] = OUTPUT_CHOICES[:7]
 """The default outputs of EQUATIONS.md §4: z, θ, φ and the four deflections."""
 
-# Result of benchmarks/tune_rmpc_defaults.py (ideal actuators, bump + ISO-C, seed set);
+# Result of benchmarks/tune_rmpc_defaults.py (ideal actuators, bump + ISO-C, seed car);
 # see the module docstring.  Q entries in 1/(unit² s), R in 1/(N² s).  The optimum of the
-# search (T 2.775 s, q_θ 0.631, q_φ 0.0745, q_df 1.87e-5, q_dr 8.6e-8, R 5.51e-6), rounded:
-# worst ζ 0.122 (11.7 Hz wheel hop), bump tyre-load ratio 1.099 x passive.
-_TUNED_HORIZON = 2.78
-_TUNED_Q = (1.0, 0.63, 0.075, 1.9e-5, 1.9e-5, 8.6e-8, 8.6e-8)
-_TUNED_R = 5.5e-6
+# search (T 4.890 s, q_θ 0.2915, q_φ 0.00465, q_df 6.65e-5, q_dr 2.21e-7, R 5.35e-5),
+# rounded: worst ζ 0.124 (wheel hop), bump tyre unloading 1.060 x passive, ISO-C RMS tyre
+# load 0.303 of static (linear model).
+_TUNED_HORIZON = 4.89
+_TUNED_Q = (1.0, 0.29, 0.0046, 6.6e-5, 6.6e-5, 2.2e-7, 2.2e-7)
+_TUNED_R = 5.35e-5
 
 
 def _finite(name: str, value: object, *, low: float | None = None, strict: bool = False,
@@ -738,18 +743,18 @@ def default_fuzzy_settings() -> FuzzySettings:
       a mass error acts through most directly; two sets per input, so 2³ = 8 rules per output
       channel (7 channels: 56 weights, plus 7 robust gains: 63 law states).
     * Ranges ±0.3 m/s, ±0.3 rad/s, ±0.6 rad/s: about twice the passive peaks on the bump.
-    * Gains: Γ = 2, M = 20, γ_α = 20, ᾱ = 10, η = 0.02, σ_α = 0.1 1/s, with the Lyapunov
-      weights of :func:`lyapunov_weights`.  With the ideal plant, +30 % sprung mass and
-      ISO-C (8 s) they cut the Q-weighted tracking error by ~34 % against the nominal law;
-      on the nominal ideal plant the bump peaks stay within 0.2 points of the nominal law's
-      and the ISO-C RMS heave acceleration improves by ~3 points.  Larger gains cut the
-      tracking error further but cost bump performance, because the unmeasured road acts as
-      a residual that the terms then chase: measured with the default design, Γ = 500,
-      γ_α = 5e3 (the gains of the first tuning) cut it by ~52 % but lose 4 points of bump
-      heave reduction and lift the bump tyre-load ratio to 1.12 × passive.
+    * Gains: Γ = 0.5, M = 20, γ_α = 2, ᾱ = 10, η = 0.02, σ_α = 0.1 1/s, with the Lyapunov
+      weights of :func:`lyapunov_weights`.  Measured with the default design on the
+      ``alleyne-hedrick`` set (ISO-C, 8 s, plant perturbed, law and force loop nominal):
+      +30 % sprung mass with ideal actuators, the Q-weighted tracking error falls by 66 %
+      against the nominal law; +30 % mass and γ × 0.8 through the EH actuators, by 42 %.
+      Larger gains cut it further but cost road holding on the bump, because the unmeasured
+      road acts as a residual that the terms then chase: Γ = 2, γ_α = 20 give 75 % and 54 %
+      but a bump tyre unloading of 1.272 through the EH actuators (1.238 with these gains,
+      1.232 for the nominal law, 1.26 the limit of ``ehas check``).
     """
     return FuzzySettings(input_ranges=((-0.3, 0.3), (-0.3, 0.3), (-0.6, 0.6)), n_sets=2,
-                         weight_gain=2.0, weight_bound=20.0, alpha_gain=20.0,
+                         weight_gain=0.5, weight_bound=20.0, alpha_gain=2.0,
                          alpha_bound=10.0, eta=0.02, alpha_sigma=0.1)
 
 

@@ -32,7 +32,7 @@ from ehas.checks import (
 )
 from ehas.design import lyapunov as lyap
 from ehas.errors import ParameterError
-from ehas.models.params import load_preset
+from ehas.models.params import DEFAULT_PRESET, load_preset
 from ehas.models.vehicle import FullCar
 
 DATA = Path(__file__).resolve().parents[1] / "data"
@@ -179,21 +179,32 @@ def test_default_internal_dynamics_figures_match_closed_loop_modes(
 def test_default_lmi_figure_is_consistent_with_vertex_stability(
         default_results: list[CheckResult]) -> None:
     res = _by_name(default_results)["lmi.robust_margin"]
-    params = load_preset("seed")
+    params = load_preset(DEFAULT_PRESET)
     from ehas.design.rmpc_fullcar import rmpc_fullcar
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         law = rmpc_fullcar(params, check_modes=False).law
     ranges = {"mass": 0.3, "hydraulic_gain": 0.2, "spring": 0.2, "damper": 0.2}
-    verts = [lyap.closed_loop_matrix(law, car_plant(params, v))
-             for v in lyap.polytope_vertices(ranges, 1.0)]
-    ok, P, _ = lyap.common_lyapunov(verts)
-    assert res.passed is ok
-    if ok:  # the certificate holds at every vertex
-        assert all(np.max(np.linalg.eigvalsh(a.T @ P + P @ a)) < 0 for a in verts)
-    else:  # no certificate: either a vertex is unstable or the quadratic test is conservative
-        assert res.figure == 0.0
+    boxes = lyap.polytope_vertices(ranges, 1.0)
+    verts = [lyap.closed_loop_matrix(law, car_plant(params, v)) for v in boxes]
+    # every vertex is stable, and the parameter-dependent certificate exists, as the
+    # check says; the common quadratic one does not (the reason the check uses the former)
+    assert all(np.max(np.linalg.eigvals(a).real) < 0 for a in verts)
+    ok, parts, _ = lyap.parameter_dependent_lyapunov(verts)
+    assert ok and res.passed and res.figure == 1.0
+    assert not lyap.common_lyapunov(verts)[0]
+    # independent of the vertex argument: P(σ) at interior points of the box, A there
+    # computed from the model (σ affine in 1/m and in the other factors)
+    rng = np.random.default_rng(11)
+    for _ in range(10):
+        f = {k: 1.0 + r * (2.0 * rng.random() - 1.0) for k, r in ranges.items()}
+        sig = [(2.0 * (1.0 / f[k] - 1.0 / (1 - r)) / (1.0 / (1 + r) - 1.0 / (1 - r)) - 1.0)
+               if k == "mass" else (f[k] - 1.0) / r for k, r in ranges.items()]
+        a = lyap.closed_loop_matrix(law, car_plant(params, f))
+        p = lyap.lyapunov_matrix_at(parts, sig)
+        assert np.min(np.linalg.eigvalsh(0.5 * (p + p.T))) > 0
+        assert np.max(np.linalg.eigvalsh(a.T @ p + p @ a)) < 0
 
 
 def test_output_formats(default_results: list[CheckResult]) -> None:
@@ -278,15 +289,17 @@ def test_constraint_results_against_limits() -> None:
     params = load_preset("seed")
     fmax = params.hydraulics.piston_area * params.hydraulics.supply_pressure  # 27.3 kN
     st = CheckSettings()
-    good = {"max_stroke": 0.05, "max_tyre_unload_ratio": 0.8, "max_actuator_force": 0.9 * fmax,
-            "min_pressure_margin": 1e6}
+    good = {"max_stroke": 0.05, "max_tyre_unload_ratio": 0.8, "rms_tyre_load_ratio": 0.3,
+            "max_actuator_force": 0.9 * fmax, "min_pressure_margin": 1e6}
     assert all(r.passed for r in constraint_results(good, params, "bump", st))
-    bad = {"max_stroke": 0.081, "max_tyre_unload_ratio": 1.0, "max_actuator_force": 1.01 * fmax,
-           "min_pressure_margin": 0.0}
-    res = constraint_results(bad, params, "iso-C", st)
-    assert [r.name for r in res] == [f"constraints.iso-C.{k}" for k in
-                                     ("stroke", "tyre_load", "force", "pressure_margin")]
-    assert not any(r.passed for r in res)  # each value sits just outside its limit
+    assert all(r.passed for r in constraint_results(good, params, "iso-C", st))
+    bad = {"max_stroke": 0.081, "max_tyre_unload_ratio": 1.0, "rms_tyre_load_ratio": 0.334,
+           "max_actuator_force": 1.01 * fmax, "min_pressure_margin": 0.0}
+    for scenario in ("bump", "iso-C"):
+        res = constraint_results(bad, params, scenario, st)
+        assert [r.name for r in res] == [f"constraints.{scenario}.{k}" for k in
+                                         ("stroke", "tyre_load", "force", "pressure_margin")]
+        assert not any(r.passed for r in res)  # each value sits just outside its limit
     missing = constraint_results({**good, "min_pressure_margin": None}, params, "bump", st)
     assert not missing[-1].passed and missing[-1].figure == "n/a"
     # on the bump, road holding is judged against passive: 1.1 x its unloading ratio
@@ -295,7 +308,13 @@ def test_constraint_results_against_limits() -> None:
     beyond = {**good, "max_tyre_unload_ratio": 1.27}
     assert constraint_results(within, params, "bump", st, passive)[1].passed
     assert not constraint_results(beyond, params, "bump", st, passive)[1].passed
-    assert not constraint_results(within, params, "iso-C", st, passive)[1].passed
+    # on the random road by the RMS (3-sigma rule), whatever the largest unloading
+    iso = constraint_results(within, params, "iso-C", st, passive)[1]
+    assert iso.passed and iso.figure == 0.3 and "largest unloading 1.25" in iso.detail
+    # the zero-demand figure is reported beside the law's
+    row = constraint_results(beyond, params, "bump", st, passive,
+                             zero_demand={"max_tyre_unload_ratio": 1.75})[1]
+    assert "zero force demand: 1.75" in row.detail
 
 
 def test_codegen_hook_is_called_and_default_hook_verifies() -> None:
@@ -347,7 +366,7 @@ def test_full_runner_constraint_figures_match_run_one() -> None:
             continue
         # same deterministic run twice: identical figures
         assert results[f"constraints.{scenario}.stroke"].figure == metrics["max_stroke"]
-        assert results[f"constraints.{scenario}.tyre_load"].figure == metrics[
-            "max_tyre_unload_ratio"]
+        key = "max_tyre_unload_ratio" if scenario == "bump" else "rms_tyre_load_ratio"
+        assert results[f"constraints.{scenario}.tyre_load"].figure == metrics[key]
     margin = results["lmi.robust_margin"]
     assert 0.0 <= margin.figure <= CheckSettings().lmi_s_max

@@ -110,6 +110,34 @@ def test_check_exits_1_naming_the_failing_check(config: str, failing: str) -> No
     assert failing in {r["name"] for r in doc["checks"] if not r["passed"]}
 
 
+def test_check_on_the_default_design_exits_0() -> None:
+    # the whole check, as a user runs it before a test drive: every row PASS
+    proc = run_cli("check", "--json")
+    doc = json.loads(proc.stdout)
+    failed = {r["name"]: r["detail"] for r in doc["checks"] if not r["passed"]}
+    assert proc.returncode == 0 and not failed, failed
+    names = {r["name"] for r in doc["checks"]}
+    for scenario in ("bump", "iso-C"):
+        assert {f"constraints.{scenario}.{k}" for k in
+                ("stroke", "tyre_load", "force", "pressure_margin")} <= names
+    assert {"lmi.robust_margin", "internal_dynamics.eh", "codegen"} <= names
+
+
+def test_check_on_the_seed_actuator_fails_road_holding_with_the_actuator_named() -> None:
+    proc = run_cli("check", "--quick", "--json", "--config", str(DATA / "seed_actuator.toml"))
+    assert proc.returncode == 1
+    rows = {r["name"]: r for r in json.loads(proc.stdout)["checks"]}
+    bump = rows["constraints.bump.tyre_load"]
+    assert not bump["passed"]
+    # the same actuators commanded zero force break the limit by themselves
+    limit = float(bump["limit"].split()[1])
+    zero = float(bump["detail"].split("zero force demand: ")[1].split()[0])
+    assert zero > limit
+    # and the design-level checks are not what fails
+    assert all(rows[k]["passed"] for k in ("hurwitz", "internal_dynamics", "sampled_data",
+                                           "lmi.robust_margin"))
+
+
 @pytest.mark.parametrize("controller", ["skyhook", "rmpc"])
 def test_codegen_exports_compiles_and_verifies(tmp_path, controller: str) -> None:
     proc = run_cli("codegen", "--controller", controller, "--out", str(tmp_path / "sky"),
