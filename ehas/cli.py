@@ -191,9 +191,11 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
     config = load_check_config(args.config)
     results = run_checks(config, quick=args.quick)
+    what = {"config": config.source, "parameters": config.params.name}
     if args.json:
-        print(json.dumps(to_json(results), indent=2, allow_nan=False))
+        print(json.dumps({**what, **to_json(results)}, indent=2, allow_nan=False))
     else:
+        print(f"configuration: {what['config']}; parameters: {what['parameters']}")
         print(format_table(results))
     return 0 if all(r.passed for r in results) else 1
 

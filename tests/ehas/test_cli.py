@@ -116,6 +116,8 @@ def test_check_on_the_default_design_exits_0() -> None:
     doc = json.loads(proc.stdout)
     failed = {r["name"]: r["detail"] for r in doc["checks"] if not r["passed"]}
     assert proc.returncode == 0 and not failed, failed
+    assert doc["passed"] and doc["parameters"] == "alleyne-hedrick"
+    assert doc["config"] == "defaults"
     names = {r["name"] for r in doc["checks"]}
     for scenario in ("bump", "iso-C"):
         assert {f"constraints.{scenario}.{k}" for k in
@@ -126,7 +128,9 @@ def test_check_on_the_default_design_exits_0() -> None:
 def test_check_on_the_seed_actuator_fails_road_holding_with_the_actuator_named() -> None:
     proc = run_cli("check", "--quick", "--json", "--config", str(DATA / "seed_actuator.toml"))
     assert proc.returncode == 1
-    rows = {r["name"]: r for r in json.loads(proc.stdout)["checks"]}
+    doc = json.loads(proc.stdout)
+    assert doc["parameters"] == "seed_actuator.toml" and not doc["passed"]
+    rows = {r["name"]: r for r in doc["checks"]}
     bump = rows["constraints.bump.tyre_load"]
     assert not bump["passed"]
     # the same actuators commanded zero force break the limit by themselves
