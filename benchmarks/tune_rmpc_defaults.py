@@ -26,7 +26,7 @@ actuators that this search simulates); on ISO-C the RMS dynamic tyre load ≤ 0.
 load at every wheel (check: 1/3); stroke ≤ 0.07 m on both roads (check: 0.08 m).  The
 robust-stability margin of the check (``lmi.robust_margin``, ~40 s) is too slow for the
 search; :func:`verify` reports it for the shipped defaults.
-Nelder–Mead in log-parameters from three starts.
+Nelder–Mead in log-parameters from five starts.
 
 The shipped defaults (the optimum, rounded) are then checked with the real simulator
 (:func:`verify`, through :func:`ehas.studies.run_one`) on the ideal and EH plants of the
@@ -257,8 +257,8 @@ def main(argv: list[str] | None = None) -> int:
     # Starts: the defaults of the tuning without the random-road tyre-load constraint, the
     # best point of the exploratory runs that led to those, a short-horizon point with
     # strong deflection weights, and the optimum with the bump limit at 1.07 (as it is and
-    # with a larger R).  Nelder-Mead is local and the
-    # landscape has several basins (the constraints cut it up), so the starts matter.
+    # with a larger R).  Nelder-Mead is local and the landscape has several basins (the
+    # constraints cut it up), so the starts matter.
     starts = [np.log([2.78, 0.63, 0.075, 1.9e-5, 8.6e-8, 5.5e-6]),  # the previous defaults
               np.log([2.65, 0.473, 0.0904, 2.2e-5, 2.5e-7, 4.3e-6]),
               np.log([1.2, 0.1, 0.1, 1.6e-5, 1.6e-5, 1.5e-7]),
