@@ -46,12 +46,12 @@ The checks (names as printed):
     the largest scale s of the parameter box with an affine parameter-dependent Lyapunov
     function (:func:`~ehas.design.lyapunov.parameter_dependent_lyapunov`), tested again at
     random points inside the box with the model's own closed-loop matrix (PASS: s ≥ 1 and
-    the interior test holds).  The issue asked for a common quadratic Lyapunov function;
-    that one proves stability even for parameters that vary arbitrarily fast, which mass,
-    springs, dampers and actuator gain do not, and it is too conservative to be the
-    criterion: the passive car itself has one only up to s ≈ 1.03 (a parameter-dependent
-    one beyond s = 2), the default design up to s ≈ 0.5 though every vertex is stable.  Its
-    scale is printed in the detail;
+    the interior test holds).  It replaces the common quadratic Lyapunov function first
+    specified for this check; that one proves stability even for parameters that vary
+    arbitrarily fast, which mass, springs, dampers and actuator gain do not, and it is too
+    conservative to be the criterion: the passive car itself has one only up to s ≈ 1.03
+    (a parameter-dependent one beyond s = 2), the default design up to s ≈ 0.5 though
+    every vertex is stable.  Its scale is printed in the detail;
 ``constraints.<scenario>.<quantity>``
     stroke ≤ 0.08 m, road holding, force ≤ A_p P_s and pressure margin > 0 on the bump
     and ISO-C runs with the EH actuators (:func:`ehas.studies.run_one`).  Road holding: on
