@@ -329,7 +329,8 @@ def params_from_mapping(data: Mapping[str, Any], *, source: str = "mapping") -> 
     data : Mapping
         Optional ``preset`` (str) plus optional tables ``vehicle`` and ``hydraulics``.
     source : str
-        Name recorded in the result and used in error messages.
+        Used in error messages and, with the preset, as the result's name
+        (``"<source> (preset <name>)"``).
     """
     allowed_top = {"preset", "vehicle", "hydraulics"}
     for key in data:
@@ -344,8 +345,10 @@ def params_from_mapping(data: Mapping[str, Any], *, source: str = "mapping") -> 
         if section in data and not isinstance(data[section], Mapping):
             raise ParameterError(f"{source}: [{section}] must be a table, got "
                                  f"{data[section]!r}")
+    # the name says which preset the file builds on: without a ``preset`` key that is
+    # DEFAULT_PRESET, which reports then show
     return base.replace(vehicle=data.get("vehicle"), hydraulics=data.get("hydraulics"),
-                        name=source)
+                        name=f"{source} (preset {preset})")
 
 
 def load_params(path: str | Path) -> SuspensionParams:

@@ -129,7 +129,7 @@ def test_check_on_the_seed_actuator_fails_road_holding_with_the_actuator_named()
     proc = run_cli("check", "--quick", "--json", "--config", str(DATA / "seed_actuator.toml"))
     assert proc.returncode == 1
     doc = json.loads(proc.stdout)
-    assert doc["parameters"] == "seed_actuator.toml" and not doc["passed"]
+    assert doc["parameters"] == "seed_actuator.toml (preset seed)" and not doc["passed"]
     rows = {r["name"]: r for r in doc["checks"]}
     bump = rows["constraints.bump.tyre_load"]
     assert not bump["passed"]

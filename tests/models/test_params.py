@@ -104,7 +104,8 @@ def test_from_physical_rejects_negative_leakage() -> None:
 def test_valid_toml_changes_only_the_named_fields() -> None:
     p = load_params(DATA / "params_valid.toml")
     base = load_preset("alleyne-hedrick")
-    assert isinstance(p, SuspensionParams) and p.name == "params_valid.toml"
+    assert isinstance(p, SuspensionParams)
+    assert p.name == "params_valid.toml (preset alleyne-hedrick)"
     assert p.vehicle.sprung_mass == 1600.0
     assert p.vehicle.spring_stiffness == (15000.0, 15000.0, 13000.0, 13000.0)
     assert p.hydraulics.supply_pressure == 2.0e7
@@ -184,7 +185,9 @@ def test_direct_construction_validates_and_is_frozen() -> None:
 def test_replace_and_mapping_leave_the_preset_untouched() -> None:
     seed = load_preset("seed")
     p = params_from_mapping({"vehicle": {"track_width": 1.55}}, source="test")
-    assert p.vehicle.track_width == 1.55 and p.name == "test"
+    # no preset key: built on DEFAULT_PRESET, and the name says so
+    assert p.vehicle.track_width == 1.55 and p.name == "test (preset alleyne-hedrick)"
+    assert p.hydraulics == PRESETS[DEFAULT_PRESET].hydraulics
     assert seed.vehicle.track_width == 1.5
     q = seed.replace(hydraulics={"beta": 0.0})
     assert q.hydraulics.beta == 0.0 and seed.hydraulics.beta == 1.0
