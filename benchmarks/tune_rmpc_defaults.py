@@ -112,7 +112,11 @@ class LinearEvaluator:
             drive = sum(grid[:, j, :] @ self.road_maps[j].T for j in range(SUB))
             # The simulator starts at the passive static equilibrium on the road at t = 0.
             x0 = -np.linalg.solve(lin.A, lin.E @ np.asarray(road.at(np.array([0.0]))).ravel())
-            self.roads[scen] = (grid[:, 0, :], drive, x0)
+            # the tyre load is measured at the tick time, as the simulator records it (the
+            # road at the first sub-step's midpoint differs by up to ~0.03 of the static
+            # load on ISO-C: the OU road is rough on the 0.05 ms scale)
+            ticks = np.asarray(road.at(np.arange(n_ticks) * CONTROL_DT)).reshape(n_ticks, 4)
+            self.roads[scen] = (ticks, drive, x0)
 
     def run(self, gain: np.ndarray, scenario: str) -> np.ndarray:
         """Rows [body acc (3), strokes (4), tyre-load ratios (4), forces (4)] per tick."""

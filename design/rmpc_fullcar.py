@@ -145,7 +145,11 @@ DEFAULT_OUTPUTS: tuple[str, ...] = OUTPUT_CHOICES[:7]
 # see the module docstring.  Q entries in 1/(unit² s), R in 1/(N² s).  The optimum of the
 # search (T 4.890 s, q_θ 0.2915, q_φ 0.00465, q_df 6.65e-5, q_dr 2.21e-7, R 5.35e-5),
 # rounded: worst ζ 0.124 (wheel hop), bump tyre unloading 1.060 x passive, ISO-C RMS tyre
-# load 0.303 of static (linear model).
+# load 0.302 of static (linear model).  A rerun after the linear model's tyre load was moved
+# to the tick instant (it had been read half a plant step late, 0.03 of the static load off on
+# ISO-C) finds objective 3.896 at T 4.95 s, q_θ 0.310, q_φ 0.0018, q_df 4.7e-5, q_dr 1.6e-7,
+# R 5.6e-5 (32.5 / 19.9 / 0.5 %, 27.9 %); these defaults score 3.916 under the same model
+# and meet the same constraints, so they were kept.
 _TUNED_HORIZON = 4.89
 _TUNED_Q = (1.0, 0.29, 0.0046, 6.6e-5, 6.6e-5, 2.2e-7, 2.2e-7)
 _TUNED_R = 5.35e-5
