@@ -1,0 +1,54 @@
+"""The linear model of ``benchmarks/tune_rmpc_defaults.py`` against the simulator.
+
+The tuning searches on an exact sampled-data simulation of the linear car; the shipped
+defaults are only as good as that model's agreement with :func:`ehas.solvers.integrate.simulate`
+(RK4 at 0.1 ms, the law sampled and held at 1 kHz).
+"""
+
+from __future__ import annotations
+
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+import tune_rmpc_defaults as tuning  # noqa: E402
+
+from ehas.design.rmpc_fullcar import DesignWarning, FullCarDesign  # noqa: E402
+from ehas.models.params import DEFAULT_PRESET, load_preset  # noqa: E402
+from ehas.studies import StudyConfig, run_one  # noqa: E402
+
+PARAMS = load_preset(DEFAULT_PRESET)
+CONFIG = StudyConfig(params=PARAMS, bump_duration=1.5, iso_duration=4.0)
+
+
+@pytest.fixture(scope="module")
+def evaluator() -> tuning.LinearEvaluator:
+    return tuning.LinearEvaluator(PARAMS, CONFIG)
+
+
+@pytest.mark.parametrize("name", ["passive@ideal", "rmpc-nominal@ideal"])
+@pytest.mark.parametrize("scenario", ["bump", "iso-C"])
+def test_linear_tuning_model_equals_the_simulator(evaluator, name: str, scenario: str) -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DesignWarning)
+        gain = (np.zeros((4, 14)) if name.startswith("passive")
+                else tuning._gain(PARAMS, FullCarDesign())[0])
+    rows = evaluator.run(gain, scenario)
+    sim = run_one(name, scenario, CONFIG).result
+    n = rows.shape[0]
+    assert sim.time.size == n
+    static = np.asarray(PARAMS.vehicle.static_tyre_loads())
+    tyre = sim.signals["tyre_loads"] / static
+    # Same linear car, same sampling and hold: what is left is RK4's error at 0.1 ms against
+    # the matrix exponential (measured ≤ 1.2e-10 of the static load, ≤ 2.4e-10 m/s²,
+    # ≤ 1.9e-12 m, ≤ 8.7e-8 N); the limits sit two decades above.  Reading the road half a
+    # plant step late, as this model once did, is off by 0.045 of the static load.
+    assert np.max(np.abs(rows[:, 7:11] - tyre)) < 1e-8
+    assert np.max(np.abs(rows[:, :3] - sim.signals["body_acc"])) < 1e-8
+    assert np.max(np.abs(rows[:, 3:7] - sim.signals["strokes"])) < 1e-10
+    assert np.max(np.abs(rows[:, 11:] - sim.signals["forces"])) < 1e-5
