@@ -43,8 +43,8 @@ from bench_mpc import closed_loop_sequence
 from bench_mpc_qp import scaled_qp, stats, versions
 
 from ehas.design import codegen as cg
-from ehas.design.mpc_controller import build_qp_mpc
-from ehas.design.rmpc_fullcar import DesignWarning
+from ehas.design.fullcar.mpc import build_qp_mpc
+from ehas.design.fullcar.rmpc import DesignWarning
 from ehas.solvers.qp_mpc import QPMPC, MPCSettings
 from ehas.studies import StudyConfig, build_controller, operating_samples
 

@@ -25,8 +25,7 @@ import time
 import casadi as ca
 import numpy as np
 
-from ehas.design.fopid import default_force_fopid, default_force_pid
-from ehas.design.fopid_tuning import (
+from ehas.design.fullcar.fopid_tuning import (
     ForceTrackingRig,
     RandomDemand,
     StepDemand,
@@ -35,6 +34,7 @@ from ehas.design.fopid_tuning import (
     tune_fopid,
     tune_pid,
 )
+from ehas.design.fullcar.force_fopid import default_force_fopid, default_force_pid
 from ehas.models.params import load_preset
 from ehas.solvers.compile import compile_function
 

@@ -41,8 +41,8 @@ import casadi as ca
 import numpy as np
 from bench_mpc_qp import run_casadi, run_cvx, run_osqp, stats, stdout_to_stderr, versions
 
-from ehas.design.mpc_controller import build_qp_mpc
-from ehas.design.rmpc_fullcar import DesignWarning, RMPCController
+from ehas.design.fullcar.mpc import build_qp_mpc
+from ehas.design.fullcar.rmpc import DesignWarning, RMPCController
 from ehas.models.params import SuspensionParams
 from ehas.models.vehicle import N_BODY_STATES, FullCar
 from ehas.solvers.compile import compile_function

@@ -1,4 +1,4 @@
-"""Benchmark of the full-car RMPC laws (ehas.design.rmpc_fullcar).
+"""Benchmark of the full-car RMPC laws (ehas.design.fullcar.rmpc).
 
 For the nominal law (``rmpc-nominal``) and the composite robust law (``rmpc``) it measures:
 
@@ -27,7 +27,7 @@ import warnings
 import casadi as ca
 import numpy as np
 
-from ehas.design.rmpc_fullcar import DesignWarning, RMPCController
+from ehas.design.fullcar.rmpc import DesignWarning, RMPCController
 from ehas.models.params import load_preset
 from ehas.solvers.compile import compile_function
 

@@ -48,8 +48,8 @@ ROAD_DT = 1e-4          # road sample step [s]
 _MEMORY_SCRIPT = """
 import resource, sys, json
 import numpy as np
-from ehas.design.baselines import Skyhook
-from ehas.design.force_loop import for_plant
+from ehas.design.fullcar.baselines import Skyhook
+from ehas.design.fullcar.force_loop import for_plant
 from ehas.models.params import load_preset
 from ehas.models.plant import Plant
 from ehas.models.road import bump_road
@@ -127,8 +127,8 @@ def main(argv: list[str] | None = None) -> int:
     import casadi as ca
     import numpy as np
 
-    from ehas.design.baselines import Skyhook
-    from ehas.design.force_loop import for_plant
+    from ehas.design.fullcar.baselines import Skyhook
+    from ehas.design.fullcar.force_loop import for_plant
     from ehas.models.params import load_preset
     from ehas.models.plant import Plant
     from ehas.models.road import bump_road

@@ -1,6 +1,6 @@
 """The script that produced FORCE_FOPID_GAINS and FORCE_PID_GAINS of ehas.design.fopid.
 
-Procedure (ehas.design.fopid_tuning): the default TuningCriterion (±2 kN staggered force
+Procedure (ehas.design.fullcar.fopid_tuning): the default TuningCriterion (±2 kN staggered force
 steps and a 1 kN RMS, 0.5–5 Hz random demand, seed 0) on the "seed" preset at dt = 1 ms;
 
 1. ``tune_pid`` from PID_STARTS (λ = μ = 1);
@@ -27,8 +27,8 @@ import json
 import sys
 import time
 
-from ehas.design.fopid import PID, force_fopid
-from ehas.design.fopid_tuning import (
+from ehas.design.fopid import PID
+from ehas.design.fullcar.fopid_tuning import (
     FOPID_STARTS,
     TuningCriterion,
     TuningResult,
@@ -36,6 +36,7 @@ from ehas.design.fopid_tuning import (
     tune_fopid,
     tune_pid,
 )
+from ehas.design.fullcar.force_fopid import force_fopid
 from ehas.models.params import load_preset
 
 __all__ = ["main"]

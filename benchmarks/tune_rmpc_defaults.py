@@ -1,4 +1,4 @@
-"""The documented tuning run of the full-car RMPC defaults (ehas.design.rmpc_fullcar).
+"""The documented tuning run of the full-car RMPC defaults (ehas.design.fullcar.rmpc).
 
 What is tuned: the horizon T, the output weights
 Q = diag(1, q_θ, q_φ, q_df, q_df, q_dr, q_dr) (heave weight fixed at 1: only ratios matter
@@ -32,7 +32,7 @@ The shipped defaults (the optimum, rounded) are then checked with the real simul
 (:func:`verify`, through :func:`ehas.studies.run_one`) on the ideal and EH plants of the
 default parameter set (the EH runs use the study's default force loop), for
 ``rmpc-nominal`` and ``rmpc``, together with the closed-loop modes of the design
-(:func:`~ehas.design.rmpc_fullcar.closed_loop_modes`) and the ``lmi.robust_margin`` check.
+(:func:`~ehas.design.fullcar.rmpc.closed_loop_modes`) and the ``lmi.robust_margin`` check.
 
 Usage: ``python benchmarks/tune_rmpc_defaults.py [--maxfev N] [--no-verify]``; prints JSON
 (progress on stderr).  About 2 min of search (five starts) and 2 min of verification on 2
@@ -53,7 +53,7 @@ import numpy as np
 import scipy.linalg as sla
 from scipy.optimize import minimize
 
-from ehas.design.rmpc_fullcar import (
+from ehas.design.fullcar.rmpc import (
     DEFAULT_OUTPUTS,
     DesignWarning,
     FullCarDesign,
@@ -285,7 +285,7 @@ def main(argv: list[str] | None = None) -> int:
                  "linear_metrics": best["metrics"], "linear_passive": ref},
     }
     if not args.no_verify:
-        # The shipped defaults (the optimum rounded, see ehas.design.rmpc_fullcar), through
+        # The shipped defaults (the optimum rounded, see ehas.design.fullcar.rmpc), through
         # the real simulator.
         out["simulator_check_defaults"] = verify(params, config, FullCarDesign())
     json.dump(out, sys.stdout, indent=1, default=float)

@@ -18,7 +18,7 @@ optional ``[study]`` table (the fields of :class:`~ehas.studies.StudyConfig`) an
 
 Output choices: ``"default"`` = z, θ, φ and the four deflections (EQUATIONS.md §4);
 ``"deflections"`` = the four deflections; ``"body"`` = z, θ, φ; or any list of names of
-:data:`~ehas.design.rmpc_fullcar.OUTPUT_CHOICES`.
+:data:`~ehas.design.fullcar.rmpc.OUTPUT_CHOICES`.
 
 The checks (names as printed):
 
@@ -224,7 +224,7 @@ class CheckConfig:
     study: Any
     """A :class:`~ehas.studies.StudyConfig` (parameters, scenarios, durations, numerics)."""
     design: Any
-    """A force-level :class:`~ehas.design.rmpc_fullcar.FullCarDesign`."""
+    """A force-level :class:`~ehas.design.fullcar.rmpc.FullCarDesign`."""
     robust: bool = True
     """Check the law with the FLS and robust terms (``rmpc``) or without (``rmpc-nominal``)."""
     declared_degrees: tuple[int, ...] | None = None
@@ -254,7 +254,7 @@ def _outputs(value: object, source: str) -> tuple[str, ...]:
 def design_from_table(table: Mapping[str, Any], *, source: str = "[design]"
                       ) -> tuple[Any, bool, tuple[int, ...] | None]:
     """Parse a ``[design]`` table into (FullCarDesign, robust, declared degrees)."""
-    from ehas.design.rmpc_fullcar import FullCarDesign
+    from ehas.design.fullcar.rmpc import FullCarDesign
 
     if not isinstance(table, Mapping):
         raise ParameterError(f"{source}: [design] must be a table, got {table!r}")
@@ -301,7 +301,7 @@ def load_check_config(path: str | Path | None) -> CheckConfig:
     ParameterError
         Unreadable file, invalid TOML, unknown keys or bad values (each naming the key).
     """
-    from ehas.design.rmpc_fullcar import FullCarDesign
+    from ehas.design.fullcar.rmpc import FullCarDesign
     from ehas.studies import StudyConfig, read_config, study_config_from_mapping
 
     if path is None:
@@ -378,9 +378,9 @@ class DesignModel:
     """The derived design and what the checks need of it."""
 
     fullcar: Any
-    """The :class:`~ehas.design.rmpc_fullcar.FullCarRMPC` (law, modes, degrees)."""
+    """The :class:`~ehas.design.fullcar.rmpc.FullCarRMPC` (law, modes, degrees)."""
     controller: Any
-    """The :class:`~ehas.design.rmpc_fullcar.RMPCController` (force law, FLS states)."""
+    """The :class:`~ehas.design.fullcar.rmpc.RMPCController` (force law, FLS states)."""
     law: RMPCLaw | RobustRMPCLaw = field(repr=False)
     """The law analysed: the robust or nominal law, road-blind if the road is unknown."""
     region: tuple[np.ndarray, np.ndarray] = field(repr=False)
@@ -389,7 +389,7 @@ class DesignModel:
 
 def build_design(config: CheckConfig, settings: CheckSettings) -> DesignModel:
     """Derive the design of ``config`` (raises what the derivation raises)."""
-    from ehas.design.rmpc_fullcar import RMPCController
+    from ehas.design.fullcar.rmpc import RMPCController
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the checks below report every warned mode
@@ -467,7 +467,7 @@ def _hurwitz_check(config: CheckConfig, dm: DesignModel) -> CheckResult:
 
 def _modes_check(dm: DesignModel, config: CheckConfig, settings: CheckSettings
                  ) -> CheckResult:
-    from ehas.design.rmpc_fullcar import closed_loop_modes
+    from ehas.design.fullcar.rmpc import closed_loop_modes
 
     modes = closed_loop_modes(dm.fullcar.law, FullCar(config.params.vehicle),
                               sample_time=config.study.control_dt,
@@ -489,8 +489,8 @@ def _eh_modes_check(config: CheckConfig, settings: CheckSettings) -> CheckResult
     α̂ = α̂(0) = 0 by default) the FLS and robust terms and their first derivatives vanish,
     and the update of α̂ (through |φ|) is not differentiable there.
     """
-    from ehas.design.force_loop import PIForceLoop, for_plant
-    from ehas.design.rmpc_fullcar import RMPCController, closed_loop_modes
+    from ehas.design.fullcar.force_loop import PIForceLoop, for_plant
+    from ehas.design.fullcar.rmpc import RMPCController, closed_loop_modes
     from ehas.models.plant import Plant
 
     study = config.study
@@ -502,7 +502,7 @@ def _eh_modes_check(config: CheckConfig, settings: CheckSettings) -> CheckResult
     if study.force_loop == "pi":
         inner = PIForceLoop(study.params.hydraulics)
     else:
-        from ehas.design.fopid import default_force_fopid
+        from ehas.design.fullcar.force_fopid import default_force_fopid
 
         inner = default_force_fopid(study.params, dt=study.control_dt)
     try:
@@ -697,7 +697,7 @@ def constraint_results(metrics: Mapping[str, float | None], params: SuspensionPa
 
 def _run_scenario(config: CheckConfig, scenario: str, duration: float | None) -> Any:
     """The designed RMPC (through the EH actuators) on one scenario."""
-    from ehas.design.rmpc_fullcar import RMPCController
+    from ehas.design.fullcar.rmpc import RMPCController
     from ehas.studies import run_one
 
     name = "rmpc" if config.robust else "rmpc-nominal"
@@ -722,7 +722,7 @@ def _constraint_checks(config: CheckConfig, settings: CheckSettings, quick: bool
             out.append(CheckResult(f"constraints.{scenario}.run", False, "diverged",
                                    "a finite run", str(exc)[:300]))
             continue
-        from ehas.design.baselines import Passive
+        from ehas.design.fullcar.baselines import Passive
         from ehas.studies import run_one
 
         passive = run_one("passive", scenario, config.study, duration=duration).metrics
@@ -778,7 +778,7 @@ def default_codegen_check(law: ca.Function, settings: CheckSettings) -> CheckRes
 
 
 def _as_config(config: object, design: object, robust: bool | None) -> CheckConfig:
-    from ehas.design.rmpc_fullcar import FullCarDesign
+    from ehas.design.fullcar.rmpc import FullCarDesign
     from ehas.studies import StudyConfig
 
     if config is None or isinstance(config, str | Path):

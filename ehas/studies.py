@@ -5,7 +5,7 @@ track, EQUATIONS.md §3) and ``iso-A`` … ``iso-H`` (random road of that ISO 86
 
 Controller names: ``passive``, ``skyhook``, ``lqr``, ``rmpc``, ``rmpc-nominal``,
 ``qp-mpc`` and ``qp-mpc-preview``.  Every active controller drives the EH actuators through
-the force loop (:mod:`ehas.design.force_loop`); append ``@ideal`` for ideal force
+the force loop (:mod:`ehas.design.fullcar.force_loop`); append ``@ideal`` for ideal force
 actuators.  ``passive`` is always the car on its springs and dampers alone.
 """
 
@@ -199,36 +199,36 @@ def make_road(scenario: str, params: SuspensionParams, *, speed_kmh: float,
 
 def _force_feedback(config: StudyConfig, plant: Plant) -> Any:
     if config.force_loop == "pi":
-        from ehas.design.force_loop import PIForceLoop
+        from ehas.design.fullcar.force_loop import PIForceLoop
 
         return PIForceLoop(plant.params.hydraulics)
-    from ehas.design.fopid import default_force_fopid
+    from ehas.design.fullcar.force_fopid import default_force_fopid
 
     return default_force_fopid(plant.params, dt=config.control_dt)
 
 
-# Each builder returns a force controller (ehas.design.force_loop.ForceController) or a
+# Each builder returns a force controller (ehas.design.fullcar.force_loop.ForceController) or a
 # plant-level controller (the Python-loop QP-MPC, which runs its own force loop).
 def _build_skyhook(config: StudyConfig, plant: Plant) -> Any:
-    from ehas.design.baselines import Skyhook
+    from ehas.design.fullcar.baselines import Skyhook
 
     return Skyhook(config.params)
 
 
 def _build_lqr(config: StudyConfig, plant: Plant) -> Any:
-    from ehas.design.baselines import LQR
+    from ehas.design.fullcar.baselines import LQR
 
     return LQR(config.params, sample_time=config.control_dt)
 
 
 def _build_rmpc(config: StudyConfig, plant: Plant, *, robust: bool) -> Any:
-    from ehas.design.rmpc_fullcar import RMPCController
+    from ehas.design.fullcar.rmpc import RMPCController
 
     return RMPCController(config.params, robust=robust, sample_time=config.control_dt)
 
 
 def _build_qp(config: StudyConfig, plant: Plant, *, preview: bool) -> Any:
-    from ehas.design.mpc_controller import QPMPCController
+    from ehas.design.fullcar.mpc import QPMPCController
 
     return QPMPCController(config.params, preview=preview)
 
@@ -248,11 +248,11 @@ def build_controller(name: str, config: StudyConfig, *, outer: Any = None
     """The plant and the simulator-ready controller of a named controller.
 
     ``outer`` replaces the named controller's own design (e.g. an RMPC with another
-    :class:`~ehas.design.rmpc_fullcar.FullCarDesign`); the name still picks the plant
+    :class:`~ehas.design.fullcar.rmpc.FullCarDesign`); the name still picks the plant
     (``@ideal`` or EH) and labels the run.
     """
-    from ehas.design.baselines import Passive
-    from ehas.design.force_loop import for_plant
+    from ehas.design.fullcar.baselines import Passive
+    from ehas.design.fullcar.force_loop import for_plant
 
     base, ideal = parse_controller(name)
     plant = Plant(config.params, "ideal" if ideal else "eh")
@@ -354,7 +354,7 @@ def lqr_bound(config: StudyConfig, scenario: str) -> dict[str, float] | None:
     """The LQR stationary RMS (the yardstick) on an ISO scenario, ``None`` for the bump."""
     if not scenario.startswith("iso-"):
         return None
-    from ehas.design.baselines import LQR, stationary_rms
+    from ehas.design.fullcar.baselines import LQR, stationary_rms
 
     lqr = LQR(config.params, sample_time=config.control_dt, discrete=False)
     rms = stationary_rms(config.params, lqr.gain, scenario.split("-", 1)[1],

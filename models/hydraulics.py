@@ -19,6 +19,8 @@ differentiable when an aggressive command asks for more force than ``A_p P_s``.
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 import numpy as np
 
@@ -26,7 +28,7 @@ from ehas.errors import ParameterError
 from ehas.models.params import HydraulicParams
 
 __all__ = ["IdealActuator", "LoadPressureCylinder", "TwoChamberCylinder", "smooth_positive",
-           "make_actuator", "ACTUATOR_KINDS"]
+           "make_actuator", "flow_gain", "ACTUATOR_KINDS"]
 
 ACTUATOR_KINDS = ("ideal", "eh", "two-chamber")
 
@@ -229,3 +231,9 @@ def make_actuator(kind: str, params: HydraulicParams
     if kind == "two-chamber":
         return TwoChamberCylinder(params)
     raise ParameterError(f"actuator kind {kind!r} is unknown; allowed: {list(ACTUATOR_KINDS)}")
+
+
+def flow_gain(hydraulics: HydraulicParams) -> float:
+    """Force-rate gain of the valve command at no load, K_f = k_v γ A_p √P_s [N/(s·A)]."""
+    h = hydraulics
+    return h.valve_gain * h.gamma * h.piston_area * math.sqrt(h.supply_pressure)

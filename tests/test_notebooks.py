@@ -50,7 +50,7 @@ def test_notebook_02_fopid_actuator(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def test_notebook_03_compare_controllers(monkeypatch: pytest.MonkeyPatch) -> None:
-    from ehas.design.baselines import LQR, stationary_rms
+    from ehas.design.fullcar.baselines import LQR, stationary_rms
     from ehas.models.params import load_preset
 
     outputs = execute("03_compare_controllers.ipynb", monkeypatch)

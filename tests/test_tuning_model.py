@@ -18,7 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 import tune_rmpc_defaults as tuning  # noqa: E402
 
-from ehas.design.rmpc_fullcar import DesignWarning, FullCarDesign  # noqa: E402
+from ehas.design.fullcar.rmpc import DesignWarning, FullCarDesign  # noqa: E402
 from ehas.models.params import DEFAULT_PRESET, load_preset  # noqa: E402
 from ehas.studies import StudyConfig, run_one  # noqa: E402
 

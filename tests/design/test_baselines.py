@@ -1,4 +1,4 @@
-"""Tests of ehas.design.baselines: passive, skyhook, LQR and the stationary RMS bound."""
+"""Tests of ehas.design.fullcar.baselines: passive, skyhook, LQR and the stationary RMS bound."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from ehas.design.baselines import (
+from ehas.design.fullcar.baselines import (
     LQR,
     Passive,
     RideWeights,
@@ -20,7 +20,7 @@ from ehas.design.baselines import (
     performance_weights,
     stationary_rms,
 )
-from ehas.design.force_loop import for_plant
+from ehas.design.fullcar.force_loop import for_plant
 from ehas.errors import DesignError, ParameterError
 from ehas.models.params import load_preset
 from ehas.models.plant import Plant

@@ -1,7 +1,7 @@
 """Tests of the FOPID force loop on the EH actuators: rig, defaults and tuning.
 
 Modules: ehas.design.fopid (default_force_fopid, default_force_pid, force_gains) and
-ehas.design.fopid_tuning (demands, rig, figures, parametric twin, tuning).
+ehas.design.fullcar.fopid_tuning (demands, rig, figures, parametric twin, tuning).
 """
 
 import dataclasses
@@ -11,19 +11,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ehas.design.baselines import Skyhook
-from ehas.design.fopid import (
-    FOPID,
-    FORCE_FOPID_GAINS,
-    FOPIDGains,
-    default_force_fopid,
-    default_force_pid,
-    force_fopid,
-    force_gains,
-    force_loop_settings,
-    hydraulic_frequency,
-)
-from ehas.design.fopid_tuning import (
+from ehas.design.fopid import FOPID, FOPIDGains
+from ehas.design.fullcar.baselines import Skyhook
+from ehas.design.fullcar.fopid_tuning import (
     ForceTrackingRig,
     ParametricFOPID,
     RandomDemand,
@@ -35,8 +25,18 @@ from ehas.design.fopid_tuning import (
     tune_fopid,
     tune_pid,
 )
-from ehas.design.force_loop import ValveServo, flow_gain, for_plant
+from ehas.design.fullcar.force_fopid import (
+    FORCE_FOPID_GAINS,
+    default_force_fopid,
+    default_force_pid,
+    force_fopid,
+    force_gains,
+    force_loop_settings,
+    hydraulic_frequency,
+)
+from ehas.design.fullcar.force_loop import ValveServo, for_plant
 from ehas.errors import ParameterError
+from ehas.models.hydraulics import flow_gain
 from ehas.models.params import load_preset
 from ehas.models.plant import Plant
 from ehas.models.road import bump_road
@@ -88,7 +88,7 @@ def test_step_figures_of_a_first_order_lag_are_analytic():
     # Independent check of the metric code: feed it an exact first-order response
     # y = 1 - exp(-t/T).  Rise time 10-90 % = T ln 9, no overshoot, and the rectangle-rule
     # ITAE of A e^{-t/T} over a 0.3 s window is A T^2 up to O(dt/T) = 2 % at T = 50 ms.
-    from ehas.design.fopid_tuning import TrackingRun
+    from ehas.design.fullcar.fopid_tuning import TrackingRun
 
     demand = StepDemand(size=1000.0)
     n = int(round(demand.duration / demand.sample_time))
@@ -305,7 +305,7 @@ def test_reduced_fopid_tuning_improves_and_its_criterion_is_that_of_the_fopid():
 
 
 def test_random_tracking_error_is_one_for_an_actuator_that_does_not_move():
-    from ehas.design.fopid_tuning import TrackingRun
+    from ehas.design.fullcar.fopid_tuning import TrackingRun
 
     rd = RandomDemand(duration=0.5)
     n = 500
@@ -320,8 +320,8 @@ def test_random_tracking_error_is_one_for_an_actuator_that_does_not_move():
 def test_loop_damping_constraint_flags_a_growing_oil_column_mode():
     """The defaults pass the constraint; the first, unconstrained tuning fails it, and the
     nonlinear simulation confirms the growth that the linearisation predicts."""
-    from ehas.design.baselines import Passive
-    from ehas.design.fopid_tuning import loop_is_stable, loop_modes
+    from ehas.design.fullcar.baselines import Passive
+    from ehas.design.fullcar.fopid_tuning import loop_is_stable, loop_modes
     from ehas.solvers.integrate import simulate
 
     assert loop_is_stable(SEED, default_force_fopid(SEED))

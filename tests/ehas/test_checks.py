@@ -132,7 +132,7 @@ def test_car_plant_factors_scale_the_linear_model() -> None:
 
 
 def test_road_blind_law_ignores_the_road() -> None:
-    from ehas.design.rmpc_fullcar import rmpc_fullcar
+    from ehas.design.fullcar.rmpc import rmpc_fullcar
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -164,7 +164,7 @@ def test_default_design_checks_pass(default_results: list[CheckResult]) -> None:
 
 def test_default_internal_dynamics_figures_match_closed_loop_modes(
         default_results: list[CheckResult]) -> None:
-    from ehas.design.rmpc_fullcar import closed_loop_modes, rmpc_fullcar
+    from ehas.design.fullcar.rmpc import closed_loop_modes, rmpc_fullcar
 
     params = load_preset("seed")
     with warnings.catch_warnings():
@@ -180,7 +180,7 @@ def test_default_lmi_figure_is_consistent_with_vertex_stability(
         default_results: list[CheckResult]) -> None:
     res = _by_name(default_results)["lmi.robust_margin"]
     params = load_preset(DEFAULT_PRESET)
-    from ehas.design.rmpc_fullcar import rmpc_fullcar
+    from ehas.design.fullcar.rmpc import rmpc_fullcar
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

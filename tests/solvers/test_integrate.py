@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from ehas.design.baselines import Passive, Skyhook
-from ehas.design.force_loop import for_plant
+from ehas.design.fullcar.baselines import Passive, Skyhook
+from ehas.design.fullcar.force_loop import for_plant
 from ehas.errors import ParameterError, SimulationError
 from ehas.models.params import load_preset
 from ehas.models.plant import SIGNAL_NAMES, Plant

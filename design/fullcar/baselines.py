@@ -1,7 +1,7 @@
 """Baseline controllers: passive, skyhook and LQR, and the exact stationary LQR bound.
 
-All three are :class:`~ehas.design.force_loop.ForceController` s: they decide forces and
-are run through the actuators by :func:`~ehas.design.force_loop.for_plant`.
+All three are :class:`~ehas.design.fullcar.force_loop.ForceController` s: they decide forces and
+are run through the actuators by :func:`~ehas.design.fullcar.force_loop.for_plant`.
 
 - **Passive**: no actuator force; the car on its springs and dampers.
 - **Skyhook** (Karnopp, Crosby & Harwood 1974): ``U_i = −c_sky ż_i`` with the *absolute*
@@ -22,7 +22,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg as sla
 
-from ehas.design.force_loop import force_law_function
+from ehas.design.fullcar.force_loop import force_law_function
 from ehas.errors import DesignError, ParameterError
 from ehas.models.params import SuspensionParams
 from ehas.models.road import ISO8608_CLASSES, ou_coefficients

@@ -7,7 +7,7 @@ suspension (EQUATIONS.md §4–5):
   inputs the four actuator forces U [N], exogenous input p the four road heights q [m].
   Outputs z, θ, φ and the four deflections z_i − z_ui, all of relative degree 2, so the
   decoupling matrix G is 7×4 and the law is the Q-weighted least-squares solution,
-  regularised by R.  The force loop (:func:`ehas.design.force_loop.for_plant`) makes the
+  regularised by R.  The force loop (:func:`ehas.design.fullcar.force_loop.for_plant`) makes the
   cylinders follow the commanded forces.
 * **Spool level.**  Model: the car with the load-pressure cylinders
   (:class:`~ehas.models.plant.Plant` ``"eh"``, 22 states), input the valve commands.  Each
@@ -95,7 +95,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg as sla
 
-from ehas.design.force_loop import force_law_function
+from ehas.design.fullcar.force_loop import force_law_function
 from ehas.design.fuzzy import FuzzySettings, RobustRMPCLaw, build_robust_law
 from ehas.design.lie import ControlAffineSystem
 from ehas.design.rmpc import RMPCLaw, derive_rmpc
@@ -513,7 +513,7 @@ def closed_loop_modes(law: Any, plant_or_car: FullCar | Plant, *, sample_time: f
     law : RMPCLaw, FullCarRMPC, RMPCController, ForceController, LawController or casadi.Function
         A force-level law (14 body states in, 4 forces out) for a :class:`FullCar` or an ideal
         :class:`Plant`; a law over the whole plant state (a spool-level law, or a cascade from
-        :func:`~ehas.design.force_loop.for_plant`) for an EH plant.
+        :func:`~ehas.design.fullcar.force_loop.for_plant`) for an EH plant.
     plant_or_car : FullCar or Plant
     sample_time : float
         Controller period Δt [s], > 0.
@@ -550,7 +550,8 @@ def closed_loop_modes(law: Any, plant_or_car: FullCar | Plant, *, sample_time: f
     n_c = int(fun.size1_in(0))
     n_law_x = int(fun.size1_in(1))
     if n_law_x != n_x:
-        hint = (" (a force law on an EH plant: wrap it with ehas.design.force_loop.for_plant)"
+        hint = (" (a force law on an EH plant: wrap it with "
+                "ehas.design.fullcar.force_loop.for_plant)"
                 if n_law_x == N_BODY_STATES and not n_body_only else "")
         raise ParameterError(f"law: takes a state of size {n_law_x}, the plant has {n_x} "
                              f"states; allowed: equal sizes{hint}")
@@ -763,7 +764,7 @@ def default_fuzzy_settings() -> FuzzySettings:
 
 
 class RMPCController:
-    """The full-car RMPC as a :class:`~ehas.design.force_loop.ForceController`.
+    """The full-car RMPC as a :class:`~ehas.design.fullcar.force_loop.ForceController`.
 
     Parameters
     ----------

@@ -2,7 +2,7 @@
 
 :class:`QPMPCController` builds :class:`~ehas.solvers.qp_mpc.QPMPC` on the linear
 force-input full car (``FullCar(params).linear()``), with the performance outputs and
-weights of the LQR baseline (:class:`~ehas.design.baselines.RideWeights`), so that the MPC
+weights of the LQR baseline (:class:`~ehas.design.fullcar.baselines.RideWeights`), so that the MPC
 and the LQR bound are on the same cost.  Constraints (soft, exact penalty): stroke
 ``|z_i − z_ui| ≤ 0.08 m`` and dynamic tyre load ``|k_t (q_i − z_ui)| ≤`` static load; hard:
 ``|U_i| ≤ force_limit``.
@@ -10,7 +10,7 @@ and the LQR bound are on the same cost.  Constraints (soft, exact penalty): stro
 OSQP has no CasADi law, so the MPC runs in the Python loop around the compiled plant.  On
 an EH plant the force loop still runs every controller tick (1 kHz) as one compiled
 CasADi function: the same cascade as every other controller
-(:class:`~ehas.design.force_loop.CascadeController`), whose outer law simply holds the
+(:class:`~ehas.design.fullcar.force_loop.CascadeController`), whose outer law simply holds the
 force demand that the MPC set at its own, slower rate.
 
 Preview (``qp-mpc-preview``): the front wheels measure the road, so the rear wheels'
@@ -25,8 +25,8 @@ import math
 import casadi as ca
 import numpy as np
 
-from ehas.design.baselines import RideWeights
-from ehas.design.force_loop import CascadeController, ForceFeedback, force_law_function
+from ehas.design.fullcar.baselines import RideWeights
+from ehas.design.fullcar.force_loop import CascadeController, ForceFeedback, force_law_function
 from ehas.errors import ParameterError
 from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant

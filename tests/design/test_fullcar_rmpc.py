@@ -1,4 +1,4 @@
-"""Tests of ehas.design.rmpc_fullcar: the full-car RMPC, its modes and its controllers."""
+"""Tests of ehas.design.fullcar.rmpc: the full-car RMPC, its modes and its controllers."""
 
 import math
 import warnings
@@ -7,10 +7,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ehas.design.force_loop import for_plant
-from ehas.design.lie import relative_degrees
-from ehas.design.rmpc import chen_gains
-from ehas.design.rmpc_fullcar import (
+from ehas.design.fullcar.force_loop import for_plant
+from ehas.design.fullcar.rmpc import (
     DEFAULT_OUTPUTS,
     DesignWarning,
     FullCarDesign,
@@ -19,6 +17,8 @@ from ehas.design.rmpc_fullcar import (
     fullcar_system,
     rmpc_fullcar,
 )
+from ehas.design.lie import relative_degrees
+from ehas.design.rmpc import chen_gains
 from ehas.errors import DesignError, ParameterError
 from ehas.models.params import load_preset
 from ehas.models.plant import Plant
@@ -310,7 +310,7 @@ def test_default_design_within_the_road_holding_limits(default_runs, name):
     # 28.5 / 35.4 %).  Of the seed paper's bump figures (32.5 / 31.8 / 45.4 %) heave is met
     # to rounding (measured 32.48 / 32.26 %: the shipped weights are the optimum rounded to
     # two digits), pitch and roll are not (19.0 %, 1.3 %): along this family of laws they
-    # trade against the tyre unloading (ehas.design.rmpc_fullcar).  The floors below are
+    # trade against the tyre unloading (ehas.design.fullcar.rmpc).  The floors below are
     # those figures less 2.5 points, to catch a regression, not the paper's.
     assert _reduction(default_runs, name, "iso-C", "rms_heave_acc") >= 0.25
     assert _reduction(default_runs, name, "bump", "peak_heave_acc") >= 0.30
@@ -389,7 +389,7 @@ def test_fls_and_robust_terms_reduce_tracking_error_on_eh_plant():
 
 
 def test_modes_of_a_force_controller_match_its_own_closed_loop():
-    from ehas.design.baselines import LQR
+    from ehas.design.fullcar.baselines import LQR
 
     lqr = LQR(PARAMS)
     modes = closed_loop_modes(lqr, FullCar(PARAMS.vehicle), warn=False)

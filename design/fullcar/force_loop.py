@@ -35,15 +35,16 @@ from typing import Protocol
 import casadi as ca
 import numpy as np
 
+from ehas.design.fullcar.force_fopid import default_force_fopid
 from ehas.errors import ParameterError
-from ehas.models.hydraulics import LoadPressureCylinder
+from ehas.models.hydraulics import LoadPressureCylinder, flow_gain
 from ehas.models.params import HydraulicParams
 from ehas.models.plant import Plant
 from ehas.models.vehicle import N_BODY_STATES
 from ehas.solvers.protocol import CasadiLawController
 
 __all__ = ["ForceController", "ForceFeedback", "PIForceLoop", "PIForceLoopSettings",
-           "ValveServo", "CascadeController", "for_plant", "flow_gain", "force_law_function"]
+           "ValveServo", "CascadeController", "for_plant", "force_law_function"]
 
 
 class ForceController(Protocol):
@@ -81,12 +82,6 @@ class ForceFeedback(Protocol):
     def casadi_step(self) -> ca.Function: ...
 
     def initial_state(self) -> np.ndarray: ...
-
-
-def flow_gain(hydraulics: HydraulicParams) -> float:
-    """Force-rate gain of the valve command at no load, K_f = k_v γ A_p √P_s [N/(s·A)]."""
-    h = hydraulics
-    return h.valve_gain * h.gamma * h.piston_area * math.sqrt(h.supply_pressure)
 
 
 @dataclass(frozen=True)
@@ -203,8 +198,6 @@ class CascadeController(CasadiLawController):
         if plant.kind == "ideal":
             inner = None
         elif inner is None:
-            from ehas.design.fopid import default_force_fopid  # fopid imports this module
-
             inner = default_force_fopid(plant.params, dt=outer.sample_time)
         self.inner = inner
         self.servo = servo or ValveServo()
@@ -259,8 +252,9 @@ def for_plant(outer: ForceController, plant: Plant, inner: ForceFeedback | None 
 
     For EH plants the force loop is ``inner`` with the valve servo ``servo`` (default
     :class:`ValveServo`).  The default ``inner`` is the tuned fractional-order PID of
-    :func:`ehas.design.fopid.default_force_fopid`, discretised at ``outer.sample_time``; the
-    plain :class:`PIForceLoop` must be asked for by name (on the seed set it leaves ~9 Hz loop
-    modes at ζ ≈ 0.06–0.09, and ζ ≈ 0.008 at ~5 Hz with 20 % less flow gain).
+    :func:`ehas.design.fullcar.force_fopid.default_force_fopid`, discretised at
+    ``outer.sample_time``; the plain :class:`PIForceLoop` must be asked for by name (on the
+    seed set it leaves ~9 Hz loop modes at ζ ≈ 0.06–0.09, and ζ ≈ 0.008 at ~5 Hz with 20 %
+    less flow gain).
     """
     return CascadeController(outer, plant, inner, servo)

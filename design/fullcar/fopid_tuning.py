@@ -6,11 +6,11 @@ The rig (EQUATIONS.md §2 and §7) runs, per corner, the chain
 
 on the full nonlinear EH plant (``Plant(params, "eh")``, load-pressure cylinder with the
 clipped orifice drop), the car standing on a flat road (or on any road input).  The valve
-servo is that of the cascade (:class:`~ehas.design.force_loop.ValveServo`, default
+servo is that of the cascade (:class:`~ehas.design.fullcar.force_loop.ValveServo`, default
 settings unless stated): the feedback acts through its closed spool loop, so tuned gains
 belong to a servo setting.  The desired
 forces come from a force-demand outer controller, a
-:class:`~ehas.design.force_loop.ForceController` whose law state is a tick counter:
+:class:`~ehas.design.fullcar.force_loop.ForceController` whose law state is a tick counter:
 
 * :class:`StepDemand`: force steps of a stated size at staggered times per corner;
 * :class:`RandomDemand`: a seeded, band-limited random demand (a sum of sinusoids with
@@ -66,14 +66,10 @@ import casadi as ca
 import numpy as np
 import scipy.optimize as spo
 
-from ehas.design.baselines import Passive
-from ehas.design.fopid import (
-    FOPID,
-    FOPIDGains,
-    force_fopid,
-    force_gains,
-)
-from ehas.design.force_loop import ForceFeedback, ValveServo, for_plant, force_law_function
+from ehas.design.fopid import FOPID, FOPIDGains
+from ehas.design.fullcar.baselines import Passive
+from ehas.design.fullcar.force_fopid import force_fopid, force_gains
+from ehas.design.fullcar.force_loop import ForceFeedback, ValveServo, for_plant, force_law_function
 from ehas.errors import DesignError, ParameterError, SimulationError
 from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
