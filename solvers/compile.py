@@ -1,22 +1,46 @@
-"""Compile CasADi functions through the system C compiler, with an on-disk cache.
+"""Compile C through the system compiler into a cache of shared libraries you can trust.
 
-:func:`compile_function` generates C for a function (CasADi's code generator), hashes the
-source together with the compiler and its flags, and builds a shared library in the user
-cache directory (``$EHAS_CACHE_DIR``, else ``$XDG_CACHE_HOME/ehas``, else
-``~/.cache/ehas``).  A rerun with the same model and options finds the library and skips the
-compiler.  Where no compiler exists, or it fails, the CasADi virtual machine is used and the
-reason is reported: compiling is an optimisation here, never a requirement (generated-C
-export proper, which must fail loudly, is :mod:`ehas.design.codegen`).
+:func:`build_library` compiles a set of C files with given flags into a shared library in
+the user cache directory (``$EHAS_CACHE_DIR``, else ``$XDG_CACHE_HOME/ehas``, else
+``~/.cache/ehas``); :func:`compile_function` generates C for a CasADi function and builds
+it that way.  A rerun with the same sources, compiler and flags finds the library and skips
+the compiler.  Both the simulator (:func:`compile_native`) and the C export
+(:func:`ehas.design.codegen.compile_shared`) build through this one path.
+
+Trust rules of the cache
+------------------------
+- An entry is keyed by the SHA-256 of the sources (names and bytes), the compiler (its
+  resolved path and the output of ``--version``), the flags and the CasADi version.
+- The compiler writes to a temporary name in the cache folder, which is then renamed
+  atomically; the library's own SHA-256 goes into a manifest (``NAME_KEY.json``), written
+  (atomically, too) after the rename.
+- Before every ``dlopen`` the library's SHA-256 is recomputed and compared with the
+  manifest.  A missing, empty, truncated, replaced or garbage entry is never loaded: it is
+  removed and rebuilt, and one line on stderr says so.
+- The cache folder must be a directory owned by the current user and writable by nobody
+  else (no group or world write bit); otherwise :class:`~ehas.errors.ParameterError`
+  names ``EHAS_CACHE_DIR``.
+
+Where no compiler exists, or it fails, :func:`compile_function` falls back to the CasADi
+virtual machine and reports the reason: compiling is an optimisation there, never a
+requirement.  :func:`build_library` (used by the C export, which must fail loudly) raises
+:class:`~ehas.errors.CodegenError` instead.
 """
 
 from __future__ import annotations
 
 import ctypes
 import hashlib
+import json
 import os
+import shlex
 import shutil
+import stat
 import subprocess
+import sys
 import tempfile
+import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,8 +50,13 @@ import numpy as np
 
 from ehas.errors import CodegenError, ParameterError
 
-__all__ = ["CompileInfo", "compile_function", "compile_native", "cache_directory",
+__all__ = ["CompileInfo", "LibraryBuild", "compile_function", "compile_native",
+           "build_library", "cache_directory", "compiler_identity", "verify_library",
            "NativeFunction", "open_library", "library_symbol", "library_build_info"]
+
+_CACHE_ENV = "EHAS_CACHE_DIR"
+_COMPILE_TIMEOUT_S = 600.0
+_KEY_CHARS = 24
 
 
 @dataclass(frozen=True)
@@ -53,16 +82,265 @@ class CompileInfo:
     reason: str = ""
 
 
+@dataclass(frozen=True)
+class LibraryBuild:
+    """A verified shared library of the cache, from :func:`build_library`.
+
+    Attributes
+    ----------
+    path : pathlib.Path
+        The library in the cache folder.
+    sha256 : str
+        Its SHA-256 (hex), as recorded in the manifest and checked before loading.
+    mode : {"compiled", "cached"}
+        Built now, or found (and verified) in the cache.
+    seconds : float
+        Wall time of the compilation [s] (0 for a cache hit).
+    """
+
+    path: Path
+    sha256: str
+    mode: str
+    seconds: float
+
+
 def cache_directory() -> Path:
-    """The user cache directory of compiled artifacts (created on demand)."""
-    root = os.environ.get("EHAS_CACHE_DIR")
+    """The user cache folder of compiled libraries, created (mode 0700) on demand.
+
+    Raises
+    ------
+    ParameterError
+        The folder (``$EHAS_CACHE_DIR`` or the default) is a file, cannot be created, is
+        not owned by the current user, or is group- or world-writable.
+    """
+    root = os.environ.get(_CACHE_ENV)
     if root:
         path = Path(root)
+        origin = f"{_CACHE_ENV} = {root!r}"
     else:
         base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
         path = Path(base) / "ehas"
-    path.mkdir(parents=True, exist_ok=True)
+        origin = f"the cache folder '{path}' ({_CACHE_ENV} is not set)"
+    if path.exists() and not path.is_dir():
+        raise ParameterError(f"{origin} is not a directory; set {_CACHE_ENV} to a folder "
+                             "owned by you and writable only by you")
+    try:
+        path.mkdir(mode=0o700, parents=True, exist_ok=True)
+        info = path.stat()
+    except OSError as exc:
+        raise ParameterError(f"{origin} cannot be created or read ({exc.strerror}); set "
+                             f"{_CACHE_ENV} to a folder owned by you") from exc
+    if hasattr(os, "geteuid") and info.st_uid != os.geteuid():
+        raise ParameterError(f"{origin} is owned by uid {info.st_uid}, not by you (uid "
+                             f"{os.geteuid()}); a library there could run code in ehas. Set "
+                             f"{_CACHE_ENV} to a folder owned by you")
+    if info.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        raise ParameterError(f"{origin} is group- or world-writable (mode "
+                             f"{stat.S_IMODE(info.st_mode):o}); a library there could run "
+                             f"code in ehas. Use chmod go-w, or set {_CACHE_ENV} to a private "
+                             "folder")
     return path
+
+
+def compiler_identity(compiler: str | None = None) -> tuple[list[str], str]:
+    """The compiler command (resolved path first) and its ``--version`` text.
+
+    Parameters
+    ----------
+    compiler : str, optional
+        Command, possibly with words (``"gcc -m64"``); default ``$CC`` or ``gcc``.
+
+    Raises
+    ------
+    CodegenError
+        The compiler is not found or does not answer ``--version``.
+    """
+    command = compiler or os.environ.get("CC") or "gcc"
+    words = shlex.split(command)
+    exe = shutil.which(words[0]) if words else None
+    if exe is None:
+        raise CodegenError(f"C compiler '{command}' not found; set CC or install gcc")
+    try:
+        proc = subprocess.run([exe, *words[1:], "--version"], capture_output=True, text=True,
+                              timeout=60, check=False)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        raise CodegenError(f"C compiler '{command}' does not answer --version: {exc}") \
+            from exc
+    return [str(Path(exe).resolve()), *words[1:]], proc.stdout + proc.stderr
+
+
+def _sha256_file(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _manifest_path(library: Path) -> Path:
+    return library.with_suffix(".json")
+
+
+def _read_manifest(library: Path) -> dict[str, Any] | None:
+    try:
+        doc = json.loads(_manifest_path(library).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(doc, dict) or not isinstance(doc.get("sha256"), str):
+        return None
+    return doc
+
+
+def verify_library(library: str | os.PathLike[str]) -> str | None:
+    """Why a cached library must not be loaded, or ``None`` when it matches its manifest.
+
+    The library's SHA-256 is recomputed and compared with the one its manifest
+    (``NAME_KEY.json`` beside it) recorded after the build.
+    """
+    path = Path(library)
+    if path.is_symlink() or not path.is_file():
+        return "the library is missing or not a regular file"
+    doc = _read_manifest(path)
+    if doc is None:
+        return "its manifest is missing or unreadable"
+    size = path.stat().st_size
+    if size != doc.get("size"):
+        return f"its size is {size} bytes, the manifest says {doc.get('size')}"
+    if _sha256_file(path) != doc["sha256"]:
+        return "its SHA-256 differs from the manifest"
+    return None
+
+
+def _discard(library: Path, reason: str) -> None:
+    print(f"ehas: cache entry '{library.name}' is not trusted ({reason}); recompiling",
+          file=sys.stderr)
+    for p in (library, _manifest_path(library)):
+        try:
+            p.unlink()
+        except FileNotFoundError:
+            pass
+        except OSError as exc:
+            raise ParameterError(f"cannot remove the untrusted cache entry '{p}' "
+                                 f"({exc.strerror}); check {_CACHE_ENV}") from exc
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _build_key(sources: Sequence[Path], compiler: list[str], version: str,
+               flags: Sequence[str], link: Sequence[str]) -> str:
+    digest = hashlib.sha256()
+    for part in (*compiler, version, "\0flags", *flags, "\0link", *link, ca.__version__):
+        digest.update(part.encode() + b"\0")
+    for src in sources:
+        digest.update(src.name.encode() + b"\0")
+        digest.update(hashlib.sha256(src.read_bytes()).digest())
+    return digest.hexdigest()[:_KEY_CHARS]
+
+
+def build_library(sources: Sequence[str | os.PathLike[str]], *, name: str,
+                  flags: Sequence[str] = ("-O2",), compiler: str | None = None,
+                  link_flags: Sequence[str] = ("-lm",), use_cache: bool = True,
+                  build_dir: str | os.PathLike[str] | None = None) -> LibraryBuild:
+    """Compile C files with flags into a shared library, through the trusted cache.
+
+    Parameters
+    ----------
+    sources : sequence of path-like
+        The C files (compiled in this order; headers they include must lie beside them).
+    name : str
+        Stem of the library file, ``NAME_KEY.so``.
+    flags : sequence of str
+        Compiler flags; ``-shared -fPIC`` are added.
+    compiler : str, optional
+        Default ``$CC`` or ``gcc``.
+    link_flags : sequence of str
+        Placed after the sources (libraries such as ``-lm``).
+    use_cache : bool
+        False builds into ``build_dir`` (required then) without cache look-up.
+    build_dir : path-like, optional
+        Folder of an uncached build.
+
+    Returns
+    -------
+    LibraryBuild
+        The verified library.
+
+    Raises
+    ------
+    CodegenError
+        The compiler is missing or fails (its stderr is in the message).
+    ParameterError
+        The cache folder is unsafe (see :func:`cache_directory`).
+    """
+    paths = [Path(s) for s in sources]
+    if not paths:
+        raise ParameterError("sources is empty; give at least one C file")
+    for p in paths:
+        if not p.is_file():
+            raise CodegenError(f"C source '{p}' does not exist")
+    command, version = compiler_identity(compiler)
+    key = _build_key(paths, command, version, flags, link_flags)
+    if use_cache:
+        folder = cache_directory()
+    elif build_dir is None:
+        raise ParameterError("build_dir is required when use_cache is False")
+    else:
+        folder = Path(build_dir)
+    target = folder / f"{name}_{key}.so"
+    if use_cache and (target.exists() or target.is_symlink()
+                      or _manifest_path(target).exists()):
+        reason = verify_library(target)
+        if reason is None:
+            return LibraryBuild(target, _read_manifest(target)["sha256"],  # type: ignore[index]
+                                "cached", 0.0)
+        _discard(target, reason)
+    start = time.perf_counter()
+    fd, partial = tempfile.mkstemp(dir=folder, prefix=f".{target.stem}.", suffix=".so.tmp")
+    os.close(fd)
+    try:
+        cmd = [*command, "-shared", "-fPIC", *flags, "-o", partial,
+               *[str(p.resolve()) for p in paths], *link_flags]
+        try:
+            proc = subprocess.run(cmd, capture_output=True, text=True, check=False,
+                                  timeout=_COMPILE_TIMEOUT_S, cwd=paths[0].parent)
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            raise CodegenError(f"compiling {', '.join(p.name for p in paths)} could not run "
+                               f"{shlex.join(cmd)}: {exc}") from exc
+        if proc.returncode != 0:
+            raise CodegenError(
+                f"compiling {', '.join(p.name for p in paths)} failed (exit "
+                f"{proc.returncode}): {shlex.join(cmd)}\n--- stderr ---\n"
+                f"{proc.stderr.strip()}")
+        digest = _sha256_file(Path(partial))
+        size = Path(partial).stat().st_size
+        os.chmod(partial, 0o755)
+        os.replace(partial, target)
+    finally:
+        Path(partial).unlink(missing_ok=True)
+    manifest = {"sha256": digest, "size": size, "sources": [p.name for p in paths],
+                "compiler": command, "flags": list(flags), "link_flags": list(link_flags),
+                "casadi": ca.__version__}
+    _write_atomic(_manifest_path(target), json.dumps(manifest, indent=1).encode())
+    return LibraryBuild(target, digest, "compiled", time.perf_counter() - start)
+
+
+def _checked(library: Path) -> str:
+    """The path to dlopen, after its SHA-256 was checked against the manifest."""
+    reason = verify_library(library)
+    if reason is not None:
+        raise CodegenError(f"refusing to load '{library}': {reason}")
+    return str(library)
 
 
 def compile_function(function: ca.Function, *, compiler: str | None = None,
@@ -82,23 +360,23 @@ def compile_function(function: ca.Function, *, compiler: str | None = None,
         per core) and ``-O3`` is slower (137×); it compiles in about 1 s, once, since the
         library is cached.  No ``-ffast-math``: results stay bitwise those of the VM.
     use_cache : bool
-        Look up and store the library in :func:`cache_directory`.
+        Look up and store the library in :func:`cache_directory` (trust rules in the
+        module docstring).
 
     Returns
     -------
     (casadi.Function, CompileInfo)
         The compiled function (same name and signature), or ``function`` itself with
         ``mode="vm"``.
-    """
-    import time
 
-    compiler = compiler or os.environ.get("CC") or "gcc"
-    exe = shutil.which(compiler)
-    if exe is None:
-        return function, CompileInfo("vm", 0.0, None, f"C compiler {compiler!r} not found")
+    Raises
+    ------
+    ParameterError
+        The cache folder is unsafe (see :func:`cache_directory`).
+    """
     start = time.perf_counter()
+    name = function.name()
     with tempfile.TemporaryDirectory(prefix="ehas-cg-") as tmp:
-        name = function.name()
         try:
             cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
             cg.add(function)
@@ -106,33 +384,42 @@ def compile_function(function: ca.Function, *, compiler: str | None = None,
         except RuntimeError as exc:  # e.g. a function that is itself an external library
             return function, CompileInfo("vm", time.perf_counter() - start, None,
                                          f"code generation failed: {str(exc)[-300:]}")
-        source = source_path.read_bytes()
-        key = hashlib.sha256(source + exe.encode() + " ".join(flags).encode()
-                             + ca.__version__.encode()).hexdigest()[:20]
-        target = (cache_directory() if use_cache else Path(tmp)) / f"{name}_{key}.so"
-        if use_cache and target.exists():
-            return ca.external(name, str(target)), CompileInfo("cached", 0.0, str(target))
-        partial = target.with_suffix(f".{os.getpid()}.tmp")
         # --no-undefined: a function that calls an external library (casadi.external)
         # would otherwise build, then kill the process at its first call with a symbol
         # lookup error; this way it fails to link and falls back to the VM.
-        cmd = [exe, "-shared", "-fPIC", *flags, "-o", str(partial), str(source_path), "-lm",
-               "-Wl,--no-undefined"]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        if proc.returncode != 0:
+        try:
+            built = build_library([source_path], name=name, flags=flags, compiler=compiler,
+                                  link_flags=("-lm", "-Wl,--no-undefined"),
+                                  use_cache=use_cache, build_dir=tmp)
+        except CodegenError as exc:
             return function, CompileInfo("vm", time.perf_counter() - start, None,
-                                         f"compiler failed: {proc.stderr.strip()[:400]}")
-        os.replace(partial, target)
-        compiled = ca.external(name, str(target))
-    return compiled, CompileInfo("compiled", time.perf_counter() - start, str(target))
+                                         str(exc).replace("\n", " ")[:400])
+        try:
+            compiled = ca.external(name, _checked(built.path))
+        except RuntimeError as exc:
+            return function, CompileInfo("vm", time.perf_counter() - start, None,
+                                         f"loading the library failed: {str(exc)[-300:]}")
+    seconds = 0.0 if built.mode == "cached" else time.perf_counter() - start
+    return compiled, CompileInfo(built.mode, seconds, str(built.path))
 
 
-def open_library(path: str | os.PathLike[str]) -> ctypes.CDLL:
+def open_library(path: str | os.PathLike[str], *, verified: bool = False) -> ctypes.CDLL:
+    """``dlopen`` a shared library through ``ctypes``.
+
+    Parameters
+    ----------
+    path : path-like
+        The library.
+    verified : bool
+        True for a library of the cache: its SHA-256 is checked against its manifest first
+        and a mismatch raises :class:`~ehas.errors.CodegenError` without loading it.
+    """
     p = Path(path)
     if not p.exists():
         raise CodegenError(f"shared library '{p}' does not exist")
+    target = _checked(p) if verified else str(p.resolve())
     try:
-        return ctypes.CDLL(str(p.resolve()))
+        return ctypes.CDLL(target)
     except OSError as exc:
         raise CodegenError(f"cannot load shared library '{p}': {exc}") from exc
 
@@ -158,12 +445,15 @@ class NativeFunction:
     Calling it with one array per input returns a list of dense output arrays (float64),
     the way ``casadi.Function`` returns DMs. The library's ``NAME_work`` and
     ``NAME_sparsity_*`` give the work sizes and shapes; work arrays are allocated once.
+    ``verified=True`` (a library of the cache) checks its SHA-256 against the manifest
+    before loading it.
     """
 
-    def __init__(self, path: str | os.PathLike[str], name: str) -> None:
+    def __init__(self, path: str | os.PathLike[str], name: str, *,
+                 verified: bool = False) -> None:
         self.path = Path(path)
         self.name = name
-        self._lib = open_library(path)
+        self._lib = open_library(path, verified=verified)
         real_size, int_size = library_build_info(self._lib, name, path)
         if real_size not in (4, 8) or int_size not in (4, 8):
             raise CodegenError(
@@ -266,4 +556,4 @@ def compile_native(function: ca.Function, **options: Any) -> tuple[Any, CompileI
         def vm(*args: Any) -> list[np.ndarray]:
             return [np.array(r) for r in compiled.call(list(args))]
         return vm, info
-    return NativeFunction(info.library, function.name()), info
+    return NativeFunction(info.library, function.name(), verified=True), info
