@@ -739,10 +739,14 @@ CodegenHook = Callable[[ca.Function, CheckSettings], CheckResult]
 
 
 def default_codegen_check(law: ca.Function, settings: CheckSettings) -> CheckResult:
-    """Export ``law`` to C (:mod:`ehas.design.codegen`), compile it and compare it with
-    Python on random inputs: PASS if every output agrees within 1e-12 relative (the double
-    build performs CasADi's operations in the same order; see
-    :func:`~ehas.design.codegen.verify`).
+    """Export ``law`` to C (:mod:`ehas.design.codegen`), compile it and compare the compiled
+    library with the law evaluated independently in Python: PASS if every output agrees
+    within 1e-12 relative (the double build performs CasADi's operations in the same
+    order; see :func:`~ehas.design.codegen.verify`).
+
+    The reference is ``law`` itself as an SX function (an MX law is expanded) evaluated by
+    CasADi's virtual machine, not the function the exporter prepared, so a fault anywhere
+    in export, code generation or compilation shows as a FAIL.
 
     Random inputs: law state uniform in [−1, 1] per entry, body state and road uniform in
     ±(0.05 m, 0.03 rad, …) of the default region, from ``default_rng(settings.seed)``.
@@ -758,17 +762,19 @@ def default_codegen_check(law: ca.Function, settings: CheckSettings) -> CheckRes
         return [c, x, q]
 
     try:
+        reference = law if law.is_a("SXFunction") else law.expand()
         with tempfile.TemporaryDirectory(prefix="ehas-check-codegen-") as tmp:
             export = cg.export_c(law, Path(tmp) / "law",
                                  settings=cg.ExportSettings(name="ehas_check_law"))
             lib = cg.compile_shared(export)
             compiled = cg.load_compiled(lib, export.name)
-            report = cg.verify(export.function, compiled, sample, n=settings.codegen_samples,
+            report = cg.verify(reference, compiled, sample, n=settings.codegen_samples,
                                rtol=1e-12, seed=settings.seed, raise_on_fail=False)
-    except (CodegenError, OSError) as exc:
+    except (CodegenError, OSError, RuntimeError) as exc:
         return CheckResult("codegen", False, "error", "<= 1e-12 relative", str(exc)[:300])
     return CheckResult("codegen", bool(report.passed), float(report.max_rel_error),
-                       "<= 1e-12 relative", f"{report.n_samples} random inputs, max abs error "
+                       "<= 1e-12 relative", f"{report.n_samples} random inputs, compiled C "
+                       f"against the law in CasADi's VM, max abs error "
                        f"{report.max_abs_error:.3g}, {export.n_instructions} instructions")
 
 

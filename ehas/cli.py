@@ -83,7 +83,10 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Export a controller's law as self-contained C99, "
                         "compile it and verify it against Python.")
     cg.add_argument("--controller", required=True, help=f"one of {names} (law controllers)")
-    cg.add_argument("--out", required=True, help="output folder")
+    cg.add_argument("--out", required=True,
+                    help="output folder: new, empty, or made by an earlier export")
+    cg.add_argument("--force", action="store_true",
+                    help="write into an existing non-empty folder ehas did not create")
     cg.add_argument("--float", action="store_true", help="single-precision build")
     cg.add_argument("--no-compile", action="store_true", help="export only")
     cg.add_argument("--config", help="TOML parameter/study file")
@@ -201,12 +204,14 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def _cmd_codegen(args: argparse.Namespace) -> int:
+    from ehas.design.codegen.folders import prepare_export_dir
     from ehas.studies import export_controller, load_study_config
 
+    out = prepare_export_dir(args.out, force=args.force, option="--out")  # before any work
     config = load_study_config(args.config)
-    summary = export_controller(args.controller, Path(args.out), config,
+    summary = export_controller(args.controller, out, config,
                                 precision="float" if args.float else "double",
-                                compile_and_verify=not args.no_compile)
+                                compile_and_verify=not args.no_compile, force=args.force)
     if args.json:
         print(json.dumps(summary, indent=2, allow_nan=False))
     else:

@@ -434,12 +434,16 @@ def operating_samples(name: str, config: StudyConfig, *, n: int = 1000, seed: in
 
 def export_controller(name: str, out_dir: Path, config: StudyConfig, *,
                       precision: str = "double", compile_and_verify: bool = True,
-                      n_verify: int = 1000) -> dict[str, Any]:
+                      n_verify: int = 1000, force: bool = False) -> dict[str, Any]:
     """Export a controller's CasADi law as C, then compile it and verify it against Python.
 
-    Returns a summary: files, ``.c`` size, operation count, work sizes and, when compiled,
-    the verification figures.  Raises :class:`~ehas.errors.CodegenError` on a missing
-    compiler, a compile error or a failed verification.
+    The export folder follows the rules of :mod:`ehas.design.codegen.folders` (``force``
+    allows a non-empty folder the export did not create).  It carries the law's initial
+    state (``initial_state.csv``), 20 operating-region example inputs and the Python twin's
+    outputs at them (``make check``).  Returns a summary: files, ``.c`` size, operation
+    count, work sizes and, when compiled, the verification figures.  Raises
+    :class:`~ehas.errors.CodegenError` on a missing compiler, a compile error or a failed
+    verification.
     """
     from ehas.design.codegen import (
         ExportSettings,
@@ -462,21 +466,29 @@ def export_controller(name: str, out_dir: Path, config: StudyConfig, *,
     cname = "ehas_" + "".join(ch if ch.isalnum() else "_" for ch in name)
     units = ", ".join(f"{s} [{_state_unit(s)}]" for s in plant.state_names)
     state_doc = "controller states (force-loop filters, adaptive weights)"
-    command_unit = "N" if plant.kind == "ideal" else "A"
+    if plant.kind == "ideal":
+        command_unit, command_doc = "N", "actuator force per corner FL, FR, RL, RR"
+    else:
+        h = plant.params.hydraulics
+        command_unit = "-"
+        command_doc = (f"normalised valve command per corner FL, FR, RL, RR (1 = rated "
+                       f"command), clipped to ±{h.command_limit:g}; spool position = "
+                       f"{h.valve_gain:g} m per unit command")
     spec_in = [("law_state", law.size1_in(0), "-", state_doc),
                ("plant_state", plant.n_states, "SI", f"measured plant state: {units}"),
                ("road", 4, "m", "road heights under the wheels FL, FR, RL, RR")]
     spec_out = [("law_state_next", law.size1_out(0), "-", "next " + state_doc),
-                ("command", 4, command_unit, "actuator command per corner FL, FR, RL, RR "
-                 "(force or valve command)")]
+                ("command", 4, command_unit, command_doc)]
     # a memoryless law has an empty state, which needs no documentation row
     inputs = [SignalDoc(*spec) for spec in spec_in if spec[1] > 0]
     outputs = [SignalDoc(*spec) for spec in spec_out if spec[1] > 0]
     samples = operating_samples(name, config, n=n_verify)
     example = np.array([np.concatenate(s) for s in samples[:20]])
+    x0 = np.asarray(controller.initial_law_state(), float).reshape(-1)
     settings = ExportSettings(name=cname, precision=precision)
     export = export_c(law, out_dir, settings=settings, inputs=inputs, outputs=outputs,
-                      example_inputs_csv=example)
+                      example_inputs_csv=example, initial_state=x0,
+                      state_names=_law_state_names(controller, x0.size), force=force)
     summary: dict[str, Any] = {
         "controller": name, "c_file": str(export.c_file), "header": str(export.h_file),
         "c_size_bytes": export.c_size_bytes, "n_instructions": export.n_instructions,
@@ -494,6 +506,44 @@ def export_controller(name: str, out_dir: Path, config: StudyConfig, *,
             summary["closed_loop_max_state_error"] = closed_loop_equivalence(
                 name, config, load_compiled(library, cname))
     return summary
+
+
+_CORNERS = ("FL", "FR", "RL", "RR")
+
+
+def _law_state_names(controller: Any, n_states: int) -> list[str]:
+    """A name for every element of a controller's law state, for the exported README.
+
+    A cascade's state is the outer law's (for the robust RMPC: the FLS weights ω̂, channel
+    by channel and rule by rule, then the robust gains α̂) followed by the force loop's
+    (per corner: integral-path filter states, derivative-path filter states, the
+    anti-windup memory).  A state this function does not know is ``law_state[k]``.
+    """
+    names: list[str] = []
+    outer = getattr(controller, "outer", None)
+    robust = getattr(outer, "robust_law", None)
+    n_outer = int(np.asarray(outer.initial_law_state()).size) if outer is not None else 0
+    if robust is not None and robust.n_adaptive_states == n_outer:
+        m = len(robust.P_matrices)
+        if robust.use_fls:
+            names += [f"fls_weight.channel{i}.rule{j}" for i in range(m)
+                      for j in range(robust.n_rules)]
+        if robust.use_robust:
+            names += [f"robust_gain.channel{i}" for i in range(m)]
+    else:
+        names += [f"outer_state[{k}]" for k in range(n_outer)]
+    inner = getattr(controller, "inner", None)
+    sos_i, sos_d = getattr(inner, "sos_i", None), getattr(inner, "sos_d", None)
+    if inner is not None and sos_i is not None and sos_d is not None \
+            and getattr(inner, "n_channels", 0) == len(_CORNERS) \
+            and inner.states_per_channel == 2 * (len(sos_i) + len(sos_d)) + 1:
+        for corner in _CORNERS:
+            names += [f"force_loop.{corner}.integral[{k}]" for k in range(2 * len(sos_i))]
+            names += [f"force_loop.{corner}.derivative[{k}]" for k in range(2 * len(sos_d))]
+            names.append(f"force_loop.{corner}.anti_windup")
+    if len(names) != n_states or len(set(names)) != n_states:
+        return [f"law_state[{k}]" for k in range(n_states)]
+    return names
 
 
 class _ExternalLaw(CasadiLawController):
