@@ -14,6 +14,7 @@ import pytest
 
 from ehas.design import codegen as cg
 from ehas.errors import CodegenError, ParameterError
+from ehas.solvers.block import CasadiBlock, PythonBlock, Signal
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None,
                                 reason="needs gcc and make")
@@ -166,42 +167,37 @@ def test_shared_library_comes_from_the_trusted_cache(export, tmp_path, monkeypat
     assert cg.verify(_law(), compiled, samples).passed
 
 
-class _FakeBlock:
-    """The Block contract's exported surface (ehas.solvers.block), for export_c."""
-
-    def __init__(self, exportable: bool) -> None:
-        self.name = "fake"
-        self.exportable = exportable
-        self.n_states = 3
-
-        class Sig:
-            def __init__(self, name, size, unit, units=None, labels=None):
-                self.name, self.size, self.unit = name, size, unit
-                self.units, self.labels = units, labels
-
-        self.inputs = (Sig("plant_state", 4, "mixed", ("m", "rad", "m/s", "N"),
-                           ("z", "theta", "z_dot", "U")), Sig("road", 2, "m"))
-        self.outputs = (Sig("command", 2, "-"),)
-
-    def initial_state(self) -> np.ndarray:
-        return X0
-
-    def step_function(self) -> ca.Function:
-        if not self.exportable:
-            raise CodegenError("python block")
-        return _law()
+def _blocks() -> tuple[CasadiBlock, PythonBlock]:
+    plant = Signal("plant_state", 4, "mixed", ("m", "rad", "m/s", "N"),
+                   ("z", "theta", "z_dot", "U"))
+    road = Signal("road", 2, "m")
+    command = Signal("command", 2, "-")
+    casadi_block = CasadiBlock(_law(), [plant, road], [command], 1e-3, x0=X0, name="law")
+    python_block = PythonBlock("qp", 1e-3, [plant, road], [command],
+                               lambda x, xp, q: (x, xp[:2]))
+    return casadi_block, python_block
 
 
 def test_a_block_is_exported_with_its_signals_and_state(tmp_path) -> None:
-    export = cg.export_c(_FakeBlock(True), tmp_path / "block",
-                         settings=cg.ExportSettings(name="block_law"))
+    casadi_block, python_block = _blocks()
+    export = cg.export_c(casadi_block, tmp_path / "block",
+                         settings=cg.ExportSettings(name="block_law"),
+                         example_inputs_csv=_rows(5))
     assert export.input_columns[3:7] == ("plant_state.z", "plant_state.theta",
                                          "plant_state.z_dot", "plant_state.U")
     readme = export.readme.read_text()
     assert "| plant_state.theta | rad |" in readme
     rows = export.initial_state_csv.read_text().splitlines()
     np.testing.assert_array_equal([float(r.split(",")[2]) for r in rows[1:]], X0)
-    with pytest.raises(CodegenError, match="'fake'.*not exportable"):
-        cg.export_c(_FakeBlock(False), tmp_path / "python")
+    # the compiled block steps like the block itself (numeric step, CasADi's VM)
+    compiled = cg.load_ctypes(cg.compile_shared(export), "block_law")
+    r = _rows(1, seed=4)[0]
+    want = casadi_block.step(r[:3], r[3:7], r[7:])
+    got = compiled(r[:3], r[3:7], r[7:])
+    for w, g in zip(want, got, strict=True):
+        np.testing.assert_allclose(np.ravel(g), w, rtol=1e-12, atol=1e-12)
+    with pytest.raises(CodegenError, match="'qp'.*not exportable"):
+        cg.export_c(python_block, tmp_path / "python")
+    assert not (tmp_path / "python").exists()
     with pytest.raises(ParameterError, match="casadi.Function or an exportable Block"):
         cg.export_c(object(), tmp_path / "other")
