@@ -237,21 +237,24 @@ def _write_atomic(path: Path, data: bytes) -> None:
         raise
 
 
-def _build_key(sources: Sequence[Path], compiler: list[str], version: str,
-               flags: Sequence[str], link: Sequence[str]) -> str:
+def _build_key(sources: Sequence[Path], headers: Sequence[Path], compiler: list[str],
+               version: str, flags: Sequence[str], link: Sequence[str]) -> str:
     digest = hashlib.sha256()
     for part in (*compiler, version, "\0flags", *flags, "\0link", *link, ca.__version__):
         digest.update(part.encode() + b"\0")
-    for src in sources:
-        digest.update(src.name.encode() + b"\0")
-        digest.update(hashlib.sha256(src.read_bytes()).digest())
+    for group in (sources, headers):
+        digest.update(b"\0files")
+        for src in group:
+            digest.update(src.name.encode() + b"\0")
+            digest.update(hashlib.sha256(src.read_bytes()).digest())
     return digest.hexdigest()[:_KEY_CHARS]
 
 
 def build_library(sources: Sequence[str | os.PathLike[str]], *, name: str,
                   flags: Sequence[str] = ("-O2",), compiler: str | None = None,
                   link_flags: Sequence[str] = ("-lm",), use_cache: bool = True,
-                  build_dir: str | os.PathLike[str] | None = None) -> LibraryBuild:
+                  build_dir: str | os.PathLike[str] | None = None,
+                  headers: Sequence[str | os.PathLike[str]] = ()) -> LibraryBuild:
     """Compile C files with flags into a shared library, through the trusted cache.
 
     Parameters
@@ -270,6 +273,9 @@ def build_library(sources: Sequence[str | os.PathLike[str]], *, name: str,
         False builds into ``build_dir`` (required then) without cache look-up.
     build_dir : path-like, optional
         Folder of an uncached build.
+    headers : sequence of path-like
+        Local headers the sources include (their bytes enter the key, so that a changed
+        header is a new entry).
 
     Returns
     -------
@@ -284,13 +290,14 @@ def build_library(sources: Sequence[str | os.PathLike[str]], *, name: str,
         The cache folder is unsafe (see :func:`cache_directory`).
     """
     paths = [Path(s) for s in sources]
+    header_paths = [Path(h) for h in headers]
     if not paths:
         raise ParameterError("sources is empty; give at least one C file")
-    for p in paths:
+    for p in (*paths, *header_paths):
         if not p.is_file():
-            raise CodegenError(f"C source '{p}' does not exist")
+            raise CodegenError(f"C file '{p}' does not exist")
     command, version = compiler_identity(compiler)
-    key = _build_key(paths, command, version, flags, link_flags)
+    key = _build_key(paths, header_paths, command, version, flags, link_flags)
     if use_cache:
         folder = cache_directory()
     elif build_dir is None:

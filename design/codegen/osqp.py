@@ -13,7 +13,6 @@ from __future__ import annotations
 import ctypes
 import math
 import os
-import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,15 +23,12 @@ import scipy.sparse as sp
 from ehas.design.codegen._common import (
     ALLOC_SYMBOLS,
     check_identifier,
-    default_compiler,
     render,
-    resolve_tool,
-    run_tool,
     undefined_symbols,
 )
 from ehas.design.codegen.folders import prepare_export_dir, write_file
 from ehas.errors import CodegenError, ParameterError
-from ehas.solvers.compile import library_symbol, open_library
+from ehas.solvers.compile import build_library, library_symbol, open_library
 
 __all__ = ["OSQPExport", "CompiledOSQP", "OSQPVerificationReport", "export_osqp",
            "compile_osqp", "load_osqp", "verify_osqp"]
@@ -172,7 +168,13 @@ def export_osqp(
 
 
 def compile_osqp(export: OSQPExport, *, cc: str | None = None) -> Path:
-    """Build the embedded solver with CMake into ``libPREFIX.so``.
+    """Build the embedded solver into ``libPREFIX.so`` in the export folder.
+
+    The build goes through :func:`ehas.solvers.compile.build_library` (the trusted cache:
+    keyed by the sources, headers, compiler and flags; verified by SHA-256), with the flags
+    of the shipped ``CMakeLists.txt`` in Release mode (``-O3 -DNDEBUG``), and the library is
+    copied into the export folder. The shipped CMake project builds the same sources on a
+    target.
 
     Parameters
     ----------
@@ -183,17 +185,18 @@ def compile_osqp(export: OSQPExport, *, cc: str | None = None) -> Path:
     Raises
     ------
     CodegenError
-        cmake or the compiler is missing or fails; the message has their output.
+        The compiler is missing or fails (its output is in the message), or the library
+        imports an allocator.
     """
-    cmake = resolve_tool("cmake", "build tool", "install cmake")
-    compiler = resolve_tool(cc or default_compiler(), "C compiler", "set CC or install gcc")
-    build = export.out_dir / "build"
-    run_tool([*cmake, "-S", str(export.out_dir), "-B", str(build),
-          f"-DCMAKE_C_COMPILER={shutil.which(compiler[0])}", "-DCMAKE_BUILD_TYPE=Release"],
-         export.out_dir, "cmake configure")
-    run_tool([*cmake, "--build", str(build), "--", "-j2"], export.out_dir, "cmake build")
-    if not export.library.exists():
-        raise CodegenError(f"cmake build did not produce '{export.library}'")
+    out = export.out_dir
+    sources = [*sorted((out / "src").glob("*.c")), out / f"{export.prefix}_workspace.c",
+               out / f"{export.prefix}_driver.c"]
+    headers = [*sorted((out / "inc").rglob("*.h")), *sorted(out.glob("*.h"))]
+    includes = [f"-I{out / 'inc' / 'public'}", f"-I{out / 'inc' / 'private'}", f"-I{out}"]
+    built = build_library(sources, name=f"lib{export.prefix}", headers=headers,
+                          flags=("-O3", "-DNDEBUG", *includes), compiler=cc,
+                          link_flags=("-lm",))
+    write_file(out, export.library.name, built.path.read_bytes(), mode=0o755)
     alloc = [s for s in undefined_symbols(export.library) if s in ALLOC_SYMBOLS]
     if alloc:
         raise CodegenError(

@@ -326,8 +326,8 @@ def _mpc_problem(seed: int = 0) -> dict:
 
 @pytest.fixture(scope="module")
 def osqp_build(tmp_path_factory):
-    if shutil.which("cmake") is None:
-        pytest.skip("needs cmake")
+    # built through the trusted compile cache (no cmake needed); the shipped CMake project
+    # is for targets
     settings = {"eps_abs": 1e-8, "eps_rel": 1e-8, "max_iter": 20000, "polishing": False}
     out = tmp_path_factory.mktemp("osqp")
     export = cg.export_osqp(_mpc_problem(), settings, out / "mpc", prefix="ehas_mpc")
