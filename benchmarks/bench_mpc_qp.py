@@ -37,7 +37,7 @@ G = 9.81
 
 
 def full_car_test_system() -> dict[str, np.ndarray]:
-    """14-state force-input full car (state order of DESIGN.md §4), built by hand."""
+    """14-state force-input full car (state order of docs/conventions.md), built by hand."""
     m, I_th, I_ph, a, b, tw = 1200.0, 2100.0, 460.0, 1.2, 1.4, 1.5
     mu, k, c, kt = 45.0, 20.0e3, 1.5e3, 200.0e3
     T = np.array([[1, -a, tw / 2], [1, -a, -tw / 2], [1, b, tw / 2], [1, b, -tw / 2]])

@@ -1,6 +1,6 @@
 r"""Fractional operators and the fractional-order PID (FOPID) controller.
 
-This module holds everything fractional in ehas (EQUATIONS.md §7):
+This module holds everything fractional in ehas (docs/theory/equations.md §7):
 
 * Grünwald–Letnikov (GL) weights and a short-memory GL differintegrator for sampled signals;
 * the Oustaloup recursive approximation of :math:`s^\alpha` (the standard
@@ -281,7 +281,7 @@ def _tidy(r: np.ndarray) -> np.ndarray:
 
 
 def oustaloup(alpha: float, w_low: float, w_high: float, order: int) -> ZPK:
-    r"""Oustaloup's recursive approximation of :math:`s^\alpha` (EQUATIONS.md §7).
+    r"""Oustaloup's recursive approximation of :math:`s^\alpha` (docs/theory/equations.md §7).
 
     For :math:`|\beta| < 1`,
 
@@ -585,7 +585,7 @@ class FOPIDSettings:
     """
 
     dt: float = 1e-3
-    """Controller sample time [s], > 0 (1 kHz by default, DESIGN.md §4)."""
+    """Controller sample time [s], > 0 (1 kHz by default, docs/conventions.md)."""
     w_low: float = 0.1
     """Lower edge ω_b of the fractional approximation band [rad/s], > 0."""
     w_high: float = 1000.0

@@ -3,7 +3,7 @@ r"""Fuzzy approximator, adaptive weight law and robust term of the RMPC law (pap
 The closed-form RMPC law :math:`U_m` (``ehas.design.rmpc``) is exact only for the model it was
 derived from.  The plant's residual :math:`P_i` (neglected Taylor terms, model error, unknown
 disturbances) enters the :math:`\rho_i`-th derivative of output :math:`i`.  This module adds
-two corrections (EQUATIONS.md §5–6):
+two corrections (docs/theory/equations.md §5–6):
 
 .. math::
 
@@ -11,7 +11,7 @@ two corrections (EQUATIONS.md §5–6):
     U_2 = -G^{+}(x)\,v_r,\quad v_{r,i} = \hat\alpha_i\tanh(\hat\alpha_i\varphi_i/\eta),
 
 with :math:`G^{+}` the (weighted) inverse of the decoupling matrix that the nominal law itself
-uses (``nominal.pseudo_inverse``; EQUATIONS.md §5 [fix]: the paper's eqs. 30, 31 and 42
+uses (``nominal.pseudo_inverse``; docs/theory/corrections.md: the paper's eqs. 30, 31 and 42
 misprint it as :math:`G`).
 
 Sign conventions

@@ -1,4 +1,5 @@
-r"""Lyapunov bound checks of the closed-form predictive law (EQUATIONS.md §5–6, eqs. 32–41).
+r"""Lyapunov bound checks of the closed-form predictive law (eqs. 32–41;
+docs/theory/equations.md §5–6).
 
 Every function here works on an :class:`~ehas.design.rmpc.RMPCLaw` (the nominal law
 :math:`U_m`) or on a :class:`~ehas.design.fuzzy.RobustRMPCLaw` (:math:`U_m + U_1 + U_2`), and

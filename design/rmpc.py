@@ -2,7 +2,7 @@ r"""Closed-form continuous-time predictive control law (Chen, Ballance & Gawthro
 
 The engine takes a :class:`~ehas.design.lie.ControlAffineSystem`, a horizon :math:`T`, a
 control order :math:`r` and weights :math:`Q, R`, and derives the control law as a CasADi
-function, symbolically (EQUATIONS.md §4).
+function, symbolically (docs/theory/equations.md §4).
 
 Derivation
 ----------
@@ -32,8 +32,8 @@ T^{a+b+1}/((a+b+1)\,a!\,b!)`:
       + \tfrac12 \sum_{j,k} \Pi(j, k)\, u^{(j)\mathsf{T}} R\, u^{(k)}.
 
 For :math:`r = 0` the control term reduces to :math:`\tfrac12 T u^\mathsf{T} R u` (the cost
-of EQUATIONS.md §4); for :math:`r > 0` it is its natural generalisation, the integral of the
-predicted input's weighted square. :math:`\partial J/\partial v = 0` is the linear system
+of docs/theory/equations.md §4); for :math:`r > 0` it is its natural generalisation, the integral
+of the predicted input's weighted square. :math:`\partial J/\partial v = 0` is the linear system
 :math:`H(x)\, v = -b(x, w)` with blocks
 
 .. math::

@@ -16,7 +16,7 @@ optional ``[study]`` table (the fields of :class:`~ehas.studies.StudyConfig`) an
     input_weight = 1e-9      # optional R
     relative_degrees = 2     # optional: the degree(s) the design assumes
 
-Output choices: ``"default"`` = z, θ, φ and the four deflections (EQUATIONS.md §4);
+Output choices: ``"default"`` = z, θ, φ and the four deflections (docs/theory/equations.md §4);
 ``"deflections"`` = the four deflections; ``"body"`` = z, θ, φ; or any list of names of
 :data:`~ehas.design.fullcar.rmpc.OUTPUT_CHOICES`.
 
@@ -63,7 +63,7 @@ The checks (names as printed):
     the force law exported to C, compiled and compared with Python on random states
     (PASS within 1e-12 relative); a hook the caller may replace.
 
-Parameter box (EQUATIONS.md §6): sprung mass ±30 %, hydraulic gain ±20 % (at the force
+Parameter box (docs/theory/equations.md §6): sprung mass ±30 %, hydraulic gain ±20 % (at the force
 level, the gain from commanded to delivered force: the plant's input matrix is scaled),
 spring stiffness and damping ±20 % (all corners together).  The closed-loop matrix is
 multi-affine in (1/m, k, c, gain), so the vertices cover the box (see
@@ -166,11 +166,11 @@ class CheckSettings:
     """Largest accepted condition number of G(x): above it the weighted least-squares law
     amplifies model errors by more than 1e6."""
     stroke_limit: float = 0.08
-    """Suspension stroke limit [m] (EQUATIONS.md §8)."""
+    """Suspension stroke limit [m] (docs/theory/equations.md §8)."""
     tyre_rms_limit: float = 1.0 / 3.0
     """Road holding on the random road: RMS(F_dyn)/F_static at every wheel must not exceed
-    this.  EQUATIONS.md §8 asks the dynamic tyre load to stay below the static load; on a
-    random road the largest value of a record is not a property of the design (for a
+    this.  docs/theory/equations.md §8 asks the dynamic tyre load to stay below the static load;
+    on a random road the largest value of a record is not a property of the design (for a
     Gaussian load it grows like σ√(2 ln(ν D)) with the record length D, so any design fails
     a long enough run), so the limit is read as the usual 3σ rule of vehicle dynamics: with
     σ ≤ F_static/3 the load stays below static 99.87 % of the time.  The largest unloading
@@ -178,7 +178,7 @@ class CheckSettings:
     bump_tyre_factor: float = 1.1
     """Road holding on the bump: the unloading may exceed passive's by this factor at most.
     The point-contact tyre sees the bump edge sharply and the passive car itself unloads
-    to 1.15 on the default bump (EQUATIONS.md §3), so an absolute limit of 1 would fail
+    to 1.15 on the default bump (docs/theory/equations.md §3), so an absolute limit of 1 would fail
     every controller, passive included."""
     codegen_samples: int = 200
     """Random states of the generated-C comparison."""
@@ -651,7 +651,7 @@ def constraint_results(metrics: Mapping[str, float | None], params: SuspensionPa
                        passive: Mapping[str, float | None] | None = None,
                        zero_demand: Mapping[str, float | None] | None = None
                        ) -> list[CheckResult]:
-    """The four constraint checks of one run from its metrics (DESIGN.md §3 names).
+    """The four constraint checks of one run from its metrics (docs/conventions.md names).
 
     Road holding: on the bump the unloading ratio ``max_tyre_unload_ratio`` may exceed the
     passive car's (``passive``, its metrics) by ``bump_tyre_factor`` at most (without

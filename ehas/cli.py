@@ -1,4 +1,4 @@
-"""The ``ehas`` command line (DESIGN.md §3).
+"""The ``ehas`` command line (docs/conventions.md).
 
 =====================  ====================================================  ===========
 command                does                                                  exit

@@ -5,7 +5,7 @@ it from any simulation result.  Units are SI throughout: accelerations in m/s² 
 rad/s² (pitch, roll), displacements in m, forces in N, pressures in Pa, times in s.
 
 The frequency weightings follow ISO 2631-1:1997 (parameters as in ISO 8041), in the
-corrected form of EQUATIONS.md §8:
+corrected form of docs/theory/equations.md §8:
 
 .. math::
 
@@ -13,7 +13,7 @@ corrected form of EQUATIONS.md §8:
 
 with the band-limiting high pass :math:`H_h`, the band-limiting low pass :math:`H_l`, the
 acceleration–velocity transition :math:`H_t` and the upward step :math:`H_s` (``"Wk"``
-only).  The metric names returned by :func:`ride_metrics` are the contract of DESIGN.md §3
+only).  The metric names returned by :func:`ride_metrics` are the contract of docs/conventions.md
 and are listed in :data:`METRIC_NAMES`.
 """
 
@@ -59,7 +59,7 @@ METRIC_NAMES: tuple[str, ...] = (
     "min_pressure_margin",
     "control_step_time_median",
 )
-"""The metric keys of ``results.json`` (DESIGN.md §3), in the order :func:`ride_metrics`
+"""The metric keys of ``results.json`` (docs/conventions.md), in the order :func:`ride_metrics`
 returns them."""
 
 WEIGHTING_NAMES: tuple[str, ...] = ("Wk", "We")
@@ -183,8 +183,8 @@ def iso2631_sections(name: str) -> list[Section]:
                \\frac{p + \\omega_3}{p^2 + p\\,\\omega_4/Q_4 + \\omega_4^2}, \\qquad
         H_s = \\frac{p^2 + p\\,\\omega_5/Q_5 + \\omega_5^2}{p^2 + p\\,\\omega_6/Q_6 + \\omega_6^2},
 
-    which are EQUATIONS.md §8 multiplied through (the factor (ω_5/ω_6)² of H_s cancels the
-    leading coefficients exactly).
+    which are docs/theory/equations.md §8 multiplied through (the factor (ω_5/ω_6)² of H_s cancels
+    the leading coefficients exactly).
     """
     prm = weighting_parameters(name)
     w1, w2, w3, w4 = (2.0 * np.pi * f for f in (prm.f1, prm.f2, prm.f3, prm.f4))
@@ -225,7 +225,7 @@ def iso2631_weighting(name: str) -> tuple[np.ndarray, np.ndarray, float]:
 
     Notes
     -----
-    W = H_h·H_l·H_t·H_s exactly as EQUATIONS.md §8 (no H_s for ``"We"``); see
+    W = H_h·H_l·H_t·H_s exactly as docs/theory/equations.md §8 (no H_s for ``"We"``); see
     :func:`iso2631_sections` for the factors.  For ``"Wk"`` the result has 5 zeros and
     8 poles, for ``"We"`` 3 zeros and 6 poles.
     """
@@ -499,7 +499,7 @@ def comfort_band(a_w: float) -> str:
 
     Notes
     -----
-    Bands in m/s² (EQUATIONS.md §8), each closed below and open above: < 0.315 not
+    Bands in m/s² (docs/theory/equations.md §8), each closed below and open above: < 0.315 not
     uncomfortable; 0.315–0.63 a little uncomfortable; 0.5–1 fairly uncomfortable;
     0.8–1.6 uncomfortable; 1.25–2.5 very uncomfortable; > 2 extremely uncomfortable.
     """
@@ -569,7 +569,7 @@ def ride_metrics(
     pressure_margin: np.ndarray | None = None,
     step_times: np.ndarray | None = None,
 ) -> dict[str, float | None]:
-    """All DESIGN.md §3 metrics of one closed-loop run.
+    """All docs/conventions.md metrics of one closed-loop run.
 
     Parameters
     ----------

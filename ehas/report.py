@@ -1,6 +1,6 @@
 """Tables, figures, Markdown and JSON reports of comparison studies.
 
-The JSON shape is the contract of DESIGN.md §3::
+The JSON shape is the contract of docs/conventions.md::
 
     {"scenarios": {SCENARIO: {"controllers": {CONTROLLER: {METRIC: value}}}},
      "meta": {...}}

@@ -1,7 +1,7 @@
 """Named scenarios, named controllers and the comparison study.
 
-Scenario names (DESIGN.md §3): ``bump`` (the paper's road test: one triangular bump per
-track, EQUATIONS.md §3) and ``iso-A`` … ``iso-H`` (random road of that ISO 8608 class).
+Scenario names (docs/conventions.md): ``bump`` (the paper's road test: one triangular bump per
+track, docs/theory/equations.md §3) and ``iso-A`` … ``iso-H`` (random road of that ISO 8608 class).
 
 Controller names: ``passive``, ``skyhook``, ``lqr``, ``rmpc``, ``rmpc-nominal``,
 ``qp-mpc`` and ``qp-mpc-preview``.  Every active controller drives the EH actuators through
@@ -298,7 +298,7 @@ def run_one(name: str, scenario: str, config: StudyConfig, *,
 
 def metrics_of(result: SimulationResult, params: SuspensionParams,
                plant: Plant) -> dict[str, float | None]:
-    """DESIGN.md §3 metrics of a run (pressure margin only for EH actuators)."""
+    """docs/conventions.md metrics of a run (pressure margin only for EH actuators)."""
     s = result.signals
     margin = None if plant.kind == "ideal" else s["pressure_margin"]
     steps = result.step_times if result.step_times.size else None

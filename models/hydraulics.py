@@ -3,7 +3,7 @@
 All three share one small interface (vectorised over the four corners, CasADi SX):
 
 - ``n_states``: states of all four actuators together, laid out block by block
-  (e.g. ``[U_1..U_4, x_v1..x_v4]`` for the load-pressure cylinder, DESIGN.md §4);
+  (e.g. ``[U_1..U_4, x_v1..x_v4]`` for the load-pressure cylinder, docs/conventions.md);
 - ``rhs(a, stroke, stroke_rate, command)``: the actuator state derivative;
 - ``force(a, command)``: the force U_i that pushes the body up and the wheel down [N];
 - ``pressure_margin(a)``: the smallest orifice/chamber pressure margin [Pa];
@@ -12,7 +12,7 @@ All three share one small interface (vectorised over the four corners, CasADi SX
 The valve command is saturated at ``command_limit`` inside the model: that is the valve's
 own limit, so that a controller can never drive the spool past ``k_v · command_limit``.
 
-The square root of the orifice pressure drop (EQUATIONS.md §2 [fix]) is taken of a smooth
+The square root of the orifice pressure drop (docs/theory/corrections.md) is taken of a smooth
 clip at zero, ``½(Δp + √(Δp² + ε²))`` with ε = ``clip_smoothing``: flow stays physical and
 differentiable when an aggressive command asks for more force than ``A_p P_s``.
 """
@@ -81,10 +81,10 @@ class LoadPressureCylinder:
         \\qquad \\dot x_v = (-x_v + k_v\\, \\mathrm{sat}(i_v)) / \\tau
 
     with the stroke rate ``ṡ = ż_i − ż_ui``.  States ``[U_1..U_4, x_v1..x_v4]`` in N and m.
-    The pressure margin is ``P_s − |U|/A_p`` [Pa] (DESIGN.md §3).
+    The pressure margin is ``P_s − |U|/A_p`` [Pa] (docs/conventions.md).
 
     State scaling: fixed-step RK4 is invariant under a constant linear change of state
-    variables, so scaling U to kN (EQUATIONS.md §2 [choice]) would not change a single
+    variables, so scaling U to kN (docs/theory/equations.md §2) would not change a single
     digit of the fixed-step results.  It matters for error-controlled integrators; those get
     per-state absolute tolerances instead (see :func:`ehas.solvers.integrate.state_scales`).
     """

@@ -2,7 +2,7 @@
 
 Every parameter is a field of a frozen dataclass.  Each field carries its unit, its allowed
 range and its source in the field metadata, so that validation, error messages and the
-printed representation all come from one place.  Presets follow EQUATIONS.md §2:
+printed representation all come from one place.  Presets follow docs/theory/parameters.md:
 
 - ``"seed"``: the vehicle of the seed paper (Table 3) with the hydraulic constants that the
   paper omits taken from Alleyne & Hedrick (IEEE TCST 3(1), 1995).
@@ -149,7 +149,8 @@ class VehicleParams(_Validated):
 
 @dataclass(frozen=True)
 class HydraulicParams(_Validated):
-    """Valve-controlled cylinder with its servo valve (paper eqs. 8–10, EQUATIONS.md §2).
+    """Valve-controlled cylinder with its servo valve (paper eqs. 8–10,
+    docs/theory/equations.md §2).
 
     Load-pressure form, with the force U = A_p P_L:
 
@@ -291,7 +292,7 @@ PRESETS: Mapping[str, SuspensionParams] = {
                             mean_pressure=10.3425e6 / 2),
         "alleyne-hedrick"),
 }
-"""Named parameter sets (EQUATIONS.md §2)."""
+"""Named parameter sets (docs/theory/parameters.md)."""
 
 DEFAULT_PRESET = "alleyne-hedrick"
 """The preset of a configuration that names none (module docstring: why not ``"seed"``)."""

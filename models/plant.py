@@ -1,6 +1,6 @@
 """The plant: the full car with its four actuators, as one CasADi ODE ẋ = f(x, u, q).
 
-State: the 14 body states (DESIGN.md §4), then the actuator states block by block (for the
+State: the 14 body states (docs/conventions.md), then the actuator states block by block (for the
 load-pressure cylinder ``[U_1..U_4, x_v1..x_v4]``: 22 states in all).  Input ``u``: the
 actuator commands (forces in N for the ideal actuator, valve commands otherwise).  ``q``: the
 road heights under the four wheels [m].

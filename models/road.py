@@ -17,7 +17,7 @@ Time grid
 Every generator samples ``t_k = k dt`` for ``k = 0 .. floor(duration/dt)``, so the last
 sample is at or just below ``duration``.
 
-Sources: EQUATIONS.md §3 (paper eqs. 11-15 and the bump of Fig. 7), ISO 8608:2016.
+Sources: docs/theory/equations.md §3 (paper eqs. 11-15 and the bump of Fig. 7), ISO 8608:2016.
 """
 
 from __future__ import annotations
@@ -226,8 +226,8 @@ def ou_coefficients(
 ) -> tuple[float, float]:
     """Drift and noise gain of the road filter ``q' = -a q + b w(t)``, matched to ISO 8608.
 
-    EQUATIONS.md §3 gives ``q' = -2 pi n00 v q + 2 pi n0 sqrt(G_q(n0) v) w(t)``.  With ``w``
-    white noise of unit intensity, ``E[w(t) w(s)] = delta(t - s)``, its two-sided PSD in
+    docs/theory/equations.md §3 gives ``q' = -2 pi n00 v q + 2 pi n0 sqrt(G_q(n0) v) w(t)``.
+    With ``w`` white noise of unit intensity, ``E[w(t) w(s)] = delta(t - s)``, its two-sided PSD in
     Hz is 1 and the two-sided PSD of ``q`` over temporal frequency ``f`` is
     ``S_q(f) = b^2 / (a^2 + (2 pi f)^2)``.  The one-sided PSD is twice that, and a temporal
     PSD becomes a spatial one through ``f = n v``, ``G_d(n) = v G_q(f)``:
@@ -427,7 +427,7 @@ class RoadProfile:
 # ---------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Iso8608Road:
-    """Settings of an ISO 8608 random road (EQUATIONS.md §3)."""
+    """Settings of an ISO 8608 random road (docs/theory/equations.md §3)."""
 
     road_class: str = "C"
     """ISO 8608 class, "A" .. "H"; sets G_d(n0) from ISO8608_CLASSES."""
@@ -599,7 +599,7 @@ def _triangle(x: NDArray[np.float64], start: float, height: float, length: float
 
 @dataclass(frozen=True)
 class BumpTest:
-    """Settings of the bump test (EQUATIONS.md §3 [choice]): one triangular bump per track."""
+    """Settings of the bump test (docs/theory/equations.md §3): one triangular bump per track."""
 
     height: float = 0.03
     """Bump height [m], >= 0."""

@@ -1,6 +1,6 @@
 """The 7-DOF full car of the seed paper (eqs. 1–7), as a symbolic CasADi model.
 
-State order (DESIGN.md §4): ``[z, θ, φ, z_u1..z_u4, ż, θ̇, φ̇, ż_u1..ż_u4]``.  Corner order FL,
+State order (docs/conventions.md): ``[z, θ, φ, z_u1..z_u4, ż, θ̇, φ̇, ż_u1..ż_u4]``.  Corner order FL,
 FR, RL, RR.  The equations are written once, from the single corner map
 
 .. math::
@@ -65,7 +65,7 @@ class LinearModel:
     C : (7, 14) ndarray
         Outputs of eq. (7): [z̈, θ̈, φ̈, z_i − z_ui].
     D_u : (7, 4) ndarray
-        Feedthrough of the forces into the body accelerations (EQUATIONS.md §1 [fix]).
+        Feedthrough of the forces into the body accelerations (docs/theory/corrections.md).
     D_q : (7, 4) ndarray
         Feedthrough of the road (zero for this model, kept for generality).
     """

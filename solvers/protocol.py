@@ -1,4 +1,4 @@
-"""The controller protocol that the simulator drives (DESIGN.md §5).
+"""The controller protocol that the simulator drives.
 
 A controller has a ``name``, a ``sample_time`` [s] and two methods:
 

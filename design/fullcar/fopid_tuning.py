@@ -1,6 +1,6 @@
 r"""Force-tracking rig and tuning of the FOPID (and integer PID) force loop of the EH corners.
 
-The rig (EQUATIONS.md §2 and §7) runs, per corner, the chain
+The rig (docs/theory/equations.md §2 and §7) runs, per corner, the chain
 
     desired force → feedback (FOPID / PID) → valve servo → spool → cylinder
 

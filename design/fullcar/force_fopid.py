@@ -202,10 +202,10 @@ def force_fopid(params: SuspensionParams, normalised: FOPIDGains, dt: float = 1e
     safeguard on the back-calculation gain.  Under saturation the anti-windup closes the
     loop :math:`k_{aw} H_{-\lambda}(z)` with a one-sample delay.  A Tustin-discretised
     Oustaloup integral of fractional order keeps a finite gain at Nyquist,
-    :math:`|H_{-\lambda}(-1)| pprox \omega_h^{-\lambda}` (about 0.028 for λ = 0.52),
+    :math:`|H_{-\lambda}(-1)| \approx \omega_h^{-\lambda}` (about 0.028 for λ = 0.52),
     and with k_aw = 100 the saturated loop would chatter between the two limits.  So
 
-    .. math:: k_{aw} = \minigl(100,\ 0.5 / |H_{-\lambda}(z=-1)|igr)
+    .. math:: k_{aw} = \min\bigl(100,\ 0.5 / |H_{-\lambda}(z=-1)|\bigr)
 
     The exact integrator (λ = 1) has its Tustin zero at z = −1 and keeps k_aw = 100.
 

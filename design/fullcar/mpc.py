@@ -38,7 +38,7 @@ from ehas.solvers.qp_mpc import QPMPC, MPCConstraints, MPCSettings, MPCWeights
 __all__ = ["QPMPCController", "HeldForce", "build_qp_mpc", "STROKE_LIMIT"]
 
 STROKE_LIMIT = 0.08
-"""Suspension stroke limit |z_i − z_ui| [m] (EQUATIONS.md §8)."""
+"""Suspension stroke limit |z_i − z_ui| [m] (docs/theory/equations.md §8)."""
 
 
 def build_qp_mpc(params: SuspensionParams, *, weights: RideWeights | None = None,

@@ -1,7 +1,7 @@
 r"""The full-car closed-form predictive law (RMPC) and its closed-loop mode analysis.
 
 This module applies the generic engine (:func:`ehas.design.rmpc.derive_rmpc`) to the
-suspension (EQUATIONS.md §4–5):
+suspension (docs/theory/equations.md §4–5):
 
 * **Force level (default).**  Model: the 7-DOF car of :class:`~ehas.models.vehicle.FullCar`,
   inputs the four actuator forces U [N], exogenous input p the four road heights q [m].
@@ -139,7 +139,7 @@ z_i − z_ui [m], body accelerations [m/s², rad/s²] (relative degree 0 at the 
 wheel heights [m] and tyre deflections z_ui − q_i [m]."""
 
 DEFAULT_OUTPUTS: tuple[str, ...] = OUTPUT_CHOICES[:7]
-"""The default outputs of EQUATIONS.md §4: z, θ, φ and the four deflections."""
+"""The default outputs of docs/theory/equations.md §4: z, θ, φ and the four deflections."""
 
 # Result of benchmarks/tune_rmpc_defaults.py (ideal actuators, bump + ISO-C, seed car);
 # see the module docstring.  Q entries in 1/(unit² s), R in 1/(N² s).  The optimum of the

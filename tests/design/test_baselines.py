@@ -57,7 +57,7 @@ def test_skyhook_uses_the_absolute_corner_velocity() -> None:
 
 def test_critical_skyhook_gain_of_the_seed() -> None:
     c = critical_skyhook(SEED)
-    # EQUATIONS.md §9: ≈ 4.6 kN·s/m; 2√(k m/4) = 4582.6 N·s/m.
+    # docs/theory/equations.md §9: ≈ 4.6 kN·s/m; 2√(k m/4) = 4582.6 N·s/m.
     assert c == pytest.approx(4.6e3, rel=0.01)
     # Second method: a quarter of the body on one spring, with c as its only damper, has
     # a double real eigenvalue (ζ = 1).

@@ -121,7 +121,7 @@ def test_gl_short_memory_stepper_matches_vectorised():
 
 # ------------------------------------------------------------------------ Oustaloup
 def test_oustaloup_check_value():
-    # EQUATIONS.md §7: alpha = 0.5 on [0.01, 100], N = 2 -> 45.02 deg at 1 rad/s.
+    # docs/theory/equations.md §7: alpha = 0.5 on [0.01, 100], N = 2 -> 45.02 deg at 1 rad/s.
     z, p, k = oustaloup(0.5, 0.01, 100.0, 2)
     assert len(z) == len(p) == 5
     phase = np.degrees(np.angle(zpk_freqresp(z, p, k, np.array([1.0]))[0]))

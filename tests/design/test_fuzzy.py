@@ -2,7 +2,8 @@
 
 The composite law is tested on a stand-in for ``RMPCLaw`` built by hand: a two-output
 double integrator ÿ = B0 u (B0 constant, non-diagonal) with ρ = 2, r = 0, whose closed-form
-law u = −B0⁻¹(K M + L_f²h − ẅ) uses Chen's gains K = [10/(3T²), 5/(2T)] (EQUATIONS.md §4).
+law u = −B0⁻¹(K M + L_f²h − ẅ) uses Chen's gains K = [10/(3T²), 5/(2T)]
+(docs/theory/equations.md §4).
 The same system derived by ``ehas.design.rmpc`` is used once as a cross-check.
 """
 
@@ -80,7 +81,7 @@ class StandInLaw:
 
 
 def chen_k2(T: float) -> np.ndarray:
-    """Chen's gains for ρ = 2, r = 0 (EQUATIONS.md §4)."""
+    """Chen's gains for ρ = 2, r = 0 (docs/theory/equations.md §4)."""
     return np.array([10.0 / (3.0 * T * T), 5.0 / (2.0 * T)])
 
 

@@ -116,7 +116,7 @@ def test_hurwitz_matches_numpy_roots(rho: int, r: int) -> None:
 
 
 def test_rho5_r0_is_not_hurwitz_and_rho4_is() -> None:
-    # The Chen gains of (5, 0) put a pair in the right half plane (EQUATIONS.md §4).
+    # The Chen gains of (5, 0) put a pair in the right half plane (docs/theory/equations.md §4).
     assert not hurwitz_check(derive_rmpc(_chain(5)[0], 1.0, 0)).passed
     assert hurwitz_check(derive_rmpc(_chain(4)[0], 1.0, 0)).passed
 

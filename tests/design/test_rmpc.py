@@ -128,7 +128,7 @@ def _split_w(w, deg, r):
 # ---------------------------------------------------------------------------------------
 @pytest.mark.parametrize("T", [0.01, 0.3, 2.0])
 def test_chen_gains_worked_values(T):
-    # EQUATIONS.md §4: rho=1 -> 3/(2T); rho=2 -> [10/(3T^2), 5/(2T)]. 1e-14: round-off.
+    # docs/theory/equations.md §4: rho=1 -> 3/(2T); rho=2 -> [10/(3T^2), 5/(2T)]. 1e-14: round-off.
     np.testing.assert_allclose(chen_gains(1, 0, T), [1.5 / T], rtol=1e-14)
     np.testing.assert_allclose(chen_gains(2, 0, T), [10 / (3 * T**2), 5 / (2 * T)], rtol=1e-14)
     assert chen_gains_exact(1, 0) == [Fraction(3, 2)]

@@ -26,7 +26,8 @@ from ehas.metrics import (
 
 SQRT2 = np.sqrt(2.0)
 
-# EQUATIONS.md §8 parameter table, typed in again here so the tests do not read the module's.
+# docs/theory/equations.md §8 parameter table, typed in again here so the tests do not read
+# the module's.
 TABLE = {
     "Wk": dict(f1=0.4, f2=100.0, f3=12.5, f4=12.5, q4=0.63, f5=2.37, q5=0.91, f6=3.35, q6=0.91),
     "We": dict(f1=0.4, f2=100.0, f3=1.0, f4=1.0, q4=0.63),
@@ -34,7 +35,7 @@ TABLE = {
 
 
 def formula(name: str, f: np.ndarray) -> np.ndarray:
-    """W(j2πf) evaluated term by term from EQUATIONS.md §8, in complex arithmetic."""
+    """W(j2πf) evaluated term by term from docs/theory/equations.md §8, in complex arithmetic."""
     c = TABLE[name]
     p = 2j * np.pi * np.asarray(f, dtype=float)
     w = {k: 2.0 * np.pi * v for k, v in c.items() if k.startswith("f")}
@@ -299,7 +300,7 @@ def test_vdv_rejects_bad_fs() -> None:
     ],
 )
 def test_comfort_band(a_w: float, label: str) -> None:
-    # ISO 2631-1 Annex C as listed in EQUATIONS.md §8.
+    # ISO 2631-1 Annex C as listed in docs/theory/equations.md §8.
     assert comfort_band(a_w) == label
 
 

@@ -69,7 +69,7 @@ def test_clip_flag_is_the_sign_condition() -> None:
     force = np.array([1.1 * stall, 1.1 * stall, -1.1 * stall, 0.5 * stall])
     spool = np.array([1e-3, -1e-3, -1e-3, 1e-3])
     flags = numeric(cyl.clip_active, np.concatenate([force, spool]))
-    # Clipped where sgn(x_v) U > A_p P_s (EQUATIONS.md §2): corners 1 and 3.
+    # Clipped where sgn(x_v) U > A_p P_s (docs/theory/equations.md §2): corners 1 and 3.
     np.testing.assert_array_equal(flags, [1.0, 0.0, 1.0, 0.0])
 
 

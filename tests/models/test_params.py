@@ -22,7 +22,7 @@ from ehas.models.params import (
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 
-# EQUATIONS.md §2 table, typed here a second time on purpose (independent of params.py).
+# docs/theory/parameters.md table, typed here a second time on purpose (independent of params.py).
 SEED_VEHICLE = dict(sprung_mass=1500.0, pitch_inertia=2100.0, roll_inertia=450.0,
                     front_distance=1.4, rear_distance=1.7, track_width=1.5,
                     unsprung_mass=(45.0,) * 4, spring_stiffness=(14000.0,) * 4,

@@ -18,11 +18,11 @@ from ehas.models.vehicle import (
 from ehas.solvers.integrate import rk4_step_function
 
 SEED = load_preset("seed")
-A_, B_, L_ = 1.4, 1.7, 1.5  # a, b, l of the seed [m] (EQUATIONS.md §2)
+A_, B_, L_ = 1.4, 1.7, 1.5  # a, b, l of the seed [m] (docs/theory/parameters.md)
 
 
 def corner_matrix(a: float = A_, b: float = B_, track: float = L_) -> np.ndarray:
-    """T of EQUATIONS.md §1, typed from eq. (4) (FL, FR, RL, RR)."""
+    """T of docs/theory/equations.md §1, typed from eq. (4) (FL, FR, RL, RR)."""
     h = track / 2
     return np.array([[1, -a, h], [1, -a, -h], [1, b, h], [1, b, -h]], float)
 
@@ -105,7 +105,7 @@ def test_linear_model_equals_hand_built_matrices() -> None:
     np.testing.assert_allclose(lin.B[7:10], np.diag([1 / 1500, 1 / 2100, 1 / 450]) @ t.T,
                                rtol=1e-14)
     assert lin.B[7, 0] > 0 and lin.B[10, 0] < 0
-    # Outputs: the accelerations feed through D_u (EQUATIONS.md §1 [fix]).
+    # Outputs: the accelerations feed through D_u (docs/theory/corrections.md).
     np.testing.assert_allclose(lin.C[:3], lin.A[7:10], rtol=1e-14)
     np.testing.assert_allclose(lin.D_u[:3], lin.B[7:10], rtol=1e-14)
     np.testing.assert_allclose(lin.C[3:], np.hstack([coupling, np.zeros((4, 7))]), atol=1e-15)
@@ -214,7 +214,7 @@ def test_body_and_wheel_hop_frequencies_match_uncoupled_estimates() -> None:
     # Each of heave, pitch and roll appears once among the three body modes.
     dofs = {int(np.argmax(shapes[:3, i] * scale[:3, 0])) for i in body}
     assert dofs == {0, 1, 2}
-    # Passive body modes near 1 Hz, wheel hop near 12 Hz (EQUATIONS.md §10).
+    # Passive body modes near 1 Hz, wheel hop near 12 Hz (docs/theory/equations.md §10).
     assert np.all((w[body] / (2 * np.pi) > 0.9) & (w[body] / (2 * np.pi) < 1.4))
     hop = np.sort(w)[3:]
     # 0.2 %: the body moves little at 12 Hz; measured spread 0.02 %.
@@ -239,6 +239,6 @@ def test_damped_body_modes_are_near_one_hertz_with_ride_damping() -> None:
     body = lam[(lam.imag > 0) & (lam.imag < 20)]
     zeta = -body.real / np.abs(body)
     assert body.size == 3
-    # EQUATIONS.md §10 expects 0.9–1.4 Hz and ζ ≈ 0.3–0.45 (orders of magnitude).
+    # docs/theory/equations.md §10 expects 0.9–1.4 Hz and ζ ≈ 0.3–0.45 (orders of magnitude).
     assert np.all((np.abs(body) / (2 * np.pi) > 0.9) & (np.abs(body) / (2 * np.pi) < 1.4))
     assert np.all((zeta > 0.25) & (zeta < 0.5))
