@@ -498,7 +498,8 @@ def export_controller(name: str, out_dir: Path, config: StudyConfig, *,
         library = compile_shared(export, settings=settings)
         compiled = load_ctypes(library, cname)
         rtol = 1e-12 if precision == "double" else float_rtol(export.function)
-        report = verify(export.function, compiled, samples, rtol=rtol)
+        # against the law as given (CasADi VM), not the function the exporter prepared
+        report = verify(export.reference, compiled, samples, rtol=rtol)
         summary.update(library=str(library), verified_samples=report.n_samples,
                        max_abs_error=report.max_abs_error, max_rel_error=report.max_rel_error,
                        rtol=rtol)
