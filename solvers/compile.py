@@ -17,6 +17,8 @@ Trust rules of the cache
 - Before every ``dlopen`` the library's SHA-256 is recomputed and compared with the
   manifest.  A missing, empty, truncated, replaced or garbage entry is never loaded: it is
   removed and rebuilt, and one line on stderr says so.
+- A process holds an exclusive lock on an entry (``NAME_KEY.lock``) while it checks,
+  builds, renames and records it, so concurrent processes never see half an entry.
 - The cache folder must be a directory owned by the current user and writable by nobody
   else (no group or world write bit); otherwise :class:`~ehas.errors.ParameterError`
   names ``EHAS_CACHE_DIR``.
@@ -40,7 +42,8 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -49,6 +52,11 @@ import casadi as ca
 import numpy as np
 
 from ehas.errors import CodegenError, ParameterError
+
+try:  # POSIX; elsewhere entries are built without a lock
+    import fcntl
+except ImportError:  # pragma: no cover
+    fcntl = None  # type: ignore[assignment]
 
 __all__ = ["CompileInfo", "LibraryBuild", "compile_function", "compile_native",
            "build_library", "cache_directory", "compiler_identity", "verify_library",
@@ -305,15 +313,38 @@ def build_library(sources: Sequence[str | os.PathLike[str]], *, name: str,
     else:
         folder = Path(build_dir)
     target = folder / f"{name}_{key}.so"
-    if use_cache and (target.exists() or target.is_symlink()
-                      or _manifest_path(target).exists()):
-        reason = verify_library(target)
-        if reason is None:
-            return LibraryBuild(target, _read_manifest(target)["sha256"],  # type: ignore[index]
-                                "cached", 0.0)
-        _discard(target, reason)
+    with _entry_lock(target, use_cache):
+        if use_cache and (target.exists() or target.is_symlink()
+                          or _manifest_path(target).exists()):
+            reason = verify_library(target)
+            if reason is None:
+                doc = _read_manifest(target)
+                return LibraryBuild(target, str(doc["sha256"]) if doc else "", "cached", 0.0)
+            _discard(target, reason)
+        return _compile_entry(target, paths, command, flags, link_flags)
+
+
+@contextmanager
+def _entry_lock(target: Path, enabled: bool) -> Iterator[None]:
+    """Hold an exclusive lock on a cache entry (``NAME_KEY.lock``) while it is checked,
+    built, renamed and given its manifest, so that a concurrent process never sees a
+    library without its manifest (and takes it for an untrusted one)."""
+    if not enabled or fcntl is None:
+        yield
+        return
+    fd = os.open(target.with_suffix(".lock"), os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o600)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
+def _compile_entry(target: Path, paths: Sequence[Path], command: list[str],
+                   flags: Sequence[str], link_flags: Sequence[str]) -> LibraryBuild:
     start = time.perf_counter()
-    fd, partial = tempfile.mkstemp(dir=folder, prefix=f".{target.stem}.", suffix=".so.tmp")
+    fd, partial = tempfile.mkstemp(dir=target.parent, prefix=f".{target.stem}.",
+                                   suffix=".so.tmp")
     os.close(fd)
     try:
         cmd = [*command, "-shared", "-fPIC", *flags, "-o", partial,
@@ -403,6 +434,8 @@ def compile_function(function: ca.Function, *, compiler: str | None = None,
                                          str(exc).replace("\n", " ")[:400])
         try:
             compiled = ca.external(name, _checked(built.path))
+        except CodegenError as exc:
+            return function, CompileInfo("vm", time.perf_counter() - start, None, str(exc))
         except RuntimeError as exc:
             return function, CompileInfo("vm", time.perf_counter() - start, None,
                                          f"loading the library failed: {str(exc)[-300:]}")

@@ -218,3 +218,21 @@ def test_the_key_covers_sources_compiler_version_and_flags(tmp_path, cache) -> N
     assert b.mode == c.mode == d.mode == "compiled"
     assert len({a.path, b.path, c.path, d.path}) == 4
     assert not list(cache.glob(".*tmp"))  # no partial build left behind
+
+
+def test_three_processes_racing_on_an_empty_cache_agree(tmp_path, cache) -> None:
+    script = tmp_path / "probe.py"
+    script.write_text(PROBE)
+    env = {**os.environ, "EHAS_CACHE_DIR": str(cache)}
+    procs = [subprocess.Popen([sys.executable, str(script), "2.0"], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, env=env) for _ in range(3)]
+    docs = []
+    for p in procs:
+        out, err = p.communicate(timeout=300)
+        assert p.returncode == 0 and err == "", err  # nobody saw a half-made entry
+        docs.append(json.loads(out))
+    assert len({d["library"] for d in docs}) == 1
+    assert sorted(d["mode"] for d in docs).count("compiled") >= 1
+    for d in docs:
+        assert np.allclose(d["value"], _expected(2.0), rtol=0, atol=1e-15)
+    assert verify_library(docs[0]["library"]) is None
