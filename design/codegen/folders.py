@@ -1,6 +1,6 @@
 """Safe export folders: what the C export may write to, and how it writes.
 
-Rules (issue "hostile inputs", safe outputs):
+Rules:
 
 - ``""`` (which would mean the current folder), ``/`` (any file-system root) and the
   repository root (a folder whose ``pyproject.toml`` names the project ``ehas``, or the
