@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -234,6 +235,8 @@ def main(argv: list[str] | None = None) -> int:
     }
     with tempfile.TemporaryDirectory(prefix="ehas-bench-cg-") as tmp:
         root = opts.out or Path(tmp)
+        # a fresh compile cache: compile times are cold builds, never cache hits
+        os.environ["EHAS_CACHE_DIR"] = str(Path(tmp) / "compile-cache")
         for name in LAWS:
             result["laws"][name] = bench_law(name, config, root, calls=opts.calls,
                                              py_calls=opts.py_calls, n_verify=opts.n_verify,

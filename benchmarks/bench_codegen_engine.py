@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -155,6 +156,8 @@ def main(argv: list[str] | None = None) -> int:
     args = [rng.uniform(-1, 1, 14), rng.uniform(-0.05, 0.05, 4)]
     with tempfile.TemporaryDirectory() as tmp:
         root = opts.out or Path(tmp)
+        # a fresh compile cache: compile times are cold builds, never cache hits
+        os.environ["EHAS_CACHE_DIR"] = str(Path(tmp) / "compile-cache")
         result: dict[str, object] = {
             "law": {"name": law.name(), "n_instructions_input": int(law.n_instructions())},
             "machine": {"python": sys.version.split()[0], "casadi": ca.__version__},
