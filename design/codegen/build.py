@@ -7,6 +7,7 @@ places a copy in the export folder; :func:`build_example` runs ``make`` there.
 
 from __future__ import annotations
 
+import hashlib
 import os
 from pathlib import Path
 
@@ -23,14 +24,15 @@ from ehas.design.codegen.export import ExportResult, ExportSettings
 from ehas.design.codegen.folders import write_file
 from ehas.errors import CodegenError, ParameterError
 from ehas.solvers.compile import (
+    LibraryBuild,
     NativeFunction,
     build_library,
     library_build_info,
     open_library,
 )
 
-__all__ = ["CompiledLaw", "compile_shared", "build_example", "run_example", "load_compiled",
-           "load_ctypes"]
+__all__ = ["CompiledLaw", "compile_shared", "copy_verified", "build_example", "run_example",
+           "load_compiled", "load_ctypes"]
 
 CompiledLaw = NativeFunction
 """A compiled law called through ``ctypes`` (double, float and int builds); it lives in
@@ -66,8 +68,26 @@ def compile_shared(export: ExportResult, *, settings: ExportSettings | None = No
     settings = export.settings if settings is None else settings
     built = build_library([export.c_file], name=f"lib{export.name}", flags=settings.cflags,
                           compiler=settings.compiler, link_flags=("-lm",))
-    write_file(export.out_dir, export.library.name, built.path.read_bytes(), mode=0o755)
+    copy_verified(built, export.out_dir, export.library.name)
     return export.library
+
+
+def copy_verified(built: LibraryBuild, folder: Path, name: str) -> Path:
+    """Copy a verified cache library into an export folder and check the copy's SHA-256.
+
+    Raises
+    ------
+    CodegenError
+        The bytes read from the cache, or the copy, differ from the manifest's SHA-256.
+    """
+    data = built.path.read_bytes()
+    if hashlib.sha256(data).hexdigest() != built.sha256:
+        raise CodegenError(f"cache library '{built.path}' changed after it was verified; "
+                           "rerun to rebuild it")
+    target = write_file(folder, name, data, mode=0o755)
+    if hashlib.sha256(target.read_bytes()).hexdigest() != built.sha256:
+        raise CodegenError(f"the copy '{target}' of '{built.path}' differs from it")
+    return target
 
 
 def build_example(export: ExportResult) -> Path:

@@ -26,6 +26,7 @@ from ehas.design.codegen._common import (
     render,
     undefined_symbols,
 )
+from ehas.design.codegen.build import copy_verified
 from ehas.design.codegen.folders import prepare_export_dir, write_file
 from ehas.errors import CodegenError, ParameterError
 from ehas.solvers.compile import build_library, library_symbol, open_library
@@ -196,7 +197,7 @@ def compile_osqp(export: OSQPExport, *, cc: str | None = None) -> Path:
     built = build_library(sources, name=f"lib{export.prefix}", headers=headers,
                           flags=("-O3", "-DNDEBUG", *includes), compiler=cc,
                           link_flags=("-lm",))
-    write_file(out, export.library.name, built.path.read_bytes(), mode=0o755)
+    copy_verified(built, out, export.library.name)
     alloc = [s for s in undefined_symbols(export.library) if s in ALLOC_SYMBOLS]
     if alloc:
         raise CodegenError(
