@@ -13,6 +13,7 @@ from __future__ import annotations
 import ctypes
 import math
 import os
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -155,11 +156,24 @@ def export_osqp(
     s = _osqp_settings(settings)
     solver = _new_solver(problem, s)
     out = prepare_export_dir(out_dir, force=force)
-    try:
-        solver.codegen(str(out), parameters="vectors", extension_name=None,
-                       force_rewrite=True, prefix=f"{prefix}_")
-    except (AssertionError, RuntimeError, OSError) as exc:
-        raise CodegenError(f"OSQP codegen into '{out}' failed: {exc}") from exc
+    # OSQP writes into a private folder; every file then reaches the export folder
+    # through write_file (no symbolic link followed, each file renamed into place)
+    with tempfile.TemporaryDirectory(prefix="ehas-osqp-") as tmp:
+        try:
+            solver.codegen(tmp, parameters="vectors", extension_name=None,
+                           force_rewrite=True, prefix=f"{prefix}_")
+        except (AssertionError, RuntimeError, OSError) as exc:
+            raise CodegenError(f"OSQP codegen for '{out}' failed: {exc}") from exc
+        for path in sorted(Path(tmp).rglob("*")):
+            if path.is_file() and not path.is_symlink():
+                folder = out
+                for part in path.relative_to(tmp).parent.parts:
+                    folder = folder / part
+                    if folder.is_symlink() or (folder.exists() and not folder.is_dir()):
+                        raise ParameterError(f"out_dir: '{folder}' is a symbolic link or a "
+                                             "file; the export never writes through links")
+                    folder.mkdir(exist_ok=True)
+                write_file(folder, path.name, path.read_bytes())
     n, m = problem["A"].shape[1], problem["A"].shape[0]
     write_file(out, f"{prefix}_driver.c",
                render("osqp_driver.c", prefix=prefix, PREFIX=prefix.upper(), n=n, m=m))
