@@ -603,6 +603,13 @@ def export_c(
         lines += [f"{k},{n},{float(v)!r}" for k, (n, v) in enumerate(zip(names0, x0,
                                                                          strict=True))]
         initial_csv = write_file(out, "initial_state.csv", "\n".join(lines) + "\n")
+    # a re-export into its own folder leaves no file of an earlier export behind that
+    # this one does not write (a stale expected_outputs.csv would check the wrong law)
+    written = {p.name for p in (example_csv, expected_csv, check_file, initial_csv) if p}
+    for stale in ("example_inputs.csv", "expected_outputs.csv", "check.c",
+                  "initial_state.csv", "outputs.csv", "check_outputs", "run_inputs.csv"):
+        if stale not in written and (out / stale).is_file():
+            (out / stale).unlink()
     makefile = write_file(out, "Makefile", render(
         "Makefile", name=name, compiler=settings.compiler,
         cflags=" ".join(shlex.quote(f) for f in settings.cflags),
@@ -713,9 +720,10 @@ def _readme(res: ExportResult, in_pairs: list[tuple[int, SignalDoc]],
         state_section = "This law has no state: every call depends only on its inputs."
     elif x0 is None:
         state_section = (
-            f"Input `arg[0]` ({res.input_names[0]}, {n_state} elements) is the law state and "
-            f"output `res[0]` ({res.output_names[0]}) its next value; no initial value was "
-            "given at export, so start from the one your design prescribes.")
+            "No initial law state was given at export. If input `arg[0]` "
+            f"({res.input_names[0]}, {n_state} elements) is the law state (the convention "
+            "`(law_state, ...) -> (law_state_next, ...)`), start it from the value your "
+            "design prescribes and copy `res[0]` into `arg[0]` after every call.")
     else:
         rows = ["| index | name | initial value |", "|---|---|---|"]
         rows += [f"| {k} | {nm} | {float(v)!r} |" for k, (nm, v)

@@ -201,3 +201,14 @@ def test_a_block_is_exported_with_its_signals_and_state(tmp_path) -> None:
     assert not (tmp_path / "python").exists()
     with pytest.raises(ParameterError, match="casadi.Function or an exportable Block"):
         cg.export_c(object(), tmp_path / "other")
+
+
+def test_a_re_export_leaves_no_stale_check_files(tmp_path) -> None:
+    out = tmp_path / "again"
+    first = cg.export_c(_law(), out, example_inputs_csv=_rows(3), initial_state=X0)
+    assert first.expected_csv.exists() and first.initial_state_csv.exists()
+    second = cg.export_c(_law(), out)  # the folder is its own: no --force needed
+    assert second.expected_csv is None
+    for name in ("example_inputs.csv", "expected_outputs.csv", "check.c",
+                 "initial_state.csv"):
+        assert not (out / name).exists(), name
