@@ -3,8 +3,9 @@
 Prints JSON only (on stdout); progress goes to stderr.  Side by side in one run:
 
 - the full-car RMPC laws ``rmpc@ideal`` (forces out) and ``rmpc`` (with its EH force loop,
-  valve commands out), ``ehas.studies.build_controller(name, StudyConfig())[0]
-  .casadi_law()``: export + compile wall time (:func:`~ehas.design.codegen.export_c`,
+  valve commands out), the law (``ehas.solvers.integrate.controller_law``) of
+  ``ehas.studies.build_controller(name, StudyConfig())[0]``: export + compile wall time
+  (:func:`~ehas.design.codegen.export_c`,
   :func:`~ehas.design.codegen.compile_shared`), ``.c`` size, operation count; nanoseconds
   per call in a C loop at -O2 (the timing ``main`` of ``bench_codegen_engine``), in double
   and in float; the verification of each build against the Python law at operating points
@@ -45,6 +46,7 @@ from bench_mpc_qp import scaled_qp, stats, versions
 from ehas.design import codegen as cg
 from ehas.design.fullcar.mpc import build_qp_mpc
 from ehas.design.fullcar.rmpc import DesignWarning
+from ehas.solvers.integrate import controller_law
 from ehas.solvers.qp_mpc import QPMPC, MPCSettings
 from ehas.studies import StudyConfig, build_controller, operating_samples
 
@@ -77,14 +79,14 @@ def bench_law(name: str, config: StudyConfig, root: Path, *, calls: int, py_call
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DesignWarning)
         controller, _ = build_controller(name, config)
-        law = controller.casadi_law()
+        law = controller_law(controller, state_names=("law_state", "law_state_next"))
     samples = operating_samples(name, config, n=n_verify, seed=seed)
     point = [np.asarray(a, dtype=float) for a in samples[0]]
     cname = "ehas_" + "".join(ch if ch.isalnum() else "_" for ch in name)
     entry: dict = {
         "signature": str(law),
         "n_instructions_law": int(law.n_instructions()),
-        "n_law_states": int(np.asarray(controller.initial_law_state()).size),
+        "n_law_states": int(controller.n_states),
     }
     export = None
     library = None

@@ -75,10 +75,10 @@ def _solve_ivp_run(plant, controller, road, duration: float) -> tuple[float, obj
     import numpy as np
     from scipy.integrate import solve_ivp
 
-    from ehas.solvers.integrate import state_scales
+    from ehas.solvers.integrate import controller_law, state_scales
 
     f = plant.dynamics()
-    law = controller.casadi_law()
+    law = controller_law(controller)
     control_dt = controller.sample_time
     heights = np.asarray(road.heights)
     t_road = np.asarray(road.time)
@@ -93,7 +93,7 @@ def _solve_ivp_run(plant, controller, road, duration: float) -> tuple[float, obj
     atol = state_scales(plant) * 1e-6
     n_ticks = int(round(duration / control_dt))
     x = plant.equilibrium(road_at(0.0))
-    c = np.asarray(controller.initial_law_state(), float)
+    c = controller.initial_state()
     states = np.empty((n_ticks, plant.n_states))
     start = time.perf_counter()
     for k in range(n_ticks):

@@ -106,6 +106,7 @@ from scipy.linalg import solve_continuous_lyapunov
 
 from ehas.design.rmpc import RMPCLaw, companion_matrix, saturate
 from ehas.errors import DesignError, ParameterError
+from ehas.solvers.block import CasadiBlock, Signal
 
 __all__ = [
     "KAPPA",
@@ -789,6 +790,28 @@ class RobustRMPCLaw:
 
     n_operations: int
     """Instruction count of ``step``."""
+
+    def block(self, *, state: Signal | None = None, road: Signal | None = None,
+              command: Signal | None = None, road_known: bool = True,
+              name: str = "rmpc") -> CasadiBlock:
+        """The composite law as a block ``(state, road) -> command`` sampled at :attr:`dt`;
+        its state is the adaptive state (initially :attr:`initial_state`), reference w = 0.
+
+        Ports and ``road_known`` as in :meth:`~ehas.design.rmpc.RMPCLaw.block`.
+        """
+        nom = self.nominal
+        state = state or Signal("plant_state", nom.n_x, "-")
+        road = road or Signal("road", nom.n_p, "m")
+        command = command or Signal("command", nom.n_u, "-")
+        c = ca.SX.sym("x", self.n_adaptive_states)
+        xs = ca.SX.sym(state.name, nom.n_x)
+        p = ca.SX.sym(road.name, nom.n_p)
+        c_next, u = self.step(c, xs, ca.SX.zeros(nom.n_w),
+                              p if road_known else ca.SX.zeros(nom.n_p))
+        fun = ca.Function(f"{name}_step", [c, xs, p], [c_next, u],
+                          ["x", state.name, road.name], ["x_next", command.name])
+        return CasadiBlock(fun, [state, road], [command], self.dt, x0=self.initial_state,
+                           name=name)
 
     def split_state(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Split an adaptive state into weights (n_rules, m) and robust gains (m,)."""

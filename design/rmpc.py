@@ -76,6 +76,7 @@ from ehas.design.lie import (
     taylor_prediction,
 )
 from ehas.errors import DesignError, ParameterError
+from ehas.solvers.block import CasadiBlock, Signal
 
 __all__ = [
     "DerivationSettings",
@@ -368,6 +369,36 @@ class RMPCLaw:
     u_limits: tuple[np.ndarray, np.ndarray] | None
     Q: np.ndarray = field(repr=False)
     R: np.ndarray = field(repr=False)
+
+    def block(self, sample_time: float, *, state: Signal | None = None,
+              road: Signal | None = None, command: Signal | None = None,
+              road_known: bool = True, saturated: bool = True,
+              name: str = "rmpc") -> CasadiBlock:
+        """The law as a memoryless block ``(state, road) -> command``, reference w = 0.
+
+        Parameters
+        ----------
+        sample_time : float
+            [s] at which the law is evaluated (zero-order hold).
+        state, road, command : Signal, optional
+            Ports; default ``plant_state`` (n_x), ``road`` (n_p) [m] and ``command`` (n_u),
+            units ``"-"`` (give your own to carry units).
+        road_known : bool
+            False: the law is evaluated with p = 0 (the road input is kept but ignored).
+        saturated : bool
+            Use :attr:`law` (True) or :attr:`law_unsaturated`.
+        """
+        state = state or Signal("plant_state", self.n_x, "-")
+        road = road or Signal("road", self.n_p, "m")
+        command = command or Signal("command", self.n_u, "-")
+        x = ca.SX.sym("x", 0)
+        xs = ca.SX.sym(state.name, self.n_x)
+        p = ca.SX.sym(road.name, self.n_p)
+        fun = self.law if saturated else self.law_unsaturated
+        u = fun(xs, ca.SX.zeros(self.n_w), p if road_known else ca.SX.zeros(self.n_p))
+        step = ca.Function(f"{name}_step", [x, xs, p], [x, u],
+                           ["x", state.name, road.name], ["x_next", command.name])
+        return CasadiBlock(step, [state, road], [command], sample_time, name=name)
 
     @property
     def reference_offsets(self) -> tuple[int, ...]:

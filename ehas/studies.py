@@ -34,7 +34,13 @@ from ehas.models.params import (
 )
 from ehas.models.plant import Plant
 from ehas.models.road import ISO8608_CLASSES, RoadProfile, bump_road, iso8608_road
-from ehas.solvers.integrate import SimulationResult, SimulationSettings, simulate
+from ehas.solvers.block import Block
+from ehas.solvers.integrate import (
+    SimulationResult,
+    SimulationSettings,
+    controller_law,
+    simulate,
+)
 from ehas.solvers.protocol import CasadiLawController
 
 __all__ = ["StudyConfig", "CONTROLLER_NAMES", "SCENARIO_NAMES", "parse_controller",
@@ -414,11 +420,11 @@ def operating_samples(name: str, config: StudyConfig, *, n: int = 1000, seed: in
     recorded range, so that states never visited together are also covered.
     """
     controller, plant = build_controller(name, config)
-    law = controller.casadi_law()
+    law = controller_law(controller)
     road = make_road("bump", config.params, speed_kmh=config.bump_speed_kmh,
                      duration=duration + 0.01, dt=config.plant_dt)
     result = simulate(plant, controller, road, config.simulation, duration=duration)
-    c = np.asarray(controller.initial_law_state(), float)
+    c = controller.initial_state()
     law_states = np.empty((result.time.size, c.size))
     for k in range(result.time.size):
         law_states[k] = c
@@ -451,14 +457,12 @@ def export_controller(name: str, out_dir: Path, config: StudyConfig, *,
         load_ctypes,
         verify,
     )
-    from ehas.solvers.protocol import offers_law
-
     controller, plant = build_controller(name, config)
-    if not offers_law(controller):
+    if not (isinstance(controller, Block) and controller.exportable):
         raise ParameterError(
             f"controller {name!r} has no CasADi law to export; for qp-mpc use "
             "ehas.design.codegen.export_osqp (OSQP's own embedded code)")
-    law = controller.casadi_law()
+    law = controller_law(controller, state_names=("law_state", "law_state_next"))
     cname = "ehas_" + "".join(ch if ch.isalnum() else "_" for ch in name)
     units = ", ".join(f"{s} [{_state_unit(s)}]" for s in plant.state_names)
     state_doc = "controller states (force-loop filters, adaptive weights)"
@@ -503,7 +507,7 @@ class _ExternalLaw(CasadiLawController):
         self._external = law
         self.name = f"{like.name} (generated C)"
         self.sample_time = like.sample_time
-        self._initial = np.asarray(like.initial_law_state(), float)
+        self._initial = like.initial_state()
 
     def casadi_law(self) -> Any:
         return self._external

@@ -50,6 +50,8 @@ class IdealActuator:
     kind = "ideal"
     n_states = 0
     state_names: tuple[str, ...] = ()
+    state_units: tuple[str, ...] = ()
+    state_scales: tuple[float, ...] = ()
     command_unit = "N"
 
     def __init__(self, force_limit: float | None = None) -> None:
@@ -92,6 +94,9 @@ class LoadPressureCylinder:
     kind = "eh"
     n_states = 8
     state_names = tuple(f"U_{i}" for i in range(1, 5)) + tuple(f"x_v{i}" for i in range(1, 5))
+    state_units = ("N",) * 4 + ("m",) * 4
+    state_scales = (1e3,) * 4 + (1e-3,) * 4
+    """Typical magnitudes: forces 1e3 N, spool positions 1e-3 m."""
     command_unit = "A"
 
     def __init__(self, params: HydraulicParams) -> None:
@@ -170,6 +175,9 @@ class TwoChamberCylinder:
     n_states = 12
     state_names = (tuple(f"P1_{i}" for i in range(1, 5)) + tuple(f"P2_{i}" for i in range(1, 5))
                    + tuple(f"x_v{i}" for i in range(1, 5)))
+    state_units = ("Pa",) * 8 + ("m",) * 4
+    state_scales = (1e6,) * 8 + (1e-3,) * 4
+    """Typical magnitudes: pressures 1e6 Pa, spool positions 1e-3 m."""
     command_unit = "A"
 
     def __init__(self, params: HydraulicParams) -> None:

@@ -19,9 +19,17 @@ import numpy as np
 from ehas.errors import ParameterError
 from ehas.models.hydraulics import make_actuator
 from ehas.models.params import SuspensionParams
-from ehas.models.vehicle import BODY_STATE_NAMES, FullCar, LinearModel
+from ehas.models.vehicle import (
+    BODY_STATE_NAMES,
+    BODY_STATE_SCALES,
+    BODY_STATE_UNITS,
+    FullCar,
+    LinearModel,
+)
+from ehas.solvers.block import Signal
+from ehas.solvers.plant import newton_equilibrium
 
-__all__ = ["Plant", "PlantSignals", "SIGNAL_NAMES"]
+__all__ = ["Plant", "PlantSignals", "SIGNAL_NAMES", "SIGNAL_UNITS"]
 
 SIGNAL_NAMES: tuple[str, ...] = ("body_acc", "strokes", "tyre_loads", "forces",
                                  "pressure_margin", "clip_active")
@@ -29,6 +37,11 @@ SIGNAL_NAMES: tuple[str, ...] = ("body_acc", "strokes", "tyre_loads", "forces",
 body accelerations [z̈ m/s², θ̈ rad/s², φ̈ rad/s²], strokes z_i − z_ui [m], dynamic tyre
 loads [N], actuator forces [N], pressure margins [Pa] (``+inf`` for an ideal actuator) and
 clip activity (1 where the orifice-drop clip is active)."""
+
+SIGNAL_UNITS: tuple[tuple[str, ...], ...] = (
+    ("m/s^2", "rad/s^2", "rad/s^2"), ("m",) * 4, ("N",) * 4, ("N",) * 4, ("Pa",) * 4,
+    ("-",) * 4)
+"""Per-element SI units of the :data:`SIGNAL_NAMES` signals."""
 
 
 @dataclass(frozen=True)
@@ -44,7 +57,7 @@ class PlantSignals:
 
 
 class Plant:
-    """The full car composed with four actuators.
+    """The full car composed with four actuators (an :class:`~ehas.solvers.plant.ODEPlant`).
 
     Parameters
     ----------
@@ -67,7 +80,14 @@ class Plant:
         self.n_body = self.car.n_states
         self.n_states = self.n_body + self.actuator.n_states
         self.n_inputs = 4
+        self.n_road = 4
         self.state_names = BODY_STATE_NAMES + self.actuator.state_names
+        self.state_units = BODY_STATE_UNITS + tuple(self.actuator.state_units)
+        self.runaway_indices = tuple(range(7))
+        """The body and wheel displacements [m, rad]: a runaway shows here first."""
+        self.recorded_signals = tuple(
+            Signal(name, len(units), units[0] if len(set(units)) == 1 else "mixed",
+                   units=units) for name, units in zip(SIGNAL_NAMES, SIGNAL_UNITS, strict=True))
         self.x = ca.SX.sym("x", self.n_states)
         self.u = ca.SX.sym("u", self.n_inputs)
         self.q = ca.SX.sym("q", 4)
@@ -122,6 +142,11 @@ class Plant:
                            self.signals(self.x, self.u, self.q), ["x", "u", "q"],
                            list(SIGNAL_NAMES))
 
+    def state_scales(self) -> np.ndarray:
+        """Typical magnitudes of the states (body displacements 1e-2 m (rad), velocities
+        1e-1 m/s (rad/s), forces 1e3 N, pressures 1e6 Pa, spool positions 1e-3 m)."""
+        return np.array(BODY_STATE_SCALES + tuple(self.actuator.state_scales))
+
     def rest_state(self) -> np.ndarray:
         """The plant at rest on a flat road (body and wheels at zero, actuators at rest)."""
         return np.concatenate([np.zeros(self.n_body), self.actuator.rest_state()])
@@ -143,18 +168,8 @@ class Plant:
         if q0.shape != (4,) or u0.shape != (4,):
             raise ParameterError(f"equilibrium: q0 and u0 need 4 entries, got {q0.shape} and "
                                  f"{u0.shape}")
-        jac = ca.Function("plant_jac", [self.x, self.u, self.q],
-                          [self._xdot, ca.jacobian(self._xdot, self.x)])
-        x = self.rest_state()
-        scale = np.maximum(np.abs(x), 1.0)
-        for _ in range(max_iter):
-            f, j = (np.array(v) for v in jac(x, u0, q0))
-            f = f.reshape(-1)
-            if np.max(np.abs(f) / scale) < tol:
-                return x
-            x = x - np.linalg.lstsq(j, f, rcond=None)[0]
-        raise ParameterError(f"equilibrium: Newton did not converge for q0={q0}, u0={u0} "
-                             f"(residual {np.max(np.abs(f)):.3g})")
+        return newton_equilibrium(self.dynamics(), self.rest_state(), u0, q0, tol=tol,
+                                  max_iter=max_iter, what="Plant")
 
     def linear(self, x0: np.ndarray | None = None, u0: np.ndarray | None = None,
                q0: np.ndarray | None = None) -> LinearModel:

@@ -28,13 +28,21 @@ import numpy as np
 
 from ehas.models.params import VehicleParams
 
-__all__ = ["FullCar", "LinearModel", "BODY_STATE_NAMES", "OUTPUT_NAMES", "N_BODY_STATES",
-           "PERFORMANCE_NAMES"]
+__all__ = ["FullCar", "LinearModel", "BODY_STATE_NAMES", "BODY_STATE_UNITS",
+           "BODY_STATE_SCALES", "OUTPUT_NAMES", "N_BODY_STATES", "PERFORMANCE_NAMES"]
 
 BODY_STATE_NAMES: tuple[str, ...] = (
     "z", "theta", "phi", "z_u1", "z_u2", "z_u3", "z_u4",
     "z_dot", "theta_dot", "phi_dot", "z_u1_dot", "z_u2_dot", "z_u3_dot", "z_u4_dot")
 """Names of the 14 body states, in order [m, rad, m/s, rad/s]."""
+
+BODY_STATE_UNITS: tuple[str, ...] = (
+    "m", "rad", "rad", "m", "m", "m", "m", "m/s", "rad/s", "rad/s", "m/s", "m/s", "m/s", "m/s")
+"""SI units of the 14 body states."""
+
+BODY_STATE_SCALES: tuple[float, ...] = (1e-2,) * 7 + (1e-1,) * 7
+"""Typical magnitudes of the body states: displacements 1e-2 m (rad), velocities 1e-1 m/s
+(rad/s)."""
 
 OUTPUT_NAMES: tuple[str, ...] = (
     "heave_acc", "pitch_acc", "roll_acc",

@@ -432,7 +432,7 @@ def static_block(name: str, inputs: Sequence[Signal], outputs: Sequence[Signal],
     if isinstance(ys, ca.SX | ca.DM) or np.isscalar(ys):
         ys = [ys]
     x = ca.SX.sym(STATE_IN, 0)
-    fun = ca.Function(name, [x, *args], [x, *[ca.SX(y) for y in ys]],
+    fun = ca.Function(_ident(name), [x, *args], [x, *[ca.SX(y) for y in ys]],
                       [STATE_IN, *(s.name for s in inputs)],
                       [STATE_OUT, *(s.name for s in outputs)])
     return CasadiBlock(fun, inputs, outputs, sample_time, name=name)

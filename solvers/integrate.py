@@ -1,20 +1,28 @@
-"""Compiled fixed-step closed-loop simulator.
+"""Compiled fixed-step closed-loop simulator: any plant, any controller block.
 
-The plant is integrated by classical RK4 at ``plant_dt`` (0.1 ms default: the hydraulic
-modes lie near 200 Hz and explicit RK4 goes unstable above about 2 ms).  The controller is
-sampled every ``control_dt`` (1 ms default) and its command is held (zero-order hold).  The
-road is sampled at the midpoint of every plant step and held over it, which keeps the road
-input second-order accurate; the controller and the recorded signals see the road at the
-tick time t_k itself.
+The plant (an :class:`~ehas.solvers.plant.ODEPlant`, e.g. the full car
+``ehas.models.plant.Plant``) is integrated by classical RK4 at ``plant_dt`` (0.1 ms
+default: the full car's hydraulic modes lie near 200 Hz and explicit RK4 goes unstable above
+about 2 ms).  The controller (a :class:`~ehas.solvers.block.Block` with inputs
+``"plant_state"`` and ``"road"`` and the output ``"command"``) is sampled every
+``control_dt`` (1 ms default) and its command is held (zero-order hold).  The road (anything
+with ``.at(times) -> (n, n_road)`` and ``.duration``) is sampled at the midpoint of every
+plant step and held over it, which keeps the road input second-order accurate; the
+controller and the recorded signals see the road at the tick time t_k itself.  The recorded
+signals are the plant's own (:attr:`~ehas.solvers.plant.ODEPlant.recorded_signals`).
 
 Two paths, one result:
 
-- A controller that offers a CasADi law (:func:`~ehas.solvers.protocol.offers_law`) is
-  compiled *into* the loop: one CasADi function advances law and plant over one controller
-  tick, ``mapaccum`` strings ticks into chunks, and the chunk is compiled to native code
-  through the system C compiler (:mod:`ehas.solvers.compile`, cached on disk) with the VM
-  as fallback.
-- Any other controller (OSQP) is called from Python around the compiled plant tick.
+- A CasADi block running at ``control_dt`` is compiled *into* the loop: one CasADi
+  function advances block and plant over one controller tick, ``mapaccum`` strings ticks
+  into chunks, and the chunk is compiled to native code through the system C compiler
+  (:mod:`ehas.solvers.compile`, cached on disk) with the VM as fallback.
+- A Python block (OSQP), or a block at a slower rate, is stepped from Python around the
+  compiled plant tick.
+
+A controller of the transitional ``step(t, Measurement)`` protocol
+(:mod:`ehas.solvers.protocol`) is turned into a block by
+:func:`~ehas.solvers.protocol.legacy_block`, the one adapter.
 
 Every chunk is checked: a NaN or a runaway raises :class:`~ehas.errors.SimulationError`
 giving the time, the state index and the controller.
@@ -24,6 +32,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,13 +41,19 @@ import casadi as ca
 import numpy as np
 
 from ehas.errors import ParameterError, SimulationError
-from ehas.models.plant import SIGNAL_NAMES, Plant
-from ehas.models.road import RoadProfile
+from ehas.solvers.block import Block, CasadiBlock
 from ehas.solvers.compile import CompileInfo, compile_native
-from ehas.solvers.protocol import Measurement, offers_law
+from ehas.solvers.plant import ODEPlant, Road, check_plant
+from ehas.solvers.protocol import legacy_block
 
 __all__ = ["SimulationSettings", "SimulationResult", "simulate", "rk4_step_function",
-           "plant_tick_function", "state_scales", "sampled_loop_matrix"]
+           "plant_tick_function", "state_scales", "controller_law", "CONTROLLER_INPUTS",
+           "CONTROLLER_OUTPUT"]
+
+CONTROLLER_INPUTS = ("plant_state", "road")
+"""Inputs of a controller block (a Python block may add ``"road_ahead"``)."""
+CONTROLLER_OUTPUT = "command"
+"""Output of a controller block."""
 
 
 @dataclass(frozen=True)
@@ -94,12 +109,13 @@ class SimulationResult:
         Tick times t_k [s].
     states : (n, n_x) ndarray
         Plant state at t_k.
-    commands : (n, 4) ndarray
+    commands : (n, n_u) ndarray
         Command applied over [t_k, t_k+1) (forces in N or valve commands).
-    road : (n, 4) ndarray
+    road : (n, n_road) ndarray
         Road heights at t_k [m].
     signals : dict of ndarray
-        The :data:`~ehas.models.plant.SIGNAL_NAMES` signals at t_k.
+        The plant's recorded signals at t_k (for the full car
+        :data:`~ehas.models.plant.SIGNAL_NAMES`).
     controller, plant : str
         Names.
     step_times : ndarray
@@ -122,7 +138,10 @@ class SimulationResult:
 
     @property
     def clip_count(self) -> int:
-        """Number of (sample, corner) pairs where the orifice-drop clip was active."""
+        """Number of (sample, corner) pairs where the orifice-drop clip was active (0 for a
+        plant that records no ``clip_active`` signal)."""
+        if "clip_active" not in self.signals:
+            return 0
         return int(np.sum(self.signals["clip_active"] > 0.5))
 
     def save(self, path: str | Path) -> Path:
@@ -146,10 +165,12 @@ class SimulationResult:
                        meta={"saved": str(data["meta"])})
 
 
-def rk4_step_function(plant: Plant, h: float) -> ca.Function:
+def rk4_step_function(plant: ODEPlant, h: float) -> ca.Function:
     """One RK4 step of the plant, ``rk4(x, u, q) -> x_next``, road held over the step."""
     f = plant.dynamics()
-    x, u, q = plant.x, plant.u, plant.q
+    x = ca.SX.sym("x", plant.n_states)
+    u = ca.SX.sym("u", plant.n_inputs)
+    q = ca.SX.sym("q", plant.n_road)
     k1 = f(x, u, q)
     k2 = f(x + 0.5 * h * k1, u, q)
     k3 = f(x + 0.5 * h * k2, u, q)
@@ -157,69 +178,125 @@ def rk4_step_function(plant: Plant, h: float) -> ca.Function:
     return ca.Function("rk4", [x, u, q], [x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)])
 
 
-def plant_tick_function(plant: Plant, settings: SimulationSettings,
+def controller_law(controller: Block, plant: ODEPlant | None = None, *,
+                   state_names: tuple[str, str] = ("x", "x_next")) -> ca.Function:
+    """The CasADi law of a controller block: ``(c, plant_state, road) -> (c_next, command)``.
+
+    The block's own step function when its ports are exactly these, else a function that
+    reorders them (the block may have further outputs, which are dropped).  ``state_names``
+    names the state input and output (e.g. ``("law_state", "law_state_next")`` for an
+    exported law).
+
+    Raises
+    ------
+    ParameterError
+        The block lacks one of the ports or its sizes do not fit ``plant``.
+    CodegenError
+        A Python block (it has no CasADi law).
+    """
+    check_controller(controller, plant, python_inputs=False)
+    fun = controller.step_function()
+    names_in = [controller.input(n) for n in CONTROLLER_INPUTS]
+    if (controller.input_names == CONTROLLER_INPUTS
+            and controller.output_names == (CONTROLLER_OUTPUT,)
+            and state_names == ("x", "x_next")):
+        return fun
+    sym = ca.SX if fun.is_a("SXFunction") else ca.MX
+    c = sym.sym("x", controller.n_states)
+    args = {p.name: sym.sym(p.name, p.size) for p in names_in}
+    outs = fun(c, *(args[n] for n in controller.input_names))
+    outs = outs if isinstance(outs, tuple) else (outs,)
+    k = controller.output_names.index(CONTROLLER_OUTPUT)
+    return ca.Function(f"law_{fun.name()}", [c, *args.values()], [outs[0], outs[1 + k]],
+                       [state_names[0], *CONTROLLER_INPUTS],
+                       [state_names[1], CONTROLLER_OUTPUT])
+
+
+def check_controller(controller: Block, plant: ODEPlant | None, *,
+                     python_inputs: bool = True) -> None:
+    """ParameterError unless ``controller`` has the controller ports (sized for ``plant``)."""
+    allowed = set(CONTROLLER_INPUTS) | ({"road_ahead"} if python_inputs else set())
+    extra = [n for n in controller.input_names if n not in allowed]
+    missing = [n for n in CONTROLLER_INPUTS if n not in controller.input_names]
+    if missing or extra or CONTROLLER_OUTPUT not in controller.output_names:
+        raise ParameterError(
+            f"controller {controller.name!r}: inputs {controller.input_names}, outputs "
+            f"{controller.output_names}; allowed: inputs 'plant_state' and 'road'"
+            f"{' (and road_ahead for a Python block)' if python_inputs else ''}, output "
+            "'command'")
+    if plant is None:
+        return
+    sizes = {"plant_state": plant.n_states, "road": plant.n_road}
+    for name, n in sizes.items():
+        if controller.input(name).size != n:
+            raise ParameterError(f"controller {controller.name!r}: input {name!r} has size "
+                                 f"{controller.input(name).size}, plant {plant.name!r} needs {n}")
+    if controller.output(CONTROLLER_OUTPUT).size != plant.n_inputs:
+        raise ParameterError(f"controller {controller.name!r}: 'command' has size "
+                             f"{controller.output(CONTROLLER_OUTPUT).size}, plant "
+                             f"{plant.name!r} takes {plant.n_inputs} inputs")
+
+
+def plant_tick_function(plant: ODEPlant, settings: SimulationSettings,
                         law: ca.Function | None = None) -> ca.Function:
     """One controller tick: law (optional) then ``substeps`` RK4 steps.
 
     With a law: ``tick(c, x, Q) -> (c_next, x_next, u, *signals)``; without:
-    ``tick(x, u, Q) -> (x_next, *signals)``.  ``Q`` is (4, substeps + 1): the road at the
-    midpoint of each plant step, then the road at the tick time (seen by the law and the
+    ``tick(x, u, Q) -> (x_next, *signals)``.  ``Q`` is (n_road, substeps + 1): the road at
+    the midpoint of each plant step, then the road at the tick time (seen by the law and the
     recorded signals).
     """
     n_sub = settings.substeps
     steps = rk4_step_function(plant, settings.plant_dt).mapaccum("rk4_steps", n_sub)
     signals = plant.signal_function()
     x = ca.MX.sym("x", plant.n_states)
-    q_all = ca.MX.sym("Q", 4, n_sub + 1)
+    q_all = ca.MX.sym("Q", plant.n_road, n_sub + 1)
     road = q_all[:, :n_sub]
     q_now = q_all[:, n_sub]
     if law is None:
         u = ca.MX.sym("u", plant.n_inputs)
         x_next = steps(x, ca.repmat(u, 1, n_sub), road)[:, -1]
-        sig = signals(x, u, q_now)
+        sig = _as_list(signals(x, u, q_now))
         return ca.Function("plant_tick", [x, u, q_all], [x_next, *sig])
     c = ca.MX.sym("c", law.size1_in(0))
     c_next, u = law(c, x, q_now)
     x_next = steps(x, ca.repmat(u, 1, n_sub), road)[:, -1]
-    sig = signals(x, u, q_now)
+    sig = _as_list(signals(x, u, q_now))
     return ca.Function("closed_loop_tick", [c, x, q_all], [c_next, x_next, u, *sig])
 
 
-def state_scales(plant: Plant) -> np.ndarray:
-    """Typical magnitudes of the plant states, for absolute tolerances of adaptive solvers.
-
-    Body displacements 1e-2 m (rad), velocities 1e-1 m/s (rad/s), forces 1e3 N, pressures
-    1e6 Pa, spool positions 1e-3 m.
-    """
-    scales = []
-    for name in plant.state_names:
-        if name.startswith("U_"):
-            scales.append(1e3)
-        elif name.startswith("P"):
-            scales.append(1e6)
-        elif name.startswith("x_v"):
-            scales.append(1e-3)
-        elif name.endswith("_dot"):
-            scales.append(1e-1)
-        else:
-            scales.append(1e-2)
-    return np.array(scales)
+def _as_list(out: Any) -> list[Any]:
+    return list(out) if isinstance(out, tuple | list) else [out]
 
 
-def _road_grid(road: RoadProfile, n_ticks: int, settings: SimulationSettings) -> np.ndarray:
-    """(n_ticks·(substeps + 1), 4): per tick the plant-step midpoints, then the tick time."""
+def state_scales(plant: ODEPlant) -> np.ndarray:
+    """Typical magnitudes of the plant states (the plant's own declaration), for absolute
+    tolerances of adaptive solvers and relative comparisons."""
+    return np.asarray(plant.state_scales(), dtype=float)
+
+
+def _road_grid(road: Road, n_ticks: int, settings: SimulationSettings,
+               n_road: int) -> np.ndarray:
+    """(n_ticks·(substeps + 1), n_road): per tick the plant-step midpoints, then the tick."""
     n_sub = settings.substeps
     k = np.arange(n_ticks)[:, None]
     j = np.arange(n_sub + 1)[None, :]
     times = k * settings.control_dt + np.where(j < n_sub, (j + 0.5) * settings.plant_dt, 0.0)
-    return np.asarray(road.at(times.reshape(-1)), dtype=float)
+    grid = np.asarray(road.at(times.reshape(-1)), dtype=float)
+    grid = grid.reshape(grid.shape[0], -1)
+    if grid.shape != (times.size, n_road) or not np.all(np.isfinite(grid)):
+        raise ParameterError(f"simulate: road.at(times) gave shape {grid.shape} "
+                             f"(finite: {bool(np.all(np.isfinite(grid)))}); allowed: "
+                             f"({times.size}, {n_road}) finite values")
+    return grid
 
 
 def _check(states: np.ndarray, t0: float, dt: float, controller: str,
-           limit: float, n_check: int) -> None:
+           limit: float, monitored: tuple[int, ...]) -> None:
     bad = ~np.isfinite(states)
     runaway = np.zeros_like(bad)
-    runaway[:, :n_check] = np.abs(np.where(bad[:, :n_check], 0.0, states[:, :n_check])) > limit
+    idx = list(monitored)
+    runaway[:, idx] = np.abs(np.where(bad[:, idx], 0.0, states[:, idx])) > limit
     flags = bad | runaway
     if flags.any():
         row, col = np.argwhere(flags)[0]
@@ -230,20 +307,25 @@ def _check(states: np.ndarray, t0: float, dt: float, controller: str,
             f"{np.array2string(states[row], precision=4, max_line_width=200)}")
 
 
-def simulate(plant: Plant, controller: Any, road: RoadProfile,
+def simulate(plant: ODEPlant, controller: Block | Any, road: Road,
              settings: SimulationSettings | None = None, *, duration: float | None = None,
              x0: np.ndarray | None = None) -> SimulationResult:
     """Run a closed loop.
 
     Parameters
     ----------
-    plant : Plant
-        The plant model.
-    controller : object
-        Implements :class:`~ehas.solvers.protocol.Controller`; compiled into the loop when
-        it offers a CasADi law whose sample time equals ``settings.control_dt``.
-    road : RoadProfile
-        Road heights at the four wheels.
+    plant : ODEPlant
+        Any plant of the :class:`~ehas.solvers.plant.ODEPlant` contract (the full car
+        ``ehas.models.plant.Plant``, a :class:`~ehas.solvers.plant.CasadiPlant`, ...).
+    controller : Block
+        Inputs ``"plant_state"`` and ``"road"`` (a Python block may add ``"road_ahead"``),
+        output ``"command"``.  A CasADi block at ``settings.control_dt`` (or static) is
+        compiled into the loop; any other block is stepped from Python.  (A controller of
+        the transitional ``step(t, Measurement)`` protocol is adapted by
+        :func:`~ehas.solvers.protocol.legacy_block`.)
+    road : Road
+        ``road.at(times) -> (len(times), n_road)`` and ``road.duration`` [s], e.g. a
+        :class:`~ehas.models.road.RoadProfile`.
     settings : SimulationSettings, optional
     duration : float, optional
         Run length [s]; default the road's duration.
@@ -254,28 +336,34 @@ def simulate(plant: Plant, controller: Any, road: RoadProfile,
     -------
     SimulationResult
     """
+    plant = check_plant(plant, "simulate")
     settings = settings or SimulationSettings()
-    duration = float(road.time[-1] - road.time[0]) if duration is None else float(duration)
+    block = controller if isinstance(controller, Block) else legacy_block(
+        controller, n_states=plant.n_states, n_road=plant.n_road, n_commands=plant.n_inputs)
+    check_controller(block, plant)
+    duration = float(road.duration) if duration is None else float(duration)
     if not (math.isfinite(duration) and duration > 0):
         raise ParameterError(f"simulate: duration must be > 0 s, got {duration!r}")
     n_ticks = int(math.floor(duration / settings.control_dt + 1e-9))
     if n_ticks < 1:
         raise ParameterError(f"simulate: duration {duration!r} s is shorter than one "
                              f"controller tick ({settings.control_dt} s)")
-    grid = _road_grid(road, n_ticks, settings)
+    grid = _road_grid(road, n_ticks, settings, plant.n_road)
     if x0 is None:
         x0 = plant.equilibrium(q0=np.asarray(road.at(np.array([0.0])), float).reshape(-1))
     x0 = np.asarray(x0, dtype=float).reshape(-1)
     if x0.shape != (plant.n_states,):
         raise ParameterError(f"simulate: x0 has {x0.size} entries, the plant has "
                              f"{plant.n_states} states")
-    name = getattr(controller, "name", type(controller).__name__)
-    sample_time = float(getattr(controller, "sample_time", settings.control_dt))
-    controller.reset(x0)
-    compiled_loop = offers_law(controller) and abs(sample_time - settings.control_dt) < 1e-12
-    runner = _run_compiled if compiled_loop else _run_python
+    sample_time = settings.control_dt if block.sample_time is None else block.sample_time
+    block.reset()
+    compiled_loop = (isinstance(block, CasadiBlock) and "road_ahead" not in block.input_names
+                     and abs(sample_time - settings.control_dt) < 1e-12)
     t_start = time.perf_counter()
-    out = runner(plant, controller, grid, x0, n_ticks, settings, name, road)
+    if compiled_loop:
+        out = _run_compiled(plant, block, grid, x0, n_ticks, settings)
+    else:
+        out = _run_python(plant, block, grid, x0, n_ticks, settings, road, sample_time)
     out.meta.update(wall_time=time.perf_counter() - t_start, duration=n_ticks *
                     settings.control_dt, plant_dt=settings.plant_dt,
                     control_dt=settings.control_dt, clip_count=out.clip_count,
@@ -298,19 +386,20 @@ def _compile(function: ca.Function, settings: SimulationSettings
 
 def _assemble(times: np.ndarray, states: np.ndarray, commands: np.ndarray,
               grid: np.ndarray, sig: list[np.ndarray], settings: SimulationSettings,
-              controller: str, plant: Plant, step_times: np.ndarray,
+              controller: str, plant: ODEPlant, step_times: np.ndarray,
               meta: dict[str, Any]) -> SimulationResult:
     road_now = grid[settings.substeps:: settings.substeps + 1]
+    names = [s.name for s in plant.recorded_signals]
     return SimulationResult(time=times, states=states, commands=commands, road=road_now,
-                            signals={k: v for k, v in zip(SIGNAL_NAMES, sig, strict=True)},
+                            signals={k: v for k, v in zip(names, sig, strict=True)},
                             controller=controller, plant=plant.name, step_times=step_times,
                             meta=meta)
 
 
-def _run_compiled(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarray,
-                  n_ticks: int, settings: SimulationSettings, name: str,
-                  road: RoadProfile) -> SimulationResult:
-    law = controller.casadi_law()
+def _run_compiled(plant: ODEPlant, controller: CasadiBlock, grid: np.ndarray, x0: np.ndarray,
+                  n_ticks: int, settings: SimulationSettings) -> SimulationResult:
+    name = controller.name
+    law = controller_law(controller, plant)
     tick = plant_tick_function(plant, settings, law)
     chunk = min(settings.chunk, n_ticks)
     t0 = time.perf_counter()
@@ -324,10 +413,10 @@ def _run_compiled(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarra
     bounds = np.cumsum([0, *sizes])
     compile_seconds = time.perf_counter() - t0
     width = settings.substeps + 1  # grid rows per tick
-    c = np.asarray(controller.initial_law_state(), dtype=float).reshape(-1)
+    c = controller.initial_state()
     x = x0
     states, commands = [x0[None, :]], []
-    sig_parts: list[list[np.ndarray]] = [[] for _ in SIGNAL_NAMES]
+    sig_parts: list[list[np.ndarray]] = [[] for _ in plant.recorded_signals]
     for start in range(0, n_ticks, chunk):
         count = min(chunk, n_ticks - start)
         block = grid[start * width:(start + count) * width]
@@ -338,14 +427,14 @@ def _run_compiled(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarra
         c_hist, x_hist, u_hist = res[:3]
         xs = x_hist.T[:count]
         _check(xs, (start + 1) * settings.control_dt, settings.control_dt, name,
-               settings.runaway_limit, 7)
+               settings.runaway_limit, plant.runaway_indices)
         states.append(xs)
         commands.append(u_hist.T[:count])
         for parts, r in zip(sig_parts, res[3:], strict=True):
             parts.append(r.T[:count])
         c = c_hist[:, count - 1]
         x = xs[-1]
-    step_times = _time_law(law, controller, x0, settings)
+    step_times = _time_law(law, controller.initial_state(), x0, plant.n_road, settings)
     times = np.arange(n_ticks) * settings.control_dt
     return _assemble(times, np.vstack(states)[:n_ticks], np.vstack(commands), grid,
                      [np.vstack(p) for p in sig_parts], settings, name, plant, step_times,
@@ -353,48 +442,52 @@ def _run_compiled(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarra
                       "compile_reason": info.reason})
 
 
-def _time_law(law: ca.Function, controller: Any, x0: np.ndarray,
+def _time_law(law: ca.Function, c0: np.ndarray, x0: np.ndarray, n_road: int,
               settings: SimulationSettings, calls: int = 50) -> np.ndarray:
     """Wall time of the law alone, compiled as in the loop (for ``control_step_time``)."""
     compiled, _ = _compile(law, settings)
-    c = np.asarray(controller.initial_law_state(), dtype=float).reshape(-1)
-    q = np.zeros(4)
+    q = np.zeros(n_road)
     out = np.empty(calls)
     for i in range(calls):
         t = time.perf_counter()
-        compiled(c, x0, q)
+        compiled(c0, x0, q)
         out[i] = time.perf_counter() - t
     return out
 
 
-def _run_python(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarray,
-                n_ticks: int, settings: SimulationSettings, name: str,
-                road: RoadProfile) -> SimulationResult:
+def _run_python(plant: ODEPlant, controller: Block, grid: np.ndarray, x0: np.ndarray,
+                n_ticks: int, settings: SimulationSettings, road: Road,
+                sample_time: float) -> SimulationResult:
+    name = controller.name
     plain = plant_tick_function(plant, settings)
     sym_in = [ca.MX.sym(plain.name_in(i), plain.sparsity_in(i)) for i in range(3)]
     outs = plain(*sym_in)
     bounds = np.cumsum([0, *(o.size1() for o in outs)])
-    # one stacked output: a single conversion to numpy per tick instead of seven
+    # one stacked output: a single conversion to numpy per tick instead of one per signal
     tick, info = _compile(ca.Function("plant_tick_stacked", sym_in, [ca.vertcat(*outs)]),
                           settings)
     width = settings.substeps + 1  # grid rows per tick
-    period = max(1, int(round(float(getattr(controller, "sample_time", settings.control_dt))
-                              / settings.control_dt)))
+    period = max(1, int(round(sample_time / settings.control_dt)))
     states = np.empty((n_ticks + 1, plant.n_states))
     commands = np.empty((n_ticks, plant.n_inputs))
-    sig = [np.empty((n_ticks, n)) for n in (3, 4, 4, 4, 4, 4)]
+    sig = [np.empty((n_ticks, s.size)) for s in plant.recorded_signals]
     step_times = []
     states[0] = x = x0
     u = np.zeros(plant.n_inputs)
+    c = controller.initial_state()
+    k_cmd = 1 + controller.output_names.index(CONTROLLER_OUTPUT)
     for k in range(n_ticks):
         block = grid[k * width:(k + 1) * width]
         t = k * settings.control_dt
         if k % period == 0:
-            meas = Measurement(state=x, road=block[-1],
-                               road_ahead=lambda ts, t=t: road.at(t + np.asarray(ts)))
+            feeds: dict[str, Any] = {"plant_state": x, "road": block[-1]}
+            if "road_ahead" in controller.input_names:
+                feeds["road_ahead"] = _ahead(road, t)
             t_call = time.perf_counter()
-            u = np.asarray(controller.step(t, meas), dtype=float).reshape(-1)
+            out = controller.step(c, *(feeds[n] for n in controller.input_names))
             step_times.append(time.perf_counter() - t_call)
+            c = out[0]
+            u = np.asarray(out[k_cmd], dtype=float).reshape(-1)
             if u.shape != (plant.n_inputs,) or not np.all(np.isfinite(u)):
                 raise SimulationError(f"controller {name!r} returned an invalid command "
                                       f"{u!r} at t = {t:.4f} s")
@@ -404,38 +497,17 @@ def _run_python(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarray,
             s[k] = stacked[bounds[j]:bounds[j + 1]]
         commands[k] = u
         states[k + 1] = x
-        if not np.all(np.isfinite(x)) or np.any(np.abs(x[:7]) > settings.runaway_limit):
+        monitored = list(plant.runaway_indices)
+        if not np.all(np.isfinite(x)) or np.any(np.abs(x[monitored]) > settings.runaway_limit):
             _check(x[None, :], t + settings.control_dt, settings.control_dt, name,
-                   settings.runaway_limit, 7)
+                   settings.runaway_limit, plant.runaway_indices)
     times = np.arange(n_ticks) * settings.control_dt
-    own = getattr(controller, "evaluation_times", None)  # e.g. the solves of a slower MPC
-    measured = np.asarray(own()) if callable(own) else np.array(step_times)
+    own = controller.evaluation_times()  # e.g. the solves of a slower MPC
+    measured = np.asarray(own) if own is not None else np.array(step_times)
     return _assemble(times, states[:n_ticks], commands, grid, sig, settings, name, plant,
                      measured, {"compile": info.mode, "compile_reason": info.reason})
 
 
-def sampled_loop_matrix(plant: Plant, controller: Any,
-                        settings: SimulationSettings | None = None,
-                        x0: np.ndarray | None = None, q0: np.ndarray | None = None
-                        ) -> np.ndarray:
-    """Jacobian of one closed-loop tick, d(c_next, x_next)/d(c, x), at (initial law state, x0).
-
-    The exact linearisation of what :func:`simulate` computes (RK4 substeps, ZOH law), so
-    its eigenvalues z are the sampled closed-loop modes; ``log(z)/control_dt`` maps them to
-    continuous time.  ``x0`` defaults to the rest state, ``q0`` to a flat road.
-    """
-    if not offers_law(controller):
-        raise ParameterError("sampled_loop_matrix needs a controller with a CasADi law")
-    settings = settings or SimulationSettings()
-    law = controller.casadi_law()
-    tick = plant_tick_function(plant, settings, law)
-    c = ca.MX.sym("c", law.size1_in(0))
-    x = ca.MX.sym("x", plant.n_states)
-    q = np.zeros(4) if q0 is None else np.asarray(q0, float).reshape(4)
-    road = ca.DM(np.repeat(q[:, None], settings.substeps + 1, axis=1))
-    out = tick(c, x, road)
-    z = ca.vertcat(c, x)
-    jac = ca.Function("tick_jacobian", [z], [ca.jacobian(ca.vertcat(out[0], out[1]), z)])
-    x0 = plant.rest_state() if x0 is None else np.asarray(x0, float)
-    z0 = np.concatenate([np.asarray(controller.initial_law_state(), float).reshape(-1), x0])
-    return np.array(jac(z0))
+def _ahead(road: Road, t: float) -> Callable[[np.ndarray], np.ndarray]:
+    """``road_ahead(times)``: the road at times relative to ``t`` [s]."""
+    return lambda ts: road.at(t + np.asarray(ts))

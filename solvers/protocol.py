@@ -1,4 +1,12 @@
-"""The controller protocol that the simulator drives (DESIGN.md §5).
+"""The transitional controller protocol ``step(t, Measurement)``, and its one adapter.
+
+Controllers are :class:`~ehas.solvers.block.Block` s now.  This module keeps the older
+protocol working while its last users migrate (the QP-MPC of
+:mod:`ehas.design.fullcar.mpc`): :func:`legacy_block` turns such a controller into a
+block, and the simulator calls it for anything that is not a Block.  It is the only place
+that probes a controller for methods.
+
+The older protocol:
 
 A controller has a ``name``, a ``sample_time`` [s] and two methods:
 
@@ -18,13 +26,16 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
 
+from ehas.errors import ParameterError
+from ehas.solvers.block import Block, CasadiBlock, PythonBlock, Signal
+
 __all__ = ["Measurement", "Controller", "LawController", "CasadiLawController",
-           "offers_law", "LAW_INPUTS", "LAW_OUTPUTS"]
+           "offers_law", "LAW_INPUTS", "LAW_OUTPUTS", "legacy_block"]
 
 LAW_INPUTS = ("law_state", "plant_state", "road")
 LAW_OUTPUTS = ("law_state_next", "command")
@@ -105,3 +116,65 @@ class CasadiLawController:
         nxt, command = self._law(self._state, measurement.state, measurement.road)
         self._state = np.array(nxt, dtype=float).reshape(-1)
         return np.array(command, dtype=float).reshape(-1)
+
+
+def _ports(n_x: int, n_road: int, n_u: int) -> tuple[list[Signal], list[Signal]]:
+    return ([Signal("plant_state", n_x, "-"), Signal("road", n_road, "m")],
+            [Signal("command", n_u, "-")])
+
+
+class _LegacyPythonBlock(PythonBlock):
+    """A ``step(t, Measurement)`` controller as a Python block (transitional)."""
+
+    def __init__(self, controller: Controller, n_x: int, n_road: int, n_u: int) -> None:
+        ins, outs = _ports(n_x, n_road, n_u)
+        ins.append(Signal("road_ahead", 0, "m"))
+        super().__init__(str(controller.name), float(controller.sample_time), ins, outs)
+        self.controller = controller
+        self._calls = 0
+
+    def reset(self) -> None:
+        self._calls = 0
+        self.controller.reset(np.zeros(0))
+
+    def step(self, x: np.ndarray, *u: Any) -> tuple[np.ndarray, ...]:
+        state, road, ahead = u
+        t = self._calls * float(self.sample_time)  # type: ignore[arg-type]
+        self._calls += 1
+        cmd = self.controller.step(t, Measurement(state=np.asarray(state, float),
+                                                  road=np.asarray(road, float),
+                                                  road_ahead=ahead))
+        return x, np.asarray(cmd, dtype=float).reshape(-1)
+
+    def evaluation_times(self) -> np.ndarray | None:
+        own = getattr(self.controller, "evaluation_times", None)
+        return np.asarray(own()) if callable(own) else None
+
+
+def legacy_block(controller: Any, *, n_states: int, n_road: int = 4,
+                 n_commands: int = 4) -> Block:
+    """A Block for a controller of the transitional ``step(t, Measurement)`` protocol.
+
+    A :class:`LawController` (``casadi_law`` and ``initial_law_state``) becomes a
+    :class:`~ehas.solvers.block.CasadiBlock` of its law; any other :class:`Controller` a
+    Python block with the inputs ``plant_state`` (``n_states``), ``road`` (``n_road``) and
+    ``road_ahead``, and the output ``command`` (``n_commands``).
+
+    Raises
+    ------
+    ParameterError
+        If ``controller`` follows neither protocol.
+    """
+    if isinstance(controller, Block):
+        return controller
+    if offers_law(controller):
+        law = controller.casadi_law()
+        ins, outs = _ports(law.size1_in(1), law.size1_in(2), law.size1_out(1))
+        return CasadiBlock(law, ins, outs, float(controller.sample_time),
+                           x0=np.asarray(controller.initial_law_state(), float),
+                           name=str(controller.name))
+    if isinstance(controller, Controller):
+        return _LegacyPythonBlock(controller, n_states, n_road, n_commands)
+    raise ParameterError(f"controller: got {type(controller).__name__}; allowed: a Block "
+                         "(ehas.solvers.block) or, transitionally, a controller with "
+                         "step(t, Measurement)")

@@ -1,7 +1,8 @@
 """Baseline controllers: passive, skyhook and LQR, and the exact stationary LQR bound.
 
-All three are :class:`~ehas.design.fullcar.force_loop.ForceController` s: they decide forces and
-are run through the actuators by :func:`~ehas.design.fullcar.force_loop.for_plant`.
+All three decide forces: :meth:`block` gives the force-law block (inputs ``body_state``,
+``road``; output ``force``), run through the actuators by
+:func:`~ehas.design.fullcar.force_loop.for_plant`.
 
 - **Passive**: no actuator force; the car on its springs and dampers.
 - **Skyhook** (Karnopp, Crosby & Harwood 1974): ``U_i = −c_sky ż_i`` with the *absolute*
@@ -22,11 +23,12 @@ import casadi as ca
 import numpy as np
 import scipy.linalg as sla
 
-from ehas.design.fullcar.force_loop import force_law_function
+from ehas.design.fullcar.force_loop import force_block, force_law_function
 from ehas.errors import DesignError, ParameterError
 from ehas.models.params import SuspensionParams
 from ehas.models.road import ISO8608_CLASSES, ou_coefficients
 from ehas.models.vehicle import PERFORMANCE_NAMES, FullCar
+from ehas.solvers.block import CasadiBlock
 
 __all__ = ["Passive", "Skyhook", "LQR", "RideWeights", "critical_skyhook", "lqr_gain",
            "discrete_lqr_gain", "stationary_rms", "performance_weights"]
@@ -45,8 +47,13 @@ class _StaticForceLaw:
         raise TypeError
 
     def force_law(self) -> ca.Function:
+        """``(law_state (0), body_state (14), road (4)) -> (law_state_next, force (4))``."""
         return force_law_function(f"force_{self.name}", 0,
                                   lambda c, xb, q: (c, self._force(xb, q)))
+
+    def block(self) -> CasadiBlock:
+        """The force law as a block: ``body_state``, ``road`` -> ``force`` [N]."""
+        return force_block(self)
 
 
 class Passive(_StaticForceLaw):

@@ -69,18 +69,25 @@ import scipy.optimize as spo
 from ehas.design.fopid import FOPID, FOPIDGains
 from ehas.design.fullcar.baselines import Passive
 from ehas.design.fullcar.force_fopid import force_fopid, force_gains
-from ehas.design.fullcar.force_loop import ForceFeedback, ValveServo, for_plant, force_law_function
+from ehas.design.fullcar.force_loop import (
+    ForceFeedback,
+    ValveServo,
+    for_plant,
+    force_block,
+    force_law_function,
+)
 from ehas.errors import DesignError, ParameterError, SimulationError
 from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
 from ehas.models.road import RoadProfile
 from ehas.models.vehicle import N_BODY_STATES
+from ehas.solvers.block import CasadiBlock
 from ehas.solvers.integrate import (
     SimulationResult,
     SimulationSettings,
-    sampled_loop_matrix,
     simulate,
 )
+from ehas.solvers.modes import sampled_loop_matrix
 
 __all__ = [
     "StepDemand",
@@ -154,6 +161,10 @@ class _TimedDemand:
         return force_law_function(
             f"force_{self.name.replace('-', '_')}", 1,
             lambda c, xb, q: (c + 1.0, self._forces(c[0] * self.sample_time)))
+
+    def block(self) -> CasadiBlock:
+        """The demand as a force-law block (``body_state``, ``road`` -> ``force``)."""
+        return force_block(self)
 
     def demand(self, n_ticks: int) -> np.ndarray:
         """Desired forces at the ticks 0 … n_ticks−1, shape (n_ticks, 4) [N].
@@ -683,7 +694,7 @@ def loop_modes(params: SuspensionParams, feedback: ForceFeedback,
     """Damping ratios [-] and frequencies [Hz] of the sampled EH force loop's modes.
 
     The loop is the zero-demand cascade on the EH plant at rest, linearised exactly over
-    one tick (:func:`~ehas.solvers.integrate.sampled_loop_matrix`); a mode z maps to
+    one tick (:func:`~ehas.solvers.modes.sampled_loop_matrix`); a mode z maps to
     s = ln(z)/dt, with ζ = −Re(s)/|s| and f = |Im(s)|/(2π).
     """
     plant = Plant(params, "eh")

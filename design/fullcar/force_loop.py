@@ -1,19 +1,24 @@
-"""Force controllers and the cascade that runs them through the actuators.
+"""Force laws as blocks, and the cascade that runs them through the actuators.
 
-Every active controller of ehas decides *forces*: a :class:`ForceController` offers
-``force_law() -> casadi.Function`` with the signature
-``(law_state, body_state (14), road (4)) -> (law_state_next, force (4))``.
-:func:`for_plant` turns it into a controller of a given plant:
+Every active controller of ehas decides *forces*: a **force law** is a
+:class:`~ehas.solvers.block.Block` with the inputs ``body_state`` (14) and ``road`` (4) [m]
+and the output ``force`` (4) [N] (:func:`force_law_block`).  :func:`for_plant` composes it
+with a plant's actuators into a controller block (inputs ``plant_state``, ``road``; output
+``command``), by :func:`~ehas.solvers.block.connect`:
 
 - ideal actuators: the force is the command;
-- EH actuators: per corner, a force loop turns the desired force into a valve command.
+- EH actuators: per corner, the **force loop** block (:func:`force_loop_block`: desired
+  force, plant state and road in, valve command out) turns the desired force into a valve
+  command.
 
-The force loop has two parts:
+The force loop is the composition of three blocks:
 
-1. **Feedback** on the force error, any :class:`ForceFeedback`: a CasADi function
-   ``(state, force_error (4)) -> (state_next, command (4))`` in valve-command units; the
-   fractional-order PID of :mod:`ehas.design.fopid` or the plain :class:`PIForceLoop`.
-2. **Valve servo** (:class:`ValveServo`, model-based, derived from the plant by CasADi):
+1. the force error ``force − U(x)`` (the measured actuator forces);
+2. **feedback** on the force error (:func:`feedback_block` of any :class:`ForceFeedback`,
+   a CasADi function ``(state, force_error (4)) -> (state_next, command (4))`` in
+   valve-command units): the fractional-order PID of :mod:`ehas.design.fopid` or the plain
+   :class:`PIForceLoop`;
+3. the **valve servo** (:class:`ValveServo`, model-based, derived from the plant by CasADi):
    the spool opening whose flow follows the measured stroke rate (the inverse valve
    model), its rate through the spool lag (phase lead that inverts the first-order spool
    lag, with the stroke acceleration from the model), and optional spool-position
@@ -40,15 +45,28 @@ from ehas.errors import ParameterError
 from ehas.models.hydraulics import LoadPressureCylinder, flow_gain
 from ehas.models.params import HydraulicParams
 from ehas.models.plant import Plant
-from ehas.models.vehicle import N_BODY_STATES
+from ehas.models.vehicle import BODY_STATE_NAMES, BODY_STATE_UNITS, N_BODY_STATES
+from ehas.solvers.block import Block, CasadiBlock, Signal, connect, static_block
+from ehas.solvers.plant import state_signal
 from ehas.solvers.protocol import CasadiLawController
 
-__all__ = ["ForceController", "ForceFeedback", "PIForceLoop", "PIForceLoopSettings",
-           "ValveServo", "CascadeController", "for_plant", "force_law_function"]
+__all__ = ["ForceController", "ForceLawDesign", "ForceFeedback", "PIForceLoop",
+           "PIForceLoopSettings", "ValveServo", "CascadeController", "for_plant",
+           "force_law_function", "force_law_block", "force_block", "feedback_block",
+           "force_loop_block", "body_state_block", "BODY_STATE", "ROAD", "FORCE"]
+
+BODY_STATE = Signal("body_state", N_BODY_STATES, "mixed", units=BODY_STATE_UNITS,
+                    labels=BODY_STATE_NAMES)
+"""Input port of a force law: the 14 body states."""
+ROAD = Signal("road", 4, "m")
+"""Road heights under the four wheels [m]."""
+FORCE = Signal("force", 4, "N")
+"""Output port of a force law (input of the force loop): the four actuator forces [N]."""
 
 
 class ForceController(Protocol):
-    """A controller that decides the four actuator forces."""
+    """The transitional protocol of a force law as a bare function (``force_law()``);
+    :class:`CascadeController` runs one.  New code uses force-law blocks."""
 
     name: str
     sample_time: float
@@ -56,6 +74,31 @@ class ForceController(Protocol):
     def force_law(self) -> ca.Function: ...
 
     def initial_law_state(self) -> np.ndarray: ...
+
+
+class ForceLawDesign(Protocol):
+    """A designed force law that gives its block (Passive, Skyhook, LQR, RMPCController)."""
+
+    name: str
+    sample_time: float
+
+    def block(self) -> Block: ...
+
+
+def force_law_block(name: str, n_state: int,
+                    body: Callable[[ca.SX, ca.SX, ca.SX], tuple[ca.SX, ca.SX]],
+                    sample_time: float, *, x0: np.ndarray | None = None,
+                    options: dict | None = None) -> CasadiBlock:
+    """A force-law block from ``body(law_state, body_state, road) -> (law_state_next,
+    force)`` (see :func:`force_law_function`)."""
+    fun = force_law_function(f"force_{_cname(name)}", n_state, body, options)
+    return CasadiBlock(fun, [BODY_STATE, ROAD], [FORCE], sample_time, x0=x0, name=name)
+
+
+def force_block(law: ForceController) -> CasadiBlock:
+    """The block of a :class:`ForceController` (its ``force_law()`` and initial state)."""
+    return CasadiBlock(law.force_law(), [BODY_STATE, ROAD], [FORCE], law.sample_time,
+                       x0=np.asarray(law.initial_law_state(), float), name=law.name)
 
 
 def force_law_function(name: str, n_state: int,
@@ -184,77 +227,96 @@ class ValveServo:
         return ca.fmin(ca.fmax(raw, -h.command_limit), h.command_limit)
 
 
-class CascadeController(CasadiLawController):
-    """A force controller composed with a plant (and its inner force loop).
-
-    The law state is ``[outer state, inner state]``.  ``inner`` defaults as in
-    :func:`for_plant`.
-    """
-
-    def __init__(self, outer: ForceController, plant: Plant,
-                 inner: ForceFeedback | None = None, servo: ValveServo | None = None) -> None:
-        self.outer = outer
-        self.plant = plant
-        if plant.kind == "ideal":
-            inner = None
-        elif inner is None:
-            inner = default_force_fopid(plant.params, dt=outer.sample_time)
-        self.inner = inner
-        self.servo = servo or ValveServo()
-        suffix = "@ideal" if plant.kind == "ideal" else ""
-        self.name = f"{outer.name}{suffix}"
-        self.sample_time = outer.sample_time
-        self._law_cache: ca.Function | None = None
-
-    def initial_law_state(self) -> np.ndarray:
-        parts = [np.asarray(self.outer.initial_law_state(), float).reshape(-1)]
-        if self.inner is not None:
-            parts.append(np.asarray(self.inner.initial_state(), float).reshape(-1))
-        return np.concatenate(parts)
-
-    def casadi_law(self) -> ca.Function:
-        if self._law_cache is not None:
-            return self._law_cache
-        outer = self.outer.force_law()
-        n_outer = outer.size1_in(0)
-        x = ca.SX.sym("plant_state", self.plant.n_states)
-        q = ca.SX.sym("road", 4)
-        xb = x[:N_BODY_STATES]
-        if self.inner is None:
-            c = ca.SX.sym("law_state", n_outer)
-            c_next, force = outer(c, xb, q)
-            law = ca.Function(f"law_{_cname(self.name)}", [c, x, q], [c_next, force],
-                              ["law_state", "plant_state", "road"],
-                              ["law_state_next", "command"])
-        else:
-            inner = self.inner.casadi_step()
-            n_inner = inner.size1_in(0)
-            c = ca.SX.sym("law_state", n_outer + n_inner)
-            c_outer_next, desired = outer(c[:n_outer], xb, q)
-            measured = self.plant.force(x, ca.SX.zeros(4))
-            c_inner_next, feedback = inner(c[n_outer:], desired - measured)
-            command = self.servo.command(self.plant, x, q, feedback)
-            law = ca.Function(f"law_{_cname(self.name)}", [c, x, q],
-                              [ca.vertcat(c_outer_next, c_inner_next), command],
-                              ["law_state", "plant_state", "road"],
-                              ["law_state_next", "command"])
-        self._law_cache = law
-        return law
-
-
 def _cname(name: str) -> str:
     return "".join(ch if ch.isalnum() else "_" for ch in name)
 
 
-def for_plant(outer: ForceController, plant: Plant, inner: ForceFeedback | None = None,
-              servo: ValveServo | None = None) -> CascadeController:
-    """The controller that runs ``outer`` on ``plant``.
+def body_state_block(plant: Plant) -> CasadiBlock:
+    """Static block ``plant_state -> body_state`` (the first 14 states)."""
+    return static_block("body_state_of_plant", [state_signal(plant)], [BODY_STATE],
+                        lambda x: x[:N_BODY_STATES])
 
-    For EH plants the force loop is ``inner`` with the valve servo ``servo`` (default
-    :class:`ValveServo`).  The default ``inner`` is the tuned fractional-order PID of
-    :func:`ehas.design.fullcar.force_fopid.default_force_fopid`, discretised at
-    ``outer.sample_time``; the plain :class:`PIForceLoop` must be asked for by name (on the
-    seed set it leaves ~9 Hz loop modes at ζ ≈ 0.06–0.09, and ζ ≈ 0.008 at ~5 Hz with 20 %
-    less flow gain).
+
+def feedback_block(feedback: ForceFeedback, sample_time: float, unit: str = "A"
+                   ) -> CasadiBlock:
+    """The force feedback as a block: ``force_error`` (4) [N] -> ``feedback`` (4) [unit]."""
+    return CasadiBlock(feedback.casadi_step(), [Signal("force_error", 4, "N")],
+                       [Signal("feedback", 4, unit)], sample_time,
+                       x0=np.asarray(feedback.initial_state(), float), name=feedback.name)
+
+
+def force_loop_block(plant: Plant, feedback: ForceFeedback, sample_time: float,
+                     servo: ValveServo | None = None) -> Block:
+    """The EH force loop: ``force`` (desired, N), ``plant_state``, ``road`` -> ``command``.
+
+    The composition (:func:`~ehas.solvers.block.connect`) of the force error, the feedback
+    (:func:`feedback_block`) and the valve servo; its state is the feedback's.
     """
-    return CascadeController(outer, plant, inner, servo)
+    if plant.kind == "ideal":
+        raise ParameterError("force_loop_block: plant has ideal actuators; allowed: an EH "
+                             "plant ('eh' or 'two-chamber')")
+    servo = servo or ValveServo()
+    x_port = state_signal(plant)
+    unit = plant.actuator.command_unit
+    error = static_block("force_error", [FORCE, x_port], [Signal("force_error", 4, "N")],
+                         lambda f, x: f - plant.force(x, ca.SX.zeros(4)))
+    valve = static_block("valve_servo", [x_port, ROAD, Signal("feedback", 4, unit)],
+                         [Signal("command", 4, unit)],
+                         lambda x, q, fb: servo.command(plant, x, q, fb))
+    return connect([error, feedback_block(feedback, sample_time, unit), valve],
+                   inputs=["force", "plant_state", "road"], outputs=["command"],
+                   name="force_loop")
+
+
+def for_plant(outer: Block | ForceLawDesign, plant: Plant,
+              inner: ForceFeedback | None = None, servo: ValveServo | None = None) -> Block:
+    """The controller block that runs the force law ``outer`` on ``plant``.
+
+    ``outer`` is a force-law block or a design that gives one (``outer.block()``).  For EH
+    plants the force loop is ``inner`` with the valve servo ``servo`` (default
+    :class:`ValveServo`), composed by :func:`force_loop_block`.  The default ``inner`` is
+    the tuned fractional-order PID of
+    :func:`ehas.design.fullcar.force_fopid.default_force_fopid`, discretised at the law's
+    sample time; the plain :class:`PIForceLoop` must be asked for by name (on the seed set
+    it leaves ~9 Hz loop modes at ζ ≈ 0.06–0.09, and ζ ≈ 0.008 at ~5 Hz with 20 % less
+    flow gain).
+
+    Returns a new block named ``outer.name`` (plus ``"@ideal"`` on ideal actuators), state
+    ``[law state, force-loop state]``, inputs ``plant_state``, ``road``, output
+    ``command``.
+    """
+    law = outer if isinstance(outer, Block) else outer.block()
+    dt = law.sample_time
+    if dt is None:
+        raise ParameterError(f"for_plant: force law {law.name!r} has no sample time")
+    select = body_state_block(plant)
+    if plant.kind == "ideal":
+        unit = static_block("force_command", [FORCE], [Signal("command", 4, "N")],
+                            lambda f: f)
+        return connect([select, law, unit], inputs=["plant_state", "road"],
+                       outputs=["command"], name=f"{law.name}@ideal")
+    if inner is None:
+        inner = default_force_fopid(plant.params, dt=dt)
+    loop = force_loop_block(plant, inner, dt, servo)
+    return connect([select, law, loop], inputs=["plant_state", "road"], outputs=["command"],
+                   name=law.name)
+
+
+class CascadeController(CasadiLawController):
+    """Transitional: a :class:`ForceController` (bare ``force_law()``) run on a plant.
+
+    Kept for the QP-MPC's force loop until it is a block; the law is the block of
+    :func:`for_plant`, composed from the force law's function.
+    """
+
+    def __init__(self, outer: ForceController, plant: Plant,
+                 inner: ForceFeedback | None = None, servo: ValveServo | None = None) -> None:
+        self.block = for_plant(force_block(outer), plant, inner, servo)
+        self.name = self.block.name
+        self.sample_time = outer.sample_time
+
+    def initial_law_state(self) -> np.ndarray:
+        return self.block.initial_state()
+
+    def casadi_law(self) -> ca.Function:
+        return self.block.step_function()

@@ -93,16 +93,24 @@ from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
-import scipy.linalg as sla
 
-from ehas.design.fullcar.force_loop import force_law_function
+from ehas.design.fullcar.force_loop import BODY_STATE, FORCE, force_block, force_law_function
 from ehas.design.fuzzy import FuzzySettings, RobustRMPCLaw, build_robust_law
 from ehas.design.lie import ControlAffineSystem
 from ehas.design.rmpc import RMPCLaw, derive_rmpc
-from ehas.errors import DesignError, ParameterError
+from ehas.errors import ParameterError
 from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
-from ehas.models.vehicle import N_BODY_STATES, FullCar
+from ehas.models.vehicle import (
+    BODY_STATE_NAMES,
+    BODY_STATE_SCALES,
+    BODY_STATE_UNITS,
+    N_BODY_STATES,
+    FullCar,
+)
+from ehas.solvers.block import Block, CasadiBlock, Signal, connect, static_block
+from ehas.solvers.modes import ModeReport, damping, loop_modes
+from ehas.solvers.plant import CasadiPlant
 from ehas.solvers.protocol import CasadiLawController
 
 __all__ = [
@@ -330,190 +338,54 @@ def fullcar_system(params: SuspensionParams, outputs: Sequence[str] = DEFAULT_OU
 # --------------------------------------------------------------------------------------------
 
 
-def _damping(lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Natural frequency [Hz] and damping ratio of continuous eigenvalues [1/s].
-
-    ζ = −Re λ / |λ|; an eigenvalue at the origin (a pure integrator) is reported as ζ = 0,
-    i.e. undamped.
-    """
-    mag = np.abs(lam)
-    scale = max(float(np.max(mag)) if mag.size else 1.0, 1.0)
-    tiny = mag <= 1e-12 * scale
-    zeta = np.where(tiny, 0.0, -lam.real / np.where(tiny, 1.0, mag))
-    return mag / (2.0 * math.pi), zeta
+_damping = damping
 
 
-@dataclass(frozen=True, eq=False)
-class ModeReport:
-    """Eigen-analysis of a linearised closed loop (plant and law together).
-
-    Frequencies are natural frequencies |λ|/(2π) [Hz]; damping ratios ζ = −Re λ/|λ|
-    (negative: unstable).  Complex pairs appear twice.
-    """
-
-    eigenvalues: np.ndarray | None
-    """Continuous closed-loop eigenvalues [1/s] (None for a law with internal states, whose
-    continuous closed loop is not defined)."""
-    frequencies_hz: np.ndarray | None
-    """Natural frequencies of ``eigenvalues`` [Hz]."""
-    damping: np.ndarray | None
-    """Damping ratios of ``eigenvalues``."""
-    sampled_eigenvalues_z: np.ndarray
-    """Eigenvalues of the sampled closed loop (ZOH at ``sample_time``), z-plane."""
-    sampled_eigenvalues: np.ndarray
-    """The same mapped back by log(z)/Δt [1/s]."""
-    sampled_frequencies_hz: np.ndarray
-    """Natural frequencies of ``sampled_eigenvalues`` [Hz]."""
-    sampled_damping: np.ndarray
-    """Damping ratios of ``sampled_eigenvalues``."""
-    sample_time: float
-    """Δt [s] of the sampled analysis."""
-    threshold: float
-    """ζ below which a mode counts as poorly damped."""
-
-    @property
-    def worst_damping(self) -> float:
-        """Smallest ζ over the continuous (if available) and the sampled modes."""
-        vals = [float(np.min(self.sampled_damping))]
-        if self.damping is not None:
-            vals.append(float(np.min(self.damping)))
-        return min(vals)
-
-    @property
-    def worst_mode(self) -> tuple[float, float]:
-        """(frequency [Hz], ζ) of the least damped mode (continuous if available)."""
-        if self.damping is not None and self.frequencies_hz is not None:
-            i = int(np.argmin(self.damping))
-            return float(self.frequencies_hz[i]), float(self.damping[i])
-        i = int(np.argmin(self.sampled_damping))
-        return float(self.sampled_frequencies_hz[i]), float(self.sampled_damping[i])
-
-    @property
-    def stable(self) -> bool:
-        """All sampled eigenvalues strictly inside the unit circle (and, if available, all
-        continuous ones in the open left half plane)."""
-        ok = bool(np.all(np.abs(self.sampled_eigenvalues_z) < 1.0))
-        if self.eigenvalues is not None:
-            ok = ok and bool(np.all(self.eigenvalues.real < 0.0))
-        return ok
-
-    def poorly_damped(self) -> list[tuple[float, float]]:
-        """Distinct (frequency [Hz], ζ) with ζ below ``threshold``, continuous or sampled,
-        sorted by ζ (pairs merged to 1e-6 relative)."""
-        found: list[tuple[float, float]] = []
-        sets = [(self.sampled_frequencies_hz, self.sampled_damping)]
-        if self.frequencies_hz is not None and self.damping is not None:
-            sets.insert(0, (self.frequencies_hz, self.damping))
-        for freqs, zetas in sets:
-            for f, z in zip(freqs, zetas, strict=True):
-                if z < self.threshold and not any(
-                        abs(f - g) <= 1e-6 * max(f, 1e-9) + 1e-9 and abs(z - y) <= 1e-6
-                        for g, y in found):
-                    found.append((float(f), float(z)))
-        return sorted(found, key=lambda fz: fz[1])
-
-    @property
-    def all_damped(self) -> bool:
-        """No mode below the threshold."""
-        return not self.poorly_damped()
-
-    def table(self) -> str:
-        """Plain-text table of the distinct modes (frequency, ζ), continuous and sampled."""
-        lines = ["  f [Hz]     zeta   (continuous)     f [Hz]     zeta   (sampled)"]
-        cont = (list(zip(self.frequencies_hz, self.damping, strict=True))
-                if self.frequencies_hz is not None and self.damping is not None else [])
-        samp = list(zip(self.sampled_frequencies_hz, self.sampled_damping, strict=True))
-
-        def distinct(pairs: list) -> list:
-            out: list = []
-            for f, z in sorted(pairs, key=lambda fz: (fz[0], fz[1])):
-                new_f = not out or abs(f - out[-1][0]) > 1e-9 * max(f, 1.0)
-                if new_f or abs(z - out[-1][1]) > 1e-9:
-                    out.append((float(f), float(z)))
-            return out
-
-        cont, samp = distinct(cont), distinct(samp)
-        for k in range(max(len(cont), len(samp))):
-            left = f"{cont[k][0]:9.3f} {cont[k][1]:8.3f}" if k < len(cont) else " " * 18
-            right = f"{samp[k][0]:9.3f} {samp[k][1]:8.3f}" if k < len(samp) else ""
-            lines.append(f"{left}                {right}")
-        return "\n".join(lines)
+def car_plant(car: FullCar) -> CasadiPlant:
+    """The force-input full car (14 states, forces in N, road heights in m) as a plant."""
+    fun = ca.Function("full_car", [car.x, car.u, car.q], [car.rhs(car.x, car.u, car.q)],
+                      ["x", "u", "q"], ["xdot"])
+    return CasadiPlant("full-car/force", fun, BODY_STATE_NAMES, BODY_STATE_UNITS,
+                       runaway_indices=tuple(range(7)), scales=BODY_STATE_SCALES)
 
 
-def _zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    n, m = b.shape
-    big = np.zeros((n + m, n + m))
-    big[:n, :n], big[:n, n:] = a, b
-    e = sla.expm(big * dt)
-    return e[:n, :n], e[:n, n:]
+def _as_controller(law: Block, n_x: int) -> Block:
+    """A force law (body_state, road -> force) on a force-input plant of ``n_x`` states as
+    a controller block (plant_state, road -> command)."""
+    x_port = Signal("plant_state", n_x, "-")
+    select = static_block("body_state_of_plant", [x_port], [BODY_STATE],
+                          lambda x: x[:N_BODY_STATES])
+    command = static_block("force_command", [FORCE], [Signal("command", 4, "N")],
+                           lambda f: f)
+    return connect([select, law, command], inputs=["plant_state", "road"],
+                   outputs=["command"], name=law.name)
 
 
-def _law_function(law: Any) -> tuple[ca.Function, str]:
-    """Normalise ``law`` to a casadi Function (c, x, q) -> (c_next, u) and its kind."""
-    if isinstance(law, FullCarRMPC):
-        law = law.law
-    if isinstance(law, RMPCController):
-        law = law.rmpc.law
-    if isinstance(law, RMPCLaw):
-        fun = law.law_unsaturated
-        x = ca.SX.sym("x", law.n_x)
-        q = ca.SX.sym("q", law.n_p)
-        c = ca.SX.sym("c", 0)
-        u = fun(x, ca.DM.zeros(law.n_w), q)
-        return ca.Function("lin_law", [c, x, q], [c, u]), "memoryless"
-    if callable(getattr(law, "force_law", None)):
-        return law.force_law(), "force"
-    if callable(getattr(law, "casadi_law", None)):
-        return law.casadi_law(), "plant"
-    if isinstance(law, ca.Function):
-        if law.n_in() == 3 and law.n_out() == 2:
-            return law, "plant"
-        if law.n_in() == 3 and law.n_out() == 1:
-            x = ca.SX.sym("x", law.size1_in(0))
-            q = ca.SX.sym("q", law.size1_in(2))
-            c = ca.SX.sym("c", 0)
-            return ca.Function("lin_law", [c, x, q],
-                               [c, law(x, ca.DM.zeros(law.size1_in(1)), q)]), "memoryless"
-    raise ParameterError(
-        f"law: got {type(law).__name__}; allowed: RMPCLaw, FullCarRMPC, RMPCController, a "
-        "ForceController (force_law), a LawController (casadi_law) or a casadi.Function "
-        "(x, w, p) -> u or (law_state, state, road) -> (law_state_next, command)")
+def closed_loop_modes(law: Block | RMPCLaw, plant_or_car: FullCar | Plant, *,
+                      sample_time: float = 1e-3, threshold: float = 0.1,
+                      warn: bool = True) -> ModeReport:
+    r"""Eigenvalues of the linearised closed loop of a plant and a law, at rest.
 
-
-def _initial_law_state(law: Any, n_c: int) -> np.ndarray:
-    getter = getattr(law, "initial_law_state", None)
-    if callable(getter):
-        c0 = np.asarray(getter(), dtype=float).reshape(-1)
-        if c0.size == n_c:
-            return c0
-    return np.zeros(n_c)
-
-
-def closed_loop_modes(law: Any, plant_or_car: FullCar | Plant, *, sample_time: float = 1e-3,
-                      threshold: float = 0.1, warn: bool = True) -> ModeReport:
-    r"""Eigenvalues of the linearised closed loop of a plant and a law, at the origin.
-
-    The plant is linearised at rest (:meth:`FullCar.linear` or :meth:`Plant.linear`), the
-    law by CasADi Jacobians at the origin with zero reference and zero road
-    (:math:`u = K_x x + K_c c`, :math:`c^+ = F_x x + F_c c` for a law with internal state c).
+    The analysis is :func:`ehas.solvers.modes.loop_modes` with the ``"zoh"`` method: the
+    plant linearised at rest and held over Δt, the law by CasADi Jacobians at its initial
+    state with zero road (:math:`u = K_x x + K_c c`, :math:`c^+ = F_x x + F_c c`).
 
     * Continuous: :math:`\dot x = (A + B K_x) x`, for laws without internal state.
-    * Sampled: the plant discretised with zero-order hold over :math:`\Delta t`, the law
-      evaluated at the samples, as in the simulator:
-      :math:`x^+ = (A_d + B_d K_x) x + B_d K_c c`, :math:`c^+ = F_x x + F_c c`.  The
-      eigenvalues :math:`z` are mapped back by :math:`\lambda = \log(z)/\Delta t`.
+    * Sampled: :math:`x^+ = (A_d + B_d K_x) x + B_d K_c c`, :math:`c^+ = F_x x + F_c c`;
+      the eigenvalues :math:`z` are mapped back by :math:`\lambda = \log(z)/\Delta t`.
 
-    For an :class:`RMPCController` the nominal law is analysed: with zero initial weights
-    and robust gains the FLS and robust terms vanish at the origin (their local
-    linearisation there is not defined: :math:`|\varphi|` and the projections are not
-    differentiable at zero).
+    Analyse an RMPC's nominal law (``RMPCController(...).rmpc.law``): with zero initial
+    weights and robust gains the FLS and robust terms vanish at the origin, and their local
+    linearisation there is not defined.
 
     Parameters
     ----------
-    law : RMPCLaw, FullCarRMPC, RMPCController, ForceController, LawController or casadi.Function
-        A force-level law (14 body states in, 4 forces out) for a :class:`FullCar` or an ideal
-        :class:`Plant`; a law over the whole plant state (a spool-level law, or a cascade from
-        :func:`~ehas.design.fullcar.force_loop.for_plant`) for an EH plant.
+    law : Block or RMPCLaw
+        A controller block (``plant_state``, ``road`` -> ``command``, e.g. from
+        :func:`~ehas.design.fullcar.force_loop.for_plant`), a force-law block
+        (``body_state``, ``road`` -> ``force``) for a :class:`FullCar` or an ideal
+        :class:`Plant`, or an :class:`~ehas.design.rmpc.RMPCLaw` over the plant's state
+        (analysed unsaturated).
     plant_or_car : FullCar or Plant
     sample_time : float
         Controller period Δt [s], > 0.
@@ -521,10 +393,6 @@ def closed_loop_modes(law: Any, plant_or_car: FullCar | Plant, *, sample_time: f
         ζ below which a mode is reported, in [0, 1].
     warn : bool
         Emit a :class:`DesignWarning` naming every poorly damped mode's frequency.
-
-    Returns
-    -------
-    ModeReport
 
     Raises
     ------
@@ -535,57 +403,30 @@ def closed_loop_modes(law: Any, plant_or_car: FullCar | Plant, *, sample_time: f
     """
     dt = _finite("sample_time", sample_time, low=0.0, strict=True)
     thr = _finite("threshold", threshold, low=0.0, high=1.0)
-    fun, _kind = _law_function(law)
     if isinstance(plant_or_car, FullCar):
-        lin = plant_or_car.linear()
-        n_x, x0, n_body_only = plant_or_car.n_states, np.zeros(plant_or_car.n_states), True
+        plant: CasadiPlant | Plant = car_plant(plant_or_car)
+        x0 = np.zeros(plant_or_car.n_states)
     elif isinstance(plant_or_car, Plant):
-        lin = plant_or_car.linear()
-        n_x, x0 = plant_or_car.n_states, plant_or_car.rest_state()
-        n_body_only = plant_or_car.n_states == N_BODY_STATES
+        plant, x0 = plant_or_car, plant_or_car.rest_state()
     else:
         raise ParameterError(f"plant_or_car: got {type(plant_or_car).__name__}; allowed: "
                              "FullCar or Plant")
-    a, b = np.asarray(lin.A), np.asarray(lin.B)
-    n_c = int(fun.size1_in(0))
-    n_law_x = int(fun.size1_in(1))
-    if n_law_x != n_x:
-        hint = (" (a force law on an EH plant: wrap it with "
-                "ehas.design.fullcar.force_loop.for_plant)"
-                if n_law_x == N_BODY_STATES and not n_body_only else "")
-        raise ParameterError(f"law: takes a state of size {n_law_x}, the plant has {n_x} "
-                             f"states; allowed: equal sizes{hint}")
-    if int(fun.size1_out(1)) != b.shape[1] or int(fun.size1_in(2)) != 4:
-        raise ParameterError(f"law: gives {fun.size1_out(1)} commands and takes "
-                             f"{fun.size1_in(2)} road inputs; allowed: {b.shape[1]} and 4")
-    c = ca.SX.sym("c", n_c)
-    x = ca.SX.sym("x", n_x)
-    q = ca.SX.sym("q", 4)
-    c_next, u = fun(c, x, q)
-    jac = ca.Function("law_jac", [c, x, q], [ca.jacobian(u, x), ca.jacobian(u, c),
-                                              ca.jacobian(c_next, x), ca.jacobian(c_next, c)])
-    c0 = _initial_law_state(law, n_c)
-    kx, kc, fx, fc = (np.asarray(m, dtype=float).reshape(s) for m, s in zip(
-        jac(c0, x0, np.zeros(4)), [(b.shape[1], n_x), (b.shape[1], n_c), (n_c, n_x),
-                                   (n_c, n_c)], strict=True))
-    for name, m in (("dU/dx", kx), ("dU/dc", kc), ("dc+/dx", fx), ("dc+/dc", fc)):
-        if not np.all(np.isfinite(m)):
-            raise DesignError(f"closed_loop_modes: the law's Jacobian {name} at the origin is "
-                              "not finite; allowed: a law differentiable at rest")
-    cont = None
-    if n_c == 0:
-        cont = np.linalg.eigvals(a + b @ kx)
-    ad, bd = _zoh(a, b, dt)
-    big = np.block([[ad + bd @ kx, bd @ kc], [fx, fc]]) if n_c else ad + bd @ kx
-    zs = np.linalg.eigvals(big).astype(complex)
-    mag = np.maximum(np.abs(zs), 1e-300)
-    mapped = (np.log(mag) + 1j * np.angle(zs)) / dt
-    s_freq, s_zeta = _damping(mapped)
-    c_freq, c_zeta = _damping(cont) if cont is not None else (None, None)
-    report = ModeReport(eigenvalues=cont, frequencies_hz=c_freq, damping=c_zeta,
-                        sampled_eigenvalues_z=zs, sampled_eigenvalues=mapped,
-                        sampled_frequencies_hz=s_freq, sampled_damping=s_zeta,
-                        sample_time=dt, threshold=thr)
+    if isinstance(law, RMPCLaw):
+        if law.n_x != plant.n_states:
+            raise ParameterError(f"law: takes a state of size {law.n_x}, the plant has "
+                                 f"{plant.n_states} states; allowed: equal sizes")
+        law = law.block(dt, saturated=False)
+    if not isinstance(law, Block):
+        raise ParameterError(f"law: got {type(law).__name__}; allowed: a Block (a force law's "
+                             ".block(), for_plant(...)) or an RMPCLaw")
+    if "force" in law.output_names and "body_state" in law.input_names:
+        if plant.n_states != N_BODY_STATES:
+            raise ParameterError(
+                f"law: {law.name!r} is a force law (14 body states in, forces out), the plant "
+                f"has {plant.n_states} states; allowed: a force-input plant (a force law on "
+                "an EH plant: wrap it with ehas.design.fullcar.force_loop.for_plant)")
+        law = _as_controller(law, plant.n_states)
+    report = loop_modes(plant, law, sample_time=dt, method="zoh", threshold=thr, x0=x0)
     if warn:
         bad = report.poorly_damped()
         if bad:
@@ -851,6 +692,11 @@ class RMPCController:
         self._cache = force_law_function(f"force_{self.name.replace('-', '_')}", n_state, body,
                                          {"cse": True})
         return self._cache
+
+    def block(self) -> CasadiBlock:
+        """The force law as a block: ``body_state``, ``road`` -> ``force`` [N]; its state
+        is the adaptive state (empty for ``rmpc-nominal``)."""
+        return force_block(self)
 
 
 class SpoolRMPCController(CasadiLawController):

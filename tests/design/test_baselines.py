@@ -73,10 +73,11 @@ def test_skyhook_on_the_eh_plant_is_a_cascade() -> None:
     ctrl = for_plant(Skyhook(SEED), plant)
     assert ctrl.name == "skyhook"
     assert for_plant(Skyhook(SEED), Plant(SEED, "ideal")).name == "skyhook@ideal"
-    law = ctrl.casadi_law()
+    assert ctrl.input_names == ("plant_state", "road") and ctrl.output_names == ("command",)
+    law = ctrl.step_function()
     assert law.size1_in(1) == 22 and law.size1_out(1) == 4
     # At rest the cascade commands nothing.
-    _, cmd = law(ctrl.initial_law_state(), plant.rest_state(), np.zeros(4))
+    _, cmd = law(ctrl.initial_state(), plant.rest_state(), np.zeros(4))
     np.testing.assert_allclose(np.array(cmd).ravel(), 0.0, atol=1e-15)
 
 
@@ -285,6 +286,6 @@ def test_casadi_law_of_lqr_through_for_plant_matches_gain() -> None:
     plant = Plant(SEED, "ideal")
     ctrl = for_plant(LQR(SEED), plant)
     x = np.random.default_rng(4).normal(size=14)
-    _, u = ctrl.casadi_law()(np.zeros(0), x, np.zeros(4))
+    _, u = ctrl.step_function()(np.zeros(0), x, np.zeros(4))
     np.testing.assert_allclose(np.array(u).ravel(), -LQR(SEED).gain @ x, rtol=1e-12)
-    assert isinstance(ctrl.casadi_law(), ca.Function)
+    assert isinstance(ctrl.step_function(), ca.Function) and ctrl.exportable

@@ -392,7 +392,7 @@ def test_modes_of_a_force_controller_match_its_own_closed_loop():
     from ehas.design.fullcar.baselines import LQR
 
     lqr = LQR(PARAMS)
-    modes = closed_loop_modes(lqr, FullCar(PARAMS.vehicle), warn=False)
+    modes = closed_loop_modes(lqr.block(), FullCar(PARAMS.vehicle), warn=False)
     expected = np.sort_complex(np.linalg.eigvals(lqr.closed_loop()))
     got = np.sort_complex(modes.eigenvalues)
     # Same matrix A − BK built two ways (CasADi Jacobian of the law vs the stored gain):
@@ -407,4 +407,4 @@ def test_modes_of_a_force_controller_match_its_own_closed_loop():
 
 def test_force_law_on_eh_plant_is_rejected_with_a_hint():
     with pytest.raises(ParameterError, match="for_plant"):
-        closed_loop_modes(RMPCController(PARAMS, robust=False), Plant(PARAMS, "eh"))
+        closed_loop_modes(RMPCController(PARAMS, robust=False).block(), Plant(PARAMS, "eh"))

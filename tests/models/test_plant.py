@@ -16,8 +16,8 @@ from ehas.models.params import load_preset
 from ehas.models.plant import SIGNAL_NAMES, Plant
 from ehas.models.road import bump_road
 from ehas.models.vehicle import FullCar
+from ehas.solvers.block import Block, Signal, static_block
 from ehas.solvers.integrate import SimulationSettings, rk4_step_function, simulate
-from ehas.solvers.protocol import CasadiLawController
 
 SEED = load_preset("seed")
 V, H = SEED.vehicle, SEED.hydraulics
@@ -25,17 +25,11 @@ A_, B_, L_ = 1.4, 1.7, 1.5
 T = np.array([[1, -A_, L_ / 2], [1, -A_, -L_ / 2], [1, B_, L_ / 2], [1, B_, -L_ / 2]])
 
 
-class ConstantCommand(CasadiLawController):
-    """A law holding the valve commands constant (compiled into the loop)."""
-
-    def __init__(self, command: np.ndarray, n_states: int, name: str = "constant") -> None:
-        self._cmd = np.asarray(command, float)
-        self._n = n_states
-        self.name = name
-
-    def casadi_law(self) -> ca.Function:
-        c, x, q = ca.SX.sym("c", 0), ca.SX.sym("x", self._n), ca.SX.sym("q", 4)
-        return ca.Function("law_constant", [c, x, q], [c, ca.DM(self._cmd)])
+def constant_command(command: np.ndarray, n_states: int, name: str = "constant") -> Block:
+    """A block holding the valve commands constant (compiled into the loop)."""
+    cmd = ca.DM(np.asarray(command, float))
+    return static_block(name, [Signal("plant_state", n_states, "-"), Signal("road", 4, "m")],
+                        [Signal("command", 4, "A")], lambda x, q: cmd)
 
 
 def test_sizes_and_names() -> None:
@@ -148,7 +142,7 @@ def test_clip_count_positive_when_forced_beyond_stall() -> None:
     x0[14:18] = [1.1 * stall, 0.5 * stall, 1.1 * stall, 0.5 * stall]
     x0[18:22] = 0.5 * H.spool_limit
     road = bump_road(20 / 3.6, 0.05, 1e-4, V.wheelbase, height=0.0)
-    res = simulate(plant, ConstantCommand(np.ones(4), plant.n_states), road, x0=x0)
+    res = simulate(plant, constant_command(np.ones(4), plant.n_states), road, x0=x0)
     assert res.clip_count > 0
     # The flag agrees with the sign condition sgn(x_v) U > A_p P_s on the recorded states.
     u, xv = res.states[:, 14:18], res.states[:, 18:22]

@@ -15,6 +15,7 @@ from ehas.errors import ParameterError, SimulationError
 from ehas.models.params import load_preset
 from ehas.models.plant import SIGNAL_NAMES, Plant
 from ehas.models.road import bump_road
+from ehas.solvers.block import Block, PythonBlock, Signal, static_block
 from ehas.solvers.integrate import (
     SimulationResult,
     SimulationSettings,
@@ -22,42 +23,27 @@ from ehas.solvers.integrate import (
     simulate,
     state_scales,
 )
-from ehas.solvers.protocol import CasadiLawController, Measurement, offers_law
+from ehas.solvers.protocol import Measurement
 
 SEED = load_preset("seed")
 WHEELBASE = SEED.vehicle.wheelbase
 
 
-class PythonOnly:
-    """Wraps a law controller and hides its CasADi law: forces the Python loop."""
-
-    def __init__(self, inner: CasadiLawController) -> None:
-        self.inner = inner
-        self.name = inner.name
-        self.sample_time = inner.sample_time
-
-    def reset(self, plant_state0: np.ndarray) -> None:
-        self.inner.reset(plant_state0)
-
-    def step(self, t: float, measurement: Measurement) -> np.ndarray:
-        return self.inner.step(t, measurement)
+def python_only(inner: Block) -> PythonBlock:
+    """The same controller as a Python block (numeric steps): forces the Python loop."""
+    return PythonBlock(inner.name, inner.sample_time, inner.inputs, inner.outputs,
+                       step=inner.step, n_states=inner.n_states, x0=inner.initial_state())
 
 
-class Law(CasadiLawController):
+def law_block(name: str, n_states: int, fn) -> Block:
     """A memoryless law ``command = fn(plant_state)`` built from an SX expression."""
-
-    def __init__(self, name: str, n_states: int, fn) -> None:
-        self.name = name
-        self._n = n_states
-        self._fn = fn
-
-    def casadi_law(self) -> ca.Function:
-        c, x, q = ca.SX.sym("c", 0), ca.SX.sym("x", self._n), ca.SX.sym("q", 4)
-        return ca.Function("law_test", [c, x, q], [c, self._fn(x)])
+    return static_block(name, [Signal("plant_state", n_states, "-"), Signal("road", 4, "m")],
+                        [Signal("command", 4, "N")], lambda x, q: fn(x))
 
 
 class NanCommand:
-    """A Python controller that returns NaN from its third sample on."""
+    """A Python controller of the transitional step(t, Measurement) protocol (adapted by
+    legacy_block) that returns NaN from its third sample on."""
 
     name = "nan-maker"
     sample_time = 1e-3
@@ -74,9 +60,9 @@ def test_compiled_and_python_loops_agree() -> None:
     plant = Plant(SEED, "eh")
     road = bump_road(20 / 3.6, 1.5, 1e-4, WHEELBASE)
     ctrl = for_plant(Skyhook(SEED), plant)
-    assert offers_law(ctrl) and not offers_law(PythonOnly(ctrl))
+    assert ctrl.exportable and not python_only(ctrl).exportable
     fast = simulate(plant, ctrl, road)
-    slow = simulate(plant, PythonOnly(for_plant(Skyhook(SEED), plant)), road)
+    slow = simulate(plant, python_only(for_plant(Skyhook(SEED), plant)), road)
     assert fast.meta["loop"] == "compiled" and slow.meta["loop"] == "python"
     assert fast.states.shape == slow.states.shape == (1500, 22)
     scale = state_scales(plant)
@@ -140,7 +126,7 @@ def test_nan_from_a_law_stops_with_time_state_index_and_name() -> None:
     # sqrt of a negative number is NaN: the law fails at the very first tick.  The RK4
     # stages carry the NaN force into every state of the first step, the first of which is
     # state 0 at t = control_dt.
-    law = Law("nan-law", plant.n_states, lambda x: ca.sqrt(-1.0 - x[0:4] ** 2))
+    law = law_block("nan-law", plant.n_states, lambda x: ca.sqrt(-1.0 - x[0:4] ** 2))
     with pytest.raises(SimulationError) as info:
         simulate(plant, law, road)
     msg = str(info.value)
@@ -167,9 +153,9 @@ def test_destabilising_law_stops_as_runaway(python_loop: bool) -> None:
     plant = Plant(SEED, "ideal")
     road = bump_road(20 / 3.6, 20.0, 1e-3, WHEELBASE)
     gain = 46e3
-    law = Law("anti-skyhook", plant.n_states,
+    law = law_block("anti-skyhook", plant.n_states,
               lambda x: gain * plant.car.corner_velocities(x[:14]))
-    ctrl = PythonOnly(law) if python_loop else law
+    ctrl = python_only(law) if python_loop else law
     with pytest.raises(SimulationError) as info:
         simulate(plant, ctrl, road, SimulationSettings(runaway_limit=0.5))
     msg = str(info.value)
