@@ -461,7 +461,12 @@ def export_controller(name: str, out_dir: Path, config: StudyConfig, *,
         load_ctypes,
         verify,
     )
-    controller, plant = build_controller(name, config)
+    base, ideal = parse_controller(name)
+    plant = Plant(config.params, "ideal" if ideal else "eh")
+    # the design and force loop are built here, so that their states can be named
+    outer = _BUILDERS[base](config, plant) if base in _BUILDERS else None
+    inner = None if ideal or outer is None else _force_feedback(config, plant)
+    controller, plant = build_controller(name, config, outer=outer)
     if not (isinstance(controller, Block) and controller.exportable):
         raise ParameterError(
             f"controller {name!r} has no CasADi law to export; for qp-mpc use "
@@ -488,11 +493,11 @@ def export_controller(name: str, out_dir: Path, config: StudyConfig, *,
     outputs = [SignalDoc(*spec) for spec in spec_out if spec[1] > 0]
     samples = operating_samples(name, config, n=n_verify)
     example = np.array([np.concatenate(s) for s in samples[:20]])
-    x0 = np.asarray(controller.initial_law_state(), float).reshape(-1)
+    x0 = np.asarray(controller.initial_state(), float).reshape(-1)
     settings = ExportSettings(name=cname, precision=precision)
     export = export_c(law, out_dir, settings=settings, inputs=inputs, outputs=outputs,
                       example_inputs_csv=example, initial_state=x0,
-                      state_names=_law_state_names(controller, x0.size), force=force)
+                      state_names=_law_state_names(outer, inner, x0.size), force=force)
     summary: dict[str, Any] = {
         "controller": name, "c_file": str(export.c_file), "header": str(export.h_file),
         "c_size_bytes": export.c_size_bytes, "n_instructions": export.n_instructions,
@@ -516,36 +521,40 @@ def export_controller(name: str, out_dir: Path, config: StudyConfig, *,
 _CORNERS = ("FL", "FR", "RL", "RR")
 
 
-def _law_state_names(controller: Any, n_states: int) -> list[str]:
+def _law_state_names(outer: Any, inner: Any, n_states: int) -> list[str]:
     """A name for every element of a controller's law state, for the exported README.
 
-    A cascade's state is the outer law's (for the robust RMPC: the FLS weights ω̂, channel
-    by channel and rule by rule, then the robust gains α̂) followed by the force loop's
-    (per corner: integral-path filter states, derivative-path filter states, the
-    anti-windup memory).  A state this function does not know is ``law_state[k]``.
+    A controller's state is the force law's (``outer``; for the robust RMPC: the FLS
+    weights ω̂, channel by channel and rule by rule, then the robust gains α̂) followed by
+    the force loop's (``inner``; for the FOPID, per corner: integral-path filter states,
+    derivative-path filter states, the anti-windup memory).  A state this function does not
+    know is ``law_state[k]``.
     """
-    names: list[str] = []
-    outer = getattr(controller, "outer", None)
-    robust = getattr(outer, "robust_law", None)
-    n_outer = int(np.asarray(outer.initial_law_state()).size) if outer is not None else 0
-    if robust is not None and robust.n_adaptive_states == n_outer:
-        m = len(robust.P_matrices)
-        if robust.use_fls:
-            names += [f"fls_weight.channel{i}.rule{j}" for i in range(m)
-                      for j in range(robust.n_rules)]
-        if robust.use_robust:
-            names += [f"robust_gain.channel{i}" for i in range(m)]
-    else:
-        names += [f"outer_state[{k}]" for k in range(n_outer)]
-    inner = getattr(controller, "inner", None)
+    inner_names: list[str] = []
     sos_i, sos_d = getattr(inner, "sos_i", None), getattr(inner, "sos_d", None)
     if inner is not None and sos_i is not None and sos_d is not None \
             and getattr(inner, "n_channels", 0) == len(_CORNERS) \
             and inner.states_per_channel == 2 * (len(sos_i) + len(sos_d)) + 1:
         for corner in _CORNERS:
-            names += [f"force_loop.{corner}.integral[{k}]" for k in range(2 * len(sos_i))]
-            names += [f"force_loop.{corner}.derivative[{k}]" for k in range(2 * len(sos_d))]
-            names.append(f"force_loop.{corner}.anti_windup")
+            inner_names += [f"force_loop.{corner}.integral[{k}]" for k in range(2 * len(sos_i))]
+            inner_names += [f"force_loop.{corner}.derivative[{k}]"
+                            for k in range(2 * len(sos_d))]
+            inner_names.append(f"force_loop.{corner}.anti_windup")
+    elif inner is not None and hasattr(inner, "initial_state"):
+        inner_names = [f"force_loop[{k}]" for k in range(np.asarray(inner.initial_state()).size)]
+    n_outer = n_states - len(inner_names)
+    robust = getattr(outer, "robust_law", None)
+    outer_names: list[str] = []
+    if robust is not None and robust.n_adaptive_states == n_outer:
+        m = len(robust.P_matrices)
+        if robust.use_fls:
+            outer_names += [f"fls_weight.channel{i}.rule{j}" for i in range(m)
+                            for j in range(robust.n_rules)]
+        if robust.use_robust:
+            outer_names += [f"robust_gain.channel{i}" for i in range(m)]
+    else:
+        outer_names = [f"force_law_state[{k}]" for k in range(max(n_outer, 0))]
+    names = outer_names + inner_names
     if len(names) != n_states or len(set(names)) != n_states:
         return [f"law_state[{k}]" for k in range(n_states)]
     return names

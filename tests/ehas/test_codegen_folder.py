@@ -25,7 +25,7 @@ def test_rmpc_export_folder(tmp_path, capsys) -> None:
     assert "./main example_inputs.csv" in readme and "./main inputs.csv" not in readme
     # the initial state: one row per law state, with the controller's own values
     controller, _ = build_controller("rmpc", StudyConfig())
-    x0 = controller.initial_law_state()
+    x0 = controller.initial_state()
     rows = (out / "initial_state.csv").read_text().splitlines()[1:]
     assert len(rows) == x0.size == 115
     np.testing.assert_array_equal([float(r.split(",")[2]) for r in rows], x0)
