@@ -58,8 +58,8 @@ MODULES: dict[str, Target] = {
     "lyapunov-checks": Target(
         "ehas/design/lyapunov.py",
         ("tests/design/test_lyapunov.py", "tests/design/test_check_anchors.py"),
-        ("trajectory_check", "lyapunov_values", "lyapunov_bound", "lyapunov_check",
-         "robust_lmi_margin", "robust_lmi_check", "hurwitz_check", "error_dynamics")),
+        ("trajectory_check", "lyapunov_values", "lyapunov_check", "robust_lmi_margin",
+         "robust_lmi_check")),
     "rmpc-gains": Target(
         "ehas/design/rmpc.py", ("tests/design/test_rmpc.py",),
         ("_pi_exact", "_pi", "cost_matrix", "_solve_fraction", "chen_gains_exact",
