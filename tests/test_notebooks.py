@@ -55,7 +55,11 @@ def test_notebook_03_compare_controllers(monkeypatch: pytest.MonkeyPatch) -> Non
 
     outputs = execute("03_compare_controllers.ipynb", monkeypatch)
     assert "bump" in outputs and "iso-C" in outputs and "qp-mpc-preview@ideal" in outputs
-    # the printed LQR bound is the exact stationary RMS, recomputed here
+    # regression snapshot, not an independent check: the notebook prints stationary_rms's
+    # own figure and this recomputes it with the same function (it tests that the notebook
+    # prints the bound of the LQR gain it compares).  stationary_rms itself is checked
+    # against the frequency-domain integral and a long simulation in
+    # tests/design/test_baselines.py.
     p = load_preset("seed")
     bound = stationary_rms(p, LQR(p, discrete=False).gain, "C", 72 / 3.6)
     assert f"rms_heave_acc   bound {bound['rms_heave_acc']:.4f}" in outputs

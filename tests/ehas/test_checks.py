@@ -162,18 +162,34 @@ def test_default_design_checks_pass(default_results: list[CheckResult]) -> None:
     assert res["codegen"].figure <= 1e-12
 
 
-def test_default_internal_dynamics_figures_match_closed_loop_modes(
+def test_default_internal_dynamics_figure_by_a_second_route(
         default_results: list[CheckResult]) -> None:
-    from ehas.design.fullcar.rmpc import closed_loop_modes, rmpc_fullcar
+    """The runner's worst ζ (solvers.modes on the design model) against a second route:
+    the continuous loop matrix of lyapunov.closed_loop_matrix and scipy's ZOH of the
+    linearised car with the law's gain, λ = log z / Δt, ζ = −Re λ / |λ|."""
+    from scipy.signal import cont2discrete
 
-    params = load_preset("seed")
+    from ehas.design.fullcar.rmpc import rmpc_fullcar
+
+    params = load_preset(DEFAULT_PRESET)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        fc = rmpc_fullcar(params, check_modes=False)
-    modes = closed_loop_modes(fc.law, FullCar(params.vehicle), warn=False)
-    # the same linearisation computed independently of the runner
+        law = rmpc_fullcar(params, check_modes=False).law
+    plant = car_plant(params)
+    a_cl = lyap.closed_loop_matrix(law, plant)
+    x, u, q = ca.SX.sym("x", 14), ca.SX.sym("u", 4), ca.SX.sym("q", 4)
+    f = plant(x, u, q)
+    A, B = (np.asarray(m) for m in ca.Function("ab", [x, u, q], [
+        ca.jacobian(f, x), ca.jacobian(f, u)])(0, 0, 0))
+    K = np.linalg.lstsq(B, a_cl - A, rcond=None)[0]  # A + B K = a_cl, B has full rank 4
+    Ad, Bd, *_ = cont2discrete((A, B, np.eye(14), np.zeros((14, 4))), 1e-3, method="zoh")
+    z = np.linalg.eigvals(Ad + Bd @ K).astype(complex)
+    lam = np.concatenate([np.linalg.eigvals(a_cl), (np.log(np.abs(z)) + 1j * np.angle(z))
+                          / 1e-3])
+    zeta = float(np.min(-lam.real / np.abs(lam)))
+    # the same eigenvalues by two implementations: agreement to 1e-9
     assert _by_name(default_results)["internal_dynamics"].figure == pytest.approx(
-        modes.worst_damping, rel=1e-12)
+        zeta, rel=1e-9)
 
 
 def test_default_lmi_figure_is_consistent_with_vertex_stability(
