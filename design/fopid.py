@@ -35,6 +35,7 @@ import numpy as np
 import scipy.signal as sps
 
 from ehas.errors import ParameterError
+from ehas.validation import finite, in_range, integer_at_least, non_negative, positive
 
 __all__ = [
     "MAX_OPERATOR_ORDER",
@@ -63,41 +64,16 @@ ZPK = tuple[np.ndarray, np.ndarray, float]
 
 
 # --------------------------------------------------------------------------- validation
-def _finite(name: str, value: Any) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be a finite real number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ParameterError(f"{name} must be a finite real number, got {value!r}")
-    return v
-
-
-def _positive(name: str, value: Any) -> float:
-    v = _finite(name, value)
-    if v <= 0.0:
-        raise ParameterError(f"{name} must be > 0, got {value!r}")
-    return v
-
-
-def _int_at_least(name: str, value: Any, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        raise ParameterError(f"{name} must be an integer >= {low}, got {value!r}")
-    if int(value) < low:
-        raise ParameterError(f"{name} must be an integer >= {low}, got {value!r}")
-    return int(value)
-
-
 def _check_band(w_low: Any, w_high: Any) -> tuple[float, float]:
-    wl = _positive("w_low", w_low)
-    wh = _finite("w_high", w_high)
+    wl = positive("", "w_low", w_low)
+    wh = finite("", "w_high", w_high)
     if wh <= wl:
         raise ParameterError(f"w_high must be > w_low = {wl!r} rad/s, got {w_high!r}")
     return wl, wh
 
 
 def _check_alpha(alpha: Any) -> float:
-    a = _finite("alpha", alpha)
+    a = finite("", "alpha", alpha)
     if abs(a) > MAX_OPERATOR_ORDER:
         raise ParameterError(
             f"alpha must satisfy |alpha| <= {MAX_OPERATOR_ORDER}, got {alpha!r}"
@@ -130,8 +106,8 @@ def gl_weights(alpha: float, n: int) -> np.ndarray:
     ParameterError
         If ``alpha`` is not finite or ``n < 1``.
     """
-    a = _finite("alpha", alpha)
-    n = _int_at_least("n", n, 1)
+    a = finite("", "alpha", alpha)
+    n = integer_at_least("", "n", n, 1)
     w = np.empty(n)
     w[0] = 1.0
     for j in range(1, n):
@@ -179,10 +155,10 @@ def gl_derivative(
         raise ParameterError(f"signal must have shape (n,) or (n, channels), got {x.shape}")
     if not np.all(np.isfinite(x)):
         raise ParameterError("signal must be finite, got NaN or inf samples")
-    a = _finite("alpha", alpha)
-    h = _positive("h", h)
+    a = finite("", "alpha", alpha)
+    h = positive("", "h", h)
     n = x.shape[0]
-    L = n if memory is None else min(_int_at_least("memory", memory, 1), n)
+    L = n if memory is None else min(integer_at_least("", "memory", memory, 1), n)
     w = gl_weights(a, L)
     y = sps.lfilter(w, [1.0], x, axis=0)
     return _scale_by_step(y, a, h)
@@ -208,10 +184,10 @@ class GLDifferintegrator:
     """
 
     def __init__(self, alpha: float, h: float, memory: int, n_channels: int = 1) -> None:
-        self.alpha = _finite("alpha", alpha)
-        self.h = _positive("h", h)
-        self.memory = _int_at_least("memory", memory, 1)
-        self.n_channels = _int_at_least("n_channels", n_channels, 1)
+        self.alpha = finite("", "alpha", alpha)
+        self.h = positive("", "h", h)
+        self.memory = integer_at_least("", "memory", memory, 1)
+        self.n_channels = integer_at_least("", "n_channels", n_channels, 1)
         self._w = gl_weights(self.alpha, self.memory)
         self._hist = np.zeros((self.n_channels, self.memory))
         self._head = 0
@@ -318,7 +294,7 @@ def oustaloup(alpha: float, w_low: float, w_high: float, order: int) -> ZPK:
     """
     a = _check_alpha(alpha)
     wl, wh = _check_band(w_low, w_high)
-    n = _int_at_least("order", order, 1)
+    n = integer_at_least("", "order", order, 1)
     m = int(math.trunc(a))
     beta = a - m
     if beta == 0.0:
@@ -394,9 +370,9 @@ def oustaloup_refined(
     """
     a = _check_alpha(alpha)
     wl, wh = _check_band(w_low, w_high)
-    n = _int_at_least("order", order, 1)
-    b = _positive("b", b)
-    d = _positive("d", d)
+    n = integer_at_least("", "order", order, 1)
+    b = positive("", "b", b)
+    d = positive("", "d", d)
     m = int(math.floor(a))
     beta = a - m
     if beta == 0.0:
@@ -438,7 +414,7 @@ def zpk_freqresp(
         Complex response, same shape as ``w``.
     """
     w = np.asarray(w, dtype=float)
-    x = 1j * w if dt is None else np.exp(1j * w * _positive("dt", dt))
+    x = 1j * w if dt is None else np.exp(1j * w * positive("", "dt", dt))
     z = np.asarray(z, dtype=complex).reshape(-1)
     p = np.asarray(p, dtype=complex).reshape(-1)
     h = np.full(w.shape, complex(k))
@@ -470,7 +446,7 @@ def sos_freqresp(sos: np.ndarray, w: np.ndarray, dt: float) -> np.ndarray:
         Complex response, same shape as ``w``.
     """
     w = np.asarray(w, dtype=float)
-    zi = np.exp(-1j * w * _positive("dt", dt))
+    zi = np.exp(-1j * w * positive("", "dt", dt))
     h = np.ones(w.shape, dtype=complex)
     for b0, b1, b2, a0, a1, a2 in np.asarray(sos, dtype=float):
         h = h * ((b0 + zi * (b1 + zi * b2)) / (a0 + zi * (a1 + zi * a2)))
@@ -515,14 +491,14 @@ def discretize_zpk(
         Discrete roots (as many zeros as poles).
     gain : float
     """
-    dt = _positive("dt", dt)
+    dt = positive("", "dt", dt)
     nyq = math.pi / dt
-    wp = 1.0 / dt if warp_frequency is None else _positive("warp_frequency", warp_frequency)
+    wp = 1.0 / dt if warp_frequency is None else positive("", "warp_frequency", warp_frequency)
     if wp >= nyq:
         raise ParameterError(f"warp_frequency must be < pi/dt = {nyq:.6g} rad/s, got {wp!r}")
     z = np.asarray(z, dtype=complex).reshape(-1)
     p = np.asarray(p, dtype=complex).reshape(-1)
-    k = _finite("k", k)
+    k = finite("", "k", k)
     if len(z) > len(p):
         raise ParameterError(
             f"the model must be proper: got {len(z)} zeros and {len(p)} poles "
@@ -559,15 +535,10 @@ class FOPIDGains:
 
     def __post_init__(self) -> None:
         for name in ("kp", "ki", "kd"):
-            v = _finite(f"FOPIDGains.{name}", getattr(self, name))
-            if v < 0.0:
-                raise ParameterError(f"FOPIDGains.{name} must be >= 0, got {v!r}")
+            non_negative("FOPIDGains", name, getattr(self, name))
         for name in ("lam", "mu"):
-            v = _finite(f"FOPIDGains.{name}", getattr(self, name))
-            if not 0.0 < v <= MAX_FOPID_ORDER:
-                raise ParameterError(
-                    f"FOPIDGains.{name} must be in (0, {MAX_FOPID_ORDER}], got {v!r}"
-                )
+            in_range("FOPIDGains", name, getattr(self, name), 0.0, MAX_FOPID_ORDER,
+                     low_open=True)
 
 
 _APPROXIMATIONS = ("oustaloup", "refined")
@@ -616,10 +587,10 @@ class FOPIDSettings:
     keep k_aw·dt^λ below about 1 for a well-damped tracking loop."""
 
     def __post_init__(self) -> None:
-        dt = _positive("FOPIDSettings.dt", self.dt)
+        dt = positive("FOPIDSettings", "dt", self.dt)
         nyq = math.pi / dt
-        wl = _positive("FOPIDSettings.w_low", self.w_low)
-        wh = _finite("FOPIDSettings.w_high", self.w_high)
+        wl = positive("FOPIDSettings", "w_low", self.w_low)
+        wh = finite("FOPIDSettings", "w_high", self.w_high)
         if wh <= wl:
             raise ParameterError(
                 f"FOPIDSettings.w_high must be > w_low = {wl!r} rad/s, got {self.w_high!r}"
@@ -629,13 +600,13 @@ class FOPIDSettings:
                 f"FOPIDSettings.w_high must be < Nyquist pi/dt = {nyq:.6g} rad/s, "
                 f"got {self.w_high!r}"
             )
-        _int_at_least("FOPIDSettings.order", self.order, 1)
+        integer_at_least("FOPIDSettings", "order", self.order, 1)
         if self.approximation not in _APPROXIMATIONS:
             raise ParameterError(
                 f"FOPIDSettings.approximation must be one of {_APPROXIMATIONS}, "
                 f"got {self.approximation!r}"
             )
-        wf = _positive("FOPIDSettings.rolloff_frequency", self.rolloff_frequency)
+        wf = positive("FOPIDSettings", "rolloff_frequency", self.rolloff_frequency)
         if wf >= nyq:
             raise ParameterError(
                 f"FOPIDSettings.rolloff_frequency must be < pi/dt = {nyq:.6g} rad/s, "
@@ -647,7 +618,7 @@ class FOPIDSettings:
                 f"got {self.discretization!r}"
             )
         if self.warp_frequency is not None:
-            wp = _positive("FOPIDSettings.warp_frequency", self.warp_frequency)
+            wp = positive("FOPIDSettings", "warp_frequency", self.warp_frequency)
             if wp >= nyq:
                 raise ParameterError(
                     f"FOPIDSettings.warp_frequency must be < pi/dt = {nyq:.6g} rad/s, "
@@ -666,7 +637,7 @@ class FOPIDSettings:
                 f"FOPIDSettings.anti_windup must be one of {_ANTI_WINDUPS}, "
                 f"got {self.anti_windup!r}"
             )
-        kaw = _finite("FOPIDSettings.aw_gain", self.aw_gain)
+        kaw = finite("FOPIDSettings", "aw_gain", self.aw_gain)
         if kaw < 0.0:
             raise ParameterError(f"FOPIDSettings.aw_gain must be >= 0, got {self.aw_gain!r}")
 
@@ -777,7 +748,7 @@ class FOPID:
             )
         self.gains = gains
         self.settings = settings
-        self.n_channels = _int_at_least("n_channels", n_channels, 1)
+        self.n_channels = integer_at_least("", "n_channels", n_channels, 1)
         s = settings
         self.rolloff_order = max(1, math.ceil(gains.mu))
         self._zpk_i = self._operator(-gains.lam)

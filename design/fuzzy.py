@@ -102,10 +102,11 @@ from typing import Literal
 
 import casadi as ca
 import numpy as np
-from scipy.linalg import solve_continuous_lyapunov
 
 from ehas.design.rmpc import RMPCLaw, companion_matrix, saturate
 from ehas.errors import DesignError, ParameterError
+from ehas.solvers.linalg import continuous_lyapunov
+from ehas.validation import finite, non_negative, positive
 
 __all__ = [
     "KAPPA",
@@ -140,30 +141,6 @@ layout, while it keeps (x − p)² finite even for x = ±inf."""
 # --------------------------------------------------------------------------------------------
 # Settings
 # --------------------------------------------------------------------------------------------
-
-
-def _finite(name: str, value: object) -> float:
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as exc:
-        raise ParameterError(f"{name} = {value!r}: must be a real number") from exc
-    if not math.isfinite(v):
-        raise ParameterError(f"{name} = {value!r}: must be finite")
-    return v
-
-
-def _positive(name: str, value: object) -> float:
-    v = _finite(name, value)
-    if v <= 0.0:
-        raise ParameterError(f"{name} = {value!r}: must be > 0")
-    return v
-
-
-def _nonnegative(name: str, value: object) -> float:
-    v = _finite(name, value)
-    if v < 0.0:
-        raise ParameterError(f"{name} = {value!r}: must be >= 0")
-    return v
 
 
 @dataclass(frozen=True)
@@ -245,8 +222,8 @@ class FuzzySettings:
                 raise ParameterError(
                     f"input_ranges[{j}] = {pair!r}: must be a (low, high) pair"
                 )
-            lo = _finite(f"input_ranges[{j}][0]", pair[0])
-            hi = _finite(f"input_ranges[{j}][1]", pair[1])
+            lo = finite("FuzzySettings", f"input_ranges[{j}][0]", pair[0])
+            hi = finite("FuzzySettings", f"input_ranges[{j}][1]", pair[1])
             if not lo < hi:
                 raise ParameterError(
                     f"input_ranges[{j}] = ({lo}, {hi}): low must be < high"
@@ -286,29 +263,29 @@ class FuzzySettings:
             raise ParameterError(
                 f"width_rule = {self.width_rule!r}: must be 'crossing' or 'spacing'"
             )
-        c = _finite("crossing_level", self.crossing_level)
+        c = finite("FuzzySettings", "crossing_level", self.crossing_level)
         if not 0.0 < c < 1.0:
             raise ParameterError(f"crossing_level = {self.crossing_level!r}: must be in (0, 1)")
-        _positive("weight_gain", self.weight_gain)
-        _positive("weight_bound", self.weight_bound)
+        positive("FuzzySettings", "weight_gain", self.weight_gain)
+        positive("FuzzySettings", "weight_bound", self.weight_bound)
         if self.weight_mode not in ("projection", "sigma"):
             raise ParameterError(
                 f"weight_mode = {self.weight_mode!r}: must be 'projection' or 'sigma'"
             )
-        sigma = _nonnegative("weight_sigma", self.weight_sigma)
+        sigma = non_negative("FuzzySettings", "weight_sigma", self.weight_sigma)
         if self.weight_mode == "sigma" and sigma <= 0.0:
             raise ParameterError(
                 f"weight_sigma = {self.weight_sigma!r}: must be > 0 with weight_mode='sigma'"
             )
-        _positive("eta", self.eta)
-        _positive("alpha_gain", self.alpha_gain)
-        abar = _positive("alpha_bound", self.alpha_bound)
-        a0 = _nonnegative("alpha0", self.alpha0)
+        positive("FuzzySettings", "eta", self.eta)
+        positive("FuzzySettings", "alpha_gain", self.alpha_gain)
+        abar = positive("FuzzySettings", "alpha_bound", self.alpha_bound)
+        a0 = non_negative("FuzzySettings", "alpha0", self.alpha0)
         if a0 > abar:
             raise ParameterError(
                 f"alpha0 = {self.alpha0!r}: must lie in [0, alpha_bound = {abar}]"
             )
-        _nonnegative("alpha_sigma", self.alpha_sigma)
+        non_negative("FuzzySettings", "alpha_sigma", self.alpha_sigma)
 
     @property
     def n_inputs(self) -> int:
@@ -636,7 +613,7 @@ def radial_projection(v: ca.SX, bound: float) -> ca.SX:
     Exact identity inside the ball (M/M = 1 in floating point) and never divides by zero
     (bound > 0).
     """
-    m = _positive("weight_bound", bound)
+    m = positive("", "weight_bound", bound)
     return v * (m / ca.fmax(ca.norm_2(v), m))
 
 
@@ -670,7 +647,7 @@ def weight_update(
     :math:`\|\hat\omega^+\|\le M` always.  ``"sigma"``: explicit Euler of
     :math:`\Gamma(\lambda\varphi - \sigma\hat\omega)`.
     """
-    h = _positive("dt", dt)
+    h = positive("", "dt", dt)
     if settings.weight_mode == "sigma":
         return omega + h * settings.weight_gain * (lam * phi - settings.weight_sigma * omega)
     return radial_projection(omega + h * settings.weight_gain * lam * phi, settings.weight_bound)
@@ -678,7 +655,7 @@ def weight_update(
 
 def robust_term(alpha: ca.SX, phi: ca.SX, eta: float) -> ca.SX:
     r"""Robust term :math:`v_r = \hat\alpha\tanh(\hat\alpha\varphi/\eta)` (eq. 33), elementwise."""
-    e = _positive("eta", eta)
+    e = positive("", "eta", eta)
     return alpha * ca.tanh(alpha * phi / e)
 
 
@@ -693,7 +670,7 @@ def alpha_rate(alpha: ca.SX, phi: ca.SX, settings: FuzzySettings) -> ca.SX:
 
 def alpha_update(alpha: ca.SX, phi: ca.SX, settings: FuzzySettings, dt: float) -> ca.SX:
     r"""Sampled robust-gain update: explicit Euler, then clip to :math:`[0, \bar\alpha]`."""
-    h = _positive("dt", dt)
+    h = positive("", "dt", dt)
     raw = alpha + h * settings.alpha_gain * (ca.fabs(phi) - settings.alpha_sigma * alpha)
     return ca.fmin(ca.fmax(raw, 0.0), settings.alpha_bound)
 
@@ -729,8 +706,7 @@ def lyapunov_matrix(a: np.ndarray, q0: np.ndarray) -> np.ndarray:
             f"error dynamics: roots {roots} are not all in the open left half plane; the "
             "Lyapunov equation has no positive definite solution"
         )
-    p = solve_continuous_lyapunov(a.T, -q)
-    return 0.5 * (p + p.T)
+    return continuous_lyapunov(a, q)
 
 
 # --------------------------------------------------------------------------------------------
@@ -808,7 +784,7 @@ def _q0_list(q0: object, rhos: Sequence[int]) -> list[np.ndarray]:
     if q0 is None:
         return [np.eye(r) for r in rhos]
     if isinstance(q0, int | float) and not isinstance(q0, bool):
-        v = _positive("Q0", q0)
+        v = positive("", "Q0", q0)
         return [v * np.eye(r) for r in rhos]
     if isinstance(q0, np.ndarray):
         if q0.ndim != 2:
@@ -874,7 +850,7 @@ def build_robust_law(
     Saturation ``nominal.u_limits`` is applied to the sum.  The adaptation is not frozen
     during saturation; the projections keep the states bounded regardless.
     """
-    h = _positive("dt", dt)
+    h = positive("", "dt", dt)
     if settings.weight_mode == "sigma" and use_fls:
         a = h * settings.weight_gain * settings.weight_sigma
         if not a < 1.0:

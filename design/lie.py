@@ -29,6 +29,7 @@ import casadi as ca
 import numpy as np
 
 from ehas.errors import DesignError, ParameterError
+from ehas.validation import integer_at_least
 
 __all__ = [
     "ControlAffineSystem",
@@ -51,12 +52,6 @@ DEFAULT_ZERO_TOL = 1e-10
 
 def _is_symbolic_column(v: ca.SX) -> bool:
     return isinstance(v, ca.SX) and v.size2() == 1 and (v.numel() == 0 or v.is_valid_input())
-
-
-def _nonneg_int(value: object, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:
-        raise ParameterError(f"{name}: got {value!r}; allowed: an integer >= 0")
-    return int(value)
 
 
 def _short(expr: ca.SX, limit: int = 60) -> str:
@@ -438,7 +433,7 @@ def lie_derivatives(system: ControlAffineSystem, max_order: int) -> LieDerivativ
     -------
     LieDerivatives
     """
-    max_order = _nonneg_int(max_order, "max_order")
+    max_order = integer_at_least("", "max_order", max_order, 0)
     lf = _lie_chain(system.h0, system.f, system.x, int(max_order))
     lglf = [lie_derivative(lf[k], system.g, system.x) for k in range(int(max_order))]
     return LieDerivatives(lf=tuple(lf), lglf=tuple(lglf), feedthrough=system.feedthrough)
@@ -495,7 +490,7 @@ def relative_degrees(
     """
     if max_degree is None:
         max_degree = system.n_x
-    max_degree = _nonneg_int(max_degree, "max_degree")
+    max_degree = integer_at_least("", "max_degree", max_degree, 0)
     if not (np.isfinite(zero_tol) and zero_tol >= 0):
         raise ParameterError(f"zero_tol: got {zero_tol!r}; allowed: a finite value >= 0")
     xs, ps = sample_points(system.n_x, system.n_p, n_samples, seed, sample_box)
@@ -740,7 +735,7 @@ def taylor_prediction(
     TaylorPrediction
     """
     deg = _check_degrees(system, degrees)
-    r = _nonneg_int(control_order, "control_order")
+    r = integer_at_least("", "control_order", control_order, 0)
     coeffs = []
     gains = []
     h0 = system.h0

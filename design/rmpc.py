@@ -76,6 +76,7 @@ from ehas.design.lie import (
     taylor_prediction,
 )
 from ehas.errors import DesignError, ParameterError
+from ehas.validation import integer_at_least, positive
 
 __all__ = [
     "DerivationSettings",
@@ -89,22 +90,6 @@ __all__ = [
     "law_with_limits",
     "saturate",
 ]
-
-
-def _nonneg_int(value: object, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:
-        raise ParameterError(f"{name}: got {value!r}; allowed: an integer >= 0")
-    return int(value)
-
-
-def _positive_horizon(T: object) -> float:
-    try:
-        Tf = float(T)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as exc:
-        raise ParameterError(f"horizon T: got {T!r}; allowed: a finite number > 0 [s]") from exc
-    if isinstance(T, bool) or not (math.isfinite(Tf) and Tf > 0):
-        raise ParameterError(f"horizon T: got {T!r}; allowed: a finite number > 0 [s]")
-    return Tf
 
 
 def _pi_exact(a: int, b: int) -> Fraction:
@@ -132,8 +117,8 @@ def cost_matrix(orders: Sequence[int], T: float) -> np.ndarray:
     numpy.ndarray, shape (len(orders), len(orders))
         :math:`\Pi(a, b) = T^{a+b+1}/((a+b+1)\,a!\,b!)`, in s^(a+b+1).
     """
-    Tf = _positive_horizon(T)
-    ks = [_nonneg_int(k, "orders[k]") for k in orders]
+    Tf = positive("", "horizon", T, unit="s")
+    ks = [integer_at_least("", "orders[k]", k, 0) for k in orders]
     return np.array([[_pi(a, b, Tf) for b in ks] for a in ks])
 
 
@@ -175,8 +160,8 @@ def chen_gains_exact(rho: int, r: int) -> list[Fraction]:
         :math:`[c_0, \dots, c_{\rho-1}]`. Examples: ``rho=1, r=0`` gives ``[3/2]``;
         ``rho=2, r=0`` gives ``[10/3, 5/2]``.
     """
-    rho = _nonneg_int(rho, "rho")
-    r = _nonneg_int(r, "r")
+    rho = integer_at_least("", "rho", rho, 0)
+    r = integer_at_least("", "r", r, 0)
     if rho == 0:
         return []
     A = [[_pi_exact(rho + j, rho + k) for k in range(r + 1)] for j in range(r + 1)]
@@ -206,7 +191,7 @@ def chen_gains(rho: int, r: int, T: float) -> np.ndarray:
         :math:`K_k` in s^-(rho-k); ``rho=1`` gives :math:`3/(2T)`, ``rho=2`` gives
         :math:`[10/(3T^2), 5/(2T)]`.
     """
-    Tf = _positive_horizon(T)
+    Tf = positive("", "horizon", T, unit="s")
     c = chen_gains_exact(rho, r)
     return np.array([float(ck) / Tf ** (rho - k) for k, ck in enumerate(c)], dtype=float)
 
@@ -280,12 +265,12 @@ class DerivationSettings:
     """Common-subexpression elimination in the generated casadi.Function objects."""
 
     def __post_init__(self) -> None:
-        _nonneg_int(self.seed, "DerivationSettings.seed")
-        if _nonneg_int(self.n_samples, "DerivationSettings.n_samples") < 1:
+        integer_at_least("DerivationSettings", "seed", self.seed, 0)
+        if integer_at_least("DerivationSettings", "n_samples", self.n_samples, 0) < 1:
             raise ParameterError(f"DerivationSettings.n_samples: got {self.n_samples}; "
                                  "allowed: an integer >= 1")
         if self.max_degree is not None:
-            _nonneg_int(self.max_degree, "DerivationSettings.max_degree")
+            integer_at_least("DerivationSettings", "max_degree", self.max_degree, 0)
         if not (math.isfinite(self.zero_tol) and self.zero_tol >= 0):
             raise ParameterError(f"DerivationSettings.zero_tol: got {self.zero_tol!r}; "
                                  "allowed: a finite value >= 0")
@@ -625,8 +610,8 @@ def derive_rmpc(
     if not isinstance(system, ControlAffineSystem):
         raise ParameterError(f"system: got {type(system).__name__}; allowed: "
                              "ControlAffineSystem")
-    T = _positive_horizon(horizon)
-    r = _nonneg_int(control_order, "control_order")
+    T = positive("", "horizon", horizon, unit="s")
+    r = integer_at_least("", "control_order", control_order, 0)
     m, n_u, n_x, n_p = system.n_outputs, system.n_u, system.n_x, system.n_p
     Qa = np.eye(m) if Q is None else _weight(Q, m, "Q")
     Ra = np.zeros((n_u, n_u)) if R is None else _weight(R, n_u, "R")

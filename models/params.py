@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 from ehas.errors import ParameterError
+from ehas.validation import check_field
 
 __all__ = [
     "VehicleParams",
@@ -69,20 +70,6 @@ def _p(unit: str, low: float, high: float, source: str, *, corners: bool = False
                            "corners": corners})
 
 
-def _check_value(owner: str, name: str, value: Any, meta: Mapping[str, Any]) -> float:
-    low, high = meta["range"]
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ParameterError(
-            f"{owner}.{name} must be a number in {meta['unit']}, got {value!r} "
-            f"of type {type(value).__name__}")
-    value = float(value)
-    if not math.isfinite(value) or not (low < value <= high):
-        raise ParameterError(
-            f"{owner}.{name} = {value!r} {meta['unit']} is out of range; allowed is "
-            f"{low:g} < {name} <= {high:g} {meta['unit']}")
-    return value
-
-
 class _Validated:
     """Mixin: validate every field against its metadata, normalise corner tuples."""
 
@@ -97,10 +84,10 @@ class _Validated:
                     raise ParameterError(
                         f"{owner}.{f.name} must be one number or four (one per corner, "
                         f"FL, FR, RL, RR) in {f.metadata['unit']}, got {value!r}")
-                checked: Any = tuple(_check_value(owner, f"{f.name}[{i}]", v, f.metadata)
+                checked: Any = tuple(check_field(owner, f"{f.name}[{i}]", v, f.metadata)
                                      for i, v in enumerate(value))
             else:
-                checked = _check_value(owner, f.name, value, f.metadata)
+                checked = check_field(owner, f.name, value, f.metadata)
             object.__setattr__(self, f.name, checked)
 
 

@@ -35,6 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.signal import lfilter
 
 from ehas.errors import ParameterError
+from ehas.validation import non_negative, positive
 
 __all__ = [
     "ISO8608_CLASSES",
@@ -84,32 +85,6 @@ _PAD_DECAY_LENGTHS = 10.0
 # ---------------------------------------------------------------------------------------
 # validation helpers
 # ---------------------------------------------------------------------------------------
-def _positive(name: str, value: Any, unit: str) -> float:
-    """Return ``value`` as a float, or raise if it is not a finite number > 0."""
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ParameterError(
-            f"{name} must be a finite number > 0 {unit}, got {value!r} "
-            f"of type {type(value).__name__}"
-        )
-    out = float(value)
-    if not math.isfinite(out) or out <= 0.0:
-        raise ParameterError(f"{name} must be a finite number > 0 {unit}, got {value!r}")
-    return out
-
-
-def _non_negative(name: str, value: Any, unit: str) -> float:
-    """Return ``value`` as a float, or raise if it is not a finite number >= 0."""
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ParameterError(
-            f"{name} must be a finite number >= 0 {unit}, got {value!r} "
-            f"of type {type(value).__name__}"
-        )
-    out = float(value)
-    if not math.isfinite(out) or out < 0.0:
-        raise ParameterError(f"{name} must be a finite number >= 0 {unit}, got {value!r}")
-    return out
-
-
 def _seed(value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:
         raise ParameterError(f"seed must be an integer >= 0, got {value!r}")
@@ -180,7 +155,7 @@ def iso8608_psd(n: ArrayLike, road_class: str, *, n0: float = N0) -> NDArray[np.
         G_d(n) [m^3].
     """
     g = _road_class(road_class)
-    n0 = _positive("n0", n0, "1/m")
+    n0 = positive("", "n0", n0, unit="1/m")
     n = np.asarray(n, dtype=float)
     if not np.all(np.isfinite(n)) or np.any(n <= 0):
         raise ParameterError("n must hold finite spatial frequencies > 0 1/m")
@@ -213,8 +188,8 @@ def road_psd(
         G_d(n) [m^3].
     """
     g = _road_class(road_class)
-    n0 = _positive("n0", n0, "1/m")
-    n00 = _positive("n00", n00, "1/m")
+    n0 = positive("", "n0", n0, unit="1/m")
+    n00 = positive("", "n00", n00, unit="1/m")
     n = np.asarray(n, dtype=float)
     if not np.all(np.isfinite(n)) or np.any(n < 0):
         raise ParameterError("n must hold finite spatial frequencies >= 0 1/m")
@@ -261,10 +236,10 @@ def ou_coefficients(
     (a, b) : tuple of float
         Drift rate ``a`` [1/s] and noise gain ``b`` [m/sqrt(s)].
     """
-    g_n0 = _positive("g_n0", g_n0, "m^3")
-    speed = _positive("speed", speed, "m/s")
-    n0 = _positive("n0", n0, "1/m")
-    n00 = _positive("n00", n00, "1/m")
+    g_n0 = positive("", "g_n0", g_n0, unit="m^3")
+    speed = positive("", "speed", speed, unit="m/s")
+    n0 = positive("", "n0", n0, unit="1/m")
+    n00 = positive("", "n00", n00, unit="1/m")
     a = 2.0 * math.pi * n00 * speed
     b = 2.0 * math.pi * math.sqrt(0.5 * (n0**2 + n00**2) * g_n0 * speed)
     return a, b
@@ -333,7 +308,7 @@ class RoadProfile:
             raise ParameterError(
                 f"heights must be finite, got {heights[k, c]!r} at sample {k}, corner {c + 1}"
             )
-        speed = _positive("speed", self.speed, "m/s")
+        speed = positive("", "speed", self.speed, unit="m/s")
         if not isinstance(self.description, str):
             raise ParameterError(
                 f"description must be a str, got {type(self.description).__name__}"
@@ -449,16 +424,16 @@ class Iso8608Road:
 
     def __post_init__(self) -> None:
         _road_class(self.road_class)
-        _positive("speed", self.speed, "m/s")
-        _positive("duration", self.duration, "s")
+        positive("", "speed", self.speed, unit="m/s")
+        positive("", "duration", self.duration, unit="s")
         _seed(self.seed)
         if self.coherence not in TRACK_MODES:
             raise ParameterError(
                 f"coherence must be one of {', '.join(TRACK_MODES)}, got {self.coherence!r}"
             )
-        _positive("coherence_cutoff", self.coherence_cutoff, "1/m")
-        _positive("cutoff", self.cutoff, "1/m")
-        _positive("n0", self.n0, "1/m")
+        positive("", "coherence_cutoff", self.coherence_cutoff, unit="1/m")
+        positive("", "cutoff", self.cutoff, unit="1/m")
+        positive("", "n0", self.n0, unit="1/m")
 
     def generate(self, dt: float, wheelbase: float) -> RoadProfile:
         """Sample the road under the four wheels.
@@ -497,8 +472,8 @@ class Iso8608Road:
         -------
         RoadProfile
         """
-        dt = _positive("dt", dt, "s")
-        wheelbase = _positive("wheelbase", wheelbase, "m")
+        dt = positive("", "dt", dt, unit="s")
+        wheelbase = positive("", "wheelbase", wheelbase, unit="m")
         time = _time_grid(float(self.duration), dt)
         n = time.size
         v = float(self.speed)
@@ -615,13 +590,13 @@ class BumpTest:
     """Record length [s], > 0."""
 
     def __post_init__(self) -> None:
-        _non_negative("height", self.height, "m")
-        _positive("length", self.length, "m")
-        _positive("speed", self.speed, "m/s")
-        _non_negative("start_distance", self.start_distance, "m")
+        non_negative("", "height", self.height, unit="m")
+        positive("", "length", self.length, unit="m")
+        positive("", "speed", self.speed, unit="m/s")
+        non_negative("", "start_distance", self.start_distance, unit="m")
         if not isinstance(self.stagger, bool | np.bool_):
             raise ParameterError(f"stagger must be True or False, got {self.stagger!r}")
-        _positive("duration", self.duration, "s")
+        positive("", "duration", self.duration, unit="s")
 
     def generate(self, dt: float, wheelbase: float) -> RoadProfile:
         """Sample the bump road under the four wheels.
@@ -642,8 +617,8 @@ class BumpTest:
         -------
         RoadProfile
         """
-        dt = _positive("dt", dt, "s")
-        wheelbase = _positive("wheelbase", wheelbase, "m")
+        dt = positive("", "dt", dt, unit="s")
+        wheelbase = positive("", "wheelbase", wheelbase, unit="m")
         time = _time_grid(float(self.duration), dt)
         v = float(self.speed)
         h, ln = float(self.height), float(self.length)
@@ -822,10 +797,10 @@ def load_road_csv(
         message names the file, the line and column and the value.
     """
     path = Path(path)
-    speed = _positive("speed", speed, "m/s")
-    duration = _positive("duration", duration, "s")
-    dt = _positive("dt", dt, "s")
-    wheelbase = _positive("wheelbase", wheelbase, "m")
+    speed = positive("", "speed", speed, unit="m/s")
+    duration = positive("", "duration", duration, unit="s")
+    dt = positive("", "dt", dt, unit="s")
+    wheelbase = positive("", "wheelbase", wheelbase, unit="m")
     distance, left, right = _read_csv(path)
     time = _time_grid(duration, dt)
     front = speed * time

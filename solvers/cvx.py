@@ -9,8 +9,8 @@ independent formulation of the same problem (no QP matrix is shared with the OSQ
 version), used to cross-check the OSQP solution and as the slow reference route in
 ``benchmarks/bench_mpc_qp.py``.
 
-:func:`common_lyapunov_lmi` searches for a common quadratic Lyapunov function of a set of
-matrices (the vertices of a polytope of linear systems).
+:func:`common_lyapunov_lmi` is :func:`ehas.solvers.lmi.common_lyapunov` (a common quadratic
+Lyapunov function of the vertices of a polytope of linear systems) normalised to P ⪰ I.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import cvxpy as cp
 import numpy as np
 
 from ehas.errors import ParameterError
+from ehas.solvers.lmi import common_lyapunov
 from ehas.solvers.qp_mpc import (
     QPMPC,
     MPCConstraints,
@@ -237,22 +238,14 @@ def common_lyapunov_lmi(
     solver: str = "CLARABEL",
     kappa_max: float = 1.0e6,
 ) -> tuple[bool, np.ndarray | None, dict]:
-    r"""Search a common quadratic Lyapunov function with a decay margin.
+    r"""Common quadratic Lyapunov function with a decay margin, normalised to :math:`P \succeq I`.
 
-    Solves the semidefinite programme
-
-    .. math::
-
-        \min_{P, \kappa} \kappa \quad\text{s.t.}\quad
-        I \preceq P \preceq \kappa I,\qquad
-        A_i^\top P + P A_i + 2\,\alpha P \preceq -\varepsilon I \;\; \forall i,
-        \qquad \kappa \le \kappa_{\max},
-
-    with :math:`\alpha` = ``margin`` and :math:`\varepsilon = 10^{-6}` (strictness).  The LMIs
-    are homogeneous in :math:`P`, so :math:`P \succeq I` is only a normalisation; minimising
-    :math:`\kappa` returns the best-conditioned certificate.  A feasible :math:`P` proves
-    :math:`V = x^\top P x` decays at least as :math:`e^{-2\alpha t}` for every system in the
-    convex hull of the :math:`A_i` (and under arbitrary switching among them).
+    The search is :func:`ehas.solvers.lmi.common_lyapunov` (one LMI in ehas): a
+    :math:`P \succ 0` with :math:`A_i^\top P + P A_i + 2\alpha P \prec 0` for every
+    vertex.  A feasible :math:`P` proves :math:`V = x^\top P x` decays at least as
+    :math:`e^{-2\alpha t}` for every system in the convex hull of the :math:`A_i` (and under
+    arbitrary switching among them).  Here it is scaled so that its smallest eigenvalue is 1,
+    and refused if its condition number exceeds ``kappa_max``.
 
     Parameters
     ----------
@@ -261,64 +254,43 @@ def common_lyapunov_lmi(
     margin : float, optional
         Decay rate α ≥ 0 [1/s].
     solver : str, optional
-        cvxpy SDP solver, default ``"CLARABEL"``.
+        cvxpy SDP solver, ``"CLARABEL"`` (default) or ``"SCS"``.
     kappa_max : float, optional
         Largest condition number accepted for P (> 1).
 
     Returns
     -------
     feasible : bool
-        True if the solver found P and the LMIs are verified on it by eigenvalues.
+        True if a certificate was found, verified by eigenvalues, and is conditioned
+        within ``kappa_max``.
     P : ndarray or None
-        The certificate (n, n), None if infeasible.
+        The certificate (n, n), :math:`\lambda_{min}(P) = 1`; None if infeasible.
     info : dict
-        ``status`` (solver status), ``kappa`` (λmax/λmin of P), ``max_eig`` (largest
-        eigenvalue of A_iᵀP + PA_i + 2αP per vertex, all < 0 when feasible), ``margin``.
+        ``status`` (``"optimal"`` only when feasible), ``kappa`` (λmax/λmin of P),
+        ``max_eig`` (largest eigenvalue of A_iᵀP + PA_i + 2αP per vertex, all < 0 when
+        feasible), ``margin``, and ``lmi``: the info of
+        :func:`~ehas.solvers.lmi.common_lyapunov`.
     """
     if not isinstance(A_list, list | tuple) or len(A_list) == 0:
         raise ParameterError(f"A_list: received {A_list!r}, allowed a non-empty list of matrices")
-    mats = []
-    for i, Ai in enumerate(A_list):
-        M = np.array(Ai, dtype=float)
-        if M.ndim != 2 or M.shape[0] != M.shape[1] or not np.all(np.isfinite(M)):
-            raise ParameterError(
-                f"A_list[{i}]: received shape {M.shape}, allowed a finite square matrix"
-            )
-        mats.append(M)
-    n = mats[0].shape[0]
-    if any(M.shape != (n, n) for M in mats):
-        raise ParameterError(
-            f"A_list: shapes {[M.shape for M in mats]}, all vertices must be ({n}, {n})"
-        )
-    if not (np.isfinite(margin) and margin >= 0.0):
-        raise ParameterError(f"margin: received {margin}, allowed finite >= 0 1/s")
     if not (np.isfinite(kappa_max) and kappa_max > 1.0):
         raise ParameterError(f"kappa_max: received {kappa_max}, allowed finite > 1")
-    if solver not in cp.installed_solvers():
-        raise ParameterError(f"solver: received {solver!r}, allowed {cp.installed_solvers()}")
-    eps = 1e-6
-    P = cp.Variable((n, n), symmetric=True)
-    kappa = cp.Variable()
-    I_n = np.eye(n)
-    cons = [P >> I_n, P << kappa * I_n, kappa <= kappa_max]
-    for M in mats:
-        L = M.T @ P + P @ M + 2.0 * margin * P
-        cons.append(0.5 * (L + L.T) << -eps * I_n)
-    prob = cp.Problem(cp.Minimize(kappa), cons)
-    try:
-        prob.solve(solver=solver)
-        status = str(prob.status)
-    except cp.error.SolverError as exc:
-        status = f"solver error: {exc}"
-    info: dict = {"status": status, "margin": float(margin), "kappa": None, "max_eig": None}
-    if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or P.value is None:
+    ok, P, lmi_info = common_lyapunov(A_list, margin=margin, solver=solver)
+    info: dict = {"status": lmi_info["status"], "margin": float(margin), "kappa": None,
+                  "max_eig": None, "lmi": lmi_info}
+    if not ok or P is None:
+        info["status"] = f"infeasible (t* = {lmi_info['t_opt']:.3g} >= 0; {lmi_info['status']})"
         return False, None, info
-    Pv = 0.5 * (P.value + P.value.T)
+    Pv = 0.5 * (P + P.T)
     lam = np.linalg.eigvalsh(Pv)
-    max_eig = [
+    Pv = Pv / lam[0]
+    mats = [np.asarray(M, dtype=float) for M in A_list]
+    info["kappa"] = float(lam[-1] / lam[0])
+    info["max_eig"] = [
         float(np.max(np.linalg.eigvalsh(M.T @ Pv + Pv @ M + 2.0 * margin * Pv))) for M in mats
     ]
-    info["kappa"] = float(lam[-1] / lam[0]) if lam[0] > 0 else float("inf")
-    info["max_eig"] = max_eig
-    feasible = bool(lam[0] > 0 and max(max_eig) < 0.0)
-    return feasible, (Pv if feasible else None), info
+    if info["kappa"] > kappa_max:
+        info["status"] = f"infeasible (condition number {info['kappa']:.3g} > {kappa_max:g})"
+        return False, None, info
+    info["status"] = "optimal"
+    return True, Pv, info

@@ -85,10 +85,10 @@ from typing import NamedTuple
 
 import numpy as np
 import osqp
-import scipy.linalg as sla
 import scipy.sparse as sp
 
-from ehas.errors import DesignError, ParameterError
+from ehas.errors import ParameterError
+from ehas.solvers.linalg import dlqr, zoh
 
 __all__ = [
     "MPCWeights",
@@ -394,13 +394,9 @@ def discretize_zoh(
     E = _as_matrix("E", E, (nx, None))
     if not (np.isfinite(dt) and dt > 0):
         raise ParameterError(f"dt: received {dt}, allowed finite > 0 s")
-    nu, nq = B.shape[1], E.shape[1]
-    M = np.zeros((nx + nu + nq, nx + nu + nq))
-    M[:nx, :nx] = A
-    M[:nx, nx : nx + nu] = B
-    M[:nx, nx + nu :] = E
-    Md = sla.expm(M * dt)
-    return Md[:nx, :nx].copy(), Md[:nx, nx : nx + nu].copy(), Md[:nx, nx + nu :].copy()
+    nu = B.shape[1]
+    Ad, BEd = zoh(A, np.hstack([B, E]), dt)
+    return Ad, BEd[:, :nu].copy(), BEd[:, nu:].copy()
 
 
 def stage_weights(
@@ -466,18 +462,7 @@ def discrete_lqr(
     Qx = _as_matrix("Qx", Qx, (nx, nx))
     R = _as_matrix("R", R, (nu, nu))
     S = np.zeros((nx, nu)) if S is None else _as_matrix("S", S, (nx, nu))
-    try:
-        P = sla.solve_discrete_are(Ad, Bd, Qx, R, s=S)
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise DesignError(f"discrete_lqr: the DARE has no stabilising solution ({exc})") from exc
-    P = 0.5 * (P + P.T)
-    K = np.linalg.solve(R + Bd.T @ P @ Bd, Bd.T @ P @ Ad + S.T)
-    rho = float(np.max(np.abs(np.linalg.eigvals(Ad - Bd @ K))))
-    if not np.isfinite(rho) or rho >= 1.0:
-        raise DesignError(
-            f"discrete_lqr: closed-loop spectral radius {rho}, a stabilising gain needs < 1"
-        )
-    return K, P
+    return dlqr(Ad, Bd, Qx, R, S, name="discrete_lqr")
 
 
 # ----------------------------------------------------------------------------- controller

@@ -27,6 +27,7 @@ from ehas.errors import DesignError, ParameterError
 from ehas.models.params import SuspensionParams
 from ehas.models.road import ISO8608_CLASSES, ou_coefficients
 from ehas.models.vehicle import PERFORMANCE_NAMES, FullCar
+from ehas.solvers.linalg import continuous_lyapunov, dlqr, lqr, van_loan
 
 __all__ = ["Passive", "Skyhook", "LQR", "RideWeights", "critical_skyhook", "lqr_gain",
            "discrete_lqr_gain", "stationary_rms", "performance_weights"]
@@ -136,50 +137,19 @@ def performance_weights(car: FullCar, weights: RideWeights
 
 def lqr_gain(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray,
              s: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Continuous LQR with cross term: K (u = −Kx) and the CARE solution P."""
-    try:
-        p = sla.solve_continuous_are(a, b, q, r, s=s)
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise DesignError(f"continuous LQR: the Riccati equation has no stabilising "
-                          f"solution ({exc})") from exc
-    s = np.zeros_like(b) if s is None else s
-    return np.linalg.solve(r, b.T @ p + s.T), p
-
-
-def _van_loan(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray, s: np.ndarray,
-              dt: float) -> tuple[np.ndarray, ...]:
-    """Exact ZOH discretisation of dynamics and quadratic cost (Van Loan 1978)."""
-    n, m = b.shape
-    f = np.zeros((n + m, n + m))
-    f[:n, :n], f[:n, n:] = a, b
-    w = np.block([[q, s], [s.T, r]])
-    big = np.block([[-f.T, w], [np.zeros_like(f), f]])
-    e = sla.expm(big * dt)
-    phi = e[n + m:, n + m:]
-    wd = phi.T @ e[:n + m, n + m:]
-    wd = 0.5 * (wd + wd.T)
-    return phi[:n, :n], phi[:n, n:], wd[:n, :n], wd[n:, n:], wd[:n, n:]
+    """Continuous LQR with cross term: K (u = −Kx) and the CARE solution P
+    (:func:`ehas.solvers.linalg.lqr`)."""
+    return lqr(a, b, q, r, s, name="continuous LQR")
 
 
 def discrete_lqr_gain(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray,
                       s: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Sampled-data LQR: the continuous cost integrated exactly over each ZOH interval.
+    """Sampled-data LQR: the continuous cost integrated exactly over each ZOH interval
+    (:func:`ehas.solvers.linalg.van_loan`, then :func:`ehas.solvers.linalg.dlqr`).
 
     Returns K (u_k = −K x_k) and the DARE solution P.
     """
-    ad, bd, qd, rd, sd = _van_loan(a, b, q, r, s, dt)
-    try:
-        p = sla.solve_discrete_are(ad, bd, qd, rd, s=sd)
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise DesignError(f"discrete LQR: the Riccati equation has no stabilising "
-                          f"solution ({exc})") from exc
-    k = np.linalg.solve(rd + bd.T @ p @ bd, bd.T @ p @ ad + sd.T)
-    radius = float(np.max(np.abs(np.linalg.eigvals(ad - bd @ k)))) if np.all(
-        np.isfinite(k)) else math.inf
-    if not radius < 1.0:
-        raise DesignError(f"discrete LQR: the Riccati equation has no stabilising solution "
-                          f"(closed-loop spectral radius {radius:.6g}, must be < 1)")
-    return k, p
+    return dlqr(*van_loan(a, b, q, r, s, dt), name="discrete LQR")
 
 
 class LQR(_StaticForceLaw):
@@ -273,7 +243,7 @@ def stationary_rms(params: SuspensionParams, gain: np.ndarray, road_class: str,
     g = np.zeros((2 * m, 2))
     g[n:n + 2] = b_ou * np.eye(2)
     g[m + n:] = b_ou * np.eye(2)
-    sigma = sla.solve_continuous_lyapunov(big, -g @ g.T)
+    sigma = continuous_lyapunov(big.T, g @ g.T)  # big Σ + Σ bigᵀ + g gᵀ = 0
     s_ff, s_rr, s_fr = sigma[:m, :m], sigma[m:, m:], sigma[:m, m:]
     cross = sla.expm(a_f * tau) @ s_fr  # Cov(s_F(t), s_R(t - tau))
     c_z, d_zu, d_zq = car.linear_performance()

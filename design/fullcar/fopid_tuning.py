@@ -81,6 +81,7 @@ from ehas.solvers.integrate import (
     sampled_loop_matrix,
     simulate,
 )
+from ehas.validation import non_negative, positive
 
 __all__ = [
     "StepDemand",
@@ -108,29 +109,9 @@ __all__ = [
 ]
 
 
-def _positive(owner: str, name: str, value: Any) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{owner}.{name} must be a number > 0, got {value!r}") from None
-    if not (math.isfinite(v) and v > 0.0):
-        raise ParameterError(f"{owner}.{name} must be a finite number > 0, got {value!r}")
-    return v
-
-
-def _non_negative(owner: str, name: str, value: Any) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{owner}.{name} must be a number >= 0, got {value!r}") from None
-    if not (math.isfinite(v) and v >= 0.0):
-        raise ParameterError(f"{owner}.{name} must be a finite number >= 0, got {value!r}")
-    return v
-
-
 def flat_road(duration: float, speed: float = 10.0) -> RoadProfile:
     """A flat road (zero height under all four wheels) lasting ``duration`` [s]."""
-    duration = _positive("flat_road", "duration", duration)
+    duration = positive("flat_road", "duration", duration)
     return RoadProfile(time=np.array([0.0, duration]), heights=np.zeros((2, 4)),
                        speed=speed, description="flat road")
 
@@ -209,11 +190,11 @@ class StepDemand(_TimedDemand):
     name = "force-steps"
 
     def __post_init__(self) -> None:
-        _positive("StepDemand", "size", self.size)
-        _non_negative("StepDemand", "first", self.first)
-        _non_negative("StepDemand", "stagger", self.stagger)
-        _positive("StepDemand", "hold", self.hold)
-        _positive("StepDemand", "sample_time", self.sample_time)
+        positive("StepDemand", "size", self.size)
+        non_negative("StepDemand", "first", self.first)
+        non_negative("StepDemand", "stagger", self.stagger)
+        positive("StepDemand", "hold", self.hold)
+        positive("StepDemand", "sample_time", self.sample_time)
         if self.hold < 10 * self.sample_time:
             raise ParameterError(f"StepDemand.hold must be >= 10 sample times "
                                  f"({10 * self.sample_time!r} s), got {self.hold!r}")
@@ -283,9 +264,9 @@ class RandomDemand(_TimedDemand):
     name = "force-random"
 
     def __post_init__(self) -> None:
-        _positive("RandomDemand", "rms", self.rms)
-        lo = _positive("RandomDemand", "band_low", self.band_low)
-        hi = _positive("RandomDemand", "band_high", self.band_high)
+        positive("RandomDemand", "rms", self.rms)
+        lo = positive("RandomDemand", "band_low", self.band_low)
+        hi = positive("RandomDemand", "band_high", self.band_high)
         if hi <= lo:
             raise ParameterError(f"RandomDemand.band_high must be > band_low = {lo!r} Hz, "
                                  f"got {self.band_high!r}")
@@ -293,13 +274,13 @@ class RandomDemand(_TimedDemand):
                 or self.components < 1:
             raise ParameterError(f"RandomDemand.components must be an integer >= 1, got "
                                  f"{self.components!r}")
-        fade = _positive("RandomDemand", "fade", self.fade)
-        if _positive("RandomDemand", "duration", self.duration) <= fade:
+        fade = positive("RandomDemand", "fade", self.fade)
+        if positive("RandomDemand", "duration", self.duration) <= fade:
             raise ParameterError(f"RandomDemand.duration must be > fade = {fade!r} s, got "
                                  f"{self.duration!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer):
             raise ParameterError(f"RandomDemand.seed must be an integer, got {self.seed!r}")
-        _positive("RandomDemand", "sample_time", self.sample_time)
+        positive("RandomDemand", "sample_time", self.sample_time)
 
     def draws(self) -> tuple[np.ndarray, np.ndarray]:
         """Frequencies (K,) [Hz] and phases (4, K) [rad] of the seeded draw."""
@@ -473,7 +454,7 @@ class ForceTrackingRig:
                                  f"must equal the demand's sample_time "
                                  f"{demand.sample_time!r} s")
         self.duration = float(demand.duration if duration is None
-                              else _positive("ForceTrackingRig", "duration", duration))
+                              else positive("ForceTrackingRig", "duration", duration))
         self.road = road if road is not None else flat_road(self.duration + 0.01)
         self.servo = servo or ValveServo()
         self.plant = Plant(params, "eh")
@@ -563,7 +544,7 @@ def step_figures(run: TrackingRun, demand: StepDemand, reference_time: float = 0
     """
     if not isinstance(demand, StepDemand):
         raise ParameterError(f"demand must be a StepDemand, got {type(demand).__name__}")
-    t_ref = _positive("step_figures", "reference_time", reference_time)
+    t_ref = positive("step_figures", "reference_time", reference_time)
     dt = demand.sample_time
     out = []
     for ev in demand.events():
@@ -646,11 +627,11 @@ class TuningCriterion:
             raise ParameterError("TuningCriterion: steps and random demands must share the "
                                  f"sample time, got {self.steps.sample_time!r} and "
                                  f"{self.random.sample_time!r} s")
-        _positive("TuningCriterion", "reference_time", self.reference_time)
+        positive("TuningCriterion", "reference_time", self.reference_time)
         for name in ("step_weight", "random_weight", "overshoot_weight",
                      "saturation_weight"):
-            _non_negative("TuningCriterion", name, getattr(self, name))
-        _positive("TuningCriterion", "divergence_value", self.divergence_value)
+            non_negative("TuningCriterion", name, getattr(self, name))
+        positive("TuningCriterion", "divergence_value", self.divergence_value)
         if not 0.0 <= self.min_damping < 1.0:
             raise ParameterError(f"TuningCriterion.min_damping must be in [0, 1), got "
                                  f"{self.min_damping!r}")
@@ -762,7 +743,7 @@ class TuningBounds:
     def __post_init__(self) -> None:
         for name in ("kp", "ki", "kd", "lam", "mu"):
             lo, hi = getattr(self, name)
-            _positive("TuningBounds", f"{name}[0]", lo)
+            positive("TuningBounds", f"{name}[0]", lo)
             if not (math.isfinite(hi) and hi > lo):
                 raise ParameterError(f"TuningBounds.{name} must be (low, high) with "
                                      f"high > low = {lo!r}, got {hi!r}")

@@ -14,10 +14,11 @@ from typing import Any
 
 import numpy as np
 
-from ehas.design.fopid import FOPID, PID, FOPIDGains, FOPIDSettings, _positive, sos_freqresp
+from ehas.design.fopid import FOPID, PID, FOPIDGains, FOPIDSettings, sos_freqresp
 from ehas.errors import ParameterError
 from ehas.models.hydraulics import flow_gain
 from ehas.models.params import SuspensionParams
+from ehas.validation import positive
 
 __all__ = [
     "FORCE_FOPID_GAINS",
@@ -108,7 +109,7 @@ def force_loop_settings(params: SuspensionParams, dt: float = 1e-3) -> FOPIDSett
     FOPIDSettings
     """
     h = _check_params(params).hydraulics
-    dt = _positive("dt", dt)
+    dt = positive("", "dt", dt, unit="s")
     w_high = min(_FORCE_BAND_HIGH, 0.3 * math.pi / dt)
     if w_high <= 10.0 * _FORCE_BAND_LOW:
         raise ParameterError(

@@ -93,7 +93,6 @@ from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
-import scipy.linalg as sla
 
 from ehas.design.fullcar.force_loop import force_law_function
 from ehas.design.fuzzy import FuzzySettings, RobustRMPCLaw, build_robust_law
@@ -103,7 +102,9 @@ from ehas.errors import DesignError, ParameterError
 from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
 from ehas.models.vehicle import N_BODY_STATES, FullCar
+from ehas.solvers.linalg import zoh
 from ehas.solvers.protocol import CasadiLawController
+from ehas.validation import in_range, integer_at_least, non_negative, positive
 
 __all__ = [
     "DesignWarning",
@@ -153,22 +154,6 @@ DEFAULT_OUTPUTS: tuple[str, ...] = OUTPUT_CHOICES[:7]
 _TUNED_HORIZON = 4.89
 _TUNED_Q = (1.0, 0.29, 0.0046, 6.6e-5, 6.6e-5, 2.2e-7, 2.2e-7)
 _TUNED_R = 5.35e-5
-
-
-def _finite(name: str, value: object, *, low: float | None = None, strict: bool = False,
-            high: float | None = None) -> float:
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as exc:
-        raise ParameterError(f"{name}: got {value!r}; allowed: a finite number") from exc
-    if isinstance(value, bool) or not math.isfinite(v):
-        raise ParameterError(f"{name}: got {value!r}; allowed: a finite number")
-    if low is not None and (v < low or (strict and v == low)):
-        rel = ">" if strict else ">="
-        raise ParameterError(f"{name}: got {value!r}; allowed: {rel} {low}")
-    if high is not None and v > high:
-        raise ParameterError(f"{name}: got {value!r}; allowed: <= {high}")
-    return v
 
 
 @dataclass(frozen=True)
@@ -223,11 +208,8 @@ class FullCarDesign:
             raise ParameterError(f"FullCarDesign.outputs: got duplicates in {outs}; allowed: "
                                  "distinct names")
         object.__setattr__(self, "outputs", outs)
-        _finite("FullCarDesign.horizon", self.horizon, low=0.0, strict=True)
-        r = self.control_order
-        if isinstance(r, bool) or not isinstance(r, int | np.integer) or r < 0:
-            raise ParameterError(f"FullCarDesign.control_order: got {r!r}; allowed: an "
-                                 "integer >= 0")
+        positive("FullCarDesign", "horizon", self.horizon)
+        integer_at_least("FullCarDesign", "control_order", self.control_order, 0)
         if self.output_weights is not None:
             w = tuple(self.output_weights)
             if len(w) != len(outs):
@@ -235,15 +217,15 @@ class FullCarDesign:
                     f"FullCarDesign.output_weights: got {len(w)} entries for {len(outs)} "
                     "outputs; allowed: one weight >= 0 per output (or None)")
             object.__setattr__(self, "output_weights", tuple(
-                _finite(f"FullCarDesign.output_weights[{i}]", v, low=0.0)
+                non_negative("FullCarDesign", f"output_weights[{i}]", v)
                 for i, v in enumerate(w)))
-        _finite("FullCarDesign.input_weight", self.input_weight, low=0.0)
+        non_negative("FullCarDesign", "input_weight", self.input_weight)
         if self.road not in ("unknown", "measured"):
             raise ParameterError(f"FullCarDesign.road: got {self.road!r}; allowed: "
                                  "'unknown', 'measured'")
-        _finite("FullCarDesign.force_fraction", self.force_fraction, low=0.0, strict=True,
-                high=1.0)
-        _finite("FullCarDesign.min_damping", self.min_damping, low=0.0, high=1.0)
+        in_range("FullCarDesign", "force_fraction", self.force_fraction, 0.0, 1.0,
+                 low_open=True)
+        in_range("FullCarDesign", "min_damping", self.min_damping, 0.0, 1.0)
 
     @classmethod
     def body_accelerations(cls, **changes: Any) -> FullCarDesign:
@@ -440,14 +422,6 @@ class ModeReport:
         return "\n".join(lines)
 
 
-def _zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    n, m = b.shape
-    big = np.zeros((n + m, n + m))
-    big[:n, :n], big[:n, n:] = a, b
-    e = sla.expm(big * dt)
-    return e[:n, :n], e[:n, n:]
-
-
 def _law_function(law: Any) -> tuple[ca.Function, str]:
     """Normalise ``law`` to a casadi Function (c, x, q) -> (c_next, u) and its kind."""
     if isinstance(law, FullCarRMPC):
@@ -533,8 +507,8 @@ def closed_loop_modes(law: Any, plant_or_car: FullCar | Plant, *, sample_time: f
     DesignError
         The linearised law is not finite at the origin.
     """
-    dt = _finite("sample_time", sample_time, low=0.0, strict=True)
-    thr = _finite("threshold", threshold, low=0.0, high=1.0)
+    dt = positive("", "sample_time", sample_time, unit="s")
+    thr = in_range("", "threshold", threshold, 0.0, 1.0)
     fun, _kind = _law_function(law)
     if isinstance(plant_or_car, FullCar):
         lin = plant_or_car.linear()
@@ -575,7 +549,7 @@ def closed_loop_modes(law: Any, plant_or_car: FullCar | Plant, *, sample_time: f
     cont = None
     if n_c == 0:
         cont = np.linalg.eigvals(a + b @ kx)
-    ad, bd = _zoh(a, b, dt)
+    ad, bd = zoh(a, b, dt)
     big = np.block([[ad + bd @ kx, bd @ kc], [fx, fc]]) if n_c else ad + bd @ kx
     zs = np.linalg.eigvals(big).astype(complex)
     mag = np.maximum(np.abs(zs), 1e-300)
@@ -673,7 +647,7 @@ def rmpc_fullcar(params: SuspensionParams, design: FullCarDesign | None = None, 
         raise ParameterError(f"design: got {type(design).__name__}; allowed: FullCarDesign")
     if not isinstance(params, SuspensionParams):
         raise ParameterError(f"params: got {type(params).__name__}; allowed: SuspensionParams")
-    dt = _finite("sample_time", sample_time, low=0.0, strict=True)
+    dt = positive("", "sample_time", sample_time, unit="s")
     t0 = time.perf_counter()
     system = fullcar_system(params, design.outputs, design.level)
     m = system.n_outputs
@@ -797,7 +771,7 @@ class RMPCController:
                 "force-level FullCarDesign (use SpoolRMPCController for the spool level)")
         self.params = params
         self.robust = robust
-        self.sample_time = _finite("sample_time", sample_time, low=0.0, strict=True)
+        self.sample_time = positive("", "sample_time", sample_time, unit="s")
         self.name = "rmpc" if robust else "rmpc-nominal"
         self.rmpc = rmpc_fullcar(params, design, sample_time=self.sample_time,
                                  check_modes=check_modes)
@@ -876,7 +850,7 @@ class SpoolRMPCController(CasadiLawController):
                                  "(FullCarDesign.spool())")
         self.params = params
         self.design = design
-        self.sample_time = _finite("sample_time", sample_time, low=0.0, strict=True)
+        self.sample_time = positive("", "sample_time", sample_time, unit="s")
         self.name = "rmpc-spool"
         self.rmpc = rmpc_fullcar(params, design, sample_time=self.sample_time)
         self._cache: ca.Function | None = None

@@ -446,15 +446,29 @@ def test_bad_inputs_raise_parameter_error() -> None:
         common_lyapunov([np.eye(2), np.eye(3)])
 
 
-def test_lmi_agrees_with_solvers_cvx_formulation() -> None:
-    # second method: ehas.solvers.cvx.common_lyapunov_lmi (P >= I, vertex LMIs <= -eps I,
-    # no balancing) must reach the same verdict on these well-conditioned 3x3 sets
-    from ehas.solvers.cvx import common_lyapunov_lmi
+def _min_condition_cqlf(mats: list[np.ndarray]) -> bool:
+    """Second formulation, written here on purpose: min κ s.t. I ⪯ P ⪯ κI and every vertex
+    LMI ⪯ −1e-6 I (no balancing, no trace normalisation, the solver's own verdict)."""
+    import cvxpy as cp
 
+    n = mats[0].shape[0]
+    P, kappa = cp.Variable((n, n), symmetric=True), cp.Variable()
+    cons = [P >> np.eye(n), P << kappa * np.eye(n), kappa <= 1e6]
+    for a in mats:
+        lhs = a.T @ P + P @ a
+        cons.append(0.5 * (lhs + lhs.T) << -1e-6 * np.eye(n))
+    prob = cp.Problem(cp.Minimize(kappa), cons)
+    prob.solve(solver="CLARABEL")
+    return prob.status == cp.OPTIMAL
+
+
+def test_lmi_agrees_with_a_second_formulation() -> None:
+    # second method: the min-condition-number SDP above must reach the same verdict on
+    # these well-conditioned 3x3 sets
     sys, _ = _rate_driven()
     law = derive_rmpc(sys, 0.5)
     small = [closed_loop_matrix(law, _rate_driven(m=f)[1]) for f in (0.9, 1.1)]
     absurd = [closed_loop_matrix(law, _rate_driven(m=f)[1]) for f in (1.0, 10.0)]
     for mats in (small, absurd):
-        assert common_lyapunov(mats)[0] is common_lyapunov_lmi(mats)[0]
+        assert common_lyapunov(mats)[0] is _min_condition_cqlf(mats)
     assert common_lyapunov(small)[0] and not common_lyapunov(absurd)[0]

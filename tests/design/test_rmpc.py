@@ -159,7 +159,7 @@ def test_chen_gains_reject_bad_arguments():
         chen_gains(2, 0, float("nan"))
     with pytest.raises(ParameterError, match="rho"):
         chen_gains(-1, 0, 1.0)
-    with pytest.raises(ParameterError, match="r:"):
+    with pytest.raises(ParameterError, match=r"^r = 0\.5 .*allowed an integer >= 0"):
         chen_gains(1, 0.5, 1.0)
     assert chen_gains(0, 1, 1.0).shape == (0,)
 

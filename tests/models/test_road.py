@@ -326,17 +326,17 @@ def test_profile_validation(time, heights, speed, match) -> None:
     [
         ({"road_class": "Z"}, "road_class must be one of A, B"),
         ({"road_class": "c"}, "road_class"),
-        ({"speed": 0.0}, "speed must be a finite number > 0 m/s, got 0.0"),
+        ({"speed": 0.0}, "speed = 0.0 m/s: allowed a finite number > 0 m/s"),
         ({"speed": -3.0}, "speed"),
         ({"speed": float("nan")}, "speed"),
-        ({"duration": 0.0}, "duration must be a finite number > 0 s"),
-        ({"dt": -1e-3}, "dt must be a finite number > 0 s"),
+        ({"duration": 0.0}, "duration = 0.0 s: allowed a finite number > 0 s"),
+        ({"dt": -1e-3}, "dt = -0.001 s: allowed a finite number > 0 s"),
         ({"dt": 20.0}, "dt must be <= duration"),
-        ({"wheelbase": 0.0}, "wheelbase must be a finite number > 0 m"),
+        ({"wheelbase": 0.0}, "wheelbase = 0.0 m: allowed a finite number > 0 m"),
         ({"seed": -1}, "seed must be an integer >= 0"),
         ({"seed": 1.5}, "seed"),
         ({"track": "half"}, "coherence must be one of independent, coherent, partial"),
-        ({"n_c": 0.0}, "coherence_cutoff must be a finite number > 0 1/m"),
+        ({"n_c": 0.0}, "coherence_cutoff = 0.0 1/m: allowed a finite number > 0 1/m"),
     ],
 )
 def test_iso_road_validation(kwargs, match) -> None:
@@ -350,8 +350,8 @@ def test_iso_road_validation(kwargs, match) -> None:
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"height": -0.01}, "height must be a finite number >= 0 m"),
-        ({"length": 0.0}, "length must be a finite number > 0 m"),
+        ({"height": -0.01}, "height = -0.01 m: allowed a finite number >= 0 m"),
+        ({"length": 0.0}, "length = 0.0 m: allowed a finite number > 0 m"),
         ({"start_distance": -1.0}, "start_distance"),
         ({"speed": 0.0}, "speed"),
         ({"duration": -1.0}, "duration"),
@@ -442,9 +442,9 @@ def test_csv_header_case_spaces_bom_comments(tmp_path) -> None:
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"cutoff": 0.0}, "cutoff must be a finite number > 0 1/m"),
-        ({"n0": -0.1}, "n0 must be a finite number > 0 1/m"),
-        ({"speed": True}, "speed must be a finite number > 0 m/s"),
+        ({"cutoff": 0.0}, "cutoff = 0.0 1/m: allowed a finite number > 0 1/m"),
+        ({"n0": -0.1}, "n0 = -0.1 1/m: allowed a finite number > 0 1/m"),
+        ({"speed": True}, "speed = True .*: allowed a finite number > 0 m/s"),
     ],
 )
 def test_iso_settings_validation(kwargs, match) -> None:
