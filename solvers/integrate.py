@@ -36,6 +36,7 @@ from ehas.models.plant import SIGNAL_NAMES, Plant
 from ehas.models.road import RoadProfile
 from ehas.solvers.compile import CompileInfo, compile_native
 from ehas.solvers.protocol import Measurement, offers_law
+from ehas.validation import integer_at_least, positive
 
 __all__ = ["SimulationSettings", "SimulationResult", "simulate", "rk4_step_function",
            "plant_tick_function", "state_scales", "sampled_loop_matrix"]
@@ -60,9 +61,7 @@ class SimulationSettings:
 
     def __post_init__(self) -> None:
         for name in ("plant_dt", "control_dt", "runaway_limit"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ParameterError(f"SimulationSettings.{name} must be > 0, got {value!r}")
+            positive("SimulationSettings", name, getattr(self, name))
         ratio = self.control_dt / self.plant_dt
         if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
             raise ParameterError(
@@ -75,9 +74,7 @@ class SimulationSettings:
         if self.compile not in ("auto", "native", "vm"):
             raise ParameterError(f"SimulationSettings.compile = {self.compile!r}; allowed: "
                                  "'auto', 'native', 'vm'")
-        if not (isinstance(self.chunk, int) and self.chunk >= 1):
-            raise ParameterError(f"SimulationSettings.chunk must be an integer >= 1, got "
-                                 f"{self.chunk!r}")
+        integer_at_least("SimulationSettings", "chunk", self.chunk, 1)
 
     @property
     def substeps(self) -> int:

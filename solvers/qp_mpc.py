@@ -89,6 +89,7 @@ import scipy.sparse as sp
 
 from ehas.errors import ParameterError
 from ehas.solvers.linalg import dlqr, zoh
+from ehas.validation import in_range, integer_at_least, non_negative, positive
 
 __all__ = [
     "MPCWeights",
@@ -186,10 +187,8 @@ class MPCWeights:
         R = _as_matrix("MPCWeights.R", self.R, (None, None))
         _check_psd("MPCWeights.Q_z", Q, strict=False)
         _check_psd("MPCWeights.R", R, strict=True)
-        for name, val, lo in (("slack_l1", self.slack_l1, 0.0), ("slack_l2", self.slack_l2, 0.0)):
-            if not np.isfinite(val) or val < lo or (name == "slack_l1" and val <= 0.0):
-                allowed = "> 0" if name == "slack_l1" else ">= 0"
-                raise ParameterError(f"MPCWeights.{name}: received {val}, allowed finite {allowed}")
+        positive("MPCWeights", "slack_l1", self.slack_l1)
+        non_negative("MPCWeights", "slack_l2", self.slack_l2)
         object.__setattr__(self, "Q_z", _frozen(0.5 * (Q + Q.T)))
         object.__setattr__(self, "R", _frozen(0.5 * (R + R.T)))
         object.__setattr__(self, "slack_l1", float(self.slack_l1))
@@ -278,8 +277,7 @@ class MPCSettings:
     """True: the caller supplies the road q_0..q_N over the horizon; False: q held at q_0."""
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.dt, int | float) and np.isfinite(self.dt) and self.dt > 0):
-            raise ParameterError(f"MPCSettings.dt: received {self.dt!r}, allowed finite > 0 s")
+        positive("MPCSettings", "dt", self.dt, unit="s")
         if (
             isinstance(self.horizon, bool)
             or not isinstance(self.horizon, int | np.integer)
@@ -290,27 +288,10 @@ class MPCSettings:
             )
         if self.form not in _FORMS:
             raise ParameterError(f"MPCSettings.form: received {self.form!r}, allowed {_FORMS}")
-        if not (np.isfinite(self.eps_abs) and 0.0 < self.eps_abs < 1.0):
-            raise ParameterError(f"MPCSettings.eps_abs: received {self.eps_abs}, allowed (0, 1)")
-        if not (np.isfinite(self.eps_rel) and 0.0 <= self.eps_rel < 1.0):
-            raise ParameterError(f"MPCSettings.eps_rel: received {self.eps_rel}, allowed [0, 1)")
-        if (
-            isinstance(self.max_iter, bool)
-            or not isinstance(self.max_iter, int | np.integer)
-            or self.max_iter < 1
-        ):
-            raise ParameterError(
-                f"MPCSettings.max_iter: received {self.max_iter!r}, allowed integer >= 1"
-            )
-        if (
-            isinstance(self.check_termination, bool)
-            or not isinstance(self.check_termination, int | np.integer)
-            or self.check_termination < 1
-        ):
-            raise ParameterError(
-                f"MPCSettings.check_termination: received {self.check_termination!r}, "
-                "allowed integer >= 1"
-            )
+        in_range("MPCSettings", "eps_abs", self.eps_abs, 0.0, 1.0, low_open=True, high_open=True)
+        in_range("MPCSettings", "eps_rel", self.eps_rel, 0.0, 1.0, high_open=True)
+        integer_at_least("MPCSettings", "max_iter", self.max_iter, 1)
+        integer_at_least("MPCSettings", "check_termination", self.check_termination, 1)
         for name in ("warm_start", "polish", "preview"):
             if not isinstance(getattr(self, name), bool):
                 raise ParameterError(
