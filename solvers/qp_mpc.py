@@ -368,13 +368,8 @@ def discretize_zoh(
         Discrete matrices, with u and q held constant over each period.
     """
     A = _as_matrix("A", A, (None, None))
-    nx = A.shape[0]
-    if A.shape != (nx, nx):
-        raise ParameterError(f"A: must be square, received shape {A.shape}")
-    B = _as_matrix("B", B, (nx, None))
-    E = _as_matrix("E", E, (nx, None))
-    if not (np.isfinite(dt) and dt > 0):
-        raise ParameterError(f"dt: received {dt}, allowed finite > 0 s")
+    B = _as_matrix("B", B, (A.shape[0], None))
+    E = _as_matrix("E", E, (A.shape[0], None))
     nu = B.shape[1]
     Ad, BEd = zoh(A, np.hstack([B, E]), dt)
     return Ad, BEd[:, :nu].copy(), BEd[:, nu:].copy()
