@@ -186,18 +186,30 @@ def check_field(owner: str, name: str, value: Any, meta: Mapping[str, Any]) -> f
 def validate_fields(instance: Any) -> None:
     """Check every field of a dataclass instance whose metadata carries a ``range``.
 
-    A field holding a tuple or list is checked element by element (named ``field[i]``) and
-    stored back as a tuple of floats; a scalar field is stored back as a float.  Works on
-    frozen dataclasses (call it from ``__post_init__``).
+    A field whose metadata also gives a ``length`` must hold that many numbers (a tuple or a
+    list), each checked (named ``field[i]``) and stored back as a tuple of floats; any other
+    checked field must hold one number, stored back as a float.  Works on frozen
+    dataclasses (call it from ``__post_init__``).
+
+    Raises
+    ------
+    ParameterError
+        Naming the first field that fails, its value and what is allowed.
     """
     owner = type(instance).__name__
     for f in dataclasses.fields(instance):
-        if "range" not in f.metadata:
+        meta = f.metadata
+        if "range" not in meta:
             continue
         value = getattr(instance, f.name)
-        if isinstance(value, tuple | list):
-            checked: Any = tuple(check_field(owner, f"{f.name}[{i}]", v, f.metadata)
-                                 for i, v in enumerate(value))
+        length = meta.get("length")
+        checked: Any
+        if length is None:
+            checked = check_field(owner, f.name, value, meta)
+        elif isinstance(value, tuple | list) and len(value) == length:
+            checked = tuple(check_field(owner, f"{f.name}[{i}]", v, meta)
+                            for i, v in enumerate(value))
         else:
-            checked = check_field(owner, f.name, value, f.metadata)
+            raise ParameterError(f"{_label(owner, f.name)} = {_shown(value)}: allowed {length} "
+                                 f"numbers{_suffix(meta.get('unit', ''))}")
         object.__setattr__(instance, f.name, checked)

@@ -44,7 +44,7 @@ from pathlib import Path
 from typing import Any
 
 from ehas.errors import ParameterError
-from ehas.validation import check_field
+from ehas.validation import bounded, validate_fields
 
 __all__ = [
     "VehicleParams",
@@ -66,8 +66,8 @@ deviations from static equilibrium, where gravity cancels against the spring pre
 
 def _p(unit: str, low: float, high: float, source: str, *, corners: bool = False) -> Any:
     """Field metadata: unit, open/closed range (low, high], and the source of the default."""
-    return field(metadata={"unit": unit, "range": (low, high), "source": source,
-                           "corners": corners})
+    return field(metadata=bounded(unit, low, high, source=source, corners=corners,
+                                  length=4 if corners else None))
 
 
 class _Validated:
@@ -79,16 +79,12 @@ class _Validated:
             value = getattr(self, f.name)
             if f.metadata.get("corners"):
                 if isinstance(value, int | float) and not isinstance(value, bool):
-                    value = (value,) * 4
-                if not isinstance(value, tuple | list) or len(value) != 4:
+                    object.__setattr__(self, f.name, (value,) * 4)
+                elif not isinstance(value, tuple | list) or len(value) != 4:
                     raise ParameterError(
                         f"{owner}.{f.name} must be one number or four (one per corner, "
                         f"FL, FR, RL, RR) in {f.metadata['unit']}, got {value!r}")
-                checked: Any = tuple(check_field(owner, f"{f.name}[{i}]", v, f.metadata)
-                                     for i, v in enumerate(value))
-            else:
-                checked = check_field(owner, f.name, value, f.metadata)
-            object.__setattr__(self, f.name, checked)
+        validate_fields(self)
 
 
 @dataclass(frozen=True)

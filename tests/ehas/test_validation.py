@@ -80,7 +80,7 @@ def test_integer_at_least_refuses_integral_floats_and_small_values() -> None:
 class _Box:
     mass: float = dataclasses.field(default=1.0, metadata=bounded("kg", 0.0, 10.0))
     corners: tuple[float, ...] = dataclasses.field(default=(1.0, 2.0),
-                                                   metadata=bounded("m", 0.0, 5.0))
+                                                   metadata=bounded("m", 0.0, 5.0, length=2))
     label: str = "free"  # no range: not checked
 
     def __post_init__(self) -> None:
@@ -99,3 +99,8 @@ def test_field_metadata_validator() -> None:
         _Box(corners=(1.0, 6.0))
     with pytest.raises(ParameterError, match=r"_Box\.mass = True"):
         _Box(mass=True)
+    # a sequence where one number is expected, or the wrong count, is refused
+    with pytest.raises(ParameterError, match=r"^_Box\.mass = \(1\.0, 2\.0\) \(of type tuple\)"):
+        _Box(mass=(1.0, 2.0))
+    with pytest.raises(ParameterError, match=r"^_Box\.corners = \(1\.0,\): allowed 2 numbers m$"):
+        _Box(corners=(1.0,))
