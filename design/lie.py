@@ -29,7 +29,7 @@ import casadi as ca
 import numpy as np
 
 from ehas.errors import DesignError, ParameterError
-from ehas.validation import integer_at_least
+from ehas.validation import integer_at_least, non_negative
 
 __all__ = [
     "ControlAffineSystem",
@@ -491,8 +491,7 @@ def relative_degrees(
     if max_degree is None:
         max_degree = system.n_x
     max_degree = integer_at_least("", "max_degree", max_degree, 0)
-    if not (np.isfinite(zero_tol) and zero_tol >= 0):
-        raise ParameterError(f"zero_tol: got {zero_tol!r}; allowed: a finite value >= 0")
+    non_negative("", "zero_tol", zero_tol)
     xs, ps = sample_points(system.n_x, system.n_p, n_samples, seed, sample_box)
     m = system.n_outputs
     degrees: list[int | None] = [None] * m

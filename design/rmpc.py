@@ -76,7 +76,7 @@ from ehas.design.lie import (
     taylor_prediction,
 )
 from ehas.errors import DesignError, ParameterError
-from ehas.validation import integer_at_least, positive
+from ehas.validation import integer_at_least, non_negative, positive
 
 __all__ = [
     "DerivationSettings",
@@ -271,9 +271,7 @@ class DerivationSettings:
                                  "allowed: an integer >= 1")
         if self.max_degree is not None:
             integer_at_least("DerivationSettings", "max_degree", self.max_degree, 0)
-        if not (math.isfinite(self.zero_tol) and self.zero_tol >= 0):
-            raise ParameterError(f"DerivationSettings.zero_tol: got {self.zero_tol!r}; "
-                                 "allowed: a finite value >= 0")
+        non_negative("DerivationSettings", "zero_tol", self.zero_tol)
         if not (self.cond_limit > 1 and not math.isnan(self.cond_limit)):
             raise ParameterError(f"DerivationSettings.cond_limit: got {self.cond_limit!r}; "
                                  "allowed: a number > 1")

@@ -23,6 +23,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from ehas.errors import ParameterError
+from ehas.validation import non_negative
 
 __all__ = ["common_lyapunov", "parameter_dependent_lyapunov"]
 
@@ -97,8 +98,7 @@ def common_lyapunov(A_list: Sequence[np.ndarray], *, margin: float = 0.0,
         raise ParameterError("A_list: got matrices of shapes "
                              f"{[a.shape for a in mats]}; allowed: one or more finite square "
                              "matrices of one size")
-    if not (math.isfinite(margin) and margin >= 0):
-        raise ParameterError(f"margin: got {margin!r}; allowed: a finite number >= 0 [1/s]")
+    non_negative("", "margin", margin, unit="1/s")
     if solver not in ("CLARABEL", "SCS"):
         raise ParameterError(f"solver: got {solver!r}; allowed: 'CLARABEL', 'SCS'")
     n = mats[0].shape[0]

@@ -28,6 +28,7 @@ from ehas.models.params import SuspensionParams
 from ehas.models.road import ISO8608_CLASSES, ou_coefficients
 from ehas.models.vehicle import PERFORMANCE_NAMES, FullCar
 from ehas.solvers.linalg import continuous_lyapunov, dlqr, lqr, van_loan
+from ehas.validation import non_negative, positive
 
 __all__ = ["Passive", "Skyhook", "LQR", "RideWeights", "critical_skyhook", "lqr_gain",
            "discrete_lqr_gain", "stationary_rms", "performance_weights"]
@@ -78,9 +79,8 @@ class Skyhook(_StaticForceLaw):
     name = "skyhook"
 
     def __init__(self, params: SuspensionParams, gain: float | None = None) -> None:
-        self.gain = critical_skyhook(params) if gain is None else float(gain)
-        if not (math.isfinite(self.gain) and self.gain >= 0):
-            raise ParameterError(f"Skyhook gain must be >= 0 N s/m, got {gain!r}")
+        self.gain = (critical_skyhook(params) if gain is None
+                     else non_negative("Skyhook", "gain", gain, unit="N s/m"))
         self.car = FullCar(params.vehicle)
 
     def _force(self, xb: ca.SX, q: ca.SX) -> ca.SX:
@@ -114,8 +114,7 @@ class RideWeights:
 
     def __post_init__(self) -> None:
         for name, value in self.__dict__.items():
-            if not (math.isfinite(value) and value > 0):
-                raise ParameterError(f"RideWeights.{name} must be > 0, got {value!r}")
+            positive("RideWeights", name, value)
 
     def vector(self) -> np.ndarray:
         """Diagonal of the performance weight matrix, 1/s_j²."""
@@ -222,8 +221,7 @@ def stationary_rms(params: SuspensionParams, gain: np.ndarray, road_class: str,
     if road_class not in ISO8608_CLASSES:
         raise ParameterError(f"road_class {road_class!r} is unknown; allowed: "
                              f"{sorted(ISO8608_CLASSES)}")
-    if not (math.isfinite(speed) and speed > 0):
-        raise ParameterError(f"speed must be > 0 m/s, got {speed!r}")
+    positive("", "speed", speed, unit="m/s")
     car = FullCar(params.vehicle)
     lin = car.linear()
     gain = np.asarray(gain, float)

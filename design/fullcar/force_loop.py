@@ -27,7 +27,6 @@ The spool demand is ``x_vd = x_flow(ṡ, U) + k_v · feedback``; the command is
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
@@ -42,6 +41,7 @@ from ehas.models.params import HydraulicParams
 from ehas.models.plant import Plant
 from ehas.models.vehicle import N_BODY_STATES
 from ehas.solvers.protocol import CasadiLawController
+from ehas.validation import non_negative, positive
 
 __all__ = ["ForceController", "ForceFeedback", "PIForceLoop", "PIForceLoopSettings",
            "ValveServo", "CascadeController", "for_plant", "force_law_function"]
@@ -102,9 +102,7 @@ class PIForceLoopSettings:
 
     def __post_init__(self) -> None:
         for name in ("crossover", "dt"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ParameterError(f"PIForceLoopSettings.{name} must be > 0, got {v!r}")
+            positive("PIForceLoopSettings", name, getattr(self, name))
         if not (0 <= self.integral_ratio < 1):
             raise ParameterError("PIForceLoopSettings.integral_ratio must be in [0, 1), got "
                                  f"{self.integral_ratio!r}")
@@ -155,9 +153,7 @@ class ValveServo:
     the spool loop pole −(1/τ + g_s) stays within the 1 kHz sampling limit."""
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.spool_gain) and self.spool_gain >= 0):
-            raise ParameterError(f"ValveServo.spool_gain must be >= 0 1/s, got "
-                                 f"{self.spool_gain!r}")
+        non_negative("ValveServo", "spool_gain", self.spool_gain, unit="1/s")
 
     def command(self, plant: Plant, x: ca.SX, q: ca.SX, feedback: ca.SX) -> ca.SX:
         """Valve command from the plant state, the road and the feedback command."""

@@ -20,8 +20,6 @@ wheels' input is held at its current value.
 
 from __future__ import annotations
 
-import math
-
 import casadi as ca
 import numpy as np
 
@@ -34,6 +32,7 @@ from ehas.models.vehicle import N_BODY_STATES, FullCar
 from ehas.solvers.compile import compile_function
 from ehas.solvers.protocol import Measurement
 from ehas.solvers.qp_mpc import QPMPC, MPCConstraints, MPCSettings, MPCWeights
+from ehas.validation import positive
 
 __all__ = ["QPMPCController", "HeldForce", "build_qp_mpc", "STROKE_LIMIT"]
 
@@ -66,8 +65,7 @@ def build_qp_mpc(params: SuspensionParams, *, weights: RideWeights | None = None
     lin = car.linear()
     c_z, d_zu, d_zq = car.linear_performance()
     force_limit = params.hydraulics.max_force if force_limit is None else float(force_limit)
-    if not (math.isfinite(stroke_limit) and stroke_limit > 0):
-        raise ParameterError(f"stroke_limit must be > 0 m, got {stroke_limit!r}")
+    positive("", "stroke_limit", stroke_limit, unit="m")
     kt = np.asarray(params.vehicle.tyre_stiffness)
     static = np.asarray(params.vehicle.static_tyre_loads())
     # rows 3..6 of the performance outputs are the strokes, 7..10 the tyre deflections

@@ -257,9 +257,9 @@ def test_stationary_rms_agrees_with_a_long_simulation(which: str, duration: floa
 # bad input
 # ---------------------------------------------------------------------------------------
 def test_bad_inputs_raise_typed_errors() -> None:
-    with pytest.raises(ParameterError, match=r"Skyhook gain.*-1"):
+    with pytest.raises(ParameterError, match=r"Skyhook\.gain = -1"):
         Skyhook(SEED, gain=-1.0)
-    with pytest.raises(ParameterError, match=r"Skyhook gain.*nan"):
+    with pytest.raises(ParameterError, match=r"Skyhook\.gain = nan"):
         Skyhook(SEED, gain=float("nan"))
     with pytest.raises(ParameterError, match=r"RideWeights.stroke.*0"):
         RideWeights(stroke=0.0)
