@@ -34,7 +34,13 @@ from ehas.models.params import (
 )
 from ehas.models.plant import Plant
 from ehas.models.road import ISO8608_CLASSES, RoadProfile, bump_road, iso8608_road
-from ehas.solvers.integrate import SimulationResult, SimulationSettings, simulate
+from ehas.solvers.block import Block
+from ehas.solvers.integrate import (
+    SimulationResult,
+    SimulationSettings,
+    controller_law,
+    simulate,
+)
 from ehas.solvers.protocol import CasadiLawController
 
 __all__ = ["StudyConfig", "CONTROLLER_NAMES", "SCENARIO_NAMES", "parse_controller",
@@ -414,11 +420,11 @@ def operating_samples(name: str, config: StudyConfig, *, n: int = 1000, seed: in
     recorded range, so that states never visited together are also covered.
     """
     controller, plant = build_controller(name, config)
-    law = controller.casadi_law()
+    law = controller_law(controller)
     road = make_road("bump", config.params, speed_kmh=config.bump_speed_kmh,
                      duration=duration + 0.01, dt=config.plant_dt)
     result = simulate(plant, controller, road, config.simulation, duration=duration)
-    c = np.asarray(controller.initial_law_state(), float)
+    c = controller.initial_state()
     law_states = np.empty((result.time.size, c.size))
     for k in range(result.time.size):
         law_states[k] = c
@@ -434,12 +440,16 @@ def operating_samples(name: str, config: StudyConfig, *, n: int = 1000, seed: in
 
 def export_controller(name: str, out_dir: Path, config: StudyConfig, *,
                       precision: str = "double", compile_and_verify: bool = True,
-                      n_verify: int = 1000) -> dict[str, Any]:
+                      n_verify: int = 1000, force: bool = False) -> dict[str, Any]:
     """Export a controller's CasADi law as C, then compile it and verify it against Python.
 
-    Returns a summary: files, ``.c`` size, operation count, work sizes and, when compiled,
-    the verification figures.  Raises :class:`~ehas.errors.CodegenError` on a missing
-    compiler, a compile error or a failed verification.
+    The export folder follows the rules of :mod:`ehas.design.codegen.folders` (``force``
+    allows a non-empty folder the export did not create).  It carries the law's initial
+    state (``initial_state.csv``), 20 operating-region example inputs and the Python twin's
+    outputs at them (``make check``).  Returns a summary: files, ``.c`` size, operation
+    count, work sizes and, when compiled, the verification figures.  Raises
+    :class:`~ehas.errors.CodegenError` on a missing compiler, a compile error or a failed
+    verification.
     """
     from ehas.design.codegen import (
         ExportSettings,
@@ -451,32 +461,43 @@ def export_controller(name: str, out_dir: Path, config: StudyConfig, *,
         load_ctypes,
         verify,
     )
-    from ehas.solvers.protocol import offers_law
-
-    controller, plant = build_controller(name, config)
-    if not offers_law(controller):
+    base, ideal = parse_controller(name)
+    plant = Plant(config.params, "ideal" if ideal else "eh")
+    # the design and force loop are built here, so that their states can be named
+    outer = _BUILDERS[base](config, plant) if base in _BUILDERS else None
+    inner = None if ideal or outer is None else _force_feedback(config, plant)
+    controller, plant = build_controller(name, config, outer=outer)
+    if not (isinstance(controller, Block) and controller.exportable):
         raise ParameterError(
             f"controller {name!r} has no CasADi law to export; for qp-mpc use "
             "ehas.design.codegen.export_osqp (OSQP's own embedded code)")
-    law = controller.casadi_law()
+    law = controller_law(controller, state_names=("law_state", "law_state_next"))
     cname = "ehas_" + "".join(ch if ch.isalnum() else "_" for ch in name)
     units = ", ".join(f"{s} [{_state_unit(s)}]" for s in plant.state_names)
     state_doc = "controller states (force-loop filters, adaptive weights)"
-    command_unit = "N" if plant.kind == "ideal" else "A"
+    if plant.kind == "ideal":
+        command_unit, command_doc = "N", "actuator force per corner FL, FR, RL, RR"
+    else:
+        h = plant.params.hydraulics
+        command_unit = "-"
+        command_doc = (f"normalised valve command per corner FL, FR, RL, RR (1 = rated "
+                       f"command), clipped to ±{h.command_limit:g}; spool position = "
+                       f"{h.valve_gain:g} m per unit command")
     spec_in = [("law_state", law.size1_in(0), "-", state_doc),
                ("plant_state", plant.n_states, "SI", f"measured plant state: {units}"),
                ("road", 4, "m", "road heights under the wheels FL, FR, RL, RR")]
     spec_out = [("law_state_next", law.size1_out(0), "-", "next " + state_doc),
-                ("command", 4, command_unit, "actuator command per corner FL, FR, RL, RR "
-                 "(force or valve command)")]
+                ("command", 4, command_unit, command_doc)]
     # a memoryless law has an empty state, which needs no documentation row
     inputs = [SignalDoc(*spec) for spec in spec_in if spec[1] > 0]
     outputs = [SignalDoc(*spec) for spec in spec_out if spec[1] > 0]
     samples = operating_samples(name, config, n=n_verify)
     example = np.array([np.concatenate(s) for s in samples[:20]])
+    x0 = np.asarray(controller.initial_state(), float).reshape(-1)
     settings = ExportSettings(name=cname, precision=precision)
     export = export_c(law, out_dir, settings=settings, inputs=inputs, outputs=outputs,
-                      example_inputs_csv=example)
+                      example_inputs_csv=example, initial_state=x0,
+                      state_names=_law_state_names(outer, inner, x0.size), force=force)
     summary: dict[str, Any] = {
         "controller": name, "c_file": str(export.c_file), "header": str(export.h_file),
         "c_size_bytes": export.c_size_bytes, "n_instructions": export.n_instructions,
@@ -486,7 +507,8 @@ def export_controller(name: str, out_dir: Path, config: StudyConfig, *,
         library = compile_shared(export, settings=settings)
         compiled = load_ctypes(library, cname)
         rtol = 1e-12 if precision == "double" else float_rtol(export.function)
-        report = verify(export.function, compiled, samples, rtol=rtol)
+        # against the law as given (CasADi VM), not the function the exporter prepared
+        report = verify(export.reference, compiled, samples, rtol=rtol)
         summary.update(library=str(library), verified_samples=report.n_samples,
                        max_abs_error=report.max_abs_error, max_rel_error=report.max_rel_error,
                        rtol=rtol)
@@ -496,6 +518,48 @@ def export_controller(name: str, out_dir: Path, config: StudyConfig, *,
     return summary
 
 
+_CORNERS = ("FL", "FR", "RL", "RR")
+
+
+def _law_state_names(outer: Any, inner: Any, n_states: int) -> list[str]:
+    """A name for every element of a controller's law state, for the exported README.
+
+    A controller's state is the force law's (``outer``; for the robust RMPC: the FLS
+    weights ω̂, channel by channel and rule by rule, then the robust gains α̂) followed by
+    the force loop's (``inner``; for the FOPID, per corner: integral-path filter states,
+    derivative-path filter states, the anti-windup memory).  A state this function does not
+    know is ``law_state[k]``.
+    """
+    inner_names: list[str] = []
+    sos_i, sos_d = getattr(inner, "sos_i", None), getattr(inner, "sos_d", None)
+    if inner is not None and sos_i is not None and sos_d is not None \
+            and getattr(inner, "n_channels", 0) == len(_CORNERS) \
+            and inner.states_per_channel == 2 * (len(sos_i) + len(sos_d)) + 1:
+        for corner in _CORNERS:
+            inner_names += [f"force_loop.{corner}.integral[{k}]" for k in range(2 * len(sos_i))]
+            inner_names += [f"force_loop.{corner}.derivative[{k}]"
+                            for k in range(2 * len(sos_d))]
+            inner_names.append(f"force_loop.{corner}.anti_windup")
+    elif inner is not None and hasattr(inner, "initial_state"):
+        inner_names = [f"force_loop[{k}]" for k in range(np.asarray(inner.initial_state()).size)]
+    n_outer = n_states - len(inner_names)
+    robust = getattr(outer, "robust_law", None)
+    outer_names: list[str] = []
+    if robust is not None and robust.n_adaptive_states == n_outer:
+        m = len(robust.P_matrices)
+        if robust.use_fls:
+            outer_names += [f"fls_weight.channel{i}.rule{j}" for i in range(m)
+                            for j in range(robust.n_rules)]
+        if robust.use_robust:
+            outer_names += [f"robust_gain.channel{i}" for i in range(m)]
+    else:
+        outer_names = [f"force_law_state[{k}]" for k in range(max(n_outer, 0))]
+    names = outer_names + inner_names
+    if len(names) != n_states or len(set(names)) != n_states:
+        return [f"law_state[{k}]" for k in range(n_states)]
+    return names
+
+
 class _ExternalLaw(CasadiLawController):
     """A controller whose law is a compiled (generated-C) function."""
 
@@ -503,7 +567,7 @@ class _ExternalLaw(CasadiLawController):
         self._external = law
         self.name = f"{like.name} (generated C)"
         self.sample_time = like.sample_time
-        self._initial = np.asarray(like.initial_law_state(), float)
+        self._initial = like.initial_state()
 
     def casadi_law(self) -> Any:
         return self._external
