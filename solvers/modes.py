@@ -26,7 +26,6 @@ from typing import Literal
 
 import casadi as ca
 import numpy as np
-import scipy.linalg as sla
 
 from ehas.errors import DesignError, ParameterError
 from ehas.solvers.block import Block
@@ -36,6 +35,7 @@ from ehas.solvers.integrate import (
     controller_law,
     plant_tick_function,
 )
+from ehas.solvers.linalg import zoh
 from ehas.solvers.plant import ODEPlant, check_plant
 
 __all__ = ["ModeReport", "damping", "sampled_loop_matrix", "zoh_loop_matrix", "loop_modes",
@@ -61,15 +61,6 @@ def map_to_continuous(zs: np.ndarray, dt: float) -> np.ndarray:
     zs = np.asarray(zs).astype(complex)
     mag = np.maximum(np.abs(zs), 1e-300)
     return (np.log(mag) + 1j * np.angle(zs)) / dt
-
-
-def zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact zero-order-hold discretisation ``(A_d, B_d)`` of ``(A, B)`` over ``dt``."""
-    n, m = b.shape
-    big = np.zeros((n + m, n + m))
-    big[:n, :n], big[:n, n:] = a, b
-    e = sla.expm(big * dt)
-    return e[:n, :n], e[:n, n:]
 
 
 @dataclass(frozen=True, eq=False)
