@@ -1,0 +1,100 @@
+"""The input contract of ehas.metrics: every bad input raises ParameterError whose message
+names the argument and the offending value (house rule), and the parts of the weighting
+construction that the shipped filters do not reach are checked directly.
+
+Added after mutation testing (docs/testing/mutation.md): the mutants that survived
+test_metrics.py were mostly messages that lost the argument's name, and the real-root
+branch of ``_pair``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ehas import metrics as m
+from ehas.errors import ParameterError
+
+N = 500
+FS = 1000.0
+TIME = np.arange(N) / FS
+GOOD = dict(time=TIME, body_acc=np.zeros((N, 3)), strokes=np.zeros((N, 4)),
+            tyre_loads=np.zeros((N, 4)), static_tyre_loads=np.full(4, 3000.0),
+            forces=np.zeros((N, 4)))
+
+
+def _ride(**change):
+    return m.ride_metrics(**{**GOOD, **change})
+
+
+@pytest.mark.parametrize(("change", "words"), [
+    ({"body_acc": np.zeros((N, 2))}, ("body_acc:", f"({N}, 3)")),
+    ({"body_acc": "abc"}, ("body_acc:", "non-numeric")),
+    ({"strokes": np.full((N, 4), np.nan)}, ("strokes:", "nan", "[0, 0]")),
+    ({"tyre_loads": np.zeros((N, 3))}, ("tyre_loads:", f"({N}, 4)")),
+    ({"forces": np.zeros((N + 1, 4))}, ("forces:",)),
+    ({"static_tyre_loads": np.ones(3)}, ("static_tyre_loads:", "(4,)")),
+    ({"static_tyre_loads": np.array([1.0, 2.0, 0.0, 4.0])}, ("static_tyre_loads:", "corner 3")),
+    ({"static_tyre_loads": [1.0, np.inf, 1.0, 1.0]}, ("static_tyre_loads:", "inf", "index 1")),
+    ({"time": TIME[:1], "body_acc": np.zeros((1, 3))}, ("time:", "1 sample")),
+    ({"time": TIME[::-1]}, ("time:", "non-increasing", "index 0")),
+    ({"time": TIME * 10.0}, ("time:", "sampling rate", "Hz")),
+    ({"time": np.r_[TIME[:-1], TIME[-1] + 1e-5]}, ("time:", "deviates", "uniform")),
+    ({"time": [[0.0, 1.0]]}, ("time:", "1-D")),
+    ({"pressure_margin": np.zeros((N, 2))}, ("pressure_margin:",)),
+    ({"step_times": -np.ones(3)}, ("step_times:", "index 0", ">= 0")),
+    ({"step_times": np.array([np.nan])}, ("step_times:", "nan")),
+])
+def test_ride_metrics_messages_name_the_argument(change: dict, words: tuple[str, ...]) -> None:
+    with pytest.raises(ParameterError) as info:
+        _ride(**change)
+    msg = str(info.value)
+    for w in words:
+        assert w in msg, (w, msg)
+
+
+def test_time_base_within_the_uniform_tolerance_is_accepted() -> None:
+    # a step deviating by 1e-7 of dt (below the documented 1e-6) is uniform
+    t = TIME.copy()
+    t[-1] += 1e-7 / FS
+    out = _ride(time=t)
+    assert out["rms_heave_acc"] == 0.0
+    # exactly 400 Hz (the Wk band limit factor) is the lowest accepted rate
+    fs_min = m.MIN_FS_FACTOR * m.weighting_parameters("Wk").f2
+    t = np.arange(N) / fs_min
+    assert _ride(time=t)["max_stroke"] == 0.0
+    with pytest.raises(ParameterError, match="time: sampling rate"):
+        _ride(time=np.arange(N) / (fs_min * (1 - 1e-9)))
+
+
+@pytest.mark.parametrize(("call", "words"), [
+    (lambda: m.rms([]), ("signal:", "(0,)")),
+    (lambda: m.peak([1.0, np.inf]), ("signal:", "inf", "index 1")),
+    (lambda: m.rms("x"), ("signal:", "non-numeric")),
+    (lambda: m.weighted_rms(np.zeros(10), "fast", "Wk"), ("fs:", "'fast'")),
+    (lambda: m.weighted_rms(np.zeros(10), 100.0, "Wk"), ("fs:", "100", "Wk", "f2")),
+    (lambda: m.weighted_rms(np.zeros(10), 1000.0, "Wz"), ("weighting name", "'Wz'", "Wk")),
+    (lambda: m.vdv(np.zeros(10), "fast"), ("fs:", "'fast'")),
+    (lambda: m.vdv(np.zeros(10), -1.0), ("fs:", "-1", "> 0")),
+    (lambda: m.vdv(np.zeros(10), float("nan")), ("fs:", "nan")),
+    (lambda: m.comfort_band(-0.1), ("a_w:", "-0.1")),
+    (lambda: m.percent_change(None, 1.0), ("percent_change value:", "None")),
+    (lambda: m.percent_change(1.0, "x"), ("percent_change reference:", "'x'")),
+    (lambda: m.percent_change(np.inf, 1.0), ("percent_change value:", "inf")),
+    (lambda: m.percent_change(1.0, 0.0), ("reference",)),
+])
+def test_scalar_metric_messages_name_the_argument(call, words: tuple[str, ...]) -> None:
+    with pytest.raises(ParameterError) as info:
+        call()
+    msg = str(info.value)
+    for w in words:
+        assert w in msg, (w, msg)
+
+
+@pytest.mark.parametrize(("omega", "q"), [(10.0, 0.3), (2.0, 0.5), (5.0, 0.7071), (1.0, 3.0)])
+def test_pair_roots_against_numpy(omega: float, q: float) -> None:
+    # p² + (ω/Q) p + ω²: real roots for Q < 1/2, a double root at 1/2, complex above
+    got = np.sort_complex(m._pair(omega, q))
+    want = np.sort_complex(np.roots([1.0, omega / q, omega**2]).astype(complex))
+    np.testing.assert_allclose(got, want, rtol=1e-7, atol=1e-7 * omega)
+    assert got.dtype == complex
