@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test bench lint clean
+.PHONY: demo test bench lint mutation clean
 
 $(BIN)/ehas: pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -22,6 +22,14 @@ test: $(VENV)
 
 bench: $(VENV)
 	@for f in benchmarks/bench_*.py; do echo "== $$f" >&2; MPLBACKEND=Agg $(BIN)/python $$f || exit 1; done
+
+# Mutation testing (mutmut >= 3), one module at a time with the tests that cover it; slow
+# (minutes per module on 2 cores), not part of `make test`.  Scores: docs/testing/mutation.md.
+# MUTATION_MODULES="metrics rmpc-gains" picks modules (python tools/mutation.py --list).
+MUTATION_MODULES ?=
+mutation: $(VENV)
+	$(BIN)/python -m pip install --quiet -e '.[mutation]'
+	MPLBACKEND=Agg EHAS_NO_PLOTS=1 $(BIN)/python tools/mutation.py $(MUTATION_MODULES)
 
 lint: $(VENV)
 	$(BIN)/ruff check .

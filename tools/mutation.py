@@ -54,7 +54,8 @@ class Target:
 
 
 MODULES: dict[str, Target] = {
-    "metrics": Target("ehas/metrics.py", ("tests/ehas/test_metrics.py",)),
+    "metrics": Target("ehas/metrics.py", ("tests/ehas/test_metrics.py",
+                                          "tests/ehas/test_metrics_contract.py")),
     "lyapunov-checks": Target(
         "ehas/design/lyapunov.py",
         ("tests/design/test_lyapunov.py", "tests/design/test_check_anchors.py"),
