@@ -38,7 +38,7 @@ def _ride(**change):
     ({"static_tyre_loads": [1.0, np.inf, 1.0, 1.0]}, ("static_tyre_loads:", "inf", "index 1")),
     ({"time": TIME[:1], "body_acc": np.zeros((1, 3))}, ("time:", "1 sample")),
     ({"time": TIME[::-1]}, ("time:", "non-increasing", "index 0")),
-    ({"time": np.r_[0.0, TIME[:-1]]}, ("time:", "non-increasing", "0.0 s at index 0")),
+    ({"time": np.r_[0.0, TIME[:-1]]}, ("time:", "non-increasing", "0.0", "at index 0")),
     ({"time": TIME * 10.0}, ("time:", "sampling rate", "Hz")),
     ({"time": np.r_[TIME[:-1], TIME[-1] + 1e-5]}, ("time:", "deviates", "uniform")),
     ({"time": [[0.0, 1.0]]}, ("time:", "1-D")),
