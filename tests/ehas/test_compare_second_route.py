@@ -19,12 +19,15 @@ simulator, the block composition, the recording or the metrics shows as O(1).
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 import pytest
 from scipy.signal import cont2discrete
 
-from ehas.metrics import ride_metrics
+from ehas.metrics import percent_change, ride_metrics
 from ehas.models.vehicle import FullCar
 from ehas.solvers.integrate import controller_law
 from ehas.studies import StudyConfig, build_controller, make_road, run_one
@@ -108,3 +111,33 @@ def test_ideal_iso_row_matches_the_linear_closed_loop(config: StudyConfig) -> No
     for key in ("rms_heave_acc", "rms_pitch_acc", "rms_roll_acc", "max_stroke",
                 "rms_tyre_load_ratio", "max_actuator_force", "iso2631_awz"):
         assert run.metrics[key] == pytest.approx(want[key], rel=RTOL), key
+
+
+# --------------------------------------------------------------------------------------------
+# The README's ideal-actuator bump column, pinned to the runs
+# --------------------------------------------------------------------------------------------
+
+README = Path(__file__).resolve().parents[2] / "README.md"
+
+
+def _readme_ideal_bump(controller: str) -> tuple[float, float, float]:
+    """(heave, pitch, roll) peak change [%] of the README comparison table's "bump, ideal"
+    column for ``controller``."""
+    for line in README.read_text(encoding="utf-8").splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 5 and cells[0] == f"`{controller}`":
+            nums = re.findall(r"[−-]?\d+\.\d", cells[2])
+            return tuple(float(n.replace("−", "-")) for n in nums)  # type: ignore[return-value]
+    raise AssertionError(f"README comparison table has no row for {controller}")
+
+
+@pytest.mark.parametrize("controller", ["lqr", "rmpc-nominal"])
+def test_readme_ideal_bump_figures_are_the_runs(controller: str, config: StudyConfig) -> None:
+    """The README prints one decimal: each figure within 0.05 percentage points of the run
+    (the full bump duration of the study, as ``ehas compare``)."""
+    want = _readme_ideal_bump(controller)
+    run = run_one(f"{controller}@ideal", "bump", config).metrics
+    ref = run_one("passive", "bump", config).metrics
+    got = [percent_change(run[f"peak_{k}_acc"], ref[f"peak_{k}_acc"])
+           for k in ("heave", "pitch", "roll")]
+    assert got == pytest.approx(list(want), abs=0.05 + 1e-9)
