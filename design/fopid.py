@@ -35,6 +35,7 @@ import numpy as np
 import scipy.signal as sps
 
 from ehas.errors import ParameterError
+from ehas.solvers.block import CasadiBlock, Signal
 
 __all__ = [
     "MAX_OPERATOR_ORDER",
@@ -992,6 +993,21 @@ class FOPID:
             ["state_next", "command"],
             {"cse": True},
         )
+
+
+    def block(self, *, error: Signal | None = None, command: Signal | None = None,
+              name: str | None = None) -> CasadiBlock:
+        """The controller as a block ``error -> command`` sampled at ``settings.dt``, its
+        state the filter states (layout of :attr:`state`, initially :meth:`initial_state`).
+
+        ``error`` and ``command`` default to ports of ``n_channels`` elements in ``"-"``;
+        give your own to carry units (the EH force loop uses ``force_error`` [N] and
+        ``feedback`` [A]).
+        """
+        error = error or Signal("error", self.n_channels, "-")
+        command = command or Signal("command", self.n_channels, "-")
+        return CasadiBlock(self.casadi_step(), [error], [command], self.settings.dt,
+                           x0=self.initial_state(), name=name or self.name)
 
 
 class PID(FOPID):

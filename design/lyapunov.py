@@ -135,6 +135,10 @@ import scipy.linalg as sla
 from ehas.design.fuzzy import KAPPA, RobustRMPCLaw, lyapunov_matrix
 from ehas.design.rmpc import RMPCLaw, companion_matrix
 from ehas.errors import DesignError, ParameterError
+from ehas.solvers.block import Block
+from ehas.solvers.integrate import SimulationSettings, simulate
+from ehas.solvers.modes import linear_loop, zoh
+from ehas.solvers.plant import CasadiPlant, ODEPlant, Road
 
 __all__ = [
     "CheckResult",
@@ -202,13 +206,19 @@ class CheckResult:
     detail: str
 
 
-def _law_parts(law: object) -> tuple[RMPCLaw, RobustRMPCLaw | None]:
+Law = RMPCLaw | RobustRMPCLaw
+"""The laws these checks analyse: a nominal closed-form law or the composite robust law."""
+
+PlantModel = ca.Function | ODEPlant
+"""A plant: ``plant(x, u, p) -> xdot`` as a casadi.Function, or an
+:class:`~ehas.solvers.plant.ODEPlant` (its :meth:`dynamics`)."""
+
+
+def _law_parts(law: Law) -> tuple[RMPCLaw, RobustRMPCLaw | None]:
     if isinstance(law, RobustRMPCLaw):
         return law.nominal, law
     if isinstance(law, RMPCLaw):
         return law, None
-    if hasattr(law, "error_states") and hasattr(law, "gains") and hasattr(law, "law"):
-        return law, None  # type: ignore[return-value]
     raise ParameterError(f"law: got {type(law).__name__}; allowed: RMPCLaw or RobustRMPCLaw")
 
 
@@ -245,7 +255,7 @@ class ChannelDynamics:
     hurwitz: bool
 
 
-def error_dynamics(law: object) -> tuple[ChannelDynamics, ...]:
+def error_dynamics(law: Law) -> tuple[ChannelDynamics, ...]:
     """Per-channel companion error dynamics :math:`\\dot{\\hat e} = A\\hat e + B\\,\\cdot`.
 
     Parameters
@@ -272,7 +282,7 @@ def error_dynamics(law: object) -> tuple[ChannelDynamics, ...]:
     return tuple(out)
 
 
-def hurwitz_check(law: object) -> CheckResult:
+def hurwitz_check(law: Law) -> CheckResult:
     """Are the nominal error dynamics of every channel Hurwitz?
 
     Figure: the largest real part over all roots [1/s]; limit < 0 (relative margin
@@ -298,10 +308,12 @@ def hurwitz_check(law: object) -> CheckResult:
 # --------------------------------------------------------------------------------------------
 
 
-def _plant_function(plant: object, n_x: int, n_u: int, n_p: int) -> ca.Function:
+def _plant_function(plant: PlantModel, n_x: int, n_u: int, n_p: int) -> ca.Function:
+    if isinstance(plant, ODEPlant):
+        plant = plant.dynamics()
     if not isinstance(plant, ca.Function):
         raise ParameterError(f"plant: got {type(plant).__name__}; allowed: casadi.Function "
-                             "plant(x, u, p) -> xdot")
+                             "plant(x, u, p) -> xdot or an ODEPlant")
     if plant.n_in() != 3 or plant.n_out() < 1:
         raise ParameterError(f"plant: has {plant.n_in()} inputs; allowed: plant(x, u, p)")
     sizes = (plant.numel_in(0), plant.numel_in(1), plant.numel_in(2))
@@ -436,8 +448,8 @@ def _evaluate(fun: ca.Function, pts: np.ndarray, n_x: int) -> list[np.ndarray]:
 
 
 def estimate_residual(
-    law: object,
-    plant: ca.Function,
+    law: Law,
+    plant: PlantModel,
     region: tuple[Sequence[float], Sequence[float]],
     *,
     n_fit: int = 2000,
@@ -607,7 +619,7 @@ class LyapunovBound:
     omega_star: np.ndarray | None
 
 
-def lyapunov_bound(law: object, residual: ResidualEstimate, *, Q0: object = None
+def lyapunov_bound(law: Law, residual: ResidualEstimate, *, Q0: object = None
                    ) -> LyapunovBound:
     """The constants c_1, c_2 and the ultimate bound of every channel (module notes).
 
@@ -714,7 +726,9 @@ class Trajectory:
     inputs : numpy.ndarray (N, n_u)
         Input held over each sample interval.
     p : numpy.ndarray (n_p,)
-        Exogenous input, constant over the run.
+        Exogenous input at t = 0 (the whole run's, when it was held constant).
+    roads : numpy.ndarray (N, n_p) or None
+        Exogenous input at each sample (None: ``p`` throughout).
     """
 
     time: np.ndarray
@@ -722,34 +736,51 @@ class Trajectory:
     adaptive: np.ndarray
     inputs: np.ndarray
     p: np.ndarray
+    roads: np.ndarray | None = None
+
+    def road_samples(self) -> np.ndarray:
+        """(N, n_p): the exogenous input at every sample."""
+        if self.roads is not None:
+            return self.roads
+        return np.tile(self.p[None, :], (self.time.size, 1))
 
 
-def _law_step(nominal: RMPCLaw, robust: RobustRMPCLaw | None) -> tuple[ca.Function, np.ndarray]:
-    """(s, x, p) -> (s_next, u) of either law, and its initial state."""
-    s = ca.SX.sym("s", robust.n_adaptive_states if robust is not None else 0)
-    x = ca.SX.sym("x", nominal.n_x)
-    p = ca.SX.sym("p", nominal.n_p)
-    w0 = ca.DM.zeros(nominal.n_w)
+def law_block(law: Law, dt: float) -> Block:
+    """The law as a controller block (reference w = 0, the exogenous input as ``road``);
+    a robust law runs at its own ``dt``."""
+    nominal, robust = _law_parts(law)
     if robust is not None:
-        s_next, u = robust.step(s, x, w0, p)
-        init = np.asarray(robust.initial_state, dtype=float)
-    else:
-        s_next, u = ca.SX(0, 1), nominal.law(x, w0, p)
-        init = np.zeros(0)
-    return ca.Function("law_step", [s, x, p], [s_next, u]), init
+        return robust.block(name="law")
+    return nominal.block(dt, name="law")
 
 
-def simulate_closed_loop(law: object, plant: ca.Function, x0: Sequence[float], duration: float,
-                         *, dt: float, substeps: int = 4, p: Sequence[float] | None = None
-                         ) -> Trajectory:
+@dataclass(frozen=True)
+class _HeldInput:
+    """A constant exogenous input over ``duration`` (a Road)."""
+
+    value: np.ndarray
+    length: float
+
+    @property
+    def duration(self) -> float:
+        return self.length
+
+    def at(self, t: np.ndarray) -> np.ndarray:
+        return np.tile(self.value[None, :], (np.asarray(t).size, 1))
+
+
+def simulate_closed_loop(law: Law, plant: PlantModel, x0: Sequence[float], duration: float,
+                         *, dt: float, substeps: int = 4, p: Sequence[float] | None = None,
+                         road: Road | None = None) -> Trajectory:
     """Run ``law`` (sampled at ``dt``, zero-order hold) on ``plant`` (RK4, ``substeps`` per
-    sample), from ``x0`` with constant exogenous input ``p`` and reference w = 0.
+    sample) from ``x0``, reference w = 0, with the simulator
+    (:func:`ehas.solvers.integrate.simulate`).
 
     Parameters
     ----------
     law : RMPCLaw or RobustRMPCLaw
         A robust law runs at its own ``dt``; ``dt`` must equal it.
-    plant : casadi.Function
+    plant : casadi.Function or ODEPlant
         ``plant(x, u, p) -> xdot``.
     x0 : array_like (n_x,)
         Initial state.
@@ -760,7 +791,10 @@ def simulate_closed_loop(law: object, plant: ca.Function, x0: Sequence[float], d
     substeps : int
         RK4 steps per sample.
     p : array_like (n_p,), optional
-        Constant exogenous input; default zeros.
+        Constant exogenous input; default zeros (ignored when ``road`` is given).
+    road : Road, optional
+        The exogenous input over time (``road.at(times) -> (n, n_p)``), sampled as the
+        simulator samples a road: at the plant-step midpoints, the law at the ticks.
 
     Returns
     -------
@@ -771,10 +805,8 @@ def simulate_closed_loop(law: object, plant: ca.Function, x0: Sequence[float], d
     SimulationError
         A non-finite state.
     """
-    from ehas.errors import SimulationError
-
     nominal, robust = _law_parts(law)
-    plant = _plant_function(plant, nominal.n_x, nominal.n_u, nominal.n_p)
+    f = _plant_function(plant, nominal.n_x, nominal.n_u, nominal.n_p)
     for name, v in (("dt", dt), ("duration", duration)):
         if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
             raise ParameterError(f"{name}: got {v!r}; allowed: a finite number > 0 [s]")
@@ -790,33 +822,20 @@ def simulate_closed_loop(law: object, plant: ca.Function, x0: Sequence[float], d
     if pa.size != nominal.n_p or xa.size != nominal.n_x:
         raise ParameterError(f"x0, p: got sizes {xa.size}, {pa.size}; allowed: "
                              f"{nominal.n_x}, {nominal.n_p}")
-    step, s0 = _law_step(nominal, robust)
-    n_s = s0.size
-    z = ca.SX.sym("z", n_s + nominal.n_x)
-    ps = ca.SX.sym("p", nominal.n_p)
-    s_next, u = step(z[:n_s], z[n_s:], ps)
-    h = dt / substeps
-    xk = z[n_s:]
-    for _ in range(substeps):
-        k1 = plant(xk, u, ps)
-        k2 = plant(xk + 0.5 * h * k1, u, ps)
-        k3 = plant(xk + 0.5 * h * k2, u, ps)
-        k4 = plant(xk + h * k3, u, ps)
-        xk = xk + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    tick = ca.Function("tick", [z, ps], [ca.vertcat(s_next, xk), u])
-    run = tick.mapaccum("run", n)
-    zs, us = run(np.concatenate([s0, xa]), np.tile(pa[:, None], (1, n)))
-    zs = np.asarray(zs, dtype=float)
-    allz = np.hstack([np.concatenate([s0, xa])[:, None], zs[:, :-1]])
-    if not np.all(np.isfinite(allz)):
-        k = int(np.argwhere(~np.all(np.isfinite(allz), axis=0))[0, 0])
-        raise SimulationError(f"closed loop: non-finite state at t = {k * dt:.4f} s; allowed: "
-                              "finite states (the loop diverged)")
-    return Trajectory(time=np.arange(n) * dt, states=allz[n_s:].T, adaptive=allz[:n_s].T,
-                      inputs=np.asarray(us, dtype=float).T, p=pa)
+    model = plant if isinstance(plant, ODEPlant) else CasadiPlant(
+        "plant", f, tuple(f"x{i}" for i in range(nominal.n_x)), ("-",) * nominal.n_x,
+        runaway_indices=())
+    source: Road = road if road is not None else _HeldInput(pa, n * dt)
+    settings = SimulationSettings(plant_dt=dt / substeps, control_dt=dt, compile="vm",
+                                  chunk=max(1, min(n, 1000)))
+    res = simulate(model, law_block(law, dt), source, settings, duration=n * dt, x0=xa)
+    p_at_0 = np.asarray(res.road[0], dtype=float) if road is not None else pa
+    return Trajectory(time=res.time, states=res.states, adaptive=res.controller_states,
+                      inputs=res.commands, p=p_at_0,
+                      roads=np.asarray(res.road, float) if road is not None else None)
 
 
-def lyapunov_values(law: object, bound: LyapunovBound, traj: Trajectory) -> np.ndarray:
+def lyapunov_values(law: Law, bound: LyapunovBound, traj: Trajectory) -> np.ndarray:
     """V_i(t) along a run, shape (N, m) (module notes for V and ω*).
 
     The ω̃ part uses ``bound.omega_star`` and α̃ = α*_i − α̂_i.
@@ -826,7 +845,7 @@ def lyapunov_values(law: object, bound: LyapunovBound, traj: Trajectory) -> np.n
     w0 = np.zeros(nominal.n_w)
     ef = nominal.error_states.map(n)
     e = np.asarray(ef(traj.states.T, np.tile(w0[:, None], (1, n)),
-                      np.tile(traj.p[:, None], (1, n))), dtype=float)  # (sum rho, N)
+                      traj.road_samples().T), dtype=float)  # (sum rho, N)
     m = nominal.n_outputs
     V = np.zeros((n, m))
     off = 0
@@ -846,7 +865,7 @@ def lyapunov_values(law: object, bound: LyapunovBound, traj: Trajectory) -> np.n
     return V
 
 
-def trajectory_check(law: object, bound: LyapunovBound, traj: Trajectory, *,
+def trajectory_check(law: Law, bound: LyapunovBound, traj: Trajectory, *,
                      name: str = "lyapunov.trajectory",
                      region: tuple[np.ndarray, np.ndarray] | None = None) -> CheckResult:
     """Verify :math:`V_i(t)\\le c_{2,i}/c_{1,i} + (V_i(0) - c_{2,i}/c_{1,i})e^{-c_{1,i}t}`.
@@ -922,24 +941,20 @@ class SampledData:
     P_min_eig: float
 
 
-def _linear_pieces(nominal: RMPCLaw, robust: RobustRMPCLaw | None, plant: ca.Function,
-                   x0: np.ndarray, p0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(A_p, B_p, K_x) at (x0, p0): the law with its adaptive state at the initial value
-    (ω̂ = 0, α̂ = α̂(0)); the adaptation is a neutral integrator there (eigenvalue 1 of
-    the sampled update), whose boundedness is the subject of the Lyapunov bound."""
-    step, s0 = _law_step(nominal, robust)
-    x = ca.SX.sym("x", nominal.n_x)
-    u = ca.SX.sym("u", nominal.n_u)
-    _, ux = step(ca.DM(s0), x, ca.DM(p0))
-    f = plant(x, u, ca.DM(p0))
-    fun = ca.Function("lin", [x, u], [ca.jacobian(f, x), ca.jacobian(f, u), ca.jacobian(ux, x),
-                                      ux])
-    u0 = np.asarray(fun(x0, np.zeros(nominal.n_u))[3], dtype=float).reshape(-1)
-    a, b, k, _ = (np.asarray(v, dtype=float) for v in fun(x0, u0))
-    return a, b, k
+def _linear_pieces(law: Law, plant: ca.Function, dt: float, x0: np.ndarray,
+                   p0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A_p, B_p, K_x) at (x0, p0) (:func:`ehas.solvers.modes.linear_loop`): the law with
+    its adaptive state at the initial value (ω̂ = 0, α̂ = α̂(0)); the adaptation is a neutral
+    integrator there (eigenvalue 1 of the sampled update), whose boundedness is the subject
+    of the Lyapunov bound."""
+    nominal, _ = _law_parts(law)
+    model = CasadiPlant("plant", plant, tuple(f"x{i}" for i in range(nominal.n_x)),
+                        ("-",) * nominal.n_x)
+    lin = linear_loop(model, law_block(law, dt), x0=x0, q0=p0, required=("Kx", "A", "B"))
+    return lin.A, lin.B, lin.Kx
 
 
-def sampled_data_analysis(law: object, plant: ca.Function, dt: float, *,
+def sampled_data_analysis(law: Law, plant: PlantModel, dt: float, *,
                           x0: Sequence[float] | None = None,
                           p0: Sequence[float] | None = None) -> SampledData:
     """Linearise plant and law at (x0, p0) and discretise the loop by ZOH at ``dt``.
@@ -964,15 +979,14 @@ def sampled_data_analysis(law: object, plant: ca.Function, dt: float, *,
         raise ParameterError(f"dt: got {dt!r}; allowed: a finite number > 0 [s]")
     xa = np.zeros(nominal.n_x) if x0 is None else np.asarray(x0, dtype=float).reshape(-1)
     pa = np.zeros(nominal.n_p) if p0 is None else np.asarray(p0, dtype=float).reshape(-1)
-    a, b, k = _linear_pieces(nominal, robust, plant, xa, pa)
-    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and np.all(np.isfinite(k))):
+    try:
+        a, b, k = _linear_pieces(law, plant, dt, xa, pa)
+    except DesignError as exc:
         raise DesignError(f"linearisation at x0 = {xa.tolist()}: not finite; allowed: an "
-                          "operating point inside the model's domain")
-    n, nu = a.shape[0], b.shape[1]
-    big = np.zeros((n + nu, n + nu))
-    big[:n, :n], big[:n, n:] = a, b
-    e = sla.expm(big * dt)
-    phi = e[:n, :n] + e[:n, n:] @ k
+                          "operating point inside the model's domain") from exc
+    n = a.shape[0]
+    ad, bd = zoh(a, b, dt)
+    phi = ad + bd @ k
     a_cl = a + b @ k
     rad = float(np.max(np.abs(np.linalg.eigvals(phi))))
     absc = float(np.max(np.linalg.eigvals(a_cl).real))
@@ -986,7 +1000,7 @@ def sampled_data_analysis(law: object, plant: ca.Function, dt: float, *,
     return SampledData(a_cl, phi, float(dt), rad, absc, P, pmin)
 
 
-def sampled_data_check(law: object, plant: ca.Function, dt: float, *,
+def sampled_data_check(law: Law, plant: PlantModel, dt: float, *,
                        x0: Sequence[float] | None = None, p0: Sequence[float] | None = None,
                        name: str = "sampled_data") -> CheckResult:
     """Spectral radius of the sampled closed loop < 1 and a discrete Lyapunov P ≻ 0.
@@ -1007,14 +1021,14 @@ def sampled_data_check(law: object, plant: ca.Function, dt: float, *,
 # --------------------------------------------------------------------------------------------
 
 
-def closed_loop_matrix(law: object, plant: ca.Function, *, x0: Sequence[float] | None = None,
+def closed_loop_matrix(law: Law, plant: PlantModel, *, x0: Sequence[float] | None = None,
                        p0: Sequence[float] | None = None) -> np.ndarray:
     """Continuous linearised closed loop :math:`A_p + B_pK_x` at (x0, p0) [1/s]."""
     nominal, robust = _law_parts(law)
     plant = _plant_function(plant, nominal.n_x, nominal.n_u, nominal.n_p)
     xa = np.zeros(nominal.n_x) if x0 is None else np.asarray(x0, dtype=float).reshape(-1)
     pa = np.zeros(nominal.n_p) if p0 is None else np.asarray(p0, dtype=float).reshape(-1)
-    a, b, k = _linear_pieces(nominal, robust, plant, xa, pa)
+    a, b, k = _linear_pieces(law, plant, 1.0 if robust is None else robust.dt, xa, pa)
     return a + b @ k
 
 

@@ -464,7 +464,8 @@ def export_controller(name: str, out_dir: Path, config: StudyConfig, *,
             "ehas.design.codegen.export_osqp (OSQP's own embedded code)")
     law = controller_law(controller, state_names=("law_state", "law_state_next"))
     cname = "ehas_" + "".join(ch if ch.isalnum() else "_" for ch in name)
-    units = ", ".join(f"{s} [{_state_unit(s)}]" for s in plant.state_names)
+    units = ", ".join(f"{s} [{u}]" for s, u in zip(plant.state_names, plant.state_units,
+                                                   strict=True))
     state_doc = "controller states (force-loop filters, adaptive weights)"
     command_unit = "N" if plant.kind == "ideal" else "A"
     spec_in = [("law_state", law.size1_in(0), "-", state_doc),
@@ -543,17 +544,3 @@ def closed_loop_equivalence(name: str, config: StudyConfig, compiled_law: Any, *
                            f"departs from the Python run by {error:.3g} of the state range "
                            f"(allowed {tol:g})")
     return error
-
-
-def _state_unit(name: str) -> str:
-    if name.startswith("U_"):
-        return "N"
-    if name.startswith("P"):
-        return "Pa"
-    if name.startswith("x_v") or name.startswith("z") and not name.endswith("_dot"):
-        return "m"
-    if name in ("theta", "phi"):
-        return "rad"
-    if name in ("theta_dot", "phi_dot"):
-        return "rad/s"
-    return "m/s"

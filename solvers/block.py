@@ -512,8 +512,9 @@ def connect(blocks: Sequence[Block], connections: Sequence[tuple[str, str]] | No
         Distinct names.  The composite's state is their states concatenated in this order.
     connections : sequence of (source, destination), optional
         Explicit wires ``("block.output", "block.input")``.  Every block input not wired
-        explicitly is fed, by name, by the one other block output of that name, else by the
-        external input of that name.  ``None`` or ``()``: wire everything by name.
+        explicitly is fed, by name, by the external input of that name if ``inputs`` lists
+        it, else by the one other block output of that name.  ``None`` or ``()``: wire
+        everything by name.
     inputs : sequence of str or Signal
         External inputs of the composite, by signal name (their ports are taken from the
         block inputs they feed) or as Signals.
@@ -585,8 +586,9 @@ def connect(blocks: Sequence[Block], connections: Sequence[tuple[str, str]] | No
                                   f"{b.name}.{port.name}")
                 row.append(("out", j, oname))
                 continue
-            found = _find_output(port.name, blocks, exclude=i)
-            if found is not None and port.name not in ext_ports:
+            found = (None if port.name in ext_ports
+                     else _find_output(port.name, blocks, exclude=i))
+            if found is not None:
                 j, oname = found
                 _check_compatible(blocks[j].output(oname), port,
                                   f"connect {name!r}: {blocks[j].name}.{oname} -> "

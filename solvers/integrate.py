@@ -124,6 +124,8 @@ class SimulationResult:
         than the force loop).
     meta : dict
         Settings, compile information, clip count.
+    controller_states : (n, n_c) ndarray
+        The controller block's state at t_k (before its step at t_k).
     """
 
     time: np.ndarray
@@ -135,6 +137,7 @@ class SimulationResult:
     plant: str
     step_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
     meta: dict[str, Any] = field(default_factory=dict)
+    controller_states: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
     @property
     def clip_count(self) -> int:
@@ -415,7 +418,7 @@ def _run_compiled(plant: ODEPlant, controller: CasadiBlock, grid: np.ndarray, x0
     width = settings.substeps + 1  # grid rows per tick
     c = controller.initial_state()
     x = x0
-    states, commands = [x0[None, :]], []
+    states, commands, law_states = [x0[None, :]], [], [c[None, :]]
     sig_parts: list[list[np.ndarray]] = [[] for _ in plant.recorded_signals]
     for start in range(0, n_ticks, chunk):
         count = min(chunk, n_ticks - start)
@@ -429,6 +432,7 @@ def _run_compiled(plant: ODEPlant, controller: CasadiBlock, grid: np.ndarray, x0
         _check(xs, (start + 1) * settings.control_dt, settings.control_dt, name,
                settings.runaway_limit, plant.runaway_indices)
         states.append(xs)
+        law_states.append(c_hist.T[:count])
         commands.append(u_hist.T[:count])
         for parts, r in zip(sig_parts, res[3:], strict=True):
             parts.append(r.T[:count])
@@ -436,10 +440,12 @@ def _run_compiled(plant: ODEPlant, controller: CasadiBlock, grid: np.ndarray, x0
         x = xs[-1]
     step_times = _time_law(law, controller.initial_state(), x0, plant.n_road, settings)
     times = np.arange(n_ticks) * settings.control_dt
-    return _assemble(times, np.vstack(states)[:n_ticks], np.vstack(commands), grid,
-                     [np.vstack(p) for p in sig_parts], settings, name, plant, step_times,
-                     {"compile": info.mode, "compile_seconds": compile_seconds,
-                      "compile_reason": info.reason})
+    out = _assemble(times, np.vstack(states)[:n_ticks], np.vstack(commands), grid,
+                    [np.vstack(p) for p in sig_parts], settings, name, plant, step_times,
+                    {"compile": info.mode, "compile_seconds": compile_seconds,
+                     "compile_reason": info.reason})
+    out.controller_states = np.vstack(law_states)[:n_ticks]
+    return out
 
 
 def _time_law(law: ca.Function, c0: np.ndarray, x0: np.ndarray, n_road: int,
@@ -475,8 +481,10 @@ def _run_python(plant: ODEPlant, controller: Block, grid: np.ndarray, x0: np.nda
     states[0] = x = x0
     u = np.zeros(plant.n_inputs)
     c = controller.initial_state()
+    law_states = np.empty((n_ticks, c.size))
     k_cmd = 1 + controller.output_names.index(CONTROLLER_OUTPUT)
     for k in range(n_ticks):
+        law_states[k] = c
         block = grid[k * width:(k + 1) * width]
         t = k * settings.control_dt
         if k % period == 0:
@@ -504,8 +512,10 @@ def _run_python(plant: ODEPlant, controller: Block, grid: np.ndarray, x0: np.nda
     times = np.arange(n_ticks) * settings.control_dt
     own = controller.evaluation_times()  # e.g. the solves of a slower MPC
     measured = np.asarray(own) if own is not None else np.array(step_times)
-    return _assemble(times, states[:n_ticks], commands, grid, sig, settings, name, plant,
-                     measured, {"compile": info.mode, "compile_reason": info.reason})
+    out = _assemble(times, states[:n_ticks], commands, grid, sig, settings, name, plant,
+                    measured, {"compile": info.mode, "compile_reason": info.reason})
+    out.controller_states = law_states
+    return out
 
 
 def _ahead(road: Road, t: float) -> Callable[[np.ndarray], np.ndarray]:

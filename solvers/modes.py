@@ -38,8 +38,8 @@ from ehas.solvers.integrate import (
 )
 from ehas.solvers.plant import ODEPlant, check_plant
 
-__all__ = ["ModeReport", "damping", "sampled_loop_matrix", "zoh_loop_matrix", "loop_modes",
-           "map_to_continuous", "zoh"]
+__all__ = ["ModeReport", "LinearLoop", "damping", "linear_loop", "sampled_loop_matrix",
+           "zoh_loop_matrix", "loop_modes", "map_to_continuous", "zoh"]
 
 
 def damping(lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -220,24 +220,36 @@ def sampled_loop_matrix(plant: ODEPlant, controller: Block,
     return np.array(jac(np.concatenate([c0, x0])))
 
 
-def zoh_loop_matrix(plant: ODEPlant, controller: Block, sample_time: float, *,
-                    x0: np.ndarray | None = None, q0: np.ndarray | None = None,
-                    c0: np.ndarray | None = None
-                    ) -> tuple[np.ndarray, np.ndarray | None]:
-    r"""The sampled closed loop with the plant linearised and held over ``sample_time``.
+@dataclass(frozen=True)
+class LinearLoop:
+    """Jacobians of a plant and a controller block at an operating point.
 
-    :math:`x^+ = (A_d + B_d K_x) x + B_d K_c c`, :math:`c^+ = F_x x + F_c c`, with
-    :math:`(A_d, B_d)` the ZOH discretisation of the plant's Jacobians at (x0, u0 = law
-    output, q0) and :math:`K, F` the block's Jacobians.  Returns the sampled matrix over
-    ``[x; c]`` (:func:`sampled_loop_matrix` orders ``[c; x]``) and, for a block without
-    state, the continuous :math:`A + B K_x` (else None).
+    ``u = u0 + K_x δx + K_c δc``, ``c+ = F_x δx + F_c δc`` (+ const), ``ẋ = A δx + B δu``.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    Kx: np.ndarray
+    Kc: np.ndarray
+    Fx: np.ndarray
+    Fc: np.ndarray
+    u0: np.ndarray
+
+
+def linear_loop(plant: ODEPlant, controller: Block, *, x0: np.ndarray | None = None,
+                q0: np.ndarray | None = None, c0: np.ndarray | None = None,
+                required: tuple[str, ...] = ("Kx", "Kc", "Fx", "Fc", "A", "B")
+                ) -> LinearLoop:
+    """Linearise ``plant`` and ``controller`` at (c0, x0, q0), the plant at the command u0
+    the block gives there (defaults as in :func:`sampled_loop_matrix`).
 
     Raises
     ------
     DesignError
-        A Jacobian is not finite at the operating point.
+        A Jacobian named in ``required`` is not finite at the operating point (an adaptive
+        law's state Jacobians are not defined at zero weights; leave them out then).
     """
-    plant = check_plant(plant, "zoh_loop_matrix")
+    plant = check_plant(plant, "linear_loop")
     check_controller(controller, plant, python_inputs=False)
     law = controller_law(controller, plant)
     x0, q0, c0 = _operating_point(plant, controller, x0, q0, c0)
@@ -250,22 +262,40 @@ def zoh_loop_matrix(plant: ODEPlant, controller: Block, sample_time: float, *,
     xdot = plant.dynamics()(x, u, q)
     jac = ca.Function("loop_jac", [c, x, q, u], [
         ca.jacobian(cmd, x), ca.jacobian(cmd, c), ca.jacobian(c_next, x),
-        ca.jacobian(c_next, c), ca.jacobian(xdot, x), ca.jacobian(xdot, u), cmd])
-    u0 = np.array(ca.Function("u0", [c, x, q], [cmd])(c0, x0, q0)).reshape(-1)
+        ca.jacobian(c_next, c), ca.jacobian(xdot, x), ca.jacobian(xdot, u)])
+    u0 = np.array(ca.Function("u0", [c, x, q], [cmd])(c0, x0, q0), dtype=float).reshape(-1)
     shapes = [(plant.n_inputs, n_x), (plant.n_inputs, n_c), (n_c, n_x), (n_c, n_c),
               (n_x, n_x), (n_x, plant.n_inputs)]
     mats = [np.asarray(m, dtype=float).reshape(s) for m, s in
-            zip(jac(c0, x0, q0, u0)[:6], shapes, strict=True)]
+            zip(jac(c0, x0, q0, u0), shapes, strict=True)]
     kx, kc, fx, fc, a, b = mats
-    for name, m in (("dU/dx", kx), ("dU/dc", kc), ("dc+/dx", fx), ("dc+/dc", fc),
-                    ("df/dx", a), ("df/du", b)):
-        if not np.all(np.isfinite(m)):
+    for name, key, m in (("dU/dx", "Kx", kx), ("dU/dc", "Kc", kc), ("dc+/dx", "Fx", fx),
+                         ("dc+/dc", "Fc", fc), ("df/dx", "A", a), ("df/du", "B", b)):
+        if key in required and not np.all(np.isfinite(m)):
             raise DesignError(f"mode analysis of {controller.name!r} on {plant.name!r}: the "
                               f"Jacobian {name} at the operating point is not finite; "
                               "allowed: a loop differentiable there")
-    ad, bd = zoh(a, b, sample_time)
-    big = np.block([[ad + bd @ kx, bd @ kc], [fx, fc]]) if n_c else ad + bd @ kx
-    return big, (a + b @ kx if n_c == 0 else None)
+    return LinearLoop(a, b, kx, kc, fx, fc, u0)
+
+
+def zoh_loop_matrix(plant: ODEPlant, controller: Block, sample_time: float, *,
+                    x0: np.ndarray | None = None, q0: np.ndarray | None = None,
+                    c0: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray | None]:
+    r"""The sampled closed loop with the plant linearised and held over ``sample_time``.
+
+    :math:`x^+ = (A_d + B_d K_x) x + B_d K_c c`, :math:`c^+ = F_x x + F_c c`, with
+    :math:`(A_d, B_d)` the ZOH discretisation of the plant's Jacobians
+    (:func:`linear_loop`).  Returns the sampled matrix over ``[x; c]``
+    (:func:`sampled_loop_matrix` orders ``[c; x]``) and, for a block without state, the
+    continuous :math:`A + B K_x` (else None).
+    """
+    lin = linear_loop(plant, controller, x0=x0, q0=q0, c0=c0)
+    ad, bd = zoh(lin.A, lin.B, sample_time)
+    n_c = controller.n_states
+    closed = ad + bd @ lin.Kx
+    big = np.block([[closed, bd @ lin.Kc], [lin.Fx, lin.Fc]]) if n_c else closed
+    return big, (lin.A + lin.B @ lin.Kx if n_c == 0 else None)
 
 
 def loop_modes(plant: ODEPlant, controller: Block, *, sample_time: float | None = None,

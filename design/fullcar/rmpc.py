@@ -730,6 +730,12 @@ class SpoolRMPCController(CasadiLawController):
     def initial_law_state(self) -> np.ndarray:
         return np.zeros(0)
 
+    def block(self) -> CasadiBlock:
+        """The controller block: ``plant_state`` (22), ``road`` (4) [m] -> ``command`` (4)."""
+        return CasadiBlock(self.casadi_law(),
+                           [Signal("plant_state", self.rmpc.law.n_x, "-"), Signal("road", 4, "m")],
+                           [Signal("command", 4, "A")], self.sample_time, name=self.name)
+
     def casadi_law(self) -> ca.Function:
         """``(law_state (0), plant_state (22), road (4)) -> (law_state_next, command (4))``."""
         if self._cache is not None:

@@ -529,3 +529,21 @@ def test_step_rejects_nan_and_improper_discretisation():
         c.step(float("nan"))
     with pytest.raises(ParameterError, match="proper"):
         discretize_zpk(np.array([-1.0, -2.0]), np.array([-3.0]), 1.0, 1e-3)
+
+
+def test_block_steps_as_the_python_controller():
+    rng = np.random.default_rng(5)
+    e = rng.normal(size=(200, 4))
+    c = FOPID(GAINS, FOPIDSettings(), n_channels=4)
+    block = c.block()
+    assert block.input_names == ("error",) and block.output_names == ("command",)
+    assert block.sample_time == FOPIDSettings().dt and block.exportable
+    u_py = np.array([c.step(ek) for ek in e])
+    x = block.initial_state()
+    u_blk = []
+    for ek in e:
+        x, uk = block.step(x, ek)
+        u_blk.append(uk)
+    # the same floating-point operations in the same order (class docstring): equal up to
+    # the last bit, allowed 1e-12 for CasADi's evaluation order of the anti-windup sums
+    np.testing.assert_allclose(np.array(u_blk), u_py, rtol=0, atol=1e-12)
