@@ -84,7 +84,6 @@ output does not have: ``RMPCController(..., robust=True)`` rejects it with a
 
 from __future__ import annotations
 
-import math
 import time
 import warnings
 from collections.abc import Callable, Sequence
@@ -112,6 +111,7 @@ from ehas.solvers.block import Block, CasadiBlock, Signal, connect, static_block
 from ehas.solvers.modes import ModeReport, damping, loop_modes
 from ehas.solvers.plant import CasadiPlant
 from ehas.solvers.protocol import CasadiLawController
+from ehas.validation import in_range, integer_at_least, non_negative, positive
 
 __all__ = [
     "DesignWarning",
@@ -161,22 +161,6 @@ DEFAULT_OUTPUTS: tuple[str, ...] = OUTPUT_CHOICES[:7]
 _TUNED_HORIZON = 4.89
 _TUNED_Q = (1.0, 0.29, 0.0046, 6.6e-5, 6.6e-5, 2.2e-7, 2.2e-7)
 _TUNED_R = 5.35e-5
-
-
-def _finite(name: str, value: object, *, low: float | None = None, strict: bool = False,
-            high: float | None = None) -> float:
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as exc:
-        raise ParameterError(f"{name}: got {value!r}; allowed: a finite number") from exc
-    if isinstance(value, bool) or not math.isfinite(v):
-        raise ParameterError(f"{name}: got {value!r}; allowed: a finite number")
-    if low is not None and (v < low or (strict and v == low)):
-        rel = ">" if strict else ">="
-        raise ParameterError(f"{name}: got {value!r}; allowed: {rel} {low}")
-    if high is not None and v > high:
-        raise ParameterError(f"{name}: got {value!r}; allowed: <= {high}")
-    return v
 
 
 @dataclass(frozen=True)
@@ -231,11 +215,8 @@ class FullCarDesign:
             raise ParameterError(f"FullCarDesign.outputs: got duplicates in {outs}; allowed: "
                                  "distinct names")
         object.__setattr__(self, "outputs", outs)
-        _finite("FullCarDesign.horizon", self.horizon, low=0.0, strict=True)
-        r = self.control_order
-        if isinstance(r, bool) or not isinstance(r, int | np.integer) or r < 0:
-            raise ParameterError(f"FullCarDesign.control_order: got {r!r}; allowed: an "
-                                 "integer >= 0")
+        positive("FullCarDesign", "horizon", self.horizon)
+        integer_at_least("FullCarDesign", "control_order", self.control_order, 0)
         if self.output_weights is not None:
             w = tuple(self.output_weights)
             if len(w) != len(outs):
@@ -243,15 +224,15 @@ class FullCarDesign:
                     f"FullCarDesign.output_weights: got {len(w)} entries for {len(outs)} "
                     "outputs; allowed: one weight >= 0 per output (or None)")
             object.__setattr__(self, "output_weights", tuple(
-                _finite(f"FullCarDesign.output_weights[{i}]", v, low=0.0)
+                non_negative("FullCarDesign", f"output_weights[{i}]", v)
                 for i, v in enumerate(w)))
-        _finite("FullCarDesign.input_weight", self.input_weight, low=0.0)
+        non_negative("FullCarDesign", "input_weight", self.input_weight)
         if self.road not in ("unknown", "measured"):
             raise ParameterError(f"FullCarDesign.road: got {self.road!r}; allowed: "
                                  "'unknown', 'measured'")
-        _finite("FullCarDesign.force_fraction", self.force_fraction, low=0.0, strict=True,
-                high=1.0)
-        _finite("FullCarDesign.min_damping", self.min_damping, low=0.0, high=1.0)
+        in_range("FullCarDesign", "force_fraction", self.force_fraction, 0.0, 1.0,
+                 low_open=True)
+        in_range("FullCarDesign", "min_damping", self.min_damping, 0.0, 1.0)
 
     @classmethod
     def body_accelerations(cls, **changes: Any) -> FullCarDesign:
@@ -401,8 +382,8 @@ def closed_loop_modes(law: Block | RMPCLaw, plant_or_car: FullCar | Plant, *,
     DesignError
         The linearised law is not finite at the origin.
     """
-    dt = _finite("sample_time", sample_time, low=0.0, strict=True)
-    thr = _finite("threshold", threshold, low=0.0, high=1.0)
+    dt = positive("", "sample_time", sample_time, unit="s")
+    thr = in_range("", "threshold", threshold, 0.0, 1.0)
     if isinstance(plant_or_car, FullCar):
         plant: CasadiPlant | Plant = car_plant(plant_or_car)
         x0 = np.zeros(plant_or_car.n_states)
@@ -514,7 +495,7 @@ def rmpc_fullcar(params: SuspensionParams, design: FullCarDesign | None = None, 
         raise ParameterError(f"design: got {type(design).__name__}; allowed: FullCarDesign")
     if not isinstance(params, SuspensionParams):
         raise ParameterError(f"params: got {type(params).__name__}; allowed: SuspensionParams")
-    dt = _finite("sample_time", sample_time, low=0.0, strict=True)
+    dt = positive("", "sample_time", sample_time, unit="s")
     t0 = time.perf_counter()
     system = fullcar_system(params, design.outputs, design.level)
     m = system.n_outputs
@@ -638,7 +619,7 @@ class RMPCController:
                 "force-level FullCarDesign (use SpoolRMPCController for the spool level)")
         self.params = params
         self.robust = robust
-        self.sample_time = _finite("sample_time", sample_time, low=0.0, strict=True)
+        self.sample_time = positive("", "sample_time", sample_time, unit="s")
         self.name = "rmpc" if robust else "rmpc-nominal"
         self.rmpc = rmpc_fullcar(params, design, sample_time=self.sample_time,
                                  check_modes=check_modes)
@@ -722,7 +703,7 @@ class SpoolRMPCController(CasadiLawController):
                                  "(FullCarDesign.spool())")
         self.params = params
         self.design = design
-        self.sample_time = _finite("sample_time", sample_time, low=0.0, strict=True)
+        self.sample_time = positive("", "sample_time", sample_time, unit="s")
         self.name = "rmpc-spool"
         self.rmpc = rmpc_fullcar(params, design, sample_time=self.sample_time)
         self._cache: ca.Function | None = None
