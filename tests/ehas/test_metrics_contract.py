@@ -99,3 +99,59 @@ def test_pair_roots_against_numpy(omega: float, q: float) -> None:
     want = np.sort_complex(np.roots([1.0, omega / q, omega**2]).astype(complex))
     np.testing.assert_allclose(got, want, rtol=1e-7, atol=1e-7 * omega)
     assert got.dtype == complex
+
+
+def test_index_and_time_offset_of_the_time_base() -> None:
+    # the first bad step is named by its own index, not the first step's
+    t = TIME.copy()
+    t[6] = t[5]
+    with pytest.raises(ParameterError, match="at index 5"):
+        _ride(time=t)
+    # the rate does not depend on where the record starts (mean step from t[-1] − t[0])
+    late = _ride(time=TIME + 100.0, body_acc=np.sin(2 * np.pi * 5 * TIME)[:, None]
+                 * np.ones((1, 3)))
+    early = _ride(body_acc=np.sin(2 * np.pi * 5 * TIME)[:, None] * np.ones((1, 3)))
+    assert late == pytest.approx(early, rel=1e-9)  # the rate differs by round-off only
+    # two samples are the shortest time base
+    t2, fs = m._sampling_rate([0.5, 0.501])
+    assert fs == pytest.approx(1000.0, rel=1e-12) and t2.size == 2
+
+
+def test_boundary_values_of_the_other_arguments_are_accepted() -> None:
+    # step times of exactly 0 s and static loads below 1 N are valid inputs
+    out = _ride(step_times=np.array([0.0, 2e-5, 0.0]), static_tyre_loads=np.full(4, 0.5))
+    assert out["control_step_time_median"] == 0.0
+    with pytest.raises(ParameterError, match="at index 2"):
+        _ride(step_times=np.array([0.5, 0.7, -1e-9]))
+    # the rate limit is printed with its value
+    fs_min = m.MIN_FS_FACTOR * m.weighting_parameters("Wk").f2
+    with pytest.raises(ParameterError, match=f"{fs_min:g} Hz"):
+        _ride(time=np.arange(N) / 100.0)
+    # vdv without a weighting accepts any positive rate, even below 1 Hz: (Σ a⁴/fs)^¼
+    a = np.array([1.0, -2.0, 0.5])
+    assert m.vdv(a, 0.5) == pytest.approx((np.sum(a**4) / 0.5) ** 0.25, rel=1e-12)
+
+
+@pytest.mark.parametrize("call", [
+    lambda: m.vdv(np.array([np.nan]), 100.0),
+    lambda: m.weighted_acceleration(np.zeros((2, 2)), 1000.0, "Wk"),
+    lambda: m.weighted_rms(np.array([np.inf]), 1000.0, "Wk"),
+])
+def test_signal_messages_name_the_signal(call) -> None:
+    with pytest.raises(ParameterError, match=r"^signal: "):
+        call()
+
+
+def test_characteristic_frequencies_of_the_sections() -> None:
+    # each section's pre-warping frequency is its own characteristic one: the pair's
+    # natural frequency, and √(ω5 ω6) for the section of two pairs (ISO 2631-1 Wk/We)
+    for name in ("Wk", "We"):
+        prm = m.weighting_parameters(name)
+        sections = m.iso2631_sections(name)
+        for zeros, poles, _, w0 in sections:
+            if zeros.size == 2 and poles.size == 2 and np.all(np.abs(zeros) > 0):
+                assert w0 == pytest.approx(np.sqrt(np.abs(zeros[0]) * np.abs(poles[0])),
+                                           rel=1e-12)
+        if prm.f5 is not None:
+            w56 = 2 * np.pi * np.sqrt(prm.f5 * prm.f6)
+            assert any(s[3] == pytest.approx(w56, rel=1e-12) for s in sections)
