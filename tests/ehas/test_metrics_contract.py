@@ -111,7 +111,9 @@ def test_index_and_time_offset_of_the_time_base() -> None:
     late = _ride(time=TIME + 100.0, body_acc=np.sin(2 * np.pi * 5 * TIME)[:, None]
                  * np.ones((1, 3)))
     early = _ride(body_acc=np.sin(2 * np.pi * 5 * TIME)[:, None] * np.ones((1, 3)))
-    assert late == pytest.approx(early, rel=1e-9)  # the rate differs by round-off only
+    assert late.keys() == early.keys()
+    for key, value in early.items():  # the rate differs by round-off only
+        assert late[key] == (None if value is None else pytest.approx(value, rel=1e-9)), key
     # two samples are the shortest time base
     t2, fs = m._sampling_rate([0.5, 0.501])
     assert fs == pytest.approx(1000.0, rel=1e-12) and t2.size == 2
