@@ -16,7 +16,7 @@ from ehas.errors import ParameterError
 
 
 def test_cost_matrix_entries_by_hand() -> None:
-    # Π(a, b) = T^(a+b+1) / ((a+b+1) a! b!): Π(0,0) = T, Π(0,1) = T²/2, Π(1,1) = T³/6,
+    # Π(a, b) = T^(a+b+1) / ((a+b+1) a! b!): Π(0,0) = T, Π(0,1) = T²/2, Π(1,1) = T³/3,
     # Π(2,3) = T⁶/(6·2·6)
     T = 0.7
     got = rmpc.cost_matrix([0, 1, 2, 3], T)
