@@ -151,6 +151,13 @@ def test_ultimate_bound_limit_is_compared_with_the_closed_form() -> None:
     assert not lyapunov_check(bound, limit=0.1 * (1 - 1e-6)).passed
     bad = dataclasses.replace(bound, c1=0.0)
     assert not lyapunov_check(bad).passed
+    # the row itself: name, figure, limit text; a bound equal to its limit passes (<=)
+    row = lyapunov_check(bound, limit=bound.ultimate_bound)
+    assert row.passed and row.name == "lyapunov.constants"
+    assert row.figure == bound.ultimate_bound
+    assert row.limit == f"c1 > 0, bound <= {bound.ultimate_bound:g}"
+    assert lyapunov_check(bound).limit == "c1 > 0"
+    assert f"bound {bound.ultimate_bound:.4g}" in row.detail and "worst channel 0" in row.detail
 
 
 # --------------------------------------------------------------------------------------------
@@ -234,3 +241,85 @@ def test_bisection_returns_a_feasible_lower_bracket_with_its_certificate() -> No
     assert 0.0 < infeasible[0] - res.scale <= 0.05
     assert res.n_solves == len(calls)
     assert _certifies(np.asarray(res.P), _scalar_family(res.scale))
+
+
+# --------------------------------------------------------------------------------------------
+# V(t) by hand: two channels of different degree, and the adaptive parts of a robust law
+# --------------------------------------------------------------------------------------------
+
+
+def test_lyapunov_values_of_two_channels_by_hand() -> None:
+    # y0 = x0 with ẋ0 = u0 (ρ = 1); y1 = x1 with ẋ1 = x2, ẋ2 = u1 (ρ = 2); error states are
+    # the plant states themselves (w = 0), Q_L solves Aᵀ Q_L + Q_L A = −I (scipy)
+    from scipy.linalg import solve_continuous_lyapunov
+
+    x = ca.SX.sym("x", 3)
+    u = ca.SX.sym("u", 2)
+    p = ca.SX.sym("p", 0)
+    f = ca.vertcat(u[0], x[2], u[1])
+    sys = ControlAffineSystem.from_dynamics(x, u, f, ca.vertcat(x[0], x[1]), ca.SX(0, 1))
+    plant = ca.Function("plant", [x, u, p], [f + ca.DM([0.1, 0.0, 0.2])])
+    law = derive_rmpc(sys, T)
+    bound = lyapunov_bound(law, estimate_residual(law, plant, ([-1.0] * 3, [1.0] * 3),
+                                                  n_fit=50, n_check=50))
+    traj = simulate_closed_loop(law, plant, [0.5, -0.4, 0.3], 1.0, dt=DT)
+    V = lyapunov_values(law, bound, traj)
+    q1 = 1.0 / (2.0 * K)  # ρ = 1 channel: −2K q = −1
+    k2 = law.gains[1]
+    a2 = np.array([[0.0, 1.0], [-k2[0], -k2[1]]])
+    q2 = solve_continuous_lyapunov(a2.T, -np.eye(2))
+    e2 = traj.states[:, 1:3]
+    np.testing.assert_allclose(V[:, 0], 0.5 * q1 * traj.states[:, 0] ** 2, rtol=1e-9)
+    np.testing.assert_allclose(V[:, 1], 0.5 * np.einsum("ni,ij,nj->n", e2, q2, e2),
+                               rtol=1e-9)
+    assert trajectory_check(law, bound, traj).passed
+    # the constants row names the channel of the largest bound
+    ubs = [c.ultimate_bound for c in bound.channels]
+    assert ubs[0] != ubs[1]
+    assert f"worst channel {int(np.argmax(ubs))}:" in lyapunov_check(bound).detail
+
+
+def test_lyapunov_values_of_a_robust_law_by_hand() -> None:
+    from ehas.design.fuzzy import FuzzySettings, build_robust_law
+
+    d = 0.4
+    x = ca.SX.sym("x", 1)
+    u = ca.SX.sym("u", 1)
+    p = ca.SX.sym("p", 0)
+    sys = ControlAffineSystem.from_dynamics(x, u, u, x, ca.SX(0, 1))
+    plant = ca.Function("plant", [x, u, p], [u + d])
+    st = FuzzySettings(input_ranges=((-1.0, 1.0),), n_sets=3, weight_mode="sigma",
+                       weight_sigma=0.5, weight_gain=2.0, alpha_sigma=2.0, alpha_gain=1.5,
+                       alpha_bound=5.0, eta=0.01)
+    robust = build_robust_law(derive_rmpc(sys, T), st, dt=DT)
+    bound = lyapunov_bound(robust, estimate_residual(robust, plant, ([-1.0], [1.0]),
+                                                     n_fit=200, n_check=200))
+    traj = simulate_closed_loop(robust, plant, [0.8], 1.0, dt=DT)
+    V = lyapunov_values(robust, bound, traj)[:, 0]
+    n_rules = robust.n_rules
+    w_hat, a_hat = traj.adaptive[:, :n_rules], traj.adaptive[:, n_rules]
+    assert np.max(np.abs(w_hat[-1])) > 1e-3 and a_hat[-1] > 1e-3  # both adapt in this run
+    ql = float(bound.channels[0].QL[0, 0])
+    w_star = bound.omega_star[:, 0]
+    a_star = bound.channels[0].alpha_star
+    want = (0.5 * ql * traj.states[:, 0] ** 2
+            + np.sum((w_star - w_hat) ** 2, axis=1) / (2.0 * 2.0)
+            + (a_star - a_hat) ** 2 / (2.0 * 1.5))
+    np.testing.assert_allclose(V, want, rtol=1e-12)
+
+
+def test_trajectory_detail_reports_the_share_outside_the_region() -> None:
+    d, e0 = 0.3, 1.0
+    law, bound, traj = _scalar_loop(d, e0, 1.0)
+    region = (np.array([-1.0]), np.array([0.5]))
+    res = trajectory_check(law, bound, traj, region=region, name="lyapunov.trajectory.x")
+    share = 100.0 * float(np.mean(traj.states[:, 0] > 0.5))
+    assert 5.0 < share < 95.0
+    assert f"; {share:.1f} % of samples outside the region" in res.detail
+    assert res.name == "lyapunov.trajectory.x"
+    # the worst ratio is reported at the time where it occurs, in the detail's margin
+    ratio = _analytic_ratio(d, e0, traj.time)
+    k = int(np.argmax(ratio[1:])) + 1
+    assert f"at t = {traj.time[k]:.3f} s, channel 0" in res.detail
+    assert f"(margin {1.0 - res.figure:.3g})" in res.detail
+    assert f"c2/c1 = {bound.c2 / bound.c1:.4g}" in res.detail
