@@ -83,6 +83,7 @@ import time
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
+import daqp
 import numpy as np
 import osqp
 import scipy.linalg as sla
@@ -103,6 +104,19 @@ __all__ = [
 ]
 
 _FORMS = ("sparse", "condensed")
+_SOLVERS = ("daqp", "osqp")
+_DAQP_INF = 1.0e30  # DAQP's "no bound"
+_DAQP_STATUS = {
+    1: "solved",
+    2: "solved",  # optimal with soft constraints violated (the exact penalty at work)
+    -1: "primal infeasible",
+    -2: "cycling",
+    -3: "unbounded",
+    -4: "iteration limit reached",
+    -5: "nonconvex",
+    -6: "initial working set overdetermined",
+    -7: "time limit reached",
+}
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -259,14 +273,23 @@ class MPCSettings:
     """MPC sampling period [s], > 0 (zero-order hold of u and q)."""
     horizon: int = 20
     """Prediction horizon N [steps], 1 ≤ N ≤ 100 (the QP is assembled from dense blocks)."""
+    solver: str = "daqp"
+    """QP route: "daqp" (the reduced condensed QP, dense, DAQP active set, warm-started
+    working set, soft limits as DAQP soft rows) or "osqp" (the per-step-slack QP of
+    ``form``, solved by OSQP; the route of ehas 0.1)."""
     form: str = "condensed"
-    """QP form: "sparse" (states as variables) or "condensed" (states eliminated)."""
+    """OSQP route only: "sparse" (states as variables) or "condensed" (states eliminated)."""
     eps_abs: float = 1.0e-4
     """OSQP absolute tolerance, in (0, 1)."""
     eps_rel: float = 1.0e-4
     """OSQP relative tolerance, in [0, 1)."""
     max_iter: int = 4000
-    """OSQP iteration limit, ≥ 1; reaching it triggers the fallback."""
+    """Hard iteration cap, ≥ 1 (OSQP ADMM iterations or DAQP active-set changes); reaching
+    it triggers the counted fallback."""
+    time_budget: float | None = None
+    """Hard wall-time budget of one solve [s], > 0; None: half of ``dt``.  The solver
+    stops at it (DAQP ``time_limit``, OSQP ``time_limit``) and the counted fallback
+    applies, so a step never overruns the MPC period."""
     check_termination: int = 5
     """OSQP checks convergence every this many iterations, ≥ 1 (OSQP's own default is 25;
     5 saves ~10 of the ~25 iterations of a warm-started step, see the module docstring)."""
@@ -290,6 +313,16 @@ class MPCSettings:
             )
         if self.form not in _FORMS:
             raise ParameterError(f"MPCSettings.form: received {self.form!r}, allowed {_FORMS}")
+        if self.solver not in _SOLVERS:
+            raise ParameterError(
+                f"MPCSettings.solver: received {self.solver!r}, allowed {_SOLVERS}")
+        if self.time_budget is not None and not (
+            isinstance(self.time_budget, int | float)
+            and np.isfinite(self.time_budget) and self.time_budget > 0
+        ):
+            raise ParameterError(
+                f"MPCSettings.time_budget: received {self.time_budget!r}, allowed None or "
+                "finite > 0 s")
         if not (np.isfinite(self.eps_abs) and 0.0 < self.eps_abs < 1.0):
             raise ParameterError(f"MPCSettings.eps_abs: received {self.eps_abs}, allowed (0, 1)")
         if not (np.isfinite(self.eps_rel) and 0.0 <= self.eps_rel < 1.0):
@@ -319,6 +352,13 @@ class MPCSettings:
         object.__setattr__(self, "dt", float(self.dt))
         object.__setattr__(self, "horizon", int(self.horizon))
         object.__setattr__(self, "max_iter", int(self.max_iter))
+        if self.time_budget is not None:
+            object.__setattr__(self, "time_budget", float(self.time_budget))
+
+    @property
+    def solve_budget(self) -> float:
+        """The time budget in force [s]: ``time_budget``, or half of ``dt`` when None."""
+        return 0.5 * self.dt if self.time_budget is None else self.time_budget
 
 
 @dataclass(frozen=True)
@@ -596,12 +636,21 @@ class QPMPC:
         self._K = K
         self.terminal_weight = P
 
+        if settings.solver == "daqp" and weights.slack_l2 <= 0.0:
+            raise ParameterError(
+                "MPCWeights.slack_l2: received 0, the daqp route needs > 0 (DAQP's soft rows "
+                "carry the quadratic slack weight as 1/(2 rho_2))")
         self._build_sparse()
-        if settings.form == "condensed":
+        if settings.form == "condensed" or settings.solver == "daqp":
             self._condense()
-        self._setup_osqp()
+        if settings.solver == "daqp":
+            self._reduce()
+            self._setup_daqp()
+        else:
+            self._setup_osqp()
         self.fallback_count = 0
         self.fallback_reasons: dict[str, int] = {}
+        self.iterations_max = 0
         self._plan: np.ndarray | None = None
         self._plan_shift = 0
         self._u_last: np.ndarray | None = None
@@ -834,6 +883,119 @@ class QPMPC:
         self._slice_S = slice(nU, nw)
         self._slice_X = None
 
+    def _reduce(self) -> None:
+        """Drop the soft rows (and their slacks) whose value the inputs cannot change.
+
+        A soft row whose coefficients on the inputs are all zero (at k = 0 a constrained
+        output without input feedthrough is fixed by the measured x_0) has a slack fixed by
+        θ: a constant of the cost, so the rows and slacks go and the minimiser in U is the
+        same.  The QP left is ``w = [U, s_kept]``; :meth:`qp_matrices` returns it.
+        """
+        nU, nS = self._nU, self._nS
+        nR = nU if self.du_max is not None else 0
+        base = nU + nR
+        G = self._A_phys[base: base + nS, :nU]
+        keep = np.flatnonzero(np.any(G != 0.0, axis=1))
+        self._soft_keep = keep
+        cols = np.concatenate([np.arange(nU), nU + keep])
+        rows = np.concatenate([np.arange(base), base + keep, base + nS + keep,
+                               base + 2 * nS + keep])
+        self._Pdense_phys = self._Pdense_phys[np.ix_(cols, cols)]
+        self._P_phys = sp.csc_matrix(self._Pdense_phys)
+        self._qc_phys = self._qc_phys[cols]
+        self._Qth_phys = self._Qth_phys[cols]
+        self._A_phys = self._A_phys[np.ix_(rows, cols)]
+        for name in ("_lc_phys", "_uc_phys", "_Lth_phys", "_Uth_phys"):
+            setattr(self, name, getattr(self, name)[rows])
+        self._n_var = cols.size
+        self._slice_U = slice(0, nU)
+        self._slice_S = slice(nU, cols.size)
+        self._n_rate_rows = nR
+
+    def _theta_reduction(self) -> sp.csr_matrix:
+        """θ = R θ_red: with a held road, q_0..q_N = q0 collapses onto one block."""
+        nx, nq, nu, N = self.nx, self.nq, self.nu, self.N
+        if self.settings.preview:
+            return sp.identity(self._n_theta, format="csr")
+        R = np.zeros((self._n_theta, nx + nq + nu))
+        R[:nx, :nx] = np.eye(nx)
+        for k in range(N + 1):
+            R[nx + k * nq: nx + (k + 1) * nq, nx: nx + nq] = np.eye(nq)
+        R[nx + (N + 1) * nq:, nx + nq:] = np.eye(nu)
+        return sp.csr_matrix(R)
+
+    def _setup_daqp(self) -> None:
+        """Dense DAQP data of the reduced QP, inputs scaled by u_max (see the module doc).
+
+        Variables ``ū = U / u_max`` with the simple bounds |ū| ≤ 1; general rows: the rate
+        rows (hard) and the kept soft rows ``W c = G U + g θ`` as DAQP soft rows with the
+        two-sided bound ±1, the linear weight ρ₁ and the quadratic weight ρ₂
+        (DAQP's ``rho = 1/(2 ρ₂)``): the same exact penalty ρ₁ s + ρ₂ s² as the slacks.
+        """
+        N = self.N
+        nU, nR = self._nU, self._n_rate_rows
+        keep = self._soft_keep
+        nK = keep.size
+        d = np.tile(self.u_max, N)
+        self._dscale_u = d
+        R = self._theta_reduction().toarray()
+        self._theta_reduce = sp.csr_matrix(R)
+        H = d[:, None] * self._Pdense_phys[:nU, :nU] * d[None, :]
+        self._H_daqp = np.ascontiguousarray(0.5 * (H + H.T))
+        self._f_const = d * self._qc_phys[:nU]
+        self._F_theta = d[:, None] * (self._Qth_phys[:nU] @ R)
+        # general rows: rate rows then the soft "+" rows (W c − s ≤ 1) of the kept slacks
+        A_rate = self._A_phys[nU: nU + nR, :nU]
+        soft_plus = slice(nU + nR, nU + nR + nK)
+        G = self._A_phys[soft_plus, :nU]
+        g_theta = -self._Uth_phys[soft_plus] @ R  # W c = G U + g_theta θ_red
+        self._A_daqp = np.ascontiguousarray(np.vstack([A_rate, G]) * d[None, :])
+        m_g = nR + nK
+        self._lo_const = np.concatenate([np.full(nU, -1.0), self._lc_phys[nU: nU + nR],
+                                         np.full(nK, -1.0)])
+        self._up_const = np.concatenate([np.full(nU, 1.0), self._uc_phys[nU: nU + nR],
+                                         np.full(nK, 1.0)])
+        self._lo_theta = np.vstack([np.zeros((nU, R.shape[1])),
+                                    self._Lth_phys[nU: nU + nR] @ R, -g_theta])
+        self._up_theta = np.vstack([np.zeros((nU, R.shape[1])),
+                                    self._Uth_phys[nU: nU + nR] @ R, -g_theta])
+        sense = np.zeros(nU + m_g, dtype=np.int32)
+        sense[nU + nR:] = 8  # DAQP soft constraint
+        self._sense = sense
+        self._m = nU + m_g
+        self._daqp_settings = dict(iter_limit=self.settings.max_iter,
+                                   time_limit=self.settings.solve_budget)
+        self._daqp_cold()
+
+    def _daqp_cold(self) -> None:
+        """(Re)build the DAQP workspace: a cold start with an empty working set."""
+        theta0 = np.zeros(self._theta_reduce.shape[1])
+        f, lo, up = self._daqp_vectors(theta0, rate_active=False)
+        model = daqp.Model()
+        flag, _ = model.setup(self._H_daqp, f, self._A_daqp, up, lo, self._sense.copy())
+        if flag < 0:
+            raise DesignError(f"DAQP setup failed with exit flag {flag} "
+                              f"({_DAQP_STATUS.get(flag, 'unknown')})")
+        m = self._m
+        rho = np.full(m, 1.0 / (2.0 * self.weights.slack_l2))
+        w = np.full(m, self.weights.slack_l1)
+        model.soft_weights(rho_l=rho, rho_u=rho.copy(), w_l=w, w_u=w.copy())
+        settings = model.settings
+        settings.update(self._daqp_settings)
+        model.settings = settings
+        self._daqp = model
+
+    def _daqp_vectors(self, theta_red: np.ndarray, rate_active: bool
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        f = self._f_const + self._F_theta @ theta_red
+        lo = self._lo_const + self._lo_theta @ theta_red
+        up = self._up_const + self._up_theta @ theta_red
+        if self._n_rate_rows and not rate_active:
+            r = slice(self._nU, self._nU + self.nu)
+            lo[r] = -_DAQP_INF
+            up[r] = _DAQP_INF
+        return f, lo, up
+
     def _setup_osqp(self) -> None:
         """Scale the inputs by u_max, reduce the θ maps, set up OSQP once."""
         N, nu = self.N, self.nu
@@ -893,6 +1055,7 @@ class QPMPC:
             # default 1e-4 at tight eps), so detection is made practically inactive
             eps_prim_inf=1e-15,
             eps_dual_inf=1e-15,
+            time_limit=s.solve_budget,
             verbose=False,
         )
         self._prob = osqp.OSQP()
@@ -998,7 +1161,19 @@ class QPMPC:
         self._last_rate_active = False
         self.fallback_count = 0
         self.fallback_reasons = {}
-        self._prob.warm_start(x=np.zeros(self._n_var), y=np.zeros(self._m))
+        self.iterations_max = 0
+        if self.settings.solver == "daqp":
+            self._daqp_cold()
+        else:
+            self._prob.warm_start(x=np.zeros(self._n_var), y=np.zeros(self._m))
+
+    def _violations(self, X: np.ndarray, U: np.ndarray, Q: np.ndarray) -> np.ndarray:
+        """Soft-limit violations along a plan as fractions of c_max, (N+1, nc) (u_N = 0)."""
+        if not self.nc:
+            return np.zeros((self.N + 1, 0))
+        Uext = np.vstack([U, np.zeros((1, self.nu))])
+        C = X @ self.C_c.T + Uext @ self.D_cu.T + Q @ self.D_cq.T
+        return np.maximum(np.abs(C) / self.c_max - 1.0, 0.0)
 
     def _rollout(self, x0: np.ndarray, U: np.ndarray, Q: np.ndarray) -> np.ndarray:
         X = np.empty((self.N + 1, self.nx))
@@ -1035,30 +1210,39 @@ class QPMPC:
         """
         t0 = time.perf_counter()
         x0, Q, _, rate_active, theta_red = self._parse(x0, q0, q_preview, u_prev)
-        qv, lo, up = self._vectors_reduced(theta_red, rate_active)
-        self._prob.update(q=qv, l=lo, u=up)
-        res = self._prob.solve(raise_error=False)
+        if self.settings.solver == "daqp":
+            f, lo, up = self._daqp_vectors(theta_red, rate_active)
+            self._daqp.update(f=f, bupper=up, blower=lo)
+            x_bar, _, flag, dinfo = self._daqp.solve()
+            status = _DAQP_STATUS.get(int(flag), f"daqp exit flag {int(flag)}")
+            iterations = int(dinfo["iterations"])
+            ok = flag > 0
+            w = np.asarray(x_bar, dtype=float) * self._dscale_u if ok else None
+        else:
+            qv, lo, up = self._vectors_reduced(theta_red, rate_active)
+            self._prob.update(q=qv, l=lo, u=up)
+            res = self._prob.solve(raise_error=False)
+            status = str(res.info.status)
+            iterations = int(res.info.iter)
+            ok = res.info.status_val == osqp.SolverStatus.OSQP_SOLVED
+            w = np.asarray(res.x) * self._dscale if ok else None
         self._theta = self._theta_reduce @ theta_red
         self._last_rate_active = rate_active
-        info = res.info
-        status = str(info.status)
-        ok = info.status_val == osqp.SolverStatus.OSQP_SOLVED
-        w = None
-        if ok:
-            w = np.asarray(res.x) * self._dscale
-            ok = bool(np.all(np.isfinite(w)))
-            if not ok:
-                status = "non-finite solution"
+        self.iterations_max = max(self.iterations_max, iterations)
+        if ok and not np.all(np.isfinite(w)):
+            ok, status = False, "non-finite solution"
         N, nu, nc = self.N, self.nu, self.nc
         if ok:
             U = w[self._slice_U].reshape(N, nu)
             U = np.clip(U, -self.u_max, self.u_max)
-            Sl = w[self._slice_S].reshape(N + 1, nc) if nc else np.zeros((N + 1, 0))
-            Sl = np.maximum(Sl, 0.0)
             if self._slice_X is not None:
                 X = np.vstack([x0, w[self._slice_X].reshape(N, self.nx)])
             else:
                 X = self._rollout(x0, U, Q)
+            if self.settings.solver == "osqp":  # every slack is a QP variable
+                Sl = np.maximum(w[self._slice_S].reshape(N + 1, nc), 0.0)
+            else:  # the soft rows' slacks are implicit in DAQP: the violations of the plan
+                Sl = self._violations(X, U, Q)
             self._plan = U
             self._plan_shift = 0
             used_fallback = False
@@ -1079,11 +1263,7 @@ class QPMPC:
                 U = U.copy()
                 U[0] = np.clip(U[0], u_ref - self.du_max, u_ref + self.du_max)
             X = self._rollout(x0, U, Q)
-            Sl = np.zeros((N + 1, nc))
-            if nc:
-                Uext = np.vstack([U, np.zeros((1, nu))])
-                C = X @ self.C_c.T + Uext @ self.D_cu.T + Q @ self.D_cq.T
-                Sl = np.maximum(np.abs(C) / self.c_max - 1.0, 0.0)
+            Sl = self._violations(X, U, Q)
             used_fallback = True
         self._u_last = U[0].copy()
         slack_max = float(np.max(Sl)) if Sl.size else 0.0
@@ -1093,7 +1273,7 @@ class QPMPC:
             x_plan=X,
             slack_max=slack_max,
             status=status,
-            iterations=int(info.iter),
+            iterations=iterations,
             solve_time=time.perf_counter() - t0,
             used_fallback=used_fallback,
             slack=Sl * self.c_max if nc else Sl,

@@ -16,14 +16,22 @@ CLARABEL_OPTS = dict(tol_gap_abs=CLARABEL_TOL, tol_gap_rel=CLARABEL_TOL, tol_fea
 
 
 
+ROUTES = ("sparse", "condensed", "daqp")
+"""QP routes of QPMPC: OSQP on the sparse or the condensed per-step-slack QP, DAQP on the
+reduced dense QP (the shipped route)."""
+
+
 def pair(form: str, u_max: float, du_max: float | None, stroke: float, preview: bool = False):
+    """QPMPC on route ``form`` and its cvxpy twin, from the same data."""
     s = quarter_car()
     W = MPCWeights(np.diag([1.0, 1.0e2, 1.0e4]), np.array([[1.0e-7]]), slack_l1=L1)
     cons = MPCConstraints(
         u_max, du_max, s["C_c"], None, s["D_cq"], np.array([stroke, (MS + MU) * G])
     )
+    route = dict(solver="daqp") if form == "daqp" else dict(solver="osqp", form=form)
     st = MPCSettings(
-        form=form, eps_abs=1e-7, eps_rel=1e-7, polish=True, max_iter=200000, preview=preview
+        eps_abs=1e-7, eps_rel=1e-7, polish=True, max_iter=200000, preview=preview,
+        time_budget=60.0, **route,
     )
     args = (s["A"], s["B"], s["E"], s["C_z"], s["D_zu"], s["D_zq"], W, cons, st)
     return QPMPC(*args), CvxMPC(*args, solver_options=CLARABEL_OPTS)
@@ -53,13 +61,22 @@ def u_tolerance(m: QPMPC, sol, u_max: float, eps_abs: float, eps_rel: float) -> 
     return u_max * np.sqrt(nU) * (eps_osqp + eps_clar) / mu
 
 
+def route_tolerance(form: str, m_ref: QPMPC, ref, u_max: float) -> float:
+    """|u − u_cvxpy|∞ allowed for a route: the OSQP + Clarabel bound of :func:`u_tolerance`
+    (computed on the OSQP-condensed reference ``m_ref``/``ref``, which bounds both an OSQP
+    route and Clarabel); DAQP, an active-set method, ends on the exact active set, its
+    error is within its primal tolerance 1e-6 of the scaled inputs (1e-6·u_max)."""
+    tol = u_tolerance(m_ref, ref, u_max, 1e-7, 1e-7)
+    return tol + (1e-6 * u_max if form == "daqp" else 0.0)
+
+
 def test_cvx_problem_is_dpp():
     _, c = pair("condensed", 3000.0, 300.0, 0.08)
     assert c.problem.is_dcp(dpp=True)
     assert c.problem.is_dpp()
 
 
-@pytest.mark.parametrize("form", ["sparse", "condensed"])
+@pytest.mark.parametrize("form", ROUTES)
 def test_osqp_and_cvxpy_agree_at_random_states_with_active_constraints(form):
     u_max, du_max = 800.0, 300.0
     m, c = pair(form, u_max, du_max, stroke=0.02)
@@ -74,7 +91,7 @@ def test_osqp_and_cvxpy_agree_at_random_states_with_active_constraints(form):
         b = c.solve(x0, q0, u_prev=u_prev)
         r = m_ref.solve(x0, q0, u_prev=u_prev)
         assert a.status == "solved" and b.status == "optimal"
-        tol = u_tolerance(m_ref, r, u_max, 1e-7, 1e-7)
+        tol = route_tolerance(form, m_ref, r, u_max)
         assert tol < 1.0  # the bound is meaningful (forces are hundreds of N)
         np.testing.assert_allclose(a.u_plan, b.u_plan, rtol=0, atol=tol)
         # slacks agree to the same relative accuracy (dimensionless, fraction of c_max)
@@ -85,15 +102,19 @@ def test_osqp_and_cvxpy_agree_at_random_states_with_active_constraints(form):
     assert active_u > 0 and active_du > 0 and active_s > 0  # all constraint kinds were active
 
 
-def test_cvx_preview_and_rate_memory_match_osqp():
-    m, c = pair("condensed", 3000.0, 200.0, 0.03, preview=True)
+@pytest.mark.parametrize("form", ["condensed", "daqp"])
+def test_cvx_preview_and_rate_memory_match_osqp(form):
+    m, c = pair(form, 3000.0, 200.0, 0.03, preview=True)
+    m_ref, _ = pair("condensed", 3000.0, 200.0, 0.03, preview=True)
     q = 0.04 * np.sin(np.linspace(0, np.pi, m.N + 1))[:, None]  # a bump over the horizon
     x0 = np.zeros(4)
     a1, b1 = m.solve(x0, q[0], q_preview=q), c.solve(x0, q[0], q_preview=q)
+    r1 = m_ref.solve(x0, q[0], q_preview=q)
     # second call without u_prev: both remember their own last u0 for the rate limit
     a2, b2 = m.solve(x0, q[0], q_preview=q), c.solve(x0, q[0], q_preview=q)
-    for a, b in ((a1, b1), (a2, b2)):
-        tol = u_tolerance(m, a, 3000.0, 1e-7, 1e-7)
+    r2 = m_ref.solve(x0, q[0], q_preview=q)
+    for a, b, r in ((a1, b1, r1), (a2, b2, r2)):
+        tol = route_tolerance(form, m_ref, r, 3000.0)
         np.testing.assert_allclose(a.u_plan, b.u_plan, atol=tol)
     assert np.abs(a2.u0 - a1.u0).max() <= 200.0 + 1e-3
 

@@ -38,7 +38,8 @@ def make(settings: MPCSettings, u_max: float = U_MAX, du_max=None, stroke=0.08, 
     return QPMPC(s["A"], s["B"], s["E"], s["C_z"], s["D_zu"], s["D_zq"], WEIGHTS, cons, settings)
 
 
-TIGHT = dict(eps_abs=1e-7, eps_rel=1e-7, polish=True, max_iter=200000)
+OSQP = dict(solver="osqp", time_budget=60.0)  # the OSQP route; no time budget in tests
+TIGHT = dict(eps_abs=1e-7, eps_rel=1e-7, polish=True, max_iter=200000, **OSQP)
 
 
 def u_tolerance(m: QPMPC, sol, eps_abs: float, eps_rel: float) -> float:
@@ -186,7 +187,7 @@ def bump_road(n: int, dt: float) -> np.ndarray:
 
 
 def run_closed_loop(stroke: float, soft: bool):
-    m = make(MPCSettings(form="condensed", preview=True), stroke=stroke, soft=soft)
+    m = make(MPCSettings(form="condensed", preview=True, **OSQP), stroke=stroke, soft=soft)
     dt, n = m.settings.dt, 120
     q = bump_road(n + m.N + 1, dt)
     x = np.zeros(4)
@@ -223,7 +224,7 @@ def test_stroke_limit_respected_up_to_reported_slack_and_reduces_stroke():
 
 # ----------------------------------------------------------------------------- fallback
 def test_forced_solver_failure_falls_back_to_saturated_lqr_and_counts():
-    m = make(MPCSettings(max_iter=1, warm_start=False), u_max=500.0)
+    m = make(MPCSettings(max_iter=1, warm_start=False, **OSQP), u_max=500.0)
     x0 = np.array([0.0, 0.05, 0.0, 0.0])  # wheel displaced 5 cm: -K x0 ≈ -720 N
     sol = m.solve(x0, [0.0])
     assert sol.used_fallback and m.fallback_count == 1
@@ -238,7 +239,7 @@ def test_forced_solver_failure_falls_back_to_saturated_lqr_and_counts():
 
 
 def test_fallback_uses_the_shifted_previous_plan():
-    m = make(MPCSettings())
+    m = make(MPCSettings(**OSQP))
     x0 = np.array([0.01, 0.0, 0.2, 0.0])
     good = m.solve(x0, [0.0])
     assert not good.used_fallback
@@ -308,7 +309,7 @@ def test_bad_weights_constraints_and_inputs_raise_parameter_error():
 
 def test_qp_matrices_minimiser_is_the_lqr_move():
     """Second method: solve the equality-constrained QP of qp_matrices() by its KKT system."""
-    m = make(MPCSettings(form="sparse"))
+    m = make(MPCSettings(form="sparse", **OSQP))
     x0 = np.array([1e-3, 2e-4, 1e-2, -1e-2])
     d = m.qp_matrices(x0, [0.0])
     nX, nU = m.N * m.nx, m.N * m.nu
