@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from ehas.design.fullcar.mpc import QPMPCController, SimulatorController
 from ehas.errors import ParameterError
 from ehas.metrics import ride_metrics
 from ehas.models.params import (
@@ -34,6 +35,7 @@ from ehas.models.params import (
 )
 from ehas.models.plant import Plant
 from ehas.models.road import ISO8608_CLASSES, RoadProfile, bump_road, iso8608_road
+from ehas.solvers.block import Block
 from ehas.solvers.integrate import SimulationResult, SimulationSettings, simulate
 from ehas.solvers.protocol import CasadiLawController
 
@@ -228,9 +230,9 @@ def _build_rmpc(config: StudyConfig, plant: Plant, *, robust: bool) -> Any:
 
 
 def _build_qp(config: StudyConfig, plant: Plant, *, preview: bool) -> Any:
-    from ehas.design.fullcar.mpc import QPMPCController
-
-    return QPMPCController(config.params, preview=preview)
+    feedback = None if plant.kind == "ideal" else _force_feedback(config, plant)
+    return QPMPCController(config.params, plant, preview=preview, feedback=feedback,
+                           control_dt=config.control_dt)
 
 
 _BUILDERS: Mapping[str, Callable[[StudyConfig, Plant], Any]] = {
@@ -260,11 +262,11 @@ def build_controller(name: str, config: StudyConfig, *, outer: Any = None
         return for_plant(Passive(), plant), plant
     if outer is None:
         outer = _BUILDERS[base](config, plant)
-    if hasattr(outer, "force_law"):
+    if isinstance(outer, Block):  # a controller block built for this plant (the QP-MPC)
+        controller = SimulatorController(outer)
+    else:
         inner = None if ideal else _force_feedback(config, plant)
         controller = for_plant(outer, plant, inner)
-    else:
-        controller = outer.for_plant(plant, None if ideal else _force_feedback(config, plant))
     controller.name = name
     return controller, plant
 
@@ -293,6 +295,9 @@ def run_one(name: str, scenario: str, config: StudyConfig, *,
     road = make_road(scenario, config.params, speed_kmh=speed, duration=length + 0.01,
                      seed=config.seed, dt=config.plant_dt)
     result = simulate(plant, controller, road, config.simulation, duration=length)
+    if isinstance(controller, SimulatorController) and isinstance(controller.block,
+                                                                   QPMPCController):
+        result.meta.update(controller.block.run_meta())  # qp_fallbacks, qp_statuses, ...
     return RunOutcome(result, metrics_of(result, config.params, plant))
 
 

@@ -1,26 +1,65 @@
-"""The constrained QP-MPC (OSQP) as a full-car controller, with optional road preview.
+r"""The constrained QP-MPC of the full car, aware of the EH force loop, as a Block.
 
-:class:`QPMPCController` builds :class:`~ehas.solvers.qp_mpc.QPMPC` on the linear
-force-input full car (``FullCar(params).linear()``), with the performance outputs and
-weights of the LQR baseline (:class:`~ehas.design.fullcar.baselines.RideWeights`), so that the MPC
-and the LQR bound are on the same cost.  Constraints (soft, exact penalty): stroke
-``|z_i − z_ui| ≤ 0.08 m`` and dynamic tyre load ``|k_t (q_i − z_ui)| ≤`` static load; hard:
-``|U_i| ≤ force_limit``.
+:func:`build_qp_mpc` builds :class:`~ehas.solvers.qp_mpc.QPMPC` on the linear
+force-input full car (``FullCar(params).linear()``) with the performance outputs of the LQR
+baseline (:class:`~ehas.design.fullcar.baselines.RideWeights`).  Constraints (soft, exact
+penalty): stroke ``|z_i − z_ui| ≤ 0.08 m`` and dynamic tyre load ``|k_t (q_i − z_ui)| ≤``
+static load; hard: ``|F_d,i| ≤ force_limit``.
 
-OSQP has no CasADi law, so the MPC runs in the Python loop around the compiled plant.  On
-an EH plant the force loop still runs every controller tick (1 kHz) as one compiled
-CasADi function: the same cascade as every other controller
-(:class:`~ehas.design.fullcar.force_loop.CascadeController`), whose outer law simply holds the
-force demand that the MPC set at its own, slower rate.
+Actuator-aware prediction
+-------------------------
+Through the EH actuators the MPC's force demand :math:`F_d` is not the force: the force
+loop (FOPID feedback + valve servo, :mod:`ehas.design.fullcar.force_loop`) follows it with
+a lag.  With an ideal-force prediction model the MPC's aggressive, nearly unweighted
+demand (the forces are weighted only as outputs) interacts with that lag: on the bump the
+peak pitch was +37 % and roll +40 % against passive.  Two remedies were measured (seed
+road 0, alleyne-hedrick preset, 5 ms MPC step, N = 20):
 
-Preview (``qp-mpc-preview``): the front wheels measure the road, so the rear wheels'
-input over the horizon is known (the front track delayed by wheelbase/speed); the front
-wheels' input is held at its current value.
+* **Force-rate limits from the valve.**  The largest force rate of the cylinder is the
+  flow gain times the valve's command limit, :math:`K_f i_{\max} = 16.6` MN/s, i.e.
+  83 kN per 5 ms step: 24 times the force limit, so a rate limit derived from the valve
+  can never bind, and the closed loop is that of the ideal model (measured: identical
+  peaks).  The lag is the force loop's, not the valve's rate.
+* **A first-order force-loop model identified from the loop's own response**
+  (:func:`identify_force_lag`): random demand steps, the EH plant and the force loop in
+  closed loop, and a least-squares fit of :math:`F_{k+1} = a F_k + b F_{d,k}` at the MPC
+  step (4 corners pooled).  Alleyne-hedrick set: :math:`\tau = 2.8` ms, DC gain 0.998,
+  fit residual 1 % of the force RMS.  The prediction model becomes
+  :math:`\dot F = (g F_d − F)/\tau` with the force :math:`F` as four extra states
+  (measured: the cylinder forces of the plant state) and the demand as the input.
+
+The first-order model wins: on the bump through EH the peaks became 2.07 / 1.40 / 2.16
+(heave m/s², pitch and roll rad/s²) against passive 2.97 / 1.91 / 3.94 and the
+ideal-model MPC's 2.25 / 2.63 / 5.52.  It is the default (``actuator_model="first-order"``
+on an EH plant; an ideal plant uses the ideal model).  The tyre-deflection scale of the
+MPC's cost is :data:`MPC_RIDE_WEIGHTS` (see there) so that the ISO-C RMS tyre load stays
+within a third of the static load.
+
+Run as a block
+--------------
+:class:`QPMPCController` is a :class:`~ehas.solvers.block.PythonBlock` (inputs
+``plant_state``, ``road`` and, for ``qp-mpc-preview``, ``road_ahead``; output ``command``).
+It is the composition (:func:`~ehas.solvers.block.connect`) of the MPC block
+(:class:`QPMPCForceLaw`, output ``force``, the demand held between MPC steps) and, on an EH
+plant, the force-loop block (a :class:`~ehas.solvers.block.CasadiBlock`, inputs ``force``,
+``plant_state``, ``road``, output ``command``).  It is not exportable: the QP solver is
+Python (its embedded C route is :mod:`ehas.design.codegen`'s OSQP export).
+
+Preview (``qp-mpc-preview``): the front wheels measure the road, so the rear wheels' input
+over the horizon is known (the front track delayed by wheelbase/speed); the front wheels'
+input is held at its current value.
+
+The MPC runs at 5 ms, not at the force loop's 1 kHz: at 1 ms the same 100 ms horizon needs
+N = 100, a dense QP of 400 inputs whose solve time (``benchmarks/bench_mpc.py``,
+``one_khz``) exceeds half of a 1 ms period; N = 20 at 1 ms sees only 20 ms ahead, a fifth
+of the body's 1 Hz period.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -30,55 +69,240 @@ from ehas.design.fullcar.force_loop import CascadeController, ForceFeedback, for
 from ehas.errors import ParameterError
 from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
+from ehas.models.road import RoadProfile
 from ehas.models.vehicle import N_BODY_STATES, FullCar
+from ehas.solvers.block import Block, CasadiBlock, PythonBlock, Signal, connect
 from ehas.solvers.compile import compile_function
+from ehas.solvers.integrate import SimulationSettings, simulate
 from ehas.solvers.protocol import Measurement
 from ehas.solvers.qp_mpc import QPMPC, MPCConstraints, MPCSettings, MPCWeights
 
-__all__ = ["QPMPCController", "HeldForce", "build_qp_mpc", "STROKE_LIMIT"]
+__all__ = ["QPMPCController", "QPMPCForceLaw", "ForceLag", "identify_force_lag",
+           "build_qp_mpc", "force_loop_block", "HeldForce", "STROKE_LIMIT",
+           "MPC_RIDE_WEIGHTS", "PREVIEW_RIDE_WEIGHTS", "ACTUATOR_MODELS", "DAQP_MAX_ITER",
+           "SimulatorController", "plant_state_signal"]
 
 STROKE_LIMIT = 0.08
-"""Suspension stroke limit |z_i − z_ui| [m] (EQUATIONS.md §8)."""
+"""Suspension stroke limit |z_i − z_ui| [m] (docs/theory/equations.md, limits)."""
+
+ACTUATOR_MODELS = ("first-order", "ideal")
+"""Prediction models of the actuators: the identified first-order force loop, or ideal."""
+
+MPC_RIDE_WEIGHTS = RideWeights(tyre_deflection=0.008)
+"""Performance weights of the MPC: the LQR baseline's, with a tyre-deflection scale of
+8 mm instead of 15 mm.  Measured through EH (first-order model, ISO-C 72 km/h 20 s, bump):
+15 mm gives the best comfort but an ISO-C RMS tyre load of 0.43 of the static load (limit
+1/3); 8 mm keeps it within the limit and still beats passive on every bump peak and on
+ISO-C RMS heave, pitch and roll (docs/design/qp-mpc.md)."""
+
+PREVIEW_RIDE_WEIGHTS = RideWeights()
+"""Performance weights of ``qp-mpc-preview``: the LQR baseline's (tyre deflection 15 mm).
+With :data:`MPC_RIDE_WEIGHTS` (8 mm) the preview's bump peak reductions through EH fall to
+26 / 32 / 49 % (heave / pitch / roll) against 38 / 33 / 32 % of ehas 0.1; with 15 mm they
+are 42 / 40 / 48 % (docs/design/qp-mpc.md)."""
+
+DAQP_MAX_ITER = 200
+"""Iteration cap of the shipped DAQP route: the closed-loop bump and ISO-C runs need at
+most 12 active-set changes per step (``benchmarks/bench_mpc.py``), so 200 is a cap that
+only a pathological step reaches (its fallback is counted)."""
+
+_MPC_DT = 0.005
 
 
+def _state_units(plant: Plant) -> tuple[str, ...]:
+    """SI unit of every plant state (body, then actuator states)."""
+    units = []
+    for name in plant.state_names:
+        if name.startswith("U_"):
+            units.append("N")
+        elif name.startswith("P"):
+            units.append("Pa")
+        elif name in ("theta", "phi"):
+            units.append("rad")
+        elif name in ("theta_dot", "phi_dot"):
+            units.append("rad/s")
+        elif name.endswith("_dot"):
+            units.append("m/s")
+        else:
+            units.append("m")
+    return tuple(units)
+
+
+def plant_state_signal(plant: Plant) -> Signal:
+    """The ``plant_state`` port of a controller of ``plant``."""
+    return Signal("plant_state", plant.n_states, "mixed", units=_state_units(plant),
+                  labels=tuple(plant.state_names))
+
+
+ROAD = Signal("road", 4, "m")
+FORCE = Signal("force", 4, "N")
+
+
+# --------------------------------------------------------------------------- force lag
+@dataclass(frozen=True)
+class ForceLag:
+    r"""First-order model of the EH force loop, :math:`\dot F = (g F_d − F)/\tau`."""
+
+    time_constant: float
+    """τ [s]."""
+    gain: float
+    """DC gain g from demand to force [-]."""
+    fit_rms_error: float
+    """RMS one-step prediction error of the fit [N]."""
+    force_rms: float
+    """RMS of the identified force [N] (the scale of ``fit_rms_error``)."""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.time_constant) and self.time_constant > 0):
+            raise ParameterError(f"ForceLag.time_constant: received {self.time_constant!r}, "
+                                 "allowed finite > 0 s")
+        if not (math.isfinite(self.gain) and self.gain > 0):
+            raise ParameterError(f"ForceLag.gain: received {self.gain!r}, allowed finite > 0")
+
+
+class _DemandPlayer:
+    """Controller (simulator protocol) that plays a force-demand sequence through the loop."""
+
+    def __init__(self, loop: Block, demand: np.ndarray, period: int) -> None:
+        self.name = "force-lag-identification"
+        self.sample_time = loop.sample_time
+        self._loop = loop
+        self._demand = demand
+        self._period = period
+
+    def reset(self, plant_state0: np.ndarray) -> None:
+        self._loop.reset()
+        self._x = self._loop.initial_state()
+        self._tick = 0
+
+    def step(self, t: float, measurement: Measurement) -> np.ndarray:
+        k = min(self._tick // self._period, len(self._demand) - 1)
+        self._tick += 1
+        self._x, command = self._loop.step(self._x, self._demand[k], measurement.state,
+                                           measurement.road)
+        return command
+
+
+def identify_force_lag(params: SuspensionParams, feedback: ForceFeedback, *,
+                       control_dt: float = 1e-3, sample_time: float = _MPC_DT,
+                       duration: float = 2.0, amplitude: float = 1500.0,
+                       seed: int = 0) -> ForceLag:
+    r"""Identify the first-order force-loop model from the loop's own response.
+
+    The EH plant (car on a flat road) and the force loop (``feedback`` and the valve servo)
+    run in closed loop under random force-demand steps on the four corners (held 20–100 ms,
+    uniform in ±``amplitude``); the force :math:`F` is read at every MPC step and
+    :math:`F_{k+1} = a F_k + b F_{d,k}` is fitted by least squares (corners pooled), so
+    :math:`\tau = −T/\ln a` and :math:`g = b/(1 − a)` with :math:`T` = ``sample_time``.
+
+    Parameters
+    ----------
+    params : SuspensionParams
+    feedback : ForceFeedback
+        The force loop's feedback (the one the controller will run).
+    control_dt : float
+        Force-loop tick [s].
+    sample_time : float
+        MPC step [s] at which the model is fitted.
+    duration : float
+        Identification run [s].
+    amplitude : float
+        Demand amplitude [N].
+    seed : int
+        Seed of the random demand.
+
+    Returns
+    -------
+    ForceLag
+
+    Raises
+    ------
+    ParameterError
+        If the fitted pole is not in (0, 1) (no first-order lag fits).
+    """
+    plant = Plant(params, "eh")
+    loop = force_loop_block(plant, feedback, control_dt)
+    period = int(round(sample_time / control_dt))
+    n = int(round(duration / sample_time))
+    rng = np.random.default_rng(seed)
+    demand = np.zeros((n, 4))
+    k = 0
+    while k < n:
+        hold = int(rng.integers(4, 21))
+        demand[k:k + hold] = rng.uniform(-amplitude, amplitude, 4)
+        k += hold
+    road = RoadProfile(np.array([0.0, duration + 0.1]), np.zeros((2, 4)), 20.0,
+                       "flat road (force-loop identification)")
+    settings = SimulationSettings(control_dt=control_dt)
+    res = simulate(plant, _DemandPlayer(loop, demand, period), road, settings,
+                   duration=duration)
+    force = res.signals["forces"][::period][:n]
+    X = np.column_stack([force[:-1].ravel(), demand[:-1].ravel()])
+    y = force[1:].ravel()
+    (a, b), *_ = np.linalg.lstsq(X, y, rcond=None)
+    if not 0.0 < a < 1.0:
+        raise ParameterError(f"identify_force_lag: fitted pole a = {a:.4g}; a first-order "
+                             "lag needs 0 < a < 1")
+    err = y - X @ np.array([a, b])
+    return ForceLag(time_constant=float(-sample_time / math.log(a)), gain=float(b / (1 - a)),
+                    fit_rms_error=float(np.sqrt(np.mean(err ** 2))),
+                    force_rms=float(np.sqrt(np.mean(force ** 2))))
+
+
+# --------------------------------------------------------------------------- the QP
 def build_qp_mpc(params: SuspensionParams, *, weights: RideWeights | None = None,
                  settings: MPCSettings | None = None, force_limit: float | None = None,
-                 stroke_limit: float = STROKE_LIMIT, input_weight: float = 1e-12) -> QPMPC:
-    """The QP-MPC of the full car (see the module docstring).
+                 stroke_limit: float = STROKE_LIMIT, input_weight: float = 1e-12,
+                 force_lag: ForceLag | None = None) -> QPMPC:
+    r"""The QP-MPC of the full car (see the module docstring).
 
     Parameters
     ----------
     params : SuspensionParams
     weights : RideWeights, optional
-        Performance weights (the LQR baseline's by default).
+        Performance weights (default :data:`MPC_RIDE_WEIGHTS`).
     settings : MPCSettings, optional
-        Rate (5 ms), horizon (20), OSQP settings, preview.
+        Rate (5 ms), horizon (20), solver route, preview.
     force_limit : float, optional
-        Hard force limit [N]; default the stall force A_p P_s.
+        Hard limit on the force demand [N]; default the stall force A_p P_s.
     stroke_limit : float
         Soft stroke limit [m].
     input_weight : float
-        Extra R on the forces [1/N²], a regulariser: the forces are already weighted as
-        performance outputs.
+        Extra R on the force demand [1/N²], a regulariser: the forces are already weighted
+        as performance outputs.
+    force_lag : ForceLag, optional
+        None: ideal actuators (the force is the input).  Given: the prediction model has
+        the four forces as states, :math:`\dot F = (g F_d − F)/\tau`, and the demand
+        :math:`F_d` as input; the performance and constrained outputs read the force
+        state (state order ``[14 body states, F_1..F_4]``).
     """
-    weights = weights or RideWeights()
+    weights = weights or MPC_RIDE_WEIGHTS
     car = FullCar(params.vehicle)
     lin = car.linear()
     c_z, d_zu, d_zq = car.linear_performance()
     force_limit = params.hydraulics.max_force if force_limit is None else float(force_limit)
     if not (math.isfinite(stroke_limit) and stroke_limit > 0):
-        raise ParameterError(f"stroke_limit must be > 0 m, got {stroke_limit!r}")
+        raise ParameterError(f"stroke_limit: received {stroke_limit!r}, allowed > 0 m")
     kt = np.asarray(params.vehicle.tyre_stiffness)
     static = np.asarray(params.vehicle.static_tyre_loads())
+    A, B, E = lin.A, lin.B, lin.E
+    if force_lag is not None:
+        nx = A.shape[0]
+        tau, g = force_lag.time_constant, force_lag.gain
+        A = np.block([[A, B], [np.zeros((4, nx)), -np.eye(4) / tau]])
+        B = np.vstack([np.zeros((nx, 4)), g * np.eye(4) / tau])
+        E = np.vstack([E, np.zeros((4, E.shape[1]))])
+        c_z, d_zu = np.hstack([c_z, d_zu]), np.zeros_like(d_zu)
     # rows 3..6 of the performance outputs are the strokes, 7..10 the tyre deflections
     constraints = MPCConstraints(
         u_max=force_limit, C_c=c_z[3:11], D_cu=d_zu[3:11], D_cq=d_zq[3:11],
         c_max=np.concatenate([np.full(4, stroke_limit), static / kt]))
     mpc_weights = MPCWeights(Q_z=np.diag(weights.vector()), R=input_weight * np.eye(4))
-    return QPMPC(lin.A, lin.B, lin.E, c_z, d_zu, d_zq, mpc_weights, constraints,
-                 settings or MPCSettings())
+    return QPMPC(A, B, E, c_z, d_zu, d_zq, mpc_weights, constraints,
+                 settings or MPCSettings(max_iter=DAQP_MAX_ITER))
 
 
+# --------------------------------------------------------------------------- blocks
 class HeldForce:
     """Outer force law that outputs its own state: the force demand set from outside."""
 
@@ -94,100 +318,237 @@ class HeldForce:
         return force_law_function("held_force", 4, lambda c, xb, q: (c, c))
 
 
-class QPMPCController:
-    """QP-MPC on OSQP as a plant controller (Python loop, compiled force loop).
+def force_loop_block(plant: Plant, feedback: ForceFeedback, sample_time: float) -> CasadiBlock:
+    """The EH force loop as a block: ``force`` (demand, N), ``plant_state``, ``road`` ->
+    ``command``; its state is the feedback's.
+
+    It is the cascade of :class:`~ehas.design.fullcar.force_loop.CascadeController` (the
+    force error, ``feedback`` and the valve servo) with the demand as an input.
+    """
+    if plant.kind == "ideal":
+        raise ParameterError("force_loop_block: plant has ideal actuators; allowed an EH "
+                             "plant ('eh' or 'two-chamber')")
+    cascade = CascadeController(HeldForce(sample_time), plant, feedback)
+    law = cascade.casadi_law()
+    n_inner = law.size1_in(0) - 4
+    xi = ca.MX.sym("x", n_inner)
+    f = ca.MX.sym("force", 4)
+    x = ca.MX.sym("plant_state", plant.n_states)
+    q = ca.MX.sym("road", 4)
+    c_next, command = law(ca.vertcat(f, xi), x, q)
+    fun = ca.Function("force_loop", [xi, f, x, q], [c_next[4:], command],
+                      ["x", "force", "plant_state", "road"], ["x_next", "command"])
+    # compiled (same name and signature): the Python loop steps it once per tick
+    compiled, _ = compile_function(fun)
+    x0 = cascade.initial_law_state()[4:]
+    unit = plant.actuator.command_unit
+    return CasadiBlock(compiled, [FORCE, plant_state_signal(plant), ROAD],
+                       [Signal("command", 4, unit)], sample_time, x0=x0, name="force_loop")
+
+
+class SimulatorController:
+    """Transitional adapter: a controller block run by the simulator's
+    ``reset(plant_state0)`` / ``step(t, measurement)`` protocol, until the simulator takes
+    blocks.  It holds the block's state between ticks and passes ``road_ahead``."""
+
+    def __init__(self, block: Block) -> None:
+        self.block = block
+        self.name = block.name
+        self.sample_time = block.sample_time
+        self._x = block.initial_state()
+
+    def reset(self, plant_state0: np.ndarray) -> None:
+        self.block.reset()
+        self._x = self.block.initial_state()
+
+    def evaluation_times(self) -> np.ndarray:
+        """The block's own evaluation times (the MPC solves)."""
+        return self.block.evaluation_times()
+
+    def step(self, t: float, measurement: Measurement) -> np.ndarray:
+        feeds = {"plant_state": measurement.state, "road": measurement.road,
+                 "road_ahead": measurement.road_ahead}
+        out = self.block.step(self._x, *(feeds[n] for n in self.block.input_names))
+        self._x = out[0]
+        return out[1 + self.block.output_names.index("command")]
+
+
+class QPMPCForceLaw(PythonBlock):
+    """The MPC as a block: ``plant_state``, ``road`` (, ``road_ahead``) -> ``force``.
+
+    It ticks at ``control_dt`` and solves the QP every ``mpc.settings.dt / control_dt``
+    ticks, holding the demand in between.  With a first-order actuator model the force
+    state is the measured cylinder force of the plant state.  Counters of the last run:
+    :attr:`fallback_count`, :attr:`statuses`, :attr:`iterations_max`,
+    :meth:`evaluation_times`.
+    """
+
+    def __init__(self, mpc: QPMPC, plant: Plant, *, control_dt: float, preview: bool,
+                 aware: bool, name: str) -> None:
+        ratio = mpc.settings.dt / control_dt
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ParameterError(f"MPCSettings.dt: received {mpc.settings.dt} s, allowed a "
+                                 f"multiple of the control tick {control_dt} s")
+        inputs = [plant_state_signal(plant), ROAD]
+        if preview:
+            inputs.append(Signal("road_ahead", 4, "m"))
+        super().__init__(name, control_dt, inputs, [FORCE])
+        self.mpc = mpc
+        self.preview = preview
+        self.period = int(round(ratio))
+        self._aware = aware
+        self._measured_force: Callable[[np.ndarray], np.ndarray] | None = None
+        if aware and plant.kind != "ideal":
+            xs = ca.SX.sym("x", plant.n_states)
+            fun = ca.Function("measured_force", [xs], [plant.force(xs, ca.SX.zeros(4))])
+            self._measured_force = lambda x: np.asarray(fun(x), float).reshape(-1)
+        self.reset()
+
+    def reset(self) -> None:
+        self.mpc.reset()
+        self._tick = 0
+        self._force = np.zeros(4)
+        self._times: list[float] = []
+        self.statuses: dict[str, int] = {}
+
+    @property
+    def fallback_count(self) -> int:
+        """Steps of the last run that used the fallback."""
+        return self.mpc.fallback_count
+
+    @property
+    def iterations_max(self) -> int:
+        """Largest solver iteration count of the last run."""
+        return self.mpc.iterations_max
+
+    def evaluation_times(self) -> np.ndarray:
+        """Wall times of the MPC solves of the last run [s]."""
+        return np.asarray(self._times)
+
+    def _road_preview(self, road: np.ndarray, ahead: Callable[[np.ndarray], np.ndarray]
+                      ) -> np.ndarray:
+        n = self.mpc.N
+        times = np.arange(n + 1) * self.mpc.settings.dt
+        rows = np.asarray(ahead(times), dtype=float)  # (N+1, 4)
+        held = np.repeat(np.asarray(road, float)[None, :], n + 1, axis=0)
+        held[:, 2:] = rows[:, 2:]  # rear wheels: known from the front track
+        return held
+
+    def step(self, x: np.ndarray, plant_state: np.ndarray, road: np.ndarray,
+             road_ahead: Callable[[np.ndarray], np.ndarray] | None = None
+             ) -> tuple[np.ndarray, ...]:
+        if self._tick % self.period == 0:
+            xs = np.asarray(plant_state, float)
+            xm = xs[:N_BODY_STATES]
+            if self._aware:
+                measured = (self._force if self._measured_force is None
+                            else self._measured_force(xs))
+                xm = np.concatenate([xm, measured])
+            preview = None if road_ahead is None else self._road_preview(road, road_ahead)
+            sol = self.mpc.solve(xm, np.asarray(road, float), q_preview=preview)
+            self._force = sol.u0
+            self._times.append(sol.solve_time)
+            self.statuses[sol.status] = self.statuses.get(sol.status, 0) + 1
+        self._tick += 1
+        return np.zeros(0), self._force.copy()
+
+
+class QPMPCController(PythonBlock):
+    """The full-car QP-MPC on a plant: a controller block (see the module docstring).
 
     Parameters
     ----------
     params : SuspensionParams
+    plant : Plant
+        The plant it drives: ideal actuators (the force is the command) or EH (the force
+        loop ``feedback`` turns the demand into a valve command).
     preview : bool
         Use the rear wheels' road preview (``qp-mpc-preview``).
+    feedback : ForceFeedback, optional
+        The EH force loop's feedback; required on an EH plant.
     settings : MPCSettings, optional
+        Default: 5 ms, N = 20, DAQP, cap :data:`DAQP_MAX_ITER`, time budget half the step.
     weights : RideWeights, optional
+        Default :data:`MPC_RIDE_WEIGHTS`, :data:`PREVIEW_RIDE_WEIGHTS` with preview.
+    actuator_model : {"first-order", "ideal"}
+        Prediction model of the EH actuators (ignored on an ideal plant).
+    force_lag : ForceLag, optional
+        The first-order model; default identified by :func:`identify_force_lag`.
     control_dt : float
-        Tick of the force loop and of the simulator [s]; the MPC runs every
-        ``settings.dt / control_dt`` ticks.
+        Tick of the force loop and of the simulator [s].
     """
 
-    def __init__(self, params: SuspensionParams, *, preview: bool = False,
-                 settings: MPCSettings | None = None, weights: RideWeights | None = None,
-                 control_dt: float = 1e-3) -> None:
-        # eps 1e-3 (on inputs scaled by the force limit, i.e. ~27 N): measured on ISO-C at
-        # 72 km/h, the same closed loop as 1e-4 (RMS heave 0.4373 against 0.4372 m/s²) at
-        # half the solve time (median 0.69 against 1.33 ms, 10 against 20 iterations).
-        settings = settings or MPCSettings(eps_abs=1e-3, eps_rel=1e-3)
+    def __init__(self, params: SuspensionParams, plant: Plant, *, preview: bool = False,
+                 feedback: ForceFeedback | None = None, settings: MPCSettings | None = None,
+                 weights: RideWeights | None = None, actuator_model: str = "first-order",
+                 force_lag: ForceLag | None = None, control_dt: float = 1e-3) -> None:
+        if actuator_model not in ACTUATOR_MODELS:
+            raise ParameterError(f"actuator_model: received {actuator_model!r}, allowed "
+                                 f"{ACTUATOR_MODELS}")
+        settings = settings or MPCSettings(max_iter=DAQP_MAX_ITER)
         if settings.preview != preview:
             settings = MPCSettings(**{**settings.__dict__, "preview": preview})
+        ideal = plant.kind == "ideal"
+        if not ideal and feedback is None:
+            raise ParameterError("feedback: received None for an EH plant; give the force "
+                                 "loop's feedback (e.g. default_force_fopid)")
+        aware = not ideal and actuator_model == "first-order"
+        if aware and force_lag is None:
+            force_lag = identify_force_lag(params, feedback, control_dt=control_dt,
+                                           sample_time=settings.dt)
+        self.force_lag = force_lag if aware else None
+        self.actuator_model = actuator_model if not ideal else "ideal"
         self.params = params
         self.preview = preview
-        self.mpc = build_qp_mpc(params, weights=weights, settings=settings)
-        self.name = "qp-mpc-preview" if preview else "qp-mpc"
-        self.sample_time = float(control_dt)
-        ratio = settings.dt / control_dt
-        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            raise ParameterError(f"MPC dt = {settings.dt} s must be a multiple of the control "
-                                 f"tick {control_dt} s")
-        self.period = int(round(ratio))
-        self._plant: Plant | None = None
-        self._loop: ca.Function | None = None
-        self._inner_state = np.zeros(0)
-        self._tick = 0
-        self._force = np.zeros(4)
-
-    def for_plant(self, plant: Plant, feedback: ForceFeedback | None = None
-                  ) -> QPMPCController:
-        """Bind to a plant; on an EH plant ``feedback`` closes the force loop."""
-        self._plant = plant
-        if plant.kind == "ideal":
-            self._loop = None
+        name = ("qp-mpc-preview" if preview else "qp-mpc") + ("@ideal" if ideal else "")
+        if weights is None:
+            weights = PREVIEW_RIDE_WEIGHTS if preview else MPC_RIDE_WEIGHTS
+        mpc = build_qp_mpc(params, weights=weights, settings=settings,
+                           force_lag=self.force_lag)
+        self.law = QPMPCForceLaw(mpc, plant, control_dt=control_dt, preview=preview,
+                                 aware=aware, name="qp_mpc")
+        self.mpc = mpc
+        ins = ["plant_state", "road"] + (["road_ahead"] if preview else [])
+        if ideal:
+            unit = PythonBlock("force_command", None, [FORCE], [Signal("command", 4, "N")],
+                               lambda x, f: (np.zeros(0), f), feedthrough=True)
+            parts: list[Block] = [self.law, unit]
         else:
-            cascade = CascadeController(HeldForce(self.sample_time), plant, feedback)
-            law = cascade.casadi_law()
-            sym_in = [ca.MX.sym(law.name_in(i), law.sparsity_in(i)) for i in range(3)]
-            # one stacked output [law_state_next; command]: one conversion per tick
-            self._loop, _ = compile_function(
-                ca.Function("qp_force_loop", sym_in, [ca.vertcat(*law(*sym_in))]))
-            self._inner_state = cascade.initial_law_state()[4:]
-            self._initial_inner = self._inner_state.copy()
-        return self
+            self.loop = force_loop_block(plant, feedback, control_dt)
+            parts = [self.law, self.loop]
+        self._composite = connect(parts, inputs=ins, outputs=["command"], name=name)
+        super().__init__(name, control_dt, self._composite.inputs, self._composite.outputs,
+                         n_states=self._composite.n_states,
+                         x0=self._composite.initial_state())
 
-    @property
-    def fallback_count(self) -> int:
-        return self.mpc.fallback_count
+    def reset(self) -> None:
+        self._composite.reset()
+
+    def step(self, x: np.ndarray, *u: object) -> tuple[np.ndarray, ...]:
+        return self._composite.step(x, *u)
 
     def evaluation_times(self) -> np.ndarray:
         """Wall times of the MPC solves of the last run [s] (the simulator's step time)."""
-        return np.asarray(self._solve_times)
+        return self.law.evaluation_times()
 
-    def reset(self, plant_state0: np.ndarray) -> None:
-        self.mpc.reset()
-        self._solve_times: list[float] = []
-        self._tick = 0
-        self._force = np.zeros(4)
-        if self._loop is not None:
-            self._inner_state = self._initial_inner.copy()
+    @property
+    def fallback_count(self) -> int:
+        """Steps of the last run that used the fallback."""
+        return self.law.fallback_count
 
-    def _preview(self, meas: Measurement) -> np.ndarray | None:
-        if not self.preview:
-            return None
-        n = self.mpc.N
-        times = np.arange(n + 1) * self.mpc.settings.dt
-        ahead = np.asarray(meas.road_ahead(times), dtype=float)  # (N+1, 4)
-        held = np.repeat(np.asarray(meas.road, float)[None, :], n + 1, axis=0)
-        held[:, 2:] = ahead[:, 2:]  # rear wheels: known from the front track
-        return held
-
-    def step(self, t: float, measurement: Measurement) -> np.ndarray:
-        if self._tick % self.period == 0:
-            xb = np.asarray(measurement.state[:N_BODY_STATES], float)
-            sol = self.mpc.solve(xb, np.asarray(measurement.road, float),
-                                 q_preview=self._preview(measurement))
-            self._force = sol.u0
-            self._solve_times.append(sol.solve_time)
-        self._tick += 1
-        if self._loop is None:
-            return self._force.copy()
-        law_state = np.concatenate([self._force, self._inner_state])
-        out = self._loop(law_state, measurement.state, measurement.road).full().reshape(-1)
-        self._inner_state = out[4:law_state.size]
-        return out[law_state.size:]
+    def run_meta(self) -> dict[str, object]:
+        """The QP figures of the last run, for a result's meta: ``qp_fallbacks``,
+        ``qp_statuses``, ``qp_iterations_max``, ``qp_solve_time_max_s``,
+        ``qp_time_budget_s``, ``qp_actuator_model``, ``qp_force_lag_s``."""
+        times = self.law.evaluation_times()
+        return {
+            "qp_fallbacks": int(self.law.fallback_count),
+            "qp_fallback_reasons": dict(self.mpc.fallback_reasons),
+            "qp_statuses": dict(self.law.statuses),
+            "qp_iterations_max": int(self.law.iterations_max),
+            "qp_solve_time_max_s": float(times.max()) if times.size else None,
+            "qp_time_budget_s": self.mpc.settings.solve_budget,
+            "qp_solver": self.mpc.settings.solver,
+            "qp_actuator_model": self.actuator_model,
+            "qp_force_lag_s": None if self.force_lag is None else self.force_lag.time_constant,
+        }
