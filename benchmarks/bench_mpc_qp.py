@@ -1,4 +1,4 @@
-"""Per-step time of the constrained MPC QP: OSQP direct, cvxpy route, casadi qpsol plugins.
+"""Per-step time of the constrained MPC QP: OSQP, DAQP, cvxpy route, casadi qpsol plugins.
 
 Prints JSON only (on stdout).  The test system is full-car sized and built here by hand:
 a rigid body (heave, pitch, roll) on four quarter cars, 14 states and 4 force inputs, with
@@ -106,7 +106,8 @@ def stats(times: list[float]) -> dict[str, float]:
 def build(sys_: dict, N: int, form: str) -> tuple:
     W = MPCWeights(np.diag([1.0, 1.0, 1.0] + [1e2] * 4 + [1e4] * 4), 1e-7 * np.eye(4), 1e3, 10.0)
     cons = MPCConstraints(3000.0, None, sys_["C_c"], None, sys_["D_cq"], sys_["c_max"])
-    st = MPCSettings(horizon=N, form=form)
+    st = (MPCSettings(horizon=N, solver="daqp") if form == "daqp"
+          else MPCSettings(horizon=N, form=form, solver="osqp", time_budget=10.0))
     args = (sys_["A"], sys_["B"], sys_["E"], sys_["C_z"], sys_["D_zu"], sys_["D_zq"], W, cons, st)
     return args
 
@@ -155,7 +156,7 @@ def _dm(M: sp.spmatrix) -> ca.DM:
 def qp_scaling(m: QPMPC) -> np.ndarray:
     """Variable scaling of the condensed QP, as OSQP gets it inside QPMPC: inputs by
     u_max, slacks by 1/ρ₁ (physical variables = scaling * scaled variables)."""
-    n_s = (m.N + 1) * m.nc
+    n_s = m.n_variables - m.N * m.nu  # (N+1)·nc per-step slacks, fewer in the reduced QP
     return np.concatenate([np.tile(m.u_max, m.N), np.full(n_s, 1.0 / m.weights.slack_l1)])
 
 
@@ -173,7 +174,7 @@ def run_casadi(m: QPMPC, plugin: str, seq: list) -> tuple[list[float], np.ndarra
     """The same QP through casadi.conic(plugin): the condensed QP of ``qp_matrices``, with
     the same variable scaling OSQP gets inside QPMPC (u by u_max, slacks by 1/ρ₁)."""
     nU = m.N * m.nu
-    n_s = (m.N + 1) * m.nc
+    n_s = m.n_variables - nU
     dsc = qp_scaling(m)
     P0, _, A0, _, _ = scaled_qp(m, *seq[0])
     H = _dm(P0)
@@ -277,10 +278,10 @@ def measure(args: argparse.Namespace) -> dict:
             x = drv.Ad @ x + drv.Bd @ s.u0 + drv.Ed @ q[k]
         res: dict = {}
         ref_u = None
-        for form in ("sparse", "condensed"):
+        for form in ("sparse", "condensed", "daqp"):
             m = QPMPC(*build(sys_, N, form))
             t, u, extra = run_osqp(m, seq)
-            res[f"osqp_{form}"] = {**stats(t), **extra}
+            res[form if form == "daqp" else f"osqp_{form}"] = {**stats(t), **extra}
             if form == "condensed":
                 ref_u = u
                 base = res["osqp_condensed"]["median_s"]

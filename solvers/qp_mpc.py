@@ -287,9 +287,10 @@ class MPCSettings:
     """Hard iteration cap, ≥ 1 (OSQP ADMM iterations or DAQP active-set changes); reaching
     it triggers the counted fallback."""
     time_budget: float | None = None
-    """Hard wall-time budget of one solve [s], > 0; None: half of ``dt``.  The solver
-    stops at it (DAQP ``time_limit``, OSQP ``time_limit``) and the counted fallback
-    applies, so a step never overruns the MPC period."""
+    """Hard time budget of one solve [s], > 0; None: half of ``dt``.  The solver stops at
+    it (DAQP ``time_limit``, OSQP ``time_limit``), and a solve whose CPU time exceeds it is
+    discarded: the counted fallback applies, so a step never overruns the MPC period (on
+    a shared host the wall time also holds preemption by other processes)."""
     check_termination: int = 5
     """OSQP checks convergence every this many iterations, ≥ 1 (OSQP's own default is 25;
     5 saves ~10 of the ~25 iterations of a warm-started step, see the module docstring)."""
@@ -627,6 +628,7 @@ class QPMPC:
         self.du_max = du_max
         self.C_z, self.D_zu, self.D_zq = C_z, D_zu, D_zq
         self.C_c, self.D_cu, self.D_cq, self.c_max = C_c, D_cu, D_cq, c_max
+        self.A, self.B, self.E = A, B, E
         self.Ad, self.Bd, self.Ed = discretize_zoh(A, B, E, settings.dt)
 
         Qx, Ru, S = stage_weights(C_z, D_zu, weights.Q_z, weights.R)
@@ -1213,7 +1215,9 @@ class QPMPC:
         if self.settings.solver == "daqp":
             f, lo, up = self._daqp_vectors(theta_red, rate_active)
             self._daqp.update(f=f, bupper=up, blower=lo)
+            c0 = time.thread_time()
             x_bar, _, flag, dinfo = self._daqp.solve()
+            solver_time = time.thread_time() - c0
             status = _DAQP_STATUS.get(int(flag), f"daqp exit flag {int(flag)}")
             iterations = int(dinfo["iterations"])
             ok = flag > 0
@@ -1221,11 +1225,19 @@ class QPMPC:
         else:
             qv, lo, up = self._vectors_reduced(theta_red, rate_active)
             self._prob.update(q=qv, l=lo, u=up)
+            c0 = time.thread_time()
             res = self._prob.solve(raise_error=False)
+            solver_time = time.thread_time() - c0
             status = str(res.info.status)
             iterations = int(res.info.iter)
             ok = res.info.status_val == osqp.SolverStatus.OSQP_SOLVED
             w = np.asarray(res.x) * self._dscale if ok else None
+        if ok and solver_time > self.settings.solve_budget:
+            # the solvers check their own limit only every few iterations: a solution that
+            # took more than the budget would be applied late, so the fallback applies.  The
+            # solve's CPU time is used: on a real-time target it is its wall time, on a
+            # shared host it leaves out the preemption by other processes
+            ok, status = False, "time budget exceeded"
         self._theta = self._theta_reduce @ theta_red
         self._last_rate_active = rate_active
         self.iterations_max = max(self.iterations_max, iterations)
