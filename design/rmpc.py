@@ -2,7 +2,7 @@ r"""Closed-form continuous-time predictive control law (Chen, Ballance & Gawthro
 
 The engine takes a :class:`~ehas.design.lie.ControlAffineSystem`, a horizon :math:`T`, a
 control order :math:`r` and weights :math:`Q, R`, and derives the control law as a CasADi
-function, symbolically (EQUATIONS.md §4).
+function, symbolically (docs/theory/equations.md §4).
 
 Derivation
 ----------
@@ -32,8 +32,8 @@ T^{a+b+1}/((a+b+1)\,a!\,b!)`:
       + \tfrac12 \sum_{j,k} \Pi(j, k)\, u^{(j)\mathsf{T}} R\, u^{(k)}.
 
 For :math:`r = 0` the control term reduces to :math:`\tfrac12 T u^\mathsf{T} R u` (the cost
-of EQUATIONS.md §4); for :math:`r > 0` it is its natural generalisation, the integral of the
-predicted input's weighted square. :math:`\partial J/\partial v = 0` is the linear system
+of docs/theory/equations.md §4); for :math:`r > 0` it is its natural generalisation, the integral
+of the predicted input's weighted square. :math:`\partial J/\partial v = 0` is the linear system
 :math:`H(x)\, v = -b(x, w)` with blocks
 
 .. math::
@@ -76,6 +76,7 @@ from ehas.design.lie import (
     taylor_prediction,
 )
 from ehas.errors import DesignError, ParameterError
+from ehas.solvers.block import CasadiBlock, Signal
 
 __all__ = [
     "DerivationSettings",
@@ -368,6 +369,36 @@ class RMPCLaw:
     u_limits: tuple[np.ndarray, np.ndarray] | None
     Q: np.ndarray = field(repr=False)
     R: np.ndarray = field(repr=False)
+
+    def block(self, sample_time: float, *, state: Signal | None = None,
+              road: Signal | None = None, command: Signal | None = None,
+              road_known: bool = True, saturated: bool = True,
+              name: str = "rmpc") -> CasadiBlock:
+        """The law as a memoryless block ``(state, road) -> command``, reference w = 0.
+
+        Parameters
+        ----------
+        sample_time : float
+            [s] at which the law is evaluated (zero-order hold).
+        state, road, command : Signal, optional
+            Ports; default ``plant_state`` (n_x), ``road`` (n_p) [m] and ``command`` (n_u),
+            units ``"-"`` (give your own to carry units).
+        road_known : bool
+            False: the law is evaluated with p = 0 (the road input is kept but ignored).
+        saturated : bool
+            Use :attr:`law` (True) or :attr:`law_unsaturated`.
+        """
+        state = state or Signal("plant_state", self.n_x, "-")
+        road = road or Signal("road", self.n_p, "m")
+        command = command or Signal("command", self.n_u, "-")
+        x = ca.SX.sym("x", 0)
+        xs = ca.SX.sym(state.name, self.n_x)
+        p = ca.SX.sym(road.name, self.n_p)
+        fun = self.law if saturated else self.law_unsaturated
+        u = fun(xs, ca.SX.zeros(self.n_w), p if road_known else ca.SX.zeros(self.n_p))
+        step = ca.Function(f"{name}_step", [x, xs, p], [x, u],
+                           ["x", state.name, road.name], ["x_next", command.name])
+        return CasadiBlock(step, [state, road], [command], sample_time, name=name)
 
     @property
     def reference_offsets(self) -> tuple[int, ...]:

@@ -1,6 +1,6 @@
 """The 7-DOF full car of the seed paper (eqs. 1–7), as a symbolic CasADi model.
 
-State order (DESIGN.md §4): ``[z, θ, φ, z_u1..z_u4, ż, θ̇, φ̇, ż_u1..ż_u4]``.  Corner order FL,
+State order (docs/conventions.md): ``[z, θ, φ, z_u1..z_u4, ż, θ̇, φ̇, ż_u1..ż_u4]``.  Corner order FL,
 FR, RL, RR.  The equations are written once, from the single corner map
 
 .. math::
@@ -28,13 +28,21 @@ import numpy as np
 
 from ehas.models.params import VehicleParams
 
-__all__ = ["FullCar", "LinearModel", "BODY_STATE_NAMES", "OUTPUT_NAMES", "N_BODY_STATES",
-           "PERFORMANCE_NAMES"]
+__all__ = ["FullCar", "LinearModel", "BODY_STATE_NAMES", "BODY_STATE_UNITS",
+           "BODY_STATE_SCALES", "OUTPUT_NAMES", "N_BODY_STATES", "PERFORMANCE_NAMES"]
 
 BODY_STATE_NAMES: tuple[str, ...] = (
     "z", "theta", "phi", "z_u1", "z_u2", "z_u3", "z_u4",
     "z_dot", "theta_dot", "phi_dot", "z_u1_dot", "z_u2_dot", "z_u3_dot", "z_u4_dot")
 """Names of the 14 body states, in order [m, rad, m/s, rad/s]."""
+
+BODY_STATE_UNITS: tuple[str, ...] = (
+    "m", "rad", "rad", "m", "m", "m", "m", "m/s", "rad/s", "rad/s", "m/s", "m/s", "m/s", "m/s")
+"""SI units of the 14 body states."""
+
+BODY_STATE_SCALES: tuple[float, ...] = (1e-2,) * 7 + (1e-1,) * 7
+"""Typical magnitudes of the body states: displacements 1e-2 m (rad), velocities 1e-1 m/s
+(rad/s)."""
 
 OUTPUT_NAMES: tuple[str, ...] = (
     "heave_acc", "pitch_acc", "roll_acc",
@@ -65,7 +73,7 @@ class LinearModel:
     C : (7, 14) ndarray
         Outputs of eq. (7): [z̈, θ̈, φ̈, z_i − z_ui].
     D_u : (7, 4) ndarray
-        Feedthrough of the forces into the body accelerations (EQUATIONS.md §1 [fix]).
+        Feedthrough of the forces into the body accelerations (docs/theory/corrections.md).
     D_q : (7, 4) ndarray
         Feedthrough of the road (zero for this model, kept for generality).
     """

@@ -65,7 +65,7 @@ import casadi as ca
 import numpy as np
 
 from ehas.design.fullcar.baselines import RideWeights
-from ehas.design.fullcar.force_loop import CascadeController, ForceFeedback, force_law_function
+from ehas.design.fullcar.force_loop import FORCE, ROAD, ForceFeedback, force_loop_block
 from ehas.errors import ParameterError
 from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
@@ -74,16 +74,15 @@ from ehas.models.vehicle import N_BODY_STATES, FullCar
 from ehas.solvers.block import Block, CasadiBlock, PythonBlock, Signal, connect
 from ehas.solvers.compile import compile_function
 from ehas.solvers.integrate import SimulationSettings, simulate
-from ehas.solvers.protocol import Measurement
+from ehas.solvers.plant import state_signal
 from ehas.solvers.qp_mpc import QPMPC, MPCConstraints, MPCSettings, MPCWeights
 
 __all__ = ["QPMPCController", "QPMPCForceLaw", "ForceLag", "identify_force_lag",
-           "build_qp_mpc", "force_loop_block", "HeldForce", "STROKE_LIMIT",
-           "MPC_RIDE_WEIGHTS", "PREVIEW_RIDE_WEIGHTS", "ACTUATOR_MODELS", "DAQP_MAX_ITER",
-           "SimulatorController", "plant_state_signal"]
+           "build_qp_mpc", "compiled_force_loop", "STROKE_LIMIT", "MPC_RIDE_WEIGHTS",
+           "PREVIEW_RIDE_WEIGHTS", "ACTUATOR_MODELS", "DAQP_MAX_ITER"]
 
 STROKE_LIMIT = 0.08
-"""Suspension stroke limit |z_i − z_ui| [m] (docs/theory/equations.md, limits)."""
+"""Suspension stroke limit |z_i − z_ui| [m] (docs/theory/equations.md §8)."""
 
 ACTUATOR_MODELS = ("first-order", "ideal")
 """Prediction models of the actuators: the identified first-order force loop, or ideal."""
@@ -109,35 +108,6 @@ only a pathological step reaches (its fallback is counted)."""
 _MPC_DT = 0.005
 
 
-def _state_units(plant: Plant) -> tuple[str, ...]:
-    """SI unit of every plant state (body, then actuator states)."""
-    units = []
-    for name in plant.state_names:
-        if name.startswith("U_"):
-            units.append("N")
-        elif name.startswith("P"):
-            units.append("Pa")
-        elif name in ("theta", "phi"):
-            units.append("rad")
-        elif name in ("theta_dot", "phi_dot"):
-            units.append("rad/s")
-        elif name.endswith("_dot"):
-            units.append("m/s")
-        else:
-            units.append("m")
-    return tuple(units)
-
-
-def plant_state_signal(plant: Plant) -> Signal:
-    """The ``plant_state`` port of a controller of ``plant``."""
-    return Signal("plant_state", plant.n_states, "mixed", units=_state_units(plant),
-                  labels=tuple(plant.state_names))
-
-
-ROAD = Signal("road", 4, "m")
-FORCE = Signal("force", 4, "N")
-
-
 # --------------------------------------------------------------------------- force lag
 @dataclass(frozen=True)
 class ForceLag:
@@ -160,27 +130,24 @@ class ForceLag:
             raise ParameterError(f"ForceLag.gain: received {self.gain!r}, allowed finite > 0")
 
 
-class _DemandPlayer:
-    """Controller (simulator protocol) that plays a force-demand sequence through the loop."""
+def _demand_player(loop: Block, demand: np.ndarray, period: int) -> PythonBlock:
+    """A controller block that plays a force-demand sequence through the force loop."""
+    state = {"x": loop.initial_state(), "tick": 0}
 
-    def __init__(self, loop: Block, demand: np.ndarray, period: int) -> None:
-        self.name = "force-lag-identification"
-        self.sample_time = loop.sample_time
-        self._loop = loop
-        self._demand = demand
-        self._period = period
+    def reset() -> None:
+        loop.reset()
+        state.update(x=loop.initial_state(), tick=0)
 
-    def reset(self, plant_state0: np.ndarray) -> None:
-        self._loop.reset()
-        self._x = self._loop.initial_state()
-        self._tick = 0
+    def step(x: np.ndarray, plant_state: np.ndarray, road: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+        k = min(state["tick"] // period, len(demand) - 1)
+        state["tick"] += 1
+        state["x"], command = loop.step(state["x"], demand[k], plant_state, road)
+        return np.zeros(0), command
 
-    def step(self, t: float, measurement: Measurement) -> np.ndarray:
-        k = min(self._tick // self._period, len(self._demand) - 1)
-        self._tick += 1
-        self._x, command = self._loop.step(self._x, self._demand[k], measurement.state,
-                                           measurement.road)
-        return command
+    return PythonBlock("force_lag_identification", loop.sample_time,
+                       [loop.input("plant_state"), ROAD], [loop.output("command")], step,
+                       reset=reset)
 
 
 def identify_force_lag(params: SuspensionParams, feedback: ForceFeedback, *,
@@ -221,7 +188,7 @@ def identify_force_lag(params: SuspensionParams, feedback: ForceFeedback, *,
         If the fitted pole is not in (0, 1) (no first-order lag fits).
     """
     plant = Plant(params, "eh")
-    loop = force_loop_block(plant, feedback, control_dt)
+    loop = compiled_force_loop(plant, feedback, control_dt)
     period = int(round(sample_time / control_dt))
     n = int(round(duration / sample_time))
     rng = np.random.default_rng(seed)
@@ -234,7 +201,7 @@ def identify_force_lag(params: SuspensionParams, feedback: ForceFeedback, *,
     road = RoadProfile(np.array([0.0, duration + 0.1]), np.zeros((2, 4)), 20.0,
                        "flat road (force-loop identification)")
     settings = SimulationSettings(control_dt=control_dt)
-    res = simulate(plant, _DemandPlayer(loop, demand, period), road, settings,
+    res = simulate(plant, _demand_player(loop, demand, period), road, settings,
                    duration=duration)
     force = res.signals["forces"][::period][:n]
     X = np.column_stack([force[:-1].ravel(), demand[:-1].ravel()])
@@ -303,74 +270,16 @@ def build_qp_mpc(params: SuspensionParams, *, weights: RideWeights | None = None
 
 
 # --------------------------------------------------------------------------- blocks
-class HeldForce:
-    """Outer force law that outputs its own state: the force demand set from outside."""
-
-    name = "held-force"
-
-    def __init__(self, sample_time: float) -> None:
-        self.sample_time = sample_time
-
-    def initial_law_state(self) -> np.ndarray:
-        return np.zeros(4)
-
-    def force_law(self) -> ca.Function:
-        return force_law_function("held_force", 4, lambda c, xb, q: (c, c))
-
-
-def force_loop_block(plant: Plant, feedback: ForceFeedback, sample_time: float) -> CasadiBlock:
-    """The EH force loop as a block: ``force`` (demand, N), ``plant_state``, ``road`` ->
-    ``command``; its state is the feedback's.
-
-    It is the cascade of :class:`~ehas.design.fullcar.force_loop.CascadeController` (the
-    force error, ``feedback`` and the valve servo) with the demand as an input.
-    """
-    if plant.kind == "ideal":
-        raise ParameterError("force_loop_block: plant has ideal actuators; allowed an EH "
-                             "plant ('eh' or 'two-chamber')")
-    cascade = CascadeController(HeldForce(sample_time), plant, feedback)
-    law = cascade.casadi_law()
-    n_inner = law.size1_in(0) - 4
-    xi = ca.MX.sym("x", n_inner)
-    f = ca.MX.sym("force", 4)
-    x = ca.MX.sym("plant_state", plant.n_states)
-    q = ca.MX.sym("road", 4)
-    c_next, command = law(ca.vertcat(f, xi), x, q)
-    fun = ca.Function("force_loop", [xi, f, x, q], [c_next[4:], command],
-                      ["x", "force", "plant_state", "road"], ["x_next", "command"])
-    # compiled (same name and signature): the Python loop steps it once per tick
-    compiled, _ = compile_function(fun)
-    x0 = cascade.initial_law_state()[4:]
-    unit = plant.actuator.command_unit
-    return CasadiBlock(compiled, [FORCE, plant_state_signal(plant), ROAD],
-                       [Signal("command", 4, unit)], sample_time, x0=x0, name="force_loop")
-
-
-class SimulatorController:
-    """Transitional adapter: a controller block run by the simulator's
-    ``reset(plant_state0)`` / ``step(t, measurement)`` protocol, until the simulator takes
-    blocks.  It holds the block's state between ticks and passes ``road_ahead``."""
-
-    def __init__(self, block: Block) -> None:
-        self.block = block
-        self.name = block.name
-        self.sample_time = block.sample_time
-        self._x = block.initial_state()
-
-    def reset(self, plant_state0: np.ndarray) -> None:
-        self.block.reset()
-        self._x = self.block.initial_state()
-
-    def evaluation_times(self) -> np.ndarray:
-        """The block's own evaluation times (the MPC solves)."""
-        return self.block.evaluation_times()
-
-    def step(self, t: float, measurement: Measurement) -> np.ndarray:
-        feeds = {"plant_state": measurement.state, "road": measurement.road,
-                 "road_ahead": measurement.road_ahead}
-        out = self.block.step(self._x, *(feeds[n] for n in self.block.input_names))
-        self._x = out[0]
-        return out[1 + self.block.output_names.index("command")]
+def compiled_force_loop(plant: Plant, feedback: ForceFeedback, sample_time: float
+                        ) -> CasadiBlock:
+    """The EH force loop block (:func:`~ehas.design.fullcar.force_loop.force_loop_block`:
+    ``force`` demand, ``plant_state``, ``road`` -> ``command``) with its step function
+    compiled to native code (same ports, state and operations): the MPC's Python loop
+    steps it once per tick."""
+    loop = force_loop_block(plant, feedback, sample_time)
+    compiled, _ = compile_function(loop.step_function())
+    return CasadiBlock(compiled, loop.inputs, loop.outputs, sample_time,
+                       x0=loop.initial_state(), name=loop.name)
 
 
 class QPMPCForceLaw(PythonBlock):
@@ -389,7 +298,7 @@ class QPMPCForceLaw(PythonBlock):
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ParameterError(f"MPCSettings.dt: received {mpc.settings.dt} s, allowed a "
                                  f"multiple of the control tick {control_dt} s")
-        inputs = [plant_state_signal(plant), ROAD]
+        inputs = [state_signal(plant), ROAD]
         if preview:
             inputs.append(Signal("road_ahead", 4, "m"))
         super().__init__(name, control_dt, inputs, [FORCE])
@@ -514,7 +423,7 @@ class QPMPCController(PythonBlock):
                                lambda x, f: (np.zeros(0), f), feedthrough=True)
             parts: list[Block] = [self.law, unit]
         else:
-            self.loop = force_loop_block(plant, feedback, control_dt)
+            self.loop = compiled_force_loop(plant, feedback, control_dt)
             parts = [self.law, self.loop]
         self._composite = connect(parts, inputs=ins, outputs=["command"], name=name)
         super().__init__(name, control_dt, self._composite.inputs, self._composite.outputs,
