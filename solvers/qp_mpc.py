@@ -1,4 +1,4 @@
-r"""Constrained linear MPC on a force-input model, solved by OSQP.
+r"""Constrained linear MPC on a force-input model, solved by DAQP (or OSQP).
 
 The plant is the continuous linear model
 
@@ -34,16 +34,41 @@ The road over the horizon is held at the measured :math:`q_0` by default; with
 ``MPCSettings(preview=True)`` the caller supplies :math:`q_0 .. q_N`.
 
 The QP is built once.  Its vectors are affine in the parameter
-:math:`\theta = (x_0, q_{0..N}, u_{-1})`; the maps are precomputed, so each step costs three
-sparse matrix-vector products, one ``OSQP.update`` of ``q, l, u`` (the KKT factorisation is
-kept) and a warm-started solve.  Inside the QP the inputs are scaled by :math:`u_{\max}`
+:math:`\theta = (x_0, q_{0..N}, u_{-1})`; the maps are precomputed, so each step costs a few
+matrix-vector products, one update of the solver's vectors and a warm-started solve.
+
+The shipped route (``MPCSettings(solver="daqp")``)
+--------------------------------------------------
+The same optimisation, made small:
+
+* condensed: the states are eliminated, :math:`X = \Phi x_0 + \Gamma U + \Psi Q`;
+* the hard input limits are variable bounds (DAQP's simple bounds), not rows;
+* no row that cannot bind: a soft row whose coefficients on the inputs are all zero (the
+  stroke and tyre limits at :math:`k = 0`, fixed by the measured :math:`x_0`) and its
+  slack are dropped: the slack is a constant of the cost, the minimiser is the same;
+* the soft limits are DAQP soft rows with the linear weight :math:`\rho_1` and DAQP's
+  quadratic parameter ``rho = 1/(2 ρ₂)``: DAQP's cost of a violation :math:`s` is then
+  :math:`\rho_1 s + \rho_2 s^2`, the exact penalty of the slacks above (checked against
+  the explicit-slack QP solved by Clarabel, tests/solvers/test_cvx.py), with no slack
+  variable.  Upper and lower sides have separate slacks, which is the same penalty: the
+  two sides cannot be violated at once.
+
+Full car (N = 20): 80 variables, 80 bounds and 160 soft rows, against 248 variables and
+584 rows of the OSQP route.  DAQP is a dual active-set method: the inputs are scaled by
+:math:`u_{\max}` (so that the bounds are ±1), the working set of the previous step is the
+warm start, and a step ends on an exact active set (first move within 1e-5 N of a
+Clarabel solve at 1e-10).  :meth:`QPMPC.qp_matrices` returns this reduced QP with its
+slacks made explicit.
+
+The OSQP route (``solver="osqp"``) is the QP of ehas 0.1: every slack a variable, every row
+kept.    Inside the QP the inputs are scaled by :math:`u_{\max}`
 (a well-conditioned Hessian whatever the force units) and the slacks by :math:`1/\rho_1`
 (unit linear cost, so the ADMM duals stay O(1): on one bump step this took OSQP from
 >20000 to ~300 iterations).  OSQP's infeasibility detection is switched off: the QP is
 feasible and bounded by construction, and at tight tolerances it raised false
 "primal infeasible" certificates.  :meth:`QPMPC.qp_matrices` returns the unscaled QP.
 
-Two forms are built from the same data:
+It has two forms, built from the same data:
 
 * ``"sparse"``: states, inputs and slacks are variables, the dynamics are equality rows;
 * ``"condensed"``: the states are eliminated, :math:`X = \Phi x_0 + \Gamma U + \Psi Q`,
@@ -64,12 +89,16 @@ cvxpy      8.6 ms (10x condensed)            19.1 ms (3.6x condensed)
 
 (The sparse form's fallbacks are "maximum iterations reached" or "solved inaccurate".)
 Under heavier load (average ~4.5) the same run gave condensed 0.94-1.7 ms at N = 20, so
-the figures move by up to 2x.  The **condensed form is the default**: with the states
-eliminated, ADMM needs ~8x fewer iterations on this stiff model (wheel-hop poles, stiff
+the figures move by up to 2x.  Of the OSQP forms the **condensed one is the default**: with
+the states eliminated, ADMM needs ~8x fewer iterations on this stiff model (wheel-hop poles, stiff
 tyres, states of very different scales), which outweighs its denser KKT factor at both
 horizons, and it had no fallback.  The p99 comes from the ~40 steps where the bump drives
 a soft limit into violation (slack > 0): ADMM then needs 1000-2500 iterations.  For hard
 real time, lower ``max_iter`` and rely on the fallback.
+
+Iteration cap and time budget: ``MPCSettings.max_iter`` and ``time_budget`` (default half
+the MPC step) are handed to the solver; a solve that reaches either, or whose CPU time
+exceeds the budget, is not used.
 
 A solve whose status is not ``solved`` (iteration limit, numerical trouble) never raises:
 the controller falls back to the previous plan shifted by one step, if there is one left,
