@@ -461,14 +461,14 @@ def measure(args: argparse.Namespace) -> dict:
             cands[kind] = {"skipped": f"{kind} not installed (pip install -e '.[bench]')"}
             continue
         try:
-            r = _window_solver(kind, shipped_mpc, window)
+            r = _window_solver(kind, shipped_mpc, window[: args.casadi_steps])
         except Exception as exc:  # report a solver's failure instead of aborting
             cands[kind] = {"skipped": f"{type(exc).__name__}: {exc}"[:300]}
             continue
         cands[kind] = {**_stats(r["times"]), "failures": r["failures"],
                        "first_failure": r["first_failure"],
                        "max_abs_du0_vs_tight_clarabel_N":
-                           float(np.max(np.abs(r["u0"] - u_tight)))}
+                           float(np.max(np.abs(r["u0"] - u_tight[: len(r["u0"])])))}
         _log(f"candidate {kind} done")
     for plugin, as_vars, use_old in (("qpoases", True, False), ("qpoases", False, False),
                                      ("qpoases", False, True), ("daqp", True, False),
@@ -541,7 +541,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--window", type=int, default=200, help="steps of the candidate window")
     ap.add_argument("--window-start", type=int, default=40,
                     help="first step of the window (40: 0.2 s, before the bump)")
-    ap.add_argument("--casadi-steps", type=int, default=60)
+    ap.add_argument("--casadi-steps", type=int, default=60,
+                    help="steps of the window run by the slow candidates (PIQP, ProxSuite, "
+                    "CasADi plugins)")
     ap.add_argument("--cvxpy-steps", type=int, default=400)
     ap.add_argument("--do-mpc-steps", type=int, default=100)
     ap.add_argument("--one-khz-steps", type=int, default=200)

@@ -994,6 +994,9 @@ class QPMPC:
         sense[nU + nR:] = 8  # DAQP soft constraint
         self._sense = sense
         self._m = nU + m_g
+        # the plan's states x_1..x_N = Xθ θ_red + Γ U, one product instead of a rollout
+        self._X_theta = self._Xth @ R
+        self._Gam_dense = np.ascontiguousarray(self._Gam)
         self._daqp_settings = dict(iter_limit=self.settings.max_iter,
                                    time_limit=self.settings.solve_budget)
         self._daqp_cold()
@@ -1278,6 +1281,9 @@ class QPMPC:
             U = np.clip(U, -self.u_max, self.u_max)
             if self._slice_X is not None:
                 X = np.vstack([x0, w[self._slice_X].reshape(N, self.nx)])
+            elif self.settings.solver == "daqp":
+                Xf = self._X_theta @ theta_red + self._Gam_dense @ w[self._slice_U]
+                X = np.vstack([x0, Xf.reshape(N, self.nx)])
             else:
                 X = self._rollout(x0, U, Q)
             if self.settings.solver == "osqp":  # every slack is a QP variable
