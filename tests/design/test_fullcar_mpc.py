@@ -234,3 +234,4 @@ def test_qp_mpc_through_eh_beats_passive_on_iso_c(config):
     assert m.metrics["max_stroke"] <= 0.08
     assert m.metrics["rms_tyre_load_ratio"] <= 1.0 / 3.0
     assert m.result.meta["qp_fallbacks"] == 0
+
