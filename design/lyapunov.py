@@ -123,18 +123,22 @@ from __future__ import annotations
 
 import itertools
 import math
-import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import casadi as ca
 import numpy as np
-import scipy.linalg as sla
 
 from ehas.design.fuzzy import KAPPA, RobustRMPCLaw, lyapunov_matrix
 from ehas.design.rmpc import RMPCLaw, companion_matrix
 from ehas.errors import DesignError, ParameterError
+from ehas.solvers.block import Block
+from ehas.solvers.integrate import SimulationSettings, simulate
+from ehas.solvers.linalg import discrete_lyapunov, zoh
+from ehas.solvers.lmi import common_lyapunov, parameter_dependent_lyapunov
+from ehas.solvers.modes import linear_loop
+from ehas.solvers.plant import CasadiPlant, ODEPlant, Road
 
 __all__ = [
     "CheckResult",
@@ -202,13 +206,19 @@ class CheckResult:
     detail: str
 
 
-def _law_parts(law: object) -> tuple[RMPCLaw, RobustRMPCLaw | None]:
+Law = RMPCLaw | RobustRMPCLaw
+"""The laws these checks analyse: a nominal closed-form law or the composite robust law."""
+
+PlantModel = ca.Function | ODEPlant
+"""A plant: ``plant(x, u, p) -> xdot`` as a casadi.Function, or an
+:class:`~ehas.solvers.plant.ODEPlant` (its :meth:`dynamics`)."""
+
+
+def _law_parts(law: Law) -> tuple[RMPCLaw, RobustRMPCLaw | None]:
     if isinstance(law, RobustRMPCLaw):
         return law.nominal, law
     if isinstance(law, RMPCLaw):
         return law, None
-    if hasattr(law, "error_states") and hasattr(law, "gains") and hasattr(law, "law"):
-        return law, None  # type: ignore[return-value]
     raise ParameterError(f"law: got {type(law).__name__}; allowed: RMPCLaw or RobustRMPCLaw")
 
 
@@ -245,7 +255,7 @@ class ChannelDynamics:
     hurwitz: bool
 
 
-def error_dynamics(law: object) -> tuple[ChannelDynamics, ...]:
+def error_dynamics(law: Law) -> tuple[ChannelDynamics, ...]:
     """Per-channel companion error dynamics :math:`\\dot{\\hat e} = A\\hat e + B\\,\\cdot`.
 
     Parameters
@@ -272,7 +282,7 @@ def error_dynamics(law: object) -> tuple[ChannelDynamics, ...]:
     return tuple(out)
 
 
-def hurwitz_check(law: object) -> CheckResult:
+def hurwitz_check(law: Law) -> CheckResult:
     """Are the nominal error dynamics of every channel Hurwitz?
 
     Figure: the largest real part over all roots [1/s]; limit < 0 (relative margin
@@ -298,10 +308,12 @@ def hurwitz_check(law: object) -> CheckResult:
 # --------------------------------------------------------------------------------------------
 
 
-def _plant_function(plant: object, n_x: int, n_u: int, n_p: int) -> ca.Function:
+def _plant_function(plant: PlantModel, n_x: int, n_u: int, n_p: int) -> ca.Function:
+    if isinstance(plant, ODEPlant):
+        plant = plant.dynamics()
     if not isinstance(plant, ca.Function):
         raise ParameterError(f"plant: got {type(plant).__name__}; allowed: casadi.Function "
-                             "plant(x, u, p) -> xdot")
+                             "plant(x, u, p) -> xdot or an ODEPlant")
     if plant.n_in() != 3 or plant.n_out() < 1:
         raise ParameterError(f"plant: has {plant.n_in()} inputs; allowed: plant(x, u, p)")
     sizes = (plant.numel_in(0), plant.numel_in(1), plant.numel_in(2))
@@ -436,8 +448,8 @@ def _evaluate(fun: ca.Function, pts: np.ndarray, n_x: int) -> list[np.ndarray]:
 
 
 def estimate_residual(
-    law: object,
-    plant: ca.Function,
+    law: Law,
+    plant: PlantModel,
     region: tuple[Sequence[float], Sequence[float]],
     *,
     n_fit: int = 2000,
@@ -607,7 +619,7 @@ class LyapunovBound:
     omega_star: np.ndarray | None
 
 
-def lyapunov_bound(law: object, residual: ResidualEstimate, *, Q0: object = None
+def lyapunov_bound(law: Law, residual: ResidualEstimate, *, Q0: object = None
                    ) -> LyapunovBound:
     """The constants c_1, c_2 and the ultimate bound of every channel (module notes).
 
@@ -714,7 +726,9 @@ class Trajectory:
     inputs : numpy.ndarray (N, n_u)
         Input held over each sample interval.
     p : numpy.ndarray (n_p,)
-        Exogenous input, constant over the run.
+        Exogenous input at t = 0 (the whole run's, when it was held constant).
+    roads : numpy.ndarray (N, n_p) or None
+        Exogenous input at each sample (None: ``p`` throughout).
     """
 
     time: np.ndarray
@@ -722,34 +736,51 @@ class Trajectory:
     adaptive: np.ndarray
     inputs: np.ndarray
     p: np.ndarray
+    roads: np.ndarray | None = None
+
+    def road_samples(self) -> np.ndarray:
+        """(N, n_p): the exogenous input at every sample."""
+        if self.roads is not None:
+            return self.roads
+        return np.tile(self.p[None, :], (self.time.size, 1))
 
 
-def _law_step(nominal: RMPCLaw, robust: RobustRMPCLaw | None) -> tuple[ca.Function, np.ndarray]:
-    """(s, x, p) -> (s_next, u) of either law, and its initial state."""
-    s = ca.SX.sym("s", robust.n_adaptive_states if robust is not None else 0)
-    x = ca.SX.sym("x", nominal.n_x)
-    p = ca.SX.sym("p", nominal.n_p)
-    w0 = ca.DM.zeros(nominal.n_w)
+def law_block(law: Law, dt: float) -> Block:
+    """The law as a controller block (reference w = 0, the exogenous input as ``road``);
+    a robust law runs at its own ``dt``."""
+    nominal, robust = _law_parts(law)
     if robust is not None:
-        s_next, u = robust.step(s, x, w0, p)
-        init = np.asarray(robust.initial_state, dtype=float)
-    else:
-        s_next, u = ca.SX(0, 1), nominal.law(x, w0, p)
-        init = np.zeros(0)
-    return ca.Function("law_step", [s, x, p], [s_next, u]), init
+        return robust.block(name="law")
+    return nominal.block(dt, name="law")
 
 
-def simulate_closed_loop(law: object, plant: ca.Function, x0: Sequence[float], duration: float,
-                         *, dt: float, substeps: int = 4, p: Sequence[float] | None = None
-                         ) -> Trajectory:
+@dataclass(frozen=True)
+class _HeldInput:
+    """A constant exogenous input over ``duration`` (a Road)."""
+
+    value: np.ndarray
+    length: float
+
+    @property
+    def duration(self) -> float:
+        return self.length
+
+    def at(self, t: np.ndarray) -> np.ndarray:
+        return np.tile(self.value[None, :], (np.asarray(t).size, 1))
+
+
+def simulate_closed_loop(law: Law, plant: PlantModel, x0: Sequence[float], duration: float,
+                         *, dt: float, substeps: int = 4, p: Sequence[float] | None = None,
+                         road: Road | None = None) -> Trajectory:
     """Run ``law`` (sampled at ``dt``, zero-order hold) on ``plant`` (RK4, ``substeps`` per
-    sample), from ``x0`` with constant exogenous input ``p`` and reference w = 0.
+    sample) from ``x0``, reference w = 0, with the simulator
+    (:func:`ehas.solvers.integrate.simulate`).
 
     Parameters
     ----------
     law : RMPCLaw or RobustRMPCLaw
         A robust law runs at its own ``dt``; ``dt`` must equal it.
-    plant : casadi.Function
+    plant : casadi.Function or ODEPlant
         ``plant(x, u, p) -> xdot``.
     x0 : array_like (n_x,)
         Initial state.
@@ -760,7 +791,10 @@ def simulate_closed_loop(law: object, plant: ca.Function, x0: Sequence[float], d
     substeps : int
         RK4 steps per sample.
     p : array_like (n_p,), optional
-        Constant exogenous input; default zeros.
+        Constant exogenous input; default zeros (ignored when ``road`` is given).
+    road : Road, optional
+        The exogenous input over time (``road.at(times) -> (n, n_p)``), sampled as the
+        simulator samples a road: at the plant-step midpoints, the law at the ticks.
 
     Returns
     -------
@@ -771,10 +805,8 @@ def simulate_closed_loop(law: object, plant: ca.Function, x0: Sequence[float], d
     SimulationError
         A non-finite state.
     """
-    from ehas.errors import SimulationError
-
     nominal, robust = _law_parts(law)
-    plant = _plant_function(plant, nominal.n_x, nominal.n_u, nominal.n_p)
+    f = _plant_function(plant, nominal.n_x, nominal.n_u, nominal.n_p)
     for name, v in (("dt", dt), ("duration", duration)):
         if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
             raise ParameterError(f"{name}: got {v!r}; allowed: a finite number > 0 [s]")
@@ -790,33 +822,20 @@ def simulate_closed_loop(law: object, plant: ca.Function, x0: Sequence[float], d
     if pa.size != nominal.n_p or xa.size != nominal.n_x:
         raise ParameterError(f"x0, p: got sizes {xa.size}, {pa.size}; allowed: "
                              f"{nominal.n_x}, {nominal.n_p}")
-    step, s0 = _law_step(nominal, robust)
-    n_s = s0.size
-    z = ca.SX.sym("z", n_s + nominal.n_x)
-    ps = ca.SX.sym("p", nominal.n_p)
-    s_next, u = step(z[:n_s], z[n_s:], ps)
-    h = dt / substeps
-    xk = z[n_s:]
-    for _ in range(substeps):
-        k1 = plant(xk, u, ps)
-        k2 = plant(xk + 0.5 * h * k1, u, ps)
-        k3 = plant(xk + 0.5 * h * k2, u, ps)
-        k4 = plant(xk + h * k3, u, ps)
-        xk = xk + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    tick = ca.Function("tick", [z, ps], [ca.vertcat(s_next, xk), u])
-    run = tick.mapaccum("run", n)
-    zs, us = run(np.concatenate([s0, xa]), np.tile(pa[:, None], (1, n)))
-    zs = np.asarray(zs, dtype=float)
-    allz = np.hstack([np.concatenate([s0, xa])[:, None], zs[:, :-1]])
-    if not np.all(np.isfinite(allz)):
-        k = int(np.argwhere(~np.all(np.isfinite(allz), axis=0))[0, 0])
-        raise SimulationError(f"closed loop: non-finite state at t = {k * dt:.4f} s; allowed: "
-                              "finite states (the loop diverged)")
-    return Trajectory(time=np.arange(n) * dt, states=allz[n_s:].T, adaptive=allz[:n_s].T,
-                      inputs=np.asarray(us, dtype=float).T, p=pa)
+    model = plant if isinstance(plant, ODEPlant) else CasadiPlant(
+        "plant", f, tuple(f"x{i}" for i in range(nominal.n_x)), ("-",) * nominal.n_x,
+        runaway_indices=())
+    source: Road = road if road is not None else _HeldInput(pa, n * dt)
+    settings = SimulationSettings(plant_dt=dt / substeps, control_dt=dt, compile="vm",
+                                  chunk=max(1, min(n, 1000)))
+    res = simulate(model, law_block(law, dt), source, settings, duration=n * dt, x0=xa)
+    p_at_0 = np.asarray(res.road[0], dtype=float) if road is not None else pa
+    return Trajectory(time=res.time, states=res.states, adaptive=res.controller_states,
+                      inputs=res.commands, p=p_at_0,
+                      roads=np.asarray(res.road, float) if road is not None else None)
 
 
-def lyapunov_values(law: object, bound: LyapunovBound, traj: Trajectory) -> np.ndarray:
+def lyapunov_values(law: Law, bound: LyapunovBound, traj: Trajectory) -> np.ndarray:
     """V_i(t) along a run, shape (N, m) (module notes for V and ω*).
 
     The ω̃ part uses ``bound.omega_star`` and α̃ = α*_i − α̂_i.
@@ -826,7 +845,7 @@ def lyapunov_values(law: object, bound: LyapunovBound, traj: Trajectory) -> np.n
     w0 = np.zeros(nominal.n_w)
     ef = nominal.error_states.map(n)
     e = np.asarray(ef(traj.states.T, np.tile(w0[:, None], (1, n)),
-                      np.tile(traj.p[:, None], (1, n))), dtype=float)  # (sum rho, N)
+                      traj.road_samples().T), dtype=float)  # (sum rho, N)
     m = nominal.n_outputs
     V = np.zeros((n, m))
     off = 0
@@ -846,7 +865,7 @@ def lyapunov_values(law: object, bound: LyapunovBound, traj: Trajectory) -> np.n
     return V
 
 
-def trajectory_check(law: object, bound: LyapunovBound, traj: Trajectory, *,
+def trajectory_check(law: Law, bound: LyapunovBound, traj: Trajectory, *,
                      name: str = "lyapunov.trajectory",
                      region: tuple[np.ndarray, np.ndarray] | None = None) -> CheckResult:
     """Verify :math:`V_i(t)\\le c_{2,i}/c_{1,i} + (V_i(0) - c_{2,i}/c_{1,i})e^{-c_{1,i}t}`.
@@ -922,24 +941,20 @@ class SampledData:
     P_min_eig: float
 
 
-def _linear_pieces(nominal: RMPCLaw, robust: RobustRMPCLaw | None, plant: ca.Function,
-                   x0: np.ndarray, p0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(A_p, B_p, K_x) at (x0, p0): the law with its adaptive state at the initial value
-    (ω̂ = 0, α̂ = α̂(0)); the adaptation is a neutral integrator there (eigenvalue 1 of
-    the sampled update), whose boundedness is the subject of the Lyapunov bound."""
-    step, s0 = _law_step(nominal, robust)
-    x = ca.SX.sym("x", nominal.n_x)
-    u = ca.SX.sym("u", nominal.n_u)
-    _, ux = step(ca.DM(s0), x, ca.DM(p0))
-    f = plant(x, u, ca.DM(p0))
-    fun = ca.Function("lin", [x, u], [ca.jacobian(f, x), ca.jacobian(f, u), ca.jacobian(ux, x),
-                                      ux])
-    u0 = np.asarray(fun(x0, np.zeros(nominal.n_u))[3], dtype=float).reshape(-1)
-    a, b, k, _ = (np.asarray(v, dtype=float) for v in fun(x0, u0))
-    return a, b, k
+def _linear_pieces(law: Law, plant: ca.Function, dt: float, x0: np.ndarray,
+                   p0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A_p, B_p, K_x) at (x0, p0) (:func:`ehas.solvers.modes.linear_loop`): the law with
+    its adaptive state at the initial value (ω̂ = 0, α̂ = α̂(0)); the adaptation is a neutral
+    integrator there (eigenvalue 1 of the sampled update), whose boundedness is the subject
+    of the Lyapunov bound."""
+    nominal, _ = _law_parts(law)
+    model = CasadiPlant("plant", plant, tuple(f"x{i}" for i in range(nominal.n_x)),
+                        ("-",) * nominal.n_x)
+    lin = linear_loop(model, law_block(law, dt), x0=x0, q0=p0, required=("Kx", "A", "B"))
+    return lin.A, lin.B, lin.Kx
 
 
-def sampled_data_analysis(law: object, plant: ca.Function, dt: float, *,
+def sampled_data_analysis(law: Law, plant: PlantModel, dt: float, *,
                           x0: Sequence[float] | None = None,
                           p0: Sequence[float] | None = None) -> SampledData:
     """Linearise plant and law at (x0, p0) and discretise the loop by ZOH at ``dt``.
@@ -964,29 +979,27 @@ def sampled_data_analysis(law: object, plant: ca.Function, dt: float, *,
         raise ParameterError(f"dt: got {dt!r}; allowed: a finite number > 0 [s]")
     xa = np.zeros(nominal.n_x) if x0 is None else np.asarray(x0, dtype=float).reshape(-1)
     pa = np.zeros(nominal.n_p) if p0 is None else np.asarray(p0, dtype=float).reshape(-1)
-    a, b, k = _linear_pieces(nominal, robust, plant, xa, pa)
-    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and np.all(np.isfinite(k))):
+    try:
+        a, b, k = _linear_pieces(law, plant, dt, xa, pa)
+    except DesignError as exc:
         raise DesignError(f"linearisation at x0 = {xa.tolist()}: not finite; allowed: an "
-                          "operating point inside the model's domain")
-    n, nu = a.shape[0], b.shape[1]
-    big = np.zeros((n + nu, n + nu))
-    big[:n, :n], big[:n, n:] = a, b
-    e = sla.expm(big * dt)
-    phi = e[:n, :n] + e[:n, n:] @ k
+                          "operating point inside the model's domain") from exc
+    n = a.shape[0]
+    ad, bd = zoh(a, b, dt)
+    phi = ad + bd @ k
     a_cl = a + b @ k
     rad = float(np.max(np.abs(np.linalg.eigvals(phi))))
     absc = float(np.max(np.linalg.eigvals(a_cl).real))
     P: np.ndarray | None
     try:
-        P = sla.solve_discrete_lyapunov(phi.T, np.eye(n))
-        P = 0.5 * (P + P.T)
+        P = discrete_lyapunov(phi, np.eye(n))
         pmin = float(np.linalg.eigvalsh(P)[0]) if np.all(np.isfinite(P)) else -math.inf
     except (np.linalg.LinAlgError, ValueError):
         P, pmin = None, -math.inf
     return SampledData(a_cl, phi, float(dt), rad, absc, P, pmin)
 
 
-def sampled_data_check(law: object, plant: ca.Function, dt: float, *,
+def sampled_data_check(law: Law, plant: PlantModel, dt: float, *,
                        x0: Sequence[float] | None = None, p0: Sequence[float] | None = None,
                        name: str = "sampled_data") -> CheckResult:
     """Spectral radius of the sampled closed loop < 1 and a discrete Lyapunov P ≻ 0.
@@ -1007,212 +1020,15 @@ def sampled_data_check(law: object, plant: ca.Function, dt: float, *,
 # --------------------------------------------------------------------------------------------
 
 
-def closed_loop_matrix(law: object, plant: ca.Function, *, x0: Sequence[float] | None = None,
+def closed_loop_matrix(law: Law, plant: PlantModel, *, x0: Sequence[float] | None = None,
                        p0: Sequence[float] | None = None) -> np.ndarray:
     """Continuous linearised closed loop :math:`A_p + B_pK_x` at (x0, p0) [1/s]."""
     nominal, robust = _law_parts(law)
     plant = _plant_function(plant, nominal.n_x, nominal.n_u, nominal.n_p)
     xa = np.zeros(nominal.n_x) if x0 is None else np.asarray(x0, dtype=float).reshape(-1)
     pa = np.zeros(nominal.n_p) if p0 is None else np.asarray(p0, dtype=float).reshape(-1)
-    a, b, k = _linear_pieces(nominal, robust, plant, xa, pa)
+    a, b, k = _linear_pieces(law, plant, 1.0 if robust is None else robust.dt, xa, pa)
     return a + b @ k
-
-
-def _balanced(mats: Sequence[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray, float]:
-    """The matrices under one common diagonal similarity (``matrix_balance`` of their mean)
-    and divided by their largest norm ω: (scaled matrices, T⁻¹, ω)."""
-    _, t = sla.matrix_balance(np.mean(mats, axis=0), permute=False, separate=False)
-    tinv = np.diag(1.0 / np.diag(t))
-    bal = [tinv @ a @ t for a in mats]
-    omega = max(float(np.linalg.norm(a, 2)) for a in bal) or 1.0
-    return [a / omega for a in bal], tinv, omega
-
-
-def _solve_min_t(prob: Any, tv: Any, solver: str) -> tuple[str, float, bool]:
-    """Solve a min-t SDP: (status, t*, whether t* < −1e-7 at an optimal status)."""
-    import cvxpy as cp
-
-    try:
-        with warnings.catch_warnings():
-            # cvxpy warns on "optimal_inaccurate"; that status is reported in info instead
-            warnings.filterwarnings("ignore", message="Solution may be inaccurate")
-            prob.solve(solver=solver)
-        status = str(prob.status)
-    except cp.error.SolverError as exc:
-        status = f"solver error: {exc}"
-    t_opt = float(tv.value) if tv.value is not None else math.nan
-    return status, t_opt, status in ("optimal", "optimal_inaccurate") and t_opt < -1e-7
-
-
-def common_lyapunov(A_list: Sequence[np.ndarray], *, margin: float = 0.0,
-                    solver: str = "CLARABEL") -> tuple[bool, np.ndarray | None, dict[str, Any]]:
-    r"""Common quadratic Lyapunov function of a set of matrices, by an SDP (cvxpy).
-
-    Solves
-
-    .. math::
-
-        t^* = \min_{P = P^T,\,t}\; t \quad\text{s.t.}\quad P \succeq 0,\;
-        \operatorname{tr}P = n,\; A_v^TP + PA_v + 2\mu P \preceq t I\;\;\forall v,
-
-    which is always feasible, so the answer never rests on a solver's infeasibility
-    certificate: a common P exists iff :math:`t^* < 0` (then :math:`P \succ 0` follows from
-    the Lyapunov theorem for a Hurwitz :math:`A_v`).  The matrices are first balanced by one
-    common diagonal similarity (``scipy.linalg.matrix_balance`` of their mean) and divided
-    by their largest norm ω (time scaling); neither changes whether P exists.  Feasible
-    means :math:`t^* < -10^{-7}` (Clarabel's and SCS's accuracy is ~1e-8 on this scaled
-    problem; a decade above it) *and* the recovered P passes an eigenvalue test of every
-    vertex inequality in the original coordinates.
-
-    Parameters
-    ----------
-    A_list : sequence of (n, n) arrays
-    margin : float
-        Decay-rate margin μ >= 0 [1/s].
-    solver : str
-        A cvxpy SDP solver: ``"CLARABEL"`` or ``"SCS"``.
-
-    Returns
-    -------
-    feasible : bool
-    P : numpy.ndarray or None
-        In the original coordinates and time scale (up to a positive factor).
-    info : dict
-        ``status``, ``t_opt`` (t*, scaled units), ``solver``, ``scale`` (ω), ``n_vertices``.
-    """
-    import cvxpy as cp
-
-    mats = [np.asarray(a, dtype=float) for a in A_list]
-    if not mats or any(a.ndim != 2 or a.shape != mats[0].shape or a.shape[0] != a.shape[1]
-                       for a in mats) or not all(np.all(np.isfinite(a)) for a in mats):
-        raise ParameterError("A_list: got matrices of shapes "
-                             f"{[a.shape for a in mats]}; allowed: one or more finite square "
-                             "matrices of one size")
-    if not (math.isfinite(margin) and margin >= 0):
-        raise ParameterError(f"margin: got {margin!r}; allowed: a finite number >= 0 [1/s]")
-    if solver not in ("CLARABEL", "SCS"):
-        raise ParameterError(f"solver: got {solver!r}; allowed: 'CLARABEL', 'SCS'")
-    n = mats[0].shape[0]
-    bal, tinv, omega = _balanced(mats)
-    mu = margin / omega
-    P = cp.Variable((n, n), symmetric=True)
-    tv = cp.Variable()
-    cons = [P >> 0, cp.trace(P) == n]
-    for a in bal:
-        lhs = a.T @ P + P @ a + 2.0 * mu * P
-        cons.append(0.5 * (lhs + lhs.T) << tv * np.eye(n))
-    status, t_opt, feasible = _solve_min_t(cp.Problem(cp.Minimize(tv), cons), tv, solver)
-    p_out = None
-    if feasible:
-        pb = np.asarray(P.value)
-        p_out = tinv.T @ pb @ tinv  # x' = T^-1 x  =>  x'^T P' x' = x^T (T^-T P' T^-1) x
-        worst = max(float(np.max(np.linalg.eigvalsh(a.T @ p_out + p_out @ a + 2 * margin
-                                                    * p_out))) for a in mats)
-        if worst >= 0.0 or float(np.linalg.eigvalsh(p_out)[0]) <= 0.0:
-            feasible, p_out = False, None
-            status += f" (rejected: max eig of a vertex inequality {worst:.3g} >= 0)"
-    return feasible, p_out, {"status": status, "t_opt": t_opt, "solver": solver,
-                             "scale": omega, "n_vertices": len(mats)}
-
-
-def parameter_dependent_lyapunov(A_vertices: Sequence[np.ndarray], *,
-                                 solver: str = "CLARABEL"
-                                 ) -> tuple[bool, list[np.ndarray] | None, dict[str, Any]]:
-    r"""Affine parameter-dependent Lyapunov function of a multi-affine matrix family, by an
-    SDP (cvxpy).
-
-    The family is :math:`A(\sigma)`, :math:`\sigma \in [-1, 1]^p`, multi-affine (affine in
-    each :math:`\sigma_i` with the others fixed), given by its :math:`2^p` vertex matrices
-    in the order of ``itertools.product((-1, 1), repeat=p)`` (that of
-    :func:`polytope_vertices`; a parameter that enters through its inverse, as the mass does,
-    is multi-affine in the inverse, which has the same vertices).  With
-    :math:`P(\sigma) = P_0 + \sum_i \sigma_i P_i` and
-    :math:`L(\sigma) = A^TP + PA`, the SDP is
-
-    .. math::
-
-        t^* = \min t \;\text{s.t.}\; \operatorname{tr}P_0 = n,\; P(v) \succeq 0,\;
-        L(v) \preceq tI \;\forall v,\;
-        D_i(v)^TP_i + P_iD_i(v) \succeq 0 \;\forall i, v,
-
-    with :math:`D_i = \partial A/\partial\sigma_i` (half the difference of the two vertices
-    that differ in :math:`\sigma_i`).  The last constraints make :math:`x^TL(\sigma)x`
-    convex in each :math:`\sigma_i` (its second derivative is :math:`2x^T(D_i^TP_i +
-    P_iD_i)x`, multi-affine in the other parameters, hence non-negative on the box if at its
-    vertices), so its maximum over the box is at a vertex: :math:`t^* < 0` proves
-    :math:`L(\sigma) \prec 0` and :math:`P(\sigma) \succ 0` on the whole box, i.e. every
-    fixed :math:`\sigma` gives a stable :math:`A(\sigma)` with Lyapunov function
-    :math:`x^TP(\sigma)x`.  This is the multi-convexity argument of Gahinet, Apkarian and
-    Chilali (IEEE TAC 41(3), 1996), there for affine A; it holds for multi-affine A as
-    above.  It proves stability for constant (or slowly varying) parameters, which is what
-    mass, stiffness, damping and actuator gain are; with :math:`P_i = 0` it is the common
-    quadratic test, so it is never more conservative.  Balancing, time scaling, the
-    feasibility threshold and the a-posteriori eigenvalue test of every vertex inequality
-    are those of :func:`common_lyapunov`.
-
-    Parameters
-    ----------
-    A_vertices : sequence of 2^p (n, n) arrays
-    solver : str
-        ``"CLARABEL"`` or ``"SCS"``.
-
-    Returns
-    -------
-    feasible : bool
-    P : list of numpy.ndarray or None
-        ``[P_0, P_1, …, P_p]`` in the original coordinates and time scale (up to a common
-        positive factor).
-    info : dict
-        ``status``, ``t_opt``, ``solver``, ``scale`` (ω), ``n_params``.
-    """
-    import cvxpy as cp
-
-    mats = [np.asarray(a, dtype=float) for a in A_vertices]
-    n_v = len(mats)
-    n_p = n_v.bit_length() - 1
-    if n_v < 2 or n_v != 2 ** n_p or any(
-            a.ndim != 2 or a.shape != mats[0].shape or a.shape[0] != a.shape[1]
-            for a in mats) or not all(np.all(np.isfinite(a)) for a in mats):
-        raise ParameterError("A_vertices: got matrices of shapes "
-                             f"{[a.shape for a in mats]}; allowed: 2^p (p >= 1) finite square "
-                             "matrices of one size")
-    if solver not in ("CLARABEL", "SCS"):
-        raise ParameterError(f"solver: got {solver!r}; allowed: 'CLARABEL', 'SCS'")
-    n = mats[0].shape[0]
-    signs = list(itertools.product((-1.0, 1.0), repeat=n_p))
-    bal, tinv, omega = _balanced(mats)
-    ps = [cp.Variable((n, n), symmetric=True) for _ in range(n_p + 1)]
-    tv = cp.Variable()
-    cons = [cp.trace(ps[0]) == n]
-
-    def sym(m: Any) -> Any:
-        return 0.5 * (m + m.T)
-
-    for a, sg in zip(bal, signs, strict=True):
-        pv = ps[0] + sum(g * pi for g, pi in zip(sg, ps[1:], strict=True))
-        cons += [sym(pv) >> 0, sym(a.T @ pv + pv @ a) << tv * np.eye(n)]
-    for i in range(n_p):
-        bit = 1 << (n_p - 1 - i)  # the index of sigma_i in the product order
-        for v in range(n_v):
-            if v & bit:
-                continue
-            d = 0.5 * (bal[v | bit] - bal[v])
-            cons.append(sym(d.T @ ps[i + 1] + ps[i + 1] @ d) >> 0)
-    status, t_opt, feasible = _solve_min_t(cp.Problem(cp.Minimize(tv), cons), tv, solver)
-    parts = None
-    if feasible:
-        parts = [tinv.T @ np.asarray(pi.value) @ tinv for pi in ps]
-        worst = -math.inf
-        for a, sg in zip(mats, signs, strict=True):
-            pv = parts[0] + sum(g * pi for g, pi in zip(sg, parts[1:], strict=True))
-            lhs = a.T @ pv + pv @ a
-            worst = max(worst, float(np.max(np.linalg.eigvalsh(0.5 * (lhs + lhs.T)))),
-                        -float(np.min(np.linalg.eigvalsh(0.5 * (pv + pv.T)))))
-        if worst >= 0.0:
-            feasible, parts = False, None
-            status += f" (rejected: max eig of a vertex inequality {worst:.3g} >= 0)"
-    return feasible, parts, {"status": status, "t_opt": t_opt, "solver": solver,
-                             "scale": omega, "n_params": n_p}
 
 
 def lyapunov_matrix_at(parts: Sequence[np.ndarray], sigma: Sequence[float]) -> np.ndarray:

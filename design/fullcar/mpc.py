@@ -76,6 +76,7 @@ from ehas.solvers.compile import compile_function
 from ehas.solvers.integrate import SimulationSettings, simulate
 from ehas.solvers.plant import state_signal
 from ehas.solvers.qp_mpc import QPMPC, MPCConstraints, MPCSettings, MPCWeights
+from ehas.validation import positive
 
 __all__ = ["QPMPCController", "QPMPCForceLaw", "ForceLag", "identify_force_lag",
            "build_qp_mpc", "compiled_force_loop", "STROKE_LIMIT", "MPC_RIDE_WEIGHTS",
@@ -248,8 +249,7 @@ def build_qp_mpc(params: SuspensionParams, *, weights: RideWeights | None = None
     lin = car.linear()
     c_z, d_zu, d_zq = car.linear_performance()
     force_limit = params.hydraulics.max_force if force_limit is None else float(force_limit)
-    if not (math.isfinite(stroke_limit) and stroke_limit > 0):
-        raise ParameterError(f"stroke_limit: received {stroke_limit!r}, allowed > 0 m")
+    positive("", "stroke_limit", stroke_limit, unit="m")
     kt = np.asarray(params.vehicle.tyre_stiffness)
     static = np.asarray(params.vehicle.static_tyre_loads())
     A, B, E = lin.A, lin.B, lin.E
