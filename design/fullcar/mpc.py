@@ -51,8 +51,8 @@ input is held at its current value.
 
 The MPC runs at 5 ms, not at the force loop's 1 kHz: at 1 ms the same 100 ms horizon needs
 N = 100, a dense QP of 400 inputs whose solve time (``benchmarks/bench_mpc.py``,
-``one_khz``) exceeds half of a 1 ms period; N = 20 at 1 ms sees only 20 ms ahead, a fiftieth
-of the body's 1 Hz period.
+``one_khz``: 3.6 ms of CPU at the median) exceeds the 1 ms period; N = 20 at 1 ms sees
+only 20 ms ahead, a fiftieth of the body's 1 Hz period.
 """
 
 from __future__ import annotations
@@ -103,7 +103,7 @@ are 42 / 40 / 48 % (docs/design/qp-mpc.md)."""
 
 DAQP_MAX_ITER = 200
 """Iteration cap of the shipped DAQP route: the closed-loop bump and ISO-C runs need at
-most 12 active-set changes per step (``benchmarks/bench_mpc.py``), so 200 is a cap that
+most 3 active-set iterations per step (``benchmarks/bench_mpc.py``), so 200 is a cap that
 only a pathological step reaches (its fallback is counted)."""
 
 _MPC_DT = 0.005
