@@ -18,8 +18,8 @@ road 0, alleyne-hedrick preset, 5 ms MPC step, N = 20):
 * **Force-rate limits from the valve.**  The largest force rate of the cylinder is the
   flow gain times the valve's command limit, :math:`K_f i_{\max} = 16.6` MN/s, i.e.
   83 kN per 5 ms step: 24 times the force limit, so a rate limit derived from the valve
-  can never bind, and the closed loop is that of the ideal model (measured: identical
-  peaks).  The lag is the force loop's, not the valve's rate.
+  can never bind and cannot change the QP's solution: the closed loop stays that of the
+  ideal model.  The lag is the force loop's, not the valve's rate.
 * **A first-order force-loop model identified from the loop's own response**
   (:func:`identify_force_lag`): random demand steps, the EH plant and the force loop in
   closed loop, and a least-squares fit of :math:`F_{k+1} = a F_k + b F_{d,k}` at the MPC
@@ -28,12 +28,16 @@ road 0, alleyne-hedrick preset, 5 ms MPC step, N = 20):
   :math:`\dot F = (g F_d − F)/\tau` with the force :math:`F` as four extra states
   (measured: the cylinder forces of the plant state) and the demand as the input.
 
-The first-order model wins: on the bump through EH the peaks became 2.07 / 1.40 / 2.16
-(heave m/s², pitch and roll rad/s²) against passive 2.97 / 1.91 / 3.94 and the
-ideal-model MPC's 2.25 / 2.63 / 5.52.  It is the default (``actuator_model="first-order"``
-on an EH plant; an ideal plant uses the ideal model).  The tyre-deflection scale of the
-MPC's cost is :data:`MPC_RIDE_WEIGHTS` (see there) so that the ISO-C RMS tyre load stays
-within a third of the static load.
+The first-order model is shipped: with the LQR baseline's weights the bump peaks through
+EH became 2.07 / 1.40 / 2.16 (heave m/s², pitch and roll rad/s²) against passive
+2.97 / 1.91 / 3.94 and the ideal-model MPC's 2.25 / 2.63 / 5.52.  Those weights leave an
+ISO-C RMS tyre load of 0.43 of the static load, so ``qp-mpc`` weights the tyre deflection
+more (:data:`MPC_RIDE_WEIGHTS`): 2.70 / 1.51 / 2.00 on the bump, ISO-C RMS heave / pitch /
+roll 0.550 / 0.600 / 1.106 (passive 0.609 / 0.692 / 1.496), tyre load 0.329.  At these
+weights the ideal model is close (bump 2.71 / 1.60 / 2.41, ISO-C 0.530 / 0.614 / 1.023):
+the first-order model gives the better bump, the ideal one slightly better ISO-C heave and
+roll (docs/design/qp-mpc.md).  ``actuator_model="first-order"`` is the default on an EH
+plant; an ideal plant uses the ideal model.
 
 Run as a block
 --------------
@@ -43,7 +47,7 @@ It is the composition (:func:`~ehas.solvers.block.connect`) of the MPC block
 (:class:`QPMPCForceLaw`, output ``force``, the demand held between MPC steps) and, on an EH
 plant, the force-loop block (a :class:`~ehas.solvers.block.CasadiBlock`, inputs ``force``,
 ``plant_state``, ``road``, output ``command``).  It is not exportable: the QP solver is
-Python (its embedded C route is :mod:`ehas.design.codegen`'s OSQP export).
+called from Python, and the DAQP route has no C export yet (docs/design/qp-mpc.md).
 
 Preview (``qp-mpc-preview``): the front wheels measure the road, so the rear wheels' input
 over the horizon is known (the front track delayed by wheelbase/speed); the front wheels'
