@@ -8,6 +8,8 @@ command                does                                                  exi
 ``ehas simulate``      one closed-loop run                                   0
 ``ehas check``         every design check, PASS/FAIL with its figure         0 / 1
 ``ehas codegen``       C export, compile, verification against Python        0 / 1
+``ehas montecarlo``    robustness over the parameter box (Dask, resumable)   0
+``ehas pareto``        Pareto fronts of each family over its tuning          0
 =====================  ====================================================  ===========
 
 A usage or configuration error exits with 2 and one clear line on stderr.  With
@@ -23,6 +25,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ehas.errors import CodegenError, DesignError, EhasError, ParameterError, SimulationError
+from ehas.sweep import cli as sweep_cli
 
 __all__ = ["main", "build_parser"]
 
@@ -88,6 +91,8 @@ def build_parser() -> argparse.ArgumentParser:
     cg.add_argument("--no-compile", action="store_true", help="export only")
     cg.add_argument("--config", help="TOML parameter/study file")
     cg.add_argument("--json", action="store_true", help="print JSON only")
+
+    sweep_cli.add_subcommands(sub)
     return parser
 
 
@@ -216,7 +221,7 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
 
 
 _COMMANDS = {"simulate": _cmd_simulate, "compare": _cmd_compare, "check": _cmd_check,
-             "codegen": _cmd_codegen}
+             "codegen": _cmd_codegen, **sweep_cli.COMMANDS}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -101,6 +101,10 @@ class StudyConfig:
     """Force feedback of the EH loop: ``"fopid"``, ``"pi"``, or ``"auto"`` (FOPID)."""
     processes: int = 2
     """Worker processes of :func:`compare` (runs are independent; 1 runs in-process)."""
+    compile: str = "auto"
+    """Closed-loop code: ``"auto"`` (native code when a C compiler exists), ``"native"`` or
+    ``"vm"`` (CasADi virtual machine: no compile, about 3x slower per simulated second;
+    the better choice when every run has new parameters, as in a Monte Carlo sweep)."""
 
     def __post_init__(self) -> None:
         for name in ("bump_speed_kmh", "bump_duration", "iso_speed_kmh", "iso_duration"):
@@ -114,7 +118,8 @@ class StudyConfig:
         if self.force_loop not in ("auto", "fopid", "pi"):
             raise ParameterError(f"study.force_loop = {self.force_loop!r}; allowed: 'auto', "
                                  "'fopid', 'pi'")
-        SimulationSettings(plant_dt=self.plant_dt, control_dt=self.control_dt)
+        SimulationSettings(plant_dt=self.plant_dt, control_dt=self.control_dt,
+                           compile=self.compile)
         if isinstance(self.processes, bool) or not isinstance(self.processes, int) \
                 or self.processes < 1:
             raise ParameterError(f"study.processes must be an integer >= 1, got "
@@ -122,7 +127,8 @@ class StudyConfig:
 
     @property
     def simulation(self) -> SimulationSettings:
-        return SimulationSettings(plant_dt=self.plant_dt, control_dt=self.control_dt)
+        return SimulationSettings(plant_dt=self.plant_dt, control_dt=self.control_dt,
+                                  compile=self.compile)
 
     def replace(self, **changes: Any) -> StudyConfig:
         return dataclasses.replace(self, **changes)

@@ -1,0 +1,16 @@
+"""Design-space exploration: Monte Carlo robustness and Pareto fronts on Dask.
+
+- :mod:`ehas.sweep.space`: the parameter box and its sampling (scipy.stats.qmc);
+- :mod:`ehas.sweep.tuning`: the tuning knobs of each controller family;
+- :mod:`ehas.sweep.task`: one task (one closed-loop run), its key and its record;
+- :mod:`ehas.sweep.store`: the Parquet record store (incremental, kill-safe);
+- :mod:`ehas.sweep.engine`: Dask execution, resume and fault handling;
+- :mod:`ehas.sweep.montecarlo`, :mod:`ehas.sweep.pareto`: the two studies and reports;
+- :mod:`ehas.sweep.config`: their configuration; :mod:`ehas.sweep.cli`: the commands.
+
+User guide: ``docs/howto/design-space.md``.
+"""
+
+from __future__ import annotations
+
+__all__: list[str] = []

@@ -1,0 +1,113 @@
+"""The on-disk record store of a sweep: one Parquet dataset, one row per task.
+
+Why Parquet: a sweep's records are a table (one row per task: controller, scenario, seed,
+parameter deviations, tuning, status, error text and the metrics), ragged rather than an
+N-d grid (failed tasks have no metrics, an ideal actuator no pressure margin, each family
+its own tuning), and engineers open tables: ``pandas.read_parquet(path)``,
+``polars.read_parquet(f"{path}/*.parquet")``, DuckDB, or ``pyarrow.parquet.read_table``,
+with no ehas installed.  Parquet keeps float64 bit for bit.
+
+Layout: the store is a folder ``records.parquet/`` of part files.  Every completed task
+is written at once as its own part (a temporary file, flushed and fsynced, then renamed
+into place), so a killed sweep leaves only complete parts: the store stays readable and
+loses at most the tasks in flight.  :meth:`RecordStore.compact` merges the parts into one
+file (the merged file is renamed in before the parts are removed; a kill in between
+leaves duplicates, which :meth:`RecordStore.read` drops by key).
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from ehas.errors import ParameterError
+
+__all__ = ["RecordStore", "STORE_NAME"]
+
+STORE_NAME = "records.parquet"
+"""Folder name of the store inside a sweep's output folder."""
+
+
+class RecordStore:
+    """Append-only Parquet records keyed by the task key (column ``key``).
+
+    Parameters
+    ----------
+    path : path
+        The store folder (created on demand).
+    """
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        if self.path.exists() and not self.path.is_dir():
+            raise ParameterError(f"record store {str(self.path)!r} exists and is not a folder")
+
+    def _parts(self) -> list[Path]:
+        if not self.path.is_dir():
+            return []
+        return sorted(self.path.glob("part-*.parquet"), key=lambda p: p.stat().st_mtime_ns)
+
+    def append(self, records: Iterable[Mapping[str, Any]]) -> None:
+        """Write ``records`` as one new part, atomically."""
+        rows = list(records)
+        if not rows:
+            return
+        self.path.mkdir(parents=True, exist_ok=True)
+        table = pa.Table.from_pylist(rows)
+        name = f"part-{uuid.uuid4().hex}.parquet"
+        tmp = self.path / f".{name}.tmp"
+        with open(tmp, "wb") as handle:
+            pq.write_table(table, handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, self.path / name)
+
+    def read(self) -> pa.Table:
+        """Every record (the last written per key), or an empty table."""
+        tables = [pq.read_table(p) for p in self._parts()]
+        if not tables:
+            return pa.table({"key": pa.array([], pa.string())})
+        table = pa.concat_tables(tables, promote_options="permissive")
+        keys = table.column("key").to_pylist()
+        last = {k: i for i, k in enumerate(keys)}
+        if len(last) == len(keys):
+            return table
+        return table.take(pa.array(sorted(last.values())))
+
+    def keys(self) -> set[str]:
+        """Keys of the recorded tasks."""
+        keys: set[str] = set()
+        for part in self._parts():
+            keys.update(pq.read_table(part, columns=["key"]).column("key").to_pylist())
+        return keys
+
+    def records(self) -> list[dict[str, Any]]:
+        """Every record as a dict, in key order."""
+        table = self.read()
+        if table.num_rows == 0:
+            return []
+        table = table.take(pc.sort_indices(table, [("key", "ascending")]))
+        return table.to_pylist()
+
+    def compact(self) -> None:
+        """Merge all parts into one (safe against a kill at any point)."""
+        parts = self._parts()
+        if len(parts) <= 1:
+            return
+        table = self.read()
+        name = f"part-{uuid.uuid4().hex}.parquet"
+        tmp = self.path / f".{name}.tmp"
+        with open(tmp, "wb") as handle:
+            pq.write_table(table, handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, self.path / name)
+        for part in parts:
+            part.unlink(missing_ok=True)

@@ -1,0 +1,153 @@
+"""One task of a sweep (one closed-loop run) and its key.
+
+This is the one place where the sweep meets :mod:`ehas.studies`: :func:`run_task` builds
+the design on the nominal parameters (once per process, then reused), builds the car as
+built from the task's deviations, and calls :func:`ehas.studies.run_one`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ehas.errors import EhasError, SimulationError
+from ehas.studies import StudyConfig, run_one
+from ehas.sweep.space import apply_deviations
+from ehas.sweep.tuning import design_for
+
+__all__ = ["Task", "run_task", "code_version", "WALL_CLOCK_METRICS"]
+
+WALL_CLOCK_METRICS: tuple[str, ...] = ("control_step_time_median",)
+"""Metrics measured with a wall clock; left out of the records, which must be identical
+between a serial and a distributed run."""
+
+
+@functools.cache
+def code_version() -> str:
+    """ehas version and a SHA-256 (12 hex digits) of the installed package's source.
+
+    A changed equation, design or metric gives new keys, so a resumed sweep never mixes
+    records of two versions of the code.
+    """
+    import ehas
+
+    root = Path(ehas.__file__).resolve().parent
+    digest = hashlib.sha256()
+    dirs = [root] + [Path(m.__path__[0]) for m in _layer_modules()]
+    for folder in dirs:
+        for path in sorted(folder.rglob("*.py")):
+            digest.update(path.relative_to(folder).as_posix().encode())
+            digest.update(path.read_bytes())
+    return f"{ehas.__version__}+{digest.hexdigest()[:12]}"
+
+
+def _layer_modules() -> list[Any]:
+    import ehas.design
+    import ehas.models
+    import ehas.solvers
+
+    return [ehas.models, ehas.design, ehas.solvers]
+
+
+def _canonical(value: Any) -> Any:
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _canonical(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, Mapping):
+        return {str(k): _canonical(v) for k, v in sorted(value.items())}
+    if isinstance(value, tuple | list):
+        return [_canonical(v) for v in value]
+    if isinstance(value, float):
+        return float.hex(value)  # exact, so two keys differ iff the numbers differ
+    return value
+
+
+@dataclass(frozen=True)
+class Task:
+    """One closed-loop run of a sweep.
+
+    Attributes
+    ----------
+    controller, scenario : str
+        Names as in :mod:`ehas.studies`.
+    road_seed : int
+        Seed of the random road (unused by the bump, still part of the key).
+    sample : int
+        Index of the parameter sample (or tuning point) in its sweep.
+    deviations : tuple of (name, deviation)
+        Relative parameter deviations of the car as built (:mod:`ehas.sweep.space`).
+    tuning : tuple of (knob, value)
+        Tuning of the design (:mod:`ehas.sweep.tuning`); empty: the shipped default.
+    study : StudyConfig
+        The nominal study: parameters the design is made on, speeds, durations, steps.
+    """
+
+    controller: str
+    scenario: str
+    road_seed: int
+    sample: int
+    deviations: tuple[tuple[str, float], ...]
+    tuning: tuple[tuple[str, float], ...]
+    study: StudyConfig
+
+    @functools.cached_property
+    def key(self) -> str:
+        """SHA-256 (24 hex digits) of design, parameters, road, seed and code version."""
+        spec = {"controller": self.controller, "scenario": self.scenario,
+                "road_seed": self.road_seed, "deviations": dict(self.deviations),
+                "tuning": dict(self.tuning), "study": self.study.replace(processes=1),
+                "code": code_version()}
+        text = json.dumps(_canonical(spec), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+    def describe(self) -> dict[str, Any]:
+        """The task's columns of its record."""
+        out: dict[str, Any] = {"key": self.key, "controller": self.controller,
+                               "scenario": self.scenario, "road_seed": self.road_seed,
+                               "sample": self.sample,
+                               "tuning": json.dumps(dict(self.tuning), sort_keys=True),
+                               "code_version": code_version()}
+        out.update({f"d_{name}": float(d) for name, d in self.deviations})
+        return out
+
+
+@functools.lru_cache(maxsize=64)
+def _design(controller: str, study: StudyConfig, tuning: tuple[tuple[str, float], ...]
+            ) -> Any:
+    # a design depends on (controller, nominal study, tuning) only: each worker process
+    # derives it once and reuses it for every parameter sample and road seed
+    return design_for(controller, study.params, study.control_dt, dict(tuning))
+
+
+def run_task(task: Task) -> dict[str, Any]:
+    """Run one task; return its record (the task's columns, status, error, metrics).
+
+    A run that stops with :class:`~ehas.errors.SimulationError` (a diverging design or
+    car), or a design that cannot be made (another :class:`~ehas.errors.EhasError`), gives
+    ``status = "failed"`` with the error's type and text; metrics are then absent.
+    """
+    record = task.describe()
+    try:
+        outer = _design(task.controller, task.study, task.tuning)
+        params = apply_deviations(task.study.params, dict(task.deviations))
+        config = task.study.replace(params=params, seed=task.road_seed, processes=1)
+        outcome = run_one(task.controller, task.scenario, config, outer=outer)
+    except SimulationError as exc:
+        record.update(status="failed", error=f"SimulationError: {exc}")
+        return record
+    except EhasError as exc:
+        record.update(status="failed", error=f"{type(exc).__name__}: {exc}")
+        return record
+    record.update(status="done", error="")
+    for name, value in outcome.metrics.items():
+        if name in WALL_CLOCK_METRICS:
+            continue
+        v = None if value is None else float(value)
+        record[name] = None if v is None or not math.isfinite(v) else v
+    return record
