@@ -1,0 +1,257 @@
+"""The sweep engine, store, Monte Carlo and Pareto fronts (ehas.sweep).
+
+Runs are tiny: the bump at 40 km/h (front wheels on the bump at 0.18 s) for 0.3 s, on the
+CasADi VM (no compile), so a task takes ~0.1-0.3 s.  One LocalCluster (2 workers,
+127.0.0.1, 1 GiB each) is shared by the distributed tests.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ehas.cli import main
+from ehas.studies import StudyConfig
+from ehas.sweep.engine import run_tasks
+from ehas.sweep.pareto import non_dominated
+from ehas.sweep.space import ParameterBox
+from ehas.sweep.store import RecordStore
+from ehas.sweep.task import Task, run_task
+
+STUDY = StudyConfig(bump_duration=0.3, bump_speed_kmh=40.0, compile="vm")
+
+
+def small_tasks(n: int = 3) -> list[Task]:
+    box = ParameterBox(seed=3)
+    rows = box.sample(n)
+    return [Task(c, "bump", 0, i, tuple(zip(box.names, map(float, r), strict=True)), (),
+                 STUDY) for c in ("passive", "skyhook") for i, r in enumerate(rows)]
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    from distributed import LocalCluster
+
+    c = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                     dashboard_address=None, memory_limit="1GiB")
+    try:
+        yield c
+    finally:
+        c.close(timeout=30)
+
+
+def _killing_runner(task: Task) -> dict:
+    """Kill the worker process the first time it meets sample 1 of skyhook."""
+    marker = Path(os.environ["EHAS_TEST_KILL_MARKER"])
+    if task.controller == "skyhook" and task.sample == 1 and not marker.exists():
+        marker.write_text("killed")
+        os._exit(17)
+    return run_task(task)
+
+
+def test_serial_equals_distributed_record_by_record(tmp_path, cluster) -> None:
+    tasks = small_tasks()
+    serial, dist = RecordStore(tmp_path / "s"), RecordStore(tmp_path / "d")
+    a = run_tasks(tasks, serial, workers=0, progress=False)
+    b = run_tasks(tasks, dist, scheduler=cluster.scheduler_address, progress=False)
+    assert a.as_dict() == b.as_dict() == {"done": 6, "failed": 0, "skipped": 0}
+    ra, rb = serial.records(), dist.records()
+    assert [r["key"] for r in ra] == [r["key"] for r in rb]
+    for x, y in zip(ra, rb, strict=True):
+        assert x == y  # every column, floats compared exactly
+    # the records are real runs: the bump moves the body (passive peak heave > 0.5 m/s²)
+    assert all(r["peak_heave_acc"] > 0.5 for r in ra)
+
+
+def test_killed_worker_task_is_retried_and_every_record_present(tmp_path, cluster,
+                                                                 monkeypatch) -> None:
+    import cloudpickle
+
+    marker = tmp_path / "marker"
+    monkeypatch.setenv("EHAS_TEST_KILL_MARKER", str(marker))
+    # the workers were started before the env change: give them the marker path too
+    from distributed import Client
+
+    with Client(cluster) as client:
+        client.run(lambda: os.environ.__setitem__("EHAS_TEST_KILL_MARKER", str(marker)))
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    try:
+        tasks = small_tasks()
+        store = RecordStore(tmp_path / "k")
+        stats = run_tasks(tasks, store, scheduler=cluster.scheduler_address,
+                          progress=False, runner=_killing_runner)
+    finally:
+        cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    assert marker.read_text() == "killed"  # a worker really died mid-sweep
+    assert stats.as_dict() == {"done": 6, "failed": 0, "skipped": 0}
+    assert store.keys() == {t.key for t in tasks}
+
+
+def test_resume_skips_exactly_the_finished_keys(tmp_path) -> None:
+    tasks = small_tasks(2)
+    store = RecordStore(tmp_path / "r")
+    first = run_tasks(tasks, store, workers=0, progress=False, stop_after=3)
+    assert first.done == 3
+    finished = store.keys()
+    ran: list[str] = []
+
+    def runner(task: Task) -> dict:
+        ran.append(task.key)
+        return run_task(task)
+
+    second = run_tasks(tasks, store, workers=0, progress=False, runner=runner)
+    assert second.as_dict() == {"done": 1, "failed": 0, "skipped": 3}
+    assert set(ran) == {t.key for t in tasks} - finished and len(ran) == 1
+    third = run_tasks(tasks, store, workers=0, progress=False, runner=runner)
+    assert third.as_dict() == {"done": 0, "failed": 0, "skipped": 4} and len(ran) == 1
+
+
+def test_store_survives_a_torn_write_and_compacts(tmp_path) -> None:
+    store = RecordStore(tmp_path / "st")
+    store.append([{"key": "a", "status": "done", "x": 1.0}])
+    store.append([{"key": "b", "status": "failed", "error": "E"}])
+    # a killed writer leaves only its temporary file, which readers ignore
+    (store.path / ".part-dead.parquet.tmp").write_bytes(b"PAR1 torn")
+    assert store.keys() == {"a", "b"}
+    store.compact()
+    assert len(list(store.path.glob("part-*.parquet"))) == 1
+    recs = store.records()
+    assert [r["key"] for r in recs] == ["a", "b"] and recs[0]["x"] == 1.0
+    assert recs[1]["x"] is None
+
+
+def test_diverging_sample_recorded_as_failed_with_its_error(tmp_path) -> None:
+    # a hydraulic compliance 2e4 times the nominal puts an actuator mode beyond the
+    # stability limit of RK4 at the 0.1 ms plant step: the run runs away
+    bad = Task("skyhook", "bump", 0, 7, (("bulk_modulus", 2e4 - 1.0),), (), STUDY)
+    good = small_tasks(1)
+    store = RecordStore(tmp_path / "f")
+    stats = run_tasks([bad, *good], store, workers=0, progress=False)
+    assert stats.as_dict() == {"done": 2, "failed": 1, "skipped": 0}
+    rec = next(r for r in store.records() if r["key"] == bad.key)
+    assert rec["status"] == "failed"
+    assert rec["error"].startswith("SimulationError: simulation of controller 'skyhook' "
+                                   "stopped at t = ")
+    assert rec["peak_heave_acc"] is None
+
+
+def test_key_changes_with_every_input() -> None:
+    t = small_tasks(1)[0]
+    variants = [Task(t.controller, t.scenario, 1, t.sample, t.deviations, t.tuning, t.study),
+                Task("skyhook", t.scenario, 0, t.sample, t.deviations, t.tuning, t.study),
+                Task(t.controller, t.scenario, 0, t.sample,
+                     ((t.deviations[0][0], t.deviations[0][1] + 1e-15),) + t.deviations[1:],
+                     t.tuning, t.study),
+                Task(t.controller, t.scenario, 0, t.sample, t.deviations, t.tuning,
+                     t.study.replace(bump_duration=0.31))]
+    assert len({t.key} | {v.key for v in variants}) == 5
+    again = Task(t.controller, t.scenario, 0, 99, t.deviations, t.tuning, t.study)
+    assert again.key == t.key  # the sample index is a label, not an input of the run
+
+
+def test_pareto_front_of_a_toy_family_is_the_analytic_front() -> None:
+    # family (x, y) in [0, 1]^2 with objectives f1 = x, f2 = 1 - sqrt(x) + y: for y > 0 the
+    # point (x, 0) dominates, and along y = 0 f2 falls strictly as f1 rises, so the front is
+    # exactly {y = 0}.  The sample holds every random x with y > 0 and with y = 0, so the
+    # front of the sample is the analytic front restricted to it.
+    rng = np.random.default_rng(5)
+    xs = rng.uniform(0, 1, 100)
+    x = np.concatenate([xs, xs, rng.choice(xs, 60)])
+    y = np.concatenate([np.zeros(100), rng.uniform(1e-3, 1, 160)])
+    f = np.column_stack([x, 1 - np.sqrt(x) + y])
+    mask = non_dominated(f)
+    np.testing.assert_array_equal(mask, y == 0)
+    # a third objective that trades against the others brings dominated points back
+    g = np.column_stack([f, -y])
+    assert non_dominated(g).sum() > 100
+
+
+def test_sampling_is_seeded_and_inside_the_box() -> None:
+    a, b = ParameterBox(seed=4).sample(16), ParameterBox(seed=4).sample(16)
+    np.testing.assert_array_equal(a, b)
+    box = ParameterBox(method="lhs", seed=1)
+    s = box.sample(32)
+    lows = np.array([r[0] for r in box.ranges.values()])
+    highs = np.array([r[1] for r in box.ranges.values()])
+    assert np.all(s >= lows) and np.all(s <= highs)
+    # LHS: each of the 32 strata of every parameter holds exactly one point
+    for j in range(s.shape[1]):
+        strata = np.floor((s[:, j] - lows[j]) / (highs[j] - lows[j]) * 32).astype(int)
+        assert sorted(strata) == list(range(32))
+
+
+@pytest.mark.parametrize("argv, name", [
+    (["montecarlo", "--samples", "0"], "--samples"),
+    (["montecarlo", "--samples", "x"], "--samples"),
+    (["montecarlo", "--controllers", "nope"], "--controllers"),
+    (["montecarlo", "--scenarios", "mars"], "--scenarios"),
+    (["montecarlo", "--workers", "-1"], "--workers"),
+    (["montecarlo", "--bump-duration", "-1", "--workers", "0"], "--bump-duration"),
+    (["montecarlo", "--scheduler", "localhost:1", "--samples", "1"], "--scheduler"),
+    (["pareto"], "--controllers"),
+    (["pareto", "--controllers", "lqr", "--points", "0"], "--points"),
+    (["pareto", "--controllers", "warp"], "--controllers"),
+    (["pareto", "--controllers", "lqr", "--scenario", "moon"], "--scenario"),
+])
+def test_bad_arguments_exit_2_naming_the_argument(argv, name, capsys, tmp_path) -> None:
+    code = main([*argv, "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert len(err.splitlines()) == 1 and name in err, err
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_dask_scheduler_and_worker_processes_run_a_small_sweep(tmp_path, capsys) -> None:
+    dask = shutil.which("dask", path=str(Path(sys.executable).parent)) or shutil.which("dask")
+    assert dask, "the dask command line comes with dask[distributed]"
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    env = {**os.environ, "EHAS_CACHE_DIR": os.environ.get("EHAS_CACHE_DIR",
+                                                          str(tmp_path / "cache"))}
+    procs = []
+    try:
+        procs.append(subprocess.Popen(
+            [dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
+             "--no-dashboard"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        procs.append(subprocess.Popen(
+            [dask, "worker", address, "--nworkers", "1", "--nthreads", "1",
+             "--memory-limit", "1GiB", "--no-dashboard", "--host", "127.0.0.1"],
+            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        from distributed import Client
+
+        with Client(address, timeout="60s") as client:
+            client.wait_for_workers(1, timeout=90)
+        out = tmp_path / "mc"
+        code = main(["montecarlo", "--samples", "2", "--controllers", "skyhook",
+                     "--bump-duration", "0.3", "--scheduler", address, "--out", str(out),
+                     "--json", "--no-plots"])
+        doc = json.loads(capsys.readouterr().out)
+        assert code == 0
+        assert doc["tasks"] == {"done": 4, "failed": 0, "skipped": 0}
+        assert doc["store"] == str(out / "records.parquet")
+        assert len(RecordStore(doc["store"]).keys()) == 4
+    finally:
+        for p in procs:
+            p.terminate()
+        deadline = time.monotonic() + 20
+        for p in procs:
+            try:
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(timeout=5)
+    assert all(p.poll() is not None for p in procs)
