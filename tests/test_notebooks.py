@@ -30,7 +30,8 @@ def execute(name: str, monkeypatch: pytest.MonkeyPatch) -> str:
 
 def test_every_notebook_is_tested() -> None:
     tested = {"01_derive_rmpc.ipynb", "02_fopid_actuator.ipynb",
-              "03_compare_controllers.ipynb", "04_lyapunov_checks.ipynb"}
+              "03_compare_controllers.ipynb", "04_lyapunov_checks.ipynb",
+              "05_design_space.ipynb"}
     assert {p.name for p in NOTEBOOKS.glob("*.ipynb")} == tested
 
 
@@ -70,3 +71,22 @@ def test_notebook_04_lyapunov_checks(monkeypatch: pytest.MonkeyPatch) -> None:
     for name in ("sampled_data", "hurwitz", "decoupling.rank"):
         assert any(line.startswith("FAIL") and f" {name} " in line
                    for line in outputs.splitlines()), name
+
+
+def test_notebook_05_design_space(monkeypatch: pytest.MonkeyPatch) -> None:
+    outputs = execute("05_design_space.ipynb", monkeypatch)
+    assert "tasks: {'done': 24, 'failed': 0, 'skipped': 0}" in outputs
+    assert "store: records.parquet with 24 records" in outputs
+    # every fact the conclusion states is printed by the notebook from its own numbers
+    for fact in ("rmpc median heave peak below passive: True",
+                 "rmpc worst heave peak below passive worst: True",
+                 "rmpc breaks the bump tyre limit on more cars than skyhook: True",
+                 "sprung mass is the strongest parameter of the passive heave peak: True",
+                 "no stroke limit broken: True",
+                 "lqr front beats the paper's 32.5 % heave reduction: True",
+                 "lqr front reaches a lower heave peak than skyhook front: True"):
+        assert fact in outputs, fact
+    assert "rmpc     limits broken: stroke 0/8, tyre_load 6/8" in outputs
+    assert "skyhook  limits broken: stroke 0/8, tyre_load 2/8" in outputs
+    lqr = next(line for line in outputs.splitlines() if line.startswith("lqr      front"))
+    assert "paper point reached: False" in lqr
