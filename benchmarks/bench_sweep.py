@@ -1,0 +1,156 @@
+"""Benchmark of the sweep engine (JSON on stdout).
+
+- tasks/s with 1 and 2 LocalCluster workers on the same tasks, after a warm-up task per
+  worker (the scaling target is >= 1.8x);
+- scheduling overhead per task: (workers x wall - sum of the tasks' own times) / tasks,
+  relative to the median task time (target <= 5 %);
+- a 256-sample Monte Carlo of 3 controllers (passive, skyhook, rmpc) on the bump through
+  ``ehas montecarlo`` (cluster start included): its wall time;
+- resume: the same sweep killed (SIGKILL of its process group) at about 50 % of its tasks,
+  then rerun; rerun wall over the fresh run's wall (target <= 0.55);
+- peak resident memory of each worker (ru_maxrss), under a 1.5 GiB memory limit.
+
+The machine is shared: the load average before and after is recorded.  Usage::
+
+    python benchmarks/bench_sweep.py [--samples 256] [--bump-duration 1.5] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ehas.studies import StudyConfig
+from ehas.sweep.engine import DEFAULT_MEMORY_LIMIT, run_tasks
+from ehas.sweep.space import ParameterBox
+from ehas.sweep.store import RecordStore
+from ehas.sweep.task import Task
+
+
+def _tasks(study: StudyConfig, n: int, seed: int) -> list[Task]:
+    box = ParameterBox(seed=seed)
+    rows = box.sample(n)
+    names = ("passive", "skyhook", "rmpc")
+    return [Task(names[i % 3], "bump", 0, i, tuple(zip(box.names, map(float, r),
+                                                        strict=True)), (), study)
+            for i, r in enumerate(rows)]
+
+
+def _peak_rss() -> int:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def scaling(study: StudyConfig, n_tasks: int, root: Path) -> dict:
+    from distributed import Client, LocalCluster
+
+    out = {}
+    for workers in (1, 2):
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address=None,
+                               memory_limit=DEFAULT_MEMORY_LIMIT)
+        try:
+            # warm-up: one task of each controller per worker (imports, designs)
+            warm = _tasks(study, 3 * workers, seed=100 + workers)
+            run_tasks(warm, RecordStore(root / f"warm{workers}"),
+                      scheduler=cluster.scheduler_address, progress=False)
+            tasks = _tasks(study, n_tasks, seed=7)
+            stats = run_tasks(tasks, RecordStore(root / f"scale{workers}"),
+                              scheduler=cluster.scheduler_address, progress=False)
+            with Client(cluster) as client:
+                rss = list(client.run(_peak_rss).values())
+        finally:
+            cluster.close(timeout=30)
+        own = np.array(stats.task_seconds)
+        out[workers] = {"tasks": len(tasks), "wall_seconds": stats.wall_seconds,
+                        "tasks_per_second": len(tasks) / stats.wall_seconds,
+                        "task_seconds_median": float(np.median(own)),
+                        "task_seconds_p99": float(np.percentile(own, 99)),
+                        "task_seconds_max": float(own.max()),
+                        "overhead_per_task_seconds":
+                            (workers * stats.wall_seconds - own.sum()) / len(tasks),
+                        "worker_peak_rss_bytes": rss}
+        out[workers]["overhead_fraction_of_task"] = (
+            out[workers]["overhead_per_task_seconds"] / out[workers]["task_seconds_median"])
+    return {"per_workers": out,
+            "scaling_2_over_1": out[2]["tasks_per_second"] / out[1]["tasks_per_second"]}
+
+
+def _montecarlo(out: Path, samples: int, bump_duration: float, kill_at: int | None
+                ) -> tuple[float, dict | None]:
+    cmd = [sys.executable, "-m", "ehas.cli", "montecarlo", "--samples", str(samples),
+           "--controllers", "skyhook", "rmpc", "--bump-duration", str(bump_duration),
+           "--workers", "2", "--out", str(out), "--json", "--no-plots"]
+    start = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                            start_new_session=True, text=True)
+    if kill_at is None:
+        stdout, _ = proc.communicate(timeout=7200)
+        return time.perf_counter() - start, json.loads(stdout)
+    store = RecordStore(out / "records.parquet")
+    while proc.poll() is None:
+        if len(list(store.path.glob("part-*.parquet"))) >= kill_at:
+            os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its workers, at once
+            break
+        time.sleep(0.2)
+    proc.wait(timeout=60)
+    return time.perf_counter() - start, None
+
+
+def resume(samples: int, bump_duration: float, root: Path) -> dict:
+    n_tasks = 3 * samples
+    fresh_wall, fresh = _montecarlo(root / "fresh", samples, bump_duration, None)
+    killed_wall, _ = _montecarlo(root / "killed", samples, bump_duration, n_tasks // 2)
+    kept = len(RecordStore(root / "killed" / "records.parquet").keys())
+    rerun_wall, rerun = _montecarlo(root / "killed", samples, bump_duration, None)
+    assert fresh is not None and rerun is not None
+    complete = len(RecordStore(root / "killed" / "records.parquet").keys())
+    return {"montecarlo": {"samples": samples, "controllers": 3, "tasks": n_tasks,
+                           "bump_duration": bump_duration, "wall_seconds": fresh_wall,
+                           "tasks_summary": fresh["tasks"],
+                           "tasks_per_second": n_tasks / fresh_wall},
+            "resume": {"killed_after_seconds": killed_wall, "records_kept": kept,
+                       "rerun_wall_seconds": rerun_wall, "rerun_tasks": rerun["tasks"],
+                       "records_after_rerun": complete,
+                       "rerun_over_fresh": rerun_wall / fresh_wall}}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=256)
+    ap.add_argument("--bump-duration", type=float, default=1.5)
+    ap.add_argument("--scaling-tasks", type=int, default=24)
+    ap.add_argument("--quick", action="store_true", help="16 samples, 12 scaling tasks")
+    args = ap.parse_args()
+    if args.quick:
+        args.samples, args.scaling_tasks = 16, 12
+    os.environ.setdefault("EHAS_CACHE_DIR", tempfile.mkdtemp(prefix="ehas-bench-cache-"))
+    study = StudyConfig(bump_duration=args.bump_duration, compile="vm")
+    load_before = os.getloadavg()
+    with tempfile.TemporaryDirectory(prefix="ehas-bench-sweep-") as tmp:
+        root = Path(tmp)
+        doc = {"cores": os.cpu_count(), "load_average_before": load_before,
+               "compile": "vm", "memory_limit_per_worker": DEFAULT_MEMORY_LIMIT,
+               "scaling": scaling(study, args.scaling_tasks, root)}
+        doc.update(resume(args.samples, args.bump_duration, root))
+    doc["load_average_after"] = os.getloadavg()
+    doc["targets"] = {"scaling_2_over_1 >= 1.8": doc["scaling"]["scaling_2_over_1"] >= 1.8,
+                      "overhead <= 5 % of a task": all(
+                          v["overhead_fraction_of_task"] <= 0.05
+                          for v in doc["scaling"]["per_workers"].values()),
+                      "rerun <= 55 % of fresh": doc["resume"]["rerun_over_fresh"] <= 0.55}
+    print(json.dumps(doc, indent=2))
+
+
+if __name__ == "__main__":
+    main()
