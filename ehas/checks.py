@@ -79,7 +79,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import tempfile
-import time
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -89,13 +88,46 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ehas.config import (
+    OUTPUT_SETS,
+    CheckSettings,
+    Configuration,
+    StudyConfig,
+    design_from_table,
+    load_config,
+)
+from ehas.design import codegen as cg
 from ehas.design import lyapunov as lyap
+from ehas.design.fullcar.baselines import Passive
+from ehas.design.fullcar.force_fopid import default_force_fopid
+from ehas.design.fullcar.force_loop import (
+    ForceFeedback,
+    PIForceLoop,
+    for_plant,
+    force_law_function,
+)
+from ehas.design.fullcar.rmpc import (
+    FullCarDesign,
+    FullCarRMPC,
+    RMPCController,
+    closed_loop_modes,
+)
 from ehas.design.fuzzy import RobustRMPCLaw
 from ehas.design.lyapunov import CheckResult
 from ehas.design.rmpc import RMPCLaw, chen_gains, error_dynamics_roots
+from ehas.design_cache import rmpc_controller
 from ehas.errors import CodegenError, DesignError, ParameterError, SimulationError
 from ehas.models.params import SuspensionParams
+from ehas.models.plant import Plant
 from ehas.models.vehicle import FullCar
+from ehas.solvers.protocol import offers_law
+from ehas.studies import (
+    ControllerSpec,
+    RunOutcome,
+    build_controller,
+    resolve_controller,
+    run_one,
+)
 
 __all__ = [
     "CheckResult",
@@ -117,201 +149,24 @@ __all__ = [
     "to_json",
 ]
 
-OUTPUT_SETS: Mapping[str, tuple[str, ...]] = {
-    "default": ("z", "theta", "phi", "deflection_1", "deflection_2", "deflection_3",
-                "deflection_4"),
-    "deflections": ("deflection_1", "deflection_2", "deflection_3", "deflection_4"),
-    "body": ("z", "theta", "phi"),
-}
-"""Named output choices of the ``[design]`` table."""
-
 _RANGES_KEYS = ("mass", "hydraulic_gain", "spring", "damper")
 
 
-@dataclass(frozen=True)
-class CheckSettings:
-    """Numerical settings of :func:`run_checks` (print an instance to see them explained)."""
-
-    n_samples: int = 2000
-    """Points of the residual fit and, independently, of its check (ε̄), and of G(x)."""
-    seed: int = 0
-    """Seed of ``numpy.random.default_rng`` for every sample (fit: seed, check: seed + 1)."""
-    region_half_widths: tuple[float, ...] = (
-        0.05, 0.03, 0.03, 0.03, 0.03, 0.03, 0.03,
-        0.3, 0.3, 0.6, 0.5, 0.5, 0.5, 0.5,
-        0.03, 0.03, 0.03, 0.03)
-    """Operating region, symmetric about rest, over [x (14); q (4)]: z [m], θ, φ [rad],
-    z_ui [m], ż [m/s], θ̇, φ̇ [rad/s], ż_ui [m/s], road heights [m].  The velocity ranges
-    match the default FLS ranges; the road range is the bump height (3 cm)."""
-    trajectory_duration: float = 3.0
-    """Length of each Lyapunov trajectory run [s]."""
-    trajectory_x0: tuple[float, float, float] = (0.02, 0.01, 0.01)
-    """Initial body offset (z [m], θ [rad], φ [rad]) of the trajectory runs, from rest."""
-    trajectory_road: tuple[float, float, float, float] = (0.01, 0.0, 0.0, 0.0)
-    """Constant road heights under the wheels during the trajectory runs [m] (a step the
-    road-blind law does not see)."""
-    ranges: tuple[float, float, float, float] = (0.3, 0.2, 0.2, 0.2)
-    """Relative half-ranges of the parameter box: sprung mass, hydraulic (force) gain,
-    spring stiffness, damping."""
-    lmi_s_max: float = 2.0
-    """Upper end of the bisection over the box scale (mass factor 1 ± 0.6 at s = 2)."""
-    lmi_tol: float = 0.1
-    """Resolution of the bisection in s (one parameter-dependent solve takes ~7 s)."""
-    lmi_interior_samples: int = 32
-    """Random points inside the certified box where the parameter-dependent certificate is
-    tested against the model's own closed-loop matrix."""
-    min_damping: float = 0.1
-    """Smallest accepted damping ratio of a closed-loop mode."""
-    cond_limit: float = 1e6
-    """Largest accepted condition number of G(x): above it the weighted least-squares law
-    amplifies model errors by more than 1e6."""
-    stroke_limit: float = 0.08
-    """Suspension stroke limit [m] (EQUATIONS.md §8)."""
-    tyre_rms_limit: float = 1.0 / 3.0
-    """Road holding on the random road: RMS(F_dyn)/F_static at every wheel must not exceed
-    this.  EQUATIONS.md §8 asks the dynamic tyre load to stay below the static load; on a
-    random road the largest value of a record is not a property of the design (for a
-    Gaussian load it grows like σ√(2 ln(ν D)) with the record length D, so any design fails
-    a long enough run), so the limit is read as the usual 3σ rule of vehicle dynamics: with
-    σ ≤ F_static/3 the load stays below static 99.87 % of the time.  The largest unloading
-    of the run is printed beside it."""
-    bump_tyre_factor: float = 1.1
-    """Road holding on the bump: the unloading may exceed passive's by this factor at most.
-    The point-contact tyre sees the bump edge sharply and the passive car itself unloads
-    to 1.15 on the default bump (EQUATIONS.md §3), so an absolute limit of 1 would fail
-    every controller, passive included."""
-    codegen_samples: int = 200
-    """Random states of the generated-C comparison."""
-
-    def __post_init__(self) -> None:
-        for name in ("n_samples", "seed", "codegen_samples", "lmi_interior_samples"):
-            v = getattr(self, name)
-            low = 0 if name == "seed" else 1
-            if isinstance(v, bool) or not isinstance(v, int) or v < low:
-                raise ParameterError(f"CheckSettings.{name}: got {v!r}; allowed: an integer "
-                                     f">= {low}")
-        if len(self.region_half_widths) != 18 or not all(
-                math.isfinite(v) and v >= 0 for v in self.region_half_widths):
-            raise ParameterError(f"CheckSettings.region_half_widths: got "
-                                 f"{self.region_half_widths!r}; allowed: 18 numbers >= 0")
-        if len(self.ranges) != 4 or not all(math.isfinite(v) and 0 < v < 1 for v in self.ranges):
-            raise ParameterError(f"CheckSettings.ranges: got {self.ranges!r}; allowed: four "
-                                 "relative half-ranges in (0, 1)")
-        for name in ("trajectory_duration", "lmi_s_max", "lmi_tol", "cond_limit",
-                     "stroke_limit", "tyre_rms_limit", "bump_tyre_factor"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise ParameterError(f"CheckSettings.{name}: got {v!r}; allowed: a finite "
-                                     "number > 0")
-        if self.lmi_s_max * max(self.ranges) >= 1.0:
-            raise ParameterError(f"CheckSettings.lmi_s_max: got {self.lmi_s_max!r}; allowed: "
-                                 f"< {1.0 / max(self.ranges):.4g} so that every factor stays "
-                                 "> 0")
-        if not 0.0 <= self.min_damping <= 1.0:
-            raise ParameterError(f"CheckSettings.min_damping: got {self.min_damping!r}; "
-                                 "allowed: in [0, 1]")
-
-    @classmethod
-    def quick(cls) -> CheckSettings:
-        """Fewer samples, shorter runs, a coarser bisection."""
-        return cls(n_samples=400, trajectory_duration=1.0, lmi_tol=0.25, codegen_samples=50)
-
-
-@dataclass(frozen=True)
-class CheckConfig:
-    """What :func:`run_checks` checks: parameters, study settings and the design."""
-
-    study: Any
-    """A :class:`~ehas.studies.StudyConfig` (parameters, scenarios, durations, numerics)."""
-    design: Any
-    """A force-level :class:`~ehas.design.fullcar.rmpc.FullCarDesign`."""
-    robust: bool = True
-    """Check the law with the FLS and robust terms (``rmpc``) or without (``rmpc-nominal``)."""
-    declared_degrees: tuple[int, ...] | None = None
-    """Relative degrees the design assumes (None: 2 per displacement-type output, 0 per
-    acceleration)."""
-    source: str = "defaults"
-    """Where the configuration came from."""
-
-    @property
-    def params(self) -> SuspensionParams:
-        """The parameter set."""
-        return self.study.params
-
-
-def _outputs(value: object, source: str) -> tuple[str, ...]:
-    if isinstance(value, str):
-        if value not in OUTPUT_SETS:
-            raise ParameterError(f"{source}: design.outputs = {value!r}; allowed: "
-                                 f"{', '.join(repr(k) for k in OUTPUT_SETS)} or a list of names")
-        return OUTPUT_SETS[value]
-    if isinstance(value, list | tuple) and value and all(isinstance(v, str) for v in value):
-        return tuple(value)
-    raise ParameterError(f"{source}: design.outputs = {value!r}; allowed: a name of an output "
-                         "set or a non-empty list of output names")
-
-
-def design_from_table(table: Mapping[str, Any], *, source: str = "[design]"
-                      ) -> tuple[Any, bool, tuple[int, ...] | None]:
-    """Parse a ``[design]`` table into (FullCarDesign, robust, declared degrees)."""
-    from ehas.design.fullcar.rmpc import FullCarDesign
-
-    if not isinstance(table, Mapping):
-        raise ParameterError(f"{source}: [design] must be a table, got {table!r}")
-    allowed = {"horizon", "control_order", "outputs", "robust", "output_weights",
-               "input_weight", "relative_degrees"}
-    for key in table:
-        if key not in allowed:
-            raise ParameterError(f"{source}: unknown key design.{key}; allowed keys are "
-                                 f"{sorted(allowed)}")
-    outputs = _outputs(table.get("outputs", "default"), source)
-    kwargs: dict[str, Any] = {"outputs": outputs}
-    for key in ("horizon", "control_order", "input_weight"):
-        if key in table:
-            kwargs[key] = table[key]
-    if "output_weights" in table:
-        kwargs["output_weights"] = tuple(table["output_weights"])
-    elif outputs != OUTPUT_SETS["default"]:
-        kwargs["output_weights"] = None
-    robust = table.get("robust", True)
-    if not isinstance(robust, bool):
-        raise ParameterError(f"{source}: design.robust = {robust!r}; allowed: true or false")
-    declared = table.get("relative_degrees")
-    if declared is not None:
-        if isinstance(declared, int) and not isinstance(declared, bool):
-            declared = (declared,) * len(outputs)
-        if (not isinstance(declared, list | tuple) or len(declared) != len(outputs)
-                or not all(isinstance(d, int) and not isinstance(d, bool) and d >= 0
-                           for d in declared)):
-            raise ParameterError(f"{source}: design.relative_degrees = {declared!r}; "
-                                 f"allowed: one integer >= 0 or {len(outputs)} of them")
-        declared = tuple(declared)
-    try:
-        design = FullCarDesign(**kwargs)
-    except TypeError as exc:  # pragma: no cover - keys are screened above
-        raise ParameterError(f"{source}: [design]: {exc}") from exc
-    return design, robust, declared
+CheckConfig = Configuration
+"""What :func:`run_checks` checks: study settings, the design and the ``[check]`` table
+(:class:`ehas.config.Configuration`; ``CheckConfig`` is kept as its name here)."""
 
 
 def load_check_config(path: str | Path | None) -> CheckConfig:
-    """Read a check configuration (module docstring); None gives the default design.
+    """Read a check configuration (:func:`ehas.config.load_config`); None gives the
+    default design.
 
     Raises
     ------
     ParameterError
         Unreadable file, invalid TOML, unknown keys or bad values (each naming the key).
     """
-    from ehas.design.fullcar.rmpc import FullCarDesign
-    from ehas.studies import StudyConfig, read_config, study_config_from_mapping
-
-    if path is None:
-        return CheckConfig(StudyConfig(), FullCarDesign())
-    path = Path(path)
-    data = read_config(path)
-    design_table = data.pop("design", {})
-    study = study_config_from_mapping(data, source=path.name)
-    design, robust, declared = design_from_table(design_table, source=path.name)
-    return CheckConfig(study, design, robust, declared, str(path))
+    return load_config(path)
 
 
 # --------------------------------------------------------------------------------------------
@@ -373,29 +228,71 @@ def road_blind(law: RMPCLaw | RobustRMPCLaw) -> RMPCLaw | RobustRMPCLaw:
         pseudo_inverse=_blind(law.pseudo_inverse, 1))
 
 
+@dataclass(frozen=True)
+class NominalForceLaw:
+    """The nominal law U_m of a derived full-car RMPC as a force controller.
+
+    It is built from the design already derived (no second derivation): ``rmpc`` is the
+    robust controller's own :class:`~ehas.design.fullcar.rmpc.FullCarRMPC`, whose law is
+    the nominal one.  The law reads the road only when the design says it is measured.
+    """
+
+    rmpc: FullCarRMPC
+    """The derived design."""
+    sample_time: float
+    """Controller period [s]."""
+    name: str = "rmpc-nominal"
+    """Name of the controller."""
+
+    def initial_law_state(self) -> np.ndarray:
+        """Empty: the nominal law is memoryless."""
+        return np.zeros(0)
+
+    def force_law(self) -> ca.Function:
+        """``(law_state (0), body_state (14), road (4)) -> (law_state_next, force (4))``."""
+        law = self.rmpc.law
+        w = ca.DM.zeros(law.n_w)
+        measured = self.rmpc.design.road == "measured"
+
+        def body(c: ca.SX, xb: ca.SX, q: ca.SX) -> tuple[ca.SX, ca.SX]:
+            return c, law.law(xb, w, q if measured else ca.SX.zeros(4))
+
+        return force_law_function("force_rmpc_nominal", 0, body, {"cse": True})
+
+
 @dataclass(frozen=True, eq=False)
 class DesignModel:
     """The derived design and what the checks need of it."""
 
-    fullcar: Any
-    """The :class:`~ehas.design.fullcar.rmpc.FullCarRMPC` (law, modes, degrees)."""
-    controller: Any
-    """The :class:`~ehas.design.fullcar.rmpc.RMPCController` (force law, FLS states)."""
+    fullcar: FullCarRMPC
+    """The derived law with its design report (modes, degrees)."""
+    controller: RMPCController
+    """The controller (force law, FLS states) that the runs and the export use."""
     law: RMPCLaw | RobustRMPCLaw = field(repr=False)
     """The law analysed: the robust or nominal law, road-blind if the road is unknown."""
     region: tuple[np.ndarray, np.ndarray] = field(repr=False)
     """Operating box over [x; q]."""
 
+    @property
+    def nominal(self) -> RMPCController | NominalForceLaw:
+        """The nominal force controller of the same derivation."""
+        if not self.controller.robust:
+            return self.controller
+        return NominalForceLaw(self.fullcar, self.controller.sample_time)
+
 
 def build_design(config: CheckConfig, settings: CheckSettings) -> DesignModel:
-    """Derive the design of ``config`` (raises what the derivation raises)."""
-    from ehas.design.fullcar.rmpc import RMPCController
-
+    """The design of ``config``, derived once per process (:mod:`ehas.design_cache`);
+    raises what the derivation raises."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the checks below report every warned mode
-        ctrl = RMPCController(config.params, robust=config.robust,
-                              sample_time=config.study.control_dt, design=config.design)
-    law: RMPCLaw | RobustRMPCLaw = ctrl.robust_law if config.robust else ctrl.rmpc.law
+        ctrl = rmpc_controller(config.params, robust=config.robust,
+                               sample_time=config.study.control_dt, design=config.design)
+    law: RMPCLaw | RobustRMPCLaw
+    if config.robust and ctrl.robust_law is not None:
+        law = ctrl.robust_law
+    else:
+        law = ctrl.rmpc.law
     if config.design.road == "unknown":
         law = road_blind(law)
     half = np.asarray(settings.region_half_widths, dtype=float)
@@ -467,8 +364,6 @@ def _hurwitz_check(config: CheckConfig, dm: DesignModel) -> CheckResult:
 
 def _modes_check(dm: DesignModel, config: CheckConfig, settings: CheckSettings
                  ) -> CheckResult:
-    from ehas.design.fullcar.rmpc import closed_loop_modes
-
     modes = closed_loop_modes(dm.fullcar.law, FullCar(config.params.vehicle),
                               sample_time=config.study.control_dt,
                               threshold=settings.min_damping, warn=False)
@@ -482,38 +377,33 @@ def _modes_check(dm: DesignModel, config: CheckConfig, settings: CheckSettings
                        float(worst), f">= {settings.min_damping:g}", detail)
 
 
-def _eh_modes_check(config: CheckConfig, settings: CheckSettings) -> CheckResult:
+def _force_feedback(study: StudyConfig) -> ForceFeedback:
+    if study.force_loop == "pi":
+        return PIForceLoop(study.params.hydraulics)
+    return default_force_fopid(study.params, dt=study.control_dt)
+
+
+def _eh_modes_check(config: CheckConfig, outer: Any, settings: CheckSettings,
+                    what: str = "nominal law") -> CheckResult:
     """Modes of the complete sampled loop with the EH actuators and the force loop.
 
-    The nominal controller is linearised: at the robust law's initial state (ω̂ = 0,
-    α̂ = α̂(0) = 0 by default) the FLS and robust terms and their first derivatives vanish,
-    and the update of α̂ (through |φ|) is not differentiable there.
+    For the RMPC the nominal controller is linearised: at the robust law's initial state
+    (ω̂ = 0, α̂ = α̂(0) = 0 by default) the FLS and robust terms and their first derivatives
+    vanish, and the update of α̂ (through |φ|) is not differentiable there.  ``outer`` is a
+    force controller, or a controller already composed with the EH plant.
     """
-    from ehas.design.fullcar.force_loop import PIForceLoop, for_plant
-    from ehas.design.fullcar.rmpc import RMPCController, closed_loop_modes
-    from ehas.models.plant import Plant
-
     study = config.study
     plant = Plant(study.params, "eh")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        outer = RMPCController(study.params, robust=False, sample_time=study.control_dt,
-                               design=config.design, check_modes=False)
-    if study.force_loop == "pi":
-        inner = PIForceLoop(study.params.hydraulics)
-    else:
-        from ehas.design.fullcar.force_fopid import default_force_fopid
-
-        inner = default_force_fopid(study.params, dt=study.control_dt)
     try:
-        modes = closed_loop_modes(for_plant(outer, plant, inner), plant,
-                                  sample_time=study.control_dt,
+        loop = (for_plant(outer, plant, _force_feedback(study))
+                if callable(getattr(outer, "force_law", None)) else outer)
+        modes = closed_loop_modes(loop, plant, sample_time=study.control_dt,
                                   threshold=settings.min_damping, warn=False)
     except (DesignError, ParameterError) as exc:
         return CheckResult("internal_dynamics.eh", False, "error", f">= {settings.min_damping:g}",
                            str(exc))
     freq, zeta = modes.worst_mode
-    detail = (f"EH plant + force loop + nominal law, sampled at {study.control_dt:g} s: worst "
+    detail = (f"EH plant + force loop + {what}, sampled at {study.control_dt:g} s: worst "
               f"mode {freq:.4g} Hz, zeta = {zeta:.3g}; {len(modes.poorly_damped())} distinct "
               f"modes below {settings.min_damping:g}; max |z| = "
               f"{float(np.max(np.abs(modes.sampled_eigenvalues_z))):.4g}")
@@ -695,21 +585,10 @@ def constraint_results(metrics: Mapping[str, float | None], params: SuspensionPa
     return out
 
 
-def _run_scenario(config: CheckConfig, scenario: str, duration: float | None) -> Any:
-    """The designed RMPC (through the EH actuators) on one scenario."""
-    from ehas.design.fullcar.rmpc import RMPCController
-    from ehas.studies import run_one
-
-    name = "rmpc" if config.robust else "rmpc-nominal"
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        outer = RMPCController(config.study.params, robust=config.robust,
-                               sample_time=config.study.control_dt, design=config.design)
-    return run_one(name, scenario, config.study, duration=duration, outer=outer)
-
-
-def _constraint_checks(config: CheckConfig, settings: CheckSettings, quick: bool
-                       ) -> list[CheckResult]:
+def _constraint_checks(config: CheckConfig, settings: CheckSettings, quick: bool,
+                       controller: ControllerSpec, label: str) -> list[CheckResult]:
+    """The constraint rows of ``controller`` (through the EH actuators) on the bump and
+    ISO-C, against the passive car and the same actuators commanded zero force."""
     out: list[CheckResult] = []
     for scenario in ("bump", "iso-C"):
         duration = None
@@ -717,18 +596,16 @@ def _constraint_checks(config: CheckConfig, settings: CheckSettings, quick: bool
             duration = min(2.0, config.study.bump_duration) if scenario == "bump" else min(
                 5.0, config.study.iso_duration)
         try:
-            run = _run_scenario(config, scenario, duration)
+            run: RunOutcome = run_one(controller, scenario, config.study, duration=duration,
+                                      plant="eh", label=label)
         except SimulationError as exc:
             out.append(CheckResult(f"constraints.{scenario}.run", False, "diverged",
                                    "a finite run", str(exc)[:300]))
             continue
-        from ehas.design.fullcar.baselines import Passive
-        from ehas.studies import run_one
-
         passive = run_one("passive", scenario, config.study, duration=duration).metrics
-        # the same actuators and force loop, commanded zero force (the name picks the plant)
-        zero = run_one("rmpc", scenario, config.study, duration=duration,
-                       outer=Passive()).metrics
+        # the same actuators and force loop, commanded zero force
+        zero = run_one(Passive(), scenario, config.study, duration=duration, plant="eh",
+                       label="zero force demand").metrics
         out.extend(constraint_results(run.metrics, config.params, scenario, settings,
                                       passive, zero))
     return out
@@ -747,8 +624,6 @@ def default_codegen_check(law: ca.Function, settings: CheckSettings) -> CheckRes
     Random inputs: law state uniform in [−1, 1] per entry, body state and road uniform in
     ±(0.05 m, 0.03 rad, …) of the default region, from ``default_rng(settings.seed)``.
     """
-    from ehas.design import codegen as cg
-
     half = np.asarray(settings.region_half_widths, dtype=float)
 
     def sample(rng: np.random.Generator) -> list[np.ndarray]:
@@ -778,9 +653,6 @@ def default_codegen_check(law: ca.Function, settings: CheckSettings) -> CheckRes
 
 
 def _as_config(config: object, design: object, robust: bool | None) -> CheckConfig:
-    from ehas.design.fullcar.rmpc import FullCarDesign
-    from ehas.studies import StudyConfig
-
     if config is None or isinstance(config, str | Path):
         cfg = load_check_config(config)
     elif isinstance(config, CheckConfig):
@@ -804,11 +676,38 @@ def _as_config(config: object, design: object, robust: bool | None) -> CheckConf
     return cfg
 
 
-def run_checks(config: CheckConfig | Any = None, *, design: Any = None,
+def _controller_checks(cfg: CheckConfig, controller: ControllerSpec, st: CheckSettings,
+                       quick: bool, codegen_check: CodegenHook | None,
+                       include_runs: bool) -> list[CheckResult]:
+    """The checks that apply to any controller: the modes of its complete sampled loop with
+    the EH actuators, the constraint runs and the export of its force law."""
+    obj, _, label = resolve_controller(controller, cfg.study, plant="eh",
+                                       field="check.controller")
+    built, _ = build_controller(obj, cfg.study, plant="eh", label=label,
+                                field="check.controller")
+    kind = ("a CasADi law" if offers_law(built) else
+            "a Python step (no CasADi law: not linearised, not exportable)")
+    results = [CheckResult("controller", True, label, "a controller",
+                           f"{type(obj).__name__} on the EH plant: {kind}")]
+    if offers_law(built):
+        results.append(_eh_modes_check(cfg, built, st, what=label))
+    else:
+        results.append(CheckResult("internal_dynamics.eh", False, "n/a",
+                                   f">= {st.min_damping:g}", f"{label} has no CasADi law to "
+                                   "linearise (a Python-step controller)"))
+    if include_runs:
+        results.extend(_constraint_checks(cfg, st, quick, obj, label))
+    if codegen_check is not None and callable(getattr(obj, "force_law", None)):
+        results.append(codegen_check(obj.force_law(), st))
+    return results
+
+
+def run_checks(config: CheckConfig | Any = None, *, design: FullCarDesign | None = None,
                robust: bool | None = None, quick: bool = False,
                settings: CheckSettings | None = None,
                codegen_check: CodegenHook | None = default_codegen_check,
-               include_runs: bool = True) -> list[CheckResult]:
+               include_runs: bool = True,
+               controller: ControllerSpec | None = None) -> list[CheckResult]:
     """Run every design check (module docstring) and return the results in order.
 
     Parameters
@@ -824,21 +723,31 @@ def run_checks(config: CheckConfig | Any = None, *, design: Any = None,
         :meth:`CheckSettings.quick` (unless ``settings`` is given), shorter constraint runs
         (bump 2 s, ISO-C 5 s) and the LMI at s = 1 only.
     settings : CheckSettings, optional
+        Default: the configuration's ``[check]`` table over the full or quick settings.
     codegen_check : callable or None
         The generated-C equivalence check, called with the controller's force law
         ``(law_state, body_state, road) -> (law_state_next, force)``; None leaves the check
         out of the results.
     include_runs : bool
         Run the constraint checks (closed-loop runs with the EH actuators).
+    controller : name, builder or controller object, optional
+        Check this controller instead of the configuration's RMPC design (default: the
+        configuration's ``[check] controller``): a registered name, a ``module:callable``
+        reference, a builder or an object (:mod:`ehas.studies`).  The RMPC-specific checks
+        (derivation, degrees, decoupling, Lyapunov, LMI) do not apply to it; the rows are
+        ``controller``, ``internal_dynamics.eh``, the constraint rows and, for a force law,
+        ``codegen``.
 
     Returns
     -------
     list of CheckResult
     """
     cfg = _as_config(config, design, robust)
-    st = settings or (CheckSettings.quick() if quick else CheckSettings())
+    st = settings or cfg.check_settings(quick=quick)
+    controller = cfg.controller if controller is None else controller
+    if controller is not None:
+        return _controller_checks(cfg, controller, st, quick, codegen_check, include_runs)
     results: list[CheckResult] = []
-    t0 = time.perf_counter()
     try:
         dm = build_design(cfg, st)
     except (DesignError, ParameterError) as exc:
@@ -847,12 +756,12 @@ def run_checks(config: CheckConfig | Any = None, *, design: Any = None,
     results.append(CheckResult("derivation", True, float(law.n_operations), "a law",
                                f"{type(dm.law).__name__}, {law.n_outputs} outputs, "
                                f"{law.n_operations} operations, derived in "
-                               f"{time.perf_counter() - t0:.2f} s"))
+                               f"{dm.fullcar.derivation_time:.2f} s"))
     results.append(_degrees_check(cfg, dm))
     results.extend(_decoupling_checks(dm, st))
     results.append(_hurwitz_check(cfg, dm))
     results.append(_modes_check(dm, cfg, st))
-    results.append(_eh_modes_check(cfg, st))
+    results.append(_eh_modes_check(cfg, dm.nominal, st))
     if all(r >= 1 for r in law.relative_degrees) and law.hurwitz:
         results.extend(_lyapunov_checks(dm, cfg, st))
     else:
@@ -862,7 +771,8 @@ def run_checks(config: CheckConfig | Any = None, *, design: Any = None,
     results.append(lyap.sampled_data_check(dm.law, car_plant(cfg.params), cfg.study.control_dt))
     results.append(_lmi_check(dm, cfg, st, quick))
     if include_runs:
-        results.extend(_constraint_checks(cfg, st, quick))
+        name = "rmpc" if cfg.robust else "rmpc-nominal"
+        results.extend(_constraint_checks(cfg, st, quick, dm.controller, name))
     if codegen_check is not None:
         results.append(codegen_check(dm.controller.force_law(), st))
     return results

@@ -12,6 +12,15 @@ command                does                                                  exi
 
 A usage or configuration error exits with 2 and one clear line on stderr.  With
 ``--json``, stdout carries only JSON.  Progress goes to stderr.
+
+A controller or scenario is a registered name (``ehas.registry``) or a
+``package.module:callable`` reference to the user's own builder; ``@ideal`` after a
+controller asks for ideal force actuators.
+
+Each command imports the workbench (``ehas.studies``, ``ehas.checks``) when it runs, not
+at module import: with those imports at the top, ``ehas --help`` took 4.8 s (CasADi,
+cvxpy, the design modules) instead of 0.3 s (measured on the 2-core machine under load
+5-7).  These are imports within the workbench layer; no layer below is imported here.
 """
 
 from __future__ import annotations
@@ -38,23 +47,25 @@ class _UsageError(Exception):
     pass
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from ehas.studies import CONTROLLER_NAMES, SCENARIO_NAMES
+_CONTROLLERS_HELP = ("passive, skyhook, lqr, rmpc, rmpc-nominal, qp-mpc, qp-mpc-preview, or "
+                     "package.module:callable; append @ideal for ideal actuators")
+_SCENARIOS_HELP = "bump, iso-A ... iso-H, or package.module:callable"
 
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every subcommand."""
     parser = _Parser(prog="ehas", description="Workbench for electro-hydraulic active "
                      "suspension control: design, check, compare and export controllers.")
     sub = parser.add_subparsers(dest="command", parser_class=_Parser, required=True)
-    names = ", ".join(CONTROLLER_NAMES)
 
     sim = sub.add_parser("simulate", help="one closed-loop run",
                          description="Run one controller on one scenario and print its "
                          "metrics.")
-    sim.add_argument("--controller", required=True,
-                     help=f"one of {names}; append @ideal for ideal actuators")
-    sim.add_argument("--scenario", required=True, help=", ".join(SCENARIO_NAMES))
+    sim.add_argument("--controller", required=True, help=_CONTROLLERS_HELP)
+    sim.add_argument("--scenario", required=True, help=_SCENARIOS_HELP)
     sim.add_argument("--speed", type=float, help="speed [km/h] (default 20 bump, 72 ISO)")
     sim.add_argument("--duration", type=float, help="run length [s] (default 3 bump, 20 ISO)")
-    sim.add_argument("--seed", type=int, default=0, help="road seed (default 0)")
+    sim.add_argument("--seed", type=int, help="road seed (default: the config's, else 0)")
     sim.add_argument("--config", help="TOML parameter/study file")
     sim.add_argument("--json", action="store_true", help="print JSON only")
     sim.add_argument("--plot", metavar="DIR", help="write PNG time histories to DIR")
@@ -78,11 +89,14 @@ def build_parser() -> argparse.ArgumentParser:
     chk.add_argument("--config", help="TOML design/parameter file")
     chk.add_argument("--json", action="store_true", help="print JSON only")
     chk.add_argument("--quick", action="store_true", help="shorter runs, fewer samples")
+    chk.add_argument("--controller", help="check this controller instead of the RMPC design: "
+                     + _CONTROLLERS_HELP)
 
     cg = sub.add_parser("codegen", help="export a control law as C",
                         description="Export a controller's law as self-contained C99, "
                         "compile it and verify it against Python.")
-    cg.add_argument("--controller", required=True, help=f"one of {names} (law controllers)")
+    cg.add_argument("--controller", required=True,
+                    help=_CONTROLLERS_HELP + " (controllers with a CasADi law)")
     cg.add_argument("--out", required=True, help="output folder")
     cg.add_argument("--float", action="store_true", help="single-precision build")
     cg.add_argument("--no-compile", action="store_true", help="export only")
@@ -98,30 +112,25 @@ def _split(text: str | None) -> tuple[str, ...] | None:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from ehas.report import format_metrics, run_meta
-    from ehas.studies import (
-        Progress,
-        check_scenario,
-        load_study_config,
-        parse_controller,
-        run_one,
-    )
+    from ehas import studies
+    from ehas.config import check_duration, check_seed, check_speed, load_config
+    from ehas.registry import check_scenario, parse_controller
+    from ehas.report import format_metrics, plot_time_histories, run_meta
 
-    config = load_study_config(args.config)
-    config = config.replace(seed=args.seed)
-    parse_controller(args.controller)
-    check_scenario(args.scenario)
-    if args.speed is not None and not args.speed > 0:
-        raise ParameterError(f"--speed must be > 0 km/h, got {args.speed!r}")
-    if args.duration is not None and not args.duration > 0:
-        raise ParameterError(f"--duration must be > 0 s, got {args.duration!r}")
-    progress = Progress(True)
+    config = load_config(args.config).study
+    if args.seed is not None:
+        config = config.replace(seed=check_seed(args.seed, "--seed"))
+    parse_controller(args.controller, field="--controller")
+    check_scenario(args.scenario, field="--scenario")
+    if args.speed is not None:
+        check_speed(args.speed, "--speed")
+    if args.duration is not None:
+        check_duration(args.duration, "--duration")
+    progress = studies.Progress(True)
     with progress.stage(f"simulate {args.controller} on {args.scenario}"):
-        outcome = run_one(args.controller, args.scenario, config, speed_kmh=args.speed,
-                          duration=args.duration)
+        outcome = studies.run_one(args.controller, args.scenario, config,
+                                  speed_kmh=args.speed, duration=args.duration)
     if args.plot:
-        from ehas.report import plot_time_histories
-
         out = Path(args.plot)
         out.mkdir(parents=True, exist_ok=True)
         plot_time_histories({args.controller: outcome}, args.scenario, out,
@@ -162,22 +171,23 @@ def _plot_strokes_forces(outcome, scenario: str, out: Path) -> None:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from ehas.studies import Progress, compare_and_report, load_study_config
+    from ehas import studies
+    from ehas.config import load_config
 
-    config = load_study_config(args.config)
-    changes = {}
+    config = load_config(args.config).study
+    changes: dict[str, object] = {}
     if args.controllers:
         changes["controllers"] = _split(args.controllers)
     if args.scenarios:
         changes["scenarios"] = _split(args.scenarios)
-    if args.bump_duration:
+    if args.bump_duration is not None:
         changes["bump_duration"] = args.bump_duration
-    if args.iso_duration:
+    if args.iso_duration is not None:
         changes["iso_duration"] = args.iso_duration
     if changes:
         config = config.replace(**changes)
-    doc, text = compare_and_report(config, Path(args.out), Progress(True),
-                                   plots=not args.no_plots)
+    doc, text = studies.compare_and_report(config, Path(args.out), studies.Progress(True),
+                                           plots=not args.no_plots)
     if args.json:
         print(json.dumps(doc, indent=2, allow_nan=False))
     else:
@@ -187,24 +197,31 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
-    from ehas.checks import format_table, load_check_config, run_checks, to_json
+    from ehas import checks
+    from ehas.config import load_config
+    from ehas.registry import parse_controller
 
-    config = load_check_config(args.config)
-    results = run_checks(config, quick=args.quick)
+    config = load_config(args.config)
+    if args.controller is not None:
+        parse_controller(args.controller, field="--controller")
+    results = checks.run_checks(config, quick=args.quick, controller=args.controller)
     what = {"config": config.source, "parameters": config.params.name}
     if args.json:
-        print(json.dumps({**what, **to_json(results)}, indent=2, allow_nan=False))
+        print(json.dumps({**what, **checks.to_json(results)}, indent=2, allow_nan=False))
     else:
         print(f"configuration: {what['config']}; parameters: {what['parameters']}")
-        print(format_table(results))
+        print(checks.format_table(results))
     return 0 if all(r.passed for r in results) else 1
 
 
 def _cmd_codegen(args: argparse.Namespace) -> int:
-    from ehas.studies import export_controller, load_study_config
+    from ehas import studies
+    from ehas.config import load_config
+    from ehas.registry import parse_controller
 
-    config = load_study_config(args.config)
-    summary = export_controller(args.controller, Path(args.out), config,
+    config = load_config(args.config).study
+    parse_controller(args.controller, field="--controller")
+    summary = studies.export_controller(args.controller, Path(args.out), config,
                                 precision="float" if args.float else "double",
                                 compile_and_verify=not args.no_compile)
     if args.json:

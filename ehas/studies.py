@@ -1,60 +1,95 @@
-"""Named scenarios, named controllers and the comparison study.
+"""Studies: one run, the comparison of controllers, and the export of a controller's law.
 
-Scenario names (DESIGN.md §3): ``bump`` (the paper's road test: one triangular bump per
-track, EQUATIONS.md §3) and ``iso-A`` … ``iso-H`` (random road of that ISO 8608 class).
+A controller is given as
 
-Controller names: ``passive``, ``skyhook``, ``lqr``, ``rmpc``, ``rmpc-nominal``,
-``qp-mpc`` and ``qp-mpc-preview``.  Every active controller drives the EH actuators through
-the force loop (:mod:`ehas.design.fullcar.force_loop`); append ``@ideal`` for ideal force
-actuators.  ``passive`` is always the car on its springs and dampers alone.
+* a **name**: a registered one (:mod:`ehas.registry`; built in: ``passive``, ``skyhook``,
+  ``lqr``, ``rmpc``, ``rmpc-nominal``, ``qp-mpc``, ``qp-mpc-preview``) or a
+  ``package.module:callable`` reference, optionally with the sugar ``@ideal``;
+* a **builder** ``builder(config, plant) -> controller``; or
+* a **controller object**: a force law (``force_law()``, run through the force loop on
+  the EH plant), a plant-level controller with ``for_plant(plant, feedback)`` (the
+  Python-loop QP-MPC), or a simulator controller (``step``/``reset``,
+  :class:`~ehas.solvers.protocol.Controller`).
+
+Every active controller drives the EH actuators through the force loop
+(:mod:`ehas.design.fullcar.force_loop`) unless the plant is ideal: ``plant="ideal"`` (or the
+name's ``@ideal``).  ``passive`` is always the car on its springs and dampers alone.
+
+Scenarios are names of :mod:`ehas.registry` (``bump``, ``iso-A`` … ``iso-H``, registered
+ones, references); ``bump`` runs at the study's bump speed and length, every other one at
+the random-road speed and length.
 """
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import dataclasses
-import math
+import multiprocessing
 import sys
 import time
-import tomllib
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
+import casadi as ca
 import numpy as np
 
-from ehas.errors import ParameterError
-from ehas.metrics import ride_metrics
-from ehas.models.params import (
-    DEFAULT_PRESET,
-    SuspensionParams,
-    load_preset,
-    params_from_mapping,
+from ehas import registry, report
+from ehas.config import (
+    COMPARED,
+    StudyConfig,
+    check_duration,
+    check_speed,
+    config_from_mapping,
+    load_config,
+    read_toml,
 )
+from ehas.design.codegen import (
+    ExportSettings,
+    SignalDoc,
+    compile_shared,
+    export_c,
+    float_rtol,
+    load_compiled,
+    load_ctypes,
+    verify,
+)
+from ehas.design.fullcar.baselines import LQR, stationary_rms
+from ehas.design.fullcar.force_fopid import default_force_fopid
+from ehas.design.fullcar.force_loop import ForceFeedback, PIForceLoop, for_plant
+from ehas.errors import CodegenError, ParameterError
+from ehas.metrics import ride_metrics
+from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
-from ehas.models.road import ISO8608_CLASSES, RoadProfile, bump_road, iso8608_road
-from ehas.solvers.integrate import SimulationResult, SimulationSettings, simulate
-from ehas.solvers.protocol import CasadiLawController
+from ehas.models.road import RoadProfile
+from ehas.solvers.integrate import SimulationResult, simulate
+from ehas.solvers.protocol import CasadiLawController, Controller, offers_law
 
-__all__ = ["StudyConfig", "CONTROLLER_NAMES", "SCENARIO_NAMES", "parse_controller",
-           "make_road", "build_controller", "check_scenario", "run_one", "compare", "RunOutcome",
-           "load_study_config", "Progress", "COMPARED", "read_config",
-           "study_config_from_mapping"]
+__all__ = ["StudyConfig", "CONTROLLER_NAMES", "SCENARIO_NAMES", "COMPARED", "ControllerSpec",
+           "PlantSpec", "parse_controller", "make_road", "resolve_controller",
+           "build_controller", "check_scenario",
+           "run_one", "compare", "compare_and_report", "RunOutcome", "metrics_of", "lqr_bound",
+           "load_study_config", "Progress", "read_config", "study_config_from_mapping",
+           "operating_samples", "export_controller", "closed_loop_equivalence"]
 
-CONTROLLER_NAMES: tuple[str, ...] = ("passive", "skyhook", "lqr", "rmpc", "rmpc-nominal",
-                                     "qp-mpc", "qp-mpc-preview")
-COMPARED: tuple[str, ...] = CONTROLLER_NAMES + tuple(
-    f"{n}@ideal" for n in CONTROLLER_NAMES if n != "passive")
-"""What ``ehas compare`` runs by default: every controller through the EH actuators, and
-every active one with ideal actuators too."""
-SCENARIO_NAMES: tuple[str, ...] = ("bump",) + tuple(f"iso-{c}" for c in ISO8608_CLASSES)
+CONTROLLER_NAMES: tuple[str, ...] = registry.controller_names()
+"""The built-in controller names."""
+SCENARIO_NAMES: tuple[str, ...] = registry.scenario_names()
+"""The built-in scenario names."""
+
+ControllerSpec = str | Callable[..., Any] | Any
+"""A controller name or reference, a builder ``(config, plant) -> controller``, or a
+controller object (module docstring)."""
+PlantSpec = str | Plant | None
+"""``"eh"``, ``"ideal"``, a :class:`~ehas.models.plant.Plant`, or None (by the name)."""
 
 
 class Progress:
     """Stage timing lines on stderr (``stage … done in 0.8 s``); silent when disabled."""
 
-    def __init__(self, enabled: bool = True, stream: Any = None) -> None:
+    def __init__(self, enabled: bool = True, stream: TextIO | None = None) -> None:
         self.enabled = enabled
         self.stream = stream or sys.stderr
 
@@ -73,200 +108,160 @@ class Progress:
             print(f" done in {time.perf_counter() - start:.1f} s", file=self.stream, flush=True)
 
 
-@dataclass(frozen=True)
-class StudyConfig:
-    """Settings of a study: parameters, scenarios, controllers and numerics."""
-
-    params: SuspensionParams = field(default_factory=lambda: load_preset(DEFAULT_PRESET))
-    """Vehicle and actuator parameters."""
-    controllers: tuple[str, ...] = COMPARED
-    """Controllers to compare (each may carry ``@ideal``)."""
-    scenarios: tuple[str, ...] = ("bump", "iso-C")
-    """Scenarios to run."""
-    bump_speed_kmh: float = 20.0
-    """Speed over the bump [km/h]."""
-    bump_duration: float = 3.0
-    """Length of the bump run [s]."""
-    iso_speed_kmh: float = 72.0
-    """Speed on the random road [km/h]."""
-    iso_duration: float = 20.0
-    """Length of the random-road run [s]."""
-    seed: int = 0
-    """Seed of the random road."""
-    plant_dt: float = 1e-4
-    """Plant RK4 step [s]."""
-    control_dt: float = 1e-3
-    """Controller tick [s]."""
-    force_loop: str = "auto"
-    """Force feedback of the EH loop: ``"fopid"``, ``"pi"``, or ``"auto"`` (FOPID)."""
-    processes: int = 2
-    """Worker processes of :func:`compare` (runs are independent; 1 runs in-process)."""
-
-    def __post_init__(self) -> None:
-        for name in ("bump_speed_kmh", "bump_duration", "iso_speed_kmh", "iso_duration"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ParameterError(f"study.{name} must be > 0, got {value!r}")
-        for name in self.controllers:
-            parse_controller(name)
-        for name in self.scenarios:
-            check_scenario(name)
-        if self.force_loop not in ("auto", "fopid", "pi"):
-            raise ParameterError(f"study.force_loop = {self.force_loop!r}; allowed: 'auto', "
-                                 "'fopid', 'pi'")
-        SimulationSettings(plant_dt=self.plant_dt, control_dt=self.control_dt)
-        if isinstance(self.processes, bool) or not isinstance(self.processes, int) \
-                or self.processes < 1:
-            raise ParameterError(f"study.processes must be an integer >= 1, got "
-                                 f"{self.processes!r}")
-
-    @property
-    def simulation(self) -> SimulationSettings:
-        return SimulationSettings(plant_dt=self.plant_dt, control_dt=self.control_dt)
-
-    def replace(self, **changes: Any) -> StudyConfig:
-        return dataclasses.replace(self, **changes)
+# --------------------------------------------------------------------------------------------
+# Configuration (kept names: the reader itself is ehas.config)
+# --------------------------------------------------------------------------------------------
 
 
 def read_config(path: str | Path) -> dict[str, Any]:
-    """Parse a TOML configuration file; unreadable or invalid files raise ParameterError."""
-    path = Path(path)
-    try:
-        return tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ParameterError(f"cannot read config {str(path)!r}: {exc.strerror}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"config {str(path)!r} is not valid TOML: {exc}") from exc
+    """Parse a TOML configuration file (:func:`ehas.config.read_toml`)."""
+    return read_toml(path)
 
 
 def study_config_from_mapping(data: Mapping[str, Any], *, source: str) -> StudyConfig:
-    """A :class:`StudyConfig` from parameter tables and an optional ``[study]`` table."""
-    data = dict(data)
-    study = data.pop("study", {})
-    if not isinstance(study, Mapping):
-        raise ParameterError(f"{source}: [study] must be a table")
-    params = params_from_mapping(data, source=source)
-    allowed = {f.name for f in dataclasses.fields(StudyConfig)} - {"params"}
-    for key in study:
-        if key not in allowed:
-            raise ParameterError(f"{source}: unknown key study.{key}; allowed keys are "
-                                 f"{sorted(allowed)}")
-    values = {k: tuple(v) if isinstance(v, list) else v for k, v in study.items()}
-    return StudyConfig(params=params, **values)
+    """The :class:`StudyConfig` of a parsed configuration document
+    (:func:`ehas.config.config_from_mapping`)."""
+    return config_from_mapping(data, source=source).study
 
 
 def load_study_config(path: str | Path | None) -> StudyConfig:
-    """Read a study configuration (TOML).
+    """The study settings of a configuration file (:func:`ehas.config.load_config`)."""
+    return load_config(path).study
 
-    The file may hold the parameter tables of :func:`~ehas.models.params.load_params`
-    (``preset``, ``[vehicle]``, ``[hydraulics]``) and a ``[study]`` table with any field of
-    :class:`StudyConfig` except ``params``.
-    """
-    if path is None:
-        return StudyConfig()
-    return study_config_from_mapping(read_config(path), source=Path(path).name)
+
+# --------------------------------------------------------------------------------------------
+# Names, roads and controllers
+# --------------------------------------------------------------------------------------------
 
 
 def parse_controller(name: str) -> tuple[str, bool]:
     """Split ``"lqr@ideal"`` into ``("lqr", True)``; unknown names raise ParameterError."""
-    if not isinstance(name, str):
-        raise ParameterError(f"controller name must be a string, got {name!r}")
-    base, _, suffix = name.partition("@")
-    if base not in CONTROLLER_NAMES or suffix not in ("", "ideal"):
-        allowed = ", ".join(CONTROLLER_NAMES)
-        raise ParameterError(f"controller {name!r} is unknown; allowed: {allowed}, each "
-                             "optionally with '@ideal'")
-    return base, suffix == "ideal" or base == "passive"
+    parsed = registry.parse_controller(name)
+    return parsed.base, parsed.ideal
 
 
 def check_scenario(name: str) -> None:
-    """Raise ParameterError unless ``name`` is a scenario name."""
-    if name not in SCENARIO_NAMES:
-        raise ParameterError(f"scenario {name!r} is unknown; allowed: "
-                             f"{', '.join(SCENARIO_NAMES)}")
+    """Raise ParameterError unless ``name`` is a registered scenario or a reference."""
+    registry.check_scenario(name)
 
 
 def make_road(scenario: str, params: SuspensionParams, *, speed_kmh: float,
               duration: float, seed: int = 0, dt: float = 1e-4) -> RoadProfile:
     """The road of a named scenario at the four wheels."""
-    check_scenario(scenario)
-    speed = speed_kmh / 3.6
-    wheelbase = params.vehicle.wheelbase
-    if scenario == "bump":
-        return bump_road(speed, duration, dt, wheelbase)
-    return iso8608_road(scenario.split("-", 1)[1], speed, duration, dt, wheelbase, seed=seed)
+    return registry.build_road(scenario, params, speed_kmh=speed_kmh, duration=duration, seed=seed,
+                      dt=dt)
 
 
-def _force_feedback(config: StudyConfig, plant: Plant) -> Any:
+def _force_feedback(config: StudyConfig, plant: Plant) -> ForceFeedback:
     if config.force_loop == "pi":
-        from ehas.design.fullcar.force_loop import PIForceLoop
-
         return PIForceLoop(plant.params.hydraulics)
-    from ehas.design.fullcar.force_fopid import default_force_fopid
-
     return default_force_fopid(plant.params, dt=config.control_dt)
 
 
-# Each builder returns a force controller (ehas.design.fullcar.force_loop.ForceController) or a
-# plant-level controller (the Python-loop QP-MPC, which runs its own force loop).
-def _build_skyhook(config: StudyConfig, plant: Plant) -> Any:
-    from ehas.design.fullcar.baselines import Skyhook
-
-    return Skyhook(config.params)
-
-
-def _build_lqr(config: StudyConfig, plant: Plant) -> Any:
-    from ehas.design.fullcar.baselines import LQR
-
-    return LQR(config.params, sample_time=config.control_dt)
+def _is_controller(obj: object) -> bool:
+    """A built controller: a force law, a plant-level controller, or a simulator one."""
+    return (callable(getattr(obj, "force_law", None))
+            or callable(getattr(obj, "for_plant", None))
+            or isinstance(obj, Controller))
 
 
-def _build_rmpc(config: StudyConfig, plant: Plant, *, robust: bool) -> Any:
-    from ehas.design.fullcar.rmpc import RMPCController
-
-    return RMPCController(config.params, robust=robust, sample_time=config.control_dt)
-
-
-def _build_qp(config: StudyConfig, plant: Plant, *, preview: bool) -> Any:
-    from ehas.design.fullcar.mpc import QPMPCController
-
-    return QPMPCController(config.params, preview=preview)
-
-
-_BUILDERS: Mapping[str, Callable[[StudyConfig, Plant], Any]] = {
-    "skyhook": _build_skyhook,
-    "lqr": _build_lqr,
-    "rmpc": lambda c, p: _build_rmpc(c, p, robust=True),
-    "rmpc-nominal": lambda c, p: _build_rmpc(c, p, robust=False),
-    "qp-mpc": lambda c, p: _build_qp(c, p, preview=False),
-    "qp-mpc-preview": lambda c, p: _build_qp(c, p, preview=True),
-}
+def _on_plant(built: object, plant: Plant, config: StudyConfig, *, field: str) -> Any:
+    """The simulator-ready controller of a built controller on ``plant``."""
+    inner = None if plant.kind == "ideal" else _force_feedback(config, plant)
+    if callable(getattr(built, "force_law", None)):
+        return for_plant(built, plant, inner)  # type: ignore[arg-type]
+    if callable(getattr(built, "for_plant", None)):
+        return built.for_plant(plant, inner)  # type: ignore[attr-defined]
+    if isinstance(built, Controller):
+        return built
+    raise ParameterError(f"{field}: the builder returned a {type(built).__name__}; allowed: a "
+                         "force law (force_law()), a plant-level controller (for_plant()) or a "
+                         "simulator controller (step(), reset())")
 
 
-def build_controller(name: str, config: StudyConfig, *, outer: Any = None
-                     ) -> tuple[Any, Plant]:
-    """The plant and the simulator-ready controller of a named controller.
+def _plant_for(config: StudyConfig, plant: PlantSpec, ideal: bool) -> Plant:
+    if isinstance(plant, Plant):
+        return Plant(plant.params, "ideal") if ideal else plant
+    if plant is None:
+        return Plant(config.params, "ideal" if ideal else "eh")
+    if plant not in ("eh", "ideal"):
+        raise ParameterError(f"plant = {plant!r}; allowed: 'eh', 'ideal' or a Plant")
+    return Plant(config.params, "ideal" if ideal or plant == "ideal" else "eh")
 
-    ``outer`` replaces the named controller's own design (e.g. an RMPC with another
-    :class:`~ehas.design.fullcar.rmpc.FullCarDesign`); the name still picks the plant
-    (``@ideal`` or EH) and labels the run.
+
+def resolve_controller(controller: ControllerSpec, config: StudyConfig, *,
+                       plant: PlantSpec = None, label: str | None = None,
+                       field: str = "controller") -> tuple[Any, Plant, str]:
+    """The built controller (before composition with the plant), its plant and its label.
+
+    A name or a builder is built here (``builder(config, plant)``) and checked; an object
+    is returned as it is.  See :func:`build_controller` for the arguments.
     """
-    from ehas.design.fullcar.baselines import Passive
-    from ehas.design.fullcar.force_loop import for_plant
-
-    base, ideal = parse_controller(name)
-    plant = Plant(config.params, "ideal" if ideal else "eh")
-    if base == "passive" and outer is None:
-        return for_plant(Passive(), plant), plant
-    if outer is None:
-        outer = _BUILDERS[base](config, plant)
-    if hasattr(outer, "force_law"):
-        inner = None if ideal else _force_feedback(config, plant)
-        controller = for_plant(outer, plant, inner)
+    if isinstance(controller, str):
+        parsed = registry.parse_controller(controller, field=field)
+        ideal, builder, obj = parsed.ideal, parsed.builder, None
+        label = label or controller
+    elif _is_controller(controller):
+        ideal, builder, obj = False, None, controller
+        label = label or str(getattr(controller, "name", type(controller).__name__))
+    elif callable(controller):
+        ideal, builder, obj = False, controller, None
+        label = label or getattr(controller, "__name__", "controller")
     else:
-        controller = outer.for_plant(plant, None if ideal else _force_feedback(config, plant))
-    controller.name = name
-    return controller, plant
+        raise ParameterError(f"{field} = {controller!r}: allowed: a controller name, a "
+                             "builder (config, plant) -> controller, or a controller object")
+    the_plant = _plant_for(config, plant, ideal)
+    if obj is None:
+        obj = builder(config, the_plant)  # type: ignore[misc]
+        if not _is_controller(obj):
+            raise ParameterError(f"{field} = {label!r}: its builder returned a "
+                                 f"{type(obj).__name__}; allowed: a force law (force_law()), "
+                                 "a plant-level controller (for_plant()) or a simulator "
+                                 "controller (step(), reset())")
+    return obj, the_plant, str(label)
+
+
+def build_controller(controller: ControllerSpec, config: StudyConfig, *, outer: Any = None,
+                     plant: PlantSpec = None, label: str | None = None,
+                     field: str = "controller") -> tuple[Any, Plant]:
+    """The simulator-ready controller and its plant.
+
+    Parameters
+    ----------
+    controller : name, builder or controller object
+        See the module docstring.
+    config : StudyConfig
+    outer : controller object, optional
+        Replaces the named controller's own design (e.g. an RMPC with another
+        :class:`~ehas.design.fullcar.rmpc.FullCarDesign`); the name still picks the plant
+        (``@ideal`` or EH) and labels the run.
+    plant : "eh", "ideal", Plant or None
+        The plant of an active controller (``@ideal`` in a name asks for the ideal one;
+        ``passive`` always runs on the ideal plant).  A Plant's parameters are used as
+        they are.
+    label : str, optional
+        The run's name (default: the name, or the object's ``name``).
+    field : str
+        Names the argument in error messages.
+    """
+    if outer is not None:
+        if isinstance(controller, str):
+            parsed = registry.parse_controller(controller, field=field)
+            the_plant = _plant_for(config, plant, parsed.ideal)
+            label = label or controller
+        else:
+            the_plant = _plant_for(config, plant, False)
+            label = label or str(getattr(outer, "name", "controller"))
+        obj = outer
+    else:
+        obj, the_plant, label = resolve_controller(controller, config, plant=plant,
+                                                   label=label, field=field)
+    if isinstance(plant, Plant) and plant.params is not config.params:
+        config = config.replace(params=plant.params)
+    simulated = _on_plant(obj, the_plant, config, field=field)
+    if simulated is not controller and simulated is not outer:  # a user's object keeps its name
+        simulated.name = label
+    return simulated, the_plant
 
 
 @dataclass
@@ -277,28 +272,45 @@ class RunOutcome:
     metrics: dict[str, float | None]
 
 
-def run_one(name: str, scenario: str, config: StudyConfig, *,
+def run_one(controller: ControllerSpec, scenario: str, config: StudyConfig | None = None, *,
             speed_kmh: float | None = None, duration: float | None = None,
-            outer: Any = None) -> RunOutcome:
+            outer: Any = None, plant: PlantSpec = None,
+            label: str | None = None) -> RunOutcome:
     """Run one controller on one scenario and compute its metrics.
 
-    ``outer`` optionally replaces the named controller's design (see
-    :func:`build_controller`).
+    Parameters
+    ----------
+    controller : name, builder or controller object
+        See the module docstring.
+    scenario : str
+        A scenario name or reference.
+    config : StudyConfig, optional
+        Default ``StudyConfig()``.
+    speed_kmh, duration : float, optional
+        Override the study's speed [km/h] and run length [s] of the scenario.
+    outer, plant, label
+        See :func:`build_controller`.
     """
-    check_scenario(scenario)
-    controller, plant = build_controller(name, config, outer=outer)
+    config = config or StudyConfig()
+    registry.check_scenario(scenario)
     is_bump = scenario == "bump"
-    speed = speed_kmh or (config.bump_speed_kmh if is_bump else config.iso_speed_kmh)
-    length = duration or (config.bump_duration if is_bump else config.iso_duration)
-    road = make_road(scenario, config.params, speed_kmh=speed, duration=length + 0.01,
+    speed = check_speed(speed_kmh if speed_kmh is not None else (
+        config.bump_speed_kmh if is_bump else config.iso_speed_kmh), "speed_kmh")
+    length = check_duration(duration if duration is not None else (
+        config.bump_duration if is_bump else config.iso_duration), "duration")
+    built, the_plant = build_controller(controller, config, outer=outer, plant=plant,
+                                        label=label)
+    params = the_plant.params
+    road = make_road(scenario, params, speed_kmh=speed, duration=length + 0.01,
                      seed=config.seed, dt=config.plant_dt)
-    result = simulate(plant, controller, road, config.simulation, duration=length)
-    return RunOutcome(result, metrics_of(result, config.params, plant))
+    result = simulate(the_plant, built, road, config.simulation, duration=length)
+    return RunOutcome(result, metrics_of(result, params, the_plant))
 
 
 def metrics_of(result: SimulationResult, params: SuspensionParams,
                plant: Plant) -> dict[str, float | None]:
-    """DESIGN.md §3 metrics of a run (pressure margin only for EH actuators)."""
+    """The metrics of a run (``docs/reference/metrics.md``; pressure margin only for EH
+    actuators)."""
     s = result.signals
     margin = None if plant.kind == "ideal" else s["pressure_margin"]
     steps = result.step_times if result.step_times.size else None
@@ -309,53 +321,118 @@ def metrics_of(result: SimulationResult, params: SuspensionParams,
     return out
 
 
-def compare(config: StudyConfig, progress: Progress | None = None
+def _controller_entries(controllers: Mapping[str, ControllerSpec] | Sequence[str]
+                        ) -> dict[str, ControllerSpec]:
+    if isinstance(controllers, Mapping):
+        entries = dict(controllers)
+        for label in entries:
+            if not isinstance(label, str) or not label:
+                raise ParameterError(f"controllers: label {label!r}; allowed: a non-empty "
+                                     "string")
+    elif isinstance(controllers, str) or not isinstance(controllers, Sequence):
+        raise ParameterError(f"controllers = {controllers!r}: allowed: a mapping label -> "
+                             "controller, or a list of names")
+    else:
+        entries = {}
+        for i, name in enumerate(controllers):
+            if not isinstance(name, str):
+                raise ParameterError(f"controllers[{i}] = {name!r}: allowed: a name; give "
+                                     "objects as a mapping label -> controller")
+            entries[name] = name
+    if not entries:
+        raise ParameterError("controllers: empty; allowed: at least one controller")
+    return entries
+
+
+def _portable(spec: ControllerSpec) -> bool:
+    """True when a worker process can rebuild the controller from its name alone."""
+    if not isinstance(spec, str):
+        return False
+    base = spec.rpartition("@")[0] if "@" in spec else spec
+    return registry.is_builtin(base) or registry.is_reference(base)
+
+
+def compare(config: StudyConfig | None = None, progress: Progress | None = None, *,
+            controllers: Mapping[str, ControllerSpec] | Sequence[str] | None = None,
+            plant: PlantSpec = None, scenarios: Sequence[str] | None = None
             ) -> dict[str, dict[str, RunOutcome]]:
-    """Run every controller of ``config`` on every scenario.
+    """Run every controller on every scenario.
 
-    Returns ``{scenario: {controller: RunOutcome}}``; ``passive`` is always included, as the
-    reference of the % changes.  The runs are independent and go to ``config.processes``
-    worker processes (compiled artefacts are shared through the on-disk cache).
+    Parameters
+    ----------
+    config : StudyConfig, optional
+        Default ``StudyConfig()``; its ``controllers`` and ``scenarios`` unless given here.
+    progress : Progress, optional
+    controllers : mapping or sequence, optional
+        ``{label: controller}`` (names, builders or objects, module docstring), or a list
+        of names, e.g. ``{"mine": my_block, "lqr": "lqr"}``.
+    plant : "eh", "ideal", Plant or None
+        The plant of every active controller (see :func:`build_controller`).
+    scenarios : sequence of str, optional
+
+    Returns
+    -------
+    dict
+        ``{scenario: {label: RunOutcome}}``; ``passive`` is always included, as the
+        reference of the % changes.  Runs given by built-in names or references go to
+        ``config.processes`` worker processes (compiled artefacts are shared through the
+        on-disk cache); builders, objects and names registered from Python run in this
+        process.
     """
+    config = config or StudyConfig()
     progress = progress or Progress(False)
-    names = list(dict.fromkeys(("passive",) + tuple(config.controllers)))
-    jobs = [(scenario, name) for scenario in config.scenarios for name in names]
-    out: dict[str, dict[str, RunOutcome]] = {s: {} for s in config.scenarios}
-    if config.processes == 1 or len(jobs) == 1:
-        for scenario, name in jobs:
-            with progress.stage(f"{scenario}: {name}"):
-                out[scenario][name] = run_one(name, scenario, config)
-        return out
-    import concurrent.futures as cf
-    import multiprocessing
+    entries = _controller_entries(config.controllers if controllers is None else controllers)
+    entries = {"passive": "passive", **entries} if "passive" not in entries else entries
+    scenario_list = tuple(config.scenarios if scenarios is None else scenarios)
+    if not scenario_list or isinstance(scenarios, str):
+        raise ParameterError(f"scenarios = {scenarios!r}: allowed: a non-empty list of "
+                             "scenario names")
+    for i, name in enumerate(scenario_list):
+        registry.check_scenario(name, field=f"scenarios[{i}]")
+    jobs = [(scenario, label) for scenario in scenario_list for label in entries]
+    out: dict[str, dict[str, RunOutcome]] = {s: {} for s in scenario_list}
+    portable_scenarios = all(registry.SCENARIOS.is_builtin(s) or registry.is_reference(s)
+                             for s in scenario_list)
+    pooled = [job for job in jobs if portable_scenarios and _portable(entries[job[1]])
+              and not isinstance(plant, Plant)]
+    results: dict[tuple[str, str], RunOutcome] = {}
 
-    start = time.perf_counter()
-    ctx = multiprocessing.get_context("spawn")  # no fork of a process holding CasADi state
-    with cf.ProcessPoolExecutor(max_workers=config.processes, mp_context=ctx) as pool:
-        # longest first (Python-loop OSQP runs on the random road), so the pool packs well
-        def cost(job: tuple[str, str]) -> tuple[bool, bool]:
-            return (not job[1].startswith("qp-mpc"), job[0] == "bump")
+    def run(scenario: str, label: str) -> RunOutcome:
+        return run_one(entries[label], scenario, config, plant=plant, label=label)
 
-        futures = {pool.submit(run_one, name, scenario, config): (scenario, name)
-                   for scenario, name in sorted(jobs, key=cost)}
-        results = {}
-        for future in cf.as_completed(futures):
-            scenario, name = futures[future]
-            results[(scenario, name)] = future.result()
-            if progress.enabled:
-                print(f"stage {scenario}: {name} … done at {time.perf_counter() - start:.1f} s",
-                      file=progress.stream, flush=True)
-    for scenario, name in jobs:  # keep the order of the tables
-        out[scenario][name] = results[(scenario, name)]
+    if config.processes == 1 or len(pooled) <= 1:
+        pooled = []
+    for scenario, label in jobs:
+        if (scenario, label) not in pooled:
+            with progress.stage(f"{scenario}: {label}"):
+                results[(scenario, label)] = run(scenario, label)
+    if pooled:
+        start = time.perf_counter()
+        ctx = multiprocessing.get_context("spawn")  # no fork of a process holding CasADi
+        with cf.ProcessPoolExecutor(max_workers=config.processes, mp_context=ctx) as pool:
+            # longest first (Python-loop OSQP runs on the random road), so the pool packs well
+            def cost(job: tuple[str, str]) -> tuple[bool, bool]:
+                return (not str(entries[job[1]]).startswith("qp-mpc"), job[0] == "bump")
+
+            futures = {pool.submit(run_one, entries[label], scenario, config, plant=plant,
+                                   label=label): (scenario, label)
+                       for scenario, label in sorted(pooled, key=cost)}
+            for future in cf.as_completed(futures):
+                scenario, label = futures[future]
+                results[(scenario, label)] = future.result()
+                if progress.enabled:
+                    print(f"stage {scenario}: {label} … done at "
+                          f"{time.perf_counter() - start:.1f} s", file=progress.stream,
+                          flush=True)
+    for scenario, label in jobs:  # keep the order of the tables
+        out[scenario][label] = results[(scenario, label)]
     return out
 
 
 def lqr_bound(config: StudyConfig, scenario: str) -> dict[str, float] | None:
-    """The LQR stationary RMS (the yardstick) on an ISO scenario, ``None`` for the bump."""
-    if not scenario.startswith("iso-"):
+    """The LQR stationary RMS (the yardstick) on an ISO scenario, ``None`` for others."""
+    if not (scenario.startswith("iso-") and registry.SCENARIOS.is_builtin(scenario)):
         return None
-    from ehas.design.fullcar.baselines import LQR, stationary_rms
-
     lqr = LQR(config.params, sample_time=config.control_dt, discrete=False)
     rms = stationary_rms(config.params, lqr.gain, scenario.split("-", 1)[1],
                          config.iso_speed_kmh / 3.6)
@@ -363,16 +440,20 @@ def lqr_bound(config: StudyConfig, scenario: str) -> dict[str, float] | None:
 
 
 def compare_and_report(config: StudyConfig, out_dir: Path, progress: Progress | None = None,
-                       *, plots: bool = True) -> tuple[dict[str, Any], str]:
+                       *, plots: bool = True,
+                       controllers: Mapping[str, ControllerSpec] | Sequence[str] | None = None,
+                       plant: PlantSpec = None, scenarios: Sequence[str] | None = None
+                       ) -> tuple[dict[str, Any], str]:
     """Run :func:`compare`, write ``results.json``, ``report.md`` and the figures.
 
     Returns the JSON document and the text of the tables.
     """
-    from ehas import report
-
     progress = progress or Progress(False)
     out_dir.mkdir(parents=True, exist_ok=True)
-    outcomes = compare(config, progress)
+    outcomes = compare(config, progress, controllers=controllers, plant=plant,
+                       scenarios=scenarios)
+    labels = list(_controller_entries(config.controllers if controllers is None
+                                      else controllers))
     metrics = {s: {c: o.metrics for c, o in runs.items()} for s, runs in outcomes.items()}
     sections, bounds = [], {}
     for scenario, runs in metrics.items():
@@ -390,8 +471,7 @@ def compare_and_report(config: StudyConfig, out_dir: Path, progress: Progress | 
                 report.plot_time_histories(runs, scenario, out_dir)
                 report.plot_reductions(metrics[scenario], scenario, out_dir)
     meta = report.run_meta(params=config.params.name, seed=config.seed,
-                           controllers=list(config.controllers),
-                           scenarios=list(config.scenarios),
+                           controllers=labels, scenarios=list(outcomes),
                            bump_speed_kmh=config.bump_speed_kmh,
                            iso_speed_kmh=config.iso_speed_kmh,
                            iso_duration=config.iso_duration, bump_duration=config.bump_duration,
@@ -405,17 +485,15 @@ def compare_and_report(config: StudyConfig, out_dir: Path, progress: Progress | 
     return doc, text
 
 
-def operating_samples(name: str, config: StudyConfig, *, n: int = 1000, seed: int = 0,
-                      duration: float = 1.0) -> list[list[np.ndarray]]:
-    """Law inputs (law state, plant state, road) from the operating region of a controller.
+# --------------------------------------------------------------------------------------------
+# Export
+# --------------------------------------------------------------------------------------------
 
-    The region is sampled where the law really runs: a bump run records the triples, and
-    each sample is a recorded triple (at a random tick) perturbed by ±10 % of each signal's
-    recorded range, so that states never visited together are also covered.
-    """
-    controller, plant = build_controller(name, config)
+
+def _law_samples(controller: Any, plant: Plant, config: StudyConfig, *, n: int, seed: int,
+                 duration: float) -> list[list[np.ndarray]]:
     law = controller.casadi_law()
-    road = make_road("bump", config.params, speed_kmh=config.bump_speed_kmh,
+    road = make_road("bump", plant.params, speed_kmh=config.bump_speed_kmh,
                      duration=duration + 0.01, dt=config.plant_dt)
     result = simulate(plant, controller, road, config.simulation, duration=duration)
     c = np.asarray(controller.initial_law_state(), float)
@@ -432,39 +510,42 @@ def operating_samples(name: str, config: StudyConfig, *, n: int = 1000, seed: in
             for i in picks]
 
 
-def export_controller(name: str, out_dir: Path, config: StudyConfig, *,
+def operating_samples(name: ControllerSpec, config: StudyConfig, *, n: int = 1000,
+                      seed: int = 0, duration: float = 1.0) -> list[list[np.ndarray]]:
+    """Law inputs (law state, plant state, road) from the operating region of a controller.
+
+    The region is sampled where the law really runs: a bump run records the triples, and
+    each sample is a recorded triple (at a random tick) perturbed by ±10 % of each signal's
+    recorded range, so that states never visited together are also covered.
+    """
+    controller, plant = build_controller(name, config)
+    return _law_samples(controller, plant, config, n=n, seed=seed, duration=duration)
+
+
+def export_controller(name: ControllerSpec, out_dir: Path, config: StudyConfig, *,
                       precision: str = "double", compile_and_verify: bool = True,
-                      n_verify: int = 1000) -> dict[str, Any]:
+                      n_verify: int = 1000, plant: PlantSpec = None) -> dict[str, Any]:
     """Export a controller's CasADi law as C, then compile it and verify it against Python.
 
-    Returns a summary: files, ``.c`` size, operation count, work sizes and, when compiled,
-    the verification figures.  Raises :class:`~ehas.errors.CodegenError` on a missing
-    compiler, a compile error or a failed verification.
+    The controller is built once; the samples of the verification and the closed-loop
+    comparison reuse it.  Returns a summary: files, ``.c`` size, operation count, work
+    sizes and, when compiled, the verification figures.  Raises
+    :class:`~ehas.errors.CodegenError` on a missing compiler, a compile error or a failed
+    verification.
     """
-    from ehas.design.codegen import (
-        ExportSettings,
-        SignalDoc,
-        compile_shared,
-        export_c,
-        float_rtol,
-        load_compiled,
-        load_ctypes,
-        verify,
-    )
-    from ehas.solvers.protocol import offers_law
-
-    controller, plant = build_controller(name, config)
+    controller, the_plant = build_controller(name, config, plant=plant)
+    label = controller.name
     if not offers_law(controller):
         raise ParameterError(
-            f"controller {name!r} has no CasADi law to export; for qp-mpc use "
+            f"controller {label!r} has no CasADi law to export; for qp-mpc use "
             "ehas.design.codegen.export_osqp (OSQP's own embedded code)")
     law = controller.casadi_law()
-    cname = "ehas_" + "".join(ch if ch.isalnum() else "_" for ch in name)
-    units = ", ".join(f"{s} [{_state_unit(s)}]" for s in plant.state_names)
+    cname = "ehas_" + "".join(ch if ch.isalnum() else "_" for ch in label)
+    units = ", ".join(f"{s} [{_state_unit(s)}]" for s in the_plant.state_names)
     state_doc = "controller states (force-loop filters, adaptive weights)"
-    command_unit = "N" if plant.kind == "ideal" else "A"
+    command_unit = "N" if the_plant.kind == "ideal" else "A"
     spec_in = [("law_state", law.size1_in(0), "-", state_doc),
-               ("plant_state", plant.n_states, "SI", f"measured plant state: {units}"),
+               ("plant_state", the_plant.n_states, "SI", f"measured plant state: {units}"),
                ("road", 4, "m", "road heights under the wheels FL, FR, RL, RR")]
     spec_out = [("law_state_next", law.size1_out(0), "-", "next " + state_doc),
                 ("command", 4, command_unit, "actuator command per corner FL, FR, RL, RR "
@@ -472,13 +553,13 @@ def export_controller(name: str, out_dir: Path, config: StudyConfig, *,
     # a memoryless law has an empty state, which needs no documentation row
     inputs = [SignalDoc(*spec) for spec in spec_in if spec[1] > 0]
     outputs = [SignalDoc(*spec) for spec in spec_out if spec[1] > 0]
-    samples = operating_samples(name, config, n=n_verify)
+    samples = _law_samples(controller, the_plant, config, n=n_verify, seed=0, duration=1.0)
     example = np.array([np.concatenate(s) for s in samples[:20]])
     settings = ExportSettings(name=cname, precision=precision)
     export = export_c(law, out_dir, settings=settings, inputs=inputs, outputs=outputs,
                       example_inputs_csv=example)
     summary: dict[str, Any] = {
-        "controller": name, "c_file": str(export.c_file), "header": str(export.h_file),
+        "controller": label, "c_file": str(export.c_file), "header": str(export.h_file),
         "c_size_bytes": export.c_size_bytes, "n_instructions": export.n_instructions,
         "work": {"sz_arg": export.sz_arg, "sz_res": export.sz_res, "sz_iw": export.sz_iw,
                  "sz_w": export.sz_w}, "precision": precision}
@@ -486,46 +567,36 @@ def export_controller(name: str, out_dir: Path, config: StudyConfig, *,
         library = compile_shared(export, settings=settings)
         compiled = load_ctypes(library, cname)
         rtol = 1e-12 if precision == "double" else float_rtol(export.function)
-        report = verify(export.function, compiled, samples, rtol=rtol)
-        summary.update(library=str(library), verified_samples=report.n_samples,
-                       max_abs_error=report.max_abs_error, max_rel_error=report.max_rel_error,
-                       rtol=rtol)
+        checked = verify(export.function, compiled, samples, rtol=rtol)
+        summary.update(library=str(library), verified_samples=checked.n_samples,
+                       max_abs_error=checked.max_abs_error,
+                       max_rel_error=checked.max_rel_error, rtol=rtol)
         if precision == "double":
-            summary["closed_loop_max_state_error"] = closed_loop_equivalence(
-                name, config, load_compiled(library, cname))
+            summary["closed_loop_max_state_error"] = _closed_loop_error(
+                controller, the_plant, config, load_compiled(library, cname))
     return summary
 
 
 class _ExternalLaw(CasadiLawController):
     """A controller whose law is a compiled (generated-C) function."""
 
-    def __init__(self, law: Any, like: Any) -> None:
+    def __init__(self, law: ca.Function, like: Any) -> None:
         self._external = law
         self.name = f"{like.name} (generated C)"
         self.sample_time = like.sample_time
         self._initial = np.asarray(like.initial_law_state(), float)
 
-    def casadi_law(self) -> Any:
+    def casadi_law(self) -> ca.Function:
         return self._external
 
     def initial_law_state(self) -> np.ndarray:
         return self._initial
 
 
-def closed_loop_equivalence(name: str, config: StudyConfig, compiled_law: Any, *,
-                            duration: float = 1.0, tol: float = 1e-9) -> float:
-    """Max state difference, relative to each state's range, between a bump run driven by
-    the generated C law and one driven by the Python (CasADi) law.
-
-    Both runs use the same compiled plant; the laws perform the same floating-point
-    operations, so the trajectories agree to rounding.  ``tol`` (1e-9 of the range) leaves
-    room for the growth of last-bit differences through the lightly damped hydraulic modes
-    over ``duration``.  Raises :class:`~ehas.errors.CodegenError` beyond it.
-    """
-    from ehas.errors import CodegenError
-
-    controller, plant = build_controller(name, config)
-    road = make_road("bump", config.params, speed_kmh=config.bump_speed_kmh,
+def _closed_loop_error(controller: Any, plant: Plant, config: StudyConfig,
+                       compiled_law: ca.Function, *, duration: float = 1.0,
+                       tol: float = 1e-9) -> float:
+    road = make_road("bump", plant.params, speed_kmh=config.bump_speed_kmh,
                      duration=duration + 0.01, dt=config.plant_dt)
     # the VM loop calls the generated library directly (a native loop cannot embed it)
     settings = dataclasses.replace(config.simulation, compile="vm")
@@ -535,10 +606,26 @@ def closed_loop_equivalence(name: str, config: StudyConfig, compiled_law: Any, *
     scale = np.maximum(np.ptp(python_run.states, axis=0), 1e-12)
     error = float(np.max(np.abs(c_run.states - python_run.states) / scale))
     if not error <= tol:
-        raise CodegenError(f"closed-loop bump run with the generated C law of {name!r} "
-                           f"departs from the Python run by {error:.3g} of the state range "
-                           f"(allowed {tol:g})")
+        raise CodegenError(f"closed-loop bump run with the generated C law of "
+                           f"{controller.name!r} departs from the Python run by {error:.3g} "
+                           f"of the state range (allowed {tol:g})")
     return error
+
+
+def closed_loop_equivalence(name: ControllerSpec, config: StudyConfig,
+                            compiled_law: ca.Function, *, duration: float = 1.0,
+                            tol: float = 1e-9) -> float:
+    """Max state difference, relative to each state's range, between a bump run driven by
+    the generated C law and one driven by the Python (CasADi) law.
+
+    Both runs use the same compiled plant; the laws perform the same floating-point
+    operations, so the trajectories agree to rounding.  ``tol`` (1e-9 of the range) leaves
+    room for the growth of last-bit differences through the lightly damped hydraulic modes
+    over ``duration``.  Raises :class:`~ehas.errors.CodegenError` beyond it.
+    """
+    controller, plant = build_controller(name, config)
+    return _closed_loop_error(controller, plant, config, compiled_law, duration=duration,
+                              tol=tol)
 
 
 def _state_unit(name: str) -> str:
