@@ -18,6 +18,7 @@ demo: $(VENV)
 
 test: $(VENV)
 	$(BIN)/ruff check .
+	$(BIN)/python tools/lint_imports.py
 	MPLBACKEND=Agg EHAS_NO_PLOTS=1 $(BIN)/python -m pytest -q
 
 bench: $(VENV)
@@ -25,6 +26,7 @@ bench: $(VENV)
 
 lint: $(VENV)
 	$(BIN)/ruff check .
+	$(BIN)/python tools/lint_imports.py
 
 clean:
 	rm -rf $(VENV) ehas-out .pytest_cache .ruff_cache
