@@ -16,7 +16,7 @@ optional ``[study]`` table (the fields of :class:`~ehas.studies.StudyConfig`) an
     input_weight = 1e-9      # optional R
     relative_degrees = 2     # optional: the degree(s) the design assumes
 
-Output choices: ``"default"`` = z, θ, φ and the four deflections (EQUATIONS.md §4);
+Output choices: ``"default"`` = z, θ, φ and the four deflections (docs/theory/equations.md §4);
 ``"deflections"`` = the four deflections; ``"body"`` = z, θ, φ; or any list of names of
 :data:`~ehas.design.fullcar.rmpc.OUTPUT_CHOICES`.
 
@@ -63,7 +63,7 @@ The checks (names as printed):
     the force law exported to C, compiled and compared with Python on random states
     (PASS within 1e-12 relative); a hook the caller may replace.
 
-Parameter box (EQUATIONS.md §6): sprung mass ±30 %, hydraulic gain ±20 % (at the force
+Parameter box (docs/theory/equations.md §6): sprung mass ±30 %, hydraulic gain ±20 % (at the force
 level, the gain from commanded to delivered force: the plant's input matrix is scaled),
 spring stiffness and damping ±20 % (all corners together).  The closed-loop matrix is
 multi-affine in (1/m, k, c, gain), so the vertices cover the box (see
@@ -541,7 +541,7 @@ def constraint_results(metrics: Mapping[str, float | None], params: SuspensionPa
                        passive: Mapping[str, float | None] | None = None,
                        zero_demand: Mapping[str, float | None] | None = None
                        ) -> list[CheckResult]:
-    """The four constraint checks of one run from its metrics (DESIGN.md §3 names).
+    """The four constraint checks of one run from its metrics (docs/conventions.md names).
 
     Road holding: on the bump the unloading ratio ``max_tyre_unload_ratio`` may exceed the
     passive car's (``passive``, its metrics) by ``bump_tyre_factor`` at most (without

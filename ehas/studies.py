@@ -309,8 +309,8 @@ def run_one(controller: ControllerSpec, scenario: str, config: StudyConfig | Non
 
 def metrics_of(result: SimulationResult, params: SuspensionParams,
                plant: Plant) -> dict[str, float | None]:
-    """The metrics of a run (``docs/reference/metrics.md``; pressure margin only for EH
-    actuators)."""
+    """The metrics of a run (names and units: ``docs/conventions.md``; pressure margin only
+    for EH actuators)."""
     s = result.signals
     margin = None if plant.kind == "ideal" else s["pressure_margin"]
     steps = result.step_times if result.step_times.size else None
