@@ -78,10 +78,17 @@ OUTPUT_SETS: Mapping[str, tuple[str, ...]] = {
 # --------------------------------------------------------------------------------------------
 
 
+def _show(value: object) -> str:
+    """A value as the file wrote it (TOML booleans are lower case)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(value)
+
+
 def _number(name: str, value: object, low: float, high: float, unit: str = "") -> float:
     """A finite real in (low, high]; booleans and strings are refused."""
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ParameterError(f"{name} = {value!r}: allowed: a number in ({low:g}, {high:g}]"
+        raise ParameterError(f"{name} = {_show(value)}: allowed: a number in ({low:g}, {high:g}]"
                              f"{' ' + unit if unit else ''}")
     if isinstance(value, int) and abs(value) > MAX_INTEGER:
         raise ParameterError(f"{name}: an integer of {len(str(abs(value)))} digits; allowed: "
@@ -96,7 +103,7 @@ def _number(name: str, value: object, low: float, high: float, unit: str = "") -
 def _integer(name: str, value: object, low: int, high: int) -> int:
     """An integer in [low, high]; booleans, floats and strings are refused."""
     if isinstance(value, bool) or not isinstance(value, int):
-        raise ParameterError(f"{name} = {value!r}: allowed: an integer in [{low}, {high}]")
+        raise ParameterError(f"{name} = {_show(value)}: allowed: an integer in [{low}, {high}]")
     if not low <= value <= high:
         digits = len(str(abs(value)))
         shown = value if abs(value) <= MAX_INTEGER else f"an integer of {digits} digits"

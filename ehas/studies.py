@@ -6,7 +6,9 @@ A controller is given as
   ``lqr``, ``rmpc``, ``rmpc-nominal``, ``qp-mpc``, ``qp-mpc-preview``) or a
   ``package.module:callable`` reference, optionally with the sugar ``@ideal``;
 * a **builder** ``builder(config, plant) -> controller``; or
-* a **controller object**: a force law (``force_law()``, run through the force loop on
+* a **controller object**: a :class:`~ehas.solvers.block.Block` (a force law
+  ``(body_state, road) -> force`` or a controller ``(plant_state, road) -> command``, see
+  :mod:`ehas.block_adapters`), a force law (``force_law()``, run through the force loop on
   the EH plant), a plant-level controller with ``for_plant(plant, feedback)`` (the
   Python-loop QP-MPC), or a simulator controller (``step``/``reset``,
   :class:`~ehas.solvers.protocol.Controller`).
@@ -37,6 +39,7 @@ import casadi as ca
 import numpy as np
 
 from ehas import registry, report
+from ehas.block_adapters import as_controller
 from ehas.config import (
     COMPARED,
     StudyConfig,
@@ -64,6 +67,7 @@ from ehas.metrics import ride_metrics
 from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
 from ehas.models.road import RoadProfile
+from ehas.solvers.block import Block
 from ehas.solvers.integrate import SimulationResult, simulate
 from ehas.solvers.protocol import CasadiLawController, Controller, offers_law
 
@@ -159,8 +163,9 @@ def _force_feedback(config: StudyConfig, plant: Plant) -> ForceFeedback:
 
 
 def _is_controller(obj: object) -> bool:
-    """A built controller: a force law, a plant-level controller, or a simulator one."""
-    return (callable(getattr(obj, "force_law", None))
+    """A built controller: a block, a force law, a plant-level controller, or a simulator
+    one."""
+    return (isinstance(obj, Block) or callable(getattr(obj, "force_law", None))
             or callable(getattr(obj, "for_plant", None))
             or isinstance(obj, Controller))
 
@@ -218,6 +223,9 @@ def resolve_controller(controller: ControllerSpec, config: StudyConfig, *,
                                  f"{type(obj).__name__}; allowed: a force law (force_law()), "
                                  "a plant-level controller (for_plant()) or a simulator "
                                  "controller (step(), reset())")
+    if isinstance(obj, Block):
+        obj = as_controller(obj, sample_time=config.control_dt,
+                            n_plant_states=the_plant.n_states, field=field)
     return obj, the_plant, str(label)
 
 
@@ -253,13 +261,16 @@ def build_controller(controller: ControllerSpec, config: StudyConfig, *, outer: 
             the_plant = _plant_for(config, plant, False)
             label = label or str(getattr(outer, "name", "controller"))
         obj = outer
+        if isinstance(obj, Block):
+            obj = as_controller(obj, sample_time=config.control_dt,
+                                n_plant_states=the_plant.n_states, field=field)
     else:
         obj, the_plant, label = resolve_controller(controller, config, plant=plant,
                                                    label=label, field=field)
     if isinstance(plant, Plant) and plant.params is not config.params:
         config = config.replace(params=plant.params)
     simulated = _on_plant(obj, the_plant, config, field=field)
-    if simulated is not controller and simulated is not outer:  # a user's object keeps its name
+    if not any(simulated is o for o in (controller, outer)):  # a user's object keeps its name
         simulated.name = label
     return simulated, the_plant
 
