@@ -57,7 +57,7 @@ def scaling(study: StudyConfig, n_tasks: int, root: Path) -> dict:
     out = {}
     for workers in (1, 2):
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", dashboard_address=None,
+                               host="127.0.0.1", dashboard_address="127.0.0.1:0",
                                memory_limit=DEFAULT_MEMORY_LIMIT)
         try:
             # warm-up: one task of each controller per worker (imports, designs)

@@ -1,7 +1,8 @@
 """Run sweep tasks on Dask (or in this process), writing each record as it arrives.
 
 - **Cluster:** a :class:`distributed.LocalCluster` by default (one single-threaded worker
-  process per core, listening on 127.0.0.1 only, a memory limit per worker), or an
+  process per core, a memory limit per worker; scheduler, workers and the scheduler's
+  HTTP endpoint listen on 127.0.0.1 only, the latter on a free port), or an
   existing scheduler given by its address (``tcp://host:port``).  ``workers = 0`` runs the
   tasks in this process, without Dask.
 - **Resume:** tasks whose key is in the store are skipped.  Failed tasks are finished
@@ -102,7 +103,7 @@ def _client(scheduler: str | None, workers: int, memory_limit: str) -> tuple[Any
         except OSError as exc:
             raise ParameterError(f"--scheduler {scheduler!r}: cannot connect ({exc})") from exc
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           host="127.0.0.1", dashboard_address=None,
+                           host="127.0.0.1", dashboard_address="127.0.0.1:0",
                            memory_limit=memory_limit, silence_logs=logging.ERROR)
     return Client(cluster), cluster
 

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from scipy.stats import spearmanr
 
+from ehas.checks import CheckSettings, constraint_results
 from ehas.studies import StudyConfig
 from ehas.sweep.config import SweepSettings
 from ehas.sweep.engine import SweepStats, run_tasks
@@ -87,8 +88,6 @@ def _metric_names(records: Sequence[Mapping[str, Any]]) -> list[str]:
 
 def _limits(rec: Mapping[str, Any], passive: Mapping[str, Any] | None, study: StudyConfig,
             param_names: Sequence[str]) -> list[Any]:
-    from ehas.checks import CheckSettings, constraint_results
-
     deviations = {n: rec[f"d_{n}"] for n in param_names}
     params = apply_deviations(study.params, deviations)
     rows = constraint_results(rec, params, rec["scenario"], CheckSettings(), passive)

@@ -17,6 +17,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import ehas
+import ehas.design
+import ehas.models
+import ehas.solvers
 from ehas.errors import EhasError, SimulationError
 from ehas.studies import StudyConfig, run_one
 from ehas.sweep.space import apply_deviations
@@ -36,24 +40,14 @@ def code_version() -> str:
     A changed equation, design or metric gives new keys, so a resumed sweep never mixes
     records of two versions of the code.
     """
-    import ehas
-
     root = Path(ehas.__file__).resolve().parent
     digest = hashlib.sha256()
-    dirs = [root] + [Path(m.__path__[0]) for m in _layer_modules()]
+    dirs = [root] + [Path(m.__path__[0]) for m in (ehas.models, ehas.design, ehas.solvers)]
     for folder in dirs:
         for path in sorted(folder.rglob("*.py")):
             digest.update(path.relative_to(folder).as_posix().encode())
             digest.update(path.read_bytes())
     return f"{ehas.__version__}+{digest.hexdigest()[:12]}"
-
-
-def _layer_modules() -> list[Any]:
-    import ehas.design
-    import ehas.models
-    import ehas.solvers
-
-    return [ehas.models, ehas.design, ehas.solvers]
 
 
 def _canonical(value: Any) -> Any:

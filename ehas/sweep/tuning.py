@@ -17,7 +17,9 @@ family                             knobs (default range, sampled on a log scale)
 =================================  ===================================================
 
 An empty tuning is the shipped default design.  Every design is made on the nominal
-parameters of the study (the controller does not know the car as built).
+parameters of the study (the controller does not know the car as built).  A controller of
+another family (a registered or ``module:callable`` one) has no knobs here and no design of
+its own: :func:`ehas.studies.run_one` builds it by its name, for the car it runs on.
 """
 
 from __future__ import annotations
@@ -28,6 +30,9 @@ import warnings
 from collections.abc import Mapping
 from typing import Any
 
+from ehas.design.fullcar import baselines
+from ehas.design.fullcar.mpc import QPMPCController
+from ehas.design.fullcar.rmpc import FullCarDesign, RMPCController
 from ehas.errors import ParameterError
 from ehas.models.params import SuspensionParams
 
@@ -69,14 +74,10 @@ def design_for(controller: str, params: SuspensionParams, control_dt: float,
 
     Returns the object :func:`ehas.studies.run_one` takes as ``outer``.
     """
-    from ehas.design.fullcar import baselines
-    from ehas.design.fullcar.mpc import QPMPCController
-    from ehas.design.fullcar.rmpc import FullCarDesign, RMPCController
-
     base = controller.partition("@")[0]
     family = family_of(controller)
     _check_tuning(family, tuning)
-    if base == "passive":
+    if base == "passive" or family not in TUNING_RANGES:
         return None
     if family == "skyhook":
         factor = tuning.get("gain_factor", None)

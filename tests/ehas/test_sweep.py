@@ -42,7 +42,7 @@ def cluster():
     from distributed import LocalCluster
 
     c = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                     dashboard_address=None, memory_limit="1GiB")
+                     dashboard_address="127.0.0.1:0", memory_limit="1GiB")
     try:
         yield c
     finally:
@@ -226,10 +226,12 @@ def test_dask_scheduler_and_worker_processes_run_a_small_sweep(tmp_path, capsys)
     try:
         procs.append(subprocess.Popen(
             [dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
-             "--no-dashboard"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+             "--no-dashboard", "--dashboard-address", "127.0.0.1:0"], env=env,
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         procs.append(subprocess.Popen(
             [dask, "worker", address, "--nworkers", "1", "--nthreads", "1",
-             "--memory-limit", "1GiB", "--no-dashboard", "--host", "127.0.0.1"],
+             "--memory-limit", "1GiB", "--no-dashboard", "--dashboard-address",
+             "127.0.0.1:0", "--host", "127.0.0.1"],
             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         from distributed import Client
 
