@@ -257,3 +257,41 @@ def test_dask_scheduler_and_worker_processes_run_a_small_sweep(tmp_path, capsys)
                 p.kill()
                 p.wait(timeout=5)
     assert all(p.poll() is not None for p in procs)
+
+
+def test_analysis_counts_limits_worst_case_and_rank_correlation() -> None:
+    from ehas.sweep.montecarlo import analyse, wilson_interval
+
+    # synthetic records: the stroke grows with the mass deviation, so the worst stroke is
+    # the heaviest car and Spearman's rho of stroke with mass is exactly +1; strokes 0.09
+    # and 0.10 break the 0.08 m limit (2 of 4); the force limit is A_p P_s of each car
+    fmax = STUDY.params.hydraulics.max_force
+    rows = []
+    for i, (dm, stroke, force) in enumerate([(-0.2, 0.05, 0.5), (-0.1, 0.07, 0.5),
+                                             (0.1, 0.09, 0.5), (0.2, 0.10, 1.01)]):
+        base = {"key": f"k{i}", "scenario": "bump", "road_seed": 0, "sample": i,
+                "status": "done", "error": "", "d_sprung_mass": dm,
+                "max_tyre_unload_ratio": 1.0, "rms_tyre_load_ratio": 0.1,
+                "min_pressure_margin": 1e6}
+        rows.append({**base, "controller": "passive", "max_stroke": 0.03,
+                     "max_actuator_force": 0.0, "peak_heave_acc": 1.0})
+        rows.append({**base, "controller": "lqr", "max_stroke": stroke,
+                     "max_actuator_force": force * fmax, "peak_heave_acc": 2.0 + dm,
+                     "max_tyre_unload_ratio": 1.0 + 0.1 * i})
+    rows.append({"key": "bad", "controller": "lqr", "scenario": "bump", "road_seed": 0,
+                 "sample": 9, "status": "failed", "error": "SimulationError: runaway",
+                 "d_sprung_mass": 0.0})
+    out = analyse(rows, STUDY, ["sprung_mass"])["bump"]["lqr"]
+    assert (out["n"], out["done"], out["failed"]) == (5, 4, 1)
+    # the failed run counts as breaking every limit: 2 + 1 of 5
+    assert out["limits"]["stroke"]["broken"] == 3 and out["limits"]["stroke"]["n"] == 5
+    assert out["limits"]["force"]["broken"] == 2  # 1.01 A_p P_s and the failed run
+    # tyre unloading vs 1.1 x passive (1.0) of the same car: 1.2 and 1.3 break it
+    assert out["limits"]["tyre_load"]["broken"] == 3
+    assert out["worst"]["max_stroke"]["sample"] == 3
+    assert out["worst"]["max_stroke"]["deviations"] == {"sprung_mass": 0.2}
+    assert out["sensitivity"]["max_stroke"]["sprung_mass"] == pytest.approx(1.0)
+    assert out["sensitivity"]["peak_heave_acc"]["sprung_mass"] == pytest.approx(1.0)
+    # Wilson interval: 0 of 4 gives (0, z^2 / (n + z^2)) = (0, 0.4899) for z = 1.96
+    lo, hi = wilson_interval(0, 4)
+    assert lo == 0.0 and hi == pytest.approx(1.96**2 / (4 + 1.96**2), rel=1e-12)
