@@ -295,3 +295,25 @@ def test_analysis_counts_limits_worst_case_and_rank_correlation() -> None:
     # Wilson interval: 0 of 4 gives (0, z^2 / (n + z^2)) = (0, 0.4899) for z = 1.96
     lo, hi = wilson_interval(0, 4)
     assert lo == 0.0 and hi == pytest.approx(1.96**2 / (4 + 1.96**2), rel=1e-12)
+
+
+def test_sweep_config_tables(tmp_path) -> None:
+    from ehas.errors import ParameterError
+    from ehas.sweep.config import load_sweep_config
+
+    path = tmp_path / "c.toml"
+    path.write_text('[study]\nbump_duration = 0.5\n[sweep]\nsamples = 3\nmethod = "lhs"\n'
+                    'road_seeds = [0, 1]\ncontrollers = ["skyhook"]\n'
+                    '[sweep.ranges]\nsprung_mass = [-0.1, 0.1]\n'
+                    '[pareto]\npoints = 2\n[pareto.ranges.skyhook]\ngain_factor = [0.5, 1]\n')
+    study, mc, pareto = load_sweep_config(path)
+    assert study.bump_duration == 0.5 and study.compile == "vm"
+    assert mc.samples == 3 and mc.box.method == "lhs" and mc.road_seeds == (0, 1)
+    assert mc.box.ranges == {"sprung_mass": (-0.1, 0.1)}
+    assert pareto.points == 2 and pareto.knobs("skyhook") == {"gain_factor": [0.5, 1]}
+    path.write_text("[sweep]\nsamples = 3\nbogus = 1\n")
+    with pytest.raises(ParameterError, match="sweep.bogus"):
+        load_sweep_config(path)
+    path.write_text("[sweep.ranges]\nsprung_mass = [0.3, -0.3]\n")
+    with pytest.raises(ParameterError, match="sweep.ranges.sprung_mass"):
+        load_sweep_config(path)
