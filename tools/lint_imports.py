@@ -47,7 +47,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="ehas-lint-imports-") as tmp:
         build_tree(Path(tmp))
         env = {**os.environ, "PYTHONPATH": tmp}
-        return subprocess.run([exe, "--config", str(ROOT / "pyproject.toml"), "--no-cache",
+        return subprocess.run([exe, str(ROOT / "pyproject.toml"), "--no-cache",
                                *sys.argv[1:]], cwd=tmp, env=env, check=False).returncode
 
 

@@ -125,10 +125,33 @@ def test_check_on_the_default_design_exits_0() -> None:
     assert {"lmi.robust_margin", "internal_dynamics.eh", "codegen"} <= names
 
 
-def test_check_on_the_seed_actuator_fails_road_holding_with_the_actuator_named() -> None:
-    proc = run_cli("check", "--quick", "--json", "--config", str(DATA / "seed_actuator.toml"))
-    assert proc.returncode == 1
-    doc = json.loads(proc.stdout)
+@pytest.fixture
+def derivations(monkeypatch):
+    """Counts the calls of the RMPC derivation engine, from an empty design cache."""
+    import ehas.design.fullcar.rmpc as fullcar_rmpc
+    from ehas.design_cache import DEFAULT_CACHE
+
+    DEFAULT_CACHE.clear()
+    calls: list[int] = []
+    engine = fullcar_rmpc.derive_rmpc
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return engine(*args, **kwargs)
+
+    monkeypatch.setattr(fullcar_rmpc, "derive_rmpc", counted)
+    yield calls
+    DEFAULT_CACHE.clear()
+
+
+def test_check_on_the_seed_actuator_fails_road_holding_with_the_actuator_named(
+        capsys, derivations) -> None:
+    code = main(["check", "--quick", "--json", "--config", str(DATA / "seed_actuator.toml")])
+    assert code == 1
+    # the whole check (design checks, EH modes, both constraint runs, codegen) derives its
+    # design once; before the design cache it derived it four times
+    assert len(derivations) == 1
+    doc = json.loads(capsys.readouterr().out)
     assert doc["parameters"] == "seed_actuator.toml (preset seed)" and not doc["passed"]
     rows = {r["name"]: r for r in doc["checks"]}
     bump = rows["constraints.bump.tyre_load"]
@@ -143,11 +166,15 @@ def test_check_on_the_seed_actuator_fails_road_holding_with_the_actuator_named()
 
 
 @pytest.mark.parametrize("controller", ["skyhook", "rmpc"])
-def test_codegen_exports_compiles_and_verifies(tmp_path, controller: str) -> None:
-    proc = run_cli("codegen", "--controller", controller, "--out", str(tmp_path / "sky"),
-                   "--json")
-    assert proc.returncode == 0, proc.stderr
-    doc = json.loads(proc.stdout)
+def test_codegen_exports_compiles_and_verifies(tmp_path, controller: str, capsys,
+                                               derivations) -> None:
+    code = main(["codegen", "--controller", controller, "--out", str(tmp_path / "sky"),
+                 "--json"])
+    assert code == 0, capsys.readouterr().err
+    # export, operating samples and the closed-loop comparison share one build (before:
+    # three derivations of the rmpc design)
+    assert len(derivations) == (1 if controller == "rmpc" else 0)
+    doc = json.loads(capsys.readouterr().out)
     # the law (with the FOPID force loop and, for rmpc, the adaptive FLS and robust
     # states), compiled from the generated C: the
     # same operations in the same order as CasADi's VM, so 1000 operating-region samples
