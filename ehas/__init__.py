@@ -33,9 +33,13 @@ _LAZY = {
     "LQR": "ehas.design.fullcar.baselines",
     "derive_rmpc": "ehas.design.rmpc",
     "chen_gains": "ehas.design.rmpc",
-    "StudyConfig": "ehas.studies",
+    "StudyConfig": "ehas.config",
+    "load_config": "ehas.config",
     "run_one": "ehas.studies",
     "compare": "ehas.studies",
+    "register_controller": "ehas.registry",
+    "register_scenario": "ehas.registry",
+    "run_checks": "ehas.checks",
 }
 
 __all__ = ["__version__", *_LAZY]

@@ -1,14 +1,15 @@
 """The design checks behind ``ehas check``: every check of the full-car RMPC, PASS/FAIL with
 its figure.
 
-A check configuration is a TOML file with the parameter tables of
-:func:`~ehas.models.params.load_params` (``preset``, ``[vehicle]``, ``[hydraulics]``), an
-optional ``[study]`` table (the fields of :class:`~ehas.studies.StudyConfig`) and a
-``[design]`` table::
+A check configuration is read by :func:`ehas.config.load_config`
+(``docs/reference/configuration.md``): the parameter tables (``preset``, ``[vehicle]``,
+``[hydraulics]``, or the same inside ``[params]``), an optional ``[study]`` table (the
+fields of :class:`~ehas.config.StudyConfig`), an optional ``[check]`` table (the fields of
+:class:`~ehas.config.CheckSettings`, and ``controller``) and a ``[design]`` table::
 
     [design]
-    horizon = 0.2            # T [s]
-    control_order = 0        # r
+    horizon = 0.2            # T [s], in (0, 100]
+    control_order = 0        # r, in [0, 5]
     outputs = "default"      # "default" | "deflections" | "body" | a list of names
     robust = true            # the FLS and robust terms (rmpc) or not (rmpc-nominal)
     output_weights = [...]   # optional diagonal of Q (default: the tuned one for
@@ -19,6 +20,14 @@ optional ``[study]`` table (the fields of :class:`~ehas.studies.StudyConfig`) an
 Output choices: ``"default"`` = z, θ, φ and the four deflections (docs/theory/equations.md §4);
 ``"deflections"`` = the four deflections; ``"body"`` = z, θ, φ; or any list of names of
 :data:`~ehas.design.fullcar.rmpc.OUTPUT_CHOICES`.
+
+The design is derived once per process (:mod:`ehas.design_cache`): the design checks,
+the EH mode analysis, the constraint runs and the export all use that one derivation.
+
+A controller other than the RMPC design (``run_checks(controller=...)``, ``ehas check
+--controller``, ``[check] controller``: a registered name, a ``module:callable`` reference,
+a builder or a block) gets the checks that apply to any controller: ``controller``,
+``internal_dynamics.eh``, the ``constraints.*`` rows and, for a force law, ``codegen``.
 
 The checks (names as printed):
 
