@@ -18,8 +18,8 @@ A controller or scenario is a registered name (``ehas.registry``) or a
 controller asks for ideal force actuators.
 
 Each command imports the workbench (``ehas.studies``, ``ehas.checks``) when it runs, not
-at module import: with those imports at the top, ``ehas --help`` took 4.8 s (CasADi,
-cvxpy, the design modules) instead of 0.3 s (measured on the 2-core machine under load
+at module import: with those imports at the top, ``ehas --help`` took 4.8-5.8 s (CasADi,
+cvxpy, the design modules) instead of 0.28 s (measured on the 2-core machine under load
 5-7).  These are imports within the workbench layer; no layer below is imported here.
 """
 
