@@ -113,6 +113,7 @@ from ehas.design.fullcar.force_loop import (
     ForceFeedback,
     PIForceLoop,
     for_plant,
+    force_block,
     force_law_function,
 )
 from ehas.design.fullcar.rmpc import (
@@ -129,7 +130,7 @@ from ehas.errors import CodegenError, DesignError, ParameterError, SimulationErr
 from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
 from ehas.models.vehicle import FullCar
-from ehas.solvers.protocol import offers_law
+from ehas.solvers.block import Block, CasadiBlock
 from ehas.studies import (
     ControllerSpec,
     RunOutcome,
@@ -268,6 +269,10 @@ class NominalForceLaw:
 
         return force_law_function("force_rmpc_nominal", 0, body, {"cse": True})
 
+    def block(self) -> CasadiBlock:
+        """The force law as a block: ``body_state``, ``road`` -> ``force`` [N]."""
+        return force_block(self)
+
 
 @dataclass(frozen=True, eq=False)
 class DesignModel:
@@ -399,13 +404,14 @@ def _eh_modes_check(config: CheckConfig, outer: Any, settings: CheckSettings,
     For the RMPC the nominal controller is linearised: at the robust law's initial state
     (ω̂ = 0, α̂ = α̂(0) = 0 by default) the FLS and robust terms and their first derivatives
     vanish, and the update of α̂ (through |φ|) is not differentiable there.  ``outer`` is a
-    force controller, or a controller already composed with the EH plant.
+    force-law design (``block()``), or a controller block already composed with the EH
+    plant.
     """
     study = config.study
     plant = Plant(study.params, "eh")
     try:
-        loop = (for_plant(outer, plant, _force_feedback(study))
-                if callable(getattr(outer, "force_law", None)) else outer)
+        loop = outer if isinstance(outer, Block) else for_plant(outer, plant,
+                                                                _force_feedback(study))
         modes = closed_loop_modes(loop, plant, sample_time=study.control_dt,
                                   threshold=settings.min_damping, warn=False)
     except (DesignError, ParameterError) as exc:
@@ -694,11 +700,11 @@ def _controller_checks(cfg: CheckConfig, controller: ControllerSpec, st: CheckSe
                                        field="check.controller")
     built, _ = build_controller(obj, cfg.study, plant="eh", label=label,
                                 field="check.controller")
-    kind = ("a CasADi law" if offers_law(built) else
+    kind = ("a CasADi law" if built.exportable else
             "a Python step (no CasADi law: not linearised, not exportable)")
     results = [CheckResult("controller", True, label, "a controller",
                            f"{type(obj).__name__} on the EH plant: {kind}")]
-    if offers_law(built):
+    if built.exportable:
         results.append(_eh_modes_check(cfg, built, st, what=label))
     else:
         results.append(CheckResult("internal_dynamics.eh", False, "n/a",
@@ -706,8 +712,11 @@ def _controller_checks(cfg: CheckConfig, controller: ControllerSpec, st: CheckSe
                                    "linearise (a Python-step controller)"))
     if include_runs:
         results.extend(_constraint_checks(cfg, st, quick, obj, label))
-    if codegen_check is not None and callable(getattr(obj, "force_law", None)):
-        results.append(codegen_check(obj.force_law(), st))
+    if codegen_check is not None:
+        if isinstance(obj, CasadiBlock) and obj.output_names == ("force",):
+            results.append(codegen_check(obj.step_function(), st))
+        elif callable(getattr(obj, "force_law", None)):
+            results.append(codegen_check(obj.force_law(), st))
     return results
 
 

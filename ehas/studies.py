@@ -6,12 +6,15 @@ A controller is given as
   ``lqr``, ``rmpc``, ``rmpc-nominal``, ``qp-mpc``, ``qp-mpc-preview``) or a
   ``package.module:callable`` reference, optionally with the sugar ``@ideal``;
 * a **builder** ``builder(config, plant) -> controller``; or
-* a **controller object**: a :class:`~ehas.solvers.block.Block` (a force law
-  ``(body_state, road) -> force`` or a controller ``(plant_state, road) -> command``, see
-  :mod:`ehas.block_adapters`), a force law (``force_law()``, run through the force loop on
-  the EH plant), a plant-level controller with ``for_plant(plant, feedback)`` (the
-  Python-loop QP-MPC), or a simulator controller (``step``/``reset``,
-  :class:`~ehas.solvers.protocol.Controller`).
+* a **controller object**: a :class:`~ehas.solvers.block.Block`, either a force law
+  ``(body_state, road) -> force`` (run through the force loop on the EH plant, alone on
+  the ideal one) or a controller ``(plant_state, road[, road_ahead]) -> command``; a
+  design that gives its force-law block (``block()``: the built-in baselines and RMPC); a
+  plant-level controller with ``for_plant(plant, feedback)`` (the Python-loop QP-MPC); or
+  a controller of the transitional ``step(t, measurement)`` protocol.
+
+Whatever is given, the simulator gets one controller block
+(:func:`build_controller`).
 
 Every active controller drives the EH actuators through the force loop
 (:mod:`ehas.design.fullcar.force_loop`) unless the plant is ideal: ``plant="ideal"`` (or the
@@ -39,7 +42,6 @@ import casadi as ca
 import numpy as np
 
 from ehas import registry, report
-from ehas.block_adapters import as_controller
 from ehas.config import (
     COMPARED,
     StudyConfig,
@@ -61,15 +63,15 @@ from ehas.design.codegen import (
 )
 from ehas.design.fullcar.baselines import LQR, stationary_rms
 from ehas.design.fullcar.force_fopid import default_force_fopid
-from ehas.design.fullcar.force_loop import ForceFeedback, PIForceLoop, for_plant
+from ehas.design.fullcar.force_loop import ForceFeedback, PIForceLoop, for_plant, force_block
 from ehas.errors import CodegenError, ParameterError
 from ehas.metrics import ride_metrics
 from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
 from ehas.models.road import RoadProfile
 from ehas.solvers.block import Block
-from ehas.solvers.integrate import SimulationResult, simulate
-from ehas.solvers.protocol import CasadiLawController, Controller, offers_law
+from ehas.solvers.integrate import SimulationResult, controller_law, simulate
+from ehas.solvers.protocol import CasadiLawController, Controller, legacy_block
 
 __all__ = ["StudyConfig", "CONTROLLER_NAMES", "SCENARIO_NAMES", "COMPARED", "ControllerSpec",
            "PlantSpec", "parse_controller", "make_road", "resolve_controller",
@@ -162,26 +164,45 @@ def _force_feedback(config: StudyConfig, plant: Plant) -> ForceFeedback:
     return default_force_fopid(plant.params, dt=config.control_dt)
 
 
+FORCE_LAW_PORTS = (frozenset({"body_state", "road"}), ("force",))
+"""Inputs and outputs of a full-car force-law block."""
+
+
 def _is_controller(obj: object) -> bool:
-    """A built controller: a block, a force law, a plant-level controller, or a simulator
-    one."""
-    return (isinstance(obj, Block) or callable(getattr(obj, "force_law", None))
+    """A built controller: a block, a force-law design (``block()``), a plant-level
+    controller (``for_plant()``), or a controller of the transitional ``step`` protocol."""
+    return (isinstance(obj, Block) or callable(getattr(obj, "block", None))
             or callable(getattr(obj, "for_plant", None))
-            or isinstance(obj, Controller))
+            or callable(getattr(obj, "force_law", None)) or isinstance(obj, Controller))
 
 
-def _on_plant(built: object, plant: Plant, config: StudyConfig, *, field: str) -> Any:
-    """The simulator-ready controller of a built controller on ``plant``."""
+def _on_plant(built: object, plant: Plant, config: StudyConfig, *, field: str) -> Block:
+    """The controller block (``plant_state``, ``road`` -> ``command``) of a built
+    controller on ``plant``: a force law runs through the force loop
+    (:func:`~ehas.design.fullcar.force_loop.for_plant`), a controller block as it is."""
     inner = None if plant.kind == "ideal" else _force_feedback(config, plant)
-    if callable(getattr(built, "force_law", None)):
+    if isinstance(built, Block):
+        if (frozenset(built.input_names), built.output_names) == FORCE_LAW_PORTS:
+            return for_plant(built, plant, inner)
+        if built.output_names == ("command",) and {"plant_state", "road"} <= set(
+                built.input_names):
+            return built
+        raise ParameterError(f"{field}: block {built.name!r} has inputs "
+                             f"{list(built.input_names)} and outputs {list(built.output_names)};"
+                             " allowed: (body_state, road) -> force, or (plant_state, road"
+                             "[, road_ahead]) -> command")
+    if callable(getattr(built, "block", None)):
         return for_plant(built, plant, inner)  # type: ignore[arg-type]
     if callable(getattr(built, "for_plant", None)):
-        return built.for_plant(plant, inner)  # type: ignore[attr-defined]
+        return legacy_block(built.for_plant(plant, inner),  # type: ignore[attr-defined]
+                            n_states=plant.n_states)
+    if callable(getattr(built, "force_law", None)):
+        return for_plant(force_block(built), plant, inner)  # type: ignore[arg-type]
     if isinstance(built, Controller):
-        return built
+        return legacy_block(built, n_states=plant.n_states)
     raise ParameterError(f"{field}: the builder returned a {type(built).__name__}; allowed: a "
-                         "force law (force_law()), a plant-level controller (for_plant()) or a "
-                         "simulator controller (step(), reset())")
+                         "Block, a force-law design (block()), a plant-level controller "
+                         "(for_plant()) or a controller with step(t, measurement)")
 
 
 def _plant_for(config: StudyConfig, plant: PlantSpec, ideal: bool) -> Plant:
@@ -223,9 +244,6 @@ def resolve_controller(controller: ControllerSpec, config: StudyConfig, *,
                                  f"{type(obj).__name__}; allowed: a force law (force_law()), "
                                  "a plant-level controller (for_plant()) or a simulator "
                                  "controller (step(), reset())")
-    if isinstance(obj, Block):
-        obj = as_controller(obj, sample_time=config.control_dt,
-                            n_plant_states=the_plant.n_states, field=field)
     return obj, the_plant, str(label)
 
 
@@ -261,9 +279,6 @@ def build_controller(controller: ControllerSpec, config: StudyConfig, *, outer: 
             the_plant = _plant_for(config, plant, False)
             label = label or str(getattr(outer, "name", "controller"))
         obj = outer
-        if isinstance(obj, Block):
-            obj = as_controller(obj, sample_time=config.control_dt,
-                                n_plant_states=the_plant.n_states, field=field)
     else:
         obj, the_plant, label = resolve_controller(controller, config, plant=plant,
                                                    label=label, field=field)
@@ -501,13 +516,13 @@ def compare_and_report(config: StudyConfig, out_dir: Path, progress: Progress | 
 # --------------------------------------------------------------------------------------------
 
 
-def _law_samples(controller: Any, plant: Plant, config: StudyConfig, *, n: int, seed: int,
+def _law_samples(controller: Block, plant: Plant, config: StudyConfig, *, n: int, seed: int,
                  duration: float) -> list[list[np.ndarray]]:
-    law = controller.casadi_law()
+    law = controller_law(controller)
     road = make_road("bump", plant.params, speed_kmh=config.bump_speed_kmh,
                      duration=duration + 0.01, dt=config.plant_dt)
     result = simulate(plant, controller, road, config.simulation, duration=duration)
-    c = np.asarray(controller.initial_law_state(), float)
+    c = controller.initial_state()
     law_states = np.empty((result.time.size, c.size))
     for k in range(result.time.size):
         law_states[k] = c
@@ -546,11 +561,11 @@ def export_controller(name: ControllerSpec, out_dir: Path, config: StudyConfig, 
     """
     controller, the_plant = build_controller(name, config, plant=plant)
     label = controller.name
-    if not offers_law(controller):
+    if not controller.exportable:
         raise ParameterError(
             f"controller {label!r} has no CasADi law to export; for qp-mpc use "
             "ehas.design.codegen.export_osqp (OSQP's own embedded code)")
-    law = controller.casadi_law()
+    law = controller_law(controller, state_names=("law_state", "law_state_next"))
     cname = "ehas_" + "".join(ch if ch.isalnum() else "_" for ch in label)
     units = ", ".join(f"{s} [{_state_unit(s)}]" for s in the_plant.state_names)
     state_doc = "controller states (force-loop filters, adaptive weights)"
@@ -595,7 +610,7 @@ class _ExternalLaw(CasadiLawController):
         self._external = law
         self.name = f"{like.name} (generated C)"
         self.sample_time = like.sample_time
-        self._initial = np.asarray(like.initial_law_state(), float)
+        self._initial = like.initial_state()
 
     def casadi_law(self) -> ca.Function:
         return self._external
