@@ -397,7 +397,8 @@ def _force_feedback(study: StudyConfig) -> ForceFeedback:
     return default_force_fopid(study.params, dt=study.control_dt)
 
 
-def _eh_modes_check(config: CheckConfig, outer: Any, settings: CheckSettings,
+def _eh_modes_check(config: CheckConfig, outer: Block | RMPCController | NominalForceLaw,
+                    settings: CheckSettings,
                     what: str = "nominal law") -> CheckResult:
     """Modes of the complete sampled loop with the EH actuators and the force loop.
 
@@ -726,7 +727,8 @@ def _controller_checks(cfg: CheckConfig, controller: ControllerSpec, st: CheckSe
     return results
 
 
-def run_checks(config: CheckConfig | Any = None, *, design: FullCarDesign | None = None,
+def run_checks(config: CheckConfig | StudyConfig | SuspensionParams | str | Path | None = None,
+               *, design: FullCarDesign | None = None,
                robust: bool | None = None, quick: bool = False,
                settings: CheckSettings | None = None,
                codegen_check: CodegenHook | None = default_codegen_check,

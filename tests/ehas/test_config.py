@@ -8,6 +8,7 @@ tables, a ``[params]`` table, ``[check]``) are read into the same objects.
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -132,3 +133,23 @@ def test_check_table_sets_the_settings(tmp_path) -> None:
 def test_shipped_files_still_read(file: str) -> None:
     conf = load_config(DATA / file)
     assert conf.source.endswith(file)
+
+
+def test_every_toml_example_of_the_docs_reads(tmp_path) -> None:
+    # the README's and docs' configuration examples are what users copy first
+    root = Path(__file__).resolve().parents[2]
+    pages = [root / "README.md", *sorted((root / "docs").rglob("*.md"))]
+    blocks = [block for page in pages if page.exists()
+              for block in page.read_text(encoding="utf-8").split("```toml\n")[1:]]
+    assert blocks, "no TOML example found"
+    (tmp_path / "my_designs.py").write_text(
+        "def state_feedback(config, plant):\n    return None\n")
+    sys.path.insert(0, str(tmp_path))
+    try:
+        for i, block in enumerate(blocks):
+            cfg = tmp_path / f"example{i}.toml"
+            cfg.write_text(block.split("```", 1)[0], encoding="utf-8")
+            load_config(cfg)
+    finally:
+        sys.path.remove(str(tmp_path))
+        sys.modules.pop("my_designs", None)
