@@ -100,7 +100,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "compile it and verify it against Python.")
     cg.add_argument("--controller", required=True,
                     help=_CONTROLLERS_HELP + " (controllers with a CasADi law)")
-    cg.add_argument("--out", required=True, help="output folder")
+    cg.add_argument("--out", required=True,
+                    help="output folder: new, empty, or made by an earlier export")
+    cg.add_argument("--force", action="store_true",
+                    help="write into an existing non-empty folder ehas did not create")
     cg.add_argument("--float", action="store_true", help="single-precision build")
     cg.add_argument("--no-compile", action="store_true", help="export only")
     cg.add_argument("--config", help="TOML parameter/study file")
@@ -224,11 +227,12 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
     from ehas.config import load_config
     from ehas.registry import parse_controller
 
+    out = studies.prepare_export_dir(args.out, force=args.force, option="--out")  # first
     config = load_config(args.config).study
     parse_controller(args.controller, field="--controller")
-    summary = studies.export_controller(args.controller, Path(args.out), config,
+    summary = studies.export_controller(args.controller, out, config,
                                 precision="float" if args.float else "double",
-                                compile_and_verify=not args.no_compile)
+                                compile_and_verify=not args.no_compile, force=args.force)
     if args.json:
         print(json.dumps(summary, indent=2, allow_nan=False))
     else:

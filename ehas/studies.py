@@ -59,6 +59,7 @@ from ehas.design.codegen import (
     float_rtol,
     load_compiled,
     load_ctypes,
+    prepare_export_dir,
     verify,
 )
 from ehas.design.fullcar.baselines import LQR, stationary_rms
@@ -78,7 +79,8 @@ __all__ = ["StudyConfig", "CONTROLLER_NAMES", "SCENARIO_NAMES", "COMPARED", "Con
            "build_controller", "check_scenario",
            "run_one", "compare", "compare_and_report", "RunOutcome", "metrics_of", "lqr_bound",
            "load_study_config", "Progress", "read_config", "study_config_from_mapping",
-           "operating_samples", "export_controller", "closed_loop_equivalence"]
+           "operating_samples", "export_controller", "closed_loop_equivalence",
+           "prepare_export_dir"]
 
 CONTROLLER_NAMES: tuple[str, ...] = registry.controller_names()
 """The built-in controller names."""
@@ -550,17 +552,24 @@ def operating_samples(name: ControllerSpec, config: StudyConfig, *, n: int = 100
 
 def export_controller(name: ControllerSpec, out_dir: Path, config: StudyConfig, *,
                       precision: str = "double", compile_and_verify: bool = True,
-                      n_verify: int = 1000, plant: PlantSpec = None) -> dict[str, Any]:
+                      n_verify: int = 1000, plant: PlantSpec = None,
+                      force: bool = False) -> dict[str, Any]:
     """Export a controller's CasADi law as C, then compile it and verify it against Python.
 
     The controller is built once; the samples of the verification and the closed-loop
-    comparison reuse it.  Returns a summary: files, ``.c`` size, operation count, work
-    sizes and, when compiled, the verification figures.  Raises
-    :class:`~ehas.errors.CodegenError` on a missing compiler, a compile error or a failed
-    verification.
+    comparison reuse it.  The export folder follows the rules of
+    :mod:`ehas.design.codegen.folders` (``force`` allows a non-empty folder the export did
+    not create).  It carries the law's initial state (``initial_state.csv``), 20
+    operating-region example inputs and the Python twin's outputs at them (``make
+    check``).  Returns a summary: files, ``.c`` size, operation count, work sizes and, when
+    compiled, the verification figures.  Raises :class:`~ehas.errors.CodegenError` on a
+    missing compiler, a compile error or a failed verification.
     """
-    controller, the_plant = build_controller(name, config, plant=plant)
-    label = controller.name
+    # the design and the force loop are kept here, so that their states can be named
+    outer, the_plant, label = resolve_controller(name, config, plant=plant)
+    inner = None if the_plant.kind == "ideal" else _force_feedback(config, the_plant)
+    controller, the_plant = build_controller(name, config, outer=outer, plant=the_plant,
+                                             label=label)
     if not controller.exportable:
         raise ParameterError(
             f"controller {label!r} has no CasADi law to export; for qp-mpc use "
@@ -569,21 +578,29 @@ def export_controller(name: ControllerSpec, out_dir: Path, config: StudyConfig, 
     cname = "ehas_" + "".join(ch if ch.isalnum() else "_" for ch in label)
     units = ", ".join(f"{s} [{_state_unit(s)}]" for s in the_plant.state_names)
     state_doc = "controller states (force-loop filters, adaptive weights)"
-    command_unit = "N" if the_plant.kind == "ideal" else "A"
+    if the_plant.kind == "ideal":
+        command_unit, command_doc = "N", "actuator force per corner FL, FR, RL, RR"
+    else:
+        h = the_plant.params.hydraulics
+        command_unit = "-"
+        command_doc = (f"normalised valve command per corner FL, FR, RL, RR (1 = rated "
+                       f"command), clipped to ±{h.command_limit:g}; spool position = "
+                       f"{h.valve_gain:g} m per unit command")
     spec_in = [("law_state", law.size1_in(0), "-", state_doc),
                ("plant_state", the_plant.n_states, "SI", f"measured plant state: {units}"),
                ("road", 4, "m", "road heights under the wheels FL, FR, RL, RR")]
     spec_out = [("law_state_next", law.size1_out(0), "-", "next " + state_doc),
-                ("command", 4, command_unit, "actuator command per corner FL, FR, RL, RR "
-                 "(force or valve command)")]
+                ("command", 4, command_unit, command_doc)]
     # a memoryless law has an empty state, which needs no documentation row
     inputs = [SignalDoc(*spec) for spec in spec_in if spec[1] > 0]
     outputs = [SignalDoc(*spec) for spec in spec_out if spec[1] > 0]
     samples = _law_samples(controller, the_plant, config, n=n_verify, seed=0, duration=1.0)
     example = np.array([np.concatenate(s) for s in samples[:20]])
+    x0 = np.asarray(controller.initial_state(), float).reshape(-1)
     settings = ExportSettings(name=cname, precision=precision)
     export = export_c(law, out_dir, settings=settings, inputs=inputs, outputs=outputs,
-                      example_inputs_csv=example)
+                      example_inputs_csv=example, initial_state=x0,
+                      state_names=_law_state_names(outer, inner, x0.size), force=force)
     summary: dict[str, Any] = {
         "controller": label, "c_file": str(export.c_file), "header": str(export.h_file),
         "c_size_bytes": export.c_size_bytes, "n_instructions": export.n_instructions,
@@ -593,7 +610,8 @@ def export_controller(name: ControllerSpec, out_dir: Path, config: StudyConfig, 
         library = compile_shared(export, settings=settings)
         compiled = load_ctypes(library, cname)
         rtol = 1e-12 if precision == "double" else float_rtol(export.function)
-        checked = verify(export.function, compiled, samples, rtol=rtol)
+        # against the law as given (CasADi VM), not the function the exporter prepared
+        checked = verify(export.reference, compiled, samples, rtol=rtol)
         summary.update(library=str(library), verified_samples=checked.n_samples,
                        max_abs_error=checked.max_abs_error,
                        max_rel_error=checked.max_rel_error, rtol=rtol)
@@ -601,6 +619,48 @@ def export_controller(name: ControllerSpec, out_dir: Path, config: StudyConfig, 
             summary["closed_loop_max_state_error"] = _closed_loop_error(
                 controller, the_plant, config, load_compiled(library, cname))
     return summary
+
+
+_CORNERS = ("FL", "FR", "RL", "RR")
+
+
+def _law_state_names(outer: Any, inner: Any, n_states: int) -> list[str]:
+    """A name for every element of a controller's law state, for the exported README.
+
+    A controller's state is the force law's (``outer``; for the robust RMPC: the FLS
+    weights ω̂, channel by channel and rule by rule, then the robust gains α̂) followed by
+    the force loop's (``inner``; for the FOPID, per corner: integral-path filter states,
+    derivative-path filter states, the anti-windup memory).  A state this function does not
+    know is ``law_state[k]``.
+    """
+    inner_names: list[str] = []
+    sos_i, sos_d = getattr(inner, "sos_i", None), getattr(inner, "sos_d", None)
+    if inner is not None and sos_i is not None and sos_d is not None \
+            and getattr(inner, "n_channels", 0) == len(_CORNERS) \
+            and inner.states_per_channel == 2 * (len(sos_i) + len(sos_d)) + 1:
+        for corner in _CORNERS:
+            inner_names += [f"force_loop.{corner}.integral[{k}]" for k in range(2 * len(sos_i))]
+            inner_names += [f"force_loop.{corner}.derivative[{k}]"
+                            for k in range(2 * len(sos_d))]
+            inner_names.append(f"force_loop.{corner}.anti_windup")
+    elif inner is not None and hasattr(inner, "initial_state"):
+        inner_names = [f"force_loop[{k}]" for k in range(np.asarray(inner.initial_state()).size)]
+    n_outer = n_states - len(inner_names)
+    robust = getattr(outer, "robust_law", None)
+    outer_names: list[str] = []
+    if robust is not None and robust.n_adaptive_states == n_outer:
+        m = len(robust.P_matrices)
+        if robust.use_fls:
+            outer_names += [f"fls_weight.channel{i}.rule{j}" for i in range(m)
+                            for j in range(robust.n_rules)]
+        if robust.use_robust:
+            outer_names += [f"robust_gain.channel{i}" for i in range(m)]
+    else:
+        outer_names = [f"force_law_state[{k}]" for k in range(max(n_outer, 0))]
+    names = outer_names + inner_names
+    if len(names) != n_states or len(set(names)) != n_states:
+        return [f"law_state[{k}]" for k in range(n_states)]
+    return names
 
 
 class _ExternalLaw(CasadiLawController):
