@@ -16,6 +16,7 @@ import pytest
 from ehas.cli import main
 from ehas.config import CheckSettings, Configuration, load_config
 from ehas.errors import ParameterError
+from ehas.sweep.config import load_sweep_config
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 
@@ -148,8 +149,13 @@ def test_every_toml_example_of_the_docs_reads(tmp_path) -> None:
     try:
         for i, block in enumerate(blocks):
             cfg = tmp_path / f"example{i}.toml"
-            cfg.write_text(block.split("```", 1)[0], encoding="utf-8")
-            load_config(cfg)
+            text = block.split("```", 1)[0]
+            cfg.write_text(text, encoding="utf-8")
+            if "[sweep" in text or "[pareto" in text:
+                # ehas montecarlo / ehas pareto read their tables, then the rest as above
+                load_sweep_config(cfg)
+            else:
+                load_config(cfg)
     finally:
         sys.path.remove(str(tmp_path))
         sys.modules.pop("my_designs", None)
