@@ -576,7 +576,8 @@ def export_controller(name: ControllerSpec, out_dir: Path, config: StudyConfig, 
             "ehas.design.codegen.export_osqp (OSQP's own embedded code)")
     law = controller_law(controller, state_names=("law_state", "law_state_next"))
     cname = "ehas_" + "".join(ch if ch.isalnum() else "_" for ch in label)
-    units = ", ".join(f"{s} [{_state_unit(s)}]" for s in the_plant.state_names)
+    units = ", ".join(f"{s} [{u}]" for s, u in zip(the_plant.state_names,
+                                                   the_plant.state_units, strict=True))
     state_doc = "controller states (force-loop filters, adaptive weights)"
     if the_plant.kind == "ideal":
         command_unit, command_doc = "N", "actuator force per corner FL, FR, RL, RR"
@@ -713,16 +714,3 @@ def closed_loop_equivalence(name: ControllerSpec, config: StudyConfig,
     return _closed_loop_error(controller, plant, config, compiled_law, duration=duration,
                               tol=tol)
 
-
-def _state_unit(name: str) -> str:
-    if name.startswith("U_"):
-        return "N"
-    if name.startswith("P"):
-        return "Pa"
-    if name.startswith("x_v") or name.startswith("z") and not name.endswith("_dot"):
-        return "m"
-    if name in ("theta", "phi"):
-        return "rad"
-    if name in ("theta_dot", "phi_dot"):
-        return "rad/s"
-    return "m/s"

@@ -45,6 +45,7 @@ from ehas.solvers.block import Block, CasadiBlock
 from ehas.solvers.compile import CompileInfo, compile_native
 from ehas.solvers.plant import ODEPlant, Road, check_plant
 from ehas.solvers.protocol import legacy_block
+from ehas.validation import integer_at_least, positive
 
 __all__ = ["SimulationSettings", "SimulationResult", "simulate", "rk4_step_function",
            "plant_tick_function", "state_scales", "controller_law", "CONTROLLER_INPUTS",
@@ -75,9 +76,7 @@ class SimulationSettings:
 
     def __post_init__(self) -> None:
         for name in ("plant_dt", "control_dt", "runaway_limit"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ParameterError(f"SimulationSettings.{name} must be > 0, got {value!r}")
+            positive("SimulationSettings", name, getattr(self, name))
         ratio = self.control_dt / self.plant_dt
         if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
             raise ParameterError(
@@ -90,9 +89,7 @@ class SimulationSettings:
         if self.compile not in ("auto", "native", "vm"):
             raise ParameterError(f"SimulationSettings.compile = {self.compile!r}; allowed: "
                                  "'auto', 'native', 'vm'")
-        if not (isinstance(self.chunk, int) and self.chunk >= 1):
-            raise ParameterError(f"SimulationSettings.chunk must be an integer >= 1, got "
-                                 f"{self.chunk!r}")
+        integer_at_least("SimulationSettings", "chunk", self.chunk, 1)
 
     @property
     def substeps(self) -> int:
@@ -124,6 +121,8 @@ class SimulationResult:
         than the force loop).
     meta : dict
         Settings, compile information, clip count.
+    controller_states : (n, n_c) ndarray
+        The controller block's state at t_k (before its step at t_k).
     """
 
     time: np.ndarray
@@ -135,6 +134,7 @@ class SimulationResult:
     plant: str
     step_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
     meta: dict[str, Any] = field(default_factory=dict)
+    controller_states: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
     @property
     def clip_count(self) -> int:
@@ -415,7 +415,7 @@ def _run_compiled(plant: ODEPlant, controller: CasadiBlock, grid: np.ndarray, x0
     width = settings.substeps + 1  # grid rows per tick
     c = controller.initial_state()
     x = x0
-    states, commands = [x0[None, :]], []
+    states, commands, law_states = [x0[None, :]], [], [c[None, :]]
     sig_parts: list[list[np.ndarray]] = [[] for _ in plant.recorded_signals]
     for start in range(0, n_ticks, chunk):
         count = min(chunk, n_ticks - start)
@@ -429,6 +429,7 @@ def _run_compiled(plant: ODEPlant, controller: CasadiBlock, grid: np.ndarray, x0
         _check(xs, (start + 1) * settings.control_dt, settings.control_dt, name,
                settings.runaway_limit, plant.runaway_indices)
         states.append(xs)
+        law_states.append(c_hist.T[:count])
         commands.append(u_hist.T[:count])
         for parts, r in zip(sig_parts, res[3:], strict=True):
             parts.append(r.T[:count])
@@ -436,10 +437,12 @@ def _run_compiled(plant: ODEPlant, controller: CasadiBlock, grid: np.ndarray, x0
         x = xs[-1]
     step_times = _time_law(law, controller.initial_state(), x0, plant.n_road, settings)
     times = np.arange(n_ticks) * settings.control_dt
-    return _assemble(times, np.vstack(states)[:n_ticks], np.vstack(commands), grid,
-                     [np.vstack(p) for p in sig_parts], settings, name, plant, step_times,
-                     {"compile": info.mode, "compile_seconds": compile_seconds,
-                      "compile_reason": info.reason})
+    out = _assemble(times, np.vstack(states)[:n_ticks], np.vstack(commands), grid,
+                    [np.vstack(p) for p in sig_parts], settings, name, plant, step_times,
+                    {"compile": info.mode, "compile_seconds": compile_seconds,
+                     "compile_reason": info.reason})
+    out.controller_states = np.vstack(law_states)[:n_ticks]
+    return out
 
 
 def _time_law(law: ca.Function, c0: np.ndarray, x0: np.ndarray, n_road: int,
@@ -475,8 +478,10 @@ def _run_python(plant: ODEPlant, controller: Block, grid: np.ndarray, x0: np.nda
     states[0] = x = x0
     u = np.zeros(plant.n_inputs)
     c = controller.initial_state()
+    law_states = np.empty((n_ticks, c.size))
     k_cmd = 1 + controller.output_names.index(CONTROLLER_OUTPUT)
     for k in range(n_ticks):
+        law_states[k] = c
         block = grid[k * width:(k + 1) * width]
         t = k * settings.control_dt
         if k % period == 0:
@@ -504,8 +509,10 @@ def _run_python(plant: ODEPlant, controller: Block, grid: np.ndarray, x0: np.nda
     times = np.arange(n_ticks) * settings.control_dt
     own = controller.evaluation_times()  # e.g. the solves of a slower MPC
     measured = np.asarray(own) if own is not None else np.array(step_times)
-    return _assemble(times, states[:n_ticks], commands, grid, sig, settings, name, plant,
-                     measured, {"compile": info.mode, "compile_reason": info.reason})
+    out = _assemble(times, states[:n_ticks], commands, grid, sig, settings, name, plant,
+                    measured, {"compile": info.mode, "compile_reason": info.reason})
+    out.controller_states = law_states
+    return out
 
 
 def _ahead(road: Road, t: float) -> Callable[[np.ndarray], np.ndarray]:
