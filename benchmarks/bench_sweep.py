@@ -122,7 +122,12 @@ def resume(samples: int, bump_duration: float, root: Path) -> dict:
             "resume": {"killed_after_seconds": killed_wall, "records_kept": kept,
                        "rerun_wall_seconds": rerun_wall, "rerun_tasks": rerun["tasks"],
                        "records_after_rerun": complete,
-                       "rerun_over_fresh": rerun_wall / fresh_wall}}
+                       "rerun_over_fresh": rerun_wall / fresh_wall,
+                       # rates of the three phases: on a shared machine a change of load
+                       # between them moves the ratio above as much as the work does
+                       "tasks_per_second": {"fresh": n_tasks / fresh_wall,
+                                            "until_kill": kept / killed_wall,
+                                            "rerun": rerun["tasks"]["done"] / rerun_wall}}}
 
 
 def main() -> None:
