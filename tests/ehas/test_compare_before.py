@@ -50,4 +50,8 @@ def test_full_compare_equals_the_pre_refactor_figures() -> None:
     assert list(config.scenarios) == FIXTURE["meta"]["scenarios"]
     out = compare(config)
     for scenario in config.scenarios:
-        _assert_equal(scenario, list(FIXTURE["scenarios"][scenario]["controllers"]), out)
+        # the QP-MPC changed on purpose after the refactor (issue #13: actuator-aware model,
+        # its own weights, DAQP); its figures are in docs/design/qp-mpc.md
+        names = [n for n in FIXTURE["scenarios"][scenario]["controllers"]
+                 if not n.startswith("qp-mpc")]
+        _assert_equal(scenario, names, out)
