@@ -127,6 +127,23 @@ def test_first_move_equals_discrete_lqr_when_unconstrained(form):
         assert sol.slack_max <= 1e-9  # no soft constraint is violated (round-off only)
 
 
+def test_daqp_first_move_equals_discrete_lqr_when_unconstrained():
+    """The reduced DAQP route: with no limit active the QP is the LQR problem (DARE terminal
+    cost), and an active-set method ends on the empty active set, exactly: 1e-9 of u_max
+    (round-off of the dense Cholesky of a Hessian with condition ~1e6)."""
+    m = make(MPCSettings())
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        x0 = rng.standard_normal(4) * np.array([1e-3, 3e-4, 1e-2, 1e-2])
+        sol = m.solve(x0, [0.0])
+        assert sol.status == "solved" and not sol.used_fallback
+        u_lqr = -m.lqr_gain @ x0
+        assert np.max(np.abs(sol.u0 - u_lqr)) <= 1e-9 * U_MAX
+        assert np.max(np.abs(u_lqr)) > 1e-6 * U_MAX  # not vacuous
+    # the k = 0 soft rows (no input feedthrough) are dropped, the k = 1..N rows kept
+    assert m._A_daqp.shape == (m.N * m.nc, m.N * m.nu)
+
+
 def test_sparse_and_condensed_give_the_same_solution_with_active_constraints():
     sp_ = make(MPCSettings(form="sparse", **TIGHT), u_max=800.0, du_max=300.0, stroke=0.02)
     cd_ = make(MPCSettings(form="condensed", **TIGHT), u_max=800.0, du_max=300.0, stroke=0.02)
@@ -262,6 +279,9 @@ def test_fallback_uses_the_shifted_previous_plan():
         dict(horizon=0),
         dict(horizon=2.5),
         dict(form="dense"),
+        dict(solver="qpoases"),
+        dict(time_budget=0.0),
+        dict(time_budget=float("nan")),
         dict(eps_abs=0.0),
         dict(eps_rel=-1.0),
         dict(max_iter=0),
