@@ -55,7 +55,7 @@ input is held at its current value.
 
 The MPC runs at 5 ms, not at the force loop's 1 kHz: at 1 ms the same 100 ms horizon needs
 N = 100, a dense QP of 400 inputs whose solve time (``benchmarks/bench_mpc.py``,
-``one_khz``: 3.6 ms of CPU at the median) exceeds the 1 ms period; N = 20 at 1 ms sees
+``one_khz``: 1.2–3.6 ms of CPU at the median) exceeds the 1 ms period; N = 20 at 1 ms sees
 only 20 ms ahead, a fiftieth of the body's 1 Hz period.
 """
 
