@@ -56,7 +56,8 @@ class SimulationSettings:
     Measured (10 s EH skyhook bump, CPU time): 250 ticks runs 88× real time, 1000 ticks
     57× (the larger output blocks fall out of cache), 25 ticks 77× (call overhead)."""
     runaway_limit: float = 1.0
-    """A body or wheel displacement above this [m, rad] stops the run as a runaway."""
+    """A body or wheel displacement above this plus the largest |road height| of the run
+    [m, rad] stops the run as a runaway."""
 
     def __post_init__(self) -> None:
         for name in ("plant_dt", "control_dt", "runaway_limit"):
@@ -215,19 +216,37 @@ def _road_grid(road: RoadProfile, n_ticks: int, settings: SimulationSettings) ->
     return np.asarray(road.at(times.reshape(-1)), dtype=float)
 
 
+def _runaway_limit(settings: SimulationSettings, grid: np.ndarray) -> tuple[float, float]:
+    """(limit, road peak) [m]: a displacement beyond ``runaway_limit`` plus the largest
+    |road height| of the run is a runaway (the car follows a rough road's long waves)."""
+    peak = float(np.max(np.abs(grid))) if grid.size else 0.0
+    return settings.runaway_limit + peak, peak
+
+
 def _check(states: np.ndarray, t0: float, dt: float, controller: str,
-           limit: float, n_check: int) -> None:
+           limit: float, n_check: int, road_peak: float = 0.0,
+           state_names: tuple[str, ...] = ()) -> None:
     bad = ~np.isfinite(states)
     runaway = np.zeros_like(bad)
     runaway[:, :n_check] = np.abs(np.where(bad[:, :n_check], 0.0, states[:, :n_check])) > limit
     flags = bad | runaway
     if flags.any():
-        row, col = np.argwhere(flags)[0]
-        kind = "non-finite value" if bad[row, col] else f"runaway (|x| > {limit:g})"
+        row, col = (int(i) for i in np.argwhere(flags)[0])
+        label = state_names[col] if col < len(state_names) else f"x[{col}]"
+        value = float(states[row, col])
+        if bad[row, col]:
+            why = f"non-finite value: {label} (state index {col}) became {value}"
+        else:
+            why = (f"{label} (state index {col}) = {value:.4g} exceeds the runaway limit "
+                   f"{limit:.4g} (runaway_limit {limit - road_peak:g} + the largest road "
+                   f"height {road_peak:.4g} m of this run)")
         raise SimulationError(
             f"simulation of controller {controller!r} stopped at t = {t0 + row * dt:.4f} s: "
-            f"{kind} in state index {col} (value {states[row, col]!r}); state = "
-            f"{np.array2string(states[row], precision=4, max_line_width=200)}")
+            f"{why}; the displacements then were "
+            + ", ".join(f"{n} {float(v):.4g}" for n, v in zip(state_names[:n_check] or
+                                                              range(n_check),
+                                                              states[row, :n_check],
+                                                              strict=False)))
 
 
 def simulate(plant: Plant, controller: Any, road: RoadProfile,
@@ -322,6 +341,7 @@ def _run_compiled(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarra
     run, info = _compile(ca.Function("closed_loop_chunk", sym_in, [ca.vertcat(*outs)]),
                          settings)
     bounds = np.cumsum([0, *sizes])
+    limit, road_peak = _runaway_limit(settings, grid)
     compile_seconds = time.perf_counter() - t0
     width = settings.substeps + 1  # grid rows per tick
     c = np.asarray(controller.initial_law_state(), dtype=float).reshape(-1)
@@ -338,7 +358,7 @@ def _run_compiled(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarra
         c_hist, x_hist, u_hist = res[:3]
         xs = x_hist.T[:count]
         _check(xs, (start + 1) * settings.control_dt, settings.control_dt, name,
-               settings.runaway_limit, 7)
+               limit, 7, road_peak, tuple(plant.state_names))
         states.append(xs)
         commands.append(u_hist.T[:count])
         for parts, r in zip(sig_parts, res[3:], strict=True):
@@ -378,6 +398,7 @@ def _run_python(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarray,
     tick, info = _compile(ca.Function("plant_tick_stacked", sym_in, [ca.vertcat(*outs)]),
                           settings)
     width = settings.substeps + 1  # grid rows per tick
+    limit, road_peak = _runaway_limit(settings, grid)
     period = max(1, int(round(float(getattr(controller, "sample_time", settings.control_dt))
                               / settings.control_dt)))
     states = np.empty((n_ticks + 1, plant.n_states))
@@ -404,9 +425,9 @@ def _run_python(plant: Plant, controller: Any, grid: np.ndarray, x0: np.ndarray,
             s[k] = stacked[bounds[j]:bounds[j + 1]]
         commands[k] = u
         states[k + 1] = x
-        if not np.all(np.isfinite(x)) or np.any(np.abs(x[:7]) > settings.runaway_limit):
+        if not np.all(np.isfinite(x)) or np.any(np.abs(x[:7]) > limit):
             _check(x[None, :], t + settings.control_dt, settings.control_dt, name,
-                   settings.runaway_limit, 7)
+                   limit, 7, road_peak, tuple(plant.state_names))
     times = np.arange(n_ticks) * settings.control_dt
     own = getattr(controller, "evaluation_times", None)  # e.g. the solves of a slower MPC
     measured = np.asarray(own()) if callable(own) else np.array(step_times)

@@ -174,8 +174,23 @@ def test_destabilising_law_stops_as_runaway(python_loop: bool) -> None:
         simulate(plant, ctrl, road, SimulationSettings(runaway_limit=0.5))
     msg = str(info.value)
     assert "'anti-skyhook'" in msg and "runaway" in msg and "state index" in msg
+    assert "np.float64" not in msg and "z_u" in msg   # plain numbers and the state's name
     t_stop = float(msg.split("t = ")[1].split(" s")[0])
     assert 0.0 < t_stop < 20.0
+
+
+def test_road_higher_than_runaway_limit_is_not_a_runaway() -> None:
+    # A road 1.5 m above the reference (higher than runaway_limit = 1 m) carries the car up
+    # with it: the static equilibrium on it puts every displacement near 1.5 m, which is
+    # not a runaway (the limit is relative to the road's own scale, as on an ISO-H road).
+    from ehas.models.road import RoadProfile
+
+    plant = Plant(SEED, "ideal")
+    t = np.linspace(0.0, 0.3, 31)
+    road = RoadProfile(t, np.full((t.size, 4), 1.5), 20 / 3.6)
+    res = simulate(plant, for_plant(Passive(), plant), road)
+    # at rest on a level road: the wheels sit on it (tyre deflection only, < 0.1 m)
+    assert np.all(np.abs(res.states[:, 3:7] - 1.5) < 0.1)
 
 
 def test_save_load_round_trip(tmp_path: Path) -> None:
