@@ -96,6 +96,7 @@ from ehas.design.rmpc import RMPCLaw, chen_gains, error_dynamics_roots
 from ehas.errors import CodegenError, DesignError, ParameterError, SimulationError
 from ehas.models.params import SuspensionParams
 from ehas.models.vehicle import FullCar
+from ehas.progress import Progress
 
 __all__ = [
     "CheckResult",
@@ -808,7 +809,8 @@ def run_checks(config: CheckConfig | Any = None, *, design: Any = None,
                robust: bool | None = None, quick: bool = False,
                settings: CheckSettings | None = None,
                codegen_check: CodegenHook | None = default_codegen_check,
-               include_runs: bool = True) -> list[CheckResult]:
+               include_runs: bool = True, progress: Progress | None = None
+               ) -> list[CheckResult]:
     """Run every design check (module docstring) and return the results in order.
 
     Parameters
@@ -830,6 +832,8 @@ def run_checks(config: CheckConfig | Any = None, *, design: Any = None,
         out of the results.
     include_runs : bool
         Run the constraint checks (closed-loop runs with the EH actuators).
+    progress : ehas.progress.Progress, optional
+        Shows the stage running now on stderr (default silent).
 
     Returns
     -------
@@ -837,34 +841,47 @@ def run_checks(config: CheckConfig | Any = None, *, design: Any = None,
     """
     cfg = _as_config(config, design, robust)
     st = settings or (CheckSettings.quick() if quick else CheckSettings())
+    bar = progress if progress is not None else Progress(False)
+    bar.plan(6 + include_runs + (codegen_check is not None), "check")
     results: list[CheckResult] = []
     t0 = time.perf_counter()
     try:
-        dm = build_design(cfg, st)
+        with bar.stage("derivation"):
+            dm = build_design(cfg, st)
     except (DesignError, ParameterError) as exc:
+        bar.close()
         return [CheckResult("derivation", False, "error", "a law", str(exc))]
     law = dm.fullcar.law
     results.append(CheckResult("derivation", True, float(law.n_operations), "a law",
                                f"{type(dm.law).__name__}, {law.n_outputs} outputs, "
                                f"{law.n_operations} operations, derived in "
                                f"{time.perf_counter() - t0:.2f} s"))
-    results.append(_degrees_check(cfg, dm))
-    results.extend(_decoupling_checks(dm, st))
-    results.append(_hurwitz_check(cfg, dm))
-    results.append(_modes_check(dm, cfg, st))
-    results.append(_eh_modes_check(cfg, st))
-    if all(r >= 1 for r in law.relative_degrees) and law.hurwitz:
-        results.extend(_lyapunov_checks(dm, cfg, st))
-    else:
-        results.append(CheckResult("lyapunov.constants", False, "n/a", "c1 > 0",
-                                   "needs Hurwitz error dynamics and rho_i >= 1 for every "
-                                   "output"))
-    results.append(lyap.sampled_data_check(dm.law, car_plant(cfg.params), cfg.study.control_dt))
-    results.append(_lmi_check(dm, cfg, st, quick))
+    with bar.stage("degrees, decoupling, modes"):
+        results.append(_degrees_check(cfg, dm))
+        results.extend(_decoupling_checks(dm, st))
+        results.append(_hurwitz_check(cfg, dm))
+        results.append(_modes_check(dm, cfg, st))
+    with bar.stage("modes of the EH loop"):
+        results.append(_eh_modes_check(cfg, st))
+    with bar.stage("Lyapunov bounds"):
+        if all(r >= 1 for r in law.relative_degrees) and law.hurwitz:
+            results.extend(_lyapunov_checks(dm, cfg, st))
+        else:
+            results.append(CheckResult("lyapunov.constants", False, "n/a", "c1 > 0",
+                                       "needs Hurwitz error dynamics and rho_i >= 1 for every "
+                                       "output"))
+    with bar.stage("sampled-data stability"):
+        results.append(lyap.sampled_data_check(dm.law, car_plant(cfg.params),
+                                               cfg.study.control_dt))
+    with bar.stage("robust LMI margin"):
+        results.append(_lmi_check(dm, cfg, st, quick))
     if include_runs:
-        results.extend(_constraint_checks(cfg, st, quick))
+        with bar.stage("constraint runs (bump, ISO-C)"):
+            results.extend(_constraint_checks(cfg, st, quick))
     if codegen_check is not None:
-        results.append(codegen_check(dm.controller.force_law(), st))
+        with bar.stage("generated C"):
+            results.append(codegen_check(dm.controller.force_law(), st))
+    bar.close()
     return results
 
 

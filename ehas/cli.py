@@ -21,6 +21,7 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from ehas.errors import CodegenError, DesignError, EhasError, ParameterError, SimulationError
 
@@ -57,7 +58,12 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=int, default=0, help="road seed (default 0)")
     sim.add_argument("--config", help="TOML parameter/study file")
     sim.add_argument("--json", action="store_true", help="print JSON only")
-    sim.add_argument("--plot", metavar="DIR", help="write PNG time histories to DIR")
+    sim.add_argument("--progress", action="store_true",
+                       help="progress on stderr even under --json or when "
+                       "stderr is not a terminal")
+    sim.add_argument("--plot", metavar="DIR",
+                     help="write PNG figures to DIR, named CONTROLLER_SCENARIO_*.png, with "
+                     "the passive car for reference")
     sim.add_argument("--save", metavar="FILE", help="save the run as .npz")
 
     cmp_ = sub.add_parser("compare", help="the main job: compare every controller",
@@ -67,6 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--config", help="TOML parameter/study file")
     cmp_.add_argument("--out", default="ehas-out/compare", help="output folder")
     cmp_.add_argument("--json", action="store_true", help="print JSON only")
+    cmp_.add_argument("--progress", action="store_true",
+                       help="progress on stderr even under --json or when "
+                       "stderr is not a terminal")
     cmp_.add_argument("--controllers", help="comma-separated subset of controllers")
     cmp_.add_argument("--scenarios", help="comma-separated scenarios (default bump,iso-C)")
     cmp_.add_argument("--bump-duration", type=float, help="bump run length [s]")
@@ -77,6 +86,9 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Run every design check; exit 1 if any fails.")
     chk.add_argument("--config", help="TOML design/parameter file")
     chk.add_argument("--json", action="store_true", help="print JSON only")
+    chk.add_argument("--progress", action="store_true",
+                       help="progress on stderr even under --json or when "
+                       "stderr is not a terminal")
     chk.add_argument("--quick", action="store_true", help="shorter runs, fewer samples")
 
     cg = sub.add_parser("codegen", help="export a control law as C",
@@ -88,6 +100,9 @@ def build_parser() -> argparse.ArgumentParser:
     cg.add_argument("--no-compile", action="store_true", help="export only")
     cg.add_argument("--config", help="TOML parameter/study file")
     cg.add_argument("--json", action="store_true", help="print JSON only")
+    cg.add_argument("--progress", action="store_true",
+                       help="progress on stderr even under --json or when "
+                       "stderr is not a terminal")
     return parser
 
 
@@ -97,15 +112,27 @@ def _split(text: str | None) -> tuple[str, ...] | None:
     return tuple(s.strip() for s in text.split(",") if s.strip())
 
 
+def _progress(args: argparse.Namespace) -> Any:
+    from ehas.progress import progress_for_cli
+
+    return progress_for_cli(json_output=args.json, asked=args.progress)
+
+
+def _warn_limits(runs: dict[str, dict[str, Any]]) -> None:
+    """One warning line on stderr per run that breaks a limit (``{scenario: {name: m}}``)."""
+    for scenario, by_name in runs.items():
+        for name, m in by_name.items():
+            broken = m.get("broken_limits") or []
+            if broken:
+                print(f"ehas: warning: {name} on {scenario} breaks {', '.join(broken)}"
+                      + (f" (clip_count {int(m['clip_count'])})"
+                         if "pressure_clip" in broken else ""), file=sys.stderr)
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
+    from ehas.limits import check_limits, describe_broken
     from ehas.report import format_metrics, run_meta
-    from ehas.studies import (
-        Progress,
-        check_scenario,
-        load_study_config,
-        parse_controller,
-        run_one,
-    )
+    from ehas.studies import check_scenario, load_study_config, parse_controller, run_one
 
     config = load_study_config(args.config)
     config = config.replace(seed=args.seed)
@@ -115,33 +142,64 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         raise ParameterError(f"--speed must be > 0 km/h, got {args.speed!r}")
     if args.duration is not None and not args.duration > 0:
         raise ParameterError(f"--duration must be > 0 s, got {args.duration!r}")
-    progress = Progress(True)
+    progress = _progress(args)
+    # the passive car on the same road: the bump's road-holding limit and the plots' reference
+    need_passive = args.controller != "passive" and (args.plot or
+                                                      not args.scenario.startswith("iso-"))
+    progress.plan(2 if need_passive else 1, "simulate")
     with progress.stage(f"simulate {args.controller} on {args.scenario}"):
         outcome = run_one(args.controller, args.scenario, config, speed_kmh=args.speed,
                           duration=args.duration)
+    passive = outcome
+    if need_passive:
+        with progress.stage(f"simulate passive on {args.scenario} (reference)"):
+            passive = run_one("passive", args.scenario, config, speed_kmh=args.speed,
+                              duration=args.duration)
+    progress.close()
+    verdict = check_limits(outcome.metrics, config.params, args.scenario, passive.metrics)
+    metrics = dict(outcome.metrics, limits_ok=verdict.limits_ok,
+                   broken_limits=list(verdict.broken_limits))
+    if not verdict.limits_ok:
+        print(describe_broken(args.controller, args.scenario, verdict), file=sys.stderr)
     if args.plot:
-        from ehas.report import plot_time_histories
+        from ehas.report import plot_psd, plot_time_histories
 
         out = Path(args.plot)
         out.mkdir(parents=True, exist_ok=True)
-        plot_time_histories({args.controller: outcome}, args.scenario, out,
-                            reference="")
-        _plot_strokes_forces(outcome, args.scenario, out)
+        stem = _file_stem(args.controller, args.scenario)
+        runs = {"passive": passive, args.controller: outcome}
+        active = [] if args.controller == "passive" else [args.controller]
+        if args.scenario.startswith("iso-"):
+            plot_psd(runs, args.scenario, out, controllers=active,
+                     filename=f"{stem}_psd.png")
+        else:
+            plot_time_histories(runs, args.scenario, out, controllers=active,
+                                filename=f"{stem}_body_acc.png",
+                                title=f"{args.controller} on {args.scenario}: body "
+                                      "accelerations")
+        _plot_strokes_forces(outcome, stem, out)
     if args.save:
         outcome.result.save(args.save)
     if args.json:
         doc = {"controller": args.controller, "scenario": args.scenario,
-               "metrics": {k: (None if v is None else float(v))
-                           for k, v in outcome.metrics.items()},
+               "metrics": {k: (v if isinstance(v, bool | list) or v is None else float(v))
+                           for k, v in metrics.items()},
                "meta": run_meta(params=config.params.name, seed=config.seed)}
         print(json.dumps(doc, indent=2))
     else:
         print(f"{args.controller} on {args.scenario} ({config.params.name} parameters)")
-        print(format_metrics(outcome.metrics))
+        print(format_metrics(metrics))
+        state = "ok" if verdict.limits_ok else "BROKEN: " + ", ".join(verdict.broken_limits)
+        print(f"{'limits':28s} {state}")
     return 0
 
 
-def _plot_strokes_forces(outcome, scenario: str, out: Path) -> None:
+def _file_stem(controller: str, scenario: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_" else "-"
+                   for ch in f"{controller.replace('@', '-')}_{scenario}")
+
+
+def _plot_strokes_forces(outcome: Any, stem: str, out: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -150,19 +208,20 @@ def _plot_strokes_forces(outcome, scenario: str, out: Path) -> None:
     r = outcome.result
     for key, label in (("strokes", "stroke [m]"), ("forces", "actuator force [N]")):
         fig, ax = plt.subplots(figsize=(8, 3.4))
-        for i in range(4):
-            ax.plot(r.time, r.signals[key][:, i], lw=0.9, label=f"corner {i + 1}")
+        for i, colour in enumerate(("#0072B2", "#E69F00", "#009E73", "#D55E00")):
+            ax.plot(r.time, r.signals[key][:, i], lw=0.9, color=colour,
+                    label=f"corner {i + 1}")
         ax.set_xlabel("time [s]")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, ncol=4)
-        fig.tight_layout()
-        fig.savefig(out / f"{scenario}_{key}.png", dpi=110)
+        fig.legend(fontsize=7, loc="outside right center", frameon=False)
+        fig.set_layout_engine("constrained")
+        fig.savefig(out / f"{stem}_{key}.png", dpi=110)
         plt.close(fig)
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from ehas.studies import Progress, compare_and_report, load_study_config
+    from ehas.studies import compare_and_report, load_study_config
 
     config = load_study_config(args.config)
     changes = {}
@@ -176,13 +235,15 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         changes["iso_duration"] = args.iso_duration
     if changes:
         config = config.replace(**changes)
-    doc, text = compare_and_report(config, Path(args.out), Progress(True),
+    doc, text = compare_and_report(config, Path(args.out), _progress(args),
                                    plots=not args.no_plots)
+    _warn_limits({s: v["controllers"] for s, v in doc["scenarios"].items()})
     if args.json:
         print(json.dumps(doc, indent=2, allow_nan=False))
     else:
         print(text)
-        print(f"\nwritten: {Path(args.out) / 'report.md'}, {Path(args.out) / 'results.json'}")
+        out = Path(args.out)
+        print(f"\nwritten: {out / 'report.md'}, {out / 'report.html'}, {out / 'results.json'}")
     return 0
 
 
@@ -190,7 +251,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
     from ehas.checks import format_table, load_check_config, run_checks, to_json
 
     config = load_check_config(args.config)
-    results = run_checks(config, quick=args.quick)
+    results = run_checks(config, quick=args.quick, progress=_progress(args))
     what = {"config": config.source, "parameters": config.params.name}
     if args.json:
         print(json.dumps({**what, **to_json(results)}, indent=2, allow_nan=False))
@@ -204,9 +265,10 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
     from ehas.studies import export_controller, load_study_config
 
     config = load_study_config(args.config)
-    summary = export_controller(args.controller, Path(args.out), config,
-                                precision="float" if args.float else "double",
-                                compile_and_verify=not args.no_compile)
+    with _progress(args).stage(f"codegen {args.controller} (export, compile, verify)"):
+        summary = export_controller(args.controller, Path(args.out), config,
+                                    precision="float" if args.float else "double",
+                                    compile_and_verify=not args.no_compile)
     if args.json:
         print(json.dumps(summary, indent=2, allow_nan=False))
     else:

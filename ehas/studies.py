@@ -13,11 +13,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import sys
-import time
 import tomllib
-from collections.abc import Callable, Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from ehas.errors import ParameterError
+from ehas.limits import mark_limits
 from ehas.metrics import ride_metrics
 from ehas.models.params import (
     DEFAULT_PRESET,
@@ -34,6 +32,7 @@ from ehas.models.params import (
 )
 from ehas.models.plant import Plant
 from ehas.models.road import ISO8608_CLASSES, RoadProfile, bump_road, iso8608_road
+from ehas.progress import Progress
 from ehas.solvers.integrate import SimulationResult, SimulationSettings, simulate
 from ehas.solvers.protocol import CasadiLawController
 
@@ -49,28 +48,6 @@ COMPARED: tuple[str, ...] = CONTROLLER_NAMES + tuple(
 """What ``ehas compare`` runs by default: every controller through the EH actuators, and
 every active one with ideal actuators too."""
 SCENARIO_NAMES: tuple[str, ...] = ("bump",) + tuple(f"iso-{c}" for c in ISO8608_CLASSES)
-
-
-class Progress:
-    """Stage timing lines on stderr (``stage … done in 0.8 s``); silent when disabled."""
-
-    def __init__(self, enabled: bool = True, stream: Any = None) -> None:
-        self.enabled = enabled
-        self.stream = stream or sys.stderr
-
-    @contextmanager
-    def stage(self, label: str) -> Iterator[None]:
-        start = time.perf_counter()
-        if self.enabled:
-            print(f"stage {label} …", end="", file=self.stream, flush=True)
-        try:
-            yield
-        except BaseException:
-            if self.enabled:
-                print(" failed", file=self.stream, flush=True)
-            raise
-        if self.enabled:
-            print(f" done in {time.perf_counter() - start:.1f} s", file=self.stream, flush=True)
 
 
 @dataclass(frozen=True)
@@ -321,15 +298,17 @@ def compare(config: StudyConfig, progress: Progress | None = None
     names = list(dict.fromkeys(("passive",) + tuple(config.controllers)))
     jobs = [(scenario, name) for scenario in config.scenarios for name in names]
     out: dict[str, dict[str, RunOutcome]] = {s: {} for s in config.scenarios}
+    progress.plan(len(jobs), "compare")
     if config.processes == 1 or len(jobs) == 1:
         for scenario, name in jobs:
             with progress.stage(f"{scenario}: {name}"):
                 out[scenario][name] = run_one(name, scenario, config)
+        progress.close()
+        mark_limits(out, config.params)
         return out
     import concurrent.futures as cf
     import multiprocessing
 
-    start = time.perf_counter()
     ctx = multiprocessing.get_context("spawn")  # no fork of a process holding CasADi state
     with cf.ProcessPoolExecutor(max_workers=config.processes, mp_context=ctx) as pool:
         # longest first (Python-loop OSQP runs on the random road), so the pool packs well
@@ -342,11 +321,11 @@ def compare(config: StudyConfig, progress: Progress | None = None
         for future in cf.as_completed(futures):
             scenario, name = futures[future]
             results[(scenario, name)] = future.result()
-            if progress.enabled:
-                print(f"stage {scenario}: {name} … done at {time.perf_counter() - start:.1f} s",
-                      file=progress.stream, flush=True)
+            progress.advance(f"{scenario}: {name}")
     for scenario, name in jobs:  # keep the order of the tables
         out[scenario][name] = results[(scenario, name)]
+    progress.close()
+    mark_limits(out, config.params)
     return out
 
 
@@ -374,21 +353,18 @@ def compare_and_report(config: StudyConfig, out_dir: Path, progress: Progress | 
     out_dir.mkdir(parents=True, exist_ok=True)
     outcomes = compare(config, progress)
     metrics = {s: {c: o.metrics for c, o in runs.items()} for s, runs in outcomes.items()}
-    sections, bounds = [], {}
-    for scenario, runs in metrics.items():
+    bounds: dict[str, dict[str, float]] = {}
+    for scenario in metrics:
         bound = lqr_bound(config, scenario)
-        extra = None
         if bound is not None:
             bounds[scenario] = bound
-            extra = {"LQR stationary bound (continuous LQR, linear model, exact Lyapunov)":
-                     bound}
-        sections.append(report.peak_table(scenario, runs))
-        sections.append(report.detail_table(scenario, runs, extra))
+    extras = {s: {"LQR stationary bound (continuous LQR, linear model, exact Lyapunov)": b}
+              for s, b in bounds.items()}
+    figures = []
     if plots and report.plots_enabled():
         with progress.stage("figures"):
             for scenario, runs in outcomes.items():
-                report.plot_time_histories(runs, scenario, out_dir)
-                report.plot_reductions(metrics[scenario], scenario, out_dir)
+                figures += report.plot_scenario(runs, scenario, out_dir)
     meta = report.run_meta(params=config.params.name, seed=config.seed,
                            controllers=list(config.controllers),
                            scenarios=list(config.scenarios),
@@ -398,10 +374,11 @@ def compare_and_report(config: StudyConfig, out_dir: Path, progress: Progress | 
                            force_loop=config.force_loop, lqr_stationary_bound=bounds)
     doc = report.results_dict(metrics, meta)
     report.write_json(doc, out_dir / "results.json")
-    text = "\n\n".join(sections)
-    report.write_report(out_dir / "report.md", "ehas compare", [
-        f"Parameters: `{config.params.name}`; road seed {config.seed}; active controllers run "
-        "through the EH actuators and the force loop unless marked `@ideal`.", text])
+    intro = (f"Parameters: `{config.params.name}`; road seed {config.seed}; active controllers "
+             "run through the EH actuators and the force loop unless marked `@ideal`. "
+             "Numbers: [results.json](results.json).")
+    text = report.write_compare_report(out_dir, metrics, intro=intro, figures=figures,
+                                       extras=extras)
     return doc, text
 
 

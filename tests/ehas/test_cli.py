@@ -65,9 +65,35 @@ def test_simulate_json_only_on_stdout(tmp_path) -> None:
     doc = json.loads(proc.stdout)  # nothing but JSON on stdout
     assert set(METRIC_NAMES) <= set(doc["metrics"])
     assert doc["metrics"]["min_pressure_margin"] is None  # ideal actuator: not applicable
-    assert "stage" in proc.stderr  # progress goes to stderr
-    assert (tmp_path / "bump_heave_acc.png").exists()
-    assert (tmp_path / "bump_strokes.png").exists()
+    assert isinstance(doc["metrics"]["limits_ok"], bool)
+    assert "stage" not in proc.stderr  # --json and no terminal: no progress
+    # files named by controller and scenario, so a second run does not overwrite the first
+    assert (tmp_path / "skyhook-ideal_bump_body_acc.png").exists()
+    assert (tmp_path / "skyhook-ideal_bump_strokes.png").exists()
+
+
+def test_progress_goes_to_stderr_never_to_stdout() -> None:
+    proc = run_cli("simulate", "--controller", "skyhook@ideal", "--scenario", "bump",
+                   "--duration", "0.5", "--json", "--progress")
+    assert proc.returncode == 0, proc.stderr
+    json.loads(proc.stdout)                     # stdout is JSON alone
+    assert "stage simulate skyhook@ideal on bump" in proc.stderr and "done in" in proc.stderr
+    assert "stage" not in proc.stdout and "\r" not in proc.stdout
+
+
+def test_simulate_warns_of_broken_limits() -> None:
+    # The default RMPC through the EH actuators on ISO-D: the load pressure leaves the
+    # supply pressure (margin < 0) and the physical clip acts; both must be named on stderr
+    # and marked in the JSON.
+    proc = run_cli("simulate", "--controller", "rmpc", "--scenario", "iso-D", "--json",
+                   "--duration", "20")
+    assert proc.returncode == 0, proc.stderr
+    m = json.loads(proc.stdout)["metrics"]
+    assert m["min_pressure_margin"] < 0 and m["clip_count"] > 0
+    assert m["limits_ok"] is False
+    assert {"pressure_margin", "pressure_clip"} <= set(m["broken_limits"])
+    warning = [ln for ln in proc.stderr.splitlines() if "warning" in ln]
+    assert len(warning) == 1 and "pressure_margin" in warning[0]
 
 
 def test_compare_json_schema(tmp_path) -> None:
@@ -85,6 +111,8 @@ def test_compare_json_schema(tmp_path) -> None:
             assert set(METRIC_NAMES) <= set(metrics)
             for key in METRIC_NAMES:
                 assert metrics[key] is None or isinstance(metrics[key], int | float)
+            assert isinstance(metrics["limits_ok"], bool)
+            assert metrics["limits_ok"] == (metrics["broken_limits"] == [])
     for key in ("ehas", "casadi", "osqp", "params", "seed", "time"):
         assert key in doc["meta"]
     assert json.loads((tmp_path / "results.json").read_text()) == doc
