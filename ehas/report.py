@@ -13,7 +13,7 @@ passive and at most four named controllers in the Okabe–Ito colour-blind-safe 
 actuators in a separate figure, dashed; on a random road the power spectral densities of
 the body accelerations with the ISO 2631 weighting overlaid, and RMS bar charts.
 
-The JSON shape is the contract of DESIGN.md §3::
+The JSON shape is the contract of docs/conventions.md::
 
     {"scenarios": {SCENARIO: {"controllers": {CONTROLLER: {METRIC: value}}}},
      "meta": {...}}
