@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test bench lint clean
+.PHONY: demo test bench lint clean docs
 
 $(BIN)/ehas: pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -22,6 +22,17 @@ test: $(VENV)
 
 bench: $(VENV)
 	@for f in benchmarks/bench_*.py; do echo "== $$f" >&2; MPLBACKEND=Agg $(BIN)/python $$f || exit 1; done
+
+# the documentation site, strict (a warning fails): notebooks executed once into
+# build/notebooks/ (the notebook tests write the same copies), then mkdocs from build/ (so the
+# API collector finds the staged package layout, not the ehas/ folder of the checkout)
+docs: $(VENV)
+	@$(BIN)/python -c "import mkdocs, material, mkdocstrings, mkdocs_jupyter" 2>/dev/null \
+		|| $(BIN)/python -m pip install --quiet -e '.[docs]'
+	MPLBACKEND=Agg nice $(BIN)/python tools/execute_notebooks.py
+	mkdir -p build && cd build && NO_MKDOCS_2_WARNING=1 nice ../$(BIN)/mkdocs build --strict \
+		-f ../mkdocs.yml
+	@echo "site: build/site/index.html"
 
 lint: $(VENV)
 	$(BIN)/ruff check .

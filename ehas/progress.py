@@ -31,6 +31,10 @@ def _is_terminal(stream: Any) -> bool:
 class Progress:
     """Stage timing on stderr; silent when disabled.
 
+    Use :meth:`plan` to announce how many stages follow (that gives the bar its ETA), then
+    :meth:`stage` around each stage or :meth:`advance` when one finished elsewhere (a
+    worker process), and :meth:`close` at the end.
+
     Parameters
     ----------
     enabled : bool
@@ -40,10 +44,6 @@ class Progress:
     bar : bool, optional
         A live bar (tqdm) rather than one line per stage; default: when ``stream`` is a
         terminal.
-
-    Use :meth:`plan` to announce how many stages follow (that gives the bar its ETA), then
-    :meth:`stage` around each stage or :meth:`advance` when one finished elsewhere (a
-    worker process), and :meth:`close` at the end.
     """
 
     def __init__(self, enabled: bool = True, stream: TextIO | None = None, *,
