@@ -94,8 +94,12 @@ def test_sampled_closed_loop_matches_continuous_one_below_the_sample_rate() -> N
     assert np.all(np.abs(hc - transmissibility(closed_loop(plant), f, "heave_acc")) > 0)
 
 
-control = pytest.importorskip("control", reason="python-control not installed "
-                              "(pip install 'ehas[control]')")
+try:
+    import control
+except ImportError:  # the optional extra: pip install 'ehas[control]'
+    control = None
+needs_control = pytest.mark.skipif(control is None, reason="python-control not installed "
+                                   "(pip install 'ehas[control]')")
 
 
 def _match(a: np.ndarray, b: np.ndarray) -> float:
@@ -104,6 +108,7 @@ def _match(a: np.ndarray, b: np.ndarray) -> float:
     return float(max(d.min(axis=1).max(), d.min(axis=0).max()))
 
 
+@needs_control
 def test_control_poles_of_the_passive_car_equal_the_mode_analysis() -> None:
     car = FullCar(PARAMS.vehicle)
     ss = to_statespace(linearise_plant(Plant(PARAMS, "ideal")))
@@ -123,6 +128,7 @@ def _zero_force_law():  # (c, x, q) -> (c, 0): the passive car for closed_loop_m
     return ca.Function("zero", [c, x, q], [c, ca.SX.zeros(4)])
 
 
+@needs_control
 def test_control_poles_of_an_lqr_loop_equal_the_mode_analysis() -> None:
     lqr = LQR(PARAMS)
     plant = Plant(PARAMS, "ideal")
@@ -135,6 +141,7 @@ def test_control_poles_of_an_lqr_loop_equal_the_mode_analysis() -> None:
     assert _match(poles, modes.eigenvalues) < 1e-9 * scale
 
 
+@needs_control
 def test_control_poles_of_the_sampled_eh_cascade_equal_the_mode_analysis() -> None:
     # skyhook through the EH actuators and the FOPID force loop: a law with internal states,
     # sampled at 1 ms; z-plane poles of the discrete StateSpace against the sampled modes
@@ -154,6 +161,7 @@ def test_control_poles_of_the_sampled_eh_cascade_equal_the_mode_analysis() -> No
     assert np.max(np.abs(poles)) < 1.0
 
 
+@needs_control
 def test_statespace_frequency_response_equals_ehas() -> None:
     system = closed_loop(Plant(PARAMS, "ideal"))
     ss = to_statespace(system)
@@ -162,6 +170,7 @@ def test_statespace_frequency_response_equals_ehas() -> None:
     np.testing.assert_allclose(np.moveaxis(resp, 2, 0), ours, rtol=1e-9)
 
 
+@needs_control
 def test_nonlinear_iosystem_evaluates_the_plant_ode() -> None:
     plant = Plant(PARAMS, "eh")
     sys = plant_iosystem(plant)
@@ -177,3 +186,21 @@ def test_nonlinear_iosystem_evaluates_the_plant_ode() -> None:
     scale = np.max(np.abs(ours.A))
     # central-difference error of a smooth ODE with python-control's default step: 1e-6
     assert np.max(np.abs(np.asarray(lin.A) - ours.A)) < 1e-6 * scale
+
+
+def test_a_casadi_block_controller_linearises_like_its_law() -> None:
+    # the same skyhook cascade given as a CasADi Block (the controller contract: inputs
+    # plant_state and road, output command) gives the same sampled closed loop
+    from ehas.solvers.block import CasadiBlock, Signal
+    from ehas.studies import StudyConfig, build_controller
+
+    ctrl, plant = build_controller("skyhook", StudyConfig())
+    law = ctrl.casadi_law()
+    block = CasadiBlock(law, [Signal("plant_state", plant.n_states, "mixed",
+                                     units=("-",) * plant.n_states),
+                              Signal("road", 4, "m")],
+                        [Signal("command", 4, "-")], 1e-3, x0=ctrl.initial_law_state())
+    a = closed_loop(plant, ctrl)
+    b = closed_loop(plant, block)
+    np.testing.assert_array_equal(a.A, b.A)   # the same Jacobians of the same function
+    np.testing.assert_array_equal(a.B, b.B)
