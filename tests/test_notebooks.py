@@ -1,18 +1,24 @@
 """Every notebook under notebooks/ is executed end to end (plots suppressed).
 
 Each test runs one notebook with nbclient in a fresh kernel and then checks figures that
-the notebook prints against what the library computes independently of it.
+the notebook prints against what the library computes independently of it.  The executed
+notebook is saved to ``build/notebooks/`` (``tools/execute_notebooks.py``), which the
+documentation site renders with its outputs.
 """
 
 from __future__ import annotations
 
+import json
+import re
 from pathlib import Path
 
 import nbformat
 import pytest
 from nbclient import NotebookClient
 
-NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
+ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOKS = ROOT / "notebooks"
+EXECUTED = ROOT / "build" / "notebooks"
 
 
 def execute(name: str, monkeypatch: pytest.MonkeyPatch) -> str:
@@ -24,6 +30,8 @@ def execute(name: str, monkeypatch: pytest.MonkeyPatch) -> str:
     client = NotebookClient(nb, kernel_name="python3", timeout=300,
                             resources={"metadata": {"path": str(NOTEBOOKS)}})
     client.execute()  # raises CellExecutionError on the first failing cell
+    EXECUTED.mkdir(parents=True, exist_ok=True)
+    nbformat.write(nb, EXECUTED / name)  # rendered by the documentation site
     return "".join(out.get("text", "") for cell in nb.cells if cell.cell_type == "code"
                    for out in cell.get("outputs", []))
 
@@ -35,11 +43,24 @@ def test_every_notebook_is_tested() -> None:
 
 
 def test_notebook_01_derive_rmpc(monkeypatch: pytest.MonkeyPatch) -> None:
+    from ehas.studies import StudyConfig, run_one
+
     outputs = execute("01_derive_rmpc.ipynb", monkeypatch)
     # the derived relative degrees (force level 2, spool level 4) and the
     # locked-suspension warning of the deflections-only design
     assert "'z': 2" in outputs and "'z': 4" in outputs
     assert "DesignWarning" in outputs
+    # the conclusion's reductions equal independent runs of the same bump (1-decimal print)
+    line = next(ln for ln in outputs.splitlines() if ln.startswith("2. With ideal actuators"))
+    printed = [float(v) for v in re.search(r"by ([-\d.]+) / ([-\d.]+) / ([-\d.]+) %",
+                                           line).groups()]
+    cfg = StudyConfig(bump_duration=3.0)
+    ref = run_one("passive", "bump", cfg).metrics
+    rmpc = run_one("rmpc@ideal", "bump", cfg).metrics
+    keys = ("peak_heave_acc", "peak_pitch_acc", "peak_roll_acc")
+    expected = [100 * (1 - rmpc[k] / ref[k]) for k in keys]
+    assert printed == pytest.approx(expected, abs=0.051)
+    assert ("Every peak is reduced" in line) == all(e > 0 for e in expected)
 
 
 def test_notebook_02_fopid_actuator(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -51,14 +72,31 @@ def test_notebook_02_fopid_actuator(monkeypatch: pytest.MonkeyPatch) -> None:
 
 def test_notebook_03_compare_controllers(monkeypatch: pytest.MonkeyPatch) -> None:
     from ehas.design.fullcar.baselines import LQR, stationary_rms
-    from ehas.models.params import load_preset
+    from ehas.studies import StudyConfig, run_one
 
     outputs = execute("03_compare_controllers.ipynb", monkeypatch)
-    assert "bump" in outputs and "iso-C" in outputs and "qp-mpc-preview@ideal" in outputs
-    # the printed LQR bound is the exact stationary RMS, recomputed here
-    p = load_preset("seed")
+    doc = json.loads(next(ln for ln in outputs.splitlines()
+                          if ln.startswith("RESULTS "))[len("RESULTS "):])
+    cfg = StudyConfig()  # the scenarios of `ehas compare`
+    # the notebook's passive figures are those of compare's bump (3 s: all three events, so
+    # the peak pitch is the rear-wheel event's, not the 1.5 s cut's) and ISO-C (20 s)
+    for scenario in ("bump", "iso-C"):
+        ref = run_one("passive", scenario, cfg).metrics
+        for key, value in doc["metrics"][scenario]["passive"].items():
+            assert value == pytest.approx(ref[key], rel=1e-9), (scenario, key)
+    # the conclusion's EH-against-ideal classification, from independent runs of lqr
+    peaks = ("peak_heave_acc", "peak_pitch_acc", "peak_roll_acc")
+    ref = run_one("passive", "bump", cfg).metrics
+    eh, ideal = (run_one(n, "bump", cfg).metrics for n in ("lqr", "lqr@ideal"))
+    gaps = [abs(100 * (eh[k] - ideal[k]) / ref[k]) for k in peaks]
+    assert ("lqr" in doc["far"]) == (max(gaps) > 5.0)
+    # the simulated ISO-C RMS of lqr@ideal against the exact stationary LQR bound
+    p = cfg.params
     bound = stationary_rms(p, LQR(p, discrete=False).gain, "C", 72 / 3.6)
+    simulated = doc["metrics"]["iso-C"]["lqr@ideal"]["rms_heave_acc"]
     assert f"rms_heave_acc   bound {bound['rms_heave_acc']:.4f}" in outputs
+    # a 20 s record: the sample RMS of a random road scatters by a few % (measured -1.3 %)
+    assert abs(simulated / bound["rms_heave_acc"] - 1) < 0.05
 
 
 def test_notebook_04_lyapunov_checks(monkeypatch: pytest.MonkeyPatch) -> None:
