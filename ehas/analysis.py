@@ -44,6 +44,8 @@ import scipy.linalg as sla
 
 from ehas.errors import ParameterError
 from ehas.metrics import iso2631_weighting
+from ehas.solvers.block import Block
+from ehas.solvers.integrate import controller_law
 
 __all__ = ["LinearSystem", "OUTPUT_NAMES", "ROAD_PATTERNS", "linearise_plant",
            "linearise_controller", "closed_loop", "frequency_response", "road_pattern",
@@ -93,9 +95,20 @@ class LinearSystem:
         return self.output_names.index(name)
 
 
+_SIGNALS = ("body_acc", "strokes", "tyre_loads")
+
+
 def _outputs(plant: Any, x: ca.SX, u: ca.SX, q: ca.SX) -> ca.SX:
-    body_acc, strokes, tyre_loads = plant.signals(x, u, q)[:3]
-    return ca.vertcat(body_acc, strokes, tyre_loads, x[0:3])
+    """[body_acc, strokes, tyre_loads, x[0:3]] from the plant's own signal function."""
+    fun = plant.signal_function()
+    names = [fun.name_out(i) for i in range(fun.n_out())]
+    missing = [n for n in _SIGNALS if n not in names]
+    if missing:
+        raise ParameterError(f"plant {plant.name!r} records {names}; the analysis needs the "
+                             f"signals {list(_SIGNALS)} (missing: {missing})")
+    values = fun(x, u, q)
+    values = values if isinstance(values, list | tuple) else [values]
+    return ca.vertcat(*(values[names.index(n)] for n in _SIGNALS), x[0:3])
 
 
 @dataclass(frozen=True)
@@ -114,7 +127,7 @@ def _linear_plant(plant: Any, x0: np.ndarray | None = None) -> _PlantLinearisati
     x = ca.SX.sym("x", plant.n_states)
     u = ca.SX.sym("u", plant.n_inputs)
     q = ca.SX.sym("q", 4)
-    xdot = plant.rhs(x, u, q)
+    xdot = plant.dynamics()(x, u, q)
     y = _outputs(plant, x, u, q)
     jac = ca.Function("plant_linearisation", [x, u, q], [
         ca.jacobian(xdot, x), ca.jacobian(xdot, u), ca.jacobian(xdot, q),
@@ -135,8 +148,9 @@ def linearise_plant(plant: Any, x0: np.ndarray | None = None, *,
     Parameters
     ----------
     plant : ehas.models.plant.Plant
-        Anything with ``rhs(x, u, q)``, ``signals(x, u, q)``, ``n_states``, ``n_inputs``,
-        ``rest_state()`` and ``state_names``.
+        Any plant of the simulator (``ehas.solvers.plant.ODEPlant``: ``dynamics()``,
+        ``signal_function()`` with the signals ``body_acc``, ``strokes``, ``tyre_loads``,
+        ``rest_state()``, ``state_names``).
     x0 : ndarray, optional
         Operating point (default the rest state; command and road zero).
     inputs : {"road", "command+road"}
@@ -154,18 +168,18 @@ def linearise_plant(plant: Any, x0: np.ndarray | None = None, *,
     return LinearSystem(lin.A, b, lin.C, d, None, lin.state_names, names, OUTPUT_NAMES)
 
 
-def _controller_function(controller: Any) -> tuple[ca.Function, np.ndarray]:
+def _controller_function(controller: Any, plant: Any) -> tuple[ca.Function, np.ndarray]:
     """(c, x, q) -> (c_next, u) and the initial law state of a controller."""
     if isinstance(controller, ca.Function):
         return controller, np.zeros(controller.size1_in(0))
-    step = getattr(controller, "step_function", None)
-    if callable(step):  # a CasADi Block: (x, plant_state, road) -> (x_next, command)
-        return step(), np.asarray(controller.initial_state(), float).reshape(-1)
+    if isinstance(controller, Block):  # inputs plant_state and road, output command
+        return (controller_law(controller, plant),
+                np.asarray(controller.initial_state(), float).reshape(-1))
     law = getattr(controller, "casadi_law", None)
-    if callable(law):
+    if callable(law):  # the older controller protocol (ehas.solvers.protocol)
         return law(), np.asarray(controller.initial_law_state(), float).reshape(-1)
     raise ParameterError(f"controller: got {type(controller).__name__}; allowed: a CasADi "
-                         "Block (step_function), a controller with casadi_law(), or a "
+                         "controller Block (inputs plant_state, road; output command), or a "
                          "casadi.Function (c, x, q) -> (c_next, u)")
 
 
@@ -175,7 +189,7 @@ def linearise_controller(controller: Any, plant: Any) -> tuple[np.ndarray, ...]:
     Returns ``(K_x, K_c, K_q, F_x, F_c, F_q)`` of
     :math:`u = K_x x + K_c c + K_q q`, :math:`c^+ = F_x x + F_c c + F_q q`.
     """
-    fun, c0 = _controller_function(controller)
+    fun, c0 = _controller_function(controller, plant)
     if fun.n_in() != 3 or fun.n_out() != 2:
         raise ParameterError(f"controller law {fun.name()!r}: {fun.n_in()} inputs and "
                              f"{fun.n_out()} outputs; allowed: (c, x, q) -> (c_next, u)")
@@ -256,8 +270,9 @@ def closed_loop(plant: Any, controller: Any = None, *, sample_time: float | None
                                  "continuous=False (the sampled loop)")
         return LinearSystem(lin.A + lin.B_u @ kx, lin.B_q + lin.B_u @ kq, c_cl, d_cl, None,
                             names, ROAD_INPUTS, OUTPUT_NAMES)
-    dt = sample_time if sample_time is not None else float(
-        getattr(controller, "sample_time", 1e-3) or 1e-3)
+    own = controller.sample_time if isinstance(controller, Block) else getattr(
+        controller, "sample_time", None)
+    dt = sample_time if sample_time is not None else float(own or 1e-3)
     if not (isinstance(dt, int | float) and np.isfinite(dt) and dt > 0):
         raise ParameterError(f"closed_loop: sample_time must be > 0 s, got {dt!r}")
     ad, bd = _zoh(lin.A, np.hstack([lin.B_u, lin.B_q]), dt)
@@ -428,7 +443,7 @@ def plant_iosystem(plant: Any, *, name: str | None = None) -> Any:
     x = ca.SX.sym("x", plant.n_states)
     u = ca.SX.sym("u", plant.n_inputs)
     q = ca.SX.sym("q", 4)
-    f = ca.Function("f", [x, u, q], [plant.rhs(x, u, q)])
+    f = ca.Function("f", [x, u, q], [plant.dynamics()(x, u, q)])
     g = ca.Function("g", [x, u, q], [_outputs(plant, x, u, q)])
     n_u = plant.n_inputs
 

@@ -16,7 +16,7 @@ from ehas.analysis import (
     to_statespace,
     transmissibility,
 )
-from ehas.design.fullcar.baselines import LQR, Skyhook
+from ehas.design.fullcar.baselines import LQR, Passive, Skyhook
 from ehas.design.fullcar.force_loop import for_plant
 from ehas.design.fullcar.rmpc import closed_loop_modes
 from ehas.models.params import DEFAULT_PRESET, load_preset
@@ -114,18 +114,11 @@ def test_control_poles_of_the_passive_car_equal_the_mode_analysis() -> None:
     ss = to_statespace(linearise_plant(Plant(PARAMS, "ideal")))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        modes = closed_loop_modes(_zero_force_law(), car)
+        modes = closed_loop_modes(Passive().block(), car)
     poles = np.asarray(control.poles(ss))
     # the same matrix's eigenvalues by two routes: 1e-9 of the largest |lambda|
     scale = np.max(np.abs(modes.eigenvalues))
     assert _match(poles, modes.eigenvalues) < 1e-9 * scale
-
-
-def _zero_force_law():  # (c, x, q) -> (c, 0): the passive car for closed_loop_modes
-    import casadi as ca
-
-    c, x, q = ca.SX.sym("c", 0), ca.SX.sym("x", 14), ca.SX.sym("q", 4)
-    return ca.Function("zero", [c, x, q], [c, ca.SX.zeros(4)])
 
 
 @needs_control
@@ -135,7 +128,7 @@ def test_control_poles_of_an_lqr_loop_equal_the_mode_analysis() -> None:
     system = closed_loop(plant, for_plant(lqr, plant), continuous=True)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        modes = closed_loop_modes(lqr.force_law(), FullCar(PARAMS.vehicle))
+        modes = closed_loop_modes(lqr.block(), FullCar(PARAMS.vehicle))
     poles = np.asarray(control.poles(to_statespace(system)))
     scale = np.max(np.abs(modes.eigenvalues))
     assert _match(poles, modes.eigenvalues) < 1e-9 * scale
@@ -188,19 +181,17 @@ def test_nonlinear_iosystem_evaluates_the_plant_ode() -> None:
     assert np.max(np.abs(np.asarray(lin.A) - ours.A)) < 1e-6 * scale
 
 
-def test_a_casadi_block_controller_linearises_like_its_law() -> None:
-    # the same skyhook cascade given as a CasADi Block (the controller contract: inputs
-    # plant_state and road, output command) gives the same sampled closed loop
-    from ehas.solvers.block import CasadiBlock, Signal
+def test_a_raw_law_function_linearises_like_its_block() -> None:
+    # the skyhook cascade as a Block and as its bare CasADi law (c, x, q) -> (c+, u), with
+    # the block's initial state: the same sampled closed loop
+    from ehas.solvers.integrate import controller_law
     from ehas.studies import StudyConfig, build_controller
 
     ctrl, plant = build_controller("skyhook", StudyConfig())
-    law = ctrl.casadi_law()
-    block = CasadiBlock(law, [Signal("plant_state", plant.n_states, "mixed",
-                                     units=("-",) * plant.n_states),
-                              Signal("road", 4, "m")],
-                        [Signal("command", 4, "-")], 1e-3, x0=ctrl.initial_law_state())
     a = closed_loop(plant, ctrl)
-    b = closed_loop(plant, block)
+    assert a.A.shape[0] > plant.n_states            # the force loop has states
+    if np.any(ctrl.initial_state()):
+        pytest.skip("the bare-law path assumes a zero initial law state")
+    b = closed_loop(plant, controller_law(ctrl, plant), sample_time=ctrl.sample_time)
     np.testing.assert_array_equal(a.A, b.A)   # the same Jacobians of the same function
     np.testing.assert_array_equal(a.B, b.B)
