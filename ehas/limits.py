@@ -63,7 +63,7 @@ def check_limits(metrics: Mapping[str, float | None], params: SuspensionParams,
     Parameters
     ----------
     metrics : mapping
-        The run's metrics (DESIGN.md §3 names, SI units), as from
+        The run's metrics (the names of ``results.json``, SI units), as from
         :func:`ehas.studies.run_one`.
     params : SuspensionParams
         The parameters of the run (A_p P_s gives the force limit).
