@@ -1,8 +1,8 @@
 """Whether one run keeps the limits of the design checks, and which it breaks.
 
-The limits are those of the ``constraints.*`` rows of ``ehas check``
-(:func:`ehas.checks.constraint_results`, with the values of
-:class:`ehas.checks.CheckSettings`), read from a run's metrics:
+The limits are those of the ``constraints.*`` rows of ``ehas check``: both read them through
+:func:`constraint_results` here, with the values of :class:`ehas.config.CheckSettings`, from a
+run's metrics:
 
 ``stroke``
     ``max_stroke`` ≤ 0.08 m;
@@ -29,10 +29,12 @@ import math
 from collections.abc import Mapping, MutableMapping
 from dataclasses import dataclass
 
-from ehas.checks import CheckSettings, constraint_results
+from ehas.config import CheckSettings
+from ehas.design.lyapunov import CheckResult
 from ehas.models.params import SuspensionParams
 
-__all__ = ["LimitVerdict", "LIMIT_NAMES", "check_limits", "describe_broken", "mark_limits"]
+__all__ = ["LimitVerdict", "LIMIT_NAMES", "check_limits", "constraint_results",
+           "describe_broken", "mark_limits"]
 
 LIMIT_NAMES: tuple[str, ...] = ("stroke", "tyre_load", "force", "pressure_margin",
                                 "pressure_clip")
@@ -49,6 +51,55 @@ class LimitVerdict:
     """Names (:data:`LIMIT_NAMES`) of the broken limits."""
     details: Mapping[str, str]
     """Per broken limit: the figure against its limit, in words."""
+
+
+def constraint_results(metrics: Mapping[str, float | None], params: SuspensionParams,
+                       scenario: str, settings: CheckSettings,
+                       passive: Mapping[str, float | None] | None = None,
+                       zero_demand: Mapping[str, float | None] | None = None
+                       ) -> list[CheckResult]:
+    """The four constraint checks of one run from its metrics (docs/conventions.md names).
+
+    Road holding: on the bump the unloading ratio ``max_tyre_unload_ratio`` may exceed the
+    passive car's (``passive``, its metrics) by ``bump_tyre_factor`` at most (without
+    ``passive``: below 1); on a random road ``rms_tyre_load_ratio`` ≤ ``tyre_rms_limit``.
+    ``zero_demand`` (the metrics of the same actuators commanded zero force) adds that
+    run's figure to each detail, which tells a limit the actuators break by themselves from
+    one the law breaks.
+    """
+    fmax = params.hydraulics.max_force
+    if scenario == "bump":
+        tyre_key, tyre_limit, tyre_rel = "max_tyre_unload_ratio", 1.0, "<"
+        if passive is not None and passive.get("max_tyre_unload_ratio") is not None:
+            tyre_limit = settings.bump_tyre_factor * float(passive["max_tyre_unload_ratio"])
+            tyre_rel = "<="
+    else:
+        tyre_key, tyre_limit, tyre_rel = "rms_tyre_load_ratio", settings.tyre_rms_limit, "<="
+    rows = [
+        ("stroke", "max_stroke", settings.stroke_limit, "<=", "m"),
+        ("tyre_load", tyre_key, tyre_limit, tyre_rel, "-"),
+        ("force", "max_actuator_force", fmax, "<=", "N"),
+        ("pressure_margin", "min_pressure_margin", 0.0, ">", "Pa"),
+    ]
+    out = []
+    for label, key, limit, rel, unit in rows:
+        value = metrics.get(key)
+        name = f"constraints.{scenario}.{label}"
+        if value is None or not math.isfinite(float(value)):
+            out.append(CheckResult(name, False, "n/a", f"{rel} {limit:g} {unit}",
+                                   f"{key} not available for this run"))
+            continue
+        v = float(value)
+        ok = {"<=": v <= limit, "<": v < limit, ">": v > limit}[rel]
+        detail = f"{key} = {v:.4g} {unit}"
+        if label == "tyre_load" and key != "max_tyre_unload_ratio" \
+                and metrics.get("max_tyre_unload_ratio") is not None:
+            detail += f"; largest unloading {float(metrics['max_tyre_unload_ratio']):.4g}"
+        if zero_demand is not None and zero_demand.get(key) is not None:
+            detail += (f"; the actuators with zero force demand: "
+                       f"{float(zero_demand[key]):.4g} {unit}")
+        out.append(CheckResult(name, bool(ok), v, f"{rel} {limit:.4g} {unit}", detail))
+    return out
 
 
 def _scenario_kind(scenario: str) -> str:
