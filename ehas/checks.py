@@ -127,9 +127,11 @@ from ehas.design.lyapunov import CheckResult
 from ehas.design.rmpc import RMPCLaw, chen_gains, error_dynamics_roots
 from ehas.design_cache import rmpc_controller
 from ehas.errors import CodegenError, DesignError, ParameterError, SimulationError
+from ehas.limits import constraint_results
 from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
 from ehas.models.vehicle import FullCar
+from ehas.progress import Progress
 from ehas.solvers.block import Block, CasadiBlock
 from ehas.studies import (
     ControllerSpec,
@@ -552,55 +554,6 @@ def robust_margin_check(config: CheckConfig, settings: CheckSettings | None = No
     return _lmi_check(build_design(config, st), config, st, quick)
 
 
-def constraint_results(metrics: Mapping[str, float | None], params: SuspensionParams,
-                       scenario: str, settings: CheckSettings,
-                       passive: Mapping[str, float | None] | None = None,
-                       zero_demand: Mapping[str, float | None] | None = None
-                       ) -> list[CheckResult]:
-    """The four constraint checks of one run from its metrics (docs/conventions.md names).
-
-    Road holding: on the bump the unloading ratio ``max_tyre_unload_ratio`` may exceed the
-    passive car's (``passive``, its metrics) by ``bump_tyre_factor`` at most (without
-    ``passive``: below 1); on a random road ``rms_tyre_load_ratio`` ≤ ``tyre_rms_limit``.
-    ``zero_demand`` (the metrics of the same actuators commanded zero force) adds that
-    run's figure to each detail, which tells a limit the actuators break by themselves from
-    one the law breaks.
-    """
-    fmax = params.hydraulics.max_force
-    if scenario == "bump":
-        tyre_key, tyre_limit, tyre_rel = "max_tyre_unload_ratio", 1.0, "<"
-        if passive is not None and passive.get("max_tyre_unload_ratio") is not None:
-            tyre_limit = settings.bump_tyre_factor * float(passive["max_tyre_unload_ratio"])
-            tyre_rel = "<="
-    else:
-        tyre_key, tyre_limit, tyre_rel = "rms_tyre_load_ratio", settings.tyre_rms_limit, "<="
-    rows = [
-        ("stroke", "max_stroke", settings.stroke_limit, "<=", "m"),
-        ("tyre_load", tyre_key, tyre_limit, tyre_rel, "-"),
-        ("force", "max_actuator_force", fmax, "<=", "N"),
-        ("pressure_margin", "min_pressure_margin", 0.0, ">", "Pa"),
-    ]
-    out = []
-    for label, key, limit, rel, unit in rows:
-        value = metrics.get(key)
-        name = f"constraints.{scenario}.{label}"
-        if value is None or not math.isfinite(float(value)):
-            out.append(CheckResult(name, False, "n/a", f"{rel} {limit:g} {unit}",
-                                   f"{key} not available for this run"))
-            continue
-        v = float(value)
-        ok = {"<=": v <= limit, "<": v < limit, ">": v > limit}[rel]
-        detail = f"{key} = {v:.4g} {unit}"
-        if label == "tyre_load" and key != "max_tyre_unload_ratio" \
-                and metrics.get("max_tyre_unload_ratio") is not None:
-            detail += f"; largest unloading {float(metrics['max_tyre_unload_ratio']):.4g}"
-        if zero_demand is not None and zero_demand.get(key) is not None:
-            detail += (f"; the actuators with zero force demand: "
-                       f"{float(zero_demand[key]):.4g} {unit}")
-        out.append(CheckResult(name, bool(ok), v, f"{rel} {limit:.4g} {unit}", detail))
-    return out
-
-
 def _constraint_checks(config: CheckConfig, settings: CheckSettings, quick: bool,
                        controller: ControllerSpec, label: str) -> list[CheckResult]:
     """The constraint rows of ``controller`` (through the EH actuators) on the bump and
@@ -733,7 +686,8 @@ def run_checks(config: CheckConfig | StudyConfig | SuspensionParams | str | Path
                settings: CheckSettings | None = None,
                codegen_check: CodegenHook | None = default_codegen_check,
                include_runs: bool = True,
-               controller: ControllerSpec | None = None) -> list[CheckResult]:
+               controller: ControllerSpec | None = None,
+               progress: Progress | None = None) -> list[CheckResult]:
     """Run every design check (module docstring) and return the results in order.
 
     Parameters
@@ -763,6 +717,8 @@ def run_checks(config: CheckConfig | StudyConfig | SuspensionParams | str | Path
         (derivation, degrees, decoupling, Lyapunov, LMI) do not apply to it; the rows are
         ``controller``, ``internal_dynamics.eh``, the constraint rows and, for a force law,
         ``codegen``.
+    progress : ehas.progress.Progress, optional
+        Shows the stage running now on stderr (default silent).
 
     Returns
     -------
@@ -773,34 +729,47 @@ def run_checks(config: CheckConfig | StudyConfig | SuspensionParams | str | Path
     controller = cfg.controller if controller is None else controller
     if controller is not None:
         return _controller_checks(cfg, controller, st, quick, codegen_check, include_runs)
+    bar = progress if progress is not None else Progress(False)
+    bar.plan(6 + include_runs + (codegen_check is not None), "check")
     results: list[CheckResult] = []
     try:
-        dm = build_design(cfg, st)
+        with bar.stage("derivation"):
+            dm = build_design(cfg, st)
     except (DesignError, ParameterError) as exc:
+        bar.close()
         return [CheckResult("derivation", False, "error", "a law", str(exc))]
     law = dm.fullcar.law
     results.append(CheckResult("derivation", True, float(law.n_operations), "a law",
                                f"{type(dm.law).__name__}, {law.n_outputs} outputs, "
                                f"{law.n_operations} operations, derived in "
                                f"{dm.fullcar.derivation_time:.2f} s"))
-    results.append(_degrees_check(cfg, dm))
-    results.extend(_decoupling_checks(dm, st))
-    results.append(_hurwitz_check(cfg, dm))
-    results.append(_modes_check(dm, cfg, st))
-    results.append(_eh_modes_check(cfg, dm.nominal, st))
-    if all(r >= 1 for r in law.relative_degrees) and law.hurwitz:
-        results.extend(_lyapunov_checks(dm, cfg, st))
-    else:
-        results.append(CheckResult("lyapunov.constants", False, "n/a", "c1 > 0",
-                                   "needs Hurwitz error dynamics and rho_i >= 1 for every "
-                                   "output"))
-    results.append(lyap.sampled_data_check(dm.law, car_plant(cfg.params), cfg.study.control_dt))
-    results.append(_lmi_check(dm, cfg, st, quick))
+    with bar.stage("degrees, decoupling, modes"):
+        results.append(_degrees_check(cfg, dm))
+        results.extend(_decoupling_checks(dm, st))
+        results.append(_hurwitz_check(cfg, dm))
+        results.append(_modes_check(dm, cfg, st))
+    with bar.stage("modes of the EH loop"):
+        results.append(_eh_modes_check(cfg, dm.nominal, st))
+    with bar.stage("Lyapunov bounds"):
+        if all(r >= 1 for r in law.relative_degrees) and law.hurwitz:
+            results.extend(_lyapunov_checks(dm, cfg, st))
+        else:
+            results.append(CheckResult("lyapunov.constants", False, "n/a", "c1 > 0",
+                                       "needs Hurwitz error dynamics and rho_i >= 1 for every "
+                                       "output"))
+    with bar.stage("sampled-data stability"):
+        results.append(lyap.sampled_data_check(dm.law, car_plant(cfg.params),
+                                               cfg.study.control_dt))
+    with bar.stage("robust LMI margin"):
+        results.append(_lmi_check(dm, cfg, st, quick))
     if include_runs:
         name = "rmpc" if cfg.robust else "rmpc-nominal"
-        results.extend(_constraint_checks(cfg, st, quick, dm.controller, name))
+        with bar.stage("constraint runs (bump, ISO-C)"):
+            results.extend(_constraint_checks(cfg, st, quick, dm.controller, name))
     if codegen_check is not None:
-        results.append(codegen_check(dm.controller.force_law(), st))
+        with bar.stage("generated C"):
+            results.append(codegen_check(dm.controller.force_law(), st))
+    bar.close()
     return results
 
 
