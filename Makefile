@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test bench lint mutation clean
+.PHONY: demo test bench lint mutation clean docs
 
 $(BIN)/ehas: pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -18,6 +18,7 @@ demo: $(VENV)
 
 test: $(VENV)
 	$(BIN)/ruff check .
+	$(BIN)/python tools/lint_imports.py
 	MPLBACKEND=Agg EHAS_NO_PLOTS=1 $(BIN)/python -m pytest -q
 
 bench: $(VENV)
@@ -31,8 +32,20 @@ mutation: $(VENV)
 	$(BIN)/python -m pip install --quiet -e '.[mutation]'
 	MPLBACKEND=Agg EHAS_NO_PLOTS=1 $(BIN)/python tools/mutation.py $(MUTATION_MODULES)
 
+# the documentation site, strict (a warning fails): notebooks executed once into
+# build/notebooks/ (the notebook tests write the same copies), then mkdocs from build/ (so the
+# API collector finds the staged package layout, not the ehas/ folder of the checkout)
+docs: $(VENV)
+	@$(BIN)/python -c "import mkdocs, material, mkdocstrings, mkdocs_jupyter" 2>/dev/null \
+		|| $(BIN)/python -m pip install --quiet -e '.[docs]'
+	MPLBACKEND=Agg nice $(BIN)/python tools/execute_notebooks.py
+	mkdir -p build && cd build && NO_MKDOCS_2_WARNING=1 nice ../$(BIN)/mkdocs build --strict \
+		-f ../mkdocs.yml
+	@echo "site: build/site/index.html"
+
 lint: $(VENV)
 	$(BIN)/ruff check .
+	$(BIN)/python tools/lint_imports.py
 
 clean:
 	rm -rf $(VENV) ehas-out .pytest_cache .ruff_cache

@@ -65,9 +65,35 @@ def test_simulate_json_only_on_stdout(tmp_path) -> None:
     doc = json.loads(proc.stdout)  # nothing but JSON on stdout
     assert set(METRIC_NAMES) <= set(doc["metrics"])
     assert doc["metrics"]["min_pressure_margin"] is None  # ideal actuator: not applicable
-    assert "stage" in proc.stderr  # progress goes to stderr
-    assert (tmp_path / "bump_heave_acc.png").exists()
-    assert (tmp_path / "bump_strokes.png").exists()
+    assert isinstance(doc["metrics"]["limits_ok"], bool)
+    assert "stage" not in proc.stderr  # --json and no terminal: no progress
+    # files named by controller and scenario, so a second run does not overwrite the first
+    assert (tmp_path / "skyhook-ideal_bump_body_acc.png").exists()
+    assert (tmp_path / "skyhook-ideal_bump_strokes.png").exists()
+
+
+def test_progress_goes_to_stderr_never_to_stdout() -> None:
+    proc = run_cli("simulate", "--controller", "skyhook@ideal", "--scenario", "bump",
+                   "--duration", "0.5", "--json", "--progress")
+    assert proc.returncode == 0, proc.stderr
+    json.loads(proc.stdout)                     # stdout is JSON alone
+    assert "stage simulate skyhook@ideal on bump" in proc.stderr and "done in" in proc.stderr
+    assert "stage" not in proc.stdout and "\r" not in proc.stdout
+
+
+def test_simulate_warns_of_broken_limits() -> None:
+    # The default RMPC through the EH actuators on ISO-D: the load pressure leaves the
+    # supply pressure (margin < 0) and the physical clip acts; both must be named on stderr
+    # and marked in the JSON.
+    proc = run_cli("simulate", "--controller", "rmpc", "--scenario", "iso-D", "--json",
+                   "--duration", "20")
+    assert proc.returncode == 0, proc.stderr
+    m = json.loads(proc.stdout)["metrics"]
+    assert m["min_pressure_margin"] < 0 and m["clip_count"] > 0
+    assert m["limits_ok"] is False
+    assert {"pressure_margin", "pressure_clip"} <= set(m["broken_limits"])
+    warning = [ln for ln in proc.stderr.splitlines() if "warning" in ln]
+    assert len(warning) == 1 and "pressure_margin" in warning[0]
 
 
 def test_compare_json_schema(tmp_path) -> None:
@@ -85,6 +111,8 @@ def test_compare_json_schema(tmp_path) -> None:
             assert set(METRIC_NAMES) <= set(metrics)
             for key in METRIC_NAMES:
                 assert metrics[key] is None or isinstance(metrics[key], int | float)
+            assert isinstance(metrics["limits_ok"], bool)
+            assert metrics["limits_ok"] == (metrics["broken_limits"] == [])
     for key in ("ehas", "casadi", "osqp", "params", "seed", "time"):
         assert key in doc["meta"]
     assert json.loads((tmp_path / "results.json").read_text()) == doc
@@ -125,10 +153,33 @@ def test_check_on_the_default_design_exits_0() -> None:
     assert {"lmi.robust_margin", "internal_dynamics.eh", "codegen"} <= names
 
 
-def test_check_on_the_seed_actuator_fails_road_holding_with_the_actuator_named() -> None:
-    proc = run_cli("check", "--quick", "--json", "--config", str(DATA / "seed_actuator.toml"))
-    assert proc.returncode == 1
-    doc = json.loads(proc.stdout)
+@pytest.fixture
+def derivations(monkeypatch):
+    """Counts the calls of the RMPC derivation engine, from an empty design cache."""
+    import ehas.design.fullcar.rmpc as fullcar_rmpc
+    from ehas.design_cache import DEFAULT_CACHE
+
+    DEFAULT_CACHE.clear()
+    calls: list[int] = []
+    engine = fullcar_rmpc.derive_rmpc
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return engine(*args, **kwargs)
+
+    monkeypatch.setattr(fullcar_rmpc, "derive_rmpc", counted)
+    yield calls
+    DEFAULT_CACHE.clear()
+
+
+def test_check_on_the_seed_actuator_fails_road_holding_with_the_actuator_named(
+        capsys, derivations) -> None:
+    code = main(["check", "--quick", "--json", "--config", str(DATA / "seed_actuator.toml")])
+    assert code == 1
+    # the whole check (design checks, EH modes, both constraint runs, codegen) derives its
+    # design once; before the design cache it derived it four times
+    assert len(derivations) == 1
+    doc = json.loads(capsys.readouterr().out)
     assert doc["parameters"] == "seed_actuator.toml (preset seed)" and not doc["passed"]
     rows = {r["name"]: r for r in doc["checks"]}
     bump = rows["constraints.bump.tyre_load"]
@@ -143,11 +194,15 @@ def test_check_on_the_seed_actuator_fails_road_holding_with_the_actuator_named()
 
 
 @pytest.mark.parametrize("controller", ["skyhook", "rmpc"])
-def test_codegen_exports_compiles_and_verifies(tmp_path, controller: str) -> None:
-    proc = run_cli("codegen", "--controller", controller, "--out", str(tmp_path / "sky"),
-                   "--json")
-    assert proc.returncode == 0, proc.stderr
-    doc = json.loads(proc.stdout)
+def test_codegen_exports_compiles_and_verifies(tmp_path, controller: str, capsys,
+                                               derivations) -> None:
+    code = main(["codegen", "--controller", controller, "--out", str(tmp_path / "sky"),
+                 "--json"])
+    assert code == 0, capsys.readouterr().err
+    # export, operating samples and the closed-loop comparison share one build (before:
+    # three derivations of the rmpc design)
+    assert len(derivations) == (1 if controller == "rmpc" else 0)
+    doc = json.loads(capsys.readouterr().out)
     # the law (with the FOPID force loop and, for rmpc, the adaptive FLS and robust
     # states), compiled from the generated C: the
     # same operations in the same order as CasADi's VM, so 1000 operating-region samples
