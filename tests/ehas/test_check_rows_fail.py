@@ -92,10 +92,10 @@ def test_internal_dynamics_figure_by_a_second_route_and_a_strict_limit_fails(
 
 
 def test_eh_loop_modes_fail_a_limit_above_their_damping(default_design) -> None:
-    cfg, st, _ = default_design
-    row = checks._eh_modes_check(cfg, st)
+    cfg, st, dm = default_design
+    row = checks._eh_modes_check(cfg, dm.nominal, st)
     assert row.passed and 0.1 <= row.figure <= 1.0
-    bad = checks._eh_modes_check(cfg, dataclasses.replace(st, min_damping=min(
+    bad = checks._eh_modes_check(cfg, dm.nominal, dataclasses.replace(st, min_damping=min(
         1.0, float(row.figure) * 1.001)))
     assert not bad.passed and bad.figure == pytest.approx(row.figure, rel=1e-12)
 
