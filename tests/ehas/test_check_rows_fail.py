@@ -168,7 +168,7 @@ def test_constraint_rows_fail_one_at_a_time() -> None:
 
 @pytest.mark.slow
 def test_default_design_lmi_margins_are_the_documented_ones(default_design) -> None:
-    """README / checks docstring: parameter-dependent s = 1.25, common s = 0.5 (bisection
+    """docs/howto/reading-check.md: parameter-dependent s = 1.25, common s = 0.5 (bisection
     over [0, 2] at resolution 0.1).  Pinned by the four solves that decide those figures:
     feasible at the figure, infeasible at the next bisection point above it (PD: 1.3125,
     common: 0.5625).  ~60 s on a loaded 2-core machine (two 14-state, 16-vertex PD SDPs)."""
