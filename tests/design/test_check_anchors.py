@@ -323,3 +323,19 @@ def test_trajectory_detail_reports_the_share_outside_the_region() -> None:
     assert f"at t = {traj.time[k]:.3f} s, channel 0" in res.detail
     assert f"(margin {1.0 - res.figure:.3g})" in res.detail
     assert f"c2/c1 = {bound.c2 / bound.c1:.4g}" in res.detail
+
+
+def test_bisection_defaults_arguments_and_decay_margin() -> None:
+    from ehas.errors import ParameterError
+
+    res = robust_lmi_margin(_scalar_family)
+    assert (res.s_max, res.tol) == (3.0, 0.02)  # the documented defaults
+    assert S_SCALAR - 0.02 <= res.scale < S_SCALAR
+    # a decay-rate margin μ: ẋ = −(1 − s/0.7)x has rate 1 − s/0.7 >= μ iff s <= 0.7(1 − μ)
+    fast = robust_lmi_margin(_scalar_family, tol=0.005, margin=0.5)
+    assert 0.35 - 0.005 <= fast.scale < 0.35
+    for kwargs, field in (({"s_max": 0.0}, "s_max"), ({"tol": 0.0}, "tol"),
+                          ({"s_max": float("inf")}, "s_max"), ({"tol": float("nan")}, "tol"),
+                          ({"method": "parameter-dependent", "margin": 0.1}, "margin")):
+        with pytest.raises(ParameterError, match=field):
+            robust_lmi_margin(_scalar_family, **kwargs)
