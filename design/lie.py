@@ -42,6 +42,8 @@ __all__ = [
     "check_decoupling",
     "taylor_prediction",
     "sample_points",
+    "dynamic_extension",
+    "extended_dynamics",
 ]
 
 #: Absolute level below which a sampled Lie derivative counts as numerically zero.
@@ -752,3 +754,71 @@ def taylor_prediction(
     return TaylorPrediction(
         degrees=deg, control_order=r, coefficients=tuple(coeffs), input_gains=tuple(gains)
     )
+
+
+def dynamic_extension(system: ControlAffineSystem, name: str = "u_state") -> ControlAffineSystem:
+    r"""The system with its input made a state and the input's rate the new input.
+
+    .. math::
+
+        x_e = \begin{bmatrix} x \\ \bar u \end{bmatrix},\qquad
+        \dot x_e = \begin{bmatrix} f(x, p) + g(x, p)\,\bar u \\ 0 \end{bmatrix}
+                 + \begin{bmatrix} 0 \\ I \end{bmatrix} v,\qquad
+        y = h(x, \bar u, p),
+
+    with :math:`v = \dot{\bar u}` (input units per second).  Every relative degree grows by
+    one: an output with a direct feedthrough (:math:`\rho = 0`) gets :math:`\rho = 1`, so a
+    design on the extended system gives it error dynamics.  The paper's own derivation
+    (the control order of its eq. 16) expands the input with its derivatives in the same way.
+
+    Nothing is differentiated here: the extended drift, input matrix and outputs are the
+    original expressions with :math:`u` replaced by the new state; the Lie engine then
+    differentiates them as any other system.
+
+    Parameters
+    ----------
+    system : ControlAffineSystem
+        The original system (n_x states, n_u inputs).
+    name : str
+        Name of the new state symbols (the held input).
+
+    Returns
+    -------
+    ControlAffineSystem
+        n_x + n_u states ``[x; u]``, n_u inputs ``v``, the same p and outputs.
+    """
+    if not isinstance(system, ControlAffineSystem):
+        raise ParameterError(f"system: got {type(system).__name__}; allowed: "
+                             "ControlAffineSystem")
+    n_x, n_u = system.n_x, system.n_u
+    held = ca.SX.sym(str(name), n_u)
+    rate = ca.SX.sym(f"{name}_rate", n_u)
+    drift = ca.substitute(system.f + ca.mtimes(system.g, system.u), system.u, held)
+    h = ca.substitute(system.h, system.u, held)
+    return ControlAffineSystem(
+        x=ca.vertcat(system.x, held), u=rate, p=system.p,
+        f=ca.vertcat(drift, ca.SX.zeros(n_u, 1)),
+        g=ca.vertcat(ca.SX.zeros(n_x, n_u), ca.SX.eye(n_u)), h=h)
+
+
+def extended_dynamics(dynamics: ca.Function) -> ca.Function:
+    r"""A plant ``(x, u, p) -> xdot`` extended as :func:`dynamic_extension` extends a system.
+
+    Returns ``(x_e, v, p) -> x_e_dot`` with :math:`x_e = [x; u]`, :math:`\dot u = v`: the
+    plant that a law designed on the extended system runs on (its held input is a state of
+    the law, integrated from the rate the law decides).
+
+    Parameters
+    ----------
+    dynamics : casadi.Function
+        Three inputs (state, input, exogenous input), one output (state derivative).
+    """
+    if not isinstance(dynamics, ca.Function) or dynamics.n_in() != 3 or dynamics.n_out() != 1:
+        raise ParameterError("dynamics: allowed: a casadi.Function (x, u, p) -> xdot")
+    n_x, n_u, n_p = (int(dynamics.size1_in(i)) for i in range(3))
+    xe = ca.SX.sym("x_e", n_x + n_u)
+    v = ca.SX.sym("v", n_u)
+    p = ca.SX.sym("p", n_p)
+    xdot = dynamics(xe[:n_x], xe[n_x:], p)
+    return ca.Function(f"{dynamics.name()}_extended", [xe, v, p], [ca.vertcat(xdot, v)],
+                       ["x", "v", "p"], ["xdot"])

@@ -1,7 +1,9 @@
 """Named scenarios, named controllers and the comparison study.
 
 Scenario names (DESIGN.md §3): ``bump`` (the paper's road test: one triangular bump per
-track, EQUATIONS.md §3) and ``iso-A`` … ``iso-H`` (random road of that ISO 8608 class).
+track, EQUATIONS.md §3), ``bump-paper`` (a two-track bump fitted to the passive peaks of the
+paper's Table 4, :data:`~ehas.models.road.PAPER_BUMP`) and ``iso-A`` … ``iso-H`` (random
+road of that ISO 8608 class).
 
 Controller names: ``passive``, ``skyhook``, ``lqr``, ``rmpc``, ``rmpc-nominal``,
 ``qp-mpc`` and ``qp-mpc-preview``.  Every active controller drives the EH actuators through
@@ -33,7 +35,13 @@ from ehas.models.params import (
     params_from_mapping,
 )
 from ehas.models.plant import Plant
-from ehas.models.road import ISO8608_CLASSES, RoadProfile, bump_road, iso8608_road
+from ehas.models.road import (
+    ISO8608_CLASSES,
+    RoadProfile,
+    bump_road,
+    iso8608_road,
+    paper_bump_road,
+)
 from ehas.solvers.integrate import SimulationResult, SimulationSettings, simulate
 from ehas.solvers.protocol import CasadiLawController
 
@@ -48,7 +56,8 @@ COMPARED: tuple[str, ...] = CONTROLLER_NAMES + tuple(
     f"{n}@ideal" for n in CONTROLLER_NAMES if n != "passive")
 """What ``ehas compare`` runs by default: every controller through the EH actuators, and
 every active one with ideal actuators too."""
-SCENARIO_NAMES: tuple[str, ...] = ("bump",) + tuple(f"iso-{c}" for c in ISO8608_CLASSES)
+SCENARIO_NAMES: tuple[str, ...] = ("bump", "bump-paper") + tuple(
+    f"iso-{c}" for c in ISO8608_CLASSES)
 
 
 class Progress:
@@ -194,6 +203,8 @@ def make_road(scenario: str, params: SuspensionParams, *, speed_kmh: float,
     wheelbase = params.vehicle.wheelbase
     if scenario == "bump":
         return bump_road(speed, duration, dt, wheelbase)
+    if scenario == "bump-paper":
+        return paper_bump_road(speed, duration, dt, wheelbase)
     return iso8608_road(scenario.split("-", 1)[1], speed, duration, dt, wheelbase, seed=seed)
 
 
@@ -287,7 +298,7 @@ def run_one(name: str, scenario: str, config: StudyConfig, *,
     """
     check_scenario(scenario)
     controller, plant = build_controller(name, config, outer=outer)
-    is_bump = scenario == "bump"
+    is_bump = scenario.startswith("bump")
     speed = speed_kmh or (config.bump_speed_kmh if is_bump else config.iso_speed_kmh)
     length = duration or (config.bump_duration if is_bump else config.iso_duration)
     road = make_road(scenario, config.params, speed_kmh=speed, duration=length + 0.01,

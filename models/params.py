@@ -8,6 +8,13 @@ printed representation all come from one place.  Presets follow EQUATIONS.md §2
   paper omits taken from Alleyne & Hedrick (IEEE TCST 3(1), 1995).
 - ``"alleyne-hedrick"``: the seed vehicle with the actuator of Alleyne & Hedrick
   (A_p = 3.35e-4 m², P_s = 10.3425 MPa).
+- ``"seed-consistent"``: the seed vehicle and the seed's own cylinder made consistent: its
+  A_p = 1.3e-3 m² and P_s = 21 MPa, α = 4β_e/V_t = 8.56e12 N/m⁵ from its β_e = 750 MPa and
+  V_t = 3.504e-4 m³ (not the 4.515e13 its Table 3 also lists), and a servo valve sized for
+  that piston by :func:`sized_valve_gamma` (γ = 8.2e8: rated flow 2.24 × the flow of the
+  largest passive stroke velocity of the bump and ISO-C runs, 1.51 m/s, so that it still
+  passes it at 0.8 P_s of load) with the spool corner at 5 × the 11.7 Hz wheel hop
+  (τ = 2.72 ms).
 
 :data:`DEFAULT_PRESET`, the base of every configuration that names none (the command line,
 :class:`~ehas.studies.StudyConfig`), is ``"alleyne-hedrick"``: the seed car with an
@@ -56,6 +63,9 @@ __all__ = [
     "load_params",
     "params_from_mapping",
     "describe",
+    "sized_valve_gamma",
+    "SEED_BULK_MODULUS",
+    "SEED_TOTAL_VOLUME",
 ]
 
 GRAVITY = 9.80665
@@ -283,6 +293,84 @@ _SEED_HYDRAULICS = HydraulicParams(
     spool_time_constant=1.0 / 30.0, valve_gain=0.01, spool_limit=0.01, command_limit=1.0,
     area_ratio=2.0, mean_pressure=10.5e6, clip_smoothing=1e4)
 
+SEED_BULK_MODULUS = 750e6
+"""Effective bulk modulus β_e of the seed's Table 3 [Pa]."""
+SEED_TOTAL_VOLUME = 3.504e-4
+"""Total chamber volume V_t of the seed's Table 3 [m³]."""
+SIZING_STROKE_VELOCITY = 1.51
+"""Largest stroke velocity |ż_i − ż_ui| of the passive car on the sizing runs [m/s]:
+1.44 on ``bump``, 1.51 on ``bump-paper`` (20 km/h), 1.00 on ISO-C at 72 km/h (20 s, seed 0),
+measured with the simulator (the passive car does not depend on the actuator)."""
+SIZING_FORCE_FRACTION = 0.8
+"""Load pressure, as a fraction of P_s, at which the valve must still pass the sizing flow:
+the force laws saturate at 0.8 A_p P_s."""
+WHEEL_HOP_HZ = 11.7
+"""Wheel-hop frequency of the seed car [Hz] (the passive car's 11.7 Hz mode)."""
+SPOOL_BANDWIDTH_RATIO = 5.0
+"""Spool corner frequency over the wheel-hop frequency: the spool lag then costs at most
+atan(1/5) = 11° of phase at wheel hop."""
+
+
+def sized_valve_gamma(*, alpha: float, piston_area: float, supply_pressure: float,
+                      spool_limit: float, stroke_velocity: float = SIZING_STROKE_VELOCITY,
+                      force_fraction: float = SIZING_FORCE_FRACTION) -> float:
+    r"""Flow coefficient γ of a servo valve sized for a piston (the sizing rule).
+
+    In the load-pressure model the valve's flow is
+    :math:`Q = (\gamma/\alpha)\, x_v \sqrt{P_s - \mathrm{sgn}(x_v) P_L}`.  The valve must
+    pass the flow :math:`A_p\,v_{max}` of the largest stroke velocity of the sizing runs at
+    full opening while the cylinder holds the largest load pressure the laws command,
+    :math:`P_L = f P_s`:
+
+    .. math::
+
+        \frac{\gamma}{\alpha}\, x_{v,max} \sqrt{(1 - f) P_s} = A_p v_{max}
+        \quad\Rightarrow\quad
+        \gamma = \frac{\alpha A_p v_{max}}{x_{v,max}\sqrt{(1 - f) P_s}}.
+
+    The rated (no-load) flow is then :math:`1/\sqrt{1-f}` (2.24 for f = 0.8) times the
+    stroke flow: that is the margin.
+
+    Parameters
+    ----------
+    alpha : float
+        4β_e/V_t [N/m⁵].
+    piston_area : float
+        A_p [m²].
+    supply_pressure : float
+        P_s [Pa].
+    spool_limit : float
+        x_v,max [m].
+    stroke_velocity : float
+        v_max [m/s].
+    force_fraction : float
+        f in [0, 1).
+
+    Returns
+    -------
+    float
+        γ [N/(m^{5/2}·kg^{1/2})].
+    """
+    for name, value in (("alpha", alpha), ("piston_area", piston_area),
+                        ("supply_pressure", supply_pressure), ("spool_limit", spool_limit),
+                        ("stroke_velocity", stroke_velocity)):
+        if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+            raise ParameterError(f"sized_valve_gamma: {name} must be a positive number, got "
+                                 f"{value!r}")
+    if not (isinstance(force_fraction, int | float) and 0.0 <= force_fraction < 1.0):
+        raise ParameterError(f"sized_valve_gamma: force_fraction must be in [0, 1), got "
+                             f"{force_fraction!r}")
+    return alpha * piston_area * stroke_velocity / (
+        spool_limit * math.sqrt((1.0 - force_fraction) * supply_pressure))
+
+
+_SEED_CONSISTENT_ALPHA = 4.0 * SEED_BULK_MODULUS / SEED_TOTAL_VOLUME
+_SEED_CONSISTENT_HYDRAULICS = dataclasses.replace(
+    _SEED_HYDRAULICS, alpha=_SEED_CONSISTENT_ALPHA,
+    gamma=sized_valve_gamma(alpha=_SEED_CONSISTENT_ALPHA, piston_area=1.3e-3,
+                            supply_pressure=21e6, spool_limit=0.01),
+    spool_time_constant=1.0 / (2.0 * math.pi * SPOOL_BANDWIDTH_RATIO * WHEEL_HOP_HZ))
+
 PRESETS: Mapping[str, SuspensionParams] = {
     "seed": SuspensionParams(_SEED_VEHICLE, _SEED_HYDRAULICS, "seed"),
     "alleyne-hedrick": SuspensionParams(
@@ -290,6 +378,8 @@ PRESETS: Mapping[str, SuspensionParams] = {
         dataclasses.replace(_SEED_HYDRAULICS, piston_area=3.35e-4, supply_pressure=10.3425e6,
                             mean_pressure=10.3425e6 / 2),
         "alleyne-hedrick"),
+    "seed-consistent": SuspensionParams(_SEED_VEHICLE, _SEED_CONSISTENT_HYDRAULICS,
+                                        "seed-consistent"),
 }
 """Named parameter sets (EQUATIONS.md §2)."""
 
@@ -298,7 +388,7 @@ DEFAULT_PRESET = "alleyne-hedrick"
 
 
 def load_preset(name: str) -> SuspensionParams:
-    """Return a named preset, ``"seed"`` or ``"alleyne-hedrick"``."""
+    """Return a named preset: ``"seed"``, ``"alleyne-hedrick"`` or ``"seed-consistent"``."""
     if name not in PRESETS:
         raise ParameterError(f"preset {name!r} is unknown; allowed: {sorted(PRESETS)}")
     return PRESETS[name]

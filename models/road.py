@@ -50,6 +50,8 @@ __all__ = [
     "ou_coefficients",
     "iso8608_road",
     "bump_road",
+    "PAPER_BUMP",
+    "paper_bump_road",
     "load_road_csv",
 ]
 
@@ -613,8 +615,23 @@ class BumpTest:
     """Place the right-track bump one wheelbase after the left one (else side by side)."""
     duration: float = 4.0
     """Record length [s], > 0."""
+    right_height: float | None = None
+    """Height of the right-track bump [m], >= 0; None: ``height`` (both tracks alike)."""
+    right_offset: float | None = None
+    """Distance from the left-track bump to the right-track one along the road [m] (may be
+    negative: the right bump first); None: one wheelbase if ``stagger`` else 0."""
 
     def __post_init__(self) -> None:
+        if self.right_height is not None:
+            _non_negative("right_height", self.right_height, "m")
+        if self.right_offset is not None:
+            try:
+                ok = math.isfinite(float(self.right_offset))
+            except (TypeError, ValueError):
+                ok = False
+            if not ok or isinstance(self.right_offset, bool):
+                raise ParameterError(f"right_offset must be a finite distance in m or None, "
+                                     f"got {self.right_offset!r}")
         _non_negative("height", self.height, "m")
         _positive("length", self.length, "m")
         _positive("speed", self.speed, "m/s")
@@ -647,20 +664,25 @@ class BumpTest:
         time = _time_grid(float(self.duration), dt)
         v = float(self.speed)
         h, ln = float(self.height), float(self.length)
+        h_right = h if self.right_height is None else float(self.right_height)
         x_left = float(self.start_distance)
-        x_right = x_left + wheelbase if self.stagger else x_left
+        if self.right_offset is not None:
+            x_right = x_left + float(self.right_offset)
+        else:
+            x_right = x_left + wheelbase if self.stagger else x_left
         front = v * time
         rear = front - wheelbase
         heights = np.column_stack(
             (
                 _triangle(front, x_left, h, ln),
-                _triangle(front, x_right, h, ln),
+                _triangle(front, x_right, h_right, ln),
                 _triangle(rear, x_left, h, ln),
-                _triangle(rear, x_right, h, ln),
+                _triangle(rear, x_right, h_right, ln),
             )
         )
+        size = f"{h:g} m" if h_right == h else f"{h:g} m (left) / {h_right:g} m (right)"
         desc = (
-            f"triangular bump {h:g} m x {ln:g} m at {v:g} m/s, left at {x_left:g} m, "
+            f"triangular bump {size} x {ln:g} m at {v:g} m/s, left at {x_left:g} m, "
             f"right at {x_right:g} m, wheelbase {wheelbase:g} m"
         )
         return RoadProfile(time=time, heights=heights, speed=v, description=desc)
@@ -710,6 +732,49 @@ def bump_road(
         stagger=stagger,
         duration=duration,
     )
+    return settings.generate(dt, wheelbase)
+
+
+PAPER_BUMP = BumpTest(height=0.0131, right_height=0.0275, length=0.30, right_offset=0.0,
+                      speed=20.0 / 3.6, start_distance=2.0, duration=3.0)
+"""The ``bump-paper`` geometry: side-by-side triangular bumps 0.30 m long, 1.31 cm high on
+the left track and 2.75 cm on the right, crossed at 20 km/h.  Fitted by
+``benchmarks/fit_bump_paper.py`` so that the passive car's peak body accelerations match the
+passive column of the seed paper's Table 4 (2.375 m/s², 2.759 rad/s², 2.090 rad/s²): the
+simulator gives 2.285, 2.868 and 2.090 (−3.8, +4.0, 0.0 %).  The paper gives no geometry and
+its vehicle test cannot pin one down: heave and pitch follow the mean of the two tracks'
+heights, roll their difference, and length, speed and left/right timing trade against
+height (``docs/design/rmpc-paper.md``).  ``speed`` and ``duration`` are replaced by the
+caller's."""
+
+
+def paper_bump_road(speed: float, duration: float, dt: float, wheelbase: float, *,
+                    geometry: BumpTest = PAPER_BUMP) -> RoadProfile:
+    """The ``bump-paper`` road (:data:`PAPER_BUMP`, or another two-track ``geometry``).
+
+    Parameters
+    ----------
+    speed : float
+        Crossing speed [m/s], > 0 (the fit used 20 km/h).
+    duration : float
+        Record length [s], > 0.
+    dt : float
+        Sample step [s].
+    wheelbase : float
+        Axle distance a + b [m].
+    geometry : BumpTest
+        Heights, length, offset and start; its speed and duration are replaced.
+
+    Returns
+    -------
+    RoadProfile
+    """
+    if not isinstance(geometry, BumpTest):
+        raise ParameterError(f"geometry must be a BumpTest, got {type(geometry).__name__}")
+    settings = BumpTest(height=geometry.height, right_height=geometry.right_height,
+                        length=geometry.length, right_offset=geometry.right_offset,
+                        speed=speed, start_distance=geometry.start_distance,
+                        stagger=geometry.stagger, duration=duration)
     return settings.generate(dt, wheelbase)
 
 

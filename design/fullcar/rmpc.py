@@ -97,7 +97,7 @@ import scipy.linalg as sla
 
 from ehas.design.fullcar.force_loop import force_law_function
 from ehas.design.fuzzy import FuzzySettings, RobustRMPCLaw, build_robust_law
-from ehas.design.lie import ControlAffineSystem
+from ehas.design.lie import ControlAffineSystem, dynamic_extension
 from ehas.design.rmpc import RMPCLaw, derive_rmpc
 from ehas.errors import DesignError, ParameterError
 from ehas.models.params import SuspensionParams
@@ -133,10 +133,13 @@ OUTPUT_CHOICES: tuple[str, ...] = (
     "heave_acc", "pitch_acc", "roll_acc",
     "z_u1", "z_u2", "z_u3", "z_u4",
     "tyre_deflection_1", "tyre_deflection_2", "tyre_deflection_3", "tyre_deflection_4",
+    "force_1", "force_2", "force_3", "force_4",
 )
 """Outputs the full-car design accepts: body displacements [m, rad], suspension deflections
 z_i − z_ui [m], body accelerations [m/s², rad/s²] (relative degree 0 at the force level),
-wheel heights [m] and tyre deflections z_ui − q_i [m]."""
+wheel heights [m], tyre deflections z_ui − q_i [m] and the actuator forces U_i [N] (relative
+degree 0 at the force level, 1 at the force-rate level, where weighting them penalises the
+predicted force over the horizon as R does at the force level)."""
 
 DEFAULT_OUTPUTS: tuple[str, ...] = OUTPUT_CHOICES[:7]
 """The default outputs of EQUATIONS.md §4: z, θ, φ and the four deflections."""
@@ -175,8 +178,12 @@ def _finite(name: str, value: object, *, low: float | None = None, strict: bool 
 class FullCarDesign:
     """Choices of the full-car RMPC design (defaults: the tuned force-level design)."""
 
-    level: Literal["force", "spool"] = "force"
-    """``"force"``: inputs the actuator forces U [N] on the 14-state car (the default).
+    level: Literal["force", "force-rate", "spool"] = "force"
+    """``"force"``: inputs the actuator forces U [N] on the 14-state car.
+    ``"force-rate"``: the same car dynamically extended
+    (:func:`~ehas.design.lie.dynamic_extension`): the forces become states and the decision
+    input is their rate U̇ [N/s], so every relative degree grows by one (the paper's design,
+    :mod:`ehas.design.fullcar.rmpc_paper`).
     ``"spool"``: inputs the valve commands of the EH plant (22 states)."""
 
     outputs: tuple[str, ...] = DEFAULT_OUTPUTS
@@ -208,9 +215,9 @@ class FullCarDesign:
     """Damping ratio below which a closed-loop or error-dynamics mode is reported (warned)."""
 
     def __post_init__(self) -> None:
-        if self.level not in ("force", "spool"):
+        if self.level not in ("force", "force-rate", "spool"):
             raise ParameterError(f"FullCarDesign.level: got {self.level!r}; allowed: "
-                                 "'force', 'spool'")
+                                 "'force', 'force-rate', 'spool'")
         outs = tuple(self.outputs)
         if not outs:
             raise ParameterError("FullCarDesign.outputs: got an empty tuple; allowed: at least "
@@ -285,11 +292,12 @@ def _output_expressions(car: FullCar, xb: ca.SX, force: ca.SX, q: ca.SX,
         table[f"deflection_{i + 1}"] = defl[i]
         table[f"z_u{i + 1}"] = xb[3 + i]
         table[f"tyre_deflection_{i + 1}"] = xb[3 + i] - q[i]
+        table[f"force_{i + 1}"] = force[i]
     return ca.vertcat(*[table[n] for n in names])
 
 
 def fullcar_system(params: SuspensionParams, outputs: Sequence[str] = DEFAULT_OUTPUTS,
-                   level: Literal["force", "spool"] = "force", *,
+                   level: Literal["force", "force-rate", "spool"] = "force", *,
                    small_angle: bool = True) -> ControlAffineSystem:
     """The full car as a control-affine system for the RMPC engine.
 
@@ -299,9 +307,10 @@ def fullcar_system(params: SuspensionParams, outputs: Sequence[str] = DEFAULT_OU
         Vehicle (and, for ``level="spool"``, hydraulic) parameters.
     outputs : sequence of str
         Names from :data:`OUTPUT_CHOICES`.
-    level : {"force", "spool"}
-        ``"force"``: x = the 14 body states, u = forces U [N].  ``"spool"``: x = the 22 states
-        of the EH plant, u = valve commands [A or normalised].
+    level : {"force", "force-rate", "spool"}
+        ``"force"``: x = the 14 body states, u = forces U [N].  ``"force-rate"``: the force
+        level dynamically extended, x = [14 body states; U (4)], u = U̇ [N/s].  ``"spool"``:
+        x = the 22 states of the EH plant, u = valve commands [A or normalised].
     small_angle : bool
         Small-angle corner kinematics (the linear design model) or exact ``sin``.
 
@@ -311,6 +320,9 @@ def fullcar_system(params: SuspensionParams, outputs: Sequence[str] = DEFAULT_OU
         With p = the road heights q [m] under the four wheels.
     """
     design = FullCarDesign(level=level, outputs=tuple(outputs), output_weights=None)
+    if design.level == "force-rate":
+        return dynamic_extension(fullcar_system(params, outputs, "force",
+                                                small_angle=small_angle), name="force")
     if design.level == "force":
         car = FullCar(params.vehicle, small_angle=small_angle)
         x, u, q = car.x, car.u, car.q
@@ -671,6 +683,10 @@ def rmpc_fullcar(params: SuspensionParams, design: FullCarDesign | None = None, 
     design = FullCarDesign() if design is None else design
     if not isinstance(design, FullCarDesign):
         raise ParameterError(f"design: got {type(design).__name__}; allowed: FullCarDesign")
+    if design.level == "force-rate":
+        raise ParameterError("design.level: got 'force-rate'; allowed here: 'force', 'spool' "
+                             "(derive a force-rate design with "
+                             "ehas.design.fullcar.rmpc_paper.rmpc_paper)")
     if not isinstance(params, SuspensionParams):
         raise ParameterError(f"params: got {type(params).__name__}; allowed: SuspensionParams")
     dt = _finite("sample_time", sample_time, low=0.0, strict=True)

@@ -1,0 +1,303 @@
+r"""The paper's RMPC: outputs [z̈, θ̈, φ̈, z_i − z_ui] (eq. 7) with the robust terms on every channel.
+
+At the force level the body accelerations feed through from the forces (relative degree 0),
+so a law designed there has no error dynamics on them for the FLS, the adaptive law, the
+robust term and the Lyapunov checks to act on.  This module designs on the car
+*dynamically extended* (:func:`~ehas.design.lie.dynamic_extension`): the four forces become
+states and the decision input is their rate :math:`\dot U` [N/s].  Then
+
+* z̈, θ̈, φ̈ have ρ = 1 (error dynamics :math:`\dot e + \tfrac{3}{2T} e = P`),
+* the deflections z_i − z_ui have ρ = 3,
+
+and the closed-form law of :func:`~ehas.design.rmpc.derive_rmpc` (Q-weighted least
+squares, 7 outputs, 4 inputs), :func:`~ehas.design.fuzzy.build_robust_law` (FLS, adaptive
+weights and robust tanh term on all seven channels) and the Lyapunov checks of
+``ehas check`` apply unchanged.  Every derivative comes from the CasADi model through the
+Lie engine.  The paper's own derivation (eq. 16) expands the input with its derivatives in
+the same spirit.
+
+Realisation: the force is a state of the law, integrated at the controller rate,
+:math:`U_{k+1} = \operatorname{sat}(U_k + \Delta t\,\dot U_k)` with the rate decided from
+the body state and :math:`U_k`; :math:`U_{k+1}` is the force demanded over the next
+period (to the EH force loop, or to ideal actuators).  The saturation at
+``force_fraction · A_p P_s`` holds the integrator (no wind-up).
+
+Why dynamic extension and not the spool level
+---------------------------------------------
+Both give the accelerations error dynamics; they were compared by measurement (see
+``docs/design/rmpc-paper.md``, figures in :data:`DESIGN_COMPARISON`).  At the spool level
+(inputs the valve commands of the 22-state EH plant) z̈ has ρ = 2 and the deflections
+ρ = 4, whose r = 0 error dynamics have ζ = 0.082 (below the checks' 0.1 whatever T); the
+law then needs the hydraulic states and the valve model (the square-root orifice law) to
+be right, and it replaces the force loop.  The force-rate design keeps the force loop and a
+design model that does not depend on the actuator, and its smooth force demand is what the
+EH force loop tracks well.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from collections.abc import Callable
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ehas.design.fullcar.force_loop import force_law_function
+from ehas.design.fullcar.rmpc import (
+    DesignWarning,
+    FullCarDesign,
+    FullCarRMPC,
+    ModeReport,
+    RMPCController,
+    _damping,
+    body_velocity_inputs,
+    closed_loop_modes,
+    default_fuzzy_settings,
+    fullcar_system,
+    lyapunov_weights,
+)
+from ehas.design.fuzzy import FuzzySettings, RobustRMPCLaw, build_robust_law
+from ehas.design.rmpc import RMPCLaw, derive_rmpc
+from ehas.errors import ParameterError
+from ehas.models.params import SuspensionParams
+from ehas.models.vehicle import FullCar
+
+__all__ = [
+    "PAPER_OUTPUTS",
+    "FORCE_OUTPUTS",
+    "DESIGN_COMPARISON",
+    "paper_design",
+    "displacement_design",
+    "rmpc_paper",
+    "PaperRMPCController",
+    "rmpc_controller",
+]
+
+PAPER_OUTPUTS: tuple[str, ...] = ("heave_acc", "pitch_acc", "roll_acc", "deflection_1",
+                                  "deflection_2", "deflection_3", "deflection_4")
+"""The paper's output vector (eq. 7): z̈ [m/s²], θ̈, φ̈ [rad/s²], z_i − z_ui [m]."""
+
+FORCE_OUTPUTS: tuple[str, ...] = ("force_1", "force_2", "force_3", "force_4")
+"""The held forces U_i [N], weighted as outputs (ρ = 1): the cost of the predicted force over
+the horizon, the force-rate counterpart of R on U at the force level.  Without it nothing
+holds the force's level (R acts on its rate) and the law cancels the passive suspension
+forces: measured, the loop is then undamped or unstable (ζ from −0.04 to 0.04)."""
+
+# Result of benchmarks/tune_rmpc_paper.py (see there and docs/design/rmpc-paper.md).
+_TUNED_HORIZON = 0.0093
+_TUNED_Q = (1.0, 0.555, 0.164, 1.49e4, 1.49e4, 4.05e4, 4.05e4, 3.9e-6, 3.9e-6, 3.9e-6, 3.9e-6)
+_TUNED_R = 1.0e-14
+
+DESIGN_COMPARISON: dict[str, str] = {}
+"""Measured comparison of the ways to give the accelerations error dynamics (filled in
+from ``benchmarks/tune_rmpc_paper.py``; see ``docs/design/rmpc-paper.md``)."""
+
+
+def paper_design(**changes: Any) -> FullCarDesign:
+    """The tuned force-rate design on the paper's outputs (the default of ``rmpc``).
+
+    Q in s/m² (z̈), s³/rad² (θ̈, φ̈: the same unit per s) and 1/(m² s) (deflections),
+    R in s/N² (the input is U̇ [N/s]).  Keyword arguments replace fields of the
+    :class:`~ehas.design.fullcar.rmpc.FullCarDesign`.
+    """
+    base: dict[str, Any] = {"level": "force-rate", "outputs": PAPER_OUTPUTS + FORCE_OUTPUTS,
+                            "horizon": _TUNED_HORIZON, "output_weights": _TUNED_Q,
+                            "input_weight": _TUNED_R}
+    base.update(changes)
+    return FullCarDesign(**base)
+
+
+def displacement_design(**changes: Any) -> FullCarDesign:
+    """The previous default: outputs z, θ, φ and the deflections at the force level (ρ = 2)."""
+    return FullCarDesign(**changes)
+
+
+def _check_design(design: FullCarDesign | None) -> FullCarDesign:
+    design = paper_design() if design is None else design
+    if not isinstance(design, FullCarDesign) or design.level != "force-rate":
+        raise ParameterError(
+            f"design: got {getattr(design, 'level', type(design).__name__)!r}; allowed: a "
+            "FullCarDesign with level 'force-rate' (paper_design())")
+    return design
+
+
+def _integrating_force_law(name: str, law: RMPCLaw, robust: RobustRMPCLaw | None,
+                           limit: float, dt: float, measured_road: bool) -> ca.Function:
+    """``(law_state, body_state, road) -> (law_state_next, force)``, law state [U; adaptive]."""
+    n_a = 0 if robust is None else robust.n_adaptive_states
+    w = ca.SX.zeros(law.n_w)
+
+    def body(c: ca.SX, xb: ca.SX, q: ca.SX) -> tuple[ca.SX, ca.SX]:
+        p = q if measured_road else ca.SX.zeros(4)
+        held = c[:4]
+        xe = ca.vertcat(xb, held)
+        if robust is None:
+            rate, adaptive = law.law(xe, w, p), ca.SX(0, 1)
+        else:
+            adaptive, rate = robust.step(c[4:], xe, w, p)
+        force = ca.fmin(ca.fmax(held + dt * rate, -limit), limit)
+        return ca.vertcat(force, adaptive), force
+
+    return force_law_function(name, 4 + n_a, body, {"cse": True})
+
+
+def rmpc_paper(params: SuspensionParams, design: FullCarDesign | None = None, *,
+               sample_time: float = 1e-3, check_modes: bool = True) -> FullCarRMPC:
+    """Derive the force-rate RMPC on the paper's outputs and report its dynamics.
+
+    Parameters
+    ----------
+    params : SuspensionParams
+    design : FullCarDesign, optional
+        A ``level="force-rate"`` design; default :func:`paper_design`.
+    sample_time : float
+        Controller period [s]: the step of the force integrator and of the sampled mode
+        analysis.
+    check_modes : bool
+        Compute the closed-loop modes of the nominal law (with its force integrator) on the
+        ideal-force car, sampled at ``sample_time`` (warns below ``design.min_damping``).
+
+    Returns
+    -------
+    FullCarRMPC
+        ``law`` maps (x_e = [body state; U], w, p) to U̇ [N/s]; ``force_limit`` is the
+        saturation of the integrated force.
+    """
+    design = _check_design(design)
+    if not isinstance(params, SuspensionParams):
+        raise ParameterError(f"params: got {type(params).__name__}; allowed: SuspensionParams")
+    dt = float(sample_time)
+    if not (math.isfinite(dt) and dt > 0):
+        raise ParameterError(f"sample_time: got {sample_time!r}; allowed: a number > 0 [s]")
+    t0 = time.perf_counter()
+    system = fullcar_system(params, design.outputs, "force-rate")
+    q_w = (np.ones(system.n_outputs) if design.output_weights is None
+           else np.asarray(design.output_weights))
+    law = derive_rmpc(system, design.horizon, design.control_order, Q=q_w,
+                      R=design.input_weight)
+    elapsed = time.perf_counter() - t0
+    limit = design.force_fraction * params.hydraulics.max_force
+    roots = law.error_roots
+    zetas = [float(np.min(_damping(r_)[1])) for r_ in roots if r_.size]
+    err_zeta = min(zetas) if zetas else 1.0
+    if err_zeta < design.min_damping or not law.hurwitz:
+        warnings.warn(f"nominal error dynamics poorly damped or unstable: zeta = {err_zeta:.3g}",
+                      DesignWarning, stacklevel=2)
+    modes: ModeReport | None = None
+    if check_modes:
+        fun = _integrating_force_law("force_rmpc_paper_nominal", law, None, limit, dt,
+                                     design.road == "measured")
+        modes = closed_loop_modes(fun, FullCar(params.vehicle), sample_time=dt,
+                                  threshold=design.min_damping, warn=False)
+        bad = modes.poorly_damped()
+        if bad:
+            listing = ", ".join(f"{f:.3g} Hz (zeta = {z:.3g})" for f, z in bad[:8])
+            warnings.warn(f"force-rate RMPC: closed-loop modes with damping ratio below "
+                          f"{design.min_damping:g}: {listing}", DesignWarning, stacklevel=2)
+    return FullCarRMPC(design=design, system=system, law=law,
+                       relative_degrees=law.relative_degrees, error_roots=roots,
+                       error_damping=err_zeta, modes=modes, force_limit=limit,
+                       derivation_time=elapsed, sample_time=dt)
+
+
+class PaperRMPCController:
+    """The force-rate RMPC as a :class:`~ehas.design.fullcar.force_loop.ForceController`.
+
+    Parameters
+    ----------
+    params : SuspensionParams
+    robust : bool
+        True: ``"rmpc"`` (FLS, adaptive and robust terms on all seven channels); False:
+        ``"rmpc-nominal"``.
+    sample_time : float
+        Controller period [s].
+    design : FullCarDesign, optional
+        A force-rate design; default :func:`paper_design`.
+    fuzzy : FuzzySettings, optional
+        Default :func:`~ehas.design.fullcar.rmpc.default_fuzzy_settings` (FLS inputs: the
+        body velocities).
+    fls_inputs : callable (x_e, p) -> casadi.SX, optional
+        FLS inputs from the extended state; default the body velocities.
+    check_modes : bool
+        Compute the closed-loop modes of the nominal law.
+    """
+
+    def __init__(self, params: SuspensionParams, *, robust: bool, sample_time: float = 1e-3,
+                 design: FullCarDesign | None = None, fuzzy: FuzzySettings | None = None,
+                 fls_inputs: Callable[[ca.SX, ca.SX], ca.SX] | None = None,
+                 check_modes: bool = True) -> None:
+        if not isinstance(robust, bool):
+            raise ParameterError(f"robust: got {robust!r}; allowed: True or False")
+        self.params = params
+        self.robust = robust
+        self.design = _check_design(design)
+        self.sample_time = float(sample_time)
+        self.name = "rmpc" if robust else "rmpc-nominal"
+        self.rmpc = rmpc_paper(params, self.design, sample_time=self.sample_time,
+                               check_modes=check_modes)
+        self.fuzzy: FuzzySettings | None = None
+        self.robust_law: RobustRMPCLaw | None = None
+        if robust:
+            self.fuzzy = default_fuzzy_settings() if fuzzy is None else fuzzy
+            self.robust_law = build_robust_law(
+                self.rmpc.law, self.fuzzy,
+                fls_inputs=body_velocity_inputs if fls_inputs is None else fls_inputs,
+                dt=self.sample_time, Q0=lyapunov_weights(self.rmpc))
+        self._cache: ca.Function | None = None
+        self._nominal_cache: ca.Function | None = None
+
+    @property
+    def force_limit(self) -> float:
+        """Saturation |U_i| <= force_limit [N] of the integrated forces."""
+        return float(self.rmpc.force_limit)  # type: ignore[arg-type]
+
+    @property
+    def modes(self) -> ModeReport | None:
+        """Closed-loop modes of the nominal law with the ideal-force car."""
+        return self.rmpc.modes
+
+    @property
+    def n_operations(self) -> int:
+        """Instruction count of :meth:`force_law`."""
+        return int(self.force_law().n_instructions())
+
+    def initial_law_state(self) -> np.ndarray:
+        """Zero forces, then zero weights and α̂(0) for ``rmpc``."""
+        if self.robust_law is None:
+            return np.zeros(4)
+        return np.concatenate([np.zeros(4), np.asarray(self.robust_law.initial_state, float)])
+
+    def force_law(self) -> ca.Function:
+        """``(law_state, body_state (14), road (4)) -> (law_state_next, force (4))``."""
+        if self._cache is None:
+            self._cache = _integrating_force_law(
+                f"force_{self.name.replace('-', '_')}", self.rmpc.law, self.robust_law,
+                self.force_limit, self.sample_time, self.design.road == "measured")
+        return self._cache
+
+    def nominal_force_law(self) -> ca.Function:
+        """The force law without the FLS and robust terms (law state: the four forces)."""
+        if self._nominal_cache is None:
+            self._nominal_cache = _integrating_force_law(
+                "force_rmpc_paper_nominal", self.rmpc.law, None, self.force_limit,
+                self.sample_time, self.design.road == "measured")
+        return self._nominal_cache
+
+
+def rmpc_controller(params: SuspensionParams, *, robust: bool, sample_time: float = 1e-3,
+                    design: FullCarDesign | None = None, check_modes: bool = True,
+                    **kwargs: Any) -> PaperRMPCController | RMPCController:
+    """The RMPC force controller of a design: force-rate (default) or force level.
+
+    ``design=None`` gives :func:`paper_design`; a ``level="force"`` design (e.g.
+    :func:`displacement_design`) gives the :class:`~ehas.design.fullcar.rmpc.RMPCController`.
+    """
+    design = paper_design() if design is None else design
+    if isinstance(design, FullCarDesign) and design.level == "force":
+        return RMPCController(params, robust=robust, sample_time=sample_time, design=design,
+                              check_modes=check_modes, **kwargs)
+    return PaperRMPCController(params, robust=robust, sample_time=sample_time, design=design,
+                               check_modes=check_modes, **kwargs)
