@@ -144,11 +144,11 @@ def law_gains(params: SuspensionParams, design: FullCarDesign) -> tuple[np.ndarr
     return k[:, :14], k[:, 14:]
 
 
-def design_from(v: np.ndarray) -> FullCarDesign:
-    """Design of [ln T, ln q_θ, ln q_φ, ln q_df, ln q_dr, ln q_U, ln r]."""
+def design_from(v: np.ndarray, control_order: int = 1) -> FullCarDesign:
+    """Design of [ln T, ln q_θ, ln q_φ, ln q_df, ln q_dr, ln q_U, ln r] and control order."""
     t, qt, qp, qf, qr, qu, r = (float(np.exp(a)) for a in v)
     return paper_design(horizon=t, output_weights=(1.0, qt, qp, qf, qf, qr, qr) + (qu,) * 4,
-                        input_weight=r)
+                        input_weight=r, control_order=control_order)
 
 
 def reductions(m: dict[str, float], ref: dict[str, float]) -> dict[str, float]:
@@ -183,6 +183,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--maxfev", type=int, default=150, help="evaluations per start")
     ap.add_argument("--preset", default=DEFAULT_PRESET)
+    ap.add_argument("--control-order", type=int, default=1,
+                    help="r (0: the rate held over the horizon; 1 and 2 measured better)")
     args = ap.parse_args(argv)
     params = load_preset(args.preset)
     config = StudyConfig(params=params)
@@ -194,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     def fun(v: np.ndarray) -> float:
         if np.any(np.abs(v) > 45) or not (math.log(T_MIN) < v[0] < math.log(0.2)):
             return 1e3
-        kx, ku = law_gains(params, design_from(v))
+        kx, ku = law_gains(params, design_from(v, args.control_order))
         zeta = ev.worst_damping(kx, ku)
         m = ev.rate_metrics(kx, ku)
         if not all(math.isfinite(x) for x in m.values()) or not math.isfinite(zeta):
@@ -202,22 +204,27 @@ def main(argv: list[str] | None = None) -> int:
         j, red = objective(m, ref, zeta)
         if j < best["J"]:  # type: ignore[operator]
             best.update(J=j, v=v.copy(), zeta=zeta, metrics=m, reductions=red)
-            print(f"J {j:.4f} v {np.round(np.exp(v), 6).tolist()} zeta {zeta:.3f} "
+            print(f"J {j:.4f} v {[float(f'{a:.3g}') for a in np.exp(v)]} zeta {zeta:.3f} "
                   f"red {[round(x, 1) for x in red.values()]} "
                   f"unl {m['bump.unload'] / ref['bump.unload']:.3f}/"
                   f"{m['bump-paper.unload'] / ref['bump-paper.unload']:.3f} "
                   f"iso {m['iso.tyre_rms']:.3f}", file=sys.stderr, flush=True)
         return j
 
-    starts = [np.log([0.0093, 0.555, 0.164, 1.49e4, 4.05e4, 3.9e-6, 1e-14]),
-              np.log([0.005, 0.555, 0.164, 1.49e4, 4.05e4, 3.9e-6, 1e-14])]
+    # Starts: the acceleration design of the force level carried over (T 9.3 ms, its Q;
+    # q_U near its R), at T 5 ms, and with a larger force weight (better damped, less
+    # isolation).  Nelder-Mead is local; the constraints cut the landscape up.
+    starts = [np.log([0.005, 0.555, 0.164, 1.49e4, 4.05e4, 1.3e-6, 1e-14]),
+              np.log([0.0093, 0.555, 0.164, 1.49e4, 4.05e4, 1.3e-6, 1e-14]),
+              np.log([0.005, 0.555, 0.164, 1.49e4, 4.05e4, 2.5e-6, 1e-14])]
     for x0 in starts:
         simplex = np.vstack([x0] + [x0 + np.eye(7)[i] * math.log(4.0) for i in range(7)])
         minimize(fun, x0, method="Nelder-Mead",
                  options={"maxfev": args.maxfev, "initial_simplex": simplex, "xatol": 1e-3,
                           "fatol": 1e-5})
-    d = design_from(best["v"])  # type: ignore[arg-type]
-    out = {"preset": args.preset, "search_seconds": time.perf_counter() - t0,
+    d = design_from(best["v"], args.control_order)  # type: ignore[arg-type]
+    out = {"preset": args.preset, "control_order": args.control_order,
+           "search_seconds": time.perf_counter() - t0,
            "loadavg": os.getloadavg(),
            "best": {"horizon": d.horizon, "output_weights": d.output_weights,
                     "input_weight": d.input_weight, "objective": best["J"],

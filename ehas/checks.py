@@ -91,6 +91,7 @@ import numpy as np
 
 from ehas.design import lyapunov as lyap
 from ehas.design.fuzzy import RobustRMPCLaw
+from ehas.design.lie import extended_dynamics
 from ehas.design.lyapunov import CheckResult
 from ehas.design.rmpc import RMPCLaw, chen_gains, error_dynamics_roots
 from ehas.errors import CodegenError, DesignError, ParameterError, SimulationError
@@ -118,6 +119,8 @@ __all__ = [
 ]
 
 OUTPUT_SETS: Mapping[str, tuple[str, ...]] = {
+    "paper": ("heave_acc", "pitch_acc", "roll_acc", "deflection_1", "deflection_2",
+              "deflection_3", "deflection_4", "force_1", "force_2", "force_3", "force_4"),
     "default": ("z", "theta", "phi", "deflection_1", "deflection_2", "deflection_3",
                 "deflection_4"),
     "deflections": ("deflection_1", "deflection_2", "deflection_3", "deflection_4"),
@@ -143,6 +146,9 @@ class CheckSettings:
     """Operating region, symmetric about rest, over [x (14); q (4)]: z [m], θ, φ [rad],
     z_ui [m], ż [m/s], θ̇, φ̇ [rad/s], ż_ui [m/s], road heights [m].  The velocity ranges
     match the default FLS ranges; the road range is the bump height (3 cm)."""
+    force_half_width: float = 3000.0
+    """Half-width of the operating region over the held forces U [N] of a force-rate design
+    (its law's state is [x; U]): about the largest force of the default design on the bump."""
     trajectory_duration: float = 3.0
     """Length of each Lyapunov trajectory run [s]."""
     trajectory_x0: tuple[float, float, float] = (0.02, 0.01, 0.01)
@@ -197,8 +203,8 @@ class CheckSettings:
         if len(self.ranges) != 4 or not all(math.isfinite(v) and 0 < v < 1 for v in self.ranges):
             raise ParameterError(f"CheckSettings.ranges: got {self.ranges!r}; allowed: four "
                                  "relative half-ranges in (0, 1)")
-        for name in ("trajectory_duration", "lmi_s_max", "lmi_tol", "cond_limit",
-                     "stroke_limit", "tyre_rms_limit", "bump_tyre_factor"):
+        for name in ("force_half_width", "trajectory_duration", "lmi_s_max", "lmi_tol",
+                     "cond_limit", "stroke_limit", "tyre_rms_limit", "bump_tyre_factor"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ParameterError(f"CheckSettings.{name}: got {v!r}; allowed: a finite "
@@ -258,20 +264,33 @@ def design_from_table(table: Mapping[str, Any], *, source: str = "[design]"
 
     if not isinstance(table, Mapping):
         raise ParameterError(f"{source}: [design] must be a table, got {table!r}")
-    allowed = {"horizon", "control_order", "outputs", "robust", "output_weights",
+    allowed = {"level", "horizon", "control_order", "outputs", "robust", "output_weights",
                "input_weight", "relative_degrees"}
     for key in table:
         if key not in allowed:
             raise ParameterError(f"{source}: unknown key design.{key}; allowed keys are "
                                  f"{sorted(allowed)}")
-    outputs = _outputs(table.get("outputs", "default"), source)
-    kwargs: dict[str, Any] = {"outputs": outputs}
+    from ehas.design.fullcar.rmpc_paper import paper_design
+
+    level = table.get("level", "force-rate" if "outputs" not in table else "force")
+    if level not in ("force", "force-rate"):
+        raise ParameterError(f"{source}: design.level = {level!r}; allowed: 'force', "
+                             "'force-rate'")
+    paper = paper_design()
+    outputs = _outputs(table.get("outputs", "paper" if level == "force-rate" else "default"),
+                       source)
+    kwargs: dict[str, Any] = {"outputs": outputs, "level": level}
+    if level == "force-rate" and outputs == paper.outputs:
+        kwargs.update(horizon=paper.horizon, control_order=paper.control_order,
+                      output_weights=paper.output_weights, input_weight=paper.input_weight)
     for key in ("horizon", "control_order", "input_weight"):
         if key in table:
             kwargs[key] = table[key]
     if "output_weights" in table:
         kwargs["output_weights"] = tuple(table["output_weights"])
-    elif outputs != OUTPUT_SETS["default"]:
+    elif outputs not in (OUTPUT_SETS["default"], paper.outputs):
+        kwargs["output_weights"] = None
+    elif level == "force" and outputs == paper.outputs:
         kwargs["output_weights"] = None
     robust = table.get("robust", True)
     if not isinstance(robust, bool):
@@ -301,11 +320,11 @@ def load_check_config(path: str | Path | None) -> CheckConfig:
     ParameterError
         Unreadable file, invalid TOML, unknown keys or bad values (each naming the key).
     """
-    from ehas.design.fullcar.rmpc import FullCarDesign
+    from ehas.design.fullcar.rmpc_paper import default_design
     from ehas.studies import StudyConfig, read_config, study_config_from_mapping
 
     if path is None:
-        return CheckConfig(StudyConfig(), FullCarDesign())
+        return CheckConfig(StudyConfig(), default_design())
     path = Path(path)
     data = read_config(path)
     design_table = data.pop("design", {})
@@ -384,22 +403,36 @@ class DesignModel:
     law: RMPCLaw | RobustRMPCLaw = field(repr=False)
     """The law analysed: the robust or nominal law, road-blind if the road is unknown."""
     region: tuple[np.ndarray, np.ndarray] = field(repr=False)
-    """Operating box over [x; q]."""
+    """Operating box over [x; q] (x: the law's state, [body state; U] for a force-rate
+    design)."""
+    extended: bool = False
+    """The design is force-rate (:func:`~ehas.design.lie.dynamic_extension`): the law runs
+    on the car extended by its held forces, :meth:`plant`."""
+
+    def plant(self, params: SuspensionParams,
+              factors: Mapping[str, float] | None = None) -> ca.Function:
+        """The design plant the law's checks run on: :func:`car_plant`, extended by the held
+        forces (``(x_e, U̇, q) -> ẋ_e``) for a force-rate design."""
+        car = car_plant(params, factors)
+        return extended_dynamics(car) if self.extended else car
 
 
 def build_design(config: CheckConfig, settings: CheckSettings) -> DesignModel:
     """Derive the design of ``config`` (raises what the derivation raises)."""
-    from ehas.design.fullcar.rmpc import RMPCController
+    from ehas.design.fullcar.rmpc_paper import rmpc_controller
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the checks below report every warned mode
-        ctrl = RMPCController(config.params, robust=config.robust,
-                              sample_time=config.study.control_dt, design=config.design)
+        ctrl = rmpc_controller(config.params, robust=config.robust,
+                               sample_time=config.study.control_dt, design=config.design)
     law: RMPCLaw | RobustRMPCLaw = ctrl.robust_law if config.robust else ctrl.rmpc.law
     if config.design.road == "unknown":
         law = road_blind(law)
     half = np.asarray(settings.region_half_widths, dtype=float)
-    return DesignModel(ctrl.rmpc, ctrl, law, (-half, half))
+    extended = config.design.level == "force-rate"
+    if extended:  # [x (14); U (4); q (4)]
+        half = np.concatenate([half[:14], np.full(4, settings.force_half_width), half[14:]])
+    return DesignModel(ctrl.rmpc, ctrl, law, (-half, half), extended)
 
 
 # --------------------------------------------------------------------------------------------
@@ -407,14 +440,18 @@ def build_design(config: CheckConfig, settings: CheckSettings) -> DesignModel:
 # --------------------------------------------------------------------------------------------
 
 
-def _expected_degree(name: str) -> int:
-    return 0 if name.endswith("_acc") else 2
+def _expected_degree(name: str, level: str = "force") -> int:
+    """ρ of an output at the force level (accelerations and forces feed through, the rest
+    has ρ = 2); the force-rate level adds one."""
+    base = 0 if name.endswith("_acc") or name.startswith("force_") else 2
+    return base + (1 if level == "force-rate" else 0)
 
 
 def _degrees_check(config: CheckConfig, dm: DesignModel) -> CheckResult:
     outs = config.design.outputs
     got = tuple(dm.fullcar.relative_degrees)
-    want = config.declared_degrees or tuple(_expected_degree(n) for n in outs)
+    want = config.declared_degrees or tuple(_expected_degree(n, config.design.level)
+                                            for n in outs)
     bad = [f"{n}: {g} (designed {w})" for n, g, w in zip(outs, got, want, strict=True) if g != w]
     detail = "all as designed" if not bad else "; ".join(bad)
     return CheckResult("relative_degrees", got == want, ",".join(map(str, got)),
@@ -469,7 +506,9 @@ def _modes_check(dm: DesignModel, config: CheckConfig, settings: CheckSettings
                  ) -> CheckResult:
     from ehas.design.fullcar.rmpc import closed_loop_modes
 
-    modes = closed_loop_modes(dm.fullcar.law, FullCar(config.params.vehicle),
+    # a force-rate law is analysed with its force integrator (its own closed loop)
+    law = dm.controller.nominal_force_law() if dm.extended else dm.fullcar.law
+    modes = closed_loop_modes(law, FullCar(config.params.vehicle),
                               sample_time=config.study.control_dt,
                               threshold=settings.min_damping, warn=False)
     freq, zeta = modes.worst_mode
@@ -490,15 +529,16 @@ def _eh_modes_check(config: CheckConfig, settings: CheckSettings) -> CheckResult
     and the update of α̂ (through |φ|) is not differentiable there.
     """
     from ehas.design.fullcar.force_loop import PIForceLoop, for_plant
-    from ehas.design.fullcar.rmpc import RMPCController, closed_loop_modes
+    from ehas.design.fullcar.rmpc import closed_loop_modes
+    from ehas.design.fullcar.rmpc_paper import rmpc_controller
     from ehas.models.plant import Plant
 
     study = config.study
     plant = Plant(study.params, "eh")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        outer = RMPCController(study.params, robust=False, sample_time=study.control_dt,
-                               design=config.design, check_modes=False)
+        outer = rmpc_controller(study.params, robust=False, sample_time=study.control_dt,
+                                design=config.design, check_modes=False)
     if study.force_loop == "pi":
         inner = PIForceLoop(study.params.hydraulics)
     else:
@@ -526,13 +566,13 @@ def _lyapunov_checks(dm: DesignModel, config: CheckConfig, settings: CheckSettin
                      ) -> list[CheckResult]:
     law, region = dm.law, dm.region
     n, seed, dt = settings.n_samples, settings.seed, config.study.control_dt
-    x0 = np.zeros(14)
+    x0 = np.zeros(law.n_x if isinstance(law, RMPCLaw) else law.nominal.n_x)
     x0[:3] = settings.trajectory_x0
     road = np.asarray(settings.trajectory_road, dtype=float)
     out: list[CheckResult] = []
 
     def one(factors: Mapping[str, float] | None) -> tuple[lyap.LyapunovBound, CheckResult]:
-        plant = car_plant(config.params, factors)
+        plant = dm.plant(config.params, factors)
         res = lyap.estimate_residual(law, plant, region, n_fit=n, n_check=n, seed=seed)
         bound = lyap.lyapunov_bound(law, res)
         traj = lyap.simulate_closed_loop(law, plant, x0, settings.trajectory_duration, dt=dt,
@@ -564,12 +604,13 @@ def _lyapunov_checks(dm: DesignModel, config: CheckConfig, settings: CheckSettin
     return out
 
 
-def _vertex_matrices(law: RMPCLaw | RobustRMPCLaw, config: CheckConfig,
+def _vertex_matrices(dm: DesignModel, config: CheckConfig,
                      settings: CheckSettings) -> Callable[[float], list[np.ndarray]]:
     ranges = dict(zip(_RANGES_KEYS, settings.ranges, strict=True))
+    law = dm.law
 
     def verts(s: float) -> list[np.ndarray]:
-        return [lyap.closed_loop_matrix(law, car_plant(config.params, v))
+        return [lyap.closed_loop_matrix(law, dm.plant(config.params, v))
                 for v in lyap.polytope_vertices(ranges, s)]
     return verts
 
@@ -587,7 +628,7 @@ def _box_coordinates(factors: Mapping[str, float], ranges: Mapping[str, float],
     return out
 
 
-def _interior_test(law: RMPCLaw | RobustRMPCLaw, config: CheckConfig,
+def _interior_test(dm: DesignModel, config: CheckConfig,
                    settings: CheckSettings, margin: lyap.RobustMargin) -> tuple[float, float]:
     """The parameter-dependent certificate at random points inside the certified box:
     (largest eigenvalue of A(θ)ᵀP(θ) + P(θ)A(θ) relative to ‖P(θ)‖·‖A(θ)‖, smallest of
@@ -599,7 +640,7 @@ def _interior_test(law: RMPCLaw | RobustRMPCLaw, config: CheckConfig,
     for _ in range(settings.lmi_interior_samples):
         factors = {k: 1.0 + margin.scale * r * (2.0 * rng.random() - 1.0)
                    for k, r in ranges.items()}
-        a = lyap.closed_loop_matrix(law, car_plant(config.params, factors))
+        a = lyap.closed_loop_matrix(dm.law, dm.plant(config.params, factors))
         p = lyap.lyapunov_matrix_at(margin.P, _box_coordinates(factors, ranges, margin.scale))
         p = 0.5 * (p + p.T)
         norm_p = float(np.linalg.norm(p, 2))
@@ -612,7 +653,7 @@ def _interior_test(law: RMPCLaw | RobustRMPCLaw, config: CheckConfig,
 
 def _lmi_check(dm: DesignModel, config: CheckConfig, settings: CheckSettings, quick: bool
                ) -> CheckResult:
-    verts = _vertex_matrices(dm.law, config, settings)
+    verts = _vertex_matrices(dm, config, settings)
     if quick:
         ok, parts, info = lyap.parameter_dependent_lyapunov(verts(1.0))
         margin = lyap.RobustMargin(1.0 if ok else 0.0, bool(ok), 1.0, 1.0, parts, 1,
@@ -631,7 +672,7 @@ def _lmi_check(dm: DesignModel, config: CheckConfig, settings: CheckSettings, qu
             f"varying in time) only up to s = {common.scale:.3g}"))
     if margin.P is None or margin.scale == 0.0:
         return result
-    worst_l, worst_p = _interior_test(dm.law, config, settings, margin)
+    worst_l, worst_p = _interior_test(dm, config, settings, margin)
     ok = result.passed and worst_l < 0.0 and worst_p > 0.0
     return dataclasses.replace(result, passed=bool(ok), detail=(
         f"{result.detail}; at {settings.lmi_interior_samples} random points inside it, with "
@@ -661,7 +702,7 @@ def constraint_results(metrics: Mapping[str, float | None], params: SuspensionPa
     one the law breaks.
     """
     fmax = params.hydraulics.max_force
-    if scenario == "bump":
+    if scenario.startswith("bump"):
         tyre_key, tyre_limit, tyre_rel = "max_tyre_unload_ratio", 1.0, "<"
         if passive is not None and passive.get("max_tyre_unload_ratio") is not None:
             tyre_limit = settings.bump_tyre_factor * float(passive["max_tyre_unload_ratio"])
@@ -697,14 +738,14 @@ def constraint_results(metrics: Mapping[str, float | None], params: SuspensionPa
 
 def _run_scenario(config: CheckConfig, scenario: str, duration: float | None) -> Any:
     """The designed RMPC (through the EH actuators) on one scenario."""
-    from ehas.design.fullcar.rmpc import RMPCController
+    from ehas.design.fullcar.rmpc_paper import rmpc_controller
     from ehas.studies import run_one
 
     name = "rmpc" if config.robust else "rmpc-nominal"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        outer = RMPCController(config.study.params, robust=config.robust,
-                               sample_time=config.study.control_dt, design=config.design)
+        outer = rmpc_controller(config.study.params, robust=config.robust,
+                                sample_time=config.study.control_dt, design=config.design)
     return run_one(name, scenario, config.study, duration=duration, outer=outer)
 
 
@@ -714,7 +755,8 @@ def _constraint_checks(config: CheckConfig, settings: CheckSettings, quick: bool
     for scenario in ("bump", "iso-C"):
         duration = None
         if quick:
-            duration = min(2.0, config.study.bump_duration) if scenario == "bump" else min(
+            duration = min(2.0, config.study.bump_duration) if scenario.startswith(
+                "bump") else min(
                 5.0, config.study.iso_duration)
         try:
             run = _run_scenario(config, scenario, duration)
@@ -779,6 +821,7 @@ def default_codegen_check(law: ca.Function, settings: CheckSettings) -> CheckRes
 
 def _as_config(config: object, design: object, robust: bool | None) -> CheckConfig:
     from ehas.design.fullcar.rmpc import FullCarDesign
+    from ehas.design.fullcar.rmpc_paper import default_design
     from ehas.studies import StudyConfig
 
     if config is None or isinstance(config, str | Path):
@@ -786,9 +829,9 @@ def _as_config(config: object, design: object, robust: bool | None) -> CheckConf
     elif isinstance(config, CheckConfig):
         cfg = config
     elif isinstance(config, StudyConfig):
-        cfg = CheckConfig(config, FullCarDesign())
+        cfg = CheckConfig(config, default_design())
     elif isinstance(config, SuspensionParams):
-        cfg = CheckConfig(StudyConfig(params=config), FullCarDesign())
+        cfg = CheckConfig(StudyConfig(params=config), default_design())
     else:
         raise ParameterError(f"config: got {type(config).__name__}; allowed: CheckConfig, "
                              "StudyConfig, SuspensionParams, a path or None")
@@ -798,9 +841,9 @@ def _as_config(config: object, design: object, robust: bool | None) -> CheckConf
         cfg = dataclasses.replace(cfg, design=design)
     if robust is not None:
         cfg = dataclasses.replace(cfg, robust=bool(robust))
-    if cfg.design.level != "force":
-        raise ParameterError(f"design.level: got {cfg.design.level!r}; allowed: 'force' (the "
-                             "checks analyse the force-level law)")
+    if cfg.design.level not in ("force", "force-rate"):
+        raise ParameterError(f"design.level: got {cfg.design.level!r}; allowed: 'force' or "
+                             "'force-rate' (the checks analyse a law that decides forces)")
     return cfg
 
 
@@ -859,7 +902,7 @@ def run_checks(config: CheckConfig | Any = None, *, design: Any = None,
         results.append(CheckResult("lyapunov.constants", False, "n/a", "c1 > 0",
                                    "needs Hurwitz error dynamics and rho_i >= 1 for every "
                                    "output"))
-    results.append(lyap.sampled_data_check(dm.law, car_plant(cfg.params), cfg.study.control_dt))
+    results.append(lyap.sampled_data_check(dm.law, dm.plant(cfg.params), cfg.study.control_dt))
     results.append(_lmi_check(dm, cfg, st, quick))
     if include_runs:
         results.extend(_constraint_checks(cfg, st, quick))

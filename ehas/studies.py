@@ -233,9 +233,9 @@ def _build_lqr(config: StudyConfig, plant: Plant) -> Any:
 
 
 def _build_rmpc(config: StudyConfig, plant: Plant, *, robust: bool) -> Any:
-    from ehas.design.fullcar.rmpc import RMPCController
+    from ehas.design.fullcar.rmpc_paper import rmpc_controller
 
-    return RMPCController(config.params, robust=robust, sample_time=config.control_dt)
+    return rmpc_controller(config.params, robust=robust, sample_time=config.control_dt)
 
 
 def _build_qp(config: StudyConfig, plant: Plant, *, preview: bool) -> Any:

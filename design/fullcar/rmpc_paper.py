@@ -36,6 +36,7 @@ EH force loop tracks well.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import warnings
@@ -71,7 +72,10 @@ __all__ = [
     "DESIGN_COMPARISON",
     "paper_design",
     "displacement_design",
+    "default_design",
     "rmpc_paper",
+    "robust_channels",
+    "channel_view",
     "PaperRMPCController",
     "rmpc_controller",
 ]
@@ -115,6 +119,12 @@ def displacement_design(**changes: Any) -> FullCarDesign:
     return FullCarDesign(**changes)
 
 
+def default_design() -> FullCarDesign:
+    """The design of the ``rmpc`` and ``rmpc-nominal`` controllers (chosen by measurement,
+    ``docs/design/rmpc-paper.md``): :func:`paper_design`."""
+    return paper_design()
+
+
 def _check_design(design: FullCarDesign | None) -> FullCarDesign:
     design = paper_design() if design is None else design
     if not isinstance(design, FullCarDesign) or design.level != "force-rate":
@@ -122,6 +132,41 @@ def _check_design(design: FullCarDesign | None) -> FullCarDesign:
             f"design: got {getattr(design, 'level', type(design).__name__)!r}; allowed: a "
             "FullCarDesign with level 'force-rate' (paper_design())")
     return design
+
+
+def robust_channels(design: FullCarDesign) -> tuple[int, ...]:
+    """Indices of the outputs the FLS, adaptive and robust terms act on: all but the forces."""
+    return tuple(i for i, n in enumerate(design.outputs) if not n.startswith("force_"))
+
+
+def channel_view(law: RMPCLaw, keep: tuple[int, ...]) -> RMPCLaw:
+    """The law seen through some of its output channels (for the robust terms).
+
+    The control law itself is unchanged; ``n_outputs``, ``relative_degrees``, ``gains``,
+    ``error_roots``, ``error_states`` (the stacked errors of the kept channels),
+    ``pseudo_inverse`` (its columns of the kept channels) and ``Q`` are restricted.
+    """
+    m = law.n_outputs
+    if not keep or any(not 0 <= i < m for i in keep) or len(set(keep)) != len(keep):
+        raise ParameterError(f"keep: got {keep!r}; allowed: distinct indices in [0, {m})")
+    if tuple(keep) == tuple(range(m)):
+        return law
+    rhos = law.relative_degrees
+    offs = np.concatenate([[0], np.cumsum(rhos)]).astype(int)
+    rows = [int(k) for i in keep for k in range(offs[i], offs[i + 1])]
+    x = ca.SX.sym("x", law.n_x)
+    w = ca.SX.sym("w", law.n_w)
+    p = ca.SX.sym("p", law.n_p)
+    e = law.error_states(x, w, p)
+    err = ca.Function("rmpc_error", [x, w, p], [e[rows]], ["x", "w", "p"], ["e"])
+    gp = law.pseudo_inverse(x, p)
+    pinv = ca.Function("rmpc_pinv", [x, p], [gp[:, list(keep)]], ["x", "p"], ["Gpinv"])
+    idx = list(keep)
+    return dataclasses.replace(
+        law, n_outputs=len(keep), relative_degrees=tuple(rhos[i] for i in keep),
+        gains=tuple(law.gains[i] for i in keep),
+        error_roots=tuple(law.error_roots[i] for i in keep), error_states=err,
+        pseudo_inverse=pinv, Q=np.asarray(law.Q)[np.ix_(idx, idx)])
 
 
 def _integrating_force_law(name: str, law: RMPCLaw, robust: RobustRMPCLaw | None,
@@ -210,7 +255,8 @@ class PaperRMPCController:
     ----------
     params : SuspensionParams
     robust : bool
-        True: ``"rmpc"`` (FLS, adaptive and robust terms on all seven channels); False:
+        True: ``"rmpc"`` (FLS, adaptive and robust terms on the seven channels of eq. 7,
+        :func:`robust_channels`; not on the force outputs, which only regularise); False:
         ``"rmpc-nominal"``.
     sample_time : float
         Controller period [s].
@@ -242,10 +288,13 @@ class PaperRMPCController:
         self.robust_law: RobustRMPCLaw | None = None
         if robust:
             self.fuzzy = default_fuzzy_settings() if fuzzy is None else fuzzy
+            view = channel_view(self.rmpc.law, robust_channels(self.design))
             self.robust_law = build_robust_law(
-                self.rmpc.law, self.fuzzy,
+                view, self.fuzzy,
                 fls_inputs=body_velocity_inputs if fls_inputs is None else fls_inputs,
-                dt=self.sample_time, Q0=lyapunov_weights(self.rmpc))
+                dt=self.sample_time,
+                Q0=lyapunov_weights(dataclasses.replace(
+                    self.rmpc, law=view, relative_degrees=view.relative_degrees)))
         self._cache: ca.Function | None = None
         self._nominal_cache: ca.Function | None = None
 
@@ -292,10 +341,10 @@ def rmpc_controller(params: SuspensionParams, *, robust: bool, sample_time: floa
                     **kwargs: Any) -> PaperRMPCController | RMPCController:
     """The RMPC force controller of a design: force-rate (default) or force level.
 
-    ``design=None`` gives :func:`paper_design`; a ``level="force"`` design (e.g.
+    ``design=None`` gives :func:`default_design`; a ``level="force"`` design (e.g.
     :func:`displacement_design`) gives the :class:`~ehas.design.fullcar.rmpc.RMPCController`.
     """
-    design = paper_design() if design is None else design
+    design = default_design() if design is None else design
     if isinstance(design, FullCarDesign) and design.level == "force":
         return RMPCController(params, robust=robust, sample_time=sample_time, design=design,
                               check_modes=check_modes, **kwargs)
