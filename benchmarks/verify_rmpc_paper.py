@@ -7,8 +7,8 @@ and the displacement design, :func:`~ehas.design.fullcar.rmpc_paper.displacement
 (72 km/h, 20 s, seed 0), road unknown to the law; reductions against passive, the limits of
 ``ehas check`` (strokes ≤ 0.08 m, bump tyre unloading ≤ 1.1 × passive, ISO-C RMS tyre
 load ≤ 1/3) and the robust-vs-nominal tracking error with +30 % sprung mass and γ × 0.8 in
-the plant only (ISO-C 72 km/h, 8 s): ∫ Σ_i Q_i ‖ê_i‖² dt over the channels the robust terms
-act on, ê evaluated from the measured body state and the delivered forces.
+the plant only (ISO-C 72 km/h, 8 s): ∫ Σ_i Q_i e_i² dt over the channels the robust terms
+act on, e evaluated from the measured body state and the delivered forces.
 
 Usage: ``python benchmarks/verify_rmpc_paper.py [--preset NAME ...] [--design NAME ...]``;
 prints JSON (about 1 min per preset and design on 2 loaded cores).
@@ -48,7 +48,12 @@ DESIGNS = {"paper": paper_design, "displacement": displacement_design}
 
 
 def tracking_error(result, ctrl) -> float:  # noqa: ANN001
-    """∫ Σ_i Q_i ‖ê_i‖² dt over the robust channels (ê from the measured state and forces)."""
+    """∫ Σ_i Q_i e_i² dt over the robust channels: the outputs' own errors (e_i = y_i, the
+    reference is 0), from the measured state and the delivered forces.
+
+    Only e_i, not its derivatives: for a deflection of ρ = 3 the stacked error ê_i ends in
+    the deflection's acceleration, which the road drives at wheel hop and which would swamp
+    every other term."""
     law = ctrl.rmpc.law
     keep = (robust_channels(ctrl.design) if ctrl.design.level == "force-rate"
             else tuple(range(law.n_outputs)))
@@ -58,9 +63,9 @@ def tracking_error(result, ctrl) -> float:  # noqa: ANN001
     if law.n_x == 18:
         x = np.hstack([x, result.signals["forces"]])
     e = np.asarray(view.error_states.map(n)(x.T, np.zeros((law.n_w, n)), np.zeros((4, n)))).T
-    q = np.asarray(law.Q).diagonal()
-    weights = np.concatenate([np.full(law.relative_degrees[i], q[i]) for i in keep])
-    return float(np.sum(e**2 @ weights) * result.meta["control_dt"])
+    first = np.concatenate([[0], np.cumsum(view.relative_degrees)[:-1]]).astype(int)
+    q = np.asarray(law.Q).diagonal()[list(keep)]
+    return float(np.sum(e[:, first] ** 2 @ q) * result.meta["control_dt"])
 
 
 def _mismatch(params, design, duration: float = 8.0) -> dict[str, float]:  # noqa: ANN001

@@ -221,15 +221,15 @@ def _force_feedback(config: StudyConfig, plant: Plant) -> Any:
 # Each builder returns a force controller (ehas.design.fullcar.force_loop.ForceController) or a
 # plant-level controller (the Python-loop QP-MPC, which runs its own force loop).
 def _build_skyhook(config: StudyConfig, plant: Plant) -> Any:
-    from ehas.design.fullcar.baselines import Skyhook
+    from ehas.design.fullcar.baselines import TUNED_SKYHOOK_GAIN, Skyhook
 
-    return Skyhook(config.params)
+    return Skyhook(config.params, gain=TUNED_SKYHOOK_GAIN)
 
 
 def _build_lqr(config: StudyConfig, plant: Plant) -> Any:
-    from ehas.design.fullcar.baselines import LQR
+    from ehas.design.fullcar.baselines import LQR, TUNED_LQR_WEIGHTS
 
-    return LQR(config.params, sample_time=config.control_dt)
+    return LQR(config.params, TUNED_LQR_WEIGHTS, sample_time=config.control_dt)
 
 
 def _build_rmpc(config: StudyConfig, plant: Plant, *, robust: bool) -> Any:

@@ -28,7 +28,8 @@ from ehas.models.params import SuspensionParams
 from ehas.models.road import ISO8608_CLASSES, ou_coefficients
 from ehas.models.vehicle import PERFORMANCE_NAMES, FullCar
 
-__all__ = ["Passive", "Skyhook", "LQR", "RideWeights", "critical_skyhook", "lqr_gain",
+__all__ = ["Passive", "Skyhook", "LQR", "RideWeights", "TUNED_SKYHOOK_GAIN", "TUNED_LQR_WEIGHTS",
+           "critical_skyhook", "lqr_gain",
            "discrete_lqr_gain", "stationary_rms", "performance_weights"]
 
 
@@ -182,6 +183,14 @@ def discrete_lqr_gain(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray
     return k, p
 
 
+TUNED_SKYHOOK_GAIN = 50.0
+"""c_sky [N·s/m] of the compared ``skyhook``: the result of ``benchmarks/tune_baselines.py``
+(the RMPC's criterion and limits, linear model, alleyne-hedrick car).  It sits at the lower
+end of the search (50 N·s/m, objective 21.0; passive-like): every gain that cuts the bump
+peaks unloads the bump tyre beyond 1.06 × passive's (the critical gain, 4.6 kN·s/m, unloads
+it to 1.145 × and gains only −4.9 / 2.8 / 3.4 % on the bump peaks, objective 54.5), so within
+the limits the skyhook law cannot beat the passive car on this point-contact bump."""
+
 class LQR(_StaticForceLaw):
     """LQR full-state feedback on the linear force-input full car.
 
@@ -217,6 +226,15 @@ class LQR(_StaticForceLaw):
     def closed_loop(self) -> np.ndarray:
         """A − B K of the linear model (continuous)."""
         return self.linear.A - self.linear.B @ self.gain
+
+
+TUNED_LQR_WEIGHTS = RideWeights(heave_acc=1.0, pitch_acc=1.0, roll_acc=2.66, stroke=0.0459,
+                                tyre_deflection=0.0121, force=2690.0)
+"""Scales of the compared ``lqr``: ``benchmarks/tune_baselines.py`` (the RMPC's criterion and
+limits, linear model, alleyne-hedrick car; Nelder–Mead from the :class:`RideWeights`
+defaults).  Linear model: 24.2 / 32.3 / 23.0 % (bump), 21.4 / 30.6 / 21.9 % (bump-paper),
+22.5 % ISO-C RMS heave, ISO-C RMS tyre load 0.310 of static (the defaults: 0.409, over the
+1/3 limit), objective 5.43 (defaults 56.9)."""
 
 
 def stationary_rms(params: SuspensionParams, gain: np.ndarray, road_class: str,

@@ -90,10 +90,14 @@ the horizon, the force-rate counterpart of R on U at the force level.  Without i
 holds the force's level (R acts on its rate) and the law cancels the passive suspension
 forces: measured, the loop is then undamped or unstable (ζ from −0.04 to 0.04)."""
 
-# Result of benchmarks/tune_rmpc_paper.py (see there and docs/design/rmpc-paper.md).
-_TUNED_HORIZON = 0.0093
-_TUNED_Q = (1.0, 0.555, 0.164, 1.49e4, 1.49e4, 4.05e4, 4.05e4, 3.9e-6, 3.9e-6, 3.9e-6, 3.9e-6)
-_TUNED_R = 1.0e-14
+# Result of benchmarks/tune_rmpc_paper.py --control-order 1 (see there and
+# docs/design/rmpc-paper.md), rounded: objective 5.60 on the linear model, worst sampled
+# closed-loop ζ 0.119; the search ends near its shortest horizon (3 ms).
+_TUNED_HORIZON = 3.14e-3
+_TUNED_ORDER = 1
+_TUNED_Q = (1.0, 0.751, 0.0803, 1.49e4, 1.49e4, 5.78e5, 5.78e5, 1.73e-6, 1.73e-6, 1.73e-6,
+            1.73e-6)
+_TUNED_R = 7.6e-15
 
 DESIGN_COMPARISON: dict[str, str] = {}
 """Measured comparison of the ways to give the accelerations error dynamics (filled in
@@ -108,8 +112,8 @@ def paper_design(**changes: Any) -> FullCarDesign:
     :class:`~ehas.design.fullcar.rmpc.FullCarDesign`.
     """
     base: dict[str, Any] = {"level": "force-rate", "outputs": PAPER_OUTPUTS + FORCE_OUTPUTS,
-                            "horizon": _TUNED_HORIZON, "output_weights": _TUNED_Q,
-                            "input_weight": _TUNED_R}
+                            "horizon": _TUNED_HORIZON, "control_order": _TUNED_ORDER,
+                            "output_weights": _TUNED_Q, "input_weight": _TUNED_R}
     base.update(changes)
     return FullCarDesign(**base)
 
