@@ -24,14 +24,25 @@ period (to the EH force loop, or to ideal actuators).  The saturation at
 
 Why dynamic extension and not the spool level
 ---------------------------------------------
-Both give the accelerations error dynamics; they were compared by measurement (see
-``docs/design/rmpc-paper.md``, figures in :data:`DESIGN_COMPARISON`).  At the spool level
-(inputs the valve commands of the 22-state EH plant) z̈ has ρ = 2 and the deflections
-ρ = 4, whose r = 0 error dynamics have ζ = 0.082 (below the checks' 0.1 whatever T); the
-law then needs the hydraulic states and the valve model (the square-root orifice law) to
-be right, and it replaces the force loop.  The force-rate design keeps the force loop and a
-design model that does not depend on the actuator, and its smooth force demand is what the
-EH force loop tracks well.
+Both give the accelerations error dynamics; ``docs/design/rmpc-paper.md`` compares them.  At
+the spool level (inputs the valve commands of the 22-state EH plant) z̈ has ρ = 2 and the
+deflections ρ = 4, whose Chen error dynamics have ζ = 0.082 whatever T (r = 0), below the
+checks' 0.1; that law also needs the hydraulic states and the valve model to be right, and
+it replaces the force loop.  The force-rate design keeps the force loop and a design model
+that does not depend on the actuator.
+
+Two additions were found necessary by measurement: the held forces as weighted outputs
+(:data:`FORCE_OUTPUTS`; without them the law cancels the passive suspension forces and the
+loop is undamped) and control order r = 1 (objective 5.60 against 9.69 with r = 0).
+
+Measured (``benchmarks/verify_rmpc_paper.py``, through the EH actuators, road unknown;
+heave / pitch / roll peak reductions, ISO-C RMS heave reduction): alleyne-hedrick bump
+36.0 / 35.5 / 16.6 %, ISO-C 13.9 %, bump-paper 6.9 / 12.8 / −71.7 % (the actuator cannot
+follow that sharp bump; tyre unloading 1.116 × passive); seed-consistent bump
+35.6 / 37.7 / 20.4 %, bump-paper 33.7 / 35.7 / 21.3 %, ISO-C 14.8 %, every limit met.
+The FLS and robust terms change the tracking error under +30 % mass and γ × 0.8 by 0.0 %:
+the acceleration channels' error pole, 3/(2T) = 478 rad/s, already leaves a residual P an
+error of P/478.
 """
 
 from __future__ import annotations
@@ -69,7 +80,6 @@ from ehas.models.vehicle import FullCar
 __all__ = [
     "PAPER_OUTPUTS",
     "FORCE_OUTPUTS",
-    "DESIGN_COMPARISON",
     "paper_design",
     "displacement_design",
     "default_design",
@@ -98,11 +108,6 @@ _TUNED_ORDER = 1
 _TUNED_Q = (1.0, 0.751, 0.0803, 1.49e4, 1.49e4, 5.78e5, 5.78e5, 1.73e-6, 1.73e-6, 1.73e-6,
             1.73e-6)
 _TUNED_R = 7.6e-15
-
-DESIGN_COMPARISON: dict[str, str] = {}
-"""Measured comparison of the ways to give the accelerations error dynamics (filled in
-from ``benchmarks/tune_rmpc_paper.py``; see ``docs/design/rmpc-paper.md``)."""
-
 
 def paper_design(**changes: Any) -> FullCarDesign:
     """The tuned force-rate design on the paper's outputs (the default of ``rmpc``).
