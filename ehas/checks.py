@@ -7,16 +7,23 @@ optional ``[study]`` table (the fields of :class:`~ehas.studies.StudyConfig`) an
 ``[design]`` table::
 
     [design]
+    level = "force-rate"     # "force-rate" (the paper's outputs) | "force" (the default here)
     horizon = 0.2            # T [s]
     control_order = 0        # r
-    outputs = "default"      # "default" | "deflections" | "body" | a list of names
+    outputs = "paper"        # "paper" | "default" | "deflections" | "body" | a list
     robust = true            # the FLS and robust terms (rmpc) or not (rmpc-nominal)
     output_weights = [...]   # optional diagonal of Q (default: the tuned one for
                              # "default", ones otherwise)
     input_weight = 1e-9      # optional R
     relative_degrees = 2     # optional: the degree(s) the design assumes
 
-Output choices: ``"default"`` = z, θ, φ and the four deflections (docs/theory/equations.md §4);
+Without a ``[design]`` table (or with ``level = "force-rate"`` and no outputs) the design
+is the tuned force-rate design on the paper's outputs
+(:func:`~ehas.design.fullcar.rmpc_paper.paper_design`); a ``[design]`` table without
+``level`` is a force-level design (tuned displacement defaults unless it says otherwise).
+Output choices: ``"paper"`` = z̈, θ̈, φ̈, the four
+deflections and the four held forces (force-rate level); ``"default"`` = z, θ, φ and the
+four deflections (docs/theory/equations.md §4);
 ``"deflections"`` = the four deflections; ``"body"`` = z, θ, φ; or any list of names of
 :data:`~ehas.design.fullcar.rmpc.OUTPUT_CHOICES`.
 
@@ -272,7 +279,7 @@ def design_from_table(table: Mapping[str, Any], *, source: str = "[design]"
                                  f"{sorted(allowed)}")
     from ehas.design.fullcar.rmpc_paper import paper_design
 
-    level = table.get("level", "force-rate" if "outputs" not in table else "force")
+    level = table.get("level", "force")
     if level not in ("force", "force-rate"):
         raise ParameterError(f"{source}: design.level = {level!r}; allowed: 'force', "
                              "'force-rate'")
@@ -327,8 +334,10 @@ def load_check_config(path: str | Path | None) -> CheckConfig:
         return CheckConfig(StudyConfig(), default_design())
     path = Path(path)
     data = read_config(path)
-    design_table = data.pop("design", {})
+    design_table = data.pop("design", None)
     study = study_config_from_mapping(data, source=path.name)
+    if design_table is None:
+        return CheckConfig(study, default_design(), True, None, str(path))
     design, robust, declared = design_from_table(design_table, source=path.name)
     return CheckConfig(study, design, robust, declared, str(path))
 
@@ -604,13 +613,28 @@ def _lyapunov_checks(dm: DesignModel, config: CheckConfig, settings: CheckSettin
     return out
 
 
+def _lmi_coordinates(dm: DesignModel) -> tuple[np.ndarray, str]:
+    """(S, solver) of the LMI check: the closed loop is analysed as S A S⁻¹ (a similarity,
+    which leaves every Lyapunov certificate intact).  A force-rate design carries its held
+    forces as states: S expresses them in kN, and the SDP is solved by SCS, because CLARABEL
+    fails numerically on that 18-state loop (measured: "solver error" at s = 0.1 to 1 in N
+    and in kN, while SCS certifies s = 1, t* = −2.1e-4).  The interior test then checks the
+    certificate with A from the model, so SCS's lower accuracy cannot pass a false one."""
+    n = dm.law.n_x if isinstance(dm.law, RMPCLaw) else dm.law.nominal.n_x
+    if not dm.extended:
+        return np.eye(n), "CLARABEL"
+    return np.diag(np.r_[np.ones(14), np.full(n - 14, 1e-3)]), "SCS"
+
+
 def _vertex_matrices(dm: DesignModel, config: CheckConfig,
                      settings: CheckSettings) -> Callable[[float], list[np.ndarray]]:
     ranges = dict(zip(_RANGES_KEYS, settings.ranges, strict=True))
     law = dm.law
+    sc, _ = _lmi_coordinates(dm)
+    sc_inv = np.diag(1.0 / np.diag(sc))
 
     def verts(s: float) -> list[np.ndarray]:
-        return [lyap.closed_loop_matrix(law, dm.plant(config.params, v))
+        return [sc @ lyap.closed_loop_matrix(law, dm.plant(config.params, v)) @ sc_inv
                 for v in lyap.polytope_vertices(ranges, s)]
     return verts
 
@@ -640,7 +664,9 @@ def _interior_test(dm: DesignModel, config: CheckConfig,
     for _ in range(settings.lmi_interior_samples):
         factors = {k: 1.0 + margin.scale * r * (2.0 * rng.random() - 1.0)
                    for k, r in ranges.items()}
-        a = lyap.closed_loop_matrix(dm.law, dm.plant(config.params, factors))
+        sc, _ = _lmi_coordinates(dm)
+        a = sc @ lyap.closed_loop_matrix(dm.law, dm.plant(config.params, factors)) @ np.diag(
+            1.0 / np.diag(sc))
         p = lyap.lyapunov_matrix_at(margin.P, _box_coordinates(factors, ranges, margin.scale))
         p = 0.5 * (p + p.T)
         norm_p = float(np.linalg.norm(p, 2))
@@ -654,8 +680,9 @@ def _interior_test(dm: DesignModel, config: CheckConfig,
 def _lmi_check(dm: DesignModel, config: CheckConfig, settings: CheckSettings, quick: bool
                ) -> CheckResult:
     verts = _vertex_matrices(dm, config, settings)
+    _, solver = _lmi_coordinates(dm)
     if quick:
-        ok, parts, info = lyap.parameter_dependent_lyapunov(verts(1.0))
+        ok, parts, info = lyap.parameter_dependent_lyapunov(verts(1.0), solver=solver)
         margin = lyap.RobustMargin(1.0 if ok else 0.0, bool(ok), 1.0, 1.0, parts, 1,
                                    "parameter-dependent")
         result = CheckResult("lmi.robust_margin", bool(ok), margin.scale, ">= 1",
@@ -664,7 +691,7 @@ def _lmi_check(dm: DesignModel, config: CheckConfig, settings: CheckSettings, qu
                              "(feasible iff < -1e-7)")
     else:
         margin = lyap.robust_lmi_margin(verts, s_max=settings.lmi_s_max, tol=settings.lmi_tol,
-                                        method="parameter-dependent")
+                                        method="parameter-dependent", solver=solver)
         common = lyap.robust_lmi_margin(verts, s_max=settings.lmi_s_max, tol=settings.lmi_tol)
         result = lyap.robust_lmi_check(margin)
         result = dataclasses.replace(result, detail=(

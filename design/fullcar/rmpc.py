@@ -41,6 +41,12 @@ can still pass flow).  The limit is stored in :attr:`FullCarRMPC.force_limit`.
 
 Default tuning
 --------------
+The ``rmpc`` and ``rmpc-nominal`` controllers of the workbench use the force-rate design on
+the paper's outputs (:func:`ehas.design.fullcar.rmpc_paper.paper_design`, chosen by
+measurement: ``docs/design/rmpc-paper.md``).  :class:`FullCarDesign`'s own defaults, the
+displacement design below, stay available as a named option
+(:func:`ehas.design.fullcar.rmpc_paper.displacement_design`).
+
 The defaults of :class:`FullCarDesign` come from ``benchmarks/tune_rmpc_defaults.py``: a
 search over (T, Q, R) with the outputs z, θ, φ and the four deflections, on the bump test
 (20 km/h) and the ISO-C road (72 km/h, 20 s, seed 0) with ideal actuators.  It minimises the

@@ -158,19 +158,22 @@ def test_default_design_checks_pass(default_results: list[CheckResult]) -> None:
     for name in DESIGN_CHECKS:
         assert name in res, name
         assert res[name].passed, f"{name}: {res[name].figure} {res[name].detail}"
-    assert res["relative_degrees"].figure == "2,2,2,2,2,2,2"
+    # the default is the force-rate design on the paper's outputs: z̈, θ̈, φ̈ (1), the four
+    # deflections (3), the four held forces (1)
+    assert res["relative_degrees"].figure == "1,1,1,3,3,3,3,1,1,1,1"
     assert res["codegen"].figure <= 1e-12
 
 
 def test_default_internal_dynamics_figures_match_closed_loop_modes(
         default_results: list[CheckResult]) -> None:
-    from ehas.design.fullcar.rmpc import closed_loop_modes, rmpc_fullcar
+    from ehas.design.fullcar.rmpc import closed_loop_modes
+    from ehas.design.fullcar.rmpc_paper import PaperRMPCController
 
     params = load_preset("seed")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        fc = rmpc_fullcar(params, check_modes=False)
-    modes = closed_loop_modes(fc.law, FullCar(params.vehicle), warn=False)
+        ctrl = PaperRMPCController(params, robust=False, check_modes=False)
+    modes = closed_loop_modes(ctrl.nominal_force_law(), FullCar(params.vehicle), warn=False)
     # the same linearisation computed independently of the runner
     assert _by_name(default_results)["internal_dynamics"].figure == pytest.approx(
         modes.worst_damping, rel=1e-12)
@@ -181,19 +184,29 @@ def test_default_lmi_figure_is_consistent_with_vertex_stability(
     res = _by_name(default_results)["lmi.robust_margin"]
     params = load_preset(DEFAULT_PRESET)
     from ehas.design.fullcar.rmpc import rmpc_fullcar
+    from ehas.design.lie import extended_dynamics
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        law = rmpc_fullcar(params, check_modes=False).law
+        law = rmpc_fullcar(params, check_modes=False).law  # the displacement design
     ranges = {"mass": 0.3, "hydraulic_gain": 0.2, "spring": 0.2, "damper": 0.2}
     boxes = lyap.polytope_vertices(ranges, 1.0)
     verts = [lyap.closed_loop_matrix(law, car_plant(params, v)) for v in boxes]
-    # every vertex is stable, and the parameter-dependent certificate exists, as the
-    # check says; the common quadratic one does not (the reason the check uses the former)
+    # every vertex is stable, and the parameter-dependent certificate exists; the common
+    # quadratic one does not (the reason the check uses the former)
     assert all(np.max(np.linalg.eigvals(a).real) < 0 for a in verts)
     ok, parts, _ = lyap.parameter_dependent_lyapunov(verts)
-    assert ok and res.passed and res.figure == 1.0
+    assert ok
     assert not lyap.common_lyapunov(verts)[0]
+    # the default (force-rate) design: its vertices, built here from the extended plant
+    # independently of the runner, are stable, as the check's certificate says
+    from ehas.checks import build_design
+
+    dm = build_design(load_check_config(None), CheckSettings.quick())
+    ext = [lyap.closed_loop_matrix(dm.law, extended_dynamics(car_plant(params, v)))
+           for v in boxes]
+    assert all(np.max(np.linalg.eigvals(a).real) < 0 for a in ext)
+    assert res.passed and res.figure == 1.0
     # independent of the vertex argument: P(σ) at interior points of the box, A there
     # computed from the model (σ affine in 1/m and in the other factors)
     rng = np.random.default_rng(11)

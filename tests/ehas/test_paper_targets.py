@@ -1,0 +1,62 @@
+"""Regression floors of the paper-RMPC figures through the EH actuators (slow).
+
+Floors, not targets: each is the figure measured with ``benchmarks/verify_rmpc_paper.py``
+minus 2 percentage points (the spread of reruns is ~1e-10; 2 points lets a deliberate
+retuning move a figure a little without editing this file), and never below the paper's
+figure where the measurement meets it (heave 32.5 %, pitch 31.8 %).  The limits are those
+of ``ehas check``.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import pytest
+
+from ehas.design.fullcar.rmpc import DesignWarning
+from ehas.design.fullcar.rmpc_paper import rmpc_controller
+from ehas.models.params import load_preset
+from ehas.studies import StudyConfig, run_one
+
+pytestmark = pytest.mark.slow
+
+KEYS = ("peak_heave_acc", "peak_pitch_acc", "peak_roll_acc")
+
+# (preset, scenario) -> floors of the heave / pitch / roll peak reductions [%]
+BUMP_FLOORS = {
+    ("alleyne-hedrick", "bump"): (32.5, 31.8, 14.6),      # measured 36.0 / 35.5 / 16.6
+    ("seed-consistent", "bump"): (32.5, 31.8, 18.4),      # measured 35.6 / 37.7 / 20.4
+    ("seed-consistent", "bump-paper"): (32.5, 31.8, 19.3),  # measured 33.7 / 35.7 / 21.3
+}
+ISO_FLOORS = {"alleyne-hedrick": 11.9, "seed-consistent": 12.8}  # measured 13.9 / 14.8 %
+
+
+def _rmpc(preset: str):
+    params = load_preset(preset)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DesignWarning)
+        return params, rmpc_controller(params, robust=True)
+
+
+@pytest.mark.parametrize(("preset", "scenario"), sorted(BUMP_FLOORS))
+def test_bump_peak_reductions_and_limits(preset: str, scenario: str) -> None:
+    params, ctrl = _rmpc(preset)
+    config = StudyConfig(params=params)
+    ref = run_one("passive", scenario, config).metrics
+    m = run_one("rmpc", scenario, config, outer=ctrl).metrics
+    red = [100.0 * (1.0 - m[k] / ref[k]) for k in KEYS]
+    for got, floor, key in zip(red, BUMP_FLOORS[(preset, scenario)], KEYS, strict=True):
+        assert got >= floor, f"{key}: {got:.1f} % < floor {floor} %"
+    assert m["max_stroke"] <= 0.08
+    assert m["max_tyre_unload_ratio"] <= 1.1 * ref["max_tyre_unload_ratio"]
+
+
+@pytest.mark.parametrize("preset", sorted(ISO_FLOORS))
+def test_iso_c_heave_reduction_and_road_holding(preset: str) -> None:
+    params, ctrl = _rmpc(preset)
+    config = StudyConfig(params=params)
+    ref = run_one("passive", "iso-C", config).metrics
+    m = run_one("rmpc", "iso-C", config, outer=ctrl).metrics
+    assert 100.0 * (1.0 - m["rms_heave_acc"] / ref["rms_heave_acc"]) >= ISO_FLOORS[preset]
+    assert m["rms_tyre_load_ratio"] <= 1.0 / 3.0
+    assert m["max_stroke"] <= 0.08
