@@ -57,7 +57,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ehas.design.fullcar.force_loop import force_law_function
+from ehas.design.fullcar.force_loop import force_block, force_law_function
 from ehas.design.fullcar.rmpc import (
     DesignWarning,
     FullCarDesign,
@@ -244,8 +244,8 @@ def rmpc_paper(params: SuspensionParams, design: FullCarDesign | None = None, *,
     if check_modes:
         fun = _integrating_force_law("force_rmpc_paper_nominal", law, None, limit, dt,
                                      design.road == "measured")
-        modes = closed_loop_modes(fun, FullCar(params.vehicle), sample_time=dt,
-                                  threshold=design.min_damping, warn=False)
+        modes = closed_loop_modes(force_block(_NominalLaw(fun, dt)), FullCar(params.vehicle),
+                                  sample_time=dt, threshold=design.min_damping, warn=False)
         bad = modes.poorly_damped()
         if bad:
             listing = ", ".join(f"{f:.3g} Hz (zeta = {z:.3g})" for f, z in bad[:8])
@@ -255,6 +255,21 @@ def rmpc_paper(params: SuspensionParams, design: FullCarDesign | None = None, *,
                        relative_degrees=law.relative_degrees, error_roots=roots,
                        error_damping=err_zeta, modes=modes, force_limit=limit,
                        derivation_time=elapsed, sample_time=dt)
+
+
+@dataclasses.dataclass(frozen=True)
+class _NominalLaw:
+    """A force law function as a ForceController (for :func:`force_block`)."""
+
+    fun: ca.Function
+    sample_time: float
+    name: str = "rmpc-nominal"
+
+    def force_law(self) -> ca.Function:
+        return self.fun
+
+    def initial_law_state(self) -> np.ndarray:
+        return np.zeros(4)
 
 
 class PaperRMPCController:
@@ -335,6 +350,15 @@ class PaperRMPCController:
                 f"force_{self.name.replace('-', '_')}", self.rmpc.law, self.robust_law,
                 self.force_limit, self.sample_time, self.design.road == "measured")
         return self._cache
+
+    def block(self) -> Any:
+        """The force law as a block: ``body_state``, ``road`` -> ``force`` [N]; its state
+        is the held forces and the adaptive state."""
+        return force_block(self)
+
+    def nominal_block(self) -> Any:
+        """The nominal force law (no FLS and robust terms) as a block."""
+        return force_block(_NominalLaw(self.nominal_force_law(), self.sample_time))
 
     def nominal_force_law(self) -> ca.Function:
         """The force law without the FLS and robust terms (law state: the four forces)."""

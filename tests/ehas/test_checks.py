@@ -173,7 +173,7 @@ def test_default_internal_dynamics_figures_match_closed_loop_modes(
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         ctrl = PaperRMPCController(params, robust=False, check_modes=False)
-    modes = closed_loop_modes(ctrl.nominal_force_law(), FullCar(params.vehicle), warn=False)
+    modes = closed_loop_modes(ctrl.nominal_block(), FullCar(params.vehicle), warn=False)
     # the same linearisation computed independently of the runner
     assert _by_name(default_results)["internal_dynamics"].figure == pytest.approx(
         modes.worst_damping, rel=1e-12)
