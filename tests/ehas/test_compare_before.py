@@ -19,7 +19,11 @@ from pathlib import Path
 
 import pytest
 
+from ehas import registry
 from ehas.config import StudyConfig
+from ehas.design.fullcar.baselines import LQR, Skyhook
+from ehas.design.fullcar.rmpc import RMPCController
+from ehas.design.fullcar.rmpc_paper import displacement_design
 from ehas.studies import compare
 
 FIXTURE = json.loads((Path(__file__).resolve().parents[1] / "data" /
@@ -37,17 +41,48 @@ def _assert_equal(scenario: str, controllers: list[str], outcomes: dict) -> None
             assert got[key] == value, (scenario, name, key, got[key], value)
 
 
-def test_bump_law_controllers_equal_the_pre_refactor_figures() -> None:
-    names = ["skyhook", "lqr", "rmpc", "rmpc-nominal@ideal"]
+# The paper-RMPC issue changed the defaults of ``skyhook`` (tuned gain), ``lqr`` (tuned
+# weights) and ``rmpc``/``rmpc-nominal`` (the force-rate design); the fixture holds the
+# figures of the previous defaults, which stay available and are registered here under
+# their own names, so that the refactor is still compared bit for bit.
+_BEFORE = {
+    "skyhook-before": lambda config, plant: Skyhook(config.params),
+    "lqr-before": lambda config, plant: LQR(config.params, sample_time=config.control_dt),
+    "rmpc-before": lambda config, plant: RMPCController(
+        config.params, robust=True, sample_time=config.control_dt,
+        design=displacement_design()),
+    "rmpc-nominal-before": lambda config, plant: RMPCController(
+        config.params, robust=False, sample_time=config.control_dt,
+        design=displacement_design()),
+}
+
+
+@pytest.fixture
+def before_names():
+    for name, builder in _BEFORE.items():
+        registry.register_controller(name, builder, replace=True)
+    yield
+    for name in _BEFORE:
+        registry.CONTROLLERS.unregister(name)
+
+
+def test_bump_law_controllers_equal_the_pre_refactor_figures(before_names) -> None:
+    names = ["skyhook-before", "lqr-before", "rmpc-before", "rmpc-nominal-before@ideal"]
     out = compare(StudyConfig(processes=1), controllers=names, scenarios=["bump"])
-    _assert_equal("bump", ["passive", *names], out)
+    renamed = {"bump": {n.replace("-before", ""): o for n, o in out["bump"].items()}}
+    _assert_equal("bump", ["passive", "skyhook", "lqr", "rmpc", "rmpc-nominal@ideal"],
+                  renamed)
 
 
 @pytest.mark.slow
 def test_full_compare_equals_the_pre_refactor_figures() -> None:
+    # the controllers whose defaults the paper-RMPC issue did not change
     config = StudyConfig()
     assert list(config.controllers) == FIXTURE["meta"]["controllers"]
     assert list(config.scenarios) == FIXTURE["meta"]["scenarios"]
     out = compare(config)
+    changed = ("skyhook", "lqr", "rmpc")
     for scenario in config.scenarios:
-        _assert_equal(scenario, list(FIXTURE["scenarios"][scenario]["controllers"]), out)
+        same = [n for n in FIXTURE["scenarios"][scenario]["controllers"]
+                if not n.split("@")[0].startswith(changed)]
+        _assert_equal(scenario, same, out)
