@@ -122,7 +122,7 @@ from ehas.design.fullcar.rmpc import (
     RMPCController,
     closed_loop_modes,
 )
-from ehas.design.fullcar.rmpc_paper import PaperRMPCController, default_design
+from ehas.design.fullcar.rmpc_paper import default_design
 from ehas.design.fuzzy import RobustRMPCLaw
 from ehas.design.lie import extended_dynamics
 from ehas.design.lyapunov import CheckResult
@@ -299,9 +299,7 @@ class DesignModel:
         if not self.controller.robust:
             return self.controller
         if self.extended:
-            return PaperRMPCController(self.controller.params, robust=False,
-                                       sample_time=self.controller.sample_time,
-                                       design=self.fullcar.design, check_modes=False)
+            return self.controller.nominal()
         return NominalForceLaw(self.fullcar, self.controller.sample_time)
 
     def plant(self, params: SuspensionParams,

@@ -259,7 +259,7 @@ def rmpc_paper(params: SuspensionParams, design: FullCarDesign | None = None, *,
 
 @dataclasses.dataclass(frozen=True)
 class _NominalLaw:
-    """A force law function as a ForceController (for :func:`force_block`)."""
+    """A nominal force-rate law function as a ForceController (law state: the forces)."""
 
     fun: ca.Function
     sample_time: float
@@ -270,6 +270,9 @@ class _NominalLaw:
 
     def initial_law_state(self) -> np.ndarray:
         return np.zeros(4)
+
+    def block(self) -> Any:
+        return force_block(self)
 
 
 class PaperRMPCController:
@@ -358,7 +361,11 @@ class PaperRMPCController:
 
     def nominal_block(self) -> Any:
         """The nominal force law (no FLS and robust terms) as a block."""
-        return force_block(_NominalLaw(self.nominal_force_law(), self.sample_time))
+        return self.nominal().block()
+
+    def nominal(self) -> Any:
+        """The nominal force controller of the same derivation (no second derivation)."""
+        return _NominalLaw(self.nominal_force_law(), self.sample_time)
 
     def nominal_force_law(self) -> ca.Function:
         """The force law without the FLS and robust terms (law state: the four forces)."""

@@ -110,6 +110,7 @@ def test_check_exits_1_naming_the_failing_check(config: str, failing: str) -> No
     assert failing in {r["name"] for r in doc["checks"] if not r["passed"]}
 
 
+@pytest.mark.slow  # ~10 CPU-min: the LMI bisection of the force-rate design runs on SCS
 def test_check_on_the_default_design_exits_0() -> None:
     # the whole check, as a user runs it before a test drive: every row PASS
     proc = run_cli("check", "--json")
@@ -125,10 +126,20 @@ def test_check_on_the_default_design_exits_0() -> None:
     assert {"lmi.robust_margin", "internal_dynamics.eh", "codegen"} <= names
 
 
+@pytest.mark.slow  # the whole check, as above, on the seed-consistent actuator
+def test_check_on_seed_consistent_exits_0() -> None:
+    proc = run_cli("check", "--json", "--config", str(DATA / "seed_consistent.toml"))
+    doc = json.loads(proc.stdout)
+    failed = {r["name"]: r["detail"] for r in doc["checks"] if not r["passed"]}
+    assert proc.returncode == 0 and not failed, failed
+    assert doc["parameters"] == "seed_consistent.toml (preset seed-consistent)"
+
+
 @pytest.fixture
 def derivations(monkeypatch):
     """Counts the calls of the RMPC derivation engine, from an empty design cache."""
     import ehas.design.fullcar.rmpc as fullcar_rmpc
+    import ehas.design.fullcar.rmpc_paper as paper_rmpc
     from ehas.design_cache import DEFAULT_CACHE
 
     DEFAULT_CACHE.clear()
@@ -140,6 +151,7 @@ def derivations(monkeypatch):
         return engine(*args, **kwargs)
 
     monkeypatch.setattr(fullcar_rmpc, "derive_rmpc", counted)
+    monkeypatch.setattr(paper_rmpc, "derive_rmpc", counted)
     yield calls
     DEFAULT_CACHE.clear()
 
