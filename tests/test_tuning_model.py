@@ -18,7 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 import tune_rmpc_defaults as tuning  # noqa: E402
 
-from ehas.design.fullcar.rmpc import DesignWarning, FullCarDesign  # noqa: E402
+from ehas.design.fullcar.rmpc import DesignWarning, FullCarDesign, RMPCController  # noqa: E402
 from ehas.models.params import DEFAULT_PRESET, load_preset  # noqa: E402
 from ehas.studies import StudyConfig, run_one  # noqa: E402
 
@@ -39,7 +39,12 @@ def test_linear_tuning_model_equals_the_simulator(evaluator, name: str, scenario
         gain = (np.zeros((4, 14)) if name.startswith("passive")
                 else tuning._gain(PARAMS, FullCarDesign())[0])
     rows = evaluator.run(gain, scenario)
-    sim = run_one(name, scenario, CONFIG).result
+    outer = None
+    if not name.startswith("passive"):  # the displacement design that the script tunes
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DesignWarning)
+            outer = RMPCController(PARAMS, robust=False, design=FullCarDesign())
+    sim = run_one(name, scenario, CONFIG, outer=outer).result
     n = rows.shape[0]
     assert sim.time.size == n
     static = np.asarray(PARAMS.vehicle.static_tyre_loads())
@@ -49,6 +54,30 @@ def test_linear_tuning_model_equals_the_simulator(evaluator, name: str, scenario
     # ≤ 1.9e-12 m, ≤ 8.7e-8 N); the limits sit two decades above.  Reading the road half a
     # plant step late, as this model once did, is off by 0.045 of the static load.
     assert np.max(np.abs(rows[:, 7:11] - tyre)) < 1e-8
+    assert np.max(np.abs(rows[:, :3] - sim.signals["body_acc"])) < 1e-8
+    assert np.max(np.abs(rows[:, 3:7] - sim.signals["strokes"])) < 1e-10
+    assert np.max(np.abs(rows[:, 11:] - sim.signals["forces"])) < 1e-5
+
+
+@pytest.fixture(scope="module")
+def rate_evaluator():
+    import tune_rmpc_paper
+
+    return tune_rmpc_paper, tune_rmpc_paper.RateEvaluator(PARAMS, CONFIG)
+
+
+@pytest.mark.parametrize("scenario", ["bump", "bump-paper", "iso-C"])
+def test_force_rate_tuning_model_equals_the_simulator(rate_evaluator, scenario: str) -> None:
+    # benchmarks/tune_rmpc_paper.py: the same sampled-data model with the law's force
+    # integrator U+ = U + dt * Udot; the default rmpc-nominal@ideal is that force-rate law
+    module, ev = rate_evaluator
+    kx, ku = module.law_gains(PARAMS, module.paper_design())
+    rows = ev.run_rate(kx, ku, scenario)
+    sim = run_one("rmpc-nominal@ideal", scenario, CONFIG).result
+    static = np.asarray(PARAMS.vehicle.static_tyre_loads())
+    # as above: RK4 at 0.1 ms against the matrix exponential, limits two decades above
+    assert sim.time.size == rows.shape[0]
+    assert np.max(np.abs(rows[:, 7:11] - sim.signals["tyre_loads"] / static)) < 1e-8
     assert np.max(np.abs(rows[:, :3] - sim.signals["body_acc"])) < 1e-8
     assert np.max(np.abs(rows[:, 3:7] - sim.signals["strokes"])) < 1e-10
     assert np.max(np.abs(rows[:, 11:] - sim.signals["forces"])) < 1e-5
