@@ -281,12 +281,16 @@ def test_study_run_of_rmpc_ideal_beats_passive_on_roll():
 
 @pytest.fixture(scope="module")
 def default_runs():
-    """Bump and ISO-C runs of the default design, ideal actuators, and passive (study
-    defaults: bump 20 km/h 3 s, ISO-C 72 km/h 20 s, seed 0)."""
+    """Bump and ISO-C runs of this module's default design (FullCarDesign(), the
+    displacement design; the workbench's rmpc is the force-rate design of rmpc_paper), ideal
+    actuators, and passive (study defaults: bump 20 km/h 3 s, ISO-C 72 km/h 20 s, seed 0)."""
     from ehas.studies import StudyConfig, run_one
 
     cfg = StudyConfig()
-    return {(n, s): run_one(n, s, cfg).metrics
+    outer = {"passive@ideal": None,
+             "rmpc-nominal@ideal": RMPCController(cfg.params, robust=False),
+             "rmpc@ideal": RMPCController(cfg.params, robust=True)}
+    return {(n, s): run_one(n, s, cfg, outer=outer[n]).metrics
             for n in ("passive@ideal", "rmpc-nominal@ideal", "rmpc@ideal")
             for s in ("bump", "iso-C")}
 
