@@ -649,13 +649,19 @@ def _law_state_names(outer: Any, inner: Any, n_states: int) -> list[str]:
     n_outer = n_states - len(inner_names)
     robust = getattr(outer, "robust_law", None)
     outer_names: list[str] = []
-    if robust is not None and robust.n_adaptive_states == n_outer:
+    # a force-rate RMPC (ehas.design.fullcar.rmpc_paper) carries its four held forces first
+    held = 4 if getattr(getattr(outer, "design", None), "level", None) == "force-rate" else 0
+    if held:
+        outer_names += [f"held_force.{corner}" for corner in _CORNERS]
+    if robust is not None and robust.n_adaptive_states == n_outer - held:
         m = len(robust.P_matrices)
         if robust.use_fls:
             outer_names += [f"fls_weight.channel{i}.rule{j}" for i in range(m)
                             for j in range(robust.n_rules)]
         if robust.use_robust:
             outer_names += [f"robust_gain.channel{i}" for i in range(m)]
+    elif robust is None and held and n_outer == held:
+        pass
     else:
         outer_names = [f"force_law_state[{k}]" for k in range(max(n_outer, 0))]
     names = outer_names + inner_names

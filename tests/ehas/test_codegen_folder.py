@@ -27,12 +27,14 @@ def test_rmpc_export_folder(tmp_path, capsys) -> None:
     controller, _ = build_controller("rmpc", StudyConfig())
     x0 = controller.initial_state()
     rows = (out / "initial_state.csv").read_text().splitlines()[1:]
-    assert len(rows) == x0.size == 115
+    # the force-rate RMPC: 4 held forces, 7 x 8 FLS weights, 7 robust gains, 52 force loop
+    assert len(rows) == x0.size == 119
     np.testing.assert_array_equal([float(r.split(",")[2]) for r in rows], x0)
     names = [r.split(",")[1] for r in rows]
-    assert len(set(names)) == 115 and names[0] == "fls_weight.channel0.rule0"
+    assert len(set(names)) == 119 and names[0] == "held_force.FL"
+    assert names[4] == "fls_weight.channel0.rule0"
     assert names[-1] == "force_loop.RR.anti_windup"
-    assert f"| 114 | {names[-1]} | 0.0 |" in readme
+    assert f"| 118 | {names[-1]} | 0.0 |" in readme
     # the command is the normalised valve command, clipped to the command limit, not A
     h = StudyConfig().params.hydraulics
     row = next(ln for ln in readme.splitlines() if "`res[1]` (command)" in ln)
