@@ -28,6 +28,8 @@ from ehas.design.fullcar.baselines import (
     Passive,
     Skyhook,
 )
+from ehas.design.fullcar.force_fopid import default_force_fopid
+from ehas.design.fullcar.force_loop import PIForceLoop
 from ehas.design.fullcar.mpc import QPMPCController
 from ehas.design.fullcar.rmpc import RMPCController
 from ehas.design.fullcar.rmpc_paper import PaperRMPCController
@@ -79,14 +81,24 @@ def build_rmpc_nominal(config: StudyConfig, plant: Plant
     return rmpc_controller(config.params, robust=False, sample_time=config.control_dt)
 
 
+def _qp_mpc(config: StudyConfig, plant: Plant, preview: bool) -> QPMPCController:
+    """The QP-MPC controller block on ``plant`` (on EH, with the study's force loop)."""
+    feedback = None
+    if plant.kind != "ideal":
+        feedback = (PIForceLoop(plant.params.hydraulics) if config.force_loop == "pi"
+                    else default_force_fopid(plant.params, dt=config.control_dt))
+    return QPMPCController(plant.params, plant, preview=preview, feedback=feedback,
+                           control_dt=config.control_dt)
+
+
 def build_qp_mpc(config: StudyConfig, plant: Plant) -> QPMPCController:
-    """``qp-mpc``: the constrained QP-MPC (OSQP, a Python-loop controller)."""
-    return QPMPCController(config.params, preview=False)
+    """``qp-mpc``: the constrained QP-MPC (DAQP, actuator-aware; a Python block)."""
+    return _qp_mpc(config, plant, preview=False)
 
 
 def build_qp_mpc_preview(config: StudyConfig, plant: Plant) -> QPMPCController:
     """``qp-mpc-preview``: the QP-MPC with preview of the rear track."""
-    return QPMPCController(config.params, preview=True)
+    return _qp_mpc(config, plant, preview=True)
 
 
 def bump_scenario(params: SuspensionParams, *, speed_kmh: float, duration: float,

@@ -179,6 +179,10 @@ class StudyConfig:
     processes: int = 2
     """Worker processes of :func:`ehas.studies.compare` (runs are independent; 1 runs
     in-process)."""
+    compile: str = "auto"
+    """Closed-loop code: ``"auto"`` (native code when a C compiler exists), ``"native"`` or
+    ``"vm"`` (CasADi virtual machine: no compile, about 3x slower per simulated second;
+    the better choice when every run has new parameters, as in a Monte Carlo sweep)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.params, SuspensionParams):
@@ -202,13 +206,15 @@ class StudyConfig:
         if self.force_loop not in ("auto", "fopid", "pi"):
             raise ParameterError(f"study.force_loop = {self.force_loop!r}; allowed: 'auto', "
                                  "'fopid', 'pi'")
-        SimulationSettings(plant_dt=self.plant_dt, control_dt=self.control_dt)
+        SimulationSettings(plant_dt=self.plant_dt, control_dt=self.control_dt,
+                           compile=self.compile)
         _integer("study.processes", self.processes, 1, 256)
 
     @property
     def simulation(self) -> SimulationSettings:
         """The simulator settings of this study."""
-        return SimulationSettings(plant_dt=self.plant_dt, control_dt=self.control_dt)
+        return SimulationSettings(plant_dt=self.plant_dt, control_dt=self.control_dt,
+                                  compile=self.compile)
 
     def replace(self, **changes: Any) -> StudyConfig:
         """A copy with ``changes`` (validated again)."""

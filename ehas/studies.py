@@ -30,13 +30,10 @@ from __future__ import annotations
 import concurrent.futures as cf
 import dataclasses
 import multiprocessing
-import sys
-import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -65,11 +62,14 @@ from ehas.design.codegen import (
 from ehas.design.fullcar.baselines import LQR, stationary_rms
 from ehas.design.fullcar.force_fopid import default_force_fopid
 from ehas.design.fullcar.force_loop import ForceFeedback, PIForceLoop, for_plant, force_block
+from ehas.design.fullcar.mpc import QPMPCController
 from ehas.errors import CodegenError, ParameterError
+from ehas.limits import mark_limits
 from ehas.metrics import ride_metrics
 from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
 from ehas.models.road import RoadProfile
+from ehas.progress import Progress
 from ehas.solvers.block import Block
 from ehas.solvers.integrate import SimulationResult, controller_law, simulate
 from ehas.solvers.protocol import CasadiLawController, Controller, legacy_block
@@ -92,28 +92,6 @@ ControllerSpec = str | Callable[..., Any] | Any
 controller object (module docstring)."""
 PlantSpec = str | Plant | None
 """``"eh"``, ``"ideal"``, a :class:`~ehas.models.plant.Plant`, or None (by the name)."""
-
-
-class Progress:
-    """Stage timing lines on stderr (``stage … done in 0.8 s``); silent when disabled."""
-
-    def __init__(self, enabled: bool = True, stream: TextIO | None = None) -> None:
-        self.enabled = enabled
-        self.stream = stream or sys.stderr
-
-    @contextmanager
-    def stage(self, label: str) -> Iterator[None]:
-        start = time.perf_counter()
-        if self.enabled:
-            print(f"stage {label} …", end="", file=self.stream, flush=True)
-        try:
-            yield
-        except BaseException:
-            if self.enabled:
-                print(" failed", file=self.stream, flush=True)
-            raise
-        if self.enabled:
-            print(f" done in {time.perf_counter() - start:.1f} s", file=self.stream, flush=True)
 
 
 # --------------------------------------------------------------------------------------------
@@ -332,6 +310,8 @@ def run_one(controller: ControllerSpec, scenario: str, config: StudyConfig | Non
     road = make_road(scenario, params, speed_kmh=speed, duration=length + 0.01,
                      seed=config.seed, dt=config.plant_dt)
     result = simulate(the_plant, built, road, config.simulation, duration=length)
+    if isinstance(built, QPMPCController):
+        result.meta.update(built.run_meta())  # qp_fallbacks, qp_statuses, ... (issue #13)
     return RunOutcome(result, metrics_of(result, params, the_plant))
 
 
@@ -419,6 +399,7 @@ def compare(config: StudyConfig | None = None, progress: Progress | None = None,
         registry.check_scenario(name, field=f"scenarios[{i}]")
     jobs = [(scenario, label) for scenario in scenario_list for label in entries]
     out: dict[str, dict[str, RunOutcome]] = {s: {} for s in scenario_list}
+    progress.plan(len(jobs), "compare")
     portable_scenarios = all(registry.SCENARIOS.is_builtin(s) or registry.is_reference(s)
                              for s in scenario_list)
     pooled = [job for job in jobs if portable_scenarios and _portable(entries[job[1]])
@@ -435,7 +416,6 @@ def compare(config: StudyConfig | None = None, progress: Progress | None = None,
             with progress.stage(f"{scenario}: {label}"):
                 results[(scenario, label)] = run(scenario, label)
     if pooled:
-        start = time.perf_counter()
         ctx = multiprocessing.get_context("spawn")  # no fork of a process holding CasADi
         with cf.ProcessPoolExecutor(max_workers=config.processes, mp_context=ctx) as pool:
             # longest first (Python-loop OSQP runs on the random road), so the pool packs well
@@ -448,12 +428,11 @@ def compare(config: StudyConfig | None = None, progress: Progress | None = None,
             for future in cf.as_completed(futures):
                 scenario, label = futures[future]
                 results[(scenario, label)] = future.result()
-                if progress.enabled:
-                    print(f"stage {scenario}: {label} … done at "
-                          f"{time.perf_counter() - start:.1f} s", file=progress.stream,
-                          flush=True)
+                progress.advance(f"{scenario}: {label}")
+    progress.close()
     for scenario, label in jobs:  # keep the order of the tables
         out[scenario][label] = results[(scenario, label)]
+    mark_limits(out, config.params)
     return out
 
 
@@ -483,21 +462,18 @@ def compare_and_report(config: StudyConfig, out_dir: Path, progress: Progress | 
     labels = list(_controller_entries(config.controllers if controllers is None
                                       else controllers))
     metrics = {s: {c: o.metrics for c, o in runs.items()} for s, runs in outcomes.items()}
-    sections, bounds = [], {}
-    for scenario, runs in metrics.items():
+    bounds: dict[str, dict[str, float]] = {}
+    for scenario in metrics:
         bound = lqr_bound(config, scenario)
-        extra = None
         if bound is not None:
             bounds[scenario] = bound
-            extra = {"LQR stationary bound (continuous LQR, linear model, exact Lyapunov)":
-                     bound}
-        sections.append(report.peak_table(scenario, runs))
-        sections.append(report.detail_table(scenario, runs, extra))
+    extras = {s: {"LQR stationary bound (continuous LQR, linear model, exact Lyapunov)": b}
+              for s, b in bounds.items()}
+    figures: list[Path] = []
     if plots and report.plots_enabled():
         with progress.stage("figures"):
             for scenario, runs in outcomes.items():
-                report.plot_time_histories(runs, scenario, out_dir)
-                report.plot_reductions(metrics[scenario], scenario, out_dir)
+                figures += report.plot_scenario(runs, scenario, out_dir)
     meta = report.run_meta(params=config.params.name, seed=config.seed,
                            controllers=labels, scenarios=list(outcomes),
                            bump_speed_kmh=config.bump_speed_kmh,
@@ -506,10 +482,11 @@ def compare_and_report(config: StudyConfig, out_dir: Path, progress: Progress | 
                            force_loop=config.force_loop, lqr_stationary_bound=bounds)
     doc = report.results_dict(metrics, meta)
     report.write_json(doc, out_dir / "results.json")
-    text = "\n\n".join(sections)
-    report.write_report(out_dir / "report.md", "ehas compare", [
-        f"Parameters: `{config.params.name}`; road seed {config.seed}; active controllers run "
-        "through the EH actuators and the force loop unless marked `@ideal`.", text])
+    intro = (f"Parameters: `{config.params.name}`; road seed {config.seed}; active controllers "
+             "run through the EH actuators and the force loop unless marked `@ideal`. "
+             "Numbers: [results.json](results.json).")
+    text = report.write_compare_report(out_dir, metrics, intro=intro, figures=figures,
+                                       extras=extras)
     return doc, text
 
 

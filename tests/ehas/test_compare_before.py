@@ -36,7 +36,8 @@ def _assert_equal(scenario: str, controllers: list[str], outcomes: dict) -> None
     for name in controllers:
         got = outcomes[scenario][name].metrics
         want = before[name]
-        assert set(got) - {WALL_TIME} == set(want), name
+        # limits_ok / broken_limits came after the fixture (the fair-comparison issue)
+        assert set(got) - {WALL_TIME, "limits_ok", "broken_limits"} == set(want), name
         for key, value in want.items():
             assert got[key] == value, (scenario, name, key, got[key], value)
 
@@ -83,6 +84,9 @@ def test_full_compare_equals_the_pre_refactor_figures() -> None:
     out = compare(config)
     changed = ("skyhook", "lqr", "rmpc")
     for scenario in config.scenarios:
+        # the QP-MPC changed on purpose after the refactor (issue #13: actuator-aware model,
+        # its own weights, DAQP; docs/design/qp-mpc.md); skyhook, lqr and rmpc too (the
+        # paper-RMPC issue: docs/design/rmpc-paper.md)
         same = [n for n in FIXTURE["scenarios"][scenario]["controllers"]
-                if not n.split("@")[0].startswith(changed)]
+                if not n.split("@")[0].startswith(changed + ("qp-mpc",))]
         _assert_equal(scenario, same, out)
