@@ -59,7 +59,7 @@ from ehas.design.codegen import (
     prepare_export_dir,
     verify,
 )
-from ehas.design.fullcar.baselines import LQR, stationary_rms
+from ehas.design.fullcar.baselines import LQR, TUNED_LQR_WEIGHTS, stationary_rms
 from ehas.design.fullcar.force_fopid import default_force_fopid
 from ehas.design.fullcar.force_loop import ForceFeedback, PIForceLoop, for_plant, force_block
 from ehas.design.fullcar.mpc import QPMPCController
@@ -440,7 +440,8 @@ def lqr_bound(config: StudyConfig, scenario: str) -> dict[str, float] | None:
     """The LQR stationary RMS (the yardstick) on an ISO scenario, ``None`` for others."""
     if not (scenario.startswith("iso-") and registry.SCENARIOS.is_builtin(scenario)):
         return None
-    lqr = LQR(config.params, sample_time=config.control_dt, discrete=False)
+    # the same weights as the compared ``lqr`` (ehas.builtins)
+    lqr = LQR(config.params, TUNED_LQR_WEIGHTS, sample_time=config.control_dt, discrete=False)
     rms = stationary_rms(config.params, lqr.gain, scenario.split("-", 1)[1],
                          config.iso_speed_kmh / 3.6)
     return {k: rms[k] for k in ("rms_heave_acc", "rms_pitch_acc", "rms_roll_acc")}

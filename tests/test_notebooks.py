@@ -72,7 +72,7 @@ def test_notebook_02_fopid_actuator(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def test_notebook_03_compare_controllers(monkeypatch: pytest.MonkeyPatch) -> None:
-    from ehas.design.fullcar.baselines import LQR, stationary_rms
+    from ehas.design.fullcar.baselines import LQR, TUNED_LQR_WEIGHTS, stationary_rms
     from ehas.studies import StudyConfig, run_one
 
     outputs = execute("03_compare_controllers.ipynb", monkeypatch)
@@ -93,7 +93,7 @@ def test_notebook_03_compare_controllers(monkeypatch: pytest.MonkeyPatch) -> Non
     assert ("lqr" in doc["far"]) == (max(gaps) > 5.0)
     # the simulated ISO-C RMS of lqr@ideal against the exact stationary LQR bound
     p = cfg.params
-    bound = stationary_rms(p, LQR(p, discrete=False).gain, "C", 72 / 3.6)
+    bound = stationary_rms(p, LQR(p, TUNED_LQR_WEIGHTS, discrete=False).gain, "C", 72 / 3.6)
     simulated = doc["metrics"]["iso-C"]["lqr@ideal"]["rms_heave_acc"]
     assert f"rms_heave_acc   bound {bound['rms_heave_acc']:.4f}" in outputs
     # a 20 s record: the sample RMS of a random road scatters by a few % (measured -1.3 %)
