@@ -3,9 +3,9 @@
 A function-level import of ``ehas.design``, ``ehas.models`` or ``ehas.solvers`` from a
 workbench module would hide a dependency from the import contract's reader and can hide a
 cycle; the import-linter contract (``make test``) checks the direction, this test checks
-that every such import in ``ehas/`` sits at the top of its module.  (``ehas.cli`` imports
-the workbench modules themselves when a command runs, for the start-up time of
-``ehas --help``; that stays inside the layer.)
+that every such import in ``ehas/`` and its sub-packages sits at the top of its module.
+(``ehas.cli`` imports the workbench modules themselves when a command runs, for the
+start-up time of ``ehas --help``; that stays inside the layer.)
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ def _function_level_imports(tree: ast.Module) -> list[tuple[int, str]]:
 
 def test_no_function_level_imports_of_lower_layers() -> None:
     offenders = []
-    for path in sorted(WORKBENCH.glob("*.py")):
+    for path in sorted(WORKBENCH.rglob("*.py")):
         tree = ast.parse(path.read_text(encoding="utf-8"))
         offenders += [f"{path.name}:{line} {module}"
                       for line, module in _function_level_imports(tree)
