@@ -32,7 +32,9 @@ def _assert_equal(scenario: str, controllers: list[str], outcomes: dict) -> None
     for name in controllers:
         got = outcomes[scenario][name].metrics
         want = before[name]
-        assert set(got) - {WALL_TIME} == set(want), name
+        # every metric of then is still there (metrics added since, e.g. the limit flags,
+        # have no figure from before to equal)
+        assert set(want) <= set(got), (name, set(want) - set(got))
         for key, value in want.items():
             assert got[key] == value, (scenario, name, key, got[key], value)
 
