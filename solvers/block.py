@@ -692,8 +692,8 @@ def _compose_casadi(blocks: Sequence[Block], wiring: _Wiring, in_ports: Sequence
         return out if isinstance(out, tuple) else (out,)
 
     def early(i: int, xi: Any) -> Sequence[Any]:
-        placeholders = [sym.zeros(p.size) for p in blocks[i].inputs]
-        return call(i, xi, placeholders)[1:]
+        zero_inputs = [sym.zeros(p.size) for p in blocks[i].inputs]
+        return call(i, xi, zero_inputs)[1:]
 
     nxt, values = _evaluate(blocks, wiring, xs, ext, call, early)
     ys = [values[ref] for ref in wiring.outputs]
