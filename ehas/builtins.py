@@ -21,22 +21,35 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from ehas.design.fullcar.baselines import LQR, Passive, Skyhook
+from ehas.design.fullcar.baselines import (
+    LQR,
+    TUNED_LQR_WEIGHTS,
+    TUNED_SKYHOOK_GAIN,
+    Passive,
+    Skyhook,
+)
 from ehas.design.fullcar.force_fopid import default_force_fopid
 from ehas.design.fullcar.force_loop import PIForceLoop
 from ehas.design.fullcar.mpc import QPMPCController
 from ehas.design.fullcar.rmpc import RMPCController
+from ehas.design.fullcar.rmpc_paper import PaperRMPCController
 from ehas.design_cache import rmpc_controller
 from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
-from ehas.models.road import ISO8608_CLASSES, RoadProfile, bump_road, iso8608_road
+from ehas.models.road import (
+    ISO8608_CLASSES,
+    RoadProfile,
+    bump_road,
+    iso8608_road,
+    paper_bump_road,
+)
 
 if TYPE_CHECKING:  # the type only: ehas.config imports the registry, which imports this
     from ehas.config import StudyConfig
 
 __all__ = ["BUILTIN_CONTROLLERS", "BUILTIN_SCENARIOS", "build_passive", "build_skyhook",
            "build_lqr", "build_rmpc", "build_rmpc_nominal", "build_qp_mpc",
-           "build_qp_mpc_preview", "bump_scenario", "iso_scenario"]
+           "build_qp_mpc_preview", "bump_scenario", "bump_paper_scenario", "iso_scenario"]
 
 
 def build_passive(config: StudyConfig, plant: Plant) -> Passive:
@@ -45,21 +58,25 @@ def build_passive(config: StudyConfig, plant: Plant) -> Passive:
 
 
 def build_skyhook(config: StudyConfig, plant: Plant) -> Skyhook:
-    """``skyhook``: the skyhook baseline."""
-    return Skyhook(config.params)
+    """``skyhook``: the skyhook baseline, gain tuned by the RMPC's criterion
+    (:data:`~ehas.design.fullcar.baselines.TUNED_SKYHOOK_GAIN`)."""
+    return Skyhook(config.params, gain=TUNED_SKYHOOK_GAIN)
 
 
 def build_lqr(config: StudyConfig, plant: Plant) -> LQR:
-    """``lqr``: the discrete LQR baseline at the controller tick."""
-    return LQR(config.params, sample_time=config.control_dt)
+    """``lqr``: the discrete LQR baseline at the controller tick, weights tuned by the
+    RMPC's criterion (:data:`~ehas.design.fullcar.baselines.TUNED_LQR_WEIGHTS`)."""
+    return LQR(config.params, TUNED_LQR_WEIGHTS, sample_time=config.control_dt)
 
 
-def build_rmpc(config: StudyConfig, plant: Plant) -> RMPCController:
-    """``rmpc``: the closed-form RMPC with the FLS and robust terms (default design)."""
+def build_rmpc(config: StudyConfig, plant: Plant) -> RMPCController | PaperRMPCController:
+    """``rmpc``: the closed-form RMPC with the FLS and robust terms (default design: the
+    force-rate design on the paper's outputs)."""
     return rmpc_controller(config.params, robust=True, sample_time=config.control_dt)
 
 
-def build_rmpc_nominal(config: StudyConfig, plant: Plant) -> RMPCController:
+def build_rmpc_nominal(config: StudyConfig, plant: Plant
+                       ) -> RMPCController | PaperRMPCController:
     """``rmpc-nominal``: the same law without the FLS and robust terms."""
     return rmpc_controller(config.params, robust=False, sample_time=config.control_dt)
 
@@ -90,6 +107,13 @@ def bump_scenario(params: SuspensionParams, *, speed_kmh: float, duration: float
     return bump_road(speed_kmh / 3.6, duration, dt, params.vehicle.wheelbase)
 
 
+def bump_paper_scenario(params: SuspensionParams, *, speed_kmh: float, duration: float,
+                        seed: int = 0, dt: float = 1e-4) -> RoadProfile:
+    """``bump-paper``: the two-track bump fitted to the paper's Table 4 passive peaks
+    (:data:`~ehas.models.road.PAPER_BUMP`)."""
+    return paper_bump_road(speed_kmh / 3.6, duration, dt, params.vehicle.wheelbase)
+
+
 def iso_scenario(road_class: str) -> Callable[..., RoadProfile]:
     """The builder of ``iso-<road_class>``: a random ISO 8608 road of that class."""
 
@@ -115,5 +139,6 @@ BUILTIN_CONTROLLERS: dict[str, Callable[[StudyConfig, Plant], object]] = {
 """The built-in controller names and their builders, in the order of the tables."""
 
 BUILTIN_SCENARIOS: dict[str, Callable[..., RoadProfile]] = {
-    "bump": bump_scenario, **{f"iso-{c}": iso_scenario(c) for c in ISO8608_CLASSES}}
+    "bump": bump_scenario, "bump-paper": bump_paper_scenario,
+    **{f"iso-{c}": iso_scenario(c) for c in ISO8608_CLASSES}}
 """The built-in scenario names and their builders."""

@@ -122,7 +122,9 @@ from ehas.design.fullcar.rmpc import (
     RMPCController,
     closed_loop_modes,
 )
+from ehas.design.fullcar.rmpc_paper import default_design
 from ehas.design.fuzzy import RobustRMPCLaw
+from ehas.design.lie import extended_dynamics
 from ehas.design.lyapunov import CheckResult
 from ehas.design.rmpc import RMPCLaw, chen_gains, error_dynamics_roots
 from ehas.design_cache import rmpc_controller
@@ -287,14 +289,27 @@ class DesignModel:
     law: RMPCLaw | RobustRMPCLaw = field(repr=False)
     """The law analysed: the robust or nominal law, road-blind if the road is unknown."""
     region: tuple[np.ndarray, np.ndarray] = field(repr=False)
-    """Operating box over [x; q]."""
+    """Operating box over [x; q] (x: the law's state, [body state; U] for a force-rate
+    design)."""
+    extended: bool = False
+    """The design is force-rate (:func:`~ehas.design.lie.dynamic_extension`): the law runs on
+    the car extended by its held forces, :meth:`plant`."""
 
     @property
-    def nominal(self) -> RMPCController | NominalForceLaw:
-        """The nominal force controller of the same derivation."""
+    def nominal(self) -> Any:
+        """The nominal force controller of the same design."""
         if not self.controller.robust:
             return self.controller
+        if self.extended:
+            return self.controller.nominal()
         return NominalForceLaw(self.fullcar, self.controller.sample_time)
+
+    def plant(self, params: SuspensionParams,
+              factors: Mapping[str, float] | None = None) -> ca.Function:
+        """The design plant of the law's checks: :func:`car_plant`, extended by the held
+        forces (``(x_e, U̇, q) -> ẋ_e``) for a force-rate design."""
+        car = car_plant(params, factors)
+        return extended_dynamics(car) if self.extended else car
 
 
 def build_design(config: CheckConfig, settings: CheckSettings) -> DesignModel:
@@ -312,7 +327,10 @@ def build_design(config: CheckConfig, settings: CheckSettings) -> DesignModel:
     if config.design.road == "unknown":
         law = road_blind(law)
     half = np.asarray(settings.region_half_widths, dtype=float)
-    return DesignModel(ctrl.rmpc, ctrl, law, (-half, half))
+    extended = config.design.level == "force-rate"
+    if extended:  # [x (14); U (4); q (4)]
+        half = np.concatenate([half[:14], np.full(4, settings.force_half_width), half[14:]])
+    return DesignModel(ctrl.rmpc, ctrl, law, (-half, half), extended)
 
 
 # --------------------------------------------------------------------------------------------
@@ -320,14 +338,18 @@ def build_design(config: CheckConfig, settings: CheckSettings) -> DesignModel:
 # --------------------------------------------------------------------------------------------
 
 
-def _expected_degree(name: str) -> int:
-    return 0 if name.endswith("_acc") else 2
+def _expected_degree(name: str, level: str = "force") -> int:
+    """ρ of an output at the force level (accelerations and forces feed through, the rest
+    has ρ = 2); the force-rate level adds one."""
+    base = 0 if name.endswith("_acc") or name.startswith("force_") else 2
+    return base + (1 if level == "force-rate" else 0)
 
 
 def _degrees_check(config: CheckConfig, dm: DesignModel) -> CheckResult:
     outs = config.design.outputs
     got = tuple(dm.fullcar.relative_degrees)
-    want = config.declared_degrees or tuple(_expected_degree(n) for n in outs)
+    want = config.declared_degrees or tuple(_expected_degree(n, config.design.level)
+                                            for n in outs)
     bad = [f"{n}: {g} (designed {w})" for n, g, w in zip(outs, got, want, strict=True) if g != w]
     detail = "all as designed" if not bad else "; ".join(bad)
     return CheckResult("relative_degrees", got == want, ",".join(map(str, got)),
@@ -380,7 +402,9 @@ def _hurwitz_check(config: CheckConfig, dm: DesignModel) -> CheckResult:
 
 def _modes_check(dm: DesignModel, config: CheckConfig, settings: CheckSettings
                  ) -> CheckResult:
-    modes = closed_loop_modes(dm.fullcar.law, FullCar(config.params.vehicle),
+    # a force-rate law is analysed with its force integrator (its own closed loop)
+    law = dm.controller.nominal_block() if dm.extended else dm.fullcar.law
+    modes = closed_loop_modes(law, FullCar(config.params.vehicle),
                               sample_time=config.study.control_dt,
                               threshold=settings.min_damping, warn=False)
     freq, zeta = modes.worst_mode
@@ -434,13 +458,13 @@ def _lyapunov_checks(dm: DesignModel, config: CheckConfig, settings: CheckSettin
                      ) -> list[CheckResult]:
     law, region = dm.law, dm.region
     n, seed, dt = settings.n_samples, settings.seed, config.study.control_dt
-    x0 = np.zeros(14)
+    x0 = np.zeros(law.n_x if isinstance(law, RMPCLaw) else law.nominal.n_x)
     x0[:3] = settings.trajectory_x0
     road = np.asarray(settings.trajectory_road, dtype=float)
     out: list[CheckResult] = []
 
     def one(factors: Mapping[str, float] | None) -> tuple[lyap.LyapunovBound, CheckResult]:
-        plant = car_plant(config.params, factors)
+        plant = dm.plant(config.params, factors)
         res = lyap.estimate_residual(law, plant, region, n_fit=n, n_check=n, seed=seed)
         bound = lyap.lyapunov_bound(law, res)
         traj = lyap.simulate_closed_loop(law, plant, x0, settings.trajectory_duration, dt=dt,
@@ -472,12 +496,28 @@ def _lyapunov_checks(dm: DesignModel, config: CheckConfig, settings: CheckSettin
     return out
 
 
-def _vertex_matrices(law: RMPCLaw | RobustRMPCLaw, config: CheckConfig,
+def _lmi_coordinates(dm: DesignModel) -> tuple[np.ndarray, str]:
+    """(S, solver) of the LMI check: the closed loop is analysed as S A S⁻¹ (a similarity,
+    which leaves every Lyapunov certificate intact).  A force-rate design carries its held
+    forces as states: S expresses them in kN, and the SDP is solved by SCS, because CLARABEL
+    fails numerically on that 18-state loop (measured: "solver error" at s = 0.1 to 1 in N
+    and in kN, while SCS certifies s = 1, t* = −2.1e-4).  The interior test then checks the
+    certificate with A from the model, so SCS's lower accuracy cannot pass a false one."""
+    n = dm.law.n_x if isinstance(dm.law, RMPCLaw) else dm.law.nominal.n_x
+    if not dm.extended:
+        return np.eye(n), "CLARABEL"
+    return np.diag(np.r_[np.ones(14), np.full(n - 14, 1e-3)]), "SCS"
+
+
+def _vertex_matrices(dm: DesignModel, config: CheckConfig,
                      settings: CheckSettings) -> Callable[[float], list[np.ndarray]]:
     ranges = dict(zip(_RANGES_KEYS, settings.ranges, strict=True))
+    law = dm.law
+    sc, _ = _lmi_coordinates(dm)
+    sc_inv = np.diag(1.0 / np.diag(sc))
 
     def verts(s: float) -> list[np.ndarray]:
-        return [lyap.closed_loop_matrix(law, car_plant(config.params, v))
+        return [sc @ lyap.closed_loop_matrix(law, dm.plant(config.params, v)) @ sc_inv
                 for v in lyap.polytope_vertices(ranges, s)]
     return verts
 
@@ -495,7 +535,7 @@ def _box_coordinates(factors: Mapping[str, float], ranges: Mapping[str, float],
     return out
 
 
-def _interior_test(law: RMPCLaw | RobustRMPCLaw, config: CheckConfig,
+def _interior_test(dm: DesignModel, config: CheckConfig,
                    settings: CheckSettings, margin: lyap.RobustMargin) -> tuple[float, float]:
     """The parameter-dependent certificate at random points inside the certified box:
     (largest eigenvalue of A(θ)ᵀP(θ) + P(θ)A(θ) relative to ‖P(θ)‖·‖A(θ)‖, smallest of
@@ -507,7 +547,9 @@ def _interior_test(law: RMPCLaw | RobustRMPCLaw, config: CheckConfig,
     for _ in range(settings.lmi_interior_samples):
         factors = {k: 1.0 + margin.scale * r * (2.0 * rng.random() - 1.0)
                    for k, r in ranges.items()}
-        a = lyap.closed_loop_matrix(law, car_plant(config.params, factors))
+        sc, _ = _lmi_coordinates(dm)
+        a = sc @ lyap.closed_loop_matrix(dm.law, dm.plant(config.params, factors)) @ np.diag(
+            1.0 / np.diag(sc))
         p = lyap.lyapunov_matrix_at(margin.P, _box_coordinates(factors, ranges, margin.scale))
         p = 0.5 * (p + p.T)
         norm_p = float(np.linalg.norm(p, 2))
@@ -520,9 +562,10 @@ def _interior_test(law: RMPCLaw | RobustRMPCLaw, config: CheckConfig,
 
 def _lmi_check(dm: DesignModel, config: CheckConfig, settings: CheckSettings, quick: bool
                ) -> CheckResult:
-    verts = _vertex_matrices(dm.law, config, settings)
+    verts = _vertex_matrices(dm, config, settings)
+    _, solver = _lmi_coordinates(dm)
     if quick:
-        ok, parts, info = lyap.parameter_dependent_lyapunov(verts(1.0))
+        ok, parts, info = lyap.parameter_dependent_lyapunov(verts(1.0), solver=solver)
         margin = lyap.RobustMargin(1.0 if ok else 0.0, bool(ok), 1.0, 1.0, parts, 1,
                                    "parameter-dependent")
         result = CheckResult("lmi.robust_margin", bool(ok), margin.scale, ">= 1",
@@ -531,7 +574,7 @@ def _lmi_check(dm: DesignModel, config: CheckConfig, settings: CheckSettings, qu
                              "(feasible iff < -1e-7)")
     else:
         margin = lyap.robust_lmi_margin(verts, s_max=settings.lmi_s_max, tol=settings.lmi_tol,
-                                        method="parameter-dependent")
+                                        method="parameter-dependent", solver=solver)
         common = lyap.robust_lmi_margin(verts, s_max=settings.lmi_s_max, tol=settings.lmi_tol)
         result = lyap.robust_lmi_check(margin)
         result = dataclasses.replace(result, detail=(
@@ -539,7 +582,7 @@ def _lmi_check(dm: DesignModel, config: CheckConfig, settings: CheckSettings, qu
             f"varying in time) only up to s = {common.scale:.3g}"))
     if margin.P is None or margin.scale == 0.0:
         return result
-    worst_l, worst_p = _interior_test(dm.law, config, settings, margin)
+    worst_l, worst_p = _interior_test(dm, config, settings, margin)
     ok = result.passed and worst_l < 0.0 and worst_p > 0.0
     return dataclasses.replace(result, passed=bool(ok), detail=(
         f"{result.detail}; at {settings.lmi_interior_samples} random points inside it, with "
@@ -562,7 +605,8 @@ def _constraint_checks(config: CheckConfig, settings: CheckSettings, quick: bool
     for scenario in ("bump", "iso-C"):
         duration = None
         if quick:
-            duration = min(2.0, config.study.bump_duration) if scenario == "bump" else min(
+            duration = min(2.0, config.study.bump_duration) if scenario.startswith(
+                "bump") else min(
                 5.0, config.study.iso_duration)
         try:
             run: RunOutcome = run_one(controller, scenario, config.study, duration=duration,
@@ -633,9 +677,9 @@ def _as_config(config: object, design: object, robust: bool | None) -> CheckConf
     elif isinstance(config, CheckConfig):
         cfg = config
     elif isinstance(config, StudyConfig):
-        cfg = CheckConfig(config, FullCarDesign())
+        cfg = CheckConfig(config, default_design())
     elif isinstance(config, SuspensionParams):
-        cfg = CheckConfig(StudyConfig(params=config), FullCarDesign())
+        cfg = CheckConfig(StudyConfig(params=config), default_design())
     else:
         raise ParameterError(f"config: got {type(config).__name__}; allowed: CheckConfig, "
                              "StudyConfig, SuspensionParams, a path or None")
@@ -645,9 +689,9 @@ def _as_config(config: object, design: object, robust: bool | None) -> CheckConf
         cfg = dataclasses.replace(cfg, design=design)
     if robust is not None:
         cfg = dataclasses.replace(cfg, robust=bool(robust))
-    if cfg.design.level != "force":
-        raise ParameterError(f"design.level: got {cfg.design.level!r}; allowed: 'force' (the "
-                             "checks analyse the force-level law)")
+    if cfg.design.level not in ("force", "force-rate"):
+        raise ParameterError(f"design.level: got {cfg.design.level!r}; allowed: 'force' or "
+                             "'force-rate' (the checks analyse a law that decides forces)")
     return cfg
 
 
@@ -758,7 +802,7 @@ def run_checks(config: CheckConfig | StudyConfig | SuspensionParams | str | Path
                                        "needs Hurwitz error dynamics and rho_i >= 1 for every "
                                        "output"))
     with bar.stage("sampled-data stability"):
-        results.append(lyap.sampled_data_check(dm.law, car_plant(cfg.params),
+        results.append(lyap.sampled_data_check(dm.law, dm.plant(cfg.params),
                                                cfg.study.control_dt))
     with bar.stage("robust LMI margin"):
         results.append(_lmi_check(dm, cfg, st, quick))

@@ -22,6 +22,8 @@ from collections.abc import Callable
 from typing import TypeVar
 
 from ehas.design.fullcar.rmpc import FullCarDesign, RMPCController
+from ehas.design.fullcar.rmpc_paper import PaperRMPCController, default_design
+from ehas.design.fullcar.rmpc_paper import rmpc_controller as _derive
 from ehas.models.params import SuspensionParams
 
 __all__ = ["DesignCache", "MAX_ENTRIES", "design_key", "rmpc_controller", "DEFAULT_CACHE"]
@@ -73,7 +75,8 @@ DEFAULT_CACHE = DesignCache()
 
 def rmpc_controller(params: SuspensionParams, *, robust: bool, sample_time: float,
                     design: FullCarDesign | None = None,
-                    cache: DesignCache | None = None) -> RMPCController:
+                    cache: DesignCache | None = None
+                    ) -> RMPCController | PaperRMPCController:
     """The full-car RMPC of ``params`` and ``design``, derived once per process.
 
     Parameters
@@ -84,17 +87,18 @@ def rmpc_controller(params: SuspensionParams, *, robust: bool, sample_time: floa
     sample_time : float
         Controller period [s].
     design : FullCarDesign, optional
-        Force-level design; default the tuned one.
+        Force-rate or force-level design; default
+        :func:`~ehas.design.fullcar.rmpc_paper.default_design`.
     cache : DesignCache, optional
         Default :data:`DEFAULT_CACHE`.
 
     The design's warnings (poorly damped modes) are issued at the derivation only; the
     design report (``.modes``, ``.rmpc.error_damping``) carries them afterwards.
     """
-    design = FullCarDesign() if design is None else design
+    design = default_design() if design is None else design
     key = design_key("rmpc-controller", params, design, bool(robust), float(sample_time))
 
-    def build() -> RMPCController:
-        return RMPCController(params, robust=robust, sample_time=sample_time, design=design)
+    def build() -> RMPCController | PaperRMPCController:
+        return _derive(params, robust=robust, sample_time=sample_time, design=design)
 
     return (cache or DEFAULT_CACHE).get_or_build(key, build)

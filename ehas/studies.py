@@ -59,7 +59,7 @@ from ehas.design.codegen import (
     prepare_export_dir,
     verify,
 )
-from ehas.design.fullcar.baselines import LQR, stationary_rms
+from ehas.design.fullcar.baselines import LQR, TUNED_LQR_WEIGHTS, stationary_rms
 from ehas.design.fullcar.force_fopid import default_force_fopid
 from ehas.design.fullcar.force_loop import ForceFeedback, PIForceLoop, for_plant, force_block
 from ehas.design.fullcar.mpc import QPMPCController
@@ -299,7 +299,7 @@ def run_one(controller: ControllerSpec, scenario: str, config: StudyConfig | Non
     """
     config = config or StudyConfig()
     registry.check_scenario(scenario)
-    is_bump = scenario == "bump"
+    is_bump = scenario.startswith("bump")
     speed = check_speed(speed_kmh if speed_kmh is not None else (
         config.bump_speed_kmh if is_bump else config.iso_speed_kmh), "speed_kmh")
     length = check_duration(duration if duration is not None else (
@@ -440,7 +440,8 @@ def lqr_bound(config: StudyConfig, scenario: str) -> dict[str, float] | None:
     """The LQR stationary RMS (the yardstick) on an ISO scenario, ``None`` for others."""
     if not (scenario.startswith("iso-") and registry.SCENARIOS.is_builtin(scenario)):
         return None
-    lqr = LQR(config.params, sample_time=config.control_dt, discrete=False)
+    # the same weights as the compared ``lqr`` (ehas.builtins)
+    lqr = LQR(config.params, TUNED_LQR_WEIGHTS, sample_time=config.control_dt, discrete=False)
     rms = stationary_rms(config.params, lqr.gain, scenario.split("-", 1)[1],
                          config.iso_speed_kmh / 3.6)
     return {k: rms[k] for k in ("rms_heave_acc", "rms_pitch_acc", "rms_roll_acc")}
@@ -626,13 +627,19 @@ def _law_state_names(outer: Any, inner: Any, n_states: int) -> list[str]:
     n_outer = n_states - len(inner_names)
     robust = getattr(outer, "robust_law", None)
     outer_names: list[str] = []
-    if robust is not None and robust.n_adaptive_states == n_outer:
+    # a force-rate RMPC (ehas.design.fullcar.rmpc_paper) carries its four held forces first
+    held = 4 if getattr(getattr(outer, "design", None), "level", None) == "force-rate" else 0
+    if held:
+        outer_names += [f"held_force.{corner}" for corner in _CORNERS]
+    if robust is not None and robust.n_adaptive_states == n_outer - held:
         m = len(robust.P_matrices)
         if robust.use_fls:
             outer_names += [f"fls_weight.channel{i}.rule{j}" for i in range(m)
                             for j in range(robust.n_rules)]
         if robust.use_robust:
             outer_names += [f"robust_gain.channel{i}" for i in range(m)]
+    elif robust is None and held and n_outer == held:
+        pass
     else:
         outer_names = [f"force_law_state[{k}]" for k in range(max(n_outer, 0))]
     names = outer_names + inner_names

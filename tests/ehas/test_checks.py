@@ -158,38 +158,25 @@ def test_default_design_checks_pass(default_results: list[CheckResult]) -> None:
     for name in DESIGN_CHECKS:
         assert name in res, name
         assert res[name].passed, f"{name}: {res[name].figure} {res[name].detail}"
-    assert res["relative_degrees"].figure == "2,2,2,2,2,2,2"
+    # the default is the force-rate design on the paper's outputs: z̈, θ̈, φ̈ (1), the four
+    # deflections (3), the four held forces (1)
+    assert res["relative_degrees"].figure == "1,1,1,3,3,3,3,1,1,1,1"
     assert res["codegen"].figure <= 1e-12
 
 
-def test_default_internal_dynamics_figure_by_a_second_route(
+def test_default_internal_dynamics_figures_match_closed_loop_modes(
         default_results: list[CheckResult]) -> None:
-    """The runner's worst ζ (solvers.modes on the design model) against a second route:
-    the continuous loop matrix of lyapunov.closed_loop_matrix and scipy's ZOH of the
-    linearised car with the law's gain, λ = log z / Δt, ζ = −Re λ / |λ|."""
-    from scipy.signal import cont2discrete
+    from ehas.design.fullcar.rmpc import closed_loop_modes
+    from ehas.design.fullcar.rmpc_paper import PaperRMPCController
 
-    from ehas.design.fullcar.rmpc import rmpc_fullcar
-
-    params = load_preset(DEFAULT_PRESET)
+    params = load_preset("seed")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        law = rmpc_fullcar(params, check_modes=False).law
-    plant = car_plant(params)
-    a_cl = lyap.closed_loop_matrix(law, plant)
-    x, u, q = ca.SX.sym("x", 14), ca.SX.sym("u", 4), ca.SX.sym("q", 4)
-    f = plant(x, u, q)
-    A, B = (np.asarray(m) for m in ca.Function("ab", [x, u, q], [
-        ca.jacobian(f, x), ca.jacobian(f, u)])(0, 0, 0))
-    K = np.linalg.lstsq(B, a_cl - A, rcond=None)[0]  # A + B K = a_cl, B has full rank 4
-    Ad, Bd, *_ = cont2discrete((A, B, np.eye(14), np.zeros((14, 4))), 1e-3, method="zoh")
-    z = np.linalg.eigvals(Ad + Bd @ K).astype(complex)
-    lam = np.concatenate([np.linalg.eigvals(a_cl), (np.log(np.abs(z)) + 1j * np.angle(z))
-                          / 1e-3])
-    zeta = float(np.min(-lam.real / np.abs(lam)))
-    # the same eigenvalues by two implementations: agreement to 1e-9
+        ctrl = PaperRMPCController(params, robust=False, check_modes=False)
+    modes = closed_loop_modes(ctrl.nominal_block(), FullCar(params.vehicle), warn=False)
+    # the same linearisation computed independently of the runner
     assert _by_name(default_results)["internal_dynamics"].figure == pytest.approx(
-        zeta, rel=1e-9)
+        modes.worst_damping, rel=1e-12)
 
 
 def test_default_lmi_figure_is_consistent_with_vertex_stability(
@@ -197,19 +184,29 @@ def test_default_lmi_figure_is_consistent_with_vertex_stability(
     res = _by_name(default_results)["lmi.robust_margin"]
     params = load_preset(DEFAULT_PRESET)
     from ehas.design.fullcar.rmpc import rmpc_fullcar
+    from ehas.design.lie import extended_dynamics
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        law = rmpc_fullcar(params, check_modes=False).law
+        law = rmpc_fullcar(params, check_modes=False).law  # the displacement design
     ranges = {"mass": 0.3, "hydraulic_gain": 0.2, "spring": 0.2, "damper": 0.2}
     boxes = lyap.polytope_vertices(ranges, 1.0)
     verts = [lyap.closed_loop_matrix(law, car_plant(params, v)) for v in boxes]
-    # every vertex is stable, and the parameter-dependent certificate exists, as the
-    # check says; the common quadratic one does not (the reason the check uses the former)
+    # every vertex is stable, and the parameter-dependent certificate exists; the common
+    # quadratic one does not (the reason the check uses the former)
     assert all(np.max(np.linalg.eigvals(a).real) < 0 for a in verts)
     ok, parts, _ = lyap.parameter_dependent_lyapunov(verts)
-    assert ok and res.passed and res.figure == 1.0
+    assert ok
     assert not lyap.common_lyapunov(verts)[0]
+    # the default (force-rate) design: its vertices, built here from the extended plant
+    # independently of the runner, are stable, as the check's certificate says
+    from ehas.checks import build_design
+
+    dm = build_design(load_check_config(None), CheckSettings.quick())
+    ext = [lyap.closed_loop_matrix(dm.law, extended_dynamics(car_plant(params, v)))
+           for v in boxes]
+    assert all(np.max(np.linalg.eigvals(a).real) < 0 for a in ext)
+    assert res.passed and res.figure == 1.0
     # independent of the vertex argument: P(σ) at interior points of the box, A there
     # computed from the model (σ affine in 1/m and in the other factors)
     rng = np.random.default_rng(11)
