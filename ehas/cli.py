@@ -119,6 +119,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from ehas.config import check_duration, check_seed, check_speed, load_config
     from ehas.registry import check_scenario, parse_controller
     from ehas.report import format_metrics, plot_time_histories, run_meta
+    from ehas.solvers.atomic import check_output_dir
 
     config = load_config(args.config).study
     if args.seed is not None:
@@ -129,28 +130,53 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         check_speed(args.speed, "--speed")
     if args.duration is not None:
         check_duration(args.duration, "--duration")
+    plot_dir = check_output_dir(args.plot, option="--plot") if args.plot else None
+    save_path = _save_target(args.save, args.controller, args.scenario) if args.save else None
     progress = studies.Progress(True)
     with progress.stage(f"simulate {args.controller} on {args.scenario}"):
         outcome = studies.run_one(args.controller, args.scenario, config,
-                                  speed_kmh=args.speed, duration=args.duration)
-    if args.plot:
-        out = Path(args.plot)
-        out.mkdir(parents=True, exist_ok=True)
-        plot_time_histories({args.controller: outcome}, args.scenario, out,
-                            reference="")
-        _plot_strokes_forces(outcome, args.scenario, out)
-    if args.save:
-        outcome.result.save(args.save)
+                                  speed_kmh=args.speed, duration=args.duration,
+                                  speed_field="--speed" if args.speed is not None else None,
+                                  duration_field="--duration" if args.duration is not None
+                                  else None)
+    if save_path is not None:  # the run first, then the figures
+        outcome.result.save(save_path, option="--save")
+    if plot_dir is not None:
+        plot_time_histories({args.controller: outcome}, args.scenario, plot_dir,
+                            reference="", option="--plot")
+        _plot_strokes_forces(outcome, args.scenario, plot_dir)
     if args.json:
         doc = {"controller": args.controller, "scenario": args.scenario,
                "metrics": {k: (None if v is None else float(v))
                            for k, v in outcome.metrics.items()},
-               "meta": run_meta(params=config.params.name, seed=config.seed)}
-        print(json.dumps(doc, indent=2))
+               "meta": run_meta(params=config.params.name, seed=config.seed,
+                                run=studies.run_record(outcome))}
+        print(json.dumps(doc, indent=2, allow_nan=False))
     else:
         print(f"{args.controller} on {args.scenario} ({config.params.name} parameters)")
         print(format_metrics(outcome.metrics))
     return 0
+
+
+def _save_target(save: str, controller: str, scenario: str) -> Path:
+    """The ``.npz`` file of ``--save``: inside the folder when it names a folder (an
+    existing one, or a path ending in ``/``), else the file itself (``.npz`` appended when
+    missing).  Its folder is checked writable before the run."""
+    from ehas.solvers.atomic import check_output_dir
+
+    if save == "":
+        raise ParameterError("--save = '': allowed: a file or folder path")
+    path = Path(save)
+    if path.is_dir() or save.endswith(("/", "\\")):
+        folder = check_output_dir(path, option="--save")
+        stem = "".join(ch if ch.isalnum() or ch in "-_" else "_"
+                       for ch in f"{controller}_{scenario}")
+        return folder / f"{stem}.npz"
+    check_output_dir(path.parent if str(path.parent) else ".", option="--save")
+    target = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
+    if target.exists() and not target.is_file():
+        raise ParameterError(f"--save = '{save}': '{target}' exists and is not a file")
+    return target
 
 
 def _plot_strokes_forces(outcome, scenario: str, out: Path) -> None:
@@ -158,6 +184,8 @@ def _plot_strokes_forces(outcome, scenario: str, out: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from ehas.report import save_figure
 
     r = outcome.result
     for key, label in (("strokes", "stroke [m]"), ("forces", "actuator force [N]")):
@@ -169,8 +197,10 @@ def _plot_strokes_forces(outcome, scenario: str, out: Path) -> None:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, ncol=4)
         fig.tight_layout()
-        fig.savefig(out / f"{scenario}_{key}.png", dpi=110)
-        plt.close(fig)
+        try:
+            save_figure(fig, out / f"{scenario}_{key}.png", option="--plot")
+        finally:
+            plt.close(fig)
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
@@ -190,7 +220,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     if changes:
         config = config.replace(**changes)
     doc, text = studies.compare_and_report(config, Path(args.out), studies.Progress(True),
-                                           plots=not args.no_plots)
+                                           plots=not args.no_plots, option="--out")
     if args.json:
         print(json.dumps(doc, indent=2, allow_nan=False))
     else:

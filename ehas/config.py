@@ -172,6 +172,9 @@ class StudyConfig:
     processes: int = 2
     """Worker processes of :func:`ehas.studies.compare` (runs are independent; 1 runs
     in-process)."""
+    memory_budget_mb: float = 4096.0
+    """Largest estimated memory of one run [MiB]; a run above it is refused before it
+    starts (:mod:`ehas.budget`, ``docs/howto/robust-runs.md``)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.params, SuspensionParams):
@@ -197,6 +200,7 @@ class StudyConfig:
                                  "'fopid', 'pi'")
         SimulationSettings(plant_dt=self.plant_dt, control_dt=self.control_dt)
         _integer("study.processes", self.processes, 1, 256)
+        _number("study.memory_budget_mb", self.memory_budget_mb, 0.0, 1e9, "MiB")
 
     @property
     def simulation(self) -> SimulationSettings:

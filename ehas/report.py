@@ -22,10 +22,11 @@ from typing import Any
 import numpy as np
 
 from ehas.metrics import METRIC_NAMES, percent_change
+from ehas.solvers.atomic import atomic_write, write_text
 
 __all__ = ["results_dict", "peak_table", "detail_table", "write_report", "write_json",
            "plot_time_histories", "plot_reductions", "run_meta", "plots_enabled",
-           "format_metrics"]
+           "format_metrics", "save_figure", "clean_json", "change_or_none"]
 
 PEAK_KEYS = ("peak_heave_acc", "peak_pitch_acc", "peak_roll_acc")
 DETAIL_KEYS = ("rms_heave_acc", "iso2631_awz", "max_stroke", "max_tyre_load_ratio",
@@ -68,6 +69,25 @@ def _clean(value: Any) -> Any:
     return value
 
 
+def clean_json(value: Any) -> Any:
+    """``value`` as plain JSON: numpy scalars and arrays as Python numbers and lists,
+    non-finite floats as None, mappings and sequences element by element, anything else
+    as its text."""
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    if isinstance(value, int | float | np.integer | np.floating):
+        return _clean(value)
+    if value is None or isinstance(value, str):
+        return value
+    if isinstance(value, np.ndarray):
+        return clean_json(value.tolist())
+    if isinstance(value, Mapping):
+        return {str(k): clean_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [clean_json(v) for v in value]
+    return str(value)
+
+
 def results_dict(metrics: Mapping[str, Mapping[str, Mapping[str, Any]]],
                  meta: Mapping[str, Any]) -> dict[str, Any]:
     """The ``results.json`` document from ``{scenario: {controller: metrics}}``."""
@@ -77,10 +97,23 @@ def results_dict(metrics: Mapping[str, Mapping[str, Mapping[str, Any]]],
             "meta": dict(meta)}
 
 
-def write_json(doc: Mapping[str, Any], path: str | Path) -> Path:
-    path = Path(path)
-    path.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
-    return path
+def write_json(doc: Mapping[str, Any], path: str | Path, *, option: str = "--out") -> Path:
+    """Write ``doc`` as JSON (no NaN) through a temporary file and an atomic rename."""
+    return write_text(path, json.dumps(doc, indent=2, allow_nan=False) + "\n", option=option)
+
+
+def save_figure(fig: Any, path: Path, *, option: str = "--out") -> Path:
+    """Save a matplotlib figure as PNG through a temporary file and an atomic rename."""
+    return atomic_write(path, lambda handle: fig.savefig(handle, format="png", dpi=110),
+                        option=option)
+
+
+def change_or_none(value: Any, reference: Any) -> float | None:
+    """The % change against ``reference``, or None where it is undefined (a metric that
+    does not apply, or a zero reference: e.g. passive on a road that never excites it)."""
+    if value is None or reference is None or reference == 0:
+        return None
+    return percent_change(value, reference)
 
 
 def _fmt(key: str, value: Any) -> str:
@@ -147,7 +180,7 @@ def format_metrics(metrics: Mapping[str, Any]) -> str:
 
 
 def plot_time_histories(results: Mapping[str, Any], scenario: str, out_dir: Path,
-                        reference: str = "passive") -> list[Path]:
+                        reference: str = "passive", *, option: str = "--out") -> list[Path]:
     """Figs. 3–5 style: heave, pitch and roll acceleration, passive against each active."""
     import matplotlib
 
@@ -176,15 +209,19 @@ def plot_time_histories(results: Mapping[str, Any], scenario: str, out_dir: Path
         ax.legend(fontsize=7, ncol=3)
         fig.tight_layout()
         path = out_dir / f"{scenario}_{short}_acc.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
+        try:
+            save_figure(fig, path, option=option)
+        finally:
+            plt.close(fig)
         paths.append(path)
     return paths
 
 
 def plot_reductions(metrics: Mapping[str, Mapping[str, Any]], scenario: str, out_dir: Path,
-                    keys: Sequence[str] = PEAK_KEYS) -> Path:
-    """Bar chart of the % change of each controller against passive."""
+                    keys: Sequence[str] = PEAK_KEYS, *, option: str = "--out") -> Path:
+    """Bar chart of the % change of each controller against passive; a change that is
+    undefined (metric not applicable, or passive's value is 0) is left out and marked
+    ``n/a`` under its group."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -196,9 +233,12 @@ def plot_reductions(metrics: Mapping[str, Mapping[str, Any]], scenario: str, out
     width = 0.8 / max(len(keys), 1)
     x = np.arange(len(names))
     for j, key in enumerate(keys):
-        values = [percent_change(metrics[n][key], ref[key]) if metrics[n].get(key) is not None
-                  else 0.0 for n in names]
+        changes = [change_or_none(metrics[n].get(key), ref.get(key)) for n in names]
+        values = [np.nan if c is None else c for c in changes]
         ax.bar(x + j * width, values, width, label=key)
+        for i, c in enumerate(changes):
+            if c is None:
+                ax.text(x[i] + j * width, 0.0, "n/a", ha="center", va="bottom", fontsize=6)
     ax.axhline(0, color="k", lw=0.8)
     ax.set_xticks(x + width * (len(keys) - 1) / 2, names, rotation=20, fontsize=8)
     ax.set_ylabel("% change against passive")
@@ -207,12 +247,14 @@ def plot_reductions(metrics: Mapping[str, Mapping[str, Any]], scenario: str, out
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     path = out_dir / f"{scenario}_reductions.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, option=option)
+    finally:
+        plt.close(fig)
     return path
 
 
-def write_report(path: str | Path, title: str, sections: Sequence[str]) -> Path:
-    path = Path(path)
-    path.write_text(f"# {title}\n\n" + "\n\n".join(sections) + "\n")
-    return path
+def write_report(path: str | Path, title: str, sections: Sequence[str], *,
+                 option: str = "--out") -> Path:
+    """Write a Markdown report through a temporary file and an atomic rename."""
+    return write_text(path, f"# {title}\n\n" + "\n\n".join(sections) + "\n", option=option)

@@ -41,7 +41,7 @@ from typing import Any, TextIO
 import casadi as ca
 import numpy as np
 
-from ehas import registry, report
+from ehas import budget, registry, report
 from ehas.config import (
     COMPARED,
     StudyConfig,
@@ -70,6 +70,7 @@ from ehas.metrics import ride_metrics
 from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
 from ehas.models.road import RoadProfile
+from ehas.solvers.atomic import check_output_dir
 from ehas.solvers.block import Block
 from ehas.solvers.integrate import SimulationResult, controller_law, simulate
 from ehas.solvers.protocol import CasadiLawController, Controller, legacy_block
@@ -80,7 +81,7 @@ __all__ = ["StudyConfig", "CONTROLLER_NAMES", "SCENARIO_NAMES", "COMPARED", "Con
            "run_one", "compare", "compare_and_report", "RunOutcome", "metrics_of", "lqr_bound",
            "load_study_config", "Progress", "read_config", "study_config_from_mapping",
            "operating_samples", "export_controller", "closed_loop_equivalence",
-           "prepare_export_dir"]
+           "prepare_export_dir", "run_record", "run_records", "preflight"]
 
 CONTROLLER_NAMES: tuple[str, ...] = registry.controller_names()
 """The built-in controller names."""
@@ -300,10 +301,44 @@ class RunOutcome:
     metrics: dict[str, float | None]
 
 
+def preflight(config: StudyConfig, scenario: str, *, speed_kmh: float | None = None,
+              duration: float | None = None, plant: PlantSpec = None,
+              speed_field: str | None = None, duration_field: str | None = None
+              ) -> tuple[float, float, Plant, RoadProfile]:
+    """The checks of a run that need no controller, before any work: speed and duration
+    in range, memory within ``config.memory_budget_mb``, enough controller ticks, and a
+    road that is not flat over the run (:mod:`ehas.budget`).
+
+    Returns the speed [km/h], the duration [s], the plant the sizes were taken from and
+    the road.
+    """
+    is_bump = scenario == "bump"
+    which = "bump" if is_bump else "iso"
+    speed_field = speed_field or ("speed_kmh" if speed_kmh is not None
+                                  else f"study.{which}_speed_kmh")
+    duration_field = duration_field or ("duration" if duration is not None
+                                        else f"study.{which}_duration")
+    speed = check_speed(speed_kmh if speed_kmh is not None else (
+        config.bump_speed_kmh if is_bump else config.iso_speed_kmh), speed_field)
+    length = check_duration(duration if duration is not None else (
+        config.bump_duration if is_bump else config.iso_duration), duration_field)
+    sized = plant if isinstance(plant, Plant) else Plant(config.params, "eh")
+    budget.check_run(sized, duration=length, plant_dt=config.plant_dt,
+                     control_dt=config.control_dt, budget_mb=config.memory_budget_mb,
+                     duration_field=duration_field)
+    road = make_road(scenario, sized.params, speed_kmh=speed, duration=length + 0.01,
+                     seed=config.seed, dt=config.plant_dt)
+    budget.check_road(road.at(np.arange(0.0, length, config.plant_dt)), scenario=scenario,
+                      speed_kmh=speed, duration=length, speed_field=speed_field,
+                      duration_field=duration_field)
+    return speed, length, sized, road
+
+
 def run_one(controller: ControllerSpec, scenario: str, config: StudyConfig | None = None, *,
             speed_kmh: float | None = None, duration: float | None = None,
             outer: Any = None, plant: PlantSpec = None,
-            label: str | None = None) -> RunOutcome:
+            label: str | None = None, speed_field: str | None = None,
+            duration_field: str | None = None) -> RunOutcome:
     """Run one controller on one scenario and compute its metrics.
 
     Parameters
@@ -318,19 +353,26 @@ def run_one(controller: ControllerSpec, scenario: str, config: StudyConfig | Non
         Override the study's speed [km/h] and run length [s] of the scenario.
     outer, plant, label
         See :func:`build_controller`.
+    speed_field, duration_field : str, optional
+        Names of the speed and duration in error messages (e.g. ``--duration``).
+
+    Before any work, the run is checked by :mod:`ehas.budget`: its memory against
+    ``config.memory_budget_mb``, at least ``MIN_TICKS`` controller ticks, a road that is
+    not flat over the run, and RK4's stability at ``config.plant_dt``.
     """
     config = config or StudyConfig()
     registry.check_scenario(scenario)
-    is_bump = scenario == "bump"
-    speed = check_speed(speed_kmh if speed_kmh is not None else (
-        config.bump_speed_kmh if is_bump else config.iso_speed_kmh), "speed_kmh")
-    length = check_duration(duration if duration is not None else (
-        config.bump_duration if is_bump else config.iso_duration), "duration")
+    speed, length, sized, road = preflight(config, scenario, speed_kmh=speed_kmh,
+                                           duration=duration, plant=plant,
+                                           speed_field=speed_field,
+                                           duration_field=duration_field)
     built, the_plant = build_controller(controller, config, outer=outer, plant=plant,
                                         label=label)
+    budget.require_rk4_stable(the_plant, config.plant_dt)
     params = the_plant.params
-    road = make_road(scenario, params, speed_kmh=speed, duration=length + 0.01,
-                     seed=config.seed, dt=config.plant_dt)
+    if params is not sized.params:
+        road = make_road(scenario, params, speed_kmh=speed, duration=length + 0.01,
+                         seed=config.seed, dt=config.plant_dt)
     result = simulate(the_plant, built, road, config.simulation, duration=length)
     return RunOutcome(result, metrics_of(result, params, the_plant))
 
@@ -417,6 +459,8 @@ def compare(config: StudyConfig | None = None, progress: Progress | None = None,
                              "scenario names")
     for i, name in enumerate(scenario_list):
         registry.check_scenario(name, field=f"scenarios[{i}]")
+    for name in scenario_list:  # every refusal before the first run
+        preflight(config, name, plant=plant)
     jobs = [(scenario, label) for scenario in scenario_list for label in entries]
     out: dict[str, dict[str, RunOutcome]] = {s: {} for s in scenario_list}
     portable_scenarios = all(registry.SCENARIOS.is_builtin(s) or registry.is_reference(s)
@@ -457,6 +501,29 @@ def compare(config: StudyConfig | None = None, progress: Progress | None = None,
     return out
 
 
+_RUN_RECORD_KEYS = ("loop", "compile", "compile_reason", "clip_count")
+
+
+def run_record(outcome: RunOutcome) -> dict[str, Any]:
+    """The solver figures of one run, for every JSON result: the loop (compiled or
+    Python), how the plant was compiled, the count of clipped command samples, and every
+    solver figure the controller put in the run's meta (``qp_*``: QP fallbacks, statuses,
+    iterations; any ``*fallback*`` or ``*status*`` key)."""
+    meta = outcome.result.meta
+    record: dict[str, Any] = {"clip_count": int(outcome.result.clip_count)}
+    for key, value in meta.items():
+        if key in _RUN_RECORD_KEYS or key.startswith("qp_") or "fallback" in key \
+                or "status" in key:
+            record[key] = report.clean_json(value)
+    return record
+
+
+def run_records(outcomes: Mapping[str, Mapping[str, RunOutcome]]
+                ) -> dict[str, dict[str, dict[str, Any]]]:
+    """:func:`run_record` of every run, ``{scenario: {label: record}}``."""
+    return {s: {c: run_record(o) for c, o in runs.items()} for s, runs in outcomes.items()}
+
+
 def lqr_bound(config: StudyConfig, scenario: str) -> dict[str, float] | None:
     """The LQR stationary RMS (the yardstick) on an ISO scenario, ``None`` for others."""
     if not (scenario.startswith("iso-") and registry.SCENARIOS.is_builtin(scenario)):
@@ -470,14 +537,18 @@ def lqr_bound(config: StudyConfig, scenario: str) -> dict[str, float] | None:
 def compare_and_report(config: StudyConfig, out_dir: Path, progress: Progress | None = None,
                        *, plots: bool = True,
                        controllers: Mapping[str, ControllerSpec] | Sequence[str] | None = None,
-                       plant: PlantSpec = None, scenarios: Sequence[str] | None = None
-                       ) -> tuple[dict[str, Any], str]:
+                       plant: PlantSpec = None, scenarios: Sequence[str] | None = None,
+                       option: str = "--out") -> tuple[dict[str, Any], str]:
     """Run :func:`compare`, write ``results.json``, ``report.md`` and the figures.
+
+    ``out_dir`` is checked writable before any run (``option`` names it in the
+    :class:`~ehas.errors.ParameterError`); every file goes through a temporary file and an
+    atomic rename, ``results.json`` and ``report.md`` before the figures.
 
     Returns the JSON document and the text of the tables.
     """
     progress = progress or Progress(False)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = check_output_dir(out_dir, option=option)  # before any run
     outcomes = compare(config, progress, controllers=controllers, plant=plant,
                        scenarios=scenarios)
     labels = list(_controller_entries(config.controllers if controllers is None
@@ -493,23 +564,26 @@ def compare_and_report(config: StudyConfig, out_dir: Path, progress: Progress | 
                      bound}
         sections.append(report.peak_table(scenario, runs))
         sections.append(report.detail_table(scenario, runs, extra))
-    if plots and report.plots_enabled():
-        with progress.stage("figures"):
-            for scenario, runs in outcomes.items():
-                report.plot_time_histories(runs, scenario, out_dir)
-                report.plot_reductions(metrics[scenario], scenario, out_dir)
     meta = report.run_meta(params=config.params.name, seed=config.seed,
                            controllers=labels, scenarios=list(outcomes),
                            bump_speed_kmh=config.bump_speed_kmh,
                            iso_speed_kmh=config.iso_speed_kmh,
                            iso_duration=config.iso_duration, bump_duration=config.bump_duration,
-                           force_loop=config.force_loop, lqr_stationary_bound=bounds)
+                           force_loop=config.force_loop, lqr_stationary_bound=bounds,
+                           runs=run_records(outcomes))
     doc = report.results_dict(metrics, meta)
-    report.write_json(doc, out_dir / "results.json")
+    # the results first: a figure that fails later cannot lose the runs
+    report.write_json(doc, out_dir / "results.json", option=option)
     text = "\n\n".join(sections)
     report.write_report(out_dir / "report.md", "ehas compare", [
         f"Parameters: `{config.params.name}`; road seed {config.seed}; active controllers run "
-        "through the EH actuators and the force loop unless marked `@ideal`.", text])
+        "through the EH actuators and the force loop unless marked `@ideal`.", text],
+        option=option)
+    if plots and report.plots_enabled():
+        with progress.stage("figures"):
+            for scenario, runs in outcomes.items():
+                report.plot_time_histories(runs, scenario, out_dir, option=option)
+                report.plot_reductions(metrics[scenario], scenario, out_dir, option=option)
     return doc, text
 
 

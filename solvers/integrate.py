@@ -41,6 +41,7 @@ import casadi as ca
 import numpy as np
 
 from ehas.errors import ParameterError, SimulationError
+from ehas.solvers.atomic import atomic_write
 from ehas.solvers.block import Block, CasadiBlock
 from ehas.solvers.compile import CompileInfo, compile_native
 from ehas.solvers.plant import ODEPlant, Road, check_plant
@@ -141,15 +142,19 @@ class SimulationResult:
             return 0
         return int(np.sum(self.signals["clip_active"] > 0.5))
 
-    def save(self, path: str | Path) -> Path:
-        """Save as ``.npz`` (arrays; names and meta as strings)."""
+    def save(self, path: str | Path, *, option: str = "path") -> Path:
+        """Save as ``.npz`` (arrays; names and meta as strings), through a temporary file
+        and an atomic rename (:mod:`ehas.solvers.atomic`).  ``.npz`` is appended when the
+        name does not end with it; returns the path written."""
         path = Path(path)
+        target = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
         arrays = {f"signal_{k}": v for k, v in self.signals.items()}
-        np.savez_compressed(path, time=self.time, states=self.states, commands=self.commands,
-                            road=self.road, step_times=self.step_times,
-                            controller=np.array(self.controller), plant=np.array(self.plant),
-                            meta=np.array(repr(self.meta)), **arrays)
-        return path if path.suffix == ".npz" else path.with_suffix(path.suffix + ".npz")
+        atomic_write(target, lambda handle: np.savez_compressed(
+            handle, time=self.time, states=self.states, commands=self.commands,
+            road=self.road, step_times=self.step_times, controller=np.array(self.controller),
+            plant=np.array(self.plant), meta=np.array(repr(self.meta)), **arrays),
+            option=option)
+        return target
 
     @classmethod
     def load(cls, path: str | Path) -> SimulationResult:
