@@ -27,11 +27,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 
 from ehas.errors import CodegenError, DesignError, EhasError, ParameterError, SimulationError
+from ehas.workers import RunsInterrupted
 
 __all__ = ["main", "build_parser"]
 
@@ -270,23 +273,53 @@ _COMMANDS = {"simulate": _cmd_simulate, "compare": _cmd_compare, "check": _cmd_c
              "codegen": _cmd_codegen}
 
 
+def _terminate(signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``ehas`` console script; returns the exit code."""
+    """Entry point of the ``ehas`` console script; returns the exit code.
+
+    SIGTERM is handled as SIGINT: the command stops, writes what has finished (``compare``)
+    and exits with 130 and one line.
+    """
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        return _main(argv)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     try:
         args = build_parser().parse_args(argv)
         return _COMMANDS[args.command](args)
+    except KeyboardInterrupt as exc:
+        name = str(exc) or "SIGINT"
+        print(f"ehas: interrupted by {name}", file=sys.stderr)
+        return 130
     except _UsageError as exc:
         print(str(exc), file=sys.stderr)
         return 2
     except ParameterError as exc:
-        print(f"ehas: error: {exc}", file=sys.stderr)
+        print(f"ehas: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except RunsInterrupted as exc:
+        print(f"ehas: {exc}; the finished runs are in results.json", file=sys.stderr)
+        return 130
     except (SimulationError, DesignError, CodegenError) as exc:
-        print(f"ehas: {type(exc).__name__}: {exc}", file=sys.stderr)
+        print(f"ehas: {type(exc).__name__}: {_one_line(exc)}", file=sys.stderr)
         return 1
     except EhasError as exc:  # pragma: no cover - every EhasError is one of the above
         print(f"ehas: {exc}", file=sys.stderr)
         return 1
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -27,9 +27,7 @@ the random-road speed and length.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import dataclasses
-import multiprocessing
 import sys
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -74,6 +72,7 @@ from ehas.solvers.atomic import check_output_dir
 from ehas.solvers.block import Block
 from ehas.solvers.integrate import SimulationResult, controller_law, simulate
 from ehas.solvers.protocol import CasadiLawController, Controller, legacy_block
+from ehas.workers import RunsInterrupted, run_pooled
 
 __all__ = ["StudyConfig", "CONTROLLER_NAMES", "SCENARIO_NAMES", "COMPARED", "ControllerSpec",
            "PlantSpec", "parse_controller", "make_road", "resolve_controller",
@@ -424,9 +423,14 @@ def _portable(spec: ControllerSpec) -> bool:
 
 def compare(config: StudyConfig | None = None, progress: Progress | None = None, *,
             controllers: Mapping[str, ControllerSpec] | Sequence[str] | None = None,
-            plant: PlantSpec = None, scenarios: Sequence[str] | None = None
+            plant: PlantSpec = None, scenarios: Sequence[str] | None = None,
+            failures: dict[str, dict[str, str]] | None = None
             ) -> dict[str, dict[str, RunOutcome]]:
     """Run every controller on every scenario.
+
+    SIGINT or SIGTERM raises :class:`~ehas.workers.RunsInterrupted` carrying the finished
+    runs; a run whose worker process died twice is left out of the result and its reason
+    put in ``failures`` (``{scenario: {label: reason}}``) when given (:mod:`ehas.workers`).
 
     Parameters
     ----------
@@ -474,30 +478,42 @@ def compare(config: StudyConfig | None = None, progress: Progress | None = None,
 
     if config.processes == 1 or len(pooled) <= 1:
         pooled = []
-    for scenario, label in jobs:
-        if (scenario, label) not in pooled:
-            with progress.stage(f"{scenario}: {label}"):
-                results[(scenario, label)] = run(scenario, label)
+    try:
+        for scenario, label in jobs:
+            if (scenario, label) not in pooled:
+                with progress.stage(f"{scenario}: {label}"):
+                    results[(scenario, label)] = run(scenario, label)
+    except KeyboardInterrupt:
+        raise RunsInterrupted(f"interrupted: {len(results)} of {len(jobs)} runs finished",
+                              results, len(jobs)) from None
     if pooled:
         start = time.perf_counter()
-        ctx = multiprocessing.get_context("spawn")  # no fork of a process holding CasADi
-        with cf.ProcessPoolExecutor(max_workers=config.processes, mp_context=ctx) as pool:
-            # longest first (Python-loop OSQP runs on the random road), so the pool packs well
-            def cost(job: tuple[str, str]) -> tuple[bool, bool]:
-                return (not str(entries[job[1]]).startswith("qp-mpc"), job[0] == "bump")
 
-            futures = {pool.submit(run_one, entries[label], scenario, config, plant=plant,
-                                   label=label): (scenario, label)
-                       for scenario, label in sorted(pooled, key=cost)}
-            for future in cf.as_completed(futures):
-                scenario, label = futures[future]
-                results[(scenario, label)] = future.result()
-                if progress.enabled:
-                    print(f"stage {scenario}: {label} … done at "
-                          f"{time.perf_counter() - start:.1f} s", file=progress.stream,
-                          flush=True)
+        # longest first (Python-loop OSQP runs on the random road), so the pool packs well
+        def cost(job: tuple[str, str]) -> tuple[bool, bool]:
+            return (not str(entries[job[1]]).startswith("qp-mpc"), job[0] == "bump")
+
+        def done(key: Any) -> None:
+            if progress.enabled:
+                print(f"stage {key[0]}: {key[1]} … done at "
+                      f"{time.perf_counter() - start:.1f} s", file=progress.stream,
+                      flush=True)
+
+        pool_jobs = [((scenario, label), run_one, (entries[label], scenario, config),
+                      {"plant": plant, "label": label})
+                     for scenario, label in sorted(pooled, key=cost)]
+        pooled_out = run_pooled(pool_jobs, workers=config.processes, on_done=done,
+                                total=len(jobs), finished=results)
+        results.update(pooled_out.results)
+        for (scenario, label), reason in pooled_out.failed.items():
+            if progress.enabled:
+                print(f"stage {scenario}: {label} … failed: {reason}", file=progress.stream,
+                      flush=True)
+            if failures is not None:
+                failures.setdefault(scenario, {})[label] = reason
     for scenario, label in jobs:  # keep the order of the tables
-        out[scenario][label] = results[(scenario, label)]
+        if (scenario, label) in results:
+            out[scenario][label] = results[(scenario, label)]
     return out
 
 
@@ -549,8 +565,22 @@ def compare_and_report(config: StudyConfig, out_dir: Path, progress: Progress | 
     """
     progress = progress or Progress(False)
     out_dir = check_output_dir(out_dir, option=option)  # before any run
-    outcomes = compare(config, progress, controllers=controllers, plant=plant,
-                       scenarios=scenarios)
+    failures: dict[str, dict[str, str]] = {}
+    try:
+        outcomes = compare(config, progress, controllers=controllers, plant=plant,
+                           scenarios=scenarios, failures=failures)
+    except RunsInterrupted as stop:
+        # what finished is written at once; no figures
+        finished: dict[str, dict[str, RunOutcome]] = {}
+        for (scenario, label), outcome in stop.finished.items():
+            finished.setdefault(scenario, {})[label] = outcome
+        metrics = {s: {c: o.metrics for c, o in runs.items()} for s, runs in finished.items()}
+        meta = report.run_meta(params=config.params.name, seed=config.seed,
+                               interrupted=True, finished_runs=len(stop.finished),
+                               total_runs=stop.total, runs=run_records(finished))
+        report.write_json(report.results_dict(metrics, meta), out_dir / "results.json",
+                          option=option)
+        raise
     labels = list(_controller_entries(config.controllers if controllers is None
                                       else controllers))
     metrics = {s: {c: o.metrics for c, o in runs.items()} for s, runs in outcomes.items()}
@@ -570,7 +600,7 @@ def compare_and_report(config: StudyConfig, out_dir: Path, progress: Progress | 
                            iso_speed_kmh=config.iso_speed_kmh,
                            iso_duration=config.iso_duration, bump_duration=config.bump_duration,
                            force_loop=config.force_loop, lqr_stationary_bound=bounds,
-                           runs=run_records(outcomes))
+                           runs=run_records(outcomes), failed_runs=failures)
     doc = report.results_dict(metrics, meta)
     # the results first: a figure that fails later cannot lose the runs
     report.write_json(doc, out_dir / "results.json", option=option)
@@ -583,7 +613,9 @@ def compare_and_report(config: StudyConfig, out_dir: Path, progress: Progress | 
         with progress.stage("figures"):
             for scenario, runs in outcomes.items():
                 report.plot_time_histories(runs, scenario, out_dir, option=option)
-                report.plot_reductions(metrics[scenario], scenario, out_dir, option=option)
+                if "passive" in metrics[scenario]:
+                    report.plot_reductions(metrics[scenario], scenario, out_dir,
+                                           option=option)
     return doc, text
 
 

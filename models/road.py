@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import csv
 import math
+import re
 import types
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -694,6 +695,12 @@ def bump_road(
 _CSV_LAYOUTS = (("distance_m", "left_m", "right_m"), ("distance_m", "height_m"))
 
 
+_DECIMAL = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?"
+                      r"|[+-]?(?:nan|inf|infinity)", re.IGNORECASE)
+"""A CSV number: plain ASCII decimal (``1_0``, ``١٠``, ``0x10`` are not numbers; NaN and
+infinity are matched here so that they are refused as not finite)."""
+
+
 def _read_csv(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray]:
     if not path.is_file():
         raise ParameterError(f"road CSV file {str(path)!r} does not exist or is not a file")
@@ -731,6 +738,8 @@ def _read_csv(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64], NDA
             )
         for c, cell in enumerate(row):
             try:
+                if not _DECIMAL.fullmatch(cell):
+                    raise ValueError(cell)
                 val = float(cell)
             except ValueError:
                 raise ParameterError(
