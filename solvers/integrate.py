@@ -308,7 +308,7 @@ def _check(states: np.ndarray, t0: float, dt: float, controller: str,
         kind = "non-finite value" if bad[row, col] else f"runaway (|x| > {limit:g})"
         raise SimulationError(
             f"simulation of controller {controller!r} stopped at t = {t0 + row * dt:.4f} s: "
-            f"{kind} in state index {col} (value {states[row, col]!r}); state = "
+            f"{kind} in state index {col} (value {float(states[row, col]):.6g}); state = "
             f"{np.array2string(states[row], precision=4, max_line_width=200)}")
 
 
