@@ -175,6 +175,10 @@ class StudyConfig:
     memory_budget_mb: float = 4096.0
     """Largest estimated memory of one run [MiB]; a run above it is refused before it
     starts (:mod:`ehas.budget`, ``docs/howto/robust-runs.md``)."""
+    compile: str = "auto"
+    """Closed-loop code: ``"auto"`` (native code when a C compiler exists), ``"native"`` or
+    ``"vm"`` (CasADi virtual machine: no compile, about 3x slower per simulated second;
+    the better choice when every run has new parameters, as in a Monte Carlo sweep)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.params, SuspensionParams):
@@ -198,14 +202,16 @@ class StudyConfig:
         if self.force_loop not in ("auto", "fopid", "pi"):
             raise ParameterError(f"study.force_loop = {self.force_loop!r}; allowed: 'auto', "
                                  "'fopid', 'pi'")
-        SimulationSettings(plant_dt=self.plant_dt, control_dt=self.control_dt)
+        SimulationSettings(plant_dt=self.plant_dt, control_dt=self.control_dt,
+                           compile=self.compile)
         _integer("study.processes", self.processes, 1, 256)
         _number("study.memory_budget_mb", self.memory_budget_mb, 0.0, 1e9, "MiB")
 
     @property
     def simulation(self) -> SimulationSettings:
         """The simulator settings of this study."""
-        return SimulationSettings(plant_dt=self.plant_dt, control_dt=self.control_dt)
+        return SimulationSettings(plant_dt=self.plant_dt, control_dt=self.control_dt,
+                                  compile=self.compile)
 
     def replace(self, **changes: Any) -> StudyConfig:
         """A copy with ``changes`` (validated again)."""
