@@ -36,8 +36,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ehas.errors import CodegenError, DesignError, EhasError, ParameterError, SimulationError
-from ehas.workers import RunsInterrupted
 from ehas.sweep import cli as sweep_cli
+from ehas.workers import RunsInterrupted
 
 __all__ = ["main", "build_parser"]
 
