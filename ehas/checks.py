@@ -44,7 +44,13 @@ The checks (names as printed):
     every eigenvalue of the linearised closed loop of the design model (ideal-force car and
     law, continuous and sampled) has ζ ≥ 0.1; the worst mode is named;
 ``internal_dynamics.eh``
-    the same for the complete sampled loop: EH plant, force loop and law;
+    the same for the complete sampled loop: EH plant, force loop and law (exact sampling:
+    it does not see the simulator's integrator);
+``integrator.rk4``
+    the simulator's RK4 step ``[study] plant_dt`` is inside RK4's stability region for
+    every decaying mode of the EH plant linearised at rest; the figure is
+    ``max stable plant_dt / plant_dt`` (PASS: >= 1) and the row names the mode's state and
+    the parameter that sets it (:mod:`ehas.budget`);
 ``lyapunov.constants``, ``lyapunov.trajectory.nominal``, ``lyapunov.trajectory.perturbed``
     c_1, c_2 and the ultimate bound, and V(t) against its bound along runs on the nominal
     car and on the vertices of the parameter box (:mod:`ehas.design.lyapunov`);
@@ -97,6 +103,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ehas import budget
 from ehas.config import (
     OUTPUT_SETS,
     CheckSettings,
@@ -428,6 +435,19 @@ def _eh_modes_check(config: CheckConfig, outer: Block | RMPCController | Nominal
                        float(modes.worst_damping), f">= {settings.min_damping:g}", detail)
 
 
+def _rk4_check(config: CheckConfig) -> CheckResult:
+    """RK4 at ``[study] plant_dt`` on the EH plant's fastest decaying mode."""
+    check = budget.rk4_check(Plant(config.study.params, "eh"), config.study.plant_dt)
+    return CheckResult("integrator.rk4", bool(check.stable), float(check.margin), ">= 1",
+                       "max stable plant_dt / plant_dt; " + check.describe())
+
+
+def _runs_skipped() -> CheckResult:
+    return CheckResult("constraints", False, "n/a", "runs within limits",
+                       "not run: [study] plant_dt is outside RK4's stability region "
+                       "(integrator.rk4); a run would diverge, whatever the controller")
+
+
 def _lyapunov_checks(dm: DesignModel, config: CheckConfig, settings: CheckSettings
                      ) -> list[CheckResult]:
     law, region = dm.law, dm.region
@@ -717,7 +737,10 @@ def _controller_checks(cfg: CheckConfig, controller: ControllerSpec, st: CheckSe
         results.append(CheckResult("internal_dynamics.eh", False, "n/a",
                                    f">= {st.min_damping:g}", f"{label} has no CasADi law to "
                                    "linearise (a Python-step controller)"))
-    if include_runs:
+    results.append(_rk4_check(cfg))
+    if include_runs and not results[-1].passed:
+        results.append(_runs_skipped())
+    elif include_runs:
         results.extend(_constraint_checks(cfg, st, quick, obj, label))
     if codegen_check is not None:
         if isinstance(obj, CasadiBlock) and obj.output_names == ("force",):
@@ -788,6 +811,7 @@ def run_checks(config: CheckConfig | StudyConfig | SuspensionParams | str | Path
     results.append(_hurwitz_check(cfg, dm))
     results.append(_modes_check(dm, cfg, st))
     results.append(_eh_modes_check(cfg, dm.nominal, st))
+    results.append(_rk4_check(cfg))
     if all(r >= 1 for r in law.relative_degrees) and law.hurwitz:
         results.extend(_lyapunov_checks(dm, cfg, st))
     else:
@@ -796,7 +820,10 @@ def run_checks(config: CheckConfig | StudyConfig | SuspensionParams | str | Path
                                    "output"))
     results.append(lyap.sampled_data_check(dm.law, car_plant(cfg.params), cfg.study.control_dt))
     results.append(_lmi_check(dm, cfg, st, quick))
-    if include_runs:
+    rk4_ok = next(r.passed for r in results if r.name == "integrator.rk4")
+    if include_runs and not rk4_ok:
+        results.append(_runs_skipped())
+    elif include_runs:
         name = "rmpc" if cfg.robust else "rmpc-nominal"
         results.extend(_constraint_checks(cfg, st, quick, dm.controller, name))
     if codegen_check is not None:

@@ -316,3 +316,12 @@ def test_cli_simulate_arguments_never_trace(speed, duration, seed, capsys, tmp_p
     if code == 0:
         json.loads(out, parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
     assert list(tmp_path.iterdir()) == []
+
+
+def test_check_reports_rk4_instability_as_a_fail_row():
+    from ehas import checks
+    cfg = checks._as_config(load_config(DATA / "spool_fast.toml"), None, None)
+    row = checks._rk4_check(cfg)
+    assert not row.passed and "spool_time_constant" in row.detail
+    assert row.figure == pytest.approx(RK4_REAL_AXIS_LIMIT * 2e-6 / 1e-4, rel=1e-6)
+    assert checks._rk4_check(checks._as_config(load_config(None), None, None)).passed
