@@ -871,9 +871,13 @@ def trajectory_check(law: Law, bound: LyapunovBound, traj: Trajectory, *,
     """Verify :math:`V_i(t)\\le c_{2,i}/c_{1,i} + (V_i(0) - c_{2,i}/c_{1,i})e^{-c_{1,i}t}`.
 
     Figure: the worst ratio V/bound over the samples t > 0 and the channels (pass:
-    ≤ 1 + ROUNDOFF_RATIO; at t = 0 the ratio is 1 by construction);
-    the detail gives the margin 1 − ratio, where it occurs and, with ``region``, the share
-    of samples outside the box over which ε̄ was estimated.
+    ≤ 1 + ROUNDOFF_RATIO; at t = 0 the ratio is 1 by construction, so the worst ratio of a
+    passing run often sits at the first samples, where it says little).  The detail
+    therefore also gives the **informative margin**: the smallest (bound − V)/bound over
+    the samples where the bound's transient has fallen to half its start,
+    t ≥ ln 2 / c₁ (per channel), and where it occurs.  It also gives where the worst ratio
+    occurs and, with ``region``, the share of samples outside the box over which ε̄ was
+    estimated.
     """
     V = lyapunov_values(law, bound, traj)
     t = traj.time
@@ -882,9 +886,16 @@ def trajectory_check(law: Law, bound: LyapunovBound, traj: Trajectory, *,
     scale = max([float(np.max(V[0]))] + [c.c2 / c.c1 for c in bound.channels] + [1e-300])
     atol = ROUNDOFF_RATIO * scale
     worst, at_t, at_i = -math.inf, 0.0, 0
+    info, info_t, info_i = math.inf, math.nan, 0
     for i, ch in enumerate(bound.channels):
         floor = ch.c2 / ch.c1
         b = floor + (V[0, i] - floor) * np.exp(-ch.c1 * t)
+        late = t >= math.log(2.0) / ch.c1
+        if np.any(late):
+            margins = (b[late] + atol - V[late, i]) / (b[late] + atol)
+            j = int(np.argmin(margins))
+            if margins[j] < info:
+                info, info_t, info_i = float(margins[j]), float(t[late][j]), i
         ratio = V[:, i] / (b + atol)
         if ratio.size > 1:
             ratio = ratio[1:]  # at t = 0 the ratio is 1 by construction
@@ -897,6 +908,12 @@ def trajectory_check(law: Law, bound: LyapunovBound, traj: Trajectory, *,
     detail = (f"max V/bound = {worst:.6g} (margin {1.0 - worst:.3g}) at t = {at_t:.3f} s, "
               f"channel {at_i}; c1 = {bound.channels[at_i].c1:.4g} 1/s, "
               f"c2/c1 = {bound.channels[at_i].c2 / bound.channels[at_i].c1:.4g}")
+    if math.isfinite(info):
+        detail += (f"; informative margin min (bound - V)/bound over t >= ln2/c1 = "
+                   f"{info:.3g} at t = {info_t:.3f} s, channel {info_i}")
+    else:
+        detail += ("; informative margin: n/a (the run ends before t = ln2/c1, where the "
+                   "bound's transient has halved; run longer)")
     if region is not None:
         pts = np.hstack([traj.states, np.tile(traj.p, (traj.states.shape[0], 1))])
         outside = np.any((pts < region[0]) | (pts > region[1]), axis=1)
