@@ -75,7 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--config", help="TOML parameter/study file")
     sim.add_argument("--json", action="store_true", help="print JSON only")
     sim.add_argument("--plot", metavar="DIR", help="write PNG time histories to DIR")
-    sim.add_argument("--save", metavar="FILE", help="save the run as .npz")
+    sim.add_argument("--save", metavar="FILE|DIR", help="save the run as .npz (into DIR as "
+                     "CONTROLLER_SCENARIO.npz when DIR is a folder or ends with /)")
 
     cmp_ = sub.add_parser("compare", help="the main job: compare every controller",
                           description="Derive the controllers, run each on the bump test and "
@@ -214,7 +215,9 @@ def _plot_strokes_forces(outcome, scenario: str, out: Path) -> None:
 def _cmd_compare(args: argparse.Namespace) -> int:
     from ehas import studies
     from ehas.config import load_config
+    from ehas.solvers.atomic import check_output_dir
 
+    out = check_output_dir(args.out, option="--out")  # before any work ('' is refused)
     config = load_config(args.config).study
     changes: dict[str, object] = {}
     if args.controllers:
@@ -227,7 +230,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         changes["iso_duration"] = args.iso_duration
     if changes:
         config = config.replace(**changes)
-    doc, text = studies.compare_and_report(config, Path(args.out), studies.Progress(True),
+    doc, text = studies.compare_and_report(config, out, studies.Progress(True),
                                            plots=not args.no_plots, option="--out")
     if args.json:
         print(json.dumps(doc, indent=2, allow_nan=False))

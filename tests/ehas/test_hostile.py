@@ -145,7 +145,7 @@ def test_csv_cell_property(tmp_path, cell):
 
 # -- safe outputs ---------------------------------------------------------------------------
 
-@pytest.mark.parametrize("where", ["file", "under_file", "read_only"])
+@pytest.mark.parametrize("where", ["file", "under_file", "read_only", "empty"])
 def test_unwritable_out_is_refused_before_any_run(where, tmp_path, capsys):
     target = tmp_path / "f"
     target.write_text("x")
@@ -153,6 +153,8 @@ def test_unwritable_out_is_refused_before_any_run(where, tmp_path, capsys):
         out = target
     elif where == "under_file":
         out = target / "sub"
+    elif where == "empty":  # was: the current folder
+        out = ""
     else:
         out = tmp_path / "ro"
         out.mkdir()
