@@ -327,3 +327,34 @@ def test_check_reports_rk4_instability_as_a_fail_row():
     assert not row.passed and "spool_time_constant" in row.detail
     assert row.figure == pytest.approx(RK4_REAL_AXIS_LIMIT * 2e-6 / 1e-4, rel=1e-6)
     assert checks._rk4_check(checks._as_config(load_config(None), None, None)).passed
+
+
+_TOML_VALUE = st.one_of(
+    st.booleans().map(lambda b: "true" if b else "false"),
+    st.integers(-10**40, 10**40).map(str),
+    st.floats(allow_nan=True, allow_infinity=True).map(
+        lambda f: "nan" if f != f else ("inf" if f == float("inf") else
+                                        ("-inf" if f == -float("inf") else repr(f)))),
+    st.text(st.characters(blacklist_categories=("Cs", "Cc")), max_size=8).map(json.dumps),
+    st.sampled_from(["[]", '["bump"]', '["nope"]', "[1, 2]", "{}"]))
+_STUDY_KEYS = st.sampled_from(["seed", "plant_dt", "control_dt", "bump_speed_kmh",
+                               "iso_duration", "scenarios", "controllers", "processes",
+                               "memory_budget_mb", "force_loop", "unknown_key"])
+
+
+@settings(max_examples=60, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.dictionaries(_STUDY_KEYS, _TOML_VALUE, max_size=4),
+       st.binary(max_size=6))
+def test_toml_reader_property(tmp_path, table, junk):
+    # any [study] table, with or without trailing junk bytes: a configuration or a
+    # ParameterError, never another exception
+    path = tmp_path / "c.toml"
+    text = "[study]\n" + "".join(f"{k} = {v}\n" for k, v in table.items())
+    path.write_bytes(text.encode("utf-8") + junk)
+    try:
+        config = load_config(path)
+    except ParameterError:
+        return
+    study = config.study
+    assert np.isfinite(study.plant_dt) and study.scenarios and study.controllers
