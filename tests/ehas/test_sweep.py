@@ -131,7 +131,8 @@ def test_store_survives_a_torn_write_and_compacts(tmp_path) -> None:
 
 def test_diverging_sample_recorded_as_failed_with_its_error(tmp_path) -> None:
     # a hydraulic compliance 2e4 times the nominal puts an actuator mode beyond the
-    # stability limit of RK4 at the 0.1 ms plant step: the run runs away
+    # stability limit of RK4 at the 0.1 ms plant step: the run is refused before it starts
+    # (ehas.budget's RK4 check; before it, the run ran away as a "controller" divergence)
     bad = Task("skyhook", "bump", 0, 7, (("bulk_modulus", 2e4 - 1.0),), (), STUDY)
     good = small_tasks(1)
     store = RecordStore(tmp_path / "f")
@@ -139,8 +140,8 @@ def test_diverging_sample_recorded_as_failed_with_its_error(tmp_path) -> None:
     assert stats.as_dict() == {"done": 2, "failed": 1, "skipped": 0}
     rec = next(r for r in store.records() if r["key"] == bad.key)
     assert rec["status"] == "failed"
-    assert rec["error"].startswith("SimulationError: simulation of controller 'skyhook' "
-                                   "stopped at t = ")
+    assert rec["error"].startswith("ParameterError: study.plant_dt = 0.0001 s is outside "
+                                   "RK4's stability region")
     assert rec["peak_heave_acc"] is None
 
 
