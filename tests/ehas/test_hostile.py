@@ -264,7 +264,8 @@ def _start_compare(tmp_path: Path) -> tuple[subprocess.Popen, list[int]]:
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc")
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("signum", [signal.SIGINT,
+                                    pytest.param(signal.SIGTERM, marks=pytest.mark.slow)])
 def test_interrupt_exits_130_within_2s_without_orphans(signum, tmp_path):
     proc, kids = _start_compare(tmp_path)
     assert len(kids) >= 2
