@@ -28,13 +28,10 @@ the random-road speed and length.
 from __future__ import annotations
 
 import dataclasses
-import sys
-import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -64,10 +61,12 @@ from ehas.design.fullcar.baselines import LQR, stationary_rms
 from ehas.design.fullcar.force_fopid import default_force_fopid
 from ehas.design.fullcar.force_loop import ForceFeedback, PIForceLoop, for_plant, force_block
 from ehas.errors import CodegenError, ParameterError
+from ehas.limits import mark_limits
 from ehas.metrics import ride_metrics
 from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
 from ehas.models.road import RoadProfile
+from ehas.progress import Progress
 from ehas.solvers.atomic import check_output_dir
 from ehas.solvers.block import Block
 from ehas.solvers.integrate import SimulationResult, controller_law, simulate
@@ -92,28 +91,6 @@ ControllerSpec = str | Callable[..., Any] | Any
 controller object (module docstring)."""
 PlantSpec = str | Plant | None
 """``"eh"``, ``"ideal"``, a :class:`~ehas.models.plant.Plant`, or None (by the name)."""
-
-
-class Progress:
-    """Stage timing lines on stderr (``stage … done in 0.8 s``); silent when disabled."""
-
-    def __init__(self, enabled: bool = True, stream: TextIO | None = None) -> None:
-        self.enabled = enabled
-        self.stream = stream or sys.stderr
-
-    @contextmanager
-    def stage(self, label: str) -> Iterator[None]:
-        start = time.perf_counter()
-        if self.enabled:
-            print(f"stage {label} …", end="", file=self.stream, flush=True)
-        try:
-            yield
-        except BaseException:
-            if self.enabled:
-                print(" failed", file=self.stream, flush=True)
-            raise
-        if self.enabled:
-            print(f" done in {time.perf_counter() - start:.1f} s", file=self.stream, flush=True)
 
 
 # --------------------------------------------------------------------------------------------
@@ -467,6 +444,7 @@ def compare(config: StudyConfig | None = None, progress: Progress | None = None,
         preflight(config, name, plant=plant)
     jobs = [(scenario, label) for scenario in scenario_list for label in entries]
     out: dict[str, dict[str, RunOutcome]] = {s: {} for s in scenario_list}
+    progress.plan(len(jobs), "compare")
     portable_scenarios = all(registry.SCENARIOS.is_builtin(s) or registry.is_reference(s)
                              for s in scenario_list)
     pooled = [job for job in jobs if portable_scenarios and _portable(entries[job[1]])
@@ -487,17 +465,12 @@ def compare(config: StudyConfig | None = None, progress: Progress | None = None,
         raise RunsInterrupted(f"interrupted: {len(results)} of {len(jobs)} runs finished",
                               results, len(jobs)) from None
     if pooled:
-        start = time.perf_counter()
-
         # longest first (Python-loop OSQP runs on the random road), so the pool packs well
         def cost(job: tuple[str, str]) -> tuple[bool, bool]:
             return (not str(entries[job[1]]).startswith("qp-mpc"), job[0] == "bump")
 
         def done(key: Any) -> None:
-            if progress.enabled:
-                print(f"stage {key[0]}: {key[1]} … done at "
-                      f"{time.perf_counter() - start:.1f} s", file=progress.stream,
-                      flush=True)
+            progress.advance(f"{key[0]}: {key[1]}")
 
         pool_jobs = [((scenario, label), run_one, (entries[label], scenario, config),
                       {"plant": plant, "label": label})
@@ -506,14 +479,14 @@ def compare(config: StudyConfig | None = None, progress: Progress | None = None,
                                 total=len(jobs), finished=results)
         results.update(pooled_out.results)
         for (scenario, label), reason in pooled_out.failed.items():
-            if progress.enabled:
-                print(f"stage {scenario}: {label} … failed: {reason}", file=progress.stream,
-                      flush=True)
+            progress.advance(f"{scenario}: {label} failed: {reason}")
             if failures is not None:
                 failures.setdefault(scenario, {})[label] = reason
+    progress.close()
     for scenario, label in jobs:  # keep the order of the tables
         if (scenario, label) in results:
             out[scenario][label] = results[(scenario, label)]
+    mark_limits(out, config.params)
     return out
 
 
@@ -559,7 +532,9 @@ def compare_and_report(config: StudyConfig, out_dir: Path, progress: Progress | 
 
     ``out_dir`` is checked writable before any run (``option`` names it in the
     :class:`~ehas.errors.ParameterError`); every file goes through a temporary file and an
-    atomic rename, ``results.json`` and ``report.md`` before the figures.
+    atomic rename, ``results.json`` before the figures.  On SIGINT or SIGTERM the finished
+    runs are written to ``results.json`` (``meta.interrupted``) and
+    :class:`~ehas.workers.RunsInterrupted` is raised again.
 
     Returns the JSON document and the text of the tables.
     """
@@ -574,26 +549,23 @@ def compare_and_report(config: StudyConfig, out_dir: Path, progress: Progress | 
         finished: dict[str, dict[str, RunOutcome]] = {}
         for (scenario, label), outcome in stop.finished.items():
             finished.setdefault(scenario, {})[label] = outcome
-        metrics = {s: {c: o.metrics for c, o in runs.items()} for s, runs in finished.items()}
+        done = {s: {c: o.metrics for c, o in runs.items()} for s, runs in finished.items()}
         meta = report.run_meta(params=config.params.name, seed=config.seed,
                                interrupted=True, finished_runs=len(stop.finished),
                                total_runs=stop.total, runs=run_records(finished))
-        report.write_json(report.results_dict(metrics, meta), out_dir / "results.json",
+        report.write_json(report.results_dict(done, meta), out_dir / "results.json",
                           option=option)
         raise
     labels = list(_controller_entries(config.controllers if controllers is None
                                       else controllers))
     metrics = {s: {c: o.metrics for c, o in runs.items()} for s, runs in outcomes.items()}
-    sections, bounds = [], {}
-    for scenario, runs in metrics.items():
+    bounds: dict[str, dict[str, float]] = {}
+    for scenario in metrics:
         bound = lqr_bound(config, scenario)
-        extra = None
         if bound is not None:
             bounds[scenario] = bound
-            extra = {"LQR stationary bound (continuous LQR, linear model, exact Lyapunov)":
-                     bound}
-        sections.append(report.peak_table(scenario, runs))
-        sections.append(report.detail_table(scenario, runs, extra))
+    extras = {s: {"LQR stationary bound (continuous LQR, linear model, exact Lyapunov)": b}
+              for s, b in bounds.items()}
     meta = report.run_meta(params=config.params.name, seed=config.seed,
                            controllers=labels, scenarios=list(outcomes),
                            bump_speed_kmh=config.bump_speed_kmh,
@@ -604,18 +576,16 @@ def compare_and_report(config: StudyConfig, out_dir: Path, progress: Progress | 
     doc = report.results_dict(metrics, meta)
     # the results first: a figure that fails later cannot lose the runs
     report.write_json(doc, out_dir / "results.json", option=option)
-    text = "\n\n".join(sections)
-    report.write_report(out_dir / "report.md", "ehas compare", [
-        f"Parameters: `{config.params.name}`; road seed {config.seed}; active controllers run "
-        "through the EH actuators and the force loop unless marked `@ideal`.", text],
-        option=option)
+    figures: list[Path] = []
     if plots and report.plots_enabled():
         with progress.stage("figures"):
             for scenario, runs in outcomes.items():
-                report.plot_time_histories(runs, scenario, out_dir, option=option)
-                if "passive" in metrics[scenario]:
-                    report.plot_reductions(metrics[scenario], scenario, out_dir,
-                                           option=option)
+                figures += report.plot_scenario(runs, scenario, out_dir)
+    intro = (f"Parameters: `{config.params.name}`; road seed {config.seed}; active controllers "
+             "run through the EH actuators and the force loop unless marked `@ideal`. "
+             "Numbers: [results.json](results.json).")
+    text = report.write_compare_report(out_dir, metrics, intro=intro, figures=figures,
+                                       extras=extras)
     return doc, text
 
 

@@ -73,7 +73,8 @@ class SimulationSettings:
     Measured (10 s EH skyhook bump, CPU time): 250 ticks runs 88× real time, 1000 ticks
     57× (the larger output blocks fall out of cache), 25 ticks 77× (call overhead)."""
     runaway_limit: float = 1.0
-    """A body or wheel displacement above this [m, rad] stops the run as a runaway."""
+    """A body or wheel displacement above this plus the largest |road height| of the run
+    [m, rad] stops the run as a runaway."""
 
     def __post_init__(self) -> None:
         for name in ("plant_dt", "control_dt", "runaway_limit"):
@@ -296,20 +297,36 @@ def _road_grid(road: Road, n_ticks: int, settings: SimulationSettings,
     return grid
 
 
+def _runaway_limit(settings: SimulationSettings, grid: np.ndarray) -> tuple[float, float]:
+    """(limit, road peak) [m]: a displacement beyond ``runaway_limit`` plus the largest
+    |road height| of the run is a runaway (the car follows a rough road's long waves)."""
+    peak = float(np.max(np.abs(grid))) if grid.size else 0.0
+    return settings.runaway_limit + peak, peak
+
+
 def _check(states: np.ndarray, t0: float, dt: float, controller: str,
-           limit: float, monitored: tuple[int, ...]) -> None:
+           limit: float, monitored: tuple[int, ...], road_peak: float = 0.0,
+           state_names: tuple[str, ...] = ()) -> None:
     bad = ~np.isfinite(states)
     runaway = np.zeros_like(bad)
     idx = list(monitored)
     runaway[:, idx] = np.abs(np.where(bad[:, idx], 0.0, states[:, idx])) > limit
     flags = bad | runaway
     if flags.any():
-        row, col = np.argwhere(flags)[0]
-        kind = "non-finite value" if bad[row, col] else f"runaway (|x| > {limit:g})"
+        row, col = (int(i) for i in np.argwhere(flags)[0])
+        label = state_names[col] if col < len(state_names) else f"x[{col}]"
+        value = float(states[row, col])
+        if bad[row, col]:
+            why = f"non-finite value: {label} (state index {col}) became {value}"
+        else:
+            why = (f"{label} (state index {col}) = {value:.4g} exceeds the runaway limit "
+                   f"{limit:.4g} (runaway_limit {limit - road_peak:g} + the largest road "
+                   f"height {road_peak:.4g} m of this run)")
         raise SimulationError(
             f"simulation of controller {controller!r} stopped at t = {t0 + row * dt:.4f} s: "
-            f"{kind} in state index {col} (value {float(states[row, col]):.6g}); state = "
-            f"{np.array2string(states[row], precision=4, max_line_width=200)}")
+            f"{why}; the displacements then were "
+            + ", ".join(f"{state_names[i] if i < len(state_names) else f'x[{i}]'} "
+                        f"{float(states[row, i]):.4g}" for i in idx))
 
 
 def simulate(plant: ODEPlant, controller: Block | Any, road: Road,
@@ -416,6 +433,7 @@ def _run_compiled(plant: ODEPlant, controller: CasadiBlock, grid: np.ndarray, x0
     run, info = _compile(ca.Function("closed_loop_chunk", sym_in, [ca.vertcat(*outs)]),
                          settings)
     bounds = np.cumsum([0, *sizes])
+    limit, road_peak = _runaway_limit(settings, grid)
     compile_seconds = time.perf_counter() - t0
     width = settings.substeps + 1  # grid rows per tick
     c = controller.initial_state()
@@ -432,7 +450,7 @@ def _run_compiled(plant: ODEPlant, controller: CasadiBlock, grid: np.ndarray, x0
         c_hist, x_hist, u_hist = res[:3]
         xs = x_hist.T[:count]
         _check(xs, (start + 1) * settings.control_dt, settings.control_dt, name,
-               settings.runaway_limit, plant.runaway_indices)
+               limit, plant.runaway_indices, road_peak, tuple(plant.state_names))
         states.append(xs)
         law_states.append(c_hist.T[:count])
         commands.append(u_hist.T[:count])
@@ -475,6 +493,7 @@ def _run_python(plant: ODEPlant, controller: Block, grid: np.ndarray, x0: np.nda
     tick, info = _compile(ca.Function("plant_tick_stacked", sym_in, [ca.vertcat(*outs)]),
                           settings)
     width = settings.substeps + 1  # grid rows per tick
+    limit, road_peak = _runaway_limit(settings, grid)
     period = max(1, int(round(sample_time / settings.control_dt)))
     states = np.empty((n_ticks + 1, plant.n_states))
     commands = np.empty((n_ticks, plant.n_inputs))
@@ -508,9 +527,9 @@ def _run_python(plant: ODEPlant, controller: Block, grid: np.ndarray, x0: np.nda
         commands[k] = u
         states[k + 1] = x
         monitored = list(plant.runaway_indices)
-        if not np.all(np.isfinite(x)) or np.any(np.abs(x[monitored]) > settings.runaway_limit):
+        if not np.all(np.isfinite(x)) or np.any(np.abs(x[monitored]) > limit):
             _check(x[None, :], t + settings.control_dt, settings.control_dt, name,
-                   settings.runaway_limit, plant.runaway_indices)
+                   limit, plant.runaway_indices, road_peak, tuple(plant.state_names))
     times = np.arange(n_ticks) * settings.control_dt
     own = controller.evaluation_times()  # e.g. the solves of a slower MPC
     measured = np.asarray(own) if own is not None else np.array(step_times)
