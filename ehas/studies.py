@@ -60,6 +60,7 @@ from ehas.design.codegen import (
 from ehas.design.fullcar.baselines import LQR, stationary_rms
 from ehas.design.fullcar.force_fopid import default_force_fopid
 from ehas.design.fullcar.force_loop import ForceFeedback, PIForceLoop, for_plant, force_block
+from ehas.design.fullcar.mpc import QPMPCController
 from ehas.errors import CodegenError, ParameterError
 from ehas.limits import mark_limits
 from ehas.metrics import ride_metrics
@@ -350,6 +351,8 @@ def run_one(controller: ControllerSpec, scenario: str, config: StudyConfig | Non
         road = make_road(scenario, params, speed_kmh=speed, duration=length + 0.01,
                          seed=config.seed, dt=config.plant_dt)
     result = simulate(the_plant, built, road, config.simulation, duration=length)
+    if isinstance(built, QPMPCController):
+        result.meta.update(built.run_meta())  # qp_fallbacks, qp_statuses, ... (issue #13)
     return RunOutcome(result, metrics_of(result, params, the_plant))
 
 
