@@ -359,3 +359,18 @@ def test_toml_reader_property(tmp_path, table, junk):
         return
     study = config.study
     assert np.isfinite(study.plant_dt) and study.scenarios and study.controllers
+
+
+def test_run_record_carries_solver_figures_into_json():
+    from types import SimpleNamespace
+
+    from ehas.studies import run_record
+    result = SimpleNamespace(clip_count=np.int64(3), meta={
+        "loop": "python", "qp_fallbacks": np.int64(2), "qp_statuses": {"solved": 98,
+                                                                        "max_iter": 2},
+        "qp_solve_time_max_s": np.float64(np.nan), "wall_time": 1.0})
+    record = run_record(SimpleNamespace(result=result, metrics={}))
+    assert record == {"clip_count": 3, "loop": "python", "qp_fallbacks": 2,
+                      "qp_statuses": {"solved": 98, "max_iter": 2},
+                      "qp_solve_time_max_s": None}
+    json.dumps(record, allow_nan=False)  # plain JSON, no NaN
