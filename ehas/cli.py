@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from ehas.errors import CodegenError, DesignError, EhasError, ParameterError, SimulationError
+from ehas.solvers.atomic import check_output_dir
 from ehas.sweep import cli as sweep_cli
 from ehas.workers import RunsInterrupted
 
@@ -161,7 +162,6 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from ehas.limits import check_limits, describe_broken
     from ehas.registry import check_scenario, parse_controller
     from ehas.report import format_metrics, run_meta
-    from ehas.solvers.atomic import check_output_dir
 
     config = load_config(args.config).study
     if args.seed is not None:
@@ -233,7 +233,6 @@ def _save_target(save: str, controller: str, scenario: str) -> Path:
     """The ``.npz`` file of ``--save``: inside the folder when it names a folder (an
     existing one, or a path ending in ``/``), else the file itself (``.npz`` appended when
     missing).  Its folder is checked writable before the run."""
-    from ehas.solvers.atomic import check_output_dir
 
     if save == "":
         raise ParameterError("--save = '': allowed: a file or folder path")
@@ -283,7 +282,6 @@ def _plot_strokes_forces(outcome: Any, stem: str, out: Path) -> None:
 def _cmd_compare(args: argparse.Namespace) -> int:
     from ehas import studies
     from ehas.config import load_config
-    from ehas.solvers.atomic import check_output_dir
 
     out_dir = check_output_dir(args.out, option="--out")  # before any work ('' is refused)
     config = load_config(args.config).study
