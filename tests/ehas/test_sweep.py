@@ -239,8 +239,10 @@ def test_dask_scheduler_and_worker_processes_run_a_small_sweep(tmp_path, capsys)
         with Client(address, timeout="60s") as client:
             client.wait_for_workers(1, timeout=90)
         out = tmp_path / "mc"
+        # 0.6 s at the default 20 km/h: the front wheels reach the bump (2 m ahead) at
+        # 0.36 s; a shorter run sees a flat road and is refused before it starts
         code = main(["montecarlo", "--samples", "2", "--controllers", "skyhook",
-                     "--bump-duration", "0.3", "--scheduler", address, "--out", str(out),
+                     "--bump-duration", "0.6", "--scheduler", address, "--out", str(out),
                      "--json", "--no-plots"])
         doc = json.loads(capsys.readouterr().out)
         assert code == 0
