@@ -68,7 +68,7 @@ def constraint_results(metrics: Mapping[str, float | None], params: SuspensionPa
     one the law breaks.
     """
     fmax = params.hydraulics.max_force
-    if scenario == "bump":
+    if scenario.startswith("bump"):  # bump and bump-paper
         tyre_key, tyre_limit, tyre_rel = "max_tyre_unload_ratio", 1.0, "<"
         if passive is not None and passive.get("max_tyre_unload_ratio") is not None:
             tyre_limit = settings.bump_tyre_factor * float(passive["max_tyre_unload_ratio"])
