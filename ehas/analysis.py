@@ -175,9 +175,6 @@ def _controller_function(controller: Any, plant: Any) -> tuple[ca.Function, np.n
     if isinstance(controller, Block):  # inputs plant_state and road, output command
         return (controller_law(controller, plant),
                 np.asarray(controller.initial_state(), float).reshape(-1))
-    law = getattr(controller, "casadi_law", None)
-    if callable(law):  # the older controller protocol (ehas.solvers.protocol)
-        return law(), np.asarray(controller.initial_law_state(), float).reshape(-1)
     raise ParameterError(f"controller: got {type(controller).__name__}; allowed: a CasADi "
                          "controller Block (inputs plant_state, road; output command), or a "
                          "casadi.Function (c, x, q) -> (c_next, u)")
@@ -234,8 +231,8 @@ def closed_loop(plant: Any, controller: Any = None, *, sample_time: float | None
     ----------
     plant : ehas.models.plant.Plant
     controller : optional
-        A CasADi Block, a controller with ``casadi_law()`` (e.g. from
-        :func:`ehas.studies.build_controller`) or a casadi.Function (c, x, q) -> (c+, u);
+        A CasADi controller Block (e.g. from :func:`ehas.studies.build_controller`) or a
+        casadi.Function (c, x, q) -> (c+, u);
         None is the plant with zero command.
     sample_time : float, optional
         Controller period Δt [s] of the sampled loop (default the controller's

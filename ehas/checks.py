@@ -110,6 +110,7 @@ from ehas.design import lyapunov as lyap
 from ehas.design.fullcar.baselines import Passive
 from ehas.design.fullcar.force_fopid import default_force_fopid
 from ehas.design.fullcar.force_loop import (
+    ForceController,
     ForceFeedback,
     PIForceLoop,
     for_plant,
@@ -675,7 +676,7 @@ def _controller_checks(cfg: CheckConfig, controller: ControllerSpec, st: CheckSe
     if codegen_check is not None:
         if isinstance(obj, CasadiBlock) and obj.output_names == ("force",):
             results.append(codegen_check(obj.step_function(), st))
-        elif callable(getattr(obj, "force_law", None)):
+        elif isinstance(obj, ForceController):
             results.append(codegen_check(obj.force_law(), st))
     return results
 

@@ -9,9 +9,8 @@ A controller is given as
 * a **controller object**: a :class:`~ehas.solvers.block.Block`, either a force law
   ``(body_state, road) -> force`` (run through the force loop on the EH plant, alone on
   the ideal one) or a controller ``(plant_state, road[, road_ahead]) -> command``; a
-  design that gives its force-law block (``block()``: the built-in baselines and RMPC); a
-  plant-level controller with ``for_plant(plant, feedback)`` (the Python-loop QP-MPC); or
-  a controller of the transitional ``step(t, measurement)`` protocol.
+  design that gives its block (a :class:`~ehas.solvers.protocol.ControllerDesign` with
+  ``block()``: the built-in baselines, the RMPC and the spool-level RMPC).
 
 Whatever is given, the simulator gets one controller block
 (:func:`build_controller`).
@@ -59,10 +58,12 @@ from ehas.design.codegen import (
     prepare_export_dir,
     verify,
 )
+from ehas.design.fopid import FOPID
 from ehas.design.fullcar.baselines import LQR, stationary_rms
 from ehas.design.fullcar.force_fopid import default_force_fopid
-from ehas.design.fullcar.force_loop import ForceFeedback, PIForceLoop, for_plant, force_block
+from ehas.design.fullcar.force_loop import ForceFeedback, PIForceLoop, for_plant
 from ehas.design.fullcar.mpc import QPMPCController
+from ehas.design.fullcar.rmpc import RMPCController
 from ehas.errors import CodegenError, ParameterError
 from ehas.limits import mark_limits
 from ehas.metrics import ride_metrics
@@ -70,9 +71,9 @@ from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
 from ehas.models.road import RoadProfile
 from ehas.progress import Progress
-from ehas.solvers.block import Block
+from ehas.solvers.block import Block, CasadiBlock
 from ehas.solvers.integrate import SimulationResult, controller_law, simulate
-from ehas.solvers.protocol import CasadiLawController, Controller, legacy_block
+from ehas.solvers.protocol import ControllerDesign
 
 __all__ = ["StudyConfig", "CONTROLLER_NAMES", "SCENARIO_NAMES", "COMPARED", "ControllerSpec",
            "PlantSpec", "parse_controller", "make_road", "resolve_controller",
@@ -149,40 +150,26 @@ FORCE_LAW_PORTS = (frozenset({"body_state", "road"}), ("force",))
 
 
 def _is_controller(obj: object) -> bool:
-    """A built controller: a block, a force-law design (``block()``), a plant-level
-    controller (``for_plant()``), or a controller of the transitional ``step`` protocol."""
-    return (isinstance(obj, Block) or callable(getattr(obj, "block", None))
-            or callable(getattr(obj, "for_plant", None))
-            or callable(getattr(obj, "force_law", None)) or isinstance(obj, Controller))
+    """A built controller: a block, or a design that gives its block."""
+    return isinstance(obj, (Block, ControllerDesign))
 
 
-def _on_plant(built: object, plant: Plant, config: StudyConfig, *, field: str) -> Block:
+def _on_plant(built: Block | ControllerDesign, plant: Plant, config: StudyConfig, *,
+              field: str) -> Block:
     """The controller block (``plant_state``, ``road`` -> ``command``) of a built
     controller on ``plant``: a force law runs through the force loop
     (:func:`~ehas.design.fullcar.force_loop.for_plant`), a controller block as it is."""
-    inner = None if plant.kind == "ideal" else _force_feedback(config, plant)
-    if isinstance(built, Block):
-        if (frozenset(built.input_names), built.output_names) == FORCE_LAW_PORTS:
-            return for_plant(built, plant, inner)
-        if built.output_names == ("command",) and {"plant_state", "road"} <= set(
-                built.input_names):
-            return built
-        raise ParameterError(f"{field}: block {built.name!r} has inputs "
-                             f"{list(built.input_names)} and outputs {list(built.output_names)};"
-                             " allowed: (body_state, road) -> force, or (plant_state, road"
-                             "[, road_ahead]) -> command")
-    if callable(getattr(built, "block", None)):
-        return for_plant(built, plant, inner)  # type: ignore[arg-type]
-    if callable(getattr(built, "for_plant", None)):
-        return legacy_block(built.for_plant(plant, inner),  # type: ignore[attr-defined]
-                            n_states=plant.n_states)
-    if callable(getattr(built, "force_law", None)):
-        return for_plant(force_block(built), plant, inner)  # type: ignore[arg-type]
-    if isinstance(built, Controller):
-        return legacy_block(built, n_states=plant.n_states)
-    raise ParameterError(f"{field}: the builder returned a {type(built).__name__}; allowed: a "
-                         "Block, a force-law design (block()), a plant-level controller "
-                         "(for_plant()) or a controller with step(t, measurement)")
+    block = built if isinstance(built, Block) else built.block()
+    if (frozenset(block.input_names), block.output_names) == FORCE_LAW_PORTS:
+        inner = None if plant.kind == "ideal" else _force_feedback(config, plant)
+        return for_plant(block, plant, inner)
+    if block.output_names == ("command",) and {"plant_state", "road"} <= set(
+            block.input_names):
+        return block
+    raise ParameterError(f"{field}: block {block.name!r} has inputs "
+                         f"{list(block.input_names)} and outputs {list(block.output_names)};"
+                         " allowed: (body_state, road) -> force, or (plant_state, road"
+                         "[, road_ahead]) -> command")
 
 
 def _plant_for(config: StudyConfig, plant: PlantSpec, ideal: bool) -> Plant:
@@ -221,9 +208,9 @@ def resolve_controller(controller: ControllerSpec, config: StudyConfig, *,
         obj = builder(config, the_plant)  # type: ignore[misc]
         if not _is_controller(obj):
             raise ParameterError(f"{field} = {label!r}: its builder returned a "
-                                 f"{type(obj).__name__}; allowed: a force law (force_law()), "
-                                 "a plant-level controller (for_plant()) or a simulator "
-                                 "controller (step(), reset())")
+                                 f"{type(obj).__name__}; allowed: a Block (ehas.solvers.block) "
+                                 "or a design with block() "
+                                 "(ehas.solvers.protocol.ControllerDesign)")
     return obj, the_plant, str(label)
 
 
@@ -612,19 +599,18 @@ def _law_state_names(outer: Any, inner: Any, n_states: int) -> list[str]:
     know is ``law_state[k]``.
     """
     inner_names: list[str] = []
-    sos_i, sos_d = getattr(inner, "sos_i", None), getattr(inner, "sos_d", None)
-    if inner is not None and sos_i is not None and sos_d is not None \
-            and getattr(inner, "n_channels", 0) == len(_CORNERS) \
-            and inner.states_per_channel == 2 * (len(sos_i) + len(sos_d)) + 1:
+    if isinstance(inner, FOPID) and inner.n_channels == len(_CORNERS) \
+            and inner.states_per_channel == 2 * (len(inner.sos_i) + len(inner.sos_d)) + 1:
+        sos_i, sos_d = inner.sos_i, inner.sos_d
         for corner in _CORNERS:
             inner_names += [f"force_loop.{corner}.integral[{k}]" for k in range(2 * len(sos_i))]
             inner_names += [f"force_loop.{corner}.derivative[{k}]"
                             for k in range(2 * len(sos_d))]
             inner_names.append(f"force_loop.{corner}.anti_windup")
-    elif inner is not None and hasattr(inner, "initial_state"):
+    elif inner is not None:
         inner_names = [f"force_loop[{k}]" for k in range(np.asarray(inner.initial_state()).size)]
     n_outer = n_states - len(inner_names)
-    robust = getattr(outer, "robust_law", None)
+    robust = outer.robust_law if isinstance(outer, RMPCController) else None
     outer_names: list[str] = []
     if robust is not None and robust.n_adaptive_states == n_outer:
         m = len(robust.P_matrices)
@@ -641,20 +627,11 @@ def _law_state_names(outer: Any, inner: Any, n_states: int) -> list[str]:
     return names
 
 
-class _ExternalLaw(CasadiLawController):
-    """A controller whose law is a compiled (generated-C) function."""
-
-    def __init__(self, law: ca.Function, like: Any) -> None:
-        self._external = law
-        self.name = f"{like.name} (generated C)"
-        self.sample_time = like.sample_time
-        self._initial = like.initial_state()
-
-    def casadi_law(self) -> ca.Function:
-        return self._external
-
-    def initial_law_state(self) -> np.ndarray:
-        return self._initial
+def _external_block(law: ca.Function, like: Block) -> Block:
+    """The controller block ``like`` with its law replaced by a compiled (generated-C)
+    function of the same signature."""
+    return CasadiBlock(law, like.inputs, like.outputs, like.sample_time,
+                       x0=like.initial_state(), name=f"{like.name} (generated C)")
 
 
 def _closed_loop_error(controller: Any, plant: Plant, config: StudyConfig,
@@ -665,7 +642,7 @@ def _closed_loop_error(controller: Any, plant: Plant, config: StudyConfig,
     # the VM loop calls the generated library directly (a native loop cannot embed it)
     settings = dataclasses.replace(config.simulation, compile="vm")
     python_run = simulate(plant, controller, road, settings, duration=duration)
-    c_run = simulate(plant, _ExternalLaw(compiled_law, controller), road, settings,
+    c_run = simulate(plant, _external_block(compiled_law, controller), road, settings,
                      duration=duration)
     scale = np.maximum(np.ptp(python_run.states, axis=0), 1e-12)
     error = float(np.max(np.abs(c_run.states - python_run.states) / scale))

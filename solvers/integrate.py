@@ -20,9 +20,7 @@ Two paths, one result:
 - A Python block (OSQP), or a block at a slower rate, is stepped from Python around the
   compiled plant tick.
 
-A controller of the transitional ``step(t, Measurement)`` protocol
-(:mod:`ehas.solvers.protocol`) is turned into a block by
-:func:`~ehas.solvers.protocol.legacy_block`, the one adapter.
+The controller is a Block and nothing else: anything else is a ParameterError.
 
 Every chunk is checked: a NaN or a runaway raises :class:`~ehas.errors.SimulationError`
 giving the time, the state index and the controller.
@@ -44,7 +42,6 @@ from ehas.errors import ParameterError, SimulationError
 from ehas.solvers.block import Block, CasadiBlock
 from ehas.solvers.compile import CompileInfo, compile_native
 from ehas.solvers.plant import ODEPlant, Road, check_plant
-from ehas.solvers.protocol import legacy_block
 from ehas.validation import integer_at_least, positive
 
 __all__ = ["SimulationSettings", "SimulationResult", "simulate", "rk4_step_function",
@@ -337,9 +334,7 @@ def simulate(plant: ODEPlant, controller: Block | Any, road: Road,
     controller : Block
         Inputs ``"plant_state"`` and ``"road"`` (a Python block may add ``"road_ahead"``),
         output ``"command"``.  A CasADi block at ``settings.control_dt`` (or static) is
-        compiled into the loop; any other block is stepped from Python.  (A controller of
-        the transitional ``step(t, Measurement)`` protocol is adapted by
-        :func:`~ehas.solvers.protocol.legacy_block`.)
+        compiled into the loop; any other block is stepped from Python.
     road : Road
         ``road.at(times) -> (len(times), n_road)`` and ``road.duration`` [s], e.g. a
         :class:`~ehas.models.road.RoadProfile`.
@@ -355,8 +350,11 @@ def simulate(plant: ODEPlant, controller: Block | Any, road: Road,
     """
     plant = check_plant(plant, "simulate")
     settings = settings or SimulationSettings()
-    block = controller if isinstance(controller, Block) else legacy_block(
-        controller, n_states=plant.n_states, n_road=plant.n_road, n_commands=plant.n_inputs)
+    if not isinstance(controller, Block):
+        raise ParameterError(f"simulate: controller got {type(controller).__name__}; allowed: "
+                             "a Block (ehas.solvers.block) with inputs plant_state, road, "
+                             "output command")
+    block = controller
     check_controller(block, plant)
     duration = float(road.duration) if duration is None else float(duration)
     if not (math.isfinite(duration) and duration > 0):

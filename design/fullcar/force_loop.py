@@ -34,7 +34,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
@@ -47,11 +47,10 @@ from ehas.models.plant import Plant
 from ehas.models.vehicle import BODY_STATE_NAMES, BODY_STATE_UNITS, N_BODY_STATES
 from ehas.solvers.block import Block, CasadiBlock, Signal, connect, static_block
 from ehas.solvers.plant import state_signal
-from ehas.solvers.protocol import CasadiLawController
 from ehas.validation import non_negative, positive
 
 __all__ = ["ForceController", "ForceLawDesign", "ForceFeedback", "PIForceLoop",
-           "PIForceLoopSettings", "ValveServo", "CascadeController", "for_plant",
+           "PIForceLoopSettings", "ValveServo", "for_plant",
            "force_law_function", "force_law_block", "force_block", "feedback_block",
            "force_loop_block", "body_state_block", "BODY_STATE", "ROAD", "FORCE"]
 
@@ -64,9 +63,10 @@ FORCE = Signal("force", 4, "N")
 """Output port of a force law (input of the force loop): the four actuator forces [N]."""
 
 
+@runtime_checkable
 class ForceController(Protocol):
-    """The transitional protocol of a force law as a bare function (``force_law()``);
-    :class:`CascadeController` runs one.  New code uses force-law blocks."""
+    """A force law as a bare function (``force_law()``) and its initial state; its block
+    is :func:`force_block`."""
 
     name: str
     sample_time: float
@@ -296,23 +296,3 @@ def for_plant(outer: Block | ForceLawDesign, plant: Plant,
     loop = force_loop_block(plant, inner, dt, servo)
     return connect([select, law, loop], inputs=["plant_state", "road"], outputs=["command"],
                    name=law.name)
-
-
-class CascadeController(CasadiLawController):
-    """Transitional: a :class:`ForceController` (bare ``force_law()``) run on a plant.
-
-    Kept for the QP-MPC's force loop until it is a block; the law is the block of
-    :func:`for_plant`, composed from the force law's function.
-    """
-
-    def __init__(self, outer: ForceController, plant: Plant,
-                 inner: ForceFeedback | None = None, servo: ValveServo | None = None) -> None:
-        self.block = for_plant(force_block(outer), plant, inner, servo)
-        self.name = self.block.name
-        self.sample_time = outer.sample_time
-
-    def initial_law_state(self) -> np.ndarray:
-        return self.block.initial_state()
-
-    def casadi_law(self) -> ca.Function:
-        return self.block.step_function()

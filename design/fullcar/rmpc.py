@@ -110,7 +110,6 @@ from ehas.models.vehicle import (
 from ehas.solvers.block import Block, CasadiBlock, Signal, connect, static_block
 from ehas.solvers.modes import ModeReport, damping, loop_modes
 from ehas.solvers.plant import CasadiPlant
-from ehas.solvers.protocol import CasadiLawController
 from ehas.validation import in_range, integer_at_least, non_negative, positive
 
 __all__ = [
@@ -680,11 +679,12 @@ class RMPCController:
         return force_block(self)
 
 
-class SpoolRMPCController(CasadiLawController):
+class SpoolRMPCController:
     """The spool-level full-car RMPC on the EH plant: valve commands from the 22 states.
 
-    A :class:`~ehas.solvers.protocol.LawController` (no force loop; simulate it directly on
-    ``Plant(params, "eh")``).  The command is saturated by the valve model itself.
+    A :class:`~ehas.solvers.protocol.ControllerDesign` whose :meth:`block` is a controller
+    block (no force loop; simulate it directly on ``Plant(params, "eh")``).  The command is
+    saturated by the valve model itself.
 
     Parameters
     ----------

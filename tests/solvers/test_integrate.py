@@ -23,7 +23,6 @@ from ehas.solvers.integrate import (
     simulate,
     state_scales,
 )
-from ehas.solvers.protocol import Measurement
 
 SEED = load_preset("seed")
 WHEELBASE = SEED.vehicle.wheelbase
@@ -41,19 +40,21 @@ def law_block(name: str, n_states: int, fn) -> Block:
                         [Signal("command", 4, "N")], lambda x, q: fn(x))
 
 
-class NanCommand:
-    """A Python controller of the transitional step(t, Measurement) protocol (adapted by
-    legacy_block) that returns NaN from its third sample on."""
+class NanCommand(PythonBlock):
+    """A Python controller block that returns NaN from its third sample on."""
 
-    name = "nan-maker"
-    sample_time = 1e-3
-
-    def reset(self, plant_state0: np.ndarray) -> None:
+    def __init__(self, n_states: int) -> None:
+        super().__init__("nan-maker", 1e-3,
+                         [Signal("plant_state", n_states, "-"), Signal("road", 4, "m")],
+                         [Signal("command", 4, "-")])
         self.calls = 0
 
-    def step(self, t: float, measurement: Measurement) -> np.ndarray:
+    def reset(self) -> None:
+        self.calls = 0
+
+    def step(self, x: np.ndarray, *u: np.ndarray) -> tuple[np.ndarray, ...]:
         self.calls += 1
-        return np.full(4, np.nan) if self.calls >= 3 else np.zeros(4)
+        return x, np.full(4, np.nan) if self.calls >= 3 else np.zeros(4)
 
 
 def test_compiled_and_python_loops_agree() -> None:
@@ -138,7 +139,7 @@ def test_nan_command_from_a_python_controller_stops() -> None:
     plant = Plant(SEED, "ideal")
     road = bump_road(20 / 3.6, 1.0, 1e-4, WHEELBASE)
     with pytest.raises(SimulationError) as info:
-        simulate(plant, NanCommand(), road)
+        simulate(plant, NanCommand(plant.n_states), road)
     msg = str(info.value)
     # The third sample is at t = 2 ms.
     assert "'nan-maker'" in msg and "t = 0.0020 s" in msg and "nan" in msg
