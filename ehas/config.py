@@ -32,6 +32,12 @@ from pathlib import Path
 from typing import Any
 
 from ehas.design.fullcar.rmpc import FullCarDesign
+from ehas.design.fullcar.rmpc_paper import (
+    FORCE_OUTPUTS,
+    PAPER_OUTPUTS,
+    default_design,
+    paper_design,
+)
 from ehas.errors import ParameterError
 from ehas.models.params import DEFAULT_PRESET, SuspensionParams, load_preset, params_from_mapping
 from ehas.registry import check_scenario, parse_controller
@@ -65,6 +71,7 @@ COMPARED: tuple[str, ...] = ("passive", "skyhook", "lqr", "rmpc", "rmpc-nominal"
 actuators, and every active one with ideal actuators too."""
 
 OUTPUT_SETS: Mapping[str, tuple[str, ...]] = {
+    "paper": PAPER_OUTPUTS + FORCE_OUTPUTS,
     "default": ("z", "theta", "phi", "deflection_1", "deflection_2", "deflection_3",
                 "deflection_4"),
     "deflections": ("deflection_1", "deflection_2", "deflection_3", "deflection_4"),
@@ -230,6 +237,9 @@ class CheckSettings:
     """Operating region, symmetric about rest, over [x (14); q (4)]: z [m], θ, φ [rad],
     z_ui [m], ż [m/s], θ̇, φ̇ [rad/s], ż_ui [m/s], road heights [m].  The velocity ranges
     match the default FLS ranges; the road range is the bump height (3 cm)."""
+    force_half_width: float = 3000.0
+    """Half-width of the operating region over the held forces U [N] of a force-rate design
+    (its law's state is [x; U]): about the largest force of the default design on the bump."""
     trajectory_duration: float = 3.0
     """Length of each Lyapunov trajectory run [s]."""
     trajectory_x0: tuple[float, float, float] = (0.02, 0.01, 0.01)
@@ -289,8 +299,8 @@ class CheckSettings:
         if not all(0 < v < 1 for v in self.ranges):
             raise ParameterError(f"CheckSettings.ranges: got {self.ranges!r}; allowed: four "
                                  "relative half-ranges in (0, 1)")
-        for name in ("trajectory_duration", "lmi_s_max", "lmi_tol", "cond_limit",
-                     "stroke_limit", "tyre_rms_limit", "bump_tyre_factor"):
+        for name in ("force_half_width", "trajectory_duration", "lmi_s_max", "lmi_tol",
+                     "cond_limit", "stroke_limit", "tyre_rms_limit", "bump_tyre_factor"):
             v = getattr(self, name)
             if isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v)
                                            and v > 0):
@@ -325,8 +335,9 @@ class Configuration:
 
     study: StudyConfig = field(default_factory=StudyConfig)
     """Parameters, scenarios, durations, numerics (``[params]`` and ``[study]``)."""
-    design: FullCarDesign = field(default_factory=FullCarDesign)
-    """The force-level full-car RMPC design (``[design]``)."""
+    design: FullCarDesign = field(default_factory=default_design)
+    """The full-car RMPC design (``[design]``; default the force-rate design on the paper's
+    outputs, :func:`~ehas.design.fullcar.rmpc_paper.paper_design`)."""
     robust: bool = True
     """Check the law with the FLS and robust terms (``rmpc``) or without
     (``rmpc-nominal``)."""
@@ -432,7 +443,7 @@ def _outputs(value: object, source: str) -> tuple[str, ...]:
                          "set or a non-empty list of output names")
 
 
-_DESIGN_KEYS = {"horizon", "control_order", "outputs", "robust", "output_weights",
+_DESIGN_KEYS = {"level", "horizon", "control_order", "outputs", "robust", "output_weights",
                 "input_weight", "relative_degrees"}
 
 
@@ -442,8 +453,20 @@ def design_from_table(table: Mapping[str, Any], *, source: str = "[design]"
     if not isinstance(table, Mapping):
         raise ParameterError(f"{source}: [design] must be a table, got {table!r}")
     _unknown(table, _DESIGN_KEYS, "design", source)
-    outputs = _outputs(table.get("outputs", "default"), source)
-    kwargs: dict[str, Any] = {"outputs": outputs}
+    # no [design] table: the default design; a table without ``level``: the force level
+    if not table:
+        return default_design(), True, None
+    level = table.get("level", "force")
+    if level not in ("force", "force-rate"):
+        raise ParameterError(f"{source}: design.level = {level!r}; allowed: 'force', "
+                             "'force-rate'")
+    paper = paper_design()
+    outputs = _outputs(table.get("outputs", "paper" if level == "force-rate" else "default"),
+                       source)
+    kwargs: dict[str, Any] = {"outputs": outputs, "level": level}
+    if level == "force-rate" and outputs == paper.outputs:
+        kwargs.update(horizon=paper.horizon, control_order=paper.control_order,
+                      output_weights=paper.output_weights, input_weight=paper.input_weight)
     if "horizon" in table:
         kwargs["horizon"] = _number(f"{source}: design.horizon", table["horizon"], 0.0,
                                     MAX_HORIZON, "s")
@@ -463,7 +486,8 @@ def design_from_table(table: Mapping[str, Any], *, source: str = "[design]"
             raise ParameterError(f"{source}: design.output_weights = {weights!r}; allowed: a "
                                  f"list of {len(outputs)} numbers >= 0")
         kwargs["output_weights"] = tuple(weights)
-    elif outputs != OUTPUT_SETS["default"]:
+    elif outputs not in (OUTPUT_SETS["default"], paper.outputs) or (
+            level == "force" and outputs == paper.outputs):
         kwargs["output_weights"] = None
     robust = table.get("robust", True)
     if not isinstance(robust, bool):

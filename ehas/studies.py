@@ -59,11 +59,12 @@ from ehas.design.codegen import (
     verify,
 )
 from ehas.design.fopid import FOPID
-from ehas.design.fullcar.baselines import LQR, stationary_rms
+from ehas.design.fullcar.baselines import LQR, TUNED_LQR_WEIGHTS, stationary_rms
 from ehas.design.fullcar.force_fopid import default_force_fopid
 from ehas.design.fullcar.force_loop import ForceFeedback, PIForceLoop, for_plant
 from ehas.design.fullcar.mpc import QPMPCController
 from ehas.design.fullcar.rmpc import RMPCController
+from ehas.design.fullcar.rmpc_paper import PaperRMPCController
 from ehas.errors import CodegenError, ParameterError
 from ehas.limits import mark_limits
 from ehas.metrics import ride_metrics
@@ -286,7 +287,7 @@ def run_one(controller: ControllerSpec, scenario: str, config: StudyConfig | Non
     """
     config = config or StudyConfig()
     registry.check_scenario(scenario)
-    is_bump = scenario == "bump"
+    is_bump = scenario.startswith("bump")
     speed = check_speed(speed_kmh if speed_kmh is not None else (
         config.bump_speed_kmh if is_bump else config.iso_speed_kmh), "speed_kmh")
     length = check_duration(duration if duration is not None else (
@@ -427,7 +428,8 @@ def lqr_bound(config: StudyConfig, scenario: str) -> dict[str, float] | None:
     """The LQR stationary RMS (the yardstick) on an ISO scenario, ``None`` for others."""
     if not (scenario.startswith("iso-") and registry.SCENARIOS.is_builtin(scenario)):
         return None
-    lqr = LQR(config.params, sample_time=config.control_dt, discrete=False)
+    # the same weights as the compared ``lqr`` (ehas.builtins)
+    lqr = LQR(config.params, TUNED_LQR_WEIGHTS, sample_time=config.control_dt, discrete=False)
     rms = stationary_rms(config.params, lqr.gain, scenario.split("-", 1)[1],
                          config.iso_speed_kmh / 3.6)
     return {k: rms[k] for k in ("rms_heave_acc", "rms_pitch_acc", "rms_roll_acc")}
@@ -610,15 +612,22 @@ def _law_state_names(outer: Any, inner: Any, n_states: int) -> list[str]:
     elif inner is not None:
         inner_names = [f"force_loop[{k}]" for k in range(np.asarray(inner.initial_state()).size)]
     n_outer = n_states - len(inner_names)
-    robust = outer.robust_law if isinstance(outer, RMPCController) else None
+    rmpc = outer if isinstance(outer, (RMPCController, PaperRMPCController)) else None
+    robust = None if rmpc is None else rmpc.robust_law
     outer_names: list[str] = []
-    if robust is not None and robust.n_adaptive_states == n_outer:
+    # a force-rate RMPC (ehas.design.fullcar.rmpc_paper) carries its four held forces first
+    held = 4 if rmpc is not None and rmpc.design.level == "force-rate" else 0
+    if held:
+        outer_names += [f"held_force.{corner}" for corner in _CORNERS]
+    if robust is not None and robust.n_adaptive_states == n_outer - held:
         m = len(robust.P_matrices)
         if robust.use_fls:
             outer_names += [f"fls_weight.channel{i}.rule{j}" for i in range(m)
                             for j in range(robust.n_rules)]
         if robust.use_robust:
             outer_names += [f"robust_gain.channel{i}" for i in range(m)]
+    elif robust is None and held and n_outer == held:
+        pass
     else:
         outer_names = [f"force_law_state[{k}]" for k in range(max(n_outer, 0))]
     names = outer_names + inner_names

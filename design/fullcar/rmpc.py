@@ -41,6 +41,12 @@ can still pass flow).  The limit is stored in :attr:`FullCarRMPC.force_limit`.
 
 Default tuning
 --------------
+The ``rmpc`` and ``rmpc-nominal`` controllers of the workbench use the force-rate design on
+the paper's outputs (:func:`ehas.design.fullcar.rmpc_paper.paper_design`, chosen by
+measurement: ``docs/design/rmpc-paper.md``).  :class:`FullCarDesign`'s own defaults, the
+displacement design below, stay available as a named option
+(:func:`ehas.design.fullcar.rmpc_paper.displacement_design`).
+
 The defaults of :class:`FullCarDesign` come from ``benchmarks/tune_rmpc_defaults.py``: a
 search over (T, Q, R) with the outputs z, θ, φ and the four deflections, on the bump test
 (20 km/h) and the ISO-C road (72 km/h, 20 s, seed 0) with ideal actuators.  It minimises the
@@ -95,7 +101,7 @@ import numpy as np
 
 from ehas.design.fullcar.force_loop import BODY_STATE, FORCE, force_block, force_law_function
 from ehas.design.fuzzy import FuzzySettings, RobustRMPCLaw, build_robust_law
-from ehas.design.lie import ControlAffineSystem
+from ehas.design.lie import ControlAffineSystem, dynamic_extension
 from ehas.design.rmpc import RMPCLaw, derive_rmpc
 from ehas.errors import ParameterError
 from ehas.models.params import SuspensionParams
@@ -140,10 +146,13 @@ OUTPUT_CHOICES: tuple[str, ...] = (
     "heave_acc", "pitch_acc", "roll_acc",
     "z_u1", "z_u2", "z_u3", "z_u4",
     "tyre_deflection_1", "tyre_deflection_2", "tyre_deflection_3", "tyre_deflection_4",
+    "force_1", "force_2", "force_3", "force_4",
 )
 """Outputs the full-car design accepts: body displacements [m, rad], suspension deflections
 z_i − z_ui [m], body accelerations [m/s², rad/s²] (relative degree 0 at the force level),
-wheel heights [m] and tyre deflections z_ui − q_i [m]."""
+wheel heights [m], tyre deflections z_ui − q_i [m] and the actuator forces U_i [N] (relative
+degree 0 at the force level, 1 at the force-rate level, where weighting them penalises the
+predicted force over the horizon as R does at the force level)."""
 
 DEFAULT_OUTPUTS: tuple[str, ...] = OUTPUT_CHOICES[:7]
 """The default outputs of docs/theory/equations.md §4: z, θ, φ and the four deflections."""
@@ -166,8 +175,12 @@ _TUNED_R = 5.35e-5
 class FullCarDesign:
     """Choices of the full-car RMPC design (defaults: the tuned force-level design)."""
 
-    level: Literal["force", "spool"] = "force"
-    """``"force"``: inputs the actuator forces U [N] on the 14-state car (the default).
+    level: Literal["force", "force-rate", "spool"] = "force"
+    """``"force"``: inputs the actuator forces U [N] on the 14-state car.
+    ``"force-rate"``: the same car dynamically extended
+    (:func:`~ehas.design.lie.dynamic_extension`): the forces become states and the decision
+    input is their rate U̇ [N/s], so every relative degree grows by one (the paper's design,
+    :mod:`ehas.design.fullcar.rmpc_paper`).
     ``"spool"``: inputs the valve commands of the EH plant (22 states)."""
 
     outputs: tuple[str, ...] = DEFAULT_OUTPUTS
@@ -199,9 +212,9 @@ class FullCarDesign:
     """Damping ratio below which a closed-loop or error-dynamics mode is reported (warned)."""
 
     def __post_init__(self) -> None:
-        if self.level not in ("force", "spool"):
+        if self.level not in ("force", "force-rate", "spool"):
             raise ParameterError(f"FullCarDesign.level: got {self.level!r}; allowed: "
-                                 "'force', 'spool'")
+                                 "'force', 'force-rate', 'spool'")
         outs = tuple(self.outputs)
         if not outs:
             raise ParameterError("FullCarDesign.outputs: got an empty tuple; allowed: at least "
@@ -273,11 +286,12 @@ def _output_expressions(car: FullCar, xb: ca.SX, force: ca.SX, q: ca.SX,
         table[f"deflection_{i + 1}"] = defl[i]
         table[f"z_u{i + 1}"] = xb[3 + i]
         table[f"tyre_deflection_{i + 1}"] = xb[3 + i] - q[i]
+        table[f"force_{i + 1}"] = force[i]
     return ca.vertcat(*[table[n] for n in names])
 
 
 def fullcar_system(params: SuspensionParams, outputs: Sequence[str] = DEFAULT_OUTPUTS,
-                   level: Literal["force", "spool"] = "force", *,
+                   level: Literal["force", "force-rate", "spool"] = "force", *,
                    small_angle: bool = True) -> ControlAffineSystem:
     """The full car as a control-affine system for the RMPC engine.
 
@@ -287,9 +301,10 @@ def fullcar_system(params: SuspensionParams, outputs: Sequence[str] = DEFAULT_OU
         Vehicle (and, for ``level="spool"``, hydraulic) parameters.
     outputs : sequence of str
         Names from :data:`OUTPUT_CHOICES`.
-    level : {"force", "spool"}
-        ``"force"``: x = the 14 body states, u = forces U [N].  ``"spool"``: x = the 22 states
-        of the EH plant, u = valve commands [A or normalised].
+    level : {"force", "force-rate", "spool"}
+        ``"force"``: x = the 14 body states, u = forces U [N].  ``"force-rate"``: the force
+        level dynamically extended, x = [14 body states; U (4)], u = U̇ [N/s].  ``"spool"``:
+        x = the 22 states of the EH plant, u = valve commands [A or normalised].
     small_angle : bool
         Small-angle corner kinematics (the linear design model) or exact ``sin``.
 
@@ -299,6 +314,9 @@ def fullcar_system(params: SuspensionParams, outputs: Sequence[str] = DEFAULT_OU
         With p = the road heights q [m] under the four wheels.
     """
     design = FullCarDesign(level=level, outputs=tuple(outputs), output_weights=None)
+    if design.level == "force-rate":
+        return dynamic_extension(fullcar_system(params, outputs, "force",
+                                                small_angle=small_angle), name="force")
     if design.level == "force":
         car = FullCar(params.vehicle, small_angle=small_angle)
         x, u, q = car.x, car.u, car.q
@@ -492,6 +510,10 @@ def rmpc_fullcar(params: SuspensionParams, design: FullCarDesign | None = None, 
     design = FullCarDesign() if design is None else design
     if not isinstance(design, FullCarDesign):
         raise ParameterError(f"design: got {type(design).__name__}; allowed: FullCarDesign")
+    if design.level == "force-rate":
+        raise ParameterError("design.level: got 'force-rate'; allowed here: 'force', 'spool' "
+                             "(derive a force-rate design with "
+                             "ehas.design.fullcar.rmpc_paper.rmpc_paper)")
     if not isinstance(params, SuspensionParams):
         raise ParameterError(f"params: got {type(params).__name__}; allowed: SuspensionParams")
     dt = positive("", "sample_time", sample_time, unit="s")

@@ -15,7 +15,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ehas.design.fullcar.baselines import LQR
+from ehas.design.fullcar.baselines import LQR, TUNED_LQR_WEIGHTS
 from ehas.solvers.block import CasadiBlock, PythonBlock, Signal
 
 BODY_UNITS = ("m", "rad", "rad", "m", "m", "m", "m",
@@ -24,7 +24,7 @@ BODY_UNITS = ("m", "rad", "rad", "m", "m", "m", "m",
 
 def lqr_block(config, plant) -> CasadiBlock:
     """The built-in LQR's gain as a force-law block ``(body_state, road) -> force``."""
-    gain = LQR(config.params, sample_time=config.control_dt).gain
+    gain = LQR(config.params, TUNED_LQR_WEIGHTS, sample_time=config.control_dt).gain
     x = ca.SX.sym("x", 0)
     xb = ca.SX.sym("body_state", 14)
     q = ca.SX.sym("road", 4)

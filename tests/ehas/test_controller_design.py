@@ -16,7 +16,13 @@ from ehas.models.road import bump_road
 from ehas.solvers.block import Block
 from ehas.solvers.integrate import simulate
 from ehas.solvers.protocol import ControllerDesign
-from ehas.studies import StudyConfig, build_controller
+from ehas.studies import (
+    StudyConfig,
+    _force_feedback,
+    _law_state_names,
+    build_controller,
+    resolve_controller,
+)
 
 SEED = load_preset("seed")
 
@@ -63,3 +69,21 @@ def test_old_step_protocol_is_refused_with_a_typed_error() -> None:
         build_controller(OldStepController(), StudyConfig())
     # a Block still runs
     assert simulate(plant, for_plant(Passive(), plant), road, duration=0.01).states.size > 0
+
+
+@pytest.mark.parametrize("name, held, adaptive", [("rmpc-nominal", 4, 0), ("skyhook", 0, 0)])
+def test_law_state_names_know_the_design_and_the_force_loop(name: str, held: int,
+                                                            adaptive: int) -> None:
+    # The exported README names every law state: the force-rate RMPC's four held forces,
+    # then the FOPID force loop, per corner 2·(len(sos_i) + len(sos_d)) + 1 states (integral
+    # and derivative filters, anti-windup memory); recognised by isinstance, not probing.
+    config = StudyConfig()
+    outer, plant, _ = resolve_controller(name, config)
+    inner = _force_feedback(config, plant)
+    ctrl, _ = build_controller(name, config, outer=outer, plant=plant)
+    names = _law_state_names(outer, inner, ctrl.initial_state().size)
+    per_corner = 2 * (len(inner.sos_i) + len(inner.sos_d)) + 1
+    assert [n for n in names if n.startswith("held_force.")] == [
+        f"held_force.{c}" for c in ("FL", "FR", "RL", "RR")][:held]
+    assert sum(n.startswith("force_loop.") for n in names) == 4 * per_corner
+    assert len(names) == held + adaptive + 4 * per_corner == ctrl.initial_state().size
