@@ -39,6 +39,7 @@ from ehas.design.codegen._common import (
 from ehas.design.codegen.folders import prepare_export_dir, write_file
 from ehas.design.codegen.verify import DOUBLE_RTOL, float_rtol
 from ehas.errors import CodegenError, ParameterError
+from ehas.solvers.block import Block, Signal
 
 __all__ = ["ExportSettings", "SignalDoc", "ExportResult", "export_c", "law_function",
            "silence_unused_parameters"]
@@ -352,8 +353,8 @@ def law_function(law: Any) -> tuple[ca.Function, np.ndarray | None,
     """
     if isinstance(law, ca.Function):
         return law, None, None, None
-    if hasattr(law, "step_function") and hasattr(law, "exportable"):
-        name = getattr(law, "name", type(law).__name__)
+    if isinstance(law, Block):
+        name = law.name
         if not law.exportable:
             raise CodegenError(
                 f"block {name!r} ({type(law).__name__}) is not exportable: it steps in "
@@ -373,14 +374,13 @@ def law_function(law: Any) -> tuple[ca.Function, np.ndarray | None,
         "exportable Block (ehas.solvers.block)")
 
 
-def _signal_docs(signals: Sequence[Any]) -> list[SignalDoc]:
+def _signal_docs(signals: Sequence[Signal]) -> list[SignalDoc]:
     docs: list[SignalDoc] = []
     for sig in signals:
         size = int(sig.size)
         if size == 0:
             continue
-        labels = getattr(sig, "labels", None)
-        units = getattr(sig, "units", None)
+        labels, units = sig.labels, sig.units
         if units is None and labels is None:
             docs.append(SignalDoc(sig.name, size, sig.unit, sig.name))
             continue
