@@ -29,13 +29,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from ehas.errors import CodegenError, DesignError, EhasError, ParameterError, SimulationError
+from ehas.solvers.atomic import check_output_dir
 from ehas.sweep import cli as sweep_cli
+from ehas.workers import RunsInterrupted
 
 __all__ = ["main", "build_parser"]
 
@@ -78,7 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--plot", metavar="DIR",
                      help="write PNG figures to DIR, named CONTROLLER_SCENARIO_*.png, with "
                      "the passive car for reference")
-    sim.add_argument("--save", metavar="FILE", help="save the run as .npz")
+    sim.add_argument("--save", metavar="FILE|DIR", help="save the run as .npz (into DIR as "
+                     "CONTROLLER_SCENARIO.npz when DIR is a folder or ends with /)")
 
     cmp_ = sub.add_parser("compare", help="the main job: compare every controller",
                           description="Derive the controllers, run each on the bump test and "
@@ -167,6 +172,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         check_speed(args.speed, "--speed")
     if args.duration is not None:
         check_duration(args.duration, "--duration")
+    plot_dir = check_output_dir(args.plot, option="--plot") if args.plot else None
+    save_path = _save_target(args.save, args.controller, args.scenario) if args.save else None
     progress = _progress(args)
     # the passive car on the same road: the bump's road-holding limit and the plots' reference
     need_passive = args.controller != "passive" and (bool(args.plot) or
@@ -174,7 +181,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     progress.plan(2 if need_passive else 1, "simulate")
     with progress.stage(f"simulate {args.controller} on {args.scenario}"):
         outcome = studies.run_one(args.controller, args.scenario, config,
-                                  speed_kmh=args.speed, duration=args.duration)
+                                  speed_kmh=args.speed, duration=args.duration,
+                                  speed_field="--speed" if args.speed is not None else None,
+                                  duration_field="--duration" if args.duration is not None
+                                  else None)
+    if save_path is not None:  # the run first, then the figures
+        outcome.result.save(save_path, option="--save")
     passive = outcome
     if need_passive:
         with progress.stage(f"simulate passive on {args.scenario} (reference)"):
@@ -189,8 +201,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.plot:
         from ehas.report import plot_psd, plot_time_histories
 
-        out = Path(args.plot)
-        out.mkdir(parents=True, exist_ok=True)
+        out = plot_dir
         stem = _file_stem(args.controller, args.scenario)
         runs = {"passive": passive, args.controller: outcome}
         active = [] if args.controller == "passive" else [args.controller]
@@ -203,20 +214,39 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
                                 title=f"{args.controller} on {args.scenario}: body "
                                       "accelerations")
         _plot_strokes_forces(outcome, stem, out)
-    if args.save:
-        outcome.result.save(args.save)
     if args.json:
         doc = {"controller": args.controller, "scenario": args.scenario,
                "metrics": {k: (v if isinstance(v, bool | list) or v is None else float(v))
                            for k, v in metrics.items()},
-               "meta": run_meta(params=config.params.name, seed=config.seed)}
-        print(json.dumps(doc, indent=2))
+               "meta": run_meta(params=config.params.name, seed=config.seed,
+                                run=studies.run_record(outcome))}
+        print(json.dumps(doc, indent=2, allow_nan=False))
     else:
         print(f"{args.controller} on {args.scenario} ({config.params.name} parameters)")
         print(format_metrics(metrics))
         state = "ok" if verdict.limits_ok else "BROKEN: " + ", ".join(verdict.broken_limits)
         print(f"{'limits':28s} {state}")
     return 0
+
+
+def _save_target(save: str, controller: str, scenario: str) -> Path:
+    """The ``.npz`` file of ``--save``: inside the folder when it names a folder (an
+    existing one, or a path ending in ``/``), else the file itself (``.npz`` appended when
+    missing).  Its folder is checked writable before the run."""
+
+    if save == "":
+        raise ParameterError("--save = '': allowed: a file or folder path")
+    path = Path(save)
+    if path.is_dir() or save.endswith(("/", "\\")):
+        folder = check_output_dir(path, option="--save")
+        stem = "".join(ch if ch.isalnum() or ch in "-_" else "_"
+                       for ch in f"{controller}_{scenario}")
+        return folder / f"{stem}.npz"
+    check_output_dir(path.parent if str(path.parent) else ".", option="--save")
+    target = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
+    if target.exists() and not target.is_file():
+        raise ParameterError(f"--save = '{save}': '{target}' exists and is not a file")
+    return target
 
 
 def _file_stem(controller: str, scenario: str) -> str:
@@ -230,6 +260,8 @@ def _plot_strokes_forces(outcome: Any, stem: str, out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from ehas.report import save_figure
+
     r = outcome.result
     for key, label in (("strokes", "stroke [m]"), ("forces", "actuator force [N]")):
         fig, ax = plt.subplots(figsize=(8, 3.4))
@@ -241,14 +273,17 @@ def _plot_strokes_forces(outcome: Any, stem: str, out: Path) -> None:
         ax.grid(alpha=0.3)
         fig.legend(fontsize=7, loc="outside right center", frameon=False)
         fig.set_layout_engine("constrained")
-        fig.savefig(out / f"{stem}_{key}.png", dpi=110)
-        plt.close(fig)
+        try:
+            save_figure(fig, out / f"{stem}_{key}.png", option="--plot")
+        finally:
+            plt.close(fig)
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     from ehas import studies
     from ehas.config import load_config
 
+    out_dir = check_output_dir(args.out, option="--out")  # before any work ('' is refused)
     config = load_config(args.config).study
     changes: dict[str, object] = {}
     if args.controllers:
@@ -261,8 +296,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         changes["iso_duration"] = args.iso_duration
     if changes:
         config = config.replace(**changes)
-    doc, text = studies.compare_and_report(config, Path(args.out), _progress(args),
-                                           plots=not args.no_plots)
+    doc, text = studies.compare_and_report(config, out_dir, _progress(args),
+                                           plots=not args.no_plots, option="--out")
     _warn_limits({s: v["controllers"] for s, v in doc["scenarios"].items()})
     if args.json:
         print(json.dumps(doc, indent=2, allow_nan=False))
@@ -317,23 +352,53 @@ _COMMANDS = {"simulate": _cmd_simulate, "compare": _cmd_compare, "check": _cmd_c
              "codegen": _cmd_codegen, **sweep_cli.COMMANDS}
 
 
+def _terminate(signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``ehas`` console script; returns the exit code."""
+    """Entry point of the ``ehas`` console script; returns the exit code.
+
+    SIGTERM is handled as SIGINT: the command stops, writes what has finished (``compare``)
+    and exits with 130 and one line.
+    """
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        return _main(argv)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     try:
         args = build_parser().parse_args(argv)
         return _COMMANDS[args.command](args)
+    except KeyboardInterrupt as exc:
+        name = str(exc) or "SIGINT"
+        print(f"ehas: interrupted by {name}", file=sys.stderr)
+        return 130
     except _UsageError as exc:
         print(str(exc), file=sys.stderr)
         return 2
     except ParameterError as exc:
-        print(f"ehas: error: {exc}", file=sys.stderr)
+        print(f"ehas: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except RunsInterrupted as exc:
+        print(f"ehas: {exc}; the finished runs are in results.json", file=sys.stderr)
+        return 130
     except (SimulationError, DesignError, CodegenError) as exc:
-        print(f"ehas: {type(exc).__name__}: {exc}", file=sys.stderr)
+        print(f"ehas: {type(exc).__name__}: {_one_line(exc)}", file=sys.stderr)
         return 1
     except EhasError as exc:  # pragma: no cover - every EhasError is one of the above
         print(f"ehas: {exc}", file=sys.stderr)
         return 1
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
 
 
 if __name__ == "__main__":  # pragma: no cover

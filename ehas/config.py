@@ -179,6 +179,9 @@ class StudyConfig:
     processes: int = 2
     """Worker processes of :func:`ehas.studies.compare` (runs are independent; 1 runs
     in-process)."""
+    memory_budget_mb: float = 4096.0
+    """Largest estimated memory of one run [MiB]; a run above it is refused before it
+    starts (:mod:`ehas.budget`, ``docs/howto/robust-runs.md``)."""
     compile: str = "auto"
     """Closed-loop code: ``"auto"`` (native code when a C compiler exists), ``"native"`` or
     ``"vm"`` (CasADi virtual machine: no compile, about 3x slower per simulated second;
@@ -209,6 +212,7 @@ class StudyConfig:
         SimulationSettings(plant_dt=self.plant_dt, control_dt=self.control_dt,
                            compile=self.compile)
         _integer("study.processes", self.processes, 1, 256)
+        _number("study.memory_budget_mb", self.memory_budget_mb, 0.0, 1e9, "MiB")
 
     @property
     def simulation(self) -> SimulationSettings:

@@ -35,12 +35,14 @@ from typing import Any
 import numpy as np
 
 from ehas.metrics import METRIC_NAMES, percent_change
+from ehas.solvers.atomic import atomic_write, write_text
 
 __all__ = ["results_dict", "peak_table", "detail_table", "write_report", "write_json",
            "plot_time_histories", "plot_reductions", "plot_psd", "plot_rms_bars",
            "run_meta", "plots_enabled", "format_metrics", "summary_block", "paper_block",
            "write_compare_report", "markdown_to_html", "write_html", "PAPER_TABLE4",
-           "PALETTE", "pick_controllers", "headline_keys", "is_random_road"]
+           "PALETTE", "pick_controllers", "headline_keys", "is_random_road", "save_figure",
+           "clean_json", "change_or_none"]
 
 PEAK_KEYS = ("peak_heave_acc", "peak_pitch_acc", "peak_roll_acc")
 RMS_KEYS = ("rms_heave_acc", "rms_pitch_acc", "rms_roll_acc")
@@ -93,10 +95,42 @@ def results_dict(metrics: Mapping[str, Mapping[str, Mapping[str, Any]]],
             "meta": dict(meta)}
 
 
-def write_json(doc: Mapping[str, Any], path: str | Path) -> Path:
-    path = Path(path)
-    path.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
-    return path
+def write_json(doc: Mapping[str, Any], path: str | Path, *, option: str = "--out") -> Path:
+    """Write ``doc`` as JSON (no NaN) through a temporary file and an atomic rename."""
+    return write_text(path, json.dumps(doc, indent=2, allow_nan=False) + "\n", option=option)
+
+
+def save_figure(fig: Any, path: Path, *, option: str = "--out") -> Path:
+    """Save a matplotlib figure as PNG through a temporary file and an atomic rename."""
+    return atomic_write(path, lambda handle: fig.savefig(handle, format="png", dpi=110),
+                        option=option)
+
+
+def change_or_none(value: Any, reference: Any) -> float | None:
+    """The % change against ``reference``, or None where it is undefined (a metric that
+    does not apply, or a zero reference: e.g. passive on a road that never excites it)."""
+    if value is None or reference is None or reference == 0:
+        return None
+    return percent_change(value, reference)
+
+
+def clean_json(value: Any) -> Any:
+    """``value`` as plain JSON: numpy scalars and arrays as Python numbers and lists,
+    non-finite floats as None, mappings and sequences element by element, anything else
+    as its text."""
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    if isinstance(value, int | float | np.integer | np.floating):
+        return _clean(value)
+    if value is None or isinstance(value, str):
+        return value
+    if isinstance(value, np.ndarray):
+        return clean_json(value.tolist())
+    if isinstance(value, Mapping):
+        return {str(k): clean_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [clean_json(v) for v in value]
+    return str(value)
 
 
 def _fmt(key: str, value: Any) -> str:
@@ -296,8 +330,10 @@ def plot_time_histories(results: Mapping[str, Any], scenario: str, out_dir: Path
     fig.legend(handles, labels, loc="outside right center", fontsize=8, frameon=False)
     fig.set_layout_engine("constrained")
     path = out_dir / (filename or f"{_file_part(scenario)}_body_acc.png")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, path)
+    finally:
+        plt.close(fig)
     return [path]
 
 
@@ -351,8 +387,10 @@ def plot_psd(results: Mapping[str, Any], scenario: str, out_dir: Path,
     fig.legend(handles, labels, loc="outside right center", fontsize=8, frameon=False)
     fig.set_layout_engine("constrained")
     path = out_dir / (filename or f"{_file_part(scenario)}_psd.png")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, path)
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -378,8 +416,10 @@ def plot_rms_bars(metrics: Mapping[str, Mapping[str, Any]], scenario: str, out_d
     fig.suptitle(f"{scenario}: RMS body accelerations (hatched: ideal actuators)", fontsize=10)
     fig.set_layout_engine("constrained")
     path = out_dir / (filename or f"{_file_part(scenario)}_rms.png")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, path)
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -398,8 +438,8 @@ def plot_reductions(metrics: Mapping[str, Mapping[str, Any]], scenario: str, out
     x = np.arange(len(names))
     shades = ("#0072B2", "#E69F00", "#009E73")
     for j, key in enumerate(keys):
-        values = [percent_change(metrics[n][key], ref[key]) if metrics[n].get(key) is not None
-                  else 0.0 for n in names]
+        values = [np.nan if (c := change_or_none(metrics[n].get(key), ref.get(key))) is None
+                  else c for n in names]
         ax.bar(x + j * width, values, width, label=key, color=shades[j % 3])
     ax.axhline(0, color="k", lw=0.8)
     ax.set_xticks(x + width * (len(keys) - 1) / 2, names, rotation=20, fontsize=8)
@@ -410,8 +450,10 @@ def plot_reductions(metrics: Mapping[str, Mapping[str, Any]], scenario: str, out
     fig.legend(loc="outside right center", fontsize=8, frameon=False)
     fig.set_layout_engine("constrained")
     path = out_dir / f"{_file_part(scenario)}_reductions.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, path)
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -538,8 +580,8 @@ def summary_block(metrics: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> str
             continue
         best = []
         for k in headline_keys(s):
-            cands = [(percent_change(m[k], ref[k]), c) for c, m in metrics[s].items()
-                     if c != "passive" and m.get(k) is not None and ref.get(k)]
+            cands = [(change, c) for c, m in metrics[s].items() if c != "passive"
+                     and (change := change_or_none(m.get(k), ref.get(k))) is not None]
             if cands:
                 value, c = min(cands)
                 best.append(f"{k.split('_')[1]} `{c}` {value:+.1f} %")
@@ -680,8 +722,7 @@ def markdown_to_html(text: str, *, title: str, base: Path | None = None,
 def write_html(path: str | Path, markdown: str, *, title: str) -> Path:
     """Write ``markdown`` as one self-contained HTML file (images embedded)."""
     path = Path(path)
-    path.write_text(markdown_to_html(markdown, title=title, base=path.parent), encoding="utf-8")
-    return path
+    return write_text(path, markdown_to_html(markdown, title=title, base=path.parent))
 
 
 def write_compare_report(out_dir: Path, metrics: Mapping[str, Mapping[str, Mapping[str, Any]]],
@@ -711,6 +752,4 @@ def write_compare_report(out_dir: Path, metrics: Mapping[str, Mapping[str, Mappi
 
 def write_report(path: str | Path, title: str, sections: Sequence[str]) -> Path:
     """Write a Markdown report: a title and its sections."""
-    path = Path(path)
-    path.write_text(f"# {title}\n\n" + "\n\n".join(sections) + "\n", encoding="utf-8")
-    return path
+    return write_text(path, f"# {title}\n\n" + "\n\n".join(sections) + "\n")

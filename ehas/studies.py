@@ -9,9 +9,8 @@ A controller is given as
 * a **controller object**: a :class:`~ehas.solvers.block.Block`, either a force law
   ``(body_state, road) -> force`` (run through the force loop on the EH plant, alone on
   the ideal one) or a controller ``(plant_state, road[, road_ahead]) -> command``; a
-  design that gives its force-law block (``block()``: the built-in baselines and RMPC); a
-  plant-level controller with ``for_plant(plant, feedback)`` (the Python-loop QP-MPC); or
-  a controller of the transitional ``step(t, measurement)`` protocol.
+  design that gives its block (a :class:`~ehas.solvers.protocol.ControllerDesign` with
+  ``block()``: the built-in baselines, the RMPC and the spool-level RMPC).
 
 Whatever is given, the simulator gets one controller block
 (:func:`build_controller`).
@@ -27,9 +26,7 @@ the random-road speed and length.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import dataclasses
-import multiprocessing
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,7 +35,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ehas import registry, report
+from ehas import budget, registry, report
 from ehas.config import (
     COMPARED,
     StudyConfig,
@@ -59,10 +56,13 @@ from ehas.design.codegen import (
     prepare_export_dir,
     verify,
 )
+from ehas.design.fopid import FOPID
 from ehas.design.fullcar.baselines import LQR, TUNED_LQR_WEIGHTS, stationary_rms
 from ehas.design.fullcar.force_fopid import default_force_fopid
-from ehas.design.fullcar.force_loop import ForceFeedback, PIForceLoop, for_plant, force_block
+from ehas.design.fullcar.force_loop import ForceFeedback, PIForceLoop, for_plant
 from ehas.design.fullcar.mpc import QPMPCController
+from ehas.design.fullcar.rmpc import RMPCController
+from ehas.design.fullcar.rmpc_paper import PaperRMPCController
 from ehas.errors import CodegenError, ParameterError
 from ehas.limits import mark_limits
 from ehas.metrics import ride_metrics
@@ -70,9 +70,11 @@ from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
 from ehas.models.road import RoadProfile
 from ehas.progress import Progress
-from ehas.solvers.block import Block
+from ehas.solvers.atomic import check_output_dir
+from ehas.solvers.block import Block, CasadiBlock
 from ehas.solvers.integrate import SimulationResult, controller_law, simulate
-from ehas.solvers.protocol import CasadiLawController, Controller, legacy_block
+from ehas.solvers.protocol import ControllerDesign
+from ehas.workers import RunsInterrupted, run_pooled
 
 __all__ = ["StudyConfig", "CONTROLLER_NAMES", "SCENARIO_NAMES", "COMPARED", "ControllerSpec",
            "PlantSpec", "parse_controller", "make_road", "resolve_controller",
@@ -80,7 +82,7 @@ __all__ = ["StudyConfig", "CONTROLLER_NAMES", "SCENARIO_NAMES", "COMPARED", "Con
            "run_one", "compare", "compare_and_report", "RunOutcome", "metrics_of", "lqr_bound",
            "load_study_config", "Progress", "read_config", "study_config_from_mapping",
            "operating_samples", "export_controller", "closed_loop_equivalence",
-           "prepare_export_dir"]
+           "prepare_export_dir", "run_record", "run_records", "preflight"]
 
 CONTROLLER_NAMES: tuple[str, ...] = registry.controller_names()
 """The built-in controller names."""
@@ -149,40 +151,26 @@ FORCE_LAW_PORTS = (frozenset({"body_state", "road"}), ("force",))
 
 
 def _is_controller(obj: object) -> bool:
-    """A built controller: a block, a force-law design (``block()``), a plant-level
-    controller (``for_plant()``), or a controller of the transitional ``step`` protocol."""
-    return (isinstance(obj, Block) or callable(getattr(obj, "block", None))
-            or callable(getattr(obj, "for_plant", None))
-            or callable(getattr(obj, "force_law", None)) or isinstance(obj, Controller))
+    """A built controller: a block, or a design that gives its block."""
+    return isinstance(obj, (Block, ControllerDesign))
 
 
-def _on_plant(built: object, plant: Plant, config: StudyConfig, *, field: str) -> Block:
+def _on_plant(built: Block | ControllerDesign, plant: Plant, config: StudyConfig, *,
+              field: str) -> Block:
     """The controller block (``plant_state``, ``road`` -> ``command``) of a built
     controller on ``plant``: a force law runs through the force loop
     (:func:`~ehas.design.fullcar.force_loop.for_plant`), a controller block as it is."""
-    inner = None if plant.kind == "ideal" else _force_feedback(config, plant)
-    if isinstance(built, Block):
-        if (frozenset(built.input_names), built.output_names) == FORCE_LAW_PORTS:
-            return for_plant(built, plant, inner)
-        if built.output_names == ("command",) and {"plant_state", "road"} <= set(
-                built.input_names):
-            return built
-        raise ParameterError(f"{field}: block {built.name!r} has inputs "
-                             f"{list(built.input_names)} and outputs {list(built.output_names)};"
-                             " allowed: (body_state, road) -> force, or (plant_state, road"
-                             "[, road_ahead]) -> command")
-    if callable(getattr(built, "block", None)):
-        return for_plant(built, plant, inner)  # type: ignore[arg-type]
-    if callable(getattr(built, "for_plant", None)):
-        return legacy_block(built.for_plant(plant, inner),  # type: ignore[attr-defined]
-                            n_states=plant.n_states)
-    if callable(getattr(built, "force_law", None)):
-        return for_plant(force_block(built), plant, inner)  # type: ignore[arg-type]
-    if isinstance(built, Controller):
-        return legacy_block(built, n_states=plant.n_states)
-    raise ParameterError(f"{field}: the builder returned a {type(built).__name__}; allowed: a "
-                         "Block, a force-law design (block()), a plant-level controller "
-                         "(for_plant()) or a controller with step(t, measurement)")
+    block = built if isinstance(built, Block) else built.block()
+    if (frozenset(block.input_names), block.output_names) == FORCE_LAW_PORTS:
+        inner = None if plant.kind == "ideal" else _force_feedback(config, plant)
+        return for_plant(block, plant, inner)
+    if block.output_names == ("command",) and {"plant_state", "road"} <= set(
+            block.input_names):
+        return block
+    raise ParameterError(f"{field}: block {block.name!r} has inputs "
+                         f"{list(block.input_names)} and outputs {list(block.output_names)};"
+                         " allowed: (body_state, road) -> force, or (plant_state, road"
+                         "[, road_ahead]) -> command")
 
 
 def _plant_for(config: StudyConfig, plant: PlantSpec, ideal: bool) -> Plant:
@@ -221,9 +209,9 @@ def resolve_controller(controller: ControllerSpec, config: StudyConfig, *,
         obj = builder(config, the_plant)  # type: ignore[misc]
         if not _is_controller(obj):
             raise ParameterError(f"{field} = {label!r}: its builder returned a "
-                                 f"{type(obj).__name__}; allowed: a force law (force_law()), "
-                                 "a plant-level controller (for_plant()) or a simulator "
-                                 "controller (step(), reset())")
+                                 f"{type(obj).__name__}; allowed: a Block (ehas.solvers.block) "
+                                 "or a design with block() "
+                                 "(ehas.solvers.protocol.ControllerDesign)")
     return obj, the_plant, str(label)
 
 
@@ -278,10 +266,44 @@ class RunOutcome:
     metrics: dict[str, float | None]
 
 
+def preflight(config: StudyConfig, scenario: str, *, speed_kmh: float | None = None,
+              duration: float | None = None, plant: PlantSpec = None,
+              speed_field: str | None = None, duration_field: str | None = None
+              ) -> tuple[float, float, Plant, RoadProfile]:
+    """The checks of a run that need no controller, before any work: speed and duration
+    in range, memory within ``config.memory_budget_mb``, enough controller ticks, and a
+    road that is not flat over the run (:mod:`ehas.budget`).
+
+    Returns the speed [km/h], the duration [s], the plant the sizes were taken from and
+    the road.
+    """
+    is_bump = scenario.startswith("bump")
+    which = "bump" if is_bump else "iso"
+    speed_field = speed_field or ("speed_kmh" if speed_kmh is not None
+                                  else f"study.{which}_speed_kmh")
+    duration_field = duration_field or ("duration" if duration is not None
+                                        else f"study.{which}_duration")
+    speed = check_speed(speed_kmh if speed_kmh is not None else (
+        config.bump_speed_kmh if is_bump else config.iso_speed_kmh), speed_field)
+    length = check_duration(duration if duration is not None else (
+        config.bump_duration if is_bump else config.iso_duration), duration_field)
+    sized = plant if isinstance(plant, Plant) else Plant(config.params, "eh")
+    budget.check_run(sized, duration=length, plant_dt=config.plant_dt,
+                     control_dt=config.control_dt, budget_mb=config.memory_budget_mb,
+                     duration_field=duration_field)
+    road = make_road(scenario, sized.params, speed_kmh=speed, duration=length + 0.01,
+                     seed=config.seed, dt=config.plant_dt)
+    budget.check_road(road.at(np.arange(0.0, length, config.plant_dt)), scenario=scenario,
+                      speed_kmh=speed, duration=length, speed_field=speed_field,
+                      duration_field=duration_field)
+    return speed, length, sized, road
+
+
 def run_one(controller: ControllerSpec, scenario: str, config: StudyConfig | None = None, *,
             speed_kmh: float | None = None, duration: float | None = None,
             outer: Any = None, plant: PlantSpec = None,
-            label: str | None = None) -> RunOutcome:
+            label: str | None = None, speed_field: str | None = None,
+            duration_field: str | None = None) -> RunOutcome:
     """Run one controller on one scenario and compute its metrics.
 
     Parameters
@@ -296,19 +318,26 @@ def run_one(controller: ControllerSpec, scenario: str, config: StudyConfig | Non
         Override the study's speed [km/h] and run length [s] of the scenario.
     outer, plant, label
         See :func:`build_controller`.
+    speed_field, duration_field : str, optional
+        Names of the speed and duration in error messages (e.g. ``--duration``).
+
+    Before any work, the run is checked by :mod:`ehas.budget`: its memory against
+    ``config.memory_budget_mb``, at least ``MIN_TICKS`` controller ticks, a road that is
+    not flat over the run, and RK4's stability at ``config.plant_dt``.
     """
     config = config or StudyConfig()
     registry.check_scenario(scenario)
-    is_bump = scenario.startswith("bump")
-    speed = check_speed(speed_kmh if speed_kmh is not None else (
-        config.bump_speed_kmh if is_bump else config.iso_speed_kmh), "speed_kmh")
-    length = check_duration(duration if duration is not None else (
-        config.bump_duration if is_bump else config.iso_duration), "duration")
+    speed, length, sized, road = preflight(config, scenario, speed_kmh=speed_kmh,
+                                           duration=duration, plant=plant,
+                                           speed_field=speed_field,
+                                           duration_field=duration_field)
     built, the_plant = build_controller(controller, config, outer=outer, plant=plant,
                                         label=label)
+    budget.require_rk4_stable(the_plant, config.plant_dt)
     params = the_plant.params
-    road = make_road(scenario, params, speed_kmh=speed, duration=length + 0.01,
-                     seed=config.seed, dt=config.plant_dt)
+    if params is not sized.params:
+        road = make_road(scenario, params, speed_kmh=speed, duration=length + 0.01,
+                         seed=config.seed, dt=config.plant_dt)
     result = simulate(the_plant, built, road, config.simulation, duration=length)
     if isinstance(built, QPMPCController):
         result.meta.update(built.run_meta())  # qp_fallbacks, qp_statuses, ... (issue #13)
@@ -362,9 +391,14 @@ def _portable(spec: ControllerSpec) -> bool:
 
 def compare(config: StudyConfig | None = None, progress: Progress | None = None, *,
             controllers: Mapping[str, ControllerSpec] | Sequence[str] | None = None,
-            plant: PlantSpec = None, scenarios: Sequence[str] | None = None
+            plant: PlantSpec = None, scenarios: Sequence[str] | None = None,
+            failures: dict[str, dict[str, str]] | None = None
             ) -> dict[str, dict[str, RunOutcome]]:
     """Run every controller on every scenario.
+
+    SIGINT or SIGTERM raises :class:`~ehas.workers.RunsInterrupted` carrying the finished
+    runs; a run whose worker process died twice is left out of the result and its reason
+    put in ``failures`` (``{scenario: {label: reason}}``) when given (:mod:`ehas.workers`).
 
     Parameters
     ----------
@@ -397,6 +431,8 @@ def compare(config: StudyConfig | None = None, progress: Progress | None = None,
                              "scenario names")
     for i, name in enumerate(scenario_list):
         registry.check_scenario(name, field=f"scenarios[{i}]")
+    for name in scenario_list:  # every refusal before the first run
+        preflight(config, name, plant=plant)
     jobs = [(scenario, label) for scenario in scenario_list for label in entries]
     out: dict[str, dict[str, RunOutcome]] = {s: {} for s in scenario_list}
     progress.plan(len(jobs), "compare")
@@ -411,29 +447,61 @@ def compare(config: StudyConfig | None = None, progress: Progress | None = None,
 
     if config.processes == 1 or len(pooled) <= 1:
         pooled = []
-    for scenario, label in jobs:
-        if (scenario, label) not in pooled:
-            with progress.stage(f"{scenario}: {label}"):
-                results[(scenario, label)] = run(scenario, label)
+    try:
+        for scenario, label in jobs:
+            if (scenario, label) not in pooled:
+                with progress.stage(f"{scenario}: {label}"):
+                    results[(scenario, label)] = run(scenario, label)
+    except KeyboardInterrupt:
+        raise RunsInterrupted(f"interrupted: {len(results)} of {len(jobs)} runs finished",
+                              results, len(jobs)) from None
     if pooled:
-        ctx = multiprocessing.get_context("spawn")  # no fork of a process holding CasADi
-        with cf.ProcessPoolExecutor(max_workers=config.processes, mp_context=ctx) as pool:
-            # longest first (Python-loop OSQP runs on the random road), so the pool packs well
-            def cost(job: tuple[str, str]) -> tuple[bool, bool]:
-                return (not str(entries[job[1]]).startswith("qp-mpc"), job[0] == "bump")
+        # longest first (Python-loop OSQP runs on the random road), so the pool packs well
+        def cost(job: tuple[str, str]) -> tuple[bool, bool]:
+            return (not str(entries[job[1]]).startswith("qp-mpc"), job[0] == "bump")
 
-            futures = {pool.submit(run_one, entries[label], scenario, config, plant=plant,
-                                   label=label): (scenario, label)
-                       for scenario, label in sorted(pooled, key=cost)}
-            for future in cf.as_completed(futures):
-                scenario, label = futures[future]
-                results[(scenario, label)] = future.result()
-                progress.advance(f"{scenario}: {label}")
+        def done(key: Any) -> None:
+            progress.advance(f"{key[0]}: {key[1]}")
+
+        pool_jobs = [((scenario, label), run_one, (entries[label], scenario, config),
+                      {"plant": plant, "label": label})
+                     for scenario, label in sorted(pooled, key=cost)]
+        pooled_out = run_pooled(pool_jobs, workers=config.processes, on_done=done,
+                                total=len(jobs), finished=results)
+        results.update(pooled_out.results)
+        for (scenario, label), reason in pooled_out.failed.items():
+            progress.advance(f"{scenario}: {label} failed: {reason}")
+            if failures is not None:
+                failures.setdefault(scenario, {})[label] = reason
     progress.close()
     for scenario, label in jobs:  # keep the order of the tables
-        out[scenario][label] = results[(scenario, label)]
+        if (scenario, label) in results:
+            out[scenario][label] = results[(scenario, label)]
     mark_limits(out, config.params)
     return out
+
+
+_RUN_RECORD_KEYS = ("loop", "compile", "compile_reason", "clip_count")
+
+
+def run_record(outcome: RunOutcome) -> dict[str, Any]:
+    """The solver figures of one run, for every JSON result: the loop (compiled or
+    Python), how the plant was compiled, the count of clipped command samples, and every
+    solver figure the controller put in the run's meta (``qp_*``: QP fallbacks, statuses,
+    iterations; any ``*fallback*`` or ``*status*`` key)."""
+    meta = outcome.result.meta
+    record: dict[str, Any] = {"clip_count": int(outcome.result.clip_count)}
+    for key, value in meta.items():
+        if key in _RUN_RECORD_KEYS or key.startswith("qp_") or "fallback" in key \
+                or "status" in key:
+            record[key] = report.clean_json(value)
+    return record
+
+
+def run_records(outcomes: Mapping[str, Mapping[str, RunOutcome]]
+                ) -> dict[str, dict[str, dict[str, Any]]]:
+    """:func:`run_record` of every run, ``{scenario: {label: record}}``."""
+    return {s: {c: run_record(o) for c, o in runs.items()} for s, runs in outcomes.items()}
 
 
 def lqr_bound(config: StudyConfig, scenario: str) -> dict[str, float] | None:
@@ -450,16 +518,36 @@ def lqr_bound(config: StudyConfig, scenario: str) -> dict[str, float] | None:
 def compare_and_report(config: StudyConfig, out_dir: Path, progress: Progress | None = None,
                        *, plots: bool = True,
                        controllers: Mapping[str, ControllerSpec] | Sequence[str] | None = None,
-                       plant: PlantSpec = None, scenarios: Sequence[str] | None = None
-                       ) -> tuple[dict[str, Any], str]:
+                       plant: PlantSpec = None, scenarios: Sequence[str] | None = None,
+                       option: str = "--out") -> tuple[dict[str, Any], str]:
     """Run :func:`compare`, write ``results.json``, ``report.md`` and the figures.
+
+    ``out_dir`` is checked writable before any run (``option`` names it in the
+    :class:`~ehas.errors.ParameterError`); every file goes through a temporary file and an
+    atomic rename, ``results.json`` before the figures.  On SIGINT or SIGTERM the finished
+    runs are written to ``results.json`` (``meta.interrupted``) and
+    :class:`~ehas.workers.RunsInterrupted` is raised again.
 
     Returns the JSON document and the text of the tables.
     """
     progress = progress or Progress(False)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    outcomes = compare(config, progress, controllers=controllers, plant=plant,
-                       scenarios=scenarios)
+    out_dir = check_output_dir(out_dir, option=option)  # before any run
+    failures: dict[str, dict[str, str]] = {}
+    try:
+        outcomes = compare(config, progress, controllers=controllers, plant=plant,
+                           scenarios=scenarios, failures=failures)
+    except RunsInterrupted as stop:
+        # what finished is written at once; no figures
+        finished: dict[str, dict[str, RunOutcome]] = {}
+        for (scenario, label), outcome in stop.finished.items():
+            finished.setdefault(scenario, {})[label] = outcome
+        done = {s: {c: o.metrics for c, o in runs.items()} for s, runs in finished.items()}
+        meta = report.run_meta(params=config.params.name, seed=config.seed,
+                               interrupted=True, finished_runs=len(stop.finished),
+                               total_runs=stop.total, runs=run_records(finished))
+        report.write_json(report.results_dict(done, meta), out_dir / "results.json",
+                          option=option)
+        raise
     labels = list(_controller_entries(config.controllers if controllers is None
                                       else controllers))
     metrics = {s: {c: o.metrics for c, o in runs.items()} for s, runs in outcomes.items()}
@@ -470,19 +558,21 @@ def compare_and_report(config: StudyConfig, out_dir: Path, progress: Progress | 
             bounds[scenario] = bound
     extras = {s: {"LQR stationary bound (continuous LQR, linear model, exact Lyapunov)": b}
               for s, b in bounds.items()}
-    figures: list[Path] = []
-    if plots and report.plots_enabled():
-        with progress.stage("figures"):
-            for scenario, runs in outcomes.items():
-                figures += report.plot_scenario(runs, scenario, out_dir)
     meta = report.run_meta(params=config.params.name, seed=config.seed,
                            controllers=labels, scenarios=list(outcomes),
                            bump_speed_kmh=config.bump_speed_kmh,
                            iso_speed_kmh=config.iso_speed_kmh,
                            iso_duration=config.iso_duration, bump_duration=config.bump_duration,
-                           force_loop=config.force_loop, lqr_stationary_bound=bounds)
+                           force_loop=config.force_loop, lqr_stationary_bound=bounds,
+                           runs=run_records(outcomes), failed_runs=failures)
     doc = report.results_dict(metrics, meta)
-    report.write_json(doc, out_dir / "results.json")
+    # the results first: a figure that fails later cannot lose the runs
+    report.write_json(doc, out_dir / "results.json", option=option)
+    figures: list[Path] = []
+    if plots and report.plots_enabled():
+        with progress.stage("figures"):
+            for scenario, runs in outcomes.items():
+                figures += report.plot_scenario(runs, scenario, out_dir)
     intro = (f"Parameters: `{config.params.name}`; road seed {config.seed}; active controllers "
              "run through the EH actuators and the force loop unless marked `@ideal`. "
              "Numbers: [results.json](results.json).")
@@ -613,22 +703,22 @@ def _law_state_names(outer: Any, inner: Any, n_states: int) -> list[str]:
     know is ``law_state[k]``.
     """
     inner_names: list[str] = []
-    sos_i, sos_d = getattr(inner, "sos_i", None), getattr(inner, "sos_d", None)
-    if inner is not None and sos_i is not None and sos_d is not None \
-            and getattr(inner, "n_channels", 0) == len(_CORNERS) \
-            and inner.states_per_channel == 2 * (len(sos_i) + len(sos_d)) + 1:
+    if isinstance(inner, FOPID) and inner.n_channels == len(_CORNERS) \
+            and inner.states_per_channel == 2 * (len(inner.sos_i) + len(inner.sos_d)) + 1:
+        sos_i, sos_d = inner.sos_i, inner.sos_d
         for corner in _CORNERS:
             inner_names += [f"force_loop.{corner}.integral[{k}]" for k in range(2 * len(sos_i))]
             inner_names += [f"force_loop.{corner}.derivative[{k}]"
                             for k in range(2 * len(sos_d))]
             inner_names.append(f"force_loop.{corner}.anti_windup")
-    elif inner is not None and hasattr(inner, "initial_state"):
+    elif inner is not None:
         inner_names = [f"force_loop[{k}]" for k in range(np.asarray(inner.initial_state()).size)]
     n_outer = n_states - len(inner_names)
-    robust = getattr(outer, "robust_law", None)
+    rmpc = outer if isinstance(outer, (RMPCController, PaperRMPCController)) else None
+    robust = None if rmpc is None else rmpc.robust_law
     outer_names: list[str] = []
     # a force-rate RMPC (ehas.design.fullcar.rmpc_paper) carries its four held forces first
-    held = 4 if getattr(getattr(outer, "design", None), "level", None) == "force-rate" else 0
+    held = 4 if rmpc is not None and rmpc.design.level == "force-rate" else 0
     if held:
         outer_names += [f"held_force.{corner}" for corner in _CORNERS]
     if robust is not None and robust.n_adaptive_states == n_outer - held:
@@ -648,20 +738,11 @@ def _law_state_names(outer: Any, inner: Any, n_states: int) -> list[str]:
     return names
 
 
-class _ExternalLaw(CasadiLawController):
-    """A controller whose law is a compiled (generated-C) function."""
-
-    def __init__(self, law: ca.Function, like: Any) -> None:
-        self._external = law
-        self.name = f"{like.name} (generated C)"
-        self.sample_time = like.sample_time
-        self._initial = like.initial_state()
-
-    def casadi_law(self) -> ca.Function:
-        return self._external
-
-    def initial_law_state(self) -> np.ndarray:
-        return self._initial
+def _external_block(law: ca.Function, like: Block) -> Block:
+    """The controller block ``like`` with its law replaced by a compiled (generated-C)
+    function of the same signature."""
+    return CasadiBlock(law, like.inputs, like.outputs, like.sample_time,
+                       x0=like.initial_state(), name=f"{like.name} (generated C)")
 
 
 def _closed_loop_error(controller: Any, plant: Plant, config: StudyConfig,
@@ -672,7 +753,7 @@ def _closed_loop_error(controller: Any, plant: Plant, config: StudyConfig,
     # the VM loop calls the generated library directly (a native loop cannot embed it)
     settings = dataclasses.replace(config.simulation, compile="vm")
     python_run = simulate(plant, controller, road, settings, duration=duration)
-    c_run = simulate(plant, _ExternalLaw(compiled_law, controller), road, settings,
+    c_run = simulate(plant, _external_block(compiled_law, controller), road, settings,
                      duration=duration)
     scale = np.maximum(np.ptp(python_run.states, axis=0), 1e-12)
     error = float(np.max(np.abs(c_run.states - python_run.states) / scale))

@@ -20,9 +20,7 @@ Two paths, one result:
 - A Python block (OSQP), or a block at a slower rate, is stepped from Python around the
   compiled plant tick.
 
-A controller of the transitional ``step(t, Measurement)`` protocol
-(:mod:`ehas.solvers.protocol`) is turned into a block by
-:func:`~ehas.solvers.protocol.legacy_block`, the one adapter.
+The controller is a Block and nothing else: anything else is a ParameterError.
 
 Every chunk is checked: a NaN or a runaway raises :class:`~ehas.errors.SimulationError`
 giving the time, the state index and the controller.
@@ -41,10 +39,10 @@ import casadi as ca
 import numpy as np
 
 from ehas.errors import ParameterError, SimulationError
+from ehas.solvers.atomic import atomic_write
 from ehas.solvers.block import Block, CasadiBlock
 from ehas.solvers.compile import CompileInfo, compile_native
 from ehas.solvers.plant import ODEPlant, Road, check_plant
-from ehas.solvers.protocol import legacy_block
 from ehas.validation import integer_at_least, positive
 
 __all__ = ["SimulationSettings", "SimulationResult", "simulate", "rk4_step_function",
@@ -145,15 +143,19 @@ class SimulationResult:
             return 0
         return int(np.sum(self.signals["clip_active"] > 0.5))
 
-    def save(self, path: str | Path) -> Path:
-        """Save as ``.npz`` (arrays; names and meta as strings)."""
+    def save(self, path: str | Path, *, option: str = "path") -> Path:
+        """Save as ``.npz`` (arrays; names and meta as strings), through a temporary file
+        and an atomic rename (:mod:`ehas.solvers.atomic`).  ``.npz`` is appended when the
+        name does not end with it; returns the path written."""
         path = Path(path)
+        target = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
         arrays = {f"signal_{k}": v for k, v in self.signals.items()}
-        np.savez_compressed(path, time=self.time, states=self.states, commands=self.commands,
-                            road=self.road, step_times=self.step_times,
-                            controller=np.array(self.controller), plant=np.array(self.plant),
-                            meta=np.array(repr(self.meta)), **arrays)
-        return path if path.suffix == ".npz" else path.with_suffix(path.suffix + ".npz")
+        atomic_write(target, lambda handle: np.savez_compressed(
+            handle, time=self.time, states=self.states, commands=self.commands,
+            road=self.road, step_times=self.step_times, controller=np.array(self.controller),
+            plant=np.array(self.plant), meta=np.array(repr(self.meta)), **arrays),
+            option=option)
+        return target
 
     @classmethod
     def load(cls, path: str | Path) -> SimulationResult:
@@ -337,9 +339,7 @@ def simulate(plant: ODEPlant, controller: Block | Any, road: Road,
     controller : Block
         Inputs ``"plant_state"`` and ``"road"`` (a Python block may add ``"road_ahead"``),
         output ``"command"``.  A CasADi block at ``settings.control_dt`` (or static) is
-        compiled into the loop; any other block is stepped from Python.  (A controller of
-        the transitional ``step(t, Measurement)`` protocol is adapted by
-        :func:`~ehas.solvers.protocol.legacy_block`.)
+        compiled into the loop; any other block is stepped from Python.
     road : Road
         ``road.at(times) -> (len(times), n_road)`` and ``road.duration`` [s], e.g. a
         :class:`~ehas.models.road.RoadProfile`.
@@ -355,8 +355,11 @@ def simulate(plant: ODEPlant, controller: Block | Any, road: Road,
     """
     plant = check_plant(plant, "simulate")
     settings = settings or SimulationSettings()
-    block = controller if isinstance(controller, Block) else legacy_block(
-        controller, n_states=plant.n_states, n_road=plant.n_road, n_commands=plant.n_inputs)
+    if not isinstance(controller, Block):
+        raise ParameterError(f"simulate: controller got {type(controller).__name__}; allowed: "
+                             "a Block (ehas.solvers.block) with inputs plant_state, road, "
+                             "output command")
+    block = controller
     check_controller(block, plant)
     duration = float(road.duration) if duration is None else float(duration)
     if not (math.isfinite(duration) and duration > 0):
