@@ -321,6 +321,8 @@ def run_one(controller: ControllerSpec, scenario: str, config: StudyConfig | Non
     speed_field, duration_field : str, optional
         Names of the speed and duration in error messages (e.g. ``--duration``).
 
+    Notes
+    -----
     Before any work, the run is checked by :mod:`ehas.budget`: its memory against
     ``config.memory_budget_mb``, at least ``MIN_TICKS`` controller ticks, a road that is
     not flat over the run, and RK4's stability at ``config.plant_dt``.
