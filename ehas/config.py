@@ -158,7 +158,7 @@ class StudyConfig:
     controllers: tuple[str, ...] = COMPARED
     """Controllers to compare: registered names or ``module:callable`` references, each
     may carry ``@ideal``."""
-    scenarios: tuple[str, ...] = ("bump", "iso-C")
+    scenarios: tuple[str, ...] = ("bump", "bump-paper", "iso-C")
     """Scenarios to run: registered names or ``module:callable`` references."""
     bump_speed_kmh: float = 20.0
     """Speed over the bump [km/h]."""

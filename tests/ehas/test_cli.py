@@ -103,7 +103,7 @@ def test_compare_json_schema(tmp_path) -> None:
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
     assert set(doc) == {"scenarios", "meta"}
-    assert set(doc["scenarios"]) == {"bump", "iso-C"}
+    assert set(doc["scenarios"]) == {"bump", "bump-paper", "iso-C"}
     for scenario in doc["scenarios"].values():
         controllers = scenario["controllers"]
         assert set(controllers) == set(COMPARED)  # EH and @ideal variants

@@ -126,15 +126,12 @@ def _readme_ideal_bump(controller: str) -> tuple[float, float, float]:
     column for ``controller``."""
     for line in README.read_text(encoding="utf-8").splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        if len(cells) == 5 and cells[0] == f"`{controller}`":
+        if len(cells) == 6 and cells[0] == f"`{controller}`":
             nums = re.findall(r"[−-]?\d+\.\d", cells[2])
             return tuple(float(n.replace("−", "-")) for n in nums)  # type: ignore[return-value]
     raise AssertionError(f"README comparison table has no row for {controller}")
 
 
-@pytest.mark.xfail(strict=True, reason="README table stale on main at 04:39 UTC: lqr@ideal "
-                   "bump peaks run -24.3 % heave against the README's -31.0 %; remove this "
-                   "marker when the README is regenerated (the test then passes)")
 @pytest.mark.parametrize("controller", ["lqr", "rmpc-nominal"])
 def test_readme_ideal_bump_figures_are_the_runs(controller: str, config: StudyConfig) -> None:
     """The README prints one decimal: each figure within 0.05 percentage points of the run
