@@ -124,7 +124,7 @@ def test_iteration_cap_and_time_budget_trigger_the_counted_fallback(config, stor
 def test_fallbacks_and_statuses_reach_the_run_meta_as_json(config):
     plant = Plant(config.params, "ideal")
     ctrl = QPMPCController(config.params, plant, settings=MPCSettings(time_budget=1e-9))
-    run = run_one("qp-mpc@ideal", "bump", config, duration=0.1, outer=ctrl)
+    run = run_one("qp-mpc@ideal", "iso-C", config, duration=0.1, outer=ctrl)  # bump: flat in 0.1 s
     meta = json.loads(json.dumps({k: v for k, v in run.result.meta.items()
                                   if k.startswith("qp_")}))
     assert meta["qp_fallbacks"] == 20  # every MPC step of 0.1 s at 5 ms
