@@ -69,6 +69,19 @@ def test_notebook_02_fopid_actuator(monkeypatch: pytest.MonkeyPatch) -> None:
     # the published Oustaloup check value, and both step comparisons
     assert "expected 45.02" in outputs
     assert "fopid: rise" in outputs and "pid  : rise" in outputs
+    # the conclusion's comparison words follow the step table the notebook printed first
+    table = {}
+    for ln in outputs.splitlines():
+        m = re.match(r"(fopid|pid)\s*: rise\s+([\d.]+) ms, overshoot\s+([-\d.]+) %, "
+                     r"ITAE\s+([\d.]+)", ln)
+        if m:
+            table[m.group(1)] = [float(v) for v in m.groups()[1:]]
+    conclusion = next(ln for ln in outputs.splitlines() if ln.startswith("CONCLUSION "))
+    patterns = (r"rise time [\d.]+ ms \((lower|higher)", r"overshoot is [-\d.]+ % \((lower|higher)",
+                r"ITAE of [\d.]+, (lower|higher)")
+    for i, pattern in enumerate(patterns):
+        word = "lower" if table["fopid"][i] < table["pid"][i] else "higher"
+        assert re.search(pattern, conclusion).group(1) == word, pattern
 
 
 def test_notebook_03_compare_controllers(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -109,6 +122,13 @@ def test_notebook_04_lyapunov_checks(monkeypatch: pytest.MonkeyPatch) -> None:
     for name in ("sampled_data", "hurwitz", "decoupling.rank"):
         assert any(line.startswith("FAIL") and f" {name} " in line
                    for line in outputs.splitlines()), name
+    # the conclusion names, for each bad design, the check that its table printed as FAIL
+    conclusion = next(ln for ln in outputs.splitlines() if ln.startswith("CONCLUSION "))
+    for design, name in (("bad_design_short_horizon.toml", "sampled_data"),
+                         ("bad_design_rho5.toml", "hurwitz"),
+                         ("bad_design_singular.toml", "decoupling.rank")):
+        part = conclusion.split(design + " -> ", 1)[1].split(";")[0]
+        assert name in part, (design, part)
 
 
 def test_notebook_05_design_space(monkeypatch: pytest.MonkeyPatch) -> None:
