@@ -63,9 +63,15 @@ def _stage_sources() -> Path:
     return stage.parent
 
 
+def on_startup(*, command: str, dirty: bool) -> None:
+    # before any plugin's on_config: the docstring collector resolves its search paths when
+    # its handler starts, and a path that does not exist yet is dropped; the collector then
+    # finds the repository's own ehas/ (without models/, design/, solvers/) instead
+    _stage_sources()
+
+
 def on_pre_build(config: Any) -> None:
     _copy_notebooks(Path(config["docs_dir"]))
-    _stage_sources()
 
 
 def _cli_reference() -> str:
