@@ -5,10 +5,10 @@ one line), a refusal before any work, or a clean interruption (exit 130)."""
 from __future__ import annotations
 
 import errno
+import importlib.util
 import json
 import os
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -221,46 +221,19 @@ def test_zero_reference_gives_no_percent_not_a_crash(tmp_path):
 
 # -- interruption ---------------------------------------------------------------------------
 
-_SMALL = """[study]
-controllers = ["lqr", "skyhook"]
-scenarios = ["bump", "iso-C"]
-bump_duration = 1.0
-iso_duration = 2.0
-"""
+def _load_interrupt_bench():
+    """The /proc helpers and the small comparison of benchmarks/bench_interrupt.py (one copy:
+    the benchmark times what this test asserts)."""
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_interrupt.py"
+    spec = importlib.util.spec_from_file_location("bench_interrupt", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
-def _children(pid: int) -> list[int]:
-    out = []
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                stat = Path(f"/proc/{d}/stat").read_text()
-            except OSError:
-                continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-                out.append(int(d))
-    return out
-
-
-def _alive(pid: int) -> bool:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
-def _start_compare(tmp_path: Path) -> tuple[subprocess.Popen, list[int]]:
-    config = tmp_path / "small.toml"
-    config.write_text(_SMALL)
-    env = dict(os.environ, EHAS_NO_PLOTS="1")
-    proc = subprocess.Popen([sys.executable, "-m", "ehas.cli", "compare", "--config",
-                             str(config), "--out", str(tmp_path / "out")], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 60
-    while time.time() < deadline and len(_children(proc.pid)) < 3:  # 2 workers + tracker
-        time.sleep(0.1)
-    time.sleep(1.0)
-    return proc, _children(proc.pid)
+_BENCH = _load_interrupt_bench()
+_alive = _BENCH.alive
+_start_compare = _BENCH.start
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc")
