@@ -11,12 +11,14 @@ module this script therefore assembles a throw-away tree under ``--work`` (defau
     <work>/<module>/pyproject.toml      [tool.mutmut] for that module alone
 
 runs ``mutmut run`` there (with ``functions`` given: only the mutants of those
-functions) and writes a JSON summary per module: killed, survived, timeout, no tests, and
-the names of the survivors (``mutmut show <name>`` in that folder prints the diff).
+functions; a method is named ``Class.method``) and writes a JSON summary per module:
+killed, survived, timeout, no tests, and the names of the survivors (``mutmut show <name>``
+in that folder prints the diff).  ``--retry`` runs only the survivors of the previous run
+again, in a tree assembled afresh with the current tests (before/after of added tests).
 
 Usage::
 
-    python tools/mutation.py [--work DIR] [--max-children N] MODULE [MODULE ...]
+    python tools/mutation.py [--work DIR] [--max-children N] [--retry] MODULE [MODULE ...]
     python tools/mutation.py --list
 
 ``make mutation`` runs the modules of :data:`DEFAULT_RUN`.  It is slow (minutes per module
@@ -27,6 +29,7 @@ docs/testing/mutation.md.
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import json
 import os
 import shutil
@@ -46,11 +49,21 @@ PACKAGE_DIRS = {"ehas": "ehas", "ehas/models": "models", "ehas/design": "design"
 @dataclass(frozen=True)
 class Target:
     """One mutation run: the file mutated, the tests run against it and, optionally, the
-    functions whose mutants are tried (mutmut's ``x_<function>__mutmut_*`` names)."""
+    functions whose mutants are tried (``name`` or ``Class.method``: mutmut's
+    ``x_<name>__mutmut_*`` and ``xǁ<Class>ǁ<method>__mutmut_*``) and test ids left out
+    (``deselect``: pytest node ids, e.g. a C-export test that compiles for seconds and checks
+    nothing the other tests of the file miss)."""
 
     source: str
     tests: tuple[str, ...]
     functions: tuple[str, ...] = ()
+    deselect: tuple[str, ...] = ()
+
+
+def mangled_name(function: str) -> str:
+    """mutmut's name of a function (``x_f``) or method (``xǁClassǁmethod``)."""
+    cls, dot, name = function.rpartition(".")
+    return f"xǁ{cls}ǁ{name}" if dot else f"x_{name}"
 
 
 MODULES: dict[str, Target] = {
@@ -68,6 +81,35 @@ MODULES: dict[str, Target] = {
     "checks-constraints": Target(
         "ehas/checks.py", ("tests/ehas/test_checks.py", "tests/ehas/test_check_rows_fail.py"),
         ("constraint_results", "to_json", "_json_figure", "format_table", "_figure_text")),
+    # Models, fractional and fuzzy modules (docs/testing/mutation.md).
+    "vehicle": Target("ehas/models/vehicle.py", ("tests/models/test_vehicle.py",)),
+    "hydraulics": Target("ehas/models/hydraulics.py",
+                         ("tests/models/test_hydraulics.py",
+                          "tests/models/test_hydraulics_contract.py")),
+    "road": Target(
+        "ehas/models/road.py",
+        ("tests/models/test_road.py",),
+        ("_time_grid", "iso8608_class_bounds", "iso8608_psd", "road_psd", "ou_coefficients",
+         "_ou_track", "RoadProfile.at", "RoadProfile.rate", "Iso8608Road.generate",
+         "_triangle", "BumpTest.generate", "load_road_csv")),
+    "fopid": Target(
+        "ehas/design/fopid.py",
+        ("tests/design/test_fopid.py",),
+        ("gl_weights", "_scale_by_step", "gl_derivative", "GLDifferintegrator.step",
+         "_standard_fractional", "_with_integer_part", "_tidy", "oustaloup",
+         "_quadratic_roots", "oustaloup_refined", "zpk_freqresp", "sos_freqresp",
+         "discretize_zpk", "FOPID.__init__", "FOPID._operator", "FOPID._kernel",
+         "FOPID.continuous_freqresp", "FOPID.approx_freqresp", "FOPID.discrete_freqresp"),
+        ("tests/design/test_fopid.py::test_casadi_step_exports_to_c",)),
+    "fuzzy": Target(
+        "ehas/design/fuzzy.py",
+        ("tests/design/test_fuzzy.py",),
+        ("fls_basis", "FuzzySettings.centres", "FuzzySettings.widths",
+         "FuzzyApproximator.rule_centres", "FuzzyApproximator.basis_values",
+         "FuzzyApproximator.evaluate", "FuzzyApproximator.fit_least_squares",
+         "radial_projection", "weight_rate", "weight_update", "robust_term", "alpha_rate",
+         "alpha_update", "lyapunov_matrix", "build_robust_law"),
+        ("tests/design/test_fuzzy.py::test_step_exports_to_c_and_matches",)),
 }
 """The modules this script knows, by name."""
 
@@ -93,12 +135,15 @@ def _assemble(target: Target, where: Path) -> None:
     for t in target.tests:
         shutil.copy2(ROOT / t, where / t)
     tests_list = ", ".join(json.dumps(t) for t in target.tests)
+    pytest_args = ["-q", "-p", "no:cacheprovider", "-m", "not slow"]
+    for node in target.deselect:
+        pytest_args += ["--deselect", node]
     (where / "pyproject.toml").write_text(
         "[tool.mutmut]\n"
         'source_paths = ["ehas"]\n'
         f"only_mutate = [{json.dumps(target.source)}]\n"
         f"pytest_add_cli_args_test_selection = [{tests_list}]\n"
-        'pytest_add_cli_args = ["-q", "-p", "no:cacheprovider", "-m", "not slow"]\n'
+        f"pytest_add_cli_args = [{', '.join(json.dumps(a) for a in pytest_args)}]\n"
         "timeout_multiplier = 5.0\n"
         "use_git_change_detection = false\n\n"
         "[tool.pytest.ini_options]\n"
@@ -116,30 +161,45 @@ def _results(where: Path) -> dict[str, str]:
     return status
 
 
-def run_module(name: str, work: Path, max_children: int) -> dict:
-    """Assemble, run mutmut and summarise one module (see the module docstring)."""
+def run_module(name: str, work: Path, max_children: int, retry: bool = False) -> dict:
+    """Assemble, run mutmut and summarise one module (see the module docstring).
+
+    With ``retry`` only the survivors (and the mutants no test reached) of the previous run
+    (``<work>/<name>.json``) are run again, in a tree assembled afresh with the current tests; the summary goes to
+    ``<work>/<name>-retry.json``.
+    """
     target = MODULES[name]
     where = work / name
-    _assemble(target, where)
     module = target.source[:-3].replace("/", ".")
-    patterns = [f"{module}.x_{f}__mutmut_*" for f in target.functions]
+    if retry:
+        previous = json.loads((work / f"{name}.json").read_text())
+        patterns = list(previous["survived"]) + list(previous["no_tests"])
+        if not patterns:
+            print(json.dumps({"module": name, "retry": "no survivors"}))
+            return previous
+    else:
+        patterns = [f"{module}.{mangled_name(f)}__mutmut_*" for f in target.functions]
+    _assemble(target, where)
     env = {**os.environ, "MPLBACKEND": "Agg", "EHAS_NO_PLOTS": "1"}
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children",
                     str(max_children), *patterns], cwd=where, env=env, check=False)
     elapsed = time.perf_counter() - t0
-    status = _results(where)
+    status = {k: v for k, v in _results(where).items()
+              if not patterns or any(fnmatch.fnmatchcase(k, pat) for pat in patterns)}
     counts: dict[str, int] = {}
     for st in status.values():
         counts[st] = counts.get(st, 0) + 1
     summary = {"module": name, "source": target.source, "tests": list(target.tests),
-               "functions": list(target.functions), "counts": counts,
+               "functions": list(target.functions), "deselect": list(target.deselect),
+               "retry": retry, "counts": counts,
                "survived": sorted(k for k, v in status.items() if v == "survived"),
                "timeout": sorted(k for k, v in status.items() if v == "timeout"),
                "no_tests": sorted(k for k, v in status.items() if v == "no tests"),
                "seconds": round(elapsed, 1), "loadavg": os.getloadavg()}
-    (work / f"{name}.json").write_text(json.dumps(summary, indent=2))
-    print(json.dumps({k: summary[k] for k in ("module", "counts", "seconds")}))
+    out = work / (f"{name}-retry.json" if retry else f"{name}.json")
+    out.write_text(json.dumps(summary, indent=2))
+    print(json.dumps({k: summary[k] for k in ("module", "retry", "counts", "seconds")}))
     return summary
 
 
@@ -149,6 +209,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--work", type=Path, default=Path("/tmp/ehas-mutation"))
     ap.add_argument("--max-children", type=int, default=2)
     ap.add_argument("--list", action="store_true", help="print the known modules and exit")
+    ap.add_argument("--retry", action="store_true",
+                    help="run again only the survivors of the previous run of each module")
     args = ap.parse_args(argv)
     if args.list:
         for k, t in MODULES.items():
@@ -161,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     args.work.mkdir(parents=True, exist_ok=True)
     for n in names:
-        run_module(n, args.work, args.max_children)
+        run_module(n, args.work, args.max_children, args.retry)
     return 0
 
 
