@@ -165,8 +165,8 @@ def run_module(name: str, work: Path, max_children: int, retry: bool = False) ->
     """Assemble, run mutmut and summarise one module (see the module docstring).
 
     With ``retry`` only the survivors (and the mutants no test reached) of the previous run
-    (``<work>/<name>.json``) are run again, in a tree assembled afresh with the current tests; the summary goes to
-    ``<work>/<name>-retry.json``.
+    (``<work>/<name>.json``) are run again, in a tree assembled afresh with the current
+    tests; the summary goes to ``<work>/<name>-retry.json``.
     """
     target = MODULES[name]
     where = work / name
