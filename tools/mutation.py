@@ -82,7 +82,8 @@ MODULES: dict[str, Target] = {
         "ehas/checks.py", ("tests/ehas/test_checks.py", "tests/ehas/test_check_rows_fail.py"),
         ("constraint_results", "to_json", "_json_figure", "format_table", "_figure_text")),
     # Models, fractional and fuzzy modules (docs/testing/mutation.md).
-    "vehicle": Target("ehas/models/vehicle.py", ("tests/models/test_vehicle.py",)),
+    "vehicle": Target("ehas/models/vehicle.py", ("tests/models/test_vehicle.py",
+                                                  "tests/models/test_vehicle_contract.py")),
     "hydraulics": Target("ehas/models/hydraulics.py",
                          ("tests/models/test_hydraulics.py",
                           "tests/models/test_hydraulics_contract.py")),
