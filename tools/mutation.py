@@ -95,7 +95,7 @@ MODULES: dict[str, Target] = {
          "_triangle", "BumpTest.generate", "load_road_csv")),
     "fopid": Target(
         "ehas/design/fopid.py",
-        ("tests/design/test_fopid.py",),
+        ("tests/design/test_fopid.py", "tests/design/test_fopid_contract.py"),
         ("gl_weights", "_scale_by_step", "gl_derivative", "GLDifferintegrator.step",
          "_standard_fractional", "_with_integer_part", "_tidy", "oustaloup",
          "_quadratic_roots", "oustaloup_refined", "zpk_freqresp", "sos_freqresp",
