@@ -19,6 +19,7 @@ from ehas.design.fopid import (
     FOPIDSettings,
     GLDifferintegrator,
     _quadratic_roots,
+    discretize_zpk,
     gl_derivative,
     gl_weights,
     oustaloup,
@@ -238,3 +239,48 @@ def test_clamping_holds_the_integral_output_while_pushing_out() -> None:
     assert up[-1] == pytest.approx(up[150], abs=1e-12) and up[-1] > 0.98
     down = c.step(-1.0)
     assert down < up[-1]                                     # leaves at once
+
+
+# ------------------------------------------------------------------------- discretisation
+@pytest.mark.parametrize("warp", [None, 300.0])
+def test_discretisation_of_a_first_order_lag_in_closed_form(warp) -> None:
+    # H(s) = k/(s + a).  Tustin s = c (z − 1)/(z + 1), c = ω_p/tan(ω_p dt/2):
+    # H(z) = k (z + 1)/((c + a) z − (c − a)): zero −1, pole (c − a)/(c + a), gain k/(c + a).
+    # Matched: pole e^{−a dt}, the zero at infinity to z = −1, |H| matched at ω_p.
+    k, a, dt = 3.0, 40.0, 1e-3
+    wp = 1.0 / dt if warp is None else warp               # default pre-warp: 1/dt
+    c = wp / math.tan(0.5 * wp * dt)
+    z, p, kd = discretize_zpk([], [-a], k, dt, "tustin", warp)
+    np.testing.assert_allclose(z, [-1.0], rtol=1e-14)
+    np.testing.assert_allclose(p, [(c - a) / (c + a)], rtol=1e-14)
+    assert kd == pytest.approx(k / (c + a), rel=1e-13)
+    z, p, kd = discretize_zpk([], [-a], k, dt, "matched", warp)
+    np.testing.assert_allclose(z, [-1.0], rtol=1e-15)
+    np.testing.assert_allclose(p, [math.exp(-a * dt)], rtol=1e-15)
+    e = np.exp(1j * wp * dt)
+    expected = k / abs(1j * wp + a) * abs(e - math.exp(-a * dt)) / abs(e + 1.0)
+    assert kd == pytest.approx(expected, rel=1e-13)
+    # Matched zeros: a finite zero maps to e^{z dt} (H(s) = k (s + 5)/(s + a)).
+    z, p, kd = discretize_zpk([-5.0], [-a], k, dt, "matched", warp)
+    np.testing.assert_allclose(z, [math.exp(-5.0 * dt)], rtol=1e-15)
+
+
+def test_discretisation_messages() -> None:
+    dt = 1e-3
+    nyq = math.pi / dt
+    with pytest.raises(ParameterError, match=r"^warp_frequency must be < pi/dt = 3141.59 "
+                                             r"rad/s, got 3141.6$"):
+        discretize_zpk([], [-1.0], 1.0, dt, "tustin", 3141.6)
+    assert np.isfinite(discretize_zpk([], [-1.0], 1.0, dt, "tustin", 0.99 * nyq)[2])
+    with pytest.raises(ParameterError, match=r"^warp_frequency = 0.0: allowed a finite num"):
+        discretize_zpk([], [-1.0], 1.0, dt, "tustin", 0.0)
+    with pytest.raises(ParameterError, match=r"^dt = 0.0: allowed a finite number > 0$"):
+        discretize_zpk([], [-1.0], 1.0, 0.0)
+    with pytest.raises(ParameterError, match=r"^k = nan: allowed a finite number$"):
+        discretize_zpk([], [-1.0], math.nan, dt)
+    with pytest.raises(ParameterError, match=r"^the model must be proper: got 2 zeros and 1 "
+                                             r"poles \(allowed: zeros <= poles\)$"):
+        discretize_zpk([-1.0, -2.0], [-3.0], 1.0, dt)
+    with pytest.raises(ParameterError, match=r"^method must be 'tustin' or 'matched', got "
+                                             r"'zoh'$"):
+        discretize_zpk([], [-1.0], 1.0, dt, "zoh")
