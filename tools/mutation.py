@@ -89,7 +89,7 @@ MODULES: dict[str, Target] = {
                           "tests/models/test_hydraulics_contract.py")),
     "road": Target(
         "ehas/models/road.py",
-        ("tests/models/test_road.py",),
+        ("tests/models/test_road.py", "tests/models/test_road_contract.py"),
         ("_time_grid", "iso8608_class_bounds", "iso8608_psd", "road_psd", "ou_coefficients",
          "_ou_track", "RoadProfile.at", "RoadProfile.rate", "Iso8608Road.generate",
          "_triangle", "BumpTest.generate", "load_road_csv")),

@@ -284,3 +284,70 @@ def test_discretisation_messages() -> None:
     with pytest.raises(ParameterError, match=r"^method must be 'tustin' or 'matched', got "
                                              r"'zoh'$"):
         discretize_zpk([], [-1.0], 1.0, dt, "zoh")
+
+
+def test_discretisation_defaults_and_the_nyquist_edge() -> None:
+    dt = 1e-3
+    # The default method is Tustin pre-warped at 1/dt.
+    for got, want in zip(discretize_zpk([], [-40.0], 3.0, dt),
+                         discretize_zpk([], [-40.0], 3.0, dt, "tustin", 1.0 / dt), strict=True):
+        np.testing.assert_array_equal(got, want)
+    with pytest.raises(ParameterError, match=r"^warp_frequency must be < pi/dt"):
+        discretize_zpk([], [-1.0], 1.0, dt, "tustin", math.pi / dt)
+
+
+# ------------------------------------------------------------------ roots and integer parts
+def test_real_roots_are_float_and_complex_ones_stay_complex() -> None:
+    z, p, _ = oustaloup(0.5, 0.1, 100.0, 2)
+    assert z.dtype == np.float64 and p.dtype == np.float64
+    z, p, _ = oustaloup_refined(0.5, 1e-3, 0.5, 2)            # complex correction poles
+    assert p.dtype == np.complex128 and np.sum(np.abs(p.imag) > 0) == 2
+    assert z.dtype == np.float64
+    zd, pd, _ = discretize_zpk(z, p, 1.0, 1e-3)
+    assert zd.dtype == np.float64 and pd.dtype == np.complex128
+
+
+@pytest.mark.parametrize("fun", [oustaloup, oustaloup_refined])
+def test_integer_orders_are_exact_powers_of_s(fun) -> None:
+    # s^2: two zeros at the origin, no pole, gain 1; s^-1: one pole at the origin.
+    z, p, k = fun(2.0, 0.1, 10.0, 3)
+    np.testing.assert_array_equal(z, [0.0, 0.0])
+    assert p.size == 0 and k == 1.0
+    z, p, k = fun(-1.0, 0.1, 10.0, 3)
+    assert z.size == 0 and k == 1.0
+    np.testing.assert_array_equal(p, [0.0])
+
+
+# ------------------------------------------------------------------ the FOPID realisation
+def test_fopid_messages() -> None:
+    with pytest.raises(ParameterError, match=r"^gains must be a FOPIDGains, got dict$"):
+        FOPID({"kp": 1.0})
+    with pytest.raises(ParameterError, match=r"^settings must be a FOPIDSettings, got dict$"):
+        FOPID(FOPIDGains(), {"dt": 1e-3})
+    with pytest.raises(ParameterError, match=r"^n_channels = 0: allowed an integer >= 1$"):
+        FOPID(FOPIDGains(), n_channels=0)
+
+
+def test_fopid_uses_the_refined_filter_when_asked() -> None:
+    gains = FOPIDGains(kp=1.0, ki=2.0, kd=0.01, lam=0.5, mu=0.5)
+    s = FOPIDSettings(approximation="refined")
+    c = FOPID(gains, s)
+    w = np.logspace(-1, 2, 20)
+    ref = zpk_freqresp(*oustaloup_refined(-0.5, s.w_low, s.w_high, s.order), w)
+    std = zpk_freqresp(*oustaloup(-0.5, s.w_low, s.w_high, s.order), w)
+    np.testing.assert_allclose(zpk_freqresp(*c.integral_zpk(), w), ref, rtol=1e-12)
+    assert np.max(np.abs(ref / std - 1.0)) > 1e-2           # the two filters differ
+
+
+def test_derivative_path_above_order_one_has_a_second_order_rolloff() -> None:
+    # μ = 1.3: F(s) = (ω_f/(s + ω_f))², so the derivative path is K_D s^1.3 F(s).  In the
+    # band (1.5 decades from its edges) the N = 5 filter follows the ideal within the
+    # analytic band-edge error (< 3 % here, test_fopid.py) plus 1 %.
+    gains = FOPIDGains(kp=0.0, ki=0.0, kd=0.02, lam=1.0, mu=1.3)
+    s = FOPIDSettings(order=5, w_low=0.01, w_high=3000.0, rolloff_frequency=2000.0)
+    c = FOPID(gains, s)
+    assert c.rolloff_order == 2
+    w = np.logspace(0, 2, 30)
+    jw = 1j * w
+    ideal = 0.02 * w**1.3 * np.exp(1.3j * np.pi / 2) * (2000.0 / (jw + 2000.0)) ** 2
+    assert np.max(np.abs(zpk_freqresp(*c.derivative_zpk(), w) / ideal - 1.0)) < 4e-2

@@ -92,14 +92,15 @@ def test_flow_gain_is_the_no_load_force_rate_per_ampere() -> None:
 def test_two_chamber_margin_spool_and_clip_flag() -> None:
     cyl = TwoChamberCylinder(H)
     ps = H.supply_pressure
-    p1 = np.array([0.3, 0.9, 0.5, 0.2]) * ps
-    p2 = np.array([0.6, 0.4, 0.05, 0.7]) * ps
+    p1 = np.array([0.3, 0.9, 0.5, 0.5]) * ps
+    p2 = np.array([0.6, 0.4, 0.05, 0.9]) * ps
     spool = np.array([1e-3, -2e-3, 3e-3, -4e-3])
     a = np.concatenate([p1, p2, spool])
     # Smallest of the four chamber margins P, P_s − P (hand-computed per corner).
     expected = np.minimum(np.minimum(p1, ps - p1), np.minimum(p2, ps - p2))
     np.testing.assert_allclose(numeric(cyl.pressure_margin, a), expected, rtol=1e-15)
-    np.testing.assert_allclose(expected / ps, [0.3, 0.1, 0.05, 0.2], rtol=1e-12)
+    # Each of P_1, P_s − P_1, P_2 and P_s − P_2 is the smallest at one corner.
+    np.testing.assert_allclose(expected / ps, [0.3, 0.1, 0.05, 0.1], rtol=1e-12)
     np.testing.assert_array_equal(numeric(cyl.spool_position, a), spool)
     assert np.all(numeric(cyl.clip_active, a) == 0.0)        # every drop positive
     # Clipped corners: x_v ≥ 0 uses the drops P_s − P_1 and P_2, x_v < 0 uses P_1 and
