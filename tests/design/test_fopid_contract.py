@@ -351,3 +351,16 @@ def test_derivative_path_above_order_one_has_a_second_order_rolloff() -> None:
     jw = 1j * w
     ideal = 0.02 * w**1.3 * np.exp(1.3j * np.pi / 2) * (2000.0 / (jw + 2000.0)) ** 2
     assert np.max(np.abs(zpk_freqresp(*c.derivative_zpk(), w) / ideal - 1.0)) < 4e-2
+
+
+def test_zpk_response_with_unpaired_zeros_and_poles() -> None:
+    # More zeros than poles, and more poles than zeros, away from the origin.
+    w = np.array([0.5, 2.0, 30.0])
+    s = 1j * w
+    np.testing.assert_allclose(zpk_freqresp([-2.0, -5.0], [-1.0], 3.0, w),
+                               3.0 * (s + 2) * (s + 5) / (s + 1), rtol=1e-14)
+    np.testing.assert_allclose(zpk_freqresp([-2.0], [-1.0, -7.0], 3.0, w),
+                               3.0 * (s + 2) / ((s + 1) * (s + 7)), rtol=1e-14)
+    zd = np.exp(1j * w * 0.01)
+    np.testing.assert_allclose(zpk_freqresp([0.5, -0.3], [0.9], 2.0, w, dt=0.01),
+                               2.0 * (zd - 0.5) * (zd + 0.3) / (zd - 0.9), rtol=1e-14)
