@@ -180,3 +180,19 @@ def test_csv_loader_messages_and_description(tmp_path) -> None:
         args = {"speed": 2.0, "duration": 1.0, "dt": 0.5, "wheelbase": 1.0} | change
         with pytest.raises(ParameterError, match=message):
             load_road_csv(path, **args)
+
+
+def test_generators_name_their_sample_step_and_wheelbase() -> None:
+    for settings in (Iso8608Road(), BumpTest()):
+        with pytest.raises(ParameterError, match=r"^dt = 0.0 s: allowed a finite number > 0 s$"):
+            settings.generate(0.0, WHEELBASE)
+        with pytest.raises(ParameterError,
+                           match=r"^wheelbase = -1.0 m: allowed a finite number > 0 m$"):
+            settings.generate(0.01, -1.0)
+
+
+def test_coherent_tracks_are_one_realisation() -> None:
+    road = iso8608_road("C", 20.0, 1.0, 0.01, WHEELBASE, seed=2, track="coherent")
+    np.testing.assert_array_equal(road.heights[:, 0], road.heights[:, 1])
+    np.testing.assert_array_equal(road.heights[:, 2], road.heights[:, 3])
+    assert np.std(road.heights[:, 0]) > 0.0
