@@ -73,6 +73,14 @@ The checks (names as printed):
     RMS(F_dyn)/F_static ≤ 1/3 at every wheel (see :attr:`CheckSettings.tyre_rms_limit`).
     Each detail also gives the figure of the same actuators commanded zero force: where
     that run breaks a limit too, the actuators and not the law are the cause;
+``fault.<fault>``
+    the checked controller through the EH actuators on a 3 s bump run under each single
+    fault of ``[faults] check`` (:data:`~ehas.faults.DEFAULT_CHECK_FAULTS`; the row is named
+    by the fault, e.g. ``fault.stuck-spool:fl@0.4``): PASS when the run neither diverges nor
+    runs away, the largest stroke stays within 0.08 m, and the car has come to rest at the
+    end (over the last 0.5 s every stroke moves by at most 20 % of its range over the run).
+    The detail gives the degradation against the fault-free run.  A fault that does not
+    apply to the controller (``qp-fail`` without a QP) has no row (:func:`fault_checks`);
 ``codegen``
     the force law exported to C, compiled and compared with Python on random states
     (PASS within 1e-12 relative); a hook the caller may replace.
@@ -136,7 +144,9 @@ from ehas.design.lyapunov import CheckResult
 from ehas.design.rmpc import RMPCLaw, chen_gains, error_dynamics_roots
 from ehas.design_cache import rmpc_controller
 from ehas.errors import CodegenError, DesignError, ParameterError, SimulationError
+from ehas.faults import FaultSpec
 from ehas.limits import constraint_results
+from ehas.metrics import percent_change
 from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
 from ehas.models.vehicle import FullCar
@@ -144,9 +154,11 @@ from ehas.progress import Progress
 from ehas.solvers.block import Block, CasadiBlock
 from ehas.studies import (
     ControllerSpec,
+    FaultCase,
     RunOutcome,
     build_controller,
     resolve_controller,
+    run_fault_case,
     run_one,
 )
 
@@ -165,6 +177,13 @@ __all__ = [
     "robust_margin_check",
     "constraint_results",
     "default_codegen_check",
+    "fault_checks",
+    "fault_check_row",
+    "settle_ratio",
+    "FAULT_CHECK_SCENARIO",
+    "FAULT_CHECK_DURATION",
+    "SETTLE_WINDOW",
+    "SETTLE_LIMIT",
     "run_checks",
     "format_table",
     "to_json",
@@ -644,6 +663,105 @@ def _constraint_checks(config: CheckConfig, settings: CheckSettings, quick: bool
     return out
 
 
+FAULT_CHECK_SCENARIO = "bump"
+"""The road of the fault rows: the bump at the study's bump speed."""
+FAULT_CHECK_DURATION = 3.0
+"""Length of each fault run [s]: at 20 km/h the last wheel leaves the bump at 1.57 s, so
+the car has 0.9 s (about one body period) to come to rest before the settling window."""
+SETTLE_WINDOW = 0.5
+"""The end of the run over which the car must have come to rest [s]."""
+SETTLE_LIMIT = 0.2
+"""Largest :func:`settle_ratio` of a stable run: a loop whose strokes still move by a fifth
+of their range over the whole run, 0.9 s after the last wheel left the bump, is in a limit
+cycle, a growing oscillation or a drift."""
+
+
+def settle_ratio(strokes: np.ndarray, time: np.ndarray, window: float = SETTLE_WINDOW
+                 ) -> float:
+    """The largest over the corners of (peak-to-peak stroke over the last ``window`` [s]) /
+    (peak-to-peak stroke over the whole run): 0 for a car at rest at the end, 1 for motion
+    as large at the end as anywhere (corners that never move, ptp < 1 µm, are left out)."""
+    strokes = np.asarray(strokes, float)
+    late = np.asarray(time, float) >= float(time[-1]) - window
+    whole = np.ptp(strokes, axis=0)
+    end = np.ptp(strokes[late], axis=0)
+    moving = whole > 1e-6
+    return float(np.max(end[moving] / whole[moving])) if moving.any() else 0.0
+
+
+def _change_text(value: float | None, reference: float | None) -> str:
+    if value is None or reference is None or reference == 0:
+        return "n/a"
+    return f"{percent_change(value, reference):+.1f} %"
+
+
+def fault_check_row(case: FaultCase, fault_free: RunOutcome | None,
+                    settings: CheckSettings) -> CheckResult:
+    """The ``fault.<fault>`` row of one faulted run (module docstring): PASS when it did not
+    diverge, its largest stroke is within ``settings.stroke_limit`` and its
+    :func:`settle_ratio` is at most :data:`SETTLE_LIMIT`."""
+    fault = case.fault
+    name = f"fault.{fault.text}"
+    limit = f"<= {settings.stroke_limit:g} m, settles"
+    if case.not_applicable is not None:
+        raise ParameterError(f"fault_check_row: {fault.text} does not apply "
+                             f"({case.not_applicable}); it has no row")
+    if case.outcome is None:
+        return CheckResult(name, False, "diverged", limit,
+                           f"{fault.describe()}: the run diverged: {(case.diverged or '')[:300]}")
+    m = case.outcome.metrics
+    stroke = float(m["max_stroke"])  # type: ignore[arg-type]
+    result = case.outcome.result
+    settle = settle_ratio(result.signals["strokes"], result.time)
+    within, settled = stroke <= settings.stroke_limit, settle <= SETTLE_LIMIT
+    ref = fault_free.metrics if fault_free is not None else {}
+    heave, pitch, roll = (_change_text(m.get(k), ref.get(k))  # type: ignore[arg-type]
+                          for k in ("peak_heave_acc", "peak_pitch_acc", "peak_roll_acc"))
+    verdict = ("" if within and settled else "FAILS: " + " and ".join(
+        w for w, bad in (("stroke beyond the limit", not within),
+                         ("not at rest at the end", not settled)) if bad) + "; ")
+    ref_text = ""
+    if fault_free is not None:
+        ref_settle = settle_ratio(fault_free.result.signals["strokes"], fault_free.result.time)
+        ref_text = (f" (fault-free {float(ref['max_stroke']):.4g} m, "  # type: ignore[arg-type]
+                    f"{_change_text(stroke, ref.get('max_stroke'))})")  # type: ignore[arg-type]
+        ref_settle_text = f", fault-free {ref_settle:.1%}"
+    else:
+        ref_settle_text = ""
+    detail = (f"{verdict}{fault.describe()}: max stroke {stroke:.4g} m{ref_text}; peak heave "
+              f"{heave}, pitch {pitch}, roll {roll} against the fault-free run; motion over "
+              f"the last {SETTLE_WINDOW:g} s {settle:.1%} of the run's stroke range "
+              f"(limit {SETTLE_LIMIT:.0%}{ref_settle_text})")
+    if "qp_fallbacks" in result.meta:
+        detail += f"; QP fallbacks {result.meta.get('qp_fallbacks')}"
+    return CheckResult(name, bool(within and settled), stroke, limit, detail)
+
+
+def fault_checks(config: CheckConfig, settings: CheckSettings, controller: ControllerSpec,
+                 label: str, faults: tuple[FaultSpec, ...] | None = None
+                 ) -> list[CheckResult]:
+    """The ``fault.*`` rows of ``controller`` through the EH actuators: one fault-free bump
+    run of :data:`FAULT_CHECK_DURATION` (the reference of the degradation), then one run
+    per applicable fault of ``faults`` (default ``config.check_faults``)."""
+    faults = config.check_faults if faults is None else faults
+    if not faults:
+        return []
+    study = config.study
+    try:
+        reference: RunOutcome | None = run_one(controller, FAULT_CHECK_SCENARIO, study,
+                                               duration=FAULT_CHECK_DURATION, plant="eh",
+                                               label=label)
+    except SimulationError:
+        reference = None  # the constraint rows report the fault-free divergence
+    rows = []
+    for fault in faults:
+        case = run_fault_case(controller, FAULT_CHECK_SCENARIO, study, fault, label=label,
+                              plant="eh", duration=FAULT_CHECK_DURATION)
+        if case.not_applicable is None:
+            rows.append(fault_check_row(case, reference, settings))
+    return rows
+
+
 CodegenHook = Callable[[ca.Function, CheckSettings], CheckResult]
 """A generated-C equivalence check: (force law, settings) -> CheckResult."""
 
@@ -739,6 +857,7 @@ def _controller_checks(cfg: CheckConfig, controller: ControllerSpec, st: CheckSe
         results.append(_runs_skipped())
     elif include_runs:
         results.extend(_constraint_checks(cfg, st, quick, obj, label))
+        results.extend(fault_checks(cfg, st, obj, label))
     if codegen_check is not None:
         if isinstance(obj, CasadiBlock) and obj.output_names == ("force",):
             results.append(codegen_check(obj.step_function(), st))
@@ -776,7 +895,8 @@ def run_checks(config: CheckConfig | StudyConfig | SuspensionParams | str | Path
         ``(law_state, body_state, road) -> (law_state_next, force)``; None leaves the check
         out of the results.
     include_runs : bool
-        Run the constraint checks (closed-loop runs with the EH actuators).
+        Run the constraint checks and the fault rows (closed-loop runs with the EH
+        actuators; the faults of ``[faults] check``, none when it is empty).
     controller : name, builder or controller object, optional
         Check this controller instead of the configuration's RMPC design (default: the
         configuration's ``[check] controller``): a registered name, a ``module:callable``
@@ -797,7 +917,8 @@ def run_checks(config: CheckConfig | StudyConfig | SuspensionParams | str | Path
     if controller is not None:
         return _controller_checks(cfg, controller, st, quick, codegen_check, include_runs)
     bar = progress if progress is not None else Progress(False)
-    bar.plan(6 + include_runs + (codegen_check is not None), "check")
+    bar.plan(6 + include_runs + (include_runs and bool(cfg.check_faults))
+             + (codegen_check is not None), "check")
     results: list[CheckResult] = []
     try:
         with bar.stage("derivation"):
@@ -837,6 +958,9 @@ def run_checks(config: CheckConfig | StudyConfig | SuspensionParams | str | Path
         name = "rmpc" if cfg.robust else "rmpc-nominal"
         with bar.stage("constraint runs (bump, ISO-C)"):
             results.extend(_constraint_checks(cfg, st, quick, dm.controller, name))
+        if cfg.check_faults:
+            with bar.stage(f"fault runs ({len(cfg.check_faults)} single faults)"):
+                results.extend(fault_checks(cfg, st, dm.controller, name))
     if codegen_check is not None:
         with bar.stage("generated C"):
             results.append(codegen_check(dm.controller.force_law(), st))

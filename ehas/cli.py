@@ -58,6 +58,16 @@ class _UsageError(Exception):
 _CONTROLLERS_HELP = ("passive, skyhook, lqr, rmpc, rmpc-nominal, qp-mpc, qp-mpc-preview, or "
                      "package.module:callable; append @ideal for ideal actuators")
 _SCENARIOS_HELP = "bump, iso-A ... iso-H, or package.module:callable"
+_FAULT_HELP = ("a fault KIND[:TARGET]@START[..END][=VALUE], repeatable: stuck-spool:fl@0.4, "
+               "lost-actuator:rr@0.5=closed|bypass, supply-drop@0.5=0.6, "
+               "sensor-bias:z@0=0.005, sensor-noise:velocities@0=0.01, "
+               "sensor-delay:all@0=0.005, qp-fail@0.5=0.1 (SI units; docs/howto/faults.md)")
+
+
+def _add_fault_options(parser: argparse.ArgumentParser, what: str) -> None:
+    parser.add_argument("--fault", action="append", metavar="SPEC", help=f"{_FAULT_HELP}; {what}")
+    parser.add_argument("--fault-seed", type=int, metavar="N",
+                        help="seed of the sensor noise (default: [faults] seed, else 0)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -84,6 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
                      "the passive car for reference")
     sim.add_argument("--save", metavar="FILE|DIR", help="save the run as .npz (into DIR as "
                      "CONTROLLER_SCENARIO.npz when DIR is a folder or ends with /)")
+    _add_fault_options(sim, "the faults act together in the run, which is compared with "
+                       "the fault-free run")
 
     cmp_ = sub.add_parser("compare", help="the main job: compare every controller",
                           description="Derive the controllers, run each on the bump test and "
@@ -100,6 +112,8 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--bump-duration", type=float, help="bump run length [s]")
     cmp_.add_argument("--iso-duration", type=float, help="ISO run length [s]")
     cmp_.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    _add_fault_options(cmp_, "each fault is a scenario of its own: every controller runs "
+                       "under it alone, against its fault-free run")
 
     chk = sub.add_parser("check", help="run every design check",
                          description="Run every design check; exit 1 if any fails.")
@@ -139,6 +153,19 @@ def _split(text: str | None) -> tuple[str, ...] | None:
     return tuple(s.strip() for s in text.split(",") if s.strip())
 
 
+def _with_faults(config: Any, args: argparse.Namespace) -> Any:
+    """The study with ``--fault`` (replacing ``[faults] run``) and ``--fault-seed``."""
+    from ehas.config import check_seed
+    from ehas.faults import parse_fault
+
+    changes: dict[str, Any] = {}
+    if args.fault:
+        changes["faults"] = tuple(parse_fault(text, field="--fault") for text in args.fault)
+    if args.fault_seed is not None:
+        changes["fault_seed"] = check_seed(args.fault_seed, "--fault-seed")
+    return config.replace(**changes) if changes else config
+
+
 def _progress(args: argparse.Namespace) -> Any:
     from ehas.progress import progress_for_cli
 
@@ -161,9 +188,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from ehas.config import check_duration, check_seed, check_speed, load_config
     from ehas.limits import check_limits, describe_broken
     from ehas.registry import check_scenario, parse_controller
-    from ehas.report import format_metrics, run_meta
+    from ehas.report import clean_json, format_metrics, run_meta
 
-    config = load_config(args.config).study
+    config = _with_faults(load_config(args.config).study, args)
     if args.seed is not None:
         config = config.replace(seed=check_seed(args.seed, "--seed"))
     parse_controller(args.controller, field="--controller")
@@ -178,13 +205,21 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     # the passive car on the same road: the bump's road-holding limit and the plots' reference
     need_passive = args.controller != "passive" and (bool(args.plot) or
                                                       not args.scenario.startswith("iso-"))
-    progress.plan(2 if need_passive else 1, "simulate")
-    with progress.stage(f"simulate {args.controller} on {args.scenario}"):
-        outcome = studies.run_one(args.controller, args.scenario, config,
-                                  speed_kmh=args.speed, duration=args.duration,
-                                  speed_field="--speed" if args.speed is not None else None,
-                                  duration_field="--duration" if args.duration is not None
-                                  else None)
+    faults = config.faults
+    progress.plan((2 if need_passive else 1) + bool(faults), "simulate")
+    run_args: dict[str, Any] = {
+        "speed_kmh": args.speed, "duration": args.duration,
+        "speed_field": "--speed" if args.speed is not None else None,
+        "duration_field": "--duration" if args.duration is not None else None}
+    fault_free = None
+    if faults:
+        with progress.stage(f"simulate {args.controller} on {args.scenario} (fault-free)"):
+            fault_free = studies.run_one(args.controller, args.scenario, config, **run_args)
+    with progress.stage(f"simulate {args.controller} on {args.scenario}"
+                        + (f" under {', '.join(f.text for f in faults)}" if faults else "")):
+        outcome = studies.run_one(args.controller, args.scenario, config, faults=faults,
+                                  fault_field="--fault" if args.fault else "faults.run",
+                                  **run_args)
     if save_path is not None:  # the run first, then the figures
         outcome.result.save(save_path, option="--save")
     passive = outcome
@@ -214,18 +249,32 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
                                 title=f"{args.controller} on {args.scenario}: body "
                                       "accelerations")
         _plot_strokes_forces(outcome, stem, out)
+    degradation = None
+    if fault_free is not None:
+        degradation = studies.fault_degradation(outcome.metrics, fault_free.metrics)
     if args.json:
         doc = {"controller": args.controller, "scenario": args.scenario,
                "metrics": {k: (v if isinstance(v, bool | list) or v is None else float(v))
                            for k, v in metrics.items()},
                "meta": run_meta(params=config.params.name, seed=config.seed,
                                 run=studies.run_record(outcome))}
+        if fault_free is not None:
+            doc["faults"] = [{"fault": f.text, "description": f.describe()} for f in faults]
+            doc["fault_free"] = clean_json(fault_free.metrics)
+            doc["degradation_pct"] = clean_json(degradation)
+            doc["meta"]["fault_seed"] = config.fault_seed
         print(json.dumps(doc, indent=2, allow_nan=False))
     else:
-        print(f"{args.controller} on {args.scenario} ({config.params.name} parameters)")
+        print(f"{args.controller} on {args.scenario} ({config.params.name} parameters)"
+              + ("".join(f"\nunder {f.text}: {f.describe()}" for f in faults)))
         print(format_metrics(metrics))
         state = "ok" if verdict.limits_ok else "BROKEN: " + ", ".join(verdict.broken_limits)
         print(f"{'limits':28s} {state}")
+        if degradation is not None:
+            print("change against the fault-free run:")
+            for key, pct in degradation.items():
+                if pct is not None:
+                    print(f"  {key:26s} {pct:+.1f} %")
     return 0
 
 
@@ -284,7 +333,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from ehas.config import load_config
 
     out_dir = check_output_dir(args.out, option="--out")  # before any work ('' is refused)
-    config = load_config(args.config).study
+    config = _with_faults(load_config(args.config).study, args)
     changes: dict[str, object] = {}
     if args.controllers:
         changes["controllers"] = _split(args.controllers)

@@ -12,6 +12,10 @@ Every command reads its configuration through :func:`load_config`
     horizon = 4.89
     [check]                      # CheckSettings: samples, seeds, limits of ehas check
     n_samples = 400
+    [faults]                     # faults as scenarios (ehas.faults, docs/howto/faults.md)
+    run = ["stuck-spool:fl@0.4"] # each fault a scenario of compare (together in simulate)
+    check = ["supply-drop@0.3=0.5"]  # the single faults of ehas check ([] for none)
+    seed = 0                     # seed of the sensor noise
 
 Input is strict: a boolean is never a number, seeds and counts are integers, a number
 outside its range is refused with the range, an integer beyond 2**53 anywhere is refused
@@ -39,6 +43,7 @@ from ehas.design.fullcar.rmpc_paper import (
     paper_design,
 )
 from ehas.errors import ParameterError
+from ehas.faults import DEFAULT_CHECK_FAULTS, FaultSpec, parse_faults
 from ehas.models.params import DEFAULT_PRESET, SuspensionParams, load_preset, params_from_mapping
 from ehas.registry import check_scenario, parse_controller
 from ehas.solvers.integrate import SimulationSettings
@@ -47,6 +52,7 @@ __all__ = ["StudyConfig", "CheckSettings", "Configuration", "COMPARED", "OUTPUT_
            "MAX_CONTROL_ORDER", "MAX_HORIZON", "MAX_INTEGER", "SPEED_RANGE_KMH",
            "DURATION_RANGE", "read_toml", "load_config", "config_from_mapping",
            "study_from_table", "design_from_table", "check_settings_from_table",
+           "faults_from_table",
            "check_speed", "check_duration", "check_seed"]
 
 MAX_INTEGER = 2 ** 53
@@ -186,6 +192,12 @@ class StudyConfig:
     """Closed-loop code: ``"auto"`` (native code when a C compiler exists), ``"native"`` or
     ``"vm"`` (CasADi virtual machine: no compile, about 3x slower per simulated second;
     the better choice when every run has new parameters, as in a Monte Carlo sweep)."""
+    faults: tuple[FaultSpec, ...] = ()
+    """Faults as scenarios (``[faults] run``, ``--fault``; :mod:`ehas.faults`): compare runs
+    every controller under each one alone, besides the fault-free run; simulate applies
+    them together."""
+    fault_seed: int = 0
+    """Seed of the sensor noise of the faults (``[faults] seed``, ``--fault-seed``)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.params, SuspensionParams):
@@ -212,6 +224,8 @@ class StudyConfig:
         SimulationSettings(plant_dt=self.plant_dt, control_dt=self.control_dt,
                            compile=self.compile)
         _integer("study.processes", self.processes, 1, 256)
+        object.__setattr__(self, "faults", parse_faults(self.faults, field="faults.run"))
+        check_seed(self.fault_seed, "faults.seed")
         _number("study.memory_budget_mb", self.memory_budget_mb, 0.0, 1e9, "MiB")
 
     @property
@@ -356,6 +370,9 @@ class Configuration:
     controller: str | None = None
     """``[check] controller``: a controller name or ``module:callable`` reference that
     ``ehas check`` checks instead of the RMPC design (:func:`ehas.checks.run_checks`)."""
+    check_faults: tuple[FaultSpec, ...] = DEFAULT_CHECK_FAULTS
+    """``[faults] check``: the single faults under which ``ehas check`` runs the checked
+    controller (one ``fault.*`` row each; :data:`~ehas.faults.DEFAULT_CHECK_FAULTS`)."""
 
     @property
     def params(self) -> SuspensionParams:
@@ -424,15 +441,40 @@ def _unknown(table: Mapping[str, Any], allowed: set[str], prefix: str, source: s
 
 
 def study_from_table(params: SuspensionParams, table: Mapping[str, Any], *,
-                     source: str) -> StudyConfig:
-    """A :class:`StudyConfig` from parameters and a ``[study]`` table."""
-    allowed = {f.name for f in dataclasses.fields(StudyConfig)} - {"params"}
+                     source: str, faults: Mapping[str, Any] | None = None) -> StudyConfig:
+    """A :class:`StudyConfig` from parameters and a ``[study]`` table (and the study's
+    fields of the ``[faults]`` table, :func:`faults_from_table`)."""
+    allowed = {f.name for f in dataclasses.fields(StudyConfig)} - {"params", "faults",
+                                                                   "fault_seed"}
     _unknown(table, allowed, "study", source)
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in table.items()}
     try:
-        return StudyConfig(params=params, **values)
+        return StudyConfig(params=params, **values, **(faults or {}))
     except ParameterError as exc:
         raise ParameterError(f"{source}: {exc}") from exc
+
+
+_FAULT_KEYS = {"run", "check", "seed"}
+
+
+def faults_from_table(table: Mapping[str, Any], *, source: str
+                      ) -> tuple[dict[str, Any], tuple[FaultSpec, ...]]:
+    """Parse a ``[faults]`` table: ``run`` (a list of faults :data:`~ehas.faults.GRAMMAR`),
+    ``check`` (the same; default :data:`~ehas.faults.DEFAULT_CHECK_FAULTS`) and ``seed``
+    (the sensor noise).  Returns the :class:`StudyConfig` fields (``faults``,
+    ``fault_seed``) and the check's faults."""
+    _unknown(table, _FAULT_KEYS, "faults", source)
+    try:
+        study: dict[str, Any] = {}
+        if "run" in table:
+            study["faults"] = parse_faults(table["run"], field="faults.run")
+        if "seed" in table:
+            study["fault_seed"] = check_seed(table["seed"], "faults.seed")
+        check = (parse_faults(table["check"], field="faults.check") if "check" in table
+                 else DEFAULT_CHECK_FAULTS)
+    except ParameterError as exc:
+        raise ParameterError(f"{source}: {exc}") from exc
+    return study, check
 
 
 def _outputs(value: object, source: str) -> tuple[str, ...]:
@@ -541,7 +583,7 @@ def _params(data: Mapping[str, Any], source: str) -> SuspensionParams:
     return params_from_mapping(top, source=source)
 
 
-_TABLES = {"params", "preset", "vehicle", "hydraulics", "study", "design", "check"}
+_TABLES = {"params", "preset", "vehicle", "hydraulics", "study", "design", "check", "faults"}
 
 
 def config_from_mapping(data: Mapping[str, Any], *, source: str) -> Configuration:
@@ -552,7 +594,10 @@ def config_from_mapping(data: Mapping[str, Any], *, source: str) -> Configuratio
             raise ParameterError(f"{source}: unknown key {key!r}; allowed top-level keys are "
                                  f"{sorted(_TABLES)}")
     params = _params(data, source)
-    study = study_from_table(params, _table(data, "study", source), source=source)
+    fault_fields, check_faults = faults_from_table(_table(data, "faults", source),
+                                                   source=source)
+    study = study_from_table(params, _table(data, "study", source), source=source,
+                             faults=fault_fields)
     design, robust, declared = design_from_table(_table(data, "design", source),
                                                  source=source)
     check_table = _table(data, "check", source)
@@ -563,7 +608,8 @@ def config_from_mapping(data: Mapping[str, Any], *, source: str) -> Configuratio
             raise ParameterError(f"{source}: check.controller = {controller!r}; allowed: a "
                                  "controller name or a 'package.module:callable' reference")
         parse_controller(controller, field=f"{source}: check.controller")
-    return Configuration(study, design, robust, declared, source, check, controller)
+    return Configuration(study, design, robust, declared, source, check, controller,
+                         check_faults)
 
 
 def load_config(path: str | Path | None) -> Configuration:

@@ -42,7 +42,7 @@ __all__ = ["results_dict", "peak_table", "detail_table", "write_report", "write_
            "run_meta", "plots_enabled", "format_metrics", "summary_block", "paper_block",
            "write_compare_report", "markdown_to_html", "write_html", "PAPER_TABLE4",
            "PALETTE", "pick_controllers", "headline_keys", "is_random_road", "save_figure",
-           "clean_json", "change_or_none"]
+           "clean_json", "change_or_none", "fault_table", "faults_block"]
 
 PEAK_KEYS = ("peak_heave_acc", "peak_pitch_acc", "peak_roll_acc")
 RMS_KEYS = ("rms_heave_acc", "rms_pitch_acc", "rms_roll_acc")
@@ -725,15 +725,59 @@ def write_html(path: str | Path, markdown: str, *, title: str) -> Path:
     return write_text(path, markdown_to_html(markdown, title=title, base=path.parent))
 
 
+def fault_table(scenario: str, fault: str, record: Mapping[str, Any]) -> str:
+    """Markdown table of one fault on one scenario: each controller's headline figures and
+    largest stroke with the % change against its own fault-free run, and its limits
+    (``record``: :func:`ehas.studies.fault_record`)."""
+    keys = (*headline_keys(scenario), "max_stroke")
+    lines = [f"### {scenario} under `{fault}`: {record.get('description', '')}", "",
+             "| controller | " + " | ".join(f"{k} [{_UNITS[k]}]" for k in keys)
+             + " | limits |", "|---" * (len(keys) + 2) + "|"]
+    for name, m in record.get("controllers", {}).items():
+        if "diverged" in m:
+            lines.append(f"| {name} | " + " | ".join("—" for _ in keys)
+                         + f" | ✗ diverged: {m['diverged'][:120]} |")
+            continue
+        change = m.get("degradation_pct", {})
+        cells = []
+        for k in keys:
+            pct = change.get(k)
+            cells.append(_fmt(k, m.get(k)) + ("" if pct is None else f" ({pct:+.1f} %)"))
+        broken = _broken(m)
+        lines.append(f"| {name} | " + " | ".join(cells) + " | "
+                     + (("✗ " + ", ".join(broken)) if broken else "ok") + " |")
+    skipped = record.get("not_applicable", {})
+    if skipped:
+        lines.append("")
+        lines.append("Not applicable: " + "; ".join(f"{n} ({why})" for n, why in skipped.items()))
+    return "\n".join(lines)
+
+
+def faults_block(faults: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> str:
+    """The ``## Faults`` section: :func:`fault_table` per scenario and fault ("" for
+    none)."""
+    tables = [fault_table(s, f, rec) for s, by_fault in faults.items()
+              for f, rec in by_fault.items()]
+    if not tables:
+        return ""
+    head = ("## Faults\n\nEach controller under each single fault (docs/howto/faults.md); "
+            "in brackets the change against the same controller's fault-free run on the same "
+            "road; ✗: a broken limit, or a run that diverged.")
+    return "\n\n".join([head, *tables])
+
+
 def write_compare_report(out_dir: Path, metrics: Mapping[str, Mapping[str, Mapping[str, Any]]],
                          *, intro: str, figures: Sequence[Path] = (),
                          extras: Mapping[str, Mapping[str, Mapping[str, float]]] | None = None,
-                         title: str = "ehas compare") -> str:
+                         title: str = "ehas compare",
+                         faults: Mapping[str, Mapping[str, Mapping[str, Any]]] | None = None
+                         ) -> str:
     """Write ``report.md`` and ``report.html`` of a comparison; return the text of the
     summary and the tables (what ``ehas compare`` prints).
 
     Order: the summary (verdicts against passive and the limits), the paper's Table 4 beside
-    ehas's, then per scenario the headline and detailed tables (broken limits marked), then
+    ehas's, then per scenario the headline and detailed tables (broken limits marked), the
+    faulted runs (``faults``: ``{scenario: {fault: record}}``, :func:`faults_block`), then
     every figure, linked and shown.
     """
     extras = extras or {}
@@ -742,7 +786,7 @@ def write_compare_report(out_dir: Path, metrics: Mapping[str, Mapping[str, Mappi
         tables.append(peak_table(scenario, runs))
         tables.append(detail_table(scenario, runs, extras.get(scenario)))
     blocks = [summary_block(metrics), paper_block(metrics), "## Detailed tables",
-              *tables, _figures_block(figures, out_dir)]
+              *tables, faults_block(faults or {}), _figures_block(figures, out_dir)]
     blocks = [b for b in blocks if b]
     write_report(out_dir / "report.md", title, [intro, *blocks])
     write_html(out_dir / "report.html", f"# {title}\n\n" + "\n\n".join([intro, *blocks]),

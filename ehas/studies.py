@@ -57,15 +57,17 @@ from ehas.design.codegen import (
     verify,
 )
 from ehas.design.fopid import FOPID
-from ehas.design.fullcar.baselines import LQR, TUNED_LQR_WEIGHTS, stationary_rms
+from ehas.design.fullcar.baselines import LQR, TUNED_LQR_WEIGHTS, Passive, stationary_rms
 from ehas.design.fullcar.force_fopid import default_force_fopid
 from ehas.design.fullcar.force_loop import ForceFeedback, PIForceLoop, for_plant
 from ehas.design.fullcar.mpc import QPMPCController
 from ehas.design.fullcar.rmpc import RMPCController
 from ehas.design.fullcar.rmpc_paper import PaperRMPCController
-from ehas.errors import CodegenError, ParameterError
-from ehas.limits import mark_limits
+from ehas.errors import CodegenError, ParameterError, SimulationError
+from ehas.faults import FaultSpec, not_applicable, prepare_faulted_run
+from ehas.limits import check_limits, mark_limits
 from ehas.metrics import ride_metrics
+from ehas.models.faults import N_ROAD
 from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
 from ehas.models.road import RoadProfile
@@ -82,7 +84,8 @@ __all__ = ["StudyConfig", "CONTROLLER_NAMES", "SCENARIO_NAMES", "COMPARED", "Con
            "run_one", "compare", "compare_and_report", "RunOutcome", "metrics_of", "lqr_bound",
            "load_study_config", "Progress", "read_config", "study_config_from_mapping",
            "operating_samples", "export_controller", "closed_loop_equivalence",
-           "prepare_export_dir", "run_record", "run_records", "preflight"]
+           "prepare_export_dir", "run_record", "run_records", "preflight", "FaultCase",
+           "run_fault_case", "fault_degradation", "fault_record", "FAULT_METRICS"]
 
 CONTROLLER_NAMES: tuple[str, ...] = registry.controller_names()
 """The built-in controller names."""
@@ -303,7 +306,8 @@ def run_one(controller: ControllerSpec, scenario: str, config: StudyConfig | Non
             speed_kmh: float | None = None, duration: float | None = None,
             outer: Any = None, plant: PlantSpec = None,
             label: str | None = None, speed_field: str | None = None,
-            duration_field: str | None = None) -> RunOutcome:
+            duration_field: str | None = None, faults: Sequence[FaultSpec] = (),
+            fault_field: str = "--fault") -> RunOutcome:
     """Run one controller on one scenario and compute its metrics.
 
     Parameters
@@ -320,6 +324,10 @@ def run_one(controller: ControllerSpec, scenario: str, config: StudyConfig | Non
         See :func:`build_controller`.
     speed_field, duration_field : str, optional
         Names of the speed and duration in error messages (e.g. ``--duration``).
+    faults : sequence of FaultSpec, optional
+        Faults acting together in this run (:mod:`ehas.faults`); each must apply to the
+        run (``fault_field`` names them in the error otherwise).  Their sensor noise draws
+        from ``config.fault_seed``.
 
     Notes
     -----
@@ -335,15 +343,73 @@ def run_one(controller: ControllerSpec, scenario: str, config: StudyConfig | Non
                                            duration_field=duration_field)
     built, the_plant = build_controller(controller, config, outer=outer, plant=plant,
                                         label=label)
+    return _run_built(built, the_plant, scenario, config, speed, length, sized, road,
+                      tuple(faults), fault_field)
+
+
+def _run_built(built: Block, the_plant: Plant, scenario: str, config: StudyConfig,
+               speed: float, length: float, sized: Plant, road: RoadProfile,
+               faults: tuple[FaultSpec, ...], fault_field: str) -> RunOutcome:
+    """The run of a built controller (after :func:`preflight`), with ``faults`` if any."""
     budget.require_rk4_stable(the_plant, config.plant_dt)
     params = the_plant.params
     if params is not sized.params:
         road = make_road(scenario, params, speed_kmh=speed, duration=length + 0.01,
                          seed=config.seed, dt=config.plant_dt)
-    result = simulate(the_plant, built, road, config.simulation, duration=length)
+    if faults:
+        setup = prepare_faulted_run(faults, the_plant, built, road,
+                                    control_dt=config.control_dt, duration=length,
+                                    seed=config.fault_seed, plant_dt=config.plant_dt,
+                                    field=fault_field)
+        result = simulate(setup.plant, setup.controller, setup.road, config.simulation,
+                          duration=length, x0=setup.x0)
+        result.road = result.road[:, :N_ROAD]  # the road heights, not the fault channels
+        result.meta["faults"] = [f.text for f in faults]
+    else:
+        result = simulate(the_plant, built, road, config.simulation, duration=length)
     if isinstance(built, QPMPCController):
         result.meta.update(built.run_meta())  # qp_fallbacks, qp_statuses, ... (issue #13)
+        built.inject_failures(())
     return RunOutcome(result, metrics_of(result, params, the_plant))
+
+
+@dataclass
+class FaultCase:
+    """One controller on one scenario under one fault (:func:`run_fault_case`)."""
+
+    fault: FaultSpec
+    """The fault."""
+    outcome: RunOutcome | None = None
+    """The run, when it finished."""
+    diverged: str | None = None
+    """The simulator's message, when the run diverged (a NaN or a runaway)."""
+    not_applicable: str | None = None
+    """Why the fault does not apply to this controller (no run then)."""
+
+
+def run_fault_case(controller: ControllerSpec, scenario: str, config: StudyConfig,
+                   fault: FaultSpec, *, label: str | None = None, plant: PlantSpec = None,
+                   duration: float | None = None) -> FaultCase:
+    """Run ``controller`` on ``scenario`` under ``fault`` alone.
+
+    A fault that does not apply (:func:`ehas.faults.not_applicable`) gives a case without a
+    run; a run that diverges gives the simulator's message instead of raising, since a
+    fault the controller cannot survive is a result.
+    """
+    speed, length, sized, road = preflight(config, scenario, plant=plant, duration=duration)
+    obj, _, name = resolve_controller(controller, config, plant=plant, label=label)
+    built, the_plant = build_controller(controller, config, outer=obj, plant=plant,
+                                        label=name)
+    reason = not_applicable(fault, the_plant, built, passive=isinstance(obj, Passive)
+                            and the_plant.kind == "ideal")
+    if reason is not None:
+        return FaultCase(fault, not_applicable=reason)
+    try:
+        outcome = _run_built(built, the_plant, scenario, config, speed, length, sized, road,
+                             (fault,), f"fault {fault.text}")
+    except SimulationError as exc:
+        return FaultCase(fault, diverged=" ".join(str(exc).split()))
+    return FaultCase(fault, outcome)
 
 
 def metrics_of(result: SimulationResult, params: SuspensionParams,
@@ -394,9 +460,10 @@ def _portable(spec: ControllerSpec) -> bool:
 def compare(config: StudyConfig | None = None, progress: Progress | None = None, *,
             controllers: Mapping[str, ControllerSpec] | Sequence[str] | None = None,
             plant: PlantSpec = None, scenarios: Sequence[str] | None = None,
-            failures: dict[str, dict[str, str]] | None = None
+            failures: dict[str, dict[str, str]] | None = None,
+            faulted: dict[str, dict[str, dict[str, FaultCase]]] | None = None
             ) -> dict[str, dict[str, RunOutcome]]:
-    """Run every controller on every scenario.
+    """Run every controller on every scenario, and under each of ``config.faults`` alone.
 
     SIGINT or SIGTERM raises :class:`~ehas.workers.RunsInterrupted` carrying the finished
     runs; a run whose worker process died twice is left out of the result and its reason
@@ -413,6 +480,10 @@ def compare(config: StudyConfig | None = None, progress: Progress | None = None,
     plant : "eh", "ideal", Plant or None
         The plant of every active controller (see :func:`build_controller`).
     scenarios : sequence of str, optional
+    faulted : dict, optional
+        Filled with the faulted runs, ``{scenario: {fault text: {label: FaultCase}}}``
+        (every controller but ``passive`` under each fault of ``config.faults``; a fault
+        that does not apply, or a run that diverges, is a :class:`FaultCase` too).
 
     Returns
     -------
@@ -435,51 +506,81 @@ def compare(config: StudyConfig | None = None, progress: Progress | None = None,
         registry.check_scenario(name, field=f"scenarios[{i}]")
     for name in scenario_list:  # every refusal before the first run
         preflight(config, name, plant=plant)
-    jobs = [(scenario, label) for scenario in scenario_list for label in entries]
+    jobs: list[tuple[str, ...]] = [(scenario, label) for scenario in scenario_list
+                                   for label in entries]
+    faults = {f.text: f for f in config.faults}
+    jobs += [(scenario, label, text) for scenario in scenario_list for text in faults
+             for label in entries if entries[label] != "passive"]
     out: dict[str, dict[str, RunOutcome]] = {s: {} for s in scenario_list}
     progress.plan(len(jobs), "compare")
     portable_scenarios = all(registry.SCENARIOS.is_builtin(s) or registry.is_reference(s)
                              for s in scenario_list)
     pooled = [job for job in jobs if portable_scenarios and _portable(entries[job[1]])
               and not isinstance(plant, Plant)]
-    results: dict[tuple[str, str], RunOutcome] = {}
+    results: dict[tuple[str, ...], Any] = {}
 
-    def run(scenario: str, label: str) -> RunOutcome:
+    def run(job: tuple[str, ...]) -> Any:
+        scenario, label = job[:2]
+        if len(job) == 3:
+            return run_fault_case(entries[label], scenario, config, faults[job[2]],
+                                  label=label, plant=plant)
         return run_one(entries[label], scenario, config, plant=plant, label=label)
+
+    def stage(job: tuple[str, ...]) -> str:
+        return f"{job[0]}: {job[1]}" + (f" under {job[2]}" if len(job) == 3 else "")
 
     if config.processes == 1 or len(pooled) <= 1:
         pooled = []
     try:
-        for scenario, label in jobs:
-            if (scenario, label) not in pooled:
-                with progress.stage(f"{scenario}: {label}"):
-                    results[(scenario, label)] = run(scenario, label)
+        for job in jobs:
+            if job not in pooled:
+                with progress.stage(stage(job)):
+                    results[job] = run(job)
     except KeyboardInterrupt:
         raise RunsInterrupted(f"interrupted: {len(results)} of {len(jobs)} runs finished",
                               results, len(jobs)) from None
     if pooled:
         # longest first (Python-loop OSQP runs on the random road), so the pool packs well
-        def cost(job: tuple[str, str]) -> tuple[bool, bool]:
+        def cost(job: tuple[str, ...]) -> tuple[bool, bool]:
             return (not str(entries[job[1]]).startswith("qp-mpc"), job[0] == "bump")
 
         def done(key: Any) -> None:
-            progress.advance(f"{key[0]}: {key[1]}")
+            progress.advance(stage(key))
 
-        pool_jobs = [((scenario, label), run_one, (entries[label], scenario, config),
-                      {"plant": plant, "label": label})
-                     for scenario, label in sorted(pooled, key=cost)]
+        def pool_job(job: tuple[str, ...]) -> tuple[Any, ...]:
+            scenario, label = job[:2]
+            if len(job) == 3:
+                return (job, run_fault_case, (entries[label], scenario, config,
+                                              faults[job[2]]), {"plant": plant, "label": label})
+            return (job, run_one, (entries[label], scenario, config),
+                    {"plant": plant, "label": label})
+
+        pool_jobs = [pool_job(job) for job in sorted(pooled, key=cost)]
         pooled_out = run_pooled(pool_jobs, workers=config.processes, on_done=done,
                                 total=len(jobs), finished=results)
         results.update(pooled_out.results)
-        for (scenario, label), reason in pooled_out.failed.items():
-            progress.advance(f"{scenario}: {label} failed: {reason}")
+        for key, reason in pooled_out.failed.items():
+            progress.advance(f"{stage(key)} failed: {reason}")
             if failures is not None:
-                failures.setdefault(scenario, {})[label] = reason
+                failures.setdefault(key[0], {})[stage(key).split(": ", 1)[1]] = reason
     progress.close()
-    for scenario, label in jobs:  # keep the order of the tables
-        if (scenario, label) in results:
-            out[scenario][label] = results[(scenario, label)]
+    for job in jobs:  # keep the order of the tables
+        if job in results and len(job) == 2:
+            out[job[0]][job[1]] = results[job]
+        elif job in results and faulted is not None:
+            faulted.setdefault(job[0], {}).setdefault(job[2], {})[job[1]] = results[job]
     mark_limits(out, config.params)
+    if faulted is not None:
+        for scenario, by_fault in faulted.items():
+            passive = out[scenario].get("passive")
+            reference = None if passive is None else passive.metrics
+            for cases in by_fault.values():
+                for case in cases.values():
+                    if case.outcome is not None:
+                        verdict = check_limits(case.outcome.metrics, config.params, scenario,
+                                               reference)
+                        case.outcome.metrics["limits_ok"] = verdict.limits_ok
+                        case.outcome.metrics["broken_limits"] = list(verdict.broken_limits)
     return out
 
 
@@ -535,14 +636,16 @@ def compare_and_report(config: StudyConfig, out_dir: Path, progress: Progress | 
     progress = progress or Progress(False)
     out_dir = check_output_dir(out_dir, option=option)  # before any run
     failures: dict[str, dict[str, str]] = {}
+    faulted: dict[str, dict[str, dict[str, FaultCase]]] = {}
     try:
         outcomes = compare(config, progress, controllers=controllers, plant=plant,
-                           scenarios=scenarios, failures=failures)
+                           scenarios=scenarios, failures=failures, faulted=faulted)
     except RunsInterrupted as stop:
         # what finished is written at once; no figures
         finished: dict[str, dict[str, RunOutcome]] = {}
-        for (scenario, label), outcome in stop.finished.items():
-            finished.setdefault(scenario, {})[label] = outcome
+        for key, outcome in stop.finished.items():
+            if len(key) == 2:  # the fault-free runs (a faulted one needs its reference)
+                finished.setdefault(key[0], {})[key[1]] = outcome
         done = {s: {c: o.metrics for c, o in runs.items()} for s, runs in finished.items()}
         meta = report.run_meta(params=config.params.name, seed=config.seed,
                                interrupted=True, finished_runs=len(stop.finished),
@@ -568,6 +671,13 @@ def compare_and_report(config: StudyConfig, out_dir: Path, progress: Progress | 
                            force_loop=config.force_loop, lqr_stationary_bound=bounds,
                            runs=run_records(outcomes), failed_runs=failures)
     doc = report.results_dict(metrics, meta)
+    fault_docs = {s: {text: fault_record(cases, metrics[s]) for text, cases in by_fault.items()}
+                  for s, by_fault in faulted.items()}
+    for scenario, by_fault in fault_docs.items():
+        doc["scenarios"][scenario]["faults"] = by_fault
+    if config.faults:
+        doc["meta"]["faults"] = {f.text: f.describe() for f in config.faults}
+        doc["meta"]["fault_seed"] = config.fault_seed
     # the results first: a figure that fails later cannot lose the runs
     report.write_json(doc, out_dir / "results.json", option=option)
     figures: list[Path] = []
@@ -579,8 +689,47 @@ def compare_and_report(config: StudyConfig, out_dir: Path, progress: Progress | 
              "run through the EH actuators and the force loop unless marked `@ideal`. "
              "Numbers: [results.json](results.json).")
     text = report.write_compare_report(out_dir, metrics, intro=intro, figures=figures,
-                                       extras=extras)
+                                       extras=extras, faults=fault_docs)
     return doc, text
+
+
+FAULT_METRICS = ("peak_heave_acc", "peak_pitch_acc", "peak_roll_acc", "rms_heave_acc",
+                 "rms_pitch_acc", "rms_roll_acc", "max_stroke", "max_tyre_unload_ratio",
+                 "rms_tyre_load_ratio", "max_actuator_force", "min_pressure_margin")
+"""The metrics whose change against the fault-free run ``degradation_pct`` gives."""
+
+
+def fault_degradation(faulted: Mapping[str, Any], fault_free: Mapping[str, Any]
+                      ) -> dict[str, float | None]:
+    """Percent change of each of :data:`FAULT_METRICS` under a fault against the fault-free
+    run of the same controller and scenario (None where undefined: a zero or missing
+    reference)."""
+    return {k: report.change_or_none(faulted.get(k), fault_free.get(k)) for k in FAULT_METRICS}
+
+
+def fault_record(cases: Mapping[str, FaultCase], fault_free: Mapping[str, Mapping[str, Any]]
+                 ) -> dict[str, Any]:
+    """The JSON record of one fault on one scenario: per controller the faulted metrics,
+    ``limits_ok``, ``broken_limits`` and ``degradation_pct`` against its fault-free run; a
+    diverged run as ``{"diverged": message, "limits_ok": false, "broken_limits":
+    ["stable"]}``; ``not_applicable`` with the reasons."""
+    controllers: dict[str, Any] = {}
+    skipped: dict[str, str] = {}
+    description = ""
+    for label, case in cases.items():
+        description = case.fault.describe()
+        if case.not_applicable is not None:
+            skipped[label] = case.not_applicable
+        elif case.outcome is None:
+            controllers[label] = {"diverged": case.diverged, "limits_ok": False,
+                                  "broken_limits": ["stable"]}
+        else:
+            m = dict(case.outcome.metrics)
+            m["degradation_pct"] = fault_degradation(m, fault_free.get(label, {}))
+            m["run"] = run_record(case.outcome)
+            controllers[label] = report.clean_json(m)
+    return {"description": description, "controllers": controllers,
+            "not_applicable": skipped}
 
 
 # --------------------------------------------------------------------------------------------

@@ -20,6 +20,8 @@ differentiable when an aggressive command asks for more force than ``A_p P_s``.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import ClassVar
 
 import casadi as ca
 import numpy as np
@@ -28,9 +30,62 @@ from ehas.errors import ParameterError
 from ehas.models.params import HydraulicParams
 
 __all__ = ["IdealActuator", "LoadPressureCylinder", "TwoChamberCylinder", "smooth_positive",
-           "make_actuator", "flow_gain", "ACTUATOR_KINDS"]
+           "make_actuator", "flow_gain", "ACTUATOR_KINDS", "ActuatorFaults",
+           "BYPASS_DECAY_RATE"]
 
 ACTUATOR_KINDS = ("ideal", "eh", "two-chamber")
+
+BYPASS_DECAY_RATE = 1.0e4
+"""Decay rate α·C_b of the load pressure through an open bypass [1/s] (C_b: the bypass's
+laminar conductance, m⁵/(N·s)).  With the chambers connected the force decays as
+exp(−α C_b t), τ = 0.1 ms, and a moving piston sees a residual damping
+α A_p²/(α C_b) = A_p²/C_b (507 N·s/m on the alleyne-hedrick actuator against the car's
+1600 N·s/m dampers).  A larger rate is a stiffer bypass: RK4 at the default plant step
+0.1 ms is stable up to α C_b ≈ 2.8e4 1/s, so 1e4 keeps one compiled step size
+(docs/howto/faults.md)."""
+
+
+@dataclass(frozen=True)
+class ActuatorFaults:
+    """Fault inputs of the four actuators (CasADi expressions, one entry per corner).
+
+    Each is an exogenous input scheduled in time (``docs/howto/faults.md``), so the plant
+    stays one function ``f(x, u, q)``.  With every gate 0 and ``supply_scale`` 1 the
+    equations are the fault-free ones.
+
+    Attributes
+    ----------
+    stuck : SX (4)
+        1 where the spool is stuck: ``ẋ_v = 0``, the spool keeps its position.
+    closed : SX (4)
+        1 where the valve is lost closed: no valve flow, the pressures follow the piston.
+    bypass : SX (4)
+        1 where the bypass is open: the chambers are connected through the conductance
+        ``C_b`` (:data:`BYPASS_DECAY_RATE` = α C_b) and the force collapses.
+    supply_scale : SX (4)
+        The supply pressure is ``supply_scale · P_s`` (1: nominal).
+    """
+
+    stuck: ca.SX
+    closed: ca.SX
+    bypass: ca.SX
+    supply_scale: ca.SX
+
+    N_CHANNELS: ClassVar[int] = 16
+    """Entries of :meth:`from_vector`'s vector: stuck, closed, bypass, supply scale."""
+
+    @classmethod
+    def from_vector(cls, v: ca.SX) -> ActuatorFaults:
+        """The faults from one 16-vector ``[stuck (4); closed (4); bypass (4); scale (4)]``."""
+        return cls(v[0:4], v[4:8], v[8:12], v[12:16])
+
+    def supply(self, supply_pressure: float) -> ca.SX:
+        """The supply pressure of each corner [Pa]."""
+        return supply_pressure * self.supply_scale
+
+
+def _supply(p: HydraulicParams, faults: ActuatorFaults | None) -> ca.SX | float:
+    return p.supply_pressure if faults is None else faults.supply(p.supply_pressure)
 
 
 def smooth_positive(value: ca.SX, width: float) -> ca.SX:
@@ -63,10 +118,11 @@ class IdealActuator:
     def force(self, a: ca.SX, command: ca.SX) -> ca.SX:
         return command if self.force_limit is None else _saturate(command, self.force_limit)
 
-    def pressure_margin(self, a: ca.SX) -> ca.SX | None:
+    def pressure_margin(self, a: ca.SX, faults: ActuatorFaults | None = None) -> ca.SX | None:
+        """None: an ideal actuator has no pressure (``faults`` has nothing to act on)."""
         return None
 
-    def clip_active(self, a: ca.SX) -> ca.SX:
+    def clip_active(self, a: ca.SX, faults: ActuatorFaults | None = None) -> ca.SX:
         return ca.SX.zeros(4)
 
     def rest_state(self) -> np.ndarray:
@@ -102,20 +158,28 @@ class LoadPressureCylinder:
     def __init__(self, params: HydraulicParams) -> None:
         self.params = params
 
-    def orifice_drop(self, a: ca.SX) -> ca.SX:
+    def orifice_drop(self, a: ca.SX, faults: ActuatorFaults | None = None) -> ca.SX:
         """P_s − sgn(x_v) U / A_p [Pa], before the clip."""
         p = self.params
-        return p.supply_pressure - ca.sign(a[4:8]) * a[0:4] / p.piston_area
+        return _supply(p, faults) - ca.sign(a[4:8]) * a[0:4] / p.piston_area
 
-    def rhs(self, a: ca.SX, stroke: ca.SX, stroke_rate: ca.SX, command: ca.SX) -> ca.SX:
+    def rhs(self, a: ca.SX, stroke: ca.SX, stroke_rate: ca.SX, command: ca.SX,
+            faults: ActuatorFaults | None = None) -> ca.SX:
+        """The state derivative; ``faults`` adds the fault terms (:class:`ActuatorFaults`):
+        the valve flow times (1 − closed), the bypass leak −bypass·α C_b U, the spool rate
+        times (1 − stuck) and the supply ``supply_scale · P_s``."""
         p = self.params
         force, spool = a[0:4], a[4:8]
-        drop = smooth_positive(self.orifice_drop(a), p.clip_smoothing)
-        force_rate = (-p.beta * force - p.alpha * p.piston_area**2 * stroke_rate
-                      + p.gamma * p.piston_area * spool * ca.sqrt(drop))
+        drop = smooth_positive(self.orifice_drop(a, faults), p.clip_smoothing)
+        valve_flow_term = p.gamma * p.piston_area * spool * ca.sqrt(drop)
+        force_rate = -p.beta * force - p.alpha * p.piston_area**2 * stroke_rate
         spool_rate = (-spool + p.valve_gain * _saturate(command, p.command_limit)) \
             / p.spool_time_constant
-        return ca.vertcat(force_rate, spool_rate)
+        if faults is None:
+            return ca.vertcat(force_rate + valve_flow_term, spool_rate)
+        force_rate = (force_rate + (1 - faults.closed) * valve_flow_term
+                      - faults.bypass * BYPASS_DECAY_RATE * force)
+        return ca.vertcat(force_rate, (1 - faults.stuck) * spool_rate)
 
     def force(self, a: ca.SX, command: ca.SX) -> ca.SX:
         return a[0:4]
@@ -124,12 +188,12 @@ class LoadPressureCylinder:
         """Spool positions x_v [m]."""
         return a[4:8]
 
-    def pressure_margin(self, a: ca.SX) -> ca.SX:
+    def pressure_margin(self, a: ca.SX, faults: ActuatorFaults | None = None) -> ca.SX:
         p = self.params
-        return p.supply_pressure - ca.fabs(a[0:4]) / p.piston_area
+        return _supply(p, faults) - ca.fabs(a[0:4]) / p.piston_area
 
-    def clip_active(self, a: ca.SX) -> ca.SX:
-        return ca.if_else(self.orifice_drop(a) < 0, 1.0, 0.0)
+    def clip_active(self, a: ca.SX, faults: ActuatorFaults | None = None) -> ca.SX:
+        return ca.if_else(self.orifice_drop(a, faults) < 0, 1.0, 0.0)
 
     def rest_state(self) -> np.ndarray:
         return np.zeros(self.n_states)
@@ -185,26 +249,40 @@ class TwoChamberCylinder:
         self.head_area = params.piston_area
         self.rod_area = params.piston_area / params.area_ratio
 
-    def _drops(self, a: ca.SX) -> tuple[ca.SX, ca.SX]:
+    def _drops(self, a: ca.SX, faults: ActuatorFaults | None = None
+               ) -> tuple[ca.SX, ca.SX]:
         p = self.params
         p1, p2, spool = a[0:4], a[4:8], a[8:12]
+        supply = _supply(p, faults)
         positive = spool >= 0
-        drop1 = ca.if_else(positive, p.supply_pressure - p1, p1)
-        drop2 = ca.if_else(positive, p2, p.supply_pressure - p2)
+        drop1 = ca.if_else(positive, supply - p1, p1)
+        drop2 = ca.if_else(positive, p2, supply - p2)
         return drop1, drop2
 
-    def rhs(self, a: ca.SX, stroke: ca.SX, stroke_rate: ca.SX, command: ca.SX) -> ca.SX:
+    def rhs(self, a: ca.SX, stroke: ca.SX, stroke_rate: ca.SX, command: ca.SX,
+            faults: ActuatorFaults | None = None) -> ca.SX:
+        """The state derivative; ``faults`` (:class:`ActuatorFaults`) adds the fault terms:
+        both valve flows times (1 − closed), a bypass flow
+        bypass · C_b (P_1 − P_2) from chamber 1 to chamber 2 (C_b = α C_b / α with
+        α C_b = :data:`BYPASS_DECAY_RATE`: P_1 − P_2 decays at that rate), the spool rate
+        times (1 − stuck) and the supply ``supply_scale · P_s``."""
         p = self.params
         spool = a[8:12]
         k = np.sqrt(2.0) * p.gamma / p.alpha
-        drop1, drop2 = self._drops(a)
+        drop1, drop2 = self._drops(a, faults)
         flow1 = k * spool * ca.sqrt(smooth_positive(drop1, p.clip_smoothing))
         flow2 = k * spool * ca.sqrt(smooth_positive(drop2, p.clip_smoothing))
         leak = (p.beta / p.alpha) * self.force(a, command) / self.head_area
+        if faults is not None:
+            flow1 = (1 - faults.closed) * flow1
+            flow2 = (1 - faults.closed) * flow2
+            leak = leak + faults.bypass * (BYPASS_DECAY_RATE / p.alpha) * (a[0:4] - a[4:8])
         dp1 = 0.5 * p.alpha * (flow1 - self.head_area * stroke_rate - leak)
         dp2 = 0.5 * p.alpha * (-flow2 + self.rod_area * stroke_rate + leak)
         spool_rate = (-spool + p.valve_gain * _saturate(command, p.command_limit)) \
             / p.spool_time_constant
+        if faults is not None:
+            spool_rate = (1 - faults.stuck) * spool_rate
         return ca.vertcat(dp1, dp2, spool_rate)
 
     def force(self, a: ca.SX, command: ca.SX) -> ca.SX:
@@ -214,13 +292,13 @@ class TwoChamberCylinder:
         """Spool positions x_v [m]."""
         return a[8:12]
 
-    def pressure_margin(self, a: ca.SX) -> ca.SX:
-        p = self.params
+    def pressure_margin(self, a: ca.SX, faults: ActuatorFaults | None = None) -> ca.SX:
         p1, p2 = a[0:4], a[4:8]
-        return ca.fmin(ca.fmin(p1, p.supply_pressure - p1), ca.fmin(p2, p.supply_pressure - p2))
+        supply = _supply(self.params, faults)
+        return ca.fmin(ca.fmin(p1, supply - p1), ca.fmin(p2, supply - p2))
 
-    def clip_active(self, a: ca.SX) -> ca.SX:
-        drop1, drop2 = self._drops(a)
+    def clip_active(self, a: ca.SX, faults: ActuatorFaults | None = None) -> ca.SX:
+        drop1, drop2 = self._drops(a, faults)
         return ca.if_else(ca.fmin(drop1, drop2) < 0, 1.0, 0.0)
 
     def rest_state(self) -> np.ndarray:

@@ -17,7 +17,7 @@ import casadi as ca
 import numpy as np
 
 from ehas.errors import ParameterError
-from ehas.models.hydraulics import make_actuator
+from ehas.models.hydraulics import ActuatorFaults, make_actuator
 from ehas.models.params import SuspensionParams
 from ehas.models.vehicle import (
     BODY_STATE_NAMES,
@@ -108,27 +108,34 @@ class Plant:
         """Actuator forces U_i [N]."""
         return self.actuator.force(self.actuator_state(x), u)
 
-    def rhs(self, x: ca.SX, u: ca.SX, q: ca.SX) -> ca.SX:
-        """ẋ = f(x, u, q)."""
+    def rhs(self, x: ca.SX, u: ca.SX, q: ca.SX, faults: ActuatorFaults | None = None
+            ) -> ca.SX:
+        """ẋ = f(x, u, q); ``faults`` (EH actuators only) adds the actuator fault terms
+        (:class:`~ehas.models.hydraulics.ActuatorFaults`, ``ehas.models.faults``)."""
         xb = self.body_state(x)
         xa = self.actuator_state(x)
         body = self.car.rhs(xb, self.force(x, u), q)
         if self.actuator.n_states == 0:
             return body
-        act = self.actuator.rhs(xa, self.car.deflections(xb), self.car.deflection_rates(xb), u)
+        extra = {} if faults is None else {"faults": faults}
+        act = self.actuator.rhs(xa, self.car.deflections(xb), self.car.deflection_rates(xb), u,
+                                **extra)
         return ca.vertcat(body, act)
 
-    def signals(self, x: ca.SX, u: ca.SX, q: ca.SX) -> list[ca.SX]:
-        """The recorded signals, in the order of :data:`SIGNAL_NAMES`."""
+    def signals(self, x: ca.SX, u: ca.SX, q: ca.SX, faults: ActuatorFaults | None = None
+                ) -> list[ca.SX]:
+        """The recorded signals, in the order of :data:`SIGNAL_NAMES` (the pressure margin
+        and the clip at the faulted supply pressure when ``faults`` is given)."""
         xb = self.body_state(x)
         xa = self.actuator_state(x)
         force = self.force(x, u)
         body_acc = self.car.rhs(xb, force, q)[7:10]
-        margin = self.actuator.pressure_margin(xa)
+        extra = {} if faults is None else {"faults": faults}
+        margin = self.actuator.pressure_margin(xa, **extra)
         if margin is None:
             margin = ca.SX(np.full(4, np.inf))
         return [body_acc, self.car.deflections(xb), self.car.tyre_loads(xb, q), force, margin,
-                self.actuator.clip_active(xa)]
+                self.actuator.clip_active(xa, **extra)]
 
     # -- functions --------------------------------------------------------------------------
     def dynamics(self) -> ca.Function:

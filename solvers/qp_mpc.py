@@ -1178,6 +1178,7 @@ class QPMPC:
         q0: np.ndarray,
         q_preview: np.ndarray | None = None,
         u_prev: np.ndarray | None = None,
+        fail_status: str | None = None,
     ) -> MPCSolution:
         """Solve one MPC step.
 
@@ -1192,6 +1193,9 @@ class QPMPC:
         u_prev : (nu,) array_like, optional
             Previously applied command [N] for the rate limit; None: the u0 of the last
             step (no rate limit on the first move after construction or :meth:`reset`).
+        fail_status : str, optional
+            An injected solver failure (a fault scenario): the solve runs, its solution is
+            discarded and the step reports this status, so the counted fallback acts.
 
         Returns
         -------
@@ -1226,6 +1230,8 @@ class QPMPC:
             # solve's CPU time is used: on a real-time target it is its wall time, on a
             # shared host it leaves out the preemption by other processes
             ok, status = False, "time budget exceeded"
+        if ok and fail_status is not None:
+            ok, status = False, str(fail_status)
         self._theta = self._theta_reduce @ theta_red
         self._last_rate_active = rate_active
         self.iterations_max = max(self.iterations_max, iterations)

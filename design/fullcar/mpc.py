@@ -84,7 +84,7 @@ from ehas.validation import positive
 
 __all__ = ["QPMPCController", "QPMPCForceLaw", "ForceLag", "identify_force_lag",
            "build_qp_mpc", "compiled_force_loop", "STROKE_LIMIT", "MPC_RIDE_WEIGHTS",
-           "PREVIEW_RIDE_WEIGHTS", "ACTUATOR_MODELS", "DAQP_MAX_ITER"]
+           "PREVIEW_RIDE_WEIGHTS", "ACTUATOR_MODELS", "DAQP_MAX_ITER", "INJECTED_FAILURE"]
 
 STROKE_LIMIT = 0.08
 """Suspension stroke limit |z_i − z_ui| [m] (docs/theory/equations.md §8)."""
@@ -111,6 +111,10 @@ most 3 active-set iterations per step (``benchmarks/bench_mpc.py``), so 200 is a
 only a pathological step reaches (its fallback is counted)."""
 
 _MPC_DT = 0.005
+
+INJECTED_FAILURE = "injected failure (fault qp-fail)"
+"""Status of a QP solve made to fail by a ``qp-fail`` fault
+(:attr:`QPMPCForceLaw.failure_windows`)."""
 
 
 # --------------------------------------------------------------------------- force lag
@@ -309,6 +313,11 @@ class QPMPCForceLaw(PythonBlock):
         self.mpc = mpc
         self.preview = preview
         self.period = int(round(ratio))
+        self.control_dt = control_dt
+        self.failure_windows: tuple[tuple[float, float], ...] = ()
+        """Time windows [start, end) [s] in which every QP solve is made to fail (the
+        ``qp-fail`` fault scenario): the solver's answer is discarded and the counted
+        fallback acts (:meth:`~ehas.solvers.qp_mpc.QPMPC.solve`, ``fail_status``)."""
         self._aware = aware
         self._measured_force: Callable[[np.ndarray], np.ndarray] | None = None
         if aware and plant.kind != "ideal":
@@ -358,7 +367,10 @@ class QPMPCForceLaw(PythonBlock):
                             else self._measured_force(xs))
                 xm = np.concatenate([xm, measured])
             preview = None if road_ahead is None else self._road_preview(road, road_ahead)
-            sol = self.mpc.solve(xm, np.asarray(road, float), q_preview=preview)
+            t = self._tick * self.control_dt
+            failed = any(a <= t + 1e-9 * self.control_dt < b for a, b in self.failure_windows)
+            sol = self.mpc.solve(xm, np.asarray(road, float), q_preview=preview,
+                                 fail_status=INJECTED_FAILURE if failed else None)
             self._force = sol.u0
             self._times.append(sol.solve_time)
             self.statuses[sol.status] = self.statuses.get(sol.status, 0) + 1
@@ -448,6 +460,18 @@ class QPMPCController(PythonBlock):
     def fallback_count(self) -> int:
         """Steps of the last run that used the fallback."""
         return self.law.fallback_count
+
+    def inject_failures(self, windows: tuple[tuple[float, float], ...]) -> None:
+        """Make every QP solve in the time windows ``[start, end)`` [s] fail (a fault
+        scenario; ``()`` clears them).  Kept across :meth:`reset`."""
+        checked = []
+        for window in windows:
+            a, b = (float(v) for v in window)
+            if not (np.isfinite(a) and a >= 0 and b > a):
+                raise ParameterError(f"inject_failures: window {window!r}; allowed: "
+                                     "(start, end) with 0 <= start < end [s]")
+            checked.append((a, b))
+        self.law.failure_windows = tuple(checked)
 
     def run_meta(self) -> dict[str, object]:
         """The QP figures of the last run, for a result's meta: ``qp_fallbacks``,
