@@ -78,7 +78,9 @@ The checks (names as printed):
     fault of ``[faults] check`` (:data:`~ehas.faults.DEFAULT_CHECK_FAULTS`; the row is named
     by the fault, e.g. ``fault.stuck-spool:fl@0.4``): PASS when the run neither diverges nor
     runs away, the largest stroke stays within 0.08 m, and the car has come to rest at the
-    end (over the last 0.5 s every stroke moves by at most 20 % of its range over the run).
+    end (over the last 0.5 s every body acceleration swings by at most 20 % of its range
+    over the run) or is coming to rest (by at most 0.9 of its swing over the 0.5 s before):
+    a sustained or growing oscillation fails.
     The detail gives the degradation against the fault-free run.  A fault that does not
     apply to the controller (``qp-fail`` without a QP) has no row (:func:`fault_checks`);
 ``codegen``
@@ -184,6 +186,8 @@ __all__ = [
     "FAULT_CHECK_DURATION",
     "SETTLE_WINDOW",
     "SETTLE_LIMIT",
+    "DECAY_LIMIT",
+    "decay_ratio",
     "run_checks",
     "format_table",
     "to_json",
@@ -671,20 +675,46 @@ the car has 0.9 s (about one body period) to come to rest before the settling wi
 SETTLE_WINDOW = 0.5
 """The end of the run over which the car must have come to rest [s]."""
 SETTLE_LIMIT = 0.2
-"""Largest :func:`settle_ratio` of a stable run: a loop whose strokes still move by a fifth
-of their range over the whole run, 0.9 s after the last wheel left the bump, is in a limit
-cycle, a growing oscillation or a drift."""
+"""Largest :func:`settle_ratio` of a car at rest: body accelerations that still swing by a
+fifth of their range over the whole run, 0.9 s after the last wheel left the bump, are a
+car still moving (then :func:`decay_ratio` decides whether it is coming to rest).
+Accelerations, not strokes: a slow creep (the oil of a closed valve leaks at β = 1/s, so a
+locked cylinder relaxes over seconds) moves the strokes but not the body's accelerations,
+and is no instability."""
 
 
-def settle_ratio(strokes: np.ndarray, time: np.ndarray, window: float = SETTLE_WINDOW
+DECAY_LIMIT = 0.9
+"""Largest :func:`decay_ratio` of a run still coming to rest: its body accelerations swing
+over the last 0.5 s by at most 0.9 of their swing over the 0.5 s before (a mode decaying by
+less than that has ζ·f < 0.034 Hz, e.g. ζ < 0.003 at the 12 Hz wheel hop)."""
+
+
+def decay_ratio(signals: np.ndarray, time: np.ndarray, window: float = SETTLE_WINDOW
+                ) -> float:
+    """The largest over the columns of ``signals`` of (peak-to-peak over the last
+    ``window`` [s]) / (peak-to-peak over the ``window`` before it): below 1 for a decaying
+    motion, about 1 for a limit cycle, above 1 for a growing one (columns that do not move
+    in the earlier window, ptp < 1e-6, are left out)."""
+    signals = np.asarray(signals, float)
+    t = np.asarray(time, float)
+    late = t >= float(t[-1]) - window
+    before = (t >= float(t[-1]) - 2 * window) & ~late
+    earlier = np.ptp(signals[before], axis=0) if before.any() else np.zeros(signals.shape[1])
+    end = np.ptp(signals[late], axis=0)
+    moving = earlier > 1e-6
+    return float(np.max(end[moving] / earlier[moving])) if moving.any() else 0.0
+
+
+def settle_ratio(signals: np.ndarray, time: np.ndarray, window: float = SETTLE_WINDOW
                  ) -> float:
-    """The largest over the corners of (peak-to-peak stroke over the last ``window`` [s]) /
-    (peak-to-peak stroke over the whole run): 0 for a car at rest at the end, 1 for motion
-    as large at the end as anywhere (corners that never move, ptp < 1 µm, are left out)."""
-    strokes = np.asarray(strokes, float)
+    """The largest over the columns of ``signals`` (the body accelerations of a run) of
+    (peak-to-peak over the last ``window`` [s]) / (peak-to-peak over the whole run): 0 for
+    a car at rest at the end, 1 for motion as large at the end as anywhere (columns that
+    never move, ptp < 1e-6, are left out)."""
+    signals = np.asarray(signals, float)
     late = np.asarray(time, float) >= float(time[-1]) - window
-    whole = np.ptp(strokes, axis=0)
-    end = np.ptp(strokes[late], axis=0)
+    whole = np.ptp(signals, axis=0)
+    end = np.ptp(signals[late], axis=0)
     moving = whole > 1e-6
     return float(np.max(end[moving] / whole[moving])) if moving.any() else 0.0
 
@@ -698,8 +728,9 @@ def _change_text(value: float | None, reference: float | None) -> str:
 def fault_check_row(case: FaultCase, fault_free: RunOutcome | None,
                     settings: CheckSettings) -> CheckResult:
     """The ``fault.<fault>`` row of one faulted run (module docstring): PASS when it did not
-    diverge, its largest stroke is within ``settings.stroke_limit`` and its
-    :func:`settle_ratio` is at most :data:`SETTLE_LIMIT`."""
+    diverge, its largest stroke is within ``settings.stroke_limit`` and its body has come to
+    rest (:func:`settle_ratio` at most :data:`SETTLE_LIMIT`) or is coming to rest
+    (:func:`decay_ratio` at most :data:`DECAY_LIMIT`)."""
     fault = case.fault
     name = f"fault.{fault.text}"
     limit = f"<= {settings.stroke_limit:g} m, settles"
@@ -712,26 +743,32 @@ def fault_check_row(case: FaultCase, fault_free: RunOutcome | None,
     m = case.outcome.metrics
     stroke = float(m["max_stroke"])  # type: ignore[arg-type]
     result = case.outcome.result
-    settle = settle_ratio(result.signals["strokes"], result.time)
-    within, settled = stroke <= settings.stroke_limit, settle <= SETTLE_LIMIT
+    settle = settle_ratio(result.signals["body_acc"], result.time)
+    decay = decay_ratio(result.signals["body_acc"], result.time)
+    within = stroke <= settings.stroke_limit
+    settled = settle <= SETTLE_LIMIT or decay <= DECAY_LIMIT
     ref = fault_free.metrics if fault_free is not None else {}
     heave, pitch, roll = (_change_text(m.get(k), ref.get(k))  # type: ignore[arg-type]
                           for k in ("peak_heave_acc", "peak_pitch_acc", "peak_roll_acc"))
     verdict = ("" if within and settled else "FAILS: " + " and ".join(
         w for w, bad in (("stroke beyond the limit", not within),
-                         ("not at rest at the end", not settled)) if bad) + "; ")
+                         ("not coming to rest (a sustained or growing oscillation)",
+                          not settled)) if bad) + "; ")
     ref_text = ""
     if fault_free is not None:
-        ref_settle = settle_ratio(fault_free.result.signals["strokes"], fault_free.result.time)
+        ref_settle = settle_ratio(fault_free.result.signals["body_acc"],
+                                  fault_free.result.time)
         ref_text = (f" (fault-free {float(ref['max_stroke']):.4g} m, "  # type: ignore[arg-type]
                     f"{_change_text(stroke, ref.get('max_stroke'))})")  # type: ignore[arg-type]
         ref_settle_text = f", fault-free {ref_settle:.1%}"
     else:
         ref_settle_text = ""
     detail = (f"{verdict}{fault.describe()}: max stroke {stroke:.4g} m{ref_text}; peak heave "
-              f"{heave}, pitch {pitch}, roll {roll} against the fault-free run; motion over "
-              f"the last {SETTLE_WINDOW:g} s {settle:.1%} of the run's stroke range "
-              f"(limit {SETTLE_LIMIT:.0%}{ref_settle_text})")
+              f"{heave}, pitch {pitch}, roll {roll} against the fault-free run; body "
+              f"accelerations over the last {SETTLE_WINDOW:g} s swing {settle:.1%} of their "
+              f"range over the run (at rest: <= {SETTLE_LIMIT:.0%}{ref_settle_text}) and "
+              f"{decay:.2f} of their swing over the {SETTLE_WINDOW:g} s before (coming to "
+              f"rest: <= {DECAY_LIMIT:g})")
     if "qp_fallbacks" in result.meta:
         detail += f"; QP fallbacks {result.meta.get('qp_fallbacks')}"
     return CheckResult(name, bool(within and settled), stroke, limit, detail)

@@ -16,7 +16,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ehas.checks import SETTLE_LIMIT, fault_check_row, settle_ratio
+from ehas.checks import SETTLE_LIMIT, decay_ratio, fault_check_row, settle_ratio
 from ehas.cli import main
 from ehas.config import CheckSettings, StudyConfig, load_config
 from ehas.design.fullcar.mpc import INJECTED_FAILURE
@@ -268,7 +268,8 @@ def test_a_fault_that_does_not_apply_is_refused() -> None:
 def _synthetic(strokes: np.ndarray, time: np.ndarray) -> RunOutcome:
     n = time.size
     result = SimulationResult(time=time, states=np.zeros((n, 22)), commands=np.zeros((n, 4)),
-                              road=np.zeros((n, 4)), signals={"strokes": strokes},
+                              road=np.zeros((n, 4)),
+                              signals={"strokes": strokes, "body_acc": 50.0 * strokes[:, :3]},
                               controller="synthetic", plant="full-car/eh")
     metrics = {"max_stroke": float(np.max(np.abs(strokes))), "peak_heave_acc": 2.0,
                "peak_pitch_acc": 1.0, "peak_roll_acc": 1.0}
@@ -284,6 +285,15 @@ def test_settle_ratio_of_known_signals() -> None:
     assert settle_ratio(np.tile(steady[:, None], 4), t) == pytest.approx(1.0, abs=1e-3)
     drift = 0.01 * t                                      # a drift: 0.5 s of 3 s
     assert settle_ratio(np.tile(drift[:, None], 4), t) == pytest.approx(0.5 / 2.999, rel=1e-3)
+    # decay over 0.5 s, at 12 Hz (six whole periods per window, so the two windows see the
+    # same phases): e^(−3 · 0.5) = 0.22 decaying, 1 for a cycle, e^0.1 for a 20 %/s growth;
+    # 2 % for the envelope's change within a sampled period
+    def wave(rate: float) -> np.ndarray:
+        return np.tile((0.02 * np.exp(rate * t) * np.sin(2 * np.pi * 12.0 * t))[:, None], 4)
+
+    assert decay_ratio(wave(-3.0), t) == pytest.approx(np.exp(-1.5), rel=0.02)
+    assert decay_ratio(wave(0.0), t) == pytest.approx(1.0, rel=0.02)
+    assert decay_ratio(wave(0.2), t) == pytest.approx(np.exp(0.1), rel=0.02)
 
 
 def test_fault_row_passes_and_fails_on_cases_built_for_it() -> None:
@@ -300,10 +310,10 @@ def test_fault_row_passes_and_fails_on_cases_built_for_it() -> None:
     failed = fault_check_row(FaultCase(fault, big), reference, st)
     assert not failed.passed and "stroke beyond the limit" in failed.detail
     assert "corner FL from t = 0.4 s" in failed.detail
-    cycling = _synthetic(np.tile((0.01 * np.sin(9.4 * t))[:, None], 4), t)
+    cycling = _synthetic(np.tile((0.01 * np.sin(2 * np.pi * 12.0 * t))[:, None], 4), t)
     unsettled = fault_check_row(FaultCase(fault, cycling), reference, st)
-    assert not unsettled.passed and "not at rest" in unsettled.detail
-    assert settle_ratio(cycling.result.signals["strokes"], t) > SETTLE_LIMIT
+    assert not unsettled.passed and "not coming to rest" in unsettled.detail
+    assert settle_ratio(cycling.result.signals["body_acc"], t) > SETTLE_LIMIT
     diverged = fault_check_row(FaultCase(fault, diverged="stopped at t = 1.2 s"), reference, st)
     assert not diverged.passed and diverged.figure == "diverged"
     assert "spool stuck" in diverged.detail and "1.2 s" in diverged.detail
