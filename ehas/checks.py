@@ -78,9 +78,10 @@ The checks (names as printed):
     fault of ``[faults] check`` (:data:`~ehas.faults.DEFAULT_CHECK_FAULTS`; the row is named
     by the fault, e.g. ``fault.stuck-spool:fl@0.4``): PASS when the run neither diverges nor
     runs away, the largest stroke stays within 0.08 m, and the car has come to rest at the
-    end (over the last 0.5 s every body acceleration swings by at most 20 % of its range
-    over the run) or is coming to rest (by at most 0.9 of its swing over the 0.5 s before):
-    a sustained or growing oscillation fails.
+    end (the RMS body accelerations over the last 0.5 s within 20 % of their RMS over the
+    run, above twice their level before the bump: the response to sensor noise alone) or is
+    coming to rest (at most 0.9 of their RMS over the 0.5 s before): a sustained or growing
+    oscillation fails.
     The detail gives the degradation against the fault-free run.  A fault that does not
     apply to the controller (``qp-fail`` without a QP) has no row (:func:`fault_checks`);
 ``codegen``
@@ -181,12 +182,13 @@ __all__ = [
     "default_codegen_check",
     "fault_checks",
     "fault_check_row",
-    "settle_ratio",
+    "rest_ratio",
     "FAULT_CHECK_SCENARIO",
     "FAULT_CHECK_DURATION",
     "SETTLE_WINDOW",
     "SETTLE_LIMIT",
     "DECAY_LIMIT",
+    "QUIET_WINDOW",
     "decay_ratio",
     "run_checks",
     "format_table",
@@ -675,48 +677,62 @@ the car has 0.9 s (about one body period) to come to rest before the settling wi
 SETTLE_WINDOW = 0.5
 """The end of the run over which the car must have come to rest [s]."""
 SETTLE_LIMIT = 0.2
-"""Largest :func:`settle_ratio` of a car at rest: body accelerations that still swing by a
-fifth of their range over the whole run, 0.9 s after the last wheel left the bump, are a
-car still moving (then :func:`decay_ratio` decides whether it is coming to rest).
-Accelerations, not strokes: a slow creep (the oil of a closed valve leaks at β = 1/s, so a
-locked cylinder relaxes over seconds) moves the strokes but not the body's accelerations,
-and is no instability."""
-
-
+"""At rest: the RMS body acceleration over the last :data:`SETTLE_WINDOW` is at most this
+fraction of its RMS over the whole run, above twice the run's own quiet level (its RMS
+before the road first moves: the response to sensor noise alone).  Accelerations, not
+strokes: a slow creep (the oil of a closed valve leaks at β = 1/s, so a locked cylinder
+relaxes over seconds) moves the strokes but not the body, and is no instability."""
 DECAY_LIMIT = 0.9
-"""Largest :func:`decay_ratio` of a run still coming to rest: its body accelerations swing
-over the last 0.5 s by at most 0.9 of their swing over the 0.5 s before (a mode decaying by
-less than that has ζ·f < 0.034 Hz, e.g. ζ < 0.003 at the 12 Hz wheel hop)."""
+"""Coming to rest: the RMS body acceleration over the last :data:`SETTLE_WINDOW` is at most
+0.9 of its RMS over the window before (a mode decaying by less has ζ·f < 0.034 Hz, e.g.
+ζ < 0.003 at the 12 Hz wheel hop)."""
+QUIET_WINDOW = 0.25
+"""Length of the window before the road first moves whose RMS is the run's quiet level
+[s] (at 20 km/h the bump is met at 0.36 s: the window is 0.11–0.36 s)."""
+
+
+def _rms(signals: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    if not mask.any():
+        return np.zeros(signals.shape[1])
+    return np.sqrt(np.mean(signals[mask] ** 2, axis=0))
+
+
+def rest_ratio(signals: np.ndarray, time: np.ndarray, road: np.ndarray,
+               window: float = SETTLE_WINDOW) -> float:
+    """How far a run is from rest at its end: the largest over the columns of ``signals``
+    (the body accelerations) of RMS(last ``window``) / (2 RMS(quiet) + 0.2 RMS(whole run)),
+    the quiet window being the :data:`QUIET_WINDOW` before the road ``road`` (heights at
+    ``time``) first moves (none when it moves within 0.05 s, or never).  At most 1: at
+    rest (:data:`SETTLE_LIMIT`); columns that never move (RMS < 1e-9) are left out."""
+    signals = np.asarray(signals, float)
+    t = np.asarray(time, float)
+    road = np.asarray(road, float)
+    moved = np.flatnonzero(np.any(np.abs(road - road[0]) > 1e-9, axis=1))
+    first = float(t[moved[0]]) if moved.size else -np.inf
+    quiet = (t >= first - QUIET_WINDOW) & (t < first) if first >= 0.05 else np.zeros(t.size,
+                                                                                    bool)
+    late = t >= float(t[-1]) - window
+    whole = _rms(signals, np.ones(t.size, bool))
+    allowed = 2.0 * _rms(signals, quiet) + SETTLE_LIMIT * whole
+    moving = whole > 1e-9
+    return float(np.max(_rms(signals, late)[moving] / allowed[moving])) if moving.any() \
+        else 0.0
 
 
 def decay_ratio(signals: np.ndarray, time: np.ndarray, window: float = SETTLE_WINDOW
                 ) -> float:
-    """The largest over the columns of ``signals`` of (peak-to-peak over the last
-    ``window`` [s]) / (peak-to-peak over the ``window`` before it): below 1 for a decaying
-    motion, about 1 for a limit cycle, above 1 for a growing one (columns that do not move
-    in the earlier window, ptp < 1e-6, are left out)."""
+    """The largest over the columns of ``signals`` of RMS(last ``window`` [s]) / RMS(the
+    ``window`` before it): below 1 for a decaying motion, about 1 for a limit cycle (or a
+    stationary response to noise), above 1 for a growing one (columns at rest in the
+    earlier window, RMS < 1e-9, are left out)."""
     signals = np.asarray(signals, float)
     t = np.asarray(time, float)
     late = t >= float(t[-1]) - window
     before = (t >= float(t[-1]) - 2 * window) & ~late
-    earlier = np.ptp(signals[before], axis=0) if before.any() else np.zeros(signals.shape[1])
-    end = np.ptp(signals[late], axis=0)
-    moving = earlier > 1e-6
-    return float(np.max(end[moving] / earlier[moving])) if moving.any() else 0.0
-
-
-def settle_ratio(signals: np.ndarray, time: np.ndarray, window: float = SETTLE_WINDOW
-                 ) -> float:
-    """The largest over the columns of ``signals`` (the body accelerations of a run) of
-    (peak-to-peak over the last ``window`` [s]) / (peak-to-peak over the whole run): 0 for
-    a car at rest at the end, 1 for motion as large at the end as anywhere (columns that
-    never move, ptp < 1e-6, are left out)."""
-    signals = np.asarray(signals, float)
-    late = np.asarray(time, float) >= float(time[-1]) - window
-    whole = np.ptp(signals, axis=0)
-    end = np.ptp(signals[late], axis=0)
-    moving = whole > 1e-6
-    return float(np.max(end[moving] / whole[moving])) if moving.any() else 0.0
+    earlier = _rms(signals, before)
+    moving = earlier > 1e-9
+    return float(np.max(_rms(signals, late)[moving] / earlier[moving])) if moving.any() \
+        else 0.0
 
 
 def _change_text(value: float | None, reference: float | None) -> str:
@@ -729,8 +745,8 @@ def fault_check_row(case: FaultCase, fault_free: RunOutcome | None,
                     settings: CheckSettings) -> CheckResult:
     """The ``fault.<fault>`` row of one faulted run (module docstring): PASS when it did not
     diverge, its largest stroke is within ``settings.stroke_limit`` and its body has come to
-    rest (:func:`settle_ratio` at most :data:`SETTLE_LIMIT`) or is coming to rest
-    (:func:`decay_ratio` at most :data:`DECAY_LIMIT`)."""
+    rest (:func:`rest_ratio` at most 1) or is coming to rest (:func:`decay_ratio` at most
+    :data:`DECAY_LIMIT`)."""
     fault = case.fault
     name = f"fault.{fault.text}"
     limit = f"<= {settings.stroke_limit:g} m, settles"
@@ -743,10 +759,11 @@ def fault_check_row(case: FaultCase, fault_free: RunOutcome | None,
     m = case.outcome.metrics
     stroke = float(m["max_stroke"])  # type: ignore[arg-type]
     result = case.outcome.result
-    settle = settle_ratio(result.signals["body_acc"], result.time)
-    decay = decay_ratio(result.signals["body_acc"], result.time)
+    acc = result.signals["body_acc"]
+    rest = rest_ratio(acc, result.time, result.road)
+    decay = decay_ratio(acc, result.time)
     within = stroke <= settings.stroke_limit
-    settled = settle <= SETTLE_LIMIT or decay <= DECAY_LIMIT
+    settled = rest <= 1.0 or decay <= DECAY_LIMIT
     ref = fault_free.metrics if fault_free is not None else {}
     heave, pitch, roll = (_change_text(m.get(k), ref.get(k))  # type: ignore[arg-type]
                           for k in ("peak_heave_acc", "peak_pitch_acc", "peak_roll_acc"))
@@ -756,19 +773,13 @@ def fault_check_row(case: FaultCase, fault_free: RunOutcome | None,
                           not settled)) if bad) + "; ")
     ref_text = ""
     if fault_free is not None:
-        ref_settle = settle_ratio(fault_free.result.signals["body_acc"],
-                                  fault_free.result.time)
         ref_text = (f" (fault-free {float(ref['max_stroke']):.4g} m, "  # type: ignore[arg-type]
                     f"{_change_text(stroke, ref.get('max_stroke'))})")  # type: ignore[arg-type]
-        ref_settle_text = f", fault-free {ref_settle:.1%}"
-    else:
-        ref_settle_text = ""
     detail = (f"{verdict}{fault.describe()}: max stroke {stroke:.4g} m{ref_text}; peak heave "
-              f"{heave}, pitch {pitch}, roll {roll} against the fault-free run; body "
-              f"accelerations over the last {SETTLE_WINDOW:g} s swing {settle:.1%} of their "
-              f"range over the run (at rest: <= {SETTLE_LIMIT:.0%}{ref_settle_text}) and "
-              f"{decay:.2f} of their swing over the {SETTLE_WINDOW:g} s before (coming to "
-              f"rest: <= {DECAY_LIMIT:g})")
+              f"{heave}, pitch {pitch}, roll {roll} against the fault-free run; RMS body "
+              f"acceleration over the last {SETTLE_WINDOW:g} s: {rest:.2f} of the at-rest "
+              f"level (at rest: <= 1) and {decay:.2f} of the {SETTLE_WINDOW:g} s before "
+              f"(coming to rest: <= {DECAY_LIMIT:g})")
     if "qp_fallbacks" in result.meta:
         detail += f"; QP fallbacks {result.meta.get('qp_fallbacks')}"
     return CheckResult(name, bool(within and settled), stroke, limit, detail)

@@ -16,7 +16,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ehas.checks import SETTLE_LIMIT, decay_ratio, fault_check_row, settle_ratio
+from ehas.checks import decay_ratio, fault_check_row, rest_ratio
 from ehas.cli import main
 from ehas.config import CheckSettings, StudyConfig, load_config
 from ehas.design.fullcar.mpc import INJECTED_FAILURE
@@ -276,24 +276,35 @@ def _synthetic(strokes: np.ndarray, time: np.ndarray) -> RunOutcome:
     return RunOutcome(result, metrics)
 
 
-def test_settle_ratio_of_known_signals() -> None:
-    t = np.arange(0.0, 3.0, 1e-3)
-    decaying = 0.05 * np.exp(-3.0 * t) * np.sin(2 * np.pi * 1.5 * t)
-    # a decaying oscillation: end ptp ≈ 2·0.05·e^(−7.5) against a ptp of ≈ 0.08
-    assert settle_ratio(np.tile(decaying[:, None], 4), t) < 1e-3
-    steady = 0.02 * np.sin(2 * np.pi * 1.5 * t)           # a limit cycle
-    assert settle_ratio(np.tile(steady[:, None], 4), t) == pytest.approx(1.0, abs=1e-3)
-    drift = 0.01 * t                                      # a drift: 0.5 s of 3 s
-    assert settle_ratio(np.tile(drift[:, None], 4), t) == pytest.approx(0.5 / 2.999, rel=1e-3)
-    # decay over 0.5 s, at 12 Hz (six whole periods per window, so the two windows see the
-    # same phases): e^(−3 · 0.5) = 0.22 decaying, 1 for a cycle, e^0.1 for a 20 %/s growth;
-    # 2 % for the envelope's change within a sampled period
-    def wave(rate: float) -> np.ndarray:
-        return np.tile((0.02 * np.exp(rate * t) * np.sin(2 * np.pi * 12.0 * t))[:, None], 4)
+def _wave(t: np.ndarray, rate: float, hz: float = 12.0) -> np.ndarray:
+    return np.tile((0.02 * np.exp(rate * t) * np.sin(2 * np.pi * hz * t))[:, None], 3)
 
-    assert decay_ratio(wave(-3.0), t) == pytest.approx(np.exp(-1.5), rel=0.02)
-    assert decay_ratio(wave(0.0), t) == pytest.approx(1.0, rel=0.02)
-    assert decay_ratio(wave(0.2), t) == pytest.approx(np.exp(0.1), rel=0.02)
+
+def test_rest_and_decay_of_known_signals() -> None:
+    t = np.arange(0.0, 3.0, 1e-3)
+    flat = np.zeros((t.size, 4))
+    # 12 Hz: six whole periods per 0.5 s window, so RMS ratios are those of the envelope.
+    # A steady sine: RMS at the end = RMS over the run, so 1 / 0.2 of the at-rest level
+    assert rest_ratio(_wave(t, 0.0), t, flat) == pytest.approx(5.0, rel=0.01)
+    # a decaying one: RMS over the last 0.5 s ≈ e^(−3·2.5) of the first window's: at rest
+    assert rest_ratio(_wave(t, -3.0), t, flat) < 1e-2
+    # decay over 0.5 s: e^(−1.5) decaying, 1 for a cycle, e^0.1 for a 20 %/s growth (1 %:
+    # the envelope's change within a sampled period)
+    assert decay_ratio(_wave(t, -3.0), t) == pytest.approx(np.exp(-1.5), rel=0.01)
+    assert decay_ratio(_wave(t, 0.0), t) == pytest.approx(1.0, rel=0.01)
+    assert decay_ratio(_wave(t, 0.2), t) == pytest.approx(np.exp(0.1), rel=0.01)
+    # stationary noise of std 0.1 throughout, a bump response of 1 after t = 1 s: the noise
+    # before the road moves is the quiet level, so the noisy end counts as at rest
+    rng = np.random.default_rng(0)
+    road = np.zeros((t.size, 4))
+    road[t >= 1.0] = 0.03
+    burst = np.where(t >= 1.0, np.exp(-5.0 * (t - 1.0)), 0.0) * np.sin(2 * np.pi * 1.2 * t)
+    noisy = 0.1 * rng.standard_normal((t.size, 3)) + burst[:, None]
+    # RMS 0.1 at the end against 2 · 0.1 + 0.2 · RMS(run) ≈ 0.24: about 0.4
+    assert rest_ratio(noisy, t, road) == pytest.approx(0.1 / (0.2 + 0.2 * np.sqrt(
+        np.mean(noisy ** 2, axis=0)).min()), rel=0.15)
+    assert rest_ratio(noisy, t, road) < 1.0
+    assert rest_ratio(noisy, t, flat) > 1.0               # without a quiet window: not
 
 
 def test_fault_row_passes_and_fails_on_cases_built_for_it() -> None:
@@ -313,7 +324,7 @@ def test_fault_row_passes_and_fails_on_cases_built_for_it() -> None:
     cycling = _synthetic(np.tile((0.01 * np.sin(2 * np.pi * 12.0 * t))[:, None], 4), t)
     unsettled = fault_check_row(FaultCase(fault, cycling), reference, st)
     assert not unsettled.passed and "not coming to rest" in unsettled.detail
-    assert settle_ratio(cycling.result.signals["body_acc"], t) > SETTLE_LIMIT
+    assert rest_ratio(cycling.result.signals["body_acc"], t, cycling.result.road) > 1.0
     diverged = fault_check_row(FaultCase(fault, diverged="stopped at t = 1.2 s"), reference, st)
     assert not diverged.passed and diverged.figure == "diverged"
     assert "spool stuck" in diverged.detail and "1.2 s" in diverged.detail
