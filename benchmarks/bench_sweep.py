@@ -134,7 +134,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=256)
     ap.add_argument("--bump-duration", type=float, default=1.5)
-    ap.add_argument("--scaling-tasks", type=int, default=24)
+    # 48 tasks per worker at 2 workers: with a dozen, the idle end of the last round
+    # (about half a task per worker) alone costs ~4 % of the wall time
+    ap.add_argument("--scaling-tasks", type=int, default=96)
     ap.add_argument("--quick", action="store_true", help="16 samples, 12 scaling tasks")
     args = ap.parse_args()
     if args.quick:

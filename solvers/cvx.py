@@ -165,7 +165,8 @@ class CvxMPC:
         t0 = time.perf_counter()
         ref = self._ref
         ref._u_last = self._u_last  # share the "previous command" rule with the OSQP twin
-        x0v, Q, up, rate_active, _ = ref._parse(x0, q0, q_preview, u_prev)
+        x0v, road, up, rate_active, _ = ref._parse(x0, q0, q_preview, u_prev)
+        Q = ref._road(road)
         self.x0.value = x0v
         self.q_road.value = Q
         self.u_prev.value = up

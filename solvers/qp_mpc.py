@@ -109,7 +109,8 @@ else to the saturated LQR :math:`u = \mathrm{clip}(-K x_0)`; the event is counte
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import daqp
@@ -367,28 +368,71 @@ class MPCSettings:
         return 0.5 * self.dt if self.time_budget is None else self.time_budget
 
 
-@dataclass(frozen=True)
 class MPCSolution:
-    """Result of one MPC step."""
+    """Result of one MPC step.
 
-    u0: np.ndarray
-    """Command to apply now [N], (nu,)."""
-    u_plan: np.ndarray
-    """Planned inputs u_0..u_{N-1} [N], (N, nu)."""
-    x_plan: np.ndarray
-    """Predicted states x_0..x_N, (N+1, nx)."""
-    slack_max: float
-    """Largest soft-constraint slack, as a fraction of its limit c_max (0: all satisfied)."""
-    status: str
-    """Solver status text ("solved", "maximum iterations reached", ...)."""
-    iterations: int
-    """Solver iterations."""
-    solve_time: float
-    """Wall time of the whole step (update, solve, extraction) [s]."""
-    used_fallback: bool
-    """True if the solver failed and u0 comes from the fallback."""
-    slack: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
-    """Slacks in the units of c, (N+1, nc): |c_k| ≤ c_max + slack_k along the plan."""
+    The controller applies ``u0``; the predicted states and the slacks along the plan are
+    diagnostics, computed on first access (from the solution's own plan, so they are the
+    same numbers as if computed at once).  Keeping them out of the step removes about
+    half of the step's time on the shipped route (the DAQP solve itself is ~12 µs of a
+    ~150 µs step; the rest was Python array work).
+
+    Attributes
+    ----------
+    u0 : (nu,) ndarray
+        Command to apply now [N].
+    u_plan : (N, nu) ndarray
+        Planned inputs u_0..u_{N-1} [N].
+    status : str
+        Solver status text ("solved", "maximum iterations reached", ...).
+    iterations : int
+        Solver iterations.
+    solve_time : float
+        Wall time of the step (update, solve, extraction of the plan) [s].
+    used_fallback : bool
+        True if the solver failed and u0 comes from the fallback.
+    """
+
+    __slots__ = ("u0", "u_plan", "status", "iterations", "solve_time", "used_fallback",
+                 "_x_plan", "_slack", "_slack_max", "_diagnose")
+
+    def __init__(self, u0: np.ndarray, u_plan: np.ndarray, x_plan: np.ndarray | None = None,
+                 slack_max: float | None = None, status: str = "", iterations: int = 0,
+                 solve_time: float = 0.0, used_fallback: bool = False,
+                 slack: np.ndarray | None = None, *,
+                 diagnose: Callable[[], tuple[np.ndarray, np.ndarray, float]] | None = None
+                 ) -> None:
+        if diagnose is None and (x_plan is None or slack_max is None):
+            raise ValueError("MPCSolution: give x_plan and slack_max, or diagnose")
+        self.u0, self.u_plan, self.status = u0, u_plan, status
+        self.iterations, self.solve_time = iterations, solve_time
+        self.used_fallback = used_fallback
+        self._x_plan, self._slack_max = x_plan, slack_max
+        self._slack = np.zeros((0, 0)) if slack is None else slack
+        self._diagnose = diagnose
+
+    def _fill(self) -> None:
+        if self._diagnose is not None:
+            self._x_plan, self._slack, self._slack_max = self._diagnose()
+            self._diagnose = None
+
+    @property
+    def x_plan(self) -> np.ndarray:
+        """Predicted states x_0..x_N, (N+1, nx)."""
+        self._fill()
+        return self._x_plan
+
+    @property
+    def slack(self) -> np.ndarray:
+        """Slacks in the units of c, (N+1, nc): |c_k| ≤ c_max + slack_k along the plan."""
+        self._fill()
+        return self._slack
+
+    @property
+    def slack_max(self) -> float:
+        """Largest soft-constraint slack, as a fraction of its limit c_max (0: all satisfied)."""
+        self._fill()
+        return self._slack_max
 
 
 class QPData(NamedTuple):
@@ -641,7 +685,7 @@ class QPMPC:
         self._plan: np.ndarray | None = None
         self._plan_shift = 0
         self._u_last: np.ndarray | None = None
-        self._theta = np.zeros(self._n_theta)
+        self._theta_red_last = np.zeros(self._theta_reduce.shape[1])
         self._last_rate_active = False
 
     # ------------------------------------------------------------------ properties
@@ -950,6 +994,10 @@ class QPMPC:
         sense[nU + nR:] = 8  # DAQP soft constraint
         self._sense = sense
         self._m = nU + m_g
+        # f, lower and upper bounds of one step as one affine map of θ_red (one product)
+        self._vec_theta = np.ascontiguousarray(
+            np.vstack([self._F_theta, self._lo_theta, self._up_theta]))
+        self._vec_const = np.concatenate([self._f_const, self._lo_const, self._up_const])
         # the plan's states x_1..x_N = Xθ θ_red + Γ U, one product instead of a rollout
         self._X_theta = self._Xth @ R
         self._Gam_dense = np.ascontiguousarray(self._Gam)
@@ -977,9 +1025,9 @@ class QPMPC:
 
     def _daqp_vectors(self, theta_red: np.ndarray, rate_active: bool
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        f = self._f_const + self._F_theta @ theta_red
-        lo = self._lo_const + self._lo_theta @ theta_red
-        up = self._up_const + self._up_theta @ theta_red
+        v = self._vec_const + self._vec_theta @ theta_red
+        n_f, m = self._F_theta.shape[0], self._m
+        f, lo, up = v[:n_f], v[n_f:n_f + m], v[n_f + m:]
         if self._n_rate_rows and not rate_active:
             r = slice(self._nU, self._nU + self.nu)
             lo[r] = -_DAQP_INF
@@ -1072,7 +1120,8 @@ class QPMPC:
         q_preview: np.ndarray | None,
         u_prev: np.ndarray | None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray]:
-        """Validate the step inputs; return x0, Q (N+1, nq), u_prev, rate_active, θ_red."""
+        """Validate the step inputs; return x0, the road (the preview (N+1, nq), or q0 (nq,)
+        held over the horizon, see :meth:`_road`), u_prev, rate_active, θ_red."""
         x0 = _as_vector("x0", x0, self.nx)
         q0 = _as_vector("q0", q0, self.nq)
         N, nq = self.N, self.nq
@@ -1092,7 +1141,7 @@ class QPMPC:
                     "q_preview: received a road preview, but MPCSettings.preview=False "
                     "(the road is held at q0); set preview=True to use it"
                 )
-            Q = np.tile(q0, (N + 1, 1))
+            Q = q0  # the road held at q0: tiled over the horizon only when a plan needs it
         if u_prev is None:
             up = self._u_last
         else:
@@ -1126,7 +1175,7 @@ class QPMPC:
         inputs scaled by u_max.  Inactive bounds are ±inf.
         """
         if x0 is None:
-            theta = self._theta
+            theta = self._theta_reduce @ self._theta_red_last
             rate_active = self._last_rate_active
         else:
             if q0 is None:
@@ -1147,7 +1196,7 @@ class QPMPC:
         self._plan = None
         self._plan_shift = 0
         self._u_last = None
-        self._theta = np.zeros(self._n_theta)
+        self._theta_red_last = np.zeros(self._theta_reduce.shape[1])
         self._last_rate_active = False
         self.fallback_count = 0
         self.fallback_reasons = {}
@@ -1226,29 +1275,18 @@ class QPMPC:
             # solve's CPU time is used: on a real-time target it is its wall time, on a
             # shared host it leaves out the preemption by other processes
             ok, status = False, "time budget exceeded"
-        self._theta = self._theta_reduce @ theta_red
+        self._theta_red_last = theta_red
         self._last_rate_active = rate_active
         self.iterations_max = max(self.iterations_max, iterations)
         if ok and not np.all(np.isfinite(w)):
             ok, status = False, "non-finite solution"
-        N, nu, nc = self.N, self.nu, self.nc
+        N, nu = self.N, self.nu
         if ok:
-            U = w[self._slice_U].reshape(N, nu)
-            U = np.clip(U, -self.u_max, self.u_max)
-            if self._slice_X is not None:
-                X = np.vstack([x0, w[self._slice_X].reshape(N, self.nx)])
-            elif self.settings.solver == "daqp":
-                Xf = self._X_theta @ theta_red + self._Gam_dense @ w[self._slice_U]
-                X = np.vstack([x0, Xf.reshape(N, self.nx)])
-            else:
-                X = self._rollout(x0, U, Q)
-            if self.settings.solver == "osqp":  # every slack is a QP variable
-                Sl = np.maximum(w[self._slice_S].reshape(N + 1, nc), 0.0)
-            else:  # the soft rows' slacks are implicit in DAQP: the violations of the plan
-                Sl = self._violations(X, U, Q)
+            U = np.clip(w[self._slice_U].reshape(N, nu), -self.u_max, self.u_max)
             self._plan = U
             self._plan_shift = 0
             used_fallback = False
+            diagnose = self._diagnostics(x0, U, Q, w, theta_red)
         else:
             self.fallback_count += 1
             self.fallback_reasons[status] = self.fallback_reasons.get(status, 0) + 1
@@ -1265,19 +1303,40 @@ class QPMPC:
                 u_ref = theta_red[-nu:]
                 U = U.copy()
                 U[0] = np.clip(U[0], u_ref - self.du_max, u_ref + self.du_max)
-            X = self._rollout(x0, U, Q)
-            Sl = self._violations(X, U, Q)
             used_fallback = True
+            diagnose = self._diagnostics(x0, U, Q, None, theta_red)
         self._u_last = U[0].copy()
-        slack_max = float(np.max(Sl)) if Sl.size else 0.0
-        return MPCSolution(
-            u0=U[0].copy(),
-            u_plan=U,
-            x_plan=X,
-            slack_max=slack_max,
-            status=status,
-            iterations=iterations,
-            solve_time=time.perf_counter() - t0,
-            used_fallback=used_fallback,
-            slack=Sl * self.c_max if nc else Sl,
-        )
+        return MPCSolution(u0=U[0].copy(), u_plan=U, status=status, iterations=iterations,
+                           solve_time=time.perf_counter() - t0, used_fallback=used_fallback,
+                           diagnose=diagnose)
+
+    def _road(self, road: np.ndarray) -> np.ndarray:
+        """The road over the horizon (N+1, nq): the preview, or q0 (nq,) held."""
+        return np.tile(road, (self.N + 1, 1)) if road.ndim == 1 else road
+
+    def _diagnostics(self, x0: np.ndarray, U: np.ndarray, Q: np.ndarray,
+                     w: np.ndarray | None, theta_red: np.ndarray
+                     ) -> Callable[[], tuple[np.ndarray, np.ndarray, float]]:
+        """The plan's states, slacks [units of c] and largest slack [fraction of c_max], as
+        a function evaluated when a caller asks (:class:`MPCSolution`)."""
+        def diagnose() -> tuple[np.ndarray, np.ndarray, float]:
+            N, nc = self.N, self.nc
+            road = self._road(Q)
+            if w is None:  # a fallback plan: simulate it
+                X = self._rollout(x0, U, road)
+                Sl = self._violations(X, U, road)
+            else:
+                if self._slice_X is not None:
+                    X = np.vstack([x0, w[self._slice_X].reshape(N, self.nx)])
+                elif self.settings.solver == "daqp":
+                    Xf = self._X_theta @ theta_red + self._Gam_dense @ w[self._slice_U]
+                    X = np.vstack([x0, Xf.reshape(N, self.nx)])
+                else:
+                    X = self._rollout(x0, U, road)
+                if self.settings.solver == "osqp":  # every slack is a QP variable
+                    Sl = np.maximum(w[self._slice_S].reshape(N + 1, nc), 0.0)
+                else:  # the soft rows' slacks are implicit in DAQP: the plan's violations
+                    Sl = self._violations(X, U, road)
+            slack_max = float(np.max(Sl)) if Sl.size else 0.0
+            return X, (Sl * self.c_max if nc else Sl), slack_max
+        return diagnose

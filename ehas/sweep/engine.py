@@ -12,6 +12,12 @@
   itself returns a ``failed`` record (:func:`~ehas.sweep.task.run_task`); an unexpected
   exception is recorded as ``failed`` with its type and text.  Nothing is dropped: the
   counts ``done + failed + skipped`` equal the number of distinct tasks.
+- **Order:** tasks are submitted sample by sample (:func:`interleaved`): every controller
+  and scenario of sample 0, then of sample 1, ...  The work done at any moment is then
+  spread evenly over the controllers, so an interrupted sweep leaves a balanced partial
+  Monte Carlo (the first samples of every controller), the progress bar's rate is the
+  sweep's rate, and half the tasks are half the work (a controller-major order would run
+  every cheap passive run first and leave the expensive designs to the end).
 - **Identity:** a record depends on its task only (no wall-clock figures), so a serial and
   a distributed run give the same records, bit for bit.
 """
@@ -30,7 +36,8 @@ from ehas.errors import ParameterError
 from ehas.sweep.store import RecordStore
 from ehas.sweep.task import Task, run_task
 
-__all__ = ["SweepStats", "ProgressBar", "run_tasks", "timed_run", "DEFAULT_MEMORY_LIMIT"]
+__all__ = ["SweepStats", "ProgressBar", "run_tasks", "timed_run", "interleaved",
+           "DEFAULT_MEMORY_LIMIT"]
 
 DEFAULT_MEMORY_LIMIT = "1.5GiB"
 """Memory limit of each LocalCluster worker (a 10 s EH run needs ~250 MB)."""
@@ -91,6 +98,12 @@ def timed_run(task: Task, runner: Callable[[Task], dict[str, Any]] = run_task
     return record, time.perf_counter() - start
 
 
+def interleaved(tasks: Sequence[Task]) -> list[Task]:
+    """The tasks sample by sample: ordered by (sample, road seed), and within one sample in
+    their given order (a stable sort, so equal keys keep the caller's controller order)."""
+    return sorted(tasks, key=lambda t: (t.sample, t.road_seed))
+
+
 def _client(scheduler: str | None, workers: int, memory_limit: str) -> tuple[Any, Any]:
     from distributed import Client, LocalCluster
 
@@ -136,7 +149,7 @@ def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | Non
     start = time.perf_counter()
     unique = list({t.key: t for t in tasks}.values())
     finished = store.keys()
-    todo = [t for t in unique if t.key not in finished]
+    todo = interleaved([t for t in unique if t.key not in finished])
     stats = SweepStats(skipped=len(unique) - len(todo))
     if workers is None:
         workers = os.cpu_count() or 1
@@ -180,11 +193,9 @@ def _run_distributed(todo: Sequence[Task], scheduler: str | None, workers: int,
     try:
         stats.workers = len(client.scheduler_info(n_workers=-1).get("workers", {})) \
             if scheduler else workers
-        # longest first (the Python-loop QP-MPC), so the last tasks do not straggle
-        ordered = sorted(todo, key=lambda t: not t.controller.startswith("qp-mpc"))
         futures = [client.submit(timed_run, task, runner, key=f"ehas-task-{task.key}",
-                                 pure=False) for task in ordered]
-        by_key = {f.key: t for f, t in zip(futures, ordered, strict=True)}
+                                 pure=False) for task in todo]
+        by_key = {f.key: t for f, t in zip(futures, todo, strict=True)}
         for future in as_completed(futures):
             try:
                 result = future.result()

@@ -115,6 +115,23 @@ def test_resume_skips_exactly_the_finished_keys(tmp_path) -> None:
     assert third.as_dict() == {"done": 0, "failed": 0, "skipped": 4} and len(ran) == 1
 
 
+def test_a_stopped_sweep_has_done_every_controller_evenly(tmp_path) -> None:
+    """Submission is sample by sample: half the tasks done is half of each controller's
+    (the controller-major order of the task list would have run passive alone)."""
+    tasks = small_tasks(4)  # passive 0..3, then skyhook 0..3
+    order: list[tuple[str, int]] = []
+
+    def runner(task: Task) -> dict:
+        order.append((task.controller, task.sample))
+        rec = task.describe()
+        rec.update(status="done", error="")
+        return rec
+
+    run_tasks(tasks, RecordStore(tmp_path / "r"), workers=0, progress=False, runner=runner,
+              stop_after=4)
+    assert order == [("passive", 0), ("skyhook", 0), ("passive", 1), ("skyhook", 1)]
+
+
 def test_store_survives_a_torn_write_and_compacts(tmp_path) -> None:
     store = RecordStore(tmp_path / "st")
     store.append([{"key": "a", "status": "done", "x": 1.0}])
