@@ -1,7 +1,8 @@
 """Benchmark of the sweep engine (JSON on stdout).
 
-- tasks/s with 1 and 2 LocalCluster workers on the same tasks, after a warm-up task per
-  worker (the scaling target is >= 1.8x);
+- tasks/s with 1 and 2 LocalCluster workers on tasks of the same kind, after a warm-up task
+  per worker, the two clusters run alternately three times and the median ratio is the
+  figure (the scaling target is >= 1.8x); every repeat is in the JSON;
 - scheduling overhead per task: (workers x wall - sum of the tasks' own times) / tasks,
   relative to the median task time (target <= 5 %);
 - a 256-sample Monte Carlo of 3 controllers (passive, skyhook, rmpc) on the bump through
@@ -51,39 +52,56 @@ def _peak_rss() -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
 
-def scaling(study: StudyConfig, n_tasks: int, root: Path) -> dict:
+def _scaling_run(cluster, study: StudyConfig, n_tasks: int, seed: int, root: Path) -> dict:
+    stats = run_tasks(_tasks(study, n_tasks, seed=seed), RecordStore(root / f"scale{seed}"),
+                      scheduler=cluster.scheduler_address, progress=False)
+    own = np.array(stats.task_seconds)
+    workers = len(cluster.workers)
+    run = {"tasks": n_tasks, "wall_seconds": stats.wall_seconds,
+           "tasks_per_second": n_tasks / stats.wall_seconds,
+           "task_seconds_median": float(np.median(own)),
+           "task_seconds_p99": float(np.percentile(own, 99)),
+           "task_seconds_max": float(own.max()),
+           "overhead_per_task_seconds": (workers * stats.wall_seconds - own.sum()) / n_tasks}
+    run["overhead_fraction_of_task"] = (run["overhead_per_task_seconds"]
+                                        / run["task_seconds_median"])
+    return run
+
+
+def scaling(study: StudyConfig, n_tasks: int, root: Path, repeats: int) -> dict:
+    """tasks/s on a 1-worker and a 2-worker cluster, alternately ``repeats`` times (both
+    clusters up and warm all along, so a change of the machine's load falls on both)."""
     from distributed import Client, LocalCluster
 
-    out = {}
-    for workers in (1, 2):
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                               memory_limit=DEFAULT_MEMORY_LIMIT)
-        try:
+    clusters = {w: LocalCluster(n_workers=w, threads_per_worker=1, processes=True,
+                                host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                memory_limit=DEFAULT_MEMORY_LIMIT) for w in (1, 2)}
+    runs: dict[int, list[dict]] = {1: [], 2: []}
+    try:
+        for w, cluster in clusters.items():
             # warm-up: one task of each controller per worker (imports, designs)
-            warm = _tasks(study, 3 * workers, seed=100 + workers)
-            run_tasks(warm, RecordStore(root / f"warm{workers}"),
+            run_tasks(_tasks(study, 3 * w, seed=100 + w), RecordStore(root / f"warm{w}"),
                       scheduler=cluster.scheduler_address, progress=False)
-            tasks = _tasks(study, n_tasks, seed=7)
-            stats = run_tasks(tasks, RecordStore(root / f"scale{workers}"),
-                              scheduler=cluster.scheduler_address, progress=False)
+        for rep in range(repeats):
+            for w, cluster in clusters.items():
+                runs[w].append(_scaling_run(cluster, study, n_tasks, 1000 * rep + w, root))
+        rss = {}
+        for w, cluster in clusters.items():
             with Client(cluster) as client:
-                rss = list(client.run(_peak_rss).values())
-        finally:
+                rss[w] = list(client.run(_peak_rss).values())
+    finally:
+        for cluster in clusters.values():
             cluster.close(timeout=30)
-        own = np.array(stats.task_seconds)
-        out[workers] = {"tasks": len(tasks), "wall_seconds": stats.wall_seconds,
-                        "tasks_per_second": len(tasks) / stats.wall_seconds,
-                        "task_seconds_median": float(np.median(own)),
-                        "task_seconds_p99": float(np.percentile(own, 99)),
-                        "task_seconds_max": float(own.max()),
-                        "overhead_per_task_seconds":
-                            (workers * stats.wall_seconds - own.sum()) / len(tasks),
-                        "worker_peak_rss_bytes": rss}
-        out[workers]["overhead_fraction_of_task"] = (
-            out[workers]["overhead_per_task_seconds"] / out[workers]["task_seconds_median"])
-    return {"per_workers": out,
-            "scaling_2_over_1": out[2]["tasks_per_second"] / out[1]["tasks_per_second"]}
+    ratios = [b["tasks_per_second"] / a["tasks_per_second"]
+              for a, b in zip(runs[1], runs[2], strict=True)]
+    per_workers = {}
+    for w, rs in runs.items():
+        per_workers[w] = {k: float(np.median([r[k] for r in rs])) for k in rs[0]}
+        per_workers[w]["repeats"] = rs
+        per_workers[w]["worker_peak_rss_bytes"] = rss[w]
+    return {"per_workers": per_workers, "scaling_2_over_1_per_repeat": ratios,
+            "scaling_2_over_1": float(np.median(ratios)),
+            "note": "per_workers figures are medians over the repeats"}
 
 
 def _montecarlo(out: Path, samples: int, bump_duration: float, kill_at: int | None
@@ -137,10 +155,11 @@ def main() -> None:
     # 48 tasks per worker at 2 workers: with a dozen, the idle end of the last round
     # (about half a task per worker) alone costs ~4 % of the wall time
     ap.add_argument("--scaling-tasks", type=int, default=96)
+    ap.add_argument("--scaling-repeats", type=int, default=3)
     ap.add_argument("--quick", action="store_true", help="16 samples, 12 scaling tasks")
     args = ap.parse_args()
     if args.quick:
-        args.samples, args.scaling_tasks = 16, 12
+        args.samples, args.scaling_tasks, args.scaling_repeats = 16, 12, 1
     os.environ.setdefault("EHAS_CACHE_DIR", tempfile.mkdtemp(prefix="ehas-bench-cache-"))
     study = StudyConfig(bump_duration=args.bump_duration, compile="vm")
     load_before = os.getloadavg()
@@ -148,7 +167,8 @@ def main() -> None:
         root = Path(tmp)
         doc = {"cores": os.cpu_count(), "load_average_before": load_before,
                "compile": "vm", "memory_limit_per_worker": DEFAULT_MEMORY_LIMIT,
-               "scaling": scaling(study, args.scaling_tasks, root)}
+               "scaling": scaling(study, args.scaling_tasks, root,
+                                  args.scaling_repeats)}
         doc.update(resume(args.samples, args.bump_duration, root))
     doc["load_average_after"] = os.getloadavg()
     doc["targets"] = {"scaling_2_over_1 >= 1.8": doc["scaling"]["scaling_2_over_1"] >= 1.8,
