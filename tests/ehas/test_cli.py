@@ -138,14 +138,22 @@ def test_check_exits_1_naming_the_failing_check(config: str, failing: str) -> No
     assert failing in {r["name"] for r in doc["checks"] if not r["passed"]}
 
 
+UNSURVIVED_DEFAULT_FAULTS = {"fault.stuck-spool:fl@0.4", "fault.sensor-delay:all@0=0.005"}
+"""The default single faults the default design does not survive (docs/howto/faults.md):
+a spool stuck open drives its cylinder to the stall force (stroke 0.21 m), and a 5 ms delay
+of every measurement sets the force loop oscillating.  No shipped controller survives them."""
+
+
 @pytest.mark.slow  # ~10 CPU-min: the LMI bisection of the force-rate design runs on SCS
-def test_check_on_the_default_design_exits_0() -> None:
-    # the whole check, as a user runs it before a test drive: every row PASS
+def test_check_on_the_default_design_passes_all_but_the_unsurvived_faults() -> None:
+    # the whole check, as a user runs it before a test drive: every design and constraint
+    # row PASS; of the fault rows, the two faults no controller survives FAIL, so exit 1
     proc = run_cli("check", "--json")
     doc = json.loads(proc.stdout)
     failed = {r["name"]: r["detail"] for r in doc["checks"] if not r["passed"]}
-    assert proc.returncode == 0 and not failed, failed
-    assert doc["passed"] and doc["parameters"] == "alleyne-hedrick"
+    assert set(failed) == UNSURVIVED_DEFAULT_FAULTS, failed
+    assert proc.returncode == 1 and not doc["passed"]
+    assert doc["parameters"] == "alleyne-hedrick"
     assert doc["config"] == "defaults"
     names = {r["name"] for r in doc["checks"]}
     for scenario in ("bump", "iso-C"):
@@ -155,11 +163,15 @@ def test_check_on_the_default_design_exits_0() -> None:
 
 
 @pytest.mark.slow  # the whole check, as above, on the seed-consistent actuator
-def test_check_on_seed_consistent_exits_0() -> None:
+def test_check_on_seed_consistent_passes_every_design_row() -> None:
     proc = run_cli("check", "--json", "--config", str(DATA / "seed_consistent.toml"))
     doc = json.loads(proc.stdout)
     failed = {r["name"]: r["detail"] for r in doc["checks"] if not r["passed"]}
-    assert proc.returncode == 0 and not failed, failed
+    # the design and constraint rows pass; only fault rows may fail (a fault the design
+    # does not survive), and then the check says so with exit 1
+    assert all(name.startswith("fault.") for name in failed), failed
+    assert proc.returncode == (1 if failed else 0)
+    assert any(r["name"].startswith("fault.") for r in doc["checks"])
     assert doc["parameters"] == "seed_consistent.toml (preset seed-consistent)"
 
 
@@ -188,8 +200,8 @@ def test_check_on_the_seed_actuator_fails_road_holding_with_the_actuator_named(
         capsys, derivations) -> None:
     code = main(["check", "--quick", "--json", "--config", str(DATA / "seed_actuator.toml")])
     assert code == 1
-    # the whole check (design checks, EH modes, both constraint runs, codegen) derives its
-    # design once; before the design cache it derived it four times
+    # the whole check (design checks, EH modes, both constraint runs, the fault runs,
+    # codegen) derives its design once; before the design cache it derived it four times
     assert len(derivations) == 1
     doc = json.loads(capsys.readouterr().out)
     assert doc["parameters"] == "seed_actuator.toml (preset seed)" and not doc["passed"]
@@ -203,6 +215,12 @@ def test_check_on_the_seed_actuator_fails_road_holding_with_the_actuator_named(
     # and the design-level checks are not what fails
     assert all(rows[k]["passed"] for k in ("hurwitz", "internal_dynamics", "sampled_data",
                                            "lmi.robust_margin"))
+    # the file's [faults] check gives its two fault rows, each naming its fault
+    faults = [r for r in doc["checks"] if r["name"].startswith("fault.")]
+    assert [r["name"] for r in faults] == ["fault.lost-actuator:fl@0.3=bypass",
+                                           "fault.supply-drop@0.3=0.5"]
+    assert "corner FL from t = 0.3 s" in faults[0]["detail"]
+    assert all(r["limit"] == "<= 0.08 m, settles" for r in faults)
 
 
 @pytest.mark.parametrize("controller", ["skyhook", "rmpc"])

@@ -16,9 +16,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ehas.checks import decay_ratio, fault_check_row, rest_ratio
+from ehas.checks import decay_ratio, fault_check_row, fault_checks, rest_ratio
 from ehas.cli import main
-from ehas.config import CheckSettings, StudyConfig, load_config
+from ehas.config import CheckSettings, Configuration, StudyConfig, load_config
 from ehas.design.fullcar.mpc import INJECTED_FAILURE
 from ehas.errors import ParameterError
 from ehas.faults import DEFAULT_CHECK_FAULTS, FaultSpec, parse_fault, prepare_faulted_run
@@ -330,6 +330,22 @@ def test_fault_row_passes_and_fails_on_cases_built_for_it() -> None:
     assert "spool stuck" in diverged.detail and "1.2 s" in diverged.detail
     with pytest.raises(ParameterError, match="does not apply"):
         fault_check_row(FaultCase(fault, not_applicable="no QP"), reference, st)
+
+
+def test_fault_rows_of_a_real_controller_fail_a_stuck_spool_and_pass_a_closed_valve() -> None:
+    # physics, not a built signal: a spool stuck open drives the cylinder to its stall
+    # force A_p P_s = 3.46 kN, which the 14 kN/m spring answers with a stroke far beyond
+    # 0.08 m; a valve lost closed locks one corner, which stays within the limit and decays
+    config = Configuration(study=StudyConfig(compile="vm", processes=1))
+    stuck, closed = parse_fault("stuck-spool:fl@0.4"), parse_fault("lost-actuator:fl@0.3=closed")
+    rows = {r.name: r for r in fault_checks(config, CheckSettings(), "skyhook", "skyhook",
+                                            faults=(stuck, closed, parse_fault("qp-fail@0=1")))}
+    assert set(rows) == {"fault.stuck-spool:fl@0.4", "fault.lost-actuator:fl@0.3=closed"}
+    assert not rows["fault.stuck-spool:fl@0.4"].passed
+    assert rows["fault.stuck-spool:fl@0.4"].figure > 0.1
+    assert "stroke beyond the limit" in rows["fault.stuck-spool:fl@0.4"].detail
+    assert rows["fault.lost-actuator:fl@0.3=closed"].passed
+    assert rows["fault.lost-actuator:fl@0.3=closed"].figure < 0.08
 
 
 def test_fault_spec_is_checked() -> None:

@@ -132,7 +132,9 @@ def test_user_block_enters_ehas_check_by_name_and_by_toml_reference(tmp_path, ca
     import user_designs
 
     registry.register_controller("user-lqr", user_designs.lqr_block)
-    short = Configuration(study=StudyConfig(bump_duration=0.5, iso_duration=1.0))
+    # no fault rows here (their 3 s runs): they are tested in tests/ehas/test_faults.py
+    short = Configuration(study=StudyConfig(bump_duration=0.5, iso_duration=1.0),
+                          check_faults=())
     rows = {r.name: r for r in run_checks(short, quick=True, controller="user-lqr",
                                           codegen_check=None)}
     assert rows["controller"].passed and "CasADi law" in rows["controller"].detail
@@ -143,7 +145,7 @@ def test_user_block_enters_ehas_check_by_name_and_by_toml_reference(tmp_path, ca
     assert "internal_dynamics.eh" in rows and "derivation" not in rows
     cfg = tmp_path / "check.toml"
     cfg.write_text('[study]\nbump_duration = 0.5\niso_duration = 1.0\n'
-                   '[check]\ncontroller = "user_designs:lqr_block"\n')
+                   '[check]\ncontroller = "user_designs:lqr_block"\n[faults]\ncheck = []\n')
     code = main(["check", "--quick", "--json", "--config", str(cfg)])
     doc = json.loads(capsys.readouterr().out)
     assert code == (0 if doc["passed"] else 1)
