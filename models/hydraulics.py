@@ -196,7 +196,7 @@ class TwoChamberCylinder:
     def rhs(self, a: ca.SX, stroke: ca.SX, stroke_rate: ca.SX, command: ca.SX) -> ca.SX:
         p = self.params
         spool = a[8:12]
-        k = np.sqrt(2.0) * p.gamma / p.alpha
+        k = math.sqrt(2.0) * p.gamma / p.alpha
         drop1, drop2 = self._drops(a)
         flow1 = k * spool * ca.sqrt(smooth_positive(drop1, p.clip_smoothing))
         flow2 = k * spool * ca.sqrt(smooth_positive(drop2, p.clip_smoothing))

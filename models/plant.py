@@ -7,18 +7,36 @@ road heights under the four wheels [m].
 
 This is the one place where the ODE is written; the simulator, the linearisations, the
 design engines and the generated C all derive from it.
+
+Runtime parameters
+------------------
+The physical parameters a Monte Carlo box varies (:data:`PARAMETER_NAMES`: sprung mass,
+pitch and roll inertias, wheel masses, springs, dampers, tyres, valve flow coefficient γ,
+supply pressure P_s, compliance α) also exist as a symbolic vector ``p``:
+:meth:`Plant.parametric_dynamics` is ``f(x, u, q, p)`` and
+:meth:`Plant.parametric_signal_function` the signals with ``p``; :meth:`Plant.parameter_values`
+gives the plant's own numbers (the default of ``p``).  The same equations are evaluated on
+the parameter set with those fields replaced by the entries of ``p``, so nothing is
+written twice, and ``f(x, u, q, parameter_values())`` equals :meth:`Plant.dynamics` bit for
+bit (``tests/models/test_plant.py``).  The simulator compiles the loop with ``p`` as an input
+(:mod:`ehas.solvers.integrate`): one compiled loop serves every car of a sweep.
+:meth:`Plant.dynamics`, the linearisations and the equilibrium keep the numbers as
+constants.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from ehas.errors import ParameterError
 from ehas.models.hydraulics import make_actuator
-from ehas.models.params import SuspensionParams
+from ehas.models.params import HydraulicParams, SuspensionParams, VehicleParams
 from ehas.models.vehicle import (
     BODY_STATE_NAMES,
     BODY_STATE_SCALES,
@@ -29,7 +47,8 @@ from ehas.models.vehicle import (
 from ehas.solvers.block import Signal
 from ehas.solvers.plant import newton_equilibrium
 
-__all__ = ["Plant", "PlantSignals", "SIGNAL_NAMES", "SIGNAL_UNITS"]
+__all__ = ["Plant", "PlantSignals", "SIGNAL_NAMES", "SIGNAL_UNITS", "PARAMETER_FIELDS",
+           "PARAMETER_NAMES", "PARAMETER_UNITS", "parameter_vector"]
 
 SIGNAL_NAMES: tuple[str, ...] = ("body_acc", "strokes", "tyre_loads", "forces",
                                  "pressure_margin", "clip_active")
@@ -42,6 +61,80 @@ SIGNAL_UNITS: tuple[tuple[str, ...], ...] = (
     ("m/s^2", "rad/s^2", "rad/s^2"), ("m",) * 4, ("N",) * 4, ("N",) * 4, ("Pa",) * 4,
     ("-",) * 4)
 """Per-element SI units of the :data:`SIGNAL_NAMES` signals."""
+
+
+PARAMETER_FIELDS: tuple[tuple[str, str], ...] = (
+    ("vehicle", "sprung_mass"), ("vehicle", "pitch_inertia"), ("vehicle", "roll_inertia"),
+    ("vehicle", "unsprung_mass"), ("vehicle", "spring_stiffness"), ("vehicle", "damping"),
+    ("vehicle", "tyre_stiffness"), ("hydraulics", "gamma"), ("hydraulics", "supply_pressure"),
+    ("hydraulics", "alpha"))
+"""The fields of :class:`~ehas.models.params.SuspensionParams` in the runtime parameter
+vector ``p``, in order, as (group, field); a per-corner field takes four entries (FL, FR,
+RL, RR).  Every parameter the Monte Carlo box (:mod:`ehas.sweep.space`) can vary."""
+
+
+def _is_corner_field(group: str, name: str) -> bool:
+    cls = VehicleParams if group == "vehicle" else HydraulicParams
+    return bool(next(f for f in fields(cls) if f.name == name).metadata.get("corners"))
+
+
+def _field_unit(group: str, name: str) -> str:
+    cls = VehicleParams if group == "vehicle" else HydraulicParams
+    return str(next(f for f in fields(cls) if f.name == name).metadata["unit"])
+
+
+def _expand(group: str, name: str) -> tuple[str, ...]:
+    return tuple(f"{name}_{i}" for i in range(1, 5)) if _is_corner_field(group, name) \
+        else (name,)
+
+
+PARAMETER_NAMES: tuple[str, ...] = tuple(n for g, f in PARAMETER_FIELDS for n in _expand(g, f))
+"""Names of the entries of ``p`` (per-corner fields as ``spring_stiffness_1`` ... ``_4``)."""
+
+PARAMETER_UNITS: tuple[str, ...] = tuple(_field_unit(g, f) for g, f in PARAMETER_FIELDS
+                                         for _ in _expand(g, f))
+"""SI units of the entries of ``p``."""
+
+
+def parameter_vector(params: SuspensionParams) -> np.ndarray:
+    """The values of ``p`` for ``params``, in the order of :data:`PARAMETER_NAMES` [SI]."""
+    values: list[float] = []
+    for group, name in PARAMETER_FIELDS:
+        value = getattr(getattr(params, group), name)
+        values.extend(value if _is_corner_field(group, name) else (value,))
+    return np.array(values, dtype=float)
+
+
+class _SymbolicGroup:
+    """A parameter group whose fields in ``p`` read as CasADi symbols, every other field as
+    its number.  Only the equations read it: a property of the group (``wheelbase``,
+    ``max_force``) still gives the numbers."""
+
+    def __init__(self, numbers: VehicleParams | HydraulicParams,
+                 symbols: Mapping[str, ca.SX]) -> None:
+        self.__dict__["_numbers"] = numbers
+        self.__dict__["_symbols"] = dict(symbols)
+
+    def __getattr__(self, name: str) -> Any:
+        symbols = self.__dict__["_symbols"]
+        if name in symbols:
+            return symbols[name]
+        return getattr(self.__dict__["_numbers"], name)
+
+
+class _SymbolicParams:
+    """``params`` with the :data:`PARAMETER_FIELDS` replaced by the entries of ``p``."""
+
+    def __init__(self, params: SuspensionParams, p: ca.SX) -> None:
+        groups: dict[str, dict[str, ca.SX]] = {"vehicle": {}, "hydraulics": {}}
+        k = 0
+        for group, name in PARAMETER_FIELDS:
+            n = 4 if _is_corner_field(group, name) else 1
+            groups[group][name] = p[k:k + n] if n == 4 else p[k]
+            k += n
+        self.name = params.name
+        self.vehicle = _SymbolicGroup(params.vehicle, groups["vehicle"])
+        self.hydraulics = _SymbolicGroup(params.hydraulics, groups["hydraulics"])
 
 
 @dataclass(frozen=True)
@@ -69,11 +162,18 @@ class Plant:
         high-fidelity plant).
     small_angle : bool
         Passed to :class:`~ehas.models.vehicle.FullCar`.
+
+    Attributes
+    ----------
+    parameter_names : tuple of str
+        Names of the runtime parameter vector ``p`` (:data:`PARAMETER_NAMES`).
     """
 
     def __init__(self, params: SuspensionParams, actuator: str = "eh", *,
                  small_angle: bool = True) -> None:
         self.params = params
+        self.small_angle = small_angle
+        self.parameter_names = PARAMETER_NAMES
         self.car = FullCar(params.vehicle, small_angle=small_angle)
         self.actuator = make_actuator(actuator, params.hydraulics)
         self.kind = actuator
@@ -140,6 +240,34 @@ class Plant:
         """casadi.Function ``plant_signals(x, u, q) -> (body_acc, strokes, ...)``."""
         return ca.Function("plant_signals", [self.x, self.u, self.q],
                            self.signals(self.x, self.u, self.q), ["x", "u", "q"],
+                           list(SIGNAL_NAMES))
+
+    # -- runtime parameters -----------------------------------------------------------------
+    def parameter_values(self) -> np.ndarray:
+        """This plant's values of ``p`` (:func:`parameter_vector` of its parameters) [SI]."""
+        return parameter_vector(self.params)
+
+    @functools.cached_property
+    def _parametric(self) -> tuple[Plant, ca.SX]:
+        """The same plant on the parameter set whose :data:`PARAMETER_FIELDS` are the
+        symbols ``p`` (built on first use), and ``p``."""
+        p = ca.SX.sym("p", len(PARAMETER_NAMES))
+        twin = Plant(_SymbolicParams(self.params, p), self.kind,  # type: ignore[arg-type]
+                     small_angle=self.small_angle)
+        return twin, p
+
+    def parametric_dynamics(self) -> ca.Function:
+        """casadi.Function ``plant(x, u, q, p) -> xdot``: :meth:`dynamics` with the
+        parameters as an input (module docstring)."""
+        twin, p = self._parametric
+        return ca.Function("plant", [twin.x, twin.u, twin.q, p], [twin._xdot],
+                           ["x", "u", "q", "p"], ["xdot"])
+
+    def parametric_signal_function(self) -> ca.Function:
+        """casadi.Function ``plant_signals(x, u, q, p) -> (body_acc, strokes, ...)``."""
+        twin, p = self._parametric
+        return ca.Function("plant_signals", [twin.x, twin.u, twin.q, p],
+                           twin.signals(twin.x, twin.u, twin.q), ["x", "u", "q", "p"],
                            list(SIGNAL_NAMES))
 
     def state_scales(self) -> np.ndarray:

@@ -22,6 +22,7 @@ spring preload and does not appear.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -91,13 +92,24 @@ class LinearModel:
         return np.hstack([self.D_u, self.D_q])
 
 
+def _column(values: Any) -> ca.DM | ca.SX:
+    """Stacked parameter values as a CasADi column: a DM of the numbers, or the SX symbols
+    of a parametric plant (:meth:`ehas.models.plant.Plant.parametric_dynamics`)."""
+    if isinstance(values, ca.SX):
+        return values
+    if any(isinstance(v, ca.SX) for v in values):
+        return ca.vertcat(*values)
+    return ca.DM(values)
+
+
 class FullCar:
     """Symbolic 7-DOF full-car body with four wheels.
 
     Parameters
     ----------
     params : VehicleParams
-        Body and corner parameters.
+        Body and corner parameters (numbers; a parametric plant passes CasADi symbols for
+        the masses, inertias, springs, dampers and tyres, with the same field names).
     small_angle : bool, default True
         With True the corner map is the constant T (paper eq. 5).  With False the exact
         ``sin`` kinematics of eq. (4) are used, so that the small-angle error can be measured.
@@ -157,14 +169,14 @@ class FullCar:
 
     def tyre_loads(self, x: ca.SX, q: ca.SX) -> ca.SX:
         """Dynamic tyre loads k_ti (q_i − z_ui) [N]; positive adds to the static load."""
-        kt = ca.DM(self.params.tyre_stiffness)
+        kt = _column(self.params.tyre_stiffness)
         return kt * (q - x[3:7])
 
     def suspension_forces(self, x: ca.SX, u: ca.SX) -> ca.SX:
         """F_i = k_i (z_i − z_ui) + c_i (ż_i − ż_ui) − U_i [N] (eq. 2)."""
         p = self.params
-        k = ca.DM(p.spring_stiffness)
-        c = ca.DM(p.damping)
+        k = _column(p.spring_stiffness)
+        c = _column(p.damping)
         return k * self.deflections(x) + c * self.deflection_rates(x) - u
 
     # -- dynamics ---------------------------------------------------------------------------
@@ -172,10 +184,10 @@ class FullCar:
         """ẋ = f(x, U, q) of the body and wheels (eqs. 1–3)."""
         p = self.params
         forces = self.suspension_forces(x, u)
-        body_mass = ca.diag(ca.DM([p.sprung_mass, p.pitch_inertia, p.roll_inertia]))
+        body_mass = ca.diag(_column([p.sprung_mass, p.pitch_inertia, p.roll_inertia]))
         generalised = -ca.mtimes(self.corner_map(x[0:3]).T, forces)
         body_acc = ca.solve(body_mass, generalised)
-        wheel_acc = (forces + self.tyre_loads(x, q)) / ca.DM(p.unsprung_mass)
+        wheel_acc = (forces + self.tyre_loads(x, q)) / _column(p.unsprung_mass)
         return ca.vertcat(x[7:14], body_acc, wheel_acc)
 
     def outputs(self, x: ca.SX, u: ca.SX, q: ca.SX) -> ca.SX:

@@ -20,6 +20,18 @@ Two paths, one result:
 - A Python block (OSQP), or a block at a slower rate, is stepped from Python around the
   compiled plant tick.
 
+The plant's parameters are an input of the compiled code when the plant is a
+:class:`~ehas.solvers.plant.ParametricPlant` (the full car is): the generated C, and so
+the cache key of :mod:`ehas.solvers.compile`, depends on the equations, the controller's
+law and the settings (steps, chunk length), never on the values of the plant's
+parameters.  A sweep over cars with one controller design compiles its loop once; each
+run passes its car's ``p``.  The result equals the loop with the numbers as constants bit
+for bit (``tests/solvers/test_integrate.py``).
+
+Each process keeps the last 16 compiled loops loaded, keyed by their content (the
+serialised tick, not its values): a sweep's later runs of one design skip building,
+generating and loading the loop altogether.
+
 The controller is a Block and nothing else: anything else is a ParameterError.
 
 Every chunk is checked: a NaN or a runaway raises :class:`~ehas.errors.SimulationError`
@@ -28,8 +40,12 @@ giving the time, the state index and the controller.
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
+import threading
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,8 +57,14 @@ import numpy as np
 from ehas.errors import ParameterError, SimulationError
 from ehas.solvers.atomic import atomic_write
 from ehas.solvers.block import Block, CasadiBlock
-from ehas.solvers.compile import CompileInfo, compile_native
-from ehas.solvers.plant import ODEPlant, Road, check_plant
+from ehas.solvers.compile import CompileInfo, cache_directory, compile_native
+from ehas.solvers.plant import (
+    ODEPlant,
+    ParametricPlant,
+    Road,
+    as_parametric,
+    check_plant,
+)
 from ehas.validation import integer_at_least, positive
 
 __all__ = ["SimulationSettings", "SimulationResult", "simulate", "rk4_step_function",
@@ -168,17 +190,26 @@ class SimulationResult:
                        meta={"saved": str(data["meta"])})
 
 
-def rk4_step_function(plant: ODEPlant, h: float) -> ca.Function:
-    """One RK4 step of the plant, ``rk4(x, u, q) -> x_next``, road held over the step."""
-    f = plant.dynamics()
+def rk4_step_function(plant: ODEPlant, h: float, *, parametric: bool = False
+                      ) -> ca.Function:
+    """One RK4 step of the plant, ``rk4(x, u, q) -> x_next``, road held over the step.
+
+    With ``parametric`` (a :class:`~ehas.solvers.plant.ParametricPlant`):
+    ``rk4(x, u, q, p) -> x_next`` on the plant's :meth:`parametric_dynamics`.
+    """
+    f = (as_parametric(plant, "rk4_step_function").parametric_dynamics() if parametric
+         else plant.dynamics())
     x = ca.SX.sym("x", plant.n_states)
     u = ca.SX.sym("u", plant.n_inputs)
     q = ca.SX.sym("q", plant.n_road)
-    k1 = f(x, u, q)
-    k2 = f(x + 0.5 * h * k1, u, q)
-    k3 = f(x + 0.5 * h * k2, u, q)
-    k4 = f(x + h * k3, u, q)
-    return ca.Function("rk4", [x, u, q], [x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)])
+    p = ca.SX.sym("p", f.size1_in(3) if parametric else 0)
+    extra = [p] if parametric else []
+    k1 = f(x, u, q, *extra)
+    k2 = f(x + 0.5 * h * k1, u, q, *extra)
+    k3 = f(x + 0.5 * h * k2, u, q, *extra)
+    k4 = f(x + h * k3, u, q, *extra)
+    return ca.Function("rk4", [x, u, q, *extra],
+                       [x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)])
 
 
 def controller_law(controller: Block, plant: ODEPlant | None = None, *,
@@ -241,31 +272,39 @@ def check_controller(controller: Block, plant: ODEPlant | None, *,
 
 
 def plant_tick_function(plant: ODEPlant, settings: SimulationSettings,
-                        law: ca.Function | None = None) -> ca.Function:
+                        law: ca.Function | None = None, *, parametric: bool = False
+                        ) -> ca.Function:
     """One controller tick: law (optional) then ``substeps`` RK4 steps.
 
     With a law: ``tick(c, x, Q) -> (c_next, x_next, u, *signals)``; without:
     ``tick(x, u, Q) -> (x_next, *signals)``.  ``Q`` is (n_road, substeps + 1): the road at
     the midpoint of each plant step, then the road at the tick time (seen by the law and the
-    recorded signals).
+    recorded signals).  With ``parametric`` (a
+    :class:`~ehas.solvers.plant.ParametricPlant`) the tick takes the plant's parameter
+    vector ``p`` as a last input, so that its code does not depend on the values of ``p``.
     """
     n_sub = settings.substeps
-    steps = rk4_step_function(plant, settings.plant_dt).mapaccum("rk4_steps", n_sub)
-    signals = plant.signal_function()
+    steps = rk4_step_function(plant, settings.plant_dt, parametric=parametric
+                              ).mapaccum("rk4_steps", n_sub)
+    signals = (as_parametric(plant, "plant_tick_function").parametric_signal_function()
+               if parametric else plant.signal_function())
     x = ca.MX.sym("x", plant.n_states)
     q_all = ca.MX.sym("Q", plant.n_road, n_sub + 1)
     road = q_all[:, :n_sub]
     q_now = q_all[:, n_sub]
+    p = ca.MX.sym("p", signals.size1_in(3) if parametric else 0)
+    extra = [p] if parametric else []
+    held_p = [ca.repmat(p, 1, n_sub)] if parametric else []
     if law is None:
         u = ca.MX.sym("u", plant.n_inputs)
-        x_next = steps(x, ca.repmat(u, 1, n_sub), road)[:, -1]
-        sig = _as_list(signals(x, u, q_now))
-        return ca.Function("plant_tick", [x, u, q_all], [x_next, *sig])
+        x_next = steps(x, ca.repmat(u, 1, n_sub), road, *held_p)[:, -1]
+        sig = _as_list(signals(x, u, q_now, *extra))
+        return ca.Function("plant_tick", [x, u, q_all, *extra], [x_next, *sig])
     c = ca.MX.sym("c", law.size1_in(0))
     c_next, u = law(c, x, q_now)
-    x_next = steps(x, ca.repmat(u, 1, n_sub), road)[:, -1]
-    sig = _as_list(signals(x, u, q_now))
-    return ca.Function("closed_loop_tick", [c, x, q_all], [c_next, x_next, u, *sig])
+    x_next = steps(x, ca.repmat(u, 1, n_sub), road, *held_p)[:, -1]
+    sig = _as_list(signals(x, u, q_now, *extra))
+    return ca.Function("closed_loop_tick", [c, x, q_all, *extra], [c_next, x_next, u, *sig])
 
 
 def _as_list(out: Any) -> list[Any]:
@@ -404,6 +443,50 @@ def _compile(function: ca.Function, settings: SimulationSettings
     return compiled, info
 
 
+_LOADED_LIMIT = 16
+"""Loops (and laws) kept loaded per process by :func:`_compiled`."""
+_loaded: OrderedDict[tuple[Any, ...], tuple[Any, CompileInfo]] = OrderedDict()
+_loaded_lock = threading.Lock()
+
+
+def _compiled(source: ca.Function, tag: str, build: Callable[[], ca.Function],
+              settings: SimulationSettings) -> tuple[Any, CompileInfo]:
+    """:func:`_compile` of ``build()``, memoised in this process by the content of
+    ``source``.
+
+    The key is the SHA-256 of ``source``'s serialisation (2 ms for a full-car tick), ``tag``
+    (what ``build`` makes of it, e.g. the chunk length), the compile mode, the cache folder
+    and compiler, and the thread (a native function owns its work arrays).  Equal
+    serialisations generate equal code, so a hit is the very function a rebuild would give;
+    it skips building the chunk (``mapaccum``), generating C, checking the trusted disk
+    cache and loading the library: 0.2 to 0.4 s per run of a sweep, where the run itself
+    takes 0.05 s.  At most :data:`_LOADED_LIMIT` entries are kept (least recently used
+    first out).  A hit of a native build reports ``mode = "cached"``.  A function that
+    cannot be serialised (one that calls an external library) is built every time.
+    """
+    try:
+        text = source.serialize()
+    except RuntimeError:  # e.g. a law that calls an external library: no memo
+        return _compile(build(), settings)
+    where = "" if settings.compile == "vm" else str(cache_directory())
+    key = (hashlib.sha256(text.encode()).hexdigest(), tag, settings.compile, where,
+           os.environ.get("CC", ""), threading.get_ident())
+    with _loaded_lock:
+        hit = _loaded.get(key)
+        if hit is not None:
+            _loaded.move_to_end(key)
+    if hit is not None:
+        run, info = hit
+        return run, (CompileInfo("cached", 0.0, info.library) if info.mode == "compiled"
+                     else info)
+    run, info = _compile(build(), settings)
+    with _loaded_lock:
+        _loaded[key] = (run, info)
+        while len(_loaded) > _LOADED_LIMIT:
+            _loaded.popitem(last=False)
+    return run, info
+
+
 def _assemble(times: np.ndarray, states: np.ndarray, commands: np.ndarray,
               grid: np.ndarray, sig: list[np.ndarray], settings: SimulationSettings,
               controller: str, plant: ODEPlant, step_times: np.ndarray,
@@ -416,20 +499,40 @@ def _assemble(times: np.ndarray, states: np.ndarray, commands: np.ndarray,
                             meta=meta)
 
 
+def _parameter_input(plant: ODEPlant, parametric: bool
+                     ) -> tuple[list[ca.MX], list[np.ndarray]]:
+    """The symbol and the value of the plant's parameter vector (both empty for a plant
+    that is not parametric)."""
+    if not parametric:
+        return [], []
+    value = np.asarray(as_parametric(plant, "simulate").parameter_values(),
+                       dtype=float).reshape(-1)
+    if not np.all(np.isfinite(value)):
+        raise ParameterError(f"simulate: plant {plant.name!r} has non-finite parameter values "
+                             f"{value!r}; allowed: finite numbers")
+    return [ca.MX.sym("p", value.size)], [value]
+
+
 def _run_compiled(plant: ODEPlant, controller: CasadiBlock, grid: np.ndarray, x0: np.ndarray,
                   n_ticks: int, settings: SimulationSettings) -> SimulationResult:
     name = controller.name
     law = controller_law(controller, plant)
-    tick = plant_tick_function(plant, settings, law)
+    parametric = isinstance(plant, ParametricPlant)
+    tick = plant_tick_function(plant, settings, law, parametric=parametric)
     chunk = min(settings.chunk, n_ticks)
     t0 = time.perf_counter()
-    mapped = tick.mapaccum("closed_loop_ticks", chunk, 2)
-    sym_in = [ca.MX.sym(mapped.name_in(i), mapped.sparsity_in(i)) for i in range(3)]
-    outs = mapped(*sym_in)
-    sizes = [o.size1() for o in outs]
-    # one stacked output per chunk: a single conversion to numpy instead of one per signal
-    run, info = _compile(ca.Function("closed_loop_chunk", sym_in, [ca.vertcat(*outs)]),
-                         settings)
+    p_in, p_value = _parameter_input(plant, parametric)
+
+    def build() -> ca.Function:
+        mapped = tick.mapaccum("closed_loop_ticks", chunk, 2)
+        sym_in = [ca.MX.sym(mapped.name_in(i), mapped.sparsity_in(i)) for i in range(3)]
+        outs = mapped(*sym_in, *(ca.repmat(p, 1, chunk) for p in p_in))
+        # one stacked output per chunk: a single conversion to numpy instead of one per
+        # signal
+        return ca.Function("closed_loop_chunk", sym_in + p_in, [ca.vertcat(*outs)])
+
+    run, info = _compiled(tick, f"chunk {chunk}", build, settings)
+    sizes = [tick.size1_out(i) for i in range(tick.n_out())]
     bounds = np.cumsum([0, *sizes])
     limit, road_peak = _runaway_limit(settings, grid)
     compile_seconds = time.perf_counter() - t0
@@ -443,7 +546,7 @@ def _run_compiled(plant: ODEPlant, controller: CasadiBlock, grid: np.ndarray, x0
         block = grid[start * width:(start + count) * width]
         if count < chunk:  # pad the last chunk with the last road value, then drop it
             block = np.vstack([block, np.repeat(block[-1:], (chunk - count) * width, 0)])
-        stacked = run(c, x, block.T)[0]
+        stacked = run(c, x, block.T, *p_value)[0]
         res = [stacked[bounds[i]:bounds[i + 1]] for i in range(len(sizes))]
         c_hist, x_hist, u_hist = res[:3]
         xs = x_hist.T[:count]
@@ -469,7 +572,7 @@ def _run_compiled(plant: ODEPlant, controller: CasadiBlock, grid: np.ndarray, x0
 def _time_law(law: ca.Function, c0: np.ndarray, x0: np.ndarray, n_road: int,
               settings: SimulationSettings, calls: int = 50) -> np.ndarray:
     """Wall time of the law alone, compiled as in the loop (for ``control_step_time``)."""
-    compiled, _ = _compile(law, settings)
+    compiled, _ = _compiled(law, "law", lambda: law, settings)
     q = np.zeros(n_road)
     out = np.empty(calls)
     for i in range(calls):
@@ -483,13 +586,19 @@ def _run_python(plant: ODEPlant, controller: Block, grid: np.ndarray, x0: np.nda
                 n_ticks: int, settings: SimulationSettings, road: Road,
                 sample_time: float) -> SimulationResult:
     name = controller.name
-    plain = plant_tick_function(plant, settings)
-    sym_in = [ca.MX.sym(plain.name_in(i), plain.sparsity_in(i)) for i in range(3)]
-    outs = plain(*sym_in)
-    bounds = np.cumsum([0, *(o.size1() for o in outs)])
-    # one stacked output: a single conversion to numpy per tick instead of one per signal
-    tick, info = _compile(ca.Function("plant_tick_stacked", sym_in, [ca.vertcat(*outs)]),
-                          settings)
+    parametric = isinstance(plant, ParametricPlant)
+    plain = plant_tick_function(plant, settings, parametric=parametric)
+    p_value = _parameter_input(plant, parametric)[1]
+    bounds = np.cumsum([0, *(plain.size1_out(i) for i in range(plain.n_out()))])
+
+    def build() -> ca.Function:
+        sym_in = [ca.MX.sym(plain.name_in(i), plain.sparsity_in(i))
+                  for i in range(plain.n_in())]
+        # one stacked output: a single conversion to numpy per tick instead of one per
+        # signal
+        return ca.Function("plant_tick_stacked", sym_in, [ca.vertcat(*plain(*sym_in))])
+
+    tick, info = _compiled(plain, "stacked", build, settings)
     width = settings.substeps + 1  # grid rows per tick
     limit, road_peak = _runaway_limit(settings, grid)
     period = max(1, int(round(sample_time / settings.control_dt)))
@@ -518,7 +627,7 @@ def _run_python(plant: ODEPlant, controller: Block, grid: np.ndarray, x0: np.nda
             if u.shape != (plant.n_inputs,) or not np.all(np.isfinite(u)):
                 raise SimulationError(f"controller {name!r} returned an invalid command "
                                       f"{u!r} at t = {t:.4f} s")
-        stacked = tick(x, u, block.T)[0].reshape(-1)
+        stacked = tick(x, u, block.T, *p_value)[0].reshape(-1)
         x = stacked[:bounds[1]]
         for j, s in enumerate(sig, start=1):
             s[k] = stacked[bounds[j]:bounds[j + 1]]

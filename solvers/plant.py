@@ -12,6 +12,11 @@ controller's command, held over a tick) and the road (or any exogenous input) q,
 
 :class:`ODEPlant` is the protocol; the full car (``ehas.models.plant.Plant``) is one plant.
 :class:`CasadiPlant` builds one from a CasADi function (a quarter car, a seat model, ...).
+
+A :class:`ParametricPlant` also gives its dynamics and signals with a parameter vector
+``p`` as a fourth input, and its own values of ``p``: the simulator then compiles one
+closed loop that takes ``p`` at run time, so plants that differ only in the values of
+``p`` share the compiled code (:mod:`ehas.solvers.integrate`).
 """
 
 from __future__ import annotations
@@ -25,8 +30,8 @@ import numpy as np
 from ehas.errors import ParameterError
 from ehas.solvers.block import Signal
 
-__all__ = ["ODEPlant", "CasadiPlant", "Road", "state_signal", "newton_equilibrium",
-           "check_plant", "UNIT_SCALES"]
+__all__ = ["ODEPlant", "ParametricPlant", "CasadiPlant", "Road", "state_signal",
+           "newton_equilibrium", "check_plant", "as_parametric", "UNIT_SCALES"]
 
 UNIT_SCALES: dict[str, float] = {"m": 1e-2, "rad": 1e-2, "m/s": 1e-1, "rad/s": 1e-1,
                                  "N": 1e3, "Pa": 1e6, "A": 1e-2, "-": 1.0}
@@ -79,6 +84,27 @@ class ODEPlant(Protocol):
     def equilibrium(self, q0: np.ndarray | None = None,
                     u0: np.ndarray | None = None) -> np.ndarray:
         """A static equilibrium ``f(x, u0, q0) = 0``."""
+        ...
+
+
+@runtime_checkable
+class ParametricPlant(ODEPlant, Protocol):
+    """An :class:`ODEPlant` whose parameters are also an input ``p`` of its functions."""
+
+    parameter_names: tuple[str, ...]
+    """Names of the entries of ``p``."""
+
+    def parameter_values(self) -> np.ndarray:
+        """This plant's values of ``p``: ``parametric_dynamics()(x, u, q,
+        parameter_values())`` equals ``dynamics()(x, u, q)``."""
+        ...
+
+    def parametric_dynamics(self) -> ca.Function:
+        """``f(x, u, q, p) -> xdot``."""
+        ...
+
+    def parametric_signal_function(self) -> ca.Function:
+        """``(x, u, q, p) -> (signal_1, ...)``, in the order of :meth:`signal_function`."""
         ...
 
 
@@ -226,3 +252,13 @@ def check_plant(plant: object, where: str) -> ODEPlant:
                              "e.g. ehas.models.plant.Plant or ehas.solvers.plant.CasadiPlant")
     return plant
 
+
+
+def as_parametric(plant: ODEPlant, where: str) -> ParametricPlant:
+    """``plant`` if it is a :class:`ParametricPlant`, else a ParameterError naming ``where``."""
+    if not isinstance(plant, ParametricPlant):
+        raise ParameterError(f"{where}: plant {plant.name!r} has no parameter input; allowed "
+                             "with parametric=True: a ParametricPlant (parameter_names, "
+                             "parameter_values(), parametric_dynamics(), "
+                             "parametric_signal_function()), e.g. ehas.models.plant.Plant")
+    return plant

@@ -202,3 +202,75 @@ def test_equilibrium_rejects_bad_sizes() -> None:
         Plant(SEED, "ideal").equilibrium(np.zeros(3))
     with pytest.raises(ParameterError, match="4 entries"):
         Plant(SEED, "ideal").equilibrium(None, np.zeros(5))
+
+
+# -- runtime parameter vector p ----------------------------------------------------------------
+
+BUILT = SEED.replace(
+    vehicle={"sprung_mass": 1890.0, "pitch_inertia": 2450.0, "roll_inertia": 410.0,
+             "unsprung_mass": (44.0, 46.0, 47.0, 43.0),
+             "spring_stiffness": (15100.0, 13900.0, 16000.0, 12500.0),
+             "damping": (1700.0, 1500.0, 1650.0, 1400.0),
+             "tyre_stiffness": (231000.0, 249000.0, 240500.0, 226000.0)},
+    hydraulics={"gamma": 1.3e9, "supply_pressure": 1.8e7, "alpha": 4.1e13})
+"""A car as built: every entry of p differs from the seed set (corners differ too)."""
+
+
+def _operating_points(plant: Plant, n: int, seed: int) -> list[tuple[np.ndarray, ...]]:
+    # states at their typical magnitudes, commands that drive the valves (and the ideal
+    # forces) into saturation and both signs of the orifice drop, roads of a few cm
+    rng = np.random.default_rng(seed)
+    scale = plant.state_scales() * (3.0 if plant.kind == "ideal" else 30.0)
+    command = 2000.0 if plant.kind == "ideal" else 1.5
+    return [(rng.normal(size=plant.n_states) * scale, rng.normal(size=4) * command,
+             rng.normal(size=4) * 0.03) for _ in range(n)]
+
+
+@pytest.mark.parametrize("kind", ["ideal", "eh", "two-chamber"])
+def test_parametric_functions_equal_the_constants_bit_for_bit(kind: str) -> None:
+    # The same equations evaluated with the parameters as symbols, then given this car's
+    # numbers at run time, do the same floating-point operations in the same order as with
+    # the numbers folded in: equality is exact (no tolerance), on the seed set and on a car
+    # whose every parameter differs, for the dynamics and every recorded signal.
+    for params in (SEED, BUILT):
+        plant = Plant(params, kind)
+        f, f_p = plant.dynamics(), plant.parametric_dynamics()
+        s, s_p = plant.signal_function(), plant.parametric_signal_function()
+        p = plant.parameter_values()
+        assert f_p.n_in() == 4 and f_p.size1_in(3) == p.size == len(plant.parameter_names)
+        for x, u, q in _operating_points(plant, 40, seed=11):
+            np.testing.assert_array_equal(np.array(f_p(x, u, q, p)), np.array(f(x, u, q)))
+            for got, ref in zip(s_p(x, u, q, p), s(x, u, q), strict=True):
+                np.testing.assert_array_equal(np.array(got), np.array(ref))
+
+
+def test_parametric_dynamics_of_one_plant_serve_another_car() -> None:
+    # One parametric function (built from the seed plant) with the built car's p is the
+    # built car's own dynamics; with the seed's p it is not (the entries of p are used).
+    f_p = Plant(SEED, "eh").parametric_dynamics()
+    built = Plant(BUILT, "eh")
+    p_built, p_seed = built.parameter_values(), Plant(SEED, "eh").parameter_values()
+    for x, u, q in _operating_points(built, 20, seed=12):
+        ref = np.array(built.dynamics()(x, u, q))
+        np.testing.assert_array_equal(np.array(f_p(x, u, q, p_built)), ref)
+        assert not np.array_equal(np.array(f_p(x, u, q, p_seed)), ref)
+
+
+def test_parameter_vector_layout() -> None:
+    from ehas.models.plant import PARAMETER_NAMES, PARAMETER_UNITS, parameter_vector
+
+    assert len(PARAMETER_NAMES) == len(PARAMETER_UNITS) == 3 + 4 * 4 + 3
+    assert PARAMETER_NAMES[:4] == ("sprung_mass", "pitch_inertia", "roll_inertia",
+                                   "unsprung_mass_1")
+    assert PARAMETER_NAMES[-3:] == ("gamma", "supply_pressure", "alpha")
+    p = dict(zip(PARAMETER_NAMES, parameter_vector(BUILT), strict=True))
+    units = dict(zip(PARAMETER_NAMES, PARAMETER_UNITS, strict=True))
+    assert p["sprung_mass"] == 1890.0 and units["sprung_mass"] == "kg"
+    assert [p[f"spring_stiffness_{i}"] for i in range(1, 5)] == [15100.0, 13900.0, 16000.0,
+                                                                 12500.0]
+    assert [p[f"tyre_stiffness_{i}"] for i in range(1, 5)] == [231000.0, 249000.0, 240500.0,
+                                                               226000.0]
+    assert (p["gamma"], p["supply_pressure"], p["alpha"]) == (1.3e9, 1.8e7, 4.1e13)
+    assert units["supply_pressure"] == "Pa" and units["damping_3"] == "N s/m"
+    np.testing.assert_array_equal(Plant(BUILT, "ideal").parameter_values(),
+                                  parameter_vector(BUILT))

@@ -19,10 +19,12 @@ from ehas.solvers.block import Block, PythonBlock, Signal, static_block
 from ehas.solvers.integrate import (
     SimulationResult,
     SimulationSettings,
+    controller_law,
     rk4_step_function,
     simulate,
     state_scales,
 )
+from ehas.solvers.plant import CasadiPlant
 
 SEED = load_preset("seed")
 WHEELBASE = SEED.vehicle.wheelbase
@@ -271,3 +273,88 @@ def test_simulate_rejects_bad_arguments() -> None:
         simulate(plant, ctrl, road, duration=1e-4)
     with pytest.raises(ParameterError, match="x0 has 3 entries"):
         simulate(plant, ctrl, road, x0=np.zeros(3))
+
+
+# -- the plant's parameters as a runtime input of the compiled loop ------------------------
+
+BUILT = SEED.replace(
+    vehicle={"sprung_mass": 1890.0, "pitch_inertia": 2450.0, "roll_inertia": 410.0,
+             "spring_stiffness": (15100.0, 13900.0, 16000.0, 12500.0),
+             "damping": (1700.0, 1500.0, 1650.0, 1400.0),
+             "tyre_stiffness": (231000.0, 249000.0, 240500.0, 226000.0)},
+    hydraulics={"gamma": 1.3e9, "supply_pressure": 1.8e7})
+"""A sampled car: every parameter of the default Monte Carlo box changed."""
+
+
+def constants_plant(plant: Plant) -> CasadiPlant:
+    """``plant`` with its numbers as constants of its functions (not parametric): the loop
+    the simulator compiled before the parameters became an input."""
+    return CasadiPlant(f"{plant.name}/constants", plant.dynamics(), plant.state_names,
+                       plant.state_units, signals=plant.signal_function(),
+                       signal_units=("-",) * len(SIGNAL_NAMES),
+                       runaway_indices=plant.runaway_indices, x_rest=plant.rest_state())
+
+
+def assert_same_run(a: SimulationResult, b: SimulationResult) -> None:
+    for name in ("states", "commands", "road", "controller_states"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    for name in SIGNAL_NAMES:
+        np.testing.assert_array_equal(a.signals[name], b.signals[name])
+
+
+@pytest.mark.parametrize("python_loop", [False, True])
+def test_parameter_input_equals_the_car_built_with_constants(python_loop: bool) -> None:
+    # The nominal skyhook on a sampled car: the loop with the car's p as an input against
+    # the loop with the car's numbers compiled in as constants.  Both on the VM, both the
+    # same operations: equal bit for bit (no tolerance).  The compiled loop runs 300 ticks
+    # in two chunks (the last one padded), the Python loop steps the plant tick.
+    nominal = Plant(SEED, "eh")
+    car = Plant(BUILT, "eh")
+    road = bump_road(20 / 3.6, 0.3, 1e-4, WHEELBASE, start_distance=0.0)
+    make = (lambda: python_only(for_plant(Skyhook(SEED), nominal))) if python_loop else \
+        (lambda: for_plant(Skyhook(SEED), nominal))
+    settings = SimulationSettings(compile="vm")
+    with_p = simulate(car, make(), road, settings)
+    constants = simulate(constants_plant(car), make(), road, settings)
+    assert with_p.meta["loop"] == ("python" if python_loop else "compiled")
+    assert_same_run(with_p, constants)
+    assert np.max(np.abs(with_p.signals["forces"])) > 100.0   # the actuators worked
+    # and the car is not the nominal one: the same controller on it runs differently
+    on_nominal = simulate(nominal, make(), road, settings)
+    assert np.max(np.abs(on_nominal.states[:, 0] - with_p.states[:, 0])) > 1e-5
+
+
+def test_native_loop_with_parameters_equals_the_constants_loop() -> None:
+    # What ehas compare runs: native code.  The compiled loop with p equals the one with
+    # the numbers as constants, bit for bit: gcc -O2 without -ffast-math keeps the order
+    # of the operations, and both loops do the same ones.
+    plant = Plant(SEED, "eh")
+    road = bump_road(20 / 3.6, 0.3, 1e-4, WHEELBASE, start_distance=0.0)
+    settings = SimulationSettings(compile="native")
+    with_p = simulate(plant, for_plant(Skyhook(SEED), plant), road, settings)
+    constants = simulate(constants_plant(plant), for_plant(Skyhook(SEED), plant), road,
+                         settings)
+    assert with_p.meta["compile"] in ("compiled", "cached")
+    assert_same_run(with_p, constants)
+
+
+def test_one_compile_serves_every_car(tmp_path: Path, monkeypatch) -> None:
+    # A fresh cache folder: three cars, one controller design.  The generated C does not
+    # contain the cars' numbers, so the first run compiles (the loop chunk and the law that
+    # times control_step_time: two libraries) and the others load the same libraries.
+    cache = tmp_path / "cache"
+    cache.mkdir(mode=0o700)
+    monkeypatch.setenv("EHAS_CACHE_DIR", str(cache))
+    nominal = Plant(SEED, "eh")
+    controller = for_plant(Skyhook(SEED), nominal)
+    road = bump_road(20 / 3.6, 0.3, 1e-4, WHEELBASE, start_distance=0.0)
+    cars = [SEED, BUILT, BUILT.replace(vehicle={"sprung_mass": 1200.0})]
+    runs = [simulate(Plant(c, "eh"), controller, road, SimulationSettings(compile="native"))
+            for c in cars]
+    assert [r.meta["compile"] for r in runs] == ["compiled", "cached", "cached"]
+    libraries = sorted(p.name.rsplit("_", 1)[0] for p in cache.glob("*.so"))
+    assert libraries == ["closed_loop_chunk", controller_law(controller).name()]
+    # every car ran with its own parameters (heave histories differ pairwise)
+    for a in range(3):
+        for b in range(a + 1, 3):
+            assert np.max(np.abs(runs[a].states[:, 0] - runs[b].states[:, 0])) > 1e-5
