@@ -8,7 +8,14 @@
   ``ehas montecarlo`` (cluster start included): its wall time;
 - resume: the same sweep killed (SIGKILL of its process group) at about 50 % of its tasks,
   then rerun; rerun wall over the fresh run's wall (target <= 0.55);
-- peak resident memory of each worker (ru_maxrss), under a 1.5 GiB memory limit.
+- peak resident memory of each worker (ru_maxrss), under a 1.5 GiB memory limit;
+- the two closed-loop routes side by side on the same tasks: tasks/s on the CasADi VM and
+  as compiled native code (plant parameters a runtime input), serially in this process
+  from a fresh cache (compiles included), and the libraries each of 2 LocalCluster workers
+  compiles into its own fresh cache folder (expected: two per controller design, the loop
+  chunk and the law alone that times ``control_step_time``, whatever the number of cars).
+
+The scaling and Monte Carlo sections run the sweeps' default route (compiled).
 
 The machine is shared: the load average before and after is recorded.  Usage::
 
@@ -107,6 +114,64 @@ def _montecarlo(out: Path, samples: int, bump_duration: float, kill_at: int | No
     return time.perf_counter() - start, None
 
 
+def _fresh_cache(root: Path, name: str) -> Path:
+    path = root / name
+    path.mkdir(mode=0o700)
+    return path
+
+
+def _set_cache(path: str) -> None:
+    os.environ["EHAS_CACHE_DIR"] = path
+
+
+def _libraries(path: Path) -> list[str]:
+    return sorted(p.name.rsplit("_", 1)[0] for p in path.glob("*.so"))
+
+
+def routes(study: StudyConfig, n_tasks: int, root: Path) -> dict:
+    from distributed import Client, LocalCluster
+
+    old_cache = os.environ["EHAS_CACHE_DIR"]
+    out: dict = {"tasks": n_tasks, "designs": 3}
+    try:
+        for mode in ("vm", "auto"):
+            cache = _fresh_cache(root, f"cache-serial-{mode}")
+            _set_cache(str(cache))
+            tasks = _tasks(study.replace(compile=mode), n_tasks, seed=11)
+            stats = run_tasks(tasks, RecordStore(root / f"route-{mode}"), workers=0,
+                              progress=False)
+            own = np.array(stats.task_seconds)
+            out[mode] = {"wall_seconds": stats.wall_seconds,
+                         "tasks_per_second": n_tasks / stats.wall_seconds,
+                         "task_seconds_median": float(np.median(own)),
+                         "task_seconds_p99": float(np.percentile(own, 99)),
+                         "task_seconds_max": float(own.max()),
+                         "libraries_compiled": len(_libraries(cache)),
+                         "done": stats.done, "failed": stats.failed}
+        out["compiled_over_vm_tasks_per_second"] = (out["auto"]["tasks_per_second"]
+                                                    / out["vm"]["tasks_per_second"])
+        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                               memory_limit=DEFAULT_MEMORY_LIMIT)
+        try:
+            with Client(cluster) as client:
+                folders = {}
+                for i, worker in enumerate(client.scheduler_info()["workers"]):
+                    folders[worker] = str(_fresh_cache(root, f"cache-worker{i}"))
+                    client.run(_set_cache, folders[worker], workers=[worker])
+                tasks = _tasks(study.replace(compile="auto"), n_tasks, seed=13)
+                stats = run_tasks(tasks, RecordStore(root / "route-cluster"),
+                                  scheduler=cluster.scheduler_address, progress=False)
+        finally:
+            cluster.close(timeout=30)
+        out["cluster_private_caches"] = {
+            "workers": 2, "tasks": n_tasks, "done": stats.done,
+            "libraries_per_worker": [_libraries(Path(f)) for f in folders.values()]}
+    finally:
+        _set_cache(old_cache)
+    return out
+
+
 def resume(samples: int, bump_duration: float, root: Path) -> dict:
     n_tasks = 3 * samples
     fresh_wall, fresh = _montecarlo(root / "fresh", samples, bump_duration, None)
@@ -135,17 +200,20 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=256)
     ap.add_argument("--bump-duration", type=float, default=1.5)
     ap.add_argument("--scaling-tasks", type=int, default=24)
-    ap.add_argument("--quick", action="store_true", help="16 samples, 12 scaling tasks")
+    ap.add_argument("--route-tasks", type=int, default=24)
+    ap.add_argument("--quick", action="store_true",
+                    help="16 samples, 12 scaling tasks, 6 route tasks")
     args = ap.parse_args()
     if args.quick:
-        args.samples, args.scaling_tasks = 16, 12
+        args.samples, args.scaling_tasks, args.route_tasks = 16, 12, 6
     os.environ.setdefault("EHAS_CACHE_DIR", tempfile.mkdtemp(prefix="ehas-bench-cache-"))
-    study = StudyConfig(bump_duration=args.bump_duration, compile="vm")
+    study = StudyConfig(bump_duration=args.bump_duration)
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="ehas-bench-sweep-") as tmp:
         root = Path(tmp)
         doc = {"cores": os.cpu_count(), "load_average_before": load_before,
-               "compile": "vm", "memory_limit_per_worker": DEFAULT_MEMORY_LIMIT,
+               "compile": study.compile, "memory_limit_per_worker": DEFAULT_MEMORY_LIMIT,
+               "routes": routes(study, args.route_tasks, root),
                "scaling": scaling(study, args.scaling_tasks, root)}
         doc.update(resume(args.samples, args.bump_duration, root))
     doc["load_average_after"] = os.getloadavg()

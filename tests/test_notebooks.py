@@ -138,13 +138,14 @@ def test_notebook_05_design_space(monkeypatch: pytest.MonkeyPatch) -> None:
     # every fact the conclusion states is printed by the notebook from its own numbers
     for fact in ("rmpc median heave peak below passive: True",
                  "rmpc worst heave peak below passive worst: True",
-                 "rmpc breaks the bump tyre limit on more cars than skyhook: True",
+                 "rmpc breaks the bump tyre limit on fewer cars than skyhook: True",
+                 "rmpc median heave peak within 2 % of passive: True",
                  "sprung mass is the strongest parameter of the passive heave peak: True",
                  "no stroke limit broken: True",
                  "lqr front beats the paper's 32.5 % heave reduction: True",
                  "lqr front reaches a lower heave peak than skyhook front: True"):
         assert fact in outputs, fact
-    assert "rmpc     limits broken: stroke 0/8, tyre_load 6/8" in outputs
+    assert "rmpc     limits broken: stroke 0/8, tyre_load 1/8" in outputs
     assert "skyhook  limits broken: stroke 0/8, tyre_load 2/8" in outputs
     lqr = next(line for line in outputs.splitlines() if line.startswith("lqr      front"))
     assert "paper point reached: False" in lqr

@@ -110,7 +110,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     from ehas.sweep.config import load_sweep_config
     from ehas.sweep.montecarlo import run_montecarlo
 
-    study, settings, _ = load_sweep_config(args.config)
+    study, settings, _ = load_sweep_config(args.config, command="montecarlo")
     study = _study_changes(args, study)
     changes: dict[str, Any] = {}
     if args.samples is not None:
@@ -142,7 +142,7 @@ def cmd_pareto(args: argparse.Namespace) -> int:
     from ehas.sweep.config import load_sweep_config
     from ehas.sweep.pareto import run_pareto
 
-    study, _, settings = load_sweep_config(args.config)
+    study, _, settings = load_sweep_config(args.config, command="pareto")
     study = _study_changes(args, study)
     controllers = _names(args.controllers, "--controllers", parse_controller)
     changes: dict[str, Any] = {}

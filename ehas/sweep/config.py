@@ -20,10 +20,15 @@ with two optional tables::
     [pareto.ranges.rmpc]         # knob = [low, high] (sampled geometrically)
     horizon = [0.5, 10.0]
 
-Unless ``[study]`` sets ``compile``, a sweep runs the closed loop on the CasADi virtual
-machine: the plant's parameters and the law are constants of the generated code, so native
-code would be compiled anew for every sample (1.5 to 2.5 s each here), where the VM costs
-about 0.2 s more per simulated second.
+Unless ``[study]`` sets ``compile``:
+
+- ``ehas montecarlo`` runs the closed loop as native code (``"auto"``: the VM only where no
+  C compiler exists).  The plant's parameters are a runtime input of the compiled loop and
+  every design is made once on the nominal car, so each design compiles once (per cache
+  folder) and every sampled car reuses it.
+- ``ehas pareto`` runs on the CasADi virtual machine: every tuning point is a new law, so
+  native code would be compiled anew for every task (1.5 to 2.5 s each here), where the VM
+  costs about 0.2 s more per simulated second.
 """
 
 from __future__ import annotations
@@ -45,7 +50,7 @@ from ehas.studies import (
 from ehas.sweep.space import ParameterBox
 from ehas.sweep.tuning import TUNING_RANGES, family_of
 
-__all__ = ["SweepSettings", "ParetoSettings", "load_sweep_config"]
+__all__ = ["SweepSettings", "ParetoSettings", "load_sweep_config", "DEFAULT_COMPILE"]
 
 
 def _names(value: Any, key: str) -> tuple[str, ...]:
@@ -127,9 +132,21 @@ class ParetoSettings:
         return dataclasses.replace(self, **changes)
 
 
-def load_sweep_config(path: str | Path | None
+DEFAULT_COMPILE: Mapping[str, str] = {"montecarlo": "auto", "pareto": "vm"}
+"""``study.compile`` of each command when the file's ``[study]`` does not set it (module
+docstring)."""
+
+
+def load_sweep_config(path: str | Path | None, *, command: str = "montecarlo"
                       ) -> tuple[StudyConfig, SweepSettings, ParetoSettings]:
-    """Read the study, sweep and Pareto settings of a configuration file (or defaults)."""
+    """Read the study, sweep and Pareto settings of a configuration file (or defaults).
+
+    ``command`` (``"montecarlo"`` or ``"pareto"``) picks the default of ``study.compile``
+    (:data:`DEFAULT_COMPILE`).
+    """
+    if command not in DEFAULT_COMPILE:
+        raise ParameterError(f"load_sweep_config: command = {command!r}; allowed: "
+                             f"{', '.join(DEFAULT_COMPILE)}")
     data: dict[str, Any] = {} if path is None else dict(read_config(path))
     source = "defaults" if path is None else Path(path).name
     sweep = dict(data.pop("sweep", {}))
@@ -137,7 +154,7 @@ def load_sweep_config(path: str | Path | None
     study_table = data.get("study", {})
     study = study_config_from_mapping(data, source=source)
     if "compile" not in study_table:
-        study = study.replace(compile="vm")
+        study = study.replace(compile=DEFAULT_COMPILE[command])
     box_keys = {"method", "seed", "ranges"}
     box_args = {k: sweep.pop(k) for k in list(sweep) if k in box_keys}
     allowed = {f.name for f in dataclasses.fields(SweepSettings)} - {"box"}

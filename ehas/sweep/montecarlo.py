@@ -13,9 +13,10 @@ gives, per scenario and controller:
 - the sensitivity of the key metrics to each parameter: Spearman's rank correlation
   coefficient ρ over the finished samples (monotone effects; ρ² is not a variance share).
 
-The force loop of an EH controller is the one :func:`ehas.studies.run_one` builds for the
-car it runs on (its gains are scaled to that car's actuator); the outer law is the nominal
-one.
+The whole controller, the force loop of an EH controller included, is the nominal one
+(:mod:`ehas.sweep.task`): its force-loop gains and valve servo use the nominal actuator.
+Each design compiles its closed loop once; the sampled car's parameters are a runtime input
+of that code.
 """
 
 from __future__ import annotations

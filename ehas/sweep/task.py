@@ -1,8 +1,16 @@
 """One task of a sweep (one closed-loop run) and its key.
 
-This is the one place where the sweep meets :mod:`ehas.studies`: :func:`run_task` builds
-the design on the nominal parameters (once per process, then reused), builds the car as
-built from the task's deviations, and calls :func:`ehas.studies.run_one`.
+This is the one place where the sweep meets :mod:`ehas.studies`.  :func:`simulate_task`
+builds the whole controller (the outer design and, for EH actuators, its force loop) on
+the **nominal** parameters, once per process and design, then reuses it: the controller
+does not know the car it drives.  It builds the car as built from the task's deviations
+(:func:`~ehas.sweep.space.apply_deviations`) and runs the nominal controller on it through
+:func:`ehas.studies.run_one`; the run starts at that car's own static equilibrium.
+
+Compiled once: the closed loop of one controller design (its law and the plant's
+equations), since the plant's parameters are a runtime input of the compiled code
+(:mod:`ehas.solvers.integrate`).  Varies per task: the parameter vector of the car as
+built, its initial state and the road.
 """
 
 from __future__ import annotations
@@ -22,11 +30,12 @@ import ehas.design
 import ehas.models
 import ehas.solvers
 from ehas.errors import EhasError, SimulationError
-from ehas.studies import StudyConfig, run_one
+from ehas.models.plant import Plant
+from ehas.studies import RunOutcome, StudyConfig, build_controller, run_one
 from ehas.sweep.space import apply_deviations
 from ehas.sweep.tuning import design_for
 
-__all__ = ["Task", "run_task", "code_version", "WALL_CLOCK_METRICS"]
+__all__ = ["Task", "run_task", "simulate_task", "code_version", "WALL_CLOCK_METRICS"]
 
 WALL_CLOCK_METRICS: tuple[str, ...] = ("control_step_time_median",)
 """Metrics measured with a wall clock; left out of the records, which must be identical
@@ -112,11 +121,28 @@ class Task:
 
 
 @functools.lru_cache(maxsize=64)
-def _design(controller: str, study: StudyConfig, tuning: tuple[tuple[str, float], ...]
-            ) -> Any:
-    # a design depends on (controller, nominal study, tuning) only: each worker process
-    # derives it once and reuses it for every parameter sample and road seed
-    return design_for(controller, study.params, study.control_dt, dict(tuning))
+def _controller(controller: str, study: StudyConfig, tuning: tuple[tuple[str, float], ...]
+                ) -> tuple[Any, str]:
+    # a controller depends on (controller, nominal study, tuning) only: each worker process
+    # builds it once, on the nominal car, and reuses it for every parameter sample and road
+    # seed (so its compiled loop is one library for all of them)
+    outer = design_for(controller, study.params, study.control_dt, dict(tuning))
+    block, plant = build_controller(controller, study, outer=outer)
+    return block, plant.kind
+
+
+def simulate_task(task: Task) -> RunOutcome:
+    """Run one task: the nominal controller on the car as built (module docstring).
+
+    Raises what :func:`ehas.studies.run_one` raises (a :class:`~ehas.errors.SimulationError`
+    for a diverging run, another :class:`~ehas.errors.EhasError` for a design that cannot be
+    made or a car out of range).
+    """
+    block, kind = _controller(task.controller, task.study, task.tuning)
+    params = apply_deviations(task.study.params, dict(task.deviations))
+    config = task.study.replace(params=params, seed=task.road_seed, processes=1)
+    return run_one(block, task.scenario, config, plant=Plant(params, kind),
+                   label=task.controller)
 
 
 def run_task(task: Task) -> dict[str, Any]:
@@ -128,10 +154,7 @@ def run_task(task: Task) -> dict[str, Any]:
     """
     record = task.describe()
     try:
-        outer = _design(task.controller, task.study, task.tuning)
-        params = apply_deviations(task.study.params, dict(task.deviations))
-        config = task.study.replace(params=params, seed=task.road_seed, processes=1)
-        outcome = run_one(task.controller, task.scenario, config, outer=outer)
+        outcome = simulate_task(task)
     except SimulationError as exc:
         record.update(status="failed", error=f"SimulationError: {exc}")
         return record

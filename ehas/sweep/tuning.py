@@ -19,7 +19,7 @@ family                             knobs (default range, sampled on a log scale)
 An empty tuning is the shipped default design.  Every design is made on the nominal
 parameters of the study (the controller does not know the car as built).  A controller of
 another family (a registered or ``module:callable`` one) has no knobs here and no design of
-its own: :func:`ehas.studies.run_one` builds it by its name, for the car it runs on.
+its own: :mod:`ehas.sweep.task` builds it by its name, on the nominal car, too.
 """
 
 from __future__ import annotations
@@ -31,10 +31,12 @@ from collections.abc import Mapping
 from typing import Any
 
 from ehas.design.fullcar import baselines
+from ehas.design.fullcar.force_fopid import default_force_fopid
 from ehas.design.fullcar.mpc import QPMPCController
 from ehas.design.fullcar.rmpc import FullCarDesign, RMPCController
 from ehas.errors import ParameterError
 from ehas.models.params import SuspensionParams
+from ehas.models.plant import Plant
 
 __all__ = ["TUNING_RANGES", "family_of", "design_for"]
 
@@ -87,7 +89,11 @@ def design_for(controller: str, params: SuspensionParams, control_dt: float,
         weights = dataclasses.replace(baselines.RideWeights(), **dict(tuning))
         if family == "lqr":
             return baselines.LQR(params, weights, sample_time=control_dt)
-        return QPMPCController(params, preview=base.endswith("preview"), weights=weights)
+        # on the nominal plant it drives, with the default FOPID force loop on EH
+        plant = Plant(params, "ideal" if controller.partition("@")[2] == "ideal" else "eh")
+        feedback = None if plant.kind == "ideal" else default_force_fopid(params, dt=control_dt)
+        return QPMPCController(params, plant, preview=base.endswith("preview"),
+                               feedback=feedback, weights=weights, control_dt=control_dt)
     shipped = FullCarDesign()
     q = list(shipped.output_weights or ())
     factor = tuning.get("q_deflection", 1.0)

@@ -30,11 +30,11 @@ from ehas.sweep.task import Task, run_task
 STUDY = StudyConfig(bump_duration=0.3, bump_speed_kmh=40.0, compile="vm")
 
 
-def small_tasks(n: int = 3) -> list[Task]:
+def small_tasks(n: int = 3, study: StudyConfig = STUDY) -> list[Task]:
     box = ParameterBox(seed=3)
     rows = box.sample(n)
     return [Task(c, "bump", 0, i, tuple(zip(box.names, map(float, r), strict=True)), (),
-                 STUDY) for c in ("passive", "skyhook") for i, r in enumerate(rows)]
+                 study) for c in ("passive", "skyhook") for i, r in enumerate(rows)]
 
 
 @pytest.fixture(scope="module")
@@ -59,17 +59,40 @@ def _killing_runner(task: Task) -> dict:
 
 
 def test_serial_equals_distributed_record_by_record(tmp_path, cluster) -> None:
-    tasks = small_tasks()
+    # On the sweeps' default route, native code, from a fresh cache folder that the serial
+    # run and the workers share: two designs (passive, skyhook) x three cars compile two
+    # libraries per design (the loop chunk, the law alone), once; the workers compile none.
+    from distributed import Client
+
+    cache = tmp_path / "cache"
+    cache.mkdir(mode=0o700)
+    old = os.environ.get("EHAS_CACHE_DIR")
+    tasks = small_tasks(study=STUDY.replace(compile="native"))
     serial, dist = RecordStore(tmp_path / "s"), RecordStore(tmp_path / "d")
-    a = run_tasks(tasks, serial, workers=0, progress=False)
-    b = run_tasks(tasks, dist, scheduler=cluster.scheduler_address, progress=False)
+    with Client(cluster) as client:
+        try:
+            os.environ["EHAS_CACHE_DIR"] = str(cache)
+            client.run(lambda: os.environ.__setitem__("EHAS_CACHE_DIR", str(cache)))
+            a = run_tasks(tasks, serial, workers=0, progress=False)
+            compiled_serially = sorted(cache.glob("*.so"))
+            b = run_tasks(tasks, dist, scheduler=cluster.scheduler_address, progress=False)
+        finally:
+            if old is None:
+                os.environ.pop("EHAS_CACHE_DIR", None)
+            else:
+                os.environ["EHAS_CACHE_DIR"] = old
+            client.run(lambda: os.environ.pop("EHAS_CACHE_DIR", None) if old is None
+                       else os.environ.__setitem__("EHAS_CACHE_DIR", old))
     assert a.as_dict() == b.as_dict() == {"done": 6, "failed": 0, "skipped": 0}
+    assert len(compiled_serially) == 4 and sorted(cache.glob("*.so")) == compiled_serially
     ra, rb = serial.records(), dist.records()
     assert [r["key"] for r in ra] == [r["key"] for r in rb]
     for x, y in zip(ra, rb, strict=True):
         assert x == y  # every column, floats compared exactly
     # the records are real runs: the bump moves the body (passive peak heave > 0.5 m/s²)
     assert all(r["peak_heave_acc"] > 0.5 for r in ra)
+    # and each car is its own: the three skyhook cars give three different peaks
+    assert len({r["peak_heave_acc"] for r in ra if r["controller"] == "skyhook"}) == 3
 
 
 def test_killed_worker_task_is_retried_and_every_record_present(tmp_path, cluster,
@@ -310,7 +333,16 @@ def test_sweep_config_tables(tmp_path) -> None:
                     '[sweep.ranges]\nsprung_mass = [-0.1, 0.1]\n'
                     '[pareto]\npoints = 2\n[pareto.ranges.skyhook]\ngain_factor = [0.5, 1]\n')
     study, mc, pareto = load_sweep_config(path)
-    assert study.bump_duration == 0.5 and study.compile == "vm"
+    # montecarlo: one compile per design serves every car; pareto: a new law per point
+    assert study.bump_duration == 0.5 and study.compile == "auto"
+    assert load_sweep_config(path, command="pareto")[0].compile == "vm"
+    path.write_text('[study]\ncompile = "vm"\n')
+    assert load_sweep_config(path)[0].compile == "vm"  # the file's choice wins
+    path.write_text('[study]\nbump_duration = 0.5\n[sweep]\nsamples = 3\nmethod = "lhs"\n'
+                    'road_seeds = [0, 1]\ncontrollers = ["skyhook"]\n'
+                    '[sweep.ranges]\nsprung_mass = [-0.1, 0.1]\n'
+                    '[pareto]\npoints = 2\n[pareto.ranges.skyhook]\ngain_factor = [0.5, 1]\n')
+    study, mc, pareto = load_sweep_config(path)
     assert mc.samples == 3 and mc.box.method == "lhs" and mc.road_seeds == (0, 1)
     assert mc.box.ranges == {"sprung_mass": (-0.1, 0.1)}
     assert pareto.points == 2 and pareto.knobs("skyhook") == {"gain_factor": [0.5, 1]}
@@ -320,3 +352,34 @@ def test_sweep_config_tables(tmp_path) -> None:
     path.write_text("[sweep.ranges]\nsprung_mass = [0.3, -0.3]\n")
     with pytest.raises(ParameterError, match="sweep.ranges.sprung_mass"):
         load_sweep_config(path)
+
+
+@pytest.mark.parametrize("controller", ["passive", "skyhook"])
+def test_sampled_car_starts_at_its_own_equilibrium(controller: str) -> None:
+    # On a random road the wheels start at different heights, so the static equilibrium
+    # depends on the springs and tyres.  Independent expectation for the ideal (passive)
+    # car, which is linear: x0 = -A^-1 E q0 of the car as built.  For the EH car: the car
+    # as built is at rest at x0 (f = 0), the nominal car is not.
+    from ehas.models.plant import Plant
+    from ehas.sweep.space import apply_deviations
+    from ehas.sweep.task import simulate_task
+
+    study = STUDY.replace(iso_duration=0.3)
+    deviations = (("spring", 0.2), ("tyre_stiffness", -0.1), ("sprung_mass", 0.3))
+    task = Task(controller, "iso-C", 4, 0, deviations, (), study)
+    result = simulate_task(task).result
+    x0, q0 = result.states[0], result.road[0]
+    assert np.ptp(q0) > 1e-4                                   # an uneven start
+    built = Plant(apply_deviations(study.params, dict(deviations)), result.plant[9:])
+    nominal = Plant(study.params, built.kind)
+    if built.kind == "ideal":
+        lin, lin_nominal = built.linear(), nominal.linear()
+        expected = -np.linalg.solve(lin.A, lin.E @ q0)
+        # Newton's tolerance 1e-10 relative to max(|x|, 1) leaves ~1e-13 m here
+        np.testing.assert_allclose(x0, expected, rtol=0, atol=1e-11)
+        other = -np.linalg.solve(lin_nominal.A, lin_nominal.E @ q0)
+        assert np.max(np.abs(other - expected)) > 1e-5          # the car matters here
+    rest = np.array(built.dynamics()(x0, np.zeros(4), q0)).ravel()
+    off = np.array(nominal.dynamics()(x0, np.zeros(4), q0)).ravel()
+    np.testing.assert_allclose(rest, 0.0, atol=1e-8)           # Newton: 1e-10 relative
+    assert np.max(np.abs(off)) > 1e-3
