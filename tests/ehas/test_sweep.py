@@ -383,3 +383,17 @@ def test_sampled_car_starts_at_its_own_equilibrium(controller: str) -> None:
     off = np.array(nominal.dynamics()(x0, np.zeros(4), q0)).ravel()
     np.testing.assert_allclose(rest, 0.0, atol=1e-8)           # Newton: 1e-10 relative
     assert np.max(np.abs(off)) > 1e-3
+
+
+@pytest.mark.slow
+def test_qp_mpc_tuning_is_a_design_on_its_nominal_plant() -> None:
+    # the qp-mpc family's tuning builds a QP-MPC on the nominal EH plant with the default
+    # force loop (it used to be built without its plant and failed with a TypeError); a
+    # smaller acceptable force is a dearer force, so the tuned design differs from the
+    # shipped one on the same car
+    car = (("sprung_mass", 0.1),)
+    tuned = run_task(Task("qp-mpc", "bump", 0, 0, car, (("force", 2000.0),), STUDY))
+    shipped = run_task(Task("qp-mpc", "bump", 0, 0, car, (), STUDY))
+    assert tuned["status"] == shipped["status"] == "done", (tuned["error"], shipped["error"])
+    assert tuned["peak_heave_acc"] != shipped["peak_heave_acc"]
+    assert tuned["max_actuator_force"] > 0.0
