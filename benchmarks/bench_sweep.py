@@ -12,7 +12,8 @@
 - peak resident memory of each worker (ru_maxrss), under a 1.5 GiB memory limit;
 - the two closed-loop routes side by side on the same tasks: tasks/s on the CasADi VM and
   as compiled native code (plant parameters a runtime input), serially in this process
-  from a fresh cache (compiles included), and the libraries each of 2 LocalCluster workers
+  from a fresh cache (compiles included) and again warm (``auto-warm``: new cars, the
+  libraries already compiled and loaded), and the libraries each of 2 LocalCluster workers
   compiles into its own fresh cache folder (expected: two per controller design, the loop
   chunk and the law alone that times ``control_step_time``, whatever the number of cars).
 
@@ -152,10 +153,15 @@ def routes(study: StudyConfig, n_tasks: int, root: Path) -> dict:
     old_cache = os.environ["EHAS_CACHE_DIR"]
     out: dict = {"tasks": n_tasks, "designs": 3}
     try:
-        for mode in ("vm", "auto"):
-            cache = _fresh_cache(root, f"cache-serial-{mode}")
+        for mode in ("vm", "auto", "auto-warm"):
+            # auto-warm: the same kind of tasks again, with the libraries compiled and
+            # loaded: what every later task of a design costs on a worker
+            cache = (root / "cache-serial-auto" if mode == "auto-warm"
+                     else _fresh_cache(root, f"cache-serial-{mode}"))
             _set_cache(str(cache))
-            tasks = _tasks(study.replace(compile=mode), n_tasks, seed=11)
+            present = len(_libraries(cache))
+            tasks = _tasks(study.replace(compile=mode.removesuffix("-warm")), n_tasks,
+                           seed=12 if mode == "auto-warm" else 11)
             stats = run_tasks(tasks, RecordStore(root / f"route-{mode}"), workers=0,
                               progress=False)
             own = np.array(stats.task_seconds)
@@ -164,10 +170,12 @@ def routes(study: StudyConfig, n_tasks: int, root: Path) -> dict:
                          "task_seconds_median": float(np.median(own)),
                          "task_seconds_p99": float(np.percentile(own, 99)),
                          "task_seconds_max": float(own.max()),
-                         "libraries_compiled": len(_libraries(cache)),
+                         "libraries_compiled": len(_libraries(cache)) - present,
                          "done": stats.done, "failed": stats.failed}
         out["compiled_over_vm_tasks_per_second"] = (out["auto"]["tasks_per_second"]
                                                     / out["vm"]["tasks_per_second"])
+        out["warm_compiled_over_vm_tasks_per_second"] = (
+            out["auto-warm"]["tasks_per_second"] / out["vm"]["tasks_per_second"])
         cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                host="127.0.0.1", dashboard_address="127.0.0.1:0",
                                memory_limit=DEFAULT_MEMORY_LIMIT)
