@@ -32,7 +32,7 @@ from typing import Any
 
 from ehas.design.fullcar import baselines
 from ehas.design.fullcar.force_fopid import default_force_fopid
-from ehas.design.fullcar.mpc import QPMPCController
+from ehas.design.fullcar.mpc import MPC_RIDE_WEIGHTS, PREVIEW_RIDE_WEIGHTS, QPMPCController
 from ehas.design.fullcar.rmpc import FullCarDesign, RMPCController
 from ehas.errors import ParameterError
 from ehas.models.params import SuspensionParams
@@ -89,11 +89,15 @@ def design_for(controller: str, params: SuspensionParams, control_dt: float,
         weights = dataclasses.replace(baselines.RideWeights(), **dict(tuning))
         if family == "lqr":
             return baselines.LQR(params, weights, sample_time=control_dt)
-        # on the nominal plant it drives, with the default FOPID force loop on EH
+        # the shipped MPC weights with the knobs replaced, on the nominal plant it drives,
+        # with the default FOPID force loop on EH
+        preview = base.endswith("preview")
+        weights = dataclasses.replace(PREVIEW_RIDE_WEIGHTS if preview else MPC_RIDE_WEIGHTS,
+                                      **dict(tuning))
         plant = Plant(params, "ideal" if controller.partition("@")[2] == "ideal" else "eh")
         feedback = None if plant.kind == "ideal" else default_force_fopid(params, dt=control_dt)
-        return QPMPCController(params, plant, preview=base.endswith("preview"),
-                               feedback=feedback, weights=weights, control_dt=control_dt)
+        return QPMPCController(params, plant, preview=preview, feedback=feedback,
+                               weights=weights, control_dt=control_dt)
     shipped = FullCarDesign()
     q = list(shipped.output_weights or ())
     factor = tuning.get("q_deflection", 1.0)
