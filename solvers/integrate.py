@@ -28,7 +28,7 @@ parameters.  A sweep over cars with one controller design compiles its loop once
 run passes its car's ``p``.  The result equals the loop with the numbers as constants bit
 for bit (``tests/solvers/test_integrate.py``).
 
-Each process keeps the last 16 compiled loops loaded, keyed by their content (the
+Each process keeps the last 16 native loops loaded, keyed by their content (the
 serialised tick, not its values): a sweep's later runs of one design skip building,
 generating and loading the loop altogether.
 
@@ -461,16 +461,21 @@ def _compiled(source: ca.Function, tag: str, build: Callable[[], ca.Function],
     it skips building the chunk (``mapaccum``), generating C, checking the trusted disk
     cache and loading the library: 0.2 to 0.4 s per run of a sweep, where the run itself
     takes 0.05 s.  At most :data:`_LOADED_LIMIT` entries are kept (least recently used
-    first out).  A hit of a native build reports ``mode = "cached"``.  A function that
-    cannot be serialised (one that calls an external library) is built every time.
+    first out).  A hit of a native build reports ``mode = "cached"``.
+
+    Only native libraries are kept.  The VM route (asked for, or the fallback) is built
+    every time: a function that calls an external library (an exported law under test)
+    cannot be compiled into the loop, and its serialisation names the library without its
+    code, so a memo of it could run a replaced library's old code.
     """
+    if settings.compile == "vm":
+        return _compile(build(), settings)
     try:
         text = source.serialize()
-    except RuntimeError:  # e.g. a law that calls an external library: no memo
+    except RuntimeError:
         return _compile(build(), settings)
-    where = "" if settings.compile == "vm" else str(cache_directory())
-    key = (hashlib.sha256(text.encode()).hexdigest(), tag, settings.compile, where,
-           os.environ.get("CC", ""), threading.get_ident())
+    key = (hashlib.sha256(text.encode()).hexdigest(), tag, settings.compile,
+           str(cache_directory()), os.environ.get("CC", ""), threading.get_ident())
     with _loaded_lock:
         hit = _loaded.get(key)
         if hit is not None:
@@ -480,6 +485,8 @@ def _compiled(source: ca.Function, tag: str, build: Callable[[], ca.Function],
         return run, (CompileInfo("cached", 0.0, info.library) if info.mode == "compiled"
                      else info)
     run, info = _compile(build(), settings)
+    if info.library is None:  # the VM after all: nothing loaded to keep
+        return run, info
     with _loaded_lock:
         _loaded[key] = (run, info)
         while len(_loaded) > _LOADED_LIMIT:
