@@ -268,7 +268,7 @@ class TwoChamberCylinder:
         times (1 − stuck) and the supply ``supply_scale · P_s``."""
         p = self.params
         spool = a[8:12]
-        k = np.sqrt(2.0) * p.gamma / p.alpha
+        k = math.sqrt(2.0) * p.gamma / p.alpha
         drop1, drop2 = self._drops(a, faults)
         flow1 = k * spool * ca.sqrt(smooth_positive(drop1, p.clip_smoothing))
         flow2 = k * spool * ca.sqrt(smooth_positive(drop2, p.clip_smoothing))
