@@ -54,7 +54,7 @@ class FaultedPlant:
     Notes
     -----
     With every gate 0 and the supply scale 1 the dynamics are the fault-free plant's
-    (``tests/models/test_faults.py`` checks it).  State, signals, scales and the rest state
+    (``tests/models/test_actuator_faults.py`` checks it).  State, signals, scales and the rest state
     are the plant's; :meth:`equilibrium` takes the road part of ``q0``.
     """
 
