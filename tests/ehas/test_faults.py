@@ -360,6 +360,27 @@ def test_fault_spec_is_checked() -> None:
 # --------------------------------------------------------------------------------------------
 
 
+def test_simulate_json_gives_the_faulted_run_and_its_degradation(tmp_path, capsys) -> None:
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[study]\ncompile = "vm"\n[faults]\nseed = 5\n')
+    code = main(["simulate", "--controller", "skyhook", "--scenario", "bump", "--duration",
+                 "0.6", "--config", str(cfg), "--json", "--fault", "supply-drop@0.3=0.5",
+                 "--fault", "sensor-noise:z_dot@0=0.01"])
+    assert code == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert [f["fault"] for f in doc["faults"]] == ["supply-drop@0.3=0.5",
+                                                   "sensor-noise:z_dot@0=0.01"]
+    assert doc["meta"]["run"]["faults"] == [f["fault"] for f in doc["faults"]]
+    assert doc["meta"]["fault_seed"] == 5
+    m, free = doc["metrics"], doc["fault_free"]
+    for key in ("peak_heave_acc", "min_pressure_margin"):
+        assert doc["degradation_pct"][key] == pytest.approx(
+            100.0 * (m[key] - free[key]) / free[key], rel=1e-9)
+    # the margin is taken against the halved supply: it falls by at least half of P_s
+    assert free["min_pressure_margin"] - m["min_pressure_margin"] > 0.5 * H.supply_pressure \
+        - abs(free["min_pressure_margin"] - H.supply_pressure) - 1e-6
+
+
 def test_compare_reports_each_fault_against_the_fault_free_run(tmp_path, monkeypatch) -> None:
     monkeypatch.setenv("EHAS_NO_PLOTS", "1")
     cfg = tmp_path / "c.toml"
