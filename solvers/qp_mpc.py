@@ -54,7 +54,17 @@ The same optimisation, made small:
   two sides cannot be violated at once.
 
 Full car (N = 20): 80 variables, 80 bounds and 160 soft rows, against 248 variables and
-584 rows of the OSQP route.  DAQP is a dual active-set method: the inputs are scaled by
+584 rows of the OSQP route.
+
+Move blocking (``MPCSettings.input_blocks``, DAQP route): the input is held over blocks
+of steps, :math:`U = M V` with one input vector per block, so a long horizon at a fast
+rate keeps a small QP (N = 100 at 1 ms in 20 blocks: 80 variables).  With
+``constraint_stride`` s the soft limits are imposed at k = s, 2s, … and at k = N only.
+Both change the optimisation (fewer degrees of freedom, fewer rows): the unconstrained
+first move is then no longer the discrete LQR's.  :meth:`QPMPC.dense_qp` returns the QP
+DAQP solves, :meth:`QPMPC.first_move_map` its unconstrained first move.
+
+DAQP is a dual active-set method: the inputs are scaled by
 :math:`u_{\max}` (so that the bounds are ±1), the working set of the previous step is the
 warm start, and a step ends on an exact active set (first move within 1e-5 N of a
 Clarabel solve at 1e-10).  :meth:`QPMPC.qp_matrices` returns this reduced QP with its
@@ -126,6 +136,7 @@ __all__ = [
     "MPCConstraints",
     "MPCSettings",
     "MPCSolution",
+    "DenseQP",
     "QPData",
     "QPMPC",
     "discretize_zoh",
@@ -328,6 +339,13 @@ class MPCSettings:
     """Polish the OSQP solution (active-set refinement; more accurate, slower)."""
     preview: bool = False
     """True: the caller supplies the road q_0..q_N over the horizon; False: q held at q_0."""
+    input_blocks: tuple[int, ...] | None = None
+    """DAQP route only: move blocking, the lengths of the input blocks (each ≥ 1, summing
+    to ``horizon``); the input is held over each block, so the QP has one input vector per
+    block.  None: one per step (no blocking)."""
+    constraint_stride: int = 1
+    """DAQP route only: the soft limits are imposed at the steps k = stride, 2·stride, …
+    and at k = N (1: every step)."""
 
     def __post_init__(self) -> None:
         positive("MPCSettings", "dt", self.dt, unit="s")
@@ -358,6 +376,21 @@ class MPCSettings:
         object.__setattr__(self, "dt", float(self.dt))
         object.__setattr__(self, "horizon", int(self.horizon))
         object.__setattr__(self, "max_iter", int(self.max_iter))
+        integer_at_least("MPCSettings", "constraint_stride", self.constraint_stride, 1)
+        object.__setattr__(self, "constraint_stride", int(self.constraint_stride))
+        if self.input_blocks is not None:
+            blocks = tuple(self.input_blocks)
+            if (not blocks or any(isinstance(b, bool) or not isinstance(b, int | np.integer)
+                                  or b < 1 for b in blocks) or sum(blocks) != self.horizon):
+                raise ParameterError(
+                    f"MPCSettings.input_blocks: received {self.input_blocks!r}, allowed None "
+                    f"or integers >= 1 summing to the horizon {self.horizon}")
+            object.__setattr__(self, "input_blocks", tuple(int(b) for b in blocks))
+        if self.solver != "daqp" and (self.input_blocks is not None
+                                      or self.constraint_stride != 1):
+            raise ParameterError(
+                f"MPCSettings.solver: received {self.solver!r} with input_blocks or "
+                "constraint_stride; allowed: 'daqp' (the OSQP route keeps ehas 0.1's QP)")
         if self.time_budget is not None:
             object.__setattr__(self, "time_budget", float(self.time_budget))
 
@@ -389,6 +422,34 @@ class MPCSolution:
     """True if the solver failed and u0 comes from the fallback."""
     slack: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     """Slacks in the units of c, (N+1, nc): |c_k| ≤ c_max + slack_k along the plan."""
+
+
+class DenseQP(NamedTuple):
+    r"""The DAQP route's QP of one step, affine in the reduced parameter θ_r.
+
+    ``min ½ vᵀ H v + fᵀ v`` over the scaled block inputs ``v`` (``U = M (scale ∘ v)``),
+    ``f = f_const + F_theta θ_r``; rows: the first ``len(v)`` are the simple bounds of
+    ``v``, then the rate rows and the soft rows ``A v`` (``sense`` 8: DAQP soft), each
+    ``lower ≤ · ≤ upper`` with ``lower = lower_const + lower_theta θ_r`` (likewise upper).
+    θ_r = ``[x_0, q_0, u_prev]`` (held road) or ``[x_0, q_0..q_N, u_prev]`` (preview);
+    the full θ is ``theta_reduce θ_r``.  A soft row's violation s costs
+    ``soft_linear s + s²/(2 soft_rho)``.
+    """
+
+    H: np.ndarray
+    f_const: np.ndarray
+    F_theta: np.ndarray
+    A: np.ndarray
+    lower_const: np.ndarray
+    lower_theta: np.ndarray
+    upper_const: np.ndarray
+    upper_theta: np.ndarray
+    sense: np.ndarray
+    scale: np.ndarray
+    block_map: np.ndarray
+    theta_reduce: np.ndarray
+    soft_linear: np.ndarray
+    soft_rho: np.ndarray
 
 
 class QPData(NamedTuple):
@@ -623,6 +684,10 @@ class QPMPC:
         self._K = K
         self.terminal_weight = P
 
+        if settings.input_blocks is not None and du_max is not None:
+            raise ParameterError(
+                "MPCSettings.input_blocks: received blocks with a rate limit du_max; allowed: "
+                "no rate limit with move blocking")
         if settings.solver == "daqp" and weights.slack_l2 <= 0.0:
             raise ParameterError(
                 "MPCWeights.slack_l2: received 0, the daqp route needs > 0 (DAQP's soft rows "
@@ -649,6 +714,47 @@ class QPMPC:
     def lqr_gain(self) -> np.ndarray:
         """Discrete LQR gain K (nu, nx) of the same weights; u = −K x."""
         return self._K.copy()
+
+    def dense_qp(self) -> DenseQP:
+        """The QP that DAQP solves at every step, as arrays (the data an embedded export
+        reads); see :class:`DenseQP`.
+
+        Raises
+        ------
+        ParameterError
+            On the OSQP route.
+        """
+        if self.settings.solver != "daqp":
+            raise ParameterError(f"dense_qp: solver {self.settings.solver!r}; allowed: 'daqp'")
+        m = self._m
+        return DenseQP(
+            H=self._H_daqp.copy(), f_const=self._f_const.copy(), F_theta=self._F_theta.copy(),
+            A=self._A_daqp.copy(), lower_const=self._lo_const.copy(),
+            lower_theta=self._lo_theta.copy(), upper_const=self._up_const.copy(),
+            upper_theta=self._up_theta.copy(), sense=self._sense.copy(),
+            scale=self._dscale_u.copy(), block_map=self._block_map.copy(),
+            theta_reduce=self._theta_reduce.toarray(),
+            soft_linear=np.full(m, self.weights.slack_l1),
+            soft_rho=np.full(m, 1.0 / (2.0 * self.weights.slack_l2)))
+
+    def first_move_map(self) -> tuple[np.ndarray, np.ndarray]:
+        """The unconstrained first move, ``u_0 = G θ + g_0`` [N] (DAQP route).
+
+        ``θ = [x_0, q_0, u_prev]`` with a held road, ``[x_0, q_0..q_N (row-major), u_prev]``
+        with preview: the minimiser of the QP when no bound and no soft limit is active
+        (with ``q = 0`` it is the discrete LQR, ``G_x = −K``).
+
+        Raises
+        ------
+        ParameterError
+            On the OSQP route.
+        """
+        if self.settings.solver != "daqp":
+            raise ParameterError(f"first_move_map: solver {self.settings.solver!r}; "
+                                 "allowed: 'daqp'")
+        sol = -np.linalg.solve(self._H_daqp, np.column_stack([self._F_theta, self._f_const]))
+        u0 = (self._block_map @ (self._dscale_u[:, None] * sol))[: self.nu]
+        return u0[:, :-1], u0[:, -1]
 
     @property
     def n_variables(self) -> int:
@@ -883,6 +989,10 @@ class QPMPC:
         base = nU + nR
         G = self._A_phys[base: base + nS, :nU]
         keep = np.flatnonzero(np.any(G != 0.0, axis=1))
+        stride = self.settings.constraint_stride
+        if stride > 1:
+            step = keep // max(self.nc, 1)
+            keep = keep[(step % stride == 0) | (step == self.N)]
         self._soft_keep = keep
         cols = np.concatenate([np.arange(nU), nU + keep])
         rows = np.concatenate([np.arange(base), base + keep, base + nS + keep,
@@ -919,40 +1029,51 @@ class QPMPC:
         two-sided bound ±1, the linear weight ρ₁ and the quadratic weight ρ₂
         (DAQP's ``rho = 1/(2 ρ₂)``): the same exact penalty ρ₁ s + ρ₂ s² as the slacks.
         """
-        N = self.N
+        N, nu = self.N, self.nu
         nU, nR = self._nU, self._n_rate_rows
         keep = self._soft_keep
         nK = keep.size
-        d = np.tile(self.u_max, N)
+        # move blocking: U = M V, one input vector per block (M = I without blocking)
+        blocks = self.settings.input_blocks or (1,) * N
+        nV = len(blocks) * nu
+        M = np.zeros((nU, nV))
+        k = 0
+        for b, length in enumerate(blocks):
+            for _ in range(length):
+                M[k * nu:(k + 1) * nu, b * nu:(b + 1) * nu] = np.eye(nu)
+                k += 1
+        self._block_map = M
+        self._nV = nV
+        d = np.tile(self.u_max, len(blocks))
         self._dscale_u = d
         R = self._theta_reduction().toarray()
         self._theta_reduce = sp.csr_matrix(R)
-        H = d[:, None] * self._Pdense_phys[:nU, :nU] * d[None, :]
+        H = d[:, None] * (M.T @ self._Pdense_phys[:nU, :nU] @ M) * d[None, :]
         self._H_daqp = np.ascontiguousarray(0.5 * (H + H.T))
-        self._f_const = d * self._qc_phys[:nU]
-        self._F_theta = d[:, None] * (self._Qth_phys[:nU] @ R)
+        self._f_const = d * (M.T @ self._qc_phys[:nU])
+        self._F_theta = d[:, None] * (M.T @ self._Qth_phys[:nU] @ R)
         # general rows: rate rows then the soft "+" rows (W c − s ≤ 1) of the kept slacks
         A_rate = self._A_phys[nU: nU + nR, :nU]
         soft_plus = slice(nU + nR, nU + nR + nK)
         G = self._A_phys[soft_plus, :nU]
         g_theta = -self._Uth_phys[soft_plus] @ R  # W c = G U + g_theta θ_red
-        self._A_daqp = np.ascontiguousarray(np.vstack([A_rate, G]) * d[None, :])
+        self._A_daqp = np.ascontiguousarray(np.vstack([A_rate, G]) @ M * d[None, :])
         m_g = nR + nK
-        self._lo_const = np.concatenate([np.full(nU, -1.0), self._lc_phys[nU: nU + nR],
+        self._lo_const = np.concatenate([np.full(nV, -1.0), self._lc_phys[nU: nU + nR],
                                          np.full(nK, -1.0)])
-        self._up_const = np.concatenate([np.full(nU, 1.0), self._uc_phys[nU: nU + nR],
+        self._up_const = np.concatenate([np.full(nV, 1.0), self._uc_phys[nU: nU + nR],
                                          np.full(nK, 1.0)])
-        self._lo_theta = np.vstack([np.zeros((nU, R.shape[1])),
+        self._lo_theta = np.vstack([np.zeros((nV, R.shape[1])),
                                     self._Lth_phys[nU: nU + nR] @ R, -g_theta])
-        self._up_theta = np.vstack([np.zeros((nU, R.shape[1])),
+        self._up_theta = np.vstack([np.zeros((nV, R.shape[1])),
                                     self._Uth_phys[nU: nU + nR] @ R, -g_theta])
-        sense = np.zeros(nU + m_g, dtype=np.int32)
-        sense[nU + nR:] = 8  # DAQP soft constraint
+        sense = np.zeros(nV + m_g, dtype=np.int32)
+        sense[nV + nR:] = 8  # DAQP soft constraint
         self._sense = sense
-        self._m = nU + m_g
-        # the plan's states x_1..x_N = Xθ θ_red + Γ U, one product instead of a rollout
+        self._m = nV + m_g
+        # the plan's states x_1..x_N = Xθ θ_red + Γ M V, one product instead of a rollout
         self._X_theta = self._Xth @ R
-        self._Gam_dense = np.ascontiguousarray(self._Gam)
+        self._Gam_dense = np.ascontiguousarray(self._Gam @ M)
         self._daqp_settings = dict(iter_limit=self.settings.max_iter,
                                    time_limit=self.settings.solve_budget)
         self._daqp_cold()
@@ -981,7 +1102,7 @@ class QPMPC:
         lo = self._lo_const + self._lo_theta @ theta_red
         up = self._up_const + self._up_theta @ theta_red
         if self._n_rate_rows and not rate_active:
-            r = slice(self._nU, self._nU + self.nu)
+            r = slice(self._nV, self._nV + self.nu)
             lo[r] = -_DAQP_INF
             up[r] = _DAQP_INF
         return f, lo, up
@@ -1209,7 +1330,8 @@ class QPMPC:
             status = _DAQP_STATUS.get(int(flag), f"daqp exit flag {int(flag)}")
             iterations = int(dinfo["iterations"])
             ok = flag > 0
-            w = np.asarray(x_bar, dtype=float) * self._dscale_u if ok else None
+            v = np.asarray(x_bar, dtype=float) * self._dscale_u if ok else None
+            w = self._block_map @ v if ok else None
         else:
             qv, lo, up = self._vectors_reduced(theta_red, rate_active)
             self._prob.update(q=qv, l=lo, u=up)
@@ -1238,7 +1360,7 @@ class QPMPC:
             if self._slice_X is not None:
                 X = np.vstack([x0, w[self._slice_X].reshape(N, self.nx)])
             elif self.settings.solver == "daqp":
-                Xf = self._X_theta @ theta_red + self._Gam_dense @ w[self._slice_U]
+                Xf = self._X_theta @ theta_red + self._Gam_dense @ v
                 X = np.vstack([x0, Xf.reshape(N, self.nx)])
             else:
                 X = self._rollout(x0, U, Q)

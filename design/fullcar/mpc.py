@@ -30,14 +30,20 @@ road 0, alleyne-hedrick preset, 5 ms MPC step, N = 20):
 
 The first-order model is shipped: with the LQR baseline's weights the bump peaks through
 EH became 2.07 / 1.40 / 2.16 (heave m/s², pitch and roll rad/s²) against passive
-2.97 / 1.91 / 3.94 and the ideal-model MPC's 2.25 / 2.63 / 5.52.  Those weights leave an
-ISO-C RMS tyre load of 0.43 of the static load, so ``qp-mpc`` weights the tyre deflection
-more (:data:`MPC_RIDE_WEIGHTS`): 2.70 / 1.51 / 2.00 on the bump, ISO-C RMS heave / pitch /
-roll 0.550 / 0.600 / 1.106 (passive 0.609 / 0.692 / 1.496), tyre load 0.329.  At these
-weights the ideal model is close (bump 2.71 / 1.60 / 2.41, ISO-C 0.530 / 0.614 / 1.023):
-the first-order model gives the better bump, the ideal one slightly better ISO-C heave and
-roll (docs/design/qp-mpc.md).  ``actuator_model="first-order"`` is the default on an EH
-plant; an ideal plant uses the ideal model.
+2.97 / 1.91 / 3.94 and the ideal-model MPC's 2.25 / 2.63 / 5.52.  ``actuator_model=
+"first-order"`` is the default on an EH plant; an ideal plant uses the ideal model.
+
+Weights and damping
+-------------------
+:class:`MPCRideWeights` adds a wheel-velocity (and optionally a stroke-rate) output to the
+LQR baseline's performance outputs.  Without it the unconstrained MPC's 12 Hz wheel hop
+had ζ = 0.08 (0.05 for the preview's weights), below the ζ ≥ 0.1 of the limits.
+:data:`MPC_RIDE_WEIGHTS` and :data:`PREVIEW_RIDE_WEIGHTS` are tuned by
+``benchmarks/tune_baselines.py`` (the criterion of the other baselines, on the MPC's own
+linear model): through EH, ζ = 0.120 and 0.105 (:func:`closed_loop_modes`), bump peaks
+−15.4 / −36.7 / −35.3 % and −46.9 / −39.3 / −33.9 % against passive, ISO-C RMS
+−15.1 / −26.7 / −20.0 % and −27.0 / −35.7 / −26.2 %, within the limits
+(docs/design/qp-mpc.md).
 
 Run as a block
 --------------
@@ -53,10 +59,12 @@ Preview (``qp-mpc-preview``): the front wheels measure the road, so the rear whe
 over the horizon is known (the front track delayed by wheelbase/speed); the front wheels'
 input is held at its current value.
 
-The MPC runs at 5 ms, not at the force loop's 1 kHz: at 1 ms the same 100 ms horizon needs
-N = 100, a dense QP of 400 inputs whose solve time (``benchmarks/bench_mpc.py``,
-``one_khz``: 1.2–3.6 ms of CPU at the median) exceeds the 1 ms period; N = 20 at 1 ms sees
-only 20 ms ahead, a fiftieth of the body's 1 Hz period.
+The MPC runs at 5 ms, not at the force loop's 1 kHz (``benchmarks/bench_mpc_1khz.py``):
+with move blocking (``MPCSettings.input_blocks``) the 100 ms horizon at 1 ms keeps an
+80-variable QP, but the first-order force-loop model fitted at 1 ms leaves an 11 %
+residual, and the linearised EH closed loop is unstable at 311 Hz (ζ = −0.11): the MPC
+then fights the force loop.  The solve's CPU p99 (0.82 ms) also misses half the 1 ms
+period.
 """
 
 from __future__ import annotations
@@ -78,13 +86,15 @@ from ehas.models.vehicle import N_BODY_STATES, FullCar
 from ehas.solvers.block import Block, CasadiBlock, PythonBlock, Signal, connect
 from ehas.solvers.compile import compile_function
 from ehas.solvers.integrate import SimulationSettings, simulate
+from ehas.solvers.modes import ModeReport, sampled_loop_matrix
 from ehas.solvers.plant import state_signal
 from ehas.solvers.qp_mpc import QPMPC, MPCConstraints, MPCSettings, MPCWeights
 from ehas.validation import positive
 
 __all__ = ["QPMPCController", "QPMPCForceLaw", "ForceLag", "identify_force_lag",
-           "build_qp_mpc", "compiled_force_loop", "STROKE_LIMIT", "MPC_RIDE_WEIGHTS",
-           "PREVIEW_RIDE_WEIGHTS", "ACTUATOR_MODELS", "DAQP_MAX_ITER"]
+           "MPCRideWeights", "MPCModel", "mpc_model", "design_model_modes",
+           "closed_loop_modes", "build_qp_mpc", "compiled_force_loop", "STROKE_LIMIT",
+           "MPC_RIDE_WEIGHTS", "PREVIEW_RIDE_WEIGHTS", "ACTUATOR_MODELS", "DAQP_MAX_ITER"]
 
 STROKE_LIMIT = 0.08
 """Suspension stroke limit |z_i − z_ui| [m] (docs/theory/equations.md §8)."""
@@ -92,18 +102,50 @@ STROKE_LIMIT = 0.08
 ACTUATOR_MODELS = ("first-order", "ideal")
 """Prediction models of the actuators: the identified first-order force loop, or ideal."""
 
-MPC_RIDE_WEIGHTS = RideWeights(tyre_deflection=0.008)
-"""Performance weights of the MPC: the LQR baseline's, with a tyre-deflection scale of
-8 mm instead of 15 mm.  Measured through EH (first-order model, ISO-C 72 km/h 20 s, bump):
-15 mm gives the best comfort but an ISO-C RMS tyre load of 0.43 of the static load (limit
-1/3); 8 mm keeps it within the limit and still beats passive on every bump peak and on
-ISO-C RMS heave, pitch and roll (docs/design/qp-mpc.md)."""
 
-PREVIEW_RIDE_WEIGHTS = RideWeights()
-"""Performance weights of ``qp-mpc-preview``: the LQR baseline's (tyre deflection 15 mm).
-With :data:`MPC_RIDE_WEIGHTS` (8 mm) the preview's bump peak reductions through EH fall to
-26 / 32 / 49 % (heave / pitch / roll) against 38 / 33 / 32 % of ehas 0.1; with 15 mm they
-are 42 / 40 / 48 % (docs/design/qp-mpc.md)."""
+@dataclass(frozen=True)
+class MPCRideWeights(RideWeights):
+    """:class:`~ehas.design.fullcar.baselines.RideWeights` plus two damping outputs of the
+    MPC, each as an acceptable size (None: not weighted).
+
+    The wheel velocity ``ż_ui`` is the tyre-deflection rate ``ż_ui − q̇_i`` of the
+    prediction model, whose road is held over the horizon (``q̇ = 0``); the stroke rate is
+    the damper velocity ``ż_i − ż_ui``.  Both rows are derived from the linear car (the
+    time derivative of the stroke and tyre-deflection rows of ``C_z``: ``C_z A``).
+    """
+
+    wheel_velocity: float | None = None
+    """Acceptable wheel (unsprung) velocity [m/s]; None: not weighted."""
+    stroke_rate: float | None = None
+    """Acceptable stroke rate [m/s]; None: not weighted."""
+
+    def __post_init__(self) -> None:
+        for name, value in self.__dict__.items():
+            if name in ("wheel_velocity", "stroke_rate") and value is None:
+                continue
+            positive("MPCRideWeights", name, value)
+
+    def damping_vector(self) -> np.ndarray:
+        """Diagonal weights of the damping outputs [wheel velocities (4), stroke rates (4)]
+        that are weighted, 1/s²."""
+        scales = [s for s in (self.wheel_velocity, self.stroke_rate) if s is not None]
+        return np.repeat(1.0 / np.square(scales), 4) if scales else np.zeros(0)
+
+
+MPC_RIDE_WEIGHTS = MPCRideWeights(pitch_acc=0.788, roll_acc=1.73, stroke=0.0351,
+                                  tyre_deflection=0.0115, force=2570.0, wheel_velocity=1.5)
+"""Performance weights of ``qp-mpc``, tuned by ``benchmarks/tune_baselines.py`` (the
+criterion of the other baselines, on the MPC's own linear model with the identified force
+lag; design-model ζ ≥ 0.105; better than passive on every bump peak and ISO-C RMS).
+The wheel-velocity weight (1.5 m/s) damps the wheel hop: without it the closed loop's
+least-damped mode is the 12 Hz wheel hop at ζ = 0.08 (docs/design/qp-mpc.md)."""
+
+PREVIEW_RIDE_WEIGHTS = MPCRideWeights(pitch_acc=1.34, roll_acc=2.47, stroke=0.0712,
+                                      tyre_deflection=0.0267, force=2510.0,
+                                      wheel_velocity=2.07)
+"""Performance weights of ``qp-mpc-preview``, tuned as :data:`MPC_RIDE_WEIGHTS` (with the
+rear-track preview in the tuning loop).  The LQR baseline's weights of ehas 0.1 left the
+preview MPC's wheel hop at ζ = 0.05 on its design model (docs/design/qp-mpc.md)."""
 
 DAQP_MAX_ITER = 200
 """Iteration cap of the shipped DAQP route: the closed-loop bump and ISO-C runs need at
@@ -222,6 +264,70 @@ def identify_force_lag(params: SuspensionParams, feedback: ForceFeedback, *,
 
 
 # --------------------------------------------------------------------------- the QP
+@dataclass(frozen=True)
+class MPCModel:
+    r"""The QP-MPC's data in one place: prediction model, outputs, weights, limits.
+
+    ``ẋ = A x + B u + E q``; performance outputs ``z = C_z x + D_zu u + D_zq q`` weighted by
+    ``diag(q_z)``; the first 15 rows of ``z`` are
+    :data:`~ehas.models.vehicle.PERFORMANCE_NAMES`, then the weighted damping outputs of
+    :class:`MPCRideWeights`.  State ``[14 body states]`` or, with a force lag,
+    ``[14 body states, F_1..F_4]`` (input: the demand).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    E: np.ndarray
+    C_z: np.ndarray
+    D_zu: np.ndarray
+    D_zq: np.ndarray
+    q_z: np.ndarray
+    """Diagonal of the output weight [1/unit²]."""
+    constraints: MPCConstraints
+
+
+def mpc_model(params: SuspensionParams, weights: RideWeights | None = None, *,
+              force_lag: ForceLag | None = None, force_limit: float | None = None,
+              stroke_limit: float = STROKE_LIMIT) -> MPCModel:
+    """The prediction model, outputs, weights and limits of :func:`build_qp_mpc`."""
+    weights = weights or MPC_RIDE_WEIGHTS
+    car = FullCar(params.vehicle)
+    lin = car.linear()
+    c_z, d_zu, d_zq = car.linear_performance()
+    force_limit = params.hydraulics.max_force if force_limit is None else float(force_limit)
+    positive("", "stroke_limit", stroke_limit, unit="m")
+    kt = np.asarray(params.vehicle.tyre_stiffness)
+    static = np.asarray(params.vehicle.static_tyre_loads())
+    A, B, E = lin.A, lin.B, lin.E
+    q_z = weights.vector()
+    if isinstance(weights, MPCRideWeights):
+        # rates of the stroke (rows 3..6) and tyre-deflection (rows 7..10) outputs: these
+        # rows read positions only, so their rate is C A (no input or road term)
+        rows = []
+        if weights.wheel_velocity is not None:
+            rows.append(c_z[7:11] @ A)
+        if weights.stroke_rate is not None:
+            rows.append(c_z[3:7] @ A)
+        if rows:
+            extra = np.vstack(rows)
+            c_z = np.vstack([c_z, extra])
+            d_zu = np.vstack([d_zu, np.zeros((extra.shape[0], 4))])
+            d_zq = np.vstack([d_zq, np.zeros((extra.shape[0], 4))])
+            q_z = np.concatenate([q_z, weights.damping_vector()])
+    if force_lag is not None:
+        nx = A.shape[0]
+        tau, g = force_lag.time_constant, force_lag.gain
+        A = np.block([[A, B], [np.zeros((4, nx)), -np.eye(4) / tau]])
+        B = np.vstack([np.zeros((nx, 4)), g * np.eye(4) / tau])
+        E = np.vstack([E, np.zeros((4, E.shape[1]))])
+        c_z, d_zu = np.hstack([c_z, d_zu]), np.zeros_like(d_zu)
+    # rows 3..6 of the performance outputs are the strokes, 7..10 the tyre deflections
+    constraints = MPCConstraints(
+        u_max=force_limit, C_c=c_z[3:11], D_cu=d_zu[3:11], D_cq=d_zq[3:11],
+        c_max=np.concatenate([np.full(4, stroke_limit), static / kt]))
+    return MPCModel(A, B, E, c_z, d_zu, d_zq, q_z, constraints)
+
+
 def build_qp_mpc(params: SuspensionParams, *, weights: RideWeights | None = None,
                  settings: MPCSettings | None = None, force_limit: float | None = None,
                  stroke_limit: float = STROKE_LIMIT, input_weight: float = 1e-12,
@@ -232,7 +338,8 @@ def build_qp_mpc(params: SuspensionParams, *, weights: RideWeights | None = None
     ----------
     params : SuspensionParams
     weights : RideWeights, optional
-        Performance weights (default :data:`MPC_RIDE_WEIGHTS`).
+        Performance weights (default :data:`MPC_RIDE_WEIGHTS`); an :class:`MPCRideWeights`
+        adds the wheel-velocity and stroke-rate outputs.
     settings : MPCSettings, optional
         Rate (5 ms), horizon (20), solver route, preview.
     force_limit : float, optional
@@ -248,29 +355,26 @@ def build_qp_mpc(params: SuspensionParams, *, weights: RideWeights | None = None
         :math:`F_d` as input; the performance and constrained outputs read the force
         state (state order ``[14 body states, F_1..F_4]``).
     """
-    weights = weights or MPC_RIDE_WEIGHTS
-    car = FullCar(params.vehicle)
-    lin = car.linear()
-    c_z, d_zu, d_zq = car.linear_performance()
-    force_limit = params.hydraulics.max_force if force_limit is None else float(force_limit)
-    positive("", "stroke_limit", stroke_limit, unit="m")
-    kt = np.asarray(params.vehicle.tyre_stiffness)
-    static = np.asarray(params.vehicle.static_tyre_loads())
-    A, B, E = lin.A, lin.B, lin.E
-    if force_lag is not None:
-        nx = A.shape[0]
-        tau, g = force_lag.time_constant, force_lag.gain
-        A = np.block([[A, B], [np.zeros((4, nx)), -np.eye(4) / tau]])
-        B = np.vstack([np.zeros((nx, 4)), g * np.eye(4) / tau])
-        E = np.vstack([E, np.zeros((4, E.shape[1]))])
-        c_z, d_zu = np.hstack([c_z, d_zu]), np.zeros_like(d_zu)
-    # rows 3..6 of the performance outputs are the strokes, 7..10 the tyre deflections
-    constraints = MPCConstraints(
-        u_max=force_limit, C_c=c_z[3:11], D_cu=d_zu[3:11], D_cq=d_zq[3:11],
-        c_max=np.concatenate([np.full(4, stroke_limit), static / kt]))
-    mpc_weights = MPCWeights(Q_z=np.diag(weights.vector()), R=input_weight * np.eye(4))
-    return QPMPC(A, B, E, c_z, d_zu, d_zq, mpc_weights, constraints,
+    m = mpc_model(params, weights, force_lag=force_lag, force_limit=force_limit,
+                  stroke_limit=stroke_limit)
+    mpc_weights = MPCWeights(Q_z=np.diag(m.q_z), R=input_weight * np.eye(4))
+    return QPMPC(m.A, m.B, m.E, m.C_z, m.D_zu, m.D_zq, mpc_weights, m.constraints,
                  settings or MPCSettings(max_iter=DAQP_MAX_ITER))
+
+
+def design_model_modes(mpc: QPMPC, threshold: float = 0.1) -> ModeReport:
+    """Modes of the unconstrained MPC on its own design model: ``A_d + B_d G_x`` at the MPC
+    step, with ``u_0 = G_x x_0`` its unconstrained first move on a flat road
+    (:meth:`~ehas.solvers.qp_mpc.QPMPC.first_move_map`; ``G_x = −K``, the discrete LQR of
+    the same weights, without move blocking)."""
+    return ModeReport.from_matrices(mpc.Ad + mpc.Bd @ _state_gain(mpc), mpc.settings.dt,
+                                    threshold)
+
+
+def _state_gain(mpc: QPMPC) -> np.ndarray:
+    """G_x of the unconstrained first move u_0 = G_x x_0 + G_q q_0 (−K without move
+    blocking; with blocking, the blocked QP's)."""
+    return mpc.first_move_map()[0][:, : mpc.nx]
 
 
 # --------------------------------------------------------------------------- blocks
@@ -465,3 +569,56 @@ class QPMPCController(PythonBlock):
             "qp_actuator_model": self.actuator_model,
             "qp_force_lag_s": None if self.force_lag is None else self.force_lag.time_constant,
         }
+
+
+# --------------------------------------------------------------------------- modes
+def _unconstrained_law_block(controller: QPMPCController, plant: Plant,
+                             feedback: ForceFeedback | None, update: bool) -> CasadiBlock:
+    """One tick of the unconstrained MPC (``u_d = G_x x̂``, the discrete LQR of its weights)
+    on ``plant`` as a CasADi block: ``update`` ticks compute the demand, the others hold
+    it; on an EH plant the force loop follows.  State ``[held demand (4), loop state]``."""
+    gain = _state_gain(controller.mpc)
+    xs = ca.SX.sym("plant_state", plant.n_states)
+    q = ca.SX.sym("road", 4)
+    held = ca.SX.sym("held", 4)
+    xb = xs[:N_BODY_STATES]
+    if controller.force_lag is not None:
+        xb = ca.vertcat(xb, plant.force(xs, ca.SX.zeros(4)))
+    demand = ca.mtimes(ca.DM(gain), xb) if update else held
+    if plant.kind == "ideal":
+        c = held
+        c_next, command = demand, demand
+    else:
+        loop = force_loop_block(plant, feedback, controller.law.sample_time).step_function()
+        xl = ca.SX.sym("loop", loop.size1_in(0))
+        c = ca.vertcat(held, xl)
+        xl_next, command = loop(xl, demand, xs, q)
+        c_next = ca.vertcat(demand, xl_next)
+    fun = ca.Function("unconstrained_mpc_tick", [c, xs, q], [c_next, command])
+    return CasadiBlock(fun, [state_signal(plant), ROAD],
+                       [Signal("command", 4, plant.actuator.command_unit if plant.kind
+                               != "ideal" else "N")],
+                       controller.law.sample_time, name="unconstrained_mpc")
+
+
+def closed_loop_modes(controller: QPMPCController, plant: Plant,
+                      feedback: ForceFeedback | None = None, *,
+                      threshold: float = 0.1) -> ModeReport:
+    r"""Modes of the unconstrained MPC closing the loop around ``plant`` (EH or ideal).
+
+    The MPC solves every ``P`` ticks and holds its demand; the loop is periodic with period
+    ``P Δt``.  The monodromy matrix :math:`M = J_h^{P-1} J_u` is the product of the tick
+    Jacobians of the simulator (:func:`~ehas.solvers.modes.sampled_loop_matrix`: the
+    plant's RK4 substeps and the force loop, exact linearisation at rest) for the update
+    tick :math:`J_u` and the hold ticks :math:`J_h`; its eigenvalues map to continuous
+    time by :math:`\log(z)/(P\,\Delta t)` (:class:`~ehas.solvers.modes.ModeReport`).
+    The law is the MPC's unconstrained first move, the discrete LQR of its weights.
+    """
+    settings = SimulationSettings(control_dt=controller.law.sample_time)
+    x0 = plant.rest_state()
+    mats = [sampled_loop_matrix(plant, _unconstrained_law_block(controller, plant, feedback,
+                                                                update), settings, x0=x0)
+            for update in (True, False)]
+    period = controller.law.period
+    monodromy = np.linalg.matrix_power(mats[1], period - 1) @ mats[0]
+    return ModeReport.from_matrices(monodromy, period * settings.control_dt, threshold)

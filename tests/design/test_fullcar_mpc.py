@@ -13,6 +13,8 @@ from ehas.design.fullcar.mpc import (
     ForceLag,
     QPMPCController,
     build_qp_mpc,
+    closed_loop_modes,
+    design_model_modes,
     identify_force_lag,
 )
 from ehas.errors import CodegenError
@@ -235,3 +237,40 @@ def test_qp_mpc_through_eh_beats_passive_on_iso_c(config):
     assert m.metrics["rms_tyre_load_ratio"] <= 1.0 / 3.0
     assert m.result.meta["qp_fallbacks"] == 0
 
+
+
+# ----------------------------------------------------------------------------- modes
+def test_closed_loop_modes_on_ideal_actuators_are_the_design_models(config):
+    """Two routes to the unconstrained MPC's modes on ideal actuators: the simulator's
+    tick Jacobians (RK4 at 0.1 ms, the 5 ms hold as a product of five ticks) and the design
+    model's A_d − B_d K (exact ZOH).  The 14 body eigenvalues agree to 1e-6 (RK4's local
+    error (ωh)⁵/120 at ωh ≤ 0.1 over 50 substeps); the 4 held-demand states are
+    overwritten every MPC step (eigenvalue 0)."""
+    plant = Plant(config.params, "ideal")
+    ctrl = QPMPCController(config.params, plant)
+    sim = closed_loop_modes(ctrl, plant)
+    design = design_model_modes(ctrl.mpc)
+    z_sim = sim.sampled_eigenvalues_z
+    z_sim = z_sim[np.argsort(-np.abs(z_sim))]
+    assert np.all(np.abs(z_sim[14:]) < 1e-9)
+    want = design.sampled_eigenvalues_z
+    for z in want:
+        assert np.min(np.abs(z_sim[:14] - z)) <= 1e-6, z
+
+
+@pytest.mark.parametrize("preview", [False, True], ids=["qp-mpc", "qp-mpc-preview"])
+def test_shipped_mpc_damps_every_closed_loop_mode(config, preview):
+    """Issue #12's ζ ≥ 0.1 for every closed-loop mode of the unconstrained MPC, on its
+    design model and on the EH closed loop (the simulator's tick Jacobians: plant, force
+    loop, the MPC's 5 ms hold), both with the force lag identified as the controller
+    does.  Measured: qp-mpc 0.119 / 0.120, qp-mpc-preview 0.105 / 0.105 (the 12 Hz wheel
+    hop; without the wheel-velocity weight 0.082 and 0.051 on the design model)."""
+    plant = Plant(config.params, "eh")
+    fb = _force_feedback(config, plant)
+    ctrl = QPMPCController(config.params, plant, feedback=fb, preview=preview)
+    design = design_model_modes(ctrl.mpc)
+    eh = closed_loop_modes(ctrl, plant, fb)
+    assert design.stable and eh.stable
+    assert design.worst_damping >= 0.1 and eh.worst_damping >= 0.1
+    # the least-damped mode is the wheel hop, on both routes
+    assert 10.0 < design.worst_mode[0] < 14.0 and 10.0 < eh.worst_mode[0] < 14.0

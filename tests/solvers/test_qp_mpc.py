@@ -344,3 +344,64 @@ def test_qp_matrices_minimiser_is_the_lqr_move():
     np.testing.assert_allclose(u0, -m.lqr_gain @ x0, rtol=1e-6)
     np.testing.assert_allclose(d.l[:nX], d.u[:nX])  # dynamics rows are equalities
     assert sla.norm(d.P.toarray() - d.P.toarray().T) == 0.0
+
+
+# ----------------------------------------------------------------------------- move blocking
+def _rollout_cost(m: QPMPC, x0: np.ndarray, q0: np.ndarray, U: np.ndarray) -> float:
+    """The MPC cost of the plan U (N, nu) by simulation: stages k = 0..N−1, terminal P."""
+    x, J = x0.copy(), 0.0
+    for k in range(m.N):
+        z = m.C_z @ x + m.D_zu @ U[k] + m.D_zq @ q0
+        J += z @ m.weights.Q_z @ z + U[k] @ m.weights.R @ U[k]
+        x = m.Ad @ x + m.Bd @ U[k] + m.Ed @ q0
+    return J + x @ m.terminal_weight @ x
+
+
+@pytest.mark.parametrize("blocks", [(1, 2, 3, 6, 8), (5, 5, 5, 5)])
+def test_move_blocking_minimises_the_rollout_cost_over_held_inputs(blocks):
+    """Inputs held over the blocks, no limit active: the first move equals the minimiser
+    of the cost built here by rollouts of the quarter car (a quadratic in the block values
+    V, its Hessian and gradient recovered exactly from 1 + n + n(n+1)/2 evaluations).
+    Tolerance 1e-6 of the move: rounding of two dense linear solves (κ ~ 1e4)."""
+    m = make(MPCSettings(horizon=20, input_blocks=blocks), soft=False)
+    x0, q0 = np.array([0.002, -0.001, 0.01, 0.0]), np.array([0.001])
+    nb = len(blocks)
+    held = np.repeat(np.eye(nb), blocks, axis=0)  # (N, nb): U = held @ V
+
+    def J(v: np.ndarray) -> float:
+        return _rollout_cost(m, x0, q0, held @ v[:, None])
+
+    step = 1000.0  # N: a probe of the force scale keeps the differences well above rounding
+    j0 = J(np.zeros(nb))
+    e = step * np.eye(nb)
+    jp = np.array([J(e[i]) for i in range(nb)])
+    jm = np.array([J(-e[i]) for i in range(nb)])
+    g = 0.5 * (jp - jm) / step
+    H = np.diag(jp + jm - 2 * j0) / step**2
+    for i in range(nb):
+        for k in range(i + 1, nb):
+            H[i, k] = H[k, i] = (J(e[i] + e[k]) - jp[i] - jp[k] + j0) / step**2
+    v = np.linalg.solve(H, -g)
+    sol = m.solve(x0, q0)
+    assert np.all(np.abs(v) < U_MAX) and not sol.used_fallback
+    assert sol.u0[0] == pytest.approx(v[0], rel=1e-6)
+    # the plan holds the input over each block
+    np.testing.assert_allclose(sol.u_plan[:, 0], held @ v, rtol=1e-6, atol=1e-9 * U_MAX)
+
+
+def test_constraint_stride_keeps_the_soft_rows_at_the_stride_and_the_end():
+    m = make(MPCSettings(horizon=20, constraint_stride=3))
+    steps = sorted(set(m._soft_keep // m.nc))
+    assert steps == [3, 6, 9, 12, 15, 18, 20]
+    assert m.dense_qp().A.shape == (len(steps) * m.nc, 20 * m.nu)
+
+
+def test_move_blocking_settings_are_checked():
+    with pytest.raises(ParameterError, match="input_blocks"):
+        MPCSettings(horizon=10, input_blocks=(5, 4))
+    with pytest.raises(ParameterError, match="input_blocks"):
+        MPCSettings(horizon=10, input_blocks=(5, 0, 5))
+    with pytest.raises(ParameterError, match="solver"):
+        MPCSettings(horizon=10, input_blocks=(5, 5), solver="osqp")
+    with pytest.raises(ParameterError, match="input_blocks"):
+        make(MPCSettings(horizon=10, input_blocks=(5, 5)), du_max=100.0)
