@@ -201,8 +201,9 @@ def test_qp_mpc_through_eh_beats_passive_on_the_bump_crossing(bump_window):
 
 def test_preview_beats_the_same_mpc_without_preview_on_the_bump(bump_window):
     """Same weights, with and without the rear-track preview.  The preview (rear wheels
-    only) lowers the heave peak by at least 10 % (measured 17 %); the pitch peak comes at
-    the front crossing, before any preview acts, so it may not rise (measured equal)."""
+    only) lowers the heave peak by at least 10 % (measured 13 %; 17 % with the weights of
+    ehas 0.1); the pitch peak comes at the front crossing, before any preview acts, so it
+    may not rise (measured equal)."""
     a, b = bump_window["qp-mpc-preview"], bump_window["no-preview"]
     assert a["peak_heave_acc"] <= 0.9 * b["peak_heave_acc"]
     assert a["peak_pitch_acc"] <= b["peak_pitch_acc"] * (1 + 1e-9)
