@@ -28,7 +28,7 @@ K_U = −I/Δt, K_x = K/Δt).
   the search (:func:`~ehas.design.fullcar.mpc.closed_loop_modes`).
 
 Usage: ``python benchmarks/tune_baselines.py [--maxfev N] [--only qp-mpc]``; prints JSON
-(~2 min for skyhook and LQR, ~2 min per QP-MPC).
+(~2 min for skyhook and LQR; ~6 min per QP-MPC at load average 8–12).
 """
 
 from __future__ import annotations
