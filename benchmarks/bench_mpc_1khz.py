@@ -7,6 +7,8 @@ bump test (3 s) and the ISO-C road (``--iso-duration``, 72 km/h, seed 0), each r
 - ``1khz_blocked``: 1 ms step, the same 100 ms horizon (N = 100) with the input held over
   ``--blocks`` (default 20 blocks, short ones first), soft limits every
   ``--stride`` steps and at k = N; the force lag identified at 1 ms;
+- ``1khz_blocked_model_force``: the same, the force state the MPC's own prediction
+  (``force_state="model"``) instead of the measured force;
 - ``1khz_full`` (``--full``): 1 ms, N = 100, one input per step, every soft row.
 
 Per variant: the MPC solve's CPU time (``thread_time`` around ``QPMPC.solve``, the whole
@@ -28,7 +30,7 @@ import time
 
 import numpy as np
 
-from ehas.design.fullcar.mpc import QPMPCController
+from ehas.design.fullcar.mpc import QPMPCController, closed_loop_modes
 from ehas.models.plant import Plant
 from ehas.solvers.qp_mpc import MPCSettings
 from ehas.studies import StudyConfig, _force_feedback, run_one
@@ -40,12 +42,12 @@ DEFAULT_BLOCKS = (1, 1, 1, 1, 1, 2, 2, 2, 3, 3, 4, 4, 5, 6, 7, 8, 9, 10, 12, 18)
 longer holds (80 QP variables, as at 5 ms)."""
 
 
-def timed_controller(config: StudyConfig, settings: MPCSettings) -> tuple[QPMPCController,
-                                                                        list[float]]:
+def timed_controller(config: StudyConfig, settings: MPCSettings,
+                     force_state: str = "measured") -> tuple[QPMPCController, list[float]]:
     """``qp-mpc`` through EH with ``settings``; its MPC's solves record their CPU time."""
     plant = Plant(config.params, "eh")
     ctrl = QPMPCController(config.params, plant, feedback=_force_feedback(config, plant),
-                           settings=settings)
+                           settings=settings, force_state=force_state)
     cpu: list[float] = []
     solve = ctrl.mpc.solve
 
@@ -72,30 +74,35 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stride", type=int, default=5)
     ap.add_argument("--budget", type=float, default=10.0)
     ap.add_argument("--full", action="store_true")
+    ap.add_argument("--variants", type=str, default=None,
+                    help="comma-separated subset of the variants (default: all)")
     args = ap.parse_args(argv)
     config = StudyConfig()
     blocks = tuple(int(b) for b in args.blocks.split(","))
+    blocked = MPCSettings(dt=0.001, horizon=sum(blocks), input_blocks=blocks,
+                          constraint_stride=args.stride, max_iter=200, time_budget=args.budget)
     variants = {
-        "5ms": MPCSettings(max_iter=200, time_budget=args.budget),
-        "1khz_blocked": MPCSettings(dt=0.001, horizon=sum(blocks), input_blocks=blocks,
-                                    constraint_stride=args.stride, max_iter=200,
-                                    time_budget=args.budget),
+        "5ms": (MPCSettings(max_iter=200, time_budget=args.budget), "measured"),
+        "1khz_blocked": (blocked, "measured"),
+        "1khz_blocked_model_force": (blocked, "model"),
     }
     if args.full:
-        variants["1khz_full"] = MPCSettings(dt=0.001, horizon=100, max_iter=200,
-                                            time_budget=args.budget)
+        variants["1khz_full"] = (MPCSettings(dt=0.001, horizon=100, max_iter=200,
+                                             time_budget=args.budget), "measured")
+    if args.variants:
+        variants = {k: v for k, v in variants.items() if k in args.variants.split(",")}
     out: dict[str, object] = {"meta": {"loadavg_start": list(os.getloadavg()),
                                        "blocks": blocks, "stride": args.stride}}
     runs = {"bump": None, "iso-C": args.iso_duration}
     out["passive"] = {s: run_one("passive", s, config, duration=d).metrics
                       for s, d in runs.items()}
-    for name, settings in variants.items():
+    for name, (settings, force_state) in variants.items():
         print(f"{name} ...", file=sys.stderr, flush=True)
         res: dict[str, object] = {}
         cpu_all: list[float] = []
         wall_all: list[float] = []
         for scen, dur in runs.items():
-            ctrl, cpu = timed_controller(config, settings)
+            ctrl, cpu = timed_controller(config, settings, force_state)
             run = run_one("qp-mpc", scen, config, duration=dur, outer=ctrl)
             res[scen] = {**run.metrics, "fallbacks": ctrl.fallback_count,
                          "iterations_max": ctrl.mpc.iterations_max}
@@ -109,6 +116,9 @@ def main(argv: list[str] | None = None) -> int:
         res["qp"] = {"variables": int(mpc._H_daqp.shape[0]),
                      "soft_rows": int(mpc._A_daqp.shape[0]), "horizon": mpc.N}
         res["force_lag_s"] = ctrl.force_lag.time_constant
+        modes = closed_loop_modes(ctrl, ctrl.plant, ctrl.feedback)
+        res["eh_modes"] = {"worst_damping": modes.worst_damping,
+                           "worst_mode_hz": modes.worst_mode[0], "stable": modes.stable}
         out[name] = res
     out["meta"]["loadavg_end"] = list(os.getloadavg())
     json.dump(out, sys.stdout, indent=1, default=float)

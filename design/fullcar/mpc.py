@@ -94,13 +94,18 @@ from ehas.validation import positive
 __all__ = ["QPMPCController", "QPMPCForceLaw", "ForceLag", "identify_force_lag",
            "MPCRideWeights", "MPCModel", "mpc_model", "design_model_modes",
            "closed_loop_modes", "build_qp_mpc", "compiled_force_loop", "STROKE_LIMIT",
-           "MPC_RIDE_WEIGHTS", "PREVIEW_RIDE_WEIGHTS", "ACTUATOR_MODELS", "DAQP_MAX_ITER"]
+           "MPC_RIDE_WEIGHTS", "PREVIEW_RIDE_WEIGHTS", "ACTUATOR_MODELS", "FORCE_STATES",
+           "DAQP_MAX_ITER"]
 
 STROKE_LIMIT = 0.08
 """Suspension stroke limit |z_i − z_ui| [m] (docs/theory/equations.md §8)."""
 
 ACTUATOR_MODELS = ("first-order", "ideal")
 """Prediction models of the actuators: the identified first-order force loop, or ideal."""
+
+FORCE_STATES = ("measured", "model")
+"""The first-order model's force state: the measured cylinder force, or the model's own
+prediction (:class:`QPMPCForceLaw`)."""
 
 
 @dataclass(frozen=True)
@@ -395,13 +400,19 @@ class QPMPCForceLaw(PythonBlock):
 
     It ticks at ``control_dt`` and solves the QP every ``mpc.settings.dt / control_dt``
     ticks, holding the demand in between.  With a first-order actuator model the force
-    state is the measured cylinder force of the plant state.  Counters of the last run:
+    state is the measured cylinder force of the plant state (``force_state="measured"``)
+    or the model's own prediction of it, ``F̂ ← a F̂ + b F_d`` at every MPC step
+    (``"model"``: the force loop's fast dynamics stay out of the MPC's feedback).
+    Counters of the last run:
     :attr:`fallback_count`, :attr:`statuses`, :attr:`iterations_max`,
     :meth:`evaluation_times`.
     """
 
     def __init__(self, mpc: QPMPC, plant: Plant, *, control_dt: float, preview: bool,
-                 aware: bool, name: str) -> None:
+                 aware: bool, name: str, force_state: str = "measured") -> None:
+        if force_state not in FORCE_STATES:
+            raise ParameterError(f"force_state: received {force_state!r}, allowed "
+                                 f"{FORCE_STATES}")
         ratio = mpc.settings.dt / control_dt
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ParameterError(f"MPCSettings.dt: received {mpc.settings.dt} s, allowed a "
@@ -414,8 +425,11 @@ class QPMPCForceLaw(PythonBlock):
         self.preview = preview
         self.period = int(round(ratio))
         self._aware = aware
+        self.force_state = force_state
+        nb = N_BODY_STATES
+        self._force_model = (mpc.Ad[nb:, nb:].copy(), mpc.Bd[nb:].copy()) if aware else None
         self._measured_force: Callable[[np.ndarray], np.ndarray] | None = None
-        if aware and plant.kind != "ideal":
+        if aware and plant.kind != "ideal" and force_state == "measured":
             xs = ca.SX.sym("x", plant.n_states)
             fun = ca.Function("measured_force", [xs], [plant.force(xs, ca.SX.zeros(4))])
             self._measured_force = lambda x: np.asarray(fun(x), float).reshape(-1)
@@ -425,6 +439,7 @@ class QPMPCForceLaw(PythonBlock):
         self.mpc.reset()
         self._tick = 0
         self._force = np.zeros(4)
+        self._force_hat = np.zeros(4)
         self._times: list[float] = []
         self.statuses: dict[str, int] = {}
 
@@ -458,12 +473,19 @@ class QPMPCForceLaw(PythonBlock):
             xs = np.asarray(plant_state, float)
             xm = xs[:N_BODY_STATES]
             if self._aware:
-                measured = (self._force if self._measured_force is None
-                            else self._measured_force(xs))
+                if self.force_state == "model":
+                    measured = self._force_hat
+                elif self._measured_force is None:
+                    measured = self._force
+                else:
+                    measured = self._measured_force(xs)
                 xm = np.concatenate([xm, measured])
             preview = None if road_ahead is None else self._road_preview(road, road_ahead)
             sol = self.mpc.solve(xm, np.asarray(road, float), q_preview=preview)
             self._force = sol.u0
+            if self._force_model is not None:
+                a, b = self._force_model
+                self._force_hat = a @ self._force_hat + b @ sol.u0
             self._times.append(sol.solve_time)
             self.statuses[sol.status] = self.statuses.get(sol.status, 0) + 1
         self._tick += 1
@@ -493,12 +515,15 @@ class QPMPCController(PythonBlock):
         The first-order model; default identified by :func:`identify_force_lag`.
     control_dt : float
         Tick of the force loop and of the simulator [s].
+    force_state : {"measured", "model"}
+        The first-order model's force state (:class:`QPMPCForceLaw`).
     """
 
     def __init__(self, params: SuspensionParams, plant: Plant, *, preview: bool = False,
                  feedback: ForceFeedback | None = None, settings: MPCSettings | None = None,
                  weights: RideWeights | None = None, actuator_model: str = "first-order",
-                 force_lag: ForceLag | None = None, control_dt: float = 1e-3) -> None:
+                 force_lag: ForceLag | None = None, control_dt: float = 1e-3,
+                 force_state: str = "measured") -> None:
         if actuator_model not in ACTUATOR_MODELS:
             raise ParameterError(f"actuator_model: received {actuator_model!r}, allowed "
                                  f"{ACTUATOR_MODELS}")
@@ -514,6 +539,7 @@ class QPMPCController(PythonBlock):
             force_lag = identify_force_lag(params, feedback, control_dt=control_dt,
                                            sample_time=settings.dt)
         self.force_lag = force_lag if aware else None
+        self.plant, self.feedback = plant, feedback
         self.actuator_model = actuator_model if not ideal else "ideal"
         self.params = params
         self.preview = preview
@@ -523,7 +549,7 @@ class QPMPCController(PythonBlock):
         mpc = build_qp_mpc(params, weights=weights, settings=settings,
                            force_lag=self.force_lag)
         self.law = QPMPCForceLaw(mpc, plant, control_dt=control_dt, preview=preview,
-                                 aware=aware, name="qp_mpc")
+                                 aware=aware, name="qp_mpc", force_state=force_state)
         self.mpc = mpc
         ins = ["plant_state", "road"] + (["road_ahead"] if preview else [])
         if ideal:
@@ -581,19 +607,26 @@ def _unconstrained_law_block(controller: QPMPCController, plant: Plant,
     xs = ca.SX.sym("plant_state", plant.n_states)
     q = ca.SX.sym("road", 4)
     held = ca.SX.sym("held", 4)
+    f_hat = ca.SX.sym("force_hat", 4)
     xb = xs[:N_BODY_STATES]
+    model = controller.force_lag is not None and controller.law.force_state == "model"
     if controller.force_lag is not None:
-        xb = ca.vertcat(xb, plant.force(xs, ca.SX.zeros(4)))
+        xb = ca.vertcat(xb, f_hat if model else plant.force(xs, ca.SX.zeros(4)))
     demand = ca.mtimes(ca.DM(gain), xb) if update else held
+    mine, mine_next = held, demand
+    if model:  # the predicted force advances at the MPC step
+        a, b = (ca.DM(m) for m in controller.law._force_model)
+        mine = ca.vertcat(held, f_hat)
+        mine_next = ca.vertcat(demand, ca.mtimes(a, f_hat) + ca.mtimes(b, demand)
+                               if update else f_hat)
     if plant.kind == "ideal":
-        c = held
-        c_next, command = demand, demand
+        c, c_next, command = mine, mine_next, demand
     else:
         loop = force_loop_block(plant, feedback, controller.law.sample_time).step_function()
         xl = ca.SX.sym("loop", loop.size1_in(0))
-        c = ca.vertcat(held, xl)
+        c = ca.vertcat(mine, xl)
         xl_next, command = loop(xl, demand, xs, q)
-        c_next = ca.vertcat(demand, xl_next)
+        c_next = ca.vertcat(mine_next, xl_next)
     fun = ca.Function("unconstrained_mpc_tick", [c, xs, q], [c_next, command])
     return CasadiBlock(fun, [state_signal(plant), ROAD],
                        [Signal("command", 4, plant.actuator.command_unit if plant.kind

@@ -17,7 +17,7 @@ from ehas.design.fullcar.mpc import (
     design_model_modes,
     identify_force_lag,
 )
-from ehas.errors import CodegenError
+from ehas.errors import CodegenError, ParameterError
 from ehas.models.plant import Plant
 from ehas.solvers.block import PythonBlock
 from ehas.solvers.cvx import CvxMPC
@@ -275,3 +275,29 @@ def test_shipped_mpc_damps_every_closed_loop_mode(config, preview):
     assert design.worst_damping >= 0.1 and eh.worst_damping >= 0.1
     # the least-damped mode is the wheel hop, on both routes
     assert 10.0 < design.worst_mode[0] < 14.0 and 10.0 < eh.worst_mode[0] < 14.0
+
+
+def test_force_state_is_checked(config):
+    plant = Plant(config.params, "ideal")
+    with pytest.raises(ParameterError, match="force_state"):
+        QPMPCController(config.params, plant, force_state="estimated")
+
+
+@pytest.mark.slow
+def test_at_1_khz_the_measured_force_feedback_destabilises_the_eh_loop(config):
+    """The measured reason why the MPC does not run at 1 kHz (docs/design/qp-mpc.md): with
+    the force lag fitted at 1 ms (residual ~11 % of the force RMS, against ~1 % at 5 ms)
+    and the measured force fed back every tick, the linearised EH closed loop is unstable
+    near 311 Hz; with the MPC's own force prediction instead it is stable, ζ ≥ 0.1."""
+    plant = Plant(config.params, "eh")
+    fb = _force_feedback(config, plant)
+    blocks = (1, 1, 1, 1, 1, 2, 2, 2, 3, 3, 4, 4, 5, 6, 7, 8, 9, 10, 12, 18)
+    settings = MPCSettings(dt=0.001, horizon=100, input_blocks=blocks, constraint_stride=5)
+    measured = QPMPCController(config.params, plant, feedback=fb, settings=settings)
+    assert measured.force_lag.fit_rms_error > 0.05 * measured.force_lag.force_rms
+    bad = closed_loop_modes(measured, plant, fb)
+    assert not bad.stable and 250.0 < bad.worst_mode[0] < 400.0
+    model = QPMPCController(config.params, plant, feedback=fb, settings=settings,
+                            force_lag=measured.force_lag, force_state="model")
+    good = closed_loop_modes(model, plant, fb)
+    assert good.stable and good.worst_damping >= 0.1
