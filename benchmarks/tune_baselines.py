@@ -1,4 +1,4 @@
-"""Tuning of the baselines (skyhook, LQR) by the RMPC's criterion, within the same limits.
+"""Tuning of the baselines (skyhook, LQR, QP-MPC) by the RMPC's criterion, same limits.
 
 One criterion for every controller: the objective of ``benchmarks/tune_rmpc_paper.py``
 (3 × the sum of the relative shortfalls of the reductions against passive from the issue
