@@ -62,9 +62,10 @@ input is held at its current value.
 The MPC runs at 5 ms, not at the force loop's 1 kHz (``benchmarks/bench_mpc_1khz.py``):
 with move blocking (``MPCSettings.input_blocks``) the 100 ms horizon at 1 ms keeps an
 80-variable QP, but the first-order force-loop model fitted at 1 ms leaves an 11 %
-residual, and the linearised EH closed loop is unstable at 311 Hz (ζ = −0.11): the MPC
-then fights the force loop.  The solve's CPU p99 (0.82 ms) also misses half the 1 ms
-period.
+residual, and with the measured force fed back the linearised EH closed loop is unstable
+at 311 Hz (ζ = −0.11).  With the model's own force prediction (``force_state="model"``)
+it is stable (ζ = 0.120, step CPU p99 0.47 ms) and within 1.2 points of the 5 ms MPC, but
+not at least as good on every figure (docs/design/qp-mpc.md).
 """
 
 from __future__ import annotations
