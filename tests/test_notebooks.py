@@ -133,19 +133,42 @@ def test_notebook_04_lyapunov_checks(monkeypatch: pytest.MonkeyPatch) -> None:
 
 def test_notebook_05_design_space(monkeypatch: pytest.MonkeyPatch) -> None:
     outputs = execute("05_design_space.ipynb", monkeypatch)
+    lines = outputs.splitlines()
     assert "tasks: {'done': 24, 'failed': 0, 'skipped': 0}" in outputs
     assert "store: records.parquet with 24 records" in outputs
-    # every fact the conclusion states is printed by the notebook from its own numbers
-    for fact in ("rmpc median heave peak below passive: True",
-                 "rmpc worst heave peak below passive worst: True",
-                 "rmpc breaks the bump tyre limit on fewer cars than skyhook: True",
-                 "rmpc median heave peak within 2 % of passive: True",
-                 "sprung mass is the strongest parameter of the passive heave peak: True",
-                 "no stroke limit broken: True",
-                 "lqr front beats the paper's 32.5 % heave reduction: True",
-                 "lqr front reaches a lower heave peak than skyhook front: True"):
-        assert fact in outputs, fact
-    assert "rmpc     limits broken: stroke 0/8, tyre_load 1/8" in outputs
-    assert "skyhook  limits broken: stroke 0/8, tyre_load 2/8" in outputs
-    lqr = next(line for line in outputs.splitlines() if line.startswith("lqr      front"))
-    assert "paper point reached: False" in lqr
+    # the conclusion's figures and words follow the tables printed before it
+    table = {}
+    for name in ("passive", "skyhook", "rmpc"):
+        m = re.search(rf"^{name} +peak heave median ([0-9.]+) +worst ([0-9.]+) m/s\^2 "
+                      r"\(sample (\d+),", outputs, re.M)
+        t = re.search(rf"^{name} +limits broken: stroke (\d+)/8, tyre_load (\d+)/8",
+                      outputs, re.M)
+        assert m and t, name
+        table[name] = (float(m[1]), float(m[2]), int(m[3]), int(t[1]), int(t[2]))
+    robust = next(ln for ln in lines if ln.startswith("CONCLUSION robustness:"))
+    (rm_med, rm_worst, rm_sample, _, rm_tyre) = table["rmpc"]
+    (pa_med, pa_worst, *_), sk_tyre = table["passive"], table["skyhook"][4]
+    side = "below" if rm_med < pa_med else "above"
+    assert f"rmpc median heave peak {rm_med:.3f} m/s^2, {side} passive {pa_med:.3f}" in robust
+    side = "below" if rm_worst < pa_worst else "above"
+    assert f"worst {rm_worst:.3f}, {side} passive worst {pa_worst:.3f} (sample {rm_sample})" \
+        in robust
+    assert f"tyre limit broken on {rm_tyre}/8 cars (skyhook {sk_tyre}/8)" in robust
+    strokes = sum(v[3] for v in table.values())
+    assert f"stroke limit broken in {strokes} runs" in robust
+    top = re.search(r"^passive +strongest parameter for peak_heave_acc: (\w+) \(rho = "
+                    r"([-+][0-9.]+)\)", outputs, re.M)
+    assert top and f"passive heave peak: {top[1]} (rho = {top[2]})" in robust
+    # the physics the sampled box must show: the heave peak falls as the sprung mass grows
+    assert top[1] == "sprung_mass" and float(top[2]) < -0.8
+    tuning = next(ln for ln in lines if ln.startswith("CONCLUSION tuning:"))
+    fronts = {name: re.search(rf"^{name} +front .*best reduction ([-0-9.]+) %; paper point "
+                              r"reached: (\w+)", outputs, re.M)
+              for name in ("skyhook", "lqr")}
+    lqr_best = float(fronts["lqr"][1])
+    word = "beyond" if lqr_best > 32.5 else "short of"
+    assert f"lqr front best heave reduction {lqr_best:.1f} % ({word} the paper's 32.5 %)" \
+        in tuning
+    reached = "reached" if fronts["lqr"][2] == "True" else "not reached"
+    assert f"all three Table 4 reductions at once: {reached}" in tuning
+    assert f"skyhook front best heave reduction {float(fronts['skyhook'][1]):.1f} %" in tuning

@@ -155,6 +155,22 @@ def test_a_stopped_sweep_has_done_every_controller_evenly(tmp_path) -> None:
     assert order == [("passive", 0), ("skyhook", 0), ("passive", 1), ("skyhook", 1)]
 
 
+@pytest.mark.parametrize("controller", ["lqr", "rmpc"])
+def test_an_untuned_sweep_controller_is_the_one_compare_runs(controller) -> None:
+    """On the nominal car, a Monte Carlo task and ``run_one`` (compare's route) give the
+    same metrics: the sweep builds the registered, shipped controller (the force-rate
+    paper RMPC, the tuned LQR weights), not a design of its own."""
+    from ehas.studies import run_one
+
+    box = ParameterBox(seed=3)
+    nominal = tuple((name, 0.0) for name in box.names)
+    record = run_task(Task(controller, "bump", 0, 0, nominal, (), STUDY))
+    assert record["status"] == "done", record["error"]
+    reference = run_one(controller, "bump", STUDY).metrics
+    for name in ("peak_heave_acc", "peak_pitch_acc", "peak_roll_acc", "max_stroke"):
+        assert record[name] == pytest.approx(reference[name], rel=1e-9, abs=1e-12), name
+
+
 def test_store_survives_a_torn_write_and_compacts(tmp_path) -> None:
     store = RecordStore(tmp_path / "st")
     store.append([{"key": "a", "status": "done", "x": 1.0}])
