@@ -870,56 +870,73 @@ def trajectory_check(law: Law, bound: LyapunovBound, traj: Trajectory, *,
                      region: tuple[np.ndarray, np.ndarray] | None = None) -> CheckResult:
     """Verify :math:`V_i(t)\\le c_{2,i}/c_{1,i} + (V_i(0) - c_{2,i}/c_{1,i})e^{-c_{1,i}t}`.
 
-    Figure: the worst ratio V/bound over the samples t > 0 and the channels (pass:
-    ≤ 1 + ROUNDOFF_RATIO; at t = 0 the ratio is 1 by construction, so the worst ratio of a
-    passing run often sits at the first samples, where it says little).  The detail
-    therefore also gives the **informative margin**: the smallest (bound − V)/bound over
-    the samples where the bound's transient has fallen to half its start,
-    t ≥ ln 2 / c₁ (per channel), and where it occurs.  It also gives where the worst ratio
-    occurs and, with ``region``, the share of samples outside the box over which ε̄ was
-    estimated.
+    Figure: the **informative margin**, the smallest (bound − V)/bound over the channels
+    and the samples of each channel's informative window, t ≥ ln 2 / c₁, where the bound's
+    transient has fallen to half its start.  Before it the margin says little: at t = 0, V
+    equals its bound by construction, and at the first samples both have barely moved.  A
+    run that ends before ln 2 / c₁ (a tiny c₁) is judged over its second half instead, and
+    the detail says so.  Pass: figure ≥ −``ROUNDOFF_RATIO``.  V must stay below its bound
+    before the window too: a violation there (V/bound > 1 + ``ROUNDOFF_RATIO``) makes the
+    figure the margin 1 − V/bound at that sample, so the figure always decides the row.  A
+    run without a sample after t = 0 has no figure (``"n/a"``) and fails.
+
+    The detail gives where the figure occurs, the window, the largest V/bound of the
+    initial window and where, and, with ``region``, the share of samples outside the box
+    over which ε̄ was estimated.
     """
     V = lyapunov_values(law, bound, traj)
     t = traj.time
+    limit = f">= 0 (-{ROUNDOFF_RATIO:g} round-off)"
+    if t.size < 2:
+        return CheckResult(name, False, "n/a", limit, "no sample after t = 0: V(0) equals "
+                           "its bound by construction; run longer")
     # Absolute floor: a channel with V(0) = 0 and c2 = 0 has bound 0; its V is then round-off
     # of the run's scale, which ROUNDOFF_RATIO times the largest V(0) or c2/c1 absorbs.
     scale = max([float(np.max(V[0]))] + [c.c2 / c.c1 for c in bound.channels] + [1e-300])
     atol = ROUNDOFF_RATIO * scale
-    worst, at_t, at_i = -math.inf, 0.0, 0
-    info, info_t, info_i = math.inf, math.nan, 0
+    info, info_t, info_i, info_from, halved = math.inf, math.nan, 0, math.nan, True
+    early, early_t, early_i = -math.inf, math.nan, 0  # largest V/bound before the window
     for i, ch in enumerate(bound.channels):
         floor = ch.c2 / ch.c1
-        b = floor + (V[0, i] - floor) * np.exp(-ch.c1 * t)
-        late = t >= math.log(2.0) / ch.c1
-        if np.any(late):
-            margins = (b[late] + atol - V[late, i]) / (b[late] + atol)
-            j = int(np.argmin(margins))
-            if margins[j] < info:
-                info, info_t, info_i = float(margins[j]), float(t[late][j]), i
-        ratio = V[:, i] / (b + atol)
-        if ratio.size > 1:
-            ratio = ratio[1:]  # at t = 0 the ratio is 1 by construction
-            k = int(np.argmax(ratio)) + 1
-            ratio = np.concatenate([[0.0], ratio])
-        else:
-            k = 0
-        if ratio[k] > worst:
-            worst, at_t, at_i = float(ratio[k]), float(t[k]), i
-    detail = (f"max V/bound = {worst:.6g} (margin {1.0 - worst:.3g}) at t = {at_t:.3f} s, "
-              f"channel {at_i}; c1 = {bound.channels[at_i].c1:.4g} 1/s, "
-              f"c2/c1 = {bound.channels[at_i].c2 / bound.channels[at_i].c1:.4g}")
-    if math.isfinite(info):
-        detail += (f"; informative margin min (bound - V)/bound over t >= ln2/c1 = "
-                   f"{info:.3g} at t = {info_t:.3f} s, channel {info_i}")
+        b = floor + (V[0, i] - floor) * np.exp(-ch.c1 * t) + atol
+        margin = (b - V[:, i]) / b
+        start = math.log(2.0) / ch.c1
+        ch_halved = start <= t[-1]
+        if not ch_halved:
+            start = 0.5 * float(t[-1])
+        late = (t >= start) & (t > 0.0)
+        j = int(np.argmin(np.where(late, margin, np.inf)))
+        if margin[j] < info:
+            info, info_t, info_i = float(margin[j]), float(t[j]), i
+            info_from, halved = start, ch_halved
+        before = (t > 0.0) & ~late
+        if np.any(before):
+            ratio = np.where(before, V[:, i] / b, -np.inf)
+            k = int(np.argmax(ratio))
+            if ratio[k] > early:
+                early, early_t, early_i = float(ratio[k]), float(t[k]), i
+    figure = info
+    where = (f"min (bound - V)/bound over t >= {info_from:.4g} s = {info:.3g} at "
+             f"t = {info_t:.3f} s, channel {info_i}")
+    if halved:
+        where += " (the window starts at ln2/c1, where the bound's transient has halved)"
     else:
-        detail += ("; informative margin: n/a (the run ends before t = ln2/c1, where the "
-                   "bound's transient has halved; run longer)")
+        where += (f" (the run ends before ln2/c1 = "
+                  f"{math.log(2.0) / bound.channels[info_i].c1:.3g} s: its second half)")
+    ch = bound.channels[info_i]
+    detail = f"{where}; c1 = {ch.c1:.4g} 1/s, c2/c1 = {ch.c2 / ch.c1:.4g}"
+    if math.isfinite(early):
+        broken = early > 1.0 + ROUNDOFF_RATIO
+        if broken and 1.0 - early < figure:
+            figure = 1.0 - early
+        detail += (f"; before the window max V/bound = {early:.6g} at t = {early_t:.3f} s, "
+                   f"channel {early_i}" + (" (BROKEN: the figure is 1 - V/bound there)"
+                                           if broken else ""))
     if region is not None:
         pts = np.hstack([traj.states, np.tile(traj.p, (traj.states.shape[0], 1))])
         outside = np.any((pts < region[0]) | (pts > region[1]), axis=1)
         detail += f"; {100.0 * float(np.mean(outside)):.1f} % of samples outside the region"
-    return CheckResult(name, bool(worst <= 1.0 + ROUNDOFF_RATIO), worst,
-                       f"<= 1 (+{ROUNDOFF_RATIO:g} round-off)", detail)
+    return CheckResult(name, bool(figure >= -ROUNDOFF_RATIO), figure, limit, detail)
 
 
 # --------------------------------------------------------------------------------------------

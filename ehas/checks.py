@@ -52,7 +52,9 @@ The checks (names as printed):
     the parameter that sets it (:mod:`ehas.budget`);
 ``lyapunov.constants``, ``lyapunov.trajectory.nominal``, ``lyapunov.trajectory.perturbed``
     c_1, c_2 and the ultimate bound, and V(t) against its bound along runs on the nominal
-    car and on the vertices of the parameter box (:mod:`ehas.design.lyapunov`);
+    car and on the vertices of the parameter box (:mod:`ehas.design.lyapunov`); a
+    trajectory row's figure is the informative margin, min (bound − V)/bound over
+    t ≥ ln 2 / c_1 (PASS: ≥ 0; the perturbed row gives the vertex of the smallest);
 ``sampled_data``
     the law sampled at the controller rate on the car: spectral radius < 1 and a discrete
     Lyapunov function;
@@ -504,9 +506,10 @@ def _lyapunov_checks(dm: DesignModel, config: CheckConfig, settings: CheckSettin
         try:
             _, res = one(v)
         except (DesignError, SimulationError) as exc:
-            res = CheckResult("t", False, math.inf, "", f"{type(exc).__name__}: {exc}")
+            res = CheckResult("t", False, -math.inf, "", f"{type(exc).__name__}: {exc}")
+        # the worst vertex: a failing one first, then the smallest informative margin
         if worst is None or (not res.passed and worst.passed) or (
-                res.passed == worst.passed and float(res.figure) > float(worst.figure)):
+                res.passed == worst.passed and _margin(res) < _margin(worst)):
             worst, worst_v = res, v
     assert worst is not None  # 16 vertices were checked
     label = ", ".join(f"{k} x{f:.2f}" for k, f in worst_v.items())
@@ -514,6 +517,11 @@ def _lyapunov_checks(dm: DesignModel, config: CheckConfig, settings: CheckSettin
                            worst.limit, f"worst of {2 ** len(ranges)} vertices ({label}): "
                            f"{worst.detail}"))
     return out
+
+
+def _margin(row: CheckResult) -> float:
+    """A trajectory row's figure as a number ("n/a", no sample after t = 0: -inf)."""
+    return float(row.figure) if not isinstance(row.figure, str) else -math.inf
 
 
 def _lmi_coordinates(dm: DesignModel) -> tuple[np.ndarray, str]:

@@ -5,7 +5,9 @@ with a closed-form value computed in this file, not with the function under test
   loop is x_{k+1} = x_k + Δt(−Kx_k + d) exactly (RK4 of a constant derivative is exact), so
   e_k = a + (e_0 − a)(1 − KΔt)^k with a = d/K, and with Q_0 = q_0 the constants are
   Q_L = q_0/(2K), c_1 = K, c_2/c_1 = ½Q_L a² (module notes of lyapunov.py; checked by hand in
-  test_lyapunov.py).  Hence the check's figure is max_k e_k²/(a² + (e_0² − a²)e^{−Kt_k}).
+  test_lyapunov.py).  Hence V/bound = e_k²/(a² + (e_0² − a²)e^{−Kt_k}) at every sample,
+  and the check's figure is the informative margin min (1 − V/bound) over t ≥ ln 2 / c_1
+  (or 1 − V/bound where V breaks its bound earlier).
 * LMI margins: (i) ẋ = −(1 − sσ/0.7)x, σ ∈ [−1, 1]: every certificate exists iff s < 0.7;
   (ii) ẍ + cẋ + kx = 0, k ∈ [1 − s, 1 + s]: a common quadratic Lyapunov function of two
   companion matrices exists iff A₁A₂ has no negative real eigenvalue (Shorten & Narendra,
@@ -57,17 +59,32 @@ def _scalar_loop(d: float, e0: float, duration: float):
     return law, bound, traj
 
 
-def _analytic_ratio(d: float, e0: float, t: np.ndarray, floor_factor: float = 1.0
-                    ) -> np.ndarray:
+def _analytic_ratio(d: float, e0: float, t: np.ndarray, floor_factor: float = 1.0,
+                    c1: float = K) -> np.ndarray:
     """V_k / bound_k of the sampled scalar loop, in closed form (module docstring); the
-    bound's floor c_2/c_1 multiplied by ``floor_factor``."""
+    bound's floor c_2/c_1 multiplied by ``floor_factor``, its decay rate ``c1``."""
     a = d / K
     k = np.rint(t / DT)
     e = a + (e0 - a) * (1.0 - K * DT) ** k
     floor = floor_factor * a**2
     # the check's round-off allowance: ROUNDOFF_RATIO times max(V(0), c2/c1)
     atol = ROUNDOFF_RATIO * max(e0**2, floor)
-    return e**2 / (floor + (e0**2 - floor) * np.exp(-K * t) + atol)
+    return e**2 / (floor + (e0**2 - floor) * np.exp(-c1 * t) + atol)
+
+
+def _analytic_figure(d: float, e0: float, t: np.ndarray, floor_factor: float = 1.0,
+                     c1: float = K) -> float:
+    """The check's figure in closed form: min (1 - V/bound) over t >= ln 2 / c1 (the second
+    half of the run when it ends before), or 1 - V/bound where V breaks its bound earlier."""
+    ratio = _analytic_ratio(d, e0, t, floor_factor, c1)
+    start = math.log(2.0) / c1
+    start = start if start <= t[-1] else 0.5 * t[-1]
+    late = (t >= start) & (t > 0)
+    figure = float(np.min(1.0 - ratio[late]))
+    before = (t > 0) & ~late
+    if np.any(before) and np.max(ratio[before]) > 1.0 + ROUNDOFF_RATIO:
+        figure = min(figure, 1.0 - float(np.max(ratio[before])))
+    return figure
 
 
 def _scaled_floor(bound: LyapunovBound, factor: float) -> LyapunovBound:
@@ -81,7 +98,7 @@ def _scaled_floor(bound: LyapunovBound, factor: float) -> LyapunovBound:
 
 
 @pytest.mark.parametrize(("d", "e0"), [(0.3, 1.0), (0.3, 0.0), (-0.2, 0.5)])
-def test_trajectory_figure_equals_the_closed_form_ratio(d: float, e0: float) -> None:
+def test_trajectory_figure_equals_the_closed_form_margin(d: float, e0: float) -> None:
     law, bound, traj = _scalar_loop(d, e0, 2.0)
     QL = Q0 / (2 * K)
     assert bound.c1 == pytest.approx(K, rel=1e-12)
@@ -92,43 +109,62 @@ def test_trajectory_figure_equals_the_closed_form_ratio(d: float, e0: float) -> 
     np.testing.assert_allclose(lyapunov_values(law, bound, traj)[:, 0], 0.5 * QL * e**2,
                                rtol=1e-9, atol=1e-15)
     res = trajectory_check(law, bound, traj)
-    want = float(np.max(_analytic_ratio(d, e0, traj.time)[1:]))
-    # the same numbers by two routes: agreement to round-off
-    assert res.figure == pytest.approx(want, rel=1e-9)
-    assert res.passed and res.figure <= 1.0
+    want = _analytic_figure(d, e0, traj.time)
+    # the same numbers by two routes: agreement to round-off of the figure (a margin in
+    # [0, 1]; its terms are O(1), so 1e-9 absolute)
+    assert res.figure == pytest.approx(want, abs=1e-9)
+    assert res.passed and 0.0 < res.figure < 1.0
+    # the row says what its figure is and where the window starts: ln 2 / K = 0.231 s
+    assert res.limit == f">= 0 (-{ROUNDOFF_RATIO:g} round-off)"
+    assert f"min (bound - V)/bound over t >= {math.log(2.0) / K:.4g} s = " in res.detail
+    assert "ln2/c1, where the bound's transient has halved" in res.detail
+
+
+def test_the_figure_is_not_the_by_construction_first_samples() -> None:
+    # d = 0.3, e0 = 1: at t = 1 ms V/bound = (1 - K dt)^2 e^{K dt}-ish, 1 - 0.3 %: the old
+    # headline; the informative margin over t >= ln2/K is ~100 times larger
+    law, bound, traj = _scalar_loop(0.3, 1.0, 2.0)
+    res = trajectory_check(law, bound, traj)
+    first = 1.0 - float(_analytic_ratio(0.3, 1.0, traj.time)[1])
+    assert 0.0 < first < 0.004
+    assert res.figure > 30 * first
+    early = float(np.max(_analytic_ratio(0.3, 1.0, traj.time)[1:232]))
+    assert f"before the window max V/bound = {early:.6g} at t = 0.001 s" in res.detail
 
 
 @pytest.mark.parametrize("excess", [1.2, 1.5, 1.9])
 def test_trajectory_between_the_bound_and_twice_it_is_a_violation(excess: float) -> None:
     # The floor c_2/c_1 lowered by 1/excess: after the transient V sits at `excess` times the
-    # bound, between 1 and 2.  A comparator loosened by a factor of 2 (V/(2·bound), or a
-    # limit of 2) would pass all three; the check must fail them with the figure in closed
-    # form.
+    # bound, between 1 and 2, a margin between 0 and -1.  A comparator loosened by a factor of
+    # 2 (V/(2·bound), or a limit of -1) would pass all three; the check must fail them with
+    # the figure in closed form.
     d, e0 = 0.3, 1.0
     law, bound, traj = _scalar_loop(d, e0, 6.0)
     low = _scaled_floor(bound, 1.0 / excess)
     res = trajectory_check(law, low, traj)
-    want = float(np.max(_analytic_ratio(d, e0, traj.time, 1.0 / excess)[1:]))
-    assert want == pytest.approx(excess, rel=1e-5)  # 18 time constants: transient gone
-    assert res.figure == pytest.approx(want, rel=1e-9)
+    want = _analytic_figure(d, e0, traj.time, 1.0 / excess)
+    # 18 time constants: what is left of the bound's transient, e^{-18}/(c2/c1) ~ 2e-6
+    assert want == pytest.approx(1.0 - excess, abs=1e-5)
+    assert res.figure == pytest.approx(want, abs=1e-9)
     assert not res.passed
-    assert f"+{ROUNDOFF_RATIO:g}" in res.limit
+    assert f"-{ROUNDOFF_RATIO:g}" in res.limit
 
 
 def test_trajectory_just_above_the_bound_is_a_violation() -> None:
-    # the pass limit is 1 + 1e-9: a trajectory 1e-4 above its bound fails
+    # the pass limit is -1e-9: a trajectory 1e-4 above its bound fails
     d, e0 = 0.3, 1.0
     law, bound, traj = _scalar_loop(d, e0, 6.0)
     res = trajectory_check(law, _scaled_floor(bound, 1.0 / (1.0 + 1e-4)), traj)
-    want = float(np.max(_analytic_ratio(d, e0, traj.time, 1.0 / (1.0 + 1e-4))[1:]))
-    assert res.figure == pytest.approx(want, rel=1e-9)
-    assert not res.passed and 1.0 + 9e-5 < res.figure < 1.0 + 1e-4
+    want = _analytic_figure(d, e0, traj.time, 1.0 / (1.0 + 1e-4))
+    assert res.figure == pytest.approx(want, abs=1e-12)
+    assert not res.passed and -1e-4 < res.figure < -9e-5
 
 
 def test_trajectory_check_uses_the_decay_rate_of_each_channel() -> None:
     # V = ½Q_L e² decays at 2K while the true bound decays at c_1 = K; a c_1 of 3K (floor
     # c_2/c_1 kept) makes the bound fall faster than V, so the ratio grows like e^{Kt}
-    # until the floor: the figure is in closed form and far above 1
+    # until the floor: it is broken from the first samples on, inside the initial window
+    # t < ln2/(3K) too, and the figure is 1 - max V/bound in closed form, below -1
     d, e0 = 0.03, 1.0
     law, bound, traj = _scalar_loop(d, e0, 2.0)
     fast = dataclasses.replace(bound, channels=tuple(
@@ -138,8 +174,31 @@ def test_trajectory_check_uses_the_decay_rate_of_each_channel() -> None:
     kk = np.arange(1, traj.time.size)
     e = a + (e0 - a) * (1.0 - K * DT) ** kk
     b = a**2 + (e0**2 - a**2) * np.exp(-3 * K * traj.time[1:]) + ROUNDOFF_RATIO * e0**2
-    assert res.figure == pytest.approx(float(np.max(e**2 / b)), rel=1e-9)
-    assert not res.passed and res.figure > 2.0
+    assert res.figure == pytest.approx(1.0 - float(np.max(e**2 / b)), abs=1e-9)
+    assert res.figure == pytest.approx(_analytic_figure(d, e0, traj.time, c1=3 * K), abs=1e-9)
+    assert not res.passed and res.figure < -1.0
+
+
+def test_a_run_shorter_than_ln2_over_c1_is_judged_on_its_second_half() -> None:
+    # c_1 1000 times too small (floor kept): ln2/c1 = 231 s, beyond the 2 s run; the bound
+    # then barely moves from V(0), and the margin over the second half is in closed form
+    d, e0 = 0.03, 1.0
+    law, bound, traj = _scalar_loop(d, e0, 2.0)
+    slow = dataclasses.replace(bound, channels=tuple(
+        dataclasses.replace(c, c1=c.c1 / 1000, c2=c.c2 / 1000) for c in bound.channels))
+    res = trajectory_check(law, slow, traj)
+    want = _analytic_figure(d, e0, traj.time, c1=K / 1000)
+    assert res.figure == pytest.approx(want, abs=1e-9) and 0.9 < want < 1.0
+    assert res.passed and "its second half" in res.detail
+    assert f"t >= {0.5 * traj.time[-1]:.4g} s = " in res.detail
+
+
+def test_a_run_without_a_sample_after_zero_has_no_figure() -> None:
+    law, bound, traj = _scalar_loop(0.3, 1.0, 2.0)
+    one = dataclasses.replace(traj, time=traj.time[:1], states=traj.states[:1],
+                              adaptive=traj.adaptive[:1], inputs=traj.inputs[:1])
+    res = trajectory_check(law, bound, one)
+    assert res.figure == "n/a" and not res.passed
 
 
 def test_ultimate_bound_limit_is_compared_with_the_closed_form() -> None:
@@ -317,11 +376,11 @@ def test_trajectory_detail_reports_the_share_outside_the_region() -> None:
     assert 5.0 < share < 95.0
     assert f"; {share:.1f} % of samples outside the region" in res.detail
     assert res.name == "lyapunov.trajectory.x"
-    # the worst ratio is reported at the time where it occurs, in the detail's margin
+    # the figure is reported at the time where it occurs
     ratio = _analytic_ratio(d, e0, traj.time)
-    k = int(np.argmax(ratio[1:])) + 1
-    assert f"at t = {traj.time[k]:.3f} s, channel 0" in res.detail
-    assert f"(margin {1.0 - res.figure:.3g})" in res.detail
+    late = traj.time >= math.log(2.0) / K
+    k = int(np.argmax(np.where(late, ratio, -np.inf)))
+    assert f"= {res.figure:.3g} at t = {traj.time[k]:.3f} s, channel 0" in res.detail
     assert f"c2/c1 = {bound.c2 / bound.c1:.4g}" in res.detail
 
 

@@ -250,7 +250,7 @@ def test_trajectory_check_fails_with_wrong_c1() -> None:
     bad = dataclasses.replace(b, channels=tuple(wrong))
     res = trajectory_check(law, bad, traj)
     assert not res.passed
-    assert res.figure > 1.5
+    assert res.figure < -0.5  # V at more than 1.5 times its bound somewhere
 
 
 def test_robust_law_trajectory_bound_on_perturbed_plant() -> None:

@@ -1,13 +1,13 @@
-"""The informative margin of ``lyapunov.trajectory`` (issue #16): the worst V/bound of a
-passing run sits at the first samples, where V equals its bound by construction; the row
-also reports min (bound - V)/bound over t >= ln 2 / c1, checked here against the closed
-form of a scalar loop (e+ = e + dt (d - K e), V = Q_L e^2 / 2, bound with c1 = K)."""
+"""The figure of ``lyapunov.trajectory`` (issue #16) is the informative margin, min
+(bound - V)/bound over t >= ln 2 / c1: the worst V/bound of a passing run sits at the first
+samples, where V equals its bound by construction.  Checked here against the closed form of
+a scalar loop (e+ = e + dt (d - K e), V = Q_L e^2 / 2, bound with c1 = K): a passing run, a
+wrong c1 that must fail, and a close case."""
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import re
 
 import casadi as ca
 import numpy as np
@@ -37,10 +37,6 @@ def _loop(d: float, e0: float, duration: float):
     return law, bound, simulate_closed_loop(law, plant, [e0], duration, dt=DT)
 
 
-def _informative(detail: str) -> float:
-    return float(re.search(r"t >= ln2/c1 = ([-0-9.e+]+)", detail).group(1))
-
-
 def _closed_form(d: float, e0: float, t: np.ndarray, c1: float, floor_factor: float = 1.0
                  ) -> float:
     a = d / K
@@ -58,10 +54,11 @@ def test_passing_run_margin_is_the_closed_form_and_informative():
     law, bound, traj = _loop(1e-4, 1.0, 3.0)
     res = trajectory_check(law, bound, traj)
     assert res.passed
-    margin = _informative(res.detail)
+    margin = res.figure
     assert margin == pytest.approx(_closed_form(1e-4, 1.0, traj.time, K), rel=1e-3)
     assert margin == pytest.approx(0.5, abs=0.01)  # sampled e: (1 - K dt)^2k vs exp(-2Kt)
-    assert 1.0 - res.figure < 0.01
+    early = float(res.detail.split("before the window max V/bound = ")[1].split()[0])
+    assert 1.0 - early < 0.01
 
 
 def test_wrong_c1_fails_with_a_negative_margin():
@@ -71,7 +68,7 @@ def test_wrong_c1_fails_with_a_negative_margin():
         dataclasses.replace(c, c1=3 * c.c1, c2=3 * c.c2) for c in bound.channels))
     res = trajectory_check(law, fast, traj)
     assert not res.passed
-    assert _informative(res.detail) < -1.0
+    assert res.figure < -1.0
 
 
 def test_close_case_margin_is_small_and_positive():
@@ -81,6 +78,6 @@ def test_close_case_margin_is_small_and_positive():
     res = trajectory_check(law, dataclasses.replace(bound, channels=chans, c2=1.01 * bound.c2),
                            traj)
     assert res.passed
-    margin = _informative(res.detail)
+    margin = res.figure
     assert margin == pytest.approx(_closed_form(0.3, 1.0, traj.time, K, 1.01), rel=1e-3)
     assert 0.0 < margin < 0.02
