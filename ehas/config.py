@@ -42,6 +42,7 @@ from ehas.errors import ParameterError
 from ehas.models.params import DEFAULT_PRESET, SuspensionParams, load_preset, params_from_mapping
 from ehas.registry import check_scenario, parse_controller
 from ehas.solvers.integrate import SimulationSettings
+from ehas.validation import in_range, integer_in_range, positive, shown
 
 __all__ = ["StudyConfig", "CheckSettings", "Configuration", "COMPARED", "OUTPUT_SETS",
            "MAX_CONTROL_ORDER", "MAX_HORIZON", "MAX_INTEGER", "SPEED_RANGE_KMH",
@@ -85,52 +86,33 @@ OUTPUT_SETS: Mapping[str, tuple[str, ...]] = {
 # --------------------------------------------------------------------------------------------
 
 
-def _show(value: object) -> str:
-    """A value as the file wrote it (TOML booleans are lower case)."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    return repr(value)
-
-
-def _number(name: str, value: object, low: float, high: float, unit: str = "") -> float:
-    """A finite real in (low, high]; booleans and strings are refused."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ParameterError(f"{name} = {_show(value)}: allowed: a number in ({low:g}, {high:g}]"
-                             f"{' ' + unit if unit else ''}")
-    if isinstance(value, int) and abs(value) > MAX_INTEGER:
-        raise ParameterError(f"{name}: an integer of {len(str(abs(value)))} digits; allowed: "
-                             f"a number in ({low:g}, {high:g}]{' ' + unit if unit else ''}")
-    v = float(value)
-    if not (math.isfinite(v) and low < v <= high):
-        raise ParameterError(f"{name} = {value!r}: allowed: {low:g} < {name.split('.')[-1]} "
-                             f"<= {high:g}{' ' + unit if unit else ''}")
-    return v
-
-
-def _integer(name: str, value: object, low: int, high: int) -> int:
-    """An integer in [low, high]; booleans, floats and strings are refused."""
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ParameterError(f"{name} = {_show(value)}: allowed: an integer in [{low}, {high}]")
-    if not low <= value <= high:
-        digits = len(str(abs(value)))
-        shown = value if abs(value) <= MAX_INTEGER else f"an integer of {digits} digits"
-        raise ParameterError(f"{name} = {shown}: allowed: an integer in [{low}, {high}]")
-    return int(value)
+def _checked(check: Any, owner: str, name: str, value: Any, *args: Any, source: str = "",
+             **kwargs: Any) -> Any:
+    """``check(owner, name, value, *args, **kwargs)``, an :mod:`ehas.validation` check,
+    whose message shows a boolean as the TOML file wrote it (``true``) and starts with
+    ``source: `` when given."""
+    try:
+        return check(owner, name, value, *args, **kwargs)
+    except ParameterError as exc:
+        text = str(exc)
+        if isinstance(value, bool):
+            text = text.replace(f"= {value!r} (", f"= {str(value).lower()} (", 1)
+        raise ParameterError(f"{source}: {text}" if source else text) from None
 
 
 def check_speed(value: object, name: str = "speed_kmh") -> float:
-    """A vehicle speed [km/h] in :data:`SPEED_RANGE_KMH`."""
-    return _number(name, value, *SPEED_RANGE_KMH, unit="km/h")
+    """A vehicle speed [km/h] in :data:`SPEED_RANGE_KMH` (booleans and strings refused)."""
+    return _checked(in_range, "", name, value, *SPEED_RANGE_KMH, low_open=True, unit="km/h")
 
 
 def check_duration(value: object, name: str = "duration") -> float:
-    """A run length [s] in :data:`DURATION_RANGE`."""
-    return _number(name, value, *DURATION_RANGE, unit="s")
+    """A run length [s] in :data:`DURATION_RANGE` (booleans and strings refused)."""
+    return _checked(in_range, "", name, value, *DURATION_RANGE, low_open=True, unit="s")
 
 
 def check_seed(value: object, name: str = "seed") -> int:
     """A seed of ``numpy.random.default_rng``: an integer in [0, 2**63 - 1]."""
-    return _integer(name, value, 0, _SEED_MAX)
+    return _checked(integer_in_range, "", name, value, 0, _SEED_MAX)
 
 
 def _names(name: str, value: object, kind: str) -> tuple[str, ...]:
@@ -204,15 +186,18 @@ class StudyConfig:
         for i, name in enumerate(self.scenarios):
             check_scenario(name, field=f"study.scenarios[{i}]")
         check_seed(self.seed, "study.seed")
-        _number("study.plant_dt", self.plant_dt, 1e-7, 2e-3, "s")
-        _number("study.control_dt", self.control_dt, 1e-7, 1.0, "s")
+        _checked(in_range, "study", "plant_dt", self.plant_dt, 1e-7, 2e-3, low_open=True,
+                 unit="s")
+        _checked(in_range, "study", "control_dt", self.control_dt, 1e-7, 1.0, low_open=True,
+                 unit="s")
         if self.force_loop not in ("auto", "fopid", "pi"):
             raise ParameterError(f"study.force_loop = {self.force_loop!r}; allowed: 'auto', "
                                  "'fopid', 'pi'")
         SimulationSettings(plant_dt=self.plant_dt, control_dt=self.control_dt,
                            compile=self.compile)
-        _integer("study.processes", self.processes, 1, 256)
-        _number("study.memory_budget_mb", self.memory_budget_mb, 0.0, 1e9, "MiB")
+        _checked(integer_in_range, "study", "processes", self.processes, 1, 256)
+        _checked(in_range, "study", "memory_budget_mb", self.memory_budget_mb, 0.0, 1e9,
+                 low_open=True, unit="MiB")
 
     @property
     def simulation(self) -> SimulationSettings:
@@ -285,40 +270,29 @@ class CheckSettings:
     """Random states of the generated-C comparison."""
 
     def __post_init__(self) -> None:
+        owner = "CheckSettings"
         for name in ("n_samples", "codegen_samples", "lmi_interior_samples"):
-            _integer(f"CheckSettings.{name}", getattr(self, name), 1, 10 ** 7)
+            _checked(integer_in_range, owner, name, getattr(self, name), 1, 10 ** 7)
         check_seed(self.seed, "CheckSettings.seed")
-        for name, n in (("region_half_widths", 18), ("trajectory_x0", 3),
-                        ("trajectory_road", 4), ("ranges", 4)):
+        for name, n, low, high in (("region_half_widths", 18, 0.0, math.inf),
+                                   ("trajectory_x0", 3, -math.inf, math.inf),
+                                   ("trajectory_road", 4, -math.inf, math.inf),
+                                   ("ranges", 4, 0.0, 1.0)):
             value = getattr(self, name)
-            if isinstance(value, str) or not isinstance(value, Sequence) or len(value) != n \
-                    or not all(isinstance(v, int | float) and not isinstance(v, bool)
-                               and math.isfinite(v) for v in value):
-                raise ParameterError(f"CheckSettings.{name}: got {value!r}; allowed: {n} "
-                                     "finite numbers")
-            object.__setattr__(self, name, tuple(float(v) for v in value))
-        if not all(v >= 0 for v in self.region_half_widths):
-            raise ParameterError(f"CheckSettings.region_half_widths: got "
-                                 f"{self.region_half_widths!r}; allowed: 18 numbers >= 0")
-        if not all(0 < v < 1 for v in self.ranges):
-            raise ParameterError(f"CheckSettings.ranges: got {self.ranges!r}; allowed: four "
-                                 "relative half-ranges in (0, 1)")
+            if isinstance(value, str) or not isinstance(value, Sequence) or len(value) != n:
+                raise ParameterError(f"{owner}.{name} = {shown(value)}: allowed {n} numbers")
+            # ranges are relative half-ranges in (0, 1); half-widths are >= 0
+            open_ends = name == "ranges"
+            object.__setattr__(self, name, tuple(
+                _checked(in_range, owner, f"{name}[{i}]", v, low, high, low_open=open_ends,
+                         high_open=open_ends) for i, v in enumerate(value)))
         for name in ("force_half_width", "trajectory_duration", "lmi_s_max", "lmi_tol",
                      "cond_limit", "stroke_limit", "tyre_rms_limit", "bump_tyre_factor"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v)
-                                           and v > 0):
-                raise ParameterError(f"CheckSettings.{name}: got {v!r}; allowed: a finite "
-                                     "number > 0")
+            _checked(positive, owner, name, getattr(self, name))
         check_duration(self.trajectory_duration, "CheckSettings.trajectory_duration")
-        if self.lmi_s_max * max(self.ranges) >= 1.0:
-            raise ParameterError(f"CheckSettings.lmi_s_max: got {self.lmi_s_max!r}; allowed: "
-                                 f"< {1.0 / max(self.ranges):.4g} so that every factor stays "
-                                 "> 0")
-        if isinstance(self.min_damping, bool) or not (
-                isinstance(self.min_damping, int | float) and 0.0 <= self.min_damping <= 1.0):
-            raise ParameterError(f"CheckSettings.min_damping: got {self.min_damping!r}; "
-                                 "allowed: in [0, 1]")
+        _checked(in_range, owner, "lmi_s_max", self.lmi_s_max, 0.0, 1.0 / max(self.ranges),
+                 low_open=True, high_open=True)  # every factor 1 - s r of the box stays > 0
+        _checked(in_range, owner, "min_damping", self.min_damping, 0.0, 1.0)
 
     @classmethod
     def quick(cls, **changes: Any) -> CheckSettings:
@@ -472,11 +446,12 @@ def design_from_table(table: Mapping[str, Any], *, source: str = "[design]"
         kwargs.update(horizon=paper.horizon, control_order=paper.control_order,
                       output_weights=paper.output_weights, input_weight=paper.input_weight)
     if "horizon" in table:
-        kwargs["horizon"] = _number(f"{source}: design.horizon", table["horizon"], 0.0,
-                                    MAX_HORIZON, "s")
+        kwargs["horizon"] = _checked(in_range, "design", "horizon", table["horizon"], 0.0,
+                                     MAX_HORIZON, low_open=True, unit="s", source=source)
     if "control_order" in table:
-        kwargs["control_order"] = _integer(f"{source}: design.control_order",
-                                           table["control_order"], 0, MAX_CONTROL_ORDER)
+        kwargs["control_order"] = _checked(integer_in_range, "design", "control_order",
+                                           table["control_order"], 0, MAX_CONTROL_ORDER,
+                                           source=source)
     if "input_weight" in table:
         w = table["input_weight"]
         if isinstance(w, bool) or not isinstance(w, int | float):

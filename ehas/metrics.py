@@ -25,6 +25,7 @@ import numpy as np
 from scipy import signal as _sig
 
 from ehas.errors import ParameterError
+from ehas.validation import shown
 
 __all__ = [
     "METRIC_NAMES",
@@ -242,11 +243,11 @@ def _check_fs(fs: float, name: str) -> float:
     try:
         value = float(fs)
     except (TypeError, ValueError):
-        raise ParameterError(f"fs: got {fs!r}; must be a real number in Hz") from None
+        raise ParameterError(f"fs: got {shown(fs)}; must be a real number in Hz") from None
     fs_min = MIN_FS_FACTOR * prm.f2
     if not np.isfinite(value) or value < fs_min:
         raise ParameterError(
-            f"fs: got {fs!r} Hz; the {name} band limit f2 = {prm.f2:g} Hz needs a finite "
+            f"fs: got {shown(fs)} Hz; the {name} band limit f2 = {prm.f2:g} Hz needs a finite "
             f"fs >= {MIN_FS_FACTOR:g}*f2 = {fs_min:g} Hz"
         )
     return value
@@ -320,7 +321,7 @@ def _as_signal(x: object, what: str) -> np.ndarray:
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         raise ParameterError(
-            f"{what}: got non-finite value {arr[i]!r} at index {i}; all samples must be finite"
+            f"{what}: got non-finite value {shown(arr[i])} at index {i}; all samples must be finite"
         )
     return arr
 
@@ -457,9 +458,10 @@ def vdv(signal: np.ndarray, fs: float, name: str | None = None) -> float:
         try:
             fs_value = float(fs)
         except (TypeError, ValueError):
-            raise ParameterError(f"fs: got {fs!r}; must be a positive real number in Hz") from None
+            raise ParameterError(f"fs: got {shown(fs)}; must be a positive real number in "
+                                 "Hz") from None
         if not np.isfinite(fs_value) or fs_value <= 0.0:
-            raise ParameterError(f"fs: got {fs!r} Hz; must be finite and > 0")
+            raise ParameterError(f"fs: got {shown(fs)} Hz; must be finite and > 0")
         a = _as_signal(signal, "signal")
     else:
         fs_value = _check_fs(fs, name)
@@ -506,9 +508,9 @@ def comfort_band(a_w: float) -> str:
     try:
         value = float(a_w)
     except (TypeError, ValueError):
-        raise ParameterError(f"a_w: got {a_w!r}; must be a real number in m/s²") from None
+        raise ParameterError(f"a_w: got {shown(a_w)}; must be a real number in m/s²") from None
     if not np.isfinite(value) or value < 0.0:
-        raise ParameterError(f"a_w: got {a_w!r} m/s²; must be finite and >= 0")
+        raise ParameterError(f"a_w: got {shown(a_w)} m/s²; must be finite and >= 0")
     labels = [label for lo, hi, label in _COMFORT_BANDS if lo <= value < hi]
     return " / ".join(labels)
 
@@ -525,7 +527,7 @@ def _as_matrix(x: object, what: str, n: int, m: int) -> np.ndarray:
     if bad.any():
         i, j = (int(v) for v in np.argwhere(bad)[0])
         raise ParameterError(
-            f"{what}: got non-finite value {arr[i, j]!r} at [{i}, {j}]; all entries must be "
+            f"{what}: got non-finite value {shown(arr[i, j])} at [{i}, {j}]; all entries must be "
             "finite"
         )
     return arr
@@ -545,15 +547,15 @@ def _sampling_rate(time: object) -> tuple[np.ndarray, float]:
     if np.any(dt <= 0.0):
         i = int(np.flatnonzero(dt <= 0.0)[0])
         raise ParameterError(
-            f"time: got a non-increasing step {dt[i]!r} s at index {i}; must be strictly "
+            f"time: got a non-increasing step {shown(dt[i])} s at index {i}; must be strictly "
             "increasing"
         )
     mean_dt = (t[-1] - t[0]) / (t.size - 1)
     spread = float(np.max(np.abs(dt - mean_dt)))
     if spread > _UNIFORM_RTOL * mean_dt:
         raise ParameterError(
-            f"time: step deviates by {spread!r} s from the mean step {mean_dt!r} s; must be "
-            f"uniform to {_UNIFORM_RTOL:g} relative"
+            f"time: step deviates by {shown(spread)} s from the mean step {shown(mean_dt)} s; "
+            f"must be uniform to {_UNIFORM_RTOL:g} relative"
         )
     return t, 1.0 / mean_dt
 
@@ -634,12 +636,12 @@ def ride_metrics(
     if np.any(static <= 0.0):
         j = int(np.flatnonzero(static <= 0.0)[0])
         raise ParameterError(
-            f"static_tyre_loads: got {static[j]!r} N at corner {j + 1}; each must be > 0"
+            f"static_tyre_loads: got {shown(static[j])} N at corner {j + 1}; each must be > 0"
         )
     force = _as_matrix(forces, "forces", n, 4)
     if fs < MIN_FS_FACTOR * weighting_parameters("Wk").f2:
         raise ParameterError(
-            f"time: sampling rate 1/dt = {fs!r} Hz; iso2631_awz needs >= "
+            f"time: sampling rate 1/dt = {shown(fs)} Hz; iso2631_awz needs >= "
             f"{MIN_FS_FACTOR * weighting_parameters('Wk').f2:g} Hz"
         )
 
@@ -652,7 +654,7 @@ def ride_metrics(
         if np.any(st < 0.0):
             i = int(np.flatnonzero(st < 0.0)[0])
             raise ParameterError(
-                f"step_times: got {st[i]!r} s at index {i}; wall times must be >= 0"
+                f"step_times: got {shown(st[i])} s at index {i}; wall times must be >= 0"
             )
         step_median = float(np.median(st))
 
@@ -705,10 +707,10 @@ def percent_change(value: float, reference: float) -> float:
             f = float(v)
         except (TypeError, ValueError):
             raise ParameterError(
-                f"percent_change {label}: got {v!r}; must be a finite real number"
+                f"percent_change {label}: got {shown(v)}; must be a finite real number"
             ) from None
         if not np.isfinite(f):
-            raise ParameterError(f"percent_change {label}: got {v!r}; must be finite")
+            raise ParameterError(f"percent_change {label}: got {shown(v)}; must be finite")
         vals.append(f)
     if vals[1] == 0.0:
         raise ParameterError(

@@ -38,14 +38,14 @@ from dataclasses import dataclass
 from typing import Any
 
 from ehas.builtins import BUILTIN_CONTROLLERS, BUILTIN_SCENARIOS
-from ehas.errors import ParameterError
+from ehas.errors import EhasError, ParameterError
 from ehas.models.params import SuspensionParams
 from ehas.models.road import RoadProfile
 
 __all__ = ["Registry", "ControllerName", "CONTROLLERS", "SCENARIOS", "register_controller",
            "register_scenario", "controller_names", "scenario_names", "parse_controller",
            "controller_builder", "scenario_builder", "check_scenario", "build_road",
-           "is_reference", "resolve_reference", "is_builtin"]
+           "is_reference", "resolve_reference", "is_builtin", "call_user_builder"]
 
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]*$")
 _REFERENCE = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_][\w.]*$")
@@ -222,6 +222,23 @@ def scenario_builder(name: str, *, field: str = "scenario") -> Callable[..., Roa
     return SCENARIOS.builder(name, field=field)
 
 
+def call_user_builder(name: str, field: str, builder: Callable[..., Any], *args: Any,
+                      **kwargs: Any) -> Any:
+    """``builder(*args, **kwargs)``; when ``name`` is a ``package.module:callable``
+    reference, an exception of the user's code (other than an :class:`~ehas.errors.EhasError`)
+    becomes a ParameterError naming ``field``, the reference and the exception (a built-in
+    builder's exception is a bug of ehas and propagates)."""
+    if not is_reference(name.rpartition("@")[0] if "@" in name else name):
+        return builder(*args, **kwargs)
+    try:
+        return builder(*args, **kwargs)
+    except EhasError:
+        raise
+    except Exception as exc:
+        raise ParameterError(f"{field} = {name!r}: its builder raised {type(exc).__name__}: "
+                             f"{exc}") from exc
+
+
 def check_scenario(name: str, *, field: str = "scenario") -> None:
     """Raise ParameterError unless ``name`` is a registered scenario or a reference."""
     scenario_builder(name, field=field)
@@ -231,7 +248,8 @@ def build_road(name: str, params: SuspensionParams, *, speed_kmh: float, duratio
                seed: int = 0, dt: float = 1e-4, field: str = "scenario") -> RoadProfile:
     """The road of scenario ``name`` at the four wheels, checked to be a RoadProfile."""
     builder = scenario_builder(name, field=field)
-    road = builder(params, speed_kmh=speed_kmh, duration=duration, seed=seed, dt=dt)
+    road = call_user_builder(name, field, builder, params, speed_kmh=speed_kmh,
+                             duration=duration, seed=seed, dt=dt)
     if not isinstance(road, RoadProfile):
         raise ParameterError(f"{field} = {name!r}: its builder returned a "
                              f"{type(road).__name__}; allowed: a RoadProfile "

@@ -206,7 +206,10 @@ def resolve_controller(controller: ControllerSpec, config: StudyConfig, *,
                              "builder (config, plant) -> controller, or a controller object")
     the_plant = _plant_for(config, plant, ideal)
     if obj is None:
-        obj = builder(config, the_plant)  # type: ignore[misc]
+        if isinstance(controller, str):  # a reference's exceptions become typed errors
+            obj = registry.call_user_builder(controller, field, builder, config, the_plant)
+        else:
+            obj = builder(config, the_plant)  # type: ignore[misc]
         if not _is_controller(obj):
             raise ParameterError(f"{field} = {label!r}: its builder returned a "
                                  f"{type(obj).__name__}; allowed: a Block (ehas.solvers.block) "

@@ -36,24 +36,34 @@ __all__ = [
     "non_negative",
     "in_range",
     "integer_at_least",
+    "integer_in_range",
+    "shown",
     "bounded",
     "check_field",
     "validate_fields",
 ]
 
 _INF = math.inf
+_LONGEST_SHOWN_INTEGER = 30
+"""Digits of the longest integer a message prints whole (a 300-digit TOML integer is
+described by its length)."""
 
 
 def _label(owner: str, name: str) -> str:
     return f"{owner}.{name}" if owner else name
 
 
-def _shown(value: Any) -> str:
-    """The received value as a user reads it: ``-1.0``, not ``np.float64(-1.0)``."""
+def shown(value: Any) -> str:
+    """The value as a user reads it in a message: ``-1.0``, not ``np.float64(-1.0)``; an
+    integer of more than 30 digits as ``an integer of N digits``."""
     if isinstance(value, np.ndarray) and value.ndim == 0:
         value = value.item()
     if isinstance(value, np.generic):
         value = value.item()
+    if isinstance(value, int) and not isinstance(value, bool):
+        digits = len(str(abs(value)))
+        if digits > _LONGEST_SHOWN_INTEGER:
+            return f"an integer of {digits} digits"
     return repr(value)
 
 
@@ -71,12 +81,12 @@ def _is_number(value: Any) -> bool:
 
 
 def _fail(owner: str, name: str, value: Any, allowed: str, unit: str = "") -> ParameterError:
-    shown = _shown(value)
+    text = shown(value)
     if _is_number(value):
-        shown += _suffix(unit)
+        text += _suffix(unit)
     else:
-        shown += f" (of type {type(value).__name__})"
-    return ParameterError(f"{_label(owner, name)} = {shown}: allowed {allowed}")
+        text += f" (of type {type(value).__name__})"
+    return ParameterError(f"{_label(owner, name)} = {text}: allowed {allowed}")
 
 
 def real(owner: str, name: str, value: Any, *, unit: str = "") -> float:
@@ -125,7 +135,10 @@ def in_range(owner: str, name: str, value: Any, low: float = -_INF, high: float 
     base = _range_text(name, low, high, low_open, high_open, unit)
     if not _is_number(value):
         raise _fail(owner, name, value, base, unit)
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:  # an integer beyond the floats' range
+        raise _fail(owner, name, value, base, unit) from None
     below = v < low or (low_open and v == low)
     above = v > high or (high_open and v == high)
     if not math.isfinite(v) or below or above:
@@ -158,10 +171,27 @@ def integer_at_least(owner: str, name: str, value: Any, low: int) -> int:
     """
     allowed = f"an integer >= {low}"
     if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
-        raise ParameterError(f"{_label(owner, name)} = {_shown(value)} (of type "
+        raise ParameterError(f"{_label(owner, name)} = {shown(value)} (of type "
                              f"{type(value).__name__}): allowed {allowed}")
     if int(value) < low:
-        raise ParameterError(f"{_label(owner, name)} = {_shown(value)}: allowed {allowed}")
+        raise ParameterError(f"{_label(owner, name)} = {shown(value)}: allowed {allowed}")
+    return int(value)
+
+
+def integer_in_range(owner: str, name: str, value: Any, low: int, high: int) -> int:
+    """``value`` as an ``int`` in [``low``, ``high``]; bools, floats and strings are refused.
+
+    Raises
+    ------
+    ParameterError
+        If ``value`` is not an integer or lies outside the interval.
+    """
+    allowed = f"an integer in [{low}, {high}]"
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
+        raise ParameterError(f"{_label(owner, name)} = {shown(value)} (of type "
+                             f"{type(value).__name__}): allowed {allowed}")
+    if not low <= int(value) <= high:
+        raise ParameterError(f"{_label(owner, name)} = {shown(value)}: allowed {allowed}")
     return int(value)
 
 
@@ -210,6 +240,6 @@ def validate_fields(instance: Any) -> None:
             checked = tuple(check_field(owner, f"{f.name}[{i}]", v, meta)
                             for i, v in enumerate(value))
         else:
-            raise ParameterError(f"{_label(owner, f.name)} = {_shown(value)}: allowed {length} "
+            raise ParameterError(f"{_label(owner, f.name)} = {shown(value)}: allowed {length} "
                                  f"numbers{_suffix(meta.get('unit', ''))}")
         object.__setattr__(instance, f.name, checked)

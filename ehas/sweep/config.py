@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ehas.config import check_seed
 from ehas.errors import ParameterError
 from ehas.studies import (
     StudyConfig,
@@ -44,8 +45,15 @@ from ehas.studies import (
 )
 from ehas.sweep.space import ParameterBox
 from ehas.sweep.tuning import TUNING_RANGES, family_of
+from ehas.validation import integer_in_range
 
-__all__ = ["SweepSettings", "ParetoSettings", "load_sweep_config"]
+__all__ = ["SweepSettings", "ParetoSettings", "load_sweep_config", "MAX_SWEEP_SIZE"]
+
+MAX_SWEEP_SIZE = 100_000
+"""Largest number of parameter samples (``--samples``) or tuning points per family
+(``--points``): each is one closed-loop run per controller (and road seed), so 1e5 is
+already days of work on a workstation; a larger count is refused before any task (it
+would exhaust memory while the tasks are listed)."""
 
 
 def _names(value: Any, key: str) -> tuple[str, ...]:
@@ -70,12 +78,9 @@ class SweepSettings:
     """Scenarios."""
 
     def __post_init__(self) -> None:
-        if isinstance(self.samples, bool) or not isinstance(self.samples, int) \
-                or self.samples < 1:
-            raise ParameterError(f"sweep.samples = {self.samples!r}; allowed: an integer >= 1")
-        for seed in self.road_seeds:
-            if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-                raise ParameterError(f"sweep.road_seeds: {seed!r}; allowed: integers >= 0")
+        integer_in_range("sweep", "samples", self.samples, 1, MAX_SWEEP_SIZE)
+        for i, seed in enumerate(self.road_seeds):
+            check_seed(seed, f"sweep.road_seeds[{i}]")
         if not self.road_seeds:
             raise ParameterError("sweep.road_seeds is empty; allowed: at least one seed")
         for name in self.controllers:
@@ -102,9 +107,7 @@ class ParetoSettings:
     """Family -> knob -> (low, high), > 0."""
 
     def __post_init__(self) -> None:
-        if isinstance(self.points, bool) or not isinstance(self.points, int) \
-                or self.points < 1:
-            raise ParameterError(f"pareto.points = {self.points!r}; allowed: an integer >= 1")
+        integer_in_range("pareto", "points", self.points, 1, MAX_SWEEP_SIZE)
         check_scenario(self.scenario)
         for family, knobs in self.ranges.items():
             if family not in TUNING_RANGES:

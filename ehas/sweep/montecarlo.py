@@ -29,7 +29,8 @@ import numpy as np
 from scipy.stats import spearmanr
 
 from ehas.checks import CheckSettings, constraint_results
-from ehas.studies import StudyConfig
+from ehas.solvers.atomic import check_output_dir
+from ehas.studies import StudyConfig, preflight
 from ehas.sweep.config import SweepSettings
 from ehas.sweep.engine import SweepStats, run_tasks
 from ehas.sweep.space import apply_deviations
@@ -266,8 +267,11 @@ def run_montecarlo(study: StudyConfig, settings: SweepSettings, out_dir: str | P
     the figures to ``out_dir``; return the summary."""
     from ehas import report
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    # every refusal before the first task: the folder, then each scenario's run (speed,
+    # duration, memory, a road that is not flat)
+    out = check_output_dir(out_dir, option="--out")
+    for scenario in settings.scenarios:
+        preflight(study, scenario)
     store = RecordStore(out / STORE_NAME)
     tasks = montecarlo_tasks(study, settings)
     stats = run_tasks(tasks, store, scheduler=scheduler, workers=workers, progress=progress,

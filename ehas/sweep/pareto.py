@@ -26,7 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from ehas.studies import StudyConfig
+from ehas.solvers.atomic import check_output_dir
+from ehas.studies import StudyConfig, preflight
 from ehas.sweep.config import ParetoSettings
 from ehas.sweep.engine import run_tasks
 from ehas.sweep.space import sample_unit, scale_unit
@@ -182,8 +183,11 @@ def run_pareto(study: StudyConfig, settings: ParetoSettings, controllers: Sequen
     from ehas import report
     from ehas.sweep.montecarlo import _json_ready
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    # every refusal before the first task: the folder, then each scenario's run (speed,
+    # duration, memory, a road that is not flat)
+    out = check_output_dir(out_dir, option="--out")
+    for scenario in (settings.scenario,):
+        preflight(study, scenario)
     store = RecordStore(out / STORE_NAME)
     tasks = pareto_tasks(study, settings, controllers)
     stats = run_tasks(tasks, store, scheduler=scheduler, workers=workers, progress=progress,
