@@ -164,19 +164,68 @@ def test_default_design_checks_pass(default_results: list[CheckResult]) -> None:
     assert res["codegen"].figure <= 1e-12
 
 
-def test_default_internal_dynamics_figures_match_closed_loop_modes(
-        default_results: list[CheckResult]) -> None:
-    from ehas.design.fullcar.rmpc import closed_loop_modes
-    from ehas.design.fullcar.rmpc_paper import PaperRMPCController
+def _sampled_modes_by_integration(block, vehicle, dt: float) -> tuple[float, int]:
+    """Worst damping ratio of the sampled closed loop of a force law on the ideal-force car,
+    by a route that shares no analysis code with the check: the law evaluated by its own
+    CasADi function, the car's equations integrated over one tick by scipy's DOP853
+    (rtol 1e-11) with the force held, the tick's Jacobian by central differences, the
+    z-plane eigenvalues mapped by log(z)/dt.  The check linearises by CasADi and
+    discretises by a matrix exponential (ZOH) instead.  Returns (worst zeta, size)."""
+    from scipy.integrate import solve_ivp
 
-    params = load_preset("seed")
+    from ehas.design.fullcar.rmpc import _as_controller
+    from ehas.solvers.integrate import controller_law
+
+    car = FullCar(vehicle)
+    f = car.dynamics()
+    law = controller_law(_as_controller(block, car.n_states))
+    n_c, n_x = block.n_states, car.n_states
+    c0 = np.asarray(block.initial_state(), float).reshape(-1)
+    q0 = np.zeros(4)
+
+    def tick(z: np.ndarray) -> np.ndarray:
+        c, x = z[:n_c], z[n_c:]
+        c_next, u = (np.asarray(v, float).reshape(-1) for v in law(c, x, q0))
+        sol = solve_ivp(lambda _t, y: np.asarray(f(y, u, q0), float).reshape(-1),
+                        (0.0, dt), x, method="DOP853", rtol=1e-11, atol=1e-14)
+        return np.concatenate([c_next, sol.y[:, -1]])
+
+    z0 = np.concatenate([c0, np.zeros(n_x)])
+    n = z0.size
+    jac = np.empty((n, n))
+    for i in range(n):
+        h = 1e-6 * max(1.0, abs(z0[i]))
+        e = np.zeros(n)
+        e[i] = h
+        jac[:, i] = (tick(z0 + e) - tick(z0 - e)) / (2.0 * h)
+    zs = np.linalg.eigvals(jac).astype(complex)
+    lam = (np.log(np.abs(zs)) + 1j * np.angle(zs)) / dt
+    tiny = np.abs(lam) <= 1e-12 * max(1.0, float(np.max(np.abs(lam))))  # an integrator
+    zeta = np.where(tiny, 0.0, -lam.real / np.where(tiny, 1.0, np.abs(lam)))
+    return float(np.min(zeta)), n
+
+
+def test_default_internal_dynamics_figure_by_a_second_route(
+        default_results: list[CheckResult]) -> None:
+    # the default design's law, built as the runner builds it; its modes by integration and
+    # finite differences (above) instead of the check's CasADi Jacobians and matrix
+    # exponential
+    from ehas.checks import build_design
+
+    cfg = load_check_config(None)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        ctrl = PaperRMPCController(params, robust=False, check_modes=False)
-    modes = closed_loop_modes(ctrl.nominal_block(), FullCar(params.vehicle), warn=False)
-    # the same linearisation computed independently of the runner
-    assert _by_name(default_results)["internal_dynamics"].figure == pytest.approx(
-        modes.worst_damping, rel=1e-12)
+        dm = build_design(cfg, CheckSettings.quick())
+    block = dm.controller.nominal_block() if dm.extended else dm.fullcar.law.block(
+        cfg.study.control_dt, saturated=False)
+    assert block.n_states > 0  # a law with state: the figure is the sampled loop's alone
+    worst, n = _sampled_modes_by_integration(block, cfg.params.vehicle, cfg.study.control_dt)
+    figure = _by_name(default_results)["internal_dynamics"].figure
+    assert n == 14 + block.n_states
+    # the loop is linear at rest, so central differences are exact up to round-off, and
+    # DOP853 at rtol 1e-11 is within ~1e-11 of the exponential: measured 5e-15 apart;
+    # 1e-8 absolute leaves room for another machine's round-off
+    assert figure == pytest.approx(worst, abs=1e-8)
 
 
 def test_default_lmi_figure_is_consistent_with_vertex_stability(
