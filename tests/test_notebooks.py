@@ -13,8 +13,10 @@ import re
 from pathlib import Path
 
 import nbformat
+import numpy as np
 import pytest
 from nbclient import NotebookClient
+from scipy.integrate import trapezoid
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = ROOT / "notebooks"
@@ -84,6 +86,42 @@ def test_notebook_02_fopid_actuator(monkeypatch: pytest.MonkeyPatch) -> None:
         assert re.search(pattern, conclusion).group(1) == word, pattern
 
 
+def _stationary_rms_by_spectrum(params, gain: np.ndarray, road_class: str,
+                                speed: float) -> float:
+    """RMS heave acceleration [m/s^2] of the linear car under U = -K x on an ISO road, by
+    frequency: each track's height is an Ornstein-Uhlenbeck process of two-sided PSD
+    b^2/(w^2 + a^2) (ehas.models.road.ou_coefficients), the rear wheel sees it e^{-jw tau}
+    later, the left and right tracks are independent, and
+    var = (1/pi) int_0^inf sum_tracks |H(jw)|^2 S_q(w) dw, H = c (jwI - A)^-1 e + d."""
+    from ehas.models.road import ISO8608_CLASSES, ou_coefficients
+    from ehas.models.vehicle import FullCar
+
+    car = FullCar(params.vehicle)
+    lin = car.linear()
+    a_cl = lin.A - lin.B @ gain
+    c_z, d_zu, d_zq = car.linear_performance()
+    c = (c_z - d_zu @ gain)[0]
+    d = d_zq[0]
+    a_ou, b_ou = ou_coefficients(ISO8608_CLASSES[road_class], speed)
+    tau = params.vehicle.wheelbase / speed
+    lam, vecs = np.linalg.eig(a_cl)
+    left = c @ vecs
+    right = np.linalg.solve(vecs, lin.E)  # modal road inputs, columns FL, FR, RL, RR
+    # 0 .. 4000 rad/s in steps of 0.02 rad/s (the modes lie below 600 rad/s, the narrowest
+    # is ~10 rad/s wide; the integrand falls as w^-4 beyond), in chunks to bound memory
+    w = np.linspace(0.0, 4000.0, 200_001)
+    total = np.zeros_like(w)
+    for k in range(0, w.size, 20_000):
+        jw = 1j * w[k:k + 20_000, None]
+        delay = np.exp(-jw[:, 0] * tau)
+        for front, rear in ((0, 2), (1, 3)):
+            h = ((left * right[:, front]) / (jw - lam)).sum(axis=1) + d[front] + (
+                ((left * right[:, rear]) / (jw - lam)).sum(axis=1) + d[rear]) * delay
+            total[k:k + 20_000] += np.abs(h) ** 2
+    integrand = total * b_ou ** 2 / (w ** 2 + a_ou ** 2)
+    return float(np.sqrt(trapezoid(integrand, w) / np.pi))
+
+
 def test_notebook_03_compare_controllers(monkeypatch: pytest.MonkeyPatch) -> None:
     from ehas.design.fullcar.baselines import LQR, TUNED_LQR_WEIGHTS, stationary_rms
     from ehas.studies import StudyConfig, run_one
@@ -104,13 +142,20 @@ def test_notebook_03_compare_controllers(monkeypatch: pytest.MonkeyPatch) -> Non
     eh, ideal = (run_one(n, "bump", cfg).metrics for n in ("lqr", "lqr@ideal"))
     gaps = [abs(100 * (eh[k] - ideal[k]) / ref[k]) for k in peaks]
     assert ("lqr" in doc["far"]) == (max(gaps) > 5.0)
-    # the simulated ISO-C RMS of lqr@ideal against the exact stationary LQR bound
+    # the printed bound (stationary_rms: a Lyapunov equation of the car, the road filter and
+    # the delayed rear track) against a second route: the integral of |H(jw)|^2 S_q(w) over
+    # frequency, with the delay as e^{-jw tau} (Wiener-Khinchin)
     p = cfg.params
-    bound = stationary_rms(p, LQR(p, TUNED_LQR_WEIGHTS, discrete=False).gain, "C", 72 / 3.6)
+    gain = LQR(p, TUNED_LQR_WEIGHTS, discrete=False).gain
+    spectral = _stationary_rms_by_spectrum(p, gain, "C", 72 / 3.6)
+    printed = float(outputs.split("rms_heave_acc   bound ", 1)[1].split()[0])
+    assert printed == pytest.approx(spectral, abs=6e-5)  # printed to 4 decimals
+    lyapunov = stationary_rms(p, gain, "C", 72 / 3.6)["rms_heave_acc"]
+    assert lyapunov == pytest.approx(spectral, rel=1e-5)  # quadrature of the integral
+    # the simulated ISO-C RMS of lqr@ideal: a 20 s record of a random road scatters by a
+    # few % (measured -1.3 %)
     simulated = doc["metrics"]["iso-C"]["lqr@ideal"]["rms_heave_acc"]
-    assert f"rms_heave_acc   bound {bound['rms_heave_acc']:.4f}" in outputs
-    # a 20 s record: the sample RMS of a random road scatters by a few % (measured -1.3 %)
-    assert abs(simulated / bound["rms_heave_acc"] - 1) < 0.05
+    assert abs(simulated / spectral - 1) < 0.05
 
 
 def test_notebook_04_lyapunov_checks(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -119,6 +164,11 @@ def test_notebook_04_lyapunov_checks(monkeypatch: pytest.MonkeyPatch) -> None:
     # agree to the printed digits; each bad design prints a FAIL of its named check
     assert "      5        NO     yes     yes     yes" in outputs
     assert "bound    code 0.100000   hand 0.100000" in outputs
+    # the trajectory row's figure (informative margin) against the closed form, computed by
+    # the notebook from e_k = a + (1 - a)(1 - K dt)^k: equal to the printed digits
+    margin = next(ln for ln in outputs.splitlines() if ln.startswith("margin   code ")).split()
+    assert margin[2] == margin[4], margin
+    assert 0.0 < float(margin[2]) < 1e-6  # V ends at its (exact) bound: round-off only
     for name in ("sampled_data", "hurwitz", "decoupling.rank"):
         assert any(line.startswith("FAIL") and f" {name} " in line
                    for line in outputs.splitlines()), name

@@ -136,7 +136,8 @@ def test_user_block_enters_ehas_check_by_name_and_by_toml_reference(tmp_path, ca
     rows = {r.name: r for r in run_checks(short, quick=True, controller="user-lqr",
                                           codegen_check=None)}
     assert rows["controller"].passed and "CasADi law" in rows["controller"].detail
-    # independent: the constraint figure is the built-in LQR's own run through run_one
+    # the row's wiring, not its numerics: the constraint figure is the metric of the same
+    # run through run_one (the built-in LQR performs the same operations as the user block)
     lqr = run_one("lqr", "bump", short.study).metrics
     assert rows["constraints.bump.stroke"].figure == lqr["max_stroke"]
     assert rows["constraints.bump.force"].figure == lqr["max_actuator_force"]
