@@ -27,6 +27,7 @@ The rows are computed by the runner's own row functions on a design built once
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import warnings
 from pathlib import Path
@@ -35,7 +36,7 @@ import numpy as np
 import pytest
 
 from ehas import checks
-from ehas.checks import CheckSettings, build_design, car_plant, constraint_results
+from ehas.checks import CheckSettings, build_design, constraint_results
 from ehas.design import lyapunov as lyap
 from ehas.models.params import load_preset
 
@@ -135,25 +136,75 @@ def test_constraint_rows_fail_one_at_a_time() -> None:
     assert not nan[0].passed and nan[0].figure == "n/a"
 
 
-@pytest.mark.skip(reason="written for the 14-state displacement design (passed there: PD "
-                  "feasible at 1.25, not at 1.3125; common at 0.5, not at 0.5625); main's "
-                  "force-rate default has 18 states and its own plant in ehas.checks, and "
-                  "docs/howto/reading-check.md's figures must be re-measured for it")
+DEFAULT_PD_MARGIN = 1.0625
+"""The default design's parameter-dependent LMI margin: the bisection over [0, 2] at
+resolution 0.1 (``CheckSettings``) ends feasible at 1.0625, infeasible at 1.125."""
+DEFAULT_COMMON_MARGIN = 0.5
+"""Its common quadratic margin: feasible at 0.5, infeasible at 0.5625."""
+VERTEX_INSTABILITY_SCALE = 1.655
+"""The scale where a vertex of the box first loses stability (measured 1.6553 by a
+bisection of the vertices' spectral abscissa to 1e-3): no Lyapunov function of any kind
+exists beyond it, so it bounds both margins from above."""
+
+
+def _abscissa(mats: list[np.ndarray]) -> float:
+    return max(float(np.max(np.linalg.eigvals(a).real)) for a in mats)
+
+
 @pytest.mark.slow
 def test_default_design_lmi_margins_are_the_documented_ones(default_design) -> None:
-    """docs/howto/reading-check.md: parameter-dependent s = 1.25, common s = 0.5 (bisection
-    over [0, 2] at resolution 0.1).  Pinned by the four solves that decide those figures:
-    feasible at the figure, infeasible at the next bisection point above it (PD: 1.3125,
-    common: 0.5625).  ~60 s on a loaded 2-core machine (two 14-state, 16-vertex PD SDPs)."""
+    """docs/howto/reading-check.md and docs/design/rmpc-paper.md: parameter-dependent
+    s = 1.06, common s = 0.5, for the default force-rate design (18 states, SCS in kN
+    coordinates as the runner solves it).  Pinned by the four solves that decide the
+    bisection's figures: feasible at the figure, infeasible at the next bisection point
+    above it.  Cross-checks that do not rest on the solver's verdict: the certificates at
+    the figures checked by numpy (common: at the vertices, which proves the box by
+    convexity; parameter-dependent: at the vertices and at 16 random interior points with
+    A from the model), and the vertex eigenvalues, stable at the figures and unstable
+    beyond 1.66, which bounds any margin from above.  ~4 min on a loaded 2-core machine
+    (two 18-state, 16-vertex parameter-dependent SDPs)."""
     cfg, _, dm = default_design
-    ranges = dict(zip(("mass", "hydraulic_gain", "spring", "damper"),
-                      CheckSettings().ranges, strict=True))
+    settings = CheckSettings()
+    verts = checks._vertex_matrices(dm, cfg, settings)
+    _, solver = checks._lmi_coordinates(dm)
+    tol = settings.lmi_tol
+    # at these settings the bisection stops at a bracket of 1/16 (four halvings of [0, 1]
+    # or [1, 2]): the next point above each figure is 0.0625 higher
+    assert settings.lmi_s_max == 2.0 and tol == 0.1
+    # upper bound independent of any LMI: a vertex is unstable just beyond 1.655
+    assert _abscissa(verts(VERTEX_INSTABILITY_SCALE - 0.002)) < 0.0
+    assert _abscissa(verts(VERTEX_INSTABILITY_SCALE + 0.002)) > 0.0
+    assert DEFAULT_COMMON_MARGIN <= DEFAULT_PD_MARGIN < VERTEX_INSTABILITY_SCALE
 
-    def verts(s: float) -> list[np.ndarray]:
-        return [lyap.closed_loop_matrix(dm.law, car_plant(cfg.params, v))
-                for v in lyap.polytope_vertices(ranges, s)]
+    at = verts(DEFAULT_COMMON_MARGIN)
+    ok, P, _ = lyap.common_lyapunov(at, solver=solver)
+    assert ok
+    P = 0.5 * (P + P.T)
+    assert np.min(np.linalg.eigvalsh(P)) > 0
+    assert all(np.max(np.linalg.eigvalsh(a.T @ P + P @ a)) < 0 for a in at)
+    assert not lyap.common_lyapunov(verts(DEFAULT_COMMON_MARGIN + 0.0625), solver=solver)[0]
 
-    assert lyap.common_lyapunov(verts(0.5))[0]
-    assert not lyap.common_lyapunov(verts(0.5625))[0]
-    assert lyap.parameter_dependent_lyapunov(verts(1.25))[0]
-    assert not lyap.parameter_dependent_lyapunov(verts(1.3125))[0]
+    at = verts(DEFAULT_PD_MARGIN)
+    ok, parts, _ = lyap.parameter_dependent_lyapunov(at, solver=solver)
+    assert ok
+    signs = list(itertools.product((-1.0, 1.0), repeat=4))
+    for a, sigma in zip(at, signs, strict=True):
+        p = lyap.lyapunov_matrix_at(parts, sigma)
+        p = 0.5 * (p + p.T)
+        assert np.min(np.linalg.eigvalsh(p)) > 0
+        assert np.max(np.linalg.eigvalsh(a.T @ p + p @ a)) < 0
+    margin = lyap.RobustMargin(DEFAULT_PD_MARGIN, True, 2.0, tol, parts, 1,
+                               "parameter-dependent")
+    worst_l, worst_p = checks._interior_test(dm, cfg, dataclasses.replace(
+        settings, lmi_interior_samples=16), margin)
+    assert worst_l < 0.0 and worst_p > 0.0
+    assert not lyap.parameter_dependent_lyapunov(verts(DEFAULT_PD_MARGIN + 0.0625),
+                                                 solver=solver)[0]
+    # the documentation quotes these figures
+    docs = Path(__file__).resolve().parents[2] / "docs"
+    row = next(ln for ln in (docs / "howto" / "reading-check.md").read_text().splitlines()
+               if ln.startswith("PASS  lmi.robust_margin"))
+    assert f"{DEFAULT_PD_MARGIN:.4g}" in row and f"s = {DEFAULT_PD_MARGIN:.3g}" in row
+    assert f"s = {DEFAULT_PD_MARGIN:.3g}" in (docs / "design" / "rmpc-paper.md").read_text()
+    text = (docs / "howto" / "reading-check.md").read_text()
+    assert f"a common quadratic one only up to s = {DEFAULT_COMMON_MARGIN:.3g}" in text
