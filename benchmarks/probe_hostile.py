@@ -32,12 +32,11 @@ ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data" / "hostile"
 TIMEOUT = {"refuse": 60.0, "run": 900.0, "fail": 900.0}  # [s], by expected outcome
 
-# (item of the list, or "prop": a case the property tests of
-# tests/ehas/test_hostile_cli.py found; probe, argv, expected): expected "refuse" (exit 2),
-# "fail"
-# (exit 1: a check row must fail), or "run" (exit 0)
+# (item, probe, argv, expected).  Item: the number in the list, or "prop": a case
+# the property tests of tests/ehas/test_hostile_cli.py found.  Expected: "refuse" (exit 2),
+# "fail" (exit 1: a check row must fail), or "run" (exit 0).
 PROBES: list[tuple[str, str, list[str], str]] = [
-    ("2", "[study] plant_dt = 1e-9", ["simulate", "--controller", "passive", "--scenario",
+    ("2", "[study] plant_dt = 2e-7 over 20 s", ["simulate", "--controller", "passive", "--scenario",
                                       "bump", "--config", "{data}/plant_dt_tiny.toml"],
      "refuse"),
     *[("2", f"simulate --duration {d}", ["simulate", "--controller", "passive", "--scenario",
