@@ -20,10 +20,15 @@ with two optional tables::
     [pareto.ranges.rmpc]         # knob = [low, high] (sampled geometrically)
     horizon = [0.5, 10.0]
 
-Unless ``[study]`` sets ``compile``, a sweep runs the closed loop on the CasADi virtual
-machine: the plant's parameters and the law are constants of the generated code, so native
-code would be compiled anew for every sample (1.5 to 2.5 s each here), where the VM costs
-about 0.2 s more per simulated second.
+Unless ``[study]`` sets ``compile``:
+
+- ``ehas montecarlo`` runs the closed loop as native code (``"auto"``: the VM only where no
+  C compiler exists).  The plant's parameters are a runtime input of the compiled loop and
+  every design is made once on the nominal car, so each design compiles once (per cache
+  folder) and every sampled car reuses it.
+- ``ehas pareto`` runs on the CasADi virtual machine: every tuning point is a new law, so
+  native code would be compiled anew for every task (1.5 to 2.5 s each here), where the VM
+  costs about 0.2 s more per simulated second.
 """
 
 from __future__ import annotations
@@ -34,6 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ehas.config import check_seed
 from ehas.errors import ParameterError
 from ehas.studies import (
     StudyConfig,
@@ -44,8 +50,16 @@ from ehas.studies import (
 )
 from ehas.sweep.space import ParameterBox
 from ehas.sweep.tuning import TUNING_RANGES, family_of
+from ehas.validation import integer_in_range
 
-__all__ = ["SweepSettings", "ParetoSettings", "load_sweep_config"]
+__all__ = ["SweepSettings", "ParetoSettings", "load_sweep_config", "DEFAULT_COMPILE",
+           "MAX_SWEEP_SIZE"]
+
+MAX_SWEEP_SIZE = 100_000
+"""Largest number of parameter samples (``--samples``) or tuning points per family
+(``--points``): each is one closed-loop run per controller (and road seed), so 1e5 is
+already days of work on a workstation; a larger count is refused before any task (it
+would exhaust memory while the tasks are listed)."""
 
 
 def _names(value: Any, key: str) -> tuple[str, ...]:
@@ -70,12 +84,9 @@ class SweepSettings:
     """Scenarios."""
 
     def __post_init__(self) -> None:
-        if isinstance(self.samples, bool) or not isinstance(self.samples, int) \
-                or self.samples < 1:
-            raise ParameterError(f"sweep.samples = {self.samples!r}; allowed: an integer >= 1")
-        for seed in self.road_seeds:
-            if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-                raise ParameterError(f"sweep.road_seeds: {seed!r}; allowed: integers >= 0")
+        integer_in_range("sweep", "samples", self.samples, 1, MAX_SWEEP_SIZE)
+        for i, seed in enumerate(self.road_seeds):
+            check_seed(seed, f"sweep.road_seeds[{i}]")
         if not self.road_seeds:
             raise ParameterError("sweep.road_seeds is empty; allowed: at least one seed")
         for name in self.controllers:
@@ -102,9 +113,7 @@ class ParetoSettings:
     """Family -> knob -> (low, high), > 0."""
 
     def __post_init__(self) -> None:
-        if isinstance(self.points, bool) or not isinstance(self.points, int) \
-                or self.points < 1:
-            raise ParameterError(f"pareto.points = {self.points!r}; allowed: an integer >= 1")
+        integer_in_range("pareto", "points", self.points, 1, MAX_SWEEP_SIZE)
         check_scenario(self.scenario)
         for family, knobs in self.ranges.items():
             if family not in TUNING_RANGES:
@@ -127,9 +136,21 @@ class ParetoSettings:
         return dataclasses.replace(self, **changes)
 
 
-def load_sweep_config(path: str | Path | None
+DEFAULT_COMPILE: Mapping[str, str] = {"montecarlo": "auto", "pareto": "vm"}
+"""``study.compile`` of each command when the file's ``[study]`` does not set it (module
+docstring)."""
+
+
+def load_sweep_config(path: str | Path | None, *, command: str = "montecarlo"
                       ) -> tuple[StudyConfig, SweepSettings, ParetoSettings]:
-    """Read the study, sweep and Pareto settings of a configuration file (or defaults)."""
+    """Read the study, sweep and Pareto settings of a configuration file (or defaults).
+
+    ``command`` (``"montecarlo"`` or ``"pareto"``) picks the default of ``study.compile``
+    (:data:`DEFAULT_COMPILE`).
+    """
+    if command not in DEFAULT_COMPILE:
+        raise ParameterError(f"load_sweep_config: command = {command!r}; allowed: "
+                             f"{', '.join(DEFAULT_COMPILE)}")
     data: dict[str, Any] = {} if path is None else dict(read_config(path))
     source = "defaults" if path is None else Path(path).name
     sweep = dict(data.pop("sweep", {}))
@@ -137,7 +158,7 @@ def load_sweep_config(path: str | Path | None
     study_table = data.get("study", {})
     study = study_config_from_mapping(data, source=source)
     if "compile" not in study_table:
-        study = study.replace(compile="vm")
+        study = study.replace(compile=DEFAULT_COMPILE[command])
     box_keys = {"method", "seed", "ranges"}
     box_args = {k: sweep.pop(k) for k in list(sweep) if k in box_keys}
     allowed = {f.name for f in dataclasses.fields(SweepSettings)} - {"box"}
