@@ -23,13 +23,19 @@ previous solution:
   plugins; and OSQP on the shipped model with ehas 0.1's per-step-slack QP;
 - ``exactness``: the first move of every route against a tight Clarabel solve of the
   twin on the window;
-- ``one_khz``: the shipped route at 1 ms with the same 100 ms horizon (N = 100).
+- ``one_khz``: the shipped route at 1 ms with the same 100 ms horizon (N = 100);
+- ``anchors.c_daqp``: the shipped route exported to C (:func:`~ehas.design.codegen.export_daqp`,
+  compiled at -O3), verified against the Python route on the whole sequence
+  (:func:`~ehas.design.codegen.verify_daqp`), then timed on it: each step measured inside
+  the C (``c_step_*``: θ maps, update, solve, fallback) and around the ``ctypes`` call
+  (``median_s``, ...), beside the Python route's wall and CPU times of the same run.
+  ``--only-c`` runs the shipped route and this anchor alone.
 
 Wall times (``perf_counter``) include preemption by other processes on this shared
 machine; ``cpu_*`` figures (``thread_time``) do not.  The load average is recorded.
 Usage::
 
-    python benchmarks/bench_mpc.py [--iso-duration 5] [--window 200] [--no-do-mpc]
+    python benchmarks/bench_mpc.py [--iso-duration 5] [--window 200] [--no-do-mpc] [--only-c]
 """
 
 from __future__ import annotations
@@ -40,13 +46,16 @@ import importlib.util
 import json
 import os
 import sys
+import tempfile
 import time
 import warnings
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 from bench_mpc_qp import stats, stdout_to_stderr, versions
 
+from ehas.design import codegen as cg
 from ehas.design.fullcar.baselines import RideWeights
 from ehas.design.fullcar.mpc import QPMPCController, build_qp_mpc
 from ehas.models.plant import Plant
@@ -55,7 +64,8 @@ from ehas.solvers.cvx import CvxMPC
 from ehas.solvers.qp_mpc import QPMPC, MPCSettings
 from ehas.studies import StudyConfig, _force_feedback, run_one
 
-__all__ = ["closed_loop_sequence", "qp_mpc_sequence", "twin", "time_route", "measure", "main"]
+__all__ = ["closed_loop_sequence", "qp_mpc_sequence", "twin", "time_route", "c_daqp_anchor",
+           "measure", "main"]
 
 Sequence = list[tuple[np.ndarray, np.ndarray]]
 TIGHT_CLARABEL = dict(tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
@@ -121,6 +131,52 @@ def _stats(wall: list[float], cpu: list[float] | None = None) -> dict:
         d.update(cpu_median_s=float(np.median(c)), cpu_p99_s=float(np.percentile(c, 99)),
                  cpu_max_s=float(c.max()))
     return d
+
+
+def c_daqp_anchor(mpc: QPMPC, seq: Sequence, repeats: int = 3) -> dict:
+    """The shipped route in C on ``seq``: verified against ``mpc``'s Python route, then timed.
+
+    ``repeats`` passes over the sequence, each from a cold start (the first pass is the
+    verification's); per step the C's own measure of the whole step and the wall time of
+    the ``ctypes`` call.
+    """
+    with tempfile.TemporaryDirectory(prefix="ehas-bench-daqp-") as tmp:
+        t0 = time.perf_counter()
+        export = cg.export_daqp(mpc, Path(tmp) / "c", prefix="ehas_bench_mpc")
+        t1 = time.perf_counter()
+        cg.compile_daqp(export)
+        t2 = time.perf_counter()
+        X = np.array([x for x, _ in seq])
+        Q = np.array([q for _, q in seq])
+        report = cg.verify_daqp(export, mpc, X, Q, raise_on_fail=False)
+        compiled = cg.load_daqp(export)
+        c_step, call, iters, fallbacks = [], [], [], 0
+        for _ in range(repeats):
+            compiled.reset()
+            for x, q in seq:
+                c0 = time.perf_counter()
+                r = compiled.step(x, q)
+                call.append(time.perf_counter() - c0)
+                c_step.append(r.step_time)
+                iters.append(r.iterations)
+            fallbacks += compiled.fallback_count
+    c = np.asarray(c_step)
+    return {**_stats(call), "c_step_median_s": float(np.median(c)),
+            "c_step_p99_s": float(np.percentile(c, 99)), "c_step_max_s": float(c.max()),
+            "passes": repeats, "fallbacks": int(fallbacks),
+            "iterations_max": int(max(iters)),
+            "export_s": t1 - t0, "compile_s": t2 - t1,
+            "verify": {"passed": report.passed, "steps": report.n_steps,
+                       "max_first_move_error_N": report.max_first_move_error,
+                       "first_move_tol_N": report.tol,
+                       "active_set_mismatches": report.active_set_mismatches,
+                       "fallback_mismatches": report.fallback_mismatches,
+                       "iterations_equal": report.iterations_equal,
+                       "iterations_max_c_python": list(report.iterations_max),
+                       "soft_active_steps": report.soft_active_steps},
+            "flags": ["-O3", *cg.WARNING_FLAGS, *cg.DAQP_FLAGS],
+            "note": "median_s/p99_s/max_s: around the ctypes call (includes its ~µs "
+                    "overhead); c_step_*: measured inside the C"}
 
 
 # ----------------------------------------------------------------------------- candidates
@@ -390,6 +446,18 @@ def measure(args: argparse.Namespace) -> dict:
     _log("shipped done")
 
     anchors: dict = {}
+    c_route = c_daqp_anchor(shipped_mpc, seq)
+    c_route["python_median_over_c_step"] = out["shipped"]["median_s"] / c_route[
+        "c_step_median_s"]
+    c_route["python_p99_over_c_step"] = out["shipped"]["p99_s"] / c_route["c_step_p99_s"]
+    c_route["python_cpu_median_over_c_step"] = out["shipped"]["cpu_median_s"] / c_route[
+        "c_step_median_s"]
+    anchors["c_daqp"] = c_route
+    _log("c_daqp done")
+    if args.only_c:
+        out["anchors"] = anchors
+        out["meta"]["loadavg_end"] = list(os.getloadavg())
+        return out
     # ehas 0.1: ideal-force model, LQR weights, OSQP eps 1e-3 (as QPMPCController ran it)
     today = build_qp_mpc(params, weights=RideWeights(), settings=MPCSettings(
         solver="osqp", eps_abs=1e-3, eps_rel=1e-3, time_budget=10.0))
@@ -548,6 +616,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--do-mpc-steps", type=int, default=100)
     ap.add_argument("--one-khz-steps", type=int, default=200)
     ap.add_argument("--no-do-mpc", action="store_true")
+    ap.add_argument("--only-c", action="store_true",
+                    help="the shipped route and its C export only (anchors.c_daqp)")
     args = ap.parse_args(argv)
     with stdout_to_stderr():
         out = measure(args)

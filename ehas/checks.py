@@ -27,7 +27,8 @@ the EH mode analysis, the constraint runs and the export all use that one deriva
 A controller other than the RMPC design (``run_checks(controller=...)``, ``ehas check
 --controller``, ``[check] controller``: a registered name, a ``module:callable`` reference,
 a builder or a block) gets the checks that apply to any controller: ``controller``,
-``internal_dynamics.eh``, the ``constraints.*`` rows and, for a force law, ``codegen``.
+``internal_dynamics.eh``, the ``constraints.*`` rows and, for a force law or a QP-MPC,
+``codegen``.
 
 The checks (names as printed):
 
@@ -75,7 +76,10 @@ The checks (names as printed):
     that run breaks a limit too, the actuators and not the law are the cause;
 ``codegen``
     the force law exported to C, compiled and compared with Python on random states
-    (PASS within 1e-12 relative); a hook the caller may replace.
+    (PASS within 1e-12 relative); a hook the caller may replace.  For a QP-MPC
+    (``--controller qp-mpc``): its DAQP route exported to C, compiled and run beside the
+    Python route on its closed-loop MPC inputs (:func:`mpc_codegen_check`; PASS: first
+    move within 1e-6 N, the same active sets and fallbacks).
 
 Parameter box (docs/theory/equations.md §6): sprung mass ±30 %, hydraulic gain ±20 % (at the force
 level, the gain from commanded to delivered force: the plant's input matrix is scaled),
@@ -123,6 +127,7 @@ from ehas.design.fullcar.force_loop import (
     force_block,
     force_law_function,
 )
+from ehas.design.fullcar.mpc import QPMPCController
 from ehas.design.fullcar.rmpc import (
     FullCarDesign,
     FullCarRMPC,
@@ -143,9 +148,11 @@ from ehas.models.vehicle import FullCar
 from ehas.progress import Progress
 from ehas.solvers.block import Block, CasadiBlock
 from ehas.studies import (
+    MPC_SEQUENCE_SCALE,
     ControllerSpec,
     RunOutcome,
     build_controller,
+    mpc_sequence,
     resolve_controller,
     run_one,
 )
@@ -165,6 +172,7 @@ __all__ = [
     "robust_margin_check",
     "constraint_results",
     "default_codegen_check",
+    "mpc_codegen_check",
     "run_checks",
     "format_table",
     "to_json",
@@ -686,6 +694,40 @@ def default_codegen_check(law: ca.Function, settings: CheckSettings) -> CheckRes
                        f"{report.max_abs_error:.3g}, {export.n_instructions} instructions")
 
 
+def mpc_codegen_check(controller: QPMPCController, plant: Plant, study: StudyConfig,
+                      quick: bool) -> CheckResult:
+    """The ``codegen`` row of a QP-MPC: its shipped DAQP route exported to C
+    (:func:`~ehas.design.codegen.export_daqp`), compiled, and run beside the controller's
+    Python route (:func:`~ehas.design.codegen.verify_daqp`) on the MPC inputs of bump and
+    ISO-C closed-loop runs (1 s each, 0.5 s with ``quick``), as recorded and scaled by
+    :data:`~ehas.studies.MPC_SEQUENCE_SCALE` (soft limits active).  PASS: the first move
+    within :data:`~ehas.design.codegen.FIRST_MOVE_TOL_N` on every step, the same active
+    sets and the same fallbacks."""
+    limit = f"<= {cg.FIRST_MOVE_TOL_N:g} N first move, same active sets"
+    seconds = 0.5 if quick else 1.0
+    try:
+        with tempfile.TemporaryDirectory(prefix="ehas-check-codegen-") as tmp:
+            export = cg.export_daqp(controller.mpc, Path(tmp) / "mpc",
+                                    prefix="ehas_check_mpc")
+            cg.compile_daqp(export)
+            seq = mpc_sequence(controller, plant, study,
+                               runs=(("bump", seconds), ("iso-C", seconds)))
+            reports = [cg.verify_daqp(export, controller.mpc, s.states, s.roads,
+                                      previews=s.previews, raise_on_fail=False)
+                       for s in (seq, seq.scaled(MPC_SEQUENCE_SCALE))]
+    except (CodegenError, OSError, ParameterError) as exc:
+        return CheckResult("codegen", False, "error", limit, str(exc)[:300])
+    err = max(r.max_first_move_error for r in reports)
+    misses = sum(r.active_set_mismatches + r.fallback_mismatches for r in reports)
+    return CheckResult(
+        "codegen", all(r.passed for r in reports), err, limit,
+        f"DAQP route in C against Python on {sum(r.n_steps for r in reports)} MPC steps "
+        f"(recorded and scaled x{MPC_SEQUENCE_SCALE:g}, "
+        f"{sum(r.soft_active_steps for r in reports)} with a soft limit active): "
+        f"{misses} active-set or fallback mismatches, iterations max "
+        f"{max(r.iterations_max[0] for r in reports)}")
+
+
 # --------------------------------------------------------------------------------------------
 # Runner and output
 # --------------------------------------------------------------------------------------------
@@ -720,8 +762,8 @@ def _controller_checks(cfg: CheckConfig, controller: ControllerSpec, st: CheckSe
                        include_runs: bool) -> list[CheckResult]:
     """The checks that apply to any controller: the modes of its complete sampled loop with
     the EH actuators, the constraint runs and the export of its force law."""
-    obj, _, label = resolve_controller(controller, cfg.study, plant="eh",
-                                       field="check.controller")
+    obj, plant, label = resolve_controller(controller, cfg.study, plant="eh",
+                                           field="check.controller")
     built, _ = build_controller(obj, cfg.study, plant="eh", label=label,
                                 field="check.controller")
     kind = ("a CasADi law" if built.exportable else
@@ -744,6 +786,8 @@ def _controller_checks(cfg: CheckConfig, controller: ControllerSpec, st: CheckSe
             results.append(codegen_check(obj.step_function(), st))
         elif isinstance(obj, ForceController):
             results.append(codegen_check(obj.force_law(), st))
+        elif isinstance(obj, QPMPCController):
+            results.append(mpc_codegen_check(obj, plant, cfg.study, quick))
     return results
 
 

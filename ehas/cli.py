@@ -114,9 +114,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     cg = sub.add_parser("codegen", help="export a control law as C",
                         description="Export a controller's law as self-contained C99, "
-                        "compile it and verify it against Python.")
+                        "compile it and verify it against Python. A QP-MPC exports its "
+                        "shipped QP route (DAQP and the controller's QP data).")
     cg.add_argument("--controller", required=True,
-                    help=_CONTROLLERS_HELP + " (controllers with a CasADi law)")
+                    help=_CONTROLLERS_HELP + " (controllers with a CasADi law, and the "
+                    "QP-MPCs)")
     cg.add_argument("--out", required=True,
                     help="output folder: new, empty, or made by an earlier export")
     cg.add_argument("--force", action="store_true",

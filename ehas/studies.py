@@ -46,15 +46,20 @@ from ehas.config import (
     read_toml,
 )
 from ehas.design.codegen import (
+    DAQP_VERSION,
+    FIRST_MOVE_TOL_N,
     ExportSettings,
     SignalDoc,
+    compile_daqp,
     compile_shared,
     export_c,
+    export_daqp,
     float_rtol,
     load_compiled,
     load_ctypes,
     prepare_export_dir,
     verify,
+    verify_daqp,
 )
 from ehas.design.fopid import FOPID
 from ehas.design.fullcar.baselines import LQR, TUNED_LQR_WEIGHTS, stationary_rms
@@ -81,7 +86,8 @@ __all__ = ["StudyConfig", "CONTROLLER_NAMES", "SCENARIO_NAMES", "COMPARED", "Con
            "build_controller", "check_scenario",
            "run_one", "compare", "compare_and_report", "RunOutcome", "metrics_of", "lqr_bound",
            "load_study_config", "Progress", "read_config", "study_config_from_mapping",
-           "operating_samples", "export_controller", "closed_loop_equivalence",
+           "operating_samples", "export_controller", "export_mpc", "mpc_sequence",
+           "MPCSequence", "MPC_SEQUENCE_SCALE", "closed_loop_equivalence",
            "prepare_export_dir", "run_record", "run_records", "preflight"]
 
 CONTROLLER_NAMES: tuple[str, ...] = registry.controller_names()
@@ -640,10 +646,16 @@ def export_controller(name: ControllerSpec, out_dir: Path, config: StudyConfig, 
     inner = None if the_plant.kind == "ideal" else _force_feedback(config, the_plant)
     controller, the_plant = build_controller(name, config, outer=outer, plant=the_plant,
                                              label=label)
+    if isinstance(controller, QPMPCController):
+        if precision != "double":
+            raise ParameterError(f"precision = {precision!r}: the QP-MPC's DAQP route is "
+                                 "exported in double only")
+        return export_mpc(controller, the_plant, out_dir, config, label=label,
+                          compile_and_verify=compile_and_verify, force=force)
     if not controller.exportable:
         raise ParameterError(
-            f"controller {label!r} has no CasADi law to export; for qp-mpc use "
-            "ehas.design.codegen.export_osqp (OSQP's own embedded code)")
+            f"controller {label!r} has no CasADi law to export; a QP-MPC exports its DAQP "
+            "route (ehas.design.codegen.export_daqp)")
     law = controller_law(controller, state_names=("law_state", "law_state_next"))
     cname = "ehas_" + "".join(ch if ch.isalnum() else "_" for ch in label)
     units = ", ".join(f"{s} [{u}]" for s, u in zip(the_plant.state_names,
@@ -689,6 +701,115 @@ def export_controller(name: ControllerSpec, out_dir: Path, config: StudyConfig, 
         if precision == "double":
             summary["closed_loop_max_state_error"] = _closed_loop_error(
                 controller, the_plant, config, load_compiled(library, cname))
+    return summary
+
+
+MPC_SEQUENCE_SCALE = 2.5
+"""Scale of the second verification sequence of a QP-MPC export: the recorded states and
+roads times 2.5 (the linear QP's data scale), so that the soft stroke and tyre limits are
+active (as in ``tests/design/test_fullcar_mpc.py``)."""
+
+
+@dataclass(frozen=True)
+class MPCSequence:
+    """The inputs of every MPC solve of closed-loop runs, in order."""
+
+    states: np.ndarray
+    """Measured states (steps, nx) as the MPC got them."""
+    roads: np.ndarray
+    """Road heights (steps, nq) [m]."""
+    previews: list[np.ndarray] | None
+    """Road previews (N+1, nq) per step, with preview; else None."""
+
+    def scaled(self, factor: float) -> MPCSequence:
+        """States, roads and previews times ``factor``."""
+        return MPCSequence(self.states * factor, self.roads * factor,
+                           None if self.previews is None else
+                           [p * factor for p in self.previews])
+
+
+def mpc_sequence(controller: QPMPCController, plant: Plant, config: StudyConfig, *,
+                 runs: Sequence[tuple[str, float]] = (("bump", 1.0), ("iso-C", 1.0))
+                 ) -> MPCSequence:
+    """Record the inputs of every MPC solve of ``controller`` on closed-loop runs.
+
+    Each ``(scenario, duration)`` of ``runs`` is run by :func:`run_one` with the
+    controller itself on ``plant``; its MPC's ``solve`` is wrapped for the run, so the record holds
+    exactly the measured state, road and preview that the controller solved.
+    """
+    mpc = controller.mpc
+    calls: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]] = []
+    original = mpc.solve
+
+    def recording(x0: np.ndarray, q0: np.ndarray, q_preview: np.ndarray | None = None,
+                  u_prev: np.ndarray | None = None) -> Any:
+        calls.append((np.array(x0, dtype=float), np.array(q0, dtype=float),
+                      None if q_preview is None else np.array(q_preview, dtype=float)))
+        return original(x0, q0, q_preview=q_preview, u_prev=u_prev)
+
+    mpc.solve = recording  # type: ignore[method-assign]
+    try:
+        for scenario, duration in runs:
+            run_one(controller, scenario, config, duration=duration, plant=plant)
+    finally:
+        del mpc.solve
+    previews = None if calls[0][2] is None else [c[2] for c in calls]
+    return MPCSequence(np.array([c[0] for c in calls]), np.array([c[1] for c in calls]),
+                       previews)
+
+
+def export_mpc(controller: QPMPCController, plant: Plant, out_dir: Path,
+               config: StudyConfig, *,
+               label: str = "qp-mpc", compile_and_verify: bool = True,
+               force: bool = False) -> dict[str, Any]:
+    """Export a QP-MPC's shipped DAQP route as C, compile it and verify it (one summary).
+
+    The QP is the controller's own (:func:`~ehas.design.codegen.export_daqp` reads it).
+    The verification (:func:`~ehas.design.codegen.verify_daqp`) runs the compiled step
+    beside the controller's Python route on the MPC inputs of 1 s bump and 1 s ISO-C
+    closed-loop runs (:func:`mpc_sequence`), then on the same sequence scaled by
+    :data:`MPC_SEQUENCE_SCALE` (soft limits active): first move within 1e-6 N, equal
+    active sets and fallbacks.
+
+    Raises
+    ------
+    ParameterError
+        The controller is on the OSQP route (``MPCSettings(solver="osqp")``): its QP is
+        not exported here (``ehas.design.codegen.export_osqp`` takes a QP's data).
+    CodegenError
+        No compiler, a compile error, or a failed verification.
+    """
+    mpc = controller.mpc
+    if mpc.settings.solver != "daqp":
+        raise ParameterError(f"MPCSettings.solver = {mpc.settings.solver!r}: ehas codegen "
+                             "exports the shipped 'daqp' route; for OSQP's embedded code of "
+                             "a QP use ehas.design.codegen.export_osqp")
+    cname = "ehas_" + "".join(ch if ch.isalnum() else "_" for ch in label)
+    export = export_daqp(mpc, out_dir, prefix=cname, force=force)
+    summary: dict[str, Any] = {
+        "controller": label, "route": "daqp (dense, warm-started working set)",
+        "daqp_version": DAQP_VERSION, "out_dir": str(export.out_dir),
+        "files": list(export.files), "n_variables": export.n, "n_constraints": export.m,
+        "n_theta": export.n_theta, "horizon": export.data.horizon,
+        "iteration_cap": int(export.data.settings["iter_limit"]),
+        "time_budget_s": export.data.time_budget, "precision": "double"}
+    if not compile_and_verify:
+        return summary
+    library = compile_daqp(export)
+    seq = mpc_sequence(controller, plant, config)
+    reports = {}
+    for key, s in (("recorded", seq), ("scaled", seq.scaled(MPC_SEQUENCE_SCALE))):
+        r = verify_daqp(export, mpc, s.states, s.roads, previews=s.previews)
+        reports[key] = {"steps": r.n_steps, "max_first_move_error_N": r.max_first_move_error,
+                        "active_set_mismatches": r.active_set_mismatches,
+                        "fallback_mismatches": r.fallback_mismatches,
+                        "fallbacks": r.fallbacks, "iterations_equal": r.iterations_equal,
+                        "iterations_max_c": r.iterations_max[0],
+                        "iterations_max_python": r.iterations_max[1],
+                        "soft_active_steps": r.soft_active_steps,
+                        "c_step_median_s": float(np.median(r.step_times))}
+    summary.update(library=str(library), first_move_tol_N=FIRST_MOVE_TOL_N,
+                   verification=reports)
     return summary
 
 

@@ -127,6 +127,7 @@ __all__ = [
     "MPCSettings",
     "MPCSolution",
     "QPData",
+    "DAQPData",
     "QPMPC",
     "discretize_zoh",
     "discrete_lqr",
@@ -403,6 +404,67 @@ class QPData(NamedTuple):
     A: sp.csc_matrix
     l: np.ndarray  # noqa: E741  (OSQP's own name for the lower bound)
     u: np.ndarray
+
+
+@dataclass(frozen=True)
+class DAQPData:
+    r"""The shipped route's QP exactly as the controller hands it to DAQP, per step.
+
+    Variables ``x̄ = U / d`` (``d = input_scale``), the inputs scaled so that their bounds are
+    ±1.  With the parameter ``θ = (x_0, road, u_prev)`` of :meth:`QPMPC.theta` (``road`` is
+    ``q_0`` (nq) with a held road, ``q_0..q_N`` ((N+1)·nq, row by row) with preview; ``u_prev``
+    zero when the rate limit is inactive)::
+
+        min ½ x̄ᵀ H x̄ + fᵀ x̄,   f = f_const + f_theta θ
+        lower ≤ [x̄; A x̄] ≤ upper,   lower = lower_const + lower_theta θ (the same for upper)
+
+    The first ``n`` entries of ``lower``/``upper`` are simple bounds, the rest are the rows
+    of ``A``: the rate rows (``rate_rows`` of them, first; set to ±``DAQP_INF`` while the
+    rate limit is inactive) and the soft rows (``sense`` 8, DAQP's soft flag, with the
+    weights ``soft``).  Every array is a copy of what the controller's DAQP workspace was
+    set up with (:meth:`QPMPC.daqp_data`).
+    """
+
+    H: np.ndarray
+    """Hessian of the scaled inputs (n, n), symmetric positive definite."""
+    f_const: np.ndarray
+    """Constant part of the linear term (n,)."""
+    f_theta: np.ndarray
+    """Linear term's map from θ (n, n_theta)."""
+    A: np.ndarray
+    """General constraint rows (m − n, n)."""
+    lower_const: np.ndarray
+    """Constant part of the lower bounds (m,)."""
+    upper_const: np.ndarray
+    """Constant part of the upper bounds (m,)."""
+    lower_theta: np.ndarray
+    """Lower bounds' map from θ (m, n_theta)."""
+    upper_theta: np.ndarray
+    """Upper bounds' map from θ (m, n_theta)."""
+    sense: np.ndarray
+    """DAQP constraint types (m,), int32 (0 inequality, 8 soft)."""
+    soft: dict[str, np.ndarray]
+    """DAQP soft-constraint weights ``rho_l``, ``rho_u``, ``w_l``, ``w_u`` (m each)."""
+    settings: dict[str, float | int]
+    """DAQP settings in force in the controller's workspace (every field, as DAQP's
+    ``Model.settings`` gives them)."""
+    input_scale: np.ndarray
+    """d (n,): U = d · x̄ [N]."""
+    rate_rows: int
+    """Number of rate rows (the first general rows); 0 without a rate limit."""
+    lqr_gain: np.ndarray
+    """K (nu, nx) of the fallback u = clip(−K x_0)."""
+    u_max: np.ndarray
+    """Hard input limit (nu,) [N]."""
+    du_max: np.ndarray | None
+    """Rate limit (nu,) [N per step], or None."""
+    time_budget: float
+    """Time budget of one solve [s] (:attr:`MPCSettings.solve_budget`)."""
+    nx: int
+    nu: int
+    nq: int
+    horizon: int
+    preview: bool
 
 
 # ----------------------------------------------------------------------------- functions
@@ -969,7 +1031,8 @@ class QPMPC:
         m = self._m
         rho = np.full(m, 1.0 / (2.0 * self.weights.slack_l2))
         w = np.full(m, self.weights.slack_l1)
-        model.soft_weights(rho_l=rho, rho_u=rho.copy(), w_l=w, w_u=w.copy())
+        self._daqp_soft = dict(rho_l=rho, rho_u=rho.copy(), w_l=w, w_u=w.copy())
+        model.soft_weights(**{k: v.copy() for k, v in self._daqp_soft.items()})
         settings = model.settings
         settings.update(self._daqp_settings)
         model.settings = settings
@@ -1140,6 +1203,42 @@ class QPMPC:
             lo[self._row_rate0] = -np.inf
             up[self._row_rate0] = np.inf
         return QPData(self._P_phys.copy(), q, sp.csc_matrix(self._A_phys), lo, up)
+
+    def daqp_data(self) -> DAQPData:
+        """The shipped route's QP as this controller's DAQP workspace holds it (copies).
+
+        Read by the C export (:func:`ehas.design.codegen.export_daqp`): every array is the
+        controller's own, so the export follows the QP the controller solves.
+
+        Raises
+        ------
+        ParameterError
+            The controller is on the OSQP route (``MPCSettings(solver="osqp")``).
+        """
+        if self.settings.solver != "daqp":
+            raise ParameterError(f"MPCSettings.solver: received {self.settings.solver!r}; "
+                                 "daqp_data needs the 'daqp' route")
+        settings = dict(self._daqp.settings)
+        return DAQPData(
+            H=self._H_daqp.copy(), f_const=self._f_const.copy(),
+            f_theta=np.array(self._F_theta), A=self._A_daqp.copy(),
+            lower_const=self._lo_const.copy(), upper_const=self._up_const.copy(),
+            lower_theta=np.array(self._lo_theta), upper_theta=np.array(self._up_theta),
+            sense=self._sense.astype(np.int32), soft={k: v.copy() for k, v in
+                                                      self._daqp_soft.items()},
+            settings=settings, input_scale=self._dscale_u.copy(),
+            rate_rows=int(self._n_rate_rows), lqr_gain=self._K.copy(),
+            u_max=self.u_max.copy(), du_max=None if self.du_max is None else
+            self.du_max.copy(), time_budget=float(self.settings.solve_budget),
+            nx=self.nx, nu=self.nu, nq=self.nq, horizon=self.N,
+            preview=bool(self.settings.preview))
+
+    def theta(self, x0: np.ndarray, q0: np.ndarray, q_preview: np.ndarray | None = None,
+              u_prev: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
+        """The QP parameter θ of one step (the layout of :class:`DAQPData`) and whether
+        the rate limit is active, from the inputs of :meth:`solve` (checked as there)."""
+        *_, rate_active, theta_red = self._parse(x0, q0, q_preview, u_prev)
+        return theta_red, bool(rate_active)
 
     # ------------------------------------------------------------------ stepping
     def reset(self) -> None:

@@ -17,8 +17,12 @@ apart, as acados does:
    compares it with the Python reference at random or recorded inputs to a stated
    tolerance.
 
-Constrained MPC solved by OSQP has no CasADi law: :mod:`.osqp` exports OSQP's own embedded
-code (:func:`export_osqp`, :func:`compile_osqp`, :func:`verify_osqp`).
+Constrained MPC has no CasADi law.  :mod:`.daqp` exports the QP-MPC's shipped route
+(DAQP, dense, warm-started; the vendored DAQP sources and the controller's QP data):
+:func:`export_daqp`, :func:`compile_daqp`, :func:`load_daqp`, :func:`verify_daqp` (against
+the controller's Python route on a state sequence).  :mod:`.osqp` exports OSQP's own
+embedded code of a given QP (:func:`export_osqp`, :func:`compile_osqp`,
+:func:`verify_osqp`).
 """
 
 from ehas.design.codegen._common import EPS_DOUBLE, EPS_FLOAT, undefined_symbols
@@ -29,6 +33,21 @@ from ehas.design.codegen.build import (
     load_compiled,
     load_ctypes,
     run_example,
+)
+from ehas.design.codegen.daqp import (
+    DAQP_FLAGS,
+    DAQP_VERSION,
+    FIRST_MOVE_TOL_N,
+    TIMING_STEPS_ALLOWED,
+    WARNING_FLAGS,
+    CompiledDAQP,
+    DAQPExport,
+    DAQPStep,
+    DAQPVerificationReport,
+    compile_daqp,
+    export_daqp,
+    load_daqp,
+    verify_daqp,
 )
 from ehas.design.codegen.export import (
     ExportResult,
@@ -69,6 +88,15 @@ __all__ = [
     "OSQPExport",
     "CompiledOSQP",
     "OSQPVerificationReport",
+    "DAQP_FLAGS",
+    "DAQP_VERSION",
+    "FIRST_MOVE_TOL_N",
+    "TIMING_STEPS_ALLOWED",
+    "WARNING_FLAGS",
+    "DAQPExport",
+    "CompiledDAQP",
+    "DAQPStep",
+    "DAQPVerificationReport",
     "float_rtol",
     "undefined_symbols",
     "export_c",
@@ -85,4 +113,8 @@ __all__ = [
     "compile_osqp",
     "load_osqp",
     "verify_osqp",
+    "export_daqp",
+    "compile_daqp",
+    "load_daqp",
+    "verify_daqp",
 ]

@@ -46,8 +46,9 @@ Run as a block
 It is the composition (:func:`~ehas.solvers.block.connect`) of the MPC block
 (:class:`QPMPCForceLaw`, output ``force``, the demand held between MPC steps) and, on an EH
 plant, the force-loop block (a :class:`~ehas.solvers.block.CasadiBlock`, inputs ``force``,
-``plant_state``, ``road``, output ``command``).  It is not exportable: the QP solver is
-called from Python, and the DAQP route has no C export yet (docs/design/qp-mpc.md).
+``plant_state``, ``road``, output ``command``).  It has no CasADi law (the QP solver is
+called from Python); its DAQP route is exported to C by
+:func:`ehas.design.codegen.export_daqp` (docs/design/qp-mpc.md, docs/howto/export-c.md).
 
 Preview (``qp-mpc-preview``): the front wheels measure the road, so the rear wheels' input
 over the horizon is known (the front track delayed by wheelbase/speed); the front wheels'

@@ -222,8 +222,25 @@ def test_codegen_exports_compiles_and_verifies(tmp_path, controller: str, capsys
     assert doc["verified_samples"] == 1000 and doc["max_rel_error"] <= 1e-12
     assert doc["closed_loop_max_state_error"] <= 1e-9
     assert (tmp_path / "sky" / "README.md").exists()
-    proc = run_cli("codegen", "--controller", "qp-mpc", "--out", str(tmp_path / "qp"))
-    assert proc.returncode == 2 and "export_osqp" in proc.stderr
+    proc = run_cli("codegen", "--controller", "qp-mpc", "--float", "--out",
+                   str(tmp_path / "qp"))
+    assert proc.returncode == 2 and "double only" in proc.stderr
+
+
+@pytest.mark.slow
+def test_codegen_exports_the_qp_mpc_route_and_verifies_it(tmp_path, capsys) -> None:
+    code = main(["codegen", "--controller", "qp-mpc", "--out", str(tmp_path / "qp"), "--json"])
+    assert code == 0, capsys.readouterr().err
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["route"].startswith("daqp") and doc["n_variables"] == 80
+    for key in ("recorded", "scaled"):
+        v = doc["verification"][key]
+        # the compiled DAQP route against the controller's Python route, every MPC step
+        # of 1 s bump + 1 s ISO-C: 1e-6 N (FIRST_MOVE_TOL_N), same active sets/fallbacks
+        assert v["max_first_move_error_N"] <= 1e-6 and v["steps"] == 400
+        assert v["active_set_mismatches"] == 0 and v["fallback_mismatches"] == 0
+    assert doc["verification"]["scaled"]["soft_active_steps"] > 0
+    assert (tmp_path / "qp" / "daqp" / "LICENSE").exists()
 
 
 def test_codegen_missing_compiler_exits_1(tmp_path) -> None:

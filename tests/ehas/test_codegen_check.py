@@ -42,3 +42,19 @@ def test_the_codegen_row_fails_when_the_compiled_function_differs(monkeypatch) -
     row = checks.default_codegen_check(_force_law(), checks.CheckSettings(codegen_samples=50))
     # a 1e-9 relative change is 1000 times the 1e-12 tolerance
     assert not row.passed and row.figure >= 5e-10, row
+
+
+@pytest.mark.slow
+def test_the_qp_mpc_codegen_row_runs_the_c_beside_the_python_route() -> None:
+    """The QP-MPC's row (ideal actuators: no force loop to identify): the DAQP route in C
+    against the controller's Python route on its own closed-loop MPC inputs."""
+    from ehas.design.fullcar.mpc import QPMPCController
+    from ehas.models.plant import Plant
+    from ehas.studies import StudyConfig
+
+    study = StudyConfig()
+    plant = Plant(study.params, "ideal")
+    row = checks.mpc_codegen_check(QPMPCController(study.params, plant), plant, study,
+                                   quick=True)
+    assert row.name == "codegen" and row.passed, row
+    assert row.figure <= cg.FIRST_MOVE_TOL_N and "0 active-set or fallback" in row.detail
