@@ -150,7 +150,7 @@ def c_daqp_anchor(mpc: QPMPC, seq: Sequence, repeats: int = 3) -> dict:
         Q = np.array([q for _, q in seq])
         report = cg.verify_daqp(export, mpc, X, Q, raise_on_fail=False)
         compiled = cg.load_daqp(export)
-        c_step, call, iters, fallbacks = [], [], [], 0
+        c_step, c_cpu, call, iters, fallbacks = [], [], [], [], 0
         for _ in range(repeats):
             compiled.reset()
             for x, q in seq:
@@ -158,11 +158,15 @@ def c_daqp_anchor(mpc: QPMPC, seq: Sequence, repeats: int = 3) -> dict:
                 r = compiled.step(x, q)
                 call.append(time.perf_counter() - c0)
                 c_step.append(r.step_time)
+                c_cpu.append(r.step_cpu_time)
                 iters.append(r.iterations)
             fallbacks += compiled.fallback_count
-    c = np.asarray(c_step)
+    c, cc = np.asarray(c_step), np.asarray(c_cpu)
     return {**_stats(call), "c_step_median_s": float(np.median(c)),
             "c_step_p99_s": float(np.percentile(c, 99)), "c_step_max_s": float(c.max()),
+            "c_step_cpu_median_s": float(np.median(cc)),
+            "c_step_cpu_p99_s": float(np.percentile(cc, 99)),
+            "c_step_cpu_max_s": float(cc.max()),
             "passes": repeats, "fallbacks": int(fallbacks),
             "iterations_max": int(max(iters)),
             "export_s": t1 - t0, "compile_s": t2 - t1,
@@ -171,12 +175,14 @@ def c_daqp_anchor(mpc: QPMPC, seq: Sequence, repeats: int = 3) -> dict:
                        "first_move_tol_N": report.tol,
                        "active_set_mismatches": report.active_set_mismatches,
                        "fallback_mismatches": report.fallback_mismatches,
+                       "timing_steps": report.timing_steps,
                        "iterations_equal": report.iterations_equal,
                        "iterations_max_c_python": list(report.iterations_max),
                        "soft_active_steps": report.soft_active_steps},
             "flags": ["-O3", *cg.WARNING_FLAGS, *cg.DAQP_FLAGS],
-            "note": "median_s/p99_s/max_s: around the ctypes call (includes its ~µs "
-                    "overhead); c_step_*: measured inside the C"}
+            "note": "median_s/p99_s/max_s: wall time around the ctypes call (includes "
+                    "its ~µs overhead); c_step_*: wall time measured inside the C, "
+                    "c_step_cpu_*: its CPU time (no preemption)"}
 
 
 # ----------------------------------------------------------------------------- candidates
@@ -450,8 +456,11 @@ def measure(args: argparse.Namespace) -> dict:
     c_route["python_median_over_c_step"] = out["shipped"]["median_s"] / c_route[
         "c_step_median_s"]
     c_route["python_p99_over_c_step"] = out["shipped"]["p99_s"] / c_route["c_step_p99_s"]
-    c_route["python_cpu_median_over_c_step"] = out["shipped"]["cpu_median_s"] / c_route[
-        "c_step_median_s"]
+    c_route["python_cpu_median_over_c_cpu"] = out["shipped"]["cpu_median_s"] / c_route[
+        "c_step_cpu_median_s"]
+    c_route["python_cpu_p99_over_c_cpu"] = out["shipped"]["cpu_p99_s"] / c_route[
+        "c_step_cpu_p99_s"]
+    c_route["c_cpu_p99_over_period"] = c_route["c_step_cpu_p99_s"] / period
     anchors["c_daqp"] = c_route
     _log("c_daqp done")
     if args.only_c:

@@ -767,6 +767,8 @@ def _controller_checks(cfg: CheckConfig, controller: ControllerSpec, st: CheckSe
     built, _ = build_controller(obj, cfg.study, plant="eh", label=label,
                                 field="check.controller")
     kind = ("a CasADi law" if built.exportable else
+            "a QP-MPC (no CasADi law: not linearised; its DAQP route is exported)"
+            if isinstance(obj, QPMPCController) else
             "a Python step (no CasADi law: not linearised, not exportable)")
     results = [CheckResult("controller", True, label, "a controller",
                            f"{type(obj).__name__} on the EH plant: {kind}")]

@@ -316,7 +316,9 @@ def compile_daqp(export: DAQPExport, *, cc: str | None = None,
         gcc"``) or fails (its output is in the message).
     """
     sources, headers = _sources(export)
-    includes = (f"-I{export.out_dir / 'daqp'}", f"-I{export.out_dir}")
+    # the compiler runs in the first source's folder (daqp/): relative include paths keep
+    # the cache key free of the export folder's name, so a re-export hits the cache
+    includes = ("-I.", "-I..")
     built = build_library(sources, name=f"lib{export.prefix}", headers=headers,
                           flags=(optimisation, *WARNING_FLAGS, *DAQP_FLAGS, *includes),
                           compiler=cc, link_flags=("-lm",))

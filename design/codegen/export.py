@@ -358,8 +358,8 @@ def law_function(law: Any) -> tuple[ca.Function, np.ndarray | None,
         if not law.exportable:
             raise CodegenError(
                 f"block {name!r} ({type(law).__name__}) is not exportable: it steps in "
-                "Python (e.g. a QP solved by OSQP), so it has no CasADi step function to "
-                "generate C from; export a CasADi block, or use export_osqp for an OSQP QP")
+                "Python (e.g. a QP solve), so it has no CasADi step function to generate C "
+                "from; export a CasADi block, or export_daqp for a QP-MPC's QP route")
         function = law.step_function()
         n_states = int(law.n_states)
         x0 = np.asarray(law.initial_state(), dtype=float).reshape(-1)
