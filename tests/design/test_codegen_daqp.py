@@ -152,3 +152,20 @@ def test_fallback_in_c_is_the_python_routes(stored, tmp_path):
     lqr = np.clip(-mpc.lqr_gain @ X[k0], -mpc.u_max, mpc.u_max)
     np.testing.assert_allclose(got.u0, lqr, rtol=1e-12, atol=1e-9)
     assert compiled.fallback_count == 1
+
+
+def test_preview_route_takes_the_road_over_the_horizon(stored, tmp_path):
+    """``preview=True`` (ideal-force model, 14 states): θ holds q_0..q_N row by row.  The
+    previews are the stored road rows ahead of each step (the last one held), scaled by
+    2.5 with the states (soft limits active)."""
+    mpc = build_qp_mpc(StudyConfig().params,
+                       settings=MPCSettings(preview=True, max_iter=200))
+    export = cg.export_daqp(mpc, tmp_path / "preview", prefix="ehas_preview")
+    assert export.n_theta == 14 + (mpc.N + 1) * 4 + 4 and export.n_road == (mpc.N + 1) * 4
+    cg.compile_daqp(export, optimisation="-O0")  # -O0: a quicker build
+    X, Q = stored[0][:, :14] * SCALE, stored[1] * SCALE
+    ahead = np.vstack([Q, np.repeat(Q[-1:], mpc.N, axis=0)])
+    previews = [ahead[k:k + mpc.N + 1] for k in range(X.shape[0])]
+    report = cg.verify_daqp(export, mpc, X, Q, previews=previews)
+    assert report.passed and report.max_first_move_error <= cg.FIRST_MOVE_TOL_N
+    assert report.soft_active_steps >= 5
