@@ -169,3 +169,23 @@ def test_preview_route_takes_the_road_over_the_horizon(stored, tmp_path):
     report = cg.verify_daqp(export, mpc, X, Q, previews=previews)
     assert report.passed and report.max_first_move_error <= cg.FIRST_MOVE_TOL_N
     assert report.soft_active_steps >= 5
+
+
+def test_every_vendored_file_is_package_data():
+    """The export copies the vendored DAQP sources from the installed package: each file
+    must match a package-data glob of pyproject.toml (else a wheel would lack it)."""
+    import fnmatch
+    import tomllib
+
+    root = Path(__file__).resolve().parents[2]
+    globs = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "package-data"]["ehas.design.codegen"]
+    vendor = cg.daqp.vendored_sources()
+    files = [p.relative_to(vendor.parents[1]).as_posix() for p in vendor.rglob("*")
+             if p.is_file()]
+    assert len([f for f in files if f.endswith(".c")]) == 11 and "vendor/daqp/LICENSE" in files
+    # setuptools' "*" does not cross a "/"
+    patterns = [re.compile(fnmatch.translate(g).replace(".*", "[^/]*")) for g in globs]
+    missing = [f for f in files if not any(pat.match(f) for pat in patterns)]
+    assert not missing, missing
+    assert "MIT License" in (vendor / "LICENSE").read_text()
