@@ -82,10 +82,11 @@ order of 1e-12 of the 3.5 kN force limit (measured: below 1e-9 N).  1e-6 N is fa
 the 1 N to which the shipped route is checked against a tight Clarabel solve, so a wrong
 array, a wrong warm start or another active set fails."""
 
-TIMING_STEPS_ALLOWED = 0.01
+TIMING_STEPS_ALLOWED = 0.05
 """Fraction of the steps of :func:`verify_daqp` that a time limit may take out of the
-comparison (at least one step): a preemption on a loaded host.  More fails the
-verification: the budget is then too tight to verify the export on that machine."""
+comparison (at least one step): a preemption on a loaded host (measured: 2 of 120 steps
+at load 10 on 2 cores, an -O0 build).  More fails the verification: the budget is then
+too tight to verify the export on that machine."""
 
 _TIMING = ("time budget exceeded", "time limit reached")
 """Statuses of a time limit (the Python route's, and the C's reason 2)."""

@@ -28,6 +28,10 @@ LAG = ForceLag(time_constant=0.0028, gain=0.998, fit_rms_error=0.0, force_rms=1.
 """The alleyne-hedrick loop's identified lag, fixed (as in test_fullcar_mpc.py)."""
 SCALE = 2.5
 """States and road times 2.5: the soft stroke and tyre limits become active."""
+BUDGET = 1.0
+"""Time budget of the tested controllers [s] (the shipped one is 2.5 ms): on a loaded
+host a preemption can push a 30 µs solve past 2.5 ms on one side only, which
+``verify_daqp`` leaves out of the comparison; these tests compare the QP on every step."""
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +42,8 @@ def stored() -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.fixture(scope="module")
 def mpc():
-    return build_qp_mpc(StudyConfig().params, force_lag=LAG)
+    return build_qp_mpc(StudyConfig().params, force_lag=LAG,
+                        settings=MPCSettings(max_iter=200, time_budget=BUDGET))
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +77,7 @@ def test_compiled_route_equals_the_python_route_on_stored_states(mpc, built, sto
         # 1e-6 N: both run DAQP's C on the same data and working set (FIRST_MOVE_TOL_N)
         assert r.passed and r.max_first_move_error <= 1e-6
         assert r.active_set_mismatches == 0 and r.fallback_mismatches == 0
-        assert r.fallbacks == 0 and r.n_steps == X.shape[0]
+        assert r.fallbacks == 0 and r.n_steps == X.shape[0] and r.timing_steps == 0
         assert r.iterations_max[0] >= 1
     # the scaled sequence really drives soft limits into the active set
     assert scaled.soft_active_steps >= 5
@@ -134,7 +139,8 @@ def test_fallback_in_c_is_the_python_routes(stored, tmp_path):
     """An iteration cap of 2 (DAQP exit −4 on 26 of the 120 scaled steps): the C takes the
     same fallbacks as the Python route, the shifted plan and, from a cold start on a
     failing step, the saturated LQR move clip(−K x0) (checked against that formula)."""
-    mpc = build_qp_mpc(StudyConfig().params, force_lag=LAG, settings=MPCSettings(max_iter=2))
+    mpc = build_qp_mpc(StudyConfig().params, force_lag=LAG,
+                       settings=MPCSettings(max_iter=2, time_budget=BUDGET))
     export = cg.export_daqp(mpc, tmp_path / "cap", prefix="ehas_cap")
     cg.compile_daqp(export, optimisation="-O0")  # -O0: a quicker build
     X, Q = stored[0] * SCALE, stored[1] * SCALE
@@ -159,7 +165,8 @@ def test_preview_route_takes_the_road_over_the_horizon(stored, tmp_path):
     previews are the stored road rows ahead of each step (the last one held), scaled by
     2.5 with the states (soft limits active)."""
     mpc = build_qp_mpc(StudyConfig().params,
-                       settings=MPCSettings(preview=True, max_iter=200))
+                       settings=MPCSettings(preview=True, max_iter=200,
+                                            time_budget=BUDGET))
     export = cg.export_daqp(mpc, tmp_path / "preview", prefix="ehas_preview")
     assert export.n_theta == 14 + (mpc.N + 1) * 4 + 4 and export.n_road == (mpc.N + 1) * 4
     cg.compile_daqp(export, optimisation="-O0")  # -O0: a quicker build
