@@ -457,7 +457,7 @@ class DAQPData:
     Variables ``x̄ = U / d`` (``d = input_scale``), the inputs scaled so that their bounds are
     ±1.  With the parameter ``θ = (x_0, road, u_prev)`` of :meth:`QPMPC.theta` (``road`` is
     ``q_0`` (nq) with a held road, ``q_0..q_N`` ((N+1)·nq, row by row) with preview; ``u_prev``
-    zero when the rate limit is inactive)::
+    the previous command, zero before the first step after a reset)::
 
         min ½ x̄ᵀ H x̄ + fᵀ x̄,   f = f_const + f_theta θ
         lower ≤ [x̄; A x̄] ≤ upper,   lower = lower_const + lower_theta θ (the same for upper)
