@@ -611,11 +611,14 @@ class FuzzyApproximator:
 def radial_projection(v: ca.SX, bound: float) -> ca.SX:
     """Euclidean projection of ``v`` onto the ball ‖v‖ <= bound: v · M / max(‖v‖, M).
 
-    Exact identity inside the ball (M/M = 1 in floating point) and never divides by zero
-    (bound > 0).
+    Exact identity inside the ball (M/M = 1 in floating point: sqrt(fl(M²)) = M in binary
+    arithmetic) and never divides by zero (bound > 0).  The norm is taken as
+    sqrt(max(‖v‖², M²)) rather than max(‖v‖, M): the same value, but differentiable at
+    v = 0 (the Jacobian of ‖v‖ is 0/0 there), so that a law with zero initial weights can be
+    linearised at rest (the closed-loop mode analysis of the robust law).
     """
     m = positive("", "weight_bound", bound)
-    return v * (m / ca.fmax(ca.norm_2(v), m))
+    return v * (m / ca.sqrt(ca.fmax(ca.dot(v, v), m * m)))
 
 
 def weight_rate(omega: ca.SX, lam: ca.SX, phi: ca.SX, settings: FuzzySettings) -> ca.SX:

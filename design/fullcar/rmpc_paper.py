@@ -51,7 +51,7 @@ import dataclasses
 import math
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import casadi as ca
@@ -143,9 +143,23 @@ def _check_design(design: FullCarDesign | None) -> FullCarDesign:
     return design
 
 
-def robust_channels(design: FullCarDesign) -> tuple[int, ...]:
-    """Indices of the outputs the FLS, adaptive and robust terms act on: all but the forces."""
-    return tuple(i for i, n in enumerate(design.outputs) if not n.startswith("force_"))
+def robust_channels(design: FullCarDesign,
+                    names: Sequence[str] | None = None) -> tuple[int, ...]:
+    """Indices of the outputs the FLS, adaptive and robust terms act on.
+
+    ``names=None``: all but the forces (the seven channels of eq. 7).  Otherwise the
+    indices of the named outputs of ``design.outputs`` (e.g. the three accelerations),
+    in the order given; a force output or an unknown name is refused.
+    """
+    outs = design.outputs
+    if names is None:
+        return tuple(i for i, n in enumerate(outs) if not n.startswith("force_"))
+    allowed = [n for n in outs if not n.startswith("force_")]
+    if isinstance(names, str) or not names or any(n not in allowed for n in names) \
+            or len(set(names)) != len(names):
+        raise ParameterError(f"channels: got {names!r}; allowed: distinct names from "
+                             f"{allowed}")
+    return tuple(outs.index(n) for n in names)
 
 
 def channel_view(law: RMPCLaw, keep: tuple[int, ...]) -> RMPCLaw:
@@ -296,12 +310,18 @@ class PaperRMPCController:
         FLS inputs from the extended state; default the body velocities.
     check_modes : bool
         Compute the closed-loop modes of the nominal law.
+    channels : sequence of str, optional
+        Outputs the FLS, adaptive and robust terms act on (:func:`robust_channels`);
+        default the seven channels of eq. 7.
+    use_fls, use_robust : bool
+        Include the FLS compensation U_1 and the robust tanh term U_2 (``robust=True``).
     """
 
     def __init__(self, params: SuspensionParams, *, robust: bool, sample_time: float = 1e-3,
                  design: FullCarDesign | None = None, fuzzy: FuzzySettings | None = None,
                  fls_inputs: Callable[[ca.SX, ca.SX], ca.SX] | None = None,
-                 check_modes: bool = True) -> None:
+                 check_modes: bool = True, channels: Sequence[str] | None = None,
+                 use_fls: bool = True, use_robust: bool = True) -> None:
         if not isinstance(robust, bool):
             raise ParameterError(f"robust: got {robust!r}; allowed: True or False")
         self.params = params
@@ -313,13 +333,15 @@ class PaperRMPCController:
                                check_modes=check_modes)
         self.fuzzy: FuzzySettings | None = None
         self.robust_law: RobustRMPCLaw | None = None
+        self.channels: tuple[int, ...] = ()
         if robust:
             self.fuzzy = default_fuzzy_settings() if fuzzy is None else fuzzy
-            view = channel_view(self.rmpc.law, robust_channels(self.design))
+            self.channels = robust_channels(self.design, channels)
+            view = channel_view(self.rmpc.law, self.channels)
             self.robust_law = build_robust_law(
                 view, self.fuzzy,
                 fls_inputs=body_velocity_inputs if fls_inputs is None else fls_inputs,
-                dt=self.sample_time,
+                dt=self.sample_time, use_fls=use_fls, use_robust=use_robust,
                 Q0=lyapunov_weights(dataclasses.replace(
                     self.rmpc, law=view, relative_degrees=view.relative_degrees)))
         self._cache: ca.Function | None = None

@@ -73,6 +73,23 @@ def test_robust_terms_act_on_the_seven_channels_of_eq7() -> None:
     assert ctrl.initial_law_state().size == 4 + law.n_adaptive_states
 
 
+def test_robust_channels_by_name_and_fls_only_on_the_accelerations() -> None:
+    d = paper_design()
+    assert robust_channels(d, ("roll_acc", "heave_acc")) == (2, 0)
+    for bad in (("force_1",), ("heave_acc", "heave_acc"), ("yaw_acc",), ()):
+        with pytest.raises(ParameterError):
+            robust_channels(d, bad)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DesignWarning)
+        ctrl = PaperRMPCController(PARAMS, robust=True, check_modes=False, use_robust=False,
+                                   channels=("heave_acc", "pitch_acc", "roll_acc"))
+    law = ctrl.robust_law
+    assert ctrl.channels == (0, 1, 2)
+    assert law.nominal.relative_degrees == (1, 1, 1)
+    assert not law.use_robust and law.use_fls
+    assert law.n_adaptive_states == 3 * ctrl.fuzzy.n_rules  # weights only, no robust gains
+
+
 def test_channel_view_keeps_the_law_and_restricts_the_errors(design) -> None:
     view = channel_view(design.law, (0, 3))
     rng = np.random.default_rng(0)

@@ -378,6 +378,17 @@ def test_radial_projection_is_nonexpansive_towards_ideal_weights() -> None:
             assert np.array_equal(pv, vv)  # identity inside: M/M == 1 exactly
 
 
+def test_radial_projection_is_differentiable_at_rest() -> None:
+    # Inside the ball the projection is the identity, so its Jacobian there is I; at v = 0
+    # (the zero initial weights a mode analysis linearises at) it must be I, not 0/0.
+    v = ca.SX.sym("v", 4)
+    jac = ca.Function("projection_jacobian", [v], [ca.jacobian(radial_projection(v, 2.0), v)])
+    assert np.array_equal(np.asarray(jac(np.zeros(4))), np.eye(4))
+    out = np.array([3.0, 0.0, 0.0, 4.0])  # ‖v‖ = 5 > M: d(vM/‖v‖)/dv = (M/‖v‖)(I − v̂v̂ᵀ)
+    want = 2.0 / 5.0 * (np.eye(4) - np.outer(out, out) / 25.0)
+    assert np.allclose(np.asarray(jac(out)), want, rtol=0, atol=1e-15)
+
+
 def test_discrete_projection_is_first_order_continuous_operator() -> None:
     s = FuzzySettings(input_ranges=((-1.0, 1.0),), n_sets=4, weight_gain=3.0, weight_bound=1.0)
     om = ca.SX.sym("om", 4)
