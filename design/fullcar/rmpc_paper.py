@@ -40,9 +40,13 @@ heave / pitch / roll peak reductions, ISO-C RMS heave reduction): alleyne-hedric
 36.0 / 35.5 / 16.6 %, ISO-C 13.9 %, bump-paper 6.9 / 12.8 / −71.7 % (the actuator cannot
 follow that sharp bump; tyre unloading 1.116 × passive); seed-consistent bump
 35.6 / 37.7 / 20.4 %, bump-paper 33.7 / 35.7 / 21.3 %, ISO-C 14.8 %, every limit met.
-The FLS and robust terms change the tracking error under +30 % mass and γ × 0.8 by 0.0 %:
-the acceleration channels' error pole, 3/(2T) = 478 rad/s, already leaves a residual P an
-error of P/478.
+The default FLS and robust terms change the tracking error under +30 % mass and γ × 0.8 by
+0.0 %: on the acceleration channels φ = P_L e is ~1e-4 and the default gains leave the FLS
+output at ~1e-6 m/s³; on the deflection channels the terms sit at their bounds but reach
+the rate command through small pseudo-inverse columns (≤ 0.5 N/s against ~1e4 N/s).  The
+FLS on the accelerations alone with Γ ≈ 1.75e8 (``channels=`` and ``use_robust=False``)
+cuts it by 20 % on alleyne-hedrick and 15 % on seed-consistent, at the cost of the bump
+peaks (``benchmarks/robust_rmpc_paper.py``, ``docs/design/rmpc-paper.md`` §3a).
 """
 
 from __future__ import annotations
