@@ -5,10 +5,11 @@ eq. 7) change nothing measurable.  This script measures why and what a stronger 
 same family buys and costs, through the EH actuators, road unknown to the law:
 
 * ``tracking``: ∫ Σ_i Q_i e_i² dt over the seven channels of eq. 7 (the metric of
-  ``benchmarks/verify_rmpc_paper.py``: e_i = y_i, the reference is 0) with +30 % sprung
-  mass and γ × 0.8 in the plant only (ISO-C 72 km/h, 8 s, seed 0), robust against
-  ``rmpc-nominal``; the same on the nominal plant (``tracking_nominal_plant``), and per
-  channel from the *measured* outputs (body accelerations, strokes);
+  :func:`~ehas.design.fullcar.rmpc_paper.tracking_error`: e_i = y_i, the reference is
+  0) with +30 % sprung mass and γ × 0.8 in the plant only (ISO-C 72 km/h, 8 s, seed 0),
+  robust against ``rmpc-nominal``; the same on the nominal plant
+  (``tracking_nominal_plant``), and per channel from the *measured* outputs (body
+  accelerations, strokes);
 * the figures the law must keep, on the nominal plant: bump, bump-paper and ISO-C peak /
   RMS reductions against passive, bump tyre unloading over passive's, ISO-C RMS tyre load,
   largest stroke.
@@ -41,24 +42,20 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from verify_rmpc_paper import tracking_error  # noqa: E402
-
-from ehas.design.fullcar.force_fopid import default_force_fopid  # noqa: E402
-from ehas.design.fullcar.force_loop import for_plant, force_block  # noqa: E402
-from ehas.design.fullcar.rmpc import (  # noqa: E402
+from ehas.design.fullcar.force_fopid import default_force_fopid
+from ehas.design.fullcar.force_loop import for_plant, force_block
+from ehas.design.fullcar.rmpc import (
     DesignWarning,
     closed_loop_modes,
     default_fuzzy_settings,
 )
-from ehas.design.fullcar.rmpc_paper import PaperRMPCController  # noqa: E402
-from ehas.models.params import load_preset  # noqa: E402
-from ehas.models.plant import Plant  # noqa: E402
-from ehas.models.road import iso8608_road  # noqa: E402
-from ehas.models.vehicle import FullCar  # noqa: E402
-from ehas.solvers.integrate import SimulationSettings, simulate  # noqa: E402
-from ehas.studies import StudyConfig, run_one  # noqa: E402
+from ehas.design.fullcar.rmpc_paper import PaperRMPCController, tracking_error
+from ehas.models.params import load_preset
+from ehas.models.plant import Plant
+from ehas.models.road import iso8608_road
+from ehas.models.vehicle import FullCar
+from ehas.solvers.integrate import SimulationSettings, simulate
+from ehas.studies import StudyConfig, run_one
 
 __all__ = ["GAINS", "ACCELERATIONS", "controller", "measure", "main"]
 

@@ -23,17 +23,14 @@ import sys
 import time
 import warnings
 
-import numpy as np
-
 from ehas.design.fullcar.force_fopid import default_force_fopid
 from ehas.design.fullcar.force_loop import for_plant
 from ehas.design.fullcar.rmpc import DesignWarning
 from ehas.design.fullcar.rmpc_paper import (
-    channel_view,
     displacement_design,
     paper_design,
     rmpc_controller,
-    robust_channels,
+    tracking_error,
 )
 from ehas.models.params import load_preset
 from ehas.models.plant import Plant
@@ -41,31 +38,10 @@ from ehas.models.road import iso8608_road
 from ehas.solvers.integrate import SimulationSettings, simulate
 from ehas.studies import StudyConfig, run_one
 
-__all__ = ["tracking_error", "verify", "main"]
+__all__ = ["verify", "main"]
 
 KEYS = ("peak_heave_acc", "peak_pitch_acc", "peak_roll_acc")
 DESIGNS = {"paper": paper_design, "displacement": displacement_design}
-
-
-def tracking_error(result, ctrl) -> float:  # noqa: ANN001
-    """∫ Σ_i Q_i e_i² dt over the robust channels: the outputs' own errors (e_i = y_i, the
-    reference is 0), from the measured state and the delivered forces.
-
-    Only e_i, not its derivatives: for a deflection of ρ = 3 the stacked error ê_i ends in
-    the deflection's acceleration, which the road drives at wheel hop and which would swamp
-    every other term."""
-    law = ctrl.rmpc.law
-    keep = (robust_channels(ctrl.design) if ctrl.design.level == "force-rate"
-            else tuple(range(law.n_outputs)))
-    view = channel_view(law, keep) if ctrl.design.level == "force-rate" else law
-    n = result.states.shape[0]
-    x = result.states[:, :14]
-    if law.n_x == 18:
-        x = np.hstack([x, result.signals["forces"]])
-    e = np.asarray(view.error_states.map(n)(x.T, np.zeros((law.n_w, n)), np.zeros((4, n)))).T
-    first = np.concatenate([[0], np.cumsum(view.relative_degrees)[:-1]]).astype(int)
-    q = np.asarray(law.Q).diagonal()[list(keep)]
-    return float(np.sum(e[:, first] ** 2 @ q) * result.meta["control_dt"])
 
 
 def _mismatch(params, design, duration: float = 8.0) -> dict[str, float]:  # noqa: ANN001

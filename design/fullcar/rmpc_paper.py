@@ -80,6 +80,7 @@ from ehas.design.rmpc import RMPCLaw, derive_rmpc
 from ehas.errors import ParameterError
 from ehas.models.params import SuspensionParams
 from ehas.models.vehicle import FullCar
+from ehas.solvers.integrate import SimulationResult
 
 __all__ = [
     "PAPER_OUTPUTS",
@@ -92,6 +93,7 @@ __all__ = [
     "channel_view",
     "PaperRMPCController",
     "rmpc_controller",
+    "tracking_error",
 ]
 
 PAPER_OUTPUTS: tuple[str, ...] = ("heave_acc", "pitch_acc", "roll_acc", "deflection_1",
@@ -416,3 +418,42 @@ def rmpc_controller(params: SuspensionParams, *, robust: bool, sample_time: floa
                               check_modes=check_modes, **kwargs)
     return PaperRMPCController(params, robust=robust, sample_time=sample_time, design=design,
                                check_modes=check_modes, **kwargs)
+
+
+def tracking_error(result: SimulationResult,
+                   ctrl: PaperRMPCController | RMPCController) -> float:
+    r"""∫ Σ_i Q_i e_i² dt of a closed-loop run: the paper's e = y − y_r (y_r = 0).
+
+    The channels are those of eq. 7 for a force-rate design (:func:`robust_channels`, not
+    the force outputs) and every output for a force-level one, whatever channels the robust
+    terms act on; e_i is the output itself, from the measured body state and the delivered
+    forces through the design model; Q the design's weights.
+
+    Only e_i, not its derivatives: for a deflection of ρ = 3 the stacked error ê_i ends in
+    the deflection's acceleration, which the road drives at wheel hop and which would swamp
+    every other term.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        A run of ``ctrl`` (its states and the ``forces`` signal [N]).
+    ctrl : PaperRMPCController or RMPCController
+
+    Returns
+    -------
+    float
+        In the unit of Q_i y_i² times s (dimensionless per the design's weights).
+    """
+    law = ctrl.rmpc.law
+    force_rate = ctrl.design.level == "force-rate"
+    keep = robust_channels(ctrl.design) if force_rate else tuple(range(law.n_outputs))
+    view = channel_view(law, keep)
+    n = result.states.shape[0]
+    x = result.states[:, :14]
+    if law.n_x == 18:
+        x = np.hstack([x, result.signals["forces"]])
+    e = np.asarray(view.error_states.map(n)(x.T, np.zeros((law.n_w, n)),
+                                            np.zeros((4, n)))).T
+    first = np.concatenate([[0], np.cumsum(view.relative_degrees)[:-1]]).astype(int)
+    q = np.asarray(law.Q).diagonal()[list(keep)]
+    return float(np.sum(e[:, first] ** 2 @ q) * result.meta["control_dt"])

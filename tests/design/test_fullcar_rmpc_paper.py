@@ -20,6 +20,7 @@ from ehas.design.fullcar.rmpc_paper import (
     rmpc_controller,
     rmpc_paper,
     robust_channels,
+    tracking_error,
 )
 from ehas.design.rmpc import chen_gains
 from ehas.errors import ParameterError
@@ -29,6 +30,7 @@ from ehas.models.params import (
     load_preset,
     sized_valve_gamma,
 )
+from ehas.solvers.integrate import SimulationResult
 from ehas.studies import StudyConfig, run_one
 
 PARAMS = load_preset("alleyne-hedrick")
@@ -181,3 +183,26 @@ def test_forces_as_outputs_are_the_held_input() -> None:
     assert h[0] == 100.0
     # z̈ of a 100 N push at corner 1 on the resting body: 100 / m_s
     assert h[1] == pytest.approx(100.0 / PARAMS.vehicle.sprung_mass, rel=1e-12)
+
+
+def test_tracking_error_is_the_q_weighted_square_of_the_seven_outputs() -> None:
+    # A run held at one state: the error is n dt Σ_i Q_i y_i(x)², y from the extended
+    # system's output expressions (a second route to the error states the metric reads).
+    from ehas.design.fullcar.rmpc import fullcar_system
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DesignWarning)
+        ctrl = PaperRMPCController(PARAMS, robust=False, check_modes=False)
+    rng = np.random.default_rng(7)
+    xb = rng.normal(size=14) * np.r_[[0.01] * 7, [0.1] * 7]
+    forces = rng.normal(size=4) * 300.0
+    n, dt = 5, 1e-3
+    res = SimulationResult(time=np.arange(n) * dt, states=np.tile(np.r_[xb, np.zeros(8)], (n, 1)),
+                           commands=np.zeros((n, 4)), road=np.zeros((n, 4)),
+                           signals={"forces": np.tile(forces, (n, 1))}, controller="c",
+                           plant="p", meta={"control_dt": dt})
+    system = fullcar_system(PARAMS, ctrl.design.outputs, "force-rate")
+    y = np.asarray(ca.Function("h", [system.x], [system.h0])(np.r_[xb, forces])).ravel()
+    q = np.asarray(ctrl.design.output_weights)
+    want = n * dt * float(np.sum(q[:7] * y[:7] ** 2))  # the force outputs do not count
+    assert tracking_error(res, ctrl) == pytest.approx(want, rel=1e-12)

@@ -9,13 +9,23 @@ of ``ehas check``.
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 
 import pytest
 
-from ehas.design.fullcar.rmpc import DesignWarning
-from ehas.design.fullcar.rmpc_paper import rmpc_controller
+from ehas.design.fullcar.force_fopid import default_force_fopid
+from ehas.design.fullcar.force_loop import for_plant
+from ehas.design.fullcar.rmpc import DesignWarning, default_fuzzy_settings
+from ehas.design.fullcar.rmpc_paper import (
+    PaperRMPCController,
+    rmpc_controller,
+    tracking_error,
+)
 from ehas.models.params import load_preset
+from ehas.models.plant import Plant
+from ehas.models.road import iso8608_road
+from ehas.solvers.integrate import SimulationSettings, simulate
 from ehas.studies import StudyConfig, run_one
 
 pytestmark = pytest.mark.slow
@@ -60,3 +70,29 @@ def test_iso_c_heave_reduction_and_road_holding(preset: str) -> None:
     assert 100.0 * (1.0 - m["rms_heave_acc"] / ref["rms_heave_acc"]) >= ISO_FLOORS[preset]
     assert m["rms_tyre_load_ratio"] <= 1.0 / 3.0
     assert m["max_stroke"] <= 0.08
+
+
+def test_fls_on_the_accelerations_cuts_the_mismatch_tracking_error() -> None:
+    # The stronger member of the law family of docs/design/rmpc-paper.md §3a (FLS on the
+    # three acceleration channels, Γ = 1.75e8, σ-leak 0.5 1/s, no tanh term): +30 % sprung
+    # mass and γ × 0.8 in the plant only, ISO-C 72 km/h, 8 s.  Measured 20.2 % lower than
+    # rmpc-nominal (benchmarks/robust_rmpc_paper.py); floor 18 % (2 points below).  The
+    # shipped default's terms measure 0.0 %: this pins that a stronger law does act.
+    params = load_preset("alleyne-hedrick")
+    plant = params.replace(vehicle={"sprung_mass": 1.3 * params.vehicle.sprung_mass},
+                           hydraulics={"gamma": 0.8 * params.hydraulics.gamma})
+    road = iso8608_road("C", 20.0, 8.01, 1e-4, params.vehicle.wheelbase, seed=0)
+    fz = dataclasses.replace(default_fuzzy_settings(), weight_gain=1.75e8,
+                             weight_mode="sigma", weight_sigma=0.5 / 1.75e8)
+    errors = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DesignWarning)
+        for ctrl in (PaperRMPCController(params, robust=False, check_modes=False),
+                     PaperRMPCController(params, robust=True, fuzzy=fz, check_modes=False,
+                                         channels=("heave_acc", "pitch_acc", "roll_acc"),
+                                         use_robust=False)):
+            cascade = for_plant(ctrl, Plant(params, "eh"), default_force_fopid(params))
+            res = simulate(Plant(plant, "eh"), cascade, road, SimulationSettings(),
+                           duration=8.0)
+            errors[ctrl.name] = tracking_error(res, ctrl)
+    assert 1.0 - errors["rmpc"] / errors["rmpc-nominal"] >= 0.18
