@@ -40,9 +40,13 @@ heave / pitch / roll peak reductions, ISO-C RMS heave reduction): alleyne-hedric
 36.0 / 35.5 / 16.6 %, ISO-C 13.9 %, bump-paper 6.9 / 12.8 / −71.7 % (the actuator cannot
 follow that sharp bump; tyre unloading 1.116 × passive); seed-consistent bump
 35.6 / 37.7 / 20.4 %, bump-paper 33.7 / 35.7 / 21.3 %, ISO-C 14.8 %, every limit met.
-The FLS and robust terms change the tracking error under +30 % mass and γ × 0.8 by 0.0 %:
-the acceleration channels' error pole, 3/(2T) = 478 rad/s, already leaves a residual P an
-error of P/478.
+The default FLS and robust terms change the tracking error under +30 % mass and γ × 0.8 by
+0.0 %: on the acceleration channels φ = P_L e is ~1e-4 and the default gains leave the FLS
+output at ~1e-6 m/s³; on the deflection channels the terms sit at their bounds but reach
+the rate command through small pseudo-inverse columns (≤ 0.5 N/s against ~1e4 N/s).  The
+FLS on the accelerations alone with Γ ≈ 1.75e8 (``channels=`` and ``use_robust=False``)
+cuts it by 20 % on alleyne-hedrick and 15 % on seed-consistent, at the cost of the bump
+peaks (``benchmarks/robust_rmpc_paper.py``, ``docs/design/rmpc-paper.md`` §3a).
 """
 
 from __future__ import annotations
@@ -51,7 +55,7 @@ import dataclasses
 import math
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import casadi as ca
@@ -76,6 +80,7 @@ from ehas.design.rmpc import RMPCLaw, derive_rmpc
 from ehas.errors import ParameterError
 from ehas.models.params import SuspensionParams
 from ehas.models.vehicle import FullCar
+from ehas.solvers.integrate import SimulationResult
 
 __all__ = [
     "PAPER_OUTPUTS",
@@ -88,6 +93,7 @@ __all__ = [
     "channel_view",
     "PaperRMPCController",
     "rmpc_controller",
+    "tracking_error",
 ]
 
 PAPER_OUTPUTS: tuple[str, ...] = ("heave_acc", "pitch_acc", "roll_acc", "deflection_1",
@@ -143,9 +149,23 @@ def _check_design(design: FullCarDesign | None) -> FullCarDesign:
     return design
 
 
-def robust_channels(design: FullCarDesign) -> tuple[int, ...]:
-    """Indices of the outputs the FLS, adaptive and robust terms act on: all but the forces."""
-    return tuple(i for i, n in enumerate(design.outputs) if not n.startswith("force_"))
+def robust_channels(design: FullCarDesign,
+                    names: Sequence[str] | None = None) -> tuple[int, ...]:
+    """Indices of the outputs the FLS, adaptive and robust terms act on.
+
+    ``names=None``: all but the forces (the seven channels of eq. 7).  Otherwise the
+    indices of the named outputs of ``design.outputs`` (e.g. the three accelerations),
+    in the order given; a force output or an unknown name is refused.
+    """
+    outs = design.outputs
+    if names is None:
+        return tuple(i for i, n in enumerate(outs) if not n.startswith("force_"))
+    allowed = [n for n in outs if not n.startswith("force_")]
+    if isinstance(names, str) or not names or any(n not in allowed for n in names) \
+            or len(set(names)) != len(names):
+        raise ParameterError(f"channels: got {names!r}; allowed: distinct names from "
+                             f"{allowed}")
+    return tuple(outs.index(n) for n in names)
 
 
 def channel_view(law: RMPCLaw, keep: tuple[int, ...]) -> RMPCLaw:
@@ -296,12 +316,18 @@ class PaperRMPCController:
         FLS inputs from the extended state; default the body velocities.
     check_modes : bool
         Compute the closed-loop modes of the nominal law.
+    channels : sequence of str, optional
+        Outputs the FLS, adaptive and robust terms act on (:func:`robust_channels`);
+        default the seven channels of eq. 7.
+    use_fls, use_robust : bool
+        Include the FLS compensation U_1 and the robust tanh term U_2 (``robust=True``).
     """
 
     def __init__(self, params: SuspensionParams, *, robust: bool, sample_time: float = 1e-3,
                  design: FullCarDesign | None = None, fuzzy: FuzzySettings | None = None,
                  fls_inputs: Callable[[ca.SX, ca.SX], ca.SX] | None = None,
-                 check_modes: bool = True) -> None:
+                 check_modes: bool = True, channels: Sequence[str] | None = None,
+                 use_fls: bool = True, use_robust: bool = True) -> None:
         if not isinstance(robust, bool):
             raise ParameterError(f"robust: got {robust!r}; allowed: True or False")
         self.params = params
@@ -313,13 +339,15 @@ class PaperRMPCController:
                                check_modes=check_modes)
         self.fuzzy: FuzzySettings | None = None
         self.robust_law: RobustRMPCLaw | None = None
+        self.channels: tuple[int, ...] = ()
         if robust:
             self.fuzzy = default_fuzzy_settings() if fuzzy is None else fuzzy
-            view = channel_view(self.rmpc.law, robust_channels(self.design))
+            self.channels = robust_channels(self.design, channels)
+            view = channel_view(self.rmpc.law, self.channels)
             self.robust_law = build_robust_law(
                 view, self.fuzzy,
                 fls_inputs=body_velocity_inputs if fls_inputs is None else fls_inputs,
-                dt=self.sample_time,
+                dt=self.sample_time, use_fls=use_fls, use_robust=use_robust,
                 Q0=lyapunov_weights(dataclasses.replace(
                     self.rmpc, law=view, relative_degrees=view.relative_degrees)))
         self._cache: ca.Function | None = None
@@ -390,3 +418,42 @@ def rmpc_controller(params: SuspensionParams, *, robust: bool, sample_time: floa
                               check_modes=check_modes, **kwargs)
     return PaperRMPCController(params, robust=robust, sample_time=sample_time, design=design,
                                check_modes=check_modes, **kwargs)
+
+
+def tracking_error(result: SimulationResult,
+                   ctrl: PaperRMPCController | RMPCController) -> float:
+    r"""∫ Σ_i Q_i e_i² dt of a closed-loop run: the paper's e = y − y_r (y_r = 0).
+
+    The channels are those of eq. 7 for a force-rate design (:func:`robust_channels`, not
+    the force outputs) and every output for a force-level one, whatever channels the robust
+    terms act on; e_i is the output itself, from the measured body state and the delivered
+    forces through the design model; Q the design's weights.
+
+    Only e_i, not its derivatives: for a deflection of ρ = 3 the stacked error ê_i ends in
+    the deflection's acceleration, which the road drives at wheel hop and which would swamp
+    every other term.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        A run of ``ctrl`` (its states and the ``forces`` signal [N]).
+    ctrl : PaperRMPCController or RMPCController
+
+    Returns
+    -------
+    float
+        In the unit of Q_i y_i² times s (dimensionless per the design's weights).
+    """
+    law = ctrl.rmpc.law
+    force_rate = ctrl.design.level == "force-rate"
+    keep = robust_channels(ctrl.design) if force_rate else tuple(range(law.n_outputs))
+    view = channel_view(law, keep)
+    n = result.states.shape[0]
+    x = result.states[:, :14]
+    if law.n_x == 18:
+        x = np.hstack([x, result.signals["forces"]])
+    e = np.asarray(view.error_states.map(n)(x.T, np.zeros((law.n_w, n)),
+                                            np.zeros((4, n)))).T
+    first = np.concatenate([[0], np.cumsum(view.relative_degrees)[:-1]]).astype(int)
+    q = np.asarray(law.Q).diagonal()[list(keep)]
+    return float(np.sum(e[:, first] ** 2 @ q) * result.meta["control_dt"])
