@@ -1,14 +1,23 @@
 """Benchmark of the sweep engine (JSON on stdout).
 
-- tasks/s with 1 and 2 LocalCluster workers on the same tasks, after a warm-up task per
-  worker (the scaling target is >= 1.8x);
+- tasks/s with 1 and 2 LocalCluster workers on tasks of the same kind, after a warm-up task
+  per worker, the two clusters run alternately three times and the median ratio is the
+  figure (the scaling target is >= 1.8x); every repeat is in the JSON;
 - scheduling overhead per task: (workers x wall - sum of the tasks' own times) / tasks,
   relative to the median task time (target <= 5 %);
 - a 256-sample Monte Carlo of 3 controllers (passive, skyhook, rmpc) on the bump through
   ``ehas montecarlo`` (cluster start included): its wall time;
 - resume: the same sweep killed (SIGKILL of its process group) at about 50 % of its tasks,
   then rerun; rerun wall over the fresh run's wall (target <= 0.55);
-- peak resident memory of each worker (ru_maxrss), under a 1.5 GiB memory limit.
+- peak resident memory of each worker (ru_maxrss), under a 1.5 GiB memory limit;
+- the two closed-loop routes side by side on the same tasks: tasks/s on the CasADi VM and
+  as compiled native code (plant parameters a runtime input), serially in this process
+  from a fresh cache (compiles included) and again warm (``auto-warm``: new cars, the
+  libraries already compiled and loaded), and the libraries each of 2 LocalCluster workers
+  compiles into its own fresh cache folder (expected: two per controller design, the loop
+  chunk and the law alone that times ``control_step_time``, whatever the number of cars).
+
+The scaling and Monte Carlo sections run the sweeps' default route (compiled).
 
 The machine is shared: the load average before and after is recorded.  Usage::
 
@@ -51,39 +60,56 @@ def _peak_rss() -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
 
-def scaling(study: StudyConfig, n_tasks: int, root: Path) -> dict:
+def _scaling_run(cluster, study: StudyConfig, n_tasks: int, seed: int, root: Path) -> dict:
+    stats = run_tasks(_tasks(study, n_tasks, seed=seed), RecordStore(root / f"scale{seed}"),
+                      scheduler=cluster.scheduler_address, progress=False)
+    own = np.array(stats.task_seconds)
+    workers = len(cluster.workers)
+    run = {"tasks": n_tasks, "wall_seconds": stats.wall_seconds,
+           "tasks_per_second": n_tasks / stats.wall_seconds,
+           "task_seconds_median": float(np.median(own)),
+           "task_seconds_p99": float(np.percentile(own, 99)),
+           "task_seconds_max": float(own.max()),
+           "overhead_per_task_seconds": (workers * stats.wall_seconds - own.sum()) / n_tasks}
+    run["overhead_fraction_of_task"] = (run["overhead_per_task_seconds"]
+                                        / run["task_seconds_median"])
+    return run
+
+
+def scaling(study: StudyConfig, n_tasks: int, root: Path, repeats: int) -> dict:
+    """tasks/s on a 1-worker and a 2-worker cluster, alternately ``repeats`` times (both
+    clusters up and warm all along, so a change of the machine's load falls on both)."""
     from distributed import Client, LocalCluster
 
-    out = {}
-    for workers in (1, 2):
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                               memory_limit=DEFAULT_MEMORY_LIMIT)
-        try:
+    clusters = {w: LocalCluster(n_workers=w, threads_per_worker=1, processes=True,
+                                host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                memory_limit=DEFAULT_MEMORY_LIMIT) for w in (1, 2)}
+    runs: dict[int, list[dict]] = {1: [], 2: []}
+    try:
+        for w, cluster in clusters.items():
             # warm-up: one task of each controller per worker (imports, designs)
-            warm = _tasks(study, 3 * workers, seed=100 + workers)
-            run_tasks(warm, RecordStore(root / f"warm{workers}"),
+            run_tasks(_tasks(study, 3 * w, seed=100 + w), RecordStore(root / f"warm{w}"),
                       scheduler=cluster.scheduler_address, progress=False)
-            tasks = _tasks(study, n_tasks, seed=7)
-            stats = run_tasks(tasks, RecordStore(root / f"scale{workers}"),
-                              scheduler=cluster.scheduler_address, progress=False)
+        for rep in range(repeats):
+            for w, cluster in clusters.items():
+                runs[w].append(_scaling_run(cluster, study, n_tasks, 1000 * rep + w, root))
+        rss = {}
+        for w, cluster in clusters.items():
             with Client(cluster) as client:
-                rss = list(client.run(_peak_rss).values())
-        finally:
+                rss[w] = list(client.run(_peak_rss).values())
+    finally:
+        for cluster in clusters.values():
             cluster.close(timeout=30)
-        own = np.array(stats.task_seconds)
-        out[workers] = {"tasks": len(tasks), "wall_seconds": stats.wall_seconds,
-                        "tasks_per_second": len(tasks) / stats.wall_seconds,
-                        "task_seconds_median": float(np.median(own)),
-                        "task_seconds_p99": float(np.percentile(own, 99)),
-                        "task_seconds_max": float(own.max()),
-                        "overhead_per_task_seconds":
-                            (workers * stats.wall_seconds - own.sum()) / len(tasks),
-                        "worker_peak_rss_bytes": rss}
-        out[workers]["overhead_fraction_of_task"] = (
-            out[workers]["overhead_per_task_seconds"] / out[workers]["task_seconds_median"])
-    return {"per_workers": out,
-            "scaling_2_over_1": out[2]["tasks_per_second"] / out[1]["tasks_per_second"]}
+    ratios = [b["tasks_per_second"] / a["tasks_per_second"]
+              for a, b in zip(runs[1], runs[2], strict=True)]
+    per_workers = {}
+    for w, rs in runs.items():
+        per_workers[w] = {k: float(np.median([r[k] for r in rs])) for k in rs[0]}
+        per_workers[w]["repeats"] = rs
+        per_workers[w]["worker_peak_rss_bytes"] = rss[w]
+    return {"per_workers": per_workers, "scaling_2_over_1_per_repeat": ratios,
+            "scaling_2_over_1": float(np.median(ratios)),
+            "note": "per_workers figures are medians over the repeats"}
 
 
 def _montecarlo(out: Path, samples: int, bump_duration: float, kill_at: int | None
@@ -105,6 +131,71 @@ def _montecarlo(out: Path, samples: int, bump_duration: float, kill_at: int | No
         time.sleep(0.2)
     proc.wait(timeout=60)
     return time.perf_counter() - start, None
+
+
+def _fresh_cache(root: Path, name: str) -> Path:
+    path = root / name
+    path.mkdir(mode=0o700)
+    return path
+
+
+def _set_cache(path: str) -> None:
+    os.environ["EHAS_CACHE_DIR"] = path
+
+
+def _libraries(path: Path) -> list[str]:
+    return sorted(p.name.rsplit("_", 1)[0] for p in path.glob("*.so"))
+
+
+def routes(study: StudyConfig, n_tasks: int, root: Path) -> dict:
+    from distributed import Client, LocalCluster
+
+    old_cache = os.environ["EHAS_CACHE_DIR"]
+    out: dict = {"tasks": n_tasks, "designs": 3}
+    try:
+        for mode in ("vm", "auto", "auto-warm"):
+            # auto-warm: the same kind of tasks again, with the libraries compiled and
+            # loaded: what every later task of a design costs on a worker
+            cache = (root / "cache-serial-auto" if mode == "auto-warm"
+                     else _fresh_cache(root, f"cache-serial-{mode}"))
+            _set_cache(str(cache))
+            present = len(_libraries(cache))
+            tasks = _tasks(study.replace(compile=mode.removesuffix("-warm")), n_tasks,
+                           seed=12 if mode == "auto-warm" else 11)
+            stats = run_tasks(tasks, RecordStore(root / f"route-{mode}"), workers=0,
+                              progress=False)
+            own = np.array(stats.task_seconds)
+            out[mode] = {"wall_seconds": stats.wall_seconds,
+                         "tasks_per_second": n_tasks / stats.wall_seconds,
+                         "task_seconds_median": float(np.median(own)),
+                         "task_seconds_p99": float(np.percentile(own, 99)),
+                         "task_seconds_max": float(own.max()),
+                         "libraries_compiled": len(_libraries(cache)) - present,
+                         "done": stats.done, "failed": stats.failed}
+        out["compiled_over_vm_tasks_per_second"] = (out["auto"]["tasks_per_second"]
+                                                    / out["vm"]["tasks_per_second"])
+        out["warm_compiled_over_vm_tasks_per_second"] = (
+            out["auto-warm"]["tasks_per_second"] / out["vm"]["tasks_per_second"])
+        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                               memory_limit=DEFAULT_MEMORY_LIMIT)
+        try:
+            with Client(cluster) as client:
+                folders = {}
+                for i, worker in enumerate(client.scheduler_info()["workers"]):
+                    folders[worker] = str(_fresh_cache(root, f"cache-worker{i}"))
+                    client.run(_set_cache, folders[worker], workers=[worker])
+                tasks = _tasks(study.replace(compile="auto"), n_tasks, seed=13)
+                stats = run_tasks(tasks, RecordStore(root / "route-cluster"),
+                                  scheduler=cluster.scheduler_address, progress=False)
+        finally:
+            cluster.close(timeout=30)
+        out["cluster_private_caches"] = {
+            "workers": 2, "tasks": n_tasks, "done": stats.done,
+            "libraries_per_worker": [_libraries(Path(f)) for f in folders.values()]}
+    finally:
+        _set_cache(old_cache)
+    return out
 
 
 def resume(samples: int, bump_duration: float, root: Path) -> dict:
@@ -134,19 +225,27 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=256)
     ap.add_argument("--bump-duration", type=float, default=1.5)
-    ap.add_argument("--scaling-tasks", type=int, default=24)
-    ap.add_argument("--quick", action="store_true", help="16 samples, 12 scaling tasks")
+    # 48 tasks per worker at 2 workers: with a dozen, the idle end of the last round
+    # (about half a task per worker) alone costs ~4 % of the wall time
+    ap.add_argument("--scaling-tasks", type=int, default=96)
+    ap.add_argument("--scaling-repeats", type=int, default=3)
+    ap.add_argument("--route-tasks", type=int, default=24)
+    ap.add_argument("--quick", action="store_true",
+                    help="16 samples, 12 scaling tasks, 6 route tasks")
     args = ap.parse_args()
     if args.quick:
-        args.samples, args.scaling_tasks = 16, 12
+        args.samples, args.scaling_tasks, args.scaling_repeats = 16, 12, 1
+        args.route_tasks = 6
     os.environ.setdefault("EHAS_CACHE_DIR", tempfile.mkdtemp(prefix="ehas-bench-cache-"))
-    study = StudyConfig(bump_duration=args.bump_duration, compile="vm")
+    study = StudyConfig(bump_duration=args.bump_duration)
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="ehas-bench-sweep-") as tmp:
         root = Path(tmp)
         doc = {"cores": os.cpu_count(), "load_average_before": load_before,
-               "compile": "vm", "memory_limit_per_worker": DEFAULT_MEMORY_LIMIT,
-               "scaling": scaling(study, args.scaling_tasks, root)}
+               "compile": study.compile, "memory_limit_per_worker": DEFAULT_MEMORY_LIMIT,
+               "routes": routes(study, args.route_tasks, root),
+               "scaling": scaling(study, args.scaling_tasks, root,
+                                  args.scaling_repeats)}
         doc.update(resume(args.samples, args.bump_duration, root))
     doc["load_average_after"] = os.getloadavg()
     doc["targets"] = {"scaling_2_over_1 >= 1.8": doc["scaling"]["scaling_2_over_1"] >= 1.8,

@@ -27,7 +27,8 @@ the EH mode analysis, the constraint runs and the export all use that one deriva
 A controller other than the RMPC design (``run_checks(controller=...)``, ``ehas check
 --controller``, ``[check] controller``: a registered name, a ``module:callable`` reference,
 a builder or a block) gets the checks that apply to any controller: ``controller``,
-``internal_dynamics.eh``, the ``constraints.*`` rows and, for a force law, ``codegen``.
+``internal_dynamics.eh``, the ``constraints.*`` rows and, for a force law or a QP-MPC,
+``codegen``.
 
 The checks (names as printed):
 
@@ -52,7 +53,9 @@ The checks (names as printed):
     the parameter that sets it (:mod:`ehas.budget`);
 ``lyapunov.constants``, ``lyapunov.trajectory.nominal``, ``lyapunov.trajectory.perturbed``
     c_1, c_2 and the ultimate bound, and V(t) against its bound along runs on the nominal
-    car and on the vertices of the parameter box (:mod:`ehas.design.lyapunov`);
+    car and on the vertices of the parameter box (:mod:`ehas.design.lyapunov`); a
+    trajectory row's figure is the informative margin, min (bound − V)/bound over
+    t ≥ ln 2 / c_1 (PASS: ≥ 0; the perturbed row gives the vertex of the smallest);
 ``sampled_data``
     the law sampled at the controller rate on the car: spectral radius < 1 and a discrete
     Lyapunov function;
@@ -73,9 +76,23 @@ The checks (names as printed):
     RMS(F_dyn)/F_static ≤ 1/3 at every wheel (see :attr:`CheckSettings.tyre_rms_limit`).
     Each detail also gives the figure of the same actuators commanded zero force: where
     that run breaks a limit too, the actuators and not the law are the cause;
+``fault.<fault>``
+    the checked controller through the EH actuators on a 3 s bump run under each single
+    fault of ``[faults] check`` (:data:`~ehas.faults.DEFAULT_CHECK_FAULTS`; the row is named
+    by the fault, e.g. ``fault.stuck-spool:fl@0.4``): PASS when the run neither diverges nor
+    runs away, the largest stroke stays within 0.08 m, and the car has come to rest at the
+    end (the RMS body accelerations over the last 0.5 s within 20 % of their RMS over the
+    run, above twice their level before the bump: the response to sensor noise alone) or is
+    coming to rest (at most 0.9 of their RMS over the 0.5 s before): a sustained or growing
+    oscillation fails.
+    The detail gives the degradation against the fault-free run.  A fault that does not
+    apply to the controller (``qp-fail`` without a QP) has no row (:func:`fault_checks`);
 ``codegen``
     the force law exported to C, compiled and compared with Python on random states
-    (PASS within 1e-12 relative); a hook the caller may replace.
+    (PASS within 1e-12 relative); a hook the caller may replace.  For a QP-MPC
+    (``--controller qp-mpc``): its DAQP route exported to C, compiled and run beside the
+    Python route on its closed-loop MPC inputs (:func:`mpc_codegen_check`; PASS: first
+    move within 1e-6 N, the same active sets and fallbacks).
 
 Parameter box (docs/theory/equations.md §6): sprung mass ±30 %, hydraulic gain ±20 % (at the force
 level, the gain from commanded to delivered force: the plant's input matrix is scaled),
@@ -123,6 +140,7 @@ from ehas.design.fullcar.force_loop import (
     force_block,
     force_law_function,
 )
+from ehas.design.fullcar.mpc import QPMPCController
 from ehas.design.fullcar.rmpc import (
     FullCarDesign,
     FullCarRMPC,
@@ -136,17 +154,23 @@ from ehas.design.lyapunov import CheckResult
 from ehas.design.rmpc import RMPCLaw, chen_gains, error_dynamics_roots
 from ehas.design_cache import rmpc_controller
 from ehas.errors import CodegenError, DesignError, ParameterError, SimulationError
+from ehas.faults import FaultSpec
 from ehas.limits import constraint_results
+from ehas.metrics import percent_change
 from ehas.models.params import SuspensionParams
 from ehas.models.plant import Plant
 from ehas.models.vehicle import FullCar
 from ehas.progress import Progress
 from ehas.solvers.block import Block, CasadiBlock
 from ehas.studies import (
+    MPC_SEQUENCE_SCALE,
     ControllerSpec,
+    FaultCase,
     RunOutcome,
     build_controller,
+    mpc_sequence,
     resolve_controller,
+    run_fault_case,
     run_one,
 )
 
@@ -165,6 +189,17 @@ __all__ = [
     "robust_margin_check",
     "constraint_results",
     "default_codegen_check",
+    "mpc_codegen_check",
+    "fault_checks",
+    "fault_check_row",
+    "rest_ratio",
+    "FAULT_CHECK_SCENARIO",
+    "FAULT_CHECK_DURATION",
+    "SETTLE_WINDOW",
+    "SETTLE_LIMIT",
+    "DECAY_LIMIT",
+    "QUIET_WINDOW",
+    "decay_ratio",
     "run_checks",
     "format_table",
     "to_json",
@@ -504,9 +539,10 @@ def _lyapunov_checks(dm: DesignModel, config: CheckConfig, settings: CheckSettin
         try:
             _, res = one(v)
         except (DesignError, SimulationError) as exc:
-            res = CheckResult("t", False, math.inf, "", f"{type(exc).__name__}: {exc}")
+            res = CheckResult("t", False, -math.inf, "", f"{type(exc).__name__}: {exc}")
+        # the worst vertex: a failing one first, then the smallest informative margin
         if worst is None or (not res.passed and worst.passed) or (
-                res.passed == worst.passed and float(res.figure) > float(worst.figure)):
+                res.passed == worst.passed and _margin(res) < _margin(worst)):
             worst, worst_v = res, v
     assert worst is not None  # 16 vertices were checked
     label = ", ".join(f"{k} x{f:.2f}" for k, f in worst_v.items())
@@ -514,6 +550,11 @@ def _lyapunov_checks(dm: DesignModel, config: CheckConfig, settings: CheckSettin
                            worst.limit, f"worst of {2 ** len(ranges)} vertices ({label}): "
                            f"{worst.detail}"))
     return out
+
+
+def _margin(row: CheckResult) -> float:
+    """A trajectory row's figure as a number ("n/a", no sample after t = 0: -inf)."""
+    return float(row.figure) if not isinstance(row.figure, str) else -math.inf
 
 
 def _lmi_coordinates(dm: DesignModel) -> tuple[np.ndarray, str]:
@@ -644,6 +685,147 @@ def _constraint_checks(config: CheckConfig, settings: CheckSettings, quick: bool
     return out
 
 
+FAULT_CHECK_SCENARIO = "bump"
+"""The road of the fault rows: the bump at the study's bump speed."""
+FAULT_CHECK_DURATION = 3.0
+"""Length of each fault run [s]: at 20 km/h the last wheel leaves the bump at 1.57 s, so
+the car has 0.9 s (about one body period) to come to rest before the settling window."""
+SETTLE_WINDOW = 0.5
+"""The end of the run over which the car must have come to rest [s]."""
+SETTLE_LIMIT = 0.2
+"""At rest: the RMS body acceleration over the last :data:`SETTLE_WINDOW` is at most this
+fraction of its RMS over the whole run, above twice the run's own quiet level (its RMS
+before the road first moves: the response to sensor noise alone).  Accelerations, not
+strokes: a slow creep (the oil of a closed valve leaks at β = 1/s, so a locked cylinder
+relaxes over seconds) moves the strokes but not the body, and is no instability."""
+DECAY_LIMIT = 0.9
+"""Coming to rest: the RMS body acceleration over the last :data:`SETTLE_WINDOW` is at most
+0.9 of its RMS over the window before (a mode decaying by less has ζ·f < 0.034 Hz, e.g.
+ζ < 0.003 at the 12 Hz wheel hop)."""
+QUIET_WINDOW = 0.25
+"""Length of the window before the road first moves whose RMS is the run's quiet level
+[s] (at 20 km/h the bump is met at 0.36 s: the window is 0.11–0.36 s)."""
+
+
+def _rms(signals: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    if not mask.any():
+        return np.zeros(signals.shape[1])
+    return np.sqrt(np.mean(signals[mask] ** 2, axis=0))
+
+
+def rest_ratio(signals: np.ndarray, time: np.ndarray, road: np.ndarray,
+               window: float = SETTLE_WINDOW) -> float:
+    """How far a run is from rest at its end: the largest over the columns of ``signals``
+    (the body accelerations) of RMS(last ``window``) / (2 RMS(quiet) + 0.2 RMS(whole run)),
+    the quiet window being the :data:`QUIET_WINDOW` before the road ``road`` (heights at
+    ``time``) first moves (none when it moves within 0.05 s, or never).  At most 1: at
+    rest (:data:`SETTLE_LIMIT`); columns that never move (RMS < 1e-9) are left out."""
+    signals = np.asarray(signals, float)
+    t = np.asarray(time, float)
+    road = np.asarray(road, float)
+    moved = np.flatnonzero(np.any(np.abs(road - road[0]) > 1e-9, axis=1))
+    first = float(t[moved[0]]) if moved.size else -np.inf
+    quiet = (t >= first - QUIET_WINDOW) & (t < first) if first >= 0.05 else np.zeros(t.size,
+                                                                                    bool)
+    late = t >= float(t[-1]) - window
+    whole = _rms(signals, np.ones(t.size, bool))
+    allowed = 2.0 * _rms(signals, quiet) + SETTLE_LIMIT * whole
+    moving = whole > 1e-9
+    return float(np.max(_rms(signals, late)[moving] / allowed[moving])) if moving.any() \
+        else 0.0
+
+
+def decay_ratio(signals: np.ndarray, time: np.ndarray, window: float = SETTLE_WINDOW
+                ) -> float:
+    """The largest over the columns of ``signals`` of RMS(last ``window`` [s]) / RMS(the
+    ``window`` before it): below 1 for a decaying motion, about 1 for a limit cycle (or a
+    stationary response to noise), above 1 for a growing one (columns at rest in the
+    earlier window, RMS < 1e-9, are left out)."""
+    signals = np.asarray(signals, float)
+    t = np.asarray(time, float)
+    late = t >= float(t[-1]) - window
+    before = (t >= float(t[-1]) - 2 * window) & ~late
+    earlier = _rms(signals, before)
+    moving = earlier > 1e-9
+    return float(np.max(_rms(signals, late)[moving] / earlier[moving])) if moving.any() \
+        else 0.0
+
+
+def _change_text(value: float | None, reference: float | None) -> str:
+    if value is None or reference is None or reference == 0:
+        return "n/a"
+    return f"{percent_change(value, reference):+.1f} %"
+
+
+def fault_check_row(case: FaultCase, fault_free: RunOutcome | None,
+                    settings: CheckSettings) -> CheckResult:
+    """The ``fault.<fault>`` row of one faulted run (module docstring): PASS when it did not
+    diverge, its largest stroke is within ``settings.stroke_limit`` and its body has come to
+    rest (:func:`rest_ratio` at most 1) or is coming to rest (:func:`decay_ratio` at most
+    :data:`DECAY_LIMIT`)."""
+    fault = case.fault
+    name = f"fault.{fault.text}"
+    limit = f"<= {settings.stroke_limit:g} m, settles"
+    if case.not_applicable is not None:
+        raise ParameterError(f"fault_check_row: {fault.text} does not apply "
+                             f"({case.not_applicable}); it has no row")
+    if case.outcome is None:
+        return CheckResult(name, False, "diverged", limit,
+                           f"{fault.describe()}: the run diverged: {(case.diverged or '')[:300]}")
+    m = case.outcome.metrics
+    stroke = float(m["max_stroke"])  # type: ignore[arg-type]
+    result = case.outcome.result
+    acc = result.signals["body_acc"]
+    rest = rest_ratio(acc, result.time, result.road)
+    decay = decay_ratio(acc, result.time)
+    within = stroke <= settings.stroke_limit
+    settled = rest <= 1.0 or decay <= DECAY_LIMIT
+    ref = fault_free.metrics if fault_free is not None else {}
+    heave, pitch, roll = (_change_text(m.get(k), ref.get(k))  # type: ignore[arg-type]
+                          for k in ("peak_heave_acc", "peak_pitch_acc", "peak_roll_acc"))
+    verdict = ("" if within and settled else "FAILS: " + " and ".join(
+        w for w, bad in (("stroke beyond the limit", not within),
+                         ("not coming to rest (a sustained or growing oscillation)",
+                          not settled)) if bad) + "; ")
+    ref_text = ""
+    if fault_free is not None:
+        ref_text = (f" (fault-free {float(ref['max_stroke']):.4g} m, "  # type: ignore[arg-type]
+                    f"{_change_text(stroke, ref.get('max_stroke'))})")  # type: ignore[arg-type]
+    detail = (f"{verdict}{fault.describe()}: max stroke {stroke:.4g} m{ref_text}; peak heave "
+              f"{heave}, pitch {pitch}, roll {roll} against the fault-free run; RMS body "
+              f"acceleration over the last {SETTLE_WINDOW:g} s: {rest:.2f} of the at-rest "
+              f"level (at rest: <= 1) and {decay:.2f} of the {SETTLE_WINDOW:g} s before "
+              f"(coming to rest: <= {DECAY_LIMIT:g})")
+    if "qp_fallbacks" in result.meta:
+        detail += f"; QP fallbacks {result.meta.get('qp_fallbacks')}"
+    return CheckResult(name, bool(within and settled), stroke, limit, detail)
+
+
+def fault_checks(config: CheckConfig, settings: CheckSettings, controller: ControllerSpec,
+                 label: str, faults: tuple[FaultSpec, ...] | None = None
+                 ) -> list[CheckResult]:
+    """The ``fault.*`` rows of ``controller`` through the EH actuators: one fault-free bump
+    run of :data:`FAULT_CHECK_DURATION` (the reference of the degradation), then one run
+    per applicable fault of ``faults`` (default ``config.check_faults``)."""
+    faults = config.check_faults if faults is None else faults
+    if not faults:
+        return []
+    study = config.study
+    try:
+        reference: RunOutcome | None = run_one(controller, FAULT_CHECK_SCENARIO, study,
+                                               duration=FAULT_CHECK_DURATION, plant="eh",
+                                               label=label)
+    except SimulationError:
+        reference = None  # the constraint rows report the fault-free divergence
+    rows = []
+    for fault in faults:
+        case = run_fault_case(controller, FAULT_CHECK_SCENARIO, study, fault, label=label,
+                              plant="eh", duration=FAULT_CHECK_DURATION)
+        if case.not_applicable is None:
+            rows.append(fault_check_row(case, reference, settings))
+    return rows
+
+
 CodegenHook = Callable[[ca.Function, CheckSettings], CheckResult]
 """A generated-C equivalence check: (force law, settings) -> CheckResult."""
 
@@ -686,6 +868,40 @@ def default_codegen_check(law: ca.Function, settings: CheckSettings) -> CheckRes
                        f"{report.max_abs_error:.3g}, {export.n_instructions} instructions")
 
 
+def mpc_codegen_check(controller: QPMPCController, plant: Plant, study: StudyConfig,
+                      quick: bool) -> CheckResult:
+    """The ``codegen`` row of a QP-MPC: its shipped DAQP route exported to C
+    (:func:`~ehas.design.codegen.export_daqp`), compiled, and run beside the controller's
+    Python route (:func:`~ehas.design.codegen.verify_daqp`) on the MPC inputs of bump and
+    ISO-C closed-loop runs (1 s each, 0.5 s with ``quick``), as recorded and scaled by
+    :data:`~ehas.studies.MPC_SEQUENCE_SCALE` (soft limits active).  PASS: the first move
+    within :data:`~ehas.design.codegen.FIRST_MOVE_TOL_N` on every step, the same active
+    sets and the same fallbacks."""
+    limit = f"<= {cg.FIRST_MOVE_TOL_N:g} N first move, same active sets"
+    seconds = 0.5 if quick else 1.0
+    try:
+        with tempfile.TemporaryDirectory(prefix="ehas-check-codegen-") as tmp:
+            export = cg.export_daqp(controller.mpc, Path(tmp) / "mpc",
+                                    prefix="ehas_check_mpc")
+            cg.compile_daqp(export)
+            seq = mpc_sequence(controller, plant, study,
+                               runs=(("bump", seconds), ("iso-C", seconds)))
+            reports = [cg.verify_daqp(export, controller.mpc, s.states, s.roads,
+                                      previews=s.previews, raise_on_fail=False)
+                       for s in (seq, seq.scaled(MPC_SEQUENCE_SCALE))]
+    except (CodegenError, OSError, ParameterError) as exc:
+        return CheckResult("codegen", False, "error", limit, str(exc)[:300])
+    err = max(r.max_first_move_error for r in reports)
+    misses = sum(r.active_set_mismatches + r.fallback_mismatches for r in reports)
+    return CheckResult(
+        "codegen", all(r.passed for r in reports), err, limit,
+        f"DAQP route in C against Python on {sum(r.n_steps for r in reports)} MPC steps "
+        f"(recorded and scaled x{MPC_SEQUENCE_SCALE:g}, "
+        f"{sum(r.soft_active_steps for r in reports)} with a soft limit active): "
+        f"{misses} active-set or fallback mismatches, iterations max "
+        f"{max(r.iterations_max[0] for r in reports)}")
+
+
 # --------------------------------------------------------------------------------------------
 # Runner and output
 # --------------------------------------------------------------------------------------------
@@ -720,11 +936,13 @@ def _controller_checks(cfg: CheckConfig, controller: ControllerSpec, st: CheckSe
                        include_runs: bool) -> list[CheckResult]:
     """The checks that apply to any controller: the modes of its complete sampled loop with
     the EH actuators, the constraint runs and the export of its force law."""
-    obj, _, label = resolve_controller(controller, cfg.study, plant="eh",
-                                       field="check.controller")
+    obj, plant, label = resolve_controller(controller, cfg.study, plant="eh",
+                                           field="check.controller")
     built, _ = build_controller(obj, cfg.study, plant="eh", label=label,
                                 field="check.controller")
     kind = ("a CasADi law" if built.exportable else
+            "a QP-MPC (no CasADi law: not linearised; its DAQP route is exported)"
+            if isinstance(obj, QPMPCController) else
             "a Python step (no CasADi law: not linearised, not exportable)")
     results = [CheckResult("controller", True, label, "a controller",
                            f"{type(obj).__name__} on the EH plant: {kind}")]
@@ -739,11 +957,14 @@ def _controller_checks(cfg: CheckConfig, controller: ControllerSpec, st: CheckSe
         results.append(_runs_skipped())
     elif include_runs:
         results.extend(_constraint_checks(cfg, st, quick, obj, label))
+        results.extend(fault_checks(cfg, st, obj, label))
     if codegen_check is not None:
         if isinstance(obj, CasadiBlock) and obj.output_names == ("force",):
             results.append(codegen_check(obj.step_function(), st))
         elif isinstance(obj, ForceController):
             results.append(codegen_check(obj.force_law(), st))
+        elif isinstance(obj, QPMPCController):
+            results.append(mpc_codegen_check(obj, plant, cfg.study, quick))
     return results
 
 
@@ -776,7 +997,8 @@ def run_checks(config: CheckConfig | StudyConfig | SuspensionParams | str | Path
         ``(law_state, body_state, road) -> (law_state_next, force)``; None leaves the check
         out of the results.
     include_runs : bool
-        Run the constraint checks (closed-loop runs with the EH actuators).
+        Run the constraint checks and the fault rows (closed-loop runs with the EH
+        actuators; the faults of ``[faults] check``, none when it is empty).
     controller : name, builder or controller object, optional
         Check this controller instead of the configuration's RMPC design (default: the
         configuration's ``[check] controller``): a registered name, a ``module:callable``
@@ -797,7 +1019,8 @@ def run_checks(config: CheckConfig | StudyConfig | SuspensionParams | str | Path
     if controller is not None:
         return _controller_checks(cfg, controller, st, quick, codegen_check, include_runs)
     bar = progress if progress is not None else Progress(False)
-    bar.plan(6 + include_runs + (codegen_check is not None), "check")
+    bar.plan(6 + include_runs + (include_runs and bool(cfg.check_faults))
+             + (codegen_check is not None), "check")
     results: list[CheckResult] = []
     try:
         with bar.stage("derivation"):
@@ -837,6 +1060,9 @@ def run_checks(config: CheckConfig | StudyConfig | SuspensionParams | str | Path
         name = "rmpc" if cfg.robust else "rmpc-nominal"
         with bar.stage("constraint runs (bump, ISO-C)"):
             results.extend(_constraint_checks(cfg, st, quick, dm.controller, name))
+        if cfg.check_faults:
+            with bar.stage(f"fault runs ({len(cfg.check_faults)} single faults)"):
+                results.extend(fault_checks(cfg, st, dm.controller, name))
     if codegen_check is not None:
         with bar.stage("generated C"):
             results.append(codegen_check(dm.controller.force_law(), st))

@@ -12,6 +12,10 @@ Every command reads its configuration through :func:`load_config`
     horizon = 4.89
     [check]                      # CheckSettings: samples, seeds, limits of ehas check
     n_samples = 400
+    [faults]                     # faults as scenarios (ehas.faults, docs/howto/faults.md)
+    run = ["stuck-spool:fl@0.4"] # each fault a scenario of compare (together in simulate)
+    check = ["supply-drop@0.3=0.5"]  # the single faults of ehas check ([] for none)
+    seed = 0                     # seed of the sensor noise
 
 Input is strict: a boolean is never a number, seeds and counts are integers, a number
 outside its range is refused with the range, an integer beyond 2**53 anywhere is refused
@@ -39,14 +43,17 @@ from ehas.design.fullcar.rmpc_paper import (
     paper_design,
 )
 from ehas.errors import ParameterError
+from ehas.faults import DEFAULT_CHECK_FAULTS, FaultSpec, parse_faults
 from ehas.models.params import DEFAULT_PRESET, SuspensionParams, load_preset, params_from_mapping
 from ehas.registry import check_scenario, parse_controller
 from ehas.solvers.integrate import SimulationSettings
+from ehas.validation import in_range, integer_in_range, positive, shown
 
 __all__ = ["StudyConfig", "CheckSettings", "Configuration", "COMPARED", "OUTPUT_SETS",
            "MAX_CONTROL_ORDER", "MAX_HORIZON", "MAX_INTEGER", "SPEED_RANGE_KMH",
            "DURATION_RANGE", "read_toml", "load_config", "config_from_mapping",
            "study_from_table", "design_from_table", "check_settings_from_table",
+           "faults_from_table",
            "check_speed", "check_duration", "check_seed"]
 
 MAX_INTEGER = 2 ** 53
@@ -85,52 +92,33 @@ OUTPUT_SETS: Mapping[str, tuple[str, ...]] = {
 # --------------------------------------------------------------------------------------------
 
 
-def _show(value: object) -> str:
-    """A value as the file wrote it (TOML booleans are lower case)."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    return repr(value)
-
-
-def _number(name: str, value: object, low: float, high: float, unit: str = "") -> float:
-    """A finite real in (low, high]; booleans and strings are refused."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ParameterError(f"{name} = {_show(value)}: allowed: a number in ({low:g}, {high:g}]"
-                             f"{' ' + unit if unit else ''}")
-    if isinstance(value, int) and abs(value) > MAX_INTEGER:
-        raise ParameterError(f"{name}: an integer of {len(str(abs(value)))} digits; allowed: "
-                             f"a number in ({low:g}, {high:g}]{' ' + unit if unit else ''}")
-    v = float(value)
-    if not (math.isfinite(v) and low < v <= high):
-        raise ParameterError(f"{name} = {value!r}: allowed: {low:g} < {name.split('.')[-1]} "
-                             f"<= {high:g}{' ' + unit if unit else ''}")
-    return v
-
-
-def _integer(name: str, value: object, low: int, high: int) -> int:
-    """An integer in [low, high]; booleans, floats and strings are refused."""
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ParameterError(f"{name} = {_show(value)}: allowed: an integer in [{low}, {high}]")
-    if not low <= value <= high:
-        digits = len(str(abs(value)))
-        shown = value if abs(value) <= MAX_INTEGER else f"an integer of {digits} digits"
-        raise ParameterError(f"{name} = {shown}: allowed: an integer in [{low}, {high}]")
-    return int(value)
+def _checked(check: Any, owner: str, name: str, value: Any, *args: Any, source: str = "",
+             **kwargs: Any) -> Any:
+    """``check(owner, name, value, *args, **kwargs)``, an :mod:`ehas.validation` check,
+    whose message shows a boolean as the TOML file wrote it (``true``) and starts with
+    ``source: `` when given."""
+    try:
+        return check(owner, name, value, *args, **kwargs)
+    except ParameterError as exc:
+        text = str(exc)
+        if isinstance(value, bool):
+            text = text.replace(f"= {value!r} (", f"= {str(value).lower()} (", 1)
+        raise ParameterError(f"{source}: {text}" if source else text) from None
 
 
 def check_speed(value: object, name: str = "speed_kmh") -> float:
-    """A vehicle speed [km/h] in :data:`SPEED_RANGE_KMH`."""
-    return _number(name, value, *SPEED_RANGE_KMH, unit="km/h")
+    """A vehicle speed [km/h] in :data:`SPEED_RANGE_KMH` (booleans and strings refused)."""
+    return _checked(in_range, "", name, value, *SPEED_RANGE_KMH, low_open=True, unit="km/h")
 
 
 def check_duration(value: object, name: str = "duration") -> float:
-    """A run length [s] in :data:`DURATION_RANGE`."""
-    return _number(name, value, *DURATION_RANGE, unit="s")
+    """A run length [s] in :data:`DURATION_RANGE` (booleans and strings refused)."""
+    return _checked(in_range, "", name, value, *DURATION_RANGE, low_open=True, unit="s")
 
 
 def check_seed(value: object, name: str = "seed") -> int:
     """A seed of ``numpy.random.default_rng``: an integer in [0, 2**63 - 1]."""
-    return _integer(name, value, 0, _SEED_MAX)
+    return _checked(integer_in_range, "", name, value, 0, _SEED_MAX)
 
 
 def _names(name: str, value: object, kind: str) -> tuple[str, ...]:
@@ -186,6 +174,12 @@ class StudyConfig:
     """Closed-loop code: ``"auto"`` (native code when a C compiler exists), ``"native"`` or
     ``"vm"`` (CasADi virtual machine: no compile, about 3x slower per simulated second;
     the better choice when every run has new parameters, as in a Monte Carlo sweep)."""
+    faults: tuple[FaultSpec, ...] = ()
+    """Faults as scenarios (``[faults] run``, ``--fault``; :mod:`ehas.faults`): compare runs
+    every controller under each one alone, besides the fault-free run; simulate applies
+    them together."""
+    fault_seed: int = 0
+    """Seed of the sensor noise of the faults (``[faults] seed``, ``--fault-seed``)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.params, SuspensionParams):
@@ -204,15 +198,20 @@ class StudyConfig:
         for i, name in enumerate(self.scenarios):
             check_scenario(name, field=f"study.scenarios[{i}]")
         check_seed(self.seed, "study.seed")
-        _number("study.plant_dt", self.plant_dt, 1e-7, 2e-3, "s")
-        _number("study.control_dt", self.control_dt, 1e-7, 1.0, "s")
+        _checked(in_range, "study", "plant_dt", self.plant_dt, 1e-7, 2e-3, low_open=True,
+                 unit="s")
+        _checked(in_range, "study", "control_dt", self.control_dt, 1e-7, 1.0, low_open=True,
+                 unit="s")
         if self.force_loop not in ("auto", "fopid", "pi"):
             raise ParameterError(f"study.force_loop = {self.force_loop!r}; allowed: 'auto', "
                                  "'fopid', 'pi'")
         SimulationSettings(plant_dt=self.plant_dt, control_dt=self.control_dt,
                            compile=self.compile)
-        _integer("study.processes", self.processes, 1, 256)
-        _number("study.memory_budget_mb", self.memory_budget_mb, 0.0, 1e9, "MiB")
+        _checked(integer_in_range, "study", "processes", self.processes, 1, 256)
+        _checked(in_range, "study", "memory_budget_mb", self.memory_budget_mb, 0.0, 1e9,
+                 low_open=True, unit="MiB")
+        object.__setattr__(self, "faults", parse_faults(self.faults, field="faults.run"))
+        check_seed(self.fault_seed, "faults.seed")
 
     @property
     def simulation(self) -> SimulationSettings:
@@ -285,40 +284,29 @@ class CheckSettings:
     """Random states of the generated-C comparison."""
 
     def __post_init__(self) -> None:
+        owner = "CheckSettings"
         for name in ("n_samples", "codegen_samples", "lmi_interior_samples"):
-            _integer(f"CheckSettings.{name}", getattr(self, name), 1, 10 ** 7)
+            _checked(integer_in_range, owner, name, getattr(self, name), 1, 10 ** 7)
         check_seed(self.seed, "CheckSettings.seed")
-        for name, n in (("region_half_widths", 18), ("trajectory_x0", 3),
-                        ("trajectory_road", 4), ("ranges", 4)):
+        for name, n, low, high in (("region_half_widths", 18, 0.0, math.inf),
+                                   ("trajectory_x0", 3, -math.inf, math.inf),
+                                   ("trajectory_road", 4, -math.inf, math.inf),
+                                   ("ranges", 4, 0.0, 1.0)):
             value = getattr(self, name)
-            if isinstance(value, str) or not isinstance(value, Sequence) or len(value) != n \
-                    or not all(isinstance(v, int | float) and not isinstance(v, bool)
-                               and math.isfinite(v) for v in value):
-                raise ParameterError(f"CheckSettings.{name}: got {value!r}; allowed: {n} "
-                                     "finite numbers")
-            object.__setattr__(self, name, tuple(float(v) for v in value))
-        if not all(v >= 0 for v in self.region_half_widths):
-            raise ParameterError(f"CheckSettings.region_half_widths: got "
-                                 f"{self.region_half_widths!r}; allowed: 18 numbers >= 0")
-        if not all(0 < v < 1 for v in self.ranges):
-            raise ParameterError(f"CheckSettings.ranges: got {self.ranges!r}; allowed: four "
-                                 "relative half-ranges in (0, 1)")
+            if isinstance(value, str) or not isinstance(value, Sequence) or len(value) != n:
+                raise ParameterError(f"{owner}.{name} = {shown(value)}: allowed {n} numbers")
+            # ranges are relative half-ranges in (0, 1); half-widths are >= 0
+            open_ends = name == "ranges"
+            object.__setattr__(self, name, tuple(
+                _checked(in_range, owner, f"{name}[{i}]", v, low, high, low_open=open_ends,
+                         high_open=open_ends) for i, v in enumerate(value)))
         for name in ("force_half_width", "trajectory_duration", "lmi_s_max", "lmi_tol",
                      "cond_limit", "stroke_limit", "tyre_rms_limit", "bump_tyre_factor"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v)
-                                           and v > 0):
-                raise ParameterError(f"CheckSettings.{name}: got {v!r}; allowed: a finite "
-                                     "number > 0")
+            _checked(positive, owner, name, getattr(self, name))
         check_duration(self.trajectory_duration, "CheckSettings.trajectory_duration")
-        if self.lmi_s_max * max(self.ranges) >= 1.0:
-            raise ParameterError(f"CheckSettings.lmi_s_max: got {self.lmi_s_max!r}; allowed: "
-                                 f"< {1.0 / max(self.ranges):.4g} so that every factor stays "
-                                 "> 0")
-        if isinstance(self.min_damping, bool) or not (
-                isinstance(self.min_damping, int | float) and 0.0 <= self.min_damping <= 1.0):
-            raise ParameterError(f"CheckSettings.min_damping: got {self.min_damping!r}; "
-                                 "allowed: in [0, 1]")
+        _checked(in_range, owner, "lmi_s_max", self.lmi_s_max, 0.0, 1.0 / max(self.ranges),
+                 low_open=True, high_open=True)  # every factor 1 - s r of the box stays > 0
+        _checked(in_range, owner, "min_damping", self.min_damping, 0.0, 1.0)
 
     @classmethod
     def quick(cls, **changes: Any) -> CheckSettings:
@@ -356,6 +344,9 @@ class Configuration:
     controller: str | None = None
     """``[check] controller``: a controller name or ``module:callable`` reference that
     ``ehas check`` checks instead of the RMPC design (:func:`ehas.checks.run_checks`)."""
+    check_faults: tuple[FaultSpec, ...] = DEFAULT_CHECK_FAULTS
+    """``[faults] check``: the single faults under which ``ehas check`` runs the checked
+    controller (one ``fault.*`` row each; :data:`~ehas.faults.DEFAULT_CHECK_FAULTS`)."""
 
     @property
     def params(self) -> SuspensionParams:
@@ -424,15 +415,40 @@ def _unknown(table: Mapping[str, Any], allowed: set[str], prefix: str, source: s
 
 
 def study_from_table(params: SuspensionParams, table: Mapping[str, Any], *,
-                     source: str) -> StudyConfig:
-    """A :class:`StudyConfig` from parameters and a ``[study]`` table."""
-    allowed = {f.name for f in dataclasses.fields(StudyConfig)} - {"params"}
+                     source: str, faults: Mapping[str, Any] | None = None) -> StudyConfig:
+    """A :class:`StudyConfig` from parameters and a ``[study]`` table (and the study's
+    fields of the ``[faults]`` table, :func:`faults_from_table`)."""
+    allowed = {f.name for f in dataclasses.fields(StudyConfig)} - {"params", "faults",
+                                                                   "fault_seed"}
     _unknown(table, allowed, "study", source)
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in table.items()}
     try:
-        return StudyConfig(params=params, **values)
+        return StudyConfig(params=params, **values, **(faults or {}))
     except ParameterError as exc:
         raise ParameterError(f"{source}: {exc}") from exc
+
+
+_FAULT_KEYS = {"run", "check", "seed"}
+
+
+def faults_from_table(table: Mapping[str, Any], *, source: str
+                      ) -> tuple[dict[str, Any], tuple[FaultSpec, ...]]:
+    """Parse a ``[faults]`` table: ``run`` (a list of faults :data:`~ehas.faults.GRAMMAR`),
+    ``check`` (the same; default :data:`~ehas.faults.DEFAULT_CHECK_FAULTS`) and ``seed``
+    (the sensor noise).  Returns the :class:`StudyConfig` fields (``faults``,
+    ``fault_seed``) and the check's faults."""
+    _unknown(table, _FAULT_KEYS, "faults", source)
+    try:
+        study: dict[str, Any] = {}
+        if "run" in table:
+            study["faults"] = parse_faults(table["run"], field="faults.run")
+        if "seed" in table:
+            study["fault_seed"] = check_seed(table["seed"], "faults.seed")
+        check = (parse_faults(table["check"], field="faults.check") if "check" in table
+                 else DEFAULT_CHECK_FAULTS)
+    except ParameterError as exc:
+        raise ParameterError(f"{source}: {exc}") from exc
+    return study, check
 
 
 def _outputs(value: object, source: str) -> tuple[str, ...]:
@@ -472,11 +488,12 @@ def design_from_table(table: Mapping[str, Any], *, source: str = "[design]"
         kwargs.update(horizon=paper.horizon, control_order=paper.control_order,
                       output_weights=paper.output_weights, input_weight=paper.input_weight)
     if "horizon" in table:
-        kwargs["horizon"] = _number(f"{source}: design.horizon", table["horizon"], 0.0,
-                                    MAX_HORIZON, "s")
+        kwargs["horizon"] = _checked(in_range, "design", "horizon", table["horizon"], 0.0,
+                                     MAX_HORIZON, low_open=True, unit="s", source=source)
     if "control_order" in table:
-        kwargs["control_order"] = _integer(f"{source}: design.control_order",
-                                           table["control_order"], 0, MAX_CONTROL_ORDER)
+        kwargs["control_order"] = _checked(integer_in_range, "design", "control_order",
+                                           table["control_order"], 0, MAX_CONTROL_ORDER,
+                                           source=source)
     if "input_weight" in table:
         w = table["input_weight"]
         if isinstance(w, bool) or not isinstance(w, int | float):
@@ -541,7 +558,7 @@ def _params(data: Mapping[str, Any], source: str) -> SuspensionParams:
     return params_from_mapping(top, source=source)
 
 
-_TABLES = {"params", "preset", "vehicle", "hydraulics", "study", "design", "check"}
+_TABLES = {"params", "preset", "vehicle", "hydraulics", "study", "design", "check", "faults"}
 
 
 def config_from_mapping(data: Mapping[str, Any], *, source: str) -> Configuration:
@@ -552,7 +569,10 @@ def config_from_mapping(data: Mapping[str, Any], *, source: str) -> Configuratio
             raise ParameterError(f"{source}: unknown key {key!r}; allowed top-level keys are "
                                  f"{sorted(_TABLES)}")
     params = _params(data, source)
-    study = study_from_table(params, _table(data, "study", source), source=source)
+    fault_fields, check_faults = faults_from_table(_table(data, "faults", source),
+                                                   source=source)
+    study = study_from_table(params, _table(data, "study", source), source=source,
+                             faults=fault_fields)
     design, robust, declared = design_from_table(_table(data, "design", source),
                                                  source=source)
     check_table = _table(data, "check", source)
@@ -563,7 +583,8 @@ def config_from_mapping(data: Mapping[str, Any], *, source: str) -> Configuratio
             raise ParameterError(f"{source}: check.controller = {controller!r}; allowed: a "
                                  "controller name or a 'package.module:callable' reference")
         parse_controller(controller, field=f"{source}: check.controller")
-    return Configuration(study, design, robust, declared, source, check, controller)
+    return Configuration(study, design, robust, declared, source, check, controller,
+                         check_faults)
 
 
 def load_config(path: str | Path | None) -> Configuration:

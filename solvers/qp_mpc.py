@@ -54,7 +54,17 @@ The same optimisation, made small:
   two sides cannot be violated at once.
 
 Full car (N = 20): 80 variables, 80 bounds and 160 soft rows, against 248 variables and
-584 rows of the OSQP route.  DAQP is a dual active-set method: the inputs are scaled by
+584 rows of the OSQP route.
+
+Move blocking (``MPCSettings.input_blocks``, DAQP route): the input is held over blocks
+of steps, :math:`U = M V` with one input vector per block, so a long horizon at a fast
+rate keeps a small QP (N = 100 at 1 ms in 20 blocks: 80 variables).  With
+``constraint_stride`` s the soft limits are imposed at k = s, 2s, … and at k = N only.
+Both change the optimisation (fewer degrees of freedom, fewer rows): the unconstrained
+first move is then no longer the discrete LQR's.  :meth:`QPMPC.dense_qp` returns the QP
+DAQP solves, :meth:`QPMPC.first_move_map` its unconstrained first move.
+
+DAQP is a dual active-set method: the inputs are scaled by
 :math:`u_{\max}` (so that the bounds are ±1), the working set of the previous step is the
 warm start, and a step ends on an exact active set (first move within 1e-5 N of a
 Clarabel solve at 1e-10).  :meth:`QPMPC.qp_matrices` returns this reduced QP with its
@@ -109,7 +119,8 @@ else to the saturated LQR :math:`u = \mathrm{clip}(-K x_0)`; the event is counte
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import daqp
@@ -126,7 +137,9 @@ __all__ = [
     "MPCConstraints",
     "MPCSettings",
     "MPCSolution",
+    "DenseQP",
     "QPData",
+    "DAQPData",
     "QPMPC",
     "discretize_zoh",
     "discrete_lqr",
@@ -328,6 +341,13 @@ class MPCSettings:
     """Polish the OSQP solution (active-set refinement; more accurate, slower)."""
     preview: bool = False
     """True: the caller supplies the road q_0..q_N over the horizon; False: q held at q_0."""
+    input_blocks: tuple[int, ...] | None = None
+    """DAQP route only: move blocking, the lengths of the input blocks (each ≥ 1, summing
+    to ``horizon``); the input is held over each block, so the QP has one input vector per
+    block.  None: one per step (no blocking)."""
+    constraint_stride: int = 1
+    """DAQP route only: the soft limits are imposed at the steps k = stride, 2·stride, …
+    and at k = N (1: every step)."""
 
     def __post_init__(self) -> None:
         positive("MPCSettings", "dt", self.dt, unit="s")
@@ -358,6 +378,21 @@ class MPCSettings:
         object.__setattr__(self, "dt", float(self.dt))
         object.__setattr__(self, "horizon", int(self.horizon))
         object.__setattr__(self, "max_iter", int(self.max_iter))
+        integer_at_least("MPCSettings", "constraint_stride", self.constraint_stride, 1)
+        object.__setattr__(self, "constraint_stride", int(self.constraint_stride))
+        if self.input_blocks is not None:
+            blocks = tuple(self.input_blocks)
+            if (not blocks or any(isinstance(b, bool) or not isinstance(b, int | np.integer)
+                                  or b < 1 for b in blocks) or sum(blocks) != self.horizon):
+                raise ParameterError(
+                    f"MPCSettings.input_blocks: received {self.input_blocks!r}, allowed None "
+                    f"or integers >= 1 summing to the horizon {self.horizon}")
+            object.__setattr__(self, "input_blocks", tuple(int(b) for b in blocks))
+        if self.solver != "daqp" and (self.input_blocks is not None
+                                      or self.constraint_stride != 1):
+            raise ParameterError(
+                f"MPCSettings.solver: received {self.solver!r} with input_blocks or "
+                "constraint_stride; allowed: 'daqp' (the OSQP route keeps ehas 0.1's QP)")
         if self.time_budget is not None:
             object.__setattr__(self, "time_budget", float(self.time_budget))
 
@@ -367,28 +402,99 @@ class MPCSettings:
         return 0.5 * self.dt if self.time_budget is None else self.time_budget
 
 
-@dataclass(frozen=True)
 class MPCSolution:
-    """Result of one MPC step."""
+    """Result of one MPC step.
 
-    u0: np.ndarray
-    """Command to apply now [N], (nu,)."""
-    u_plan: np.ndarray
-    """Planned inputs u_0..u_{N-1} [N], (N, nu)."""
-    x_plan: np.ndarray
-    """Predicted states x_0..x_N, (N+1, nx)."""
-    slack_max: float
-    """Largest soft-constraint slack, as a fraction of its limit c_max (0: all satisfied)."""
-    status: str
-    """Solver status text ("solved", "maximum iterations reached", ...)."""
-    iterations: int
-    """Solver iterations."""
-    solve_time: float
-    """Wall time of the whole step (update, solve, extraction) [s]."""
-    used_fallback: bool
-    """True if the solver failed and u0 comes from the fallback."""
-    slack: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
-    """Slacks in the units of c, (N+1, nc): |c_k| ≤ c_max + slack_k along the plan."""
+    The controller applies ``u0``; the predicted states and the slacks along the plan are
+    diagnostics, computed on first access (from the solution's own plan, so they are the
+    same numbers as if computed at once).  Keeping them out of the step removes about
+    half of the step's time on the shipped route (the DAQP solve itself is ~12 µs of a
+    ~150 µs step; the rest was Python array work).
+
+    Attributes
+    ----------
+    u0 : (nu,) ndarray
+        Command to apply now [N].
+    u_plan : (N, nu) ndarray
+        Planned inputs u_0..u_{N-1} [N].
+    status : str
+        Solver status text ("solved", "maximum iterations reached", ...).
+    iterations : int
+        Solver iterations.
+    solve_time : float
+        Wall time of the step (update, solve, extraction of the plan) [s].
+    used_fallback : bool
+        True if the solver failed and u0 comes from the fallback.
+    """
+
+    __slots__ = ("u0", "u_plan", "status", "iterations", "solve_time", "used_fallback",
+                 "_x_plan", "_slack", "_slack_max", "_diagnose")
+
+    def __init__(self, u0: np.ndarray, u_plan: np.ndarray, x_plan: np.ndarray | None = None,
+                 slack_max: float | None = None, status: str = "", iterations: int = 0,
+                 solve_time: float = 0.0, used_fallback: bool = False,
+                 slack: np.ndarray | None = None, *,
+                 diagnose: Callable[[], tuple[np.ndarray, np.ndarray, float]] | None = None
+                 ) -> None:
+        if diagnose is None and (x_plan is None or slack_max is None):
+            raise ValueError("MPCSolution: give x_plan and slack_max, or diagnose")
+        self.u0, self.u_plan, self.status = u0, u_plan, status
+        self.iterations, self.solve_time = iterations, solve_time
+        self.used_fallback = used_fallback
+        self._x_plan, self._slack_max = x_plan, slack_max
+        self._slack = np.zeros((0, 0)) if slack is None else slack
+        self._diagnose = diagnose
+
+    def _fill(self) -> None:
+        if self._diagnose is not None:
+            self._x_plan, self._slack, self._slack_max = self._diagnose()
+            self._diagnose = None
+
+    @property
+    def x_plan(self) -> np.ndarray:
+        """Predicted states x_0..x_N, (N+1, nx)."""
+        self._fill()
+        return self._x_plan
+
+    @property
+    def slack(self) -> np.ndarray:
+        """Slacks in the units of c, (N+1, nc): |c_k| ≤ c_max + slack_k along the plan."""
+        self._fill()
+        return self._slack
+
+    @property
+    def slack_max(self) -> float:
+        """Largest soft-constraint slack, as a fraction of its limit c_max (0: all satisfied)."""
+        self._fill()
+        return self._slack_max
+
+
+class DenseQP(NamedTuple):
+    r"""The DAQP route's QP of one step, affine in the reduced parameter θ_r.
+
+    ``min ½ vᵀ H v + fᵀ v`` over the scaled block inputs ``v`` (``U = M (scale ∘ v)``),
+    ``f = f_const + F_theta θ_r``; rows: the first ``len(v)`` are the simple bounds of
+    ``v``, then the rate rows and the soft rows ``A v`` (``sense`` 8: DAQP soft), each
+    ``lower ≤ · ≤ upper`` with ``lower = lower_const + lower_theta θ_r`` (likewise upper).
+    θ_r = ``[x_0, q_0, u_prev]`` (held road) or ``[x_0, q_0..q_N, u_prev]`` (preview);
+    the full θ is ``theta_reduce θ_r``.  A soft row's violation s costs
+    ``soft_linear s + s²/(2 soft_rho)``.
+    """
+
+    H: np.ndarray
+    f_const: np.ndarray
+    F_theta: np.ndarray
+    A: np.ndarray
+    lower_const: np.ndarray
+    lower_theta: np.ndarray
+    upper_const: np.ndarray
+    upper_theta: np.ndarray
+    sense: np.ndarray
+    scale: np.ndarray
+    block_map: np.ndarray
+    theta_reduce: np.ndarray
+    soft_linear: np.ndarray
+    soft_rho: np.ndarray
 
 
 class QPData(NamedTuple):
@@ -403,6 +509,67 @@ class QPData(NamedTuple):
     A: sp.csc_matrix
     l: np.ndarray  # noqa: E741  (OSQP's own name for the lower bound)
     u: np.ndarray
+
+
+@dataclass(frozen=True)
+class DAQPData:
+    r"""The shipped route's QP exactly as the controller hands it to DAQP, per step.
+
+    Variables ``x̄ = U / d`` (``d = input_scale``), the inputs scaled so that their bounds are
+    ±1.  With the parameter ``θ = (x_0, road, u_prev)`` of :meth:`QPMPC.theta` (``road`` is
+    ``q_0`` (nq) with a held road, ``q_0..q_N`` ((N+1)·nq, row by row) with preview; ``u_prev``
+    the previous command, zero before the first step after a reset)::
+
+        min ½ x̄ᵀ H x̄ + fᵀ x̄,   f = f_const + f_theta θ
+        lower ≤ [x̄; A x̄] ≤ upper,   lower = lower_const + lower_theta θ (the same for upper)
+
+    The first ``n`` entries of ``lower``/``upper`` are simple bounds, the rest are the rows
+    of ``A``: the rate rows (``rate_rows`` of them, first; set to ±``DAQP_INF`` while the
+    rate limit is inactive) and the soft rows (``sense`` 8, DAQP's soft flag, with the
+    weights ``soft``).  Every array is a copy of what the controller's DAQP workspace was
+    set up with (:meth:`QPMPC.daqp_data`).
+    """
+
+    H: np.ndarray
+    """Hessian of the scaled inputs (n, n), symmetric positive definite."""
+    f_const: np.ndarray
+    """Constant part of the linear term (n,)."""
+    f_theta: np.ndarray
+    """Linear term's map from θ (n, n_theta)."""
+    A: np.ndarray
+    """General constraint rows (m − n, n)."""
+    lower_const: np.ndarray
+    """Constant part of the lower bounds (m,)."""
+    upper_const: np.ndarray
+    """Constant part of the upper bounds (m,)."""
+    lower_theta: np.ndarray
+    """Lower bounds' map from θ (m, n_theta)."""
+    upper_theta: np.ndarray
+    """Upper bounds' map from θ (m, n_theta)."""
+    sense: np.ndarray
+    """DAQP constraint types (m,), int32 (0 inequality, 8 soft)."""
+    soft: dict[str, np.ndarray]
+    """DAQP soft-constraint weights ``rho_l``, ``rho_u``, ``w_l``, ``w_u`` (m each)."""
+    settings: dict[str, float | int]
+    """DAQP settings in force in the controller's workspace (every field, as DAQP's
+    ``Model.settings`` gives them)."""
+    input_scale: np.ndarray
+    """d (n,): U = d · x̄ [N]."""
+    rate_rows: int
+    """Number of rate rows (the first general rows); 0 without a rate limit."""
+    lqr_gain: np.ndarray
+    """K (nu, nx) of the fallback u = clip(−K x_0)."""
+    u_max: np.ndarray
+    """Hard input limit (nu,) [N]."""
+    du_max: np.ndarray | None
+    """Rate limit (nu,) [N per step], or None."""
+    time_budget: float
+    """Time budget of one solve [s] (:attr:`MPCSettings.solve_budget`)."""
+    nx: int
+    nu: int
+    nq: int
+    horizon: int
+    preview: bool
 
 
 # ----------------------------------------------------------------------------- functions
@@ -623,6 +790,10 @@ class QPMPC:
         self._K = K
         self.terminal_weight = P
 
+        if settings.input_blocks is not None and du_max is not None:
+            raise ParameterError(
+                "MPCSettings.input_blocks: received blocks with a rate limit du_max; allowed: "
+                "no rate limit with move blocking")
         if settings.solver == "daqp" and weights.slack_l2 <= 0.0:
             raise ParameterError(
                 "MPCWeights.slack_l2: received 0, the daqp route needs > 0 (DAQP's soft rows "
@@ -641,7 +812,7 @@ class QPMPC:
         self._plan: np.ndarray | None = None
         self._plan_shift = 0
         self._u_last: np.ndarray | None = None
-        self._theta = np.zeros(self._n_theta)
+        self._theta_red_last = np.zeros(self._theta_reduce.shape[1])
         self._last_rate_active = False
 
     # ------------------------------------------------------------------ properties
@@ -649,6 +820,47 @@ class QPMPC:
     def lqr_gain(self) -> np.ndarray:
         """Discrete LQR gain K (nu, nx) of the same weights; u = −K x."""
         return self._K.copy()
+
+    def dense_qp(self) -> DenseQP:
+        """The QP that DAQP solves at every step, as arrays (the data an embedded export
+        reads); see :class:`DenseQP`.
+
+        Raises
+        ------
+        ParameterError
+            On the OSQP route.
+        """
+        if self.settings.solver != "daqp":
+            raise ParameterError(f"dense_qp: solver {self.settings.solver!r}; allowed: 'daqp'")
+        m = self._m
+        return DenseQP(
+            H=self._H_daqp.copy(), f_const=self._f_const.copy(), F_theta=self._F_theta.copy(),
+            A=self._A_daqp.copy(), lower_const=self._lo_const.copy(),
+            lower_theta=self._lo_theta.copy(), upper_const=self._up_const.copy(),
+            upper_theta=self._up_theta.copy(), sense=self._sense.copy(),
+            scale=self._dscale_u.copy(), block_map=self._block_map.copy(),
+            theta_reduce=self._theta_reduce.toarray(),
+            soft_linear=np.full(m, self.weights.slack_l1),
+            soft_rho=np.full(m, 1.0 / (2.0 * self.weights.slack_l2)))
+
+    def first_move_map(self) -> tuple[np.ndarray, np.ndarray]:
+        """The unconstrained first move, ``u_0 = G θ + g_0`` [N] (DAQP route).
+
+        ``θ = [x_0, q_0, u_prev]`` with a held road, ``[x_0, q_0..q_N (row-major), u_prev]``
+        with preview: the minimiser of the QP when no bound and no soft limit is active
+        (with ``q = 0`` it is the discrete LQR, ``G_x = −K``).
+
+        Raises
+        ------
+        ParameterError
+            On the OSQP route.
+        """
+        if self.settings.solver != "daqp":
+            raise ParameterError(f"first_move_map: solver {self.settings.solver!r}; "
+                                 "allowed: 'daqp'")
+        sol = -np.linalg.solve(self._H_daqp, np.column_stack([self._F_theta, self._f_const]))
+        u0 = (self._block_map @ (self._dscale_u[:, None] * sol))[: self.nu]
+        return u0[:, :-1], u0[:, -1]
 
     @property
     def n_variables(self) -> int:
@@ -883,6 +1095,10 @@ class QPMPC:
         base = nU + nR
         G = self._A_phys[base: base + nS, :nU]
         keep = np.flatnonzero(np.any(G != 0.0, axis=1))
+        stride = self.settings.constraint_stride
+        if stride > 1:
+            step = keep // max(self.nc, 1)
+            keep = keep[(step % stride == 0) | (step == self.N)]
         self._soft_keep = keep
         cols = np.concatenate([np.arange(nU), nU + keep])
         rows = np.concatenate([np.arange(base), base + keep, base + nS + keep,
@@ -919,37 +1135,52 @@ class QPMPC:
         two-sided bound ±1, the linear weight ρ₁ and the quadratic weight ρ₂
         (DAQP's ``rho = 1/(2 ρ₂)``): the same exact penalty ρ₁ s + ρ₂ s² as the slacks.
         """
-        N = self.N
+        N, nu = self.N, self.nu
         nU, nR = self._nU, self._n_rate_rows
         keep = self._soft_keep
         nK = keep.size
-        d = np.tile(self.u_max, N)
+        # move blocking: U = M V, one input vector per block (M = I without blocking)
+        blocks = self.settings.input_blocks or (1,) * N
+        nV = len(blocks) * nu
+        M = np.zeros((nU, nV))
+        k = 0
+        for b, length in enumerate(blocks):
+            for _ in range(length):
+                M[k * nu:(k + 1) * nu, b * nu:(b + 1) * nu] = np.eye(nu)
+                k += 1
+        self._block_map = M
+        self._nV = nV
+        d = np.tile(self.u_max, len(blocks))
         self._dscale_u = d
         R = self._theta_reduction().toarray()
         self._theta_reduce = sp.csr_matrix(R)
-        H = d[:, None] * self._Pdense_phys[:nU, :nU] * d[None, :]
+        H = d[:, None] * (M.T @ self._Pdense_phys[:nU, :nU] @ M) * d[None, :]
         self._H_daqp = np.ascontiguousarray(0.5 * (H + H.T))
-        self._f_const = d * self._qc_phys[:nU]
-        self._F_theta = d[:, None] * (self._Qth_phys[:nU] @ R)
+        self._f_const = d * (M.T @ self._qc_phys[:nU])
+        self._F_theta = d[:, None] * (M.T @ self._Qth_phys[:nU] @ R)
         # general rows: rate rows then the soft "+" rows (W c − s ≤ 1) of the kept slacks
         A_rate = self._A_phys[nU: nU + nR, :nU]
         soft_plus = slice(nU + nR, nU + nR + nK)
         G = self._A_phys[soft_plus, :nU]
         g_theta = -self._Uth_phys[soft_plus] @ R  # W c = G U + g_theta θ_red
-        self._A_daqp = np.ascontiguousarray(np.vstack([A_rate, G]) * d[None, :])
+        self._A_daqp = np.ascontiguousarray(np.vstack([A_rate, G]) @ M * d[None, :])
         m_g = nR + nK
-        self._lo_const = np.concatenate([np.full(nU, -1.0), self._lc_phys[nU: nU + nR],
+        self._lo_const = np.concatenate([np.full(nV, -1.0), self._lc_phys[nU: nU + nR],
                                          np.full(nK, -1.0)])
-        self._up_const = np.concatenate([np.full(nU, 1.0), self._uc_phys[nU: nU + nR],
+        self._up_const = np.concatenate([np.full(nV, 1.0), self._uc_phys[nU: nU + nR],
                                          np.full(nK, 1.0)])
-        self._lo_theta = np.vstack([np.zeros((nU, R.shape[1])),
+        self._lo_theta = np.vstack([np.zeros((nV, R.shape[1])),
                                     self._Lth_phys[nU: nU + nR] @ R, -g_theta])
-        self._up_theta = np.vstack([np.zeros((nU, R.shape[1])),
+        self._up_theta = np.vstack([np.zeros((nV, R.shape[1])),
                                     self._Uth_phys[nU: nU + nR] @ R, -g_theta])
-        sense = np.zeros(nU + m_g, dtype=np.int32)
-        sense[nU + nR:] = 8  # DAQP soft constraint
+        sense = np.zeros(nV + m_g, dtype=np.int32)
+        sense[nV + nR:] = 8  # DAQP soft constraint
         self._sense = sense
-        self._m = nU + m_g
+        self._m = nV + m_g
+        # f, lower and upper bounds of one step as one affine map of θ_red (one product)
+        self._vec_theta = np.ascontiguousarray(
+            np.vstack([self._F_theta, self._lo_theta, self._up_theta]))
+        self._vec_const = np.concatenate([self._f_const, self._lo_const, self._up_const])
         # the plan's states x_1..x_N = Xθ θ_red + Γ U, one product instead of a rollout
         self._X_theta = self._Xth @ R
         self._Gam_dense = np.ascontiguousarray(self._Gam)
@@ -969,7 +1200,8 @@ class QPMPC:
         m = self._m
         rho = np.full(m, 1.0 / (2.0 * self.weights.slack_l2))
         w = np.full(m, self.weights.slack_l1)
-        model.soft_weights(rho_l=rho, rho_u=rho.copy(), w_l=w, w_u=w.copy())
+        self._daqp_soft = dict(rho_l=rho, rho_u=rho.copy(), w_l=w, w_u=w.copy())
+        model.soft_weights(**{k: v.copy() for k, v in self._daqp_soft.items()})
         settings = model.settings
         settings.update(self._daqp_settings)
         model.settings = settings
@@ -977,11 +1209,11 @@ class QPMPC:
 
     def _daqp_vectors(self, theta_red: np.ndarray, rate_active: bool
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        f = self._f_const + self._F_theta @ theta_red
-        lo = self._lo_const + self._lo_theta @ theta_red
-        up = self._up_const + self._up_theta @ theta_red
+        v = self._vec_const + self._vec_theta @ theta_red
+        n_f, m = self._F_theta.shape[0], self._m
+        f, lo, up = v[:n_f], v[n_f:n_f + m], v[n_f + m:]
         if self._n_rate_rows and not rate_active:
-            r = slice(self._nU, self._nU + self.nu)
+            r = slice(self._nV, self._nV + self.nu)
             lo[r] = -_DAQP_INF
             up[r] = _DAQP_INF
         return f, lo, up
@@ -1072,7 +1304,8 @@ class QPMPC:
         q_preview: np.ndarray | None,
         u_prev: np.ndarray | None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray]:
-        """Validate the step inputs; return x0, Q (N+1, nq), u_prev, rate_active, θ_red."""
+        """Validate the step inputs; return x0, the road (the preview (N+1, nq), or q0 (nq,)
+        held over the horizon, see :meth:`_road`), u_prev, rate_active, θ_red."""
         x0 = _as_vector("x0", x0, self.nx)
         q0 = _as_vector("q0", q0, self.nq)
         N, nq = self.N, self.nq
@@ -1092,7 +1325,7 @@ class QPMPC:
                     "q_preview: received a road preview, but MPCSettings.preview=False "
                     "(the road is held at q0); set preview=True to use it"
                 )
-            Q = np.tile(q0, (N + 1, 1))
+            Q = q0  # the road held at q0: tiled over the horizon only when a plan needs it
         if u_prev is None:
             up = self._u_last
         else:
@@ -1126,7 +1359,7 @@ class QPMPC:
         inputs scaled by u_max.  Inactive bounds are ±inf.
         """
         if x0 is None:
-            theta = self._theta
+            theta = self._theta_reduce @ self._theta_red_last
             rate_active = self._last_rate_active
         else:
             if q0 is None:
@@ -1141,13 +1374,49 @@ class QPMPC:
             up[self._row_rate0] = np.inf
         return QPData(self._P_phys.copy(), q, sp.csc_matrix(self._A_phys), lo, up)
 
+    def daqp_data(self) -> DAQPData:
+        """The shipped route's QP as this controller's DAQP workspace holds it (copies).
+
+        Read by the C export (:func:`ehas.design.codegen.export_daqp`): every array is the
+        controller's own, so the export follows the QP the controller solves.
+
+        Raises
+        ------
+        ParameterError
+            The controller is on the OSQP route (``MPCSettings(solver="osqp")``).
+        """
+        if self.settings.solver != "daqp":
+            raise ParameterError(f"MPCSettings.solver: received {self.settings.solver!r}; "
+                                 "daqp_data needs the 'daqp' route")
+        settings = dict(self._daqp.settings)
+        return DAQPData(
+            H=self._H_daqp.copy(), f_const=self._f_const.copy(),
+            f_theta=np.array(self._F_theta), A=self._A_daqp.copy(),
+            lower_const=self._lo_const.copy(), upper_const=self._up_const.copy(),
+            lower_theta=np.array(self._lo_theta), upper_theta=np.array(self._up_theta),
+            sense=self._sense.astype(np.int32), soft={k: v.copy() for k, v in
+                                                      self._daqp_soft.items()},
+            settings=settings, input_scale=self._dscale_u.copy(),
+            rate_rows=int(self._n_rate_rows), lqr_gain=self._K.copy(),
+            u_max=self.u_max.copy(), du_max=None if self.du_max is None else
+            self.du_max.copy(), time_budget=float(self.settings.solve_budget),
+            nx=self.nx, nu=self.nu, nq=self.nq, horizon=self.N,
+            preview=bool(self.settings.preview))
+
+    def theta(self, x0: np.ndarray, q0: np.ndarray, q_preview: np.ndarray | None = None,
+              u_prev: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
+        """The QP parameter θ of one step (the layout of :class:`DAQPData`) and whether
+        the rate limit is active, from the inputs of :meth:`solve` (checked as there)."""
+        *_, rate_active, theta_red = self._parse(x0, q0, q_preview, u_prev)
+        return theta_red, bool(rate_active)
+
     # ------------------------------------------------------------------ stepping
     def reset(self) -> None:
         """Forget the previous plan, the last command, the warm start and the fallback counts."""
         self._plan = None
         self._plan_shift = 0
         self._u_last = None
-        self._theta = np.zeros(self._n_theta)
+        self._theta_red_last = np.zeros(self._theta_reduce.shape[1])
         self._last_rate_active = False
         self.fallback_count = 0
         self.fallback_reasons = {}
@@ -1178,6 +1447,7 @@ class QPMPC:
         q0: np.ndarray,
         q_preview: np.ndarray | None = None,
         u_prev: np.ndarray | None = None,
+        fail_status: str | None = None,
     ) -> MPCSolution:
         """Solve one MPC step.
 
@@ -1192,6 +1462,9 @@ class QPMPC:
         u_prev : (nu,) array_like, optional
             Previously applied command [N] for the rate limit; None: the u0 of the last
             step (no rate limit on the first move after construction or :meth:`reset`).
+        fail_status : str, optional
+            An injected solver failure (a fault scenario): the solve runs, its solution is
+            discarded and the step reports this status, so the counted fallback acts.
 
         Returns
         -------
@@ -1209,7 +1482,8 @@ class QPMPC:
             status = _DAQP_STATUS.get(int(flag), f"daqp exit flag {int(flag)}")
             iterations = int(dinfo["iterations"])
             ok = flag > 0
-            w = np.asarray(x_bar, dtype=float) * self._dscale_u if ok else None
+            v = np.asarray(x_bar, dtype=float) * self._dscale_u if ok else None
+            w = self._block_map @ v if ok else None
         else:
             qv, lo, up = self._vectors_reduced(theta_red, rate_active)
             self._prob.update(q=qv, l=lo, u=up)
@@ -1226,29 +1500,20 @@ class QPMPC:
             # solve's CPU time is used: on a real-time target it is its wall time, on a
             # shared host it leaves out the preemption by other processes
             ok, status = False, "time budget exceeded"
-        self._theta = self._theta_reduce @ theta_red
+        if ok and fail_status is not None:
+            ok, status = False, str(fail_status)
+        self._theta_red_last = theta_red
         self._last_rate_active = rate_active
         self.iterations_max = max(self.iterations_max, iterations)
         if ok and not np.all(np.isfinite(w)):
             ok, status = False, "non-finite solution"
-        N, nu, nc = self.N, self.nu, self.nc
+        N, nu = self.N, self.nu
         if ok:
-            U = w[self._slice_U].reshape(N, nu)
-            U = np.clip(U, -self.u_max, self.u_max)
-            if self._slice_X is not None:
-                X = np.vstack([x0, w[self._slice_X].reshape(N, self.nx)])
-            elif self.settings.solver == "daqp":
-                Xf = self._X_theta @ theta_red + self._Gam_dense @ w[self._slice_U]
-                X = np.vstack([x0, Xf.reshape(N, self.nx)])
-            else:
-                X = self._rollout(x0, U, Q)
-            if self.settings.solver == "osqp":  # every slack is a QP variable
-                Sl = np.maximum(w[self._slice_S].reshape(N + 1, nc), 0.0)
-            else:  # the soft rows' slacks are implicit in DAQP: the violations of the plan
-                Sl = self._violations(X, U, Q)
+            U = np.clip(w[self._slice_U].reshape(N, nu), -self.u_max, self.u_max)
             self._plan = U
             self._plan_shift = 0
             used_fallback = False
+            diagnose = self._diagnostics(x0, U, Q, w, theta_red)
         else:
             self.fallback_count += 1
             self.fallback_reasons[status] = self.fallback_reasons.get(status, 0) + 1
@@ -1265,19 +1530,40 @@ class QPMPC:
                 u_ref = theta_red[-nu:]
                 U = U.copy()
                 U[0] = np.clip(U[0], u_ref - self.du_max, u_ref + self.du_max)
-            X = self._rollout(x0, U, Q)
-            Sl = self._violations(X, U, Q)
             used_fallback = True
+            diagnose = self._diagnostics(x0, U, Q, None, theta_red)
         self._u_last = U[0].copy()
-        slack_max = float(np.max(Sl)) if Sl.size else 0.0
-        return MPCSolution(
-            u0=U[0].copy(),
-            u_plan=U,
-            x_plan=X,
-            slack_max=slack_max,
-            status=status,
-            iterations=iterations,
-            solve_time=time.perf_counter() - t0,
-            used_fallback=used_fallback,
-            slack=Sl * self.c_max if nc else Sl,
-        )
+        return MPCSolution(u0=U[0].copy(), u_plan=U, status=status, iterations=iterations,
+                           solve_time=time.perf_counter() - t0, used_fallback=used_fallback,
+                           diagnose=diagnose)
+
+    def _road(self, road: np.ndarray) -> np.ndarray:
+        """The road over the horizon (N+1, nq): the preview, or q0 (nq,) held."""
+        return np.tile(road, (self.N + 1, 1)) if road.ndim == 1 else road
+
+    def _diagnostics(self, x0: np.ndarray, U: np.ndarray, Q: np.ndarray,
+                     w: np.ndarray | None, theta_red: np.ndarray
+                     ) -> Callable[[], tuple[np.ndarray, np.ndarray, float]]:
+        """The plan's states, slacks [units of c] and largest slack [fraction of c_max], as
+        a function evaluated when a caller asks (:class:`MPCSolution`)."""
+        def diagnose() -> tuple[np.ndarray, np.ndarray, float]:
+            N, nc = self.N, self.nc
+            road = self._road(Q)
+            if w is None:  # a fallback plan: simulate it
+                X = self._rollout(x0, U, road)
+                Sl = self._violations(X, U, road)
+            else:
+                if self._slice_X is not None:
+                    X = np.vstack([x0, w[self._slice_X].reshape(N, self.nx)])
+                elif self.settings.solver == "daqp":
+                    Xf = self._X_theta @ theta_red + self._Gam_dense @ w[self._slice_U]
+                    X = np.vstack([x0, Xf.reshape(N, self.nx)])
+                else:
+                    X = self._rollout(x0, U, road)
+                if self.settings.solver == "osqp":  # every slack is a QP variable
+                    Sl = np.maximum(w[self._slice_S].reshape(N + 1, nc), 0.0)
+                else:  # the soft rows' slacks are implicit in DAQP: the plan's violations
+                    Sl = self._violations(X, U, road)
+            slack_max = float(np.max(Sl)) if Sl.size else 0.0
+            return X, (Sl * self.c_max if nc else Sl), slack_max
+        return diagnose

@@ -13,9 +13,10 @@ gives, per scenario and controller:
 - the sensitivity of the key metrics to each parameter: Spearman's rank correlation
   coefficient ρ over the finished samples (monotone effects; ρ² is not a variance share).
 
-The force loop of an EH controller is the one :func:`ehas.studies.run_one` builds for the
-car it runs on (its gains are scaled to that car's actuator); the outer law is the nominal
-one.
+The whole controller, the force loop of an EH controller included, is the nominal one
+(:mod:`ehas.sweep.task`): its force-loop gains and valve servo use the nominal actuator.
+Each design compiles its closed loop once; the sampled car's parameters are a runtime input
+of that code.
 """
 
 from __future__ import annotations
@@ -29,7 +30,8 @@ import numpy as np
 from scipy.stats import spearmanr
 
 from ehas.checks import CheckSettings, constraint_results
-from ehas.studies import StudyConfig
+from ehas.solvers.atomic import check_output_dir
+from ehas.studies import StudyConfig, preflight
 from ehas.sweep.config import SweepSettings
 from ehas.sweep.engine import SweepStats, run_tasks
 from ehas.sweep.space import apply_deviations
@@ -266,8 +268,11 @@ def run_montecarlo(study: StudyConfig, settings: SweepSettings, out_dir: str | P
     the figures to ``out_dir``; return the summary."""
     from ehas import report
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    # every refusal before the first task: the folder, then each scenario's run (speed,
+    # duration, memory, a road that is not flat)
+    out = check_output_dir(out_dir, option="--out")
+    for scenario in settings.scenarios:
+        preflight(study, scenario)
     store = RecordStore(out / STORE_NAME)
     tasks = montecarlo_tasks(study, settings)
     stats = run_tasks(tasks, store, scheduler=scheduler, workers=workers, progress=progress,

@@ -13,9 +13,11 @@ from ehas.design.fullcar.mpc import (
     ForceLag,
     QPMPCController,
     build_qp_mpc,
+    closed_loop_modes,
+    design_model_modes,
     identify_force_lag,
 )
-from ehas.errors import CodegenError
+from ehas.errors import CodegenError, ParameterError
 from ehas.models.plant import Plant
 from ehas.solvers.block import PythonBlock
 from ehas.solvers.cvx import CvxMPC
@@ -199,8 +201,9 @@ def test_qp_mpc_through_eh_beats_passive_on_the_bump_crossing(bump_window):
 
 def test_preview_beats_the_same_mpc_without_preview_on_the_bump(bump_window):
     """Same weights, with and without the rear-track preview.  The preview (rear wheels
-    only) lowers the heave peak by at least 10 % (measured 17 %); the pitch peak comes at
-    the front crossing, before any preview acts, so it may not rise (measured equal)."""
+    only) lowers the heave peak by at least 10 % (measured 13 %; 17 % with the weights of
+    ehas 0.1); the pitch peak comes at the front crossing, before any preview acts, so it
+    may not rise (measured equal)."""
     a, b = bump_window["qp-mpc-preview"], bump_window["no-preview"]
     assert a["peak_heave_acc"] <= 0.9 * b["peak_heave_acc"]
     assert a["peak_pitch_acc"] <= b["peak_pitch_acc"] * (1 + 1e-9)
@@ -235,3 +238,66 @@ def test_qp_mpc_through_eh_beats_passive_on_iso_c(config):
     assert m.metrics["rms_tyre_load_ratio"] <= 1.0 / 3.0
     assert m.result.meta["qp_fallbacks"] == 0
 
+
+
+# ----------------------------------------------------------------------------- modes
+def test_closed_loop_modes_on_ideal_actuators_are_the_design_models(config):
+    """Two routes to the unconstrained MPC's modes on ideal actuators: the simulator's
+    tick Jacobians (RK4 at 0.1 ms, the 5 ms hold as a product of five ticks) and the design
+    model's A_d − B_d K (exact ZOH).  The 14 body eigenvalues agree to 1e-6 (RK4's local
+    error (ωh)⁵/120 at ωh ≤ 0.1 over 50 substeps); the 4 held-demand states are
+    overwritten every MPC step (eigenvalue 0)."""
+    plant = Plant(config.params, "ideal")
+    ctrl = QPMPCController(config.params, plant)
+    sim = closed_loop_modes(ctrl, plant)
+    design = design_model_modes(ctrl.mpc)
+    z_sim = sim.sampled_eigenvalues_z
+    z_sim = z_sim[np.argsort(-np.abs(z_sim))]
+    assert np.all(np.abs(z_sim[14:]) < 1e-9)
+    want = design.sampled_eigenvalues_z
+    for z in want:
+        assert np.min(np.abs(z_sim[:14] - z)) <= 1e-6, z
+
+
+@pytest.mark.parametrize("preview", [False, True], ids=["qp-mpc", "qp-mpc-preview"])
+def test_shipped_mpc_damps_every_closed_loop_mode(config, preview):
+    """Issue #12's ζ ≥ 0.1 for every closed-loop mode of the unconstrained MPC, on its
+    design model and on the EH closed loop (the simulator's tick Jacobians: plant, force
+    loop, the MPC's 5 ms hold), both with the force lag identified as the controller
+    does.  Measured: qp-mpc 0.119 / 0.120, qp-mpc-preview 0.105 / 0.105 (the 12 Hz wheel
+    hop; without the wheel-velocity weight 0.082 and 0.051 on the design model)."""
+    plant = Plant(config.params, "eh")
+    fb = _force_feedback(config, plant)
+    ctrl = QPMPCController(config.params, plant, feedback=fb, preview=preview)
+    design = design_model_modes(ctrl.mpc)
+    eh = closed_loop_modes(ctrl, plant, fb)
+    assert design.stable and eh.stable
+    assert design.worst_damping >= 0.1 and eh.worst_damping >= 0.1
+    # the least-damped mode is the wheel hop, on both routes
+    assert 10.0 < design.worst_mode[0] < 14.0 and 10.0 < eh.worst_mode[0] < 14.0
+
+
+def test_force_state_is_checked(config):
+    plant = Plant(config.params, "ideal")
+    with pytest.raises(ParameterError, match="force_state"):
+        QPMPCController(config.params, plant, force_state="estimated")
+
+
+@pytest.mark.slow
+def test_at_1_khz_the_measured_force_feedback_destabilises_the_eh_loop(config):
+    """The measured reason why the MPC does not run at 1 kHz (docs/design/qp-mpc.md): with
+    the force lag fitted at 1 ms (residual ~11 % of the force RMS, against ~1 % at 5 ms)
+    and the measured force fed back every tick, the linearised EH closed loop is unstable
+    near 311 Hz; with the MPC's own force prediction instead it is stable, ζ ≥ 0.1."""
+    plant = Plant(config.params, "eh")
+    fb = _force_feedback(config, plant)
+    blocks = (1, 1, 1, 1, 1, 2, 2, 2, 3, 3, 4, 4, 5, 6, 7, 8, 9, 10, 12, 18)
+    settings = MPCSettings(dt=0.001, horizon=100, input_blocks=blocks, constraint_stride=5)
+    measured = QPMPCController(config.params, plant, feedback=fb, settings=settings)
+    assert measured.force_lag.fit_rms_error > 0.05 * measured.force_lag.force_rms
+    bad = closed_loop_modes(measured, plant, fb)
+    assert not bad.stable and 250.0 < bad.worst_mode[0] < 400.0
+    model = QPMPCController(config.params, plant, feedback=fb, settings=settings,
+                            force_lag=measured.force_lag, force_state="model")
+    good = closed_loop_modes(model, plant, fb)
+    assert good.stable and good.worst_damping >= 0.1

@@ -132,18 +132,21 @@ def test_user_block_enters_ehas_check_by_name_and_by_toml_reference(tmp_path, ca
     import user_designs
 
     registry.register_controller("user-lqr", user_designs.lqr_block)
-    short = Configuration(study=StudyConfig(bump_duration=0.5, iso_duration=1.0))
+    # no fault rows here (their 3 s runs): they are tested in tests/ehas/test_faults.py
+    short = Configuration(study=StudyConfig(bump_duration=0.5, iso_duration=1.0),
+                          check_faults=())
     rows = {r.name: r for r in run_checks(short, quick=True, controller="user-lqr",
                                           codegen_check=None)}
     assert rows["controller"].passed and "CasADi law" in rows["controller"].detail
-    # independent: the constraint figure is the built-in LQR's own run through run_one
+    # the row's wiring, not its numerics: the constraint figure is the metric of the same
+    # run through run_one (the built-in LQR performs the same operations as the user block)
     lqr = run_one("lqr", "bump", short.study).metrics
     assert rows["constraints.bump.stroke"].figure == lqr["max_stroke"]
     assert rows["constraints.bump.force"].figure == lqr["max_actuator_force"]
     assert "internal_dynamics.eh" in rows and "derivation" not in rows
     cfg = tmp_path / "check.toml"
     cfg.write_text('[study]\nbump_duration = 0.5\niso_duration = 1.0\n'
-                   '[check]\ncontroller = "user_designs:lqr_block"\n')
+                   '[check]\ncontroller = "user_designs:lqr_block"\n[faults]\ncheck = []\n')
     code = main(["check", "--quick", "--json", "--config", str(cfg)])
     doc = json.loads(capsys.readouterr().out)
     assert code == (0 if doc["passed"] else 1)
