@@ -196,3 +196,26 @@ def test_coherent_tracks_are_one_realisation() -> None:
     np.testing.assert_array_equal(road.heights[:, 0], road.heights[:, 1])
     np.testing.assert_array_equal(road.heights[:, 2], road.heights[:, 3])
     assert np.std(road.heights[:, 0]) > 0.0
+
+
+def test_partial_tracks_pass_a_constant_common_track_unchanged(monkeypatch) -> None:
+    # c(0) = 1 and s(0) = 0: a constant common track with zero independent tracks comes
+    # out of the FFT mixing unchanged on both sides, whatever the (odd or even) padded
+    # length.  The generator's random tracks are replaced for this check only.
+    import ehas.models.road as road_module
+
+    calls = []
+
+    def constant_tracks(rng, n, a, b, dt):
+        calls.append(n)
+        return np.full(n, 0.01) if len(calls) == 1 else np.zeros(n)
+
+    monkeypatch.setattr(road_module, "_ou_track", constant_tracks)
+    lengths = set()
+    for duration in (1.0, 1.01):                           # padded lengths of both parities
+        calls.clear()
+        road = iso8608_road("C", 15.0, duration, 0.01, WHEELBASE, track="partial", n_c=0.02)
+        assert len(calls) == 3
+        lengths.add(calls[0] % 2)
+        np.testing.assert_allclose(road.heights, 0.01, rtol=1e-12)
+    assert lengths == {0, 1}
