@@ -234,6 +234,7 @@ def test_clamping_holds_the_integral_output_while_pushing_out() -> None:
     gains = FOPIDGains(kp=0.0, ki=10.0, kd=1e-9, lam=1.0, mu=1.0)
     s = FOPIDSettings(u_min=-1.0, u_max=1.0, anti_windup="clamping")
     c = FOPID(gains, s)
+    assert c.step(0.0) == 0.0                                # a zero error at rest: u = 0
     up = np.array([c.step(1.0) for _ in range(300)])        # 10 per second: 1 after 0.1 s
     assert np.all(up <= 1.0) and np.sum(up == 1.0) == 0     # held just inside the limit
     assert up[-1] == pytest.approx(up[150], abs=1e-12) and up[-1] > 0.98
