@@ -46,7 +46,9 @@ PACKAGE_DIRS = {"ehas": "ehas", "ehas/models": "models", "ehas/design": "design"
 @dataclass(frozen=True)
 class Target:
     """One mutation run: the file mutated, the tests run against it and, optionally, the
-    functions whose mutants are tried (mutmut's ``x_<function>__mutmut_*`` names)."""
+    functions whose mutants are tried (mutmut's ``x_<function>__mutmut_*`` names; a method
+    is ``Class.method``, mutmut's ``xǁClassǁmethod__mutmut_*``).  A test is a file or a
+    pytest node id (``file::test``)."""
 
     source: str
     tests: tuple[str, ...]
@@ -62,47 +64,172 @@ MODULES: dict[str, Target] = {
         ("trajectory_check", "lyapunov_values", "lyapunov_check", "robust_lmi_margin",
          "robust_lmi_check")),
     "rmpc-gains": Target(
-        "ehas/design/rmpc.py", ("tests/design/test_rmpc.py",),
+        "ehas/design/rmpc.py", ("tests/design/test_rmpc.py", "tests/design/test_rmpc_contract.py"),
         ("_pi_exact", "_pi", "cost_matrix", "_solve_fraction", "chen_gains_exact",
          "chen_gains", "companion_matrix", "error_dynamics_roots")),
-    "checks-constraints": Target(
-        "ehas/checks.py", ("tests/ehas/test_checks.py", "tests/ehas/test_check_rows_fail.py"),
-        ("constraint_results", "to_json", "_json_figure", "format_table", "_figure_text")),
+    # the check runner's decision and output functions (the rows of a derived design are
+    # computed by lyapunov/lie/rmpc, measured there; _lyapunov_checks, _lmi_check and the
+    # runs need a derivation and closed-loop runs per mutant and are left out)
+    "checks-runner": Target(
+        "ehas/checks.py",
+        ("tests/ehas/test_checks_contract.py", "tests/ehas/test_check_rows_fail.py",
+         "tests/ehas/test_checks.py::test_car_plant_factors_scale_the_linear_model",
+         "tests/ehas/test_checks.py::test_to_json_non_finite_figures_become_strings",
+         "tests/ehas/test_checks.py::test_run_checks_rejects_bad_arguments"),
+        ("car_plant", "_expected_degree", "_degrees_check", "_decoupling_checks",
+         "_hurwitz_check", "_lmi_coordinates", "_box_coordinates", "_runs_skipped",
+         "_as_config", "_figure_text", "format_table", "_json_figure", "to_json")),
+    # the limits of the constraint rows and of compare's limits_ok / broken_limits
+    "limits": Target(
+        "ehas/limits.py",
+        ("tests/ehas/test_limits_contract.py", "tests/ehas/test_report.py",
+         "tests/ehas/test_check_rows_fail.py::test_constraint_rows_fail_one_at_a_time",
+         "tests/ehas/test_checks.py::test_constraint_results_against_limits")),
+    # compare's headline: the % changes, verdicts, tables and the paper's Table 4
+    "compare-headline": Target(
+        "ehas/report.py",
+        ("tests/ehas/test_compare_headline.py",
+         "tests/ehas/test_report.py::test_limits_name_the_broken_ones_against_independent_figures",
+         "tests/ehas/test_report.py::test_summary_states_the_verdicts_the_numbers_give",
+         "tests/ehas/test_report.py::test_detail_table_marks_the_broken_cell",
+         "tests/ehas/test_report.py::test_paper_block_uses_bump_paper_when_present"),
+        ("change_or_none", "_fmt", "_change", "is_random_road", "headline_keys",
+         "_limit_metric", "_broken", "peak_table", "detail_table", "format_metrics",
+         "_reductions", "_verdict_cell", "summary_block", "paper_block")),
+    "lmi": Target(
+        "ehas/solvers/lmi.py",
+        ("tests/solvers/test_lmi.py", "tests/solvers/test_lmi_contract.py",
+         "tests/design/test_check_anchors.py::"
+         "test_common_margin_of_the_oscillator_matches_shorten_narendra",
+         "tests/design/test_check_anchors.py::"
+         "test_parameter_dependent_margin_of_the_oscillator_reaches_the_stability_limit")),
+    # the QP: discretisation, LQR, condensing, bounds, solve and fallback (not the
+    # argument checks of the dataclasses nor the solver set-up)
+    "qp-mpc": Target(
+        "ehas/solvers/qp_mpc.py", ("tests/solvers/test_qp_mpc.py",),
+        ("discretize_zoh", "stage_weights", "discrete_lqr", "QPMPC._build_sparse",
+         "QPMPC._condense", "QPMPC._reduce", "QPMPC._theta_reduction", "QPMPC._parse",
+         "QPMPC.qp_matrices", "QPMPC._violations", "QPMPC._rollout", "QPMPC.solve",
+         "QPMPC._road", "QPMPC._diagnostics")),
+    "lie": Target(
+        "ehas/design/lie.py",
+        ("tests/design/test_lie.py", "tests/design/test_dynamic_extension.py")),
 }
 """The modules this script knows, by name."""
 
-DEFAULT_RUN = ("metrics", "rmpc-gains", "lyapunov-checks", "checks-constraints")
+DEFAULT_RUN = ("checks-runner", "limits", "compare-headline", "lmi", "qp-mpc", "lie",
+               "metrics", "rmpc-gains", "lyapunov-checks")
 """What ``make mutation`` runs."""
 
 
-def _assemble(target: Target, where: Path) -> None:
-    if where.exists():
-        shutil.rmtree(where)
-    for dest, src in PACKAGE_DIRS.items():
-        shutil.copytree(ROOT / src, where / dest, dirs_exist_ok=True,
-                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+def _test_file(test: str) -> str:
+    """The file of a test given as a file or a pytest node id."""
+    return test.split("::", 1)[0]
+
+
+def mutant_prefix(module: str, function: str) -> str:
+    """mutmut's name prefix of the mutants of ``function`` (``Class.method`` for a method)
+    in ``module`` (dotted)."""
+    if "." in function:
+        cls, meth = function.split(".", 1)
+        return f"{module}.xǁ{cls}ǁ{meth}__mutmut_"
+    return f"{module}.x_{function}__mutmut_"
+
+
+def _skip_unselected(path: Path, functions: tuple[str, ...]) -> int:
+    """Mark every function and method of ``path`` outside ``functions`` with mutmut's
+    ``# pragma: no mutate block`` (on the line of its colon), so that mutmut neither
+    generates nor runs their mutants; returns how many were marked.  The file is a
+    throw-away copy: a comment already on that line is replaced, nothing else changes (the
+    line numbers stay those of the repository's file)."""
+    import libcst as cst  # mutmut's own dependency: present wherever mutmut runs
+
+    wanted = set(functions)
+
+    class Mark(cst.CSTTransformer):
+        def __init__(self) -> None:
+            self.stack: list[str] = []
+            self.depth = 0
+            self.marked = 0
+
+        def visit_ClassDef(self, node: cst.ClassDef) -> bool:
+            self.stack.append(node.name.value)
+            return True
+
+        def leave_ClassDef(self, original: cst.ClassDef, updated: cst.ClassDef) -> cst.ClassDef:
+            self.stack.pop()
+            return updated
+
+        def visit_FunctionDef(self, node: cst.FunctionDef) -> bool:
+            self.depth += 1
+            return True
+
+        def leave_FunctionDef(self, original: cst.FunctionDef,
+                              updated: cst.FunctionDef) -> cst.FunctionDef:
+            self.depth -= 1
+            if self.depth > 0 or len(self.stack) > 1:  # nested: part of its outer function
+                return updated
+            name = ".".join([*self.stack, updated.name.value])
+            if name in wanted or not isinstance(updated.body, cst.IndentedBlock):
+                return updated
+            self.marked += 1
+            header = updated.body.header.with_changes(
+                whitespace=cst.SimpleWhitespace("  "),
+                comment=cst.Comment("# pragma: no mutate block"))
+            return updated.with_changes(body=updated.body.with_changes(header=header))
+
+    mark = Mark()
+    tree = cst.parse_module(path.read_text())
+    path.write_text(tree.visit(mark).code)
+    return mark.marked
+
+
+def _copy_tests(target: Target, where: Path, exclude: tuple[str, ...] = ()) -> None:
     tests = where / "tests"
+    if (tests / "data").exists():
+        shutil.rmtree(tests / "data")
     shutil.copytree(ROOT / "tests" / "data", tests / "data")
-    for sub in {Path(t).parent for t in target.tests}:
-        (where / sub).mkdir(parents=True, exist_ok=True)
     for helper in ROOT.glob("tests/**/*.py"):  # conftest files and shared helpers
         if helper.name == "conftest.py" or not helper.name.startswith("test_"):
             dest = where / helper.relative_to(ROOT)
             dest.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(helper, dest)
-    for t in target.tests:
-        shutil.copy2(ROOT / t, where / t)
-    tests_list = ", ".join(json.dumps(t) for t in target.tests)
-    (where / "pyproject.toml").write_text(
-        "[tool.mutmut]\n"
-        'source_paths = ["ehas"]\n'
-        f"only_mutate = [{json.dumps(target.source)}]\n"
-        f"pytest_add_cli_args_test_selection = [{tests_list}]\n"
-        'pytest_add_cli_args = ["-q", "-p", "no:cacheprovider", "-m", "not slow"]\n'
-        "timeout_multiplier = 5.0\n"
-        "use_git_change_detection = false\n\n"
-        "[tool.pytest.ini_options]\n"
-        'markers = ["slow: long-running cases"]\n')
+    for f in dict.fromkeys(_test_file(t) for t in target.tests):
+        dest = where / f
+        if f in exclude:
+            dest.unlink(missing_ok=True)
+            continue
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ROOT / f, dest)
+
+
+def _assemble(target: Target, where: Path, exclude: tuple[str, ...] = ()) -> None:
+    if where.exists():
+        shutil.rmtree(where)
+    for dest, src in PACKAGE_DIRS.items():
+        shutil.copytree(ROOT / src, where / dest, dirs_exist_ok=True,
+                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    if target.functions:
+        _skip_unselected(where / target.source, target.functions)
+    _copy_tests(target, where, exclude)
+    _write_config(target, where, exclude)
+
+
+def _write_config(target: Target, where: Path, exclude: tuple[str, ...]) -> None:
+    tests_list = ", ".join(json.dumps(t) for t in target.tests
+                           if _test_file(t) not in exclude)
+    text = ("[tool.mutmut]\n"
+            'source_paths = ["ehas"]\n'
+            f"only_mutate = [{json.dumps(target.source)}]\n"
+            f"pytest_add_cli_args_test_selection = [{tests_list}]\n"
+            'pytest_add_cli_args = ["-q", "-p", "no:cacheprovider", "-m", "not slow"]\n'
+            "timeout_multiplier = 5.0\n"
+            "use_git_change_detection = false\n\n"
+            "[tool.pytest.ini_options]\n"
+            'markers = ["slow: long-running cases"]\n')
+    (where / "pyproject.toml").write_text(text)
+    if (where / "mutants").exists():
+        (where / "mutants" / "pyproject.toml").write_text(text)
 
 
 def _results(where: Path) -> dict[str, str]:
@@ -116,24 +243,42 @@ def _results(where: Path) -> dict[str, str]:
     return status
 
 
-def run_module(name: str, work: Path, max_children: int) -> dict:
-    """Assemble, run mutmut and summarise one module (see the module docstring)."""
+def run_module(name: str, work: Path, max_children: int, *, exclude: tuple[str, ...] = (),
+               mutants: tuple[str, ...] = (), reuse: bool = False) -> dict:
+    """Assemble, run mutmut and summarise one module (see the module docstring).
+
+    ``exclude``: test files of the target left out (a baseline before new tests);
+    ``mutants``: run only these mutants (names or patterns, e.g. the survivors of an earlier
+    run); ``reuse``: keep the tree and the mutants of an earlier run, refresh only the test
+    files (mutmut collects the coverage of new tests and keeps the verdicts it has)."""
     target = MODULES[name]
     where = work / name
-    _assemble(target, where)
+    if reuse and (where / "mutants").exists():
+        _copy_tests(target, where, exclude)
+        _write_config(target, where, exclude)
+        for f in dict.fromkeys(_test_file(t) for t in target.tests):  # mutmut's copy
+            if f not in exclude:
+                (where / "mutants" / f).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(where / f, where / "mutants" / f)
+    else:
+        _assemble(target, where, exclude)
     module = target.source[:-3].replace("/", ".")
-    patterns = [f"{module}.x_{f}__mutmut_*" for f in target.functions]
+    prefixes = [mutant_prefix(module, f) for f in target.functions]
+    patterns = list(mutants) or [f"{p}*" for p in prefixes]
     env = {**os.environ, "MPLBACKEND": "Agg", "EHAS_NO_PLOTS": "1"}
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children",
                     str(max_children), *patterns], cwd=where, env=env, check=False)
     elapsed = time.perf_counter() - t0
-    status = _results(where)
+    status = {k: v for k, v in _results(where).items()
+              if not prefixes or k.startswith(tuple(prefixes))}
     counts: dict[str, int] = {}
     for st in status.values():
         counts[st] = counts.get(st, 0) + 1
-    summary = {"module": name, "source": target.source, "tests": list(target.tests),
+    summary = {"module": name, "source": target.source,
+               "tests": [t for t in target.tests if _test_file(t) not in exclude],
                "functions": list(target.functions), "counts": counts,
+               "rerun": list(mutants),
                "survived": sorted(k for k, v in status.items() if v == "survived"),
                "timeout": sorted(k for k, v in status.items() if v == "timeout"),
                "no_tests": sorted(k for k, v in status.items() if v == "no tests"),
@@ -149,6 +294,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--work", type=Path, default=Path("/tmp/ehas-mutation"))
     ap.add_argument("--max-children", type=int, default=2)
     ap.add_argument("--list", action="store_true", help="print the known modules and exit")
+    ap.add_argument("--exclude-tests", nargs="*", default=[], metavar="FILE",
+                    help="test files of the targets to leave out (a baseline)")
+    ap.add_argument("--survivors-of", type=Path, metavar="JSON",
+                    help="run only the survivors listed in this summary of an earlier run "
+                         "(one module)")
+    ap.add_argument("--reuse", action="store_true",
+                    help="keep the tree and mutants of the earlier run; refresh the tests")
     args = ap.parse_args(argv)
     if args.list:
         for k, t in MODULES.items():
@@ -159,9 +311,19 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         print(f"unknown module(s) {unknown}; allowed: {sorted(MODULES)}", file=sys.stderr)
         return 2
+    mutants: tuple[str, ...] = ()
+    if args.survivors_of is not None:
+        if len(names) != 1:
+            print("--survivors-of needs exactly one module", file=sys.stderr)
+            return 2
+        mutants = tuple(json.loads(args.survivors_of.read_text())["survived"])
+        if not mutants:
+            print(f"{args.survivors_of}: no survivors to run", file=sys.stderr)
+            return 0
     args.work.mkdir(parents=True, exist_ok=True)
     for n in names:
-        run_module(n, args.work, args.max_children)
+        run_module(n, args.work, args.max_children, exclude=tuple(args.exclude_tests),
+                   mutants=mutants, reuse=args.reuse)
     return 0
 
 
