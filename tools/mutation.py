@@ -297,8 +297,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--exclude-tests", nargs="*", default=[], metavar="FILE",
                     help="test files of the targets to leave out (a baseline)")
     ap.add_argument("--survivors-of", type=Path, metavar="JSON",
-                    help="run only the survivors listed in this summary of an earlier run "
-                         "(one module)")
+                    help="run only the survivors (and mutants without tests) listed in this "
+                         "summary of an earlier run (one module)")
     ap.add_argument("--reuse", action="store_true",
                     help="keep the tree and mutants of the earlier run; refresh the tests")
     args = ap.parse_args(argv)
@@ -316,7 +316,8 @@ def main(argv: list[str] | None = None) -> int:
         if len(names) != 1:
             print("--survivors-of needs exactly one module", file=sys.stderr)
             return 2
-        mutants = tuple(json.loads(args.survivors_of.read_text())["survived"])
+        earlier = json.loads(args.survivors_of.read_text())
+        mutants = tuple(earlier["survived"]) + tuple(earlier.get("no_tests", ()))
         if not mutants:
             print(f"{args.survivors_of}: no survivors to run", file=sys.stderr)
             return 0

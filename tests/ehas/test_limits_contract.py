@@ -106,7 +106,7 @@ def test_force_and_pressure_at_their_boundaries() -> None:
 def test_missing_or_non_finite_metric_fails_its_row_with_its_limit() -> None:
     rows = constraint_results({**GOOD, "max_stroke": None, "max_actuator_force": float("inf")},
                               PARAMS, "bump", ST)
-    assert not rows[0].passed and rows[0].figure == "n/a"
+    assert rows[0].passed is False and rows[0].figure == "n/a"
     assert rows[0].limit == "<= 0.08 m"
     assert rows[0].detail == "max_stroke not available for this run"
     assert not rows[2].passed and rows[2].figure == "n/a"
@@ -138,6 +138,10 @@ def test_check_limits_names_each_broken_limit_in_order_with_its_words() -> None:
 def test_check_limits_treats_not_applicable_metrics_and_clips() -> None:
     ideal = {**GOOD, "min_pressure_margin": None, "clip_count": None}
     assert check_limits(ideal, PARAMS, "bump").limits_ok  # an ideal actuator: no pressure
+    # a metric that does not apply does not hide the limits checked after it
+    later = check_limits({**GOOD, "max_stroke": None, "max_actuator_force": 2 * FMAX},
+                         PARAMS, "bump")
+    assert later.broken_limits == ("force",)
     for clips, broken in ((0, ()), (1, ("pressure_clip",)), (float("nan"), ())):
         assert check_limits({**GOOD, "clip_count": clips}, PARAMS,
                             "iso-C").broken_limits == broken
