@@ -244,13 +244,17 @@ def _results(where: Path) -> dict[str, str]:
 
 
 def run_module(name: str, work: Path, max_children: int, *, exclude: tuple[str, ...] = (),
-               mutants: tuple[str, ...] = (), reuse: bool = False) -> dict:
+               mutants: tuple[str, ...] = (), reuse: bool = False,
+               earlier: dict | None = None) -> dict:
     """Assemble, run mutmut and summarise one module (see the module docstring).
 
     ``exclude``: test files of the target left out (a baseline before new tests);
     ``mutants``: run only these mutants (names or patterns, e.g. the survivors of an earlier
     run); ``reuse``: keep the tree and the mutants of an earlier run, refresh only the test
-    files (mutmut collects the coverage of new tests and keeps the verdicts it has)."""
+    files; ``earlier``: the summary of the run whose survivors ``mutants`` are: the counts
+    written are its counts with the verdicts of the re-run mutants replaced (tests were
+    only added, so a mutant killed then is killed now; mutmut itself forgets the verdicts
+    when the test selection changes)."""
     target = MODULES[name]
     where = work / name
     if reuse and (where / "mutants").exists():
@@ -272,13 +276,26 @@ def run_module(name: str, work: Path, max_children: int, *, exclude: tuple[str, 
     elapsed = time.perf_counter() - t0
     status = {k: v for k, v in _results(where).items()
               if not prefixes or k.startswith(tuple(prefixes))}
+    if earlier is not None:
+        rerun = {k: v for k, v in status.items() if k in set(mutants)}
+        kept = {k: v for k, v in earlier.get("status", {}).items() if k not in rerun}
+        if not kept:  # a summary without verdicts per mutant: its counts less the re-run
+            kept_counts = dict(earlier["counts"])
+            for k in mutants:
+                was = "no tests" if k in earlier.get("no_tests", ()) else "survived"
+                kept_counts[was] = kept_counts.get(was, 0) - 1
+        status = {**kept, **rerun}
     counts: dict[str, int] = {}
     for st in status.values():
         counts[st] = counts.get(st, 0) + 1
+    if earlier is not None and not kept:
+        for st, c in kept_counts.items():
+            counts[st] = counts.get(st, 0) + c
+        counts = {k: v for k, v in counts.items() if v}
     summary = {"module": name, "source": target.source,
                "tests": [t for t in target.tests if _test_file(t) not in exclude],
                "functions": list(target.functions), "counts": counts,
-               "rerun": list(mutants),
+               "rerun": list(mutants), "status": status,
                "survived": sorted(k for k, v in status.items() if v == "survived"),
                "timeout": sorted(k for k, v in status.items() if v == "timeout"),
                "no_tests": sorted(k for k, v in status.items() if v == "no tests"),
@@ -312,6 +329,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"unknown module(s) {unknown}; allowed: {sorted(MODULES)}", file=sys.stderr)
         return 2
     mutants: tuple[str, ...] = ()
+    earlier = None
     if args.survivors_of is not None:
         if len(names) != 1:
             print("--survivors-of needs exactly one module", file=sys.stderr)
@@ -324,7 +342,7 @@ def main(argv: list[str] | None = None) -> int:
     args.work.mkdir(parents=True, exist_ok=True)
     for n in names:
         run_module(n, args.work, args.max_children, exclude=tuple(args.exclude_tests),
-                   mutants=mutants, reuse=args.reuse)
+                   mutants=mutants, reuse=args.reuse, earlier=earlier)
     return 0
 
 
