@@ -65,13 +65,21 @@ def test_peak_table_cells_carry_the_change_against_passive() -> None:
 
 
 def test_cells_are_formatted_in_the_units_of_the_header() -> None:
-    m = {"min_pressure_margin": 2.5e6, "control_step_time_median": 3.25e-5,
-         "max_actuator_force": 1234.6, "clip_count": 3.0, "max_stroke": 0.0123456}
+    # Pa -> MPa and s -> µs exactly (a factor 1e6, not 1e6 + 1: the large values show it);
+    # force and clip count as integers, the rest to 4 significant digits
+    m = {"min_pressure_margin": 1.2345e10, "control_step_time_median": 0.1,
+         "max_actuator_force": 12345.6, "clip_count": 12345.0, "max_stroke": 0.0123456}
     text = report.format_metrics(m)
-    lines = {ln.split()[0]: ln.split()[1] for ln in text.splitlines()}
-    assert lines == {"max_stroke": "0.01235", "max_actuator_force": "1235",
-                     "min_pressure_margin": "2.50", "control_step_time_median": "32.5",
-                     "clip_count": "3"}
+    lines = {ln.split()[0]: ln.split()[1:] for ln in text.splitlines()}
+    assert lines == {"max_stroke": ["0.01235", "m"], "max_actuator_force": ["12346", "N"],
+                     "min_pressure_margin": ["12345.00", "MPa"],
+                     "control_step_time_median": ["100000.0", "µs"],
+                     "clip_count": ["12345", "-"]}
+    assert report.format_metrics({"max_stroke": None}).split() == ["max_stroke", "—", "m"]
+    # a table of explicit keys formats each in its own unit
+    table = report.peak_table("bump", {"a": {"max_actuator_force": 12345.6}},
+                              keys=("max_actuator_force",))
+    assert table.splitlines()[-1] == "| a | 12346 |"
 
 
 def _limits(m: dict, broken: list[str]) -> dict:
@@ -88,8 +96,15 @@ def test_detail_table_marks_the_metric_of_each_broken_limit() -> None:
                           "clip_count": 2},
                          ["stroke", "tyre_load", "force", "pressure_margin", "pressure_clip"]),
             "c": {**base, "rms_heave_acc": 0.75}}
-    lines = report.detail_table("iso-C", runs, {"bound": {"rms_heave_acc": 0.125}}).splitlines()
-    assert lines[0] == "### iso-C: ride, limits and cost"
+    lines = report.detail_table("iso-C", runs, {"bound": {"rms_heave_acc": 0.125,
+                                                          "rms_pitch_acc": 0.5}}).splitlines()
+    assert lines[:4] == [
+        "### iso-C: ride, limits and cost", "",
+        "| controller | rms_heave_acc [m/s²] | iso2631_awz [m/s²] | max_stroke [m] | "
+        "max_tyre_load_ratio [-] | max_tyre_unload_ratio [-] | rms_tyre_load_ratio [-] | "
+        "max_actuator_force [N] | min_pressure_margin [MPa] | control_step_time_median [µs] "
+        "| clip_count [-] | limits |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     assert lines[4] == ("| passive | 0.5 | 0.5 | 0.05 | 0.4 | 0.6 | 0.2 | 900 | 3.00 | 10.0 "
                         "| 0 | ok |")
     # on a random road the tyre limit is the RMS ratio, not the unloading
@@ -98,7 +113,12 @@ def test_detail_table_marks_the_metric_of_each_broken_limit() -> None:
                         "pressure_margin, pressure_clip |")
     # a run without a limit verdict: "—"; its change against passive is still given
     assert lines[6].startswith("| c | 0.75 (+50.0 %) |") and lines[6].endswith("| — |")
-    assert lines[-1] == "bound: rms_heave_acc = 0.125"
+    assert lines[7:] == [
+        "", "✗: a broken limit (stroke ≤ 0.08 m; tyre unloading ≤ 1.1 × passive's on a bump, "
+        "RMS dynamic tyre load ≤ 1/3 of static on a random road; |force| ≤ A_p P_s; pressure "
+        "margin > 0 and no pressure clip); see `ehas.limits`.",
+        "", "bound: rms_heave_acc = 0.125, rms_pitch_acc = 0.5"]
+    assert report.detail_table("iso-C", runs).splitlines()[-1].startswith("✗: a broken")
     bump = report.detail_table("bump", {"a": runs["a"]}).splitlines()
     assert "| **0.6 ✗** | 0.2 |" in bump[4]  # on a bump: the unloading is marked
 
@@ -129,6 +149,31 @@ def test_summary_table_gives_each_controllers_changes_and_limits() -> None:
         "| mixed | mixed: +50.0 / -50.0 / -50.0 % | better: -50.0 / -75.0 / -50.0 % | ok |"]
 
 
+def test_summary_block_opens_and_closes_with_its_title_and_reading() -> None:
+    text = report.summary_block(_study())
+    assert text.split("\n")[:2] == ["## Summary", ""]
+    assert text.split("\n")[-2:] == [
+        "", "Headline figures: peak body accelerations on a bump, RMS on a random road; "
+        "negative is a reduction against passive. Limits: see the detailed tables below."]
+
+
+def test_summary_lists_every_controller_of_each_verdict() -> None:
+    both = {"passive": _limits(_m(2.0, 2.0, 2.0), [])}
+    for name, peaks, broken in (("g1", (1.0, 1.0, 1.0), []), ("g2", (1.5, 1.0, 1.0), []),
+                                ("b1", (1.0, 1.0, 1.0), ["stroke"]),
+                                ("b2", (1.0, 1.0, 1.0), ["force", "pressure_clip"]),
+                                ("w1", (3.0, 1.0, 1.0), []), ("w2", (3.0, 1.0, 1.0), ["force"]),
+                                # an unchanged figure is not a reduction: "worse" side
+                                ("z", (2.0, 1.0, 1.0), []), ("up", (2.01, 1.0, 1.0), [])):
+        both[name] = _limits(_m(*peaks), broken)
+    first = report.summary_block({"bump": both}).split("\n\n")[1]
+    assert first.startswith(
+        "Better than passive on every headline figure and within every limit: `g1`, `g2`. "
+        "Better than passive on every headline figure but breaking a limit: `b1` (stroke "
+        "(bump)); `b2` (force (bump), pressure_clip (bump)). Worse than passive on at least "
+        "one headline figure: `w1`, `w2` (also breaks a limit), `z`, `up`. ")
+
+
 def test_summary_sentences_follow_from_the_changes() -> None:
     first = report.summary_block(_study()).split("\n\n")[1]
     assert first == (
@@ -152,6 +197,9 @@ def test_summary_without_a_winner_and_with_missing_runs() -> None:
     assert "Largest changes on bump: heave `worse` +50.0 %, pitch `worse` +0.0 %, roll " \
            "`worse` -50.0 %." in first
     assert "Largest changes on iso-C" not in first  # no passive run there
+    # a road without passive before one with it: the later one is still summarised
+    later = report.summary_block({"iso-C": study["iso-C"], "bump": study["bump"]})
+    assert "Largest changes on bump: heave `worse` +50.0 %" in later
     rows = {ln.split("|")[1].strip(): ln for ln in text.splitlines() if ln.startswith("| ")}
     # one of three figures lower: "mixed"
     assert rows["worse"] == "| worse | mixed: +50.0 / +0.0 / -50.0 % | — | ✗ force (bump) |"
@@ -182,8 +230,9 @@ def test_paper_block_prints_table_4_beside_ehas_reductions() -> None:
         # a reduction is printed positive: 1.5 against 2.0 is a 25 % reduction
         "| `rmpc` reduction, ehas | 25.0 % | 25.0 % | 50.0 % |",
         "| `rmpc@ideal` reduction, ehas | 50.0 % | — | 50.0 % |",
-        "", lines[-1]]
-    assert "not fitted to Table 4" in lines[-1]
+        "", "The `bump` scenario is the paper's road test as specified, not fitted to Table "
+        "4's passive peaks (the scenario `bump-paper` is), so its passive peaks differ from "
+        "the paper's."]
     paper = report.paper_block({"bump": runs, "bump-paper": {"passive": _m(2.0, 2.0, 2.0)}})
     assert paper.splitlines()[0] == "## Paper vs ehas (Table 4, scenario `bump-paper`)"
     assert "not fitted" not in paper and "reduction, ehas" not in paper
