@@ -22,6 +22,8 @@ from ehas import checks
 from ehas.checks import CheckResult, CheckSettings, format_table, to_json
 from ehas.config import Configuration, StudyConfig
 from ehas.design.fullcar.rmpc import FullCarDesign
+from ehas.design.lie import ControlAffineSystem
+from ehas.design.rmpc import derive_rmpc
 from ehas.errors import ParameterError
 from ehas.models.params import load_preset
 from ehas.models.vehicle import FullCar
@@ -62,10 +64,10 @@ def _decoupling_design(entry: ca.SX, x: ca.SX, q: ca.SX, m: int, nu: int,
 
 
 def test_condition_row_is_the_worst_sampled_condition_number() -> None:
-    # G(x, q) = diag(1, 2 + x_0 + q_0): singular values 1 and 2 + x_0 + q_0 >= 1, so the
+    # G(x, q) = 3 diag(1, 2 + x_0 + q_0): singular values 3 and 3 (2 + x_0 + q_0), so the
     # condition number at a sample is 2 + x_0 + q_0; the worst is the largest sampled one
     x, q = ca.SX.sym("x", 2), ca.SX.sym("q", 1)
-    g = ca.diag(ca.vertcat(1, 2 + x[0] + q[0]))
+    g = 3 * ca.diag(ca.vertcat(1, 2 + x[0] + q[0]))
     lo, hi = np.array([-1.0, -5.0, 0.25]), np.array([1.0, 5.0, 0.25])
     dm = _decoupling_design(g, x, q, 2, 2, (lo, hi))
     st = CheckSettings(n_samples=40, seed=3)
@@ -74,6 +76,7 @@ def test_condition_row_is_the_worst_sampled_condition_number() -> None:
     worst = float(np.max(2.0 + pts[:, 0] + pts[:, 2]))
     assert worst > 2.5  # the samples spread over x_0
     assert cond.figure == pytest.approx(worst, rel=1e-12)
+    assert cond.name == "decoupling.condition"
     assert cond.passed and cond.limit == "<= 1e+06"
     assert cond.detail == "largest condition number of G over 40 sampled states"
     assert rank == CheckResult("decoupling.rank", True, 2.0, "= 2",
@@ -82,6 +85,9 @@ def test_condition_row_is_the_worst_sampled_condition_number() -> None:
     assert not tight.passed and tight.limit == f"<= {worst * 0.999:g}"
     at = checks._decoupling_checks(dm, dataclasses.replace(st, cond_limit=worst))[1]
     assert at.passed  # the limit is inclusive
+    # a condition number below 2 everywhere is reported as it is (1.5 here)
+    flat = _decoupling_design(ca.diag(ca.vertcat(2, 3 + 0 * x[0])), x, q, 2, 2, (lo, hi))
+    assert checks._decoupling_checks(flat, st)[1].figure == pytest.approx(1.5, rel=1e-12)
 
 
 def test_rank_row_finds_a_sample_where_g_loses_rank() -> None:
@@ -101,13 +107,25 @@ def test_rank_row_finds_a_sample_where_g_loses_rank() -> None:
     assert 2.0 <= cond.figure <= 4.0  # sigma = (1, x_0): condition x_0 in [2, 4]
     allzero = _decoupling_design(ca.SX.zeros(2, 3) * x[0], x, q, 2, 3,
                                  (np.zeros(2), np.zeros(2)))
-    assert checks._decoupling_checks(allzero, st)[0].figure == 0.0  # G = 0: rank 0
+    rank, cond = checks._decoupling_checks(allzero, st)
+    assert rank.figure == 0.0 and cond.figure == math.inf  # G = 0: rank 0, not 0/0
+    # numpy's rank tolerance sv_max max(m, n) eps: 3e-16 next to 1 is round-off
+    tiny = _decoupling_design(ca.diag(ca.vertcat(1, 3e-16 + 0 * x[0])), x, q, 2, 2,
+                              (np.zeros(2), np.zeros(2)))
+    g = np.diag([1.0, 3e-16])
+    assert checks._decoupling_checks(tiny, st)[0].figure == np.linalg.matrix_rank(g) == 1
 
 
 def test_hurwitz_row_adds_the_declared_degrees_chen_roots(monkeypatch) -> None:
     derived = CheckResult("hurwitz", True, -10.0, "< 0 [1/s]", "derived")
-    monkeypatch.setattr(checks.lyap, "hurwitz_check", lambda law: derived)
-    dm = SimpleNamespace(fullcar=SimpleNamespace(law=None))
+    the_law = object()
+
+    def fake(law):
+        assert law is the_law  # the derived law is the one checked
+        return derived
+
+    monkeypatch.setattr(checks.lyap, "hurwitz_check", fake)
+    dm = SimpleNamespace(fullcar=SimpleNamespace(law=the_law))
 
     def cfg(declared):
         return SimpleNamespace(declared_degrees=declared,
@@ -161,6 +179,11 @@ def test_lmi_coordinates_express_held_forces_in_kilonewtons() -> None:
     sc, solver = checks._lmi_coordinates(SimpleNamespace(law=law, extended=False))
     assert solver == "CLARABEL"
     np.testing.assert_array_equal(sc, np.eye(18))
+    # a nominal law (RMPCLaw) has its own state count: a double integrator, 2 states
+    x, u = ca.SX.sym("x", 2), ca.SX.sym("u")
+    rmpc = derive_rmpc(ControlAffineSystem.from_dynamics(x, u, ca.vertcat(x[1], u), x[0]), 0.2)
+    sc, _ = checks._lmi_coordinates(SimpleNamespace(law=rmpc, extended=False))
+    np.testing.assert_array_equal(sc, np.eye(2))
 
 
 def test_car_plant_factors_are_validated_and_scale_springs_and_dampers() -> None:
@@ -188,16 +211,31 @@ def test_car_plant_factors_are_validated_and_scale_springs_and_dampers() -> None
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
     nominal = np.asarray(checks.car_plant(params)(x, u, q)).ravel()
     assert np.max(np.abs(nominal - got)) > 1e-3  # the factors do act
+    assert f.name() == "car_plant"
     assert f.name_in() == ["x", "U", "q"] and f.name_out() == ["xdot"]
+    # without factors, or with some: the others are 1 (the car as given)
+    car0 = FullCar(veh)
+    rhs0 = ca.Function("f0", [car0.x, car0.u, car0.q], [car0.rhs(car0.x, car0.u, car0.q)])
+    np.testing.assert_allclose(nominal, np.asarray(rhs0(x, u, q)).ravel(), rtol=1e-12,
+                               atol=1e-12)
+    only = np.asarray(checks.car_plant(params, {"hydraulic_gain": 1.3})(x, u, q)).ravel()
+    np.testing.assert_allclose(only, np.asarray(rhs0(x, 1.3 * u, q)).ravel(), rtol=1e-12,
+                               atol=1e-12)
 
 
 def test_runs_skipped_row_fails_and_says_why() -> None:
     row = checks._runs_skipped()
-    assert row.name == "constraints" and not row.passed and row.figure == "n/a"
-    assert row.limit == "runs within limits" and "integrator.rk4" in row.detail
+    assert row.name == "constraints" and row.passed is False and row.figure == "n/a"
+    assert row.limit == "runs within limits"
+    assert row.detail == ("not run: [study] plant_dt is outside RK4's stability region "
+                          "(integrator.rk4); a run would diverge, whatever the controller")
 
 
-def test_as_config_accepts_each_documented_kind() -> None:
+def test_as_config_accepts_each_documented_kind(tmp_path) -> None:
+    path = tmp_path / "c.toml"
+    path.write_text("[design]\nhorizon = 0.3\n")
+    for given_path in (path, str(path)):
+        assert checks._as_config(given_path, None, None).design.horizon == 0.3
     params = load_preset("seed")
     study = StudyConfig(params=params)
     from_study = checks._as_config(study, None, None)
@@ -211,12 +249,14 @@ def test_as_config_accepts_each_documented_kind() -> None:
     assert checks._as_config(given, None, True).robust is True
     design = dataclasses.replace(given.design, horizon=0.3)
     assert checks._as_config(given, design, None).design.horizon == 0.3
-    with pytest.raises(ParameterError, match="config: got int; allowed: CheckConfig"):
+    with pytest.raises(ParameterError, match="^config: got int; allowed: CheckConfig, "
+                                             "StudyConfig, SuspensionParams, a path or None$"):
         checks._as_config(42, None, None)
     with pytest.raises(ParameterError, match="design: got str; allowed: FullCarDesign"):
         checks._as_config(given, "default", None)
     spool = dataclasses.replace(given, design=dataclasses.replace(given.design, level="spool"))
-    with pytest.raises(ParameterError, match="design.level: got 'spool'"):
+    with pytest.raises(ParameterError, match=r"^design.level: got 'spool'; allowed: 'force' "
+                       r"or 'force-rate' \(the checks analyse a law that decides forces\)$"):
         checks._as_config(spool, None, None)
     assert isinstance(checks._as_config(given, FullCarDesign(), None).design, FullCarDesign)
 
