@@ -161,3 +161,14 @@ def test_two_parameters_keep_the_multi_convexity_of_each(axis: int) -> None:
         a = 0.5 * (1 - s) * b1 + 0.5 * (1 + s) * b2
         p = parts[0] + s0 * parts[1] + s1 * parts[2]
         assert _certifies(a, p, 0.0), (s0, s1)
+
+
+def test_parameter_dependent_optimum_of_two_normal_vertices() -> None:
+    # each vertex is normal with decay σ: P(σ) = I is optimal, t* = −2σ/ω with ω the largest
+    # norm (the time scale); a parameter-dependent P cannot beat the best P of each vertex
+    ok, parts, info = parameter_dependent_lyapunov([_normal(), _normal(omega=1.0)])
+    assert ok
+    assert info["t_opt"] == pytest.approx(-2 * SIGMA / math.hypot(SIGMA, OMEGA), rel=1e-6)
+    assert info["scale"] == pytest.approx(math.hypot(SIGMA, OMEGA), rel=1e-12)
+    for p in parts:
+        np.testing.assert_allclose(p, p.T, atol=1e-9 * np.max(np.abs(parts[0])))
