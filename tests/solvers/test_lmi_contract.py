@@ -123,7 +123,8 @@ def test_negative_margin_is_refused_with_its_unit() -> None:
                                   [np.ones(2)] * 2, [-np.eye(2), np.full((2, 2), np.inf)]])
 def test_parameter_dependent_refuses_a_wrong_vertex_set(mats) -> None:
     with pytest.raises(ParameterError, match=r"^A_vertices: got matrices of shapes .*allowed: "
-                                             r"2\^p \(p >= 1\) finite square"):
+                                             r"2\^p \(p >= 1\) finite square matrices of "
+                                             r"one size$"):
         parameter_dependent_lyapunov(mats)
 
 
@@ -172,3 +173,36 @@ def test_parameter_dependent_optimum_of_two_normal_vertices() -> None:
     assert info["scale"] == pytest.approx(math.hypot(SIGMA, OMEGA), rel=1e-12)
     for p in parts:
         np.testing.assert_allclose(p, p.T, atol=1e-9 * np.max(np.abs(parts[0])))
+
+
+def test_three_parameters_take_eight_vertices() -> None:
+    ok, parts, info = parameter_dependent_lyapunov([_normal(omega=w) for w in range(1, 9)])
+    assert ok and info["n_params"] == 3 and len(parts) == 4
+
+
+def _forced_feasible(monkeypatch) -> None:
+    """Make the SDP's verdict "feasible" whatever t* is: only the eigenvalue test of the
+    returned certificate in the original coordinates can then refuse it."""
+    solve = lmi._solve_min_t
+
+    def forced(prob, tv, solver):
+        status, t_opt, _ = solve(prob, tv, solver)
+        return status, t_opt, True
+
+    monkeypatch.setattr(lmi, "_solve_min_t", forced)
+
+
+def test_eigenvalue_test_refuses_a_certificate_that_does_not_hold(monkeypatch) -> None:
+    _forced_feasible(monkeypatch)
+    # decay 1.02 sigma asked of a matrix that decays at sigma: the SDP's best P leaves
+    # A'P + PA + 2 mu P with eigenvalues 2 (mu - sigma) > 0 (in [0, 1): small, but >= 0)
+    ok, p, info = common_lyapunov([_normal()], margin=1.02 * SIGMA)
+    assert ok is False and p is None
+    assert info["status"].startswith("optimal (rejected: max eig of a vertex inequality ")
+    assert info["status"].endswith(" >= 0)")
+    # A = 0: the inequality holds with equality only, max eig exactly 0: refused
+    ok, p, info = common_lyapunov([np.zeros((2, 2))])
+    assert ok is False and p is None and "rejected" in info["status"]
+    ok, parts, info = parameter_dependent_lyapunov([A1, A2])
+    assert ok is False and parts is None
+    assert info["status"].startswith("optimal (rejected: max eig of a vertex inequality ")
