@@ -206,3 +206,13 @@ def test_eigenvalue_test_refuses_a_certificate_that_does_not_hold(monkeypatch) -
     ok, parts, info = parameter_dependent_lyapunov([A1, A2])
     assert ok is False and parts is None
     assert info["status"].startswith("optimal (rejected: max eig of a vertex inequality ")
+    # every vertex is tested, not only the last: here the first (A = I) fails, -I holds
+    assert parameter_dependent_lyapunov([np.eye(2), -np.eye(2)])[0] is False
+
+
+def test_convexity_is_imposed_on_every_edge_of_the_square() -> None:
+    # σ1 = -1: a constant stable edge; σ1 = +1: the edge from A1 to A2 whose mid-point is
+    # unstable.  Only the σ2-convexity constraint on the σ1 = +1 edge refuses it.
+    s = -np.eye(2)
+    assert parameter_dependent_lyapunov([s, s, A1, A2])[0] is False
+    assert parameter_dependent_lyapunov([s, A1, s, A2])[0] is False
