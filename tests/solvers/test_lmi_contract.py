@@ -206,6 +206,8 @@ def test_eigenvalue_test_refuses_a_certificate_that_does_not_hold(monkeypatch) -
     ok, parts, info = parameter_dependent_lyapunov([A1, A2])
     assert ok is False and parts is None
     assert info["status"].startswith("optimal (rejected: max eig of a vertex inequality ")
+    # A = 0 at both vertices: equality only, max eig exactly 0: refused
+    assert parameter_dependent_lyapunov([np.zeros((2, 2))] * 2)[0] is False
     # every vertex is tested, not only the last: here the first (A = I) fails, -I holds
     assert parameter_dependent_lyapunov([np.eye(2), -np.eye(2)])[0] is False
 
