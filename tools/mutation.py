@@ -103,12 +103,14 @@ MODULES: dict[str, Target] = {
          "test_common_margin_of_the_oscillator_matches_shorten_narendra",
          "tests/design/test_check_anchors.py::"
          "test_parameter_dependent_margin_of_the_oscillator_reaches_the_stability_limit")),
-    # the QP: discretisation, LQR, condensing, bounds, solve and fallback (not the
-    # argument checks of the dataclasses nor the solver set-up)
+    # the QP: its rows and bounds, condensing, the reduction of θ, the step's inputs, solve
+    # and fallback, the plan's diagnostics (not the argument checks of the dataclasses, the
+    # solver set-up, nor discretize_zoh / stage_weights / discrete_lqr, thin calls of
+    # solvers/linalg.py)
     "qp-mpc": Target(
         "ehas/solvers/qp_mpc.py", ("tests/solvers/test_qp_mpc.py",),
-        ("discretize_zoh", "stage_weights", "discrete_lqr", "QPMPC._build_sparse",
-         "QPMPC._condense", "QPMPC._reduce", "QPMPC._theta_reduction", "QPMPC._parse",
+        ("QPMPC._build_sparse", "QPMPC._condense", "QPMPC._reduce", "QPMPC._theta_reduction",
+         "QPMPC._parse",
          "QPMPC.qp_matrices", "QPMPC._violations", "QPMPC._rollout", "QPMPC.solve",
          "QPMPC._road", "QPMPC._diagnostics")),
     "lie": Target(
