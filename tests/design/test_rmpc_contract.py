@@ -55,6 +55,7 @@ def test_hurwitz_margin_is_relative_to_the_root_scale() -> None:
 def test_companion_matrix_of_a_row_given_as_2d() -> None:
     flat = rmpc.companion_matrix([2.0, 3.0])
     np.testing.assert_array_equal(rmpc.companion_matrix(np.array([[2.0, 3.0]])), flat)
+    np.testing.assert_array_equal(rmpc.companion_matrix(np.array([[2.0], [3.0]])), flat)
     np.testing.assert_array_equal(flat, [[0.0, 1.0], [-2.0, -3.0]])
 
 
