@@ -125,6 +125,9 @@ def test_boundary_values_of_the_other_arguments_are_accepted() -> None:
     assert out["control_step_time_median"] == 0.0
     with pytest.raises(ParameterError, match="at index 2"):
         _ride(step_times=np.array([0.5, 0.7, -1e-9]))
+    # a valid 0 s before the negative one: the index is that of the negative value
+    with pytest.raises(ParameterError, match=r"-1e-09\)? s at index 1"):
+        _ride(step_times=np.array([0.0, -1e-9]))
     # the rate limit is printed with its value
     fs_min = m.MIN_FS_FACTOR * m.weighting_parameters("Wk").f2
     with pytest.raises(ParameterError, match=f"{fs_min:g} Hz"):
