@@ -108,7 +108,8 @@ MODULES: dict[str, Target] = {
     # solver set-up, nor discretize_zoh / stage_weights / discrete_lqr, thin calls of
     # solvers/linalg.py)
     "qp-mpc": Target(
-        "ehas/solvers/qp_mpc.py", ("tests/solvers/test_qp_mpc.py", "tests/solvers/test_cvx.py"),
+        "ehas/solvers/qp_mpc.py", ("tests/solvers/test_qp_mpc.py", "tests/solvers/test_cvx.py",
+                                   "tests/solvers/test_qp_mpc_contract.py"),
         ("QPMPC._build_sparse", "QPMPC._condense", "QPMPC._reduce", "QPMPC._theta_reduction",
          "QPMPC._parse",
          "QPMPC.qp_matrices", "QPMPC._violations", "QPMPC._rollout", "QPMPC.solve",
