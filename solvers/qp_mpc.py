@@ -54,7 +54,17 @@ The same optimisation, made small:
   two sides cannot be violated at once.
 
 Full car (N = 20): 80 variables, 80 bounds and 160 soft rows, against 248 variables and
-584 rows of the OSQP route.  DAQP is a dual active-set method: the inputs are scaled by
+584 rows of the OSQP route.
+
+Move blocking (``MPCSettings.input_blocks``, DAQP route): the input is held over blocks
+of steps, :math:`U = M V` with one input vector per block, so a long horizon at a fast
+rate keeps a small QP (N = 100 at 1 ms in 20 blocks: 80 variables).  With
+``constraint_stride`` s the soft limits are imposed at k = s, 2s, … and at k = N only.
+Both change the optimisation (fewer degrees of freedom, fewer rows): the unconstrained
+first move is then no longer the discrete LQR's.  :meth:`QPMPC.dense_qp` returns the QP
+DAQP solves, :meth:`QPMPC.first_move_map` its unconstrained first move.
+
+DAQP is a dual active-set method: the inputs are scaled by
 :math:`u_{\max}` (so that the bounds are ±1), the working set of the previous step is the
 warm start, and a step ends on an exact active set (first move within 1e-5 N of a
 Clarabel solve at 1e-10).  :meth:`QPMPC.qp_matrices` returns this reduced QP with its
@@ -127,7 +137,9 @@ __all__ = [
     "MPCConstraints",
     "MPCSettings",
     "MPCSolution",
+    "DenseQP",
     "QPData",
+    "DAQPData",
     "QPMPC",
     "discretize_zoh",
     "discrete_lqr",
@@ -329,6 +341,13 @@ class MPCSettings:
     """Polish the OSQP solution (active-set refinement; more accurate, slower)."""
     preview: bool = False
     """True: the caller supplies the road q_0..q_N over the horizon; False: q held at q_0."""
+    input_blocks: tuple[int, ...] | None = None
+    """DAQP route only: move blocking, the lengths of the input blocks (each ≥ 1, summing
+    to ``horizon``); the input is held over each block, so the QP has one input vector per
+    block.  None: one per step (no blocking)."""
+    constraint_stride: int = 1
+    """DAQP route only: the soft limits are imposed at the steps k = stride, 2·stride, …
+    and at k = N (1: every step)."""
 
     def __post_init__(self) -> None:
         positive("MPCSettings", "dt", self.dt, unit="s")
@@ -359,6 +378,21 @@ class MPCSettings:
         object.__setattr__(self, "dt", float(self.dt))
         object.__setattr__(self, "horizon", int(self.horizon))
         object.__setattr__(self, "max_iter", int(self.max_iter))
+        integer_at_least("MPCSettings", "constraint_stride", self.constraint_stride, 1)
+        object.__setattr__(self, "constraint_stride", int(self.constraint_stride))
+        if self.input_blocks is not None:
+            blocks = tuple(self.input_blocks)
+            if (not blocks or any(isinstance(b, bool) or not isinstance(b, int | np.integer)
+                                  or b < 1 for b in blocks) or sum(blocks) != self.horizon):
+                raise ParameterError(
+                    f"MPCSettings.input_blocks: received {self.input_blocks!r}, allowed None "
+                    f"or integers >= 1 summing to the horizon {self.horizon}")
+            object.__setattr__(self, "input_blocks", tuple(int(b) for b in blocks))
+        if self.solver != "daqp" and (self.input_blocks is not None
+                                      or self.constraint_stride != 1):
+            raise ParameterError(
+                f"MPCSettings.solver: received {self.solver!r} with input_blocks or "
+                "constraint_stride; allowed: 'daqp' (the OSQP route keeps ehas 0.1's QP)")
         if self.time_budget is not None:
             object.__setattr__(self, "time_budget", float(self.time_budget))
 
@@ -435,6 +469,34 @@ class MPCSolution:
         return self._slack_max
 
 
+class DenseQP(NamedTuple):
+    r"""The DAQP route's QP of one step, affine in the reduced parameter θ_r.
+
+    ``min ½ vᵀ H v + fᵀ v`` over the scaled block inputs ``v`` (``U = M (scale ∘ v)``),
+    ``f = f_const + F_theta θ_r``; rows: the first ``len(v)`` are the simple bounds of
+    ``v``, then the rate rows and the soft rows ``A v`` (``sense`` 8: DAQP soft), each
+    ``lower ≤ · ≤ upper`` with ``lower = lower_const + lower_theta θ_r`` (likewise upper).
+    θ_r = ``[x_0, q_0, u_prev]`` (held road) or ``[x_0, q_0..q_N, u_prev]`` (preview);
+    the full θ is ``theta_reduce θ_r``.  A soft row's violation s costs
+    ``soft_linear s + s²/(2 soft_rho)``.
+    """
+
+    H: np.ndarray
+    f_const: np.ndarray
+    F_theta: np.ndarray
+    A: np.ndarray
+    lower_const: np.ndarray
+    lower_theta: np.ndarray
+    upper_const: np.ndarray
+    upper_theta: np.ndarray
+    sense: np.ndarray
+    scale: np.ndarray
+    block_map: np.ndarray
+    theta_reduce: np.ndarray
+    soft_linear: np.ndarray
+    soft_rho: np.ndarray
+
+
 class QPData(NamedTuple):
     """A QP ``min ½ wᵀ P w + qᵀ w  s.t.  l ≤ A w ≤ u`` in physical variables.
 
@@ -447,6 +509,67 @@ class QPData(NamedTuple):
     A: sp.csc_matrix
     l: np.ndarray  # noqa: E741  (OSQP's own name for the lower bound)
     u: np.ndarray
+
+
+@dataclass(frozen=True)
+class DAQPData:
+    r"""The shipped route's QP exactly as the controller hands it to DAQP, per step.
+
+    Variables ``x̄ = U / d`` (``d = input_scale``), the inputs scaled so that their bounds are
+    ±1.  With the parameter ``θ = (x_0, road, u_prev)`` of :meth:`QPMPC.theta` (``road`` is
+    ``q_0`` (nq) with a held road, ``q_0..q_N`` ((N+1)·nq, row by row) with preview; ``u_prev``
+    the previous command, zero before the first step after a reset)::
+
+        min ½ x̄ᵀ H x̄ + fᵀ x̄,   f = f_const + f_theta θ
+        lower ≤ [x̄; A x̄] ≤ upper,   lower = lower_const + lower_theta θ (the same for upper)
+
+    The first ``n`` entries of ``lower``/``upper`` are simple bounds, the rest are the rows
+    of ``A``: the rate rows (``rate_rows`` of them, first; set to ±``DAQP_INF`` while the
+    rate limit is inactive) and the soft rows (``sense`` 8, DAQP's soft flag, with the
+    weights ``soft``).  Every array is a copy of what the controller's DAQP workspace was
+    set up with (:meth:`QPMPC.daqp_data`).
+    """
+
+    H: np.ndarray
+    """Hessian of the scaled inputs (n, n), symmetric positive definite."""
+    f_const: np.ndarray
+    """Constant part of the linear term (n,)."""
+    f_theta: np.ndarray
+    """Linear term's map from θ (n, n_theta)."""
+    A: np.ndarray
+    """General constraint rows (m − n, n)."""
+    lower_const: np.ndarray
+    """Constant part of the lower bounds (m,)."""
+    upper_const: np.ndarray
+    """Constant part of the upper bounds (m,)."""
+    lower_theta: np.ndarray
+    """Lower bounds' map from θ (m, n_theta)."""
+    upper_theta: np.ndarray
+    """Upper bounds' map from θ (m, n_theta)."""
+    sense: np.ndarray
+    """DAQP constraint types (m,), int32 (0 inequality, 8 soft)."""
+    soft: dict[str, np.ndarray]
+    """DAQP soft-constraint weights ``rho_l``, ``rho_u``, ``w_l``, ``w_u`` (m each)."""
+    settings: dict[str, float | int]
+    """DAQP settings in force in the controller's workspace (every field, as DAQP's
+    ``Model.settings`` gives them)."""
+    input_scale: np.ndarray
+    """d (n,): U = d · x̄ [N]."""
+    rate_rows: int
+    """Number of rate rows (the first general rows); 0 without a rate limit."""
+    lqr_gain: np.ndarray
+    """K (nu, nx) of the fallback u = clip(−K x_0)."""
+    u_max: np.ndarray
+    """Hard input limit (nu,) [N]."""
+    du_max: np.ndarray | None
+    """Rate limit (nu,) [N per step], or None."""
+    time_budget: float
+    """Time budget of one solve [s] (:attr:`MPCSettings.solve_budget`)."""
+    nx: int
+    nu: int
+    nq: int
+    horizon: int
+    preview: bool
 
 
 # ----------------------------------------------------------------------------- functions
@@ -667,6 +790,10 @@ class QPMPC:
         self._K = K
         self.terminal_weight = P
 
+        if settings.input_blocks is not None and du_max is not None:
+            raise ParameterError(
+                "MPCSettings.input_blocks: received blocks with a rate limit du_max; allowed: "
+                "no rate limit with move blocking")
         if settings.solver == "daqp" and weights.slack_l2 <= 0.0:
             raise ParameterError(
                 "MPCWeights.slack_l2: received 0, the daqp route needs > 0 (DAQP's soft rows "
@@ -693,6 +820,47 @@ class QPMPC:
     def lqr_gain(self) -> np.ndarray:
         """Discrete LQR gain K (nu, nx) of the same weights; u = −K x."""
         return self._K.copy()
+
+    def dense_qp(self) -> DenseQP:
+        """The QP that DAQP solves at every step, as arrays (the data an embedded export
+        reads); see :class:`DenseQP`.
+
+        Raises
+        ------
+        ParameterError
+            On the OSQP route.
+        """
+        if self.settings.solver != "daqp":
+            raise ParameterError(f"dense_qp: solver {self.settings.solver!r}; allowed: 'daqp'")
+        m = self._m
+        return DenseQP(
+            H=self._H_daqp.copy(), f_const=self._f_const.copy(), F_theta=self._F_theta.copy(),
+            A=self._A_daqp.copy(), lower_const=self._lo_const.copy(),
+            lower_theta=self._lo_theta.copy(), upper_const=self._up_const.copy(),
+            upper_theta=self._up_theta.copy(), sense=self._sense.copy(),
+            scale=self._dscale_u.copy(), block_map=self._block_map.copy(),
+            theta_reduce=self._theta_reduce.toarray(),
+            soft_linear=np.full(m, self.weights.slack_l1),
+            soft_rho=np.full(m, 1.0 / (2.0 * self.weights.slack_l2)))
+
+    def first_move_map(self) -> tuple[np.ndarray, np.ndarray]:
+        """The unconstrained first move, ``u_0 = G θ + g_0`` [N] (DAQP route).
+
+        ``θ = [x_0, q_0, u_prev]`` with a held road, ``[x_0, q_0..q_N (row-major), u_prev]``
+        with preview: the minimiser of the QP when no bound and no soft limit is active
+        (with ``q = 0`` it is the discrete LQR, ``G_x = −K``).
+
+        Raises
+        ------
+        ParameterError
+            On the OSQP route.
+        """
+        if self.settings.solver != "daqp":
+            raise ParameterError(f"first_move_map: solver {self.settings.solver!r}; "
+                                 "allowed: 'daqp'")
+        sol = -np.linalg.solve(self._H_daqp, np.column_stack([self._F_theta, self._f_const]))
+        u0 = (self._block_map @ (self._dscale_u[:, None] * sol))[: self.nu]
+        return u0[:, :-1], u0[:, -1]
 
     @property
     def n_variables(self) -> int:
@@ -927,6 +1095,10 @@ class QPMPC:
         base = nU + nR
         G = self._A_phys[base: base + nS, :nU]
         keep = np.flatnonzero(np.any(G != 0.0, axis=1))
+        stride = self.settings.constraint_stride
+        if stride > 1:
+            step = keep // max(self.nc, 1)
+            keep = keep[(step % stride == 0) | (step == self.N)]
         self._soft_keep = keep
         cols = np.concatenate([np.arange(nU), nU + keep])
         rows = np.concatenate([np.arange(base), base + keep, base + nS + keep,
@@ -963,37 +1135,48 @@ class QPMPC:
         two-sided bound ±1, the linear weight ρ₁ and the quadratic weight ρ₂
         (DAQP's ``rho = 1/(2 ρ₂)``): the same exact penalty ρ₁ s + ρ₂ s² as the slacks.
         """
-        N = self.N
+        N, nu = self.N, self.nu
         nU, nR = self._nU, self._n_rate_rows
         keep = self._soft_keep
         nK = keep.size
-        d = np.tile(self.u_max, N)
+        # move blocking: U = M V, one input vector per block (M = I without blocking)
+        blocks = self.settings.input_blocks or (1,) * N
+        nV = len(blocks) * nu
+        M = np.zeros((nU, nV))
+        k = 0
+        for b, length in enumerate(blocks):
+            for _ in range(length):
+                M[k * nu:(k + 1) * nu, b * nu:(b + 1) * nu] = np.eye(nu)
+                k += 1
+        self._block_map = M
+        self._nV = nV
+        d = np.tile(self.u_max, len(blocks))
         self._dscale_u = d
         R = self._theta_reduction().toarray()
         self._theta_reduce = sp.csr_matrix(R)
-        H = d[:, None] * self._Pdense_phys[:nU, :nU] * d[None, :]
+        H = d[:, None] * (M.T @ self._Pdense_phys[:nU, :nU] @ M) * d[None, :]
         self._H_daqp = np.ascontiguousarray(0.5 * (H + H.T))
-        self._f_const = d * self._qc_phys[:nU]
-        self._F_theta = d[:, None] * (self._Qth_phys[:nU] @ R)
+        self._f_const = d * (M.T @ self._qc_phys[:nU])
+        self._F_theta = d[:, None] * (M.T @ self._Qth_phys[:nU] @ R)
         # general rows: rate rows then the soft "+" rows (W c − s ≤ 1) of the kept slacks
         A_rate = self._A_phys[nU: nU + nR, :nU]
         soft_plus = slice(nU + nR, nU + nR + nK)
         G = self._A_phys[soft_plus, :nU]
         g_theta = -self._Uth_phys[soft_plus] @ R  # W c = G U + g_theta θ_red
-        self._A_daqp = np.ascontiguousarray(np.vstack([A_rate, G]) * d[None, :])
+        self._A_daqp = np.ascontiguousarray(np.vstack([A_rate, G]) @ M * d[None, :])
         m_g = nR + nK
-        self._lo_const = np.concatenate([np.full(nU, -1.0), self._lc_phys[nU: nU + nR],
+        self._lo_const = np.concatenate([np.full(nV, -1.0), self._lc_phys[nU: nU + nR],
                                          np.full(nK, -1.0)])
-        self._up_const = np.concatenate([np.full(nU, 1.0), self._uc_phys[nU: nU + nR],
+        self._up_const = np.concatenate([np.full(nV, 1.0), self._uc_phys[nU: nU + nR],
                                          np.full(nK, 1.0)])
-        self._lo_theta = np.vstack([np.zeros((nU, R.shape[1])),
+        self._lo_theta = np.vstack([np.zeros((nV, R.shape[1])),
                                     self._Lth_phys[nU: nU + nR] @ R, -g_theta])
-        self._up_theta = np.vstack([np.zeros((nU, R.shape[1])),
+        self._up_theta = np.vstack([np.zeros((nV, R.shape[1])),
                                     self._Uth_phys[nU: nU + nR] @ R, -g_theta])
-        sense = np.zeros(nU + m_g, dtype=np.int32)
-        sense[nU + nR:] = 8  # DAQP soft constraint
+        sense = np.zeros(nV + m_g, dtype=np.int32)
+        sense[nV + nR:] = 8  # DAQP soft constraint
         self._sense = sense
-        self._m = nU + m_g
+        self._m = nV + m_g
         # f, lower and upper bounds of one step as one affine map of θ_red (one product)
         self._vec_theta = np.ascontiguousarray(
             np.vstack([self._F_theta, self._lo_theta, self._up_theta]))
@@ -1017,7 +1200,8 @@ class QPMPC:
         m = self._m
         rho = np.full(m, 1.0 / (2.0 * self.weights.slack_l2))
         w = np.full(m, self.weights.slack_l1)
-        model.soft_weights(rho_l=rho, rho_u=rho.copy(), w_l=w, w_u=w.copy())
+        self._daqp_soft = dict(rho_l=rho, rho_u=rho.copy(), w_l=w, w_u=w.copy())
+        model.soft_weights(**{k: v.copy() for k, v in self._daqp_soft.items()})
         settings = model.settings
         settings.update(self._daqp_settings)
         model.settings = settings
@@ -1029,7 +1213,7 @@ class QPMPC:
         n_f, m = self._F_theta.shape[0], self._m
         f, lo, up = v[:n_f], v[n_f:n_f + m], v[n_f + m:]
         if self._n_rate_rows and not rate_active:
-            r = slice(self._nU, self._nU + self.nu)
+            r = slice(self._nV, self._nV + self.nu)
             lo[r] = -_DAQP_INF
             up[r] = _DAQP_INF
         return f, lo, up
@@ -1190,6 +1374,42 @@ class QPMPC:
             up[self._row_rate0] = np.inf
         return QPData(self._P_phys.copy(), q, sp.csc_matrix(self._A_phys), lo, up)
 
+    def daqp_data(self) -> DAQPData:
+        """The shipped route's QP as this controller's DAQP workspace holds it (copies).
+
+        Read by the C export (:func:`ehas.design.codegen.export_daqp`): every array is the
+        controller's own, so the export follows the QP the controller solves.
+
+        Raises
+        ------
+        ParameterError
+            The controller is on the OSQP route (``MPCSettings(solver="osqp")``).
+        """
+        if self.settings.solver != "daqp":
+            raise ParameterError(f"MPCSettings.solver: received {self.settings.solver!r}; "
+                                 "daqp_data needs the 'daqp' route")
+        settings = dict(self._daqp.settings)
+        return DAQPData(
+            H=self._H_daqp.copy(), f_const=self._f_const.copy(),
+            f_theta=np.array(self._F_theta), A=self._A_daqp.copy(),
+            lower_const=self._lo_const.copy(), upper_const=self._up_const.copy(),
+            lower_theta=np.array(self._lo_theta), upper_theta=np.array(self._up_theta),
+            sense=self._sense.astype(np.int32), soft={k: v.copy() for k, v in
+                                                      self._daqp_soft.items()},
+            settings=settings, input_scale=self._dscale_u.copy(),
+            rate_rows=int(self._n_rate_rows), lqr_gain=self._K.copy(),
+            u_max=self.u_max.copy(), du_max=None if self.du_max is None else
+            self.du_max.copy(), time_budget=float(self.settings.solve_budget),
+            nx=self.nx, nu=self.nu, nq=self.nq, horizon=self.N,
+            preview=bool(self.settings.preview))
+
+    def theta(self, x0: np.ndarray, q0: np.ndarray, q_preview: np.ndarray | None = None,
+              u_prev: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
+        """The QP parameter θ of one step (the layout of :class:`DAQPData`) and whether
+        the rate limit is active, from the inputs of :meth:`solve` (checked as there)."""
+        *_, rate_active, theta_red = self._parse(x0, q0, q_preview, u_prev)
+        return theta_red, bool(rate_active)
+
     # ------------------------------------------------------------------ stepping
     def reset(self) -> None:
         """Forget the previous plan, the last command, the warm start and the fallback counts."""
@@ -1227,6 +1447,7 @@ class QPMPC:
         q0: np.ndarray,
         q_preview: np.ndarray | None = None,
         u_prev: np.ndarray | None = None,
+        fail_status: str | None = None,
     ) -> MPCSolution:
         """Solve one MPC step.
 
@@ -1241,6 +1462,9 @@ class QPMPC:
         u_prev : (nu,) array_like, optional
             Previously applied command [N] for the rate limit; None: the u0 of the last
             step (no rate limit on the first move after construction or :meth:`reset`).
+        fail_status : str, optional
+            An injected solver failure (a fault scenario): the solve runs, its solution is
+            discarded and the step reports this status, so the counted fallback acts.
 
         Returns
         -------
@@ -1258,7 +1482,8 @@ class QPMPC:
             status = _DAQP_STATUS.get(int(flag), f"daqp exit flag {int(flag)}")
             iterations = int(dinfo["iterations"])
             ok = flag > 0
-            w = np.asarray(x_bar, dtype=float) * self._dscale_u if ok else None
+            v = np.asarray(x_bar, dtype=float) * self._dscale_u if ok else None
+            w = self._block_map @ v if ok else None
         else:
             qv, lo, up = self._vectors_reduced(theta_red, rate_active)
             self._prob.update(q=qv, l=lo, u=up)
@@ -1275,6 +1500,8 @@ class QPMPC:
             # solve's CPU time is used: on a real-time target it is its wall time, on a
             # shared host it leaves out the preemption by other processes
             ok, status = False, "time budget exceeded"
+        if ok and fail_status is not None:
+            ok, status = False, str(fail_status)
         self._theta_red_last = theta_red
         self._last_rate_active = rate_active
         self.iterations_max = max(self.iterations_max, iterations)
