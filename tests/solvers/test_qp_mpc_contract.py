@@ -99,3 +99,33 @@ def test_fallback_plan_reports_the_violations_of_its_own_rollout():
     np.testing.assert_allclose(sol.slack / c_max, viol / c_max, rtol=0, atol=1e-12)
     assert viol[0, 0] == pytest.approx(0.01, rel=1e-9)  # 3 cm against 2 cm at k = 0
     assert sol.slack_max == pytest.approx(float(np.max(viol / c_max)), rel=1e-12)
+
+
+def test_daqp_routes_qp_matrices_are_the_qp_it_solves():
+    """qp_matrices() of the DAQP route (the reduced QP with its slacks made explicit),
+    solved here by Clarabel at 1e-12, has DAQP's plan as its minimiser: 1e-6 of u_max
+    (DAQP's exact active set; the last input carries little curvature, so a looser solve
+    moves it by ~0.4 N)."""
+    import cvxpy as cp
+
+    m = make(MPCSettings(), **LIMITS)
+    x0 = np.array([0.025, -0.004, 0.5, -0.3])
+    sol = m.solve(x0, [0.004], u_prev=[0.0])
+    d = m.qp_matrices()
+    P, A = d.P.toarray(), d.A.toarray()
+    n_u = m.N * m.nu
+    assert P.shape[0] == A.shape[1] > n_u  # inputs and the kept slacks
+    w = cp.Variable(P.shape[0])
+    lo, up = np.isfinite(d.l), np.isfinite(d.u)
+    cons = [A[lo] @ w >= d.l[lo], A[up] @ w <= d.u[up]]
+    prob = cp.Problem(cp.Minimize(0.5 * cp.quad_form(w, cp.psd_wrap(P)) + d.q @ w), cons)
+    prob.solve(solver="CLARABEL", tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
+    assert prob.status == "optimal"
+    np.testing.assert_allclose(w.value[:n_u], sol.u_plan.ravel(), rtol=0,
+                               atol=1e-6 * LIMITS["u_max"])
+    assert np.max(np.abs(sol.u_plan)) > LIMITS["u_max"] - 1e-3  # the box is active
+    # the same QP from explicit step arguments
+    e = m.qp_matrices(x0, [0.004], u_prev=[0.0])
+    np.testing.assert_array_equal(e.q, d.q)
+    np.testing.assert_array_equal(e.l, d.l)
+    np.testing.assert_array_equal(e.u, d.u)
