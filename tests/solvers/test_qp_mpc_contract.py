@@ -8,6 +8,7 @@ slack a variable, every row kept) within OSQP's accuracy bound.
 
 from __future__ import annotations
 
+import cvxpy as cp
 import numpy as np
 import pytest
 import scipy.linalg as sla
@@ -106,8 +107,6 @@ def test_daqp_routes_qp_matrices_are_the_qp_it_solves():
     solved here by Clarabel at 1e-12, has DAQP's plan as its minimiser: 1e-6 of u_max
     (DAQP's exact active set; the last input carries little curvature, so a looser solve
     moves it by ~0.4 N)."""
-    import cvxpy as cp
-
     m = make(MPCSettings(), **LIMITS)
     x0 = np.array([0.025, -0.004, 0.5, -0.3])
     sol = m.solve(x0, [0.004], u_prev=[0.0])
