@@ -8,7 +8,10 @@
 - a 256-sample Monte Carlo of 3 controllers (passive, skyhook, rmpc) on the bump through
   ``ehas montecarlo`` (cluster start included): its wall time;
 - resume: the same sweep killed (SIGKILL of its process group) at about 50 % of its tasks,
-  then rerun; rerun wall over the fresh run's wall (target <= 0.55);
+  then rerun; rerun wall over the fresh run's wall (target <= 0.55), with a LocalCluster
+  per invocation (``resume``) and on one running cluster every invocation joins
+  (``resume_on_a_running_cluster``: what is left is the work itself, without the fixed
+  start of a cluster, its workers' imports and designs);
 - peak resident memory of each worker (ru_maxrss), under a 1.5 GiB memory limit;
 - the two closed-loop routes side by side on the same tasks: tasks/s on the CasADi VM and
   as compiled native code (plant parameters a runtime input), serially in this process
@@ -112,11 +115,12 @@ def scaling(study: StudyConfig, n_tasks: int, root: Path, repeats: int) -> dict:
             "note": "per_workers figures are medians over the repeats"}
 
 
-def _montecarlo(out: Path, samples: int, bump_duration: float, kill_at: int | None
-                ) -> tuple[float, dict | None]:
+def _montecarlo(out: Path, samples: int, bump_duration: float, kill_at: int | None,
+                scheduler: str | None = None) -> tuple[float, dict | None]:
+    where = ["--scheduler", scheduler] if scheduler else ["--workers", "2"]
     cmd = [sys.executable, "-m", "ehas.cli", "montecarlo", "--samples", str(samples),
            "--controllers", "skyhook", "rmpc", "--bump-duration", str(bump_duration),
-           "--workers", "2", "--out", str(out), "--json", "--no-plots"]
+           *where, "--out", str(out), "--json", "--no-plots"]
     start = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                             start_new_session=True, text=True)
@@ -198,27 +202,51 @@ def routes(study: StudyConfig, n_tasks: int, root: Path) -> dict:
     return out
 
 
-def resume(samples: int, bump_duration: float, root: Path) -> dict:
+def _resume_figures(samples: int, bump_duration: float, root: Path,
+                    scheduler: str | None) -> tuple[float, dict, dict]:
     n_tasks = 3 * samples
-    fresh_wall, fresh = _montecarlo(root / "fresh", samples, bump_duration, None)
-    killed_wall, _ = _montecarlo(root / "killed", samples, bump_duration, n_tasks // 2)
+    fresh_wall, fresh = _montecarlo(root / "fresh", samples, bump_duration, None, scheduler)
+    killed_wall, _ = _montecarlo(root / "killed", samples, bump_duration, n_tasks // 2,
+                                 scheduler)
     kept = len(RecordStore(root / "killed" / "records.parquet").keys())
-    rerun_wall, rerun = _montecarlo(root / "killed", samples, bump_duration, None)
+    rerun_wall, rerun = _montecarlo(root / "killed", samples, bump_duration, None, scheduler)
     assert fresh is not None and rerun is not None
     complete = len(RecordStore(root / "killed" / "records.parquet").keys())
+    figures = {"killed_after_seconds": killed_wall, "records_kept": kept,
+               "rerun_wall_seconds": rerun_wall, "rerun_tasks": rerun["tasks"],
+               "records_after_rerun": complete,
+               "rerun_over_fresh": rerun_wall / fresh_wall,
+               # rates of the three phases: on a shared machine a change of load
+               # between them moves the ratio above as much as the work does
+               "tasks_per_second": {"fresh": n_tasks / fresh_wall,
+                                    "until_kill": kept / killed_wall,
+                                    "rerun": rerun["tasks"]["done"] / rerun_wall}}
+    return fresh_wall, fresh, figures
+
+
+def resume(samples: int, bump_duration: float, root: Path) -> dict:
+    """The resume figures twice: each ``ehas montecarlo`` with its own LocalCluster (the
+    laptop case: every invocation pays the cluster's start, the workers' imports and the
+    designs), and on one running cluster that every invocation joins (``--scheduler``:
+    the workers keep their designs and loaded libraries between invocations)."""
+    from distributed import LocalCluster
+
+    n_tasks = 3 * samples
+    fresh_wall, fresh, own = _resume_figures(samples, bump_duration, root / "own", None)
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                           host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                           memory_limit=DEFAULT_MEMORY_LIMIT)
+    try:
+        address = cluster.scheduler_address
+        _montecarlo(root / "warm-up", 2, bump_duration, None, address)  # designs, libraries
+        _, _, joined = _resume_figures(samples, bump_duration, root / "joined", address)
+    finally:
+        cluster.close(timeout=30)
     return {"montecarlo": {"samples": samples, "controllers": 3, "tasks": n_tasks,
                            "bump_duration": bump_duration, "wall_seconds": fresh_wall,
                            "tasks_summary": fresh["tasks"],
                            "tasks_per_second": n_tasks / fresh_wall},
-            "resume": {"killed_after_seconds": killed_wall, "records_kept": kept,
-                       "rerun_wall_seconds": rerun_wall, "rerun_tasks": rerun["tasks"],
-                       "records_after_rerun": complete,
-                       "rerun_over_fresh": rerun_wall / fresh_wall,
-                       # rates of the three phases: on a shared machine a change of load
-                       # between them moves the ratio above as much as the work does
-                       "tasks_per_second": {"fresh": n_tasks / fresh_wall,
-                                            "until_kill": kept / killed_wall,
-                                            "rerun": rerun["tasks"]["done"] / rerun_wall}}}
+            "resume": own, "resume_on_a_running_cluster": joined}
 
 
 def main() -> None:
@@ -252,7 +280,9 @@ def main() -> None:
                       "overhead <= 5 % of a task": all(
                           v["overhead_fraction_of_task"] <= 0.05
                           for v in doc["scaling"]["per_workers"].values()),
-                      "rerun <= 55 % of fresh": doc["resume"]["rerun_over_fresh"] <= 0.55}
+                      "rerun <= 55 % of fresh": doc["resume"]["rerun_over_fresh"] <= 0.55,
+                      "rerun <= 55 % of fresh, running cluster":
+                          doc["resume_on_a_running_cluster"]["rerun_over_fresh"] <= 0.55}
     print(json.dumps(doc, indent=2))
 
 
