@@ -15,6 +15,7 @@ import scipy.linalg as sla
 from quarter_car import quarter_car
 from test_qp_mpc import OSQP, TIGHT, make, u_tolerance
 
+from ehas.errors import ParameterError
 from ehas.solvers.qp_mpc import MPCSettings
 
 LIMITS = dict(u_max=800.0, du_max=300.0, stroke=0.02)
@@ -88,12 +89,13 @@ def test_daqp_preview_of_a_constant_road_equals_the_held_road():
                                rtol=0, atol=1e-9)
 
 
-def test_fallback_plan_reports_the_violations_of_its_own_rollout():
+@pytest.mark.parametrize("q0", [0.0, 0.012])
+def test_fallback_plan_reports_the_violations_of_its_own_rollout(q0: float):
     m = make(MPCSettings(max_iter=1, warm_start=False, **OSQP), u_max=500.0, stroke=0.02)
     x0 = np.array([0.03, 0.0, 0.3, 0.0])  # stroke 3 cm > 2 cm: violated from k = 0
-    sol = m.solve(x0, [0.0])
+    sol = m.solve(x0, [q0])
     assert sol.used_fallback
-    road = np.zeros((m.N + 1, 1))
+    road = np.full((m.N + 1, 1), q0)
     xs = _rollout(x0, sol.u_plan, road, m.settings.dt)
     np.testing.assert_allclose(sol.x_plan, xs, rtol=0, atol=1e-9)
     viol, c_max = _violations(xs, road, 0.02)
@@ -128,3 +130,12 @@ def test_daqp_routes_qp_matrices_are_the_qp_it_solves():
     np.testing.assert_array_equal(e.q, d.q)
     np.testing.assert_array_equal(e.l, d.l)
     np.testing.assert_array_equal(e.u, d.u)
+
+
+def test_a_qp_without_soft_limits_has_no_slacks():
+    m = make(MPCSettings(), soft=False)
+    sol = m.solve(np.array([0.01, 0.0, 0.1, 0.0]), [0.0])
+    assert sol.slack.shape == (m.N + 1, 0) and sol.slack_max == 0.0
+    with pytest.raises(ParameterError, match="^q0: received None with x0; give both or "
+                                             "neither$"):
+        m.qp_matrices(np.zeros(4))
