@@ -11,14 +11,12 @@ module this script therefore assembles a throw-away tree under ``--work`` (defau
     <work>/<module>/pyproject.toml      [tool.mutmut] for that module alone
 
 runs ``mutmut run`` there (with ``functions`` given: only the mutants of those
-functions; a method is named ``Class.method``) and writes a JSON summary per module:
-killed, survived, timeout, no tests, and the names of the survivors (``mutmut show <name>``
-in that folder prints the diff).  ``--retry`` runs only the survivors of the previous run
-again, in a tree assembled afresh with the current tests (before/after of added tests).
+functions) and writes a JSON summary per module: killed, survived, timeout, no tests, and
+the names of the survivors (``mutmut show <name>`` in that folder prints the diff).
 
 Usage::
 
-    python tools/mutation.py [--work DIR] [--max-children N] [--retry] MODULE [MODULE ...]
+    python tools/mutation.py [--work DIR] [--max-children N] MODULE [MODULE ...]
     python tools/mutation.py --list
 
 ``make mutation`` runs the modules of :data:`DEFAULT_RUN`.  It is slow (minutes per module
@@ -29,7 +27,6 @@ docs/testing/mutation.md.
 from __future__ import annotations
 
 import argparse
-import fnmatch
 import json
 import os
 import shutil
@@ -49,21 +46,13 @@ PACKAGE_DIRS = {"ehas": "ehas", "ehas/models": "models", "ehas/design": "design"
 @dataclass(frozen=True)
 class Target:
     """One mutation run: the file mutated, the tests run against it and, optionally, the
-    functions whose mutants are tried (``name`` or ``Class.method``: mutmut's
-    ``x_<name>__mutmut_*`` and ``xǁ<Class>ǁ<method>__mutmut_*``) and test ids left out
-    (``deselect``: pytest node ids, e.g. a C-export test that compiles for seconds and checks
-    nothing the other tests of the file miss)."""
+    functions whose mutants are tried (mutmut's ``x_<function>__mutmut_*`` names; a method
+    is ``Class.method``, mutmut's ``xǁClassǁmethod__mutmut_*``).  A test is a file or a
+    pytest node id (``file::test``)."""
 
     source: str
     tests: tuple[str, ...]
     functions: tuple[str, ...] = ()
-    deselect: tuple[str, ...] = ()
-
-
-def mangled_name(function: str) -> str:
-    """mutmut's name of a function (``x_f``) or method (``xǁClassǁmethod``)."""
-    cls, dot, name = function.rpartition(".")
-    return f"xǁ{cls}ǁ{name}" if dot else f"x_{name}"
 
 
 MODULES: dict[str, Target] = {
@@ -75,12 +64,59 @@ MODULES: dict[str, Target] = {
         ("trajectory_check", "lyapunov_values", "lyapunov_check", "robust_lmi_margin",
          "robust_lmi_check")),
     "rmpc-gains": Target(
-        "ehas/design/rmpc.py", ("tests/design/test_rmpc.py",),
+        "ehas/design/rmpc.py", ("tests/design/test_rmpc.py", "tests/design/test_rmpc_contract.py"),
         ("_pi_exact", "_pi", "cost_matrix", "_solve_fraction", "chen_gains_exact",
          "chen_gains", "companion_matrix", "error_dynamics_roots")),
-    "checks-constraints": Target(
-        "ehas/checks.py", ("tests/ehas/test_checks.py", "tests/ehas/test_check_rows_fail.py"),
-        ("constraint_results", "to_json", "_json_figure", "format_table", "_figure_text")),
+    # the check runner's decision and output functions (the rows of a derived design are
+    # computed by lyapunov/lie/rmpc, measured there; _lyapunov_checks, _lmi_check and the
+    # runs need a derivation and closed-loop runs per mutant and are left out)
+    "checks-runner": Target(
+        "ehas/checks.py",
+        ("tests/ehas/test_checks_contract.py", "tests/ehas/test_check_rows_fail.py",
+         "tests/ehas/test_checks.py::test_car_plant_factors_scale_the_linear_model",
+         "tests/ehas/test_checks.py::test_to_json_non_finite_figures_become_strings",
+         "tests/ehas/test_checks.py::test_run_checks_rejects_bad_arguments"),
+        ("car_plant", "_expected_degree", "_degrees_check", "_decoupling_checks",
+         "_hurwitz_check", "_lmi_coordinates", "_box_coordinates", "_runs_skipped",
+         "_as_config", "_figure_text", "format_table", "_json_figure", "to_json")),
+    # the limits of the constraint rows and of compare's limits_ok / broken_limits
+    "limits": Target(
+        "ehas/limits.py",
+        ("tests/ehas/test_limits_contract.py", "tests/ehas/test_report.py",
+         "tests/ehas/test_check_rows_fail.py::test_constraint_rows_fail_one_at_a_time",
+         "tests/ehas/test_checks.py::test_constraint_results_against_limits")),
+    # compare's headline: the % changes, verdicts, tables and the paper's Table 4
+    "compare-headline": Target(
+        "ehas/report.py",
+        ("tests/ehas/test_compare_headline.py",
+         "tests/ehas/test_report.py::test_limits_name_the_broken_ones_against_independent_figures",
+         "tests/ehas/test_report.py::test_summary_states_the_verdicts_the_numbers_give",
+         "tests/ehas/test_report.py::test_detail_table_marks_the_broken_cell",
+         "tests/ehas/test_report.py::test_paper_block_uses_bump_paper_when_present"),
+        ("change_or_none", "_fmt", "_change", "is_random_road", "headline_keys",
+         "_limit_metric", "_broken", "peak_table", "detail_table", "format_metrics",
+         "_reductions", "_verdict_cell", "summary_block", "paper_block")),
+    "lmi": Target(
+        "ehas/solvers/lmi.py",
+        ("tests/solvers/test_lmi.py", "tests/solvers/test_lmi_contract.py",
+         "tests/design/test_check_anchors.py::"
+         "test_common_margin_of_the_oscillator_matches_shorten_narendra",
+         "tests/design/test_check_anchors.py::"
+         "test_parameter_dependent_margin_of_the_oscillator_reaches_the_stability_limit")),
+    # the QP: its rows and bounds, condensing, the reduction of θ, the step's inputs, solve
+    # and fallback, the plan's diagnostics (not the argument checks of the dataclasses, the
+    # solver set-up, nor discretize_zoh / stage_weights / discrete_lqr, thin calls of
+    # solvers/linalg.py)
+    "qp-mpc": Target(
+        "ehas/solvers/qp_mpc.py", ("tests/solvers/test_qp_mpc.py", "tests/solvers/test_cvx.py",
+                                   "tests/solvers/test_qp_mpc_contract.py"),
+        ("QPMPC._build_sparse", "QPMPC._condense", "QPMPC._reduce", "QPMPC._theta_reduction",
+         "QPMPC._parse",
+         "QPMPC.qp_matrices", "QPMPC._violations", "QPMPC._rollout", "QPMPC.solve",
+         "QPMPC._road", "QPMPC._diagnostics")),
+    "lie": Target(
+        "ehas/design/lie.py",
+        ("tests/design/test_lie.py", "tests/design/test_dynamic_extension.py")),
     # Models, fractional and fuzzy modules (docs/testing/mutation.md).
     "vehicle": Target("ehas/models/vehicle.py", ("tests/models/test_vehicle.py",
                                                   "tests/models/test_vehicle_contract.py")),
@@ -100,55 +136,130 @@ MODULES: dict[str, Target] = {
          "_standard_fractional", "_with_integer_part", "_tidy", "oustaloup",
          "_quadratic_roots", "oustaloup_refined", "zpk_freqresp", "sos_freqresp",
          "discretize_zpk", "FOPID.__init__", "FOPID._operator", "FOPID._kernel",
-         "FOPID.continuous_freqresp", "FOPID.approx_freqresp", "FOPID.discrete_freqresp"),
-        ("tests/design/test_fopid.py::test_casadi_step_exports_to_c",)),
+         "FOPID.continuous_freqresp", "FOPID.approx_freqresp", "FOPID.discrete_freqresp")),
     "fuzzy": Target(
-        "ehas/design/fuzzy.py",
-        ("tests/design/test_fuzzy.py",),
+        "ehas/design/fuzzy.py", ("tests/design/test_fuzzy.py",),
         ("fls_basis", "FuzzySettings.centres", "FuzzySettings.widths",
          "FuzzyApproximator.rule_centres", "FuzzyApproximator.basis_values",
          "FuzzyApproximator.evaluate", "FuzzyApproximator.fit_least_squares",
          "radial_projection", "weight_rate", "weight_update", "robust_term", "alpha_rate",
-         "alpha_update", "lyapunov_matrix", "build_robust_law"),
-        ("tests/design/test_fuzzy.py::test_step_exports_to_c_and_matches",)),
+         "alpha_update", "lyapunov_matrix", "build_robust_law")),
 }
 """The modules this script knows, by name."""
 
-DEFAULT_RUN = ("metrics", "rmpc-gains", "lyapunov-checks", "checks-constraints")
+DEFAULT_RUN = ("checks-runner", "limits", "compare-headline", "lmi", "qp-mpc", "lie",
+               "metrics", "rmpc-gains", "lyapunov-checks")
 """What ``make mutation`` runs."""
 
 
-def _assemble(target: Target, where: Path) -> None:
-    if where.exists():
-        shutil.rmtree(where)
-    for dest, src in PACKAGE_DIRS.items():
-        shutil.copytree(ROOT / src, where / dest, dirs_exist_ok=True,
-                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+def _test_file(test: str) -> str:
+    """The file of a test given as a file or a pytest node id."""
+    return test.split("::", 1)[0]
+
+
+def mutant_prefix(module: str, function: str) -> str:
+    """mutmut's name prefix of the mutants of ``function`` (``Class.method`` for a method)
+    in ``module`` (dotted)."""
+    if "." in function:
+        cls, meth = function.split(".", 1)
+        return f"{module}.xǁ{cls}ǁ{meth}__mutmut_"
+    return f"{module}.x_{function}__mutmut_"
+
+
+def _skip_unselected(path: Path, functions: tuple[str, ...]) -> int:
+    """Mark every function and method of ``path`` outside ``functions`` with mutmut's
+    ``# pragma: no mutate block`` (on the line of its colon), so that mutmut neither
+    generates nor runs their mutants; returns how many were marked.  The file is a
+    throw-away copy: a comment already on that line is replaced, nothing else changes (the
+    line numbers stay those of the repository's file)."""
+    import libcst as cst  # mutmut's own dependency: present wherever mutmut runs
+
+    wanted = set(functions)
+
+    class Mark(cst.CSTTransformer):
+        def __init__(self) -> None:
+            self.stack: list[str] = []
+            self.depth = 0
+            self.marked = 0
+
+        def visit_ClassDef(self, node: cst.ClassDef) -> bool:
+            self.stack.append(node.name.value)
+            return True
+
+        def leave_ClassDef(self, original: cst.ClassDef, updated: cst.ClassDef) -> cst.ClassDef:
+            self.stack.pop()
+            return updated
+
+        def visit_FunctionDef(self, node: cst.FunctionDef) -> bool:
+            self.depth += 1
+            return True
+
+        def leave_FunctionDef(self, original: cst.FunctionDef,
+                              updated: cst.FunctionDef) -> cst.FunctionDef:
+            self.depth -= 1
+            if self.depth > 0 or len(self.stack) > 1:  # nested: part of its outer function
+                return updated
+            name = ".".join([*self.stack, updated.name.value])
+            if name in wanted or not isinstance(updated.body, cst.IndentedBlock):
+                return updated
+            self.marked += 1
+            header = updated.body.header.with_changes(
+                whitespace=cst.SimpleWhitespace("  "),
+                comment=cst.Comment("# pragma: no mutate block"))
+            return updated.with_changes(body=updated.body.with_changes(header=header))
+
+    mark = Mark()
+    tree = cst.parse_module(path.read_text())
+    path.write_text(tree.visit(mark).code)
+    return mark.marked
+
+
+def _copy_tests(target: Target, where: Path, exclude: tuple[str, ...] = ()) -> None:
     tests = where / "tests"
+    if (tests / "data").exists():
+        shutil.rmtree(tests / "data")
     shutil.copytree(ROOT / "tests" / "data", tests / "data")
-    for sub in {Path(t).parent for t in target.tests}:
-        (where / sub).mkdir(parents=True, exist_ok=True)
     for helper in ROOT.glob("tests/**/*.py"):  # conftest files and shared helpers
         if helper.name == "conftest.py" or not helper.name.startswith("test_"):
             dest = where / helper.relative_to(ROOT)
             dest.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(helper, dest)
-    for t in target.tests:
-        shutil.copy2(ROOT / t, where / t)
-    tests_list = ", ".join(json.dumps(t) for t in target.tests)
-    pytest_args = ["-q", "-p", "no:cacheprovider", "-m", "not slow"]
-    for node in target.deselect:
-        pytest_args += ["--deselect", node]
-    (where / "pyproject.toml").write_text(
-        "[tool.mutmut]\n"
-        'source_paths = ["ehas"]\n'
-        f"only_mutate = [{json.dumps(target.source)}]\n"
-        f"pytest_add_cli_args_test_selection = [{tests_list}]\n"
-        f"pytest_add_cli_args = [{', '.join(json.dumps(a) for a in pytest_args)}]\n"
-        "timeout_multiplier = 5.0\n"
-        "use_git_change_detection = false\n\n"
-        "[tool.pytest.ini_options]\n"
-        'markers = ["slow: long-running cases"]\n')
+    for f in dict.fromkeys(_test_file(t) for t in target.tests):
+        dest = where / f
+        if f in exclude:
+            dest.unlink(missing_ok=True)
+            continue
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ROOT / f, dest)
+
+
+def _assemble(target: Target, where: Path, exclude: tuple[str, ...] = ()) -> None:
+    if where.exists():
+        shutil.rmtree(where)
+    for dest, src in PACKAGE_DIRS.items():
+        shutil.copytree(ROOT / src, where / dest, dirs_exist_ok=True,
+                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    if target.functions:
+        _skip_unselected(where / target.source, target.functions)
+    _copy_tests(target, where, exclude)
+    _write_config(target, where, exclude)
+
+
+def _write_config(target: Target, where: Path, exclude: tuple[str, ...]) -> None:
+    tests_list = ", ".join(json.dumps(t) for t in target.tests
+                           if _test_file(t) not in exclude)
+    text = ("[tool.mutmut]\n"
+            'source_paths = ["ehas"]\n'
+            f"only_mutate = [{json.dumps(target.source)}]\n"
+            f"pytest_add_cli_args_test_selection = [{tests_list}]\n"
+            'pytest_add_cli_args = ["-q", "-p", "no:cacheprovider", "-m", "not slow"]\n'
+            "timeout_multiplier = 5.0\n"
+            "use_git_change_detection = false\n\n"
+            "[tool.pytest.ini_options]\n"
+            'markers = ["slow: long-running cases"]\n')
+    (where / "pyproject.toml").write_text(text)
+    if (where / "mutants").exists():
+        (where / "mutants" / "pyproject.toml").write_text(text)
 
 
 def _results(where: Path) -> dict[str, str]:
@@ -162,45 +273,65 @@ def _results(where: Path) -> dict[str, str]:
     return status
 
 
-def run_module(name: str, work: Path, max_children: int, retry: bool = False) -> dict:
+def run_module(name: str, work: Path, max_children: int, *, exclude: tuple[str, ...] = (),
+               mutants: tuple[str, ...] = (), reuse: bool = False,
+               earlier: dict | None = None) -> dict:
     """Assemble, run mutmut and summarise one module (see the module docstring).
 
-    With ``retry`` only the survivors (and the mutants no test reached) of the previous run
-    (``<work>/<name>.json``) are run again, in a tree assembled afresh with the current
-    tests; the summary goes to ``<work>/<name>-retry.json``.
-    """
+    ``exclude``: test files of the target left out (a baseline before new tests);
+    ``mutants``: run only these mutants (names or patterns, e.g. the survivors of an earlier
+    run); ``reuse``: keep the tree and the mutants of an earlier run, refresh only the test
+    files; ``earlier``: the summary of the run whose survivors ``mutants`` are: the counts
+    written are its counts with the verdicts of the re-run mutants replaced (tests were
+    only added, so a mutant killed then is killed now; mutmut itself forgets the verdicts
+    when the test selection changes)."""
     target = MODULES[name]
     where = work / name
-    module = target.source[:-3].replace("/", ".")
-    if retry:
-        previous = json.loads((work / f"{name}.json").read_text())
-        patterns = list(previous["survived"]) + list(previous["no_tests"])
-        if not patterns:
-            print(json.dumps({"module": name, "retry": "no survivors"}))
-            return previous
+    if reuse and (where / "mutants").exists():
+        _copy_tests(target, where, exclude)
+        _write_config(target, where, exclude)
+        for f in dict.fromkeys(_test_file(t) for t in target.tests):  # mutmut's copy
+            if f not in exclude:
+                (where / "mutants" / f).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(where / f, where / "mutants" / f)
     else:
-        patterns = [f"{module}.{mangled_name(f)}__mutmut_*" for f in target.functions]
-    _assemble(target, where)
+        _assemble(target, where, exclude)
+    module = target.source[:-3].replace("/", ".")
+    prefixes = [mutant_prefix(module, f) for f in target.functions]
+    patterns = list(mutants) or [f"{p}*" for p in prefixes]
     env = {**os.environ, "MPLBACKEND": "Agg", "EHAS_NO_PLOTS": "1"}
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children",
                     str(max_children), *patterns], cwd=where, env=env, check=False)
     elapsed = time.perf_counter() - t0
     status = {k: v for k, v in _results(where).items()
-              if not patterns or any(fnmatch.fnmatchcase(k, pat) for pat in patterns)}
+              if not prefixes or k.startswith(tuple(prefixes))}
+    if earlier is not None:
+        rerun = {k: v for k, v in status.items() if k in set(mutants)}
+        kept = {k: v for k, v in earlier.get("status", {}).items() if k not in rerun}
+        if not kept:  # a summary without verdicts per mutant: its counts less the re-run
+            kept_counts = dict(earlier["counts"])
+            for k in mutants:
+                was = "no tests" if k in earlier.get("no_tests", ()) else "survived"
+                kept_counts[was] = kept_counts.get(was, 0) - 1
+        status = {**kept, **rerun}
     counts: dict[str, int] = {}
     for st in status.values():
         counts[st] = counts.get(st, 0) + 1
-    summary = {"module": name, "source": target.source, "tests": list(target.tests),
-               "functions": list(target.functions), "deselect": list(target.deselect),
-               "retry": retry, "counts": counts,
+    if earlier is not None and not kept:
+        for st, c in kept_counts.items():
+            counts[st] = counts.get(st, 0) + c
+        counts = {k: v for k, v in counts.items() if v}
+    summary = {"module": name, "source": target.source,
+               "tests": [t for t in target.tests if _test_file(t) not in exclude],
+               "functions": list(target.functions), "counts": counts,
+               "rerun": list(mutants), "status": status,
                "survived": sorted(k for k, v in status.items() if v == "survived"),
                "timeout": sorted(k for k, v in status.items() if v == "timeout"),
                "no_tests": sorted(k for k, v in status.items() if v == "no tests"),
                "seconds": round(elapsed, 1), "loadavg": os.getloadavg()}
-    out = work / (f"{name}-retry.json" if retry else f"{name}.json")
-    out.write_text(json.dumps(summary, indent=2))
-    print(json.dumps({k: summary[k] for k in ("module", "retry", "counts", "seconds")}))
+    (work / f"{name}.json").write_text(json.dumps(summary, indent=2))
+    print(json.dumps({k: summary[k] for k in ("module", "counts", "seconds")}))
     return summary
 
 
@@ -210,8 +341,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--work", type=Path, default=Path("/tmp/ehas-mutation"))
     ap.add_argument("--max-children", type=int, default=2)
     ap.add_argument("--list", action="store_true", help="print the known modules and exit")
-    ap.add_argument("--retry", action="store_true",
-                    help="run again only the survivors of the previous run of each module")
+    ap.add_argument("--exclude-tests", nargs="*", default=[], metavar="FILE",
+                    help="test files of the targets to leave out (a baseline)")
+    ap.add_argument("--survivors-of", type=Path, metavar="JSON",
+                    help="run only the survivors (and mutants without tests) listed in this "
+                         "summary of an earlier run (one module)")
+    ap.add_argument("--reuse", action="store_true",
+                    help="keep the tree and mutants of the earlier run; refresh the tests")
     args = ap.parse_args(argv)
     if args.list:
         for k, t in MODULES.items():
@@ -222,9 +358,21 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         print(f"unknown module(s) {unknown}; allowed: {sorted(MODULES)}", file=sys.stderr)
         return 2
+    mutants: tuple[str, ...] = ()
+    earlier = None
+    if args.survivors_of is not None:
+        if len(names) != 1:
+            print("--survivors-of needs exactly one module", file=sys.stderr)
+            return 2
+        earlier = json.loads(args.survivors_of.read_text())
+        mutants = tuple(earlier["survived"]) + tuple(earlier.get("no_tests", ()))
+        if not mutants:
+            print(f"{args.survivors_of}: no survivors to run", file=sys.stderr)
+            return 0
     args.work.mkdir(parents=True, exist_ok=True)
     for n in names:
-        run_module(n, args.work, args.max_children, args.retry)
+        run_module(n, args.work, args.max_children, exclude=tuple(args.exclude_tests),
+                   mutants=mutants, reuse=args.reuse, earlier=earlier)
     return 0
 
 
