@@ -61,8 +61,8 @@ of steps, :math:`U = M V` with one input vector per block, so a long horizon at 
 rate keeps a small QP (N = 100 at 1 ms in 20 blocks: 80 variables).  With
 ``constraint_stride`` s the soft limits are imposed at k = s, 2s, … and at k = N only.
 Both change the optimisation (fewer degrees of freedom, fewer rows): the unconstrained
-first move is then no longer the discrete LQR's.  :meth:`QPMPC.dense_qp` returns the QP
-DAQP solves, :meth:`QPMPC.first_move_map` its unconstrained first move.
+first move is then no longer the discrete LQR's.  :meth:`QPMPC.daqp_data` returns the QP
+DAQP solves (without blocking), :meth:`QPMPC.first_move_map` its unconstrained first move.
 
 DAQP is a dual active-set method: the inputs are scaled by
 :math:`u_{\max}` (so that the bounds are ±1), the working set of the previous step is the
@@ -137,7 +137,6 @@ __all__ = [
     "MPCConstraints",
     "MPCSettings",
     "MPCSolution",
-    "DenseQP",
     "QPData",
     "DAQPData",
     "QPMPC",
@@ -469,34 +468,6 @@ class MPCSolution:
         return self._slack_max
 
 
-class DenseQP(NamedTuple):
-    r"""The DAQP route's QP of one step, affine in the reduced parameter θ_r.
-
-    ``min ½ vᵀ H v + fᵀ v`` over the scaled block inputs ``v`` (``U = M (scale ∘ v)``),
-    ``f = f_const + F_theta θ_r``; rows: the first ``len(v)`` are the simple bounds of
-    ``v``, then the rate rows and the soft rows ``A v`` (``sense`` 8: DAQP soft), each
-    ``lower ≤ · ≤ upper`` with ``lower = lower_const + lower_theta θ_r`` (likewise upper).
-    θ_r = ``[x_0, q_0, u_prev]`` (held road) or ``[x_0, q_0..q_N, u_prev]`` (preview);
-    the full θ is ``theta_reduce θ_r``.  A soft row's violation s costs
-    ``soft_linear s + s²/(2 soft_rho)``.
-    """
-
-    H: np.ndarray
-    f_const: np.ndarray
-    F_theta: np.ndarray
-    A: np.ndarray
-    lower_const: np.ndarray
-    lower_theta: np.ndarray
-    upper_const: np.ndarray
-    upper_theta: np.ndarray
-    sense: np.ndarray
-    scale: np.ndarray
-    block_map: np.ndarray
-    theta_reduce: np.ndarray
-    soft_linear: np.ndarray
-    soft_rho: np.ndarray
-
-
 class QPData(NamedTuple):
     """A QP ``min ½ wᵀ P w + qᵀ w  s.t.  l ≤ A w ≤ u`` in physical variables.
 
@@ -821,28 +792,6 @@ class QPMPC:
         """Discrete LQR gain K (nu, nx) of the same weights; u = −K x."""
         return self._K.copy()
 
-    def dense_qp(self) -> DenseQP:
-        """The QP that DAQP solves at every step, as arrays (the data an embedded export
-        reads); see :class:`DenseQP`.
-
-        Raises
-        ------
-        ParameterError
-            On the OSQP route.
-        """
-        if self.settings.solver != "daqp":
-            raise ParameterError(f"dense_qp: solver {self.settings.solver!r}; allowed: 'daqp'")
-        m = self._m
-        return DenseQP(
-            H=self._H_daqp.copy(), f_const=self._f_const.copy(), F_theta=self._F_theta.copy(),
-            A=self._A_daqp.copy(), lower_const=self._lo_const.copy(),
-            lower_theta=self._lo_theta.copy(), upper_const=self._up_const.copy(),
-            upper_theta=self._up_theta.copy(), sense=self._sense.copy(),
-            scale=self._dscale_u.copy(), block_map=self._block_map.copy(),
-            theta_reduce=self._theta_reduce.toarray(),
-            soft_linear=np.full(m, self.weights.slack_l1),
-            soft_rho=np.full(m, 1.0 / (2.0 * self.weights.slack_l2)))
-
     def first_move_map(self) -> tuple[np.ndarray, np.ndarray]:
         """The unconstrained first move, ``u_0 = G θ + g_0`` [N] (DAQP route).
 
@@ -1149,6 +1098,7 @@ class QPMPC:
                 M[k * nu:(k + 1) * nu, b * nu:(b + 1) * nu] = np.eye(nu)
                 k += 1
         self._block_map = M
+        self._blocked = self.settings.input_blocks is not None  # else M is the identity
         self._nV = nV
         d = np.tile(self.u_max, len(blocks))
         self._dscale_u = d
@@ -1483,7 +1433,7 @@ class QPMPC:
             iterations = int(dinfo["iterations"])
             ok = flag > 0
             v = np.asarray(x_bar, dtype=float) * self._dscale_u if ok else None
-            w = self._block_map @ v if ok else None
+            w = (self._block_map @ v if self._blocked else v) if ok else None
         else:
             qv, lo, up = self._vectors_reduced(theta_red, rate_active)
             self._prob.update(q=qv, l=lo, u=up)

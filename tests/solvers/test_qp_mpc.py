@@ -393,7 +393,8 @@ def test_constraint_stride_keeps_the_soft_rows_at_the_stride_and_the_end():
     m = make(MPCSettings(horizon=20, constraint_stride=3))
     steps = sorted(set(m._soft_keep // m.nc))
     assert steps == [3, 6, 9, 12, 15, 18, 20]
-    assert m.dense_qp().A.shape == (len(steps) * m.nc, 20 * m.nu)
+    data = m.daqp_data()
+    assert data.A.shape == (data.rate_rows + len(steps) * m.nc, 20 * m.nu)
 
 
 def test_move_blocking_settings_are_checked():
