@@ -60,7 +60,10 @@ class RecordStore:
         if not rows:
             return
         self.path.mkdir(parents=True, exist_ok=True)
-        table = pa.Table.from_pylist(rows)
+        self._write_part(pa.Table.from_pylist(rows))
+
+    def _write_part(self, table: pa.Table) -> None:
+        """Write ``table`` as a new part: a temporary file, flushed and fsynced, renamed in."""
         name = f"part-{uuid.uuid4().hex}.parquet"
         tmp = self.path / f".{name}.tmp"
         with open(tmp, "wb") as handle:
@@ -101,13 +104,6 @@ class RecordStore:
         parts = self._parts()
         if len(parts) <= 1:
             return
-        table = self.read()
-        name = f"part-{uuid.uuid4().hex}.parquet"
-        tmp = self.path / f".{name}.tmp"
-        with open(tmp, "wb") as handle:
-            pq.write_table(table, handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, self.path / name)
+        self._write_part(self.read())
         for part in parts:
             part.unlink(missing_ok=True)

@@ -123,9 +123,11 @@ DATA = Path(__file__).resolve().parents[1] / "data"
 
 
 @pytest.mark.parametrize("config, failing", [
-    ("bad_design_rho5.toml", "hurwitz"),
+    # the in-process twins in tests/ehas/test_checks.py check every row of the three; the
+    # CLI's exit path is the same for all, so two of them run with the slow tests only
+    pytest.param("bad_design_rho5.toml", "hurwitz", marks=pytest.mark.slow),
     ("bad_design_short_horizon.toml", "sampled_data"),
-    ("bad_design_singular.toml", "decoupling.rank"),
+    pytest.param("bad_design_singular.toml", "decoupling.rank", marks=pytest.mark.slow),
 ])
 def test_check_exits_1_naming_the_failing_check(config: str, failing: str) -> None:
     proc = run_cli("check", "--quick", "--config", str(DATA / config))
