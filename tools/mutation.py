@@ -96,6 +96,24 @@ MODULES: dict[str, Target] = {
         ("change_or_none", "_fmt", "_change", "is_random_road", "headline_keys",
          "_limit_metric", "_broken", "peak_table", "detail_table", "format_metrics",
          "_reductions", "_verdict_cell", "summary_block", "paper_block")),
+    # the fault.* rows of `ehas check`: the rest and decay figures, the row's verdict and
+    # text, the runs behind them (the faulted runs themselves are ehas/faults.py's)
+    "fault-rows": Target(
+        "ehas/checks.py",
+        ("tests/ehas/test_fault_rows_contract.py",
+         "tests/ehas/test_faults.py::test_rest_and_decay_of_known_signals",
+         "tests/ehas/test_faults.py::test_fault_row_passes_and_fails_on_cases_built_for_it",
+         "tests/ehas/test_faults.py::"
+         "test_fault_rows_of_a_real_controller_fail_a_stuck_spool_and_pass_a_closed_valve"),
+        ("_rms", "rest_ratio", "decay_ratio", "_change_text", "fault_check_row",
+         "fault_checks")),
+    # compare's faults section
+    "fault-report": Target(
+        "ehas/report.py",
+        ("tests/ehas/test_fault_rows_contract.py",
+         "tests/ehas/test_faults.py::"
+         "test_compare_reports_each_fault_against_the_fault_free_run"),
+        ("fault_table", "faults_block")),
     "lmi": Target(
         "ehas/solvers/lmi.py",
         ("tests/solvers/test_lmi.py", "tests/solvers/test_lmi_contract.py",
@@ -116,7 +134,8 @@ MODULES: dict[str, Target] = {
          "QPMPC._road", "QPMPC._diagnostics")),
     "lie": Target(
         "ehas/design/lie.py",
-        ("tests/design/test_lie.py", "tests/design/test_dynamic_extension.py")),
+        ("tests/design/test_lie.py", "tests/design/test_dynamic_extension.py",
+         "tests/design/test_lie_contract.py")),
     # Models, fractional and fuzzy modules (docs/testing/mutation.md).
     "vehicle": Target("ehas/models/vehicle.py", ("tests/models/test_vehicle.py",
                                                   "tests/models/test_vehicle_contract.py")),
