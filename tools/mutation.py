@@ -171,6 +171,13 @@ DEFAULT_RUN = ("checks-runner", "limits", "compare-headline", "lmi", "qp-mpc", "
 """What ``make mutation`` runs."""
 
 
+TIMEOUT_MULTIPLIER = 5.0
+"""mutmut's ``timeout_multiplier``: a mutant whose tests take longer than this many times
+their clean duration is a timeout (counted as killed).  On a machine loaded by other jobs a
+clean test can take several times its quiet duration; raise it there (``--timeout-multiplier``)
+so that slow runs are not counted as kills."""
+
+
 def _test_file(test: str) -> str:
     """The file of a test given as a file or a pytest node id."""
     return test.split("::", 1)[0]
@@ -252,7 +259,8 @@ def _copy_tests(target: Target, where: Path, exclude: tuple[str, ...] = ()) -> N
         shutil.copy2(ROOT / f, dest)
 
 
-def _assemble(target: Target, where: Path, exclude: tuple[str, ...] = ()) -> None:
+def _assemble(target: Target, where: Path, exclude: tuple[str, ...] = (),
+              timeout_multiplier: float = TIMEOUT_MULTIPLIER) -> None:
     if where.exists():
         shutil.rmtree(where)
     for dest, src in PACKAGE_DIRS.items():
@@ -261,10 +269,11 @@ def _assemble(target: Target, where: Path, exclude: tuple[str, ...] = ()) -> Non
     if target.functions:
         _skip_unselected(where / target.source, target.functions)
     _copy_tests(target, where, exclude)
-    _write_config(target, where, exclude)
+    _write_config(target, where, exclude, timeout_multiplier)
 
 
-def _write_config(target: Target, where: Path, exclude: tuple[str, ...]) -> None:
+def _write_config(target: Target, where: Path, exclude: tuple[str, ...],
+                  timeout_multiplier: float = TIMEOUT_MULTIPLIER) -> None:
     tests_list = ", ".join(json.dumps(t) for t in target.tests
                            if _test_file(t) not in exclude)
     text = ("[tool.mutmut]\n"
@@ -272,7 +281,7 @@ def _write_config(target: Target, where: Path, exclude: tuple[str, ...]) -> None
             f"only_mutate = [{json.dumps(target.source)}]\n"
             f"pytest_add_cli_args_test_selection = [{tests_list}]\n"
             'pytest_add_cli_args = ["-q", "-p", "no:cacheprovider", "-m", "not slow"]\n'
-            "timeout_multiplier = 5.0\n"
+            f"timeout_multiplier = {float(timeout_multiplier)!r}\n"
             "use_git_change_detection = false\n\n"
             "[tool.pytest.ini_options]\n"
             'markers = ["slow: long-running cases"]\n')
@@ -294,7 +303,8 @@ def _results(where: Path) -> dict[str, str]:
 
 def run_module(name: str, work: Path, max_children: int, *, exclude: tuple[str, ...] = (),
                mutants: tuple[str, ...] = (), reuse: bool = False,
-               earlier: dict | None = None) -> dict:
+               earlier: dict | None = None,
+               timeout_multiplier: float = TIMEOUT_MULTIPLIER) -> dict:
     """Assemble, run mutmut and summarise one module (see the module docstring).
 
     ``exclude``: test files of the target left out (a baseline before new tests);
@@ -303,18 +313,19 @@ def run_module(name: str, work: Path, max_children: int, *, exclude: tuple[str, 
     files; ``earlier``: the summary of the run whose survivors ``mutants`` are: the counts
     written are its counts with the verdicts of the re-run mutants replaced (tests were
     only added, so a mutant killed then is killed now; mutmut itself forgets the verdicts
-    when the test selection changes)."""
+    when the test selection changes); ``timeout_multiplier``: see
+    :data:`TIMEOUT_MULTIPLIER`."""
     target = MODULES[name]
     where = work / name
     if reuse and (where / "mutants").exists():
         _copy_tests(target, where, exclude)
-        _write_config(target, where, exclude)
+        _write_config(target, where, exclude, timeout_multiplier)
         for f in dict.fromkeys(_test_file(t) for t in target.tests):  # mutmut's copy
             if f not in exclude:
                 (where / "mutants" / f).parent.mkdir(parents=True, exist_ok=True)
                 shutil.copy2(where / f, where / "mutants" / f)
     else:
-        _assemble(target, where, exclude)
+        _assemble(target, where, exclude, timeout_multiplier)
     module = target.source[:-3].replace("/", ".")
     prefixes = [mutant_prefix(module, f) for f in target.functions]
     patterns = list(mutants) or [f"{p}*" for p in prefixes]
@@ -359,6 +370,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("modules", nargs="*", help=f"names of MODULES (default {DEFAULT_RUN})")
     ap.add_argument("--work", type=Path, default=Path("/tmp/ehas-mutation"))
     ap.add_argument("--max-children", type=int, default=2)
+    ap.add_argument("--timeout-multiplier", type=float, default=TIMEOUT_MULTIPLIER,
+                    help="mutmut's timeout_multiplier (raise it on a loaded machine)")
     ap.add_argument("--list", action="store_true", help="print the known modules and exit")
     ap.add_argument("--exclude-tests", nargs="*", default=[], metavar="FILE",
                     help="test files of the targets to leave out (a baseline)")
@@ -391,7 +404,8 @@ def main(argv: list[str] | None = None) -> int:
     args.work.mkdir(parents=True, exist_ok=True)
     for n in names:
         run_module(n, args.work, args.max_children, exclude=tuple(args.exclude_tests),
-                   mutants=mutants, reuse=args.reuse, earlier=earlier)
+                   mutants=mutants, reuse=args.reuse, earlier=earlier,
+                   timeout_multiplier=args.timeout_multiplier)
     return 0
 
 

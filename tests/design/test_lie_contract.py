@@ -68,11 +68,17 @@ def test_split_sizes_and_feedthrough_of_a_two_input_system() -> None:
     np.testing.assert_array_equal(_eval(sys.feedthrough, sys, xv, pv), [[2.0, -1.0], [0.0, 0.0]])
     lie_d = lie_derivatives(sys, 2)
     assert len(lie_d.lf) == 3 and len(lie_d.lglf) == 2
-    assert lie_d.input_gain(0) is lie_d.feedthrough
+    np.testing.assert_array_equal(_eval(lie_d.input_gain(0), sys, xv, pv), [[2.0, -1.0],
+                                                                            [0.0, 0.0]])
+    np.testing.assert_array_equal(_eval(lie_d.input_gain(2), sys, xv, pv),
+                                  _eval(lie_d.lglf[1], sys, xv, pv))
     # L_g h0 for y1 = x1 x2: [0, x2, x1] g = [x1, x2² - x1]
     np.testing.assert_allclose(_eval(lie_d.input_gain(1), sys, xv, pv)[1],
                                [-0.4, 0.7**2 + 0.4], rtol=1e-15)
-    assert lie_derivatives(sys, 0).lglf == ()
+    assert lie_derivatives(sys, 0).lglf == () and len(lie_derivatives(sys, 0).lf) == 1
+    with pytest.raises(ParameterError) as e:
+        lie_derivatives(sys, -1)
+    assert _message(e) == "max_order = -1: allowed an integer >= 0"
 
 
 def test_constructor_messages_name_the_field() -> None:
@@ -82,6 +88,19 @@ def test_constructor_messages_name_the_field() -> None:
         ControlAffineSystem(x=ca.DM([1.0, 2.0]), u=u, p=none, f=x, g=ca.SX.zeros(2, 1), h=x[0])
     assert _message(e) == ("ControlAffineSystem.x: got DM of shape (2, 1); allowed: a column "
                            "of casadi.SX symbols")
+    with pytest.raises(ParameterError) as e:
+        ControlAffineSystem(x="x", u=u, p=none, f=x, g=ca.SX.zeros(2, 1), h=x[0])
+    assert _message(e) == ("ControlAffineSystem.x: got str of shape ?; allowed: a column "
+                           "of casadi.SX symbols")
+    row = ca.SX.sym("r", 1, 2)
+    with pytest.raises(ParameterError) as e:
+        ControlAffineSystem(x=row, u=u, p=none, f=row.T, g=ca.SX.zeros(2, 1), h=row[0])
+    assert _message(e) == ("ControlAffineSystem.x: got SX of shape (1, 2); allowed: a column "
+                           "of casadi.SX symbols")
+    for not_symbols in (2 * ca.SX.sym("s"), ca.vertcat(x[0], 2 * x[1])):
+        with pytest.raises(ParameterError, match="ControlAffineSystem.x: got SX of shape"):
+            ControlAffineSystem(x=not_symbols, u=u, p=none, f=not_symbols,
+                                g=ca.SX.zeros(not_symbols.numel(), 1), h=not_symbols[0])
     with pytest.raises(ParameterError) as e:
         ControlAffineSystem(x=x, u=ca.SX(0, 1), p=none, f=x, g=ca.SX(2, 0), h=x[0])
     assert _message(e) == ("ControlAffineSystem: got n_x=2, n_u=0; allowed: at least one state "
@@ -98,8 +117,9 @@ def test_constructor_messages_name_the_field() -> None:
     assert "(m, 1) with m >= 1" in _message(e)
     with pytest.raises(DesignError) as e:
         ControlAffineSystem(x=x, u=u, p=none, f=x, g=ca.vertcat(u, 1), h=x[0])
-    assert _message(e).startswith("ControlAffineSystem.g: depends on the input u; allowed: a "
-                                  "function of (x, p) only")
+    assert _message(e) == ("ControlAffineSystem.g: depends on the input u; allowed: a "
+                           "function of (x, p) only (use ControlAffineSystem.from_dynamics to "
+                           "split F(x, u, p))")
     stray = ca.SX.sym("w")
     with pytest.raises(ParameterError) as e:
         ControlAffineSystem(x=x, u=u, p=none, f=x, g=ca.SX.zeros(2, 1), h=x[0] + stray)
@@ -112,9 +132,18 @@ def test_constructor_messages_name_the_field() -> None:
     with pytest.raises(ParameterError) as e:
         ControlAffineSystem(x=x, u=u, p=none, f="x", g=ca.SX.zeros(2, 1), h=x[0])
     assert _message(e) == "ControlAffineSystem.f: got str, which is not a casadi.SX expression"
-    # numbers are accepted and converted: f = [1, 2] constant
-    sys = ControlAffineSystem(x=x, u=u, p=none, f=[1.0, 2.0], g=ca.SX.zeros(2, 1), h=x[0])
+    with pytest.raises(ParameterError) as e:
+        ControlAffineSystem(x=x, u=u, p=none, f=x, g=ca.MX.sym("m", 2), h=x[0])
+    assert _message(e) == ("ControlAffineSystem.g: got a casadi.MX expression; only casadi.SX "
+                           "is allowed")
+    with pytest.raises(ParameterError) as e:
+        ControlAffineSystem(x=x, u=u, p=none, f=x, g=ca.SX.zeros(2, 1), h="y")
+    assert _message(e) == "ControlAffineSystem.h: got str, which is not a casadi.SX expression"
+    # numbers are accepted and converted: f = [1, 2], g = [0, 3], h = [5] constant
+    sys = ControlAffineSystem(x=x, u=u, p=none, f=[1.0, 2.0], g=[0.0, 3.0], h=[5.0])
     np.testing.assert_array_equal(_eval(sys.f, sys, [0.0, 0.0]).ravel(), [1.0, 2.0])
+    np.testing.assert_array_equal(_eval(sys.g, sys, [0.0, 0.0]).ravel(), [0.0, 3.0])
+    np.testing.assert_array_equal(_eval(sys.h, sys, [0.0, 0.0]).ravel(), [5.0])
 
 
 def test_from_dynamics_messages() -> None:
@@ -128,7 +157,18 @@ def test_from_dynamics_messages() -> None:
     assert _message(e) == "F: got shape (3, 1); allowed: (2, 1), one equation per state"
     with pytest.raises(ParameterError) as e:
         ControlAffineSystem.from_dynamics(ca.vertcat(x[0], 2 * x[1]), u, ca.vertcat(x[1], u), x[0])
-    assert _message(e).startswith("F: got shape (2, 1)")
+    assert _message(e) == "F: got shape (2, 1); allowed: (2, 1), one equation per state"
+    with pytest.raises(ParameterError) as e:
+        ControlAffineSystem.from_dynamics(x, "u", ca.vertcat(x[1], x[0]), x[0])
+    assert _message(e) == "u: got shape ?; allowed: a nonempty column of casadi.SX symbols"
+    with pytest.raises(ParameterError) as e:
+        ControlAffineSystem.from_dynamics(x, u, ca.MX.sym("F", 2), x[0])
+    assert _message(e) == "F: got a casadi.MX expression; only casadi.SX is allowed"
+    # two inputs: u = 0 substituted as a column of two
+    u2 = ca.SX.sym("u", 2)
+    sys = ControlAffineSystem.from_dynamics(x, u2, ca.vertcat(x[1] + u2[1], 3 * u2[0]), x[0])
+    np.testing.assert_array_equal(_eval(sys.f, sys, [0.5, 0.25]).ravel(), [0.25, 0.0])
+    np.testing.assert_array_equal(_eval(sys.g, sys, [0.5, 0.25]), [[0.0, 1.0], [3.0, 0.0]])
 
 
 def test_affinity_check_reports_the_second_derivative_and_the_equation() -> None:
@@ -158,6 +198,12 @@ def test_affinity_check_that_no_sample_can_confirm() -> None:
         "state equation 1 (d/dt x_1): its second derivative with respect to u is structurally "
         "nonzero and not finite at any of the 7 sample points in [-1, 1], so control affinity "
         "cannot be confirmed; allowed: an expression affine in u (expression: ")
+    assert _message(e).endswith(f"(expression: {F[1]})")
+    with pytest.raises(DesignError, match="not finite at any of the 20 sample points"):
+        ControlAffineSystem.from_dynamics(x, u, F, x[0])           # the default count
+    with pytest.raises(DesignError, match="output 0: .* not finite at any of the 20 sample"):
+        ControlAffineSystem(x=x, u=u, p=ca.SX(0, 1), f=x, g=ca.SX.zeros(2, 1),
+                            h=x[0] + u**2 * ca.sqrt(-1 - x[1] ** 2))
     # finite on half of the box (x0 > 0): the finite samples decide, 2 sqrt(x0) > 1e-10
     F = ca.vertcat(x[1], u**2 * ca.sqrt(x[0]))
     with pytest.raises(DesignError, match="state equation 1 .* is not control-affine"):
@@ -165,8 +211,63 @@ def test_affinity_check_that_no_sample_can_confirm() -> None:
     # an output: labelled "output", without the state's name
     with pytest.raises(DesignError) as e:
         ControlAffineSystem.from_dynamics(x, u, ca.vertcat(x[1], u), ca.vertcat(x[0], 2 * u**2))
-    assert _message(e).startswith("output 1 is not control-affine: its second derivative with "
-                                  "respect to u reaches 4 at sampled points")
+    assert _message(e) == ("output 1 is not control-affine: its second derivative with "
+                           "respect to u reaches 4 at sampled points; allowed: an expression "
+                           "affine in u (expression: (2.*sq(u)))")
+    # a second derivative of exactly 1e-10 is not above the tolerance: accepted
+    ControlAffineSystem.from_dynamics(x, u, ca.vertcat(x[1], 5e-11 * u**2), x[0])
+    with pytest.raises(DesignError, match="reaches 2e-10"):
+        ControlAffineSystem.from_dynamics(x, u, ca.vertcat(x[1], 1e-10 * u**2), x[0])
+
+
+def _gated_hessian_outcomes(seed: int, n_samples: int, threshold: float) -> bool:
+    """Whether the documented draw (``default_rng(seed)``, uniform on [-1, 1] over
+    (x, u, p), columns in that order) has a sample with x0 > threshold."""
+    pts = np.random.default_rng(seed).uniform(-1.0, 1.0, size=(n_samples, 2 + 1 + 1))
+    return bool(np.any(pts[:, 0] > threshold))
+
+
+def test_affinity_check_samples_the_documented_draw() -> None:
+    # d²F/du² = 2 max(x0 - c, 0) p0²... nonzero only where x0 > c (p0 ≠ 0 almost surely):
+    # the check refuses F exactly when one of the documented sample points has x0 > c
+    x, u, p = ca.SX.sym("x", 2), ca.SX.sym("u"), ca.SX.sym("p")
+    c = 0.8
+    F = ca.vertcat(x[1], ca.fmax(x[0] - c, 0) * (1 + p**2) * u**2 + u)
+    outcomes = set()
+    for seed in range(12):
+        want = _gated_hessian_outcomes(seed, 4, c)
+        outcomes.add(want)
+        try:
+            ControlAffineSystem.from_dynamics(x, u, F, x[0], p, seed=seed, n_samples=4)
+            refused = False
+        except DesignError:
+            refused = True
+        assert refused is want, seed
+    assert outcomes == {True, False}
+    # the defaults: seed 0, 20 samples; a threshold between the largest x0 of that draw
+    # and of seed 1's (or of 21 samples) tells them apart
+    top = {(s, n): np.random.default_rng(s).uniform(-1, 1, size=(n, 4))[:, 0].max()
+           for s, n in ((0, 20), (1, 20), (0, 21))}
+    for other in ((1, 20), (0, 21)):
+        if top[other] == top[(0, 20)]:
+            continue
+        c = 0.5 * (top[other] + top[(0, 20)])
+        F = ca.vertcat(x[1], ca.fmax(x[0] - c, 0) * (1 + p**2) * u**2 + u)
+        want = bool(top[(0, 20)] > c)
+        try:
+            ControlAffineSystem.from_dynamics(x, u, F, x[0], p)
+            refused = False
+        except DesignError:
+            refused = True
+        assert refused is want, other
+        # the output check of the constructor uses the same draw (x, u, p columns)
+        h = x[0] + ca.fmax(x[0] - c, 0) * (1 + p**2) * u**2
+        try:
+            ControlAffineSystem(x=x, u=u, p=p, f=x, g=ca.SX.zeros(2, 1), h=h)
+            refused = False
+        except DesignError:
+            refused = True
+        assert refused is want, other
 
 
 def test_long_expressions_are_shortened_to_sixty_characters() -> None:
@@ -228,6 +329,14 @@ def test_sample_points_messages_and_default_box() -> None:
             sample_points(1, 0, 3, sample_box=box)
         assert _message(e) == (f"sample_box: got {box!r}; allowed: a pair (lo, hi) of arrays of "
                                "length n_x + n_p = 1")
+    # the default seed is 0; a given box maps the same draw
+    np.testing.assert_array_equal(np.hstack(sample_points(1, 1, 5)),
+                                  -1.0 + 2.0 * np.random.default_rng(0).random((5, 2)))
+    lo, hi = np.array([0.5, -3.0]), np.array([2.5, -1.0])
+    got = np.hstack(sample_points(1, 1, 5, seed=2, sample_box=(lo, hi)))
+    np.testing.assert_array_equal(got, lo + (hi - lo) * np.random.default_rng(2).random((5, 2)))
+    column = np.hstack(sample_points(1, 1, 5, seed=2, sample_box=(lo[:, None], hi[:, None])))
+    np.testing.assert_array_equal(column, got)
     # a degenerate box (lo = hi) is allowed: every point is lo
     xs, ps = sample_points(1, 1, 3, sample_box=([0.5, -2.0], [0.5, -2.0]))
     np.testing.assert_array_equal(xs, 0.5)
@@ -268,11 +377,32 @@ def test_zero_tolerance_is_inclusive_and_adjustable() -> None:
     assert relative_degrees(sys, zero_tol=2 * gain) == (2,)
     assert relative_degrees(sys, zero_tol=gain) == (2,)  # "<= zero_tol" counts as zero
     assert relative_degrees(sys, zero_tol=gain * (1 - 1e-15)) == (1,)
-    with pytest.raises(ParameterError, match="zero_tol"):
+    with pytest.raises(ParameterError) as e:
         relative_degrees(sys, zero_tol=-1.0)
-    with pytest.raises(ParameterError, match="max_degree"):
+    assert _message(e) == "zero_tol = -1.0: allowed a finite number >= 0"
+    with pytest.raises(ParameterError) as e:
         relative_degrees(sys, max_degree=-1)
+    assert _message(e) == "max_degree = -1: allowed an integer >= 0"
     assert relative_degrees(sys, max_degree=1) == (1,)
+    # max_degree 0 is allowed: a feedthrough output
+    feed = ControlAffineSystem(x=x, u=u, p=ca.SX(0, 1), f=x, g=ca.SX.zeros(2, 1), h=x[0] + u)
+    assert relative_degrees(feed, max_degree=0) == (0,)
+
+
+def test_relative_degree_default_seed_and_count() -> None:
+    # gate at c: ρ = 1 iff a documented sample point has x0 > c
+    x, u = ca.SX.sym("x", 2), ca.SX.sym("u")
+    top = {(s, n): sample_points(2, 0, n, s)[0][:, 0].max() for s, n in ((0, 20), (1, 20))}
+    c = 0.5 * (top[(0, 20)] + top[(1, 20)])
+    sys = ControlAffineSystem.from_dynamics(x, u, ca.vertcat(x[1] + ca.fmax(x[0] - c, 0) * u,
+                                                             u), x[0])
+    want = (1,) if top[(0, 20)] > c else (2,)
+    assert relative_degrees(sys) == want
+    assert relative_degrees(sys, seed=1) != want
+    bad = ControlAffineSystem(x=x, u=u, p=ca.SX(0, 1), f=ca.vertcat(x[1], 0),
+                              g=ca.vertcat(ca.sqrt(-1 - x[0] ** 2), 0), h=x[0])
+    with pytest.raises(DesignError, match="not finite at any of the 20 sample points"):
+        relative_degrees(bad)
 
 
 def test_relative_degree_messages() -> None:
@@ -363,14 +493,20 @@ def test_check_decoupling_of_a_wide_matrix_with_an_exogenous_input() -> None:
 def test_check_decoupling_messages() -> None:
     sys = _two_input_system()
     with pytest.raises(ParameterError) as e:
-        check_decoupling(sys, (0, 1), [0.0, 0.0])
+        check_decoupling(sys, (0, 1), [0, 0])
     assert _message(e) == "x0: got [0.0, 0.0]; allowed: 3 finite values"
     with pytest.raises(ParameterError) as e:
         check_decoupling(sys, (0, 1), [0.0, np.nan, 0.0])
     assert _message(e) == "x0: got [0.0, nan, 0.0]; allowed: 3 finite values"
     with pytest.raises(ParameterError) as e:
-        check_decoupling(sys, (0, 1), [0.0, 0.0, 0.0], [1.0, 2.0])
+        check_decoupling(sys, (0, 1), [0.0, 0.0, 0.0], [1, 2])
     assert _message(e) == "p0: got [1.0, 2.0]; allowed: 1 finite values"
+    with pytest.raises(ParameterError) as e:
+        check_decoupling(sys, (0, 1), [[0.0], [np.nan], [0.0]], [[np.inf]])
+    assert _message(e) == "x0: got [0.0, nan, 0.0]; allowed: 3 finite values"
+    with pytest.raises(ParameterError) as e:
+        check_decoupling(sys, (0, 1), [[0.0], [1.0], [0.0]], [[np.inf]])
+    assert _message(e) == "p0: got [inf]; allowed: 1 finite values"
     with pytest.raises(ParameterError) as e:
         check_decoupling(sys, (0, 1), [0.0, 0.0, 0.0], [np.inf])
     assert _message(e) == "p0: got [inf]; allowed: 1 finite values"
@@ -385,6 +521,13 @@ def test_check_decoupling_messages() -> None:
         check_decoupling(sys1, (1,), [0.0, 0.5])
     assert _message(e) == "decoupling matrix at x0=[0.0, 0.5]: not finite ([[inf]])"
     assert check_decoupling(sys1, (1,), [[0.25], [0.5]]).G.tolist() == [[4.0]]  # reshaped
+    # G = 0: rank 0 and condition number inf (not 0/0)
+    sys0 = ControlAffineSystem(x=x, u=u, p=ca.SX(0, 1), f=ca.vertcat(x[1], 0),
+                               g=ca.vertcat(x[1], 0), h=x[0])
+    with pytest.raises(DesignError) as e:
+        check_decoupling(sys0, (1,), [0.3, 0.0])
+    assert _message(e) == ("decoupling matrix G at x0=[0.3, 0.0]: singular, rank 0 < 1, "
+                           "condition number inf; allowed: full rank min(m, n_u) = 1")
 
 
 # --------------------------------------------------------------------------------------------
@@ -415,8 +558,9 @@ def test_taylor_prediction_of_two_inputs_and_a_feedthrough_output() -> None:
     y1 = x1 * x2 + tau * (-x0 * x2 + x1 * u0 + (x2**2 - x1) * u1) \
         + tau**2 / 2 * (-x1 * x2 + x1 * du0 + (x2**2 - x1) * du1)
     np.testing.assert_allclose(got, [y0, y1], rtol=1e-14)
-    with pytest.raises(ParameterError, match="control_order"):
+    with pytest.raises(ParameterError) as e:
         taylor_prediction(sys, (0, 1), -1)
+    assert _message(e) == "control_order = -1: allowed an integer >= 0"
 
 
 def test_taylor_prediction_uses_factorials() -> None:
@@ -453,14 +597,14 @@ def test_dynamic_extension_names_and_matrices() -> None:
 
 
 def test_extended_dynamics_names_and_refusals() -> None:
-    x, u, p = ca.SX.sym("x", 2), ca.SX.sym("u"), ca.SX.sym("p")
-    plant = ca.Function("car", [x, u, p], [ca.vertcat(x[1] * p, u - x[0])])
+    x, u, p = ca.SX.sym("x", 2), ca.SX.sym("u", 2), ca.SX.sym("p", 2)
+    plant = ca.Function("car", [x, u, p], [ca.vertcat(x[1] * p[0] + p[1], u[0] - x[0] * u[1])])
     ext = extended_dynamics(plant)
     assert ext.name() == "car_extended"
     assert ext.name_in() == ["x", "v", "p"] and ext.name_out() == ["xdot"]
-    assert [ext.size1_in(i) for i in range(3)] == [3, 1, 1]
-    got = np.asarray(ext([0.5, 2.0, 0.25], [4.0], [3.0]), dtype=float).ravel()
-    np.testing.assert_array_equal(got, [2.0 * 3.0, 0.25 - 0.5, 4.0])
+    assert [ext.size1_in(i) for i in range(3)] == [4, 2, 2]
+    got = np.asarray(ext([0.5, 2.0, 0.25, 3.0], [4.0, -1.0], [3.0, 0.5]), dtype=float).ravel()
+    np.testing.assert_array_equal(got, [2.0 * 3.0 + 0.5, 0.25 - 0.5 * 3.0, 4.0, -1.0])
     two_out = ca.Function("t", [x, u, p], [x, u])
     for bad in (two_out, ca.Function("f", [x, u], [x]), "car"):
         with pytest.raises(ParameterError) as e:
