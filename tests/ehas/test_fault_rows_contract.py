@@ -223,7 +223,7 @@ def test_fault_row_limits_are_inclusive_and_the_text_gives_every_figure() -> Non
     fault = parse_fault("stuck-spool:fl@0.4")
     st = CheckSettings(stroke_limit=0.0625)
     reference = _run(_decaying(0.5, 1.0), 0.05, metrics={"peak_heave_acc": 1.6,
-                                                           "peak_pitch_acc": 0.0})
+                                                           "peak_pitch_acc": 0.8})
     # decay exactly 0.9 (0.5625 / 0.625), stroke exactly at the limit: PASS
     case = FaultCase(fault, _run(_decaying(0.5625, 0.625), 0.0625))
     row = fault_check_row(case, reference, st)
@@ -235,7 +235,7 @@ def test_fault_row_limits_are_inclusive_and_the_text_gives_every_figure() -> Non
     assert rest > 1.0  # so the decay alone passes it
     assert row.detail == (
         f"{fault.describe()}: max stroke 0.0625 m (fault-free 0.05 m, +25.0 %); peak heave "
-        "+25.0 %, pitch n/a, roll +0.0 % against the fault-free run; RMS body acceleration "
+        "+25.0 %, pitch +25.0 %, roll +0.0 % against the fault-free run; RMS body acceleration "
         f"over the last 0.5 s: {rest:.2f} of the at-rest level (at rest: <= 1) and 0.90 of the "
         "0.5 s before (coming to rest: <= 0.9)")
     # just outside each: the verdict names what failed
@@ -258,6 +258,57 @@ def test_fault_row_limits_are_inclusive_and_the_text_gives_every_figure() -> Non
     at_rest[:64] = 1.0     # quiet level 1: 0.625 <= 2 * 1 + 0.2 RMS(run)
     row = fault_check_row(FaultCase(fault, _run(at_rest, 0.0)), reference, st)
     assert row.passed and "0.90 of" not in row.detail and "1.00 of the 0.5 s" in row.detail
+
+
+def test_fault_row_at_rest_exactly_at_the_limit() -> None:
+    # 105 samples: the last 0.5 s (samples 72..104) and the 0.5 s before (40..71) at 1, ten
+    # samples of 16 before: RMS(run)² = (65 + 2560)/105 = 25, so the at-rest level is
+    # 0.2 · 5 = 1 (no quiet window: a flat road) and the rest ratio is exactly 1; the decay
+    # ratio is 1 (> 0.9): only "at rest: <= 1" passes it
+    from ehas.checks import decay_ratio, fault_check_row, rest_ratio
+    from ehas.config import CheckSettings
+    from ehas.faults import parse_fault
+    from ehas.studies import FaultCase
+    s = np.zeros((105, 3))
+    s[:10] = 16.0
+    s[40:] = 1.0
+    flat = np.zeros((105, 4))
+    assert rest_ratio(s, T[:105], flat) == 1.0 and decay_ratio(s, T[:105]) == 1.0
+    row = fault_check_row(FaultCase(parse_fault("stuck-spool:fl@0.4"), _run(s, 0.0, flat)),
+                          None, CheckSettings())
+    assert row.passed and "1.00 of the at-rest level" in row.detail
+    # the same above the limit by one part in 2^20 fails
+    s[72:] *= 1.0 + 2.0**-20
+    row = fault_check_row(FaultCase(parse_fault("stuck-spool:fl@0.4"), _run(s, 0.0, flat)),
+                          None, CheckSettings())
+    assert not row.passed
+
+
+def test_quiet_window_of_a_road_moving_at_exactly_0_05_s() -> None:
+    # "none when it moves within 0.05 s": at 0.05 s itself the window exists (t < 0.05:
+    # the two samples at 0 and 0.025 s)
+    from ehas.checks import rest_ratio
+    t = np.concatenate([[0.0, 0.025, 0.05], 0.05 + np.arange(1, 64) / 64.0])
+    road = np.zeros((t.size, 4))
+    road[2:, 0] = 0.01
+    steady = np.ones((t.size, 1))
+    assert abs(rest_ratio(steady, t, road) - 1 / 2.2) <= 1e-12
+    road[:, 0] = 0.0
+    road[3:, 0] = 0.01           # moving at 0.05 + 1/64 s: the window has three samples
+    assert abs(rest_ratio(steady, t, road) - 1 / 2.2) <= 1e-12
+    road[:, 0] = 0.0
+    road[1:, 0] = 0.01           # moving at 0.025 s: no quiet window
+    assert abs(rest_ratio(steady, t, road) - 5.0) <= 1e-12
+
+
+def test_change_text_edges() -> None:
+    from ehas.checks import _change_text
+    assert _change_text(1.5, 1.0) == "+50.0 %"       # a reference of 1 is a reference
+    assert _change_text(0.5, 1.0) == "-50.0 %"
+    assert _change_text(None, 2.0) == "n/a"
+    assert _change_text(2.0, None) == "n/a"
+    assert _change_text(2.0, 0.0) == "n/a"
+    assert _change_text(0.0, 2.0) == "-100.0 %"
 
 
 def test_fault_row_of_a_diverged_run_and_of_a_qp_controller() -> None:
