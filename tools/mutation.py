@@ -132,6 +132,16 @@ MODULES: dict[str, Target] = {
          "QPMPC._parse",
          "QPMPC.qp_matrices", "QPMPC._violations", "QPMPC._rollout", "QPMPC.solve",
          "QPMPC._road", "QPMPC._diagnostics")),
+    # the rest of the QP target, in two parts: the step (solve, the road and θ parsing, the
+    # plan's diagnostics) and the construction of the sparse and condensed programs
+    "qp-mpc-solve": Target(
+        "ehas/solvers/qp_mpc.py", ("tests/solvers/test_qp_mpc.py", "tests/solvers/test_cvx.py",
+                                   "tests/solvers/test_qp_mpc_contract.py"),
+        ("QPMPC.solve", "QPMPC._road", "QPMPC._parse", "QPMPC._diagnostics")),
+    "qp-mpc-build": Target(
+        "ehas/solvers/qp_mpc.py", ("tests/solvers/test_qp_mpc.py", "tests/solvers/test_cvx.py",
+                                   "tests/solvers/test_qp_mpc_contract.py"),
+        ("QPMPC._build_sparse", "QPMPC._condense")),
     "lie": Target(
         "ehas/design/lie.py",
         ("tests/design/test_lie.py", "tests/design/test_dynamic_extension.py",

@@ -244,6 +244,20 @@ def test_affinity_check_samples_the_documented_draw() -> None:
             refused = True
         assert refused is want, seed
     assert outcomes == {True, False}
+    # and the lower end of the box: nonzero only where x0 < -c
+    outcomes = set()
+    F = ca.vertcat(x[1], ca.fmax(-c - x[0], 0) * (1 + p**2) * u**2 + u)
+    for seed in range(12):
+        pts = np.random.default_rng(seed).uniform(-1.0, 1.0, size=(4, 4))
+        want = bool(np.any(pts[:, 0] < -c))
+        outcomes.add(want)
+        try:
+            ControlAffineSystem.from_dynamics(x, u, F, x[0], p, seed=seed, n_samples=4)
+            refused = False
+        except DesignError:
+            refused = True
+        assert refused is want, seed
+    assert outcomes == {True, False}
     # the defaults: seed 0, 20 samples; a threshold between the largest x0 of that draw
     # and of seed 1's (or of 21 samples) tells them apart
     top = {(s, n): np.random.default_rng(s).uniform(-1, 1, size=(n, 4))[:, 0].max()
