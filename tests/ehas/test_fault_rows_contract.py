@@ -155,6 +155,19 @@ def test_rest_ratio_quiet_window_rules() -> None:
     # that does not move has no quiet window either
     raised = np.full((192, 4), 0.03)
     assert abs(rest_ratio(steady, T, raised) - 5.0) <= 1e-12
+    # the reference is the first sample's road, not zero: standing at 0.03 m, then moving
+    # to 0.04 m at 1 s, the quiet window is there
+    raised[64:, 2] = 0.04
+    assert abs(rest_ratio(steady, T, raised) - 1 / 2.2) <= 1e-12
+    # a coarse grid (1/16 s) whose road moves at the second sample, t = 0.0625 s >= 0.05 s:
+    # the quiet window is the first sample alone
+    t16 = np.arange(48) / 16.0
+    road16 = np.zeros((48, 4))
+    road16[1:, 0] = 0.01
+    sig = np.ones((48, 1))
+    sig[0] = 4.0                # quiet level 4; RMS(run)² = (16 + 47)/48
+    want = 1.0 / (2 * 4.0 + 0.2 * np.sqrt(63 / 48))
+    assert abs(rest_ratio(sig, t16, road16) - want) <= 1e-14
     # the road's moving column may be any of the four
     road = np.zeros((192, 4))
     road[64:, 3] = -0.02
