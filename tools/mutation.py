@@ -167,7 +167,8 @@ MODULES: dict[str, Target] = {
          "discretize_zpk", "FOPID.__init__", "FOPID._operator", "FOPID._kernel",
          "FOPID.continuous_freqresp", "FOPID.approx_freqresp", "FOPID.discrete_freqresp")),
     "fuzzy": Target(
-        "ehas/design/fuzzy.py", ("tests/design/test_fuzzy.py",),
+        "ehas/design/fuzzy.py", ("tests/design/test_fuzzy.py",
+                                 "tests/design/test_fuzzy_contract.py"),
         ("fls_basis", "FuzzySettings.centres", "FuzzySettings.widths",
          "FuzzyApproximator.rule_centres", "FuzzyApproximator.basis_values",
          "FuzzyApproximator.evaluate", "FuzzyApproximator.fit_least_squares",
