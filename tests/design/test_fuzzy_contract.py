@@ -274,7 +274,7 @@ class ScalarLaw:
 
 
 def scalar_law(u_limits=None, *, unsaturated: bool = True) -> ScalarLaw:
-    x, w, p = ca.SX.sym("x", 1), ca.SX.sym("w", 2), ca.SX.sym("p", 1)
+    x, w, p = ca.SX.sym("x", 1), ca.SX.sym("w", 2), ca.SX.sym("p", 2)
     e = x - w[0]
     u = -(K * e - w[1]) / B
     sat = u if u_limits is None else ca.fmin(ca.fmax(u, u_limits[0][0]), u_limits[1][0])
@@ -282,7 +282,7 @@ def scalar_law(u_limits=None, *, unsaturated: bool = True) -> ScalarLaw:
         law=ca.Function("law", [x, w, p], [sat]),
         law_unsaturated=ca.Function("unsat", [x, w, p], [u]) if unsaturated else None,
         error_states=ca.Function("err", [x, w, p], [e]),
-        pseudo_inverse=ca.Function("pinv", [x, p], [ca.DM(1.0 / B)]),
+        pseudo_inverse=ca.Function("pinv", [x, p], [ca.DM(1.0 / B) + 0 * p[1]]),
         gains=(np.array([K]),), relative_degrees=(1,), n_outputs=1, u_limits=u_limits)
 
 
@@ -319,12 +319,12 @@ def test_scalar_composite_law_by_hand() -> None:
                           (0.9, (-0.5, 0.0), (0.3, 0.4, 0.0))):
         e = xv - wv[0]
         phi = P * e
-        assert float(law.phi([xv], list(wv), [0.0])) == pytest.approx(phi, rel=1e-14)
+        assert float(law.phi([xv], list(wv), [0.0, 0.0])) == pytest.approx(phi, rel=1e-14)
         lam = _basis(xv, s)                            # default FLS input: the state
-        np.testing.assert_allclose(np.asarray(law.basis([xv], [0.0])).ravel(), lam,
+        np.testing.assert_allclose(np.asarray(law.basis([xv], [0.0, 0.0])).ravel(), lam,
                                    rtol=1e-14)
         om, al = np.array(state[:2]), state[2]
-        nxt, u = law.step(list(state), [xv], list(wv), [0.0])
+        nxt, u = law.step(list(state), [xv], list(wv), [0.0, 0.0])
         u_m = -(K * e - wv[1]) / B
         want_u = u_m - (om @ lam + al * math.tanh(al * phi / s.eta)) / B
         assert float(u) == pytest.approx(want_u, rel=1e-13, abs=1e-15)
@@ -340,9 +340,9 @@ def test_scalar_law_with_one_term_and_fls_inputs() -> None:
     s = _settings()
     # the FLS alone, its input the road p (fls_inputs): no robust gain in the state
     fls = build_robust_law(scalar_law(), s, dt=0.01, use_robust=False,
-                           fls_inputs=lambda x, p: p)
+                           fls_inputs=lambda x, p: p[1])
     assert fls.n_adaptive_states == 2 and fls.initial_state.tolist() == [0.0, 0.0]
-    nxt, u = fls.step([0.2, -0.1], [0.3], [0.1, 0.5], [-0.4])
+    nxt, u = fls.step([0.2, -0.1], [0.3], [0.1, 0.5], [0.7, -0.4])
     lam = _basis(-0.4, s)
     P = 1.0 / (2 * K)                                  # the default Q0 is the identity
     phi = P * (0.3 - 0.1)
@@ -355,7 +355,7 @@ def test_scalar_law_with_one_term_and_fls_inputs() -> None:
     rob = build_robust_law(scalar_law(), s, dt=0.01, use_fls=False)
     assert rob.basis is None and rob.n_rules == 0 and rob.n_adaptive_states == 1
     assert rob.initial_state.tolist() == [0.25]
-    _, u = rob.step([1.0], [0.3], [0.1, 0.5], [0.0])
+    _, u = rob.step([1.0], [0.3], [0.1, 0.5], [0.0, 0.0])
     assert float(u) == pytest.approx(-(K * 0.2 - 0.5) / B - math.tanh(phi / 0.1) / B,
                                      rel=1e-13)
     w_split, a_split = rob.split_state([1.5])
@@ -367,12 +367,21 @@ def test_saturation_of_the_sum_and_a_nominal_without_unsaturated_law() -> None:
     limits = (np.array([-0.1]), np.array([0.1]))
     law = build_robust_law(scalar_law(limits), s, dt=0.01)
     # the nominal alone is inside the limits (u_m = 0.05), the terms push it beyond
-    _, u = law.step([0.5, 0.5, 2.0], [0.1], [0.1, 0.1], [0.0])
+    _, u = law.step([0.5, 0.5, 2.0], [0.1], [0.1, 0.1], [0.0, 0.0])
     assert float(u) == -0.1
+    # the nominal beyond its limit (u_m = 0.3), the terms bring the sum back inside: the
+    # unsaturated nominal enters the sum (0.3 - 0.25 = 0.05), not its saturation (0.1)
+    lam = _basis(0.1, s)
+    for kw, state, corr in (({}, [0.5, 0.5, 0.0], 0.25), ({"use_robust": False}, [0.5, 0.5],
+                                                            0.25)):
+        one = build_robust_law(scalar_law(limits), s, dt=0.01, **kw)
+        _, u = one.step(state, [0.1], [0.1, 0.6], [0.0, 0.0])
+        assert np.array(state[:2]) @ lam / B == pytest.approx(corr, rel=1e-14)
+        assert float(u) == pytest.approx(0.3 - corr, rel=1e-12)
     # a nominal without law_unsaturated: its saturated law is used (and saturated again)
     plain = build_robust_law(scalar_law(limits, unsaturated=False), s, dt=0.01)
     for state, x in (([0.5, 0.5, 2.0], 0.1), ([0.0, 0.0, 0.0], -0.3)):
-        _, u1 = plain.step(state, [x], [0.1, 0.1], [0.0])
+        _, u1 = plain.step(state, [x], [0.1, 0.1], [0.0, 0.0])
         u_m = min(max(-(K * (x - 0.1) - 0.1) / B, -0.1), 0.1)
         phi = (x - 0.1) / (2 * K)
         lam = _basis(x, s)
@@ -381,7 +390,7 @@ def test_saturation_of_the_sum_and_a_nominal_without_unsaturated_law() -> None:
     # both terms off: the nominal law itself, unsaturated law unused
     off = build_robust_law(scalar_law(limits), s, dt=0.01, use_fls=False, use_robust=False)
     assert off.n_adaptive_states == 0 and off.basis is None
-    _, u = off.step(np.zeros(0), [-2.0], [0.0, 0.0], [0.0])
+    _, u = off.step(np.zeros(0), [-2.0], [0.0, 0.0], [0.0, 0.0])
     assert float(u) == 0.1                       # the nominal's own saturation
 
 
@@ -428,7 +437,7 @@ def test_composite_law_refusals() -> None:
         build_robust_law(replace(law, gains=(np.array([K]),) * 2), s, dt=0.01)
     assert _msg(e) == "gains: 2 rows, n_outputs = 1"
     with pytest.raises(DesignError) as e:
-        build_robust_law(replace(law, gains=(np.array([K, 1.0]),)), s, dt=0.01)
+        build_robust_law(replace(law, gains=([4, 1],)), s, dt=0.01)
     assert _msg(e) == "gains[0] = [4. 1.]: has 2 entries, rho_0 = 1"
     with pytest.raises(DesignError) as e:
         build_robust_law(replace(law, gains=(np.array([-K]),)), s, dt=0.01)
@@ -436,7 +445,7 @@ def test_composite_law_refusals() -> None:
     with pytest.raises(ParameterError) as e:
         build_robust_law(law, s, dt=0.01, Q0=[np.array([[-1.0]])])
     assert _msg(e) == "Q0[0]: Q0: eigenvalues [-1.], must all be > 0"
-    x, w, p = ca.SX.sym("x", 1), ca.SX.sym("w", 2), ca.SX.sym("p", 1)
+    x, w, p = ca.SX.sym("x", 1), ca.SX.sym("w", 2), ca.SX.sym("p", 2)
     two = ca.Function("err", [x, w, p], [ca.vertcat(x, x)])
     with pytest.raises(DesignError) as e:
         build_robust_law(replace(law, error_states=two), s, dt=0.01)
@@ -447,7 +456,7 @@ def test_composite_law_refusals() -> None:
     assert _msg(e) == "pseudo_inverse: shape (1, 2), expected (1, 1)"
     with pytest.raises(ParameterError) as e:
         build_robust_law(law, s, dt=0.01, fls_inputs=lambda x, p: ca.vertcat(x, p))
-    assert _msg(e) == ("fls_inputs: gives 2 FLS inputs, settings.input_ranges has 1")
+    assert _msg(e) == ("fls_inputs: gives 3 FLS inputs, settings.input_ranges has 1")
     for limits in ((np.array([0.2]), np.array([0.1])), (np.array([np.nan]), np.array([1.0])),
                    (np.array([-1.0, -1.0]), np.array([1.0, 1.0]))):
         with pytest.raises(DesignError) as e:
