@@ -67,6 +67,11 @@ def test_fault_table_of_a_random_road_without_skipped_controllers() -> None:
         "|---|---|---|---|---|---|",
         "| skyhook | 0.75 | 0.5 | 0.25 | 0.0625 | ok |",
     ]
+    # a record without controllers or description: the heading and the header only
+    assert fault_table("bump", "x@0", {}).split("\n") == [
+        "### bump under `x@0`: ", "",
+        "| controller | peak_heave_acc [m/s²] | peak_pitch_acc [rad/s²] | peak_roll_acc [rad/s²]"
+        " | max_stroke [m] | limits |", "|---|---|---|---|---|---|"]
     # nothing skipped (an empty mapping too): no "Not applicable" line
     record["not_applicable"] = {}
     assert "Not applicable" not in fault_table("iso-C", "supply-drop@0=0.5", record)
