@@ -312,6 +312,7 @@ def test_scalar_composite_law_by_hand() -> None:
     np.testing.assert_array_equal(law.initial_state, [0.0, 0.0, 0.25])
     assert law.dt == dt and law.use_fls and law.use_robust and law.settings is s
     assert law.n_operations == law.step.n_instructions() > 0
+    assert law.basis.name() == "fls_basis"
     assert law.basis.name_in() == ["x", "p"] and law.basis.name_out() == ["lambda"]
     assert law.phi.name() == "rmpc_phi" and law.phi.name_in() == ["x", "w", "p"]
     for xv, wv, state in ((0.3, (0.1, 0.5), (0.2, -0.1, 0.25)),
@@ -458,7 +459,8 @@ def test_composite_law_refusals() -> None:
         build_robust_law(law, s, dt=0.01, fls_inputs=lambda x, p: ca.vertcat(x, p))
     assert _msg(e) == ("fls_inputs: gives 3 FLS inputs, settings.input_ranges has 1")
     for limits in ((np.array([0.2]), np.array([0.1])), (np.array([np.nan]), np.array([1.0])),
-                   (np.array([-1.0, -1.0]), np.array([1.0, 1.0]))):
+                   (np.array([-1.0, -1.0]), np.array([1.0, 1.0])),
+                   (np.array([-1.0]), np.array([1.0, 1.0]))):
         with pytest.raises(DesignError) as e:
             build_robust_law(replace(law, u_limits=limits), s, dt=0.01)
         assert _msg(e).startswith("u_limits = ") and _msg(e).endswith(
@@ -468,3 +470,24 @@ def test_composite_law_refusals() -> None:
     assert ok.P_matrices[0].ravel().tolist() == pytest.approx([2.0 / (2 * K)], rel=1e-14)
     ok = build_robust_law(law, s, dt=0.01, Q0=np.array([[5.0]]))
     assert ok.P_matrices[0].ravel().tolist() == pytest.approx([5.0 / (2 * K)], rel=1e-14)
+
+
+def test_three_channels_each_with_its_own_error_slice_and_q0() -> None:
+    # ẏ_i = b_i u_i, ρ = (1, 1, 1): φ_i = P_i e_i with P_i = q_i / (2 K_i), e_i = x_i - w_2i
+    b, gains, q0 = np.array([2.0, 0.5, 4.0]), np.array([4.0, 1.0, 8.0]), [1.0, 3.0, 0.5]
+    x, w, p = ca.SX.sym("x", 3), ca.SX.sym("w", 6), ca.SX.sym("p", 1)
+    e = ca.vertcat(*[x[i] - w[2 * i] for i in range(3)])
+    u = ca.vertcat(*[-(gains[i] * e[i] - w[2 * i + 1]) / b[i] for i in range(3)])
+    law = ScalarLaw(law=ca.Function("law", [x, w, p], [u]), law_unsaturated=None,
+                    error_states=ca.Function("err", [x, w, p], [e]),
+                    pseudo_inverse=ca.Function("pinv", [x, p], [ca.DM(np.diag(1.0 / b))]),
+                    gains=tuple(np.array([k]) for k in gains), relative_degrees=(1, 1, 1),
+                    n_outputs=3, u_limits=None)
+    rl = build_robust_law(law, _settings(input_ranges=((-1.0, 1.0),) * 3), dt=0.01,
+                          use_fls=False, Q0=[np.array([[q]]) for q in q0])
+    P = [q / (2 * k) for q, k in zip(q0, gains, strict=True)]
+    for i in range(3):
+        assert rl.P_matrices[i].item() == pytest.approx(P[i], rel=1e-14)
+    xv, wv = [0.3, -0.2, 0.5], [0.1, 0.0, 0.4, 0.0, -0.5, 0.0]
+    want = [P[i] * (xv[i] - wv[2 * i]) for i in range(3)]
+    np.testing.assert_allclose(np.asarray(rl.phi(xv, wv, [0.0])).ravel(), want, rtol=1e-14)
