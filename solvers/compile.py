@@ -59,8 +59,9 @@ except ImportError:  # pragma: no cover
     fcntl = None  # type: ignore[assignment]
 
 __all__ = ["CompileInfo", "LibraryBuild", "compile_function", "compile_native",
-           "build_library", "cache_directory", "compiler_identity", "verify_library",
-           "NativeFunction", "open_library", "library_symbol", "library_build_info"]
+           "build_library", "build_objects", "cache_directory", "compiler_identity",
+           "verify_library", "NativeFunction", "open_library", "library_symbol",
+           "library_build_info"]
 
 _CACHE_ENV = "EHAS_CACHE_DIR"
 _COMPILE_TIMEOUT_S = 600.0
@@ -340,14 +341,76 @@ def _entry_lock(target: Path, enabled: bool) -> Iterator[None]:
         os.close(fd)
 
 
+def build_objects(sources: Sequence[str | os.PathLike[str]], *, prefix: str,
+                  flags: Sequence[str] = ("-O2",), compiler: str | None = None,
+                  headers: Sequence[str | os.PathLike[str]] = ()) -> list[LibraryBuild]:
+    """Compile C files one by one (``-c -fPIC``) into object files of the trusted cache.
+
+    The same rules as :func:`build_library` (key, lock, atomic rename, SHA-256 manifest),
+    one entry ``PREFIX_STEM_KEY.o`` per file: objects of sources that never change (a
+    vendored solver) are compiled once, then linked into every library that needs them
+    (give their paths among the ``sources`` of :func:`build_library`, which hashes their
+    bytes into the library's key).
+
+    Parameters
+    ----------
+    sources : sequence of path-like
+        The C files (each compiled in its own folder: headers it includes lie beside it or
+        on an ``-I`` of ``flags`` relative to that folder).
+    prefix : str
+        Stem prefix of the object files.
+    flags : sequence of str
+        Compiler flags; ``-c -fPIC`` are added.
+    compiler : str, optional
+        Default ``$CC`` or ``gcc``.
+    headers : sequence of path-like
+        Headers they include (their bytes enter every key).
+
+    Returns
+    -------
+    list of LibraryBuild
+        The verified object files, in the order of ``sources``.
+
+    Raises
+    ------
+    CodegenError
+        The compiler is missing or fails.
+    ParameterError
+        The cache folder is unsafe (see :func:`cache_directory`).
+    """
+    paths = [Path(s) for s in sources]
+    header_paths = [Path(h) for h in headers]
+    for p in (*paths, *header_paths):
+        if not p.is_file():
+            raise CodegenError(f"C file '{p}' does not exist")
+    command, version = compiler_identity(compiler)
+    folder = cache_directory()
+    built = []
+    for src in paths:
+        key = _build_key([src], header_paths, command, version, flags, ("-c", "-fPIC"))
+        target = folder / f"{prefix}_{src.stem}_{key}.o"
+        with _entry_lock(target, True):
+            if target.exists() or target.is_symlink() or _manifest_path(target).exists():
+                reason = verify_library(target)
+                if reason is None:
+                    doc = _read_manifest(target)
+                    built.append(LibraryBuild(target, str(doc["sha256"]) if doc else "",
+                                              "cached", 0.0))
+                    continue
+                _discard(target, reason)
+            built.append(_compile_entry(target, [src], command, flags, (), object_only=True))
+    return built
+
+
 def _compile_entry(target: Path, paths: Sequence[Path], command: list[str],
-                   flags: Sequence[str], link_flags: Sequence[str]) -> LibraryBuild:
+                   flags: Sequence[str], link_flags: Sequence[str], *,
+                   object_only: bool = False) -> LibraryBuild:
     start = time.perf_counter()
     fd, partial = tempfile.mkstemp(dir=target.parent, prefix=f".{target.stem}.",
-                                   suffix=".so.tmp")
+                                   suffix=f"{target.suffix}.tmp")
     os.close(fd)
     try:
-        cmd = [*command, "-shared", "-fPIC", *flags, "-o", partial,
+        cmd = [*command, "-c" if object_only else "-shared", "-fPIC", *flags, "-o", partial,
                *[str(p.resolve()) for p in paths], *link_flags]
         try:
             proc = subprocess.run(cmd, capture_output=True, text=True, check=False,

@@ -121,7 +121,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 import daqp
 import numpy as np
@@ -139,6 +139,9 @@ __all__ = [
     "MPCSolution",
     "QPData",
     "DAQPData",
+    "BackendStep",
+    "StepBackend",
+    "BACKEND_OUTCOMES",
     "QPMPC",
     "discretize_zoh",
     "discrete_lqr",
@@ -194,7 +197,7 @@ def _as_vector(name: str, value: object, size: int | None = None) -> np.ndarray:
         raise ParameterError(f"{name}: expected a 1-D vector, received shape {arr.shape}")
     if size is not None and arr.size != size:
         raise ParameterError(f"{name}: received length {arr.size}, expected {size}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():  # the method: the per-step check is on the hot path
         raise ParameterError(f"{name}: received {arr}, all entries must be finite")
     return arr
 
@@ -543,6 +546,50 @@ class DAQPData:
     preview: bool
 
 
+BACKEND_OUTCOMES = ("solved", "solver exit flag", "time budget exceeded",
+                    "non-finite solution", "injected failure")
+"""What a step backend's solve came to (:attr:`BackendStep.outcome`), in the order the
+Python route checks them: the QP's move applied, DAQP's exit flag ≤ 0, the solve's CPU
+time over the budget, a failure injected (``fail_status``), a non-finite solution."""
+
+
+class BackendStep(NamedTuple):
+    """One step of the shipped route run by a step backend (:meth:`QPMPC.attach_step`):
+    the whole step, fallback included, as :meth:`QPMPC.solve` does it in Python."""
+
+    u0: np.ndarray
+    """The move applied [N] (nu,)."""
+    u_plan: np.ndarray
+    """The plan u_0..u_{N-1} [N] (N, nu): the QP's, the shifted plan or the saturated LQR
+    move held; its first row is ``u0``."""
+    outcome: str
+    """One of :data:`BACKEND_OUTCOMES`."""
+    exitflag: int
+    """DAQP's exit flag."""
+    iterations: int
+    """DAQP's iterations."""
+
+
+class StepBackend(Protocol):
+    """The shipped DAQP step run elsewhere (the exported C through ``ctypes``,
+    :func:`ehas.design.codegen.compiled_runtime`), from the data of
+    :meth:`QPMPC.daqp_data`.  It holds the warm start, the plan, the previous command and
+    its fallback (the shifted plan, then the saturated LQR) itself; :class:`QPMPC` keeps
+    the counts, the statuses and the diagnostics."""
+
+    name: str
+    """The route's name (``"c"``), :attr:`QPMPC.runtime`."""
+
+    def reset(self) -> None:
+        """Cold start: no warm start, no plan, no previous command."""
+
+    def step(self, x0: np.ndarray, road: np.ndarray, u_prev: np.ndarray | None,
+             injected: bool) -> BackendStep:
+        """One step: state ``x0`` (nx), ``road`` (nq held, or (N+1, nq) with preview),
+        the previous command (None: the last step's move) and whether the solve is made to
+        fail (a fault scenario)."""
+
+
 # ----------------------------------------------------------------------------- functions
 def discretize_zoh(
     A: np.ndarray, B: np.ndarray, E: np.ndarray, dt: float
@@ -785,8 +832,43 @@ class QPMPC:
         self._u_last: np.ndarray | None = None
         self._theta_red_last = np.zeros(self._theta_reduce.shape[1])
         self._last_rate_active = False
+        self._backend: StepBackend | None = None
 
     # ------------------------------------------------------------------ properties
+    @property
+    def runtime(self) -> str:
+        """Where the step runs: ``"python"`` (DAQP's Python package, or OSQP) or the
+        attached backend's name (``"c"``: the exported C, :meth:`attach_step`)."""
+        return "python" if self._backend is None else self._backend.name
+
+    @property
+    def step_backend(self) -> StepBackend | None:
+        """The attached step backend, or None (the Python route)."""
+        return self._backend
+
+    def attach_step(self, backend: StepBackend | None) -> None:
+        """Run the DAQP route's step through ``backend`` (None: back to Python), then
+        :meth:`reset`.
+
+        The backend does the whole step of :meth:`solve` (the vectors, DAQP's warm-started
+        solve, the fallback) from :meth:`daqp_data`; :meth:`solve` still checks the
+        inputs, counts the fallbacks and their reasons and gives the diagnostics, so a
+        caller sees the same :class:`MPCSolution` on both routes.
+
+        Raises
+        ------
+        ParameterError
+            The controller is not on the DAQP route, or uses move blocking
+            (``MPCSettings.input_blocks``), which the exported step does not have.
+        """
+        if backend is not None and (self.settings.solver != "daqp" or self._blocked):
+            raise ParameterError(
+                f"attach_step: received a step backend for solver={self.settings.solver!r}, "
+                f"input_blocks={self.settings.input_blocks!r}; allowed: the 'daqp' route "
+                "without move blocking")
+        self._backend = backend
+        self.reset()
+
     @property
     def lqr_gain(self) -> np.ndarray:
         """Discrete LQR gain K (nu, nx) of the same weights; u = −K x."""
@@ -1265,7 +1347,7 @@ class QPMPC:
                     "q_preview: received None, but MPCSettings.preview=True needs (N+1, nq) road"
                 )
             Q = np.array(q_preview, dtype=float)
-            if Q.shape != (N + 1, nq) or not np.all(np.isfinite(Q)):
+            if Q.shape != (N + 1, nq) or not np.isfinite(Q).all():
                 raise ParameterError(
                     f"q_preview: received shape {Q.shape}, need finite ({N + 1}, {nq})"
                 )
@@ -1371,7 +1453,9 @@ class QPMPC:
         self.fallback_count = 0
         self.fallback_reasons = {}
         self.iterations_max = 0
-        if self.settings.solver == "daqp":
+        if self._backend is not None:
+            self._backend.reset()
+        elif self.settings.solver == "daqp":
             self._daqp_cold()
         else:
             self._prob.warm_start(x=np.zeros(self._n_var), y=np.zeros(self._m))
@@ -1422,7 +1506,10 @@ class QPMPC:
             Never raises on a solver failure: see the fallback in the module docstring.
         """
         t0 = time.perf_counter()
-        x0, Q, _, rate_active, theta_red = self._parse(x0, q0, q_preview, u_prev)
+        x0, Q, up_vec, rate_active, theta_red = self._parse(x0, q0, q_preview, u_prev)
+        if self._backend is not None:
+            return self._solve_backend(t0, x0, Q, None if u_prev is None else up_vec,
+                                       rate_active, theta_red, fail_status)
         if self.settings.solver == "daqp":
             f, lo, up = self._daqp_vectors(theta_red, rate_active)
             self._daqp.update(f=f, bupper=up, blower=lo)
@@ -1485,6 +1572,36 @@ class QPMPC:
         self._u_last = U[0].copy()
         return MPCSolution(u0=U[0].copy(), u_plan=U, status=status, iterations=iterations,
                            solve_time=time.perf_counter() - t0, used_fallback=used_fallback,
+                           diagnose=diagnose)
+
+    def _solve_backend(self, t0: float, x0: np.ndarray, Q: np.ndarray,
+                       u_prev: np.ndarray | None, rate_active: bool, theta_red: np.ndarray,
+                       fail_status: str | None) -> MPCSolution:
+        """:meth:`solve` through the attached backend: the same counts and diagnostics."""
+        res = self._backend.step(x0, Q, u_prev, fail_status is not None)
+        outcome = res.outcome
+        if outcome == "solved":
+            status = "solved"
+        elif outcome == "solver exit flag":
+            status = _DAQP_STATUS.get(res.exitflag, f"daqp exit flag {res.exitflag}")
+        elif outcome == "injected failure" and fail_status is not None:
+            status = str(fail_status)
+        else:
+            status = outcome
+        self._theta_red_last = theta_red
+        self._last_rate_active = rate_active
+        self.iterations_max = max(self.iterations_max, res.iterations)
+        ok = outcome == "solved"
+        if not ok:
+            self.fallback_count += 1
+            self.fallback_reasons[status] = self.fallback_reasons.get(status, 0) + 1
+        U = res.u_plan
+        # a solved plan's states are the condensed map's (as on the Python route, from the
+        # clipped plan, the same to round-off); a fallback plan is simulated
+        diagnose = self._diagnostics(x0, U, Q, U.reshape(-1) if ok else None, theta_red)
+        self._u_last = res.u0.copy()
+        return MPCSolution(u0=res.u0, u_plan=U, status=status, iterations=res.iterations,
+                           solve_time=time.perf_counter() - t0, used_fallback=not ok,
                            diagnose=diagnose)
 
     def _road(self, road: np.ndarray) -> np.ndarray:

@@ -20,7 +20,9 @@ apart, as acados does:
 Constrained MPC has no CasADi law.  :mod:`.daqp` exports the QP-MPC's shipped route
 (DAQP, dense, warm-started; the vendored DAQP sources and the controller's QP data):
 :func:`export_daqp`, :func:`compile_daqp`, :func:`load_daqp`, :func:`verify_daqp` (against
-the controller's Python route on a state sequence).  :mod:`.osqp` exports OSQP's own
+the controller's Python route on a state sequence); :mod:`.daqp_runtime` makes that C step
+the controller's runtime route (:func:`attach_runtime`, ``runtime="auto" | "c" |
+"python"``).  :mod:`.osqp` exports OSQP's own
 embedded code of a given QP (:func:`export_osqp`, :func:`compile_osqp`,
 :func:`verify_osqp`).
 """
@@ -49,6 +51,14 @@ from ehas.design.codegen.daqp import (
     load_daqp,
     verify_daqp,
 )
+from ehas.design.codegen.daqp_runtime import (
+    RUNTIME_ENV,
+    RUNTIMES,
+    CompiledStep,
+    attach_runtime,
+    compiled_runtime,
+    resolve_runtime,
+)
 from ehas.design.codegen.export import (
     ExportResult,
     ExportSettings,
@@ -76,6 +86,12 @@ from ehas.design.codegen.verify import (
 )
 
 __all__ = [
+    "RUNTIMES",
+    "RUNTIME_ENV",
+    "CompiledStep",
+    "attach_runtime",
+    "compiled_runtime",
+    "resolve_runtime",
     "EPS_DOUBLE",
     "EPS_FLOAT",
     "DOUBLE_RTOL",

@@ -53,7 +53,7 @@ from ehas.design.codegen._common import check_identifier, render
 from ehas.design.codegen.build import copy_verified
 from ehas.design.codegen.folders import prepare_export_dir, write_file
 from ehas.errors import CodegenError, ParameterError
-from ehas.solvers.compile import build_library, library_symbol, open_library
+from ehas.solvers.compile import build_library, build_objects, library_symbol, open_library
 from ehas.solvers.qp_mpc import QPMPC, DAQPData
 
 __all__ = ["DAQP_VERSION", "DAQP_FLAGS", "WARNING_FLAGS", "FIRST_MOVE_TOL_N",
@@ -92,7 +92,7 @@ _TIMING = ("time budget exceeded", "time limit reached")
 """Statuses of a time limit (the Python route's, and the C's reason 2)."""
 
 _STATUS = {0: "solved", 1: "solver exit flag", 2: "time budget exceeded",
-           3: "non-finite solution"}
+           3: "non-finite solution", 4: "injected failure"}
 """Fallback reasons of ``PREFIX_step`` (its ``reason`` output)."""
 
 
@@ -305,10 +305,14 @@ def compile_daqp(export: DAQPExport, *, cc: str | None = None,
                  optimisation: str = "-O3") -> Path:
     """Build ``libPREFIX.so`` in the export folder (double precision).
 
-    Through :func:`ehas.solvers.compile.build_library` (the trusted cache: keyed by the
+    Through the trusted cache (:func:`ehas.solvers.compile.build_library`: keyed by the
     sources, headers, compiler and flags; verified by SHA-256), with
     :data:`WARNING_FLAGS`, :data:`DAQP_FLAGS` and ``optimisation`` (``-O3``, as the
-    Python package).
+    Python package).  DAQP's own sources never change with the controller: each is
+    compiled once into a cached object (:func:`ehas.solvers.compile.build_objects`, the
+    same flags) and linked with the controller's two files, so a new QP compiles only
+    ``PREFIX.c`` and ``PREFIX_data.c`` (about 0.5 s instead of about 8 s of CPU; every
+    translation unit is compiled exactly as in one call of the compiler).
 
     Raises
     ------
@@ -316,13 +320,18 @@ def compile_daqp(export: DAQPExport, *, cc: str | None = None,
         The compiler is missing (``"C compiler 'xyz' not found; set CC or install
         gcc"``) or fails (its output is in the message).
     """
-    sources, headers = _sources(export)
-    # the compiler runs in the first source's folder (daqp/): relative include paths keep
-    # the cache key free of the export folder's name, so a re-export hits the cache
-    includes = ("-I.", "-I..")
-    built = build_library(sources, name=f"lib{export.prefix}", headers=headers,
-                          flags=(optimisation, *WARNING_FLAGS, *DAQP_FLAGS, *includes),
-                          compiler=cc, link_flags=("-lm",))
+    _, headers = _sources(export)
+    out, prefix = export.out_dir, export.prefix
+    flags = (optimisation, *WARNING_FLAGS, *DAQP_FLAGS)
+    vendor_headers = sorted((out / "daqp").glob("*.h"))
+    # the compiler runs in each first source's folder: relative include paths keep the
+    # cache keys free of the export folder's name, so a re-export hits the cache
+    objects = [b.path for b in build_objects(sorted((out / "daqp").glob("*.c")), prefix="daqp",
+                                             flags=(*flags, "-I."), compiler=cc,
+                                             headers=vendor_headers)]
+    own = [out / f"{prefix}_data.c", out / f"{prefix}.c"]
+    built = build_library([*own, *objects], name=f"lib{prefix}", headers=headers,
+                          flags=(*flags, "-I.", "-Idaqp"), compiler=cc, link_flags=("-lm",))
     copy_verified(built, export.out_dir, export.library.name)
     return export.library
 
@@ -352,7 +361,13 @@ class DAQPStep:
 
 class CompiledDAQP:
     """The exported step loaded through ``ctypes``; the workspace persists across steps
-    (warm start), as on the ECU.  :meth:`reset` is the cold start."""
+    (warm start), as on the ECU.  :meth:`reset` is the cold start.
+
+    The C holds its state in static variables: one loaded library is one controller.
+    ``dlopen`` of a path already loaded returns the loaded copy, so two controllers need
+    two copies of the library file (:func:`ehas.design.codegen.compiled_runtime` loads a
+    private copy for each).  The step's arguments are buffers allocated once, handed to
+    the C by address (no conversion per call)."""
 
     def __init__(self, export: DAQPExport) -> None:
         self.export = export
@@ -367,19 +382,38 @@ class CompiledDAQP:
                 (export.n, export.m, export.n_theta):
             raise CodegenError(f"library '{export.library}' has other sizes than its export "
                                "(rebuild it with compile_daqp)")
+        vp = ctypes.c_void_p
         self._step = library_symbol(self._lib, f"{p}_step", export.library)
         self._step.restype = ctypes.c_int
+        self._step.argtypes = [vp] * 7
+        self._plan = library_symbol(self._lib, f"{p}_plan", export.library)
+        self._plan.restype = None
+        self._plan.argtypes = [vp]
+        self._inject = library_symbol(self._lib, f"{p}_inject_failure", export.library)
+        self._inject.restype = None
+        self._inject.argtypes = [ctypes.c_int]
+        self._fallbacks = getattr(self._lib, f"{p}_fallback_count")
         flag = int(getattr(self._lib, f"{p}_init")())
         if flag < 0:
             raise CodegenError(f"DAQP setup in '{export.library}' failed with exit flag {flag}")
+        d = export.data
+        self._x = np.zeros(d.nx)
+        self._road = np.zeros(export.n_road)
+        self._road_shapes = ((export.n_road,),) + (((d.horizon + 1, d.nq),) if d.preview
+                                                   else ())
+        self._up = np.zeros(d.nu)
         self._u0 = np.zeros(self.nu)
         self._lam = np.zeros(self.m)
         self._times = np.zeros(3)
         self._ints = np.zeros(3, dtype=np.intc)
+        self._u_plan = np.zeros(self.n)
+        self._args = tuple(a.ctypes.data for a in (self._x, self._road, self._up, self._u0,
+                                                  self._lam, self._times, self._ints))
+        self._plan_address = self._u_plan.ctypes.data
 
     def reset(self) -> None:
         """Cold start: DAQP's workspace set up anew (empty working set), no plan, no
-        previous command, the fallback count zero."""
+        previous command, the fallback count zero (an injected failure stays on)."""
         flag = int(getattr(self._lib, f"{self.export.prefix}_reset")())
         if flag < 0:
             raise CodegenError(f"DAQP setup failed with exit flag {flag}")
@@ -387,30 +421,77 @@ class CompiledDAQP:
     @property
     def fallback_count(self) -> int:
         """Fallbacks since the last reset."""
-        return int(getattr(self._lib, f"{self.export.prefix}_fallback_count")())
+        return int(self._fallbacks())
+
+    def inject_failure(self, on: bool) -> None:
+        """Make every following step's solve fail (``PREFIX_inject_failure``, the fault
+        hook; return value 4, "injected failure"), or stop doing so."""
+        self._inject(1 if on else 0)
+
+    def plan(self) -> np.ndarray:
+        """The plan of the last step, (N, nu) [N] (``PREFIX_plan``; a new array)."""
+        self._plan(self._plan_address)
+        return self._u_plan.reshape(-1, self.nu).copy()
+
+    def run(self, x0: np.ndarray, road: np.ndarray, u_prev: np.ndarray | None) -> int:
+        """One step into the buffers; returns the C's reason (0: the QP's move applied).
+
+        ``x0`` (nx,), ``road`` ((nq,), or (N+1, nq) with preview) and ``u_prev`` ((nu,) or
+        None) are float arrays of exactly these shapes (:meth:`step` converts any input);
+        they are copied into the buffers.  The outputs are :attr:`u0`, :attr:`exitflag`,
+        :attr:`iterations` until the next step.
+
+        Raises
+        ------
+        ParameterError
+            An argument of another shape.
+        """
+        try:
+            if x0.shape != self._x.shape or road.shape not in self._road_shapes or (
+                    u_prev is not None and u_prev.shape != self._up.shape):
+                raise ValueError
+            self._x[:] = x0
+            self._road.reshape(road.shape)[:] = road
+            if u_prev is not None:
+                self._up[:] = u_prev
+        except (AttributeError, ValueError) as exc:
+            e = self.export
+            raise ParameterError(
+                f"x0, road, u_prev: received shapes {np.shape(x0)}, {np.shape(road)}, "
+                f"{None if u_prev is None else np.shape(u_prev)}; expected ({e.data.nx},), "
+                f"one of {self._road_shapes}, ({e.data.nu},) or None") from exc
+        a = self._args
+        return int(self._step(a[0], a[1], None if u_prev is None else a[2], a[3], a[4], a[5],
+                              a[6]))
+
+    @property
+    def u0(self) -> np.ndarray:
+        """First move of the last step [N] (nu,) (the buffer itself: copy to keep it)."""
+        return self._u0
+
+    @property
+    def exitflag(self) -> int:
+        """DAQP's exit flag of the last step."""
+        return int(self._ints[0])
+
+    @property
+    def iterations(self) -> int:
+        """DAQP's iterations of the last step."""
+        return int(self._ints[1])
 
     def step(self, x0: np.ndarray, road: np.ndarray,
              u_prev: np.ndarray | None = None) -> DAQPStep:
         """One MPC step: measured state ``x0`` (nx), ``road`` (nq, or (N+1, nq) with
         preview), optional previous command (None: the last step's first move)."""
-        e = self.export
-        x = np.ascontiguousarray(x0, dtype=float).ravel()
-        q = np.ascontiguousarray(road, dtype=float).ravel()
-        if x.size != e.data.nx or q.size != e.n_road:
-            raise ParameterError(f"x0, road: received sizes {x.size}, {q.size}; expected "
-                                 f"{e.data.nx}, {e.n_road}")
-        dp = ctypes.POINTER(ctypes.c_double)
-        up = None if u_prev is None else np.ascontiguousarray(u_prev, dtype=float).ravel()
-        reason = self._step(x.ctypes.data_as(dp), q.ctypes.data_as(dp),
-                            None if up is None else up.ctypes.data_as(dp),
-                            self._u0.ctypes.data_as(dp), self._lam.ctypes.data_as(dp),
-                            self._times.ctypes.data_as(dp),
-                            self._ints.ctypes.data_as(ctypes.POINTER(ctypes.c_int)))
+        x = np.asarray(x0, dtype=float).reshape(-1)
+        q = np.asarray(road, dtype=float).reshape(-1)
+        up = None if u_prev is None else np.asarray(u_prev, dtype=float).reshape(-1)
+        reason = self.run(x, q, up)
         lam = self._lam
         active = tuple(int(i + 1) if lam[i] > 0 else -int(i + 1) for i in np.flatnonzero(lam))
         return DAQPStep(u0=self._u0.copy(), exitflag=int(self._ints[0]),
                         iterations=int(self._ints[1]),
-                        fallback=None if reason == 0 else _STATUS.get(int(reason), "unknown"),
+                        fallback=None if reason == 0 else _STATUS.get(reason, "unknown"),
                         active_set=active, solve_time=float(self._times[0]),
                         step_time=float(self._times[1]), step_cpu_time=float(self._times[2]))
 
@@ -502,7 +583,9 @@ def verify_daqp(export: DAQPExport, mpc: QPMPC, states: np.ndarray, roads: np.nd
     count, and the signed active set.  The Python active set comes from a twin DAQP
     workspace set up from ``mpc.daqp_data()`` as the controller sets up its own (the
     controller's solve does not return its multipliers); the first move, the fallback and
-    the iterations are the controller's own.
+    the iterations are the controller's own.  The reference is always the Python route: a
+    step backend attached to ``mpc`` (its C runtime route, :func:`attach_runtime`) is
+    detached for the run and attached again afterwards (``mpc`` is reset both times).
 
     A step on which a time limit acted on either side (the Python route's status "time
     budget exceeded" or "time limit reached", the C's reason 2 or DAQP exit flag −7) is
@@ -542,7 +625,27 @@ def verify_daqp(export: DAQPExport, mpc: QPMPC, states: np.ndarray, roads: np.nd
                              f"({X.shape[0]})")
     compiled = load_daqp(export)
     compiled.reset()
-    mpc.reset()
+    attached = mpc.step_backend
+    mpc.attach_step(None)  # the reference is the Python route, whatever mpc runs on
+    try:
+        report = _compare_routes(compiled, mpc, X, Q, previews, tol)
+    finally:
+        mpc.attach_step(attached)
+    if raise_on_fail and not report.passed:
+        raise CodegenError(
+            f"embedded DAQP route '{export.prefix}' disagrees with the Python route over "
+            f"{report.n_steps} steps: first move error {report.max_first_move_error:.3e} N "
+            f"(tol {tol:.1e} N), {report.active_set_mismatches} active-set and "
+            f"{report.fallback_mismatches} fallback mismatches, {report.timing_steps} steps "
+            f"taken out by a time limit (allowed "
+            f"{max(1, int(TIMING_STEPS_ALLOWED * X.shape[0]))})")
+    return report
+
+
+def _compare_routes(compiled: CompiledDAQP, mpc: QPMPC, X: np.ndarray, Q: np.ndarray,
+                    previews: Sequence[np.ndarray] | None, tol: float
+                    ) -> DAQPVerificationReport:
+    """The loop of :func:`verify_daqp` (``mpc`` on its Python route, reset)."""
     data = mpc.daqp_data()
     twin = _twin(data)
     err = 0.0
@@ -582,10 +685,4 @@ def verify_daqp(export: DAQPExport, mpc: QPMPC, states: np.ndarray, roads: np.nd
         iterations_equal=bool(same_iter), iterations_max=(it_c, it_py),
         soft_active_steps=soft_steps, solve_times=tuple(solve_t), step_times=tuple(step_t),
         step_cpu_times=tuple(step_cpu), tol=float(tol), passed=bool(passed))
-    if raise_on_fail and not passed:
-        raise CodegenError(
-            f"embedded DAQP route '{export.prefix}' disagrees with the Python route over "
-            f"{report.n_steps} steps: first move error {err:.3e} N (tol {tol:.1e} N), "
-            f"{set_miss} active-set and {fb_miss} fallback mismatches, {timing} steps "
-            f"taken out by a time limit (allowed {allowed})")
     return report

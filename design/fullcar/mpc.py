@@ -78,6 +78,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ehas.design.codegen.daqp_runtime import attach_runtime
 from ehas.design.fullcar.baselines import RideWeights
 from ehas.design.fullcar.force_loop import FORCE, ROAD, ForceFeedback, force_loop_block
 from ehas.errors import ParameterError
@@ -531,13 +532,19 @@ class QPMPCController(PythonBlock):
         Tick of the force loop and of the simulator [s].
     force_state : {"measured", "model"}
         The first-order model's force state (:class:`QPMPCForceLaw`).
+    runtime : {"auto", "c", "python"}, optional
+        Where the MPC step runs (:func:`ehas.design.codegen.attach_runtime`): ``"c"`` the
+        exported C step through ``ctypes`` (the code of ``ehas codegen --controller
+        qp-mpc``), ``"python"`` DAQP's Python package, ``"auto"`` C when a compiler is
+        found and the build succeeds, else Python with a warning.  None (default):
+        ``$EHAS_QP_RUNTIME``, else ``"auto"``.  :attr:`runtime` is the route in use.
     """
 
     def __init__(self, params: SuspensionParams, plant: Plant, *, preview: bool = False,
                  feedback: ForceFeedback | None = None, settings: MPCSettings | None = None,
                  weights: RideWeights | None = None, actuator_model: str = "first-order",
                  force_lag: ForceLag | None = None, control_dt: float = 1e-3,
-                 force_state: str = "measured") -> None:
+                 force_state: str = "measured", runtime: str | None = None) -> None:
         if actuator_model not in ACTUATOR_MODELS:
             raise ParameterError(f"actuator_model: received {actuator_model!r}, allowed "
                                  f"{ACTUATOR_MODELS}")
@@ -562,6 +569,8 @@ class QPMPCController(PythonBlock):
             weights = PREVIEW_RIDE_WEIGHTS if preview else MPC_RIDE_WEIGHTS
         mpc = build_qp_mpc(params, weights=weights, settings=settings,
                            force_lag=self.force_lag)
+        self.runtime = attach_runtime(mpc, runtime)
+        """The route the MPC step runs on, ``"c"`` or ``"python"``."""
         self.law = QPMPCForceLaw(mpc, plant, control_dt=control_dt, preview=preview,
                                  aware=aware, name="qp_mpc", force_state=force_state)
         self.mpc = mpc
@@ -608,7 +617,8 @@ class QPMPCController(PythonBlock):
     def run_meta(self) -> dict[str, object]:
         """The QP figures of the last run, for a result's meta: ``qp_fallbacks``,
         ``qp_statuses``, ``qp_iterations_max``, ``qp_solve_time_max_s``,
-        ``qp_time_budget_s``, ``qp_actuator_model``, ``qp_force_lag_s``."""
+        ``qp_time_budget_s``, ``qp_solver``, ``qp_runtime`` (``"c"`` or ``"python"``),
+        ``qp_actuator_model``, ``qp_force_lag_s``."""
         times = self.law.evaluation_times()
         return {
             "qp_fallbacks": int(self.law.fallback_count),
@@ -618,6 +628,7 @@ class QPMPCController(PythonBlock):
             "qp_solve_time_max_s": float(times.max()) if times.size else None,
             "qp_time_budget_s": self.mpc.settings.solve_budget,
             "qp_solver": self.mpc.settings.solver,
+            "qp_runtime": self.mpc.runtime,
             "qp_actuator_model": self.actuator_model,
             "qp_force_lag_s": None if self.force_lag is None else self.force_lag.time_constant,
         }

@@ -5,7 +5,9 @@
  *   a previous command); DAQP's vector update and solve; U = clip(input_scale * x, +-u_max).
  *   Fallback (DAQP exit flag <= 0, the time budget exceeded, or a non-finite solution): the
  *   previous plan shifted by one step while one is left, else the saturated LQR
- *   clip(-K x0) on every step; the first move then within +-du_max of u_prev. */
+ *   clip(-K x0) on every step; the first move then within +-du_max of u_prev.
+ * ${prefix}_plan gives the plan of the last step; ${prefix}_inject_failure is the hook of
+ * ehas's fault scenarios (a solve made to fail), which a controller never calls. */
 #include <math.h>
 #include <stddef.h>
 #include <string.h>
@@ -29,13 +31,22 @@ static DAQPProblem qp;
 static c_float f_buf[NV], bu_buf[NC], bl_buf[NC], x_buf[NV], lam_buf[NC];
 static int sense_buf[NC];
 static double theta[NT], plan[NV], u_last[NU];
-static int ready, has_plan, plan_shift, has_last, fallbacks;
+static int ready, has_plan, plan_shift, has_last, fallbacks, injected;
 
 int ${prefix}_n(void) { return NV; }
 int ${prefix}_m(void) { return NC; }
 int ${prefix}_n_theta(void) { return NT; }
 int ${prefix}_nu(void) { return NU; }
 int ${prefix}_fallback_count(void) { return fallbacks; }
+void ${prefix}_inject_failure(int on) { injected = on != 0; }
+
+/* The plan u_0..u_{N-1} of the last step (QPMPC.solve's u_plan), row by row: the QP's
+ * plan, the shifted plan or the saturated LQR move held, its first move the one applied. */
+void ${prefix}_plan(double* U) {
+  int i;
+  for (i = 0; i < NV; ++i) U[i] = plan[i];
+  for (i = 0; i < NU; ++i) U[i] = u_last[i];
+}
 
 /* out = const + map theta, map (rows x NT) row-major */
 static void affine(const double* c, const double* map, int rows, c_float* out) {
@@ -191,6 +202,7 @@ int ${prefix}_step(const double* x0, const double* road, const double* u_prev, d
     solve_time = cpu_now() - cpu_solve;
     reason = res.exitflag > 0 ? 0 : 1;
     if (reason == 0 && solve_time > ${prefix}_time_budget) reason = 2;
+    if (reason == 0 && injected) reason = 4;
     if (reason == 0)
       for (i = 0; i < NV; ++i)
         if (!isfinite(x_buf[i])) reason = 3;
@@ -218,6 +230,7 @@ int ${prefix}_step(const double* x0, const double* road, const double* u_prev, d
         double v = 0.0;
         for (i = 0; i < NX; ++i) v -= ${prefix}_lqr_gain[j * NX + i] * x0[i];
         u0[j] = clip(v, -${prefix}_u_max[j], ${prefix}_u_max[j]);
+        for (k = 0; k < HZ; ++k) plan[k * NU + j] = u0[j];
       }
       has_plan = 0;
       plan_shift = 0;

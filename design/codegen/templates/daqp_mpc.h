@@ -19,6 +19,15 @@ int ${prefix}_reset(void);
 /* Fallbacks since the last init or reset. */
 int ${prefix}_fallback_count(void);
 
+/* The plan of the last step, U [${n}]: u_0..u_{N-1} [N] row by row (u_0 the move applied):
+ * the QP's plan, the shifted plan of a fallback, or the saturated LQR move held. */
+void ${prefix}_plan(double* U);
+
+/* Test hook of ehas's fault scenarios: while on (!= 0), every step's solve runs and its
+ * solution is discarded (return value 4), so the counted fallback acts.  Kept across
+ * ${prefix}_reset; a controller never calls it. */
+void ${prefix}_inject_failure(int on);
+
 /* One MPC step.
  *   x0     [${nx}]      measured state
  *   road   [${n_road}]      road heights [m]: q0, or q_0..q_N row by row with preview
@@ -30,6 +39,7 @@ int ${prefix}_fallback_count(void);
  * Returns 0 when the QP's first move is applied, else why the fallback applied:
  *   1 DAQP exit flag <= 0 (e.g. -4 iteration limit, -7 time limit),
  *   2 the solve's CPU time exceeded the time budget, 3 a non-finite solution,
+ *   4 a failure injected by ${prefix}_inject_failure,
  *  -1 DAQP could not be set up (u0 is then the saturated LQR move). */
 int ${prefix}_step(const double* x0, const double* road, const double* u_prev, double* u0,
                    double* lam, double* times, int* ints);
