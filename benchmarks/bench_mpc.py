@@ -9,7 +9,12 @@ solves that same sequence, side by side in one run, each warm-starting from its 
 previous solution:
 
 - ``shipped``: :class:`~ehas.solvers.qp_mpc.QPMPC` as ``qp-mpc`` builds it (the
-  actuator-aware model, DAQP on the reduced dense QP, iteration cap and time budget);
+  actuator-aware model, DAQP on the reduced dense QP, iteration cap and time budget) on
+  its default runtime route (``shipped.runtime``: ``"c"``, the exported C step through
+  ``ctypes``, when a compiler is found), timed around ``QPMPC.solve``, the call the
+  controller makes in the simulation (input checks, the C step, the counts);
+- ``anchors.python_daqp``: the same QP on the Python route (DAQP's Python package,
+  ``runtime="python"``), the shipped route before the C runtime;
 - ``anchors.osqp_today``: the route of ehas 0.1 (ideal-force model, per-step slacks,
   condensed, OSQP eps 1e-3, no time budget) on the body states of the same sequence;
 - ``anchors.cvxpy``: the cvxpy twin of the shipped QP (:class:`~ehas.solvers.cvx.CvxMPC`,
@@ -23,7 +28,8 @@ previous solution:
   plugins; and OSQP on the shipped model with ehas 0.1's per-step-slack QP;
 - ``exactness``: the first move of every route against a tight Clarabel solve of the
   twin on the window;
-- ``one_khz``: the shipped route at 1 ms with the same 100 ms horizon (N = 100);
+- ``one_khz``: the shipped route at 1 ms with the same 100 ms horizon (N = 100), on the
+  default runtime route (``one_khz.runtime``) and on Python (``one_khz.python``);
 - ``anchors.c_daqp``: the shipped route exported to C (:func:`~ehas.design.codegen.export_daqp`,
   compiled at -O3), verified against the Python route on the whole sequence
   (:func:`~ehas.design.codegen.verify_daqp`), then timed on it: each step measured inside
@@ -56,6 +62,7 @@ import numpy as np
 from bench_mpc_qp import stats, stdout_to_stderr, versions
 
 from ehas.design import codegen as cg
+from ehas.design.codegen import attach_runtime
 from ehas.design.fullcar.baselines import RideWeights
 from ehas.design.fullcar.mpc import QPMPCController, build_qp_mpc
 from ehas.models.plant import Plant
@@ -415,6 +422,8 @@ def measure(args: argparse.Namespace) -> dict:
     ctrl = QPMPCController(params, plant, feedback=_force_feedback(config, plant),
                            control_dt=config.control_dt)
     shipped_mpc = ctrl.mpc
+    python_mpc = build_qp_mpc(params, force_lag=ctrl.force_lag, settings=shipped_mpc.settings)
+    attach_runtime(python_mpc, "python")
     period = shipped_mpc.settings.dt
     out: dict = {"meta": {
         "system": "full car, alleyne-hedrick preset, qp-mpc through EH: 14 body states + 4 "
@@ -441,6 +450,7 @@ def measure(args: argparse.Namespace) -> dict:
         "control_period_s": period, "time_budget_s": shipped_mpc.settings.solve_budget,
         "iteration_cap": shipped_mpc.settings.max_iter,
         "solver": "daqp", "daqp_version": importlib.metadata.version("daqp"),
+        "runtime": shipped_mpc.runtime,
         "n_variables_daqp": shipped_mpc.N * shipped_mpc.nu,
         "n_general_rows_daqp": int(shipped_mpc._A_daqp.shape[0]),
         "n_variables_explicit_slack": shipped_mpc.n_variables,
@@ -452,6 +462,14 @@ def measure(args: argparse.Namespace) -> dict:
     _log("shipped done")
 
     anchors: dict = {}
+    python_mpc.reset()
+    wall, cpu, u_py, res_py = time_route(lambda x, q: python_mpc.solve(x, q), seq)
+    anchors["python_daqp"] = {
+        **_stats(wall, cpu), "runtime": python_mpc.runtime,
+        "fallbacks": int(python_mpc.fallback_count),
+        "iterations_max": int(max(r.iterations for r in res_py)),
+        "max_abs_du0_vs_shipped_N": float(np.max(np.abs(u_py - u_ship)))}
+    _log("python route done")
     c_route = c_daqp_anchor(shipped_mpc, seq)
     c_route["python_median_over_c_step"] = out["shipped"]["median_s"] / c_route[
         "c_step_median_s"]
@@ -506,6 +524,11 @@ def measure(args: argparse.Namespace) -> dict:
         "osqp_today_cpu_p99_over_shipped": anchors["osqp_today"]["cpu_p99_s"]
         / out["shipped"]["cpu_p99_s"],
         "cvxpy_median_over_shipped": anchors["cvxpy"]["median_s"] / base,
+        "python_daqp_median_over_shipped": anchors["python_daqp"]["median_s"] / base,
+        "python_daqp_p99_over_shipped": anchors["python_daqp"]["p99_s"]
+        / out["shipped"]["p99_s"],
+        "python_daqp_cpu_p99_over_shipped": anchors["python_daqp"]["cpu_p99_s"]
+        / out["shipped"]["cpu_p99_s"],
     }
     if "median_s" in anchors["do_mpc"]:
         out["ratios"]["do_mpc_median_over_shipped"] = anchors["do_mpc"]["median_s"] / base
@@ -573,12 +596,26 @@ def measure(args: argparse.Namespace) -> dict:
     out["exactness"] = exact
 
     # 1 kHz: the same 100 ms horizon at 1 ms
-    fast = build_qp_mpc(params, force_lag=ctrl.force_lag, settings=MPCSettings(
-        dt=0.001, horizon=100, max_iter=200, time_budget=10.0))
-    wall, cpu, _, res_f = time_route(lambda x, q: fast.solve(x, q), seq[: args.one_khz_steps])
+    one_khz = MPCSettings(dt=0.001, horizon=100, max_iter=200, time_budget=10.0)
+    fast = build_qp_mpc(params, force_lag=ctrl.force_lag, settings=one_khz)
+    t_build = time.perf_counter()
+    attach_runtime(fast, "auto")
+    t_build = time.perf_counter() - t_build
+    wall, cpu, u_fast, res_f = time_route(lambda x, q: fast.solve(x, q),
+                                          seq[: args.one_khz_steps])
+    fast_py = build_qp_mpc(params, force_lag=ctrl.force_lag, settings=one_khz)
+    wall_p, cpu_p, u_fast_p, res_p = time_route(lambda x, q: fast_py.solve(x, q),
+                                                seq[: args.one_khz_steps])
     out["one_khz"] = {**_stats(wall, cpu), "horizon": 100, "dt_s": 0.001,
+                      "runtime": fast.runtime, "runtime_build_s": t_build,
                       "p99_over_period": float(np.percentile(wall, 99)) / 0.001,
+                      "cpu_p99_over_period": float(np.percentile(cpu, 99)) / 0.001,
                       "iterations_max": int(max(r.iterations for r in res_f)),
+                      "fallbacks": int(fast.fallback_count),
+                      "python": {**_stats(wall_p, cpu_p),
+                                 "iterations_max": int(max(r.iterations for r in res_p)),
+                                 "max_abs_du0_vs_runtime_N":
+                                     float(np.max(np.abs(u_fast_p - u_fast)))},
                       "note": "sequence of 5 ms states, each solved as a 1 ms step"}
 
     # FLOPs

@@ -544,6 +544,9 @@ class DAQPData:
     nq: int
     horizon: int
     preview: bool
+    input_blocks: tuple[int, ...] | None = None
+    """Move blocking (:attr:`MPCSettings.input_blocks`): the variables are the scaled inputs
+    of the blocks, step k holding its block's; None: one input per step."""
 
 
 BACKEND_OUTCOMES = ("solved", "solver exit flag", "time budget exceeded",
@@ -858,14 +861,12 @@ class QPMPC:
         Raises
         ------
         ParameterError
-            The controller is not on the DAQP route, or uses move blocking
-            (``MPCSettings.input_blocks``), which the exported step does not have.
+            The controller is not on the DAQP route.
         """
-        if backend is not None and (self.settings.solver != "daqp" or self._blocked):
+        if backend is not None and self.settings.solver != "daqp":
             raise ParameterError(
-                f"attach_step: received a step backend for solver={self.settings.solver!r}, "
-                f"input_blocks={self.settings.input_blocks!r}; allowed: the 'daqp' route "
-                "without move blocking")
+                f"attach_step: received a step backend for solver={self.settings.solver!r}; "
+                "allowed: the 'daqp' route")
         self._backend = backend
         self.reset()
 
@@ -1433,7 +1434,7 @@ class QPMPC:
             u_max=self.u_max.copy(), du_max=None if self.du_max is None else
             self.du_max.copy(), time_budget=float(self.settings.solve_budget),
             nx=self.nx, nu=self.nu, nq=self.nq, horizon=self.N,
-            preview=bool(self.settings.preview))
+            preview=bool(self.settings.preview), input_blocks=self.settings.input_blocks)
 
     def theta(self, x0: np.ndarray, q0: np.ndarray, q_preview: np.ndarray | None = None,
               u_prev: np.ndarray | None = None) -> tuple[np.ndarray, bool]:

@@ -176,9 +176,13 @@ def _check_data(data: DAQPData) -> int:
             raise ParameterError(f"DAQPData.{name}: shape {np.shape(arr)}, expected {shape}")
         if not np.all(np.isfinite(arr)):
             raise ParameterError(f"DAQPData.{name}: holds NaN or inf; must be finite")
-    if n != data.horizon * data.nu:
-        raise ParameterError(f"DAQPData.H: {n} variables, expected horizon·nu = "
-                             f"{data.horizon * data.nu}")
+    blocks = data.input_blocks or (1,) * data.horizon
+    if sum(blocks) != data.horizon or min(blocks) < 1:
+        raise ParameterError(f"DAQPData.input_blocks: {data.input_blocks!r}, expected None or "
+                             f"lengths >= 1 summing to the horizon {data.horizon}")
+    if n != len(blocks) * data.nu:
+        raise ParameterError(f"DAQPData.H: {n} variables, expected blocks·nu = "
+                             f"{len(blocks) * data.nu}")
     road = data.nq * (data.horizon + 1) if data.preview else data.nq
     if n_theta != data.nx + road + data.nu:
         raise ParameterError(f"DAQPData.f_theta: {n_theta} columns, expected nx + road + nu "
@@ -202,7 +206,8 @@ def _data_source(prefix: str, data: DAQPData) -> str:
             ("double", "upper_theta", data.upper_theta), ("int", "sense", data.sense),
             ("double", "rho_l", data.soft["rho_l"]), ("double", "rho_u", data.soft["rho_u"]),
             ("double", "w_l", data.soft["w_l"]), ("double", "w_u", data.soft["w_u"]),
-            ("double", "input_scale", data.input_scale), ("double", "lqr_gain", data.lqr_gain),
+            ("double", "input_scale", data.input_scale), ("int", "block_of", _block_of(data)),
+            ("double", "lqr_gain", data.lqr_gain),
             ("double", "u_max", data.u_max), ("double", "du_max", du)):
         parts.append(_c_array(ctype, f"{prefix}_{name}", arr))
     settings = ", ".join(f"{_c_double(float(s[k]))} /* {k} */" for k in _SETTING_FIELDS)
@@ -219,8 +224,16 @@ _SETTING_FIELDS: tuple[str, ...] = (
 """DAQP settings copied into the C workspace, in the order of ``PREFIX_settings``."""
 
 
+def _block_of(data: DAQPData) -> np.ndarray:
+    """The input block of each step k = 0..N-1 (k itself without move blocking)."""
+    blocks = data.input_blocks or (1,) * data.horizon
+    return np.repeat(np.arange(len(blocks)), blocks).astype(np.int32)
+
+
 def _sizes(data: DAQPData, n_theta: int) -> dict[str, int]:
     return {"n": int(data.H.shape[0]), "m": int(data.sense.size),
+            "n_blocks": len(data.input_blocks or (1,) * data.horizon),
+            "n_plan": data.horizon * data.nu,
             "ms": int(data.H.shape[0]), "n_theta": n_theta, "nx": data.nx, "nu": data.nu,
             "nq": data.nq, "horizon": data.horizon,
             "n_road": data.nq * (data.horizon + 1) if data.preview else data.nq,
@@ -406,7 +419,7 @@ class CompiledDAQP:
         self._lam = np.zeros(self.m)
         self._times = np.zeros(3)
         self._ints = np.zeros(3, dtype=np.intc)
-        self._u_plan = np.zeros(self.n)
+        self._u_plan = np.zeros(d.horizon * d.nu)
         self._args = tuple(a.ctypes.data for a in (self._x, self._road, self._up, self._u0,
                                                   self._lam, self._times, self._ints))
         self._plan_address = self._u_plan.ctypes.data

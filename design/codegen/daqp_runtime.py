@@ -17,8 +17,7 @@ runs the shipped DAQP route's step:
 - ``"auto"`` (the default): ``"c"`` when a C compiler is found and the build succeeds,
   else ``"python"`` with a warning (:class:`RuntimeWarning`, once per process under
   Python's default warning filter) that says why.  The OSQP route (``solver="osqp"``) has
-  no C step and stays in Python without a warning; move blocking
-  (``MPCSettings.input_blocks``) is not in the exported step: Python, with a warning.
+  no C step and stays in Python without a warning.
 
 ``runtime=None`` reads the environment variable ``EHAS_QP_RUNTIME`` (one of
 :data:`RUNTIMES`), else ``"auto"``: ``EHAS_QP_RUNTIME=python ehas compare`` forces the
@@ -143,8 +142,7 @@ def attach_runtime(mpc: QPMPC, runtime: str | None = "auto", *,
     Raises
     ------
     ParameterError
-        A bad ``runtime``; ``"c"`` for a QP the exported step does not cover (the OSQP
-        route, move blocking).
+        A bad ``runtime``; ``"c"`` for the OSQP route (no C step).
     CodegenError
         ``"c"`` and no compiler, or the build fails.
     """
@@ -154,17 +152,11 @@ def attach_runtime(mpc: QPMPC, runtime: str | None = "auto", *,
     if choice == "python":
         mpc.attach_step(None)
         return "python"
-    settings = mpc.settings
-    if settings.solver != "daqp" or settings.input_blocks is not None:
+    if mpc.settings.solver != "daqp":
         if choice == "c":
             raise ParameterError(
-                f"runtime: received 'c' for solver={settings.solver!r}, input_blocks="
-                f"{settings.input_blocks!r}; the C step is the 'daqp' route without move "
-                "blocking (use runtime='python' or 'auto')")
-        if settings.solver == "daqp":
-            warnings.warn("ehas QP-MPC: move blocking (MPCSettings.input_blocks) is not in "
-                          "the exported C step; the step runs in Python (DAQP package)",
-                          RuntimeWarning, stacklevel=3)
+                f"runtime: received 'c' for solver={mpc.settings.solver!r}; the C step is "
+                "the 'daqp' route's (use runtime='python' or 'auto')")
         mpc.attach_step(None)
         return "python"
     try:

@@ -60,7 +60,11 @@ def pairs() -> dict[str, tuple[QPMPC, QPMPC]]:
     for key, make in (("shipped", lambda: build_qp_mpc(
             StudyConfig().params, force_lag=LAG,
             settings=MPCSettings(max_iter=200, time_budget=BUDGET))),
-                      ("rate-preview", _rate_preview_mpc)):
+                      ("rate-preview", _rate_preview_mpc),
+                      ("blocked", lambda: build_qp_mpc(
+                          StudyConfig().params, force_lag=LAG, settings=MPCSettings(
+                              input_blocks=(1, 1, 2, 4, 12), constraint_stride=2,
+                              max_iter=200, time_budget=BUDGET)))):
         py, c = make(), make()
         if shutil.which("gcc") is not None:
             assert cg.attach_runtime(c, "c") == "c"
@@ -140,6 +144,19 @@ def test_c_route_takes_the_same_fallbacks_preview_and_rate_limit(pairs, stored):
     b = c.solve(X[60] * SCALE, Q[60] * SCALE, q_preview=np.tile(Q[60] * SCALE, (21, 1)))
     assert np.max(np.abs(a.u0 - b.u0)) <= TOL_N and (py.fallback_count, c.fallback_count) \
         == (int(a.used_fallback),) * 2
+
+
+@needs_gcc
+def test_c_route_follows_move_blocking(pairs, stored):
+    """Move blocking (5 blocks over N = 20, soft limits every 2nd step): step k of the C's
+    plan holds its block's input, as the Python route's U = M V (to 1e-6 N)."""
+    py, c = pairs["blocked"]
+    X, Q = stored
+    worst = _run_both(py, c, X * SCALE, Q * SCALE)
+    assert worst["u0"] <= TOL_N and worst["u_plan"] <= TOL_N and worst["x_plan"] <= 1e-6
+    c.reset()
+    plan = c.solve(X[60] * SCALE, Q[60] * SCALE).u_plan
+    np.testing.assert_array_equal(plan[8:], np.repeat(plan[8:9], 12, axis=0))
 
 
 @needs_gcc

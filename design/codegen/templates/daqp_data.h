@@ -3,7 +3,7 @@
 #ifndef ${PREFIX}_DATA_H
 #define ${PREFIX}_DATA_H
 
-#define ${PREFIX}_N $n             /* QP variables: the scaled inputs u_k / u_max, k = 0..N-1 */
+#define ${PREFIX}_N $n             /* QP variables: the scaled inputs of the NBLOCKS blocks */
 #define ${PREFIX}_M $m             /* DAQP constraints: N simple bounds, then general rows */
 #define ${PREFIX}_MS $ms            /* simple bounds */
 #define ${PREFIX}_NTHETA $n_theta        /* parameter theta = (x0, road, u_prev) */
@@ -11,6 +11,8 @@
 #define ${PREFIX}_NU $nu             /* inputs (force demands) */
 #define ${PREFIX}_NQ $nq             /* road heights */
 #define ${PREFIX}_HORIZON $horizon       /* prediction horizon N [steps] */
+#define ${PREFIX}_NBLOCKS $n_blocks       /* input blocks (HORIZON without move blocking) */
+#define ${PREFIX}_NPLAN $n_plan          /* plan u_0..u_{N-1}: HORIZON * NU */
 #define ${PREFIX}_NROAD $n_road          /* road input: NQ, or (N+1)*NQ with preview */
 #define ${PREFIX}_RATE_ROWS $rate_rows      /* rate-limit rows (first general rows) */
 #define ${PREFIX}_HAS_DU_MAX $has_du_max     /* 1: a rate limit du_max exists */
@@ -30,6 +32,7 @@ extern const double ${prefix}_rho_u[];
 extern const double ${prefix}_w_l[];
 extern const double ${prefix}_w_u[];
 extern const double ${prefix}_input_scale[]; /* N: u = input_scale * x [N] */
+extern const int ${prefix}_block_of[];       /* HORIZON: the input block of step k */
 extern const double ${prefix}_lqr_gain[];    /* NU x NX: fallback u = clip(-K x0) */
 extern const double ${prefix}_u_max[];       /* NU [N] */
 extern const double ${prefix}_du_max[];      /* NU [N per step] (zeros without a limit) */

@@ -19,7 +19,7 @@ int ${prefix}_reset(void);
 /* Fallbacks since the last init or reset. */
 int ${prefix}_fallback_count(void);
 
-/* The plan of the last step, U [${n}]: u_0..u_{N-1} [N] row by row (u_0 the move applied):
+/* The plan of the last step, U [${n_plan}]: u_0..u_{N-1} [N] row by row (u_0 the move applied):
  * the QP's plan, the shifted plan of a fallback, or the saturated LQR move held. */
 void ${prefix}_plan(double* U);
 
