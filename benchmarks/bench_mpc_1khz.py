@@ -13,11 +13,13 @@ bump test (3 s) and the ISO-C road (``--iso-duration``, 72 km/h, seed 0), each r
 
 Per variant: the MPC solve's CPU time (``thread_time`` around ``QPMPC.solve``, the whole
 step: vectors, DAQP, plan; median, p99, max), its wall time, iterations, fallbacks, the QP
-size, and the closed-loop metrics (bump peaks, ISO-C RMS, limits) beside passive.  The time
+size, and the closed-loop metrics (bump peaks, ISO-C RMS, limits) beside passive.  The
+step runs on ``--runtime`` (default ``auto``: the exported C step when a compiler is
+found; ``python``: DAQP's Python package); ``runtime`` in each variant says which.  The time
 budget is set out of the way (``--budget``, default 10 s) so that every solve is timed, not
 cut off.  The machine is shared: the load average is recorded.
 
-Usage: ``python benchmarks/bench_mpc_1khz.py [--iso-duration 5] [--full]``
+Usage: ``python benchmarks/bench_mpc_1khz.py [--iso-duration 5] [--full] [--runtime auto]``
 """
 
 from __future__ import annotations
@@ -43,11 +45,12 @@ longer holds (80 QP variables, as at 5 ms)."""
 
 
 def timed_controller(config: StudyConfig, settings: MPCSettings,
-                     force_state: str = "measured") -> tuple[QPMPCController, list[float]]:
+                     force_state: str = "measured", runtime: str = "auto"
+                     ) -> tuple[QPMPCController, list[float]]:
     """``qp-mpc`` through EH with ``settings``; its MPC's solves record their CPU time."""
     plant = Plant(config.params, "eh")
     ctrl = QPMPCController(config.params, plant, feedback=_force_feedback(config, plant),
-                           settings=settings, force_state=force_state)
+                           settings=settings, force_state=force_state, runtime=runtime)
     cpu: list[float] = []
     solve = ctrl.mpc.solve
 
@@ -74,6 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stride", type=int, default=5)
     ap.add_argument("--budget", type=float, default=10.0)
     ap.add_argument("--full", action="store_true")
+    ap.add_argument("--runtime", choices=("auto", "c", "python"), default="auto")
     ap.add_argument("--variants", type=str, default=None,
                     help="comma-separated subset of the variants (default: all)")
     args = ap.parse_args(argv)
@@ -102,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         cpu_all: list[float] = []
         wall_all: list[float] = []
         for scen, dur in runs.items():
-            ctrl, cpu = timed_controller(config, settings, force_state)
+            ctrl, cpu = timed_controller(config, settings, force_state, args.runtime)
             run = run_one("qp-mpc", scen, config, duration=dur, outer=ctrl)
             res[scen] = {**run.metrics, "fallbacks": ctrl.fallback_count,
                          "iterations_max": ctrl.mpc.iterations_max}
@@ -111,6 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         mpc = ctrl.mpc
         res["solve_cpu"] = _stats(cpu_all)
         res["solve_wall"] = _stats(wall_all)
+        res["runtime"] = ctrl.runtime
         res["period_s"] = settings.dt
         res["cpu_p99_over_period"] = res["solve_cpu"]["p99_s"] / settings.dt
         res["qp"] = {"variables": int(mpc._H_daqp.shape[0]),

@@ -64,6 +64,13 @@ Both change the optimisation (fewer degrees of freedom, fewer rows): the unconst
 first move is then no longer the discrete LQR's.  :meth:`QPMPC.daqp_data` returns the QP
 DAQP solves (without blocking), :meth:`QPMPC.first_move_map` its unconstrained first move.
 
+Runtime route: :meth:`QPMPC.attach_step` hands the DAQP route's step to a backend
+(:class:`StepBackend`; the exported C through ``ctypes``,
+:func:`ehas.design.codegen.attach_runtime`, the default of the full-car controllers when a
+compiler is found).  :meth:`QPMPC.solve` then checks the inputs, calls the backend (which
+does the vectors, the warm-started solve and the fallback), counts the fallbacks and gives
+the same :class:`MPCSolution`; :attr:`QPMPC.runtime` says which route runs.
+
 DAQP is a dual active-set method: the inputs are scaled by
 :math:`u_{\max}` (so that the bounds are ±1), the working set of the previous step is the
 warm start, and a step ends on an exact active set (first move within 1e-5 N of a

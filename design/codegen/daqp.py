@@ -146,7 +146,14 @@ def _c_array(ctype: str, name: str, values: np.ndarray) -> str:
     if ctype == "int":
         items = [str(int(v)) for v in flat]
     else:
-        items = [_c_double(float(v)) for v in flat]
+        values = flat.astype(float)
+        if not np.isfinite(values).all():
+            bad = values[~np.isfinite(values)][0]
+            raise ParameterError(f"a QP array ({name}) holds {bad!r}; only finite numbers can "
+                                 "be exported")
+        # repr of a finite Python float is its shortest round-trip text and always holds a
+        # "." or an "e", so it is a C double literal as it is (_c_double, vectorised)
+        items = list(map(repr, values.tolist()))
     lines = [", ".join(items[i:i + 6]) for i in range(0, len(items), 6)]
     return f"const {ctype} {name}[{flat.size}] = {{\n  " + ",\n  ".join(lines) + "\n};\n"
 
@@ -446,13 +453,17 @@ class CompiledDAQP:
         self._plan(self._plan_address)
         return self._u_plan.reshape(-1, self.nu).copy()
 
-    def run(self, x0: np.ndarray, road: np.ndarray, u_prev: np.ndarray | None) -> int:
+    def run(self, x0: np.ndarray, road: np.ndarray, u_prev: np.ndarray | None, *,
+            timed: bool = True) -> int:
         """One step into the buffers; returns the C's reason (0: the QP's move applied).
 
         ``x0`` (nx,), ``road`` ((nq,), or (N+1, nq) with preview) and ``u_prev`` ((nu,) or
         None) are float arrays of exactly these shapes (:meth:`step` converts any input);
         they are copied into the buffers.  The outputs are :attr:`u0`, :attr:`exitflag`,
-        :attr:`iterations` until the next step.
+        :attr:`iterations` until the next step.  ``timed=False`` leaves the multipliers
+        and the whole step's clocks out (``lam``, ``times`` NULL: two reads of the thread
+        CPU clock less, measured 3.9 µs each on the development VM); the solve's own CPU
+        time, on which the budget is checked, is always read.
 
         Raises
         ------
@@ -474,8 +485,8 @@ class CompiledDAQP:
                 f"{None if u_prev is None else np.shape(u_prev)}; expected ({e.data.nx},), "
                 f"one of {self._road_shapes}, ({e.data.nu},) or None") from exc
         a = self._args
-        return int(self._step(a[0], a[1], None if u_prev is None else a[2], a[3], a[4], a[5],
-                              a[6]))
+        return int(self._step(a[0], a[1], None if u_prev is None else a[2], a[3],
+                              a[4] if timed else None, a[5] if timed else None, a[6]))
 
     @property
     def u0(self) -> np.ndarray:

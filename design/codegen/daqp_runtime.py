@@ -83,7 +83,7 @@ class CompiledStep:
         if injected != self._injected:
             c.inject_failure(injected)
             self._injected = injected
-        reason = c.run(x0, road, u_prev)
+        reason = c.run(x0, road, u_prev, timed=False)
         return BackendStep(u0=c.u0.copy(), u_plan=c.plan(),
                            outcome=_OUTCOMES.get(reason, "solver exit flag"),
                            exitflag=c.exitflag, iterations=c.iterations)

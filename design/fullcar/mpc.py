@@ -54,7 +54,9 @@ It is the composition (:func:`~ehas.solvers.block.connect`) of the MPC block
 plant, the force-loop block (a :class:`~ehas.solvers.block.CasadiBlock`, inputs ``force``,
 ``plant_state``, ``road``, output ``command``).  It has no CasADi law (the QP solver is
 called from Python); its DAQP route is exported to C by
-:func:`ehas.design.codegen.export_daqp` (docs/design/qp-mpc.md, docs/howto/export-c.md).
+:func:`ehas.design.codegen.export_daqp` (docs/design/qp-mpc.md, docs/howto/export-c.md),
+and that exported C step is its runtime route when a compiler is found (``runtime``,
+:func:`ehas.design.codegen.attach_runtime`): the simulation runs the code a user flashes.
 
 Preview (``qp-mpc-preview``): the front wheels measure the road, so the rear wheels' input
 over the horizon is known (the front track delayed by wheelbase/speed); the front wheels'

@@ -174,8 +174,10 @@ int ${prefix}_step(const double* x0, const double* road, const double* u_prev, d
   DAQPtimer whole;
   DAQPResult res;
   int i, j, k, reason, rate_active, use_last;
-  double solve_time = 0.0, cpu_start = cpu_now(), cpu_solve;
-  tic(&whole);
+  /* the whole step's clocks only when asked for (a thread CPU clock can be a system
+   * call of microseconds); the solve's CPU clock always (the budget is checked on it) */
+  double solve_time = 0.0, cpu_start = times != NULL ? cpu_now() : 0.0, cpu_solve;
+  if (times != NULL) tic(&whole);
   if (!ready) setup();
   use_last = u_prev == NULL && has_last;
   rate_active = ${PREFIX}_HAS_DU_MAX && (u_prev != NULL || has_last);
@@ -245,7 +247,7 @@ int ${prefix}_step(const double* x0, const double* road, const double* u_prev, d
   }
   for (j = 0; j < NU; ++j) u_last[j] = u0[j];
   has_last = 1;
-  toc(&whole);
+  if (times != NULL) toc(&whole);
   if (lam != NULL)
     for (i = 0; i < NC; ++i) lam[i] = ready ? lam_buf[i] : 0.0;
   if (times != NULL) {

@@ -35,6 +35,7 @@ void ${prefix}_inject_failure(int on);
  *   u0     [${nu}]      out: the command to apply [N]
  *   lam    [${m}] or NULL  out: DAQP's multipliers (nonzero: active; > 0 upper bound)
  *   times  [3] or NULL  out: the solve's CPU time, the whole step's wall and CPU time [s]
+ *                       (NULL: the whole step's clocks are not read)
  *   ints   [3] or NULL  out: DAQP exit flag, iterations, working-set size
  * Returns 0 when the QP's first move is applied, else why the fallback applied:
  *   1 DAQP exit flag <= 0 (e.g. -4 iteration limit, -7 time limit),
