@@ -124,6 +124,7 @@ __all__ = [
     "DEFAULT_OUTPUTS",
     "FullCarDesign",
     "FullCarRMPC",
+    "RMPCControllerProperties",
     "ModeReport",
     "fullcar_system",
     "rmpc_fullcar",
@@ -606,7 +607,31 @@ def default_fuzzy_settings() -> FuzzySettings:
                          alpha_bound=10.0, eta=0.02, alpha_sigma=0.1)
 
 
-class RMPCController:
+class RMPCControllerProperties:
+    """What every full-car RMPC controller reads from its design: ``self.rmpc`` (a
+    :class:`FullCarRMPC`) and ``self.force_law()``."""
+
+    rmpc: FullCarRMPC
+    force_law: Callable[[], ca.Function]
+
+    @property
+    def force_limit(self) -> float:
+        """Saturation |U_i| <= force_limit [N] of the commanded forces (of the integrated
+        forces in a force-rate design)."""
+        return float(self.rmpc.force_limit)  # type: ignore[arg-type]
+
+    @property
+    def modes(self) -> ModeReport | None:
+        """Closed-loop modes of the nominal law with the ideal-force car."""
+        return self.rmpc.modes
+
+    @property
+    def n_operations(self) -> int:
+        """Instruction count of :meth:`force_law`."""
+        return int(self.force_law().n_instructions())
+
+
+class RMPCController(RMPCControllerProperties):
     """The full-car RMPC as a :class:`~ehas.design.fullcar.force_loop.ForceController`.
 
     Parameters
@@ -654,21 +679,6 @@ class RMPCController:
                 fls_inputs=body_velocity_inputs if fls_inputs is None else fls_inputs,
                 dt=self.sample_time, Q0=lyapunov_weights(self.rmpc))
         self._cache: ca.Function | None = None
-
-    @property
-    def force_limit(self) -> float:
-        """Saturation |U_i| <= force_limit [N] of the commanded forces."""
-        return float(self.rmpc.force_limit)  # type: ignore[arg-type]
-
-    @property
-    def modes(self) -> ModeReport | None:
-        """Closed-loop modes of the nominal law with the ideal-force car."""
-        return self.rmpc.modes
-
-    @property
-    def n_operations(self) -> int:
-        """Instruction count of :meth:`force_law`."""
-        return int(self.force_law().n_instructions())
 
     def initial_law_state(self) -> np.ndarray:
         """Zero weights and α̂(0) for ``rmpc``; empty for ``rmpc-nominal``."""

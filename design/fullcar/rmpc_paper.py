@@ -68,6 +68,7 @@ from ehas.design.fullcar.rmpc import (
     FullCarRMPC,
     ModeReport,
     RMPCController,
+    RMPCControllerProperties,
     _damping,
     body_velocity_inputs,
     closed_loop_modes,
@@ -295,7 +296,7 @@ class _NominalLaw:
         return force_block(self)
 
 
-class PaperRMPCController:
+class PaperRMPCController(RMPCControllerProperties):
     """The force-rate RMPC as a :class:`~ehas.design.fullcar.force_loop.ForceController`.
 
     Parameters
@@ -352,21 +353,6 @@ class PaperRMPCController:
                     self.rmpc, law=view, relative_degrees=view.relative_degrees)))
         self._cache: ca.Function | None = None
         self._nominal_cache: ca.Function | None = None
-
-    @property
-    def force_limit(self) -> float:
-        """Saturation |U_i| <= force_limit [N] of the integrated forces."""
-        return float(self.rmpc.force_limit)  # type: ignore[arg-type]
-
-    @property
-    def modes(self) -> ModeReport | None:
-        """Closed-loop modes of the nominal law with the ideal-force car."""
-        return self.rmpc.modes
-
-    @property
-    def n_operations(self) -> int:
-        """Instruction count of :meth:`force_law`."""
-        return int(self.force_law().n_instructions())
 
     def initial_law_state(self) -> np.ndarray:
         """Zero forces, then zero weights and α̂(0) for ``rmpc``."""
