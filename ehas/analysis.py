@@ -44,6 +44,7 @@ import scipy.linalg as sla
 
 from ehas.errors import ParameterError
 from ehas.metrics import iso2631_weighting
+from ehas.report import save_figure
 from ehas.solvers.block import Block
 from ehas.solvers.integrate import controller_law
 
@@ -398,10 +399,7 @@ def bode_plot(systems: dict[str, LinearSystem], path: str | Path, *,
         labels.append("ISO-weighted (dotted)")
     fig.legend(handles, labels, loc="outside right center", fontsize=8, frameon=False)
     fig.set_layout_engine("constrained")
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, Path(path), option="path")
 
 
 def _control() -> Any:

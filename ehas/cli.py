@@ -324,10 +324,7 @@ def _plot_strokes_forces(outcome: Any, stem: str, out: Path) -> None:
         ax.grid(alpha=0.3)
         fig.legend(fontsize=7, loc="outside right center", frameon=False)
         fig.set_layout_engine("constrained")
-        try:
-            save_figure(fig, out / f"{stem}_{key}.png", option="--plot")
-        finally:
-            plt.close(fig)
+        save_figure(fig, out / f"{stem}_{key}.png", option="--plot")
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:

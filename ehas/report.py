@@ -100,10 +100,14 @@ def write_json(doc: Mapping[str, Any], path: str | Path, *, option: str = "--out
     return write_text(path, json.dumps(doc, indent=2, allow_nan=False) + "\n", option=option)
 
 
-def save_figure(fig: Any, path: Path, *, option: str = "--out") -> Path:
-    """Save a matplotlib figure as PNG through a temporary file and an atomic rename."""
-    return atomic_write(path, lambda handle: fig.savefig(handle, format="png", dpi=110),
-                        option=option)
+def save_figure(fig: Any, path: Path, *, option: str = "--out", dpi: int = 110) -> Path:
+    """Save a matplotlib figure as PNG through a temporary file and an atomic rename, then
+    close it (also when the write fails), so that a long study does not pile up figures."""
+    try:
+        return atomic_write(path, lambda handle: fig.savefig(handle, format="png", dpi=dpi),
+                            option=option)
+    finally:
+        _pyplot().close(fig)
 
 
 def change_or_none(value: Any, reference: Any) -> float | None:
@@ -330,10 +334,7 @@ def plot_time_histories(results: Mapping[str, Any], scenario: str, out_dir: Path
     fig.legend(handles, labels, loc="outside right center", fontsize=8, frameon=False)
     fig.set_layout_engine("constrained")
     path = out_dir / (filename or f"{_file_part(scenario)}_body_acc.png")
-    try:
-        save_figure(fig, path)
-    finally:
-        plt.close(fig)
+    save_figure(fig, path)
     return [path]
 
 
@@ -387,11 +388,7 @@ def plot_psd(results: Mapping[str, Any], scenario: str, out_dir: Path,
     fig.legend(handles, labels, loc="outside right center", fontsize=8, frameon=False)
     fig.set_layout_engine("constrained")
     path = out_dir / (filename or f"{_file_part(scenario)}_psd.png")
-    try:
-        save_figure(fig, path)
-    finally:
-        plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_rms_bars(metrics: Mapping[str, Mapping[str, Any]], scenario: str, out_dir: Path,
@@ -416,11 +413,7 @@ def plot_rms_bars(metrics: Mapping[str, Mapping[str, Any]], scenario: str, out_d
     fig.suptitle(f"{scenario}: RMS body accelerations (hatched: ideal actuators)", fontsize=10)
     fig.set_layout_engine("constrained")
     path = out_dir / (filename or f"{_file_part(scenario)}_rms.png")
-    try:
-        save_figure(fig, path)
-    finally:
-        plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_reductions(metrics: Mapping[str, Mapping[str, Any]], scenario: str, out_dir: Path,
@@ -450,11 +443,7 @@ def plot_reductions(metrics: Mapping[str, Mapping[str, Any]], scenario: str, out
     fig.legend(loc="outside right center", fontsize=8, frameon=False)
     fig.set_layout_engine("constrained")
     path = out_dir / f"{_file_part(scenario)}_reductions.png"
-    try:
-        save_figure(fig, path)
-    finally:
-        plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_scenario(runs: Mapping[str, Any], scenario: str, out_dir: Path) -> list[Path]:

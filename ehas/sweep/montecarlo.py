@@ -30,6 +30,7 @@ import numpy as np
 from scipy.stats import spearmanr
 
 from ehas.checks import CheckSettings, constraint_results
+from ehas.report import save_figure
 from ehas.solvers.atomic import check_output_dir
 from ehas.studies import StudyConfig, preflight
 from ehas.sweep.config import SweepSettings
@@ -255,9 +256,7 @@ def plot_distributions(records: Sequence[Mapping[str, Any]], out_dir: Path) -> l
             fig.suptitle(f"Monte Carlo on {scenario}")
             fig.tight_layout()
             path = out_dir / f"montecarlo_{scenario}_{kind}.png"
-            fig.savefig(path, dpi=100)
-            plt.close(fig)
-            paths.append(path)
+            paths.append(save_figure(fig, path, dpi=100))
     return paths
 
 

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from ehas.report import save_figure
 from ehas.solvers.atomic import check_output_dir
 from ehas.studies import StudyConfig, preflight
 from ehas.sweep.config import ParetoSettings
@@ -169,9 +170,7 @@ def plot_fronts(records: Sequence[Mapping[str, Any]], fronts: Mapping[str, Any],
     axes[1].legend(fontsize=7, loc="best")
     fig.suptitle(f"Pareto fronts on {scenario} (every objective minimised)")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=100)
 
 
 def run_pareto(study: StudyConfig, settings: ParetoSettings, controllers: Sequence[str],
