@@ -283,8 +283,9 @@ def preflight(config: StudyConfig, scenario: str, *, speed_kmh: float | None = N
               speed_field: str | None = None, duration_field: str | None = None
               ) -> tuple[float, float, Plant, RoadProfile]:
     """The checks of a run that need no controller, before any work: speed and duration
-    in range, memory within ``config.memory_budget_mb``, enough controller ticks, and a
-    road that is not flat over the run (:mod:`ehas.budget`).
+    in range, the integrator stable at ``plant_dt`` on the plant's fastest mode, memory
+    within ``config.memory_budget_mb``, enough controller ticks, and a road that is not
+    flat over the run (:mod:`ehas.budget`).
 
     Returns the speed [km/h], the duration [s], the plant the sizes were taken from and
     the road.
@@ -300,6 +301,7 @@ def preflight(config: StudyConfig, scenario: str, *, speed_kmh: float | None = N
     length = check_duration(duration if duration is not None else (
         config.bump_duration if is_bump else config.iso_duration), duration_field)
     sized = plant if isinstance(plant, Plant) else Plant(config.params, "eh")
+    budget.require_rk4_stable(sized, config.plant_dt)
     budget.check_run(sized, duration=length, plant_dt=config.plant_dt,
                      control_dt=config.control_dt, budget_mb=config.memory_budget_mb,
                      duration_field=duration_field)

@@ -64,6 +64,21 @@ def test_hostile_config_is_refused_before_any_run(name, field, capsys):
     _one_line_error(err, field)
 
 
+@pytest.mark.parametrize("command", ["compare", "montecarlo"])
+def test_fast_spool_is_refused_before_any_design(command, tmp_path, capsys):
+    """compare and montecarlo build their designs first (the QP-MPC's design simulates
+    its force loop): the integrator's stability is checked before that, so the message
+    names the spool, not a runaway of that identification run."""
+    argv = [command, "--config", str(DATA / "spool_fast.toml"), "--out", str(tmp_path / "o")]
+    if command == "montecarlo":
+        argv += ["--samples", "2", "--workers", "0", "--controllers", "lqr"]
+    code, _, err = _run(argv, capsys)
+    assert code == 2
+    _one_line_error(err, "spool_time_constant", "plant_dt")
+    assert "runaway" not in err
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
 def test_horizon_1e300_is_refused_by_check(capsys):
     code, _, err = _run(["check", "--quick", "--config", str(DATA / "horizon_1e300.toml")],
                         capsys)
