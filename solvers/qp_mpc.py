@@ -125,6 +125,7 @@ else to the saturated LQR :math:`u = \mathrm{clip}(-K x_0)`; the event is counte
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -192,8 +193,11 @@ def _as_matrix(name: str, value: object, shape: tuple[int | None, int | None]) -
     return arr
 
 
-def _as_vector(name: str, value: object, size: int | None = None) -> np.ndarray:
-    """Return ``value`` as a finite float 1-D array (a scalar broadcasts to ``size``)."""
+def _as_vector(name: str, value: object, size: int | None = None, *,
+               finite: bool = True) -> np.ndarray:
+    """Return ``value`` as a finite float 1-D array (a scalar broadcasts to ``size``);
+    ``finite=False`` leaves the finiteness to the caller (:meth:`QPMPC._parse` checks every
+    input of a step at once)."""
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -204,9 +208,14 @@ def _as_vector(name: str, value: object, size: int | None = None) -> np.ndarray:
         raise ParameterError(f"{name}: expected a 1-D vector, received shape {arr.shape}")
     if size is not None and arr.size != size:
         raise ParameterError(f"{name}: received length {arr.size}, expected {size}")
-    if not np.isfinite(arr).all():  # the method: the per-step check is on the hot path
-        raise ParameterError(f"{name}: received {arr}, all entries must be finite")
+    if finite:
+        _check_finite(name, arr)
     return arr
+
+
+def _check_finite(name: str, arr: np.ndarray) -> None:
+    if not np.isfinite(arr).all():
+        raise ParameterError(f"{name}: received {arr}, all entries must be finite")
 
 
 def _frozen(arr: np.ndarray) -> np.ndarray:
@@ -1346,8 +1355,8 @@ class QPMPC:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray]:
         """Validate the step inputs; return x0, the road (the preview (N+1, nq), or q0 (nq,)
         held over the horizon, see :meth:`_road`), u_prev, rate_active, θ_red."""
-        x0 = _as_vector("x0", x0, self.nx)
-        q0 = _as_vector("q0", q0, self.nq)
+        x0 = _as_vector("x0", x0, self.nx, finite=False)
+        q0 = _as_vector("q0", q0, self.nq, finite=False)
         N, nq = self.N, self.nq
         if self.settings.preview:
             if q_preview is None:
@@ -1355,7 +1364,7 @@ class QPMPC:
                     "q_preview: received None, but MPCSettings.preview=True needs (N+1, nq) road"
                 )
             Q = np.array(q_preview, dtype=float)
-            if Q.shape != (N + 1, nq) or not np.isfinite(Q).all():
+            if Q.shape != (N + 1, nq):
                 raise ParameterError(
                     f"q_preview: received shape {Q.shape}, need finite ({N + 1}, {nq})"
                 )
@@ -1382,6 +1391,14 @@ class QPMPC:
             theta_red = np.concatenate([x0, Q.ravel(), up_vec])
         else:
             theta_red = np.concatenate([x0, q0, up_vec])
+        # one reduction checks every input (a NaN or an inf makes the sum non-finite); only
+        # then, or on an overflow of finite values, are the inputs checked one by one
+        if not math.isfinite(theta_red.sum()):
+            _check_finite("x0", x0)
+            _check_finite("q0", q0)
+            if self.settings.preview and not np.isfinite(Q).all():
+                raise ParameterError(
+                    f"q_preview: received shape {Q.shape}, need finite ({N + 1}, {nq})")
         return x0, Q, up_vec, rate_active, theta_red
 
     def qp_matrices(

@@ -144,7 +144,9 @@ def attach_runtime(mpc: QPMPC, runtime: str | None = "auto", *,
     ParameterError
         A bad ``runtime``; ``"c"`` for the OSQP route (no C step).
     CodegenError
-        ``"c"`` and no compiler, or the build fails.
+        ``"c"`` and no compiler, or the build fails (``"c"`` with an unsafe compile cache
+        folder: its ParameterError, with a temporary folder that cannot be written: the
+        OSError).
     """
     choice = resolve_runtime(runtime)
     if not isinstance(mpc, QPMPC):
@@ -161,7 +163,9 @@ def attach_runtime(mpc: QPMPC, runtime: str | None = "auto", *,
         return "python"
     try:
         backend = compiled_runtime(mpc, compiler=compiler)
-    except CodegenError as exc:
+    except (CodegenError, ParameterError, OSError) as exc:
+        # no compiler, a failed build, an unsafe cache folder, a temporary folder that
+        # cannot be written: "auto" runs Python, "c" says why it cannot
         if choice == "c":
             raise
         reason = str(exc).splitlines()[0]

@@ -147,6 +147,20 @@ def test_c_route_takes_the_same_fallbacks_preview_and_rate_limit(pairs, stored):
 
 
 @needs_gcc
+def test_bad_step_inputs_are_refused_before_the_c(pairs):
+    """A NaN or an inf never reaches the C: the same typed errors as on the Python route."""
+    _, c = pairs["shipped"]
+    x = np.zeros(18)
+    x[3] = np.nan
+    with pytest.raises(ParameterError, match="x0: received .* must be finite"):
+        c.solve(x, np.zeros(4))
+    with pytest.raises(ParameterError, match="q0: received .* must be finite"):
+        c.solve(np.zeros(18), np.array([0.0, np.inf, 0.0, 0.0]))
+    with pytest.raises(ParameterError, match="x0: received length 17, expected 18"):
+        c.solve(np.zeros(17), np.zeros(4))
+
+
+@needs_gcc
 def test_c_route_follows_move_blocking(pairs, stored):
     """Move blocking (5 blocks over N = 20, soft limits every 2nd step): step k of the C's
     plan holds its block's input, as the Python route's U = M V (to 1e-6 N)."""
