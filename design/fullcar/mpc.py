@@ -67,8 +67,10 @@ with move blocking (``MPCSettings.input_blocks``) the 100 ms horizon at 1 ms kee
 80-variable QP, but the first-order force-loop model fitted at 1 ms leaves an 11 %
 residual, and with the measured force fed back the linearised EH closed loop is unstable
 at 311 Hz (ζ = −0.11).  With the model's own force prediction (``force_state="model"``)
-it is stable (ζ = 0.120, step CPU p99 0.47 ms) and within 1.2 points of the 5 ms MPC, but
-not at least as good on every figure (docs/design/qp-mpc.md).
+it is stable (ζ = 0.120, step CPU p99 0.47 ms on the Python route, 0.36 ms on the C
+runtime route at load 12) and within 1.2 points of the 5 ms MPC, but not at least as good
+on every figure (docs/design/qp-mpc.md): the solve time allows 1 kHz, the closed loop
+does not gain.
 """
 
 from __future__ import annotations
