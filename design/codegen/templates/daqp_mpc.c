@@ -171,7 +171,7 @@ static double cpu_now(void) {
 
 int ${prefix}_step(const double* x0, const double* road, const double* u_prev, double* u0,
                    double* lam, double* times, int* ints) {
-  DAQPtimer whole;
+  DAQPtimer whole, solve_wall;
   DAQPResult res;
   int i, j, k, reason, rate_active, use_last;
   /* the whole step's clocks only when asked for (a thread CPU clock can be a system
@@ -202,8 +202,15 @@ int ${prefix}_step(const double* x0, const double* road, const double* u_prev, d
     /* as the Python route: the update's flag is not checked, the solve's is */
     (void)daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d, &work, &qp);
     cpu_solve = cpu_now();
+    tic(&solve_wall);
     daqp_solve(&res, &work);
-    solve_time = cpu_now() - cpu_solve;
+    toc(&solve_wall);
+    /* a thread's CPU time never exceeds the wall time it ran in: within the budget on the
+     * (cheap, monotonic) wall clock, the CPU time is too, and the CPU clock (a system call
+     * on some hosts) is read again only when the outputs ask for it or the wall time is
+     * over the budget; the decision is the CPU time's either way */
+    solve_time = get_time(&solve_wall);
+    if (times != NULL || solve_time > ${prefix}_time_budget) solve_time = cpu_now() - cpu_solve;
     reason = res.exitflag > 0 ? 0 : 1;
     if (reason == 0 && solve_time > ${prefix}_time_budget) reason = 2;
     if (reason == 0 && injected) reason = 4;
