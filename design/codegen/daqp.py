@@ -32,7 +32,9 @@ allocates nothing.
 Time budget: the C is built with DAQP's ``PROFILING`` timer (``clock_gettime``,
 monotonic), so DAQP's ``time_limit`` acts as in the Python package, and a solve whose CPU
 time (``CLOCK_THREAD_CPUTIME_ID``, as the Python route's ``time.thread_time``) exceeds the
-budget takes the fallback.  On a real-time target CPU and wall time agree.
+budget takes the fallback (decided on the monotonic clock when the solve is within the
+budget there, since a thread's CPU time never exceeds its wall time; the CPU clock is read
+a second time only otherwise).  On a real-time target CPU and wall time agree.
 """
 
 from __future__ import annotations
