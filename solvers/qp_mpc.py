@@ -64,6 +64,13 @@ Both change the optimisation (fewer degrees of freedom, fewer rows): the unconst
 first move is then no longer the discrete LQR's.  :meth:`QPMPC.daqp_data` returns the QP
 DAQP solves (without blocking), :meth:`QPMPC.first_move_map` its unconstrained first move.
 
+Runtime route: :meth:`QPMPC.attach_step` hands the DAQP route's step to a backend
+(:class:`StepBackend`; the exported C through ``ctypes``,
+:func:`ehas.design.codegen.attach_runtime`, the default of the full-car controllers when a
+compiler is found).  :meth:`QPMPC.solve` then checks the inputs, calls the backend (which
+does the vectors, the warm-started solve and the fallback), counts the fallbacks and gives
+the same :class:`MPCSolution`; :attr:`QPMPC.runtime` says which route runs.
+
 DAQP is a dual active-set method: the inputs are scaled by
 :math:`u_{\max}` (so that the bounds are ±1), the working set of the previous step is the
 warm start, and a step ends on an exact active set (first move within 1e-5 N of a
@@ -118,10 +125,11 @@ else to the saturated LQR :math:`u = \mathrm{clip}(-K x_0)`; the event is counte
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 import daqp
 import numpy as np
@@ -139,6 +147,9 @@ __all__ = [
     "MPCSolution",
     "QPData",
     "DAQPData",
+    "BackendStep",
+    "StepBackend",
+    "BACKEND_OUTCOMES",
     "QPMPC",
     "discretize_zoh",
     "discrete_lqr",
@@ -182,8 +193,11 @@ def _as_matrix(name: str, value: object, shape: tuple[int | None, int | None]) -
     return arr
 
 
-def _as_vector(name: str, value: object, size: int | None = None) -> np.ndarray:
-    """Return ``value`` as a finite float 1-D array (a scalar broadcasts to ``size``)."""
+def _as_vector(name: str, value: object, size: int | None = None, *,
+               finite: bool = True) -> np.ndarray:
+    """Return ``value`` as a finite float 1-D array (a scalar broadcasts to ``size``);
+    ``finite=False`` leaves the finiteness to the caller (:meth:`QPMPC._parse` checks every
+    input of a step at once)."""
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -194,9 +208,14 @@ def _as_vector(name: str, value: object, size: int | None = None) -> np.ndarray:
         raise ParameterError(f"{name}: expected a 1-D vector, received shape {arr.shape}")
     if size is not None and arr.size != size:
         raise ParameterError(f"{name}: received length {arr.size}, expected {size}")
-    if not np.all(np.isfinite(arr)):
-        raise ParameterError(f"{name}: received {arr}, all entries must be finite")
+    if finite:
+        _check_finite(name, arr)
     return arr
+
+
+def _check_finite(name: str, arr: np.ndarray) -> None:
+    if not np.isfinite(arr).all():
+        raise ParameterError(f"{name}: received {arr}, all entries must be finite")
 
 
 def _frozen(arr: np.ndarray) -> np.ndarray:
@@ -541,6 +560,53 @@ class DAQPData:
     nq: int
     horizon: int
     preview: bool
+    input_blocks: tuple[int, ...] | None = None
+    """Move blocking (:attr:`MPCSettings.input_blocks`): the variables are the scaled inputs
+    of the blocks, step k holding its block's; None: one input per step."""
+
+
+BACKEND_OUTCOMES = ("solved", "solver exit flag", "time budget exceeded",
+                    "non-finite solution", "injected failure")
+"""What a step backend's solve came to (:attr:`BackendStep.outcome`), in the order the
+Python route checks them: the QP's move applied, DAQP's exit flag ≤ 0, the solve's CPU
+time over the budget, a failure injected (``fail_status``), a non-finite solution."""
+
+
+class BackendStep(NamedTuple):
+    """One step of the shipped route run by a step backend (:meth:`QPMPC.attach_step`):
+    the whole step, fallback included, as :meth:`QPMPC.solve` does it in Python."""
+
+    u0: np.ndarray
+    """The move applied [N] (nu,)."""
+    u_plan: np.ndarray
+    """The plan u_0..u_{N-1} [N] (N, nu): the QP's, the shifted plan or the saturated LQR
+    move held; its first row is ``u0``."""
+    outcome: str
+    """One of :data:`BACKEND_OUTCOMES`."""
+    exitflag: int
+    """DAQP's exit flag."""
+    iterations: int
+    """DAQP's iterations."""
+
+
+class StepBackend(Protocol):
+    """The shipped DAQP step run elsewhere (the exported C through ``ctypes``,
+    :func:`ehas.design.codegen.compiled_runtime`), from the data of
+    :meth:`QPMPC.daqp_data`.  It holds the warm start, the plan, the previous command and
+    its fallback (the shifted plan, then the saturated LQR) itself; :class:`QPMPC` keeps
+    the counts, the statuses and the diagnostics."""
+
+    name: str
+    """The route's name (``"c"``), :attr:`QPMPC.runtime`."""
+
+    def reset(self) -> None:
+        """Cold start: no warm start, no plan, no previous command."""
+
+    def step(self, x0: np.ndarray, road: np.ndarray, u_prev: np.ndarray | None,
+             injected: bool) -> BackendStep:
+        """One step: state ``x0`` (nx), ``road`` (nq held, or (N+1, nq) with preview),
+        the previous command (None: the last step's move) and whether the solve is made to
+        fail (a fault scenario)."""
 
 
 # ----------------------------------------------------------------------------- functions
@@ -785,8 +851,41 @@ class QPMPC:
         self._u_last: np.ndarray | None = None
         self._theta_red_last = np.zeros(self._theta_reduce.shape[1])
         self._last_rate_active = False
+        self._backend: StepBackend | None = None
 
     # ------------------------------------------------------------------ properties
+    @property
+    def runtime(self) -> str:
+        """Where the step runs: ``"python"`` (DAQP's Python package, or OSQP) or the
+        attached backend's name (``"c"``: the exported C, :meth:`attach_step`)."""
+        return "python" if self._backend is None else self._backend.name
+
+    @property
+    def step_backend(self) -> StepBackend | None:
+        """The attached step backend, or None (the Python route)."""
+        return self._backend
+
+    def attach_step(self, backend: StepBackend | None) -> None:
+        """Run the DAQP route's step through ``backend`` (None: back to Python), then
+        :meth:`reset`.
+
+        The backend does the whole step of :meth:`solve` (the vectors, DAQP's warm-started
+        solve, the fallback) from :meth:`daqp_data`; :meth:`solve` still checks the
+        inputs, counts the fallbacks and their reasons and gives the diagnostics, so a
+        caller sees the same :class:`MPCSolution` on both routes.
+
+        Raises
+        ------
+        ParameterError
+            The controller is not on the DAQP route.
+        """
+        if backend is not None and self.settings.solver != "daqp":
+            raise ParameterError(
+                f"attach_step: received a step backend for solver={self.settings.solver!r}; "
+                "allowed: the 'daqp' route")
+        self._backend = backend
+        self.reset()
+
     @property
     def lqr_gain(self) -> np.ndarray:
         """Discrete LQR gain K (nu, nx) of the same weights; u = −K x."""
@@ -1256,8 +1355,8 @@ class QPMPC:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray]:
         """Validate the step inputs; return x0, the road (the preview (N+1, nq), or q0 (nq,)
         held over the horizon, see :meth:`_road`), u_prev, rate_active, θ_red."""
-        x0 = _as_vector("x0", x0, self.nx)
-        q0 = _as_vector("q0", q0, self.nq)
+        x0 = _as_vector("x0", x0, self.nx, finite=False)
+        q0 = _as_vector("q0", q0, self.nq, finite=False)
         N, nq = self.N, self.nq
         if self.settings.preview:
             if q_preview is None:
@@ -1265,7 +1364,7 @@ class QPMPC:
                     "q_preview: received None, but MPCSettings.preview=True needs (N+1, nq) road"
                 )
             Q = np.array(q_preview, dtype=float)
-            if Q.shape != (N + 1, nq) or not np.all(np.isfinite(Q)):
+            if Q.shape != (N + 1, nq):
                 raise ParameterError(
                     f"q_preview: received shape {Q.shape}, need finite ({N + 1}, {nq})"
                 )
@@ -1292,6 +1391,14 @@ class QPMPC:
             theta_red = np.concatenate([x0, Q.ravel(), up_vec])
         else:
             theta_red = np.concatenate([x0, q0, up_vec])
+        # one reduction checks every input (a NaN or an inf makes the sum non-finite); only
+        # then, or on an overflow of finite values, are the inputs checked one by one
+        if not math.isfinite(theta_red.sum()):
+            _check_finite("x0", x0)
+            _check_finite("q0", q0)
+            if self.settings.preview and not np.isfinite(Q).all():
+                raise ParameterError(
+                    f"q_preview: received shape {Q.shape}, need finite ({N + 1}, {nq})")
         return x0, Q, up_vec, rate_active, theta_red
 
     def qp_matrices(
@@ -1351,7 +1458,7 @@ class QPMPC:
             u_max=self.u_max.copy(), du_max=None if self.du_max is None else
             self.du_max.copy(), time_budget=float(self.settings.solve_budget),
             nx=self.nx, nu=self.nu, nq=self.nq, horizon=self.N,
-            preview=bool(self.settings.preview))
+            preview=bool(self.settings.preview), input_blocks=self.settings.input_blocks)
 
     def theta(self, x0: np.ndarray, q0: np.ndarray, q_preview: np.ndarray | None = None,
               u_prev: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
@@ -1371,7 +1478,9 @@ class QPMPC:
         self.fallback_count = 0
         self.fallback_reasons = {}
         self.iterations_max = 0
-        if self.settings.solver == "daqp":
+        if self._backend is not None:
+            self._backend.reset()
+        elif self.settings.solver == "daqp":
             self._daqp_cold()
         else:
             self._prob.warm_start(x=np.zeros(self._n_var), y=np.zeros(self._m))
@@ -1422,7 +1531,10 @@ class QPMPC:
             Never raises on a solver failure: see the fallback in the module docstring.
         """
         t0 = time.perf_counter()
-        x0, Q, _, rate_active, theta_red = self._parse(x0, q0, q_preview, u_prev)
+        x0, Q, up_vec, rate_active, theta_red = self._parse(x0, q0, q_preview, u_prev)
+        if self._backend is not None:
+            return self._solve_backend(t0, x0, Q, None if u_prev is None else up_vec,
+                                       rate_active, theta_red, fail_status)
         if self.settings.solver == "daqp":
             f, lo, up = self._daqp_vectors(theta_red, rate_active)
             self._daqp.update(f=f, bupper=up, blower=lo)
@@ -1485,6 +1597,36 @@ class QPMPC:
         self._u_last = U[0].copy()
         return MPCSolution(u0=U[0].copy(), u_plan=U, status=status, iterations=iterations,
                            solve_time=time.perf_counter() - t0, used_fallback=used_fallback,
+                           diagnose=diagnose)
+
+    def _solve_backend(self, t0: float, x0: np.ndarray, Q: np.ndarray,
+                       u_prev: np.ndarray | None, rate_active: bool, theta_red: np.ndarray,
+                       fail_status: str | None) -> MPCSolution:
+        """:meth:`solve` through the attached backend: the same counts and diagnostics."""
+        res = self._backend.step(x0, Q, u_prev, fail_status is not None)
+        outcome = res.outcome
+        if outcome == "solved":
+            status = "solved"
+        elif outcome == "solver exit flag":
+            status = _DAQP_STATUS.get(res.exitflag, f"daqp exit flag {res.exitflag}")
+        elif outcome == "injected failure" and fail_status is not None:
+            status = str(fail_status)
+        else:
+            status = outcome
+        self._theta_red_last = theta_red
+        self._last_rate_active = rate_active
+        self.iterations_max = max(self.iterations_max, res.iterations)
+        ok = outcome == "solved"
+        if not ok:
+            self.fallback_count += 1
+            self.fallback_reasons[status] = self.fallback_reasons.get(status, 0) + 1
+        U = res.u_plan
+        # a solved plan's states are the condensed map's (as on the Python route, from the
+        # clipped plan, the same to round-off); a fallback plan is simulated
+        diagnose = self._diagnostics(x0, U, Q, U.reshape(-1) if ok else None, theta_red)
+        self._u_last = res.u0.copy()
+        return MPCSolution(u0=res.u0, u_plan=U, status=status, iterations=res.iterations,
+                           solve_time=time.perf_counter() - t0, used_fallback=not ok,
                            diagnose=diagnose)
 
     def _road(self, road: np.ndarray) -> np.ndarray:
