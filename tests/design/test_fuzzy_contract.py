@@ -303,7 +303,9 @@ def _basis(z: float, s: FuzzySettings) -> np.ndarray:
 def test_scalar_composite_law_by_hand() -> None:
     s = _settings()
     dt, q0 = 0.01, 3.0
-    law = build_robust_law(scalar_law(), s, dt=dt, Q0=q0)
+    nominal = scalar_law()
+    law = build_robust_law(nominal, s, dt=dt, Q0=q0)
+    assert law.nominal is nominal
     P = q0 / (2 * K)                                   # −K P − P K = −q0
     assert len(law.P_matrices) == 1
     assert law.P_matrices[0].ravel().tolist() == pytest.approx([P], rel=1e-14)
@@ -315,6 +317,7 @@ def test_scalar_composite_law_by_hand() -> None:
     assert law.basis.name() == "fls_basis"
     assert law.basis.name_in() == ["x", "p"] and law.basis.name_out() == ["lambda"]
     assert law.phi.name() == "rmpc_phi" and law.phi.name_in() == ["x", "w", "p"]
+    assert law.phi.name_out() == ["phi"]
     for xv, wv, state in ((0.3, (0.1, 0.5), (0.2, -0.1, 0.25)),
                           (-0.6, (0.2, -1.0), (0.45, 0.2, 1.9)),
                           (0.9, (-0.5, 0.0), (0.3, 0.4, 0.0))):
@@ -379,6 +382,12 @@ def test_saturation_of_the_sum_and_a_nominal_without_unsaturated_law() -> None:
         _, u = one.step(state, [0.1], [0.1, 0.6], [0.0, 0.0])
         assert np.array(state[:2]) @ lam / B == pytest.approx(corr, rel=1e-14)
         assert float(u) == pytest.approx(0.3 - corr, rel=1e-12)
+    # one term alone is saturated too: the FLS pushes the sum to 0.3 + 0.25 beyond 0.1
+    one = build_robust_law(scalar_law(limits), s, dt=0.01, use_robust=False)
+    assert float(one.step([-0.5, -0.5], [0.1], [0.1, 0.6], [0.0, 0.0])[1]) == 0.1
+    # equal limits are allowed: the command is that value
+    fixed = build_robust_law(scalar_law((np.array([0.1]), np.array([0.1]))), s, dt=0.01)
+    assert float(fixed.step([0.5, 0.5, 2.0], [0.3], [0.1, 0.1], [0.0, 0.0])[1]) == 0.1
     # a nominal without law_unsaturated: its saturated law is used (and saturated again)
     plain = build_robust_law(scalar_law(limits, unsaturated=False), s, dt=0.01)
     for state, x in (([0.5, 0.5, 2.0], 0.1), ([0.0, 0.0, 0.0], -0.3)):
@@ -460,7 +469,8 @@ def test_composite_law_refusals() -> None:
     assert _msg(e) == ("fls_inputs: gives 3 FLS inputs, settings.input_ranges has 1")
     for limits in ((np.array([0.2]), np.array([0.1])), (np.array([np.nan]), np.array([1.0])),
                    (np.array([-1.0, -1.0]), np.array([1.0, 1.0])),
-                   (np.array([-1.0]), np.array([1.0, 1.0]))):
+                   (np.array([-1.0]), np.array([1.0, 1.0])),
+                   (np.array([-1.0]), np.array([np.nan]))):
         with pytest.raises(DesignError) as e:
             build_robust_law(replace(law, u_limits=limits), s, dt=0.01)
         assert _msg(e).startswith("u_limits = ") and _msg(e).endswith(
