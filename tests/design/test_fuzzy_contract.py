@@ -23,6 +23,7 @@ from ehas.design.fuzzy import (
     build_robust_law,
     fls_basis,
     lyapunov_matrix,
+    radial_projection,
     robust_term,
     weight_rate,
     weight_update,
@@ -223,6 +224,9 @@ def test_messages_of_the_step_arguments() -> None:
     assert _msg(e) == "dt = -0.001: allowed a finite number > 0"
     om = ca.SX.sym("om", 3)
     with pytest.raises(ParameterError) as e:
+        radial_projection(om, 0.0)
+    assert _msg(e) == "weight_bound = 0.0: allowed a finite number > 0"
+    with pytest.raises(ParameterError) as e:
         weight_update(om, om, ph, s, 0.0)
     assert _msg(e) == "dt = 0.0: allowed a finite number > 0"
 
@@ -238,6 +242,11 @@ def test_lyapunov_matrix_messages() -> None:
     with pytest.raises(ParameterError) as e:
         lyapunov_matrix(a, np.array([[1.0, 0.1], [0.0, 1.0]]))
     assert _msg(e) == "Q0: must be symmetric"
+    # absolute tolerance 1e-12 · max(1, max|Q0|), no relative one: 1.5e-12 off at scale 1
+    # and 1e-7 off on entries near 1 are refused
+    for q in (np.array([[1.0, 1.5e-12], [0.0, 1.0]]), np.array([[2.0, 1.0 + 1e-7], [1.0, 3.0]])):
+        with pytest.raises(ParameterError, match="Q0: must be symmetric"):
+            lyapunov_matrix(a, q)
     # the symmetry tolerance is 1e-12 of the largest entry: 1e-3 off on entries of 1e10 pass
     big = np.array([[1e10, 1e-3], [0.0, 1e10]])
     P = lyapunov_matrix(a, big)
@@ -247,8 +256,8 @@ def test_lyapunov_matrix_messages() -> None:
     assert _msg(e) == "Q0: eigenvalues [0. 1.], must all be > 0"
     with pytest.raises(DesignError) as e:
         lyapunov_matrix(np.array([[0.0, 1.0], [0.0, -1.0]]), np.eye(2))  # roots 0, -1
-    assert _msg(e).startswith("error dynamics: roots [ 0. -1.] are not all in the open left "
-                              "half plane")
+    assert _msg(e) == ("error dynamics: roots [ 0. -1.] are not all in the open left half "
+                       "plane; the Lyapunov equation has no positive definite solution")
 
 
 # --------------------------------------------------------------------------------------------
