@@ -121,6 +121,41 @@ def test_basis_messages_and_a_width_per_input() -> None:
         np.testing.assert_array_equal(np.asarray(f1(pt)), np.asarray(f2(pt)))
 
 
+def _textbook(z: float, centres: np.ndarray, widths: np.ndarray) -> np.ndarray:
+    a = np.exp(-((z - centres) ** 2) / (2 * widths**2))
+    return a / a.sum()
+
+
+def test_inputs_a_few_widths_outside_the_range_are_not_clipped() -> None:
+    # the clip lies CLAMP_SPANS (span + q) beyond the sets; a few widths outside, the basis
+    # is the textbook one, on ranges not centred at 0, wide, and of two sets q = s apart
+    x = ca.SX.sym("x")
+    for (lo, hi), n, rule in (((-3.0, -1.0), 3, "crossing"), ((0.0, 1e6), 3, "crossing"),
+                              ((0.0, 1.0), 2, "spacing")):
+        s = FuzzySettings(input_ranges=((lo, hi),), n_sets=n, width_rule=rule)
+        c, q = s.centres()[0], s.widths()[0]
+        f = ca.Function("lam", [x], [fls_basis(x, [c], [q])])
+        for z in (lo - 3 * q[0], hi + 2.5 * q[0], 0.5 * (lo + hi)):
+            np.testing.assert_allclose(np.asarray(f(z)).ravel(), _textbook(z, c, q),
+                                       rtol=1e-12, atol=1e-300)
+
+
+def test_basis_values_of_a_batch_not_a_multiple_of_the_inputs() -> None:
+    s = FuzzySettings(input_ranges=((-1.0, 1.0), (0.0, 2.0)), n_sets=(3, 2))
+    approx = FuzzyApproximator(s)
+    pts = np.array([[-0.5, 0.3], [0.2, 1.9], [0.9, 0.0], [-1.0, 1.0], [0.0, 0.5]])
+    lam = approx.basis_values(pts)
+    assert lam.shape == (5, 6)
+    c, q = s.centres(), s.widths()
+    for row, (z0, z1) in zip(lam, pts, strict=True):
+        np.testing.assert_allclose(row, np.kron(_textbook(z0, c[0], q[0]),
+                                                _textbook(z1, c[1], q[1])), rtol=1e-13)
+    x2 = ca.SX.sym("x", 2)
+    with pytest.raises(ParameterError) as e:
+        fls_basis(x2, [np.zeros(2)], [np.ones(2), np.ones(2)])
+    assert _msg(e) == "centres: has 1 rows, the FLS has 2 inputs"
+
+
 def test_settings_centres_widths_and_rule_order() -> None:
     s = FuzzySettings(input_ranges=((0.0, 3.0), (-1.0, 1.0)), n_sets=(4, 2),
                       crossing_level=0.25)
