@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
@@ -65,17 +66,17 @@ def test_fit_reports_per_target_errors_on_the_check_set() -> None:
     approx = FuzzyApproximator(FuzzySettings(input_ranges=((-1.0, 1.0),), n_sets=3))
     xs = np.linspace(-1.0, 1.0, 41)[:, None]
     ys = np.column_stack([np.ones(41), xs[:, 0]])
-    chk = np.array([[-0.9], [0.1], [0.7]])
+    chk = np.array([[-0.9], [0.1], [0.7], [0.35]])
     fit = approx.fit_least_squares(xs, ys, check_samples=chk,
-                                   check_targets=np.column_stack([np.ones(3), chk[:, 0]]))
+                                   check_targets=np.column_stack([np.ones(4), chk[:, 0]]))
     lam = approx.basis_values(chk)
-    res = np.column_stack([np.ones(3), chk[:, 0]]) - lam @ fit.weights
+    res = np.column_stack([np.ones(4), chk[:, 0]]) - lam @ fit.weights
     np.testing.assert_allclose(fit.max_error, np.abs(res).max(axis=0), rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(fit.rms_error, np.sqrt((res**2).mean(axis=0)), rtol=1e-12,
                                atol=1e-15)
     np.testing.assert_allclose(fit.weight_norm, np.linalg.norm(fit.weights, axis=0),
                                rtol=1e-15)
-    assert fit.n_samples == 3 and fit.weights.shape == (3, 2)
+    assert fit.n_samples == 4 and fit.weights.shape == (3, 2)
     assert fit.max_error[0] < 1e-12 < fit.max_error[1]
     # without a check set: the fitting samples
     own = approx.fit_least_squares(xs, ys)
@@ -91,14 +92,14 @@ def test_fit_reports_per_target_errors_on_the_check_set() -> None:
     with pytest.raises(ParameterError) as e:
         approx.fit_least_squares(xs, bad)
     assert _msg(e) == "targets: contains a NaN or an infinite value"
-    for kw in ({"check_samples": chk}, {"check_targets": ys[:3]}):
+    for kw in ({"check_samples": chk}, {"check_targets": ys[:4]}):
         with pytest.raises(ParameterError) as e:
             approx.fit_least_squares(xs, ys, **kw)
         assert _msg(e) == "check_samples/check_targets: give both or neither"
-    for wrong in (np.ones((2, 2)), np.ones(3)):
+    for wrong in (np.ones((2, 2)), np.ones(4)):
         with pytest.raises(ParameterError) as e:
             approx.fit_least_squares(xs, ys, check_samples=chk, check_targets=wrong)
-        assert _msg(e) == f"check_targets: shape {wrong.shape}, expected (3,)(2,)"
+        assert _msg(e) == f"check_targets: shape {wrong.shape}, expected (4,)(2,)"
 
 
 def test_basis_messages_and_a_width_per_input() -> None:
@@ -441,6 +442,11 @@ def test_saturation_of_the_sum_and_a_nominal_without_unsaturated_law() -> None:
         lam = _basis(x, s)
         want = u_m - (np.array(state[:2]) @ lam + state[2] * math.tanh(state[2] * phi / 0.1)) / B
         assert float(u1) == pytest.approx(min(max(want, -0.1), 0.1), rel=1e-13, abs=1e-15)
+    # a nominal object without the attribute at all (it is optional)
+    fields = {k: v for k, v in vars(scalar_law(limits)).items() if k != "law_unsaturated"}
+    bare = build_robust_law(SimpleNamespace(**fields), s, dt=0.01)
+    _, u2 = bare.step([0.5, 0.5, 2.0], [0.1], [0.1, 0.1], [0.0, 0.0])
+    assert float(u2) == -0.1
     # both terms off: the nominal law itself, unsaturated law unused
     off = build_robust_law(scalar_law(limits), s, dt=0.01, use_fls=False, use_robust=False)
     assert off.n_adaptive_states == 0 and off.basis is None
