@@ -32,7 +32,6 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-import scipy.signal as sps
 
 from ehas.errors import ParameterError
 from ehas.solvers.block import CasadiBlock, Signal
@@ -161,6 +160,8 @@ def gl_derivative(
     n = x.shape[0]
     L = n if memory is None else min(integer_at_least("", "memory", memory, 1), n)
     w = gl_weights(a, L)
+    import scipy.signal as sps  # imported on use: ~1 s, needed by few runs
+
     y = sps.lfilter(w, [1.0], x, axis=0)
     return _scale_by_step(y, a, h)
 
@@ -506,6 +507,8 @@ def discretize_zpk(
             "(allowed: zeros <= poles)"
         )
     if method == "tustin":
+        import scipy.signal as sps  # imported on use: ~1 s, needed by few runs
+
         fs_eff = wp / (2.0 * math.tan(0.5 * wp * dt))
         zd, pd, kd = sps.bilinear_zpk(z, p, k, fs_eff)
         return _tidy(zd), _tidy(pd), float(np.real(kd))
@@ -759,6 +762,8 @@ class FOPID:
         self._zpk_d = (np.asarray(z), _tidy(p), gains.kd * k * wf**self.rolloff_order)
         self._dzpk_i = discretize_zpk(*self._zpk_i, s.dt, s.discretization, s.warp)
         self._dzpk_d = discretize_zpk(*self._zpk_d, s.dt, s.discretization, s.warp)
+        import scipy.signal as sps  # imported on use: ~1 s, needed by few runs
+
         self.sos_i = sps.zpk2sos(*self._dzpk_i)
         self.sos_d = sps.zpk2sos(*self._dzpk_d)
         # The input scaling of the integral path is folded into the b-coefficients of its

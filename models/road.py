@@ -33,7 +33,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.signal import lfilter
 
 from ehas.errors import ParameterError
 from ehas.validation import non_negative, positive
@@ -262,6 +261,8 @@ def _ou_track(
     drive = rng.standard_normal(n)
     drive[0] *= math.sqrt(var_stat)
     drive[1:] *= sigma_d
+    from scipy.signal import lfilter  # imported on use: ~1 s, random roads only
+
     return lfilter([1.0], [1.0, -phi], drive)
 
 

@@ -5,29 +5,52 @@
   HTTP endpoint listen on 127.0.0.1 only, the latter on a free port), or an
   existing scheduler given by its address (``tcp://host:port``).  ``workers = 0`` runs the
   tasks in this process, without Dask.
+- **Chunks:** one Dask task runs several consecutive runs (a *chunk*, :func:`run_chunk`),
+  about :data:`DEFAULT_CHUNK_SECONDS` of work, so the scheduler's cost per Dask task
+  (several milliseconds with every core busy) is spread over several runs.  The size is
+  adaptive: one run per chunk until results arrive, then the chunk seconds over the
+  median of the latest runs' own times, and smaller again near the end so that the last
+  chunks are shared by every worker.  ``chunk = n`` fixes it.  Each run is still its own
+  record under its own key; a chunk's records are written to the store as one part as
+  soon as the chunk returns.
+- **Bounded submission:** at most :data:`CHUNKS_IN_FLIGHT_PER_THREAD` chunks per worker
+  thread are submitted and not yet returned; the next chunk is submitted when one
+  returns.  A killed client therefore leaves at most that window queued on a running
+  cluster, and a client that stops (done, ``stop_after``, an interrupt, an error) cancels
+  the chunks it still has in flight.
 - **Resume:** tasks whose key is in the store are skipped.  Failed tasks are finished
-  tasks too (a diverging design diverges again); delete the store to rerun them.
-- **Faults:** a task whose worker dies is rescheduled by the Dask scheduler (up to
-  ``distributed.scheduler.allowed-failures`` times, 3 by default); a task that fails by
-  itself returns a ``failed`` record (:func:`~ehas.sweep.task.run_task`); an unexpected
-  exception is recorded as ``failed`` with its type and text.  Nothing is dropped: the
-  counts ``done + failed + skipped`` equal the number of distinct tasks.
+  tasks too (a diverging design diverges again); delete the store to rerun them.  A killed
+  sweep loses at most the chunks in flight.
+- **Faults:** a chunk whose worker dies is rescheduled by the Dask scheduler (up to
+  ``distributed.scheduler.allowed-failures`` times, 3 by default); if it still fails (e.g.
+  ``KilledWorker``), its runs are submitted again one per Dask task, one at a time with
+  nothing else in flight, so only the run that kills its worker is recorded as failed.
+  A run that fails by itself returns a ``failed`` record
+  (:func:`~ehas.sweep.task.run_task`); an unexpected exception of one run is recorded as
+  ``failed`` with its type and text and its chunk-mates run on.
+  Nothing is dropped: the counts ``done + failed + skipped`` equal the number of distinct
+  tasks.
 - **Order:** tasks are submitted sample by sample (:func:`interleaved`): every controller
   and scenario of sample 0, then of sample 1, ...  The work done at any moment is then
   spread evenly over the controllers, so an interrupted sweep leaves a balanced partial
   Monte Carlo (the first samples of every controller), the progress bar's rate is the
   sweep's rate, and half the tasks are half the work (a controller-major order would run
-  every cheap passive run first and leave the expensive designs to the end).
+  every cheap passive run first and leave the expensive designs to the end).  A chunk is
+  a run of consecutive tasks of that order.
 - **Identity:** a record depends on its task only (no wall-clock figures), so a serial and
-  a distributed run give the same records, bit for bit.
+  a distributed run give the same records, bit for bit, whatever the chunks.
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
+import math
 import os
+import statistics
 import sys
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, TextIO
@@ -36,16 +59,33 @@ from ehas.errors import ParameterError
 from ehas.sweep.store import RecordStore
 from ehas.sweep.task import Task, run_task
 
-__all__ = ["SweepStats", "ProgressBar", "run_tasks", "timed_run", "interleaved",
-           "DEFAULT_MEMORY_LIMIT"]
+__all__ = ["SweepStats", "ProgressBar", "run_tasks", "run_chunk", "timed_run",
+           "interleaved", "chunk_size", "DEFAULT_MEMORY_LIMIT", "DEFAULT_CHUNK_SECONDS",
+           "CHUNKS_IN_FLIGHT_PER_THREAD", "MAX_CHUNK"]
 
 DEFAULT_MEMORY_LIMIT = "1.5GiB"
 """Memory limit of each LocalCluster worker (a 10 s EH run needs ~250 MB)."""
 
+DEFAULT_CHUNK_SECONDS = 0.5
+"""Work of one Dask task [s]: scheduling costs ~3-10 ms a Dask task, < 2 % of it."""
+
+CHUNKS_IN_FLIGHT_PER_THREAD = 3
+"""Chunks submitted and not yet returned, per worker thread: one running, two queued
+(a worker never waits for its next chunk, and a killed client leaves little behind)."""
+
+MAX_CHUNK = 64
+"""Most runs in one chunk (bounds what a worker's death costs)."""
+
+_RECENT = 64  # runs whose own times set the adaptive chunk size
+
 
 @dataclass
 class SweepStats:
-    """Counts and timing of one call of :func:`run_tasks`."""
+    """Counts and timing of one call of :func:`run_tasks`.
+
+    ``submitted`` counts the Dask tasks (chunks) submitted and ``max_in_flight`` the most
+    of them submitted and not yet returned at once (0 for a serial run).
+    """
 
     done: int = 0
     failed: int = 0
@@ -53,6 +93,9 @@ class SweepStats:
     wall_seconds: float = 0.0
     task_seconds: list[float] = field(default_factory=list)
     workers: int = 0
+    submitted: int = 0
+    max_in_flight: int = 0
+    chunk_sizes: list[int] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, int]:
         return {"done": self.done, "failed": self.failed, "skipped": self.skipped}
@@ -86,6 +129,12 @@ class ProgressBar:
             print(file=self.stream, flush=True)
 
 
+def _failed(task: Task, exc: BaseException) -> dict[str, Any]:
+    record = task.describe()
+    record.update(status="failed", error=f"{type(exc).__name__}: {exc}")
+    return record
+
+
 def timed_run(task: Task, runner: Callable[[Task], dict[str, Any]] = run_task
               ) -> tuple[dict[str, Any], float]:
     """``(record, seconds)``: the record and the task's own wall time (not stored)."""
@@ -93,9 +142,27 @@ def timed_run(task: Task, runner: Callable[[Task], dict[str, Any]] = run_task
     try:
         record = runner(task)
     except Exception as exc:  # a bug, not a diverging design: still recorded, never lost
-        record = task.describe()
-        record.update(status="failed", error=f"{type(exc).__name__}: {exc}")
+        record = _failed(task, exc)
     return record, time.perf_counter() - start
+
+
+def run_chunk(tasks: Sequence[Task], runner: Callable[[Task], dict[str, Any]] = run_task
+              ) -> list[tuple[dict[str, Any], float]]:
+    """:func:`timed_run` of each task in turn (one Dask task); a run's exception is its
+    own failed record and never stops its chunk-mates."""
+    return [timed_run(task, runner) for task in tasks]
+
+
+def chunk_size(recent_seconds: Sequence[float], remaining: int, threads: int,
+               chunk_seconds: float = DEFAULT_CHUNK_SECONDS) -> int:
+    """Runs in the next chunk: ``chunk_seconds`` over the median of ``recent_seconds``
+    (1 before any result), at most :data:`MAX_CHUNK`, and at most ``remaining`` shared by
+    ``2 threads`` chunks, so that the end of the sweep keeps every worker busy."""
+    finite = [s for s in recent_seconds if math.isfinite(s)]
+    size = 1
+    if finite:
+        size = max(1, round(chunk_seconds / max(statistics.median(finite), 1e-6)))
+    return max(1, min(size, MAX_CHUNK, math.ceil(remaining / (2 * max(threads, 1)))))
 
 
 def interleaved(tasks: Sequence[Task]) -> list[Task]:
@@ -125,8 +192,9 @@ def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | Non
               workers: int | None = None, progress: bool = True, label: str = "sweep",
               memory_limit: str = DEFAULT_MEMORY_LIMIT,
               runner: Callable[[Task], dict[str, Any]] = run_task,
-              stop_after: int | None = None) -> SweepStats:
-    """Run every task not yet in ``store``; write each record as it completes.
+              stop_after: int | None = None, chunk: int | None = None,
+              chunk_seconds: float = DEFAULT_CHUNK_SECONDS) -> SweepStats:
+    """Run every task not yet in ``store``; write each chunk's records as it completes.
 
     Parameters
     ----------
@@ -145,26 +213,40 @@ def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | Non
         The function that runs one task (tests inject faults here).
     stop_after : int, optional
         Stop after this many records (benchmarks use it to stand in for a kill).
+    chunk : int, optional
+        Runs per Dask task; default: adaptive, about ``chunk_seconds`` of work.
+    chunk_seconds : float
+        Target work of one Dask task [s] when ``chunk`` is not given.
     """
     start = time.perf_counter()
-    unique = list({t.key: t for t in tasks}.values())
-    finished = store.keys()
-    todo = interleaved([t for t in unique if t.key not in finished])
-    stats = SweepStats(skipped=len(unique) - len(todo))
     if workers is None:
         workers = os.cpu_count() or 1
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
         raise ParameterError(f"--workers {workers!r}: allowed: an integer >= 0")
+    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int)
+                              or chunk < 1):
+        raise ParameterError(f"chunk {chunk!r}: allowed: an integer >= 1 (runs per Dask "
+                             "task), or None for an adaptive size")
+    if not (isinstance(chunk_seconds, int | float) and chunk_seconds > 0
+            and math.isfinite(chunk_seconds)):
+        raise ParameterError(f"chunk_seconds {chunk_seconds!r}: allowed: a number > 0 [s]")
+    unique = list({t.key: t for t in tasks}.values())
+    finished = store.keys()
+    todo = interleaved([t for t in unique if t.key not in finished])
+    stats = SweepStats(skipped=len(unique) - len(todo))
     bar = ProgressBar(len(todo), label, progress)
 
-    def record(result: tuple[dict[str, Any], float]) -> bool:
-        rec, seconds = result
-        store.append([rec])
-        stats.task_seconds.append(seconds)
-        failed = rec["status"] != "done"
-        stats.failed += int(failed)
-        stats.done += int(not failed)
-        bar.update(failed)
+    def record(results: Sequence[tuple[dict[str, Any], float]]) -> bool:
+        """Write one chunk's records; True when ``stop_after`` records are written."""
+        if stop_after is not None:
+            results = results[:max(0, stop_after - stats.done - stats.failed)]
+        store.append([rec for rec, _ in results])
+        for rec, seconds in results:
+            stats.task_seconds.append(seconds)
+            failed = rec["status"] != "done"
+            stats.failed += int(failed)
+            stats.done += int(not failed)
+            bar.update(failed)
         return stop_after is not None and stats.done + stats.failed >= stop_after
 
     try:
@@ -173,39 +255,89 @@ def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | Non
         elif workers == 0 and not scheduler:
             stats.workers = 0
             for task in todo:
-                if record(timed_run(task, runner)):
+                if record([timed_run(task, runner)]):
                     break
         else:
-            _run_distributed(todo, scheduler, workers, memory_limit, runner, record, stats)
+            _run_distributed(todo, scheduler, workers, memory_limit, runner, record, stats,
+                             chunk, chunk_seconds)
     finally:
         bar.close()
     stats.wall_seconds = time.perf_counter() - start
     return stats
 
 
+def _chunk_key(chunk: Sequence[Task]) -> str:
+    """The Dask key of a chunk: a hash of its tasks' keys (a resubmitted chunk of a
+    killed client, still on a running cluster, is then the same Dask task)."""
+    digest = hashlib.sha256("\x1f".join(t.key for t in chunk).encode()).hexdigest()[:24]
+    return f"ehas-chunk{len(chunk)}-{digest}"
+
+
+def _threads(client: Any) -> int:
+    return max(1, sum(client.nthreads().values()))
+
+
 def _run_distributed(todo: Sequence[Task], scheduler: str | None, workers: int,
                      memory_limit: str, runner: Callable[[Task], dict[str, Any]],
-                     record: Callable[[tuple[dict[str, Any], float]], bool],
-                     stats: SweepStats) -> None:
+                     record: Callable[[Sequence[tuple[dict[str, Any], float]]], bool],
+                     stats: SweepStats, chunk: int | None, chunk_seconds: float) -> None:
     from distributed import as_completed
 
     client, cluster = _client(scheduler, workers, memory_limit)
+    pending: deque[list[Task]] = deque()  # chunks to run again one run per Dask task
+    queue = deque(todo)
+    in_flight: dict[str, tuple[Any, list[Task]]] = {}
+    recent: deque[float] = deque(maxlen=_RECENT)
+    completed = as_completed()
     try:
+        threads = _threads(client)
         stats.workers = len(client.scheduler_info(n_workers=-1).get("workers", {})) \
             if scheduler else workers
-        futures = [client.submit(timed_run, task, runner, key=f"ehas-task-{task.key}",
-                                 pure=False) for task in todo]
-        by_key = {f.key: t for f, t in zip(futures, todo, strict=True)}
-        for future in as_completed(futures):
+        checked = time.monotonic()
+
+        def send(tasks: list[Task]) -> None:
+            future = client.submit(run_chunk, tasks, runner, key=_chunk_key(tasks),
+                                   pure=False)
+            in_flight[future.key] = (future, tasks)
+            completed.add(future)
+            stats.submitted += 1
+            stats.chunk_sizes.append(len(tasks))
+            stats.max_in_flight = max(stats.max_in_flight, len(in_flight))
+
+        def submit() -> None:
+            if pending:
+                # the runs of a chunk that failed as a whole run one at a time, alone on
+                # the cluster: a worker's death then counts against its own run only
+                # (Dask counts it against every task the worker held)
+                if not in_flight:
+                    send(pending.popleft())
+                return
+            while queue and len(in_flight) < CHUNKS_IN_FLIGHT_PER_THREAD * threads:
+                size = chunk or chunk_size(recent, len(queue), threads, chunk_seconds)
+                send([queue.popleft() for _ in range(min(size, len(queue)))])
+
+        submit()
+        for future in completed:
+            _, tasks = in_flight.pop(future.key)
             try:
-                result = future.result()
+                results = future.result()
             except Exception as exc:  # e.g. KilledWorker after repeated worker deaths
-                rec = by_key[future.key].describe()
-                rec.update(status="failed", error=f"{type(exc).__name__}: {exc}")
-                result = (rec, float("nan"))
-            if record(result):
+                if len(tasks) > 1:  # one run per Dask task: only the culprit fails
+                    pending.extend([t] for t in tasks)
+                    submit()
+                    continue
+                results = [(_failed(tasks[0], exc), float("nan"))]
+            recent.extend(seconds for _, seconds in results)
+            if record(results):
                 break
+            if time.monotonic() - checked > 5.0:  # workers may join or leave a cluster
+                threads, checked = _threads(client), time.monotonic()
+            submit()
     finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        try:
+            if in_flight:
+                client.cancel([f for f, _ in in_flight.values()])
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()

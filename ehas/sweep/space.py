@@ -29,7 +29,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.stats import qmc
 
 from ehas.errors import ParameterError
 from ehas.models.params import SuspensionParams
@@ -106,6 +105,9 @@ def sample_unit(method: str, dimension: int, n: int, seed: int) -> np.ndarray:
         raise ParameterError(f"sweep.samples = {n!r}; allowed: an integer >= 1")
     if dimension == 0:
         return np.zeros((n, 0))
+    # imported here: scipy.stats costs ~0.4 s, and a worker running tasks never samples
+    from scipy.stats import qmc
+
     if method == "lhs":
         return qmc.LatinHypercube(d=dimension, seed=seed).random(n)
     with warnings.catch_warnings():  # "balance properties ... power of 2": documented above

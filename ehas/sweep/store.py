@@ -55,12 +55,18 @@ class RecordStore:
         return sorted(self.path.glob("part-*.parquet"), key=lambda p: p.stat().st_mtime_ns)
 
     def append(self, records: Iterable[Mapping[str, Any]]) -> None:
-        """Write ``records`` as one new part, atomically."""
+        """Write ``records`` as one new part, atomically.
+
+        The part's columns are the union of the records' keys (in first-seen order); a
+        record without a column (a failed run has no metrics) has a null there.
+        """
         rows = list(records)
         if not rows:
             return
+        names = list(dict.fromkeys(k for row in rows for k in row))
+        columns = {name: [row.get(name) for row in rows] for name in names}
         self.path.mkdir(parents=True, exist_ok=True)
-        self._write_part(pa.Table.from_pylist(rows))
+        self._write_part(pa.table(columns))
 
     def _write_part(self, table: pa.Table) -> None:
         """Write ``table`` as a new part: a temporary file, flushed and fsynced, renamed in."""

@@ -95,8 +95,9 @@ def test_serial_equals_distributed_record_by_record(tmp_path, cluster) -> None:
     assert len({r["peak_heave_acc"] for r in ra if r["controller"] == "skyhook"}) == 3
 
 
+@pytest.mark.parametrize("chunk", [None, 3])  # adaptive (first chunks of one run), three
 def test_killed_worker_task_is_retried_and_every_record_present(tmp_path, cluster,
-                                                                 monkeypatch) -> None:
+                                                                 monkeypatch, chunk) -> None:
     import cloudpickle
 
     marker = tmp_path / "marker"
@@ -111,7 +112,7 @@ def test_killed_worker_task_is_retried_and_every_record_present(tmp_path, cluste
         tasks = small_tasks()
         store = RecordStore(tmp_path / "k")
         stats = run_tasks(tasks, store, scheduler=cluster.scheduler_address,
-                          progress=False, runner=_killing_runner)
+                          progress=False, runner=_killing_runner, chunk=chunk)
     finally:
         cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
     assert marker.read_text() == "killed"  # a worker really died mid-sweep
@@ -430,3 +431,182 @@ def test_qp_mpc_tuning_is_a_design_on_its_nominal_plant() -> None:
     assert tuned["status"] == shipped["status"] == "done", (tuned["error"], shipped["error"])
     assert tuned["peak_heave_acc"] != shipped["peak_heave_acc"]
     assert tuned["max_actuator_force"] > 0.0
+
+
+# -- chunks: several runs per Dask task, a bounded submission window ---------------------------
+
+def _synthetic_run(task: Task) -> dict:
+    """A record from the task alone, in microseconds; sample 1 of skyhook raises."""
+    if task.controller == "skyhook" and task.sample == 1:
+        raise RuntimeError(f"boom in sample {task.sample}")
+    rec = task.describe()
+    rec.update(status="done", error="", peak_heave_acc=1.0 + 0.25 * task.sample)
+    return rec
+
+
+def _always_killing_runner(task: Task) -> dict:
+    """Kill the worker process every time it meets sample 1 of skyhook."""
+    if task.controller == "skyhook" and task.sample == 1:
+        os._exit(17)
+    return _synthetic_run(task) if task.controller == "passive" else run_task(task)
+
+
+class _CountingStore(RecordStore):
+    """A store that remembers which keys each ``append`` wrote (in the client process)."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__(path)
+        self.appended: list[list[str]] = []
+
+    def append(self, records) -> None:
+        rows = list(records)
+        self.appended.append([r["key"] for r in rows])
+        super().append(rows)
+
+
+@pytest.fixture
+def by_value():
+    """Ship this module's runners to the workers by value (they cannot import tests)."""
+    import cloudpickle
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    try:
+        yield
+    finally:
+        cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+
+
+def test_chunked_records_equal_serial_records_bit_for_bit(tmp_path, cluster) -> None:
+    tasks = small_tasks(3)  # real runs on the VM: 2 designs x 3 cars
+    serial, dist = RecordStore(tmp_path / "s"), _CountingStore(tmp_path / "d")
+    a = run_tasks(tasks, serial, workers=0, progress=False)
+    b = run_tasks(tasks, dist, scheduler=cluster.scheduler_address, progress=False, chunk=4)
+    assert a.as_dict() == b.as_dict() == {"done": 6, "failed": 0, "skipped": 0}
+    assert b.chunk_sizes == [4, 2] and b.submitted == 2
+    # one part per chunk, written as the chunk returned, holding that chunk's runs
+    assert sorted(len(keys) for keys in dist.appended) == [2, 4]
+    assert len(list(dist.path.glob("part-*.parquet"))) == 2
+    for x, y in zip(serial.records(), dist.records(), strict=True):
+        assert x == y  # every column, floats compared exactly
+
+
+def test_a_failing_run_does_not_lose_its_chunk_mates(tmp_path, cluster, by_value) -> None:
+    tasks = small_tasks(3)  # interleaved: (p0 s0 p1) (s1 p2 s2); s1 raises
+    store = RecordStore(tmp_path / "f")
+    stats = run_tasks(tasks, store, scheduler=cluster.scheduler_address, progress=False,
+                      runner=_synthetic_run, chunk=3)
+    assert stats.as_dict() == {"done": 5, "failed": 1, "skipped": 0}
+    assert stats.chunk_sizes == [3, 3]
+    by = {(r["controller"], r["sample"]): r for r in store.records()}
+    assert by["skyhook", 1]["status"] == "failed"
+    assert by["skyhook", 1]["error"] == "RuntimeError: boom in sample 1"
+    assert by["skyhook", 1]["peak_heave_acc"] is None
+    for mate in (("passive", 2), ("skyhook", 2)):
+        assert by[mate]["status"] == "done" and by[mate]["peak_heave_acc"] == 1.5
+
+
+def test_resume_with_chunks_skips_exactly_the_finished_keys(tmp_path, cluster,
+                                                             by_value) -> None:
+    tasks = small_tasks(4)
+    store = _CountingStore(tmp_path / "r")
+    first = run_tasks(tasks, store, scheduler=cluster.scheduler_address, progress=False,
+                      runner=_synthetic_run, chunk=2, stop_after=3)
+    finished = store.keys()
+    assert first.done + first.failed == 3 and len(finished) == 3  # stopped mid-chunk
+    store.appended.clear()
+    second = run_tasks(tasks, store, scheduler=cluster.scheduler_address, progress=False,
+                       runner=_synthetic_run, chunk=2)
+    ran = [k for keys in store.appended for k in keys]
+    assert sorted(ran) == sorted({t.key for t in tasks} - finished)
+    assert second.skipped == 3 and second.done + second.failed == 5
+    assert store.keys() == {t.key for t in tasks}
+
+
+def test_submission_window_is_bounded(tmp_path, cluster, by_value, monkeypatch) -> None:
+    """Counted at the client's submit and at each future's completion (not the engine's own
+    bookkeeping): never more than 3 chunks per worker thread outstanding."""
+    import threading
+
+    import distributed
+
+    from ehas.sweep.engine import CHUNKS_IN_FLIGHT_PER_THREAD
+
+    lock, count = threading.Lock(), {"submitted": 0, "outstanding": 0, "max": 0}
+    original = distributed.Client.submit
+
+    def done(_future) -> None:
+        with lock:
+            count["outstanding"] -= 1
+
+    def submit(self, *args, **kwargs):
+        with lock:
+            count["submitted"] += 1
+            count["outstanding"] += 1
+            count["max"] = max(count["max"], count["outstanding"])
+        future = original(self, *args, **kwargs)
+        future.add_done_callback(done)
+        return future
+
+    with distributed.Client(cluster) as client:  # a worker killed by a test may restart
+        client.wait_for_workers(2, timeout=120)
+    monkeypatch.setattr(distributed.Client, "submit", submit)
+    box = ParameterBox(seed=3)
+    rows = box.sample(40)
+    tasks = [Task("passive", "bump", 0, i, tuple(zip(box.names, map(float, r), strict=True)),
+                  (), STUDY) for i, r in enumerate(rows)]
+    stats = run_tasks(tasks, RecordStore(tmp_path / "w"), scheduler=cluster.scheduler_address,
+                      progress=False, runner=_synthetic_run, chunk=1)
+    bound = CHUNKS_IN_FLIGHT_PER_THREAD * 2  # the cluster: 2 single-threaded workers
+    assert stats.as_dict() == {"done": 40, "failed": 0, "skipped": 0}
+    assert count["submitted"] == stats.submitted == 40
+    assert 2 <= count["max"] <= bound and stats.max_in_flight <= bound
+
+
+@pytest.mark.slow  # two worker restarts: ~10-20 s on a loaded 2-core machine
+def test_a_chunk_that_keeps_killing_its_worker_is_split(tmp_path, cluster, by_value) -> None:
+    """With no retry allowed, a chunk whose run kills the worker fails (KilledWorker); its
+    runs then go one per Dask task: the culprit is recorded failed, its mates done."""
+    from distributed import Client
+
+    with Client(cluster) as client:
+        old = client.run_on_scheduler(lambda dask_scheduler: dask_scheduler.allowed_failures)
+        client.run_on_scheduler(
+            lambda dask_scheduler: setattr(dask_scheduler, "allowed_failures", 0))
+        try:
+            tasks = small_tasks(2)  # interleaved: (p0 s0 p1 s1), s1 kills its worker
+            store = RecordStore(tmp_path / "k")
+            stats = run_tasks(tasks, store, scheduler=cluster.scheduler_address,
+                              progress=False, runner=_always_killing_runner, chunk=4)
+        finally:
+            client.run_on_scheduler(
+                lambda dask_scheduler: setattr(dask_scheduler, "allowed_failures", old))
+    assert stats.as_dict() == {"done": 3, "failed": 1, "skipped": 0}
+    assert stats.chunk_sizes == [4, 1, 1, 1, 1]
+    by = {(r["controller"], r["sample"]): r for r in store.records()}
+    assert by["skyhook", 1]["status"] == "failed"
+    assert by["skyhook", 1]["error"].startswith("KilledWorker")
+    assert by["skyhook", 0]["status"] == "done" and by["skyhook", 0]["peak_heave_acc"] > 0.5
+
+
+def test_chunk_size_follows_the_runs_own_times() -> None:
+    from ehas.errors import ParameterError
+    from ehas.sweep.engine import MAX_CHUNK, chunk_size
+
+    assert chunk_size([], 1000, 2) == 1                       # no result yet
+    assert chunk_size([0.1, 0.1, 0.3, 0.05, 0.1], 1000, 2) == 5  # 0.5 s / median 0.1 s
+    assert chunk_size([0.1, float("nan")], 1000, 2) == 5      # a lost run has no time
+    assert chunk_size([0.1], 8, 2) == 2                       # the end: 8 runs, 4 chunks
+    assert chunk_size([1e-5], 10**6, 2) == MAX_CHUNK
+    assert chunk_size([2.0], 1000, 2) == 1
+    with pytest.raises(ParameterError, match="chunk 0"):
+        run_tasks(small_tasks(1), RecordStore(Path("unused")), workers=0, chunk=0)
+
+
+def test_a_part_of_several_records_keeps_every_column(tmp_path) -> None:
+    # a chunk's part may start with a failed run, which has no metrics: the part's columns
+    # are the union of its records' (a schema from the first row alone dropped them)
+    store = RecordStore(tmp_path / "p")
+    store.append([{"key": "a", "status": "failed", "error": "E"},
+                  {"key": "b", "status": "done", "error": "", "x": 1.5}])
+    assert store.records() == [{"key": "a", "status": "failed", "error": "E", "x": None},
+                               {"key": "b", "status": "done", "error": "", "x": 1.5}]
