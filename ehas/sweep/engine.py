@@ -52,6 +52,7 @@ import sys
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
@@ -182,10 +183,30 @@ def _client(scheduler: str | None, workers: int, memory_limit: str) -> tuple[Any
             return Client(scheduler, timeout="20s"), None
         except OSError as exc:
             raise ParameterError(f"--scheduler {scheduler!r}: cannot connect ({exc})") from exc
+    # each worker imports the task code as it starts, not when its first task arrives
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                            host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                           memory_limit=memory_limit, silence_logs=logging.ERROR)
+                           memory_limit=memory_limit, silence_logs=logging.ERROR,
+                           preload=[__name__])
     return Client(cluster), cluster
+
+
+def _connect(scheduler: str | None, workers: int, memory_limit: str) -> Future:
+    """Start :func:`_client` in a thread: the cluster starts (and its workers import the
+    task code) while this process reads the store and orders the tasks."""
+    pool = ThreadPoolExecutor(1, thread_name_prefix="ehas-cluster-start")
+    try:
+        return pool.submit(_client, scheduler, workers, memory_limit)
+    finally:
+        pool.shutdown(wait=False)
+
+
+def _close(client: Any, cluster: Any) -> None:
+    try:
+        client.close()
+    finally:
+        if cluster is not None:
+            cluster.close()
 
 
 def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | None = None,
@@ -230,8 +251,15 @@ def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | Non
     if not (isinstance(chunk_seconds, int | float) and chunk_seconds > 0
             and math.isfinite(chunk_seconds)):
         raise ParameterError(f"chunk_seconds {chunk_seconds!r}: allowed: a number > 0 [s]")
-    unique = list({t.key: t for t in tasks}.values())
-    finished = store.keys()
+    distributed = bool(tasks) and (workers > 0 or bool(scheduler))
+    connecting = _connect(scheduler, workers, memory_limit) if distributed else None
+    try:
+        unique = list({t.key: t for t in tasks}.values())
+        finished = store.keys()
+    except BaseException:
+        if connecting is not None and connecting.exception() is None:
+            _close(*connecting.result())
+        raise
     todo = interleaved([t for t in unique if t.key not in finished])
     stats = SweepStats(skipped=len(unique) - len(todo))
     bar = ProgressBar(len(todo), label, progress)
@@ -250,16 +278,19 @@ def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | Non
         return stop_after is not None and stats.done + stats.failed >= stop_after
 
     try:
-        if not todo:
-            pass
-        elif workers == 0 and not scheduler:
+        if connecting is not None:
+            client, cluster = connecting.result()  # a bad --scheduler raises here
+            try:
+                if todo:
+                    _run_distributed(client, todo, bool(scheduler), workers, runner, record,
+                                     stats, chunk, chunk_seconds)
+            finally:
+                _close(client, cluster)
+        else:
             stats.workers = 0
             for task in todo:
                 if record([timed_run(task, runner)]):
                     break
-        else:
-            _run_distributed(todo, scheduler, workers, memory_limit, runner, record, stats,
-                             chunk, chunk_seconds)
     finally:
         bar.close()
     stats.wall_seconds = time.perf_counter() - start
@@ -277,13 +308,12 @@ def _threads(client: Any) -> int:
     return max(1, sum(client.nthreads().values()))
 
 
-def _run_distributed(todo: Sequence[Task], scheduler: str | None, workers: int,
-                     memory_limit: str, runner: Callable[[Task], dict[str, Any]],
+def _run_distributed(client: Any, todo: Sequence[Task], joined: bool, workers: int,
+                     runner: Callable[[Task], dict[str, Any]],
                      record: Callable[[Sequence[tuple[dict[str, Any], float]]], bool],
                      stats: SweepStats, chunk: int | None, chunk_seconds: float) -> None:
     from distributed import as_completed
 
-    client, cluster = _client(scheduler, workers, memory_limit)
     pending: deque[list[Task]] = deque()  # chunks to run again one run per Dask task
     queue = deque(todo)
     in_flight: dict[str, tuple[Any, list[Task]]] = {}
@@ -292,7 +322,7 @@ def _run_distributed(todo: Sequence[Task], scheduler: str | None, workers: int,
     try:
         threads = _threads(client)
         stats.workers = len(client.scheduler_info(n_workers=-1).get("workers", {})) \
-            if scheduler else workers
+            if joined else workers
         checked = time.monotonic()
 
         def send(tasks: list[Task]) -> None:
@@ -334,10 +364,5 @@ def _run_distributed(todo: Sequence[Task], scheduler: str | None, workers: int,
                 threads, checked = _threads(client), time.monotonic()
             submit()
     finally:
-        try:
-            if in_flight:
-                client.cancel([f for f, _ in in_flight.values()])
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+        if in_flight:
+            client.cancel([f for f, _ in in_flight.values()])

@@ -71,6 +71,12 @@ def _canonical(value: Any) -> Any:
     return value
 
 
+@functools.lru_cache(maxsize=16)
+def _canonical_study(study: StudyConfig) -> Any:
+    # every task of a sweep shares its study: canonical once, not once per key (~0.5 ms)
+    return _canonical(study.replace(processes=1))
+
+
 @dataclass(frozen=True)
 class Task:
     """One closed-loop run of a sweep.
@@ -102,11 +108,11 @@ class Task:
     @functools.cached_property
     def key(self) -> str:
         """SHA-256 (24 hex digits) of design, parameters, road, seed and code version."""
-        spec = {"controller": self.controller, "scenario": self.scenario,
-                "road_seed": self.road_seed, "deviations": dict(self.deviations),
-                "tuning": dict(self.tuning), "study": self.study.replace(processes=1),
-                "code": code_version()}
-        text = json.dumps(_canonical(spec), sort_keys=True, separators=(",", ":"))
+        spec = _canonical({"controller": self.controller, "scenario": self.scenario,
+                           "road_seed": self.road_seed, "deviations": dict(self.deviations),
+                           "tuning": dict(self.tuning), "code": code_version()})
+        spec["study"] = _canonical_study(self.study)  # the same text as canonical in place
+        text = json.dumps(spec, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()[:24]
 
     def describe(self) -> dict[str, Any]:

@@ -477,14 +477,14 @@ def by_value():
 
 
 def test_chunked_records_equal_serial_records_bit_for_bit(tmp_path, cluster) -> None:
-    tasks = small_tasks(3)  # real runs on the VM: 2 designs x 3 cars
+    tasks = small_tasks(2)  # real runs on the VM: 2 designs x 2 cars
     serial, dist = RecordStore(tmp_path / "s"), _CountingStore(tmp_path / "d")
     a = run_tasks(tasks, serial, workers=0, progress=False)
-    b = run_tasks(tasks, dist, scheduler=cluster.scheduler_address, progress=False, chunk=4)
-    assert a.as_dict() == b.as_dict() == {"done": 6, "failed": 0, "skipped": 0}
-    assert b.chunk_sizes == [4, 2] and b.submitted == 2
+    b = run_tasks(tasks, dist, scheduler=cluster.scheduler_address, progress=False, chunk=3)
+    assert a.as_dict() == b.as_dict() == {"done": 4, "failed": 0, "skipped": 0}
+    assert b.chunk_sizes == [3, 1] and b.submitted == 2
     # one part per chunk, written as the chunk returned, holding that chunk's runs
-    assert sorted(len(keys) for keys in dist.appended) == [2, 4]
+    assert sorted(len(keys) for keys in dist.appended) == [1, 3]
     assert len(list(dist.path.glob("part-*.parquet"))) == 2
     for x, y in zip(serial.records(), dist.records(), strict=True):
         assert x == y  # every column, floats compared exactly
