@@ -40,6 +40,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 
 from ehas.studies import StudyConfig
 from ehas.sweep.engine import DEFAULT_MEMORY_LIMIT, run_tasks
@@ -73,7 +74,10 @@ def _scaling_run(cluster, study: StudyConfig, n_tasks: int, seed: int, root: Pat
            "task_seconds_median": float(np.median(own)),
            "task_seconds_p99": float(np.percentile(own, 99)),
            "task_seconds_max": float(own.max()),
-           "overhead_per_task_seconds": (workers * stats.wall_seconds - own.sum()) / n_tasks}
+           "overhead_per_task_seconds": (workers * stats.wall_seconds - own.sum()) / n_tasks,
+           "dask_tasks": stats.submitted,
+           "runs_per_dask_task_median": float(np.median(stats.chunk_sizes)),
+           "dask_tasks_in_flight_max": stats.max_in_flight}
     run["overhead_fraction_of_task"] = (run["overhead_per_task_seconds"]
                                         / run["task_seconds_median"])
     return run
@@ -127,9 +131,15 @@ def _montecarlo(out: Path, samples: int, bump_duration: float, kill_at: int | No
     if kill_at is None:
         stdout, _ = proc.communicate(timeout=7200)
         return time.perf_counter() - start, json.loads(stdout)
-    store = RecordStore(out / "records.parquet")
+    # a part holds the records of one chunk: count rows from the parts' footers, each
+    # part read once
+    rows: dict[str, int] = {}
+    folder = out / "records.parquet"
     while proc.poll() is None:
-        if len(list(store.path.glob("part-*.parquet"))) >= kill_at:
+        for part in folder.glob("part-*.parquet") if folder.is_dir() else ():
+            if part.name not in rows:
+                rows[part.name] = pq.read_metadata(part).num_rows
+        if sum(rows.values()) >= kill_at:
             os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its workers, at once
             break
         time.sleep(0.2)
@@ -213,6 +223,7 @@ def _resume_figures(samples: int, bump_duration: float, root: Path,
     assert fresh is not None and rerun is not None
     complete = len(RecordStore(root / "killed" / "records.parquet").keys())
     figures = {"killed_after_seconds": killed_wall, "records_kept": kept,
+               "kill_at_records": n_tasks // 2,
                "rerun_wall_seconds": rerun_wall, "rerun_tasks": rerun["tasks"],
                "records_after_rerun": complete,
                "rerun_over_fresh": rerun_wall / fresh_wall,

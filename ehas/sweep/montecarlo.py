@@ -89,10 +89,15 @@ def _metric_names(records: Sequence[Mapping[str, Any]]) -> list[str]:
 
 
 def _limits(rec: Mapping[str, Any], passive: Mapping[str, Any] | None, study: StudyConfig,
-            param_names: Sequence[str]) -> list[Any]:
-    deviations = {n: rec[f"d_{n}"] for n in param_names}
-    params = apply_deviations(study.params, deviations)
-    rows = constraint_results(rec, params, rec["scenario"], CheckSettings(), passive)
+            param_names: Sequence[str], cars: dict[tuple[float, ...], Any],
+            settings: CheckSettings) -> list[Any]:
+    deviations = tuple(rec[f"d_{n}"] for n in param_names)
+    params = cars.get(deviations)
+    if params is None:  # one car per sample, shared by its controllers (~2 ms a build)
+        params = cars[deviations] = apply_deviations(study.params,
+                                                     dict(zip(param_names, deviations,
+                                                              strict=True)))
+    rows = constraint_results(rec, params, rec["scenario"], settings, passive)
     # an ideal actuator has no pressure margin: that row is not a limit of the run
     return [r for r in rows if r.figure != "n/a"]
 
@@ -106,6 +111,8 @@ def analyse(records: Sequence[Mapping[str, Any]], study: StudyConfig,
     passive = {(r["scenario"], r["sample"], r["road_seed"]): r for r in records
                if r["controller"] == "passive" and r["status"] == "done"}
     out: dict[str, Any] = {}
+    cars: dict[tuple[float, ...], Any] = {}
+    limits = CheckSettings()  # the limits of ``ehas check`` (validated once, not per run)
     metric_names = _metric_names(records)
     for scenario in dict.fromkeys(r["scenario"] for r in records):
         out[scenario] = {}
@@ -142,7 +149,7 @@ def analyse(records: Sequence[Mapping[str, Any]], study: StudyConfig,
             broken: dict[str, list[Any]] = {}
             for r in done:
                 ref = passive.get((scenario, r["sample"], r["road_seed"]))
-                for row in _limits(r, ref, study, param_names):
+                for row in _limits(r, ref, study, param_names, cars, limits):
                     label = row.name.rsplit(".", 1)[-1]
                     limit = row.limit
                     if label == "tyre_load" and kind == "bump" and ref is not None:
