@@ -22,7 +22,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal as _sig
 
 from ehas.errors import ParameterError
 from ehas.validation import shown
@@ -298,6 +297,9 @@ def iso2631_filter(name: str, fs: float) -> np.ndarray:
     the digital roll-off steeper than the analogue one, which only affects frequencies the
     weighting already attenuates.
     """
+    # imported on use (~1 s): the client of a distributed sweep never calls it
+    from scipy import signal as _sig
+
     fs_value = _check_fs(fs, name)
     rows = []
     for zeros, poles, gain, omega0 in iso2631_sections(name):
@@ -351,6 +353,8 @@ def weighted_acceleration(signal: np.ndarray, fs: float, name: str) -> np.ndarra
     """
     sos = iso2631_filter(name, fs)
     x = _as_signal(signal, "signal")
+    from scipy import signal as _sig  # imported on use (~1 s), as in iso2631_filter
+
     return _sig.sosfilt(sos, x)
 
 

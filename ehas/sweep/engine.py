@@ -187,7 +187,7 @@ def _client(scheduler: str | None, workers: int, memory_limit: str) -> tuple[Any
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                            host="127.0.0.1", dashboard_address="127.0.0.1:0",
                            memory_limit=memory_limit, silence_logs=logging.ERROR,
-                           preload=[__name__])
+                           preload=["ehas.sweep.preload"])
     return Client(cluster), cluster
 
 

@@ -7,10 +7,11 @@ its own tuning), and engineers open tables: ``pandas.read_parquet(path)``,
 ``polars.read_parquet(f"{path}/*.parquet")``, DuckDB, or ``pyarrow.parquet.read_table``,
 with no ehas installed.  Parquet keeps float64 bit for bit.
 
-Layout: the store is a folder ``records.parquet/`` of part files.  Every completed task
-is written at once as its own part (a temporary file, flushed and fsynced, then renamed
-into place), so a killed sweep leaves only complete parts: the store stays readable and
-loses at most the tasks in flight.  :meth:`RecordStore.compact` merges the parts into one
+Layout: the store is a folder ``records.parquet/`` of part files.  The records of every
+completed chunk of tasks (:mod:`ehas.sweep.engine`) are written at once as one part (a
+temporary file, flushed and fsynced, then renamed into place), so a killed sweep leaves
+only complete parts: the store stays readable and loses at most the chunks in flight.
+:meth:`RecordStore.compact` merges the parts into one
 file (the merged file is renamed in before the parts are removed; a kill in between
 leaves duplicates, which :meth:`RecordStore.read` drops by key).
 """
