@@ -54,11 +54,13 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 from ehas.errors import ParameterError
-from ehas.sweep.store import RecordStore
 from ehas.sweep.task import Task, run_task
+
+if TYPE_CHECKING:  # the store lives in the client: a worker never imports pyarrow for it
+    from ehas.sweep.store import RecordStore
 
 __all__ = ["SweepStats", "ProgressBar", "run_tasks", "run_chunk", "timed_run",
            "interleaved", "chunk_size", "DEFAULT_MEMORY_LIMIT", "DEFAULT_CHUNK_SECONDS",
