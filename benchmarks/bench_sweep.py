@@ -4,10 +4,13 @@
   per worker, the two clusters run alternately three times and the median ratio is the
   figure (the scaling target is >= 1.8x); every repeat is in the JSON;
 - scheduling overhead per task: (workers x wall - sum of the tasks' own times) / tasks,
-  relative to the median task time (target <= 5 %);
+  relative to the median task time (target <= 5 %); with the Dask tasks submitted, the
+  median runs per Dask task (the engine's adaptive chunks) and the most Dask tasks in
+  flight at once (its bounded window);
 - a 256-sample Monte Carlo of 3 controllers (passive, skyhook, rmpc) on the bump through
   ``ehas montecarlo`` (cluster start included): its wall time;
-- resume: the same sweep killed (SIGKILL of its process group) at about 50 % of its tasks,
+- resume: the same sweep killed (SIGKILL of its process group) once 50 % of its records
+  are in the store (counted from the parts' rows: a part holds one chunk's records),
   then rerun; rerun wall over the fresh run's wall (target <= 0.55), with a LocalCluster
   per invocation (``resume``) and on one running cluster every invocation joins
   (``resume_on_a_running_cluster``: what is left is the work itself, without the fixed
