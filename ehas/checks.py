@@ -154,7 +154,7 @@ from ehas.design.lyapunov import CheckResult
 from ehas.design.rmpc import RMPCLaw, chen_gains, error_dynamics_roots
 from ehas.design_cache import rmpc_controller
 from ehas.errors import CodegenError, DesignError, ParameterError, SimulationError
-from ehas.faults import FaultSpec
+from ehas.faults import CORNER_NAMES, FaultSpec
 from ehas.limits import constraint_results
 from ehas.metrics import percent_change
 from ehas.models.params import SuspensionParams
@@ -192,6 +192,7 @@ __all__ = [
     "mpc_codegen_check",
     "fault_checks",
     "fault_check_row",
+    "monitor_text",
     "rest_ratio",
     "FAULT_CHECK_SCENARIO",
     "FAULT_CHECK_DURATION",
@@ -796,9 +797,22 @@ def fault_check_row(case: FaultCase, fault_free: RunOutcome | None,
               f"acceleration over the last {SETTLE_WINDOW:g} s: {rest:.2f} of the at-rest "
               f"level (at rest: <= 1) and {decay:.2f} of the {SETTLE_WINDOW:g} s before "
               f"(coming to rest: <= {DECAY_LIMIT:g})")
+    if "monitor_trips" in result.meta:
+        detail += "; " + monitor_text(result.meta["monitor_trips"], fault.start)
     if "qp_fallbacks" in result.meta:
         detail += f"; QP fallbacks {result.meta.get('qp_fallbacks')}"
     return CheckResult(name, bool(within and settled), stroke, limit, detail)
+
+
+def monitor_text(trips: Sequence[float | None], fault_start: float) -> str:
+    """The valve fault monitor's part of a fault row's detail: which corners tripped to
+    their safe state, when, and the detection time after the fault's start."""
+    tripped = [(CORNER_NAMES[c].upper(), t) for c, t in enumerate(trips) if t is not None]
+    if not tripped:
+        return "valve fault monitor: no trip"
+    return "valve fault monitor: " + ", ".join(
+        f"{corner} to its safe state (bypass open, command 0) at {t:.3f} s, "
+        f"{1e3 * (t - fault_start):.0f} ms after the fault" for corner, t in tripped)
 
 
 def fault_checks(config: CheckConfig, settings: CheckSettings, controller: ControllerSpec,

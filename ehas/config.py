@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ehas.design.fullcar.fault_monitor import FaultMonitorSettings
 from ehas.design.fullcar.rmpc import FullCarDesign
 from ehas.design.fullcar.rmpc_paper import (
     FORCE_OUTPUTS,
@@ -180,6 +181,10 @@ class StudyConfig:
     them together."""
     fault_seed: int = 0
     """Seed of the sensor noise of the faults (``[faults] seed``, ``--fault-seed``)."""
+    fault_monitor: FaultMonitorSettings = field(default_factory=FaultMonitorSettings)
+    """The valve fault monitor and its safe state in every faulted run through the EH
+    actuators (``[faults] monitor``, ``monitor_threshold``, ``monitor_confirm_time``;
+    :mod:`ehas.design.fullcar.fault_monitor`)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.params, SuspensionParams):
@@ -212,6 +217,9 @@ class StudyConfig:
                  low_open=True, unit="MiB")
         object.__setattr__(self, "faults", parse_faults(self.faults, field="faults.run"))
         check_seed(self.fault_seed, "faults.seed")
+        if not isinstance(self.fault_monitor, FaultMonitorSettings):
+            raise ParameterError(f"study.fault_monitor: got {type(self.fault_monitor).__name__}"
+                                 "; allowed: FaultMonitorSettings")
 
     @property
     def simulation(self) -> SimulationSettings:
@@ -419,7 +427,8 @@ def study_from_table(params: SuspensionParams, table: Mapping[str, Any], *,
     """A :class:`StudyConfig` from parameters and a ``[study]`` table (and the study's
     fields of the ``[faults]`` table, :func:`faults_from_table`)."""
     allowed = {f.name for f in dataclasses.fields(StudyConfig)} - {"params", "faults",
-                                                                   "fault_seed"}
+                                                                   "fault_seed",
+                                                                   "fault_monitor"}
     _unknown(table, allowed, "study", source)
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in table.items()}
     try:
@@ -428,7 +437,8 @@ def study_from_table(params: SuspensionParams, table: Mapping[str, Any], *,
         raise ParameterError(f"{source}: {exc}") from exc
 
 
-_FAULT_KEYS = {"run", "check", "seed"}
+_FAULT_KEYS = {"run", "check", "seed", "monitor", "monitor_threshold",
+               "monitor_confirm_time"}
 
 
 def faults_from_table(table: Mapping[str, Any], *, source: str
@@ -444,11 +454,25 @@ def faults_from_table(table: Mapping[str, Any], *, source: str
             study["faults"] = parse_faults(table["run"], field="faults.run")
         if "seed" in table:
             study["fault_seed"] = check_seed(table["seed"], "faults.seed")
+        monitor = {key: table[f"monitor_{key}" if key != "enabled" else "monitor"]
+                   for key in ("enabled", "threshold", "confirm_time")
+                   if (f"monitor_{key}" if key != "enabled" else "monitor") in table}
+        if monitor:
+            study["fault_monitor"] = _monitor_settings(monitor)
         check = (parse_faults(table["check"], field="faults.check") if "check" in table
                  else DEFAULT_CHECK_FAULTS)
     except ParameterError as exc:
         raise ParameterError(f"{source}: {exc}") from exc
     return study, check
+
+
+def _monitor_settings(values: Mapping[str, Any]) -> FaultMonitorSettings:
+    try:
+        return FaultMonitorSettings(**values)
+    except ParameterError as exc:
+        text = str(exc).replace("FaultMonitorSettings.enabled", "faults.monitor").replace(
+            "FaultMonitorSettings.", "faults.monitor_")
+        raise ParameterError(text) from exc
 
 
 def _outputs(value: object, source: str) -> tuple[str, ...]:

@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from ehas.design.fullcar.fault_monitor import FaultMonitorSettings, monitored
 from ehas.design.fullcar.mpc import QPMPCController
 from ehas.errors import ParameterError
 from ehas.models.faults import CHANNEL_SCALE, N_ACTUATOR_CHANNELS, N_ROAD, FaultedPlant
@@ -80,6 +81,8 @@ SIGNAL_GROUPS: Mapping[str, str] = {
     "forces": "the cylinder forces U_1..U_4 [N] (load-pressure actuator)",
     "spools": "the spool positions x_v1..x_v4 [m]",
     "pressures": "the chamber pressures P1_i, P2_i [Pa] (two-chamber actuator)",
+    "motion": "displacements and velocities: the body motion the ECU's force law reads "
+              "(sensor-delay only: the units differ)",
     "all": "every plant state (sensor-delay only: the units differ)",
 }
 """Named groups of measured signals."""
@@ -297,10 +300,10 @@ def parse_fault(text: object, *, field: str = "--fault") -> FaultSpec:
     signal = target_raw.strip()
     if signal not in _STATE_NAMES and signal not in SIGNAL_GROUPS:
         raise _refuse(field, text, "signal", signal, signals)
-    if signal == "all" and kind != "sensor-delay":
+    if signal in ("all", "motion") and kind != "sensor-delay":
         raise _refuse(field, text, "signal", signal, "one quantity for a bias or noise "
-                      "(the units differ across 'all'): a state name or "
-                      + ", ".join(g for g in SIGNAL_GROUPS if g != "all"))
+                      f"(the units differ across {signal!r}): a state name or "
+                      + ", ".join(g for g in SIGNAL_GROUPS if g not in ("all", "motion")))
     if value is None:
         raise _refuse(field, text, "value", value, {
             "sensor-bias": "'=BIAS' in the signal's SI unit",
@@ -364,6 +367,7 @@ def _signal_indices(signal: str, state_names: Sequence[str]) -> list[int]:
         "forces": [n for n in names if n.startswith("U_")],
         "spools": [n for n in names if n.startswith("x_v")],
         "pressures": [n for n in names if n.startswith(("P1_", "P2_"))],
+        "motion": names[:14],
         "all": names,
     }
     chosen = groups.get(signal, [signal] if signal in names else [])
@@ -403,6 +407,9 @@ class FaultedSetup:
     """The faults of the run."""
     qp_controller: QPMPCController | None = None
     """The QP-MPC whose solves a ``qp-fail`` fault makes fail (its meta has the counts)."""
+    monitored: bool = False
+    """The valve fault monitor runs in the loop (the controller gives 8 commands: the
+    valve commands, then the bypass requests; :mod:`ehas.design.fullcar.fault_monitor`)."""
 
 
 class _FaultChannels:
@@ -457,7 +464,8 @@ RK4_REAL_LIMIT = 2.785
 
 def prepare_faulted_run(faults: Sequence[FaultSpec], plant: Plant, controller: Block,
                         road: Road, *, control_dt: float, duration: float, seed: int,
-                        plant_dt: float | None = None, field: str = "faults") -> FaultedSetup:
+                        plant_dt: float | None = None, field: str = "faults",
+                        monitor: FaultMonitorSettings | None = None) -> FaultedSetup:
     """The plant, controller and road of a run with ``faults`` acting together.
 
     Parameters
@@ -482,6 +490,11 @@ def prepare_faulted_run(faults: Sequence[FaultSpec], plant: Plant, controller: B
         :data:`~ehas.models.hydraulics.BYPASS_DECAY_RATE`, which RK4 must resolve.
     field : str
         Names the faults in error messages.
+    monitor : FaultMonitorSettings, optional
+        The valve fault monitor of an EH plant (None or ``enabled = False``: none).  It
+        sits between the controller and the plant, reading the same measured state as the
+        controller (:func:`~ehas.design.fullcar.fault_monitor.monitored`), and the plant
+        takes its bypass requests.
 
     Raises
     ------
@@ -514,8 +527,12 @@ def prepare_faulted_run(faults: Sequence[FaultSpec], plant: Plant, controller: B
     if qp is not None:
         qp.inject_failures(windows)
     channel_faults = [f for f in faults if f.kind != "qp-fail"]
-    if not channel_faults:
+    watch = monitor is not None and monitor.enabled and plant.kind != "ideal"
+    if not channel_faults and not watch:
         return FaultedSetup(plant, controller, road, x0, faults, qp)
+    if watch:
+        controller = monitored(controller, plant, monitor, x0,  # type: ignore[arg-type]
+                               control_dt)
     n_x = plant.n_states
     # the exogenous layout after the road: actuator channels, sensor errors, delay gate
     error_offset = N_ACTUATOR_CHANNELS
@@ -548,7 +565,7 @@ def prepare_faulted_run(faults: Sequence[FaultSpec], plant: Plant, controller: B
             for j in _signal_indices(f.signal or "", plant.state_names):
                 noise = rng.standard_normal(n_ticks) if f.kind == "sensor-noise" else None
                 errors.append((error_offset + j, f, float(f.value), noise))  # type: ignore[arg-type]
-    faulted_plant = FaultedPlant(plant, n_passthrough=n_x + 1)
+    faulted_plant = FaultedPlant(plant, n_passthrough=n_x + 1, safe_state_inputs=watch)
     channels = SensorChannels(n_road=N_ROAD, n_exogenous=faulted_plant.n_road,
                               error_offset=N_ROAD + error_offset,
                               gate_index=N_ROAD + gate_column, scale=CHANNEL_SCALE,
@@ -556,4 +573,4 @@ def prepare_faulted_run(faults: Sequence[FaultSpec], plant: Plant, controller: B
     wrapped = with_sensor_faults(controller, channels, n_states=n_x, x_initial=x0,
                                  sample_time=control_dt, name=controller.name)
     faulted_road = _FaultChannels(road, n_extra, gates, supply, errors, delay_gate, control_dt)
-    return FaultedSetup(faulted_plant, wrapped, faulted_road, x0, faults, qp)
+    return FaultedSetup(faulted_plant, wrapped, faulted_road, x0, faults, qp, watch)

@@ -63,6 +63,7 @@ from ehas.design.codegen import (
 )
 from ehas.design.fopid import FOPID
 from ehas.design.fullcar.baselines import LQR, TUNED_LQR_WEIGHTS, Passive, stationary_rms
+from ehas.design.fullcar.fault_monitor import trip_times
 from ehas.design.fullcar.force_fopid import default_force_fopid
 from ehas.design.fullcar.force_loop import ForceFeedback, PIForceLoop, for_plant
 from ehas.design.fullcar.mpc import QPMPCController
@@ -91,7 +92,8 @@ __all__ = ["StudyConfig", "CONTROLLER_NAMES", "SCENARIO_NAMES", "COMPARED", "Con
            "operating_samples", "export_controller", "export_mpc", "mpc_sequence",
            "MPCSequence", "MPC_SEQUENCE_SCALE", "closed_loop_equivalence",
            "prepare_export_dir", "run_record", "run_records", "preflight", "FaultCase",
-           "run_fault_case", "fault_degradation", "fault_record", "FAULT_METRICS"]
+           "run_fault_case", "run_monitored", "fault_degradation", "fault_record",
+           "FAULT_METRICS"]
 
 CONTROLLER_NAMES: tuple[str, ...] = registry.controller_names()
 """The built-in controller names."""
@@ -356,24 +358,46 @@ def run_one(controller: ControllerSpec, scenario: str, config: StudyConfig | Non
                       tuple(faults), fault_field)
 
 
+def run_monitored(controller: ControllerSpec, scenario: str, config: StudyConfig | None = None,
+                  *, duration: float | None = None, label: str | None = None) -> RunOutcome:
+    """A fault-free run of ``controller`` through the EH actuators with the valve fault
+    monitor of ``config.fault_monitor`` in the loop, as every faulted run has it
+    (:mod:`ehas.design.fullcar.fault_monitor`).  ``result.meta["monitor_trips"]`` says
+    when a corner tripped (None: never); a fault-free run whose monitor never trips is the
+    run without the monitor (the fault-free runs of ``compare``), which the tests check."""
+    config = config or StudyConfig()
+    registry.check_scenario(scenario)
+    speed, length, sized, road = preflight(config, scenario, duration=duration, plant="eh")
+    built, the_plant = build_controller(controller, config, plant="eh", label=label)
+    if not config.fault_monitor.enabled:
+        raise ParameterError("run_monitored: study.fault_monitor.enabled is False; allowed: "
+                             "a study with the monitor on")
+    return _run_built(built, the_plant, scenario, config, speed, length, sized, road, (),
+                      "faults", monitor_only=True)
+
+
 def _run_built(built: Block, the_plant: Plant, scenario: str, config: StudyConfig,
                speed: float, length: float, sized: Plant, road: RoadProfile,
-               faults: tuple[FaultSpec, ...], fault_field: str) -> RunOutcome:
-    """The run of a built controller (after :func:`preflight`), with ``faults`` if any."""
+               faults: tuple[FaultSpec, ...], fault_field: str, *,
+               monitor_only: bool = False) -> RunOutcome:
+    """The run of a built controller (after :func:`preflight`), with ``faults`` if any
+    (``monitor_only``: none, but the valve fault monitor in the loop)."""
     budget.require_rk4_stable(the_plant, config.plant_dt)
     params = the_plant.params
     if params is not sized.params:
         road = make_road(scenario, params, speed_kmh=speed, duration=length + 0.01,
                          seed=config.seed, dt=config.plant_dt)
-    if faults:
+    if faults or monitor_only:
         setup = prepare_faulted_run(faults, the_plant, built, road,
                                     control_dt=config.control_dt, duration=length,
                                     seed=config.fault_seed, plant_dt=config.plant_dt,
-                                    field=fault_field)
+                                    field=fault_field, monitor=config.fault_monitor)
         result = simulate(setup.plant, setup.controller, setup.road, config.simulation,
                           duration=length, x0=setup.x0)
         result.road = result.road[:, :N_ROAD]  # the road heights, not the fault channels
         result.meta["faults"] = [f.text for f in faults]
+        if setup.monitored:  # when each corner's monitor tripped [s], None: never
+            result.meta["monitor_trips"] = trip_times(result.time, result.commands)
     else:
         result = simulate(the_plant, built, road, config.simulation, duration=length)
     if isinstance(built, QPMPCController):

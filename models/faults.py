@@ -50,6 +50,12 @@ class FaultedPlant:
         passthrough channels still serve the sensor faults).
     n_passthrough : int
         Further exogenous channels that the plant ignores (>= 0).
+    safe_state_inputs : bool
+        The plant takes four more inputs after the valve commands: the bypass requests of
+        the fault monitor's safe state (``ehas.design.fullcar.fault_monitor``), 0 or 1 per
+        corner.  A request opens that corner's bypass as the ``bypass`` fault does (the
+        two act as a logical or); all 0 leaves the dynamics those of the valve commands
+        alone.  EH actuators only.
 
     Notes
     -----
@@ -58,7 +64,8 @@ class FaultedPlant:
     are the plant's; :meth:`equilibrium` takes the road part of ``q0``.
     """
 
-    def __init__(self, plant: Plant, n_passthrough: int = 0) -> None:
+    def __init__(self, plant: Plant, n_passthrough: int = 0, *,
+                 safe_state_inputs: bool = False) -> None:
         if not isinstance(plant, Plant):
             raise ParameterError(f"FaultedPlant: plant got {type(plant).__name__}; allowed: "
                                  "ehas.models.plant.Plant")
@@ -66,12 +73,16 @@ class FaultedPlant:
                 or n_passthrough < 0:
             raise ParameterError(f"FaultedPlant: n_passthrough got {n_passthrough!r}; "
                                  "allowed: an integer >= 0")
+        if safe_state_inputs and plant.kind == "ideal":
+            raise ParameterError("FaultedPlant: safe_state_inputs on ideal actuators; "
+                                 "allowed: an EH plant (the request opens a bypass valve)")
         self.base = plant
+        self.safe_state_inputs = bool(safe_state_inputs)
         self.params = plant.params
         self.kind = plant.kind
         self.n_passthrough = n_passthrough
         self.n_states = plant.n_states
-        self.n_inputs = plant.n_inputs
+        self.n_inputs = plant.n_inputs + (4 if safe_state_inputs else 0)
         self.n_road = N_ROAD + N_ACTUATOR_CHANNELS + n_passthrough
         self.state_names = plant.state_names
         self.state_units = plant.state_units
@@ -81,8 +92,14 @@ class FaultedPlant:
         self.u = ca.SX.sym("u", self.n_inputs)
         self.q = ca.SX.sym("q", self.n_road)
         road, faults = self.split(self.q)
-        self._xdot = plant.rhs(self.x, self.u, road, faults)
-        self._signals = plant.signals(self.x, self.u, road, faults)
+        command = self.u[:plant.n_inputs]
+        if safe_state_inputs:
+            request = self.u[plant.n_inputs:]
+            faults = ActuatorFaults(faults.stuck, faults.closed,
+                                    faults.bypass + request - faults.bypass * request,
+                                    faults.supply_scale)
+        self._xdot = plant.rhs(self.x, command, road, faults)
+        self._signals = plant.signals(self.x, command, road, faults)
 
     @property
     def name(self) -> str:

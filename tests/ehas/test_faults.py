@@ -19,6 +19,7 @@ import pytest
 from ehas.checks import decay_ratio, fault_check_row, fault_checks, rest_ratio
 from ehas.cli import main
 from ehas.config import CheckSettings, Configuration, StudyConfig, load_config
+from ehas.design.fullcar.fault_monitor import FaultMonitorSettings
 from ehas.design.fullcar.mpc import INJECTED_FAILURE
 from ehas.errors import ParameterError
 from ehas.faults import DEFAULT_CHECK_FAULTS, FaultSpec, parse_fault, prepare_faulted_run
@@ -335,8 +336,10 @@ def test_fault_row_passes_and_fails_on_cases_built_for_it() -> None:
 def test_fault_rows_of_a_real_controller_fail_a_stuck_spool_and_pass_a_closed_valve() -> None:
     # physics, not a built signal: a spool stuck open drives the cylinder to its stall
     # force A_p P_s = 3.46 kN, which the 14 kN/m spring answers with a stroke far beyond
-    # 0.08 m; a valve lost closed locks one corner, which stays within the limit and decays
-    config = Configuration(study=StudyConfig(compile="vm", processes=1))
+    # 0.08 m; a valve lost closed locks one corner, which stays within the limit and decays.
+    # Without the valve fault monitor (its safe state: tests/ehas/test_fault_monitor_runs.py)
+    config = Configuration(study=StudyConfig(compile="vm", processes=1,
+                                             fault_monitor=FaultMonitorSettings(enabled=False)))
     stuck, closed = parse_fault("stuck-spool:fl@0.4"), parse_fault("lost-actuator:fl@0.3=closed")
     rows = {r.name: r for r in fault_checks(config, CheckSettings(), "skyhook", "skyhook",
                                             faults=(stuck, closed, parse_fault("qp-fail@0=1")))}
@@ -407,3 +410,20 @@ def test_compare_reports_each_fault_against_the_fault_free_run(tmp_path, monkeyp
                                      record["description"]}
     text = (out / "report.md").read_text()
     assert "## Faults" in text and "bump under `lost-actuator:fl@0.3=bypass`" in text
+
+
+def test_faults_table_sets_the_valve_fault_monitor(tmp_path, capsys) -> None:
+    cfg = tmp_path / "monitor.toml"
+    cfg.write_text('[faults]\nmonitor = false\nmonitor_threshold = 0.001\n'
+                   'monitor_confirm_time = 0.02\n')
+    monitor = load_config(cfg).study.fault_monitor
+    assert (monitor.enabled, monitor.threshold, monitor.confirm_time) == (False, 0.001, 0.02)
+    assert load_config(None).study.fault_monitor == FaultMonitorSettings()
+    for text, needle in (('[faults]\nmonitor = 1\n', "faults.monitor"),
+                         ('[faults]\nmonitor_threshold = -1.0\n', "faults.monitor_threshold"),
+                         ('[faults]\nmonitor_confirm_time = true\n',
+                          "faults.monitor_confirm_time")):
+        cfg.write_text(text)
+        assert main(["compare", "--config", str(cfg), "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "monitor.toml" in err and needle in err, err
