@@ -811,7 +811,7 @@ def monitor_text(trips: Sequence[float | None], fault_start: float) -> str:
     if not tripped:
         return "valve fault monitor: no trip"
     return "valve fault monitor: " + ", ".join(
-        f"{corner} to its safe state (bypass open, command 0) at {t:.3f} s, "
+        f"{corner} to its safe state (valve cut off, bypass open) at {t:.3f} s, "
         f"{1e3 * (t - fault_start):.0f} ms after the fault" for corner, t in tripped)
 
 

@@ -344,6 +344,8 @@ DEFAULT_CHECK_FAULTS: tuple[FaultSpec, ...] = tuple(parse_fault(t, field="DEFAUL
     "sensor-bias:U_1@0=200",
     "sensor-noise:velocities@0=0.01",
     "sensor-noise:forces@0=20",
+    "sensor-noise:spools@0=1e-05",
+    "sensor-delay:motion@0=0.005",
     "sensor-delay:all@0=0.005",
     "qp-fail@0.3=0.1",
 ))
@@ -351,8 +353,12 @@ DEFAULT_CHECK_FAULTS: tuple[FaultSpec, ...] = tuple(parse_fault(t, field="DEFAUL
 at 20 km/h the front-left wheel reaches the bump at 0.36 s: the actuator faults start just
 before it (the stuck spool in the middle of the front-left crossing, where the spool is
 open); a bias of 200 N on the front-left force sensor (0.6 MPa of load pressure on the
-alleyne-hedrick piston), noise of 1 cm/s (1 crad/s) on every velocity and of 20 N on every
-force, a 5 ms delay of every measurement, and 0.1 s of failed QP solves (20 MPC steps)."""
+alleyne-hedrick piston), noise of 1 cm/s (1 crad/s) on every velocity, of 20 N on every
+force and of 0.01 mm on every spool position (the LVDT noise the valve fault monitor's
+threshold is set against), a 5 ms delay of the body motion the ECU reads (its sensor path:
+the displacements and velocities; the force loop's own force and spool sensors are read at
+the corner), the same delay of every measurement, and 0.1 s of failed QP solves (20 MPC
+steps).  ``docs/howto/faults.md`` gives the physical delay model and the measured curves."""
 
 
 # --------------------------------------------------------------------------------------------

@@ -53,9 +53,11 @@ class FaultedPlant:
     safe_state_inputs : bool
         The plant takes four more inputs after the valve commands: the bypass requests of
         the fault monitor's safe state (``ehas.design.fullcar.fault_monitor``), 0 or 1 per
-        corner.  A request opens that corner's bypass as the ``bypass`` fault does (the
-        two act as a logical or); all 0 leaves the dynamics those of the valve commands
-        alone.  EH actuators only.
+        corner.  A request closes that corner's blocking valves between the servo valve and
+        the cylinder, as the ``closed`` fault does, and opens its bypass, as the ``bypass``
+        fault does (each a logical or with its fault gate): the corner becomes a passive
+        damper whatever its spool does.  All 0 leaves the dynamics those of the valve
+        commands alone.  EH actuators only.
 
     Notes
     -----
@@ -95,7 +97,8 @@ class FaultedPlant:
         command = self.u[:plant.n_inputs]
         if safe_state_inputs:
             request = self.u[plant.n_inputs:]
-            faults = ActuatorFaults(faults.stuck, faults.closed,
+            faults = ActuatorFaults(faults.stuck,
+                                    faults.closed + request - faults.closed * request,
                                     faults.bypass + request - faults.bypass * request,
                                     faults.supply_scale)
         self._xdot = plant.rhs(self.x, command, road, faults)

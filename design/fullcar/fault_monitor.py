@@ -11,11 +11,15 @@ controller tick ``Δt`` with the command held this is exactly
 which the monitor runs, per corner, as a parallel model fed with the command it applies.
 The **residual** is the measured spool position (the valve's LVDT) minus the model's,
 ``r = x_v − x̂_v`` [m].  A residual beyond ``threshold`` for ``confirm_time`` (consecutive
-ticks) trips the corner, latched: from that tick on its valve command is zero and its
-bypass valve is open (the chambers connected, the force collapses;
-``docs/howto/faults.md``).  A stuck spool, which freezes while the command moves on, is
-caught; a closed valve, a supply drop and the sensor faults of the ECU's measurements leave
-the spool following its command and are not (they do not need the safe state).
+ticks) trips the corner, latched: from that tick on its valve command is zero, the
+blocking valves between its servo valve and its cylinder are closed and its bypass valve is
+open (the chambers connected: the force collapses and the corner is a passive damper, as
+under ``lost-actuator:...=bypass`` with the valve cut off; ``docs/howto/faults.md``).  The
+blocking valves matter: a spool stuck open keeps feeding the bypass from the supply, which
+on the seed-consistent cylinder (A_p P_s = 27 kN) still holds kilonewtons.  A stuck spool,
+which freezes while the command moves on, is caught; a closed valve, a supply drop and the
+sensor faults of the ECU's measurements leave the spool following its command and are not
+(they do not need the safe state).  A delayed or corrupted LVDT signal can trip it.
 
 The residual reads only the command and the LVDT, so it is blind by construction to the
 noise and bias of the force, displacement and velocity sensors, and a fault-free spool

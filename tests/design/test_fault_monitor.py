@@ -112,7 +112,7 @@ def test_lvdt_noise_at_the_fault_rows_level_does_not_trip() -> None:
     assert np.any(commands[:, 4:] == 1.0)
 
 
-def test_safe_state_request_opens_the_bypass_as_the_bypass_fault_does() -> None:
+def test_safe_state_request_closes_the_valve_and_opens_the_bypass_as_the_faults_do() -> None:
     plant = FaultedPlant(EH, safe_state_inputs=True)
     reference = FaultedPlant(EH)
     f, g = plant.dynamics(), reference.dynamics()
@@ -126,13 +126,14 @@ def test_safe_state_request_opens_the_bypass_as_the_bypass_fault_does() -> None:
     request = np.array([1.0, 0.0, 0.0, 1.0])
     got = np.asarray(f(x, np.r_[cmd, request], healthy)).ravel()
     gate = healthy.copy()
+    gate[4 + 4:4 + 8] = request * CHANNEL_SCALE           # the valve-closed channels
     gate[4 + 8:4 + 12] = request * CHANNEL_SCALE          # the bypass channels
     want = np.asarray(g(x, cmd, gate)).ravel()
     np.testing.assert_array_equal(got, want)
     # no request: the valve commands alone, as the fault-free plant
     got = np.asarray(f(x, np.r_[cmd, np.zeros(4)], healthy)).ravel()
     np.testing.assert_array_equal(got, np.asarray(EH.dynamics()(x, cmd, road)).ravel())
-    # a request on an already open bypass is the open bypass (a logical or, not twice)
+    # a request on an already closed valve and open bypass is the same (a logical or)
     both = np.asarray(f(x, np.r_[cmd, request], gate)).ravel()
     np.testing.assert_array_equal(both, want)
 

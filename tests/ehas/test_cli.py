@@ -140,39 +140,43 @@ def test_check_exits_1_naming_the_failing_check(config: str, failing: str) -> No
     assert failing in {r["name"] for r in doc["checks"] if not r["passed"]}
 
 
-UNSURVIVED_DEFAULT_FAULTS = {"fault.stuck-spool:fl@0.4", "fault.sensor-delay:all@0=0.005"}
-"""The default single faults the default design does not survive (docs/howto/faults.md):
-a spool stuck open drives its cylinder to the stall force (stroke 0.21 m), and a 5 ms delay
-of every measurement sets the force loop oscillating.  No shipped controller survives them."""
-
-
 @pytest.mark.slow  # ~10 CPU-min: the LMI bisection of the force-rate design runs on SCS
-def test_check_on_the_default_design_passes_all_but_the_unsurvived_faults() -> None:
-    # the whole check, as a user runs it before a test drive: every design and constraint
-    # row PASS; of the fault rows, the two faults no controller survives FAIL, so exit 1
+def test_check_exits_0_on_the_default_design() -> None:
+    # the whole check, as a user runs it before a test drive (issue #12): every design,
+    # constraint and fault row PASS; the stuck spool survives because the valve fault
+    # monitor cuts the corner off in time (tests/ehas/test_fault_monitor_runs.py has the
+    # same row failing without it)
     proc = run_cli("check", "--json")
     doc = json.loads(proc.stdout)
     failed = {r["name"]: r["detail"] for r in doc["checks"] if not r["passed"]}
-    assert set(failed) == UNSURVIVED_DEFAULT_FAULTS, failed
-    assert proc.returncode == 1 and not doc["passed"]
+    assert not failed, failed
+    assert proc.returncode == 0 and doc["passed"]
     assert doc["parameters"] == "alleyne-hedrick"
     assert doc["config"] == "defaults"
-    names = {r["name"] for r in doc["checks"]}
+    rows = {r["name"]: r for r in doc["checks"]}
     for scenario in ("bump", "iso-C"):
         assert {f"constraints.{scenario}.{k}" for k in
-                ("stroke", "tyre_load", "force", "pressure_margin")} <= names
-    assert {"lmi.robust_margin", "internal_dynamics.eh", "codegen"} <= names
+                ("stroke", "tyre_load", "force", "pressure_margin")} <= set(rows)
+    assert {"lmi.robust_margin", "internal_dynamics.eh", "codegen"} <= set(rows)
+    # every default fault has its row; the monitor acted on the stuck spool only where a
+    # spool disagrees with its command, and never on the sensor-noise and bias rows
+    assert {f"fault.{f}" for f in (
+        "stuck-spool:fl@0.4", "sensor-delay:motion@0=0.005", "sensor-delay:all@0=0.005",
+        "sensor-noise:spools@0=1e-05")} <= set(rows)
+    assert "FL to its safe state" in rows["fault.stuck-spool:fl@0.4"]["detail"]
+    for name, row in rows.items():
+        if name.startswith(("fault.sensor-noise", "fault.sensor-bias",
+                            "fault.sensor-delay:motion")):
+            assert "valve fault monitor: no trip" in row["detail"], (name, row["detail"])
 
 
 @pytest.mark.slow  # the whole check, as above, on the seed-consistent actuator
-def test_check_on_seed_consistent_passes_every_design_row() -> None:
+def test_check_exits_0_on_seed_consistent() -> None:
     proc = run_cli("check", "--json", "--config", str(DATA / "seed_consistent.toml"))
     doc = json.loads(proc.stdout)
     failed = {r["name"]: r["detail"] for r in doc["checks"] if not r["passed"]}
-    # the design and constraint rows pass; only fault rows may fail (a fault the design
-    # does not survive), and then the check says so with exit 1
-    assert all(name.startswith("fault.") for name in failed), failed
-    assert proc.returncode == (1 if failed else 0)
+    assert not failed, failed
+    assert proc.returncode == 0 and doc["passed"]
     assert any(r["name"].startswith("fault.") for r in doc["checks"])
     assert doc["parameters"] == "seed_consistent.toml (preset seed-consistent)"
 

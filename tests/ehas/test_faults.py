@@ -55,6 +55,7 @@ COMMAND = Signal("command", 4, "-")
     ("sensor-noise:velocities@0=1e-2", "sensor-noise", (), "velocities", 0.01, None, 0.0,
      math.inf),
     ("sensor-delay:all@0.1=0.005", "sensor-delay", (), "all", 0.005, None, 0.1, math.inf),
+    ("sensor-delay:motion@0=0.005", "sensor-delay", (), "motion", 0.005, None, 0.0, math.inf),
     ("qp-fail@0.5=0.1", "qp-fail", (), None, 0.1, None, 0.5, 0.6),
     ("qp-fail@0.5..0.75", "qp-fail", (), None, 0.25, None, 0.5, 0.75),
 ])
@@ -82,6 +83,7 @@ def test_grammar(text, kind, corners, signal, value, mode, start, end) -> None:
     ("supply-drop@0.5", ("supply ratio None",)),
     ("sensor-bias:zz@0=1", ("signal 'zz'", "displacements")),
     ("sensor-bias:all@0=1", ("signal 'all'", "one quantity")),
+    ("sensor-noise:motion@0=1", ("signal 'motion'", "one quantity")),
     ("sensor-bias:z@0=0", ("bias '0'", "other than 0")),
     ("sensor-noise:z@0=-1", ("noise std '-1'", "> 0")),
     ("sensor-noise:z@0=1_0", ("noise std '1_0'",)),
