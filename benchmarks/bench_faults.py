@@ -11,6 +11,10 @@ later ones reuse it unless they change its shape, as a delay does).  The machine
 Usage::
 
     python benchmarks/bench_faults.py [--controllers rmpc lqr ...] [--force-loop fopid|pi]
+                                      [--no-monitor]
+
+``--no-monitor`` runs without the valve fault monitor (``[faults] monitor = false``), as
+before it existed.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import time
 
 from ehas.checks import FAULT_CHECK_DURATION, FAULT_CHECK_SCENARIO, fault_check_row
 from ehas.config import CheckSettings, StudyConfig
+from ehas.design.fullcar.fault_monitor import FaultMonitorSettings
 from ehas.faults import DEFAULT_CHECK_FAULTS, parse_fault
 from ehas.studies import run_fault_case, run_one
 
@@ -34,11 +39,14 @@ def main() -> int:
     parser.add_argument("--controllers", nargs="+", default=list(SHIPPED))
     parser.add_argument("--faults", nargs="+", default=[f.text for f in DEFAULT_CHECK_FAULTS])
     parser.add_argument("--force-loop", default="auto", choices=("auto", "fopid", "pi"))
+    parser.add_argument("--no-monitor", action="store_true")
     args = parser.parse_args()
-    study = StudyConfig(force_loop=args.force_loop, processes=1)
+    study = StudyConfig(force_loop=args.force_loop, processes=1,
+                        fault_monitor=FaultMonitorSettings(enabled=not args.no_monitor))
     settings = CheckSettings()
     faults = [parse_fault(t, field="--faults") for t in args.faults]
     out: dict[str, object] = {"load_before": os.getloadavg(), "force_loop": args.force_loop,
+                              "monitor": str(study.fault_monitor),
                               "scenario": FAULT_CHECK_SCENARIO,
                               "duration_s": FAULT_CHECK_DURATION, "controllers": {}}
     for name in args.controllers:
@@ -59,6 +67,8 @@ def main() -> int:
             row = fault_check_row(case, reference, settings)
             rows[fault.text] = {"passed": row.passed, "figure": row.figure,
                                 "detail": row.detail, "wall_s": wall,
+                                "monitor_trips": None if case.outcome is None
+                                else case.outcome.result.meta.get("monitor_trips"),
                                 "loop": None if case.outcome is None
                                 else case.outcome.result.meta.get("loop")}
             print(f"{name} {fault.text}: {'PASS' if row.passed else 'FAIL'} {row.figure} "
