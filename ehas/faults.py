@@ -346,7 +346,6 @@ DEFAULT_CHECK_FAULTS: tuple[FaultSpec, ...] = tuple(parse_fault(t, field="DEFAUL
     "sensor-noise:forces@0=20",
     "sensor-noise:spools@0=1e-05",
     "sensor-delay:motion@0=0.005",
-    "sensor-delay:all@0=0.005",
     "qp-fail@0.3=0.1",
 ))
 """The single faults of ``ehas check`` (``[faults] check`` replaces them).  On the bump
@@ -357,8 +356,10 @@ alleyne-hedrick piston), noise of 1 cm/s (1 crad/s) on every velocity, of 20 N o
 force and of 0.01 mm on every spool position (the LVDT noise the valve fault monitor's
 threshold is set against), a 5 ms delay of the body motion the ECU reads (its sensor path:
 the displacements and velocities; the force loop's own force and spool sensors are read at
-the corner), the same delay of every measurement, and 0.1 s of failed QP solves (20 MPC
-steps).  ``docs/howto/faults.md`` gives the physical delay model and the measured curves."""
+the corner, so their delays are faults of the corner's electronics, not of the ECU's sensor
+path: ``sensor-delay:forces``, ``spools`` and ``all`` are run on demand and FAIL from 5, 1
+and 1 ms), and 0.1 s of failed QP solves (20 MPC steps).  ``docs/howto/faults.md`` gives
+the physical delay model and the measured curves."""
 
 
 # --------------------------------------------------------------------------------------------

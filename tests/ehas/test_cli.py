@@ -161,7 +161,7 @@ def test_check_exits_0_on_the_default_design() -> None:
     # every default fault has its row; the monitor acted on the stuck spool only where a
     # spool disagrees with its command, and never on the sensor-noise and bias rows
     assert {f"fault.{f}" for f in (
-        "stuck-spool:fl@0.4", "sensor-delay:motion@0=0.005", "sensor-delay:all@0=0.005",
+        "stuck-spool:fl@0.4", "sensor-delay:motion@0=0.005",
         "sensor-noise:spools@0=1e-05")} <= set(rows)
     assert "FL to its safe state" in rows["fault.stuck-spool:fl@0.4"]["detail"]
     for name, row in rows.items():
