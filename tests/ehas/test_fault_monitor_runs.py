@@ -68,3 +68,16 @@ def test_the_monitor_never_trips_fault_free_and_changes_nothing(controller: str)
     assert np.max(np.abs(watched.result.states - states) / scale) < 1e-9
     for key in ("peak_heave_acc", "peak_pitch_acc", "peak_roll_acc", "max_stroke"):
         assert watched.metrics[key] == pytest.approx(free.metrics[key], rel=1e-9)
+
+
+def test_sensor_noise_and_bias_of_the_default_rows_do_not_trip_it() -> None:
+    # the default rows' bias and noise levels, all at once on the default design (a harder
+    # case than each alone); the residual reads the command and the LVDT only, so only the
+    # spool noise reaches it, at 1/50 of the threshold
+    faults = tuple(parse_fault(t) for t in ("sensor-bias:U_1@0=200",
+                                            "sensor-noise:velocities@0=0.01",
+                                            "sensor-noise:forces@0=20",
+                                            "sensor-noise:spools@0=1e-05"))
+    run = run_one("rmpc", "bump", StudyConfig(**VM), duration=3.0, plant="eh", faults=faults)
+    assert run.result.meta["monitor_trips"] == [None] * 4
+    assert run.metrics["max_stroke"] < 0.08
