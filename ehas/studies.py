@@ -619,13 +619,14 @@ def compare(config: StudyConfig | None = None, progress: Progress | None = None,
     return out
 
 
-_RUN_RECORD_KEYS = ("loop", "compile", "compile_reason", "clip_count", "faults")
+_RUN_RECORD_KEYS = ("loop", "compile", "compile_reason", "clip_count", "faults",
+                    "monitor_trips")
 
 
 def run_record(outcome: RunOutcome) -> dict[str, Any]:
     """The solver figures of one run, for every JSON result: the loop (compiled or
     Python), how the plant was compiled, the count of clipped command samples, the faults
-    of a faulted run, and every
+    of a faulted run and when its valve fault monitor tripped each corner, and every
     solver figure the controller put in the run's meta (``qp_*``: QP fallbacks, statuses,
     iterations; any ``*fallback*`` or ``*status*`` key)."""
     meta = outcome.result.meta

@@ -376,6 +376,8 @@ def test_simulate_json_gives_the_faulted_run_and_its_degradation(tmp_path, capsy
     assert [f["fault"] for f in doc["faults"]] == ["supply-drop@0.3=0.5",
                                                    "sensor-noise:z_dot@0=0.01"]
     assert doc["meta"]["run"]["faults"] == [f["fault"] for f in doc["faults"]]
+    # the valve fault monitor ran and did not trip: the spools follow their commands
+    assert doc["meta"]["run"]["monitor_trips"] == [None] * 4
     assert doc["meta"]["fault_seed"] == 5
     m, free = doc["metrics"], doc["fault_free"]
     for key in ("peak_heave_acc", "min_pressure_margin"):
@@ -407,6 +409,7 @@ def test_compare_reports_each_fault_against_the_fault_free_run(tmp_path, monkeyp
         want = 100.0 * (faulted[key] - free[key]) / free[key]
         assert faulted["degradation_pct"][key] == pytest.approx(want, rel=1e-9)
     assert isinstance(faulted["limits_ok"], bool) and "broken_limits" in faulted
+    assert faulted["run"]["monitor_trips"] == [None] * 4   # an open bypass: no valve fault
     assert faulted["max_actuator_force"] != free["max_actuator_force"]
     assert doc["meta"]["faults"] == {"lost-actuator:fl@0.3=bypass":
                                      record["description"]}
