@@ -23,9 +23,12 @@ sensor faults of the ECU's measurements leave the spool following its command an
 
 The residual reads only the command and the LVDT, so it is blind by construction to the
 noise and bias of the force, displacement and velocity sensors, and a fault-free spool
-gives a residual of the plant integrator's error alone (below 1e-9 m).  What it must not
-trip on is the LVDT's own noise: the default threshold is 50 times the spool-noise level
-of the ``sensor-noise:spools`` fault row, :data:`LVDT_NOISE` (``docs/howto/faults.md``).
+gives a residual of the plant integrator's error alone (below 1e-14 m).  What it must not
+trip on is the LVDT's own noise and the model's error: the default threshold, 2 mm, is 200
+times the spool-noise level of the ``sensor-noise:spools`` fault row, :data:`LVDT_NOISE`,
+and twice the largest residual that a spool time constant wrong by ±20 % leaves on the
+fault-free bump, bump-paper and ISO-C runs (0.99 mm held over 5 ticks; ±10 %: 0.46 mm;
+``docs/howto/faults.md``).
 
 Block ports: inputs ``plant_state`` (the measured plant state) and ``road`` (and
 ``road_ahead`` for a Python controller), as the wrapped controller's; output ``command``
@@ -68,15 +71,16 @@ class FaultMonitorSettings:
     enabled: bool = True
     """Run the monitor in the closed loop of every actuated controller through EH (False:
     no monitor, no safe state)."""
-    threshold: float = 50 * LVDT_NOISE
-    """Spool residual beyond which a tick counts as faulty [m]: 0.5 mm, 5 % of the 10 mm
-    spool travel, 50 σ of the LVDT noise :data:`LVDT_NOISE` (a Gaussian never reaches it:
-    P(|n| > 50 σ) < 1e-500)."""
+    threshold: float = 2e-3
+    """Spool residual beyond which a tick counts as faulty [m]: 2 mm, 20 % of the 10 mm
+    spool travel; 200 σ of the LVDT noise :data:`LVDT_NOISE` (a Gaussian never reaches it)
+    and twice the residual of a spool time constant wrong by 20 % on fault-free runs
+    (module docstring)."""
     confirm_time: float = 0.005
     """Consecutive time beyond the threshold before the corner trips [s] (5 ticks at
-    1 kHz).  On the default bump a spool stuck at 0.4 s crosses the threshold within a few
-    ms; 5 ms keeps one corrupted LVDT sample from tripping, and the stroke within its
-    limit (``docs/howto/faults.md`` gives the measured trade-off)."""
+    1 kHz).  On the default bump a spool stuck at 0.4 s trips the corner 17 ms later; 5 ms
+    keeps one corrupted LVDT sample from tripping, and the stroke within its limit
+    (``docs/howto/faults.md`` gives the measured trade-off)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):

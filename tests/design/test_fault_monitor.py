@@ -100,15 +100,16 @@ def test_a_frozen_spool_trips_its_corner_after_the_confirmation_time(python: boo
 
 def test_lvdt_noise_at_the_fault_rows_level_does_not_trip() -> None:
     # 3 s of Gaussian LVDT noise at LVDT_NOISE on a spool that otherwise follows its
-    # model exactly: the threshold is 50 sigma, so no tick comes near it
+    # model exactly: the threshold is 200 sigma, so no tick comes near it
     rng = np.random.default_rng(7)
-    block = monitored(_constant(0.0), EH, FaultMonitorSettings(), np.zeros(22), DT)
+    settings = FaultMonitorSettings()
+    assert settings.threshold == pytest.approx(200 * LVDT_NOISE)
+    block = monitored(_constant(0.0), EH, settings, np.zeros(22), DT)
     commands, _ = _run(block, LVDT_NOISE * rng.standard_normal((3000, 4)))
     assert np.all(commands[:, 4:] == 0.0)
-    # and the same noise fifty times larger (the threshold itself) does trip: the test can
-    # fail
-    block = monitored(_constant(0.0), EH, FaultMonitorSettings(), np.zeros(22), DT)
-    commands, _ = _run(block, 50 * LVDT_NOISE * rng.standard_normal((1000, 4)))
+    # and noise with the threshold as its std does trip: the test can fail
+    block = monitored(_constant(0.0), EH, settings, np.zeros(22), DT)
+    commands, _ = _run(block, settings.threshold * rng.standard_normal((1000, 4)))
     assert np.any(commands[:, 4:] == 1.0)
 
 
