@@ -125,13 +125,13 @@ def tradeoff(study: StudyConfig) -> dict:
     rows = {"off": _row(study.replace(fault_monitor=FaultMonitorSettings(enabled=False)),
                         "rmpc", stuck)}
     for confirm in (0.001, 0.005, 0.01, 0.02, 0.05, 0.1):
-        monitor = FaultMonitorSettings(confirm_time=confirm)
-        rows[f"confirm {confirm:g} s"] = _row(study.replace(fault_monitor=monitor), "rmpc",
-                                              stuck)
+        monitor = FaultMonitorSettings(threshold=5e-4, confirm_time=confirm)
+        rows[f"threshold 0.5 mm, confirm {confirm:g} s"] = _row(
+            study.replace(fault_monitor=monitor), "rmpc", stuck)
     for threshold in (2.5e-4, 1e-3, 2e-3, 4e-3):
-        monitor = FaultMonitorSettings(threshold=threshold)
-        rows[f"threshold {threshold:g} m"] = _row(study.replace(fault_monitor=monitor),
-                                                  "rmpc", stuck)
+        monitor = FaultMonitorSettings(threshold=threshold, confirm_time=0.005)
+        rows[f"threshold {threshold:g} m, confirm 5 ms"] = _row(
+            study.replace(fault_monitor=monitor), "rmpc", stuck)
     return rows
 
 
