@@ -19,6 +19,7 @@ import pytest
 from ehas.checks import decay_ratio, fault_check_row, fault_checks, rest_ratio
 from ehas.cli import main
 from ehas.config import CheckSettings, Configuration, StudyConfig, load_config
+from ehas.design.fullcar.fault_monitor import FaultMonitorSettings
 from ehas.design.fullcar.mpc import INJECTED_FAILURE
 from ehas.errors import ParameterError
 from ehas.faults import DEFAULT_CHECK_FAULTS, FaultSpec, parse_fault, prepare_faulted_run
@@ -54,6 +55,7 @@ COMMAND = Signal("command", 4, "-")
     ("sensor-noise:velocities@0=1e-2", "sensor-noise", (), "velocities", 0.01, None, 0.0,
      math.inf),
     ("sensor-delay:all@0.1=0.005", "sensor-delay", (), "all", 0.005, None, 0.1, math.inf),
+    ("sensor-delay:motion@0=0.005", "sensor-delay", (), "motion", 0.005, None, 0.0, math.inf),
     ("qp-fail@0.5=0.1", "qp-fail", (), None, 0.1, None, 0.5, 0.6),
     ("qp-fail@0.5..0.75", "qp-fail", (), None, 0.25, None, 0.5, 0.75),
 ])
@@ -81,6 +83,7 @@ def test_grammar(text, kind, corners, signal, value, mode, start, end) -> None:
     ("supply-drop@0.5", ("supply ratio None",)),
     ("sensor-bias:zz@0=1", ("signal 'zz'", "displacements")),
     ("sensor-bias:all@0=1", ("signal 'all'", "one quantity")),
+    ("sensor-noise:motion@0=1", ("signal 'motion'", "one quantity")),
     ("sensor-bias:z@0=0", ("bias '0'", "other than 0")),
     ("sensor-noise:z@0=-1", ("noise std '-1'", "> 0")),
     ("sensor-noise:z@0=1_0", ("noise std '1_0'",)),
@@ -335,8 +338,10 @@ def test_fault_row_passes_and_fails_on_cases_built_for_it() -> None:
 def test_fault_rows_of_a_real_controller_fail_a_stuck_spool_and_pass_a_closed_valve() -> None:
     # physics, not a built signal: a spool stuck open drives the cylinder to its stall
     # force A_p P_s = 3.46 kN, which the 14 kN/m spring answers with a stroke far beyond
-    # 0.08 m; a valve lost closed locks one corner, which stays within the limit and decays
-    config = Configuration(study=StudyConfig(compile="vm", processes=1))
+    # 0.08 m; a valve lost closed locks one corner, which stays within the limit and decays.
+    # Without the valve fault monitor (its safe state: tests/ehas/test_fault_monitor_runs.py)
+    config = Configuration(study=StudyConfig(compile="vm", processes=1,
+                                             fault_monitor=FaultMonitorSettings(enabled=False)))
     stuck, closed = parse_fault("stuck-spool:fl@0.4"), parse_fault("lost-actuator:fl@0.3=closed")
     rows = {r.name: r for r in fault_checks(config, CheckSettings(), "skyhook", "skyhook",
                                             faults=(stuck, closed, parse_fault("qp-fail@0=1")))}
@@ -371,6 +376,8 @@ def test_simulate_json_gives_the_faulted_run_and_its_degradation(tmp_path, capsy
     assert [f["fault"] for f in doc["faults"]] == ["supply-drop@0.3=0.5",
                                                    "sensor-noise:z_dot@0=0.01"]
     assert doc["meta"]["run"]["faults"] == [f["fault"] for f in doc["faults"]]
+    # the valve fault monitor ran and did not trip: the spools follow their commands
+    assert doc["meta"]["run"]["monitor_trips"] == [None] * 4
     assert doc["meta"]["fault_seed"] == 5
     m, free = doc["metrics"], doc["fault_free"]
     for key in ("peak_heave_acc", "min_pressure_margin"):
@@ -402,8 +409,26 @@ def test_compare_reports_each_fault_against_the_fault_free_run(tmp_path, monkeyp
         want = 100.0 * (faulted[key] - free[key]) / free[key]
         assert faulted["degradation_pct"][key] == pytest.approx(want, rel=1e-9)
     assert isinstance(faulted["limits_ok"], bool) and "broken_limits" in faulted
+    assert faulted["run"]["monitor_trips"] == [None] * 4   # an open bypass: no valve fault
     assert faulted["max_actuator_force"] != free["max_actuator_force"]
     assert doc["meta"]["faults"] == {"lost-actuator:fl@0.3=bypass":
                                      record["description"]}
     text = (out / "report.md").read_text()
     assert "## Faults" in text and "bump under `lost-actuator:fl@0.3=bypass`" in text
+
+
+def test_faults_table_sets_the_valve_fault_monitor(tmp_path, capsys) -> None:
+    cfg = tmp_path / "monitor.toml"
+    cfg.write_text('[faults]\nmonitor = false\nmonitor_threshold = 0.001\n'
+                   'monitor_confirm_time = 0.02\n')
+    monitor = load_config(cfg).study.fault_monitor
+    assert (monitor.enabled, monitor.threshold, monitor.confirm_time) == (False, 0.001, 0.02)
+    assert load_config(None).study.fault_monitor == FaultMonitorSettings()
+    for text, needle in (('[faults]\nmonitor = 1\n', "faults.monitor"),
+                         ('[faults]\nmonitor_threshold = -1.0\n', "faults.monitor_threshold"),
+                         ('[faults]\nmonitor_confirm_time = true\n',
+                          "faults.monitor_confirm_time")):
+        cfg.write_text(text)
+        assert main(["compare", "--config", str(cfg), "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "monitor.toml" in err and needle in err, err
