@@ -16,10 +16,16 @@ $(VENV): $(BIN)/ehas
 demo: $(VENV)
 	$(BIN)/ehas compare --out ehas-out/compare
 
+# The suite runs on every core (pytest-xdist): -n auto is one worker per core, fewer when
+# memory is short; --dist loadgroup keeps the tests of a module fixture on one worker and
+# hands the longest tests out first (tests/conftest.py).  Serially:
+#   make test PYTEST_ARGS="-n 0"
+# and pytest's own options go there too, e.g. PYTEST_ARGS="-n 2 --durations=25".
+PYTEST_ARGS ?= -n auto --dist loadgroup
 test: $(VENV)
 	$(BIN)/ruff check .
 	$(BIN)/python tools/lint_imports.py
-	MPLBACKEND=Agg EHAS_NO_PLOTS=1 $(BIN)/python -m pytest -q
+	MPLBACKEND=Agg EHAS_NO_PLOTS=1 $(BIN)/python -m pytest -q $(PYTEST_ARGS)
 
 bench: $(VENV)
 	@for f in benchmarks/bench_*.py; do echo "== $$f" >&2; MPLBACKEND=Agg $(BIN)/python $$f || exit 1; done

@@ -9,7 +9,9 @@ documentation site renders with its outputs.
 from __future__ import annotations
 
 import json
+import os
 import re
+import tempfile
 from pathlib import Path
 
 import nbformat
@@ -23,6 +25,22 @@ NOTEBOOKS = ROOT / "notebooks"
 EXECUTED = ROOT / "build" / "notebooks"
 
 
+def save_executed(nb: nbformat.NotebookNode, name: str) -> Path:
+    """Write ``nb`` to ``build/notebooks/name`` by renaming a complete temporary file over
+    it: the documentation build (tests/test_docs.py, possibly on another xdist worker at the
+    same time) copies these files and must never read half a notebook."""
+    EXECUTED.mkdir(parents=True, exist_ok=True)
+    fd, partial = tempfile.mkstemp(dir=EXECUTED, prefix=f".{name}.", suffix=".tmp")
+    try:
+        os.fchmod(fd, 0o644)  # as a plain write would leave it (mkstemp gives 0600)
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            nbformat.write(nb, handle)
+        os.replace(partial, EXECUTED / name)
+    finally:
+        Path(partial).unlink(missing_ok=True)
+    return EXECUTED / name
+
+
 def execute(name: str, monkeypatch: pytest.MonkeyPatch) -> str:
     """Run ``notebooks/name`` (cwd = notebooks/) and return the text it printed."""
     monkeypatch.setenv("EHAS_NO_PLOTS", "1")
@@ -32,8 +50,7 @@ def execute(name: str, monkeypatch: pytest.MonkeyPatch) -> str:
     client = NotebookClient(nb, kernel_name="python3", timeout=300,
                             resources={"metadata": {"path": str(NOTEBOOKS)}})
     client.execute()  # raises CellExecutionError on the first failing cell
-    EXECUTED.mkdir(parents=True, exist_ok=True)
-    nbformat.write(nb, EXECUTED / name)  # rendered by the documentation site
+    save_executed(nb, name)
     return "".join(out.get("text", "") for cell in nb.cells if cell.cell_type == "code"
                    for out in cell.get("outputs", []))
 

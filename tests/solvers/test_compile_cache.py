@@ -232,7 +232,9 @@ def test_three_processes_racing_on_an_empty_cache_agree(tmp_path, cache) -> None
         assert p.returncode == 0 and err == "", err  # nobody saw a half-made entry
         docs.append(json.loads(out))
     assert len({d["library"] for d in docs}) == 1
-    assert sorted(d["mode"] for d in docs).count("compiled") >= 1
+    # the entry's lock: one process compiles, the others wait and load its library (the
+    # case of two pytest-xdist workers needing the same law at once)
+    assert sorted(d["mode"] for d in docs) == ["cached", "cached", "compiled"]
     for d in docs:
         assert np.allclose(d["value"], _expected(2.0), rtol=0, atol=1e-15)
     assert verify_library(docs[0]["library"]) is None
