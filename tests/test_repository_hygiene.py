@@ -12,6 +12,7 @@ Control bytes (0x00–0x08, 0x0b, 0x0c, 0x0e–0x1f) in a source file are almost
 from __future__ import annotations
 
 import ast
+import os
 import re
 from pathlib import Path
 
@@ -37,9 +38,17 @@ def _skipped(path: Path) -> bool:
 
 
 def source_files() -> list[Path]:
-    """Every source file of the repository: code, notebooks, documents, configs, templates."""
+    """Every source file of the repository: code, notebooks, documents, configs, templates.
+
+    The walk does not descend into a skipped folder (``.venv`` alone holds tens of thousands
+    of files, which every pytest-xdist worker would otherwise list at collection)."""
     found = []
-    for path in sorted(ROOT.rglob("*")):
+    walked = []
+    for folder, dirs, files in os.walk(ROOT):
+        dirs[:] = [d for d in dirs if not (d.startswith(".") or d in SKIP_DIRS
+                                           or d.endswith(".egg-info"))]
+        walked += [Path(folder) / name for name in files]
+    for path in sorted(walked):
         if not path.is_file() or _skipped(path):
             continue
         in_templates = "templates" in path.relative_to(ROOT).parts
