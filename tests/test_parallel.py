@@ -113,4 +113,4 @@ def test_conftest_names_existing_long_tests() -> None:
         path, _, name = prefix.partition("::")
         assert (root / path).is_file(), prefix
         if name:
-            assert f"def {name}(" in (root / path).read_text(), prefix
+            assert f"def {name}" in (root / path).read_text(), prefix  # a name or its start
