@@ -7,9 +7,10 @@ module-scoped fixture is built once per worker that runs a test needing it.  Thr
 keep that cheap:
 
 - A test that uses a module-scoped (or wider) fixture defined under ``tests/`` is marked
-  ``xdist_group(<its module>)`` here, so that every such test of a module runs on one
-  worker and the fixture (a derived design, a compiled build, a Dask cluster, a check run)
-  is built once per run, as in a serial run.  A test without such a fixture is scheduled
+  ``xdist_group(<its module>)`` here (``xdist_group(<the fixture's file>)`` for a session
+  fixture), so that every such test runs on one worker and the fixture (a derived design,
+  a compiled build, a Dask cluster, a check run) is built once per run, as in a serial
+  run.  A test without such a fixture is scheduled
   on its own, wherever a worker is free.  A test's own ``xdist_group`` mark is kept.
 - ``-n auto`` is one worker per core this process may use, and no more workers than the
   available memory holds at :data:`MEMORY_PER_WORKER` each
@@ -87,20 +88,26 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
     return max(1, int(cores))
 
 
-def _shared_fixture_module(item: pytest.Item) -> str | None:
-    """The module path of ``item`` if it uses a fixture of wider than function scope that is
-    defined under ``tests/`` (built-in and plugin fixtures such as ``tmp_path_factory``
-    cost nothing to build twice)."""
+def _shared_fixture_group(item: pytest.Item) -> str | None:
+    """The group of ``item`` if it uses a fixture of wider than function scope that is
+    defined under ``tests/``: its module for a module- or class-scoped fixture, the file
+    that defines the fixture for a session- or package-scoped one (so that every module
+    using a conftest's session fixture shares one worker).  Built-in and plugin fixtures
+    (``tmp_path_factory``, ``worker_id``) cost nothing to build twice."""
     info = getattr(item, "_fixtureinfo", None)
     if info is None:
         return None
     for name in info.names_closure:
-        for definition in info.name2fixturedefs.get(name, ()):
-            if definition.scope == "function":
-                continue
-            source = getattr(definition.func, "__code__", None)
-            if source is not None and Path(source.co_filename).is_relative_to(TESTS):
-                return item.nodeid.split("::", 1)[0]
+        definitions = info.name2fixturedefs.get(name, ())
+        if not definitions or definitions[-1].scope == "function":
+            continue
+        definition = definitions[-1]  # the one this item gets
+        source = getattr(definition.func, "__code__", None)
+        if source is None or not Path(source.co_filename).is_relative_to(TESTS):
+            continue
+        if definition.scope in ("session", "package"):
+            return Path(source.co_filename).relative_to(TESTS.parent).as_posix()
+        return item.nodeid.split("::", 1)[0]
     return None
 
 
@@ -126,7 +133,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     sizes: dict[str, int] = {}
     for item in items:
         if item.get_closest_marker("xdist_group") is None:
-            module = _shared_fixture_module(item)
+            module = _shared_fixture_group(item)
             if module is not None:
                 item.add_marker(pytest.mark.xdist_group(module))
         # the group's name as pytest-xdist forms it (every xdist_group mark of the item)

@@ -47,14 +47,28 @@ def test_available_memory_is_read_from_proc_meminfo() -> None:
 
 def test_module_fixture_tests_share_a_worker_and_long_tests_go_first(pytester,
                                                                      monkeypatch) -> None:
-    """Two workers, two modules: the three tests of a module fixture run on one worker and
-    build it once; the free tests of the same module may run anywhere; the test named in
-    LONG_TESTS is the first one a worker starts."""
+    """Two workers, four modules: the three tests of a module fixture run on one worker and
+    build it once, as do the four tests (two modules) of a conftest's session fixture; the
+    free tests of the same module may run anywhere; the test named in LONG_TESTS is the
+    first one a worker starts."""
     text = CONFTEST.read_text()
     long_tests = re.search(r"LONG_TESTS = \(\n(.*?)\n\)", text, re.S)
     assert long_tests, "LONG_TESTS is no longer a tuple literal; adjust this test"
     text = text.replace(long_tests.group(0), 'LONG_TESTS = ("test_b.py::test_long",)')
+    # a session fixture of the conftest, used by two modules: one build per run
+    text += (
+        "\n\n@pytest.fixture(scope='session')\ndef session_costly():\n"
+        "    ran = TESTS / 'ran'\n    ran.mkdir(exist_ok=True)\n"
+        "    (ran / ('session-' + os.environ['PYTEST_XDIST_WORKER'])).touch()\n")
     pytester.makeconftest(text)
+    for module in ("test_c", "test_d"):
+        pytester.makepyfile(**{module: """
+            import pytest
+
+            @pytest.mark.parametrize("i", range(2))
+            def test_uses_the_session_fixture(session_costly, i):
+                pass
+        """})
     pytester.makepyfile(
         test_a="""
             import os
@@ -89,12 +103,13 @@ def test_module_fixture_tests_share_a_worker_and_long_tests_go_first(pytester,
     monkeypatch.setenv("PYTEST_DISABLE_PLUGIN_AUTOLOAD", "1")
     result = pytester.runpytest_subprocess("-p", "xdist", "-n", "2", "--dist", "loadgroup", "-v",
                                            "-p", "no:cacheprovider", timeout=240)
-    result.assert_outcomes(passed=11)
+    result.assert_outcomes(passed=15)
     ran = sorted(p.name for p in (pytester.path / "ran").iterdir())
     built = [name for name in ran if name.startswith("built-")]
     used = {name.rsplit("-", 1)[1] for name in ran if name.startswith("used-")}
     assert len(built) == 1 and used == {built[0].rsplit("-", 1)[1]}, ran
-    assert len(ran) == 4, ran  # one build, three uses
+    assert len([name for name in ran if name.startswith("session-")]) == 1, ran
+    assert len(ran) == 5, ran  # one build and three uses of the module's, one session's
     # pytest-xdist prints "[gwN] [ x%] PASSED nodeid" as each result arrives, in the order
     # the worker ran its tests; the long test is the first test of one of the two workers
     firsts: dict[str, str] = {}
