@@ -44,22 +44,24 @@ MEMORY_PER_WORKER = 3 * 1024 ** 3
 worker, a Dask cluster of two 1 GiB workers) peak at 2-3 GB."""
 
 LONG_TESTS = (
-    "tests/ehas/test_cli.py::test_check_on_the_seed_actuator_fails_road_holding",
-    "tests/test_notebooks.py::test_notebook_04_lyapunov_checks",
     "tests/ehas/test_checks.py",
-    "tests/ehas/test_cli.py::test_check_exits_1_naming_the_failing_check",
+    "tests/test_notebooks.py::test_notebook_04_lyapunov_checks",
+    "tests/design/test_fopid_loop.py",
+    "tests/ehas/test_cli.py::test_check_on_the_seed_actuator_fails_road_holding",
+    "tests/test_notebooks.py",
     "tests/ehas/test_sweep.py",
     "tests/ehas/test_cli.py::test_compare_json_schema",
-    "tests/design/test_fopid_loop.py",
-    "tests/design/test_codegen_daqp.py",
-    "tests/design/test_baselines.py::test_stationary_rms_agrees_with_a_long_simulation",
+    "tests/ehas/test_cli.py::test_check_exits_1_naming_the_failing_check",
     "tests/test_docs.py",
-    "tests/test_notebooks.py",
+    "tests/design/test_baselines.py::test_stationary_rms_agrees_with_a_long_simulation",
+    "tests/design/test_qp_runtime.py",
+    "tests/design/test_codegen_daqp.py",
 )
-"""Node-id prefixes of the longest tests and modules, longest first: in the 2-worker run of
-2026-12-17 (load average 5-13) they took 194, 166, 191, 126, 143, 83, 199, 52, 91, 45 and
-105 s, 64 % of the suite's 2186 s of test time.  Under xdist the collection is reordered so
-that these come first; a prefix that matches nothing is ignored
+"""Node-id prefixes of the longest tests and modules, longest first, by their mean over
+three 2-worker runs of 2026-12-17 (load average 5-13): 234, 204, 187, 141, 128 (the other
+notebooks), 125, 117, 99, 68, 67, 65 (one run) and 63 s; 64-71 % of the suite's 1970-2190 s
+of test time on that machine.  Under xdist the collection is reordered so that these come
+first; a prefix that matches nothing is ignored
 (tests/test_parallel.py checks that each names a file and test that exist)."""
 
 
