@@ -10,8 +10,8 @@ keep that cheap:
   ``xdist_group(<its module>)`` here (``xdist_group(<the fixture's file>)`` for a session
   fixture), so that every such test runs on one worker and the fixture (a derived design,
   a compiled build, a Dask cluster, a check run) is built once per run, as in a serial
-  run.  A test without such a fixture is scheduled
-  on its own, wherever a worker is free.  A test's own ``xdist_group`` mark is kept.
+  run.  A test without such a fixture is scheduled on its own, wherever a worker is free.
+  A test's own ``xdist_group`` mark is kept.
 - ``-n auto`` is one worker per core this process may use, and no more workers than the
   available memory holds at :data:`MEMORY_PER_WORKER` each
   (``PYTEST_XDIST_AUTO_NUM_WORKERS`` overrides it, as in pytest-xdist).
@@ -21,10 +21,12 @@ keep that cheap:
 
 Shared state between workers: the compile cache (``$EHAS_CACHE_DIR``) is safe to share (an
 entry is built under an exclusive lock and renamed into place,
-``tests/solvers/test_compile_cache.py``); anything else a test writes goes to ``tmp_path``
-(per test, per worker) except the executed notebooks in ``build/notebooks/``, which are
-replaced atomically (``tests/test_notebooks.py``), because the documentation build
-(``tests/test_docs.py``) may read them at the same time.
+``tests/solvers/test_compile_cache.py``).  Tests write to ``tmp_path`` or a fresh temporary
+folder (per test, so per worker), with two exceptions: the documentation build
+(``tests/test_docs.py``, the one test that writes ``build/api-src/`` and ``docs/notebooks/``)
+and the notebook tests, which replace their executed copies in ``build/notebooks/``
+atomically (``tests/test_notebooks.py``) because the documentation build may be reading them
+on another worker at the same time.  Ports are the system's free ones (port 0).
 """
 
 from __future__ import annotations
