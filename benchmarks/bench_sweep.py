@@ -4,10 +4,13 @@
   per worker, the two clusters run alternately three times and the median ratio is the
   figure (the scaling target is >= 1.8x); every repeat is in the JSON;
 - scheduling overhead per task: (workers x wall - sum of the tasks' own times) / tasks,
-  relative to the median task time (target <= 5 %);
+  relative to the median task time (target <= 5 %); with the Dask tasks submitted, the
+  median runs per Dask task (the engine's adaptive chunks) and the most Dask tasks in
+  flight at once (its bounded window);
 - a 256-sample Monte Carlo of 3 controllers (passive, skyhook, rmpc) on the bump through
   ``ehas montecarlo`` (cluster start included): its wall time;
-- resume: the same sweep killed (SIGKILL of its process group) at about 50 % of its tasks,
+- resume: the same sweep killed (SIGKILL of its process group) once 50 % of its records
+  are in the store (counted from the parts' rows: a part holds one chunk's records),
   then rerun; rerun wall over the fresh run's wall (target <= 0.55), with a LocalCluster
   per invocation (``resume``) and on one running cluster every invocation joins
   (``resume_on_a_running_cluster``: what is left is the work itself, without the fixed
@@ -40,6 +43,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 
 from ehas.studies import StudyConfig
 from ehas.sweep.engine import DEFAULT_MEMORY_LIMIT, run_tasks
@@ -73,7 +77,10 @@ def _scaling_run(cluster, study: StudyConfig, n_tasks: int, seed: int, root: Pat
            "task_seconds_median": float(np.median(own)),
            "task_seconds_p99": float(np.percentile(own, 99)),
            "task_seconds_max": float(own.max()),
-           "overhead_per_task_seconds": (workers * stats.wall_seconds - own.sum()) / n_tasks}
+           "overhead_per_task_seconds": (workers * stats.wall_seconds - own.sum()) / n_tasks,
+           "dask_tasks": stats.submitted,
+           "runs_per_dask_task_median": float(np.median(stats.chunk_sizes)),
+           "dask_tasks_in_flight_max": stats.max_in_flight}
     run["overhead_fraction_of_task"] = (run["overhead_per_task_seconds"]
                                         / run["task_seconds_median"])
     return run
@@ -127,9 +134,15 @@ def _montecarlo(out: Path, samples: int, bump_duration: float, kill_at: int | No
     if kill_at is None:
         stdout, _ = proc.communicate(timeout=7200)
         return time.perf_counter() - start, json.loads(stdout)
-    store = RecordStore(out / "records.parquet")
+    # a part holds the records of one chunk: count rows from the parts' footers, each
+    # part read once
+    rows: dict[str, int] = {}
+    folder = out / "records.parquet"
     while proc.poll() is None:
-        if len(list(store.path.glob("part-*.parquet"))) >= kill_at:
+        for part in folder.glob("part-*.parquet") if folder.is_dir() else ():
+            if part.name not in rows:
+                rows[part.name] = pq.read_metadata(part).num_rows
+        if sum(rows.values()) >= kill_at:
             os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its workers, at once
             break
         time.sleep(0.2)
@@ -213,6 +226,7 @@ def _resume_figures(samples: int, bump_duration: float, root: Path,
     assert fresh is not None and rerun is not None
     complete = len(RecordStore(root / "killed" / "records.parquet").keys())
     figures = {"killed_after_seconds": killed_wall, "records_kept": kept,
+               "kill_at_records": n_tasks // 2,
                "rerun_wall_seconds": rerun_wall, "rerun_tasks": rerun["tasks"],
                "records_after_rerun": complete,
                "rerun_over_fresh": rerun_wall / fresh_wall,
