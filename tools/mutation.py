@@ -96,6 +96,24 @@ MODULES: dict[str, Target] = {
         ("change_or_none", "_fmt", "_change", "is_random_road", "headline_keys",
          "_limit_metric", "_broken", "peak_table", "detail_table", "format_metrics",
          "_reductions", "_verdict_cell", "summary_block", "paper_block")),
+    # the fault.* rows of `ehas check`: the rest and decay figures, the row's verdict and
+    # text, the runs behind them (the faulted runs themselves are ehas/faults.py's)
+    "fault-rows": Target(
+        "ehas/checks.py",
+        ("tests/ehas/test_fault_rows_contract.py",
+         "tests/ehas/test_faults.py::test_rest_and_decay_of_known_signals",
+         "tests/ehas/test_faults.py::test_fault_row_passes_and_fails_on_cases_built_for_it",
+         "tests/ehas/test_faults.py::"
+         "test_fault_rows_of_a_real_controller_fail_a_stuck_spool_and_pass_a_closed_valve"),
+        ("_rms", "rest_ratio", "decay_ratio", "_change_text", "fault_check_row",
+         "fault_checks")),
+    # compare's faults section
+    "fault-report": Target(
+        "ehas/report.py",
+        ("tests/ehas/test_fault_rows_contract.py",
+         "tests/ehas/test_faults.py::"
+         "test_compare_reports_each_fault_against_the_fault_free_run"),
+        ("fault_table", "faults_block")),
     "lmi": Target(
         "ehas/solvers/lmi.py",
         ("tests/solvers/test_lmi.py", "tests/solvers/test_lmi_contract.py",
@@ -114,9 +132,20 @@ MODULES: dict[str, Target] = {
          "QPMPC._parse",
          "QPMPC.qp_matrices", "QPMPC._violations", "QPMPC._rollout", "QPMPC.solve",
          "QPMPC._road", "QPMPC._diagnostics")),
+    # the rest of the QP target, in two parts: the step (solve, the road and θ parsing, the
+    # plan's diagnostics) and the construction of the sparse and condensed programs
+    "qp-mpc-solve": Target(
+        "ehas/solvers/qp_mpc.py", ("tests/solvers/test_qp_mpc.py", "tests/solvers/test_cvx.py",
+                                   "tests/solvers/test_qp_mpc_contract.py"),
+        ("QPMPC.solve", "QPMPC._road", "QPMPC._parse", "QPMPC._diagnostics")),
+    "qp-mpc-build": Target(
+        "ehas/solvers/qp_mpc.py", ("tests/solvers/test_qp_mpc.py", "tests/solvers/test_cvx.py",
+                                   "tests/solvers/test_qp_mpc_contract.py"),
+        ("QPMPC._build_sparse", "QPMPC._condense")),
     "lie": Target(
         "ehas/design/lie.py",
-        ("tests/design/test_lie.py", "tests/design/test_dynamic_extension.py")),
+        ("tests/design/test_lie.py", "tests/design/test_dynamic_extension.py",
+         "tests/design/test_lie_contract.py")),
     # Models, fractional and fuzzy modules (docs/testing/mutation.md).
     "vehicle": Target("ehas/models/vehicle.py", ("tests/models/test_vehicle.py",
                                                   "tests/models/test_vehicle_contract.py")),
@@ -138,7 +167,8 @@ MODULES: dict[str, Target] = {
          "discretize_zpk", "FOPID.__init__", "FOPID._operator", "FOPID._kernel",
          "FOPID.continuous_freqresp", "FOPID.approx_freqresp", "FOPID.discrete_freqresp")),
     "fuzzy": Target(
-        "ehas/design/fuzzy.py", ("tests/design/test_fuzzy.py",),
+        "ehas/design/fuzzy.py", ("tests/design/test_fuzzy.py",
+                                 "tests/design/test_fuzzy_contract.py"),
         ("fls_basis", "FuzzySettings.centres", "FuzzySettings.widths",
          "FuzzyApproximator.rule_centres", "FuzzyApproximator.basis_values",
          "FuzzyApproximator.evaluate", "FuzzyApproximator.fit_least_squares",
@@ -150,6 +180,13 @@ MODULES: dict[str, Target] = {
 DEFAULT_RUN = ("checks-runner", "limits", "compare-headline", "lmi", "qp-mpc", "lie",
                "metrics", "rmpc-gains", "lyapunov-checks")
 """What ``make mutation`` runs."""
+
+
+TIMEOUT_MULTIPLIER = 5.0
+"""mutmut's ``timeout_multiplier``: a mutant whose tests take longer than this many times
+their clean duration is a timeout (counted as killed).  On a machine loaded by other jobs a
+clean test can take several times its quiet duration; raise it there (``--timeout-multiplier``)
+so that slow runs are not counted as kills."""
 
 
 def _test_file(test: str) -> str:
@@ -233,7 +270,8 @@ def _copy_tests(target: Target, where: Path, exclude: tuple[str, ...] = ()) -> N
         shutil.copy2(ROOT / f, dest)
 
 
-def _assemble(target: Target, where: Path, exclude: tuple[str, ...] = ()) -> None:
+def _assemble(target: Target, where: Path, exclude: tuple[str, ...] = (),
+              timeout_multiplier: float = TIMEOUT_MULTIPLIER) -> None:
     if where.exists():
         shutil.rmtree(where)
     for dest, src in PACKAGE_DIRS.items():
@@ -242,10 +280,11 @@ def _assemble(target: Target, where: Path, exclude: tuple[str, ...] = ()) -> Non
     if target.functions:
         _skip_unselected(where / target.source, target.functions)
     _copy_tests(target, where, exclude)
-    _write_config(target, where, exclude)
+    _write_config(target, where, exclude, timeout_multiplier)
 
 
-def _write_config(target: Target, where: Path, exclude: tuple[str, ...]) -> None:
+def _write_config(target: Target, where: Path, exclude: tuple[str, ...],
+                  timeout_multiplier: float = TIMEOUT_MULTIPLIER) -> None:
     tests_list = ", ".join(json.dumps(t) for t in target.tests
                            if _test_file(t) not in exclude)
     text = ("[tool.mutmut]\n"
@@ -253,7 +292,7 @@ def _write_config(target: Target, where: Path, exclude: tuple[str, ...]) -> None
             f"only_mutate = [{json.dumps(target.source)}]\n"
             f"pytest_add_cli_args_test_selection = [{tests_list}]\n"
             'pytest_add_cli_args = ["-q", "-p", "no:cacheprovider", "-m", "not slow"]\n'
-            "timeout_multiplier = 5.0\n"
+            f"timeout_multiplier = {float(timeout_multiplier)!r}\n"
             "use_git_change_detection = false\n\n"
             "[tool.pytest.ini_options]\n"
             'markers = ["slow: long-running cases"]\n')
@@ -275,7 +314,8 @@ def _results(where: Path) -> dict[str, str]:
 
 def run_module(name: str, work: Path, max_children: int, *, exclude: tuple[str, ...] = (),
                mutants: tuple[str, ...] = (), reuse: bool = False,
-               earlier: dict | None = None) -> dict:
+               earlier: dict | None = None,
+               timeout_multiplier: float = TIMEOUT_MULTIPLIER) -> dict:
     """Assemble, run mutmut and summarise one module (see the module docstring).
 
     ``exclude``: test files of the target left out (a baseline before new tests);
@@ -284,18 +324,19 @@ def run_module(name: str, work: Path, max_children: int, *, exclude: tuple[str, 
     files; ``earlier``: the summary of the run whose survivors ``mutants`` are: the counts
     written are its counts with the verdicts of the re-run mutants replaced (tests were
     only added, so a mutant killed then is killed now; mutmut itself forgets the verdicts
-    when the test selection changes)."""
+    when the test selection changes); ``timeout_multiplier``: see
+    :data:`TIMEOUT_MULTIPLIER`."""
     target = MODULES[name]
     where = work / name
     if reuse and (where / "mutants").exists():
         _copy_tests(target, where, exclude)
-        _write_config(target, where, exclude)
+        _write_config(target, where, exclude, timeout_multiplier)
         for f in dict.fromkeys(_test_file(t) for t in target.tests):  # mutmut's copy
             if f not in exclude:
                 (where / "mutants" / f).parent.mkdir(parents=True, exist_ok=True)
                 shutil.copy2(where / f, where / "mutants" / f)
     else:
-        _assemble(target, where, exclude)
+        _assemble(target, where, exclude, timeout_multiplier)
     module = target.source[:-3].replace("/", ".")
     prefixes = [mutant_prefix(module, f) for f in target.functions]
     patterns = list(mutants) or [f"{p}*" for p in prefixes]
@@ -340,6 +381,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("modules", nargs="*", help=f"names of MODULES (default {DEFAULT_RUN})")
     ap.add_argument("--work", type=Path, default=Path("/tmp/ehas-mutation"))
     ap.add_argument("--max-children", type=int, default=2)
+    ap.add_argument("--timeout-multiplier", type=float, default=TIMEOUT_MULTIPLIER,
+                    help="mutmut's timeout_multiplier (raise it on a loaded machine)")
     ap.add_argument("--list", action="store_true", help="print the known modules and exit")
     ap.add_argument("--exclude-tests", nargs="*", default=[], metavar="FILE",
                     help="test files of the targets to leave out (a baseline)")
@@ -372,7 +415,8 @@ def main(argv: list[str] | None = None) -> int:
     args.work.mkdir(parents=True, exist_ok=True)
     for n in names:
         run_module(n, args.work, args.max_children, exclude=tuple(args.exclude_tests),
-                   mutants=mutants, reuse=args.reuse, earlier=earlier)
+                   mutants=mutants, reuse=args.reuse, earlier=earlier,
+                   timeout_multiplier=args.timeout_multiplier)
     return 0
 
 
