@@ -79,7 +79,7 @@ def _available_memory() -> int | None:
     return None
 
 
-@pytest.hookimpl(tryfirst=True)
+@pytest.hookimpl(tryfirst=True, optionalhook=True)
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
     """Workers of ``-n auto``: the usable cores, capped by the available memory."""
     if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):

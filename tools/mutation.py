@@ -127,7 +127,8 @@ MODULES: dict[str, Target] = {
     # solvers/linalg.py)
     "qp-mpc": Target(
         "ehas/solvers/qp_mpc.py", ("tests/solvers/test_qp_mpc.py", "tests/solvers/test_cvx.py",
-                                   "tests/solvers/test_qp_mpc_contract.py"),
+                                   "tests/solvers/test_qp_mpc_contract.py",
+                                   "tests/solvers/test_qp_mpc_fallback.py"),
         ("QPMPC._build_sparse", "QPMPC._condense", "QPMPC._reduce", "QPMPC._theta_reduction",
          "QPMPC._parse",
          "QPMPC.qp_matrices", "QPMPC._violations", "QPMPC._rollout", "QPMPC.solve",
@@ -136,11 +137,13 @@ MODULES: dict[str, Target] = {
     # plan's diagnostics) and the construction of the sparse and condensed programs
     "qp-mpc-solve": Target(
         "ehas/solvers/qp_mpc.py", ("tests/solvers/test_qp_mpc.py", "tests/solvers/test_cvx.py",
-                                   "tests/solvers/test_qp_mpc_contract.py"),
+                                   "tests/solvers/test_qp_mpc_contract.py",
+                                   "tests/solvers/test_qp_mpc_fallback.py"),
         ("QPMPC.solve", "QPMPC._road", "QPMPC._parse", "QPMPC._diagnostics")),
     "qp-mpc-build": Target(
         "ehas/solvers/qp_mpc.py", ("tests/solvers/test_qp_mpc.py", "tests/solvers/test_cvx.py",
-                                   "tests/solvers/test_qp_mpc_contract.py"),
+                                   "tests/solvers/test_qp_mpc_contract.py",
+                                   "tests/solvers/test_qp_mpc_fallback.py"),
         ("QPMPC._build_sparse", "QPMPC._condense")),
     "lie": Target(
         "ehas/design/lie.py",
