@@ -92,3 +92,58 @@ def test_bad_step_inputs_are_refused_and_not_counted(field, kwargs):
     with pytest.raises(ParameterError, match=field):
         m.solve(args.pop("x0"), args.pop("q0"), **args)
     assert m.fallback_count == 0 and m.fallback_reasons == {}
+
+
+# -- the step's inputs: each refusal names its argument first, with what is allowed -------
+
+def _refusal(m, *args, **kwargs) -> str:
+    with pytest.raises(ParameterError) as info:
+        m.solve(*args, **kwargs)
+    return str(info.value)
+
+
+def test_step_refusals_name_the_argument_and_the_allowed_shape():
+    m = make(MPCSettings(), du_max=50.0)  # the quarter car: nx 4, nq 1, nu 1, N 20
+    assert _refusal(m, [np.nan, 0, 0, 0], Q0).startswith("x0: received [nan")
+    assert _refusal(m, X0, [np.inf]).startswith("q0: received [inf]")
+    assert _refusal(m, [0, 0, 0], Q0) == "x0: received length 3, expected 4"
+    assert _refusal(m, X0, [0.0, 0.0]) == "q0: received length 2, expected 1"
+    assert _refusal(m, X0, Q0, u_prev=[0.0, 0.0]) == "u_prev: received length 2, expected 1"
+    assert _refusal(m, X0, Q0, u_prev=[np.nan]).startswith("u_prev: received [nan]")
+    assert _refusal(m, X0, Q0, q_preview=np.zeros((m.N + 1, 1))) == (
+        "q_preview: received a road preview, but MPCSettings.preview=False (the road is "
+        "held at q0); set preview=True to use it")
+    p = make(MPCSettings(preview=True))
+    assert _refusal(p, X0, Q0) == ("q_preview: received None, but MPCSettings.preview=True "
+                                   "needs (N+1, nq) road")
+    assert _refusal(p, X0, Q0, q_preview=np.zeros((3, 1))) == (
+        "q_preview: received shape (3, 1), need finite (21, 1)")
+    assert _refusal(p, X0, Q0, q_preview=np.full((p.N + 1, 1), np.nan)) == (
+        "q_preview: received shape (21, 1), need finite (21, 1)")
+    assert m.fallback_count == 0 and p.fallback_count == 0
+
+
+def test_previous_command_is_held_to_the_force_limit_up_to_round_off():
+    u_max = 3000.0  # the tolerance is 1e-9 u_max + 1e-12 = 3.000000001e-6 N
+    m = make(MPCSettings(), du_max=50.0)
+    for u in (u_max, u_max + 2e-6, -u_max - 2e-6):  # at the limit and within round-off
+        sol = m.solve(X0, Q0, u_prev=[u])
+        assert not sol.used_fallback
+        # the rate limit acts around the clipped command: |u0 − clip(u)| <= du_max
+        assert abs(sol.u0[0] - np.clip(u, -u_max, u_max)) <= 50.0 + 1e-6
+        assert abs(sol.u0[0]) <= u_max
+    assert _refusal(m, X0, Q0, u_prev=[u_max + 0.5]).startswith("u_prev: received [3000.5]")
+    assert "allowed |u_prev| <= u_max = [3000.]" in _refusal(m, X0, Q0, u_prev=[-u_max - 0.5])
+
+
+def test_no_rate_limit_on_the_first_move_after_construction():
+    """The module's rule: the rate limit acts from the second move (or with u_prev)."""
+    x_big = np.array([0.0, 0.05, 0.0, 0.0])
+    limited = make(MPCSettings(), du_max=50.0)
+    first = limited.solve(x_big, Q0)
+    assert abs(first.u0[0]) > 10 * 50.0  # far beyond du_max from 0: no limit acted
+    # the same first step with u_prev = 0 given is held to du_max
+    held = make(MPCSettings(), du_max=50.0).solve(x_big, Q0, u_prev=[0.0])
+    assert abs(held.u0[0]) <= 50.0 + 1e-6
+    second = limited.solve(x_big, Q0)
+    assert abs(second.u0[0] - first.u0[0]) <= 50.0 + 1e-6
