@@ -51,7 +51,8 @@ import numpy as np
 
 from ehas.errors import CodegenError, ParameterError
 
-__all__ = ["Signal", "Block", "CasadiBlock", "PythonBlock", "series", "feedback", "connect",
+__all__ = ["Signal", "Block", "CasadiBlock", "PythonBlock", "WrappedPythonBlock", "series",
+           "feedback", "connect",
            "fixed_input", "static_block", "STATE_IN", "STATE_OUT"]
 
 STATE_IN = "x"
@@ -813,3 +814,22 @@ def feedback(forward: Block, backward: Block | None = None, *, sign: float = -1.
     return connect(parts, wires, inputs=["reference"],
                    outputs=[f"{forward.name}.{y_port.name}"],
                    name=name or f"{forward.name}_closed_loop")
+
+
+class WrappedPythonBlock(PythonBlock):
+    """A Python block around an inner controller block whose outputs start with
+    ``command``: its state is the inner state first, then its own; reset and evaluation
+    times are the inner block's.  Subclasses give :meth:`step`."""
+
+    def __init__(self, inner: Block, label: str, dt: float, inputs: Sequence[Signal],
+                 command: Signal, x0: np.ndarray) -> None:
+        super().__init__(label, dt, inputs, [command], n_states=x0.size, x0=x0)
+        self.inner = inner
+        self._n_c = inner.n_states
+        self._k = 1 + inner.output_names.index("command")
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def evaluation_times(self) -> np.ndarray | None:
+        return self.inner.evaluation_times()

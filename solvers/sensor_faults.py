@@ -28,7 +28,14 @@ import casadi as ca
 import numpy as np
 
 from ehas.errors import ParameterError
-from ehas.solvers.block import STATE_IN, STATE_OUT, Block, CasadiBlock, PythonBlock, Signal
+from ehas.solvers.block import (
+    STATE_IN,
+    STATE_OUT,
+    Block,
+    CasadiBlock,
+    Signal,
+    WrappedPythonBlock,
+)
 
 __all__ = ["SensorChannels", "with_sensor_faults"]
 
@@ -167,23 +174,14 @@ def _casadi(controller: CasadiBlock, ch: SensorChannels, n_x: int, inputs: Seque
     return CasadiBlock(fun, inputs, [command], dt, x0=x0, name=label)
 
 
-class _SensorFaultedBlock(PythonBlock):
+class _SensorFaultedBlock(WrappedPythonBlock):
     """A Python controller reading corrupted measurements."""
 
     def __init__(self, inner: Block, ch: SensorChannels, n_x: int, inputs: Sequence[Signal],
                  command: Signal, dt: float, x0: np.ndarray, label: str) -> None:
-        super().__init__(label, dt, inputs, [command], n_states=x0.size, x0=x0)
-        self.inner = inner
+        super().__init__(inner, label, dt, inputs, command, x0)
         self.channels = ch
         self._n_x = n_x
-        self._n_c = inner.n_states
-        self._k = 1 + inner.output_names.index("command")
-
-    def reset(self) -> None:
-        self.inner.reset()
-
-    def evaluation_times(self) -> np.ndarray | None:
-        return self.inner.evaluation_times()
 
     def step(self, x: np.ndarray, *u: Any) -> tuple[np.ndarray, ...]:
         ch = self.channels

@@ -50,7 +50,14 @@ import numpy as np
 from ehas.errors import ParameterError
 from ehas.models.plant import Plant
 from ehas.models.vehicle import N_BODY_STATES
-from ehas.solvers.block import STATE_IN, STATE_OUT, Block, CasadiBlock, PythonBlock, Signal
+from ehas.solvers.block import (
+    STATE_IN,
+    STATE_OUT,
+    Block,
+    CasadiBlock,
+    Signal,
+    WrappedPythonBlock,
+)
 from ehas.validation import in_range, positive
 
 __all__ = ["FaultMonitorSettings", "LVDT_NOISE", "monitored", "trip_times",
@@ -182,24 +189,15 @@ def _casadi(controller: CasadiBlock, plant: Plant, settings: FaultMonitorSetting
     return CasadiBlock(fun, inputs, [command], dt, x0=x0, name=controller.name)
 
 
-class _MonitoredBlock(PythonBlock):
+class _MonitoredBlock(WrappedPythonBlock):
     """A Python controller with the fault monitor after it."""
 
     def __init__(self, inner: Block, plant: Plant, settings: FaultMonitorSettings,
                  inputs: Sequence[Signal], command: Signal, dt: float,
                  x0: np.ndarray) -> None:
-        super().__init__(inner.name, dt, inputs, [command], n_states=x0.size, x0=x0)
-        self.inner = inner
+        super().__init__(inner, inner.name, dt, inputs, command, x0)
         self._plant = plant
         self._settings = settings
-        self._n_c = inner.n_states
-        self._k = 1 + inner.output_names.index("command")
-
-    def reset(self) -> None:
-        self.inner.reset()
-
-    def evaluation_times(self) -> np.ndarray | None:
-        return self.inner.evaluation_times()
 
     def step(self, x: np.ndarray, *u: Any) -> tuple[np.ndarray, ...]:
         state = np.asarray(x, float).reshape(-1)
