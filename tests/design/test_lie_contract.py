@@ -56,6 +56,15 @@ def _eval(expr: ca.SX, sys: ControlAffineSystem, xv, pv=()) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 
 
+
+def _refused(x: ca.SX, u: ca.SX, F: ca.SX, p: ca.SX, seed: int) -> bool:
+    """Whether the input-affinity check refuses F on the 4-point draw of ``seed``."""
+    try:
+        ControlAffineSystem.from_dynamics(x, u, F, x[0], p, seed=seed, n_samples=4)
+    except DesignError:
+        return True
+    return False
+
 def test_split_sizes_and_feedthrough_of_a_two_input_system() -> None:
     sys = _two_input_system()
     assert (sys.n_x, sys.n_u, sys.n_p, sys.n_outputs) == (3, 2, 1, 2)
@@ -237,12 +246,7 @@ def test_affinity_check_samples_the_documented_draw() -> None:
     for seed in range(12):
         want = _gated_hessian_outcomes(seed, 4, c)
         outcomes.add(want)
-        try:
-            ControlAffineSystem.from_dynamics(x, u, F, x[0], p, seed=seed, n_samples=4)
-            refused = False
-        except DesignError:
-            refused = True
-        assert refused is want, seed
+        assert _refused(x, u, F, p, seed) is want, seed
     assert outcomes == {True, False}
     # and the lower end of the box: nonzero only where x0 < -c
     outcomes = set()
@@ -251,12 +255,7 @@ def test_affinity_check_samples_the_documented_draw() -> None:
         pts = np.random.default_rng(seed).uniform(-1.0, 1.0, size=(4, 4))
         want = bool(np.any(pts[:, 0] < -c))
         outcomes.add(want)
-        try:
-            ControlAffineSystem.from_dynamics(x, u, F, x[0], p, seed=seed, n_samples=4)
-            refused = False
-        except DesignError:
-            refused = True
-        assert refused is want, seed
+        assert _refused(x, u, F, p, seed) is want, seed
     assert outcomes == {True, False}
     # the defaults: seed 0, 20 samples; a threshold between the largest x0 of that draw
     # and of seed 1's (or of 21 samples) tells them apart
