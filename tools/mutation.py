@@ -55,6 +55,13 @@ class Target:
     functions: tuple[str, ...] = ()
 
 
+_QP_RUNTIME_TESTS = (
+    "tests/design/test_qp_runtime.py::test_c_route_equals_the_python_route_on_stored_states",
+    "tests/design/test_qp_runtime.py::"
+    "test_c_route_takes_the_same_fallbacks_preview_and_rate_limit")
+"""The step through the compiled DAQP runtime against the Python route (needs gcc; each C
+step is compiled once into ``EHAS_CACHE_DIR`` and attached from there for every mutant)."""
+
 MODULES: dict[str, Target] = {
     "metrics": Target("ehas/metrics.py", ("tests/ehas/test_metrics.py",
                                           "tests/ehas/test_metrics_contract.py")),
@@ -128,7 +135,8 @@ MODULES: dict[str, Target] = {
     "qp-mpc": Target(
         "ehas/solvers/qp_mpc.py", ("tests/solvers/test_qp_mpc.py", "tests/solvers/test_cvx.py",
                                    "tests/solvers/test_qp_mpc_contract.py",
-                                   "tests/solvers/test_qp_mpc_fallback.py"),
+                                   "tests/solvers/test_qp_mpc_fallback.py",
+                                   "tests/solvers/test_qp_mpc_step_contract.py"),
         ("QPMPC._build_sparse", "QPMPC._condense", "QPMPC._reduce", "QPMPC._theta_reduction",
          "QPMPC._parse",
          "QPMPC.qp_matrices", "QPMPC._violations", "QPMPC._rollout", "QPMPC.solve",
@@ -138,12 +146,15 @@ MODULES: dict[str, Target] = {
     "qp-mpc-solve": Target(
         "ehas/solvers/qp_mpc.py", ("tests/solvers/test_qp_mpc.py", "tests/solvers/test_cvx.py",
                                    "tests/solvers/test_qp_mpc_contract.py",
-                                   "tests/solvers/test_qp_mpc_fallback.py"),
+                                   "tests/solvers/test_qp_mpc_fallback.py",
+                                   "tests/solvers/test_qp_mpc_step_contract.py",
+                                   *_QP_RUNTIME_TESTS),
         ("QPMPC.solve", "QPMPC._road", "QPMPC._parse", "QPMPC._diagnostics")),
     "qp-mpc-build": Target(
         "ehas/solvers/qp_mpc.py", ("tests/solvers/test_qp_mpc.py", "tests/solvers/test_cvx.py",
                                    "tests/solvers/test_qp_mpc_contract.py",
-                                   "tests/solvers/test_qp_mpc_fallback.py"),
+                                   "tests/solvers/test_qp_mpc_fallback.py",
+                                   "tests/solvers/test_qp_mpc_step_contract.py"),
         ("QPMPC._build_sparse", "QPMPC._condense")),
     "lie": Target(
         "ehas/design/lie.py",
@@ -271,6 +282,9 @@ def _copy_tests(target: Target, where: Path, exclude: tuple[str, ...] = ()) -> N
             continue
         dest.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(ROOT / f, dest)
+        data = (ROOT / f).parent / "data"  # a test folder's own data (tests/design/data)
+        if data.is_dir() and data != ROOT / "tests" / "data":
+            shutil.copytree(data, dest.parent / "data", dirs_exist_ok=True)
 
 
 def _assemble(target: Target, where: Path, exclude: tuple[str, ...] = (),
@@ -338,6 +352,10 @@ def run_module(name: str, work: Path, max_children: int, *, exclude: tuple[str, 
             if f not in exclude:
                 (where / "mutants" / f).parent.mkdir(parents=True, exist_ok=True)
                 shutil.copy2(where / f, where / "mutants" / f)
+                if (where / f).parent.joinpath("data").is_dir():
+                    shutil.copytree((where / f).parent / "data",
+                                    (where / "mutants" / f).parent / "data",
+                                    dirs_exist_ok=True)
     else:
         _assemble(target, where, exclude, timeout_multiplier)
     module = target.source[:-3].replace("/", ".")
