@@ -58,7 +58,8 @@ class Target:
 _QP_RUNTIME_TESTS = (
     "tests/design/test_qp_runtime.py::test_c_route_equals_the_python_route_on_stored_states",
     "tests/design/test_qp_runtime.py::"
-    "test_c_route_takes_the_same_fallbacks_preview_and_rate_limit")
+    "test_c_route_takes_the_same_fallbacks_preview_and_rate_limit",
+    "tests/design/test_qp_runtime.py::test_qp_of_the_last_step_is_the_same_on_both_routes")
 """The step through the compiled DAQP runtime against the Python route (needs gcc; each C
 step is compiled once into ``EHAS_CACHE_DIR`` and attached from there for every mutant)."""
 

@@ -147,6 +147,33 @@ def test_c_route_takes_the_same_fallbacks_preview_and_rate_limit(pairs, stored):
 
 
 @needs_gcc
+def test_qp_of_the_last_step_is_the_same_on_both_routes(pairs, stored):
+    """qp_matrices() without arguments is the QP of the last step: after a step with
+    u_prev given (the first move's rate rows bounded) it equals the QP built explicitly
+    from that step's inputs, on the C route as on the Python route; after a step without
+    u_prev, following a reset, the rate rows of the first move are free (±inf)."""
+    py, c = pairs["rate-preview"]
+    X, Q = stored
+    x, q = X[60] * SCALE, Q[60] * SCALE
+    kw = dict(q_preview=np.tile(q, (py.N + 1, 1)), u_prev=np.full(4, 100.0))
+    n_inf = {}
+    for free in (False, True):
+        up = None if free else kw["u_prev"]
+        py.reset()
+        c.reset()
+        ref = py.qp_matrices(x, q, q_preview=kw["q_preview"], u_prev=up)  # before the step
+        for m in (py, c):
+            m.solve(x, q, q_preview=kw["q_preview"], u_prev=up)
+        n_inf[free] = int(np.sum(np.isinf(ref.l)))
+        for m in (py, c):
+            got = m.qp_matrices()
+            for name in ("q", "l", "u"):
+                np.testing.assert_array_equal(getattr(got, name), getattr(ref, name), name)
+            assert (got.A != ref.A).nnz == 0 and (got.P != ref.P).nnz == 0
+    assert n_inf[True] == n_inf[False] + 4  # the first move's 4 rate rows, free without u_prev
+
+
+@needs_gcc
 def test_bad_step_inputs_are_refused_before_the_c(pairs):
     """A NaN or an inf never reaches the C: the same typed errors as on the Python route."""
     _, c = pairs["shipped"]
