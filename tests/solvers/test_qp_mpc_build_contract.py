@@ -10,9 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from quarter_car import quarter_car
+from test_cvx import CLARABEL_OPTS, L1, route_tolerance
 from test_qp_mpc import OSQP, make
 
-from ehas.solvers.qp_mpc import MPCSettings
+from ehas.solvers.cvx import CvxMPC
+from ehas.solvers.qp_mpc import QPMPC, MPCConstraints, MPCSettings, MPCWeights
 
 X0 = np.array([0.01, 0.0, 0.2, 0.0])
 Q0 = [0.0]
@@ -59,3 +62,41 @@ def test_first_move_after_construction_is_not_rate_limited_on_every_route(settin
     held = make(MPCSettings(**settings), u_max=U_MAX, du_max=DU).solve(x_big, Q0,
                                                                        u_prev=[0.0])
     assert abs(held.u0[0]) <= DU + 1e-3  # OSQP meets the bound to its tolerance
+
+
+CROSS = 30.0
+"""A cross weight between the body acceleration and the tyre deflection in Q_z (Q_z stays
+positive definite: 1·1e4 > 30²), so the cost couples u_0 (through D_zu) with q_0 (through
+D_zq): the term D_zuᵀ Q_z D_zq q_k that a diagonal Q_z with this car cancels."""
+
+
+@pytest.mark.parametrize("form", ["daqp", "sparse"])
+def test_a_cost_coupling_force_and_road_matches_the_cvxpy_twin(form):
+    """The cvxpy twin (ehas.solvers.cvx: the same problem written as a cvxpy program and
+    solved by Clarabel at 1e-10) against the route, with q_0 ≠ 0 and a previewed road whose
+    q_0, q_1, … differ: the cross terms of u_0 with x_0 and with each q_k enter once, with
+    their sign, at their own step.  Tolerance: test_cvx.py's route bound."""
+    s = quarter_car()
+    Qz = np.diag([1.0, 1.0e2, 1.0e4])
+    Qz[0, 2] = Qz[2, 0] = CROSS
+    W = MPCWeights(Qz, np.array([[1.0e-7]]), slack_l1=L1)
+    cons = MPCConstraints(3000.0, None, s["C_c"], None, s["D_cq"], np.array([0.08, 1e5]))
+
+    def build(route):
+        st = MPCSettings(eps_abs=1e-7, eps_rel=1e-7, polish=True, max_iter=200000,
+                         preview=True, time_budget=60.0, **route)
+        return (s["A"], s["B"], s["E"], s["C_z"], s["D_zu"], s["D_zq"], W, cons, st)
+
+    route = dict(solver="daqp") if form == "daqp" else dict(solver="osqp", form=form)
+    m = QPMPC(*build(route))
+    twin = CvxMPC(*build(route), solver_options=CLARABEL_OPTS)
+    ref_m = QPMPC(*build(dict(solver="osqp", form="condensed")))
+    x0 = np.array([0.01, -0.002, 0.1, -0.3])
+    q = 0.02 * np.cos(np.linspace(0.0, 3.0, m.N + 1))[:, None] + 0.01  # q_0 = 0.03 m
+    a = m.solve(x0, q[0], q_preview=q)
+    b = twin.solve(x0, q[0], q_preview=q)
+    r = ref_m.solve(x0, q[0], q_preview=q)
+    assert a.status == "solved" and b.status == "optimal"
+    tol = route_tolerance(form, ref_m, r, 3000.0)
+    assert tol < 1.0
+    np.testing.assert_allclose(a.u_plan, b.u_plan, rtol=0, atol=tol)
