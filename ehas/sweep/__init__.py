@@ -5,6 +5,8 @@
 - :mod:`ehas.sweep.task`: one task (one closed-loop run), its key and its record;
 - :mod:`ehas.sweep.store`: the Parquet record store (incremental, kill-safe);
 - :mod:`ehas.sweep.engine`: Dask execution, resume and fault handling;
+- :mod:`ehas.sweep.forkserver`, :mod:`ehas.sweep.preload`: how the local workers start
+  (forked from one process that imported the task code once);
 - :mod:`ehas.sweep.montecarlo`, :mod:`ehas.sweep.pareto`: the two studies and reports;
 - :mod:`ehas.sweep.config`: their configuration; :mod:`ehas.sweep.cli`: the commands.
 

@@ -104,8 +104,19 @@ def _print(summary: Mapping[str, Any], args: argparse.Namespace, lines: list[str
         print("\n".join(lines))
 
 
+def _start_workers_early(args: argparse.Namespace) -> None:
+    """Start the server the local workers fork from before the workbench is imported: it
+    imports the task code on one core while this process imports it on the other
+    (:mod:`ehas.sweep.forkserver`)."""
+    if args.scheduler is None and args.workers != 0:
+        from ehas.sweep.forkserver import start_worker_server
+
+        start_worker_server()
+
+
 def cmd_montecarlo(args: argparse.Namespace) -> int:
     """``ehas montecarlo``."""
+    _start_workers_early(args)
     from ehas.studies import check_scenario, parse_controller
     from ehas.sweep.config import load_sweep_config
     from ehas.sweep.montecarlo import run_montecarlo
@@ -138,6 +149,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
 
 def cmd_pareto(args: argparse.Namespace) -> int:
     """``ehas pareto``."""
+    _start_workers_early(args)
     from ehas.studies import check_scenario, parse_controller
     from ehas.sweep.config import load_sweep_config
     from ehas.sweep.pareto import run_pareto

@@ -57,6 +57,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, TextIO
 
 from ehas.errors import ParameterError
+from ehas.sweep.forkserver import WORKER_PRELOAD, start_worker_server
 from ehas.sweep.task import Task, run_task
 
 if TYPE_CHECKING:  # the store lives in the client: a worker never imports pyarrow for it
@@ -64,7 +65,7 @@ if TYPE_CHECKING:  # the store lives in the client: a worker never imports pyarr
 
 __all__ = ["SweepStats", "ProgressBar", "run_tasks", "run_chunk", "timed_run",
            "interleaved", "chunk_size", "DEFAULT_MEMORY_LIMIT", "DEFAULT_CHUNK_SECONDS",
-           "CHUNKS_IN_FLIGHT_PER_THREAD", "MAX_CHUNK"]
+           "CHUNKS_IN_FLIGHT_PER_THREAD", "MAX_CHUNK", "START_METHODS"]
 
 DEFAULT_MEMORY_LIMIT = "1.5GiB"
 """Memory limit of each LocalCluster worker (a 10 s EH run needs ~250 MB)."""
@@ -174,7 +175,19 @@ def interleaved(tasks: Sequence[Task]) -> list[Task]:
     return sorted(tasks, key=lambda t: (t.sample, t.road_seed))
 
 
-def _client(scheduler: str | None, workers: int, memory_limit: str) -> tuple[Any, Any]:
+START_METHODS: tuple[str, ...] = ("forkserver", "spawn")
+"""How a LocalCluster starts its worker processes (:func:`run_tasks`, module docstring)."""
+
+
+def _method_config(method: str) -> Any:
+    """``dask.config.set`` of the worker start method (a context manager)."""
+    import dask
+
+    return dask.config.set({"distributed.worker.multiprocessing-method": method})
+
+
+def _client(scheduler: str | None, workers: int, memory_limit: str,
+            start_method: str = "forkserver") -> tuple[Any, Any]:
     from distributed import Client, LocalCluster
 
     if scheduler:
@@ -185,20 +198,31 @@ def _client(scheduler: str | None, workers: int, memory_limit: str) -> tuple[Any
             return Client(scheduler, timeout="20s"), None
         except OSError as exc:
             raise ParameterError(f"--scheduler {scheduler!r}: cannot connect ({exc})") from exc
-    # each worker imports the task code as it starts, not when its first task arrives
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                           memory_limit=memory_limit, silence_logs=logging.ERROR,
-                           preload=["ehas.sweep.preload"])
+    import dask
+
+    if start_method == "forkserver":
+        start_worker_server()
+    # a forked worker has the server's environment: it gets this process's, as a spawned
+    # one would (EHAS_CACHE_DIR, CC, ... as they are now), but for what Dask's own
+    # ``distributed.nanny.environ`` sets; the Dask preload imports the task code in a
+    # worker that does not have it yet (spawn, or a worker restarted after a death)
+    configured = dask.config.get("distributed.nanny.environ", default={}) or {}
+    environ = {k: v for k, v in os.environ.items() if k not in configured}
+    with _method_config(start_method):
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                               memory_limit=memory_limit, silence_logs=logging.ERROR,
+                               preload=[WORKER_PRELOAD], env=environ)
     return Client(cluster), cluster
 
 
-def _connect(scheduler: str | None, workers: int, memory_limit: str) -> Future:
+def _connect(scheduler: str | None, workers: int, memory_limit: str,
+             start_method: str) -> Future:
     """Start :func:`_client` in a thread: the cluster starts (and its workers import the
     task code) while this process reads the store and orders the tasks."""
     pool = ThreadPoolExecutor(1, thread_name_prefix="ehas-cluster-start")
     try:
-        return pool.submit(_client, scheduler, workers, memory_limit)
+        return pool.submit(_client, scheduler, workers, memory_limit, start_method)
     finally:
         pool.shutdown(wait=False)
 
@@ -216,7 +240,8 @@ def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | Non
               memory_limit: str = DEFAULT_MEMORY_LIMIT,
               runner: Callable[[Task], dict[str, Any]] = run_task,
               stop_after: int | None = None, chunk: int | None = None,
-              chunk_seconds: float = DEFAULT_CHUNK_SECONDS) -> SweepStats:
+              chunk_seconds: float = DEFAULT_CHUNK_SECONDS,
+              start_method: str = "forkserver") -> SweepStats:
     """Run every task not yet in ``store``; write each chunk's records as it completes.
 
     Parameters
@@ -240,6 +265,10 @@ def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | Non
         Runs per Dask task; default: adaptive, about ``chunk_seconds`` of work.
     chunk_seconds : float
         Target work of one Dask task [s] when ``chunk`` is not given.
+    start_method : {"forkserver", "spawn"}
+        How a LocalCluster starts its workers: ``forkserver`` (default) forks every worker
+        from one server process that has imported the task code once; ``spawn`` (Dask's
+        default) starts each worker as a fresh interpreter that imports it itself.
     """
     start = time.perf_counter()
     if workers is None:
@@ -253,8 +282,12 @@ def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | Non
     if not (isinstance(chunk_seconds, int | float) and chunk_seconds > 0
             and math.isfinite(chunk_seconds)):
         raise ParameterError(f"chunk_seconds {chunk_seconds!r}: allowed: a number > 0 [s]")
+    if start_method not in START_METHODS:
+        raise ParameterError(f"start_method {start_method!r}: allowed: "
+                             f"{', '.join(START_METHODS)}")
     distributed = bool(tasks) and (workers > 0 or bool(scheduler))
-    connecting = _connect(scheduler, workers, memory_limit) if distributed else None
+    connecting = (_connect(scheduler, workers, memory_limit, start_method) if distributed
+                  else None)
     try:
         unique = list({t.key: t for t in tasks}.values())
         finished = store.keys()

@@ -1,8 +1,11 @@
-"""Dask worker preload of the local sweep cluster (``LocalCluster(preload=[...])``).
+"""What a local sweep worker imports before its first task: the task code.
 
-Each worker imports the task code and the heavy libraries every run needs as it starts,
-while the client still reads the store and orders the tasks, instead of when its first
-task arrives (about 2 s of imports a worker, scipy.signal alone about 1 s).
+It is the preload of the server the workers are forked from
+(:mod:`ehas.sweep.forkserver`), imported there once for every worker, and the Dask worker
+preload of the local cluster (``LocalCluster(preload=[...])``), which imports it in a
+worker that does not have it yet (a spawned worker, one restarted after a death): about
+2 s of imports, scipy.signal alone about 1 s, done as the worker starts instead of when
+its first task arrives.
 """
 
 from __future__ import annotations

@@ -1,0 +1,70 @@
+"""The process the workers of a local sweep cluster are forked from.
+
+A LocalCluster worker started the default way (``spawn``) is a fresh interpreter that
+imports Dask, NumPy, SciPy, CasADi and the task code itself: about 2 s of CPU a worker,
+paid by every worker of every invocation.  With multiprocessing's ``forkserver`` method one
+server process imports all of it once (:data:`WORKER_PRELOAD`) and every worker is a fork
+of it, ready in about 0.1 s.  :func:`start_worker_server` starts that server; ``ehas
+montecarlo`` and ``ehas pareto`` call it before they import the workbench, so the server
+imports the task code on one core while the command imports it on the other.
+
+The server is started once per process and lives as long as it (multiprocessing's own
+rule); a forked worker has the server's environment, so :mod:`ehas.sweep.engine` hands the
+process's environment of the moment to each worker (Dask's ``env``), as a spawned worker
+would have it.  This module imports nothing heavy at import time: the command imports it
+before the workbench.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import multiprocessing.forkserver
+import os
+from typing import Any
+
+__all__ = ["WORKER_PRELOAD", "start_worker_server"]
+
+WORKER_PRELOAD = "ehas.sweep.preload"
+"""The module every worker imports before its first task (the task code)."""
+
+_DASK_HASH_SEED = "6640"
+# Dask's nanny sets this PYTHONHASHSEED for the processes it spawns when none is set
+# (distributed.nanny.Nanny, "consistent hashing on subprocesses"); a forked worker's seed is
+# the server's, so the server is started with the same one
+
+
+def _pre_spawn_environ() -> dict[str, str]:
+    """What Dask's nanny puts in the environment before it starts a worker process
+    (``distributed.nanny.pre-spawn-environ``: one thread for OpenMP, MKL and OpenBLAS,
+    the malloc trim threshold), an existing variable taking precedence, as in Dask."""
+    import dask
+    import distributed  # noqa: F401  loads Dask's distributed configuration defaults
+
+    configured = dask.config.get("distributed.nanny.pre-spawn-environ", default={})
+    environ = {k: os.environ.get(k, str(v)) for k, v in configured.items() if v is not None}
+    if os.environ.get("PYTHONHASHSEED") in (None, "0"):
+        environ["PYTHONHASHSEED"] = _DASK_HASH_SEED
+    return environ
+
+
+def start_worker_server() -> Any:
+    """Start this process's forkserver with the task code preloaded (once; later calls
+    return at once) and return the ``forkserver`` multiprocessing context.
+
+    The server starts in the background: this call returns before its imports are done
+    (about 2 s of CPU), and the first worker forked waits for them.  Dask's nanny would set
+    its pre-spawn environment in this process before the first start anyway; it is set
+    here before the server starts, so the server imports NumPy with one BLAS thread.
+    """
+    import dask
+    from distributed.utils import get_mp_context
+
+    # Dask sets the server's preload (``distributed`` and its dependencies) the first time
+    # it is asked for the context; ask first, then add the task code to that list
+    with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}):
+        context = get_mp_context()
+    # both are without effect once the server runs (multiprocessing starts it once)
+    context.set_forkserver_preload(["distributed", WORKER_PRELOAD])
+    os.environ.update(_pre_spawn_environ())
+    multiprocessing.forkserver.ensure_running()
+    return context
