@@ -1,8 +1,14 @@
 """Benchmark of the sweep engine (JSON on stdout).
 
 - tasks/s with 1 and 2 LocalCluster workers on tasks of the same kind, after a warm-up task
-  per worker, the two clusters run alternately three times and the median ratio is the
-  figure (the scaling target is >= 1.8x); every repeat is in the JSON;
+  per worker, the two clusters run alternately five times and the median ratio is the
+  figure (the scaling target is >= 1.8x); every repeat is in the JSON, with the workers'
+  CPU seconds per run (and its 2-over-1 ratio: a run that costs more CPU with both cores
+  busy caps the wall ratio below 2), and this process's CPU per run (the client, the
+  scheduler and the nannies of a LocalCluster run here);
+- the machine's ceiling for this workload, in each repeat beside the Dask pair: one plain
+  process (no Dask) running a loop of the same runs alone, then two at once; the ratio of
+  their rates is what any engine can reach here (``ceiling_no_dask_2_over_1``);
 - scheduling overhead per task: (workers x wall - sum of the tasks' own times) / tasks,
   relative to the median task time (target <= 5 %); with the Dask tasks submitted, the
   median runs per Dask task (the engine's adaptive chunks) and the most Dask tasks in
@@ -46,10 +52,10 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from ehas.studies import StudyConfig
-from ehas.sweep.engine import DEFAULT_MEMORY_LIMIT, run_tasks
+from ehas.sweep.engine import DEFAULT_MEMORY_LIMIT, local_cluster, run_tasks
 from ehas.sweep.space import ParameterBox
 from ehas.sweep.store import RecordStore
-from ehas.sweep.task import Task
+from ehas.sweep.task import Task, run_task
 
 
 def _tasks(study: StudyConfig, n: int, seed: int) -> list[Task]:
@@ -67,12 +73,33 @@ def _peak_rss() -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
 
+def _cpu_seconds() -> float:
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
 def _scaling_run(cluster, study: StudyConfig, n_tasks: int, seed: int, root: Path) -> dict:
-    stats = run_tasks(_tasks(study, n_tasks, seed=seed), RecordStore(root / f"scale{seed}"),
-                      scheduler=cluster.scheduler_address, progress=False)
+    from distributed import Client
+
+    with Client(cluster) as client:
+        workers_before = client.run(_cpu_seconds)
+        client_before = time.process_time()
+        stats = run_tasks(_tasks(study, n_tasks, seed=seed),
+                          RecordStore(root / f"scale{seed}"),
+                          scheduler=cluster.scheduler_address, progress=False)
+        client_cpu = time.process_time() - client_before
+        workers_after = client.run(_cpu_seconds)
+    worker_cpu = sum(workers_after[w] - workers_before[w] for w in workers_before)
     own = np.array(stats.task_seconds)
     workers = len(cluster.workers)
     run = {"tasks": n_tasks, "wall_seconds": stats.wall_seconds,
+           # CPU of the worker processes (runs and the worker's Dask share) per run, and
+           # of this process (client, scheduler and nannies: a LocalCluster's scheduler
+           # runs here) per run: what competes with the runs for the two cores
+           "worker_cpu_seconds_per_task": worker_cpu / n_tasks,
+           "client_and_scheduler_cpu_seconds_per_task": client_cpu / n_tasks,
            "tasks_per_second": n_tasks / stats.wall_seconds,
            "task_seconds_median": float(np.median(own)),
            "task_seconds_p99": float(np.percentile(own, 99)),
@@ -86,15 +113,78 @@ def _scaling_run(cluster, study: StudyConfig, n_tasks: int, seed: int, root: Pat
     return run
 
 
-def scaling(study: StudyConfig, n_tasks: int, root: Path, repeats: int) -> dict:
-    """tasks/s on a 1-worker and a 2-worker cluster, alternately ``repeats`` times (both
-    clusters up and warm all along, so a change of the machine's load falls on both)."""
-    from distributed import Client, LocalCluster
+def plain_loop(n_tasks: int, seed: int, bump_duration: float) -> None:
+    """One plain process (no Dask) running ``n_tasks`` runs in a loop: warm up (one run of
+    each controller: designs, libraries), print ``ready``, wait for a line on stdin, run
+    the loop and print its wall and CPU seconds as JSON (:func:`ceiling`)."""
+    study = StudyConfig(bump_duration=bump_duration)
+    for task in _tasks(study, 3, seed=seed + 500):
+        run_task(task)
+    tasks = _tasks(study, n_tasks, seed=seed)
+    print("ready", flush=True)
+    sys.stdin.readline()
+    wall, cpu = time.perf_counter(), time.process_time()
+    for task in tasks:
+        run_task(task)
+    print(json.dumps({"wall_seconds": time.perf_counter() - wall,
+                      "cpu_seconds": time.process_time() - cpu}), flush=True)
 
-    clusters = {w: LocalCluster(n_workers=w, threads_per_worker=1, processes=True,
-                                host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                memory_limit=DEFAULT_MEMORY_LIMIT) for w in (1, 2)}
+
+def _plain_processes(count: int, n_tasks: int, seed: int, bump_duration: float) -> dict:
+    """``count`` plain loops at once, released together after their warm-up."""
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--plain-loop", str(n_tasks),
+           "--bump-duration", str(bump_duration)]
+    procs = [subprocess.Popen([*cmd, "--plain-seed", str(seed + i)], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+             for i in range(count)]
+    try:
+        for proc in procs:
+            assert proc.stdout is not None
+            while (line := proc.stdout.readline()) and line.strip() != "ready":
+                pass
+            assert line, "a plain loop stopped before its warm-up ended"
+        for proc in procs:
+            assert proc.stdin is not None
+            proc.stdin.write("go\n")
+            proc.stdin.flush()
+        loops = [json.loads(proc.communicate(timeout=1800)[0].splitlines()[-1])
+                 for proc in procs]
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(timeout=30)
+    return {"processes": count, "tasks_each": n_tasks,
+            "tasks_per_second": sum(n_tasks / loop["wall_seconds"] for loop in loops),
+            "wall_seconds_per_task": float(np.mean([loop["wall_seconds"] / n_tasks
+                                                    for loop in loops])),
+            "cpu_seconds_per_task": float(np.mean([loop["cpu_seconds"] / n_tasks
+                                                   for loop in loops]))}
+
+
+def ceiling(n_tasks: int, seed: int, bump_duration: float) -> dict:
+    """The machine's own scaling of this workload, without Dask: one plain process alone,
+    then two at once, each running the same loop of runs; the ratio of their rates."""
+    one = _plain_processes(1, n_tasks, seed, bump_duration)
+    two = _plain_processes(2, n_tasks, seed, bump_duration)
+    return {"one": one, "two": two,
+            "two_over_one": two["tasks_per_second"] / one["tasks_per_second"],
+            "cpu_per_task_two_over_one": (two["cpu_seconds_per_task"]
+                                          / one["cpu_seconds_per_task"])}
+
+
+def scaling(study: StudyConfig, n_tasks: int, root: Path, repeats: int,
+            ceiling_tasks: int) -> dict:
+    """tasks/s on a 1-worker and a 2-worker cluster, alternately ``repeats`` times (both
+    clusters up and warm all along, so a change of the machine's load falls on both), and
+    in each repeat the no-Dask ceiling of :func:`ceiling` (``ceiling_tasks`` runs a
+    process; 0 skips it)."""
+    from distributed import Client
+
+    # the clusters the sweeps start (forked workers, the engine's Dask settings)
+    clusters = {w: local_cluster(w, DEFAULT_MEMORY_LIMIT) for w in (1, 2)}
     runs: dict[int, list[dict]] = {1: [], 2: []}
+    ceilings: list[dict] = []
     try:
         for w, cluster in clusters.items():
             # warm-up: one task of each controller per worker (imports, designs)
@@ -103,6 +193,8 @@ def scaling(study: StudyConfig, n_tasks: int, root: Path, repeats: int) -> dict:
         for rep in range(repeats):
             for w, cluster in clusters.items():
                 runs[w].append(_scaling_run(cluster, study, n_tasks, 1000 * rep + w, root))
+            if ceiling_tasks:
+                ceilings.append(ceiling(ceiling_tasks, 1000 * rep + 7, study.bump_duration))
         rss = {}
         for w, cluster in clusters.items():
             with Client(cluster) as client:
@@ -117,9 +209,21 @@ def scaling(study: StudyConfig, n_tasks: int, root: Path, repeats: int) -> dict:
         per_workers[w] = {k: float(np.median([r[k] for r in rs])) for k in rs[0]}
         per_workers[w]["repeats"] = rs
         per_workers[w]["worker_peak_rss_bytes"] = rss[w]
-    return {"per_workers": per_workers, "scaling_2_over_1_per_repeat": ratios,
-            "scaling_2_over_1": float(np.median(ratios)),
-            "note": "per_workers figures are medians over the repeats"}
+    cpu_ratios = [b["worker_cpu_seconds_per_task"] / a["worker_cpu_seconds_per_task"]
+                  for a, b in zip(runs[1], runs[2], strict=True)]
+    out = {"per_workers": per_workers, "scaling_2_over_1_per_repeat": ratios,
+           "scaling_2_over_1": float(np.median(ratios)),
+           # above 1: a run costs more CPU with both cores busy (shared caches, memory
+           # bandwidth, frequency); the wall ratio cannot beat 2 over this
+           "worker_cpu_per_task_2_over_1_per_repeat": cpu_ratios,
+           "worker_cpu_per_task_2_over_1": float(np.median(cpu_ratios)),
+           "note": "per_workers figures are medians over the repeats"}
+    if ceilings:
+        out["ceiling_no_dask_per_repeat"] = ceilings
+        out["ceiling_no_dask_2_over_1"] = float(np.median([c["two_over_one"]
+                                                           for c in ceilings]))
+        out["scaling_over_ceiling"] = out["scaling_2_over_1"] / out["ceiling_no_dask_2_over_1"]
+    return out
 
 
 def _montecarlo(out: Path, samples: int, bump_duration: float, kill_at: int | None,
@@ -243,13 +347,9 @@ def resume(samples: int, bump_duration: float, root: Path) -> dict:
     laptop case: every invocation pays the cluster's start, the workers' imports and the
     designs), and on one running cluster that every invocation joins (``--scheduler``:
     the workers keep their designs and loaded libraries between invocations)."""
-    from distributed import LocalCluster
-
     n_tasks = 3 * samples
     fresh_wall, fresh, own = _resume_figures(samples, bump_duration, root / "own", None)
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                           host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                           memory_limit=DEFAULT_MEMORY_LIMIT)
+    cluster = local_cluster(2, DEFAULT_MEMORY_LIMIT)
     try:
         address = cluster.scheduler_address
         _montecarlo(root / "warm-up", 2, bump_duration, None, address)  # designs, libraries
@@ -270,14 +370,21 @@ def main() -> None:
     # 48 tasks per worker at 2 workers: with a dozen, the idle end of the last round
     # (about half a task per worker) alone costs ~4 % of the wall time
     ap.add_argument("--scaling-tasks", type=int, default=96)
-    ap.add_argument("--scaling-repeats", type=int, default=3)
+    ap.add_argument("--scaling-repeats", type=int, default=5)
+    ap.add_argument("--ceiling-tasks", type=int, default=48,
+                    help="runs of each plain process of the no-Dask ceiling (0: skip it)")
+    ap.add_argument("--plain-loop", type=int, metavar="N", help=argparse.SUPPRESS)
+    ap.add_argument("--plain-seed", type=int, default=0, help=argparse.SUPPRESS)
     ap.add_argument("--route-tasks", type=int, default=24)
     ap.add_argument("--quick", action="store_true",
                     help="16 samples, 12 scaling tasks, 6 route tasks")
     args = ap.parse_args()
+    if args.plain_loop is not None:  # one process of the no-Dask ceiling
+        plain_loop(args.plain_loop, args.plain_seed, args.bump_duration)
+        return
     if args.quick:
         args.samples, args.scaling_tasks, args.scaling_repeats = 16, 12, 1
-        args.route_tasks = 6
+        args.route_tasks, args.ceiling_tasks = 6, 6
     os.environ.setdefault("EHAS_CACHE_DIR", tempfile.mkdtemp(prefix="ehas-bench-cache-"))
     study = StudyConfig(bump_duration=args.bump_duration)
     load_before = os.getloadavg()
@@ -287,7 +394,7 @@ def main() -> None:
                "compile": study.compile, "memory_limit_per_worker": DEFAULT_MEMORY_LIMIT,
                "routes": routes(study, args.route_tasks, root),
                "scaling": scaling(study, args.scaling_tasks, root,
-                                  args.scaling_repeats)}
+                                  args.scaling_repeats, args.ceiling_tasks)}
         doc.update(resume(args.samples, args.bump_duration, root))
     doc["load_average_after"] = os.getloadavg()
     doc["targets"] = {"scaling_2_over_1 >= 1.8": doc["scaling"]["scaling_2_over_1"] >= 1.8,

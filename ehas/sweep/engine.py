@@ -4,7 +4,9 @@
   process per core, a memory limit per worker; scheduler, workers and the scheduler's
   HTTP endpoint listen on 127.0.0.1 only, the latter on a free port), or an
   existing scheduler given by its address (``tcp://host:port``).  ``workers = 0`` runs the
-  tasks in this process, without Dask.
+  tasks in this process, without Dask.  The local workers are forked from one server
+  process that imported the task code once (:mod:`ehas.sweep.forkserver`), and the
+  cluster runs with less of Dask's periodic monitoring (:data:`LOCAL_CLUSTER_CONFIG`).
 - **Chunks:** one Dask task runs several consecutive runs (a *chunk*, :func:`run_chunk`),
   about :data:`DEFAULT_CHUNK_SECONDS` of work, so the scheduler's cost per Dask task
   (several milliseconds with every core busy) is spread over several runs.  The size is
@@ -51,9 +53,10 @@ import statistics
 import sys
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, TextIO
 
 from ehas.errors import ParameterError
@@ -65,7 +68,8 @@ if TYPE_CHECKING:  # the store lives in the client: a worker never imports pyarr
 
 __all__ = ["SweepStats", "ProgressBar", "run_tasks", "run_chunk", "timed_run",
            "interleaved", "chunk_size", "DEFAULT_MEMORY_LIMIT", "DEFAULT_CHUNK_SECONDS",
-           "CHUNKS_IN_FLIGHT_PER_THREAD", "MAX_CHUNK", "START_METHODS"]
+           "CHUNKS_IN_FLIGHT_PER_THREAD", "MAX_CHUNK", "START_METHODS", "LOCAL_CLUSTER_CONFIG",
+           "local_cluster"]
 
 DEFAULT_MEMORY_LIMIT = "1.5GiB"
 """Memory limit of each LocalCluster worker (a 10 s EH run needs ~250 MB)."""
@@ -179,16 +183,64 @@ START_METHODS: tuple[str, ...] = ("forkserver", "spawn")
 """How a LocalCluster starts its worker processes (:func:`run_tasks`, module docstring)."""
 
 
-def _method_config(method: str) -> Any:
-    """``dask.config.set`` of the worker start method (a context manager)."""
+LOCAL_CLUSTER_CONFIG: Mapping[str, Any] = MappingProxyType({
+    # the event loops' health check (a log warning when a loop was blocked): 20 ms by
+    # default, i.e. 50 wake-ups a second in every process of the cluster
+    "distributed.admin.tick.interval": "1s",
+    # CPU, memory and network figures for the dashboard: 500 ms by default
+    "distributed.admin.system-monitor.interval": "2s",
+    # the statistical profiler of each worker, for the dashboard: a stack sample of the
+    # running task every 10 ms by default
+    "distributed.worker.profile.enabled": False,
+})
+"""Dask settings of the LocalCluster a sweep starts (not of a cluster it joins).  Dask's
+periodic monitoring costs an idle 2-worker cluster about 12 % of one core (measured: 4-5 %
+in this process, 7-8 % in the workers), about 3 % with these; the nanny's memory check
+(every 100 ms, which enforces the memory limit) and work stealing are left as they are."""
+
+
+def _cluster_config(method: str) -> Any:
+    """``dask.config.set`` of the worker start method and :data:`LOCAL_CLUSTER_CONFIG`
+    (a context manager; a LocalCluster's scheduler, nannies and workers read them as it
+    starts)."""
     import dask
 
-    return dask.config.set({"distributed.worker.multiprocessing-method": method})
+    return dask.config.set({**LOCAL_CLUSTER_CONFIG,
+                            "distributed.worker.multiprocessing-method": method})
+
+
+def local_cluster(workers: int, memory_limit: str = DEFAULT_MEMORY_LIMIT,
+                  start_method: str = "forkserver") -> Any:
+    """The LocalCluster a sweep starts: ``workers`` single-threaded worker processes on
+    127.0.0.1 (dashboard on a free port), ``memory_limit`` each, started by
+    ``start_method`` (:data:`START_METHODS`), with :data:`LOCAL_CLUSTER_CONFIG`.
+
+    Close it with ``cluster.close()``.
+    """
+    import dask
+    from distributed import LocalCluster
+
+    if start_method not in START_METHODS:
+        raise ParameterError(f"start_method {start_method!r}: allowed: "
+                             f"{', '.join(START_METHODS)}")
+    if start_method == "forkserver":
+        start_worker_server()
+    # a forked worker has the server's environment: it gets this process's, as a spawned
+    # one would (EHAS_CACHE_DIR, CC, ... as they are now), but for what Dask's own
+    # ``distributed.nanny.environ`` sets; the Dask preload imports the task code in a
+    # worker that does not have it yet (spawn, or a worker restarted after a death)
+    configured = dask.config.get("distributed.nanny.environ", default={}) or {}
+    environ = {k: v for k, v in os.environ.items() if k not in configured}
+    with _cluster_config(start_method):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                            memory_limit=memory_limit, silence_logs=logging.ERROR,
+                            preload=[WORKER_PRELOAD], env=environ)
 
 
 def _client(scheduler: str | None, workers: int, memory_limit: str,
             start_method: str = "forkserver") -> tuple[Any, Any]:
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     if scheduler:
         if not scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
@@ -198,21 +250,7 @@ def _client(scheduler: str | None, workers: int, memory_limit: str,
             return Client(scheduler, timeout="20s"), None
         except OSError as exc:
             raise ParameterError(f"--scheduler {scheduler!r}: cannot connect ({exc})") from exc
-    import dask
-
-    if start_method == "forkserver":
-        start_worker_server()
-    # a forked worker has the server's environment: it gets this process's, as a spawned
-    # one would (EHAS_CACHE_DIR, CC, ... as they are now), but for what Dask's own
-    # ``distributed.nanny.environ`` sets; the Dask preload imports the task code in a
-    # worker that does not have it yet (spawn, or a worker restarted after a death)
-    configured = dask.config.get("distributed.nanny.environ", default={}) or {}
-    environ = {k: v for k, v in os.environ.items() if k not in configured}
-    with _method_config(start_method):
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                               memory_limit=memory_limit, silence_logs=logging.ERROR,
-                               preload=[WORKER_PRELOAD], env=environ)
+    cluster = local_cluster(workers, memory_limit, start_method)
     return Client(cluster), cluster
 
 

@@ -15,14 +15,15 @@ from pathlib import Path
 import pytest
 
 from ehas.studies import StudyConfig
-from ehas.sweep.engine import run_tasks
+from ehas.sweep.engine import LOCAL_CLUSTER_CONFIG, run_tasks
 from ehas.sweep.forkserver import start_worker_server
 from ehas.sweep.space import ParameterBox
 from ehas.sweep.store import RecordStore
 from ehas.sweep.task import Task, run_task
 
 STUDY = StudyConfig(bump_duration=0.3, bump_speed_kmh=40.0, compile="vm")
-PROBES = ("probe_pid", "probe_parent", "probe_cpu_before", "probe_signal", "probe_env")
+PROBES = ("probe_pid", "probe_parent", "probe_cpu_before", "probe_signal", "probe_env",
+          "probe_profile", "probe_tick")
 
 
 def _tasks() -> list[Task]:
@@ -41,9 +42,13 @@ def _probe(task: Task) -> dict:
     """The record, plus what the worker process had before this run started."""
     before = _cpu()
     had_signal = "scipy.signal" in sys.modules  # the preload imports it; a task alone not
+    import dask
+
     record = run_task(task)
     record.update(probe_pid=os.getpid(), probe_parent=os.getppid(), probe_cpu_before=before,
-                  probe_signal=had_signal, probe_env=os.environ.get("EHAS_TEST_FORK_ENV", ""))
+                  probe_signal=had_signal, probe_env=os.environ.get("EHAS_TEST_FORK_ENV", ""),
+                  probe_profile=dask.config.get("distributed.worker.profile.enabled"),
+                  probe_tick=dask.config.get("distributed.admin.tick.interval"))
     return record
 
 
@@ -84,6 +89,10 @@ def test_forked_workers_start_with_the_task_code_and_give_the_serial_records(
         assert x == {k: v for k, v in y.items() if k not in PROBES}  # floats exactly
     assert {r["probe_env"] for r in rows} == {"set-after-the-server-started"}
     assert all(r["probe_signal"] for r in rows)
+    # the workers run with the engine's lighter monitoring, not Dask's defaults
+    assert {r["probe_profile"] for r in rows} == {False}
+    assert {r["probe_tick"] for r in rows} == {LOCAL_CLUSTER_CONFIG[
+        "distributed.admin.tick.interval"]}
     # forked, not spawned: a spawned worker's parent is its nanny, i.e. this process
     parents = {r["probe_parent"] for r in rows}
     assert os.getpid() not in parents
