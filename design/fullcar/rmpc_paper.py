@@ -51,6 +51,7 @@ peaks (``benchmarks/robust_rmpc_paper.py``, ``docs/design/rmpc-paper.md`` §3a).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import time
@@ -61,7 +62,18 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ehas.design.fullcar.force_loop import force_block, force_law_function
+from ehas.design.fullcar.force_fopid import default_force_fopid
+from ehas.design.fullcar.force_loop import (
+    BODY_STATE,
+    FORCE,
+    ROAD,
+    ForceFeedback,
+    body_state_block,
+    for_plant,
+    force_block,
+    force_law_function,
+    force_loop_block,
+)
 from ehas.design.fullcar.rmpc import (
     DesignWarning,
     FullCarDesign,
@@ -80,8 +92,11 @@ from ehas.design.fuzzy import FuzzySettings, RobustRMPCLaw, build_robust_law
 from ehas.design.rmpc import RMPCLaw, derive_rmpc
 from ehas.errors import ParameterError
 from ehas.models.params import SuspensionParams
+from ehas.models.plant import Plant
 from ehas.models.vehicle import FullCar
+from ehas.solvers.block import CasadiBlock, Signal, connect, static_block
 from ehas.solvers.integrate import SimulationResult
+from ehas.solvers.plant import state_signal
 
 __all__ = [
     "PAPER_OUTPUTS",
@@ -95,6 +110,9 @@ __all__ = [
     "PaperRMPCController",
     "rmpc_controller",
     "tracking_error",
+    "ForceLead",
+    "FORCE_SOURCES",
+    "lead_demand",
 ]
 
 PAPER_OUTPUTS: tuple[str, ...] = ("heave_acc", "pitch_acc", "roll_acc", "deflection_1",
@@ -199,11 +217,70 @@ def channel_view(law: RMPCLaw, keep: tuple[int, ...]) -> RMPCLaw:
         pseudo_inverse=pinv, Q=np.asarray(law.Q)[np.ix_(idx, idx)])
 
 
+FORCE_SOURCES: tuple[str, ...] = ("model", "measured")
+"""Where the force of :class:`ForceLead` comes from: the law's own integrated force, or
+the measured cylinder forces of the plant state."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ForceLead:
+    r"""Hand the law's force rate to a first-order force loop :math:`\dot F = (g U_d − F)/\tau`.
+
+    The demand that makes such a loop deliver the rate :math:`\dot U` from the force
+    :math:`F` is :math:`U_d = (F + \tau \dot U)/g` (:func:`lead_demand`): a phase lead for
+    the loop's lag; the Lie design is unchanged.  Without a lead (``force_lead=None``) the
+    law demands its integrated force :math:`U + \Delta t\,\dot U`.
+
+    Parameters
+    ----------
+    lead_time : float
+        τ [s], > 0 (e.g. :attr:`~ehas.design.fullcar.mpc.ForceLag.time_constant`).
+    gain : float
+        g [-], > 0, the loop's DC gain.
+    force : {"model", "measured"}
+        F: the law's own integrated force (its state, the rate decided from it), or the
+        measured cylinder forces (the rate decided from them too; needs the plant state,
+        :meth:`PaperRMPCController.controller_block`).
+    """
+
+    lead_time: float
+    gain: float = 1.0
+    force: str = "model"
+
+    def __post_init__(self) -> None:
+        for name in ("lead_time", "gain"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ParameterError(f"ForceLead.{name}: got {v!r}; allowed: a finite "
+                                     "number > 0")
+        if self.force not in FORCE_SOURCES:
+            raise ParameterError(f"ForceLead.force: got {self.force!r}; allowed: one of "
+                                 f"{FORCE_SOURCES}")
+
+
+def lead_demand(force: Any, rate: Any, lead: ForceLead, limit: float) -> Any:
+    r"""The force demand :math:`\operatorname{sat}((F + \tau \dot U)/g)` [N].
+
+    ``force`` F [N] and ``rate`` U̇ [N/s] (numbers, arrays or CasADi expressions),
+    saturated at ±``limit`` [N].
+    """
+    demand = (force + lead.lead_time * rate) / lead.gain
+    return ca.fmin(ca.fmax(demand, -limit), limit)
+
+
 def _integrating_force_law(name: str, law: RMPCLaw, robust: RobustRMPCLaw | None,
-                           limit: float, dt: float, measured_road: bool) -> ca.Function:
-    """``(law_state, body_state, road) -> (law_state_next, force)``, law state [U; adaptive]."""
+                           limit: float, dt: float, measured_road: bool,
+                           lead: ForceLead | None = None) -> ca.Function:
+    """``(law_state, body_state, road) -> (law_state_next, force)``, law state [U; adaptive].
+
+    ``lead`` (``force="model"``): the demand is :func:`lead_demand` of the held force and
+    the realised rate (U⁺ − U)/Δt instead of U⁺.
+    """
     n_a = 0 if robust is None else robust.n_adaptive_states
     w = ca.SX.zeros(law.n_w)
+    if lead is not None and lead.force != "model":
+        raise ParameterError(f"force_lead.force: got {lead.force!r}; a force law of the body "
+                             "state needs 'model' (use controller_block for 'measured')")
 
     def body(c: ca.SX, xb: ca.SX, q: ca.SX) -> tuple[ca.SX, ca.SX]:
         p = q if measured_road else ca.SX.zeros(4)
@@ -214,9 +291,37 @@ def _integrating_force_law(name: str, law: RMPCLaw, robust: RobustRMPCLaw | None
         else:
             adaptive, rate = robust.step(c[4:], xe, w, p)
         force = ca.fmin(ca.fmax(held + dt * rate, -limit), limit)
-        return ca.vertcat(force, adaptive), force
+        demand = force if lead is None else lead_demand(held, (force - held) / dt, lead, limit)
+        return ca.vertcat(force, adaptive), demand
 
     return force_law_function(name, 4 + n_a, body, {"cse": True})
+
+
+def _measured_force_law(name: str, law: RMPCLaw, robust: RobustRMPCLaw | None, limit: float,
+                        dt: float, measured_road: bool, lead: ForceLead) -> ca.Function:
+    """``(law_state, body_state, measured_force, road) -> (law_state_next, force)``.
+
+    The rate is decided from [body state; measured force F_m]; the demand is
+    :func:`lead_demand` of F_m and the rate (saturated so that F_m + Δt U̇ stays within
+    the limit).  Law state: [F_m + Δt U̇ (kept for inspection); adaptive].
+    """
+    n_a = 0 if robust is None else robust.n_adaptive_states
+    w = ca.SX.zeros(law.n_w)
+    c = ca.SX.sym("law_state", 4 + n_a)
+    xb = ca.SX.sym("body_state", 14)
+    fm = ca.SX.sym("measured_force", 4)
+    q = ca.SX.sym("road", 4)
+    p = q if measured_road else ca.SX.zeros(4)
+    xe = ca.vertcat(xb, fm)
+    if robust is None:
+        rate, adaptive = law.law(xe, w, p), ca.SX(0, 1)
+    else:
+        adaptive, rate = robust.step(c[4:], xe, w, p)
+    target = ca.fmin(ca.fmax(fm + dt * rate, -limit), limit)
+    demand = lead_demand(fm, (target - fm) / dt, lead, limit)
+    return ca.Function(name, [c, xb, fm, q], [ca.vertcat(target, adaptive), demand],
+                       ["law_state", "body_state", "measured_force", "road"],
+                       ["law_state_next", "force"], {"cse": True})
 
 
 def rmpc_paper(params: SuspensionParams, design: FullCarDesign | None = None, *,
@@ -322,15 +427,23 @@ class PaperRMPCController(RMPCControllerProperties):
         default the seven channels of eq. 7.
     use_fls, use_robust : bool
         Include the FLS compensation U_1 and the robust tanh term U_2 (``robust=True``).
+    force_lead : ForceLead, optional
+        How the rate is handed to the force loop (:class:`ForceLead`); None: the law
+        demands its integrated force U + Δt U̇.
     """
 
     def __init__(self, params: SuspensionParams, *, robust: bool, sample_time: float = 1e-3,
                  design: FullCarDesign | None = None, fuzzy: FuzzySettings | None = None,
                  fls_inputs: Callable[[ca.SX, ca.SX], ca.SX] | None = None,
                  check_modes: bool = True, channels: Sequence[str] | None = None,
-                 use_fls: bool = True, use_robust: bool = True) -> None:
+                 use_fls: bool = True, use_robust: bool = True,
+                 force_lead: ForceLead | None = None) -> None:
         if not isinstance(robust, bool):
             raise ParameterError(f"robust: got {robust!r}; allowed: True or False")
+        if force_lead is not None and not isinstance(force_lead, ForceLead):
+            raise ParameterError(f"force_lead: got {type(force_lead).__name__}; allowed: "
+                                 "None or a ForceLead")
+        self.force_lead = force_lead
         self.params = params
         self.robust = robust
         self.design = _check_design(design)
@@ -354,6 +467,17 @@ class PaperRMPCController(RMPCControllerProperties):
         self._cache: ca.Function | None = None
         self._nominal_cache: ca.Function | None = None
 
+    def with_force_lead(self, force_lead: ForceLead | None) -> PaperRMPCController:
+        """The same derivation handed to the force loop by ``force_lead`` (a copy)."""
+        if force_lead is not None and not isinstance(force_lead, ForceLead):
+            raise ParameterError(f"force_lead: got {type(force_lead).__name__}; allowed: "
+                                 "None or a ForceLead")
+        other = copy.copy(self)
+        other.force_lead = force_lead
+        other._cache = None
+        other._nominal_cache = None
+        return other
+
     def initial_law_state(self) -> np.ndarray:
         """Zero forces, then zero weights and α̂(0) for ``rmpc``."""
         if self.robust_law is None:
@@ -365,8 +489,42 @@ class PaperRMPCController(RMPCControllerProperties):
         if self._cache is None:
             self._cache = _integrating_force_law(
                 f"force_{self.name.replace('-', '_')}", self.rmpc.law, self.robust_law,
-                self.force_limit, self.sample_time, self.design.road == "measured")
+                self.force_limit, self.sample_time, self.design.road == "measured",
+                self.force_lead)
         return self._cache
+
+    def controller_block(self, plant: Plant, inner: ForceFeedback | None = None, *,
+                         nominal: bool = False) -> Any:
+        """The controller on ``plant`` (``plant_state``, ``road`` -> ``command``).
+
+        With a ``force="measured"`` lead the law reads the cylinder forces of the plant
+        state (EH plants only); otherwise :func:`~ehas.design.fullcar.force_loop.for_plant`
+        of :meth:`block` (or of :meth:`nominal_block`).  ``inner``: the force loop's
+        feedback (default that of ``for_plant``).
+        """
+        lead = self.force_lead
+        if lead is None or lead.force == "model":
+            return for_plant(self.nominal() if nominal else self, plant, inner)
+        if plant.kind == "ideal":
+            raise ParameterError("plant: ideal actuators; allowed: an EH plant for a "
+                                 "force lead on the measured forces")
+        robust = None if nominal else self.robust_law
+        fun = _measured_force_law(f"force_{self.name.replace('-', '_')}_measured",
+                                  self.rmpc.law, robust, self.force_limit, self.sample_time,
+                                  self.design.road == "measured", lead)
+        n_a = 0 if robust is None else robust.n_adaptive_states
+        x0 = self.initial_law_state()[:4 + n_a]
+        measured = Signal("measured_force", 4, "N")
+        law = CasadiBlock(fun, [BODY_STATE, measured, ROAD], [FORCE], self.sample_time,
+                          x0=x0, name=self.name)
+        x_port = state_signal(plant)
+        meter = static_block("cylinder_forces", [x_port], [measured],
+                             lambda x: plant.force(x, ca.SX.zeros(4)))
+        if inner is None:
+            inner = default_force_fopid(plant.params, dt=self.sample_time)
+        loop = force_loop_block(plant, inner, self.sample_time)
+        return connect([body_state_block(plant), meter, law, loop],
+                       inputs=["plant_state", "road"], outputs=["command"], name=self.name)
 
     def block(self) -> Any:
         """The force law as a block: ``body_state``, ``road`` -> ``force`` [N]; its state
@@ -386,7 +544,7 @@ class PaperRMPCController(RMPCControllerProperties):
         if self._nominal_cache is None:
             self._nominal_cache = _integrating_force_law(
                 "force_rmpc_paper_nominal", self.rmpc.law, None, self.force_limit,
-                self.sample_time, self.design.road == "measured")
+                self.sample_time, self.design.road == "measured", self.force_lead)
         return self._nominal_cache
 
 
