@@ -25,8 +25,10 @@ variants:
 For each preset (``alleyne-hedrick``, ``seed-consistent``) and variant: ``rmpc`` through
 EH, road unknown, on ``bump``, ``bump-paper`` (20 km/h, 3 s) and ISO-C (72 km/h, 20 s,
 seed 0): peak reductions against passive, ISO-C RMS heave reduction and RMS tyre load,
-bump unloading against passive, strokes, and the worst ζ of the linearised EH loop
-(as ``ehas check``'s ``internal_dynamics.eh`` row: EH plant + force loop + nominal law).
+bump unloading against passive, strokes, the RMS of the delivered force minus the law's
+force state (how well the force loop realises the law's rate), and the worst ζ of the
+linearised EH loop (as ``ehas check``'s ``internal_dynamics.eh`` row: EH plant, force
+loop, nominal law).
 
 Usage: ``python benchmarks/aware_rmpc_paper.py [--preset NAME ...] [--variant NAME ...]``;
 prints JSON (about 1.5 min per preset and variant on 2 loaded cores).
@@ -153,14 +155,16 @@ def measure(preset: str, variants: list[str]) -> dict[str, object]:
         for scen, ref in passive.items():
             block = ctrl.controller_block(run_plant, default_force_fopid(params, dt=CONTROL_DT))
             name = "rmpc@ideal" if variant == "ideal-actuators" else "rmpc"
-            m = run_one(name, scen, config, outer=block).metrics
+            run = run_one(name, scen, config, outer=block)
+            m = run.metrics
             fig = {"reduction_percent": {k: 100.0 * (1.0 - m[k] / ref[k])
                                          for k in KEYS + ("rms_heave_acc",)},
                    "max_stroke": m["max_stroke"],
                    "tyre_unload_vs_passive": m["max_tyre_unload_ratio"]
                    / ref["max_tyre_unload_ratio"],
                    "rms_tyre_load_ratio": m["rms_tyre_load_ratio"],
-                   "max_actuator_force": m["max_actuator_force"]}
+                   "max_actuator_force": m["max_actuator_force"],
+                   "force_tracking_rms": _force_tracking(run.result)}
             row[scen] = fig
         if variant == "ideal-actuators":
             row["eh_worst_mode"] = None
@@ -170,6 +174,23 @@ def measure(preset: str, variants: list[str]) -> dict[str, object]:
         print(f"{preset} {variant}: {json.dumps(row, default=float)}", file=sys.stderr,
               flush=True)
     return out
+
+
+def _force_tracking(result: object) -> dict[str, float]:
+    """RMS of the delivered force minus the law's force state [N], and the RMS delivered
+    force [N], on ISO-C.
+
+    The law's force state (its first 4 states; with ``lead-measured`` F_m + Δt U̇) is
+    taken one control tick later: the force the law means to hold over the period.  On
+    ideal actuators the difference is then zero up to rounding (the forces applied are that
+    state), which the ``ideal-actuators`` row shows.
+    """
+    delivered = result.signals["forces"]
+    law_force = result.controller_states[:, :4]
+    shift = int(round(result.meta["control_dt"] / float(result.time[1] - result.time[0])))
+    err = delivered[:-shift] - law_force[shift:]
+    return {"error": float(np.sqrt(np.mean(err ** 2))),
+            "force": float(np.sqrt(np.mean(delivered ** 2)))}
 
 
 def _eh_modes(ctrl: object, plant: Plant, feedback: object) -> dict[str, object]:

@@ -22,6 +22,14 @@ the body state and :math:`U_k`; :math:`U_{k+1}` is the force demanded over the n
 period (to the EH force loop, or to ideal actuators).  The saturation at
 ``force_fraction · A_p P_s`` holds the integrator (no wind-up).
 
+A named option, :class:`ForceLead` (``force_lead=``), hands the rate to a first-order
+force loop :math:`\dot F = (g U_d − F)/\tau` by the demand :math:`U_d = (F + \tau
+\dot U)/g`, F the law's force or the measured cylinder forces.  Measured
+(``benchmarks/aware_rmpc_paper.py``, ``docs/design/rmpc-paper.md`` §3b) it is not better
+on the targets on both presets (alleyne-hedrick: bump roll 16.6 → 17.8 % but ISO-C heave
+13.9 → 11.9 %; on the measured forces the EH loop is unstable at 317 Hz), so the default
+stays the lead Δt.
+
 Why dynamic extension and not the spool level
 ---------------------------------------------
 Both give the accelerations error dynamics; ``docs/design/rmpc-paper.md`` compares them.  At
