@@ -50,7 +50,12 @@ import numpy as np
 from ehas.design.fullcar.force_fopid import default_force_fopid
 from ehas.design.fullcar.force_loop import for_plant, force_block, force_law_function
 from ehas.design.fullcar.mpc import identify_force_lag
-from ehas.design.fullcar.rmpc import DesignWarning, closed_loop_modes, fullcar_system
+from ehas.design.fullcar.rmpc import (
+    DesignWarning,
+    FullCarDesign,
+    closed_loop_modes,
+    fullcar_system,
+)
 from ehas.design.fullcar.rmpc_paper import ForceLead, PaperRMPCController, paper_design
 from ehas.design.lie import ControlAffineSystem
 from ehas.design.rmpc import derive_rmpc
@@ -128,8 +133,10 @@ def _lead(variant: str, tau: float, gain: float) -> ForceLead | None:
     raise ValueError(variant)
 
 
-def measure(preset: str, variants: list[str]) -> dict[str, object]:
-    """Figures of each variant on ``preset`` (see the module docstring)."""
+def measure(preset: str, variants: list[str],
+            design: FullCarDesign | None = None) -> dict[str, object]:
+    """Figures of each variant on ``preset`` (see the module docstring); ``design``
+    replaces :func:`~ehas.design.fullcar.rmpc_paper.paper_design` (not for ``lag-design``)."""
     params = load_preset(preset)
     config = StudyConfig(params=params)
     plant = Plant(params, "eh")
@@ -142,7 +149,8 @@ def measure(preset: str, variants: list[str]) -> dict[str, object]:
                                                                   "iso-C")}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DesignWarning)
-        base = PaperRMPCController(params, robust=True, sample_time=CONTROL_DT)
+        base = PaperRMPCController(params, robust=True, sample_time=CONTROL_DT,
+                                   design=design)
     for variant in variants:
         if variant == "lag-design":
             lead = None
@@ -208,10 +216,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--preset", nargs="+", default=["alleyne-hedrick", "seed-consistent"])
     ap.add_argument("--variant", nargs="*", default=list(VARIANTS), choices=list(VARIANTS))
     ap.add_argument("--leads", nargs="*", type=float, default=[], help="lead times [ms]")
+    ap.add_argument("--design-json", default=None,
+                    help="the JSON of tune_rmpc_paper.py: its best design replaces the shipped")
     args = ap.parse_args(argv)
+    design = None
+    if args.design_json:
+        with open(args.design_json, encoding="utf-8") as fh:
+            best = json.load(fh)["best"]
+        design = paper_design(horizon=best["horizon"],
+                              output_weights=tuple(best["output_weights"]),
+                              input_weight=best["input_weight"])
     variants = list(args.variant) + [f"lead-ms={x:g}" for x in args.leads]
     t0 = time.perf_counter()
-    out: dict[str, object] = {p: measure(p, variants) for p in args.preset}
+    out: dict[str, object] = {p: measure(p, variants, design) for p in args.preset}
     out["seconds"] = time.perf_counter() - t0
     out["loadavg"] = os.getloadavg()
     json.dump(out, sys.stdout, indent=1, default=float)

@@ -36,6 +36,7 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
+import scipy.linalg as sla
 from scipy.optimize import minimize
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -47,7 +48,7 @@ from ehas.design.fullcar.rmpc_paper import paper_design, rmpc_paper  # noqa: E40
 from ehas.models.params import DEFAULT_PRESET, SuspensionParams, load_preset  # noqa: E402
 from ehas.studies import StudyConfig, make_road  # noqa: E402
 
-__all__ = ["RateEvaluator", "TARGETS", "law_gains", "design_from", "main"]
+__all__ = ["RateEvaluator", "LagRateEvaluator", "TARGETS", "law_gains", "design_from", "main"]
 
 TARGETS = (32.5, 31.8, 45.4, 30.0)
 """Reductions against passive [%]: the paper's bump peaks (heave, pitch, roll) and 30 % RMS
@@ -132,6 +133,77 @@ class RateEvaluator(base.LinearEvaluator):
         return float(np.min(np.where(mag < 1e-12, 0.0, -lam.real / np.maximum(mag, 1e-300))))
 
 
+class LagRateEvaluator(RateEvaluator):
+    """:class:`RateEvaluator` with the force delivered through a first-order lag.
+
+    The plant's force F follows ``Ḟ = (g U_d − F)/τ`` (the force-loop model of
+    :func:`~ehas.design.fullcar.mpc.identify_force_lag`), discretised exactly with the car at
+    the plant step; the law's demand is its integrated force U⁺ (``lead=None``) or
+    ``(U + lead·U̇)/g`` (:class:`~ehas.design.fullcar.rmpc_paper.ForceLead`).  State per
+    tick ``[x (14); F (4); U (4)]``; the outputs use the delivered F.
+    """
+
+    def __init__(self, params: SuspensionParams, config: StudyConfig, tau: float,
+                 gain: float = 1.0, lead: float | None = None) -> None:
+        super().__init__(params, config)
+        lin = self.lin
+        n = 14
+        big = np.zeros((n + 12, n + 12))
+        big[:n, :n], big[:n, n:n + 4], big[:n, n + 8:] = lin.A, lin.B, lin.E
+        big[n:n + 4, n:n + 4] = -np.eye(4) / tau
+        big[n:n + 4, n + 4:n + 8] = gain * np.eye(4) / tau
+        e = sla.expm(big * base.PLANT_DT)
+        ad, bd, ed = e[:n + 4, :n + 4], e[:n + 4, n + 4:n + 8], e[:n + 4, n + 8:]
+        sub = base.SUB
+        self.phi_f = np.linalg.matrix_power(ad, sub)
+        self.gam_f = sum(np.linalg.matrix_power(ad, j) @ bd for j in range(sub))
+        maps = [np.linalg.matrix_power(ad, sub - 1 - j) @ ed for j in range(sub)]
+        self.lead, self.gain = lead, gain
+        # the road drive of the 18-state plant, per scenario (x rows as the parent's)
+        self.drive_f = {}
+        for scen, (ticks, _, _x0) in self.roads.items():
+            n_ticks = ticks.shape[0]
+            road = make_road(scen, params, speed_kmh=(config.iso_speed_kmh if scen == "iso-C"
+                                                      else config.bump_speed_kmh),
+                             duration=(config.iso_duration if scen == "iso-C"
+                                       else config.bump_duration) + 0.01,
+                             seed=config.seed, dt=base.PLANT_DT)
+            mid = (np.arange(n_ticks * sub) + 0.5) * base.PLANT_DT
+            grid = np.asarray(road.at(mid)).reshape(n_ticks, sub, 4)
+            self.drive_f[scen] = sum(grid[:, j, :] @ maps[j].T for j in range(sub))
+
+    def closed_loop(self, kx: np.ndarray, ku: np.ndarray) -> np.ndarray:
+        """Tick map of [x (14); F (4); U (4)]."""
+        dt = base.CONTROL_DT
+        au = np.eye(4) + dt * ku
+        # demand d = D_x x + D_U U
+        if self.lead is None:
+            dx, du = dt * kx, au
+        else:
+            dx, du = self.lead * kx / self.gain, (np.eye(4) + self.lead * ku) / self.gain
+        top = np.hstack([self.phi_f, self.gam_f @ du])
+        top[:, :14] += self.gam_f @ dx
+        bot = np.hstack([dt * kx, np.zeros((4, 4)), au])
+        return np.vstack([top, bot])
+
+    def run_rate(self, kx: np.ndarray, ku: np.ndarray, scenario: str) -> np.ndarray:
+        """Rows [body acc (3), strokes (4), tyre-load ratios (4), delivered F (4)]."""
+        q_now, _, x0 = self.roads[scenario]
+        drive = self.drive_f[scenario]
+        big = self.closed_loop(kx, ku)
+        s = np.concatenate([x0, np.zeros(8)])
+        n = q_now.shape[0]
+        xs = np.empty((n, 18))
+        with np.errstate(all="ignore"):
+            for k in range(n):
+                xs[k] = s[:18]
+                s = big @ s
+                s[:18] += drive[k]
+            y = xs[:, :14] @ self.lin.C.T + xs[:, 14:18] @ self.lin.D_u.T
+            tyre = self.kt * (q_now - xs[:, 3:7]) / self.static
+        return np.hstack([y, tyre, xs[:, 14:18]])
+
+
 def law_gains(params: SuspensionParams, design: FullCarDesign) -> tuple[np.ndarray, np.ndarray]:
     """(K_x 4×14, K_U 4×4) of the linearised force-rate law at rest, road unknown."""
     with warnings.catch_warnings():
@@ -185,11 +257,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--preset", default=DEFAULT_PRESET)
     ap.add_argument("--control-order", type=int, default=1,
                     help="r (0: the rate held over the horizon; 1 and 2 measured better)")
+    ap.add_argument("--force-lag", nargs=2, type=float, metavar=("TAU", "GAIN"),
+                    action="append",
+                    help="tune through a first-order force loop (τ [s], gain): "
+                    "LagRateEvaluator; the passive reference stays the ideal car's; given "
+                    "more than once, the objective is the sum over the loops (the JSON metrics are "
+                    "the last loop's)")
+    ap.add_argument("--lead", type=float, default=None,
+                    help="with --force-lag: demand (U + lead·U̇)/g [s] (default U⁺)")
     args = ap.parse_args(argv)
     params = load_preset(args.preset)
     config = StudyConfig(params=params)
-    ev = RateEvaluator(params, config)
-    ref = ev.rate_metrics(np.zeros((4, 14)), -1e3 * np.eye(4))  # U decays to 0 in ~1 ms
+    ref = RateEvaluator(params, config).rate_metrics(np.zeros((4, 14)), -1e3 * np.eye(4))
+    # (U decays to 0 in ~1 ms: the passive car)
+    evs = ([RateEvaluator(params, config)] if args.force_lag is None else
+           [LagRateEvaluator(params, config, tau, g, args.lead) for tau, g in args.force_lag])
     best: dict[str, object] = {"J": math.inf}
     t0 = time.perf_counter()
 
@@ -197,11 +279,14 @@ def main(argv: list[str] | None = None) -> int:
         if np.any(np.abs(v) > 45) or not (math.log(T_MIN) < v[0] < math.log(0.2)):
             return 1e3
         kx, ku = law_gains(params, design_from(v, args.control_order))
-        zeta = ev.worst_damping(kx, ku)
-        m = ev.rate_metrics(kx, ku)
-        if not all(math.isfinite(x) for x in m.values()) or not math.isfinite(zeta):
-            return 1e3
-        j, red = objective(m, ref, zeta)
+        j = 0.0
+        for ev in evs:
+            zeta = ev.worst_damping(kx, ku)
+            m = ev.rate_metrics(kx, ku)
+            if not all(math.isfinite(x) for x in m.values()) or not math.isfinite(zeta):
+                return 1e3
+            j_ev, red = objective(m, ref, zeta)
+            j += j_ev
         if j < best["J"]:  # type: ignore[operator]
             best.update(J=j, v=v.copy(), zeta=zeta, metrics=m, reductions=red)
             print(f"J {j:.4f} v {[float(f'{a:.3g}') for a in np.exp(v)]} zeta {zeta:.3f} "
@@ -217,6 +302,11 @@ def main(argv: list[str] | None = None) -> int:
     starts = [np.log([0.005, 0.555, 0.164, 1.49e4, 4.05e4, 1.3e-6, 1e-14]),
               np.log([0.0093, 0.555, 0.164, 1.49e4, 4.05e4, 1.3e-6, 1e-14]),
               np.log([0.005, 0.555, 0.164, 1.49e4, 4.05e4, 2.5e-6, 1e-14])]
+    if args.force_lag is not None:  # from the shipped design first
+        d0 = paper_design()
+        w = d0.output_weights
+        starts.insert(0, np.log([d0.horizon, w[1], w[2], w[3], w[5], w[7],
+                                 d0.input_weight]))
     for x0 in starts:
         simplex = np.vstack([x0] + [x0 + np.eye(7)[i] * math.log(4.0) for i in range(7)])
         minimize(fun, x0, method="Nelder-Mead",
@@ -224,6 +314,7 @@ def main(argv: list[str] | None = None) -> int:
                           "fatol": 1e-5})
     d = design_from(best["v"], args.control_order)  # type: ignore[arg-type]
     out = {"preset": args.preset, "control_order": args.control_order,
+           "force_lag": args.force_lag, "lead": args.lead,
            "search_seconds": time.perf_counter() - t0,
            "loadavg": os.getloadavg(),
            "best": {"horizon": d.horizon, "output_weights": d.output_weights,
