@@ -81,3 +81,27 @@ def test_force_rate_tuning_model_equals_the_simulator(rate_evaluator, scenario: 
     assert np.max(np.abs(rows[:, :3] - sim.signals["body_acc"])) < 1e-8
     assert np.max(np.abs(rows[:, 3:7] - sim.signals["strokes"])) < 1e-10
     assert np.max(np.abs(rows[:, 11:] - sim.signals["forces"])) < 1e-5
+
+
+@pytest.mark.parametrize("lead", [None, 1e-3])
+def test_lagged_tuning_model_tends_to_the_ideal_one(rate_evaluator, lead) -> None:
+    # tune_rmpc_paper.LagRateEvaluator (tuning through a first-order force loop): with
+    # τ = 1e-8 s, 1e-5 of the 1 ms tick, the delivered force reaches the demand within the
+    # first 0.1 µs of each tick, so strokes and tyre loads (which depend on the state only)
+    # equal the ideal-force model's to O(τ/Δt) = 1e-5 of their size (measured 4e-7);
+    # lead = Δt, g = 1 demands U + Δt U̇ = U⁺, the same demand as lead=None.
+    module, ev = rate_evaluator
+    kx, ku = module.law_gains(PARAMS, module.paper_design())
+    lagged = module.LagRateEvaluator(PARAMS, CONFIG, 1e-8, 1.0, lead)
+    for scenario in ("bump", "iso-C"):
+        want = ev.run_rate(kx, ku, scenario)
+        got = lagged.run_rate(kx, ku, scenario)
+        for cols in (slice(3, 7), slice(7, 11)):
+            scale = np.max(np.abs(want[:, cols]))
+            assert np.max(np.abs(got[:, cols] - want[:, cols])) < 1e-5 * scale
+    # and a real lag changes them (the check can fail): τ = 3 ms moves the bump strokes by
+    # 4.5 % of their peak (measured), asserted above 1 %
+    slow = module.LagRateEvaluator(PARAMS, CONFIG, 3e-3, 1.0, lead)
+    want = ev.run_rate(kx, ku, "bump")
+    assert np.max(np.abs(slow.run_rate(kx, ku, "bump")[:, 3:7] - want[:, 3:7])) > 1e-2 * \
+        np.max(np.abs(want[:, 3:7]))
