@@ -173,6 +173,10 @@ _DAQP_STATUS = {
 
 
 # ----------------------------------------------------------------------------- helpers
+_FLOAT = np.dtype(float)
+"""The dtype of a step's inputs that :meth:`QPMPC._parse` takes without conversion."""
+
+
 def _as_matrix(name: str, value: object, shape: tuple[int | None, int | None]) -> np.ndarray:
     """Return ``value`` as a finite float 2-D array with the given shape (None: any)."""
     try:
@@ -446,7 +450,8 @@ class MPCSolution:
     """
 
     __slots__ = ("u0", "u_plan", "status", "iterations", "solve_time", "used_fallback",
-                 "_x_plan", "_slack", "_slack_max", "_diagnose")
+                 "_x_plan", "_slack", "_slack_max", "_diagnose",
+                 "_source", "_x0", "_road", "_w", "_theta")
 
     def __init__(self, u0: np.ndarray, u_plan: np.ndarray, x_plan: np.ndarray | None = None,
                  slack_max: float | None = None, status: str = "", iterations: int = 0,
@@ -460,13 +465,36 @@ class MPCSolution:
         self.iterations, self.solve_time = iterations, solve_time
         self.used_fallback = used_fallback
         self._x_plan, self._slack_max = x_plan, slack_max
-        self._slack = np.zeros((0, 0)) if slack is None else slack
+        self._slack = np.zeros((0, 0)) if slack is None and diagnose is None else slack
         self._diagnose = diagnose
+        self._source = None
+
+    @classmethod
+    def _of_step(cls, source: QPMPC, u0: np.ndarray, U: np.ndarray, status: str,
+                 iterations: int, used_fallback: bool, x0: np.ndarray, road: np.ndarray,
+                 w: np.ndarray | None, theta_red: np.ndarray, t0: float) -> MPCSolution:
+        """A step's solution whose diagnostics are ``source._diagnostics(x0, U, road, w,
+        theta_red)``, computed on first access.  The inputs are held in the solution's own
+        slots (no closure, no tuple): the solution is the step's only new object that the
+        garbage collector tracks (NumPy arrays are not tracked), so a caller that keeps
+        every solution sets off a collection every ~700 steps (CPython's threshold), not
+        every ~80 as with a closure and its cells.  ``solve_time`` is taken last."""
+        sol = cls.__new__(cls)
+        sol.u0, sol.u_plan, sol.status = u0, U, status
+        sol.iterations, sol.used_fallback = iterations, used_fallback
+        sol._x_plan = sol._slack = sol._slack_max = sol._diagnose = None
+        sol._source, sol._x0, sol._road, sol._w, sol._theta = source, x0, road, w, theta_red
+        sol.solve_time = time.perf_counter() - t0
+        return sol
 
     def _fill(self) -> None:
         if self._diagnose is not None:
             self._x_plan, self._slack, self._slack_max = self._diagnose()
             self._diagnose = None
+        elif self._source is not None:
+            self._x_plan, self._slack, self._slack_max = self._source._diagnostics(
+                self._x0, self.u_plan, self._road, self._w, self._theta)
+            self._source = self._x0 = self._road = self._w = self._theta = None
 
     @property
     def x_plan(self) -> np.ndarray:
@@ -1355,6 +1383,21 @@ class QPMPC:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray]:
         """Validate the step inputs; return x0, the road (the preview (N+1, nq), or q0 (nq,)
         held over the horizon, see :meth:`_road`), u_prev, rate_active, θ_red."""
+        nx, nq = self.nx, self.nq
+        if (q_preview is None and u_prev is None and type(x0) is np.ndarray
+                and type(q0) is np.ndarray and x0.dtype is _FLOAT and q0.dtype is _FLOAT
+                and x0.shape == (nx,) and q0.shape == (nq,) and not self.settings.preview):
+            # a controller's every step (float arrays of the sizes, the road held, the last
+            # command): θ_red = (x0, q0, u_last) filled into one new array, x0 and the road
+            # its views; a non-finite θ takes the checks below, which name the input
+            theta_red = np.empty(nx + nq + self.nu)
+            theta_red[:nx] = x0
+            theta_red[nx:nx + nq] = q0
+            up = self._u_last
+            theta_red[nx + nq:] = 0.0 if up is None else up
+            if math.isfinite(np.add.reduce(theta_red)):
+                return (theta_red[:nx], theta_red[nx:nx + nq], theta_red[nx + nq:],
+                        up is not None and self.du_max is not None, theta_red)
         x0 = _as_vector("x0", x0, self.nx, finite=False)
         q0 = _as_vector("q0", q0, self.nq, finite=False)
         N, nq = self.N, self.nq
@@ -1575,7 +1618,6 @@ class QPMPC:
             self._plan = U
             self._plan_shift = 0
             used_fallback = False
-            diagnose = self._diagnostics(x0, U, Q, w, theta_red)
         else:
             self.fallback_count += 1
             self.fallback_reasons[status] = self.fallback_reasons.get(status, 0) + 1
@@ -1593,11 +1635,10 @@ class QPMPC:
                 U = U.copy()
                 U[0] = np.clip(U[0], u_ref - self.du_max, u_ref + self.du_max)
             used_fallback = True
-            diagnose = self._diagnostics(x0, U, Q, None, theta_red)
+            w = None
         self._u_last = U[0].copy()
-        return MPCSolution(u0=U[0].copy(), u_plan=U, status=status, iterations=iterations,
-                           solve_time=time.perf_counter() - t0, used_fallback=used_fallback,
-                           diagnose=diagnose)
+        return MPCSolution._of_step(self, U[0].copy(), U, status, iterations, used_fallback,
+                                    x0, Q, w, theta_red, t0)
 
     def _solve_backend(self, t0: float, x0: np.ndarray, Q: np.ndarray,
                        u_prev: np.ndarray | None, rate_active: bool, theta_red: np.ndarray,
@@ -1621,13 +1662,11 @@ class QPMPC:
             self.fallback_count += 1
             self.fallback_reasons[status] = self.fallback_reasons.get(status, 0) + 1
         U = res.u_plan
+        self._u_last = res.u0.copy()
         # a solved plan's states are the condensed map's (as on the Python route, from the
         # clipped plan, the same to round-off); a fallback plan is simulated
-        diagnose = self._diagnostics(x0, U, Q, U.reshape(-1) if ok else None, theta_red)
-        self._u_last = res.u0.copy()
-        return MPCSolution(u0=res.u0, u_plan=U, status=status, iterations=res.iterations,
-                           solve_time=time.perf_counter() - t0, used_fallback=not ok,
-                           diagnose=diagnose)
+        return MPCSolution._of_step(self, res.u0, U, status, res.iterations, not ok, x0, Q,
+                                    U.reshape(-1) if ok else None, theta_red, t0)
 
     def _road(self, road: np.ndarray) -> np.ndarray:
         """The road over the horizon (N+1, nq): the preview, or q0 (nq,) held."""
@@ -1635,27 +1674,25 @@ class QPMPC:
 
     def _diagnostics(self, x0: np.ndarray, U: np.ndarray, Q: np.ndarray,
                      w: np.ndarray | None, theta_red: np.ndarray
-                     ) -> Callable[[], tuple[np.ndarray, np.ndarray, float]]:
-        """The plan's states, slacks [units of c] and largest slack [fraction of c_max], as
-        a function evaluated when a caller asks (:class:`MPCSolution`)."""
-        def diagnose() -> tuple[np.ndarray, np.ndarray, float]:
-            N, nc = self.N, self.nc
-            road = self._road(Q)
-            if w is None:  # a fallback plan: simulate it
-                X = self._rollout(x0, U, road)
-                Sl = self._violations(X, U, road)
+                     ) -> tuple[np.ndarray, np.ndarray, float]:
+        """The plan's states, slacks [units of c] and largest slack [fraction of c_max],
+        evaluated when a caller asks (:class:`MPCSolution`)."""
+        N, nc = self.N, self.nc
+        road = self._road(Q)
+        if w is None:  # a fallback plan: simulate it
+            X = self._rollout(x0, U, road)
+            Sl = self._violations(X, U, road)
+        else:
+            if self._slice_X is not None:
+                X = np.vstack([x0, w[self._slice_X].reshape(N, self.nx)])
+            elif self.settings.solver == "daqp":
+                Xf = self._X_theta @ theta_red + self._Gam_dense @ w[self._slice_U]
+                X = np.vstack([x0, Xf.reshape(N, self.nx)])
             else:
-                if self._slice_X is not None:
-                    X = np.vstack([x0, w[self._slice_X].reshape(N, self.nx)])
-                elif self.settings.solver == "daqp":
-                    Xf = self._X_theta @ theta_red + self._Gam_dense @ w[self._slice_U]
-                    X = np.vstack([x0, Xf.reshape(N, self.nx)])
-                else:
-                    X = self._rollout(x0, U, road)
-                if self.settings.solver == "osqp":  # every slack is a QP variable
-                    Sl = np.maximum(w[self._slice_S].reshape(N + 1, nc), 0.0)
-                else:  # the soft rows' slacks are implicit in DAQP: the plan's violations
-                    Sl = self._violations(X, U, road)
-            slack_max = float(np.max(Sl)) if Sl.size else 0.0
-            return X, (Sl * self.c_max if nc else Sl), slack_max
-        return diagnose
+                X = self._rollout(x0, U, road)
+            if self.settings.solver == "osqp":  # every slack is a QP variable
+                Sl = np.maximum(w[self._slice_S].reshape(N + 1, nc), 0.0)
+            else:  # the soft rows' slacks are implicit in DAQP: the plan's violations
+                Sl = self._violations(X, U, road)
+        slack_max = float(np.max(Sl)) if Sl.size else 0.0
+        return X, (Sl * self.c_max if nc else Sl), slack_max

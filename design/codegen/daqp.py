@@ -428,10 +428,12 @@ class CompiledDAQP:
         self._lam = np.zeros(self.m)
         self._times = np.zeros(3)
         self._ints = np.zeros(3, dtype=np.intc)
-        self._u_plan = np.zeros(d.horizon * d.nu)
-        self._args = tuple(a.ctypes.data for a in (self._x, self._road, self._up, self._u0,
-                                                  self._lam, self._times, self._ints))
-        self._plan_address = self._u_plan.ctypes.data
+        self._u_plan = np.zeros((d.horizon, d.nu))
+        # the addresses as ctypes pointers made once: a call converts none of its arguments
+        # (about 0.15 µs an argument for a Python int)
+        self._args = tuple(ctypes.c_void_p(a.ctypes.data) for a in (
+            self._x, self._road, self._up, self._u0, self._lam, self._times, self._ints))
+        self._plan_address = ctypes.c_void_p(self._u_plan.ctypes.data)
 
     def reset(self) -> None:
         """Cold start: DAQP's workspace set up anew (empty working set), no plan, no
@@ -453,7 +455,7 @@ class CompiledDAQP:
     def plan(self) -> np.ndarray:
         """The plan of the last step, (N, nu) [N] (``PREFIX_plan``; a new array)."""
         self._plan(self._plan_address)
-        return self._u_plan.reshape(-1, self.nu).copy()
+        return self._u_plan.copy()
 
     def run(self, x0: np.ndarray, road: np.ndarray, u_prev: np.ndarray | None, *,
             timed: bool = True) -> int:
@@ -477,7 +479,10 @@ class CompiledDAQP:
                     u_prev is not None and u_prev.shape != self._up.shape):
                 raise ValueError
             self._x[:] = x0
-            self._road.reshape(road.shape)[:] = road
+            if road.ndim == 1:
+                self._road[:] = road
+            else:
+                self._road.reshape(road.shape)[:] = road
             if u_prev is not None:
                 self._up[:] = u_prev
         except (AttributeError, ValueError) as exc:

@@ -84,7 +84,8 @@ class CompiledStep:
             c.inject_failure(injected)
             self._injected = injected
         reason = c.run(x0, road, u_prev, timed=False)
-        return BackendStep(u0=c.u0.copy(), u_plan=c.plan(),
+        plan = c.plan()  # its first row is the move applied (PREFIX_plan), bit for bit
+        return BackendStep(u0=plan[0].copy(), u_plan=plan,
                            outcome=_OUTCOMES.get(reason, "solver exit flag"),
                            exitflag=c.exitflag, iterations=c.iterations)
 
