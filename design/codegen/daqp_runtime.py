@@ -85,9 +85,10 @@ class CompiledStep:
             self._injected = injected
         reason = c.run(x0, road, u_prev, timed=False)
         plan = c.plan()  # its first row is the move applied (PREFIX_plan), bit for bit
-        return BackendStep(u0=plan[0].copy(), u_plan=plan,
-                           outcome=_OUTCOMES.get(reason, "solver exit flag"),
-                           exitflag=c.exitflag, iterations=c.iterations)
+        exitflag, iterations, _ = c.counts()
+        # positional: a NamedTuple's keywords cost a microsecond a step
+        return BackendStep(plan[0].copy(), plan, _OUTCOMES.get(reason, "solver exit flag"),
+                           exitflag, iterations)
 
 
 def compiled_runtime(mpc: QPMPC, *, compiler: str | None = None) -> CompiledStep:

@@ -16,6 +16,7 @@
 #define ${PREFIX}_NROAD $n_road          /* road input: NQ, or (N+1)*NQ with preview */
 #define ${PREFIX}_RATE_ROWS $rate_rows      /* rate-limit rows (first general rows) */
 #define ${PREFIX}_HAS_DU_MAX $has_du_max     /* 1: a rate limit du_max exists */
+#define ${PREFIX}_NBOUND $n_bound       /* distinct nonzero rows of the bounds' theta maps */
 #define ${PREFIX}_NSETTINGS $n_settings     /* DAQP settings in ${prefix}_settings */
 
 extern const double ${prefix}_H[];           /* N x N Hessian of the scaled inputs */
@@ -24,8 +25,9 @@ extern const double ${prefix}_f_theta[];     /* N x NTHETA: f = f_const + f_thet
 extern const double ${prefix}_A[];           /* (M - MS) x N general rows */
 extern const double ${prefix}_lower_const[]; /* M */
 extern const double ${prefix}_upper_const[]; /* M */
-extern const double ${prefix}_lower_theta[]; /* M x NTHETA */
-extern const double ${prefix}_upper_theta[]; /* M x NTHETA */
+extern const double ${prefix}_bound_theta[]; /* NBOUND x NTHETA: the bounds' theta rows */
+extern const int ${prefix}_lower_row[];      /* M: lower = lower_const + bound_theta[row] theta */
+extern const int ${prefix}_upper_row[];      /* M: the same for upper (row -1: the constant) */
 extern const int ${prefix}_sense[];          /* M: 0 inequality, 8 soft */
 extern const double ${prefix}_rho_l[];       /* M: DAQP soft weights */
 extern const double ${prefix}_rho_u[];

@@ -27,12 +27,13 @@
 #define NR ${PREFIX}_NROAD
 #define HZ ${PREFIX}_HORIZON
 #define NP ${PREFIX}_NPLAN
+#define NB ${PREFIX}_NBOUND
 
 static DAQPWorkspace work;
 static DAQPProblem qp;
 static c_float f_buf[NV], bu_buf[NC], bl_buf[NC], x_buf[NV], lam_buf[NC];
 static int sense_buf[NC];
-static double theta[NT], plan[NP], u_last[NU];
+static double theta[NT], plan[NP], u_last[NU], bound_sum[NB > 0 ? NB : 1];
 static int ready, has_plan, plan_shift, has_last, fallbacks, injected;
 
 int ${prefix}_n(void) { return NV; }
@@ -61,12 +62,27 @@ static void affine(const double* c, const double* map, int rows, c_float* out) {
   }
 }
 
+/* The bounds: a zero theta row adds nothing (its sum would be +0.0), and a row shared by
+ * both bounds of a constraint (a soft or a rate row) is summed once: the same sums, in the
+ * same order, as lower_const + lower_theta theta and upper_const + upper_theta theta. */
 static void vectors(int rate_active) {
+  int i;
   affine(${prefix}_f_const, ${prefix}_f_theta, NV, f_buf);
-  affine(${prefix}_lower_const, ${prefix}_lower_theta, NC, bl_buf);
-  affine(${prefix}_upper_const, ${prefix}_upper_theta, NC, bu_buf);
+  if (NB > 0) {
+    int j;
+    for (i = 0; i < NB; ++i) {
+      const double* r = ${prefix}_bound_theta + (size_t)i * NT;
+      double s = 0.0;
+      for (j = 0; j < NT; ++j) s += r[j] * theta[j];
+      bound_sum[i] = s;
+    }
+  }
+  for (i = 0; i < NC; ++i) {
+    const int lo = ${prefix}_lower_row[i], up = ${prefix}_upper_row[i];
+    bl_buf[i] = ${prefix}_lower_const[i] + (lo < 0 ? 0.0 : bound_sum[lo]);
+    bu_buf[i] = ${prefix}_upper_const[i] + (up < 0 ? 0.0 : bound_sum[up]);
+  }
   if (${PREFIX}_RATE_ROWS > 0 && !rate_active) {
-    int i;
     for (i = NS; i < NS + NU; ++i) {
       bl_buf[i] = -DAQP_INF;
       bu_buf[i] = DAQP_INF;
