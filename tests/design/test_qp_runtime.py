@@ -9,7 +9,9 @@ routes run DAQP's C code from the same data and working set, so they differ by r
 from __future__ import annotations
 
 import dataclasses
+import gc
 import shutil
+import tracemalloc
 import warnings
 from pathlib import Path
 
@@ -17,9 +19,12 @@ import numpy as np
 import pytest
 
 from ehas.design import codegen as cg
+from ehas.design.codegen import daqp as daqp_module
+from ehas.design.codegen import daqp_runtime as daqp_runtime_module
 from ehas.design.fullcar.mpc import ForceLag, QPMPCController, build_qp_mpc, mpc_model
 from ehas.errors import CodegenError, ParameterError
 from ehas.models.plant import Plant
+from ehas.solvers import qp_mpc as qp_mpc_module
 from ehas.solvers.qp_mpc import QPMPC, MPCSettings, MPCWeights
 from ehas.studies import StudyConfig, _force_feedback, run_one
 
@@ -246,3 +251,67 @@ def test_closed_loop_bump_is_the_same_on_both_routes():
     assert "peak_pitch_acc" in keys and "max_actuator_force" in keys
     for k in keys:
         assert b[k] == pytest.approx(a[k], rel=1e-6, abs=1e-12), k
+
+
+STEPS_KEPT = 100
+"""Steps whose solutions the allocation test keeps (as the benchmark and a logger do)."""
+TRACKED_PER_STEP = 1
+"""GC-tracked objects a kept step leaves: its MPCSolution, nothing else.  NumPy arrays are
+not tracked by the garbage collector; a closure (its function, cells and tuple) or a
+tuple of the diagnostics' inputs would be.  CPython collects its youngest generation after
+700 net new tracked objects, so one a step is a collection every 700 steps (0.14 % of them,
+outside the p99); the closure of ehas 0.1's step left 9, a collection every ~80 steps
+(1.3 %, measured ~40 µs each: inside the p99)."""
+BLOCKS_PER_STEP = 19
+"""Memory blocks (tracemalloc, in the step's three modules) a kept step leaves, the bound:
+the solution (1) and the six arrays it keeps, u0, the plan and θ, and the views of θ and
+of the plan that its lazy diagnostics read, x0, the road and the flat plan, at most three
+blocks each (NumPy's object, data and shape blocks; a view has no data block): 19.
+Measured 16–17; the step before the lean path left 29."""
+
+
+@needs_gcc
+def test_c_route_step_leaves_only_its_solution_behind(pairs, stored):
+    """Steady state (warm start, after 20 steps), 100 kept solutions: at most one GC-tracked
+    object and 19 memory blocks per step (the bounds' reasons above); the diagnostics are
+    still those of the step (the lazy inputs are the step's own, not a later step's)."""
+    py, c = pairs["shipped"]
+    X, Q = stored
+    c.reset()
+    for k in range(20):
+        c.solve(X[k], Q[k])
+    steps = list(zip(X[20:20 + STEPS_KEPT], Q[20:20 + STEPS_KEPT], strict=True))
+    gc.collect()
+    enabled = gc.isenabled()
+    gc.disable()  # no collection inside the count (it could untrack or free objects)
+    try:
+        n0 = len(gc.get_objects())
+        kept = [c.solve(x, q) for x, q in steps]
+        n1 = len(gc.get_objects())
+    finally:
+        if enabled:
+            gc.enable()
+    assert (n1 - n0 - 1) / STEPS_KEPT <= TRACKED_PER_STEP  # 1: the list `kept`
+    tracemalloc.start()
+    try:
+        before = tracemalloc.take_snapshot()
+        more = [c.solve(x, q) for x, q in steps]
+        after = tracemalloc.take_snapshot()
+    finally:
+        tracemalloc.stop()
+    own = [tracemalloc.Filter(True, str(Path(m.__file__).resolve()))
+           for m in (qp_mpc_module, daqp_module, daqp_runtime_module)]
+    blocks = sum(s.count_diff for s in after.filter_traces(own).compare_to(
+        before.filter_traces(own), "filename"))
+    assert blocks / STEPS_KEPT <= BLOCKS_PER_STEP
+    # the kept solutions' diagnostics are their own steps': the Python route, step by step
+    py.reset()
+    c.reset()
+    for k in range(20):
+        py.solve(X[k], Q[k])
+        c.solve(X[k], Q[k])
+    ref = [py.solve(x, q) for x, q in steps[:10]]
+    got = [c.solve(x, q) for x, q in steps[:10]]
+    for a, b in zip(ref, got, strict=True):
+        np.testing.assert_allclose(b.x_plan, a.x_plan, rtol=1e-9, atol=1e-9)
+    assert len(kept) == len(more) == STEPS_KEPT
