@@ -35,7 +35,11 @@ previous solution:
   (:func:`~ehas.design.codegen.verify_daqp`), then timed on it: each step measured inside
   the C (``c_step_*``: θ maps, update, solve, fallback) and around the ``ctypes`` call
   (``median_s``, ...), beside the Python route's wall and CPU times of the same run.
-  ``--only-c`` runs the shipped route and this anchor alone.
+  ``--only-c`` runs the shipped route and this anchor alone;
+- ``python_overhead``: the shipped step's sections per step (:func:`python_overhead`: the
+  input checks and θ, the C call, the rest), in a second pass over the same states;
+  ``shipped.gc_in_timed_pass``: the garbage collections inside the timed pass, by
+  generation (the collector is on, as in a simulation).
 
 Wall times (``perf_counter``) include preemption by other processes on this shared
 machine; ``cpu_*`` figures (``thread_time``) do not.  The load average is recorded.
@@ -47,6 +51,8 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import contextlib
+import gc
 import importlib.metadata
 import importlib.util
 import json
@@ -55,6 +61,7 @@ import sys
 import tempfile
 import time
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
 import casadi as ca
@@ -72,7 +79,7 @@ from ehas.solvers.qp_mpc import QPMPC, MPCSettings
 from ehas.studies import StudyConfig, _force_feedback, run_one
 
 __all__ = ["closed_loop_sequence", "qp_mpc_sequence", "twin", "time_route", "c_daqp_anchor",
-           "measure", "main"]
+           "gc_pauses", "python_overhead", "measure", "main"]
 
 Sequence = list[tuple[np.ndarray, np.ndarray]]
 TIGHT_CLARABEL = dict(tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
@@ -190,6 +197,78 @@ def c_daqp_anchor(mpc: QPMPC, seq: Sequence, repeats: int = 3) -> dict:
             "note": "median_s/p99_s/max_s: wall time around the ctypes call (includes "
                     "its ~µs overhead); c_step_*: wall time measured inside the C, "
                     "c_step_cpu_*: its CPU time (no preemption)"}
+
+
+@contextlib.contextmanager
+def gc_pauses() -> Iterator[list[tuple[int, float]]]:
+    """(generation, pause [s]) of every garbage collection inside the block
+    (``gc.callbacks``; the collector stays on)."""
+    pauses: list[tuple[int, float]] = []
+    start = [0.0]
+
+    def note(phase: str, info: dict) -> None:
+        if phase == "start":
+            start[0] = time.perf_counter()
+        else:
+            pauses.append((int(info["generation"]), time.perf_counter() - start[0]))
+    gc.callbacks.append(note)
+    try:
+        yield pauses
+    finally:
+        gc.callbacks.remove(note)
+
+
+def _pause_stats(pauses: list[tuple[int, float]], steps: int) -> dict:
+    out: dict = {"steps": steps}
+    for g in sorted({g for g, _ in pauses}):
+        p = [t for gg, t in pauses if gg == g]
+        out[f"gen{g}"] = {"collections": len(p), "median_s": float(np.median(p)),
+                          "max_s": float(max(p))}
+    return out
+
+
+def python_overhead(mpc: QPMPC, seq: Sequence) -> dict:
+    """Where the shipped step's time goes, per step (wall, ``perf_counter``): the input
+    checks and θ (``QPMPC._parse``), the C call (``CompiledDAQP.run``: the inputs copied
+    into the bound buffers, ``ctypes`` and the C step), and the rest (the plan read and
+    copied, ``BackendStep``, the counts, ``MPCSolution``).  The two sections are timed by
+    wrappers set on the instances for this pass (about 0.2 µs each, in the whole step's
+    figure too); a cold start, the same states as ``shipped``, every solution kept."""
+    backend = mpc.step_backend
+    if backend is None or not hasattr(backend, "compiled"):
+        return {"skipped": f"runtime {mpc.runtime!r} has no C call to time"}
+    compiled = backend.compiled
+    parse_t: list[float] = []
+    run_t: list[float] = []
+    parse, run = mpc._parse, compiled.run
+
+    def timed_parse(*a: object) -> object:
+        t0 = time.perf_counter()
+        r = parse(*a)
+        parse_t.append(time.perf_counter() - t0)
+        return r
+
+    def timed_run(*a: object, **kw: object) -> int:
+        t0 = time.perf_counter()
+        r = run(*a, **kw)
+        run_t.append(time.perf_counter() - t0)
+        return r
+    mpc._parse, compiled.run = timed_parse, timed_run
+    try:
+        mpc.reset()
+        with gc_pauses() as pauses:
+            wall, _, _, kept = time_route(lambda x, q: mpc.solve(x, q), seq)
+    finally:
+        del mpc._parse, compiled.run  # the class's methods again
+    w, pa, ru = np.asarray(wall), np.asarray(parse_t), np.asarray(run_t)
+    rest = w - pa - ru
+
+    def q(a: np.ndarray) -> dict:
+        return {"median_s": float(np.median(a)), "p99_s": float(np.percentile(a, 99))}
+    return {"whole_step": q(w), "checks_and_theta": q(pa), "c_call": q(ru),
+            "rest": q(rest), "gc_in_pass": _pause_stats(pauses, len(kept)),
+            "note": "wall per step; c_call holds the C step (anchors.c_daqp times it "
+                    "alone); rest = whole_step - checks_and_theta - c_call"}
 
 
 # ----------------------------------------------------------------------------- candidates
@@ -438,7 +517,8 @@ def measure(args: argparse.Namespace) -> dict:
 
     # shipped
     shipped_mpc.reset()
-    wall, cpu, u_ship, res = time_route(lambda x, q: shipped_mpc.solve(x, q), seq)
+    with gc_pauses() as pauses:
+        wall, cpu, u_ship, res = time_route(lambda x, q: shipped_mpc.solve(x, q), seq)
     iters = np.array([r.iterations for r in res])
     out["shipped"] = {
         **_stats(wall, cpu),
@@ -459,7 +539,9 @@ def measure(args: argparse.Namespace) -> dict:
     }
     out["shipped"]["p99_over_period"] = out["shipped"]["p99_s"] / period
     out["shipped"]["cpu_p99_over_period"] = out["shipped"]["cpu_p99_s"] / period
+    out["shipped"]["gc_in_timed_pass"] = _pause_stats(pauses, len(res))
     _log("shipped done")
+    out["python_overhead"] = python_overhead(shipped_mpc, seq)
 
     anchors: dict = {}
     python_mpc.reset()
