@@ -20,7 +20,11 @@ the limits of ``ehas check`` less a margin): every sampled closed-loop mode ζ �
 bump and bump-paper tyre unloading ≤ 1.06 × passive's, ISO-C RMS tyre load ≤ 0.31 of
 static, strokes ≤ 0.07 m.  Nelder–Mead in log-parameters from a few starts.
 
-Usage: ``python benchmarks/tune_rmpc_paper.py [--maxfev N] [--verify]``; prints JSON.
+``--force-lag TAU GAIN`` (repeatable) tunes through a first-order force-loop model instead
+of ideal forces (:class:`LagRateEvaluator`, ``docs/design/rmpc-paper.md`` §3b).
+
+Usage: ``python benchmarks/tune_rmpc_paper.py [--maxfev N] [--force-lag TAU GAIN]``;
+prints JSON.
 """
 
 from __future__ import annotations
