@@ -112,6 +112,7 @@ def test_forked_workers_start_with_the_task_code_and_give_the_serial_records(
     assert max(first.values()) < 0.5 * reference, (first, reference)
 
 
+@pytest.mark.slow  # a spawned worker imports the task code itself: ~3-6 s
 def test_spawned_workers_give_the_same_records(tmp_path) -> None:
     tasks = _tasks()[:2]
     serial = RecordStore(tmp_path / "s")
@@ -127,3 +128,26 @@ def test_an_unknown_start_method_is_refused_by_name(tmp_path) -> None:
 
     with pytest.raises(ParameterError, match="start_method 'fork'.*forkserver, spawn"):
         run_tasks(_tasks()[:1], RecordStore(tmp_path / "x"), workers=1, start_method="fork")
+
+
+def _killing_probe(task: Task) -> dict:
+    """Kill the worker process the first time it meets sample 1 of skyhook."""
+    marker = Path(os.environ["EHAS_TEST_KILL_MARKER"])
+    if task.controller == "skyhook" and task.sample == 1 and not marker.exists():
+        marker.write_text("killed")
+        os._exit(17)
+    return run_task(task)
+
+
+def test_a_forked_worker_that_dies_is_replaced_and_every_record_present(
+        tmp_path, by_value, monkeypatch) -> None:
+    # the nanny restarts a dead worker the default way (spawned, the Dask preload
+    # importing the task code): the sweep goes on with every record
+    marker = tmp_path / "marker"
+    monkeypatch.setenv("EHAS_TEST_KILL_MARKER", str(marker))
+    tasks = _tasks()
+    store = RecordStore(tmp_path / "k")
+    stats = run_tasks(tasks, store, workers=2, progress=False, runner=_killing_probe, chunk=1)
+    assert marker.read_text() == "killed"  # a worker really died mid-sweep
+    assert stats.as_dict() == {"done": 4, "failed": 0, "skipped": 0}
+    assert store.keys() == {t.key for t in tasks}
