@@ -223,8 +223,8 @@ def local_cluster(workers: int, memory_limit: str = DEFAULT_MEMORY_LIMIT,
     if start_method not in START_METHODS:
         raise ParameterError(f"start_method {start_method!r}: allowed: "
                              f"{', '.join(START_METHODS)}")
-    if start_method == "forkserver":
-        start_worker_server()
+    if start_method == "forkserver" and not start_worker_server():
+        start_method = "spawn"  # no forkserver here (Windows)
     # a forked worker has the server's environment: it gets this process's, as a spawned
     # one would (EHAS_CACHE_DIR, CC, ... as they are now), but for what Dask's own
     # ``distributed.nanny.environ`` sets; the Dask preload imports the task code in a
@@ -305,8 +305,10 @@ def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | Non
         Target work of one Dask task [s] when ``chunk`` is not given.
     start_method : {"forkserver", "spawn"}
         How a LocalCluster starts its workers: ``forkserver`` (default) forks every worker
-        from one server process that has imported the task code once; ``spawn`` (Dask's
-        default) starts each worker as a fresh interpreter that imports it itself.
+        from one server process that has imported the task code once (``spawn`` where
+        there is no forkserver, e.g. on Windows); ``spawn`` (Dask's default) starts each
+        worker as a fresh interpreter that imports it itself.  A worker restarted after a
+        death is spawned either way.
     """
     start = time.perf_counter()
     if workers is None:

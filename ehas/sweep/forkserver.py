@@ -9,7 +9,8 @@ montecarlo`` and ``ehas pareto`` call it before they import the workbench, so th
 imports the task code on one core while the command imports it on the other.
 
 The server is started once per process and lives as long as it (multiprocessing's own
-rule); a forked worker has the server's environment, so :mod:`ehas.sweep.engine` hands the
+rule); where there is no forkserver (Windows) the workers are spawned.  A forked worker
+has the server's environment, so :mod:`ehas.sweep.engine` hands the
 process's environment of the moment to each worker (Dask's ``env``), as a spawned worker
 would have it.  This module imports nothing heavy at import time: the command imports it
 before the workbench.
@@ -20,9 +21,8 @@ from __future__ import annotations
 import multiprocessing
 import multiprocessing.forkserver
 import os
-from typing import Any
 
-__all__ = ["WORKER_PRELOAD", "start_worker_server"]
+__all__ = ["WORKER_PRELOAD", "available", "start_worker_server"]
 
 WORKER_PRELOAD = "ehas.sweep.preload"
 """The module every worker imports before its first task (the task code)."""
@@ -47,15 +47,22 @@ def _pre_spawn_environ() -> dict[str, str]:
     return environ
 
 
-def start_worker_server() -> Any:
+def available() -> bool:
+    """True where multiprocessing has the ``forkserver`` method (POSIX; not Windows)."""
+    return "forkserver" in multiprocessing.get_all_start_methods()
+
+
+def start_worker_server() -> bool:
     """Start this process's forkserver with the task code preloaded (once; later calls
-    return at once) and return the ``forkserver`` multiprocessing context.
+    return at once); False where there is no forkserver (:func:`available`).
 
     The server starts in the background: this call returns before its imports are done
     (about 2 s of CPU), and the first worker forked waits for them.  Dask's nanny would set
     its pre-spawn environment in this process before the first start anyway; it is set
     here before the server starts, so the server imports NumPy with one BLAS thread.
     """
+    if not available():
+        return False
     import dask
     from distributed.utils import get_mp_context
 
@@ -67,4 +74,4 @@ def start_worker_server() -> Any:
     context.set_forkserver_preload(["distributed", WORKER_PRELOAD])
     os.environ.update(_pre_spawn_environ())
     multiprocessing.forkserver.ensure_running()
-    return context
+    return True
