@@ -21,6 +21,8 @@
   per invocation (``resume``) and on one running cluster every invocation joins
   (``resume_on_a_running_cluster``: what is left is the work itself, without the fixed
   start of a cluster, its workers' imports and designs);
+- the fixed start of a fresh invocation: the wall time of a 1-sample ``ehas montecarlo``
+  (3 runs) from its start to its exit, three times (``fresh_invocation_of_3_runs``);
 - peak resident memory of each worker (ru_maxrss), under a 1.5 GiB memory limit;
 - the two closed-loop routes side by side on the same tasks: tasks/s on the CasADi VM and
   as compiled native code (plant parameters a runtime input), serially in this process
@@ -348,6 +350,9 @@ def resume(samples: int, bump_duration: float, root: Path) -> dict:
     designs), and on one running cluster that every invocation joins (``--scheduler``:
     the workers keep their designs and loaded libraries between invocations)."""
     n_tasks = 3 * samples
+    # the fixed start of a fresh invocation: a 1-sample sweep (3 runs, ~0.5 s of work on
+    # 2 workers) from start to exit, three times
+    start = [_montecarlo(root / f"start{i}", 1, bump_duration, None)[0] for i in range(3)]
     fresh_wall, fresh, own = _resume_figures(samples, bump_duration, root / "own", None)
     cluster = local_cluster(2, DEFAULT_MEMORY_LIMIT)
     try:
@@ -360,7 +365,9 @@ def resume(samples: int, bump_duration: float, root: Path) -> dict:
                            "bump_duration": bump_duration, "wall_seconds": fresh_wall,
                            "tasks_summary": fresh["tasks"],
                            "tasks_per_second": n_tasks / fresh_wall},
-            "resume": own, "resume_on_a_running_cluster": joined}
+            "resume": own, "resume_on_a_running_cluster": joined,
+            "fresh_invocation_of_3_runs": {"wall_seconds": start,
+                                           "wall_seconds_median": float(np.median(start))}}
 
 
 def main() -> None:
