@@ -84,9 +84,11 @@ class CompiledStep:
             c.inject_failure(injected)
             self._injected = injected
         reason = c.run(x0, road, u_prev, timed=False)
-        return BackendStep(u0=c.u0.copy(), u_plan=c.plan(),
-                           outcome=_OUTCOMES.get(reason, "solver exit flag"),
-                           exitflag=c.exitflag, iterations=c.iterations)
+        plan = c.plan()  # its first row is the move applied (PREFIX_plan), bit for bit
+        exitflag, iterations, _ = c.counts()
+        # positional: a NamedTuple's keywords cost a microsecond a step
+        return BackendStep(plan[0].copy(), plan, _OUTCOMES.get(reason, "solver exit flag"),
+                           exitflag, iterations)
 
 
 def compiled_runtime(mpc: QPMPC, *, compiler: str | None = None) -> CompiledStep:

@@ -4,7 +4,9 @@
   process per core, a memory limit per worker; scheduler, workers and the scheduler's
   HTTP endpoint listen on 127.0.0.1 only, the latter on a free port), or an
   existing scheduler given by its address (``tcp://host:port``).  ``workers = 0`` runs the
-  tasks in this process, without Dask.
+  tasks in this process, without Dask.  The local workers are forked from one server
+  process that imported the task code once (:mod:`ehas.sweep.forkserver`), and the
+  cluster runs with less of Dask's periodic monitoring (:data:`LOCAL_CLUSTER_CONFIG`).
 - **Chunks:** one Dask task runs several consecutive runs (a *chunk*, :func:`run_chunk`),
   about :data:`DEFAULT_CHUNK_SECONDS` of work, so the scheduler's cost per Dask task
   (several milliseconds with every core busy) is spread over several runs.  The size is
@@ -51,12 +53,14 @@ import statistics
 import sys
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, TextIO
 
 from ehas.errors import ParameterError
+from ehas.sweep.forkserver import WORKER_PRELOAD, start_worker_server
 from ehas.sweep.task import Task, run_task
 
 if TYPE_CHECKING:  # the store lives in the client: a worker never imports pyarrow for it
@@ -64,7 +68,8 @@ if TYPE_CHECKING:  # the store lives in the client: a worker never imports pyarr
 
 __all__ = ["SweepStats", "ProgressBar", "run_tasks", "run_chunk", "timed_run",
            "interleaved", "chunk_size", "DEFAULT_MEMORY_LIMIT", "DEFAULT_CHUNK_SECONDS",
-           "CHUNKS_IN_FLIGHT_PER_THREAD", "MAX_CHUNK"]
+           "CHUNKS_IN_FLIGHT_PER_THREAD", "MAX_CHUNK", "START_METHODS", "LOCAL_CLUSTER_CONFIG",
+           "local_cluster"]
 
 DEFAULT_MEMORY_LIMIT = "1.5GiB"
 """Memory limit of each LocalCluster worker (a 10 s EH run needs ~250 MB)."""
@@ -174,8 +179,68 @@ def interleaved(tasks: Sequence[Task]) -> list[Task]:
     return sorted(tasks, key=lambda t: (t.sample, t.road_seed))
 
 
-def _client(scheduler: str | None, workers: int, memory_limit: str) -> tuple[Any, Any]:
-    from distributed import Client, LocalCluster
+START_METHODS: tuple[str, ...] = ("forkserver", "spawn")
+"""How a LocalCluster starts its worker processes (:func:`run_tasks`, module docstring)."""
+
+
+LOCAL_CLUSTER_CONFIG: Mapping[str, Any] = MappingProxyType({
+    # the event loops' health check (a log warning when a loop was blocked): 20 ms by
+    # default, i.e. 50 wake-ups a second in every process of the cluster
+    "distributed.admin.tick.interval": "1s",
+    # CPU, memory and network figures for the dashboard: 500 ms by default
+    "distributed.admin.system-monitor.interval": "2s",
+    # the statistical profiler of each worker, for the dashboard: a stack sample of the
+    # running task every 10 ms by default
+    "distributed.worker.profile.enabled": False,
+})
+"""Dask settings of the LocalCluster a sweep starts (not of a cluster it joins).  Dask's
+periodic monitoring costs an idle 2-worker cluster about 12 % of one core (measured: 4-5 %
+in this process, 7-8 % in the workers), about 3 % with these; the nanny's memory check
+(every 100 ms, which enforces the memory limit) and work stealing are left as they are."""
+
+
+def _cluster_config(method: str) -> Any:
+    """``dask.config.set`` of the worker start method and :data:`LOCAL_CLUSTER_CONFIG`
+    (a context manager; a LocalCluster's scheduler, nannies and workers read them as it
+    starts)."""
+    import dask
+
+    return dask.config.set({**LOCAL_CLUSTER_CONFIG,
+                            "distributed.worker.multiprocessing-method": method})
+
+
+def local_cluster(workers: int, memory_limit: str = DEFAULT_MEMORY_LIMIT,
+                  start_method: str = "forkserver") -> Any:
+    """The LocalCluster a sweep starts: ``workers`` single-threaded worker processes on
+    127.0.0.1 (dashboard on a free port), ``memory_limit`` each, started by
+    ``start_method`` (:data:`START_METHODS`), with :data:`LOCAL_CLUSTER_CONFIG`.
+
+    Close it with ``cluster.close()``.
+    """
+    import dask
+    from distributed import LocalCluster
+
+    if start_method not in START_METHODS:
+        raise ParameterError(f"start_method {start_method!r}: allowed: "
+                             f"{', '.join(START_METHODS)}")
+    if start_method == "forkserver" and not start_worker_server():
+        start_method = "spawn"  # no forkserver here (Windows)
+    # a forked worker has the server's environment: it gets this process's, as a spawned
+    # one would (EHAS_CACHE_DIR, CC, ... as they are now), but for what Dask's own
+    # ``distributed.nanny.environ`` sets; the Dask preload imports the task code in a
+    # worker that does not have it yet (spawn, or a worker restarted after a death)
+    configured = dask.config.get("distributed.nanny.environ", default={}) or {}
+    environ = {k: v for k, v in os.environ.items() if k not in configured}
+    with _cluster_config(start_method):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                            memory_limit=memory_limit, silence_logs=logging.ERROR,
+                            preload=[WORKER_PRELOAD], env=environ)
+
+
+def _client(scheduler: str | None, workers: int, memory_limit: str,
+            start_method: str = "forkserver") -> tuple[Any, Any]:
+    from distributed import Client
 
     if scheduler:
         if not scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
@@ -185,20 +250,17 @@ def _client(scheduler: str | None, workers: int, memory_limit: str) -> tuple[Any
             return Client(scheduler, timeout="20s"), None
         except OSError as exc:
             raise ParameterError(f"--scheduler {scheduler!r}: cannot connect ({exc})") from exc
-    # each worker imports the task code as it starts, not when its first task arrives
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                           memory_limit=memory_limit, silence_logs=logging.ERROR,
-                           preload=["ehas.sweep.preload"])
+    cluster = local_cluster(workers, memory_limit, start_method)
     return Client(cluster), cluster
 
 
-def _connect(scheduler: str | None, workers: int, memory_limit: str) -> Future:
+def _connect(scheduler: str | None, workers: int, memory_limit: str,
+             start_method: str) -> Future:
     """Start :func:`_client` in a thread: the cluster starts (and its workers import the
     task code) while this process reads the store and orders the tasks."""
     pool = ThreadPoolExecutor(1, thread_name_prefix="ehas-cluster-start")
     try:
-        return pool.submit(_client, scheduler, workers, memory_limit)
+        return pool.submit(_client, scheduler, workers, memory_limit, start_method)
     finally:
         pool.shutdown(wait=False)
 
@@ -216,7 +278,8 @@ def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | Non
               memory_limit: str = DEFAULT_MEMORY_LIMIT,
               runner: Callable[[Task], dict[str, Any]] = run_task,
               stop_after: int | None = None, chunk: int | None = None,
-              chunk_seconds: float = DEFAULT_CHUNK_SECONDS) -> SweepStats:
+              chunk_seconds: float = DEFAULT_CHUNK_SECONDS,
+              start_method: str = "forkserver") -> SweepStats:
     """Run every task not yet in ``store``; write each chunk's records as it completes.
 
     Parameters
@@ -240,6 +303,12 @@ def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | Non
         Runs per Dask task; default: adaptive, about ``chunk_seconds`` of work.
     chunk_seconds : float
         Target work of one Dask task [s] when ``chunk`` is not given.
+    start_method : {"forkserver", "spawn"}
+        How a LocalCluster starts its workers: ``forkserver`` (default) forks every worker
+        from one server process that has imported the task code once (``spawn`` where
+        there is no forkserver, e.g. on Windows); ``spawn`` (Dask's default) starts each
+        worker as a fresh interpreter that imports it itself.  A worker restarted after a
+        death is spawned either way.
     """
     start = time.perf_counter()
     if workers is None:
@@ -253,8 +322,12 @@ def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | Non
     if not (isinstance(chunk_seconds, int | float) and chunk_seconds > 0
             and math.isfinite(chunk_seconds)):
         raise ParameterError(f"chunk_seconds {chunk_seconds!r}: allowed: a number > 0 [s]")
+    if start_method not in START_METHODS:
+        raise ParameterError(f"start_method {start_method!r}: allowed: "
+                             f"{', '.join(START_METHODS)}")
     distributed = bool(tasks) and (workers > 0 or bool(scheduler))
-    connecting = _connect(scheduler, workers, memory_limit) if distributed else None
+    connecting = (_connect(scheduler, workers, memory_limit, start_method) if distributed
+                  else None)
     try:
         unique = list({t.key: t for t in tasks}.values())
         finished = store.keys()
