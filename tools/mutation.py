@@ -68,7 +68,8 @@ MODULES: dict[str, Target] = {
                                           "tests/ehas/test_metrics_contract.py")),
     "lyapunov-checks": Target(
         "ehas/design/lyapunov.py",
-        ("tests/design/test_lyapunov.py", "tests/design/test_check_anchors.py"),
+        ("tests/design/test_lyapunov.py", "tests/design/test_check_anchors.py",
+         "tests/design/test_lmi_row_contract.py"),
         ("trajectory_check", "lyapunov_values", "lyapunov_check", "robust_lmi_margin",
          "robust_lmi_check")),
     "rmpc-gains": Target(
