@@ -159,6 +159,20 @@ __all__ = [
 _FORMS = ("sparse", "condensed")
 _SOLVERS = ("daqp", "osqp")
 _DAQP_INF = 1.0e30  # DAQP's "no bound"
+_OSQP_REJECTED = "QP data rejected (non-finite or lower bound above upper)"
+"""The fallback reason of a step whose vectors OSQP's data check would refuse."""
+
+
+def _osqp_accepts(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> bool:
+    """OSQP's check of updated vectors: a finite linear term and, after its clip of the
+    bounds at ±OSQP_INFTY (1e30), lower ≤ upper.  A state far outside the model's range
+    (e.g. 1e150 m) breaks it.  OSQP's ``update`` does not raise on a refusal: it prints an
+    error and keeps the old data."""
+    inf = osqp.constant("OSQP_INFTY")
+    return bool(np.isfinite(q).all()
+                and (np.maximum(lower, -inf) <= np.minimum(upper, inf)).all())
+
+
 _DAQP_STATUS = {
     1: "solved",
     2: "solved",  # optimal with soft constraints violated (the exact penalty at work)
@@ -1591,14 +1605,19 @@ class QPMPC:
             w = (self._block_map @ v if self._blocked else v) if ok else None
         else:
             qv, lo, up = self._vectors_reduced(theta_red, rate_active)
-            self._prob.update(q=qv, l=lo, u=up)
-            c0 = time.thread_time()
-            res = self._prob.solve(raise_error=False)
-            solver_time = time.thread_time() - c0
-            status = str(res.info.status)
-            iterations = int(res.info.iter)
-            ok = res.info.status_val == osqp.SolverStatus.OSQP_SOLVED
-            w = np.asarray(res.x) * self._dscale if ok else None
+            if _osqp_accepts(qv, lo, up):
+                self._prob.update(q=qv, l=lo, u=up)
+                c0 = time.thread_time()
+                res = self._prob.solve(raise_error=False)
+                solver_time = time.thread_time() - c0
+                status = str(res.info.status)
+                iterations = int(res.info.iter)
+                ok = res.info.status_val == osqp.SolverStatus.OSQP_SOLVED
+                w = np.asarray(res.x) * self._dscale if ok else None
+            else:
+                # OSQP would refuse these vectors, print an error and keep the previous
+                # step's data, whose solution it would then report as solved
+                status, iterations, solver_time, ok, w = _OSQP_REJECTED, 0, 0.0, False, None
         if ok and solver_time > self.settings.solve_budget:
             # the solvers check their own limit only every few iterations: a solution that
             # took more than the budget would be applied late, so the fallback applies.  The

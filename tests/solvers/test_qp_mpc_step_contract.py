@@ -133,6 +133,30 @@ def test_a_non_finite_solution_is_a_counted_fallback_with_a_finite_move():
     assert np.all(np.isfinite(sol.u_plan)) and np.all(np.abs(sol.u_plan) <= 3000.0)
 
 
+@pytest.mark.parametrize("big", [1e150, 1e307])
+def test_osqp_route_refuses_data_osqp_would_reject_as_a_counted_fallback(big, capfd):
+    """A state of 1e150 m makes the soft rows' bounds pass OSQP's infinity (1e30) with
+    lower above upper.  OSQP's update refuses such vectors without raising and keeps the
+    previous step's data: the step once reported that old solution as "solved".  Now it
+    is a failure by name; after a solved step the fallback shifts that step's plan
+    (N − 1 shifts), and OSQP prints nothing."""
+    m = make(MPCSettings(**OSQP))
+    first = m.solve(X0, Q0)
+    assert first.status == "solved"
+    with np.errstate(over="ignore", invalid="ignore"):
+        sol = m.solve(np.array([big, 0.0, 0.0, 0.0]), Q0)
+    assert sol.used_fallback is True
+    assert sol.status == "QP data rejected (non-finite or lower bound above upper)"
+    assert m.fallback_reasons == {sol.status: 1}
+    np.testing.assert_array_equal(sol.u_plan[:-1], first.u_plan[1:])
+    np.testing.assert_array_equal(sol.u_plan[-1], first.u_plan[-1])
+    assert "ERROR" not in capfd.readouterr().err
+    # the controller recovers on the next sane state: OSQP's data are the new step's
+    again = m.solve(X0, Q0)
+    assert again.status == "solved"
+    np.testing.assert_allclose(again.u0, first.u0, atol=1e-3)
+
+
 def test_osqp_plan_is_clipped_to_the_force_limit_on_both_sides():
     """OSQP meets the input bounds only to its tolerance; the plan it reports lies inside
     [−u_max, u_max] exactly, with the limit reached on each side."""
