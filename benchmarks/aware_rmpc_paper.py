@@ -30,7 +30,9 @@ force state (how well the force loop realises the law's rate), and the worst ζ 
 linearised EH loop (as ``ehas check``'s ``internal_dynamics.eh`` row: EH plant, force
 loop, nominal law).
 
-Usage: ``python benchmarks/aware_rmpc_paper.py [--preset NAME ...] [--variant NAME ...]``;
+Usage: ``python benchmarks/aware_rmpc_paper.py [--preset NAME ...] [--variant NAME ...]
+[--tuning NAME] [--design-json FILE]`` (the variants' figures of
+``docs/design/rmpc-paper.md`` §3b: ``--tuning ideal-forces``);
 prints JSON (about 1.5 min per preset and variant on 2 loaded cores).
 """
 
@@ -56,7 +58,12 @@ from ehas.design.fullcar.rmpc import (
     closed_loop_modes,
     fullcar_system,
 )
-from ehas.design.fullcar.rmpc_paper import ForceLead, PaperRMPCController, paper_design
+from ehas.design.fullcar.rmpc_paper import (
+    TUNINGS,
+    ForceLead,
+    PaperRMPCController,
+    paper_design,
+)
 from ehas.design.lie import ControlAffineSystem
 from ehas.design.rmpc import derive_rmpc
 from ehas.models.params import SuspensionParams, load_preset
@@ -89,8 +96,9 @@ class LagDesignLaw:
     name = "rmpc-nominal"
     sample_time = CONTROL_DT
 
-    def __init__(self, params: SuspensionParams, tau: float, gain: float) -> None:
-        d = paper_design()
+    def __init__(self, params: SuspensionParams, tau: float, gain: float,
+                 design: FullCarDesign | None = None) -> None:
+        d = paper_design() if design is None else design
         system = lag_system(params, tau, gain)
         law = derive_rmpc(system, d.horizon, d.control_order, Q=np.asarray(d.output_weights),
                           R=d.input_weight * (gain / tau) ** 2)
@@ -136,7 +144,8 @@ def _lead(variant: str, tau: float, gain: float) -> ForceLead | None:
 def measure(preset: str, variants: list[str],
             design: FullCarDesign | None = None) -> dict[str, object]:
     """Figures of each variant on ``preset`` (see the module docstring); ``design``
-    replaces :func:`~ehas.design.fullcar.rmpc_paper.paper_design` (not for ``lag-design``)."""
+    replaces :func:`~ehas.design.fullcar.rmpc_paper.paper_design` (for ``lag-design`` its
+    horizon, order and weights)."""
     params = load_preset(preset)
     config = StudyConfig(params=params)
     plant = Plant(params, "eh")
@@ -154,7 +163,7 @@ def measure(preset: str, variants: list[str],
     for variant in variants:
         if variant == "lag-design":
             lead = None
-            ctrl = LagDesignLaw(params, lag.time_constant, lag.gain)
+            ctrl = LagDesignLaw(params, lag.time_constant, lag.gain, design)
         else:
             lead = _lead(variant, lag.time_constant, lag.gain)
             ctrl = base.with_force_lead(lead)
@@ -218,8 +227,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--leads", nargs="*", type=float, default=[], help="lead times [ms]")
     ap.add_argument("--design-json", default=None,
                     help="the JSON of tune_rmpc_paper.py: its best design replaces the shipped")
+    ap.add_argument("--tuning", default="force-lag", choices=list(TUNINGS),
+                    help="the paper_design tuning (docs/design/rmpc-paper.md §3b's variants: "
+                    "ideal-forces)")
     args = ap.parse_args(argv)
-    design = None
+    design = paper_design(args.tuning)
     if args.design_json:
         with open(args.design_json, encoding="utf-8") as fh:
             best = json.load(fh)["best"]

@@ -11,11 +11,13 @@ the stroke, the worst sampled ζ) and ``docs/design/rmpc-paper-pareto.png`` (bum
 and ISO-C heave reduction against the ISO-C RMS tyre load, the non-dominated points joined,
 the 1/3 limit and the paper's figures marked).
 
-Usage: ``python benchmarks/pareto_rmpc_paper.py`` (~2 min); prints a JSON summary.
+Usage: ``python benchmarks/pareto_rmpc_paper.py [--tuning NAME]`` (the figures of
+``docs/design/rmpc-paper.md`` §4: ``--tuning ideal-forces``; ~2 min); prints a JSON summary.
 """
 
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import os
@@ -31,7 +33,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import tune_rmpc_defaults as disp  # noqa: E402
 import tune_rmpc_paper as paper  # noqa: E402
 
-from ehas.design.fullcar.rmpc_paper import displacement_design, paper_design  # noqa: E402
+from ehas.design.fullcar.rmpc_paper import (  # noqa: E402
+    TUNINGS,
+    displacement_design,
+    paper_design,
+)
 from ehas.models.params import DEFAULT_PRESET, load_preset  # noqa: E402
 from ehas.studies import StudyConfig  # noqa: E402
 
@@ -49,20 +55,26 @@ def _row(family: str, s1: float, s2: float, m: dict, ref: dict, zeta: float) -> 
             "worst_zeta": zeta}
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tuning", default="force-lag", choices=list(TUNINGS),
+                    help="the paper_design tuning scaled (docs/design/rmpc-paper.md §4: "
+                    "ideal-forces)")
+    args = ap.parse_args(argv)
     params = load_preset(DEFAULT_PRESET)
     ev = paper.RateEvaluator(params, StudyConfig(params=params))
     dt = paper.base.CONTROL_DT
     ref = ev.rate_metrics(np.zeros((4, 14)), -np.eye(4) / dt)
     rows = []
     t0 = time.perf_counter()
-    base_p = paper_design()
+    base_p = paper_design(args.tuning)
     for s1 in SCALES:  # force weight q_U
         for s2 in SCALES:  # roll weight q_phi
             q = list(base_p.output_weights)
             q[2] *= s2
             q[7:] = [v * s1 for v in q[7:]]
-            kx, ku = paper.law_gains(params, paper_design(output_weights=tuple(q)))
+            kx, ku = paper.law_gains(params, paper_design(args.tuning,
+                                                             output_weights=tuple(q)))
             rows.append(_row("force-rate (eq. 7 outputs)", s1, s2, ev.rate_metrics(kx, ku),
                              ref, ev.worst_damping(kx, ku)))
     base_d = displacement_design()

@@ -24,7 +24,8 @@ the FLS output is comparable with the nominal rate command.
 
 Written: ``docs/design/rmpc-paper-robust.csv`` (one row per preset and gain) and
 ``docs/design/rmpc-paper-robust.png`` (tracking-error reduction against the figures it
-costs).  Usage: ``python benchmarks/robust_rmpc_paper.py [--preset NAME ...]`` (about
+costs).  Usage: ``python benchmarks/robust_rmpc_paper.py [--preset NAME ...] [--tuning
+NAME]`` (the figures of ``docs/design/rmpc-paper.md`` §3a: ``--tuning ideal-forces``; about
 40 s per point and preset on 2 loaded cores); prints JSON.
 """
 
@@ -49,7 +50,12 @@ from ehas.design.fullcar.rmpc import (
     closed_loop_modes,
     default_fuzzy_settings,
 )
-from ehas.design.fullcar.rmpc_paper import PaperRMPCController, tracking_error
+from ehas.design.fullcar.rmpc_paper import (
+    TUNINGS,
+    PaperRMPCController,
+    paper_design,
+    tracking_error,
+)
 from ehas.models.params import load_preset
 from ehas.models.plant import Plant
 from ehas.models.road import iso8608_road
@@ -70,19 +76,21 @@ the basis at rest does not see is a pure integrator, a closed-loop mode at 0 Hz 
 KEYS = ("peak_heave_acc", "peak_pitch_acc", "peak_roll_acc", "rms_heave_acc")
 
 
-def controller(params, gain: float | None):  # noqa: ANN001, ANN201
+def controller(params, gain: float | None, tuning: str = "force-lag"):  # noqa: ANN001, ANN201
     """``rmpc-nominal`` (gain None, ``"nominal"``), the shipped ``rmpc`` (gain 0,
-    ``"default"``) or the family member of adaptation gain ``gain``."""
+    ``"default"``) or the family member of adaptation gain ``gain``, on the design
+    ``paper_design(tuning)``."""
+    design = paper_design(tuning)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DesignWarning)
         if gain is None:
-            return PaperRMPCController(params, robust=False, check_modes=False)
+            return PaperRMPCController(params, robust=False, check_modes=False, design=design)
         if gain == 0:
-            return PaperRMPCController(params, robust=True, check_modes=False)
+            return PaperRMPCController(params, robust=True, check_modes=False, design=design)
         fz = dataclasses.replace(default_fuzzy_settings(), weight_gain=gain,
                                  weight_mode="sigma", weight_sigma=LEAK_RATE / gain)
         return PaperRMPCController(params, robust=True, fuzzy=fz, check_modes=False,
-                                   channels=ACCELERATIONS, use_robust=False)
+                                   channels=ACCELERATIONS, use_robust=False, design=design)
 
 
 def _iso_run(params, plant_params, ctrl, duration: float = 8.0):  # noqa: ANN001, ANN202
@@ -99,7 +107,8 @@ def _per_channel(res, ctrl) -> list[float]:  # noqa: ANN001
     return list(np.sum(meas**2, axis=0) * q * res.meta["control_dt"])
 
 
-def measure(preset: str, gains: tuple[float | None, ...]) -> list[dict[str, object]]:
+def measure(preset: str, gains: tuple[float | None, ...],
+            tuning: str = "force-lag") -> list[dict[str, object]]:
     """One row per gain (None: the nominal law, 0: the shipped default)."""
     params = load_preset(preset)
     pert = params.replace(vehicle={"sprung_mass": 1.3 * params.vehicle.sprung_mass},
@@ -109,7 +118,7 @@ def measure(preset: str, gains: tuple[float | None, ...]) -> list[dict[str, obje
     rows: list[dict[str, object]] = []
     base: dict[str, float] = {}
     for gain in gains:
-        ctrl = controller(params, gain)
+        ctrl = controller(params, gain, tuning)
         row: dict[str, object] = {"preset": preset,
                                   "law": {None: "nominal", 0: "default"}.get(gain, "fls-acc"),
                                   "gain": 0.0 if gain is None else float(gain)}
@@ -198,6 +207,8 @@ def _plot(rows: list[dict[str, object]]) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", nargs="+", default=["alleyne-hedrick", "seed-consistent"])
+    ap.add_argument("--tuning", default="force-lag", choices=list(TUNINGS),
+                    help="the paper_design tuning (docs/design/rmpc-paper.md §3a: ideal-forces)")
     ap.add_argument("--plot-only", action="store_true",
                     help="redraw the PNG from the CSV written by an earlier run")
     args = ap.parse_args(argv)
@@ -208,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     rows: list[dict[str, object]] = []
     for preset in args.preset:
-        rows += measure(preset, (None, 0) + GAINS)
+        rows += measure(preset, (None, 0) + GAINS, args.tuning)
     OUT.mkdir(parents=True, exist_ok=True)
     with open(OUT / "rmpc-paper-robust.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))

@@ -21,7 +21,10 @@ bump and bump-paper tyre unloading ≤ 1.06 × passive's, ISO-C RMS tyre load �
 static, strokes ≤ 0.07 m.  Nelder–Mead in log-parameters from a few starts.
 
 ``--force-lag TAU GAIN`` (repeatable) tunes through a first-order force-loop model instead
-of ideal forces (:class:`LagRateEvaluator`, ``docs/design/rmpc-paper.md`` §3b).
+of ideal forces (:class:`LagRateEvaluator`, ``docs/design/rmpc-paper.md`` §3b), starting
+first from the ideal-force design.  The shipped default (``paper_design()``, tuning
+``"force-lag"``) is the result of ``--maxfev 120 --force-lag 0.00291 1.015 --force-lag
+0.00051 0.977``; ``paper_design("ideal-forces")`` that of the default arguments.
 
 Usage: ``python benchmarks/tune_rmpc_paper.py [--maxfev N] [--force-lag TAU GAIN]``;
 prints JSON.
@@ -306,8 +309,8 @@ def main(argv: list[str] | None = None) -> int:
     starts = [np.log([0.005, 0.555, 0.164, 1.49e4, 4.05e4, 1.3e-6, 1e-14]),
               np.log([0.0093, 0.555, 0.164, 1.49e4, 4.05e4, 1.3e-6, 1e-14]),
               np.log([0.005, 0.555, 0.164, 1.49e4, 4.05e4, 2.5e-6, 1e-14])]
-    if args.force_lag is not None:  # from the shipped design first
-        d0 = paper_design()
+    if args.force_lag is not None:  # from the ideal-force design first
+        d0 = paper_design("ideal-forces")
         w = d0.output_weights
         starts.insert(0, np.log([d0.horizon, w[1], w[2], w[3], w[5], w[7],
                                  d0.input_weight]))

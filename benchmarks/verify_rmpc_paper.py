@@ -1,7 +1,8 @@
 """Verification of the RMPC designs with the simulator, through the EH actuators.
 
 For each preset (default ``alleyne-hedrick`` and ``seed-consistent``) and each design (the
-force-rate design on the paper's outputs, :func:`~ehas.design.fullcar.rmpc_paper.paper_design`,
+force-rate design on the paper's outputs, :func:`~ehas.design.fullcar.rmpc_paper.paper_design`
+(``paper``: the shipped force-lag tuning; ``paper-ideal-forces``: the ideal-force tuning),
 and the displacement design, :func:`~ehas.design.fullcar.rmpc_paper.displacement_design`):
 ``rmpc`` and ``rmpc-nominal`` on ``bump``, ``bump-paper`` (20 km/h, 3 s) and ISO-C
 (72 km/h, 20 s, seed 0), road unknown to the law; reductions against passive, the limits of
@@ -41,7 +42,8 @@ from ehas.studies import StudyConfig, run_one
 __all__ = ["verify", "main"]
 
 KEYS = ("peak_heave_acc", "peak_pitch_acc", "peak_roll_acc")
-DESIGNS = {"paper": paper_design, "displacement": displacement_design}
+DESIGNS = {"paper": paper_design, "paper-ideal-forces": lambda: paper_design("ideal-forces"),
+           "displacement": displacement_design}
 
 
 def _mismatch(params, design, duration: float = 8.0) -> dict[str, float]:  # noqa: ANN001

@@ -25,10 +25,11 @@ period (to the EH force loop, or to ideal actuators).  The saturation at
 A named option, :class:`ForceLead` (``force_lead=``), hands the rate to a first-order
 force loop :math:`\dot F = (g U_d − F)/\tau` by the demand :math:`U_d = (F + \tau
 \dot U)/g`, F the law's force or the measured cylinder forces.  Measured
-(``benchmarks/aware_rmpc_paper.py``, ``docs/design/rmpc-paper.md`` §3b) it is not better
-on the targets on both presets (alleyne-hedrick: bump roll 16.6 → 17.8 % but ISO-C heave
-13.9 → 11.9 %; on the measured forces the EH loop is unstable at 317 Hz), so the default
-stays the lead Δt.
+(``benchmarks/aware_rmpc_paper.py``, ``docs/design/rmpc-paper.md`` §3b, on the ideal-force
+tuning) it is not better on the targets on both presets (alleyne-hedrick: bump roll
+16.6 → 17.8 % but ISO-C heave 13.9 → 11.9 %; on the measured forces the EH loop is unstable
+at 317 Hz), so the default stays the lead Δt.  What is shipped instead is a tuning through
+the identified lag (:data:`TUNINGS`, :func:`paper_design`).
 
 Why dynamic extension and not the spool level
 ---------------------------------------------
@@ -43,18 +44,23 @@ Two additions were found necessary by measurement: the held forces as weighted o
 (:data:`FORCE_OUTPUTS`; without them the law cancels the passive suspension forces and the
 loop is undamped) and control order r = 1 (objective 5.60 against 9.69 with r = 0).
 
-Measured (``benchmarks/verify_rmpc_paper.py``, through the EH actuators, road unknown;
-heave / pitch / roll peak reductions, ISO-C RMS heave reduction): alleyne-hedrick bump
-36.0 / 35.5 / 16.6 %, ISO-C 13.9 %, bump-paper 6.9 / 12.8 / −71.7 % (the actuator cannot
-follow that sharp bump; tyre unloading 1.116 × passive); seed-consistent bump
-35.6 / 37.7 / 20.4 %, bump-paper 33.7 / 35.7 / 21.3 %, ISO-C 14.8 %, every limit met.
-The default FLS and robust terms change the tracking error under +30 % mass and γ × 0.8 by
-0.0 %: on the acceleration channels φ = P_L e is ~1e-4 and the default gains leave the FLS
-output at ~1e-6 m/s³; on the deflection channels the terms sit at their bounds but reach
+Measured for the default, force-lag tuning (``benchmarks/verify_rmpc_paper.py``, through
+the EH actuators, road unknown; heave / pitch / roll peak reductions, ISO-C RMS heave
+reduction): alleyne-hedrick bump 36.4 / 35.0 / 16.9 %, ISO-C 12.5 %, bump-paper
+8.4 / 12.7 / −70.0 % (the actuator cannot follow that sharp bump; tyre unloading
+1.098 × passive, within the 1.1 limit); seed-consistent bump 35.8 / 33.2 / 19.2 %,
+bump-paper 34.3 / 32.3 / 20.4 %, ISO-C 13.3 %; every limit met on both presets.  The
+ideal-force tuning (``paper_design("ideal-forces")``) measures 36.0 / 35.5 / 16.6 %, ISO-C
+13.9 % and bump-paper 6.9 / 12.8 / −71.7 % on alleyne-hedrick, where its bump-paper tyre
+unloading, 1.116 × passive, breaks the limit.  The default FLS and robust terms change
+the tracking error under +30 % mass and γ × 0.8 by 0.0 % (both tunings): on the
+acceleration channels φ = P_L e is ~1e-4 and the default gains leave the FLS output at
+~1e-6 m/s³; on the deflection channels the terms sit at their bounds but reach
 the rate command through small pseudo-inverse columns (≤ 0.5 N/s against ~1e4 N/s).  The
 FLS on the accelerations alone with Γ ≈ 1.75e8 (``channels=`` and ``use_robust=False``)
-cuts it by 20 % on alleyne-hedrick and 15 % on seed-consistent, at the cost of the bump
-peaks (``benchmarks/robust_rmpc_paper.py``, ``docs/design/rmpc-paper.md`` §3a).
+cuts it by 20 % on alleyne-hedrick and 15 % on seed-consistent (ideal-force tuning), at the
+cost of the bump peaks (``benchmarks/robust_rmpc_paper.py``,
+``docs/design/rmpc-paper.md`` §3a).
 """
 
 from __future__ import annotations
@@ -110,6 +116,7 @@ __all__ = [
     "PAPER_OUTPUTS",
     "FORCE_OUTPUTS",
     "paper_design",
+    "TUNINGS",
     "displacement_design",
     "default_design",
     "rmpc_paper",
@@ -133,25 +140,72 @@ the horizon, the force-rate counterpart of R on U at the force level.  Without i
 holds the force's level (R acts on its rate) and the law cancels the passive suspension
 forces: measured, the loop is then undamped or unstable (ζ from −0.04 to 0.04)."""
 
-# Result of benchmarks/tune_rmpc_paper.py --control-order 1 (see there and
-# docs/design/rmpc-paper.md), rounded: objective 5.60 on the linear model, worst sampled
-# closed-loop ζ 0.119; the search ends near its shortest horizon (3 ms).
-_TUNED_HORIZON = 3.14e-3
-_TUNED_ORDER = 1
-_TUNED_Q = (1.0, 0.751, 0.0803, 1.49e4, 1.49e4, 5.78e5, 5.78e5, 1.73e-6, 1.73e-6, 1.73e-6,
-            1.73e-6)
-_TUNED_R = 7.6e-15
+TUNINGS: tuple[str, ...] = ("force-lag", "ideal-forces")
+"""Named tunings of :func:`paper_design` (both by ``benchmarks/tune_rmpc_paper.py``, one
+criterion, ``docs/design/rmpc-paper.md`` §2 and §3b):
 
-def paper_design(**changes: Any) -> FullCarDesign:
+* ``"force-lag"`` (the default): tuned on the linear car whose forces follow the first-order
+  force loops identified on both presets (alleyne-hedrick τ = 2.91 ms, g = 1.015;
+  seed-consistent τ = 0.51 ms, g = 0.977), the objective summed over both; through the EH
+  actuators it meets every limit on both presets;
+* ``"ideal-forces"``: tuned on the car with ideal force actuators (the default until the
+  force-lag tuning; through EH on alleyne-hedrick its bump-paper tyre unloading is
+  1.116 × passive, over the 1.1 limit)."""
+
+# Results of benchmarks/tune_rmpc_paper.py (see paper_design): T [s], control order r,
+# Q (z̈, θ̈, φ̈, 4 deflections, 4 forces), R.
+_TUNED: dict[str, dict[str, Any]] = {
+    # --maxfev 120 --force-lag 0.00291 1.015 --force-lag 0.00051 0.977, all digits of its
+    # JSON: objective 10.98 (summed over both lags), worst sampled closed-loop ζ 0.125.
+    "force-lag": {
+        "horizon": 0.003406738637200574, "control_order": 1,
+        "output_weights": (1.0, 0.6359096132843725, 0.07547985250665805,
+                           16677.187468994012, 16677.187468994012,
+                           549073.0352261509, 549073.0352261509)
+        + (1.7108787969428806e-06,) * 4,
+        "input_weight": 1.8954202218739695e-14},
+    # --control-order 1 (ideal forces), rounded: objective 5.60, worst sampled ζ 0.119;
+    # the search ends near its shortest horizon (3 ms).
+    "ideal-forces": {
+        "horizon": 3.14e-3, "control_order": 1,
+        "output_weights": (1.0, 0.751, 0.0803, 1.49e4, 1.49e4, 5.78e5, 5.78e5)
+        + (1.73e-6,) * 4,
+        "input_weight": 7.6e-15},
+}
+
+
+def paper_design(tuning: str = "force-lag", **changes: Any) -> FullCarDesign:
     """The tuned force-rate design on the paper's outputs (the default of ``rmpc``).
 
-    Q in s/m² (z̈), s³/rad² (θ̈, φ̈: the same unit per s) and 1/(m² s) (deflections),
-    R in s/N² (the input is U̇ [N/s]).  Keyword arguments replace fields of the
-    :class:`~ehas.design.fullcar.rmpc.FullCarDesign`.
+    Parameters
+    ----------
+    tuning : {"force-lag", "ideal-forces"}
+        Which tuning (:data:`TUNINGS`).  ``"force-lag"``, the default, is reproduced by
+        ``python benchmarks/tune_rmpc_paper.py --maxfev 120 --force-lag 0.00291 1.015
+        --force-lag 0.00051 0.977`` (the force lags identified by ``identify_force_lag`` on
+        alleyne-hedrick and seed-consistent; its search starts from the ``"ideal-forces"``
+        design): T = 3.41 ms, through the EH actuators within every limit on both presets
+        (``docs/design/rmpc-paper.md`` §3).  ``"ideal-forces"``, the previous default, is
+        reproduced by ``python benchmarks/tune_rmpc_paper.py`` (ideal force actuators):
+        T = 3.14 ms; through EH its alleyne-hedrick bump-paper tyre unloading breaks the
+        1.1 × passive limit.
+    **changes
+        Fields of the :class:`~ehas.design.fullcar.rmpc.FullCarDesign` to replace.
+
+    Notes
+    -----
+    Q in 1/(unit² s) of each output: s³/m² (z̈), s³/rad² (θ̈, φ̈), 1/(m² s) (deflections)
+    and 1/(N² s) (forces), R in s/N² (the input is U̇ [N/s]).
+
+    Raises
+    ------
+    ParameterError
+        For an unknown ``tuning``.
     """
+    if not isinstance(tuning, str) or tuning not in _TUNED:
+        raise ParameterError(f"tuning: got {tuning!r}; allowed: {list(TUNINGS)}")
     base: dict[str, Any] = {"level": "force-rate", "outputs": PAPER_OUTPUTS + FORCE_OUTPUTS,
-                            "horizon": _TUNED_HORIZON, "control_order": _TUNED_ORDER,
-                            "output_weights": _TUNED_Q, "input_weight": _TUNED_R}
+                            **_TUNED[tuning]}
     base.update(changes)
     return FullCarDesign(**base)
 

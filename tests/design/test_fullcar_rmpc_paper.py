@@ -12,9 +12,12 @@ import pytest
 from ehas.design.fullcar.baselines import Passive
 from ehas.design.fullcar.rmpc import DesignWarning
 from ehas.design.fullcar.rmpc_paper import (
+    FORCE_OUTPUTS,
     PAPER_OUTPUTS,
+    TUNINGS,
     PaperRMPCController,
     channel_view,
+    default_design,
     displacement_design,
     paper_design,
     rmpc_controller,
@@ -118,6 +121,22 @@ def test_force_law_integrates_the_decided_rate(design) -> None:
         want = np.clip(held + 1e-3 * rate, -ctrl.force_limit, ctrl.force_limit)
         assert np.allclose(force, want, rtol=1e-12, atol=1e-9)
         assert np.array_equal(c_next, force)
+
+
+def test_paper_design_named_tunings() -> None:
+    # the default is the force-lag tuning (T = 3.41 ms), the ideal-force one stays by name;
+    # the names and the horizons as recorded in docs/design/rmpc-paper.md §2 and §3b
+    assert TUNINGS == ("force-lag", "ideal-forces")
+    lag, ideal = paper_design(), paper_design("ideal-forces")
+    assert lag == paper_design("force-lag") == default_design()
+    assert round(lag.horizon, 5) == 0.00341 and round(ideal.horizon, 5) == 0.00314
+    for d in (lag, ideal):
+        assert d.level == "force-rate" and d.outputs == PAPER_OUTPUTS + FORCE_OUTPUTS
+        assert d.control_order == 1 and len(d.output_weights) == 11
+    assert paper_design("ideal-forces", horizon=5e-3).horizon == 5e-3  # changes still apply
+    for bad in ("ideal", "", None, 1):
+        with pytest.raises(ParameterError, match="tuning"):
+            paper_design(bad)
 
 
 def test_rmpc_controller_dispatches_on_the_design_level() -> None:

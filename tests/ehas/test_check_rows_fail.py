@@ -136,15 +136,16 @@ def test_constraint_rows_fail_one_at_a_time() -> None:
     assert not nan[0].passed and nan[0].figure == "n/a"
 
 
-DEFAULT_PD_MARGIN = 1.0625
+DEFAULT_PD_MARGIN = 1.1875
 """The default design's parameter-dependent LMI margin: the bisection over [0, 2] at
-resolution 0.1 (``CheckSettings``) ends feasible at 1.0625, infeasible at 1.125."""
+resolution 0.1 (``CheckSettings``) ends feasible at 1.1875, infeasible at 1.25 (the
+force-lag tuning; the ideal-force tuning ended at 1.0625)."""
 DEFAULT_COMMON_MARGIN = 0.5
 """Its common quadratic margin: feasible at 0.5, infeasible at 0.5625."""
-VERTEX_INSTABILITY_SCALE = 1.655
-"""The scale where a vertex of the box first loses stability (measured 1.6553 by a
-bisection of the vertices' spectral abscissa to 1e-3): no Lyapunov function of any kind
-exists beyond it, so it bounds both margins from above."""
+VERTEX_INSTABILITY_SCALE = 1.743
+"""The scale where a vertex of the box first loses stability (measured 1.7426 by a
+bisection of the vertices' spectral abscissa to 1e-4; 1.6550 for the ideal-force tuning):
+no Lyapunov function of any kind exists beyond it, so it bounds both margins from above."""
 
 
 def _abscissa(mats: list[np.ndarray]) -> float:
@@ -154,14 +155,14 @@ def _abscissa(mats: list[np.ndarray]) -> float:
 @pytest.mark.slow
 def test_default_design_lmi_margins_are_the_documented_ones(default_design) -> None:
     """docs/howto/reading-check.md and docs/design/rmpc-paper.md: parameter-dependent
-    s = 1.06, common s = 0.5, for the default force-rate design (18 states, SCS in kN
+    s = 1.19, common s = 0.5, for the default force-rate design (18 states, SCS in kN
     coordinates as the runner solves it).  Pinned by the four solves that decide the
     bisection's figures: feasible at the figure, infeasible at the next bisection point
     above it.  Cross-checks that do not rest on the solver's verdict: the certificates at
     the figures checked by numpy (common: at the vertices, which proves the box by
     convexity; parameter-dependent: at the vertices and at 16 random interior points with
     A from the model), and the vertex eigenvalues, stable at the figures and unstable
-    beyond 1.66, which bounds any margin from above.  ~4 min on a loaded 2-core machine
+    beyond 1.745, which bounds any margin from above.  ~4 min on a loaded 2-core machine
     (two 18-state, 16-vertex parameter-dependent SDPs)."""
     cfg, _, dm = default_design
     settings = CheckSettings()
@@ -171,7 +172,7 @@ def test_default_design_lmi_margins_are_the_documented_ones(default_design) -> N
     # at these settings the bisection stops at a bracket of 1/16 (four halvings of [0, 1]
     # or [1, 2]): the next point above each figure is 0.0625 higher
     assert settings.lmi_s_max == 2.0 and tol == 0.1
-    # upper bound independent of any LMI: a vertex is unstable just beyond 1.655
+    # upper bound independent of any LMI: a vertex is unstable just beyond 1.743
     assert _abscissa(verts(VERTEX_INSTABILITY_SCALE - 0.002)) < 0.0
     assert _abscissa(verts(VERTEX_INSTABILITY_SCALE + 0.002)) > 0.0
     assert DEFAULT_COMMON_MARGIN <= DEFAULT_PD_MARGIN < VERTEX_INSTABILITY_SCALE

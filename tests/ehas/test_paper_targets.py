@@ -1,9 +1,11 @@
 """Regression floors of the paper-RMPC figures through the EH actuators (slow).
 
 Floors, not targets: each is the figure measured with ``benchmarks/verify_rmpc_paper.py``
-minus 2 percentage points (the spread of reruns is ~1e-10; 2 points lets a deliberate
-retuning move a figure a little without editing this file), and never below the paper's
-figure where the measurement meets it (heave 32.5 %, pitch 31.8 %).  The limits are those
+for the default design (``paper_design()``, tuned through the force lag) minus 2 percentage
+points (the spread of reruns is ~1e-10; 2 points lets a deliberate retuning move a figure
+a little without editing this file); where the measurement meets the paper's figure
+(heave 32.5 %, pitch 31.8 %) the floor is that figure, which may lie less than 2 points
+under the measurement (the seed-consistent pitch).  The limits are those
 of ``ehas check``.
 """
 
@@ -19,6 +21,7 @@ from ehas.design.fullcar.force_loop import for_plant
 from ehas.design.fullcar.rmpc import DesignWarning, default_fuzzy_settings
 from ehas.design.fullcar.rmpc_paper import (
     PaperRMPCController,
+    paper_design,
     rmpc_controller,
     tracking_error,
 )
@@ -32,13 +35,23 @@ pytestmark = pytest.mark.slow
 
 KEYS = ("peak_heave_acc", "peak_pitch_acc", "peak_roll_acc")
 
-# (preset, scenario) -> floors of the heave / pitch / roll peak reductions [%]
+# (preset, scenario) -> floors of the heave / pitch / roll peak reductions [%], for the
+# shipped force-lag tuning.  Measured 2 points lower than the ideal-force tuning's roll
+# and ISO-C heave, so four floors are lowered with the change of default (the integrator's
+# decision: every limit met on both presets, docs/design/rmpc-paper.md §3): seed-consistent
+# bump roll 18.4 -> 17.2 (measured 20.4 -> 19.2), bump-paper roll 19.3 -> 18.4
+# (21.3 -> 20.4), ISO-C heave 11.9 -> 10.5 and 12.8 -> 11.3 (13.9 -> 12.5, 14.8 -> 13.3).
+# The seed-consistent pitch floors sit at the paper's 31.8 %, 1.4 and 0.5 points under
+# the measured 33.2 and 32.3 %.  alleyne-hedrick bump-paper is worse than passive in roll
+# (the actuator alone is, §3): its floors are the measured figures less 2 points, and its
+# tyre unloading (measured 1.098 x passive) is the limit this tuning was chosen to meet.
 BUMP_FLOORS = {
-    ("alleyne-hedrick", "bump"): (32.5, 31.8, 14.6),      # measured 36.0 / 35.5 / 16.6
-    ("seed-consistent", "bump"): (32.5, 31.8, 18.4),      # measured 35.6 / 37.7 / 20.4
-    ("seed-consistent", "bump-paper"): (32.5, 31.8, 19.3),  # measured 33.7 / 35.7 / 21.3
+    ("alleyne-hedrick", "bump"): (32.5, 31.8, 14.9),          # measured 36.4 / 35.0 / 16.9
+    ("alleyne-hedrick", "bump-paper"): (6.4, 10.7, -72.0),    # measured 8.4 / 12.7 / -70.0
+    ("seed-consistent", "bump"): (32.5, 31.8, 17.2),          # measured 35.8 / 33.2 / 19.2
+    ("seed-consistent", "bump-paper"): (32.5, 31.8, 18.4),    # measured 34.3 / 32.3 / 20.4
 }
-ISO_FLOORS = {"alleyne-hedrick": 11.9, "seed-consistent": 12.8}  # measured 13.9 / 14.8 %
+ISO_FLOORS = {"alleyne-hedrick": 10.5, "seed-consistent": 11.3}  # measured 12.5 / 13.3 %
 
 
 def _rmpc(preset: str):
@@ -76,19 +89,23 @@ def test_fls_on_the_accelerations_cuts_the_mismatch_tracking_error() -> None:
     # The stronger member of the law family of docs/design/rmpc-paper.md §3a (FLS on the
     # three acceleration channels, Γ = 1.75e8, σ-leak 0.5 1/s, no tanh term): +30 % sprung
     # mass and γ × 0.8 in the plant only, ISO-C 72 km/h, 8 s.  Measured 20.2 % lower than
-    # rmpc-nominal (benchmarks/robust_rmpc_paper.py); floor 18 % (2 points below).  The
-    # shipped default's terms measure 0.0 %: this pins that a stronger law does act.
+    # rmpc-nominal (benchmarks/robust_rmpc_paper.py) on the ideal-force tuning the figures
+    # of §3a belong to; floor 18 % (2 points below).  The shipped default's terms measure
+    # 0.0 %: this pins that a stronger law does act.
     params = load_preset("alleyne-hedrick")
     plant = params.replace(vehicle={"sprung_mass": 1.3 * params.vehicle.sprung_mass},
                            hydraulics={"gamma": 0.8 * params.hydraulics.gamma})
     road = iso8608_road("C", 20.0, 8.01, 1e-4, params.vehicle.wheelbase, seed=0)
+    design = paper_design("ideal-forces")
     fz = dataclasses.replace(default_fuzzy_settings(), weight_gain=1.75e8,
                              weight_mode="sigma", weight_sigma=0.5 / 1.75e8)
     errors = {}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DesignWarning)
-        for ctrl in (PaperRMPCController(params, robust=False, check_modes=False),
+        for ctrl in (PaperRMPCController(params, robust=False, check_modes=False,
+                                         design=design),
                      PaperRMPCController(params, robust=True, fuzzy=fz, check_modes=False,
+                                         design=design,
                                          channels=("heave_acc", "pitch_acc", "roll_acc"),
                                          use_robust=False)):
             cascade = for_plant(ctrl, Plant(params, "eh"), default_force_fopid(params))
