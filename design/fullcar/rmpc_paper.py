@@ -156,7 +156,8 @@ criterion, ``docs/design/rmpc-paper.md`` §2 and §3b):
 # Q (z̈, θ̈, φ̈, 4 deflections, 4 forces), R.
 _TUNED: dict[str, dict[str, Any]] = {
     # --maxfev 120 --force-lag 0.00291 1.015 --force-lag 0.00051 0.977, all digits of its
-    # JSON: objective 10.98 (summed over both lags), worst sampled closed-loop ζ 0.125.
+    # JSON (a rerun gives the same floats): objective 10.98 summed over both lags, worst
+    # sampled closed-loop ζ 0.125.
     "force-lag": {
         "horizon": 0.003406738637200574, "control_order": 1,
         "output_weights": (1.0, 0.6359096132843725, 0.07547985250665805,
