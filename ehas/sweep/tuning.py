@@ -14,7 +14,7 @@ family                             knobs (default range, sampled on a log scale)
                                    the QP-MPC's own weights)
 ``rmpc``, ``rmpc-nominal``         the shipped force-rate design on the paper's outputs
                                    (:func:`~ehas.design.fullcar.rmpc_paper.paper_design`):
-                                   ``horizon`` T [s] (0.001 … 0.03; shipped 3.14 ms),
+                                   ``horizon`` T [s] (0.001 … 0.03; shipped 3.41 ms),
                                    ``q_deflection`` (factor on the four deflection
                                    entries of the shipped Q, 0.1 … 10), ``r_factor``
                                    (factor on the shipped R, 0.1 … 10)
