@@ -69,7 +69,7 @@ MODULES: dict[str, Target] = {
     "lyapunov-checks": Target(
         "ehas/design/lyapunov.py",
         ("tests/design/test_lyapunov.py", "tests/design/test_check_anchors.py",
-         "tests/design/test_lmi_row_contract.py"),
+         "tests/design/test_lmi_row_contract.py", "tests/design/test_lyapunov_check_contract.py"),
         ("trajectory_check", "lyapunov_values", "lyapunov_check", "robust_lmi_margin",
          "robust_lmi_check")),
     "rmpc-gains": Target(
