@@ -331,6 +331,16 @@ def lead_demand(force: Any, rate: Any, lead: ForceLead, limit: float) -> Any:
     return ca.fmin(ca.fmax(demand, -limit), limit)
 
 
+def _rate_and_adaptive(law: RMPCLaw, robust: RobustRMPCLaw | None, law_state: ca.SX,
+                       extended_state: ca.SX, w: ca.SX, p: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """The law's force rate U̇ [N/s] at ``extended_state`` = [body state; force] and the
+    next adaptive states (``law_state[4:]``; none for the nominal law)."""
+    if robust is None:
+        return law.law(extended_state, w, p), ca.SX(0, 1)
+    adaptive, rate = robust.step(law_state[4:], extended_state, w, p)
+    return rate, adaptive
+
+
 def _integrating_force_law(name: str, law: RMPCLaw, robust: RobustRMPCLaw | None,
                            limit: float, dt: float, measured_road: bool,
                            lead: ForceLead | None = None) -> ca.Function:
@@ -348,11 +358,7 @@ def _integrating_force_law(name: str, law: RMPCLaw, robust: RobustRMPCLaw | None
     def body(c: ca.SX, xb: ca.SX, q: ca.SX) -> tuple[ca.SX, ca.SX]:
         p = q if measured_road else ca.SX.zeros(4)
         held = c[:4]
-        xe = ca.vertcat(xb, held)
-        if robust is None:
-            rate, adaptive = law.law(xe, w, p), ca.SX(0, 1)
-        else:
-            adaptive, rate = robust.step(c[4:], xe, w, p)
+        rate, adaptive = _rate_and_adaptive(law, robust, c, ca.vertcat(xb, held), w, p)
         force = ca.fmin(ca.fmax(held + dt * rate, -limit), limit)
         demand = force if lead is None else lead_demand(held, (force - held) / dt, lead, limit)
         return ca.vertcat(force, adaptive), demand
@@ -375,11 +381,7 @@ def _measured_force_law(name: str, law: RMPCLaw, robust: RobustRMPCLaw | None, l
     fm = ca.SX.sym("measured_force", 4)
     q = ca.SX.sym("road", 4)
     p = q if measured_road else ca.SX.zeros(4)
-    xe = ca.vertcat(xb, fm)
-    if robust is None:
-        rate, adaptive = law.law(xe, w, p), ca.SX(0, 1)
-    else:
-        adaptive, rate = robust.step(c[4:], xe, w, p)
+    rate, adaptive = _rate_and_adaptive(law, robust, c, ca.vertcat(xb, fm), w, p)
     target = ca.fmin(ca.fmax(fm + dt * rate, -limit), limit)
     demand = lead_demand(fm, (target - fm) / dt, lead, limit)
     return ca.Function(name, [c, xb, fm, q], [ca.vertcat(target, adaptive), demand],
