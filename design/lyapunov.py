@@ -841,6 +841,10 @@ def lyapunov_values(law: Law, bound: LyapunovBound, traj: Trajectory) -> np.ndar
     The ω̃ part uses ``bound.omega_star`` and α̃ = α*_i − α̂_i.
     """
     nominal, robust = _law_parts(law)
+    if len(bound.channels) != nominal.n_outputs:
+        raise ParameterError(
+            f"lyapunov_values: bound.channels has {len(bound.channels)} channels, the law "
+            f"{nominal.n_outputs} outputs; allowed: the bound of this law (lyapunov_bound)")
     n = traj.time.size
     w0 = np.zeros(nominal.n_w)
     ef = nominal.error_states.map(n)

@@ -230,7 +230,7 @@ def test_lyapunov_values_of_three_channels_read_their_own_states(three_law) -> N
     V = lyapunov_values(three_law, bound, _traj(t, X))
     np.testing.assert_allclose(V, 0.5 * np.array(qs) * X**2, rtol=1e-15)
     # a bound of another law (two channels for three outputs) is refused, not truncated
-    with pytest.raises(ValueError):
+    with pytest.raises(ParameterError, match=r"bound\.channels has 2 channels, the law 3"):
         lyapunov_values(three_law, _bound([_channel(C1, C2, q) for q in qs[:2]]),
                         _traj(t, X))
 
