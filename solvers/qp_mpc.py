@@ -127,7 +127,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
@@ -159,6 +158,7 @@ __all__ = [
 _FORMS = ("sparse", "condensed")
 _SOLVERS = ("daqp", "osqp")
 _DAQP_INF = 1.0e30  # DAQP's "no bound"
+_OSQP_INF = osqp.constant("OSQP_INFTY")  # OSQP's "no bound" (1e30)
 _OSQP_REJECTED = "QP data rejected (non-finite or lower bound above upper)"
 """The fallback reason of a step whose vectors OSQP's data check would refuse."""
 
@@ -168,9 +168,8 @@ def _osqp_accepts(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> bool:
     bounds at ±OSQP_INFTY (1e30), lower ≤ upper.  A state far outside the model's range
     (e.g. 1e150 m) breaks it.  OSQP's ``update`` does not raise on a refusal: it prints an
     error and keeps the old data."""
-    inf = osqp.constant("OSQP_INFTY")
     return bool(np.isfinite(q).all()
-                and (np.maximum(lower, -inf) <= np.minimum(upper, inf)).all())
+                and (np.maximum(lower, -_OSQP_INF) <= np.minimum(upper, _OSQP_INF)).all())
 
 
 _DAQP_STATUS = {
@@ -464,23 +463,19 @@ class MPCSolution:
     """
 
     __slots__ = ("u0", "u_plan", "status", "iterations", "solve_time", "used_fallback",
-                 "_x_plan", "_slack", "_slack_max", "_diagnose",
-                 "_source", "_x0", "_road", "_w", "_theta")
+                 "_x_plan", "_slack", "_slack_max", "_source", "_x0", "_road", "_w", "_theta")
 
     def __init__(self, u0: np.ndarray, u_plan: np.ndarray, x_plan: np.ndarray | None = None,
                  slack_max: float | None = None, status: str = "", iterations: int = 0,
                  solve_time: float = 0.0, used_fallback: bool = False,
-                 slack: np.ndarray | None = None, *,
-                 diagnose: Callable[[], tuple[np.ndarray, np.ndarray, float]] | None = None
-                 ) -> None:
-        if diagnose is None and (x_plan is None or slack_max is None):
-            raise ValueError("MPCSolution: give x_plan and slack_max, or diagnose")
+                 slack: np.ndarray | None = None) -> None:
+        if x_plan is None or slack_max is None:
+            raise ValueError("MPCSolution: give x_plan and slack_max")
         self.u0, self.u_plan, self.status = u0, u_plan, status
         self.iterations, self.solve_time = iterations, solve_time
         self.used_fallback = used_fallback
         self._x_plan, self._slack_max = x_plan, slack_max
-        self._slack = np.zeros((0, 0)) if slack is None and diagnose is None else slack
-        self._diagnose = diagnose
+        self._slack = np.zeros((0, 0)) if slack is None else slack
         self._source = None
 
     @classmethod
@@ -496,16 +491,13 @@ class MPCSolution:
         sol = cls.__new__(cls)
         sol.u0, sol.u_plan, sol.status = u0, U, status
         sol.iterations, sol.used_fallback = iterations, used_fallback
-        sol._x_plan = sol._slack = sol._slack_max = sol._diagnose = None
+        sol._x_plan = sol._slack = sol._slack_max = None
         sol._source, sol._x0, sol._road, sol._w, sol._theta = source, x0, road, w, theta_red
         sol.solve_time = time.perf_counter() - t0
         return sol
 
     def _fill(self) -> None:
-        if self._diagnose is not None:
-            self._x_plan, self._slack, self._slack_max = self._diagnose()
-            self._diagnose = None
-        elif self._source is not None:
+        if self._source is not None:
             self._x_plan, self._slack, self._slack_max = self._source._diagnostics(
                 self._x0, self.u_plan, self._road, self._w, self._theta)
             self._source = self._x0 = self._road = self._w = self._theta = None

@@ -183,6 +183,12 @@ START_METHODS: tuple[str, ...] = ("forkserver", "spawn")
 """How a LocalCluster starts its worker processes (:func:`run_tasks`, module docstring)."""
 
 
+def _check_start_method(start_method: str) -> None:
+    if start_method not in START_METHODS:
+        raise ParameterError(f"start_method {start_method!r}: allowed: "
+                             f"{', '.join(START_METHODS)}")
+
+
 LOCAL_CLUSTER_CONFIG: Mapping[str, Any] = MappingProxyType({
     # the event loops' health check (a log warning when a loop was blocked): 20 ms by
     # default, i.e. 50 wake-ups a second in every process of the cluster
@@ -220,9 +226,7 @@ def local_cluster(workers: int, memory_limit: str = DEFAULT_MEMORY_LIMIT,
     import dask
     from distributed import LocalCluster
 
-    if start_method not in START_METHODS:
-        raise ParameterError(f"start_method {start_method!r}: allowed: "
-                             f"{', '.join(START_METHODS)}")
+    _check_start_method(start_method)
     if start_method == "forkserver" and not start_worker_server():
         start_method = "spawn"  # no forkserver here (Windows)
     # a forked worker has the server's environment: it gets this process's, as a spawned
@@ -322,9 +326,7 @@ def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | Non
     if not (isinstance(chunk_seconds, int | float) and chunk_seconds > 0
             and math.isfinite(chunk_seconds)):
         raise ParameterError(f"chunk_seconds {chunk_seconds!r}: allowed: a number > 0 [s]")
-    if start_method not in START_METHODS:
-        raise ParameterError(f"start_method {start_method!r}: allowed: "
-                             f"{', '.join(START_METHODS)}")
+    _check_start_method(start_method)
     distributed = bool(tasks) and (workers > 0 or bool(scheduler))
     connecting = (_connect(scheduler, workers, memory_limit, start_method) if distributed
                   else None)
