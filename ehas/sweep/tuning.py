@@ -16,8 +16,10 @@ family                             knobs (default range, sampled on a log scale)
                                    (:func:`~ehas.design.fullcar.rmpc_paper.paper_design`):
                                    ``horizon`` T [s] (0.001 … 0.03; shipped 3.41 ms),
                                    ``q_deflection`` (factor on the four deflection
-                                   entries of the shipped Q, 0.1 … 10), ``r_factor``
-                                   (factor on the shipped R, 0.1 … 10)
+                                   entries of the shipped Q, 0.1 … 10), ``q_roll``
+                                   (factor on the roll-acceleration entry of the
+                                   shipped Q, 0.1 … 10), ``r_factor`` (factor on the
+                                   shipped R, 0.1 … 10)
 =================================  ===================================================
 
 An empty tuning is the shipped controller, built by its registered name exactly as
@@ -51,7 +53,8 @@ TUNING_RANGES: Mapping[str, Mapping[str, tuple[float, float]]] = {
     "lqr": {"stroke": (0.01, 0.16), "tyre_deflection": (0.005, 0.05), "force": (500.0, 1e4)},
     "qp-mpc": {"stroke": (0.01, 0.16), "tyre_deflection": (0.005, 0.05),
                "force": (500.0, 1e4)},
-    "rmpc": {"horizon": (1e-3, 3e-2), "q_deflection": (0.1, 10.0), "r_factor": (0.1, 10.0)},
+    "rmpc": {"horizon": (1e-3, 3e-2), "q_deflection": (0.1, 10.0), "q_roll": (0.1, 10.0),
+             "r_factor": (0.1, 10.0)},
 }
 """Family -> knob -> (low, high), all > 0 (sampled geometrically)."""
 
@@ -108,8 +111,9 @@ def design_for(controller: str, params: SuspensionParams, control_dt: float,
                                weights=weights, control_dt=control_dt)
     shipped = paper_design()
     q = list(shipped.output_weights or ())
-    factor = tuning.get("q_deflection", 1.0)
-    q = [w * factor if name.startswith("deflection") else w
+    factors = {"roll_acc": tuning.get("q_roll", 1.0)}
+    q = [w * (tuning.get("q_deflection", 1.0) if name.startswith("deflection")
+              else factors.get(name, 1.0))
          for name, w in zip(shipped.outputs, q, strict=True)]
     design = dataclasses.replace(
         shipped, horizon=tuning.get("horizon", shipped.horizon), output_weights=tuple(q),
