@@ -67,7 +67,7 @@ __all__ = ["GAINS", "ACCELERATIONS", "controller", "measure", "main"]
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "design"
 ACCELERATIONS = ("heave_acc", "pitch_acc", "roll_acc")
-GAINS = (5e7, 1e8, 1.5e8, 1.75e8, 2e8, 3e8, 6e8)
+GAINS = (5e7, 1e8, 1.5e8, 1.75e8, 2e8, 3e8, 4e8, 6e8)
 """Adaptation gains Γ of the family [(m/s³) per unit φ per s]."""
 LEAK_RATE = 0.5
 """σ-modification leak Γσ [1/s] of the family's weights: without it every FLS weight that
@@ -176,10 +176,11 @@ def _plot(rows: list[dict[str, object]]) -> None:
     import matplotlib.pyplot as plt
 
     panels = (("bump.peak_heave_acc", "bump peak heave reduction [%]", 32.5),
-              ("bump-paper.peak_heave_acc", "bump-paper peak heave reduction [%]", 32.5),
+              ("bump.peak_pitch_acc", "bump peak pitch reduction [%]", 31.8),
               ("iso-C.rms_heave_acc", "ISO-C RMS heave reduction [%]", 30.0),
+              ("bump-paper.unload_vs_passive", "bump-paper tyre unloading / passive", 1.1),
               ("iso-C.tyre_rms", "ISO-C RMS tyre load / static", 1 / 3))
-    fig, axes = plt.subplots(1, 4, figsize=(15, 3.8))
+    fig, axes = plt.subplots(1, 5, figsize=(18, 3.8))
     for ax, (key, label, target) in zip(axes, panels, strict=True):
         for preset, marker in (("alleyne-hedrick", "o"), ("seed-consistent", "s")):
             sel = [r for r in rows if r["preset"] == preset]

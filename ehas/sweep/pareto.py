@@ -13,7 +13,14 @@ points of the three objectives (all minimised)
 form the family's front.  The figure shows, per family, every point and the front in the
 comfort/road-holding and comfort/stroke planes, the shipped defaults, the limits
 (stroke 0.08 m; RMS tyre load 1/3 of static on a random road) and, on the bump, the paper's
-Table 4 point: a heave peak 32.5 % below passive (pitch 31.8 %, roll 45.4 %).
+Table 4 point: a heave peak 32.5 % below passive (pitch 31.8 %, roll 45.4 %); on a bump a
+third panel gives the roll peak against the tyre unloading, with the paper's roll reduction
+and the unloading limit (1.1 × passive's).
+
+Every point is also judged against the limits of the run (:func:`ehas.limits.check_limits`,
+those of ``ehas check``'s ``constraints.*`` rows): the summary gives, per family, how many
+points keep them and the best reduction against passive of each figure among those points,
+whether on the front or not (the roll peak, for one, is no objective of the front).
 """
 
 from __future__ import annotations
@@ -26,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from ehas.limits import check_limits
+from ehas.models.params import SuspensionParams
 from ehas.report import save_figure
 from ehas.solvers.atomic import check_output_dir
 from ehas.studies import StudyConfig, preflight
@@ -35,11 +44,26 @@ from ehas.sweep.space import sample_unit, scale_unit
 from ehas.sweep.store import STORE_NAME, RecordStore
 from ehas.sweep.task import Task
 
-__all__ = ["non_dominated", "pareto_tasks", "objectives", "run_pareto", "PAPER_REDUCTIONS"]
+__all__ = ["non_dominated", "pareto_tasks", "objectives", "run_pareto", "PAPER_REDUCTIONS",
+           "reduction_metrics"]
 
 PAPER_REDUCTIONS: Mapping[str, float] = {"peak_heave_acc": 0.325, "peak_pitch_acc": 0.318,
                                          "peak_roll_acc": 0.454}
 """The paper's Table 4: bump peak reductions of its RMPC against passive."""
+
+
+def reduction_metrics(scenario: str) -> tuple[str, ...]:
+    """The figures whose reduction against passive the summary reports for ``scenario``:
+    the peaks of Table 4 on a bump, the RMS body accelerations and a_wz on a random road."""
+    if scenario.startswith("bump"):
+        return tuple(PAPER_REDUCTIONS)
+    return ("rms_heave_acc", "rms_pitch_acc", "rms_roll_acc", "iso2631_awz")
+
+
+def _reductions(record: Mapping[str, Any], passive: Mapping[str, Any],
+                scenario: str) -> dict[str, float]:
+    return {m: 1.0 - record[m] / passive[m] for m in reduction_metrics(scenario)
+            if passive.get(m) and record.get(m) is not None}
 
 
 def non_dominated(points: np.ndarray) -> np.ndarray:
@@ -86,7 +110,8 @@ def pareto_tasks(study: StudyConfig, settings: ParetoSettings,
     return tasks
 
 
-def _fronts(records: Sequence[Mapping[str, Any]], scenario: str) -> dict[str, Any]:
+def _fronts(records: Sequence[Mapping[str, Any]], scenario: str,
+            params: SuspensionParams) -> dict[str, Any]:
     names = objectives(scenario)
     passive = next((r for r in records if r["controller"] == "passive"
                     and r["status"] == "done"), None)
@@ -100,14 +125,18 @@ def _fronts(records: Sequence[Mapping[str, Any]], scenario: str) -> dict[str, An
         default = next((r for r in done if r["tuning"] == "{}"), None)
         pts = np.array([[r[n] for n in names] for r in done]).reshape(-1, 3)
         mask = non_dominated(pts) if len(done) else np.zeros(0, bool)
+        verdicts = [check_limits(r, params, scenario, passive) for r in done]
+        reductions = [{} if passive is None else _reductions(r, passive, scenario)
+                      for r in done]
         front = []
-        for r, keep in zip(done, mask, strict=True):
+        for r, keep, verdict, red in zip(done, mask, verdicts, reductions, strict=True):
             if not keep:
                 continue
-            point = {"tuning": json.loads(r["tuning"]), **{n: r[n] for n in names}}
-            if passive is not None and scenario.startswith("bump"):
-                point["reductions"] = {m: 1.0 - r[m] / passive[m]
-                                       for m in PAPER_REDUCTIONS if passive.get(m)}
+            point = {"tuning": json.loads(r["tuning"]), **{n: r[n] for n in names},
+                     "limits_ok": verdict.limits_ok,
+                     "broken_limits": list(verdict.broken_limits)}
+            if passive is not None:
+                point["reductions"] = red
             front.append(point)
         front.sort(key=lambda p: p[names[0]])
         entry: dict[str, Any] = {"points": len(runs), "done": len(done),
@@ -115,10 +144,21 @@ def _fronts(records: Sequence[Mapping[str, Any]], scenario: str) -> dict[str, An
                                  "front": front,
                                  "default": None if default is None else
                                  {n: default[n] for n in names}}
+        ok = [red for red, verdict in zip(reductions, verdicts, strict=True)
+              if verdict.limits_ok]
+        entry["within_limits"] = len(ok)
+        if passive is not None:
+            entry["best_within_limits"] = {
+                m: max((red[m] for red in ok if m in red), default=None)
+                for m in reduction_metrics(scenario)}
         if passive is not None and scenario.startswith("bump"):
-            reach = [p for p in front if all(p["reductions"].get(m, -1) >= v
-                                             for m, v in PAPER_REDUCTIONS.items())]
-            entry["paper_point_reached"] = bool(reach)
+            def reaches(red: Mapping[str, float]) -> bool:
+                return all(red.get(m, -1) >= v for m, v in PAPER_REDUCTIONS.items())
+
+            # over every finished point: the roll peak is no objective of the front, so a
+            # point that reaches Table 4 may be dominated in (heave, tyre load, stroke)
+            entry["paper_point_reached"] = any(reaches(red) for red in reductions)
+            entry["paper_point_reached_within_limits"] = any(reaches(red) for red in ok)
             entry["best_heave_reduction"] = max(
                 (p["reductions"].get("peak_heave_acc", -math.inf) for p in front),
                 default=None)
@@ -136,12 +176,13 @@ def plot_fronts(records: Sequence[Mapping[str, Any]], fronts: Mapping[str, Any],
     import matplotlib.pyplot as plt
 
     comfort, road, stroke = objectives(scenario)
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
+    bump = scenario.startswith("bump")
+    fig, axes = plt.subplots(1, 3 if bump else 2, figsize=(17 if bump else 12, 4.8))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     families = [c for c in fronts if c != "passive"]
     for colour, name in zip(colours * 4, families, strict=False):
         done = [r for r in records if r["controller"] == name and r["status"] == "done"]
-        for ax, other in zip(axes, (road, stroke), strict=True):
+        for ax, other in zip(axes[:2], (road, stroke), strict=True):
             ax.scatter([r[other] for r in done], [r[comfort] for r in done], s=10,
                        color=colour, alpha=0.3)
             pts = np.array([[r[other], r[comfort]] for r in done]).reshape(-1, 2)
@@ -153,8 +194,19 @@ def plot_fronts(records: Sequence[Mapping[str, Any]], fronts: Mapping[str, Any],
             if d is not None:
                 ax.plot(d[other], d[comfort], "*", ms=14, color=colour, mec="k",
                         label=f"{name} shipped default")
+        if bump:  # the roll peak (no objective) against the tyre unloading (the limit)
+            pts = [(r["max_tyre_unload_ratio"], r["peak_roll_acc"]) for r in done
+                   if r.get("max_tyre_unload_ratio") is not None
+                   and r.get("peak_roll_acc") is not None]
+            if pts:
+                axes[2].scatter(*zip(*pts, strict=True), s=10, color=colour, alpha=0.5,
+                                label=f"{name} points")
+            d = next((r for r in done if r["tuning"] == "{}"), None)
+            if d is not None:
+                axes[2].plot(d["max_tyre_unload_ratio"], d["peak_roll_acc"], "*", ms=14,
+                             color=colour, mec="k")
     passive = fronts.get("passive")
-    for ax, other in zip(axes, (road, stroke), strict=True):
+    for ax, other in zip(axes[:2], (road, stroke), strict=True):
         if passive is not None:
             ax.plot(passive[other], passive[comfort], "ks", ms=8, label="passive")
             if scenario.startswith("bump"):
@@ -165,8 +217,23 @@ def plot_fronts(records: Sequence[Mapping[str, Any]], fronts: Mapping[str, Any],
     axes[0].set_xlabel(f"{road} (road holding)")
     axes[1].set_xlabel(f"{stroke} [m]")
     axes[1].axvline(0.08, color="r", ls="--", label="stroke limit 0.08 m")
-    if not scenario.startswith("bump"):
+    if not bump:
         axes[0].axvline(1 / 3, color="r", ls="--", label="RMS tyre load limit 1/3")
+    else:
+        unload = next((r["max_tyre_unload_ratio"] for r in records
+                       if r["controller"] == "passive" and r["status"] == "done"), None)
+        if unload is not None:
+            roll = next(r["peak_roll_acc"] for r in records
+                        if r["controller"] == "passive" and r["status"] == "done")
+            axes[2].plot(unload, roll, "ks", ms=8, label="passive")
+            axes[2].axhline(roll * (1 - PAPER_REDUCTIONS["peak_roll_acc"]), color="k",
+                            ls=":", label="paper Table 4: roll peak -45.4 %")
+            axes[2].axvline(1.1 * unload, color="r", ls="--",
+                            label="unloading limit 1.1 x passive")
+        axes[2].set_xlabel("max_tyre_unload_ratio (the bump's road-holding limit)")
+        axes[2].set_ylabel("peak_roll_acc [rad/s²]")
+        axes[2].grid(alpha=0.3)
+        axes[2].legend(fontsize=7, loc="best")
     axes[1].legend(fontsize=7, loc="best")
     fig.suptitle(f"Pareto fronts on {scenario} (every objective minimised)")
     fig.tight_layout()
@@ -194,7 +261,7 @@ def run_pareto(study: StudyConfig, settings: ParetoSettings, controllers: Sequen
     store.compact()
     by_key = {r["key"]: r for r in store.records()}
     records = [by_key[k] for k in dict.fromkeys(t.key for t in tasks) if k in by_key]
-    fronts = _fronts(records, settings.scenario)
+    fronts = _fronts(records, settings.scenario, study.params)
     figure = None
     if plots and report.plots_enabled():
         figure = str(plot_fronts(records, fronts, settings.scenario,
@@ -215,9 +282,16 @@ def run_pareto(study: StudyConfig, settings: ParetoSettings, controllers: Sequen
         lines.append(f"## {name}: {len(entry['front'])} non-dominated of {entry['done']} "
                      f"finished ({entry['failed']} failed)")
         if "paper_point_reached" in entry:
-            lines.append(f"Paper's Table 4 point reached: {entry['paper_point_reached']}; "
+            lines.append(f"Paper's Table 4 point reached: {entry['paper_point_reached']} "
+                         f"(within the limits: {entry['paper_point_reached_within_limits']}); "
                          f"best heave peak reduction on the front: "
                          f"{100 * (entry['best_heave_reduction'] or 0):.1f} %")
+        best = entry.get("best_within_limits")
+        if best is not None:
+            text = ", ".join(f"{m} {'n/a' if v is None else f'{100 * v:.1f} %'}"
+                             for m, v in best.items())
+            lines.append(f"{entry['within_limits']} of {entry['done']} points keep every "
+                         f"limit; their best reductions against passive: {text}")
         lines += ["", "| tuning | " + " | ".join(objectives(settings.scenario)) + " |",
                   "|---|---|---|---|"]
         for p in entry["front"]:
