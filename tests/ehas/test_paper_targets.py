@@ -87,16 +87,16 @@ def test_iso_c_heave_reduction_and_road_holding(preset: str) -> None:
 
 def test_fls_on_the_accelerations_cuts_the_mismatch_tracking_error() -> None:
     # The stronger member of the law family of docs/design/rmpc-paper.md §3a (FLS on the
-    # three acceleration channels, Γ = 1.75e8, σ-leak 0.5 1/s, no tanh term): +30 % sprung
-    # mass and γ × 0.8 in the plant only, ISO-C 72 km/h, 8 s.  Measured 20.2 % lower than
-    # rmpc-nominal (benchmarks/robust_rmpc_paper.py) on the ideal-force tuning the figures
-    # of §3a belong to; floor 18 % (2 points below).  The shipped default's terms measure
-    # 0.0 %: this pins that a stronger law does act.
+    # three acceleration channels, Γ = 1.75e8, σ-leak 0.5 1/s, no tanh term) on the shipped
+    # force-lag tuning: +30 % sprung mass and γ × 0.8 in the plant only, ISO-C 72 km/h, 8 s.
+    # Measured 21.4 % lower than rmpc-nominal (benchmarks/robust_rmpc_paper.py, §3a; the
+    # ideal-force tuning measured 20.2 %); floor 19.4 % (2 points below).  The shipped
+    # default's terms measure 0.0 %: this pins that a stronger law does act.
     params = load_preset("alleyne-hedrick")
     plant = params.replace(vehicle={"sprung_mass": 1.3 * params.vehicle.sprung_mass},
                            hydraulics={"gamma": 0.8 * params.hydraulics.gamma})
     road = iso8608_road("C", 20.0, 8.01, 1e-4, params.vehicle.wheelbase, seed=0)
-    design = paper_design("ideal-forces")
+    design = paper_design()
     fz = dataclasses.replace(default_fuzzy_settings(), weight_gain=1.75e8,
                              weight_mode="sigma", weight_sigma=0.5 / 1.75e8)
     errors = {}
@@ -112,4 +112,4 @@ def test_fls_on_the_accelerations_cuts_the_mismatch_tracking_error() -> None:
             res = simulate(Plant(plant, "eh"), cascade, road, SimulationSettings(),
                            duration=8.0)
             errors[ctrl.name] = tracking_error(res, ctrl)
-    assert 1.0 - errors["rmpc"] / errors["rmpc-nominal"] >= 0.18
+    assert 1.0 - errors["rmpc"] / errors["rmpc-nominal"] >= 0.194
