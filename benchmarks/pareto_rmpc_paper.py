@@ -12,7 +12,9 @@ and ISO-C heave reduction against the ISO-C RMS tyre load, the non-dominated poi
 the 1/3 limit and the paper's figures marked).
 
 Usage: ``python benchmarks/pareto_rmpc_paper.py [--tuning NAME]`` (the figures of
-``docs/design/rmpc-paper.md`` §4: ``--tuning ideal-forces``; ~2 min); prints a JSON summary.
+``docs/design/rmpc-paper.md`` §4a: the default, the shipped ``force-lag`` tuning; its
+comparison row: ``--tuning ideal-forces``; ~2 min); prints a JSON summary.  The same front
+through the EH actuators: ``benchmarks/pareto_rmpc_eh.py``.
 """
 
 from __future__ import annotations
@@ -58,8 +60,8 @@ def _row(family: str, s1: float, s2: float, m: dict, ref: dict, zeta: float) -> 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tuning", default="force-lag", choices=list(TUNINGS),
-                    help="the paper_design tuning scaled (docs/design/rmpc-paper.md §4: "
-                    "ideal-forces)")
+                    help="the paper_design tuning scaled (docs/design/rmpc-paper.md §4a: "
+                    "the default)")
     args = ap.parse_args(argv)
     params = load_preset(DEFAULT_PRESET)
     ev = paper.RateEvaluator(params, StudyConfig(params=params))

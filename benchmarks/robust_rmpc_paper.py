@@ -25,8 +25,8 @@ the FLS output is comparable with the nominal rate command.
 Written: ``docs/design/rmpc-paper-robust.csv`` (one row per preset and gain) and
 ``docs/design/rmpc-paper-robust.png`` (tracking-error reduction against the figures it
 costs).  Usage: ``python benchmarks/robust_rmpc_paper.py [--preset NAME ...] [--tuning
-NAME]`` (the figures of ``docs/design/rmpc-paper.md`` §3a: ``--tuning ideal-forces``; about
-40 s per point and preset on 2 loaded cores); prints JSON.
+NAME]`` (the figures of ``docs/design/rmpc-paper.md`` §3a: the default, the shipped
+``force-lag`` tuning; about 10 s per point and preset on 2 loaded cores); prints JSON.
 """
 
 from __future__ import annotations
@@ -209,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", nargs="+", default=["alleyne-hedrick", "seed-consistent"])
     ap.add_argument("--tuning", default="force-lag", choices=list(TUNINGS),
-                    help="the paper_design tuning (docs/design/rmpc-paper.md §3a: ideal-forces)")
+                    help="the paper_design tuning (docs/design/rmpc-paper.md §3a: the default)")
     ap.add_argument("--plot-only", action="store_true",
                     help="redraw the PNG from the CSV written by an earlier run")
     args = ap.parse_args(argv)
