@@ -1201,7 +1201,7 @@ def robust_lmi_margin(vertex_matrices: Callable[[float], Sequence[np.ndarray]], 
         return RobustMargin(scale, at_one, s_max, tol, P, n_solves, method)
 
     ok1, p1 = test(1.0) if s_max >= 1.0 else (False, None)
-    ok_top, p_top = test(s_max)
+    ok_top, p_top = (ok1, p1) if s_max == 1.0 else test(s_max)
     if ok_top:
         return result(s_max, ok1 or s_max >= 1.0, p_top)
     lo, hi, p_lo = (1.0, s_max, p1) if ok1 else (0.0, 1.0 if s_max >= 1.0 else s_max, None)

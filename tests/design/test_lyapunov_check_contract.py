@@ -298,6 +298,9 @@ def _certifies(P, mats) -> bool:
     # feasible at s_max: no bisection
     (0.7, 0.5, 0.25, [0.5], 0.5, False),
     (5.0, 3.0, 0.25, [1.0, 3.0], 3.0, True),
+    # s_max = 1: the design box is the upper end, solved once (feasible, or bisected below)
+    (1.7, 1.0, 0.25, [1.0], 1.0, True),
+    (0.7, 1.0, 0.25, [1.0, 0.0, 0.5, 0.75], 0.5, False),
 ])
 def test_bisection_tests_the_scales_typed_out_by_hand(limit, s_max, tol, scales, scale,
                                                       at_one) -> None:
