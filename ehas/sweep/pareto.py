@@ -291,7 +291,9 @@ def run_pareto(study: StudyConfig, settings: ParetoSettings, controllers: Sequen
             text = ", ".join(f"{m} {'n/a' if v is None else f'{100 * v:.1f} %'}"
                              for m, v in best.items())
             lines.append(f"{entry['within_limits']} of {entry['done']} points keep every "
-                         f"limit; their best reductions against passive: {text}")
+                         f"limit of this road (stroke, tyre load, force, pressure; the modes' "
+                         f"damping is ehas check's); their best reductions against passive: "
+                         f"{text}")
         lines += ["", "| tuning | " + " | ".join(objectives(settings.scenario)) + " |",
                   "|---|---|---|---|"]
         for p in entry["front"]:
