@@ -1,14 +1,14 @@
 """The shipped RMPC's tuning front through the EH actuators, from ``ehas pareto`` runs.
 
-Reads the output folders of ``ehas pareto --controllers rmpc`` (one per preset and
-scenario: ``bump``, ``bump-paper``, ``iso-C``; the same ``--points`` and ``[pareto]`` seed
-and ranges, so that sample i is the same tuning in every folder), joins each tuning's three
-runs and judges it against every limit of ``ehas check``'s ``constraints.*`` rows
-(:func:`ehas.limits.check_limits`: stroke ≤ 0.08 m, bump tyre unloading ≤ 1.1 × passive's,
-ISO-C RMS tyre load ≤ 1/3, force, pressure) and the damping limit ζ ≥ 0.1 of the worst
-closed-loop mode of the design model (the nominal law on the car with ideal forces, as
-``benchmarks/robust_rmpc_paper.py``'s ``worst_zeta``; the EH loop's modes are
-``ehas check``'s, for the shipped design).
+Reads the output folders of ``ehas pareto --controllers rmpc`` (per preset and sweep, one
+per scenario: ``bump``, ``bump-paper``, ``iso-C``, with the same ``--points``, ``[pareto]``
+seed and ranges, so that the three hold the same tunings; several sweeps of a preset add
+up), joins each tuning's three runs and judges it against every limit of ``ehas check``'s
+``constraints.*`` rows (:func:`ehas.limits.check_limits`: stroke ≤ 0.08 m, bump tyre
+unloading ≤ 1.1 × passive's, ISO-C RMS tyre load ≤ 1/3, force, pressure) and the damping
+limit ζ ≥ 0.1 of the worst closed-loop mode of the design model (the nominal law on the car
+with ideal forces, as ``benchmarks/robust_rmpc_paper.py``'s ``worst_zeta``; the EH loop's
+modes are ``ehas check``'s, for the shipped design).
 
 Written: ``docs/design/rmpc-paper-pareto-eh.csv`` (every tuning: preset, knobs, the
 reductions against passive, the limit figures, the broken limits) and
@@ -73,9 +73,9 @@ def _load(folder: Path) -> tuple[str, str, list[dict[str, Any]]]:
 def join_runs(folders: list[Path]) -> list[dict[str, Any]]:
     """One row per (preset, tuning) with the three scenarios' figures and limits."""
     by_preset: dict[str, dict[str, list[dict[str, Any]]]] = {}
-    for folder in folders:
+    for folder in folders:  # several sweeps (boxes, seeds) of one preset add up
         preset, scenario, records = _load(folder)
-        by_preset.setdefault(preset, {})[scenario] = records
+        by_preset.setdefault(preset, {}).setdefault(scenario, []).extend(records)
     rows = []
     for preset, runs in by_preset.items():
         missing = [s for s in SCENARIOS if s not in runs]
@@ -83,7 +83,8 @@ def join_runs(folders: list[Path]) -> list[dict[str, Any]]:
             raise SystemExit(f"pareto_rmpc_eh: preset {preset}: no run of {missing}")
         params = load_preset(preset)
         passive = {s: next(r for r in runs[s] if r["controller"] == "passive") for s in runs}
-        tunings = [r["tuning"] for r in runs["bump"] if r["controller"] != "passive"]
+        tunings = list(dict.fromkeys(r["tuning"] for r in runs["bump"]
+                                     if r["controller"] != "passive"))
         for tuning in tunings:
             row: dict[str, Any] = {"preset": preset, **json.loads(tuning),
                                    "shipped": tuning == "{}"}
