@@ -39,13 +39,17 @@ from typing import Any
 
 import numpy as np
 
-from ehas.design.fullcar.force_loop import force_block
-from ehas.design.fullcar.rmpc import closed_loop_modes
-from ehas.limits import check_limits
-from ehas.models.params import load_preset
-from ehas.models.vehicle import FullCar
-from ehas.sweep.store import STORE_NAME, RecordStore
-from ehas.sweep.tuning import design_for
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import tune_rmpc_paper as tune_paper  # noqa: E402
+
+from ehas.design.fullcar.force_loop import force_block  # noqa: E402
+from ehas.design.fullcar.rmpc import closed_loop_modes  # noqa: E402
+from ehas.limits import check_limits  # noqa: E402
+from ehas.models.params import load_preset  # noqa: E402
+from ehas.models.vehicle import FullCar  # noqa: E402
+from ehas.sweep.store import STORE_NAME, RecordStore  # noqa: E402
+from ehas.sweep.tuning import design_for  # noqa: E402
 
 __all__ = ["SCENARIOS", "TARGETS", "criterion", "join_runs", "main"]
 
@@ -89,6 +93,7 @@ def join_runs(folders: list[Path]) -> list[dict[str, Any]]:
             row: dict[str, Any] = {"preset": preset, **json.loads(tuning),
                                    "shipped": tuning == "{}"}
             broken: list[str] = []
+            raw: dict[str, float] = {}
             for s in SCENARIOS:
                 rec = next((r for r in runs[s] if r["controller"] != "passive"
                             and r["tuning"] == tuning), None)
@@ -103,6 +108,7 @@ def join_runs(folders: list[Path]) -> list[dict[str, Any]]:
                 row[f"{s}.tyre_rms"] = rec["rms_tyre_load_ratio"]
                 row[f"{s}.stroke"] = rec["max_stroke"]
                 row[f"{s}.max_force"] = rec["max_actuator_force"]
+                raw.update(_objective_keys(s, rec))
                 verdict = check_limits(rec, params, s, passive[s])
                 broken += [f"{s}: {n}" for n in verdict.broken_limits]
             with warnings.catch_warnings():
@@ -119,39 +125,63 @@ def join_runs(folders: list[Path]) -> list[dict[str, Any]]:
                 broken.append("zeta")
             row["broken_limits"] = "; ".join(broken)
             row["limits_ok"] = not broken
-            row["criterion"] = criterion(row) if all(k in row for k in TARGETS) else None
+            ref = {k: v for s in SCENARIOS for k, v in _objective_keys(s, passive[s]).items()}
+            complete = len(raw) == len(ref)
+            row["criterion"] = criterion(raw, ref, row["worst_zeta"]) if complete else None
+            row["criterion_shortfall"] = (criterion(raw, ref, row["worst_zeta"],
+                                                    penalties=False) if complete else None)
             rows.append(row)
             print(f"{preset} {tuning}: {row['broken_limits'] or 'within limits'}",
                   file=sys.stderr, flush=True)
     return rows
 
 
-def criterion(row: dict[str, Any]) -> float:
-    """The tuning criterion of ``benchmarks/tune_rmpc_paper.py`` on the EH figures, without
-    its penalties (the limits are judged as limits here): 3 × the sum of the relative
-    shortfalls from :data:`TARGETS` minus 0.01 × the mean reduction [%]; lower is better."""
-    red = [row[k] for k in TARGETS]
-    short = sum(max(0.0, t - r) / t for t, r in zip(TARGETS.values(), red, strict=True))
-    return 3.0 * short - 0.01 * float(np.mean(red))
+def criterion(metrics: dict[str, float], passive: dict[str, float], zeta: float,
+              penalties: bool = True) -> float:
+    """The tuning criterion of ``benchmarks/tune_rmpc_paper.py`` (its ``objective``: the
+    shortfalls from the targets and its penalties with margins) on the EH figures; lower is
+    better.  ``metrics`` and ``passive`` carry its keys (``bump.peak_heave_acc``, …,
+    ``bump.unload``, ``bump.stroke``, ``iso.rms_heave_acc``, ``iso.tyre_rms``,
+    ``iso.stroke``).  ``penalties=False``: the shortfall part alone (the penalised figures
+    set to zero and ζ to 1, inside every margin), for points judged by the limits
+    themselves."""
+    if not penalties:
+        metrics = {k: 0.0 if k.endswith((".unload", ".stroke", ".tyre_rms")) else v
+                   for k, v in metrics.items()}
+        zeta = 1.0
+    return float(tune_paper.objective(metrics, passive, zeta)[0])
+
+
+def _objective_keys(scenario: str, record: dict[str, Any]) -> dict[str, float]:
+    name = "iso" if scenario == "iso-C" else scenario
+    out = {f"{name}.{m}": record[m] for m in ("peak_heave_acc", "peak_pitch_acc",
+                                              "peak_roll_acc", "rms_heave_acc")}
+    out[f"{name}.unload"] = record["max_tyre_unload_ratio"]
+    out[f"{name}.tyre_rms"] = record["rms_tyre_load_ratio"]
+    out[f"{name}.stroke"] = record["max_stroke"]
+    return out
 
 
 def _both_presets(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """The tunings within every limit on every preset, ranked by the criterion's sum."""
+    """The tunings within every limit on every preset, ranked by the criterion's sum over
+    the presets (with its penalties, and by its shortfall part alone)."""
     presets = list(dict.fromkeys(r["preset"] for r in rows))
     by_tuning: dict[str, list[dict[str, Any]]] = {}
     for r in rows:
         key = json.dumps({k: r[k] for k in ("horizon", "q_roll", "q_deflection")
                           if k in r and not r["shipped"]}, sort_keys=True)
         by_tuning.setdefault(key, []).append(r)
-    ranked = []
+    points = []
     for key, group in by_tuning.items():
         if len(group) == len(presets) and all(r["limits_ok"] for r in group):
-            ranked.append({"tuning": json.loads(key), "criterion_sum":
-                           sum(r["criterion"] for r in group),
-                           "shipped": group[0]["shipped"]})
-    ranked.sort(key=lambda e: e["criterion_sum"])
-    return {"within_limits_on_every_preset": len(ranked), "ranked": ranked[:5],
-            "shipped": next((e for e in ranked if e["shipped"]), None)}
+            points.append({"tuning": json.loads(key), "shipped": group[0]["shipped"],
+                           "criterion_sum": sum(r["criterion"] for r in group),
+                           "shortfall_sum": sum(r["criterion_shortfall"] for r in group)})
+    out: dict[str, Any] = {"within_limits_on_every_preset": len(points),
+                           "shipped": next((e for e in points if e["shipped"]), None)}
+    for name in ("criterion_sum", "shortfall_sum"):
+        out[f"ranked_by_{name}"] = sorted(points, key=lambda e: e[name])[:5]
+    return out
 
 
 def _summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
