@@ -76,6 +76,16 @@ MODULES: dict[str, Target] = {
         "ehas/design/rmpc.py", ("tests/design/test_rmpc.py", "tests/design/test_rmpc_contract.py"),
         ("_pi_exact", "_pi", "cost_matrix", "_solve_fraction", "chen_gains_exact",
          "chen_gains", "companion_matrix", "error_dynamics_roots")),
+    # the rest of rmpc.py: the law's derivation, its weights, limits and Hessian check, the
+    # symbolic LDL solve, saturation and the RMPCLaw methods (reference_offsets is a
+    # property, which mutmut does not mutate)
+    "rmpc-law": Target(
+        "ehas/design/rmpc.py",
+        ("tests/design/test_rmpc.py", "tests/design/test_rmpc_contract.py",
+         "tests/design/test_rmpc_law_contract.py"),
+        ("DerivationSettings.__post_init__", "RMPCLaw.block", "RMPCLaw._vector",
+         "RMPCLaw.evaluate", "_weight", "_limits", "saturate", "_ldl_solve", "_opts",
+         "_check_hessian", "derive_rmpc", "law_with_limits")),
     # the check runner's decision and output functions (the rows of a derived design are
     # computed by lyapunov/lie/rmpc, measured there; _lyapunov_checks, _lmi_check and the
     # runs need a derivation and closed-loop runs per mutant and are left out)
@@ -196,7 +206,7 @@ MODULES: dict[str, Target] = {
 """The modules this script knows, by name."""
 
 DEFAULT_RUN = ("checks-runner", "limits", "compare-headline", "lmi", "qp-mpc", "lie",
-               "metrics", "rmpc-gains", "lyapunov-checks")
+               "metrics", "rmpc-gains", "rmpc-law", "lyapunov-checks")
 """What ``make mutation`` runs."""
 
 
