@@ -339,6 +339,14 @@ def test_law_with_limits_replaces_only_the_saturation():
         rmpc.law_with_limits(law, (1.0, 0.0))
     # infinite bounds cost no operation: the same count as the law without limits
     assert rmpc.law_with_limits(law, (-np.inf, np.inf)).n_operations == free.n_operations
+    # two states, no road input, a reference of six entries (other sizes than above)
+    two = rmpc.derive_rmpc(_two_channel_system(lambda x1: 2 + x1), 0.3, 1)
+    clipped = rmpc.law_with_limits(two, ([-0.5, -np.inf], [0.5, 0.1]))
+    xn, w = np.array([0.3, -0.6]), np.array([0.1, -0.2, 0.3, 0.0, 0.2, -0.1])
+    raw = two.evaluate(xn, w)
+    assert np.all(np.abs(raw) > [0.5, 0.1])  # both entries outside their limits
+    np.testing.assert_array_equal(clipped.evaluate(xn, w),
+                                  np.clip(raw, [-0.5, -np.inf], [0.5, 0.1]))
 
 
 def test_limits_broadcast_and_name_every_bad_form():
@@ -433,9 +441,18 @@ def test_ldl_solve_equals_numpy_solve_for_spd_and_indefinite_matrices():
                                np.linalg.solve(spd, B[:, 0]), rtol=1e-12, atol=1e-13)
 
 
-def test_cse_option():
+def test_cse_option_reaches_the_generated_functions():
     assert rmpc._opts(True) == {"cse": True}
     assert rmpc._opts(False) == {}
+    # the linear plant's law repeats subexpressions that only CSE merges (measured: 185
+    # against 196 instructions); the law is the same either way
+    sys = _linear_system()
+    merged = rmpc.derive_rmpc(sys, 0.3, 1, R=0.01)
+    plain = rmpc.derive_rmpc(sys, 0.3, 1, R=0.01, settings=rmpc.DerivationSettings(cse=False))
+    assert merged.n_operations < plain.n_operations
+    xn, pn = np.array([0.3, -0.2, 0.5, 0.1]), np.array([0.2])
+    np.testing.assert_allclose(merged.evaluate(xn, None, pn), plain.evaluate(xn, None, pn),
+                               rtol=1e-12)
 
 
 # ---------------------------------------------------------------------------------------
