@@ -242,9 +242,10 @@ def test_scalar_law_is_chens_closed_form_with_defaults_for_w_and_p():
 
 def test_evaluate_names_a_bad_argument_and_a_non_finite_law():
     law = rmpc.derive_rmpc(_scalar_system(), 0.25)
-    with pytest.raises(ParameterError) as exc:
-        law.evaluate([0.1, 0.2])
-    assert str(exc.value) == "x: got [0.1, 0.2]; allowed: 1 finite numbers"
+    for x in ([0.1, 0.2], np.array([[0.1], [0.2]])):  # a column is read as a flat vector
+        with pytest.raises(ParameterError) as exc:
+            law.evaluate(x)
+        assert str(exc.value) == "x: got [0.1, 0.2]; allowed: 1 finite numbers"
     with pytest.raises(ParameterError) as exc:
         law.evaluate([0.1], [0.0, np.inf])
     assert str(exc.value) == "w: got [0.0, inf]; allowed: 2 finite numbers"
@@ -287,6 +288,12 @@ def test_block_evaluates_the_law_with_zero_reference_on_its_ports():
     assert free.sample_time == 0.02
     _, cmd = free.step(np.zeros(0), [0.9], [0.3])  # the road is ignored: p = 0
     assert cmd[0] == pytest.approx(_scalar_law(0.9, 0.0, [0, 0], T), rel=1e-12)
+    # two states and no road input: the ports take the law's sizes
+    two = rmpc.derive_rmpc(_two_channel_system(lambda x1: 2 + x1), 0.3)
+    blk2 = two.block(0.01)
+    assert [s.size for s in blk2.inputs] == [2, 0] and blk2.outputs[0].size == 2
+    _, cmd = blk2.step(np.zeros(0), [0.3, -0.6], np.zeros(0))
+    np.testing.assert_allclose(cmd, two.evaluate([0.3, -0.6]), rtol=1e-14)
     own = law.block(0.01, state=Signal("z", 1, "m"), road=Signal("q", 1, "m"),
                     command=Signal("force", 1, "N"))
     assert own.input_names == ("z", "q") and own.output_names == ("force",)
@@ -347,6 +354,7 @@ def test_law_with_limits_replaces_only_the_saturation():
     assert np.all(np.abs(raw) > [0.5, 0.1])  # both entries outside their limits
     np.testing.assert_array_equal(clipped.evaluate(xn, w),
                                   np.clip(raw, [-0.5, -np.inf], [0.5, 0.1]))
+    assert [clipped.law.numel_in(i) for i in range(3)] == [2, 6, 0]  # (x, w, p) sizes
 
 
 def test_limits_broadcast_and_name_every_bad_form():
@@ -358,6 +366,8 @@ def test_limits_broadcast_and_name_every_bad_form():
     lo, hi = rmpc._limits(([-1.0, -np.inf], [[3.0, 4.0]]), 2)
     np.testing.assert_array_equal(lo, [-1.0, -np.inf])
     np.testing.assert_array_equal(hi, [3.0, 4.0])
+    lo, hi = rmpc._limits(([[-1.0, -2.0]], 4.0), 2)  # a row of bounds is flattened too
+    assert lo.shape == hi.shape == (2,) and lo.tolist() == [-1.0, -2.0]
     lo, hi = rmpc._limits(([-1.0], 5.0), 1)
     assert lo.tolist() == [-1.0] and hi.tolist() == [5.0]
     for bad, cause in [(3.0, TypeError), ((1.0,), IndexError), ({"lo": 1}, KeyError),
@@ -396,6 +406,9 @@ def test_weights_shorthands_symmetrisation_and_tolerances():
         rmpc._weight(scale * np.array([[1.0, 0.2], [0.2 + 1e-11, 1.0]]), 2, "Q")
     assert str(exc.value).startswith("Q: got a non-symmetric matrix [[1000.0, 200.0], ")
     assert str(exc.value).endswith("; allowed: symmetric")
+    # the tolerance is relative also below unit scale: 1e-11 relative at scale 1e-3
+    with pytest.raises(ParameterError, match="non-symmetric"):
+        rmpc._weight(1e-3 * np.array([[1.0, 0.2], [0.2 + 1e-11, 1.0]]), 2, "Q")
     # smallest eigenvalue -1e-13 relative is round-off: accepted; -1e-11 is not
     rmpc._weight(scale * np.diag([1.0, -1e-13]), 2, "R")
     with pytest.raises(ParameterError) as exc:
