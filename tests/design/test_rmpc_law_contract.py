@@ -233,6 +233,8 @@ def test_scalar_law_is_chens_closed_form_with_defaults_for_w_and_p():
         # the closed form and the engine differ by round-off only: 1e-12
         assert law.evaluate([xn], w, [pn])[0] == pytest.approx(_scalar_law(xn, pn, w, T),
                                                                rel=1e-12)
+    # error state e = x - w (ρ = 1: one entry)
+    assert float(law.error_states([0.4], [0.1, 0.0], [0.2])) == pytest.approx(0.3, rel=1e-15)
     # w and p default to zeros
     assert law.evaluate([0.4])[0] == pytest.approx(_scalar_law(0.4, 0.0, [0, 0], T), rel=1e-12)
     got = law.evaluate(np.array([[0.4]]), w=None, p=[0.1])
@@ -454,6 +456,30 @@ def test_ldl_solve_equals_numpy_solve_for_spd_and_indefinite_matrices():
                                np.linalg.solve(spd, B[:, 0]), rtol=1e-12, atol=1e-13)
 
 
+def _with_cse(f):
+    """f's instruction count after CSE is applied to it (again)."""
+    ins = f.sx_in()
+    return ca.Function("again", ins, f.call(ins), {"cse": True}).n_instructions()
+
+
+def test_every_generated_function_is_cse_reduced_by_default():
+    # outputs and gains that repeat subexpressions (two separate sin/cos nodes of x1), so
+    # that each of the six Functions has something for CSE to merge
+    x = ca.SX.sym("x", 3)
+    u = ca.SX.sym("u", 2)
+    F = ca.vertcat(x[1], -ca.sin(x[0]) * ca.cos(x[2]) + (2 + ca.cos(x[0])) * u[0] + 0.1 * u[1],
+                   -x[2] ** 3 + (1.5 + ca.cos(x[0]) * ca.cos(x[2])) * u[1])
+    h = ca.vertcat(ca.sin(x[0]) + 0.1 * ca.sin(x[0]) ** 2, x[2])
+    sys = ControlAffineSystem.from_dynamics(x, u, F, h)
+    merged = rmpc.derive_rmpc(sys, 0.3, 1, R=0.01)
+    plain = rmpc.derive_rmpc(sys, 0.3, 1, R=0.01, settings=rmpc.DerivationSettings(cse=False))
+    for name in ("law", "law_unsaturated", "hessian", "pseudo_inverse", "decoupling",
+                 "error_states"):
+        f, g = getattr(merged, name), getattr(plain, name)
+        assert _with_cse(g) < g.n_instructions(), name  # the system has duplicates here
+        assert _with_cse(f) == f.n_instructions(), name  # and the default merged them
+
+
 def test_cse_option_reaches_the_generated_functions():
     assert rmpc._opts(True) == {"cse": True}
     assert rmpc._opts(False) == {}
@@ -618,6 +644,29 @@ def test_settings_reach_the_relative_degree_search():
     assert law.relative_degrees == (1,)
     with pytest.raises(DesignError, match="output 0"):
         rmpc.derive_rmpc(_linear_system(), 0.2, settings=rmpc.DerivationSettings(max_degree=1))
+
+
+def test_given_degrees_are_verified_with_the_settings():
+    # the system of test_settings_reach_the_relative_degree_search: with zero_tol = 1e-2 no
+    # input gain is seen at the settings' samples, so a given degree 1 is refused
+    x = ca.SX.sym("x")
+    u = ca.SX.sym("u")
+    box = ((-1.0,), (0.2,))
+    c = float(sample_points(1, 0, 3, 11, box)[0].max()) + 1e-3
+    sys = ControlAffineSystem.from_dynamics(x, u, (ca.fmax(x - c, 0) + 1e-3 * (2 + x)) * u, x)
+    settings = rmpc.DerivationSettings(n_samples=3, seed=11, sample_box=box, zero_tol=1e-2)
+    with pytest.raises(DesignError, match=r"^degrees: got \(1,\), but the system disagrees: "
+                                          r"output 0 .*relative degree undefined"):
+        rmpc.derive_rmpc(sys, 0.2, degrees=(1,), settings=settings)
+
+
+def test_error_states_of_a_feedthrough_law_are_an_empty_column():
+    # ρ = 0 (y = -x + 2u depends on u directly): no error states, a 0 x 1 column
+    x = ca.SX.sym("x")
+    u = ca.SX.sym("u")
+    law = rmpc.derive_rmpc(ControlAffineSystem.from_dynamics(x, u, -x + 2 * u, -x + 2 * u), 0.1)
+    assert law.relative_degrees == (0,)
+    assert law.error_states.size_out(0) == (0, 1)
 
 
 def test_settings_are_validated_word_for_word():
