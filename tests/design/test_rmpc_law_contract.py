@@ -60,7 +60,7 @@ def _time_scaled(N, n_u, r, T):
     return d[:, None] * N * d[None, :]
 
 
-# A linear plant with three outputs of relative degrees (2, 1, 3), two inputs, a road input:
+# A linear plant with three outputs of relative degrees (2, 1, 2), two inputs, a road input:
 # chains C_i A^k x + C_i A^(k-1) E p, G_i = C_i A^(ρ_i - 1) B.
 A_LIN = np.array([[0.0, 1.0, 0.0, 0.0],
                   [-2.0, -0.3, 1.0, 0.0],
@@ -121,15 +121,16 @@ def test_linear_law_hessian_and_pinv_equal_the_quadrature_normal_equations(r):
         w = rng.normal(0.0, 0.5, law.n_w)
         chains, G = _linear_chains(xn, pn, DEG_LIN, r)
         u, N, P = _quadrature(chains, G, DEG_LIN, r, _split(w, DEG_LIN, r), Q_LIN, R_LIN, T)
-        # Two exact routes to the same linear solve; the unscaled N has condition up to
-        # ~1e8 at r = 2, so the two agree to ~1e-8 relative: allow 1e-7 (1e-9 absolute).
-        np.testing.assert_allclose(law.evaluate(xn, w, pn), u, rtol=1e-7, atol=1e-9)
+        # Two exact routes to the same linear solve, apart in round-off only: the unscaled
+        # N has condition 1.5e5 at r = 2, worst measured 2.5e-11 relative in u (6e-14 in
+        # P, 4e-16 in H): allow 1e-9 (1e-12 for H).
+        np.testing.assert_allclose(law.evaluate(xn, w, pn), u, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(np.asarray(law.law_unsaturated(xn, w, pn)).ravel(), u,
-                                   rtol=1e-7, atol=1e-9)
+                                   rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(np.asarray(law.hessian(xn, pn)),
                                    _time_scaled(N, 2, r, T), rtol=1e-12, atol=1e-15)
-        np.testing.assert_allclose(np.asarray(law.pseudo_inverse(xn, pn)), P, rtol=1e-7,
-                                   atol=1e-9)
+        np.testing.assert_allclose(np.asarray(law.pseudo_inverse(xn, pn)), P, rtol=1e-9,
+                                   atol=1e-12)
         np.testing.assert_allclose(np.asarray(law.decoupling(xn, pn)), G, rtol=1e-14)
     # H is constant for a linear plant: its condition number is that of the quadrature's.
     assert law.hessian_condition == pytest.approx(np.linalg.cond(_time_scaled(N, 2, r, T)),
@@ -147,13 +148,14 @@ def test_unit_q_and_zero_r_are_the_defaults_and_a_scalar_q_is_a_multiple_of_iden
     chains, G = _linear_chains(xn, pn, DEG_LIN, 1)
     u, _, _ = _quadrature(chains, G, DEG_LIN, 1, _split(w, DEG_LIN, 1), np.eye(3),
                           np.zeros((2, 2)), T)
-    np.testing.assert_allclose(law.evaluate(xn, w, pn), u, rtol=1e-7, atol=1e-9)
+    # round-off only, as in the test above (r = 1: condition 7e2)
+    np.testing.assert_allclose(law.evaluate(xn, w, pn), u, rtol=1e-9, atol=1e-12)
     scaled = rmpc.derive_rmpc(sys, T, 1, Q=2.5, R=0.01)
     np.testing.assert_array_equal(scaled.Q, 2.5 * np.eye(3))
     np.testing.assert_array_equal(scaled.R, 0.01 * np.eye(2))
     u2, _, _ = _quadrature(chains, G, DEG_LIN, 1, _split(w, DEG_LIN, 1), 2.5 * np.eye(3),
                            0.01 * np.eye(2), T)
-    np.testing.assert_allclose(scaled.evaluate(xn, w, pn), u2, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(scaled.evaluate(xn, w, pn), u2, rtol=1e-9, atol=1e-12)
 
 
 def test_law_record_sizes_names_gains_and_error_states():
@@ -165,8 +167,8 @@ def test_law_record_sizes_names_gains_and_error_states():
     assert law.n_w == 11 and law.reference_offsets == (0, 4, 7)
     assert law.control_order == 1 and law.horizon == 0.4 and isinstance(law.horizon, float)
     assert law.relative_degrees == DEG_LIN and isinstance(law.relative_degrees, tuple)
-    # the gains of each output's Chen law (docs/theory/equations.md §4, r = 1):
-    # ρ = 1: K = 5/(2T)... by the exact formula of chen_gains_exact, scaled by T^(k - ρ)
+    # the gains of each output's Chen law (docs/theory/equations.md §4): K_k = c_k / T^(ρ-k)
+    # with the exact rational c_k of chen_gains_exact for (ρ, r)
     for K, rho in zip(law.gains, DEG_LIN, strict=True):
         exact = rmpc.chen_gains_exact(rho, r)
         np.testing.assert_allclose(K, [float(c) / T ** (rho - k) for k, c in enumerate(exact)],
@@ -295,7 +297,8 @@ def test_block_evaluates_the_law_with_zero_reference_on_its_ports():
     blk2 = two.block(0.01)
     assert [s.size for s in blk2.inputs] == [2, 0] and blk2.outputs[0].size == 2
     _, cmd = blk2.step(np.zeros(0), [0.3, -0.6], np.zeros(0))
-    np.testing.assert_allclose(cmd, two.evaluate([0.3, -0.6]), rtol=1e-14)
+    # f = 0, G = diag(1, 2 + x1), Q = I, R = 0: u_i = -K x_i / G_ii with K = 3/(2T) = 5
+    np.testing.assert_allclose(cmd, [-5 * 0.3, 5 * 0.6 / 2.3], rtol=1e-12)
     own = law.block(0.01, state=Signal("z", 1, "m"), road=Signal("q", 1, "m"),
                     command=Signal("force", 1, "N"))
     assert own.input_names == ("z", "q") and own.output_names == ("force",)
