@@ -116,6 +116,18 @@ MODULES: dict[str, Target] = {
          "test_fault_rows_of_a_real_controller_fail_a_stuck_spool_and_pass_a_closed_valve"),
         ("_rms", "rest_ratio", "decay_ratio", "_change_text", "fault_check_row",
          "fault_checks")),
+    # the check runner's rows that need a derived design or closed-loop runs: the modes of
+    # the design loop and of the EH loop, the RK4 row, the Lyapunov rows over the vertices,
+    # the LMI row and its interior test, the constraint runs, and run_checks itself (the
+    # runs, the LMI solves and the derivation stubbed where a row only decides and words)
+    "checks-rows": Target(
+        "ehas/checks.py",
+        ("tests/ehas/test_check_runner_contract.py", "tests/ehas/test_check_rows_fail.py",
+         "tests/ehas/test_checks.py::test_singular_derivation_error_is_reported",
+         "tests/ehas/test_checks.py::test_run_checks_rejects_bad_arguments"),
+        ("_modes_check", "_eh_modes_check", "_rk4_check", "_lyapunov_checks", "_margin",
+         "_vertex_matrices", "_interior_test", "_lmi_check", "_constraint_checks",
+         "run_checks")),
     # compare's faults section
     "fault-report": Target(
         "ehas/report.py",

@@ -1,0 +1,872 @@
+"""The ``ehas check`` rows that need a derived design or closed-loop runs, each decided on a
+case whose right answer is known before the call (docs/testing/mutation.md, ``checks-rows``).
+
+The row functions of ehas/checks.py are run on their real code; what they call (the
+Lyapunov engine, the LMI solver's verdict, the closed-loop runs, the mode analysis) is
+either run for real on a problem with a closed-form answer or replaced, for one test, by
+a stand-in that returns figures typed in the test, so that each row's decision, its choice
+of the worst case and its words are checked against numbers known without the runner:
+
+- ``lyapunov.*``: the worst of the 16 vertices chosen from figures given per vertex (a
+  failing vertex before a smaller passing margin, a diverged vertex, a run without a
+  figure), and the runs started from the documented initial state;
+- ``lmi.robust_margin``: scalar and oscillator families whose margins are known in closed
+  form (scalar: stable iff s < S; the oscillator's common margin by Shorten and Narendra's
+  condition, its parameter-dependent one at the stability limit), the bisection's figure
+  typed out, the interior test's figures exact (−2 and 1 for a scalar loop);
+- ``internal_dynamics`` (+ ``.eh``), ``integrator.rk4``: the decision and detail from given
+  modes, the design loop's figure by a second route (scipy's ZOH), the RK4 margin against
+  RK4's amplification factor on the boundary;
+- ``constraints.*``: the runs asked for (scenarios, durations, the zero-demand and
+  passive references) and the rows of the metrics returned;
+- ``run_checks``: the order of the rows, the stages, the gates (Lyapunov, RK4, runs,
+  faults, codegen) and the derivation row, with every row function replaced.
+
+Every test takes well under a second except the real design loop (~1 s) and the RK4
+row (~0.5 s).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import math
+import warnings
+from types import SimpleNamespace
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from ehas import checks
+from ehas.checks import CheckResult, CheckSettings
+from ehas.design import lyapunov as lyap
+from ehas.design.fullcar.rmpc import FullCarDesign
+from ehas.errors import DesignError, ParameterError, SimulationError
+from ehas.progress import Progress
+from ehas.studies import RunOutcome
+
+KEYS = ("mass", "hydraulic_gain", "spring", "damper")
+
+
+@pytest.fixture(scope="module")
+def force_design():
+    """The force-level design (14 states, memoryless law; ~0.5 s to derive)."""
+    cfg = dataclasses.replace(checks.load_check_config(None), design=FullCarDesign(),
+                              robust=False)
+    st = CheckSettings(n_samples=50)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return cfg, st, checks.build_design(cfg, st)
+
+
+def _cfg():
+    return checks.load_check_config(None)
+
+
+def _vertex_text(v: dict[str, float]) -> str:
+    return ", ".join(f"{k} x{v[k]:.2f}" for k in KEYS)
+
+
+# --------------------------------------------------------------------------------------------
+# lyapunov.constants, lyapunov.trajectory.nominal / .perturbed
+# --------------------------------------------------------------------------------------------
+
+
+class _LyapunovStubs:
+    """Stand-ins of the Lyapunov engine: each trajectory row's figure is given per vertex
+    (the factors the design plant was built with), every call recorded."""
+
+    def __init__(self, monkeypatch, figures, raising=None) -> None:
+        self.figures, self.raising = figures, raising or {}
+        self.calls: list[tuple] = []
+        for name in ("estimate_residual", "lyapunov_bound", "simulate_closed_loop",
+                     "trajectory_check", "lyapunov_check"):
+            monkeypatch.setattr(lyap, name, getattr(self, name))
+
+    @staticmethod
+    def key(factors):
+        return None if factors is None else tuple(round(factors[k], 6) for k in KEYS)
+
+    def estimate_residual(self, law, plant, region, *, n_fit, n_check, seed):
+        self.calls.append(("residual", plant, n_fit, n_check, seed, region))
+        exc = self.raising.get(self.key(plant[1]))
+        if exc is not None:
+            raise exc
+        return ("residual", plant)
+
+    def lyapunov_bound(self, law, res):
+        return ("bound", res[1])
+
+    def simulate_closed_loop(self, law, plant, x0, duration, *, dt, p):
+        self.calls.append(("run", plant, np.array(x0), duration, dt, np.array(p)))
+        return ("traj", plant)
+
+    def trajectory_check(self, law, bound, traj, *, region):
+        fig, ok = self.figures[self.key(traj[1][1])]
+        return CheckResult("lyapunov.trajectory", ok, fig, ">= 0", f"figure {fig}")
+
+    def lyapunov_check(self, bound):
+        return CheckResult("lyapunov.constants", True, 0.25, "c1 > 0", f"of {bound[1][1]}")
+
+
+def _stub_design(n_x: int = 18):
+    law = SimpleNamespace(nominal=SimpleNamespace(n_x=n_x))
+    region = (-np.ones(3), np.ones(3))
+    return SimpleNamespace(law=law, region=region,
+                           plant=lambda params, factors=None: ("plant", factors))
+
+
+def _vertices(scale: float = 1.0):
+    return lyap.polytope_vertices(dict(zip(KEYS, (0.3, 0.2, 0.2, 0.2), strict=True)), scale)
+
+
+def test_lyapunov_rows_start_the_documented_runs(monkeypatch) -> None:
+    verts = _vertices()
+    figures = {_LyapunovStubs.key(v): (0.5, True) for v in verts}
+    figures[None] = (0.75, True)
+    stubs = _LyapunovStubs(monkeypatch, figures)
+    st = CheckSettings(n_samples=37, seed=5, trajectory_duration=0.7,
+                       trajectory_x0=(0.03, -0.02, 0.01), trajectory_road=(0.01, 0.0, 0.02, 0.0))
+    cfg = _cfg()
+    dm = _stub_design(18)
+    rows = checks._lyapunov_checks(dm, cfg, st)
+    assert [r.name for r in rows] == ["lyapunov.constants", "lyapunov.trajectory.nominal",
+                                      "lyapunov.trajectory.perturbed"]
+    assert rows[0] == CheckResult("lyapunov.constants", True, 0.25, "c1 > 0", "of None")
+    assert rows[1] == CheckResult("lyapunov.trajectory.nominal", True, 0.75, ">= 0",
+                                  "figure 0.75")
+    runs = [c for c in stubs.calls if c[0] == "run"]
+    fits = [c for c in stubs.calls if c[0] == "residual"]
+    # one nominal run, then one per vertex in polytope_vertices' order
+    assert [r[1][1] for r in runs] == [None, *verts]
+    assert len(fits) == 17
+    x0 = np.zeros(18)
+    x0[:3] = (0.03, -0.02, 0.01)
+    for r in runs:
+        np.testing.assert_array_equal(r[2], x0)
+        assert r[3] == 0.7 and r[4] == cfg.study.control_dt
+        np.testing.assert_array_equal(r[5], [0.01, 0.0, 0.02, 0.0])
+    for f in fits:
+        assert f[2:5] == (37, 37, 5) and f[5] is dm.region
+
+
+def test_lyapunov_initial_state_has_the_size_of_a_nominal_law(monkeypatch, force_design) -> None:
+    _, _, dm = force_design
+    figures = {_LyapunovStubs.key(v): (0.5, True) for v in _vertices()}
+    figures[None] = (0.75, True)
+    stubs = _LyapunovStubs(monkeypatch, figures)
+    stub = _stub_design()
+    stub.law = dm.fullcar.law  # an RMPCLaw: its own n_x (14)
+    checks._lyapunov_checks(stub, _cfg(), CheckSettings())
+    x0 = stubs.calls[1][2]
+    np.testing.assert_array_equal(x0, np.r_[0.02, 0.01, 0.01, np.zeros(11)])
+
+
+@pytest.mark.parametrize(("case", "worst_index"), [
+    ("all pass", 6), ("one fails", 11), ("two fail", 3)])
+def test_perturbed_row_is_the_worst_vertex(monkeypatch, case: str, worst_index: int) -> None:
+    verts = _vertices()
+    # passing margins 0.40 + 0.01 i, the smallest at vertex 6 (0.05)
+    figures = {_LyapunovStubs.key(v): (0.40 + 0.01 * i, True) for i, v in enumerate(verts)}
+    figures[_LyapunovStubs.key(verts[6])] = (0.05, True)
+    figures[None] = (0.9, True)
+    if case != "all pass":  # a failing vertex is worse than any passing one
+        figures[_LyapunovStubs.key(verts[11])] = (-0.1, False)
+    if case == "two fail":  # of two failing ones, the smaller margin
+        figures[_LyapunovStubs.key(verts[3])] = (-0.3, False)
+    _LyapunovStubs(monkeypatch, figures)
+    row = checks._lyapunov_checks(_stub_design(), _cfg(), CheckSettings())[2]
+    fig, ok = figures[_LyapunovStubs.key(verts[worst_index])]
+    assert row == CheckResult(
+        "lyapunov.trajectory.perturbed", ok, fig, ">= 0",
+        f"worst of 16 vertices ({_vertex_text(verts[worst_index])}): figure {fig}")
+
+
+def test_a_diverged_vertex_is_the_worst_and_a_run_without_figure_is_below_any(
+        monkeypatch) -> None:
+    verts = _vertices()
+    figures = {_LyapunovStubs.key(v): (0.5, True) for v in verts}
+    figures[None] = (0.9, True)
+    figures[_LyapunovStubs.key(verts[2])] = ("n/a", False)  # no sample after t = 0
+    figures[_LyapunovStubs.key(verts[9])] = (-5.0, False)
+    figures[_LyapunovStubs.key(verts[12])] = ("n/a", False)  # a tie: the first is kept
+    _LyapunovStubs(monkeypatch, figures)
+    row = checks._lyapunov_checks(_stub_design(), _cfg(), CheckSettings())[2]
+    assert not row.passed and row.figure == "n/a"
+    assert row.detail.startswith(f"worst of 16 vertices ({_vertex_text(verts[2])})")
+    # a vertex whose run raises is a failing row of margin -inf, named by its error
+    for exc in (SimulationError("ran away at t = 0.3 s"), DesignError("no residual fit")):
+        figures[_LyapunovStubs.key(verts[2])] = (0.5, True)
+        figures[_LyapunovStubs.key(verts[12])] = (0.5, True)
+        stubs = _LyapunovStubs(monkeypatch, figures, {_LyapunovStubs.key(verts[13]): exc})
+        row = checks._lyapunov_checks(_stub_design(), _cfg(), CheckSettings())[2]
+        assert row == CheckResult(
+            "lyapunov.trajectory.perturbed", False, -math.inf, "",
+            f"worst of 16 vertices ({_vertex_text(verts[13])}): "
+            f"{type(exc).__name__}: {exc}")
+        assert len([c for c in stubs.calls if c[0] == "run"]) == 16  # the others still run
+
+
+def test_a_failing_nominal_fit_is_the_constants_row_alone(monkeypatch) -> None:
+    for exc in (DesignError("residual fit singular"), SimulationError("diverged at 0.1 s")):
+        _LyapunovStubs(monkeypatch, {}, {None: exc})
+        assert checks._lyapunov_checks(_stub_design(), _cfg(), CheckSettings()) == [
+            CheckResult("lyapunov.constants", False, "error", "c1 > 0", str(exc))]
+
+
+def test_margin_of_a_row() -> None:
+    assert checks._margin(CheckResult("t", True, 0.25, "", "")) == 0.25
+    assert checks._margin(CheckResult("t", False, "n/a", "", "")) == -math.inf
+
+
+# --------------------------------------------------------------------------------------------
+# constraints.<scenario>.<quantity>
+# --------------------------------------------------------------------------------------------
+
+LAW = {"max_stroke": 0.05, "max_tyre_unload_ratio": 0.9, "rms_tyre_load_ratio": 0.2,
+       "max_actuator_force": 1000.0, "min_pressure_margin": 2e6}
+PASSIVE = {"max_tyre_unload_ratio": 1.0, "max_stroke": 0.06}
+ZERO = {"max_stroke": 0.07, "max_tyre_unload_ratio": 1.3, "rms_tyre_load_ratio": 0.25,
+        "max_actuator_force": 10.0, "min_pressure_margin": 3e6}
+
+
+class _Runs:
+    def __init__(self, monkeypatch, diverge: dict[str, str] | None = None) -> None:
+        self.calls: list[tuple] = []
+        self.diverge = diverge or {}
+        monkeypatch.setattr(checks, "run_one", self.run_one)
+
+    def run_one(self, controller, scenario, study, *, duration=None, plant=None, label=None):
+        self.calls.append((controller, scenario, duration, plant, label))
+        if controller == "passive":
+            metrics = PASSIVE
+        elif isinstance(controller, checks.Passive):
+            metrics = ZERO
+        else:
+            if scenario in self.diverge:
+                raise SimulationError(self.diverge[scenario])
+            metrics = {**LAW, "max_stroke": 0.06} if scenario == "iso-C" else LAW
+        return RunOutcome(None, dict(metrics))  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(("quick", "bump", "iso", "durations"), [
+    (False, 3.0, 20.0, (None, None)), (True, 3.0, 20.0, (2.0, 5.0)),
+    (True, 1.5, 4.0, (1.5, 4.0))])
+def test_constraint_rows_of_the_runs_asked_for(monkeypatch, quick, bump, iso,
+                                                durations) -> None:
+    runs = _Runs(monkeypatch)
+    cfg = dataclasses.replace(_cfg(), study=dataclasses.replace(
+        _cfg().study, bump_duration=bump, iso_duration=iso))
+    st = CheckSettings()
+    ctrl = object()
+    rows = checks._constraint_checks(cfg, st, quick, ctrl, "my-law")
+    # per scenario: the law through the EH actuators, passive, the zero-force demand
+    assert [c[:2] for c in runs.calls] == [
+        (ctrl, "bump"), ("passive", "bump"), (runs.calls[2][0], "bump"),
+        (ctrl, "iso-C"), ("passive", "iso-C"), (runs.calls[5][0], "iso-C")]
+    assert [c[2] for c in runs.calls] == [durations[0]] * 3 + [durations[1]] * 3
+    assert [c[3:] for c in runs.calls[:3]] == [("eh", "my-law"), (None, None),
+                                               ("eh", "zero force demand")]
+    assert isinstance(runs.calls[2][0], checks.Passive)
+    names = [r.name for r in rows]
+    assert names == [f"constraints.{s}.{k}" for s in ("bump", "iso-C")
+                     for k in ("stroke", "tyre_load", "force", "pressure_margin")]
+    assert rows[0].figure == 0.05 and rows[4].figure == 0.06
+    # road holding on the bump against 1.1 x passive's unloading (1.0): 0.9 passes
+    assert rows[1].passed and rows[1].figure == 0.9 and "1.1" in rows[1].limit
+    assert "zero force demand: 1.3" in rows[1].detail
+    assert rows[5].figure == 0.2  # ISO-C: the RMS ratio
+    expected = (checks.constraint_results({**LAW}, cfg.params, "bump", st, PASSIVE, ZERO)
+                + checks.constraint_results({**LAW, "max_stroke": 0.06}, cfg.params, "iso-C",
+                                            st, PASSIVE, ZERO))
+    assert rows == expected
+
+
+def test_a_diverged_run_is_its_own_row_and_the_other_road_still_runs(monkeypatch) -> None:
+    message = "x" * 250 + " state 3 ran away at t = 1.2 s" + "y" * 100
+    runs = _Runs(monkeypatch, {"bump": message})
+    rows = checks._constraint_checks(_cfg(), CheckSettings(), False, "ctl", "lbl")
+    assert rows[0] == CheckResult("constraints.bump.run", False, "diverged", "a finite run",
+                                  message[:300])
+    assert [r.name for r in rows[1:]] == [f"constraints.iso-C.{k}" for k in
+                                          ("stroke", "tyre_load", "force", "pressure_margin")]
+    assert [c[1] for c in runs.calls] == ["bump", "iso-C", "iso-C", "iso-C"]
+
+
+# --------------------------------------------------------------------------------------------
+# internal_dynamics, internal_dynamics.eh, integrator.rk4
+# --------------------------------------------------------------------------------------------
+
+
+def _modes(worst: float, stable: bool = True, freq: float = 11.7, n_bad: int = 0,
+           z_max: float = 0.99987):
+    return SimpleNamespace(worst_mode=(freq, worst), worst_damping=worst, stable=stable,
+                           poorly_damped=lambda: [0.0] * n_bad,
+                           sampled_eigenvalues_z=np.array([0.5, -z_max, 0.1j]))
+
+
+@pytest.mark.parametrize(("worst", "stable", "passed"), [
+    (0.15, True, True), (0.1, True, True), (0.0999, True, False), (0.3, False, False)])
+def test_modes_row_decides_on_the_worst_damping_and_stability(monkeypatch, worst, stable,
+                                                             passed) -> None:
+    seen = []
+
+    def modes(law, car, *, sample_time, threshold, warn):
+        seen.append((law, type(car).__name__, sample_time, threshold, warn))
+        return _modes(worst, stable, n_bad=3)
+
+    monkeypatch.setattr(checks, "closed_loop_modes", modes)
+    cfg = dataclasses.replace(_cfg(), study=dataclasses.replace(_cfg().study,
+                                                                control_dt=0.002))
+    law = object()
+    dm = SimpleNamespace(extended=False, fullcar=SimpleNamespace(law=law))
+    row = checks._modes_check(dm, cfg, CheckSettings(min_damping=0.1))
+    assert row == CheckResult(
+        "internal_dynamics", passed, worst, ">= 0.1",
+        f"worst mode 11.7 Hz, zeta = {worst:.3g} (continuous and sampled at 0.002 s); "
+        "3 distinct modes below 0.1")
+    assert seen == [(law, "FullCar", 0.002, 0.1, False)]
+    # a force-rate design is analysed with its force integrator: the nominal block
+    block = object()
+    ext = SimpleNamespace(extended=True, fullcar=SimpleNamespace(law=law),
+                          controller=SimpleNamespace(nominal_block=lambda: block))
+    checks._modes_check(ext, cfg, CheckSettings(min_damping=0.1))
+    assert seen[-1][0] is block
+
+
+@pytest.mark.parametrize(("worst", "stable", "passed"), [
+    (0.3, True, True), (0.25, True, True), (0.2499, True, False), (0.4, False, False)])
+def test_eh_modes_row_decides_and_words_its_figure(monkeypatch, worst, stable,
+                                                   passed) -> None:
+    seen = []
+
+    def modes(loop, plant, *, sample_time, threshold, warn):
+        seen.append((loop, plant.kind, sample_time, threshold, warn))
+        return _modes(worst, stable, freq=11.54, n_bad=2, z_max=0.99987)
+
+    def for_plant(outer, plant, feedback):
+        seen.append(("for_plant", outer, plant.kind, type(feedback).__name__))
+        return "loop"
+
+    monkeypatch.setattr(checks, "closed_loop_modes", modes)
+    monkeypatch.setattr(checks, "for_plant", for_plant)
+    cfg = _cfg()
+    st = CheckSettings(min_damping=0.25)
+    outer = object()
+    row = checks._eh_modes_check(cfg, outer, st, what="my law")
+    assert row == CheckResult(
+        "internal_dynamics.eh", passed, worst, ">= 0.25",
+        f"EH plant + force loop + my law, sampled at 0.001 s: worst mode 11.54 Hz, zeta = "
+        f"{worst:.3g}; 2 distinct modes below 0.25; max |z| = 0.9999")
+    assert seen[0][:3] == ("for_plant", outer, "eh")
+    assert seen[1] == ("loop", "eh", 0.001, 0.25, False)
+    # the default words, and the PI force loop of [study] force_loop = "pi"
+    pi = dataclasses.replace(cfg, study=dataclasses.replace(cfg.study, force_loop="pi"))
+    assert "+ nominal law, sampled" in checks._eh_modes_check(pi, outer, st).detail
+    assert seen[-2][3] == "PIForceLoop"
+
+
+def test_eh_modes_row_takes_a_composed_loop_as_it_is_and_reports_errors(monkeypatch,
+                                                                       force_design) -> None:
+    _, _, dm = force_design
+    block = dm.fullcar.law.block(0.001, saturated=False)
+    seen = []
+
+    def modes(loop, plant, *, sample_time, threshold, warn):
+        seen.append(loop)
+        return _modes(0.5)
+
+    monkeypatch.setattr(checks, "closed_loop_modes", modes)
+    assert checks._eh_modes_check(_cfg(), block, CheckSettings()).passed
+    assert seen == [block]
+    for exc in (DesignError("the law is not finite at the origin"),
+                ParameterError("a force law given for an EH plant")):
+        def raising(*args, exc=exc, **kwargs):
+            raise exc
+        monkeypatch.setattr(checks, "closed_loop_modes", raising)
+        assert checks._eh_modes_check(_cfg(), block, CheckSettings(min_damping=0.2)) == \
+            CheckResult("internal_dynamics.eh", False, "error", ">= 0.2", str(exc))
+
+
+def _zeta(lam: np.ndarray) -> np.ndarray:
+    mag = np.abs(lam)
+    return np.where(mag > 1e-9, -lam.real / np.where(mag > 1e-9, mag, 1.0), 0.0)
+
+
+def test_design_loop_modes_figure_by_scipy_zoh(force_design) -> None:
+    """The force-level design's worst ζ by a second route: the car and the law linearised by
+    CasADi here, the continuous loop's eigenvalues by numpy and the sampled loop's by
+    scipy's ZOH (``cont2discrete``), mapped back by log(z)/Δt; the row linearises and
+    discretises in ehas.solvers.modes instead."""
+    from scipy.signal import cont2discrete
+
+    from ehas.models.vehicle import FullCar
+
+    cfg, st, dm = force_design
+    car = FullCar(cfg.params.vehicle)
+    law = dm.fullcar.law
+    x, u, q = ca.SX.sym("x", 14), ca.SX.sym("u", 4), ca.SX.sym("q", 4)
+    rhs = car.rhs(x, u, q)
+    A = np.asarray(ca.Function("a", [x, u, q], [ca.jacobian(rhs, x)])(0, 0, 0))
+    B = np.asarray(ca.Function("b", [x, u, q], [ca.jacobian(rhs, u)])(0, 0, 0))
+    force = law.law_unsaturated(x, ca.DM.zeros(law.n_w), ca.DM.zeros(4))
+    K = np.asarray(ca.Function("k", [x], [ca.jacobian(force, x)])(0))
+    dt = cfg.study.control_dt
+    cont = np.linalg.eigvals(A + B @ K)
+    Ad, Bd, *_ = cont2discrete((A, B, np.eye(14), np.zeros((14, 4))), dt, method="zoh")
+    z = np.linalg.eigvals(Ad + Bd @ K).astype(complex)
+    sampled = (np.log(np.abs(z)) + 1j * np.angle(z)) / dt
+    worst = float(min(_zeta(cont).min(), _zeta(sampled).min()))
+    row = checks._modes_check(dm, cfg, st)
+    # two routes to the same eigenvalues (eig of A + BK; a matrix exponential by scipy and
+    # by ehas): 1e-8 absolute in ζ leaves room for round-off of the 14x14 eigenproblems
+    assert row.passed and row.figure == pytest.approx(worst, abs=1e-8)
+    assert 0.1 <= worst < 0.5
+    bad = checks._modes_check(dm, cfg, dataclasses.replace(st, min_damping=worst + 1e-6))
+    assert not bad.passed and bad.figure == row.figure
+
+
+def _rk4_amplification(z: complex) -> float:
+    return abs(1 + z + z ** 2 / 2 + z ** 3 / 6 + z ** 4 / 24)
+
+
+def test_rk4_row_margin_is_on_the_boundary_of_rk4s_region() -> None:
+    cfg = _cfg()
+    row = checks._rk4_check(cfg)
+    assert row.passed and row.limit == ">= 1" and row.figure > 1.0
+    assert row.detail.startswith("max stable plant_dt / plant_dt; fastest-limiting mode")
+    h_max = float(row.figure) * cfg.study.plant_dt
+    # the EH plant at rest, linearised here: at h_max one decaying mode sits on |R(λh)| = 1
+    # (R the RK4 polynomial) and no mode is outside; 1e-6 covers the boundary's bisection
+    from ehas.models.plant import Plant
+
+    plant = Plant(cfg.params, "eh")
+    xs = ca.MX.sym("x", plant.n_states)
+    f = plant.dynamics()
+    jac = ca.Function("j", [xs], [ca.jacobian(f(xs, np.zeros(plant.n_inputs),
+                                                np.zeros(plant.n_road)), xs)])
+    lam = np.linalg.eigvals(np.asarray(jac(np.asarray(plant.equilibrium(), float))))
+    decaying = lam[lam.real < -1e-9]
+    amp = np.array([_rk4_amplification(v * h_max) for v in decaying])
+    assert np.max(amp) == pytest.approx(1.0, abs=1e-6)
+    assert all(_rk4_amplification(v * 0.999 * h_max) <= 1.0 for v in decaying)
+    # a step 1 % beyond it fails with the figure 1/1.01 (StudyConfig refuses such a step,
+    # so the row is given the two fields it reads)
+    beyond = SimpleNamespace(study=SimpleNamespace(params=cfg.params, plant_dt=1.01 * h_max))
+    bad = checks._rk4_check(beyond)
+    assert not bad.passed and bad.figure == pytest.approx(1 / 1.01, rel=1e-9)
+
+
+# --------------------------------------------------------------------------------------------
+# lmi.robust_margin: the vertices, the bisection's figure, the interior test
+# --------------------------------------------------------------------------------------------
+
+S_SCALAR = 1.35
+"""The scalar family a = −1 + (f_spring − 1)/(0.2 S) (:class:`_Family`): every vertex stable
+iff s < S, and a scalar loop has a Lyapunov function (common or parameter-dependent) iff it
+is stable."""
+S_COMMON_OSC = 0.484123 / 0.4
+"""The oscillator ẍ = −k x − 0.5 ẋ, k = 1 ± 0.4 s: a common quadratic Lyapunov function of the
+two vertices iff 0.4 s < √(1 − (1 − c²/2)²) = 0.484123 (Shorten and Narendra; the same
+family in tests/design/test_check_anchors.py); a parameter-dependent one up to the
+stability limit k > 0, s < 2.5."""
+
+
+def _stable(a: np.ndarray) -> bool:
+    return bool(np.max(np.linalg.eigvals(a).real) < 0.0)
+
+
+class _Family:
+    """closed_loop_matrix replaced by a family given in the spring factor, every call
+    recorded with its factors; and the SDP solvers' verdicts replaced by the closed-form
+    answers of these families (a solve of the 16-vertex parameter-dependent LMI takes
+    seconds, the whole bisection a minute on a loaded machine): a scalar loop has a
+    Lyapunov function iff every vertex is stable (P = 1); the oscillator has a common one
+    iff both vertices are stable and A₁A₂ has no negative real eigenvalue (Shorten and
+    Narendra), and a parameter-dependent one iff every vertex is stable, P(σ) = [[k(σ) + εc,
+    ε], [ε, 1]] with ε = c/2 (the certificate of test_check_anchors.py), affine in σ_spring.
+    The bisection itself (robust_lmi_margin) is the real one."""
+
+    def __init__(self, monkeypatch, kind: str, interior_unstable: bool = False,
+                 margin: float = S_SCALAR) -> None:
+        self.kind, self.interior_unstable, self.margin = kind, interior_unstable, margin
+        self.factors: list[dict[str, float]] = []
+        self.solves: list[tuple[str, int, str]] = []
+        monkeypatch.setattr(lyap, "closed_loop_matrix", self.matrix)
+        monkeypatch.setattr(lyap, "common_lyapunov", self.common)
+        monkeypatch.setattr(lyap, "parameter_dependent_lyapunov", self.dependent)
+
+    def matrix(self, law, plant):
+        f = plant[1]
+        self.factors.append(f)
+        x = (f["spring"] - 1.0) / 0.2  # σ s in [−s, s]
+        if self.kind == "scalar":
+            on_vertex = all(math.isclose(abs(f[k] - 1.0), abs(f["spring"] - 1.0) / 0.2 * r)
+                            for k, r in zip(KEYS, (0.3, 0.2, 0.2, 0.2), strict=True))
+            a = -1.0 + x / self.margin
+            if self.interior_unstable and not on_vertex:
+                a = 1.0
+            return np.array([[a]])
+        return np.array([[0.0, 1.0], [-(1.0 + 0.4 * x), -0.5]])
+
+    def common(self, mats, *, margin=0.0, solver="CLARABEL"):
+        self.solves.append(("common", len(mats), solver))
+        ok = all(_stable(a) for a in mats)
+        if ok and self.kind != "scalar":
+            ev = np.linalg.eigvals(mats[0] @ mats[-1])
+            ok = not any(abs(v.imag) < 1e-12 and v.real < 0 for v in ev)
+        return ok, (np.eye(mats[0].shape[0]) if ok else None), {}
+
+    def dependent(self, mats, *, solver="CLARABEL"):
+        self.solves.append(("dependent", len(mats), solver))
+        ok = all(_stable(a) for a in mats)
+        t_opt = max(float(np.max(np.linalg.eigvals(a).real)) for a in mats)
+        info = {"status": "optimal" if ok else "infeasible", "t_opt": t_opt}
+        if not ok:
+            return False, None, info
+        if self.kind == "scalar":
+            return True, [np.eye(1)] + [np.zeros((1, 1))] * 4, info
+        s = abs(float(mats[-1][1, 0]) + 1.0) / 0.4  # k = 1 + 0.4 s at the last vertex
+        eps, c = 0.25, 0.5
+        p0 = np.array([[1.0 + eps * c, eps], [eps, 1.0]])
+        parts = [p0, np.zeros((2, 2)), np.zeros((2, 2)), np.diag([0.4 * s, 0.0]),
+                 np.zeros((2, 2))]
+        return True, parts, info
+
+
+def _lmi_design(n_x: int = 1, extended: bool = False):
+    return SimpleNamespace(law=SimpleNamespace(nominal=SimpleNamespace(n_x=n_x)),
+                           extended=extended,
+                           plant=lambda params, factors=None: ("plant", factors))
+
+
+def _in_box(f: dict[str, float], s: float) -> bool:
+    return all(abs(f[k] - 1.0) <= s * r + 1e-12
+               for k, r in zip(KEYS, (0.3, 0.2, 0.2, 0.2), strict=True))
+
+
+LMI_SETTINGS = CheckSettings(lmi_s_max=2.0, lmi_tol=0.1, lmi_interior_samples=5)
+
+
+def test_lmi_row_of_a_scalar_family_is_the_bisection_below_its_margin(monkeypatch) -> None:
+    fam = _Family(monkeypatch, "scalar")
+    row = checks._lmi_check(_lmi_design(), _cfg(), LMI_SETTINGS, False)
+    # the bisection tests 1 (feasible), 2, 1.5 (not), 1.25 (feasible), 1.375 (not), 1.3125
+    # (feasible) and stops at a bracket of 0.0625 < 0.1: the figure 1.3125 < S = 1.35
+    assert row == CheckResult(
+        "lmi.robust_margin", True, 1.3125, ">= 1",
+        "parameter-dependent Lyapunov function up to s = 1.31 (bisection over [0, 2], "
+        "resolution 0.1, 6 LMI solves); s = 1 is the design box; a common quadratic one "
+        "(which would also cover parameters varying in time) only up to s = 1.31; at 5 "
+        "random points inside it, with A from the model: max eig(A'P + PA) = -2 ||P|| ||A||, "
+        "min eig(P) = 1 ||P||")
+    # the vertices of each solve are those of the box at its scale, 16 per solve; the five
+    # interior points lie inside the certified box and are not its vertices
+    scales = (1.0, 2.0, 1.5, 1.25, 1.375, 1.3125)
+    vertex_calls = fam.factors[:-5]
+    assert len(vertex_calls) == 16 * 2 * len(scales)
+    assert vertex_calls[:16] == _vertices(1.0) and vertex_calls[16:32] == _vertices(2.0)
+    assert vertex_calls[80:96] == _vertices(1.3125)
+    interior = fam.factors[-5:]
+    assert all(_in_box(f, 1.3125) for f in interior)
+    assert len({tuple(f.values()) for f in interior}) == 5
+    assert all(not _in_box(f, 1.3125 * 0.999) for f in vertex_calls[80:96])
+    # the parameter-dependent bisection, then the common one, both by CLARABEL
+    assert fam.solves == [("dependent", 16, "CLARABEL")] * 6 + [("common", 16, "CLARABEL")] * 6
+
+
+def test_lmi_row_fails_when_the_certificate_breaks_inside_the_box(monkeypatch) -> None:
+    _Family(monkeypatch, "scalar", interior_unstable=True)
+    row = checks._lmi_check(_lmi_design(), _cfg(), LMI_SETTINGS, True)
+    assert not row.passed and row.figure == 1.0
+    assert row.detail.endswith("at 5 random points inside it, with A from the model: max "
+                               "eig(A'P + PA) = 2 ||P|| ||A||, min eig(P) = 1 ||P||")
+    # a P(σ) that is not positive definite inside the box fails as well
+    _Family(monkeypatch, "scalar")
+    at = lyap.lyapunov_matrix_at
+    monkeypatch.setattr(lyap, "lyapunov_matrix_at", lambda parts, sigma: -at(parts, sigma))
+    row = checks._lmi_check(_lmi_design(), _cfg(), LMI_SETTINGS, True)
+    assert not row.passed and row.detail.endswith("min eig(P) = -1 ||P||")
+
+
+def test_lmi_row_quick_solves_the_design_box_only(monkeypatch) -> None:
+    fam = _Family(monkeypatch, "scalar")
+    row = checks._lmi_check(_lmi_design(), _cfg(), LMI_SETTINGS, True)
+    # the stand-in's t* is the largest vertex eigenvalue: −1 + 1/1.35 = −0.259
+    assert row == CheckResult(
+        "lmi.robust_margin", True, 1.0, ">= 1",
+        "quick: design box only (s = 1): parameter-dependent Lyapunov function optimal, "
+        "t* = -0.259 (feasible iff < -1e-7); at 5 random points inside it, with A from the "
+        "model: max eig(A'P + PA) = -2 ||P|| ||A||, min eig(P) = 1 ||P||")
+    assert fam.solves == [("dependent", 16, "CLARABEL")]
+    assert fam.factors[:16] == _vertices(1.0) and len(fam.factors) == 21
+    assert all(_in_box(f, 1.0) for f in fam.factors[16:])
+
+
+def test_lmi_row_without_a_certificate_fails_and_skips_the_interior(monkeypatch) -> None:
+    fam = _Family(monkeypatch, "scalar", margin=0.9)
+    row = checks._lmi_check(_lmi_design(), _cfg(), LMI_SETTINGS, True)
+    assert not row.passed and row.figure == 0.0 and row.limit == ">= 1"
+    assert row.detail.startswith("quick: design box only (s = 1): parameter-dependent "
+                                 "Lyapunov function") and "random points" not in row.detail
+    assert len(fam.factors) == 16  # no interior test
+    # the bisection: 1, 2 and 0 (feasible), 0.5, 0.75, 0.875 (feasible), 0.9375: 0.875
+    row = checks._lmi_check(_lmi_design(), _cfg(), LMI_SETTINGS, False)
+    assert not row.passed and row.figure == 0.875
+    assert "up to s = 0.875 (bisection over [0, 2], resolution 0.1, 7 LMI solves)" in row.detail
+
+
+def test_lmi_row_of_the_oscillator_tells_the_two_certificates_apart(monkeypatch) -> None:
+    _Family(monkeypatch, "oscillator")
+    row = checks._lmi_check(_lmi_design(2), _cfg(), LMI_SETTINGS, False)
+    # parameter-dependent: feasible at s_max = 2 (k >= 0.2 > 0), two solves; common: the
+    # bisection 1, 2, 1.5, 1.25 (not), 1.125, 1.1875 (feasible) below S = 1.2103
+    assert row.passed and row.figure == 2.0
+    assert row.detail.startswith(
+        "parameter-dependent Lyapunov function up to s = 2 (bisection over [0, 2], resolution "
+        "0.1, 2 LMI solves); s = 1 is the design box; a common quadratic one (which would "
+        "also cover parameters varying in time) only up to s = 1.19; at 5 random points")
+    assert 1.1875 < S_COMMON_OSC < 1.25
+
+
+def test_lmi_row_of_a_force_rate_design_scales_the_forces_and_uses_scs(monkeypatch) -> None:
+    """A force-rate design's held forces (states 14 on) are expressed in kN: the solver sees
+    S A S⁻¹ with S = diag(1 ×14, 1e-3), and SCS solves it."""
+    n = 15
+    a = -np.eye(n)
+    a[14, 0] = 1000.0  # a force [N] driven by z [m]
+    a[0, 14] = 5e-4
+    scaled = a.copy()
+    scaled[14, 0], scaled[0, 14] = 1.0, 0.5
+    monkeypatch.setattr(lyap, "closed_loop_matrix", lambda law, plant: a)
+    seen = []
+
+    def pd(mats, *, solver):
+        seen.append(("pd", solver, [m.copy() for m in mats]))
+        return True, [np.eye(n)] + [np.zeros((n, n))] * 4, {"status": "optimal",
+                                                             "t_opt": -0.5}
+
+    monkeypatch.setattr(lyap, "parameter_dependent_lyapunov", pd)
+    row = checks._lmi_check(_lmi_design(n, extended=True), _cfg(), LMI_SETTINGS, True)
+    assert seen[0][1] == "SCS" and len(seen[0][2]) == 16
+    for m in seen[0][2]:
+        np.testing.assert_allclose(m, scaled, rtol=1e-15)
+    worst = float(np.max(np.linalg.eigvalsh(scaled + scaled.T))) / float(
+        np.linalg.norm(scaled, 2))
+    assert row.passed and row.detail == (
+        "quick: design box only (s = 1): parameter-dependent Lyapunov function optimal, "
+        f"t* = -0.5 (feasible iff < -1e-7); at 5 random points inside it, with A from the "
+        f"model: max eig(A'P + PA) = {worst:.3g} ||P|| ||A||, min eig(P) = 1 ||P||")
+    # the full row: the parameter-dependent bisection with SCS, then the common one
+    calls = []
+
+    def margin(verts, *, s_max, tol, method="common", solver="CLARABEL"):
+        calls.append((method, solver, s_max, tol))
+        return lyap.RobustMargin(2.0 if method != "common" else 0.5, True, s_max, tol,
+                                 [np.eye(n)] + [np.zeros((n, n))] * 4, 2, method)
+
+    monkeypatch.setattr(lyap, "robust_lmi_margin", margin)
+    row = checks._lmi_check(_lmi_design(n, extended=True), _cfg(), dataclasses.replace(
+        LMI_SETTINGS, lmi_s_max=2.5, lmi_tol=0.05), False)
+    assert calls[0] == ("parameter-dependent", "SCS", 2.5, 0.05)
+    assert calls[1][0] == "common" and calls[1][2:] == (2.5, 0.05)
+    assert row.passed and row.figure == 2.0 and "only up to s = 0.5;" in row.detail
+
+
+# --------------------------------------------------------------------------------------------
+# run_checks: rows in order, stages, gates, the derivation row
+# --------------------------------------------------------------------------------------------
+
+
+class _StubLaw:
+    """What the runner reads of a derived law."""
+
+    def __init__(self, degrees=(1, 2, 3), hurwitz=True) -> None:
+        self.relative_degrees, self.hurwitz = degrees, hurwitz
+        self.n_operations, self.n_outputs = 1234, 3
+
+
+class _Runner:
+    """Every row function of run_checks replaced by one that returns a row named after
+    it and records its arguments."""
+
+    def __init__(self, monkeypatch, *, degrees=(1, 2, 3), hurwitz=True, rk4=True,
+                 derivation_error=None) -> None:
+        self.calls: list[tuple] = []
+        law = _StubLaw(degrees, hurwitz)
+        self.dm = SimpleNamespace(
+            fullcar=SimpleNamespace(law=law, derivation_time=0.256),
+            law=SimpleNamespace(), nominal="nominal-controller",
+            controller=SimpleNamespace(force_law=lambda: "force-law"),
+            plant=lambda params: ("design plant", params))
+
+        def build(cfg, st):
+            self.calls.append(("build", cfg, st))
+            if derivation_error is not None:
+                raise derivation_error
+            return self.dm
+
+        def row(name, passed=True):
+            return CheckResult(name, passed, 1.0, "", "")
+
+        def rec(name, result):
+            def f(*args):
+                self.calls.append((name, *args))
+                return result
+            return f
+
+        monkeypatch.setattr(checks, "build_design", build)
+        monkeypatch.setattr(checks, "_degrees_check", rec("degrees", row("relative_degrees")))
+        monkeypatch.setattr(checks, "_decoupling_checks", rec(
+            "decoupling", [row("decoupling.rank"), row("decoupling.condition")]))
+        monkeypatch.setattr(checks, "_hurwitz_check", rec("hurwitz", row("hurwitz")))
+        monkeypatch.setattr(checks, "_modes_check", rec("modes", row("internal_dynamics")))
+        monkeypatch.setattr(checks, "_eh_modes_check", rec("eh", row("internal_dynamics.eh")))
+        monkeypatch.setattr(checks, "_rk4_check", rec("rk4", row("integrator.rk4", rk4)))
+        monkeypatch.setattr(checks, "_lyapunov_checks", rec(
+            "lyapunov", [row("lyapunov.constants"), row("lyapunov.trajectory.nominal")]))
+        monkeypatch.setattr(lyap, "sampled_data_check", rec("sampled", row("sampled_data")))
+        monkeypatch.setattr(checks, "_lmi_check", rec("lmi", row("lmi.robust_margin")))
+        monkeypatch.setattr(checks, "_constraint_checks", rec(
+            "constraints", [row("constraints.bump.stroke")]))
+        monkeypatch.setattr(checks, "fault_checks", rec("faults", [row("fault.x")]))
+        monkeypatch.setattr(checks, "_controller_checks", rec("controller", [row("other")]))
+
+    def codegen(self, law, st):
+        self.calls.append(("codegen", law, st))
+        return CheckResult("codegen", True, 0.0, "", "")
+
+    def called(self, name):
+        return [c for c in self.calls if c[0] == name]
+
+
+ALL_ROWS = ["derivation", "relative_degrees", "decoupling.rank", "decoupling.condition",
+            "hurwitz", "internal_dynamics", "internal_dynamics.eh", "integrator.rk4",
+            "lyapunov.constants", "lyapunov.trajectory.nominal", "sampled_data",
+            "lmi.robust_margin", "constraints.bump.stroke", "fault.x", "codegen"]
+
+
+def _progress():
+    stream = io.StringIO()
+    return Progress(True, stream, bar=False), stream
+
+
+def test_run_checks_rows_and_stages_in_order(monkeypatch) -> None:
+    runner = _Runner(monkeypatch)
+    cfg = _cfg()
+    assert cfg.robust and cfg.check_faults  # the default: robust law, faults checked
+    st = CheckSettings(n_samples=11)
+    bar, stream = _progress()
+    rows = checks.run_checks(cfg, settings=st, codegen_check=runner.codegen, progress=bar)
+    assert [r.name for r in rows] == ALL_ROWS
+    assert rows[0] == CheckResult("derivation", True, 1234.0, "a law",
+                                  "SimpleNamespace, 3 outputs, 1234 operations, derived in "
+                                  "0.26 s")
+    lines = stream.getvalue().splitlines()
+    assert lines[0] == "check: 9 stages"
+    assert [ln.split(" …")[0] for ln in lines[1:]] == [
+        "stage derivation", "stage degrees, decoupling, modes", "stage modes of the EH loop",
+        "stage Lyapunov bounds", "stage sampled-data stability", "stage robust LMI margin",
+        "stage constraint runs (bump, ISO-C)",
+        f"stage fault runs ({len(cfg.check_faults)} single faults)", "stage generated C"]
+    dm = runner.dm
+    assert runner.called("build") == [("build", cfg, st)]
+    assert runner.called("degrees") == [("degrees", cfg, dm)]
+    assert runner.called("decoupling") == [("decoupling", dm, st)]
+    assert runner.called("hurwitz") == [("hurwitz", cfg, dm)]
+    assert runner.called("modes") == [("modes", dm, cfg, st)]
+    assert runner.called("eh") == [("eh", cfg, "nominal-controller", st)]
+    assert runner.called("rk4") == [("rk4", cfg)]
+    assert runner.called("lyapunov") == [("lyapunov", dm, cfg, st)]
+    assert runner.called("sampled") == [("sampled", dm.law, ("design plant", cfg.params),
+                                         cfg.study.control_dt)]
+    assert runner.called("lmi") == [("lmi", dm, cfg, st, False)]
+    assert runner.called("constraints") == [("constraints", cfg, st, False, dm.controller,
+                                             "rmpc")]
+    assert runner.called("faults") == [("faults", cfg, st, dm.controller, "rmpc")]
+    assert runner.called("codegen") == [("codegen", "force-law", st)]
+    assert runner.called("controller") == []
+
+
+def test_run_checks_without_runs_faults_or_codegen(monkeypatch) -> None:
+    runner = _Runner(monkeypatch)
+    cfg = dataclasses.replace(_cfg(), check_faults=())
+    bar, stream = _progress()
+    rows = checks.run_checks(cfg, codegen_check=None, progress=bar, robust=False)
+    assert [r.name for r in rows] == [n for n in ALL_ROWS if n not in ("fault.x", "codegen")]
+    assert stream.getvalue().splitlines()[0] == "check: 7 stages"
+    assert runner.called("faults") == [] and runner.called("codegen") == []
+    # the nominal law's name, and the settings of the configuration (full, not quick)
+    st = cfg.check_settings(quick=False)
+    assert runner.called("constraints") == [("constraints", dataclasses.replace(
+        cfg, robust=False), st, False, runner.dm.controller, "rmpc-nominal")]
+    runner = _Runner(monkeypatch)
+    bar, stream = _progress()
+    rows = checks.run_checks(cfg, codegen_check=None, include_runs=False, progress=bar,
+                             quick=True)
+    assert [r.name for r in rows] == ALL_ROWS[:12]
+    assert stream.getvalue().splitlines()[0] == "check: 6 stages"
+    assert runner.called("constraints") == [] and runner.called("faults") == []
+    st = cfg.check_settings(quick=True)
+    assert runner.called("lmi") == [("lmi", runner.dm, cfg, st, True)]
+    # include_runs without faults, with codegen: 6 + 1 + 1 stages
+    runner = _Runner(monkeypatch)
+    bar, stream = _progress()
+    checks.run_checks(cfg, codegen_check=runner.codegen, progress=bar, quick=True)
+    assert stream.getvalue().splitlines()[0] == "check: 8 stages"
+    assert runner.called("constraints")[0][3] is True  # quick passed on
+
+
+def test_run_checks_skips_the_runs_when_rk4_is_unstable(monkeypatch) -> None:
+    runner = _Runner(monkeypatch, rk4=False)
+    rows = checks.run_checks(_cfg(), codegen_check=runner.codegen)
+    names = [r.name for r in rows]
+    assert names == [*ALL_ROWS[:12], "constraints", "codegen"]
+    assert rows[12] == checks._runs_skipped()
+    assert runner.called("constraints") == [] and runner.called("faults") == []
+
+
+@pytest.mark.parametrize(("degrees", "hurwitz", "gated"), [
+    ((1, 2, 3), True, False), ((1, 1, 1), True, False), ((2, 0, 2), True, True),
+    ((1, 2, 3), False, True)])
+def test_run_checks_lyapunov_rows_need_hurwitz_errors_and_degrees_of_one(
+        monkeypatch, degrees, hurwitz, gated) -> None:
+    runner = _Runner(monkeypatch, degrees=degrees, hurwitz=hurwitz)
+    rows = checks.run_checks(_cfg(), codegen_check=None, include_runs=False)
+    if not gated:
+        assert len(runner.called("lyapunov")) == 1
+        return
+    assert runner.called("lyapunov") == []
+    assert rows[8] == CheckResult("lyapunov.constants", False, "n/a", "c1 > 0",
+                                  "needs Hurwitz error dynamics and rho_i >= 1 for every output")
+    assert [r.name for r in rows[9:]] == ["sampled_data", "lmi.robust_margin"]
+
+
+def test_run_checks_reports_a_failed_derivation_alone(monkeypatch) -> None:
+    for exc in (DesignError("G(x) is singular: condition number 1e18"),
+                ParameterError("design.outputs: got 'x'")):
+        runner = _Runner(monkeypatch, derivation_error=exc)
+        bar, stream = _progress()
+        rows = checks.run_checks(_cfg(), codegen_check=runner.codegen, progress=bar)
+        assert rows == [CheckResult("derivation", False, "error", "a law", str(exc))]
+        assert [c[0] for c in runner.calls] == ["build"]
+        assert stream.getvalue().splitlines()[1] == "stage derivation … failed"
+
+
+def test_run_checks_of_another_controller(monkeypatch) -> None:
+    runner = _Runner(monkeypatch)
+    cfg = _cfg()
+    st = CheckSettings(n_samples=12)
+    rows = checks.run_checks(cfg, controller="lqr", settings=st, quick=True,
+                             codegen_check=runner.codegen, include_runs=False)
+    assert [r.name for r in rows] == ["other"]
+    assert runner.called("controller") == [("controller", cfg, "lqr", st, True,
+                                            runner.codegen, False)]
+    assert runner.called("build") == []
+    # the configuration's [check] controller when none is given
+    runner = _Runner(monkeypatch)
+    named = dataclasses.replace(cfg, controller="skyhook")
+    checks.run_checks(named, codegen_check=None)
+    assert runner.called("controller")[0][2] == "skyhook"
+    assert runner.called("controller")[0][3] == named.check_settings(quick=False)
