@@ -37,12 +37,16 @@ from types import SimpleNamespace
 import casadi as ca
 import numpy as np
 import pytest
+from scipy.signal import cont2discrete
 
 from ehas import checks
 from ehas.checks import CheckResult, CheckSettings
+from ehas.config import StudyConfig
 from ehas.design import lyapunov as lyap
 from ehas.design.fullcar.rmpc import FullCarDesign
 from ehas.errors import DesignError, ParameterError, SimulationError
+from ehas.models.plant import Plant
+from ehas.models.vehicle import FullCar
 from ehas.progress import Progress
 from ehas.studies import RunOutcome
 
@@ -77,8 +81,9 @@ class _LyapunovStubs:
     """Stand-ins of the Lyapunov engine: each trajectory row's figure is given per vertex
     (the factors the design plant was built with), every call recorded."""
 
-    def __init__(self, monkeypatch, figures, raising=None) -> None:
+    def __init__(self, monkeypatch, figures, raising=None, dm=None) -> None:
         self.figures, self.raising = figures, raising or {}
+        self.dm = dm or _stub_design()
         self.calls: list[tuple] = []
         for name in ("estimate_residual", "lyapunov_bound", "simulate_closed_loop",
                      "trajectory_check", "lyapunov_check"):
@@ -89,6 +94,7 @@ class _LyapunovStubs:
         return None if factors is None else tuple(round(factors[k], 6) for k in KEYS)
 
     def estimate_residual(self, law, plant, region, *, n_fit, n_check, seed):
+        assert law is self.dm.law and region is self.dm.region
         self.calls.append(("residual", plant, n_fit, n_check, seed, region))
         exc = self.raising.get(self.key(plant[1]))
         if exc is not None:
@@ -96,17 +102,22 @@ class _LyapunovStubs:
         return ("residual", plant)
 
     def lyapunov_bound(self, law, res):
+        assert law is self.dm.law
         return ("bound", res[1])
 
     def simulate_closed_loop(self, law, plant, x0, duration, *, dt, p):
+        assert law is self.dm.law
         self.calls.append(("run", plant, np.array(x0), duration, dt, np.array(p)))
         return ("traj", plant)
 
     def trajectory_check(self, law, bound, traj, *, region):
+        assert law is self.dm.law and region is self.dm.region
+        assert bound == ("bound", traj[1])  # the bound of the same plant's residual
         fig, ok = self.figures[self.key(traj[1][1])]
         return CheckResult("lyapunov.trajectory", ok, fig, ">= 0", f"figure {fig}")
 
     def lyapunov_check(self, bound):
+        assert bound == ("bound", ("plant", None))  # the nominal car's
         return CheckResult("lyapunov.constants", True, 0.25, "c1 > 0", f"of {bound[1][1]}")
 
 
@@ -125,11 +136,11 @@ def test_lyapunov_rows_start_the_documented_runs(monkeypatch) -> None:
     verts = _vertices()
     figures = {_LyapunovStubs.key(v): (0.5, True) for v in verts}
     figures[None] = (0.75, True)
-    stubs = _LyapunovStubs(monkeypatch, figures)
+    dm = _stub_design(18)
+    stubs = _LyapunovStubs(monkeypatch, figures, dm=dm)
     st = CheckSettings(n_samples=37, seed=5, trajectory_duration=0.7,
                        trajectory_x0=(0.03, -0.02, 0.01), trajectory_road=(0.01, 0.0, 0.02, 0.0))
     cfg = _cfg()
-    dm = _stub_design(18)
     rows = checks._lyapunov_checks(dm, cfg, st)
     assert [r.name for r in rows] == ["lyapunov.constants", "lyapunov.trajectory.nominal",
                                       "lyapunov.trajectory.perturbed"]
@@ -155,9 +166,9 @@ def test_lyapunov_initial_state_has_the_size_of_a_nominal_law(monkeypatch, force
     _, _, dm = force_design
     figures = {_LyapunovStubs.key(v): (0.5, True) for v in _vertices()}
     figures[None] = (0.75, True)
-    stubs = _LyapunovStubs(monkeypatch, figures)
     stub = _stub_design()
     stub.law = dm.fullcar.law  # an RMPCLaw: its own n_x (14)
+    stubs = _LyapunovStubs(monkeypatch, figures, dm=stub)
     checks._lyapunov_checks(stub, _cfg(), CheckSettings())
     x0 = stubs.calls[1][2]
     np.testing.assert_array_equal(x0, np.r_[0.02, 0.01, 0.01, np.zeros(11)])
@@ -175,8 +186,8 @@ def test_perturbed_row_is_the_worst_vertex(monkeypatch, case: str, worst_index: 
         figures[_LyapunovStubs.key(verts[11])] = (-0.1, False)
     if case == "two fail":  # of two failing ones, the smaller margin
         figures[_LyapunovStubs.key(verts[3])] = (-0.3, False)
-    _LyapunovStubs(monkeypatch, figures)
-    row = checks._lyapunov_checks(_stub_design(), _cfg(), CheckSettings())[2]
+    stubs = _LyapunovStubs(monkeypatch, figures)
+    row = checks._lyapunov_checks(stubs.dm, _cfg(), CheckSettings())[2]
     fig, ok = figures[_LyapunovStubs.key(verts[worst_index])]
     assert row == CheckResult(
         "lyapunov.trajectory.perturbed", ok, fig, ">= 0",
@@ -191,8 +202,8 @@ def test_a_diverged_vertex_is_the_worst_and_a_run_without_figure_is_below_any(
     figures[_LyapunovStubs.key(verts[2])] = ("n/a", False)  # no sample after t = 0
     figures[_LyapunovStubs.key(verts[9])] = (-5.0, False)
     figures[_LyapunovStubs.key(verts[12])] = ("n/a", False)  # a tie: the first is kept
-    _LyapunovStubs(monkeypatch, figures)
-    row = checks._lyapunov_checks(_stub_design(), _cfg(), CheckSettings())[2]
+    stubs = _LyapunovStubs(monkeypatch, figures)
+    row = checks._lyapunov_checks(stubs.dm, _cfg(), CheckSettings())[2]
     assert not row.passed and row.figure == "n/a"
     assert row.detail.startswith(f"worst of 16 vertices ({_vertex_text(verts[2])})")
     # a vertex whose run raises is a failing row of margin -inf, named by its error
@@ -200,7 +211,7 @@ def test_a_diverged_vertex_is_the_worst_and_a_run_without_figure_is_below_any(
         figures[_LyapunovStubs.key(verts[2])] = (0.5, True)
         figures[_LyapunovStubs.key(verts[12])] = (0.5, True)
         stubs = _LyapunovStubs(monkeypatch, figures, {_LyapunovStubs.key(verts[13]): exc})
-        row = checks._lyapunov_checks(_stub_design(), _cfg(), CheckSettings())[2]
+        row = checks._lyapunov_checks(stubs.dm, _cfg(), CheckSettings())[2]
         assert row == CheckResult(
             "lyapunov.trajectory.perturbed", False, -math.inf, "",
             f"worst of 16 vertices ({_vertex_text(verts[13])}): "
@@ -210,8 +221,8 @@ def test_a_diverged_vertex_is_the_worst_and_a_run_without_figure_is_below_any(
 
 def test_a_failing_nominal_fit_is_the_constants_row_alone(monkeypatch) -> None:
     for exc in (DesignError("residual fit singular"), SimulationError("diverged at 0.1 s")):
-        _LyapunovStubs(monkeypatch, {}, {None: exc})
-        assert checks._lyapunov_checks(_stub_design(), _cfg(), CheckSettings()) == [
+        stubs = _LyapunovStubs(monkeypatch, {}, {None: exc})
+        assert checks._lyapunov_checks(stubs.dm, _cfg(), CheckSettings()) == [
             CheckResult("lyapunov.constants", False, "error", "c1 > 0", str(exc))]
 
 
@@ -234,10 +245,13 @@ ZERO = {"max_stroke": 0.07, "max_tyre_unload_ratio": 1.3, "rms_tyre_load_ratio":
 class _Runs:
     def __init__(self, monkeypatch, diverge: dict[str, str] | None = None) -> None:
         self.calls: list[tuple] = []
+        self.studies: list[StudyConfig] = []
         self.diverge = diverge or {}
         monkeypatch.setattr(checks, "run_one", self.run_one)
 
     def run_one(self, controller, scenario, study, *, duration=None, plant=None, label=None):
+        assert isinstance(study, StudyConfig)
+        self.studies.append(study)
         self.calls.append((controller, scenario, duration, plant, label))
         if controller == "passive":
             metrics = PASSIVE
@@ -269,6 +283,7 @@ def test_constraint_rows_of_the_runs_asked_for(monkeypatch, quick, bump, iso,
     assert [c[3:] for c in runs.calls[:3]] == [("eh", "my-law"), (None, None),
                                                ("eh", "zero force demand")]
     assert isinstance(runs.calls[2][0], checks.Passive)
+    assert all(study is cfg.study for study in runs.studies)
     names = [r.name for r in rows]
     assert names == [f"constraints.{s}.{k}" for s in ("bump", "iso-C")
                      for k in ("stroke", "tyre_load", "force", "pressure_margin")]
@@ -399,10 +414,6 @@ def test_design_loop_modes_figure_by_scipy_zoh(force_design) -> None:
     CasADi here, the continuous loop's eigenvalues by numpy and the sampled loop's by
     scipy's ZOH (``cont2discrete``), mapped back by log(z)/Δt; the row linearises and
     discretises in ehas.solvers.modes instead."""
-    from scipy.signal import cont2discrete
-
-    from ehas.models.vehicle import FullCar
-
     cfg, st, dm = force_design
     car = FullCar(cfg.params.vehicle)
     law = dm.fullcar.law
@@ -439,8 +450,6 @@ def test_rk4_row_margin_is_on_the_boundary_of_rk4s_region() -> None:
     h_max = float(row.figure) * cfg.study.plant_dt
     # the EH plant at rest, linearised here: at h_max one decaying mode sits on |R(λh)| = 1
     # (R the RK4 polynomial) and no mode is outside; 1e-6 covers the boundary's bisection
-    from ehas.models.plant import Plant
-
     plant = Plant(cfg.params, "eh")
     xs = ca.MX.sym("x", plant.n_states)
     f = plant.dynamics()
@@ -549,6 +558,12 @@ def _in_box(f: dict[str, float], s: float) -> bool:
 LMI_SETTINGS = CheckSettings(lmi_s_max=2.0, lmi_tol=0.1, lmi_interior_samples=5)
 
 
+def _interior(worst_l: str, worst_p: str) -> str:
+    """The interior test's words at the five points of LMI_SETTINGS."""
+    return (f"at 5 random points inside it, with A from the model: max eig(A'P + PA) = "
+            f"{worst_l} ||P|| ||A||, min eig(P) = {worst_p} ||P||")
+
+
 def test_lmi_row_of_a_scalar_family_is_the_bisection_below_its_margin(monkeypatch) -> None:
     fam = _Family(monkeypatch, "scalar")
     row = checks._lmi_check(_lmi_design(), _cfg(), LMI_SETTINGS, False)
@@ -558,9 +573,8 @@ def test_lmi_row_of_a_scalar_family_is_the_bisection_below_its_margin(monkeypatc
         "lmi.robust_margin", True, 1.3125, ">= 1",
         "parameter-dependent Lyapunov function up to s = 1.31 (bisection over [0, 2], "
         "resolution 0.1, 6 LMI solves); s = 1 is the design box; a common quadratic one "
-        "(which would also cover parameters varying in time) only up to s = 1.31; at 5 "
-        "random points inside it, with A from the model: max eig(A'P + PA) = -2 ||P|| ||A||, "
-        "min eig(P) = 1 ||P||")
+        "(which would also cover parameters varying in time) only up to s = 1.31; "
+        + _interior("-2", "1"))
     # the vertices of each solve are those of the box at its scale, 16 per solve; the five
     # interior points lie inside the certified box and are not its vertices
     scales = (1.0, 2.0, 1.5, 1.25, 1.375, 1.3125)
@@ -580,8 +594,7 @@ def test_lmi_row_fails_when_the_certificate_breaks_inside_the_box(monkeypatch) -
     _Family(monkeypatch, "scalar", interior_unstable=True)
     row = checks._lmi_check(_lmi_design(), _cfg(), LMI_SETTINGS, True)
     assert not row.passed and row.figure == 1.0
-    assert row.detail.endswith("at 5 random points inside it, with A from the model: max "
-                               "eig(A'P + PA) = 2 ||P|| ||A||, min eig(P) = 1 ||P||")
+    assert row.detail.endswith(_interior("2", "1"))
     # a P(σ) that is not positive definite inside the box fails as well
     _Family(monkeypatch, "scalar")
     at = lyap.lyapunov_matrix_at
@@ -597,8 +610,7 @@ def test_lmi_row_quick_solves_the_design_box_only(monkeypatch) -> None:
     assert row == CheckResult(
         "lmi.robust_margin", True, 1.0, ">= 1",
         "quick: design box only (s = 1): parameter-dependent Lyapunov function optimal, "
-        "t* = -0.259 (feasible iff < -1e-7); at 5 random points inside it, with A from the "
-        "model: max eig(A'P + PA) = -2 ||P|| ||A||, min eig(P) = 1 ||P||")
+        "t* = -0.259 (feasible iff < -1e-7); " + _interior("-2", "1"))
     assert fam.solves == [("dependent", 16, "CLARABEL")]
     assert fam.factors[:16] == _vertices(1.0) and len(fam.factors) == 21
     assert all(_in_box(f, 1.0) for f in fam.factors[16:])
@@ -615,10 +627,16 @@ def test_lmi_row_without_a_certificate_fails_and_skips_the_interior(monkeypatch)
     row = checks._lmi_check(_lmi_design(), _cfg(), LMI_SETTINGS, False)
     assert not row.passed and row.figure == 0.875
     assert "up to s = 0.875 (bisection over [0, 2], resolution 0.1, 7 LMI solves)" in row.detail
+    # a certificate of the nominal loop only (S = 0.05: 1, 2 not, 0 feasible, 0.5 ... 0.0625
+    # not): the figure 0 and no interior test, though the bisection returns a P
+    fam = _Family(monkeypatch, "scalar", margin=0.05)
+    row = checks._lmi_check(_lmi_design(), _cfg(), LMI_SETTINGS, False)
+    assert not row.passed and row.figure == 0.0 and "random points" not in row.detail
+    assert len(fam.factors) == 16 * (7 + 7)
 
 
 def test_lmi_row_of_the_oscillator_tells_the_two_certificates_apart(monkeypatch) -> None:
-    _Family(monkeypatch, "oscillator")
+    fam = _Family(monkeypatch, "oscillator")
     row = checks._lmi_check(_lmi_design(2), _cfg(), LMI_SETTINGS, False)
     # parameter-dependent: feasible at s_max = 2 (k >= 0.2 > 0), two solves; common: the
     # bisection 1, 2, 1.5, 1.25 (not), 1.125, 1.1875 (feasible) below S = 1.2103
@@ -628,6 +646,34 @@ def test_lmi_row_of_the_oscillator_tells_the_two_certificates_apart(monkeypatch)
         "0.1, 2 LMI solves); s = 1 is the design box; a common quadratic one (which would "
         "also cover parameters varying in time) only up to s = 1.19; at 5 random points")
     assert 1.1875 < S_COMMON_OSC < 1.25
+    # the interior test at the certificate P(σ) = [[k + εc, ε], [ε, 1]], k = 1 + 2 (f − 1),
+    # with A from the family at each point (the runner's P(σ) is built from the box
+    # coordinates, here from k directly): its two figures to the three digits printed
+    interior = fam.factors[-5:]
+    worst_l, worst_p = -math.inf, math.inf
+    for f in interior:
+        k = 1.0 + 2.0 * (f["spring"] - 1.0)
+        a = np.array([[0.0, 1.0], [-k, -0.5]])
+        p = np.array([[k + 0.125, 0.25], [0.25, 1.0]])
+        norm_p = np.linalg.norm(p, 2)
+        worst_l = max(worst_l, np.max(np.linalg.eigvalsh(a.T @ p + p @ a))
+                      / (norm_p * np.linalg.norm(a, 2)))
+        worst_p = min(worst_p, np.min(np.linalg.eigvalsh(p)) / norm_p)
+    assert worst_l < 0 < worst_p
+    assert row.detail.endswith(_interior(f"{worst_l:.3g}", f"{worst_p:.3g}"))
+
+
+def test_interior_points_are_the_draws_of_their_own_seed(monkeypatch) -> None:
+    """The interior points are 1 + s r (2u − 1) per parameter with u from
+    ``default_rng(seed + 2)``: a stream of their own, not the residual fit's (seed) nor its
+    check's (seed + 1)."""
+    fam = _Family(monkeypatch, "scalar")
+    st = dataclasses.replace(LMI_SETTINGS, seed=7)
+    checks._lmi_check(_lmi_design(), _cfg(), st, True)
+    rng = np.random.default_rng(9)
+    want = [{k: 1.0 + 1.0 * r * (2.0 * rng.random() - 1.0)
+             for k, r in zip(KEYS, (0.3, 0.2, 0.2, 0.2), strict=True)} for _ in range(5)]
+    assert fam.factors[16:] == want
 
 
 def test_lmi_row_of_a_force_rate_design_scales_the_forces_and_uses_scs(monkeypatch) -> None:
@@ -656,8 +702,7 @@ def test_lmi_row_of_a_force_rate_design_scales_the_forces_and_uses_scs(monkeypat
         np.linalg.norm(scaled, 2))
     assert row.passed and row.detail == (
         "quick: design box only (s = 1): parameter-dependent Lyapunov function optimal, "
-        f"t* = -0.5 (feasible iff < -1e-7); at 5 random points inside it, with A from the "
-        f"model: max eig(A'P + PA) = {worst:.3g} ||P|| ||A||, min eig(P) = 1 ||P||")
+        "t* = -0.5 (feasible iff < -1e-7); " + _interior(f"{worst:.3g}", "1"))
     # the full row: the parameter-dependent bisection with SCS, then the common one
     calls = []
 
@@ -816,6 +861,19 @@ def test_run_checks_without_runs_faults_or_codegen(monkeypatch) -> None:
     checks.run_checks(cfg, codegen_check=runner.codegen, progress=bar, quick=True)
     assert stream.getvalue().splitlines()[0] == "check: 8 stages"
     assert runner.called("constraints")[0][3] is True  # quick passed on
+
+
+def test_run_checks_is_silent_by_default_and_closes_its_bar(monkeypatch, capsys) -> None:
+    runner = _Runner(monkeypatch)
+    checks.run_checks(_cfg(), codegen_check=None)
+    assert capsys.readouterr() == ("", "")
+    for error in (None, DesignError("singular")):
+        runner = _Runner(monkeypatch, derivation_error=error)
+        stream = io.StringIO()
+        bar = Progress(True, stream, bar=True)
+        checks.run_checks(_cfg(), codegen_check=runner.codegen, progress=bar)
+        assert bar._tqdm is None  # closed (a live bar would be left open on the terminal)
+        assert "check" in stream.getvalue()
 
 
 def test_run_checks_skips_the_runs_when_rk4_is_unstable(monkeypatch) -> None:
