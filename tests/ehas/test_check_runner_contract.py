@@ -121,11 +121,17 @@ class _LyapunovStubs:
         return CheckResult("lyapunov.constants", True, 0.25, "c1 > 0", f"of {bound[1][1]}")
 
 
+def _design_plant(params, factors=None):
+    """A design plant stand-in: the factors it was built with, from the configuration's
+    parameters."""
+    assert params == _cfg().params
+    return ("plant", factors)
+
+
 def _stub_design(n_x: int = 18):
     law = SimpleNamespace(nominal=SimpleNamespace(n_x=n_x))
     region = (-np.ones(3), np.ones(3))
-    return SimpleNamespace(law=law, region=region,
-                           plant=lambda params, factors=None: ("plant", factors))
+    return SimpleNamespace(law=law, region=region, plant=_design_plant)
 
 
 def _vertices(scale: float = 1.0):
@@ -445,7 +451,8 @@ def _rk4_amplification(z: complex) -> float:
 def test_rk4_row_margin_is_on_the_boundary_of_rk4s_region() -> None:
     cfg = _cfg()
     row = checks._rk4_check(cfg)
-    assert row.passed and row.limit == ">= 1" and row.figure > 1.0
+    assert row.name == "integrator.rk4" and row.passed and row.limit == ">= 1"
+    assert row.figure > 1.0
     assert row.detail.startswith("max stable plant_dt / plant_dt; fastest-limiting mode")
     h_max = float(row.figure) * cfg.study.plant_dt
     # the EH plant at rest, linearised here: at h_max one decaying mode sits on |R(λh)| = 1
@@ -507,6 +514,7 @@ class _Family:
         monkeypatch.setattr(lyap, "parameter_dependent_lyapunov", self.dependent)
 
     def matrix(self, law, plant):
+        assert law is LMI_LAW or law.nominal.n_x == 2  # the design's law is linearised
         f = plant[1]
         self.factors.append(f)
         x = (f["spring"] - 1.0) / 0.2  # σ s in [−s, s]
@@ -544,10 +552,12 @@ class _Family:
         return True, parts, info
 
 
+LMI_LAW = SimpleNamespace(nominal=SimpleNamespace(n_x=1))
+
+
 def _lmi_design(n_x: int = 1, extended: bool = False):
-    return SimpleNamespace(law=SimpleNamespace(nominal=SimpleNamespace(n_x=n_x)),
-                           extended=extended,
-                           plant=lambda params, factors=None: ("plant", factors))
+    law = LMI_LAW if n_x == 1 else SimpleNamespace(nominal=SimpleNamespace(n_x=n_x))
+    return SimpleNamespace(law=law, extended=extended, plant=_design_plant)
 
 
 def _in_box(f: dict[str, float], s: float) -> bool:
@@ -601,6 +611,23 @@ def test_lmi_row_fails_when_the_certificate_breaks_inside_the_box(monkeypatch) -
     monkeypatch.setattr(lyap, "lyapunov_matrix_at", lambda parts, sigma: -at(parts, sigma))
     row = checks._lmi_check(_lmi_design(), _cfg(), LMI_SETTINGS, True)
     assert not row.passed and row.detail.endswith("min eig(P) = -1 ||P||")
+
+
+@pytest.mark.parametrize(("interior", "worst_l", "passed"), [
+    (np.array([[0.0, 1.0], [-1.0, 0.0]]), 0.0, False),  # lossless: V̇ = 0, no strict decrease
+    (np.diag([0.1, -1.0]), 0.2, False),                  # λ(2A)/‖A‖ = 0.2 with P = I
+    (np.diag([-0.1, -1.0]), -0.2, True)])
+def test_interior_test_is_strict_at_zero(monkeypatch, interior, worst_l, passed) -> None:
+    """P = I (the solver's answer replaced) and A(θ) stable at the 16 vertices but given at
+    the interior points: the row needs max eig(AᵀP + PA) < 0 there, strictly."""
+    vertices = [tuple(v.values()) for v in _vertices(1.0)]
+    monkeypatch.setattr(lyap, "closed_loop_matrix", lambda law, plant: (
+        -np.eye(2) if tuple(plant[1].values()) in vertices else interior))
+    monkeypatch.setattr(lyap, "parameter_dependent_lyapunov", lambda mats, *, solver: (
+        True, [np.eye(2)] + [np.zeros((2, 2))] * 4, {"status": "optimal", "t_opt": -1.0}))
+    row = checks._lmi_check(_lmi_design(2), _cfg(), LMI_SETTINGS, True)
+    assert row.passed is passed
+    assert row.detail.endswith(_interior(f"{worst_l:.3g}", "1"))
 
 
 def test_lmi_row_quick_solves_the_design_box_only(monkeypatch) -> None:
