@@ -128,6 +128,15 @@ MODULES: dict[str, Target] = {
         ("_modes_check", "_eh_modes_check", "_rk4_check", "_lyapunov_checks", "_margin",
          "_vertex_matrices", "_interior_test", "_lmi_check", "_constraint_checks",
          "run_checks")),
+    # the rest of the runner: another controller's rows, the design model the rows read,
+    # the force loop of the EH rows, the monitor's words, the LMI row alone
+    "checks-other": Target(
+        "ehas/checks.py",
+        ("tests/ehas/test_check_runner_contract.py", "tests/ehas/test_check_rows_fail.py",
+         "tests/ehas/test_checks.py::test_singular_derivation_error_is_reported",
+         "tests/ehas/test_checks.py::test_run_checks_rejects_bad_arguments"),
+        ("_controller_checks", "_force_feedback", "monitor_text", "build_design",
+         "DesignModel.nominal", "DesignModel.plant", "robust_margin_check")),
     # compare's faults section
     "fault-report": Target(
         "ehas/report.py",

@@ -955,3 +955,225 @@ def test_run_checks_of_another_controller(monkeypatch) -> None:
     checks.run_checks(named, codegen_check=None)
     assert runner.called("controller")[0][2] == "skyhook"
     assert runner.called("controller")[0][3] == named.check_settings(quick=False)
+
+
+# --------------------------------------------------------------------------------------------
+# Another controller's rows (_controller_checks), the design model, the monitor's words
+# --------------------------------------------------------------------------------------------
+
+
+class _OtherController:
+    """resolve_controller, build_controller and every row of _controller_checks replaced by
+    recorders."""
+
+    def __init__(self, monkeypatch, obj, *, exportable=True, rk4=True) -> None:
+        self.calls: list[tuple] = []
+        self.obj = obj
+
+        def resolve(controller, study, *, plant, field):
+            self.calls.append(("resolve", controller, study, plant, field))
+            return obj, "eh-plant", "my-ctl"
+
+        def build(o, study, *, plant, label, field):
+            self.calls.append(("build", o, study, plant, label, field))
+            return SimpleNamespace(exportable=exportable), None
+
+        def rec(name, result):
+            def f(*args, **kwargs):
+                self.calls.append((name, *args, *sorted(kwargs.items())))
+                return result
+            return f
+
+        monkeypatch.setattr(checks, "resolve_controller", resolve)
+        monkeypatch.setattr(checks, "build_controller", build)
+        monkeypatch.setattr(checks, "_eh_modes_check", rec(
+            "eh", CheckResult("internal_dynamics.eh", True, 0.3, "", "")))
+        monkeypatch.setattr(checks, "_rk4_check", rec(
+            "rk4", CheckResult("integrator.rk4", rk4, 2.0, "", "")))
+        monkeypatch.setattr(checks, "_constraint_checks", rec(
+            "constraints", [CheckResult("constraints.bump.stroke", True, 0.01, "", "")]))
+        monkeypatch.setattr(checks, "fault_checks", rec(
+            "faults", [CheckResult("fault.x", True, 0.01, "", "")]))
+        monkeypatch.setattr(checks, "mpc_codegen_check", rec(
+            "mpc_codegen", CheckResult("codegen", True, 0.0, "", "mpc")))
+
+    def codegen(self, law, st):
+        self.calls.append(("codegen", law, st))
+        return CheckResult("codegen", True, 0.0, "", "law")
+
+    def called(self, name):
+        return [c for c in self.calls if c[0] == name]
+
+
+def _force_controller():
+    return SimpleNamespace(name="f", sample_time=0.001, force_law=lambda: "force-law-fn",
+                           initial_law_state=lambda: np.zeros(0))
+
+
+def test_another_controller_with_a_force_law(monkeypatch) -> None:
+    obj = _force_controller()
+    rec = _OtherController(monkeypatch, obj)
+    cfg, st = _cfg(), CheckSettings(n_samples=9)
+    rows = checks._controller_checks(cfg, "lqr", st, True, rec.codegen, True)
+    assert [r.name for r in rows] == ["controller", "internal_dynamics.eh", "integrator.rk4",
+                                      "constraints.bump.stroke", "fault.x", "codegen"]
+    assert rows[0] == CheckResult("controller", True, "my-ctl", "a controller",
+                                  "SimpleNamespace on the EH plant: a CasADi law")
+    assert rec.called("resolve") == [("resolve", "lqr", cfg.study, "eh", "check.controller")]
+    assert rec.called("build") == [("build", obj, cfg.study, "eh", "my-ctl",
+                                    "check.controller")]
+    built = rec.called("eh")[0][2]
+    assert rec.called("eh") == [("eh", cfg, built, st, ("what", "my-ctl"))]
+    assert built.exportable
+    assert rec.called("rk4") == [("rk4", cfg)]
+    assert rec.called("constraints") == [("constraints", cfg, st, True, obj, "my-ctl")]
+    assert rec.called("faults") == [("faults", cfg, st, obj, "my-ctl")]
+    assert rec.called("codegen") == [("codegen", "force-law-fn", st)]
+    # without runs, or with RK4 unstable: no runs (the skipped row), no codegen without hook
+    rows = checks._controller_checks(cfg, "lqr", st, False, None, False)
+    assert [r.name for r in rows] == ["controller", "internal_dynamics.eh", "integrator.rk4"]
+    rec = _OtherController(monkeypatch, obj, rk4=False)
+    rows = checks._controller_checks(cfg, "lqr", st, False, rec.codegen, True)
+    assert rows[3] == checks._runs_skipped() and [r.name for r in rows][4:] == ["codegen"]
+    assert rec.called("constraints") == [] and rec.called("faults") == []
+
+
+def test_another_controller_without_a_casadi_law(monkeypatch) -> None:
+    class PythonStep:
+        pass
+
+    rec = _OtherController(monkeypatch, PythonStep(), exportable=False)
+    st = CheckSettings(min_damping=0.15)
+    rows = checks._controller_checks(_cfg(), "x", st, False, rec.codegen, False)
+    assert rows == [
+        CheckResult("controller", True, "my-ctl", "a controller", "PythonStep on the EH plant: "
+                    "a Python step (no CasADi law: not linearised, not exportable)"),
+        CheckResult("internal_dynamics.eh", False, "n/a", ">= 0.15",
+                    "my-ctl has no CasADi law to linearise (a Python-step controller)"),
+        CheckResult("integrator.rk4", True, 2.0, "", "")]
+    assert rec.called("eh") == [] and rec.called("codegen") == []
+
+
+def test_another_controller_qp_mpc_exports_its_daqp_route(monkeypatch) -> None:
+    obj = object.__new__(checks.QPMPCController)
+    rec = _OtherController(monkeypatch, obj, exportable=False)
+    cfg = _cfg()
+    rows = checks._controller_checks(cfg, "qp-mpc", CheckSettings(), True, rec.codegen, False)
+    assert rows[0].detail == ("QPMPCController on the EH plant: a QP-MPC (no CasADi law: not "
+                              "linearised; its DAQP route is exported)")
+    assert rows[-1].detail == "mpc"
+    assert rec.called("mpc_codegen") == [("mpc_codegen", obj, "eh-plant", cfg.study, True)]
+    assert rec.called("codegen") == []
+
+
+def test_another_controller_as_a_force_block_exports_its_step(monkeypatch, force_design) -> None:
+    _, _, dm = force_design
+    law_block = dm.fullcar.law.block(0.001, saturated=False)  # its output: "command"
+    assert law_block.output_names == ("command",)
+    block = checks.CasadiBlock(law_block.step_function(), law_block.inputs, [
+        dataclasses.replace(law_block.outputs[0], name="force")], 0.001)
+    rec = _OtherController(monkeypatch, block)
+    st = CheckSettings()
+    checks._controller_checks(_cfg(), "b", st, False, rec.codegen, False)
+    (_, law, got_st), = rec.called("codegen")
+    assert isinstance(law, ca.Function) and got_st is st
+    assert law.name() == block.step_function().name()
+    assert law.size1_in(1) == 14 and law.size1_out(1) == 4
+    # a block whose output is not a force has no generated-C row
+    rec = _OtherController(monkeypatch, law_block)
+    rows = checks._controller_checks(_cfg(), "b", st, False, rec.codegen, False)
+    assert rec.called("codegen") == [] and rows[-1].name == "integrator.rk4"
+
+
+def test_force_feedback_of_the_study() -> None:
+    cfg = _cfg()
+    pi = checks._force_feedback(dataclasses.replace(cfg.study, force_loop="pi"))
+    assert type(pi).__name__ == "PIForceLoop" and pi.hydraulics == cfg.params.hydraulics
+    study = dataclasses.replace(cfg.study, control_dt=0.002)
+    fopid = checks._force_feedback(study)
+    assert type(fopid).__name__ == "FOPID"
+    assert fopid.settings == checks.default_force_fopid(cfg.params, dt=0.002).settings
+    assert fopid.settings != checks.default_force_fopid(cfg.params, dt=0.001).settings
+
+
+def test_monitor_words() -> None:
+    assert checks.monitor_text([None] * 4, 0.4) == "valve fault monitor: no trip"
+    assert checks.monitor_text([None, 0.4125, None, 0.5], 0.4) == (
+        "valve fault monitor: FR to its safe state (valve cut off, bypass open) at 0.412 s, "
+        "12 ms after the fault, RR to its safe state (valve cut off, bypass open) at 0.500 s, "
+        "100 ms after the fault")
+    assert checks.monitor_text([0.45, None, None, None], 0.4).startswith(
+        "valve fault monitor: FL to its safe state")
+    assert checks.monitor_text([None, None, 0.5, 0.6], 0.4).startswith(
+        "valve fault monitor: RL to its safe state")
+
+
+def test_build_design_regions_and_laws(force_design) -> None:
+    cfg, st, dm = force_design
+    half = np.array(st.region_half_widths)
+    np.testing.assert_array_equal(dm.region[0], -half)
+    np.testing.assert_array_equal(dm.region[1], half)
+    assert dm.region[1].size == 18 and not dm.extended
+    # the nominal law, road-blind (road unknown): the same law at p = 0
+    assert type(dm.law).__name__ == "RMPCLaw" and dm.law is not dm.fullcar.law
+    x = np.linspace(-0.01, 0.01, 14)
+    w = np.zeros(dm.law.n_w)
+    q = np.array([0.02, -0.01, 0.0, 0.01])
+    np.testing.assert_array_equal(np.asarray(dm.law.law(x, w, q)),
+                                  np.asarray(dm.fullcar.law.law(x, w, np.zeros(4))))
+    assert dm.controller.sample_time == cfg.study.control_dt
+    # a measured road is read: the law itself; the robust law of a robust design
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        measured = checks.build_design(dataclasses.replace(
+            cfg, design=FullCarDesign(road="measured")), st)
+        robust = checks.build_design(dataclasses.replace(cfg, robust=True), st)
+    assert measured.law is measured.fullcar.law
+    assert type(robust.law).__name__ == "RobustRMPCLaw"
+    assert robust.controller.robust
+
+
+def test_build_design_of_a_force_rate_design_spans_the_held_forces() -> None:
+    cfg = _cfg()  # the default: force-rate
+    st = CheckSettings(force_half_width=1234.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        dm = checks.build_design(cfg, st)
+    half = np.array(st.region_half_widths)
+    want = np.concatenate([half[:14], np.full(4, 1234.0), half[14:]])
+    np.testing.assert_array_equal(dm.region[1], want)
+    np.testing.assert_array_equal(dm.region[0], -want)
+    assert dm.extended
+
+
+def test_design_model_nominal_and_plant(force_design) -> None:
+    cfg, _, dm = force_design
+    assert dm.nominal is dm.controller  # a nominal design is its own nominal controller
+    robust = dataclasses.replace(dm, controller=SimpleNamespace(
+        robust=True, sample_time=0.002, nominal=lambda: "extended-nominal"))
+    nominal = robust.nominal
+    assert isinstance(nominal, checks.NominalForceLaw)
+    assert nominal.rmpc is dm.fullcar and nominal.sample_time == 0.002
+    assert dataclasses.replace(robust, extended=True).nominal == "extended-nominal"
+    # the design plant: the ideal-force car with its factors, extended by the held forces
+    x, u, q = np.linspace(0.0, 0.1, 14), np.full(4, 100.0), np.zeros(4)
+    f = {"mass": 1.2}
+    np.testing.assert_array_equal(np.asarray(dm.plant(cfg.params, f)(x, u, q)),
+                                  np.asarray(checks.car_plant(cfg.params, f)(x, u, q)))
+    ext = dataclasses.replace(dm, extended=True).plant(cfg.params)
+    assert ext.size1_in(0) == 18 and ext.size1_in(1) == 4
+
+
+def test_robust_margin_check_derives_and_checks(monkeypatch) -> None:
+    seen = []
+    monkeypatch.setattr(checks, "build_design", lambda cfg, st: seen.append(("build", st))
+                        or "dm")
+    monkeypatch.setattr(checks, "_lmi_check", lambda dm, cfg, st, quick: seen.append(
+        ("lmi", dm, st, quick)) or CheckResult("lmi.robust_margin", True, 1.0, "", ""))
+    cfg = _cfg()
+    assert checks.robust_margin_check(cfg).passed
+    assert seen == [("build", CheckSettings()), ("lmi", "dm", CheckSettings(), False)]
+    st = CheckSettings(n_samples=3)
+    seen.clear()
+    checks.robust_margin_check(cfg, st, quick=True)
+    assert seen == [("build", st), ("lmi", "dm", st, True)]
