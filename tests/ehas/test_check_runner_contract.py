@@ -1,5 +1,6 @@
 """The ``ehas check`` rows that need a derived design or closed-loop runs, each decided on a
-case whose right answer is known before the call (docs/testing/mutation.md, ``checks-rows``).
+case whose right answer is known before the call (docs/testing/mutation.md, ``checks-rows``
+and ``checks-other``).
 
 The row functions of ehas/checks.py are run on their real code; what they call (the
 Lyapunov engine, the LMI solver's verdict, the closed-loop runs, the mode analysis) is
@@ -20,10 +21,14 @@ of the worst case and its words are checked against numbers known without the ru
 - ``constraints.*``: the runs asked for (scenarios, durations, the zero-demand and
   passive references) and the rows of the metrics returned;
 - ``run_checks``: the order of the rows, the stages, the gates (Lyapunov, RK4, runs,
-  faults, codegen) and the derivation row, with every row function replaced.
+  faults, codegen) and the derivation row, with every row function replaced;
+- another controller's rows (``_controller_checks``), the design model the rows read
+  (``build_design``: regions, road-blind, robust or nominal law; ``DesignModel``), the
+  force loop of the EH rows, the valve monitor's words and ``robust_margin_check``
+  (``checks-other``).
 
-Every test takes well under a second except the real design loop (~1 s) and the RK4
-row (~0.5 s).
+Each test takes under 0.5 s except the two derivations of ``build_design`` (~1 s each on
+a loaded machine).
 """
 
 from __future__ import annotations
@@ -1166,14 +1171,14 @@ def test_design_model_nominal_and_plant(force_design) -> None:
 
 def test_robust_margin_check_derives_and_checks(monkeypatch) -> None:
     seen = []
-    monkeypatch.setattr(checks, "build_design", lambda cfg, st: seen.append(("build", st))
-                        or "dm")
+    monkeypatch.setattr(checks, "build_design", lambda cfg, st: seen.append(
+        ("build", cfg, st)) or "dm")
     monkeypatch.setattr(checks, "_lmi_check", lambda dm, cfg, st, quick: seen.append(
-        ("lmi", dm, st, quick)) or CheckResult("lmi.robust_margin", True, 1.0, "", ""))
+        ("lmi", dm, cfg, st, quick)) or CheckResult("lmi.robust_margin", True, 1.0, "", ""))
     cfg = _cfg()
     assert checks.robust_margin_check(cfg).passed
-    assert seen == [("build", CheckSettings()), ("lmi", "dm", CheckSettings(), False)]
+    assert seen == [("build", cfg, CheckSettings()), ("lmi", "dm", cfg, CheckSettings(), False)]
     st = CheckSettings(n_samples=3)
     seen.clear()
     checks.robust_margin_check(cfg, st, quick=True)
-    assert seen == [("build", st), ("lmi", "dm", st, True)]
+    assert seen == [("build", cfg, st), ("lmi", "dm", cfg, st, True)]
