@@ -216,8 +216,8 @@ MODULES: dict[str, Target] = {
 }
 """The modules this script knows, by name."""
 
-DEFAULT_RUN = ("checks-runner", "checks-rows", "limits", "compare-headline", "lmi", "qp-mpc",
-               "lie", "metrics", "rmpc-gains", "lyapunov-checks")
+DEFAULT_RUN = ("checks-runner", "checks-rows", "checks-other", "limits", "compare-headline",
+               "lmi", "qp-mpc", "lie", "metrics", "rmpc-gains", "lyapunov-checks")
 """What ``make mutation`` runs."""
 
 
