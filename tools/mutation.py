@@ -137,6 +137,14 @@ MODULES: dict[str, Target] = {
          "tests/ehas/test_checks.py::test_run_checks_rejects_bad_arguments"),
         ("_controller_checks", "_force_feedback", "monitor_text", "build_design",
          "DesignModel.nominal", "DesignModel.plant", "robust_margin_check")),
+    # the law the Lyapunov, LMI and sampled-data rows analyse when the road is not measured,
+    # and the nominal force law of the EH rows
+    "checks-blind": Target(
+        "ehas/checks.py",
+        ("tests/ehas/test_check_runner_contract.py",
+         "tests/ehas/test_checks.py::test_road_blind_law_ignores_the_road"),
+        ("_blind", "road_blind", "NominalForceLaw.initial_law_state",
+         "NominalForceLaw.force_law", "NominalForceLaw.block")),
     # compare's faults section
     "fault-report": Target(
         "ehas/report.py",

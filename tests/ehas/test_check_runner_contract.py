@@ -1182,3 +1182,111 @@ def test_robust_margin_check_derives_and_checks(monkeypatch) -> None:
     seen.clear()
     checks.robust_margin_check(cfg, st, quick=True)
     assert seen == [("build", cfg, st), ("lmi", "dm", cfg, st, True)]
+
+
+# --------------------------------------------------------------------------------------------
+# The road-blind law and the nominal force law (checks-blind)
+# --------------------------------------------------------------------------------------------
+
+
+def _values(fun: ca.Function, args: list) -> list[np.ndarray]:
+    return [np.asarray(v, float) for v in fun.call([ca.DM(a) for a in args])]
+
+
+def _same_signature(a: ca.Function, b: ca.Function) -> None:
+    assert a.name() == b.name()
+    assert a.name_in() == b.name_in() and a.name_out() == b.name_out()
+    assert [a.sparsity_in(i).shape for i in range(a.n_in())] == [
+        b.sparsity_in(i).shape for i in range(b.n_in())]
+
+
+def _assert_blind(blind: ca.Function, fun: ca.Function, p_index: int, args: list,
+                  road_matters: bool = True) -> None:
+    """``blind`` at ``args`` is ``fun`` with the road (input ``p_index``) at zero, whatever
+    the road, and (``road_matters``) the road changes ``fun``, so the comparison can
+    fail."""
+    _same_signature(blind, fun)
+    at_zero = list(args)
+    at_zero[p_index] = np.zeros_like(args[p_index])
+    got, want, seen = _values(blind, args), _values(fun, at_zero), _values(fun, args)
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(g, w)
+    if road_matters:
+        assert any(not np.allclose(s, w) for s, w in zip(seen, want, strict=True))
+
+
+@pytest.fixture(scope="module")
+def robust_force_law():
+    cfg = dataclasses.replace(checks.load_check_config(None), design=FullCarDesign(),
+                              robust=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return checks.build_design(cfg, CheckSettings(n_samples=50)).controller.robust_law
+
+
+X0 = np.linspace(-0.02, 0.03, 14)
+Q0 = np.array([0.02, -0.01, 0.015, 0.01])
+
+
+def test_road_blind_nominal_law_reads_no_road(force_design) -> None:
+    _, _, dm = force_design
+    law = dm.fullcar.law
+    blind = checks.road_blind(law)
+    w = np.zeros(law.n_w)
+    for name in ("law", "law_unsaturated", "error_states"):
+        _assert_blind(getattr(blind, name), getattr(law, name), 2, [X0, w, Q0],
+                      road_matters=name == "law")
+    for name in ("decoupling", "pseudo_inverse"):
+        fun = getattr(law, name)
+        assert fun.n_in() == 2  # (x, q)
+        _same_signature(getattr(blind, name), fun)
+        got = _values(getattr(blind, name), [X0, Q0])
+        for g, ref in zip(got, _values(fun, [X0, np.zeros(4)]), strict=True):
+            np.testing.assert_array_equal(g, ref)
+    assert blind.n_x == law.n_x and blind.relative_degrees == law.relative_degrees
+
+
+def test_road_blind_robust_law_reads_no_road(robust_force_law) -> None:
+    law = robust_force_law
+    blind = checks.road_blind(law)
+    s0 = np.full(law.step.size1_in(0), 0.01)
+    w = np.zeros(law.nominal.n_w)
+    _assert_blind(blind.step, law.step, 3, [s0, X0, w, Q0])
+    _assert_blind(blind.nominal.law, law.nominal.law, 2, [X0, w, Q0])
+    _same_signature(blind.phi, law.phi)
+    for g, ref in zip(_values(blind.phi, [X0, w, Q0]), _values(law.phi, [X0, w, 0 * Q0]),
+                      strict=True):
+        np.testing.assert_array_equal(g, ref)
+    assert law.basis is not None
+    _same_signature(blind.basis, law.basis)
+    for g, ref in zip(_values(blind.basis, [X0, Q0]), _values(law.basis, [X0, 0 * Q0]),
+                      strict=True):
+        np.testing.assert_array_equal(g, ref)
+    # a robust law without the FLS term keeps its missing basis
+    assert checks.road_blind(dataclasses.replace(law, basis=None)).basis is None
+
+
+def test_nominal_force_law_is_the_design_law_at_zero_reference(force_design) -> None:
+    cfg, _, dm = force_design
+    nominal = checks.NominalForceLaw(dm.fullcar, 0.002)
+    assert nominal.name == "rmpc-nominal" and nominal.sample_time == 0.002
+    assert nominal.initial_law_state().shape == (0,)
+    f = nominal.force_law()
+    assert f.name_in() == ["law_state", "body_state", "road"]
+    c_next, force = _values(f, [np.zeros(0), X0, Q0])
+    assert c_next.size == 0
+    w = np.zeros(dm.fullcar.law.n_w)
+    # the road is not measured: the law at zero road, whatever the road
+    np.testing.assert_array_equal(force, _values(dm.fullcar.law.law, [X0, w, 0 * Q0])[0])
+    block = nominal.block()
+    assert block.output_names == ("force",) and block.sample_time == 0.002
+    # with a measured road, the law reads it
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        measured = checks.build_design(dataclasses.replace(
+            cfg, design=FullCarDesign(road="measured")), CheckSettings(n_samples=50))
+    f = checks.NominalForceLaw(measured.fullcar, 0.001).force_law()
+    law = measured.fullcar.law
+    got = _values(f, [np.zeros(0), X0, Q0])[1]
+    np.testing.assert_array_equal(got, _values(law.law, [X0, w, Q0])[0])
+    assert not np.allclose(got, _values(law.law, [X0, w, 0 * Q0])[0])
