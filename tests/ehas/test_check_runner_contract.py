@@ -1215,10 +1215,17 @@ def _assert_blind(blind: ca.Function, fun: ca.Function, p_index: int, args: list
         assert any(not np.allclose(s, w) for s, w in zip(seen, want, strict=True))
 
 
+TYRE_OUTPUTS = ("z", "theta", "phi", "tyre_deflection_1", "tyre_deflection_2",
+                "tyre_deflection_3", "tyre_deflection_4")
+"""Outputs whose error states read the road (a tyre deflection is z_ui − q_i)."""
+
+
 @pytest.fixture(scope="module")
 def robust_force_law():
-    cfg = dataclasses.replace(checks.load_check_config(None), design=FullCarDesign(),
-                              robust=True)
+    """The robust law of a force-level design on tyre deflections: its error states, φ and
+    step read the road."""
+    cfg = dataclasses.replace(checks.load_check_config(None), design=FullCarDesign(
+        outputs=TYRE_OUTPUTS, output_weights=None), robust=True)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return checks.build_design(cfg, CheckSettings(n_samples=50)).controller.robust_law
@@ -1244,6 +1251,15 @@ def test_road_blind_nominal_law_reads_no_road(force_design) -> None:
         for g, ref in zip(got, _values(fun, [X0, np.zeros(4)]), strict=True):
             np.testing.assert_array_equal(g, ref)
     assert blind.n_x == law.n_x and blind.relative_degrees == law.relative_degrees
+    # "every function evaluated at p = 0": also G(x) and its pseudo-inverse, which read no
+    # road in this car; given ones that do, the blind law ignores it
+    x, q = ca.SX.sym("x", 14), ca.SX.sym("q", 4)
+    reads = dataclasses.replace(
+        law, decoupling=ca.Function("G", [x, q], [ca.mtimes(x[:4], q.T)], ["x", "p"], ["G"]),
+        pseudo_inverse=ca.Function("Gp", [x, q], [q * x[0]], ["x", "p"], ["Gp"]))
+    blind = checks.road_blind(reads)
+    for name in ("decoupling", "pseudo_inverse"):
+        _assert_blind(getattr(blind, name), getattr(reads, name), 1, [X0, Q0])
 
 
 def test_road_blind_robust_law_reads_no_road(robust_force_law) -> None:
@@ -1253,15 +1269,18 @@ def test_road_blind_robust_law_reads_no_road(robust_force_law) -> None:
     w = np.zeros(law.nominal.n_w)
     _assert_blind(blind.step, law.step, 3, [s0, X0, w, Q0])
     _assert_blind(blind.nominal.law, law.nominal.law, 2, [X0, w, Q0])
-    _same_signature(blind.phi, law.phi)
-    for g, ref in zip(_values(blind.phi, [X0, w, Q0]), _values(law.phi, [X0, w, 0 * Q0]),
-                      strict=True):
-        np.testing.assert_array_equal(g, ref)
-    assert law.basis is not None
+    _assert_blind(blind.phi, law.phi, 2, [X0, w, Q0])
+    _assert_blind(blind.nominal.error_states, law.nominal.error_states, 2, [X0, w, Q0])
+    assert law.basis is not None  # the FLS reads the body velocities, not the road
     _same_signature(blind.basis, law.basis)
     for g, ref in zip(_values(blind.basis, [X0, Q0]), _values(law.basis, [X0, 0 * Q0]),
                       strict=True):
         np.testing.assert_array_equal(g, ref)
+    # a basis that read the road would be blinded too
+    x, q = ca.SX.sym("x", 14), ca.SX.sym("q", 4)
+    reads = dataclasses.replace(law, basis=ca.Function("fls_basis", [x, q], [x[:2] + q[:2]],
+                                                       ["x", "p"], ["lambda"]))
+    _assert_blind(checks.road_blind(reads).basis, reads.basis, 1, [X0, Q0])
     # a robust law without the FLS term keeps its missing basis
     assert checks.road_blind(dataclasses.replace(law, basis=None)).basis is None
 
@@ -1272,6 +1291,7 @@ def test_nominal_force_law_is_the_design_law_at_zero_reference(force_design) -> 
     assert nominal.name == "rmpc-nominal" and nominal.sample_time == 0.002
     assert nominal.initial_law_state().shape == (0,)
     f = nominal.force_law()
+    assert f.name() == "force_rmpc_nominal"
     assert f.name_in() == ["law_state", "body_state", "road"]
     c_next, force = _values(f, [np.zeros(0), X0, Q0])
     assert c_next.size == 0
