@@ -224,8 +224,9 @@ MODULES: dict[str, Target] = {
 }
 """The modules this script knows, by name."""
 
-DEFAULT_RUN = ("checks-runner", "checks-rows", "checks-other", "limits", "compare-headline",
-               "lmi", "qp-mpc", "lie", "metrics", "rmpc-gains", "lyapunov-checks")
+DEFAULT_RUN = ("checks-runner", "checks-rows", "checks-other", "checks-blind", "limits",
+               "compare-headline", "lmi", "qp-mpc", "lie", "metrics", "rmpc-gains",
+               "lyapunov-checks")
 """What ``make mutation`` runs."""
 
 
