@@ -76,6 +76,16 @@ MODULES: dict[str, Target] = {
         "ehas/design/rmpc.py", ("tests/design/test_rmpc.py", "tests/design/test_rmpc_contract.py"),
         ("_pi_exact", "_pi", "cost_matrix", "_solve_fraction", "chen_gains_exact",
          "chen_gains", "companion_matrix", "error_dynamics_roots")),
+    # the rest of rmpc.py: the law's derivation, its weights, limits and Hessian check, the
+    # symbolic LDL solve, saturation and the RMPCLaw methods (reference_offsets is a
+    # property, which mutmut does not mutate)
+    "rmpc-law": Target(
+        "ehas/design/rmpc.py",
+        ("tests/design/test_rmpc.py", "tests/design/test_rmpc_contract.py",
+         "tests/design/test_rmpc_law_contract.py"),
+        ("DerivationSettings.__post_init__", "RMPCLaw.block", "RMPCLaw._vector",
+         "RMPCLaw.evaluate", "_weight", "_limits", "saturate", "_ldl_solve", "_opts",
+         "_check_hessian", "derive_rmpc", "law_with_limits")),
     # the check runner's decision and output functions (the rows of a derived design are
     # computed by lyapunov/lie/rmpc, measured there; _lyapunov_checks, _lmi_check and the
     # runs need a derivation and closed-loop runs per mutant and are left out)
@@ -116,6 +126,35 @@ MODULES: dict[str, Target] = {
          "test_fault_rows_of_a_real_controller_fail_a_stuck_spool_and_pass_a_closed_valve"),
         ("_rms", "rest_ratio", "decay_ratio", "_change_text", "fault_check_row",
          "fault_checks")),
+    # the check runner's rows that need a derived design or closed-loop runs: the modes of
+    # the design loop and of the EH loop, the RK4 row, the Lyapunov rows over the vertices,
+    # the LMI row and its interior test, the constraint runs, and run_checks itself (the
+    # runs, the LMI solves and the derivation stubbed where a row only decides and words)
+    "checks-rows": Target(
+        "ehas/checks.py",
+        ("tests/ehas/test_check_runner_contract.py", "tests/ehas/test_check_rows_fail.py",
+         "tests/ehas/test_checks.py::test_singular_derivation_error_is_reported",
+         "tests/ehas/test_checks.py::test_run_checks_rejects_bad_arguments"),
+        ("_modes_check", "_eh_modes_check", "_rk4_check", "_lyapunov_checks", "_margin",
+         "_vertex_matrices", "_interior_test", "_lmi_check", "_constraint_checks",
+         "run_checks")),
+    # the rest of the runner: another controller's rows, the design model the rows read,
+    # the force loop of the EH rows, the monitor's words, the LMI row alone
+    "checks-other": Target(
+        "ehas/checks.py",
+        ("tests/ehas/test_check_runner_contract.py", "tests/ehas/test_check_rows_fail.py",
+         "tests/ehas/test_checks.py::test_singular_derivation_error_is_reported",
+         "tests/ehas/test_checks.py::test_run_checks_rejects_bad_arguments"),
+        ("_controller_checks", "_force_feedback", "monitor_text", "build_design",
+         "DesignModel.nominal", "DesignModel.plant", "robust_margin_check")),
+    # the law the Lyapunov, LMI and sampled-data rows analyse when the road is not measured,
+    # and the nominal force law of the EH rows
+    "checks-blind": Target(
+        "ehas/checks.py",
+        ("tests/ehas/test_check_runner_contract.py",
+         "tests/ehas/test_checks.py::test_road_blind_law_ignores_the_road"),
+        ("_blind", "road_blind", "NominalForceLaw.initial_law_state",
+         "NominalForceLaw.force_law", "NominalForceLaw.block")),
     # compare's faults section
     "fault-report": Target(
         "ehas/report.py",
@@ -195,8 +234,9 @@ MODULES: dict[str, Target] = {
 }
 """The modules this script knows, by name."""
 
-DEFAULT_RUN = ("checks-runner", "limits", "compare-headline", "lmi", "qp-mpc", "lie",
-               "metrics", "rmpc-gains", "lyapunov-checks")
+DEFAULT_RUN = ("checks-runner", "checks-rows", "checks-other", "checks-blind", "limits",
+               "compare-headline", "lmi", "qp-mpc", "lie", "metrics", "rmpc-gains",
+               "rmpc-law", "lyapunov-checks")
 """What ``make mutation`` runs."""
 
 
