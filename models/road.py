@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ehas.errors import ParameterError
-from ehas.validation import non_negative, positive
+from ehas.validation import non_negative, positive, shown
 
 __all__ = [
     "ISO8608_CLASSES",
@@ -294,13 +294,13 @@ class RoadProfile:
             )
         if not np.all(np.isfinite(time)):
             bad = int(np.flatnonzero(~np.isfinite(time))[0])
-            raise ParameterError(f"time must be finite, got {time[bad]!r} at index {bad}")
+            raise ParameterError(f"time must be finite, got {shown(time[bad])} at index {bad}")
         steps = np.diff(time)
         if np.any(steps <= 0):
             bad = int(np.flatnonzero(steps <= 0)[0]) + 1
             raise ParameterError(
-                f"time must be strictly increasing, got {time[bad]!r} s at index {bad} "
-                f"after {time[bad - 1]!r} s"
+                f"time must be strictly increasing, got {shown(time[bad])} s at index {bad} "
+                f"after {shown(time[bad - 1])} s"
             )
         if heights.shape != (time.size, 4):
             raise ParameterError(
@@ -310,7 +310,7 @@ class RoadProfile:
         if not np.all(np.isfinite(heights)):
             k, c = (int(i) for i in np.argwhere(~np.isfinite(heights))[0])
             raise ParameterError(
-                f"heights must be finite, got {heights[k, c]!r} at sample {k}, corner {c + 1}"
+                f"heights must be finite, got {shown(heights[k, c])} at sample {k}, corner {c + 1}"
             )
         speed = positive("", "speed", self.speed, unit="m/s")
         if not isinstance(self.description, str):
@@ -822,8 +822,8 @@ def _read_csv(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64], NDA
     if np.any(steps <= 0):
         r = int(np.flatnonzero(steps <= 0)[0]) + 1
         raise ParameterError(
-            f"{path}: line {data[r][0]}, column 1 (distance_m): {distance[r]!r} m follows "
-            f"{distance[r - 1]!r} m; the distance must be strictly increasing"
+            f"{path}: line {data[r][0]}, column 1 (distance_m): {shown(distance[r])} m follows "
+            f"{shown(distance[r - 1])} m; the distance must be strictly increasing"
         )
     left = values[:, 1]
     right = values[:, 2] if len(names) == 3 else values[:, 1]

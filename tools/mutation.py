@@ -184,6 +184,28 @@ MODULES: dict[str, Target] = {
          "_quadratic_roots", "oustaloup_refined", "zpk_freqresp", "sos_freqresp",
          "discretize_zpk", "FOPID.__init__", "FOPID._operator", "FOPID._kernel",
          "FOPID.continuous_freqresp", "FOPID.approx_freqresp", "FOPID.discrete_freqresp")),
+    # the rest of fopid.py: the argument checks, the FOPID's runtime (the section cascade,
+    # step, casadi_step, block, state and reset), the PID and the GL stepper's set-up
+    # (properties such as FOPIDSettings.warp are not mutated by mutmut: its trampoline needs
+    # a plain function)
+    "fopid-runtime": Target(
+        "ehas/design/fopid.py",
+        ("tests/design/test_fopid.py", "tests/design/test_fopid_contract.py",
+         "tests/design/test_fopid_runtime_contract.py"),
+        ("_check_band", "_check_alpha", "GLDifferintegrator.__init__",
+         "GLDifferintegrator.reset", "FOPIDGains.__post_init__", "FOPIDSettings.__post_init__",
+         "_FloatOps.where", "_FloatOps.logical_and", "_FloatOps.logical_or", "_CasadiOps.where",
+         "FOPID.initial_state", "FOPID.reset", "FOPID.integral_zpk", "FOPID.derivative_zpk",
+         "FOPID._cascade", "FOPID.step", "FOPID.casadi_step", "FOPID.block", "PID.__init__")),
+    # the rest of road.py: the validation of the settings and the profile, the shorthand
+    # generators, the CSV writer and parser (RoadProfile.duration is a property: not mutated)
+    "road-input": Target(
+        "ehas/models/road.py",
+        ("tests/models/test_road.py", "tests/models/test_road_contract.py",
+         "tests/models/test_road_input_contract.py"),
+        ("_seed", "_road_class", "RoadProfile.__post_init__", "RoadProfile._check_t",
+         "RoadProfile.save_csv", "Iso8608Road.__post_init__", "iso8608_road",
+         "BumpTest.__post_init__", "bump_road", "paper_bump_road", "_read_csv")),
     "fuzzy": Target(
         "ehas/design/fuzzy.py", ("tests/design/test_fuzzy.py",
                                  "tests/design/test_fuzzy_contract.py"),
@@ -196,7 +218,7 @@ MODULES: dict[str, Target] = {
 """The modules this script knows, by name."""
 
 DEFAULT_RUN = ("checks-runner", "limits", "compare-headline", "lmi", "qp-mpc", "lie",
-               "metrics", "rmpc-gains", "lyapunov-checks")
+               "metrics", "rmpc-gains", "lyapunov-checks", "fopid-runtime", "road-input")
 """What ``make mutation`` runs."""
 
 
