@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import re
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -228,6 +229,15 @@ def test_profile_stores_read_only_float_copies() -> None:
     assert _profile([0.0, 1.0]).description == ""
 
 
+def test_profile_takes_any_real_times() -> None:
+    # Exact rationals are times too: read as floats (heights 0, 2, 4, 6 at t = 0 s and
+    # 2, 4, 6, 8 at t = 1 s, so the value at t = 1/2 is 1, 3, 5, 7 and the rate 2, 2, 2, 2).
+    p = _profile([0.0, 1.0], heights=[[0.0, 2.0, 4.0, 6.0], [2.0, 4.0, 6.0, 8.0]])
+    half = [Fraction(1, 2), Fraction(3, 4)]
+    np.testing.assert_array_equal(p.at(half), [[1.0, 3.0, 5.0, 7.0], [1.5, 3.5, 5.5, 7.5]])
+    np.testing.assert_array_equal(p.rate(half), np.full((2, 4), 2.0))
+
+
 @pytest.mark.parametrize("method", ["at", "rate"])
 @pytest.mark.parametrize("t", [math.nan, [0.5, math.inf], -math.inf])
 def test_profile_refuses_a_non_finite_time(method, t) -> None:
@@ -304,6 +314,9 @@ LAYOUTS = "distance_m, left_m, right_m or distance_m, height_m"
          "{path}: line 2, column 1 (distance_m): '0x10' is not a number"),
         ("distance_m,height_m\n0,0\n1,\u0661\n",
          "{path}: line 3, column 2 (height_m): '\u0661' is not a number"),
+        # the value as written in the file: a quoted cell keeps its line break ("\r\n")
+        (b'distance_m,height_m\n0,0\n1,"0\r\n5"\n',
+         "{path}: line 3, column 2 (height_m): '0\\r\\n5' is not a number"),
         ("Distance_M,Height_M\n0,0\n1,-Infinity\n",
          "{path}: line 3, column 2 (height_m): '-Infinity' is not finite; NaN and infinity "
          "are not allowed"),
