@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import re
+from fractions import Fraction
 
 import casadi as ca
 import numpy as np
@@ -265,6 +266,7 @@ def test_step_types_and_messages() -> None:
     two = FOPID(FRACTIONAL, n_channels=2)
     u2 = two.step([0.5, 0.5])
     assert isinstance(u2, np.ndarray) and u2.shape == (2,) and u2[0] == u2[1] == u
+    assert FOPID(FRACTIONAL).step(Fraction(1, 2)) == u   # a real number, read as a float
     with pytest.raises(ParameterError,
                        match=_exact("error must be 1 finite value(s), got array([1., 2.])")):
         one.step([1.0, 2.0])
@@ -297,6 +299,9 @@ def test_state_reset_and_initial_state() -> None:
                        match=_exact(f"state must be {n} finite values, got shape ({n},)")):
         c.reset(bad)
     c.reset(np.zeros((2, c.states_per_channel)))   # any shape of n values is flattened
+    np.testing.assert_array_equal(c.state, np.zeros(n))
+    c.reset([Fraction(k, 4) for k in range(n)])     # any real numbers, read as floats
+    np.testing.assert_array_equal(c.state, np.arange(n) / 4)
 
 
 # ------------------------------------------------------------------ the PID by hand
