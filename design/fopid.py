@@ -14,10 +14,10 @@ This module holds everything fractional in ehas (docs/theory/equations.md §7):
   second-order sections (direct-form II transposed) with output saturation and anti-windup,
   vectorised over channels (the four corners of the force loop) and exported as a CasADi
   ``Function`` for the compiled simulator and for C;
-* the tuned force-loop controllers of the EH corners, :func:`default_force_fopid` and its
-  integer baseline :func:`default_force_pid` (gains from
-  ``benchmarks/tune_fopid_defaults.py``, see :mod:`ehas.design.fullcar.fopid_tuning`), scaled to
-  the actuator by :func:`force_gains`.
+* :class:`PID`, the integer-order baseline with the same realisation.
+
+The tuned force-loop controllers of the EH corners built from these (``default_force_fopid``,
+``default_force_pid``, ``force_gains``) live in :mod:`ehas.design.fullcar.force_fopid`.
 
 No filter is ever expanded into polynomial coefficients of order higher than two: the
 approximations stay in zpk form until :func:`scipy.signal.zpk2sos` pairs them into
@@ -630,7 +630,8 @@ class FOPIDSettings:
                 )
         for name in ("u_min", "u_max"):
             v = getattr(self, name)
-            if not isinstance(v, int | float | np.floating) or math.isnan(float(v)):
+            if (isinstance(v, bool) or not isinstance(v, int | float | np.floating)
+                    or math.isnan(float(v))):
                 raise ParameterError(f"FOPIDSettings.{name} must be a real number, got {v!r}")
         if not float(self.u_min) < float(self.u_max):
             raise ParameterError(

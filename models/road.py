@@ -772,13 +772,18 @@ def _read_csv(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64], NDA
         raise ParameterError(f"road CSV file {str(path)!r} does not exist or is not a file")
     try:
         with open(path, newline="", encoding="utf-8-sig") as fh:
-            rows = list(csv.reader(fh))
+            reader = csv.reader(fh)
+            rows: list[tuple[int, list[str]]] = []
+            first_line = 1  # the file line a row starts on: a quoted cell may span lines
+            for row in reader:
+                rows.append((first_line, row))
+                first_line = reader.line_num + 1
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise ParameterError(f"road CSV file {str(path)!r} cannot be read: {exc}") from exc
     # Keep line numbers (1-based); skip blank lines and lines starting with '#'.
     numbered = [
-        (i + 1, [cell.strip() for cell in row])
-        for i, row in enumerate(rows)
+        (line, [cell.strip() for cell in row])
+        for line, row in rows
         if row and any(cell.strip() for cell in row) and not row[0].lstrip().startswith("#")
     ]
     allowed = " or ".join(", ".join(layout) for layout in _CSV_LAYOUTS)

@@ -154,6 +154,8 @@ NYQ = "3141.59"  # pi/dt at the default dt = 1 ms, as the messages print it (6 d
          f"{math.pi / 1e-3!r}"),
         ({"u_min": "low"}, "FOPIDSettings.u_min must be a real number, got 'low'"),
         ({"u_max": math.nan}, "FOPIDSettings.u_max must be a real number, got nan"),
+        ({"u_min": False, "u_max": True}, "FOPIDSettings.u_min must be a real number, got False"),
+        ({"u_max": True}, "FOPIDSettings.u_max must be a real number, got True"),
         ({"u_min": 1.0, "u_max": 1.0}, "FOPIDSettings.u_max must be > u_min = 1.0, got 1.0"),
         ({"u_min": 2.0, "u_max": -1.0},
          "FOPIDSettings.u_max must be > u_min = 2.0, got -1.0"),

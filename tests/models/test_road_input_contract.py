@@ -317,6 +317,9 @@ LAYOUTS = "distance_m, left_m, right_m or distance_m, height_m"
         # the value as written in the file: a quoted cell keeps its line break ("\r\n")
         (b'distance_m,height_m\n0,0\n1,"0\r\n5"\n',
          "{path}: line 3, column 2 (height_m): '0\\r\\n5' is not a number"),
+        # line numbers are the file's lines, also after a quoted cell that spans two
+        (b'distance_m,height_m\n0,"0\n"\n1,x\n',
+         "{path}: line 4, column 2 (height_m): 'x' is not a number"),
         ("Distance_M,Height_M\n0,0\n1,-Infinity\n",
          "{path}: line 3, column 2 (height_m): '-Infinity' is not finite; NaN and infinity "
          "are not allowed"),
