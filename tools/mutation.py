@@ -72,6 +72,20 @@ MODULES: dict[str, Target] = {
          "tests/design/test_lmi_row_contract.py", "tests/design/test_lyapunov_check_contract.py"),
         ("trajectory_check", "lyapunov_values", "lyapunov_check", "robust_lmi_margin",
          "robust_lmi_check")),
+    # the rest of lyapunov.py: the error dynamics and Hurwitz row, the residual estimate and
+    # the Lyapunov constants, the closed-loop run, the sampled-data row, the linearised loop,
+    # P(σ) and the polytope's vertices (_HeldInput.duration is a property: not mutated)
+    "lyapunov-rest": Target(
+        "ehas/design/lyapunov.py",
+        ("tests/design/test_lyapunov.py", "tests/design/test_check_anchors.py",
+         "tests/design/test_lmi_row_contract.py", "tests/design/test_lyapunov_check_contract.py",
+         "tests/design/test_lyapunov_rest_contract.py"),
+        ("_law_parts", "error_dynamics", "hurwitz_check", "_plant_function", "_box",
+         "_q_matrices", "_symbolic_pieces", "_evaluate", "estimate_residual", "_low_offset",
+         "lyapunov_bound", "Trajectory.road_samples", "law_block", "_HeldInput.at",
+         "simulate_closed_loop", "_linear_pieces", "sampled_data_analysis",
+         "sampled_data_check", "closed_loop_matrix", "lyapunov_matrix_at",
+         "polytope_vertices")),
     "rmpc-gains": Target(
         "ehas/design/rmpc.py", ("tests/design/test_rmpc.py", "tests/design/test_rmpc_contract.py"),
         ("_pi_exact", "_pi", "cost_matrix", "_solve_fraction", "chen_gains_exact",
@@ -258,7 +272,8 @@ MODULES: dict[str, Target] = {
 
 DEFAULT_RUN = ("checks-runner", "checks-rows", "checks-other", "checks-blind", "limits",
                "compare-headline", "lmi", "qp-mpc", "lie", "metrics", "rmpc-gains",
-               "rmpc-law", "lyapunov-checks", "fopid-runtime", "road-input")
+               "rmpc-law", "lyapunov-checks", "lyapunov-rest", "fopid-runtime",
+               "road-input")
 """What ``make mutation`` runs."""
 
 
