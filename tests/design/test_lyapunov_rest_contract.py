@@ -421,15 +421,17 @@ def test_projection_block_of_a_robust_law_by_hand() -> None:
     st = FuzzySettings(input_ranges=((-1.0, 1.0),), n_sets=3, weight_mode="projection",
                        weight_bound=2.0, weight_gain=4.0, alpha_bound=0.5, alpha_gain=2.0,
                        alpha_sigma=3.0, eta=0.01)
-    robust = build_robust_law(law, st, dt=DT)
+    robust = build_robust_law(law, st, dt=DT, Q0=2.0)
     res = estimate_residual(robust, plant, ([-1.0], [1.0]), n_fit=50, n_check=50)
     res = dataclasses.replace(res, eps_bar=np.array([0.3]))
     (cb,) = lyapunov_bound(robust, res).channels
     wn = d * math.sqrt(3)
     K = 3.0
-    ql = 1.0 / (2 * K)
+    ql = 2.0 / (2 * K)                                              # the law's own Q0 = 2
+    assert cb.QL[0, 0] == pytest.approx(ql, rel=1e-12)
+    assert cb.Q0[0, 0] == pytest.approx(2.0, rel=1e-12)
     assert cb.alpha_star == pytest.approx(0.3, rel=1e-12)          # min(ε̄ = 0.3, ᾱ = 0.5)
-    c_e = 1.0 / ql                                                  # ε̄ - α* = 0: no Young
+    c_e = 2.0 / ql                                                  # ε̄ - α* = 0: no Young
     r_a = 3.0 * 2.0                                                 # σ_α γ_α
     c1 = c_e                                                        # projection: bounded
     w_w = (2.0 + wn) ** 2 / (2 * 4.0)                               # (M + ‖ω*‖)² / (2Γ)
@@ -577,12 +579,82 @@ def test_sampled_data_of_an_unstable_sampled_loop_fails(chain2) -> None:
     assert row.figure == pytest.approx(rho, rel=1e-10)
 
 
-@pytest.mark.parametrize("dt", [0.0, -1e-3, math.nan, "1e-3"])
+@pytest.mark.parametrize("dt", [0.0, -1e-3, math.nan, math.inf, "1e-3"])
 def test_sampled_data_dt_refused_word_for_word(chain2, dt) -> None:
     law, plant = chain2
     with pytest.raises(ParameterError) as exc:
         sampled_data_analysis(law, plant, dt)
     assert str(exc.value) == f"dt: got {dt!r}; allowed: a finite number > 0 [s]"
+
+
+def test_sampled_data_reads_a_column_x0_and_a_two_component_p0(chain2) -> None:
+    law, plant = chain2
+    # a linear loop: the same matrices at any operating point, given in any shape
+    at_origin = sampled_data_analysis(law, plant, 0.05)
+    col = sampled_data_analysis(law, plant, 0.05, x0=[[0.3], [0.1]])
+    np.testing.assert_allclose(col.Phi, at_origin.Phi, rtol=1e-12, atol=1e-15)
+    x = ca.SX.sym("x", 1)
+    u = ca.SX.sym("u", 1)
+    p = ca.SX.sym("p", 2)
+    sys = ControlAffineSystem.from_dynamics(x, u, u, x, p)
+    law2 = derive_rmpc(sys, 0.5)
+    plant2 = ca.Function("plant", [x, u, p], [u + p[0] * x + p[1]])
+    # ẋ = u + p0 x + p1: A_cl = p0 - K = 0.5 - 3
+    sd = sampled_data_analysis(law2, plant2, DT, p0=[[0.5], [7.0]])
+    assert sd.A_continuous[0, 0] == pytest.approx(-2.5, rel=1e-12)
+    col2 = sampled_data_analysis(law2, plant2, DT, x0=[[0.2]], p0=np.array([0.5, 7.0]))
+    assert col2.A_continuous[0, 0] == pytest.approx(-2.5, rel=1e-12)
+
+
+def test_sampled_data_check_reads_x0_and_p0_against_the_scalar_zoh() -> None:
+    # plant ẋ = u + sin x at x0 = 0.7: a = cos 0.7, Φ = e^{a dt} - K (e^{a dt} - 1)/a
+    sys, plant = _scalar_plant(lambda x: ca.sin(x))
+    law = derive_rmpc(sys, 0.5)
+    a, dt, K = math.cos(0.7), 0.2, 3.0
+    phi = math.exp(a * dt) - K * (math.exp(a * dt) - 1) / a
+    row = sampled_data_check(law, plant, dt, x0=[0.7])
+    assert row.figure == pytest.approx(abs(phi), rel=1e-10)
+    sys2, plant2 = _scalar_with_road()
+    law2 = derive_rmpc(sys2, 0.5)
+    phi2 = math.exp(0.5 * dt) - K * (math.exp(0.5 * dt) - 1) / 0.5
+    row2 = sampled_data_check(law2, plant2, dt, p0=[0.5])
+    assert row2.figure == pytest.approx(abs(phi2), rel=1e-10)
+
+
+def test_deadbeat_loop_has_p_equal_to_identity_and_passes() -> None:
+    """ẋ = u, u = -3 x held over dt = 1/3 s: Φ = 1 - 3 dt = 0, so P = I exactly."""
+    sys, plant = _scalar_plant(lambda x: 0 * x)
+    law = derive_rmpc(sys, 0.5)
+    sd = sampled_data_analysis(law, plant, 1 / 3)
+    assert sd.spectral_radius == pytest.approx(0.0, abs=1e-15)
+    assert sd.P_min_eig == pytest.approx(1.0, abs=1e-15)
+    assert sampled_data_check(law, plant, 1 / 3).passed is True
+
+
+def test_a_loop_with_a_pole_at_one_has_no_discrete_lyapunov_matrix(chain2) -> None:
+    """The plant cancels the law's position gain: A_cl = [[0, 1], [0, -K1]] has a pole at 0,
+    Φ one at 1; ΦᵀPΦ - P = -I has no solution."""
+    law, _ = chain2
+    K0, _ = chen_gains(2, 0, 0.5)
+    x = ca.SX.sym("x", 2)
+    u = ca.SX.sym("u", 1)
+    plant = ca.Function("p", [x, u, P0], [ca.vertcat(x[1], u + K0 * x[0])])
+    sd = sampled_data_analysis(law, plant, 1e-2)
+    assert sd.P is None
+    assert sd.P_min_eig == -math.inf
+    assert sd.spectral_radius == pytest.approx(1.0, abs=1e-12)
+    row = sampled_data_check(law, plant, 1e-2)
+    assert row.passed is False
+    assert row.detail.endswith("discrete Lyapunov min eig(P) = -inf")
+
+
+def test_linearisation_not_finite_word_for_word() -> None:
+    sys, plant = _scalar_plant(lambda x: ca.sqrt(x))
+    law = derive_rmpc(sys, 0.5)
+    with pytest.raises(DesignError) as exc:
+        sampled_data_analysis(law, plant, DT, x0=[-1.0])
+    assert str(exc.value) == ("linearisation at x0 = [-1.0]: not finite; allowed: an operating "
+                              "point inside the model's domain")
 
 
 def test_closed_loop_matrix_of_the_double_integrator_by_hand(chain2) -> None:
@@ -629,9 +701,11 @@ def test_lyapunov_matrix_at_by_hand() -> None:
     np.testing.assert_array_equal(lyapunov_matrix_at([p0, p1, p2], [0.5, -1.0]),
                                   [[1.5, 1.0], [1.0, -2.0]])
     np.testing.assert_array_equal(lyapunov_matrix_at([p0], []), p0)
-    # the edge within 1e-12 is inside the box
+    # the edge within 1e-12 is inside the box, up to and including 1 + 1e-12
     got = lyapunov_matrix_at([p0, p1], [1.0 + 5e-13])
     np.testing.assert_allclose(got, p0 + p1, rtol=1e-12)
+    got = lyapunov_matrix_at([p0, p1], [-(1.0 + 1e-12)])
+    np.testing.assert_allclose(got, p0 - (1.0 + 1e-12) * p1, rtol=1e-12, atol=1e-15)
 
 
 @pytest.mark.parametrize(("sigma", "text"), [
