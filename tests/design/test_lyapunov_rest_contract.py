@@ -744,3 +744,16 @@ def test_polytope_vertices_refuse_word_for_word(ranges, scale, message) -> None:
     with pytest.raises(ParameterError) as exc:
         polytope_vertices(ranges, scale)
     assert str(exc.value) == message
+
+
+def test_hurwitz_row_of_a_channel_without_error_states(chain2) -> None:
+    """A channel of relative degree 0 (the output reads the input) has no error dynamics:
+    no roots, Hurwitz by convention, the row's figure -inf and no worst channel."""
+    law, _ = chain2
+    law = dataclasses.replace(law, relative_degrees=(0,), gains=(np.zeros(0),))
+    (ch,) = error_dynamics(law)
+    assert ch.rho == 0 and ch.roots.size == 0 and ch.hurwitz is True
+    assert ch.B.shape == (0, 1)
+    res = hurwitz_check(law)
+    assert res.passed is True and res.figure == -math.inf
+    assert res.detail == "(rho, r) = (0,), 0; T = 0.5 s; worst channel -1"
