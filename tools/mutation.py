@@ -253,12 +253,41 @@ MODULES: dict[str, Target] = {
          "FuzzyApproximator.evaluate", "FuzzyApproximator.fit_least_squares",
          "radial_projection", "weight_rate", "weight_update", "robust_term", "alpha_rate",
          "alpha_update", "lyapunov_matrix", "build_robust_law")),
+    # the rest of fuzzy.py: the settings' and the inputs' checks, the approximator's set-up,
+    # symbolic basis and sample region, the composite law's block and state split, the Q0
+    # list (test_fit_error_decreases_as_sets_grow, 6-9 s, left out: it makes every surviving
+    # mutant of the settings slow and covers only the fit)
+    "fuzzy-rest": Target(
+        "ehas/design/fuzzy.py",
+        (*(f"tests/design/test_fuzzy.py::{t}" for t in (
+            "test_kappa_solves_fixed_point", "test_tanh_inequality_on_dense_grid",
+            "test_basis_partition_of_unity_everywhere",
+            "test_basis_far_outside_is_one_hot_at_nearest_corner",
+            "test_basis_matches_numpy_twin", "test_basis_peaks_at_rule_centre",
+            "test_width_rule_crossing_half", "test_fit_of_constant_is_exact",
+            "test_projection_keeps_weights_in_ball_long_random_run",
+            "test_radial_projection_is_nonexpansive_towards_ideal_weights",
+            "test_radial_projection_is_differentiable_at_rest",
+            "test_discrete_projection_is_first_order_continuous_operator",
+            "test_sigma_modification_bounds_weights",
+            "test_alpha_update_matches_formula_and_stays_in_bounds",
+            "test_lyapunov_matrix_against_hand_solution", "test_step_without_terms_equals_nominal",
+            "test_step_matches_independent_computation", "test_saturation_applies_to_the_sum",
+            "test_composite_reduces_tracking_error_under_plant_disturbance",
+            "test_composite_does_not_degrade_without_disturbance",
+            "test_composite_on_derived_rmpc_law", "test_step_exports_to_c_and_matches",
+            "test_settings_validation", "test_build_validation")),
+         "tests/design/test_fuzzy_contract.py"),
+        ("FuzzySettings.__post_init__", "_per_input", "FuzzyApproximator.__init__",
+         "FuzzyApproximator.basis", "FuzzyApproximator._samples",
+         "FuzzyApproximator.sample_region", "RobustRMPCLaw.block", "RobustRMPCLaw.split_state",
+         "_q0_list")),
 }
 """The modules this script knows, by name."""
 
 DEFAULT_RUN = ("checks-runner", "checks-rows", "checks-other", "checks-blind", "limits",
                "compare-headline", "lmi", "qp-mpc", "lie", "metrics", "rmpc-gains",
-               "rmpc-law", "lyapunov-checks", "fopid-runtime", "road-input")
+               "rmpc-law", "lyapunov-checks", "fopid-runtime", "road-input", "fuzzy-rest")
 """What ``make mutation`` runs."""
 
 
