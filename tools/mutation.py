@@ -277,7 +277,7 @@ MODULES: dict[str, Target] = {
             "test_composite_does_not_degrade_without_disturbance",
             "test_composite_on_derived_rmpc_law", "test_step_exports_to_c_and_matches",
             "test_settings_validation", "test_build_validation")),
-         "tests/design/test_fuzzy_contract.py"),
+         "tests/design/test_fuzzy_contract.py", "tests/design/test_fuzzy_rest_contract.py"),
         ("FuzzySettings.__post_init__", "_per_input", "FuzzyApproximator.__init__",
          "FuzzyApproximator.basis", "FuzzyApproximator._samples",
          "FuzzyApproximator.sample_region", "RobustRMPCLaw.block", "RobustRMPCLaw.split_state",
