@@ -88,6 +88,9 @@ def test_max_rules_bound_and_refusals() -> None:
     two = ((0.0, 1.0), (0.0, 2.0))
     assert FuzzySettings(input_ranges=two, n_sets=(3, 4), max_rules=12).n_rules == 12
     assert FuzzySettings(input_ranges=two, n_sets=(3, 4), max_rules=np.int64(12)).n_rules == 12
+    # max_rules = 1 is an allowed integer; two inputs of two sets each are 4 rules, too many
+    _refused("n_sets = (2, 2): gives 4 rules, more than max_rules = 1; use fewer inputs or "
+             "sets, or raise max_rules", input_ranges=two, n_sets=2, max_rules=1)
     _refused("n_sets = (3, 4): gives 12 rules, more than max_rules = 11; use fewer inputs or "
              "sets, or raise max_rules", input_ranges=two, n_sets=(3, 4), max_rules=11)
     for bad in (True, 12.0, 0, -3):
@@ -146,6 +149,9 @@ def test_weight_mode_sigma_and_the_robust_gain() -> None:
 def test_per_input_layouts() -> None:
     two_d = _per_input("centres", np.array([[0.0, 1.0], [2.0, 3.0]]), 2)
     assert [r.tolist() for r in two_d] == [[0.0, 1.0], [2.0, 3.0]]
+    ints = _per_input("centres", np.array([[0, 1], [2, 3]]), 2)   # integer rows become floats
+    assert [r.tolist() for r in ints] == [[0.0, 1.0], [2.0, 3.0]]
+    assert all(r.dtype == np.float64 for r in ints)
     # a 1-D array of widths is one width per input; of centres with one input, the row
     w = _per_input("widths", np.array([0.5, 0.25]), 2)
     assert [r.tolist() for r in w] == [[0.5], [0.25]]
@@ -221,6 +227,7 @@ def test_samples_shapes_and_refusals() -> None:
     fa = FuzzyApproximator(FuzzySettings(input_ranges=((-1.0, 1.0), (0.0, 4.0))))
     one = fa._samples([0.5, 2])
     assert one.shape == (1, 2) and one.dtype == float and one.tolist() == [[0.5, 2.0]]
+    assert fa._samples([1, 2]).dtype == np.float64               # integer samples as floats
     many = fa._samples(np.array([[0.5, 2.0], [0.0, 1.0], [1.0, 4.0]]))
     assert many.shape == (3, 2)
     for bad, shape in ((np.ones(3), "(3,)"), (np.ones((2, 3)), "(2, 3)"),
@@ -276,7 +283,7 @@ K = np.array([4.0, 1.0])
 @dataclass(frozen=True, eq=False)
 class TwoChannelLaw:
     """The RMPCLaw fields build_robust_law and RobustRMPCLaw.block read, for ẏ_i = b_i u_i
-    with a road feedforward: u_i = −(K_i e_i − ẇ_i + p)/b_i, e_i = x_i − w_i."""
+    with a road feedforward: u_i = −(K_i e_i − ẇ_i + p_i)/b_i, e_i = x_i − w_i."""
 
     law: ca.Function
     law_unsaturated: ca.Function | None
@@ -288,14 +295,14 @@ class TwoChannelLaw:
     u_limits: tuple | None
     n_x: int = 2
     n_u: int = 2
-    n_p: int = 1
+    n_p: int = 2
     n_w: int = 4
 
 
 def two_channel_law() -> TwoChannelLaw:
-    x, w, p = ca.SX.sym("x", 2), ca.SX.sym("w", 4), ca.SX.sym("p", 1)
+    x, w, p = ca.SX.sym("x", 2), ca.SX.sym("w", 4), ca.SX.sym("p", 2)
     e = ca.vertcat(*[x[i] - w[2 * i] for i in range(2)])
-    u = ca.vertcat(*[-(K[i] * e[i] - w[2 * i + 1] + p[0]) / B[i] for i in range(2)])
+    u = ca.vertcat(*[-(K[i] * e[i] - w[2 * i + 1] + p[i]) / B[i] for i in range(2)])
     return TwoChannelLaw(
         law=ca.Function("law", [x, w, p], [u]), law_unsaturated=None,
         error_states=ca.Function("err", [x, w, p], [e]),
@@ -321,10 +328,10 @@ def test_block_is_the_law_step_with_zero_reference() -> None:
     assert blk.name == "rmpc" and blk.sample_time == 0.02 and blk.n_states == 10
     assert blk.step_function().name() == "rmpc_step"
     assert [(s.name, s.size, s.unit) for s in blk.inputs] == [("plant_state", 2, "-"),
-                                                                ("road", 1, "m")]
+                                                                ("road", 2, "m")]
     assert [(s.name, s.size, s.unit) for s in blk.outputs] == [("command", 2, "-")]
     np.testing.assert_array_equal(blk.initial_state(), [0.0] * 8 + [0.25, 0.25])
-    x, p = np.array([0.3, -0.5]), np.array([0.7])
+    x, p = np.array([0.3, -0.5]), np.array([0.7, -0.3])
     nxt, u = blk.step(STATE, x, p)
     want_next, want_u = law.step(STATE, x, np.zeros(4), p)
     np.testing.assert_array_equal(nxt, np.asarray(want_next).ravel())
@@ -333,11 +340,11 @@ def test_block_is_the_law_step_with_zero_reference() -> None:
     blind = law.block(road_known=False, name="blind")
     assert blind.name == "blind" and blind.step_function().name() == "blind_step"
     nxt_b, u_b = blind.step(STATE, x, p)
-    want_next, want_u = law.step(STATE, x, np.zeros(4), np.zeros(1))
+    want_next, want_u = law.step(STATE, x, np.zeros(4), np.zeros(2))
     np.testing.assert_array_equal(u_b, np.asarray(want_u).ravel())
     np.testing.assert_array_equal(nxt_b, np.asarray(want_next).ravel())
-    assert np.abs(u_b - u).max() > 0.1                       # p/b_i = 0.35 and 1.4 apart
-    own = law.block(state=Signal("y", 2, "m"), road=Signal("q", 1, "m"),
+    assert np.abs(u_b - u).min() > 0.3                       # p_i/b_i = 0.35 and -0.6 apart
+    own = law.block(state=Signal("y", 2, "m"), road=Signal("q", 2, "m"),
                     command=Signal("v", 2, "V"))
     assert [s.name for s in own.inputs] == ["y", "q"] and own.outputs[0].unit == "V"
     np.testing.assert_array_equal(own.step(STATE, x, p)[1], u)
@@ -350,13 +357,15 @@ def test_split_state_follows_the_layout_and_the_law() -> None:
     np.testing.assert_array_equal(alpha, [0.5, 1.25])
     # the law agrees: channel i's command carries ω̂_iᵀλ / b_i, with λ at the state x
     x, w = np.array([0.3, -0.5]), np.zeros(4)
-    lam = np.asarray(law.basis(x, [0.0])).ravel()
-    _, u_full = law.step(STATE, x, w, [0.0])
+    lam = np.asarray(law.basis(x, [0.0, 0.0])).ravel()
+    _, u_full = law.step(STATE, x, w, [0.0, 0.0])
     no_w = STATE.copy()
     no_w[:8] = 0.0
-    _, u_alpha = law.step(no_w, x, w, [0.0])
+    _, u_alpha = law.step(no_w, x, w, [0.0, 0.0])
     np.testing.assert_allclose(np.asarray(u_alpha - u_full).ravel(), lam @ weights / B,
                                rtol=1e-12)
+    ints = law.split_state([1] * 10)                          # integers come out as floats
+    assert ints[0].dtype == np.float64 and ints[1].dtype == np.float64
     with pytest.raises(ParameterError) as e:
         law.split_state(np.zeros(9))
     assert str(e.value) == "state: has 9 entries, expected 10"
@@ -379,8 +388,9 @@ def test_q0_list_forms_and_refusals() -> None:
     assert len(same) == 2 and all(q.dtype == float for q in same)
     np.testing.assert_array_equal(same[0], m)
     np.testing.assert_array_equal(same[1], m)
-    each = _q0_list([4.0, [[1.0, 0.0], [0.0, 2.0]]], (1, 2))
+    each = _q0_list([4, [[1, 0], [0, 2]]], (1, 2))
     assert [q.tolist() for q in each] == [[[4.0]], [[1.0, 0.0], [0.0, 2.0]]]
+    assert all(q.dtype == np.float64 and q.ndim == 2 for q in each)
     for bad, msg in ((-1.0, "Q0 = -1.0: allowed a finite number > 0"),
                      (0, "Q0 = 0: allowed a finite number > 0"),
                      (np.ones(2), "Q0: shape (2,), expected a square 2-D array"),
