@@ -7,6 +7,7 @@ CasADi VM (no compile), so a task takes ~0.1-0.3 s.  One LocalCluster (2 workers
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shutil
@@ -49,9 +50,9 @@ def cluster():
         c.close(timeout=30)
 
 
-def _killing_runner(task: Task) -> dict:
+def _killing_runner(task: Task, marker_path: str) -> dict:
     """Kill the worker process the first time it meets sample 1 of skyhook."""
-    marker = Path(os.environ["EHAS_TEST_KILL_MARKER"])
+    marker = Path(marker_path)
     if task.controller == "skyhook" and task.sample == 1 and not marker.exists():
         marker.write_text("killed")
         os._exit(17)
@@ -97,22 +98,20 @@ def test_serial_equals_distributed_record_by_record(tmp_path, cluster) -> None:
 
 @pytest.mark.parametrize("chunk", [None, 3])  # adaptive (first chunks of one run), three
 def test_killed_worker_task_is_retried_and_every_record_present(tmp_path, cluster,
-                                                                 monkeypatch, chunk) -> None:
+                                                                 chunk) -> None:
     import cloudpickle
 
+    # The marker's path travels with the runner, not in the workers' environment: a worker
+    # the nanny restarted after the previous case's kill would not have a variable set by
+    # client.run if it registered after that call (seen under load: the kill never came).
     marker = tmp_path / "marker"
-    monkeypatch.setenv("EHAS_TEST_KILL_MARKER", str(marker))
-    # the workers were started before the env change: give them the marker path too
-    from distributed import Client
-
-    with Client(cluster) as client:
-        client.run(lambda: os.environ.__setitem__("EHAS_TEST_KILL_MARKER", str(marker)))
+    runner = functools.partial(_killing_runner, marker_path=str(marker))
     cloudpickle.register_pickle_by_value(sys.modules[__name__])
     try:
         tasks = small_tasks()
         store = RecordStore(tmp_path / "k")
         stats = run_tasks(tasks, store, scheduler=cluster.scheduler_address,
-                          progress=False, runner=_killing_runner, chunk=chunk)
+                          progress=False, runner=runner, chunk=chunk)
     finally:
         cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
     assert marker.read_text() == "killed"  # a worker really died mid-sweep
