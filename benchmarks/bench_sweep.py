@@ -22,7 +22,14 @@
   (``resume_on_a_running_cluster``: what is left is the work itself, without the fixed
   start of a cluster, its workers' imports and designs);
 - the fixed start of a fresh invocation: the wall time of a 1-sample ``ehas montecarlo``
-  (3 runs) from its start to its exit, three times (``fresh_invocation_of_3_runs``);
+  (3 runs) from its start to its exit, three times (``fresh_invocation_of_3_runs``), and
+  its breakdown (``start``): the same fresh invocation, the same command again with
+  nothing left to do, and the command's imports alone, each with the wall time and the
+  CPU time of the command's own process, in this process's environment and with bytecode
+  (``with_bytecode``: without ``PYTHONDONTWRITEBYTECODE``, the bytecode in a folder of the
+  benchmark's own, as a user's installation has it);
+- the resume ratio again at a larger size (``resume_at_<N>_samples``, 384 samples by
+  default; the target is judged at the benchmark's own size, ``--samples``);
 - peak resident memory of each worker (ru_maxrss), under a 1.5 GiB memory limit;
 - the two closed-loop routes side by side on the same tasks: tasks/s on the CasADi VM and
   as compiled native code (plant parameters a runtime input), serially in this process
@@ -228,17 +235,30 @@ def scaling(study: StudyConfig, n_tasks: int, root: Path, repeats: int,
     return out
 
 
+def _children_cpu() -> float:
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
 def _montecarlo(out: Path, samples: int, bump_duration: float, kill_at: int | None,
-                scheduler: str | None = None) -> tuple[float, dict | None]:
+                scheduler: str | None = None, env: dict | None = None,
+                cpu: list | None = None) -> tuple[float, dict | None]:
+    """Wall time of one ``ehas montecarlo`` from its start to its exit (or to its kill);
+    with ``cpu``, the CPU seconds of the command's own process are appended to it (the
+    worker server and the workers are its children it does not wait for: not counted)."""
     where = ["--scheduler", scheduler] if scheduler else ["--workers", "2"]
     cmd = [sys.executable, "-m", "ehas.cli", "montecarlo", "--samples", str(samples),
            "--controllers", "skyhook", "rmpc", "--bump-duration", str(bump_duration),
            *where, "--out", str(out), "--json", "--no-plots"]
-    start = time.perf_counter()
+    start, cpu_before = time.perf_counter(), _children_cpu()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                            start_new_session=True, text=True)
+                            start_new_session=True, text=True, env=env)
     if kill_at is None:
         stdout, _ = proc.communicate(timeout=7200)
+        if cpu is not None:
+            cpu.append(_children_cpu() - cpu_before)
         return time.perf_counter() - start, json.loads(stdout)
     # a part holds the records of one chunk: count rows from the parts' footers, each
     # part read once
@@ -344,16 +364,71 @@ def _resume_figures(samples: int, bump_duration: float, root: Path,
     return fresh_wall, fresh, figures
 
 
-def resume(samples: int, bump_duration: float, root: Path) -> dict:
+def _imports(env: dict | None) -> dict:
+    """Wall and CPU seconds of a fresh interpreter importing what the command's process
+    imports before its first task (the CLI, the workbench, the Monte Carlo study)."""
+    code = ("import time, resource; t = time.perf_counter(); import ehas.cli, "
+            "ehas.sweep.montecarlo; u = resource.getrusage(resource.RUSAGE_SELF); "
+            "print(time.perf_counter() - t, u.ru_utime + u.ru_stime)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=600, check=True, env=env).stdout.split()
+    return {"wall_seconds": float(out[0]), "cpu_seconds": float(out[1])}
+
+
+def start_breakdown(bump_duration: float, root: Path, env: dict | None,
+                    repeats: int = 3) -> dict:
+    """The fixed start of an invocation, ``repeats`` times each: a fresh 1-sample sweep (3
+    runs, ~0.5 s of work on 2 workers) from start to exit; the same command again with
+    nothing left to do (every record in the store: no cluster, no worker server); and the
+    command's imports alone.  Wall seconds and the CPU seconds of the command's own
+    process (the server and the workers run beside it, on the other core)."""
+    fresh_cpu: list[float] = []
+    rerun_cpu: list[float] = []
+    fresh = [_montecarlo(root / f"start{i}", 1, bump_duration, None, env=env,
+                         cpu=fresh_cpu)[0] for i in range(repeats)]
+    rerun = [_montecarlo(root / f"start{i}", 1, bump_duration, None, env=env,
+                         cpu=rerun_cpu)[0] for i in range(repeats)]
+    imports = [_imports(env) for _ in range(repeats)]
+    return {"fresh_invocation_of_3_runs": {"wall_seconds": fresh, "cpu_seconds": fresh_cpu,
+                                           "wall_seconds_median": float(np.median(fresh))},
+            "rerun_with_nothing_to_do": {"wall_seconds": rerun, "cpu_seconds": rerun_cpu,
+                                         "wall_seconds_median": float(np.median(rerun))},
+            "command_imports": {"wall_seconds": [i["wall_seconds"] for i in imports],
+                                "cpu_seconds": [i["cpu_seconds"] for i in imports],
+                                "wall_seconds_median": float(np.median(
+                                    [i["wall_seconds"] for i in imports]))}}
+
+
+def _with_bytecode(root: Path) -> dict:
+    """This process's environment without ``PYTHONDONTWRITEBYTECODE`` and with the
+    compiled bytecode in a folder of the benchmark's own (``PYTHONPYCACHEPREFIX``): what a
+    user's installation has (pip compiles an installed package; a source checkout writes
+    ``__pycache__`` at its first import)."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPYCACHEPREFIX"] = str(root / "pycache")
+    return env
+
+
+def resume(samples: int, bump_duration: float, root: Path,
+           large_samples: int = 0) -> dict:
     """The resume figures twice: each ``ehas montecarlo`` with its own LocalCluster (the
     laptop case: every invocation pays the cluster's start, the workers' imports and the
     designs), and on one running cluster that every invocation joins (``--scheduler``:
-    the workers keep their designs and loaded libraries between invocations)."""
+    the workers keep their designs and loaded libraries between invocations); the fixed
+    start (:func:`start_breakdown`) in this environment and with bytecode; and, when
+    ``large_samples``, the resume ratio of a larger sweep (own cluster per invocation)."""
     n_tasks = 3 * samples
-    # the fixed start of a fresh invocation: a 1-sample sweep (3 runs, ~0.5 s of work on
-    # 2 workers) from start to exit, three times
-    start = [_montecarlo(root / f"start{i}", 1, bump_duration, None)[0] for i in range(3)]
+    start = start_breakdown(bump_duration, root / "start", None)
+    bytecode_env = _with_bytecode(root)
+    # one invocation first writes the bytecode of everything the command, the server and
+    # the workers import (with a prefix, Python reads bytecode from that tree only)
+    _montecarlo(root / "bytecode-warm-up", 1, bump_duration, None, env=bytecode_env)
+    start_bytecode = start_breakdown(bump_duration, root / "start-bytecode", bytecode_env)
     fresh_wall, fresh, own = _resume_figures(samples, bump_duration, root / "own", None)
+    large = None
+    if large_samples:
+        _, _, large = _resume_figures(large_samples, bump_duration, root / "large", None)
+        large["samples"] = large_samples
     cluster = local_cluster(2, DEFAULT_MEMORY_LIMIT)
     try:
         address = cluster.scheduler_address
@@ -366,8 +441,10 @@ def resume(samples: int, bump_duration: float, root: Path) -> dict:
                            "tasks_summary": fresh["tasks"],
                            "tasks_per_second": n_tasks / fresh_wall},
             "resume": own, "resume_on_a_running_cluster": joined,
-            "fresh_invocation_of_3_runs": {"wall_seconds": start,
-                                           "wall_seconds_median": float(np.median(start))}}
+            f"resume_at_{large_samples}_samples": large,
+            "fresh_invocation_of_3_runs": start["fresh_invocation_of_3_runs"],
+            "start": {"this_environment": start, "with_bytecode": start_bytecode,
+                      "PYTHONDONTWRITEBYTECODE": os.environ.get("PYTHONDONTWRITEBYTECODE")}}
 
 
 def main() -> None:
@@ -383,8 +460,11 @@ def main() -> None:
     ap.add_argument("--plain-loop", type=int, metavar="N", help=argparse.SUPPRESS)
     ap.add_argument("--plain-seed", type=int, default=0, help=argparse.SUPPRESS)
     ap.add_argument("--route-tasks", type=int, default=24)
+    # 384 samples: fresh, killed and rerun take about 2 x 90 s on a quiet 2-core machine
+    ap.add_argument("--resume-large-samples", type=int, default=384,
+                    help="samples of the larger resume measurement (0: skip it)")
     ap.add_argument("--quick", action="store_true",
-                    help="16 samples, 12 scaling tasks, 6 route tasks")
+                    help="16 samples, 12 scaling tasks, 6 route tasks, 32 large samples")
     args = ap.parse_args()
     if args.plain_loop is not None:  # one process of the no-Dask ceiling
         plain_loop(args.plain_loop, args.plain_seed, args.bump_duration)
@@ -392,6 +472,7 @@ def main() -> None:
     if args.quick:
         args.samples, args.scaling_tasks, args.scaling_repeats = 16, 12, 1
         args.route_tasks, args.ceiling_tasks = 6, 6
+        args.resume_large_samples = min(args.resume_large_samples, 32)
     os.environ.setdefault("EHAS_CACHE_DIR", tempfile.mkdtemp(prefix="ehas-bench-cache-"))
     study = StudyConfig(bump_duration=args.bump_duration)
     load_before = os.getloadavg()
@@ -402,12 +483,14 @@ def main() -> None:
                "routes": routes(study, args.route_tasks, root),
                "scaling": scaling(study, args.scaling_tasks, root,
                                   args.scaling_repeats, args.ceiling_tasks)}
-        doc.update(resume(args.samples, args.bump_duration, root))
+        doc.update(resume(args.samples, args.bump_duration, root,
+                          args.resume_large_samples))
     doc["load_average_after"] = os.getloadavg()
     doc["targets"] = {"scaling_2_over_1 >= 1.8": doc["scaling"]["scaling_2_over_1"] >= 1.8,
                       "overhead <= 5 % of a task": all(
                           v["overhead_fraction_of_task"] <= 0.05
                           for v in doc["scaling"]["per_workers"].values()),
+                      # judged at the benchmark's size (--samples, 256 by default)
                       "rerun <= 55 % of fresh": doc["resume"]["rerun_over_fresh"] <= 0.55,
                       "rerun <= 55 % of fresh, running cluster":
                           doc["resume_on_a_running_cluster"]["rerun_over_fresh"] <= 0.55}

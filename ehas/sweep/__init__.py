@@ -7,6 +7,9 @@
 - :mod:`ehas.sweep.engine`: Dask execution, resume and fault handling;
 - :mod:`ehas.sweep.forkserver`, :mod:`ehas.sweep.preload`: how the local workers start
   (forked from one process that imported the task code once);
+- :mod:`ehas.sweep.samples`: the samples stored beside the records (a rerun reads them);
+- :mod:`ehas.sweep.resume`: the code version, an invocation's fingerprint and its
+  completion marker (what a command knows before it imports the workbench);
 - :mod:`ehas.sweep.montecarlo`, :mod:`ehas.sweep.pareto`: the two studies and reports;
 - :mod:`ehas.sweep.config`: their configuration; :mod:`ehas.sweep.cli`: the commands.
 

@@ -14,6 +14,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from ehas.errors import ParameterError
+from ehas.sweep.resume import completion_marker, invocation_fingerprint
 
 __all__ = ["add_subcommands", "COMMANDS"]
 
@@ -104,19 +105,46 @@ def _print(summary: Mapping[str, Any], args: argparse.Namespace, lines: list[str
         print("\n".join(lines))
 
 
-def _start_workers_early(args: argparse.Namespace) -> None:
+_TASK_ARGUMENTS: Mapping[str, tuple[str, ...]] = {
+    "montecarlo": ("samples", "controllers", "scenarios", "road_seeds", "bump_duration",
+                   "iso_duration"),
+    "pareto": ("controllers", "points", "scenario", "bump_duration", "iso_duration")}
+# the arguments that define an invocation's tasks (with the configuration file and the
+# code version): :func:`ehas.sweep.resume.invocation_fingerprint`
+
+
+def _fingerprint(command: str, args: argparse.Namespace) -> str | None:
+    arguments = {name: getattr(args, name) for name in _TASK_ARGUMENTS[command]}
+    return invocation_fingerprint(command, arguments, args.config)
+
+
+def _start_workers_early(args: argparse.Namespace, fingerprint: str | None) -> None:
     """Start the server the local workers fork from before the workbench is imported: it
     imports the task code on one core while this process imports it on the other
-    (:mod:`ehas.sweep.forkserver`)."""
-    if args.scheduler is None and args.workers != 0:
-        from ehas.sweep.forkserver import start_worker_server
+    (:mod:`ehas.sweep.forkserver`).  Not for a rerun of an invocation that finished (its
+    completion marker present, :mod:`ehas.sweep.resume`): it has nothing to run, and
+    should the store say otherwise, the engine starts the server then."""
+    if args.scheduler is not None or args.workers == 0:
+        return
+    if fingerprint is not None and completion_marker(args.out, fingerprint).exists():
+        return
+    from ehas.sweep.forkserver import start_worker_server
 
-        start_worker_server()
+    start_worker_server()
+
+
+def _mark_complete(args: argparse.Namespace, fingerprint: str | None) -> None:
+    """Write the completion marker: every task of this invocation is in the store."""
+    if fingerprint is not None:
+        marker = completion_marker(args.out, fingerprint)
+        if marker.parent.is_dir():
+            marker.touch()
 
 
 def cmd_montecarlo(args: argparse.Namespace) -> int:
     """``ehas montecarlo``."""
-    _start_workers_early(args)
+    fingerprint = _fingerprint("montecarlo", args)
+    _start_workers_early(args, fingerprint)
     from ehas.studies import check_scenario, parse_controller
     from ehas.sweep.config import load_sweep_config
     from ehas.sweep.montecarlo import run_montecarlo
@@ -136,6 +164,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     summary = run_montecarlo(study, settings, args.out, scheduler=args.scheduler,
                              workers=args.workers, progress=not args.json,
                              plots=not args.no_plots)
+    _mark_complete(args, fingerprint)
     t = summary["tasks"]
     lines = [f"tasks: {t['done']} done, {t['failed']} failed, {t['skipped']} skipped",
              f"store: {summary['store']}", f"report: {args.out}/report.md"]
@@ -149,7 +178,8 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
 
 def cmd_pareto(args: argparse.Namespace) -> int:
     """``ehas pareto``."""
-    _start_workers_early(args)
+    fingerprint = _fingerprint("pareto", args)
+    _start_workers_early(args, fingerprint)
     from ehas.studies import check_scenario, parse_controller
     from ehas.sweep.config import load_sweep_config
     from ehas.sweep.pareto import run_pareto
@@ -167,6 +197,7 @@ def cmd_pareto(args: argparse.Namespace) -> int:
     summary = run_pareto(study, settings, controllers, args.out, scheduler=args.scheduler,
                          workers=args.workers, progress=not args.json,
                          plots=not args.no_plots)
+    _mark_complete(args, fingerprint)
     t = summary["tasks"]
     lines = [f"tasks: {t['done']} done, {t['failed']} failed, {t['skipped']} skipped",
              f"store: {summary['store']}", f"report: {args.out}/report.md"]

@@ -22,7 +22,8 @@
   the chunks it still has in flight.
 - **Resume:** tasks whose key is in the store are skipped.  Failed tasks are finished
   tasks too (a diverging design diverges again); delete the store to rerun them.  A killed
-  sweep loses at most the chunks in flight.
+  sweep loses at most the chunks in flight.  The store is read before any cluster is
+  started or joined: a sweep with nothing left to do starts none.
 - **Faults:** a chunk whose worker dies is rescheduled by the Dask scheduler (up to
   ``distributed.scheduler.allowed-failures`` times, 3 by default); if it still fails (e.g.
   ``KilledWorker``), its runs are submitted again one per Dask task, one at a time with
@@ -61,6 +62,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 from ehas.errors import ParameterError
 from ehas.sweep.forkserver import WORKER_PRELOAD, start_worker_server
+from ehas.sweep.forkserver import available as forkserver_available
 from ehas.sweep.task import Task, run_task
 
 if TYPE_CHECKING:  # the store lives in the client: a worker never imports pyarrow for it
@@ -69,7 +71,7 @@ if TYPE_CHECKING:  # the store lives in the client: a worker never imports pyarr
 __all__ = ["SweepStats", "ProgressBar", "run_tasks", "run_chunk", "timed_run",
            "interleaved", "chunk_size", "DEFAULT_MEMORY_LIMIT", "DEFAULT_CHUNK_SECONDS",
            "CHUNKS_IN_FLIGHT_PER_THREAD", "MAX_CHUNK", "START_METHODS", "LOCAL_CLUSTER_CONFIG",
-           "local_cluster"]
+           "local_cluster", "check_scheduler_address", "uses_forked_workers"]
 
 DEFAULT_MEMORY_LIMIT = "1.5GiB"
 """Memory limit of each LocalCluster worker (a 10 s EH run needs ~250 MB)."""
@@ -183,6 +185,13 @@ START_METHODS: tuple[str, ...] = ("forkserver", "spawn")
 """How a LocalCluster starts its worker processes (:func:`run_tasks`, module docstring)."""
 
 
+def uses_forked_workers(scheduler: str | None, workers: int | None) -> bool:
+    """True when :func:`run_tasks` with these arguments (and the default start method)
+    starts a local cluster whose workers fork from the worker server
+    (:mod:`ehas.sweep.forkserver`): no ``scheduler``, ``workers`` not 0, a forkserver."""
+    return not scheduler and workers != 0 and forkserver_available()
+
+
 def _check_start_method(start_method: str) -> None:
     if start_method not in START_METHODS:
         raise ParameterError(f"start_method {start_method!r}: allowed: "
@@ -242,14 +251,22 @@ def local_cluster(workers: int, memory_limit: str = DEFAULT_MEMORY_LIMIT,
                             preload=[WORKER_PRELOAD], env=environ)
 
 
+def check_scheduler_address(scheduler: str | None) -> None:
+    """Refuse a ``--scheduler`` that is not a Dask address (``tcp://host:port``, ...);
+    whether it answers is found out when the sweep joins it."""
+    if scheduler is not None and not (
+            isinstance(scheduler, str)
+            and scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://"))):
+        raise ParameterError(f"--scheduler {scheduler!r}: allowed: an address such as "
+                             "tcp://host:8786")
+
+
 def _client(scheduler: str | None, workers: int, memory_limit: str,
             start_method: str = "forkserver") -> tuple[Any, Any]:
     from distributed import Client
 
     if scheduler:
-        if not scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
-            raise ParameterError(f"--scheduler {scheduler!r}: allowed: an address such as "
-                                 "tcp://host:8786")
+        check_scheduler_address(scheduler)
         try:
             return Client(scheduler, timeout="20s"), None
         except OSError as exc:
@@ -327,17 +344,14 @@ def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | Non
             and math.isfinite(chunk_seconds)):
         raise ParameterError(f"chunk_seconds {chunk_seconds!r}: allowed: a number > 0 [s]")
     _check_start_method(start_method)
-    distributed = bool(tasks) and (workers > 0 or bool(scheduler))
-    connecting = (_connect(scheduler, workers, memory_limit, start_method) if distributed
-                  else None)
-    try:
-        unique = list({t.key: t for t in tasks}.values())
-        finished = store.keys()
-    except BaseException:
-        if connecting is not None and connecting.exception() is None:
-            _close(*connecting.result())
-        raise
+    check_scheduler_address(scheduler or None)
+    # the store first (a few milliseconds a part, ~0.15 ms a key): a sweep with nothing
+    # left to do starts no cluster and no worker, and joins none
+    unique = list({t.key: t for t in tasks}.values())
+    finished = store.keys()
     todo = interleaved([t for t in unique if t.key not in finished])
+    connecting = (_connect(scheduler, workers, memory_limit, start_method)
+                  if todo and (workers > 0 or bool(scheduler)) else None)
     stats = SweepStats(skipped=len(unique) - len(todo))
     bar = ProgressBar(len(todo), label, progress)
 

@@ -63,15 +63,19 @@ def start_worker_server() -> bool:
     """
     if not available():
         return False
-    import dask
-    from distributed.utils import get_mp_context
+    import distributed.utils
 
-    # Dask sets the server's preload (``distributed`` and its dependencies) the first time
-    # it is asked for the context; ask first, then add the task code to that list
-    with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}):
-        context = get_mp_context()
-    # both are without effect once the server runs (multiprocessing starts it once)
+    # The first ``distributed.utils.get_mp_context()`` with the forkserver method (the
+    # nanny's, as it starts a worker) builds the server's preload list by importing, in
+    # this process, every package of Dask's version report that is installed (numpy,
+    # pandas, lz4: pandas alone ~0.8 s) and sets that list.  The list is set here
+    # (``distributed`` and the task code) and Dask's flag marked, so none of that is
+    # imported here; both are without effect once the server runs (multiprocessing
+    # starts it once).
+    context = multiprocessing.get_context("forkserver")
     context.set_forkserver_preload(["distributed", WORKER_PRELOAD])
+    if hasattr(distributed.utils, "_forkserver_preload_set"):
+        distributed.utils._forkserver_preload_set = True
     os.environ.update(_pre_spawn_environ())
     multiprocessing.forkserver.ensure_running()
     return True

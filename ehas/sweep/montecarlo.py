@@ -27,19 +27,20 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.stats import spearmanr
 
 from ehas.checks import CheckSettings, constraint_results
 from ehas.report import save_figure
 from ehas.solvers.atomic import check_output_dir
 from ehas.studies import StudyConfig, preflight
 from ehas.sweep.config import SweepSettings
-from ehas.sweep.engine import SweepStats, run_tasks
+from ehas.sweep.engine import SweepStats, run_tasks, uses_forked_workers
+from ehas.sweep.samples import stored_unit_samples
 from ehas.sweep.space import apply_deviations
 from ehas.sweep.store import STORE_NAME, RecordStore
 from ehas.sweep.task import Task
 
-__all__ = ["montecarlo_tasks", "analyse", "run_montecarlo", "KEY_METRICS", "wilson_interval"]
+__all__ = ["montecarlo_tasks", "analyse", "run_montecarlo", "KEY_METRICS", "wilson_interval",
+           "average_ranks", "spearman_rho"]
 
 KEY_METRICS: Mapping[str, tuple[str, ...]] = {
     "bump": ("peak_heave_acc", "peak_pitch_acc", "peak_roll_acc", "max_stroke",
@@ -54,10 +55,23 @@ _META_COLUMNS = ("key", "controller", "scenario", "road_seed", "sample", "tuning
                  "code_version", "status", "error")
 
 
-def montecarlo_tasks(study: StudyConfig, settings: SweepSettings) -> list[Task]:
-    """Every (scenario, controller, sample, road seed) task; passive always included."""
+def montecarlo_tasks(study: StudyConfig, settings: SweepSettings,
+                     samples_dir: str | Path | None = None, *, forked: bool = False
+                     ) -> list[Task]:
+    """Every (scenario, controller, sample, road seed) task; passive always included.
+
+    With ``samples_dir`` the parameter sample is stored there and read back by a rerun
+    (:func:`ehas.sweep.samples.stored_unit_samples`, drawn in a forked process when
+    ``forked``); the tasks are the same either way.
+    """
     names = list(dict.fromkeys(("passive",) + tuple(settings.controllers)))
-    deviations = settings.box.sample(settings.samples)
+    box = settings.box
+    if samples_dir is None:
+        deviations = box.sample(settings.samples)
+    else:
+        deviations = box.deviations(stored_unit_samples(
+            box.method, len(box.names), settings.samples, box.seed, samples_dir,
+            forked=forked))
     tasks = []
     for scenario in settings.scenarios:
         seeds = settings.road_seeds if scenario.startswith("iso") else settings.road_seeds[:1]
@@ -77,6 +91,30 @@ def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
     return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def average_ranks(values: np.ndarray) -> np.ndarray:
+    """Ranks 1..n of a 1-d array, ties sharing the mean of their ranks (as
+    ``scipy.stats.rankdata(values, method="average")``); exact in float64."""
+    x = np.asarray(values, dtype=float)
+    order = np.argsort(x, kind="mergesort")
+    ordered = x[order]
+    first = np.concatenate(([True], ordered[1:] != ordered[:-1]))
+    group = np.cumsum(first) - 1  # the tie group of each sorted value
+    bounds = np.flatnonzero(np.concatenate((first, [True])))  # 0-based group starts, n
+    mean_rank = 0.5 * (bounds[:-1] + bounds[1:] + 1)  # mean of ranks start+1 .. end
+    ranks = np.empty(x.size)
+    ranks[order] = mean_rank[group]
+    return ranks
+
+
+def spearman_rho(x: np.ndarray, y: np.ndarray) -> float:
+    """Spearman's rank correlation of two finite 1-d samples, neither constant: Pearson's
+    correlation of their average ranks, computed as ``scipy.stats.spearmanr(x, y)`` does
+    (``numpy.corrcoef`` of the ranked columns).  Here so that the command does not import
+    scipy.stats (about 2 s) for it."""
+    ranked = np.column_stack((average_ranks(x), average_ranks(y)))
+    return float(np.corrcoef(ranked, rowvar=False)[1, 0])
 
 
 def _metric_names(records: Sequence[Mapping[str, Any]]) -> list[str]:
@@ -179,7 +217,7 @@ def analyse(records: Sequence[Mapping[str, Any]], study: StudyConfig,
                     x = np.array([r[f"d_{n}"] for r in rows])
                     rho = None
                     if np.ptp(x) > 0 and np.ptp(y) > 0:
-                        rho = float(spearmanr(x, y).statistic)
+                        rho = spearman_rho(x, y)
                     sens[m][n] = rho
             entry["sensitivity"] = sens
             out[scenario][controller] = entry
@@ -280,7 +318,8 @@ def run_montecarlo(study: StudyConfig, settings: SweepSettings, out_dir: str | P
     for scenario in settings.scenarios:
         preflight(study, scenario)
     store = RecordStore(out / STORE_NAME)
-    tasks = montecarlo_tasks(study, settings)
+    tasks = montecarlo_tasks(study, settings, store.path,
+                             forked=uses_forked_workers(scheduler, workers))
     stats = run_tasks(tasks, store, scheduler=scheduler, workers=workers, progress=progress,
                       label="montecarlo")
     store.compact()

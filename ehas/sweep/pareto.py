@@ -30,7 +30,8 @@ from ehas.report import save_figure
 from ehas.solvers.atomic import check_output_dir
 from ehas.studies import StudyConfig, preflight
 from ehas.sweep.config import ParetoSettings
-from ehas.sweep.engine import run_tasks
+from ehas.sweep.engine import run_tasks, uses_forked_workers
+from ehas.sweep.samples import stored_unit_samples
 from ehas.sweep.space import sample_unit, scale_unit
 from ehas.sweep.store import STORE_NAME, RecordStore
 from ehas.sweep.task import Task
@@ -66,8 +67,13 @@ def objectives(scenario: str) -> tuple[str, str, str]:
 
 
 def pareto_tasks(study: StudyConfig, settings: ParetoSettings,
-                 controllers: Sequence[str]) -> list[Task]:
-    """The shipped default and ``points`` tunings of each controller; passive once."""
+                 controllers: Sequence[str], samples_dir: str | Path | None = None, *,
+                 forked: bool = False) -> list[Task]:
+    """The shipped default and ``points`` tunings of each controller; passive once.
+
+    With ``samples_dir`` each family's Sobol sample is stored there and read back by a
+    rerun (as :func:`ehas.sweep.montecarlo.montecarlo_tasks`); the tasks are the same.
+    """
     tasks = [Task("passive", settings.scenario, study.seed, -1, (), (), study)]
     for name in controllers:
         if name.partition("@")[0] == "passive":
@@ -78,7 +84,11 @@ def pareto_tasks(study: StudyConfig, settings: ParetoSettings,
             continue
         lows = np.array([v[0] for v in knobs.values()])
         highs = np.array([v[1] for v in knobs.values()])
-        unit = sample_unit("sobol", len(knobs), settings.points, settings.seed)
+        if samples_dir is None:
+            unit = sample_unit("sobol", len(knobs), settings.points, settings.seed)
+        else:
+            unit = stored_unit_samples("sobol", len(knobs), settings.points, settings.seed,
+                                       samples_dir, forked=forked)
         values = scale_unit(unit, lows, highs, np.ones(len(knobs), bool))
         for i, row in enumerate(values):
             tuning = tuple((k, float(v)) for k, v in zip(knobs, row, strict=True))
@@ -188,7 +198,8 @@ def run_pareto(study: StudyConfig, settings: ParetoSettings, controllers: Sequen
     for scenario in (settings.scenario,):
         preflight(study, scenario)
     store = RecordStore(out / STORE_NAME)
-    tasks = pareto_tasks(study, settings, controllers)
+    tasks = pareto_tasks(study, settings, controllers, store.path,
+                         forked=uses_forked_workers(scheduler, workers))
     stats = run_tasks(tasks, store, scheduler=scheduler, workers=workers, progress=progress,
                       label="pareto")
     store.compact()

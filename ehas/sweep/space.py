@@ -167,7 +167,12 @@ class ParameterBox:
 
     def sample(self, n: int) -> np.ndarray:
         """``(n, len(names))`` relative deviations."""
-        unit = sample_unit(self.method, len(self.ranges), n, self.seed)
+        return self.deviations(sample_unit(self.method, len(self.ranges), n, self.seed))
+
+    def deviations(self, unit: np.ndarray) -> np.ndarray:
+        """Relative deviations of unit-cube points ``(n, len(names))`` (each column mapped
+        to its range); ``sample(n)`` is this of ``sample_unit(method, len(names), n,
+        seed)``."""
         lows = np.array([r[0] for r in self.ranges.values()])
         highs = np.array([r[1] for r in self.ranges.values()])
         return scale_unit(unit, lows, highs)

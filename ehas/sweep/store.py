@@ -29,11 +29,18 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from ehas.errors import ParameterError
+from ehas.sweep.resume import STORE_NAME
 
 __all__ = ["RecordStore", "STORE_NAME"]
 
-STORE_NAME = "records.parquet"
-"""Folder name of the store inside a sweep's output folder."""
+
+
+def _read_part(path: Path, columns: list[str] | None = None) -> pa.Table:
+    """One part file, read as a single Parquet file: ``pq.read_table`` would go through
+    pyarrow's dataset layer, which imports pandas when it is installed (~0.4 s), and a
+    rerun with nothing to do reads the store and little else."""
+    with pq.ParquetFile(path) as handle:
+        return handle.read(columns=columns)
 
 
 class RecordStore:
@@ -81,9 +88,9 @@ class RecordStore:
 
     def read(self) -> pa.Table:
         """Every record (the last written per key), or an empty table."""
-        tables = [pq.read_table(p) for p in self._parts()]
+        tables = [_read_part(p) for p in self._parts()]
         if not tables:
-            return pa.table({"key": pa.array([], pa.string())})
+            return pa.schema([("key", pa.string())]).empty_table()
         table = pa.concat_tables(tables, promote_options="permissive")
         keys = table.column("key").to_pylist()
         last = {k: i for i, k in enumerate(keys)}
@@ -95,7 +102,7 @@ class RecordStore:
         """Keys of the recorded tasks."""
         keys: set[str] = set()
         for part in self._parts():
-            keys.update(pq.read_table(part, columns=["key"]).column("key").to_pylist())
+            keys.update(_read_part(part, ["key"]).column("key").to_pylist())
         return keys
 
     def records(self) -> list[dict[str, Any]]:

@@ -22,16 +22,12 @@ import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
-import ehas
-import ehas.design
-import ehas.models
-import ehas.solvers
 from ehas.errors import EhasError, SimulationError
 from ehas.models.plant import Plant
 from ehas.studies import RunOutcome, StudyConfig, build_controller, run_one
+from ehas.sweep.resume import code_version
 from ehas.sweep.space import apply_deviations
 from ehas.sweep.tuning import design_for
 
@@ -40,23 +36,6 @@ __all__ = ["Task", "run_task", "simulate_task", "code_version", "WALL_CLOCK_METR
 WALL_CLOCK_METRICS: tuple[str, ...] = ("control_step_time_median",)
 """Metrics measured with a wall clock; left out of the records, which must be identical
 between a serial and a distributed run."""
-
-
-@functools.cache
-def code_version() -> str:
-    """ehas version and a SHA-256 (12 hex digits) of the installed package's source.
-
-    A changed equation, design or metric gives new keys, so a resumed sweep never mixes
-    records of two versions of the code.
-    """
-    root = Path(ehas.__file__).resolve().parent
-    digest = hashlib.sha256()
-    dirs = [root] + [Path(m.__path__[0]) for m in (ehas.models, ehas.design, ehas.solvers)]
-    for folder in dirs:
-        for path in sorted(folder.rglob("*.py")):
-            digest.update(path.relative_to(folder).as_posix().encode())
-            digest.update(path.read_bytes())
-    return f"{ehas.__version__}+{digest.hexdigest()[:12]}"
 
 
 def _canonical(value: Any) -> Any:

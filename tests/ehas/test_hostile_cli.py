@@ -155,6 +155,10 @@ class _Injected:
 
         mp.setattr(montecarlo, "run_tasks", fake_tasks)
         mp.setattr(pareto, "run_tasks", fake_tasks)
+        # the tasks run here: so are the samples drawn (not in a process forked from the
+        # worker server, ~0.1-0.3 s an example; tested in test_sweep_start)
+        mp.setattr(montecarlo, "uses_forked_workers", lambda scheduler, workers: False)
+        mp.setattr(pareto, "uses_forked_workers", lambda scheduler, workers: False)
 
 
 @pytest.fixture
