@@ -87,14 +87,20 @@ def _names(values: list[str], arg: str, check: Callable[[str], Any]) -> tuple[st
     return tuple(values)
 
 
-def _study_changes(args: argparse.Namespace, study: Any) -> Any:
-    changes = {}
-    for arg, field in (("bump_duration", "bump_duration"), ("iso_duration", "iso_duration")):
+_DURATIONS = ("bump_duration", "iso_duration")
+
+
+def _check_durations(args: argparse.Namespace) -> None:
+    """Refuse a run length that is not > 0 (before the worker server starts)."""
+    for arg in _DURATIONS:
         value = getattr(args, arg)
-        if value is not None:
-            if not value > 0:
-                raise ParameterError(f"--{arg.replace('_', '-')} must be > 0 s, got {value!r}")
-            changes[field] = value
+        if value is not None and not value > 0:
+            raise ParameterError(f"--{arg.replace('_', '-')} must be > 0 s, got {value!r}")
+
+
+def _study_changes(args: argparse.Namespace, study: Any) -> Any:
+    _check_durations(args)
+    changes = {arg: getattr(args, arg) for arg in _DURATIONS if getattr(args, arg) is not None}
     return study.replace(**changes) if changes else study
 
 
@@ -143,6 +149,7 @@ def _mark_complete(args: argparse.Namespace, fingerprint: str | None) -> None:
 
 def cmd_montecarlo(args: argparse.Namespace) -> int:
     """``ehas montecarlo``."""
+    _check_durations(args)
     fingerprint = _fingerprint("montecarlo", args)
     _start_workers_early(args, fingerprint)
     from ehas.studies import check_scenario, parse_controller
@@ -178,6 +185,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
 
 def cmd_pareto(args: argparse.Namespace) -> int:
     """``ehas pareto``."""
+    _check_durations(args)
     fingerprint = _fingerprint("pareto", args)
     _start_workers_early(args, fingerprint)
     from ehas.studies import check_scenario, parse_controller

@@ -294,7 +294,8 @@ def _close(client: Any, cluster: Any) -> None:
             cluster.close()
 
 
-def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | None = None,
+def run_tasks(tasks: Sequence[Task] | Callable[[], Sequence[Task]], store: RecordStore, *,
+              scheduler: str | None = None,
               workers: int | None = None, progress: bool = True, label: str = "sweep",
               memory_limit: str = DEFAULT_MEMORY_LIMIT,
               runner: Callable[[Task], dict[str, Any]] = run_task,
@@ -305,8 +306,11 @@ def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | Non
 
     Parameters
     ----------
-    tasks : sequence of Task
-        Duplicates (equal keys) count once.
+    tasks : sequence of Task, or a function returning them
+        Duplicates (equal keys) count once.  A function is called once, here: when the
+        store is empty (a fresh sweep, which has work) the cluster starts while it runs
+        (e.g. while the sample is drawn); otherwise the store is read first and a cluster
+        is started only for a sweep with work left.
     store : RecordStore
     scheduler : str, optional
         Address of a running Dask scheduler; default: a LocalCluster.
@@ -345,13 +349,23 @@ def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | Non
         raise ParameterError(f"chunk_seconds {chunk_seconds!r}: allowed: a number > 0 [s]")
     _check_start_method(start_method)
     check_scheduler_address(scheduler or None)
-    # the store first (a few milliseconds a part, ~0.15 ms a key): a sweep with nothing
-    # left to do starts no cluster and no worker, and joins none
-    unique = list({t.key: t for t in tasks}.values())
-    finished = store.keys()
+    distributed = workers > 0 or bool(scheduler)
+    connecting = None
+    if callable(tasks) and distributed and store.empty():
+        # a fresh sweep has work: the cluster starts while the tasks are made
+        connecting = _connect(scheduler, workers, memory_limit, start_method)
+    try:
+        # otherwise the store first (a few milliseconds a part, ~0.15 ms a key): a sweep
+        # with nothing left to do starts no cluster and no worker, and joins none
+        unique = list({t.key: t for t in (tasks() if callable(tasks) else tasks)}.values())
+        finished = store.keys()
+    except BaseException:
+        if connecting is not None and connecting.exception() is None:
+            _close(*connecting.result())
+        raise
     todo = interleaved([t for t in unique if t.key not in finished])
-    connecting = (_connect(scheduler, workers, memory_limit, start_method)
-                  if todo and (workers > 0 or bool(scheduler)) else None)
+    if connecting is None and todo and distributed:
+        connecting = _connect(scheduler, workers, memory_limit, start_method)
     stats = SweepStats(skipped=len(unique) - len(todo))
     bar = ProgressBar(len(todo), label, progress)
 
@@ -370,7 +384,7 @@ def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | Non
 
     try:
         if connecting is not None:
-            client, cluster = connecting.result()  # a bad --scheduler raises here
+            client, cluster = connecting.result()  # an unreachable --scheduler raises here
             try:
                 if todo:
                     _run_distributed(client, todo, bool(scheduler), workers, runner, record,

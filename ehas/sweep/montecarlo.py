@@ -318,9 +318,14 @@ def run_montecarlo(study: StudyConfig, settings: SweepSettings, out_dir: str | P
     for scenario in settings.scenarios:
         preflight(study, scenario)
     store = RecordStore(out / STORE_NAME)
-    tasks = montecarlo_tasks(study, settings, store.path,
-                             forked=uses_forked_workers(scheduler, workers))
-    stats = run_tasks(tasks, store, scheduler=scheduler, workers=workers, progress=progress,
+    tasks: list[Task] = []
+
+    def plan() -> list[Task]:  # made in run_tasks: a fresh sweep's cluster starts meanwhile
+        tasks.extend(montecarlo_tasks(study, settings, store.path,
+                                      forked=uses_forked_workers(scheduler, workers)))
+        return tasks
+
+    stats = run_tasks(plan, store, scheduler=scheduler, workers=workers, progress=progress,
                       label="montecarlo")
     store.compact()
     by_key = {r["key"]: r for r in store.records()}

@@ -198,9 +198,14 @@ def run_pareto(study: StudyConfig, settings: ParetoSettings, controllers: Sequen
     for scenario in (settings.scenario,):
         preflight(study, scenario)
     store = RecordStore(out / STORE_NAME)
-    tasks = pareto_tasks(study, settings, controllers, store.path,
-                         forked=uses_forked_workers(scheduler, workers))
-    stats = run_tasks(tasks, store, scheduler=scheduler, workers=workers, progress=progress,
+    tasks: list[Task] = []
+
+    def plan() -> list[Task]:  # made in run_tasks: a fresh sweep's cluster starts meanwhile
+        tasks.extend(pareto_tasks(study, settings, controllers, store.path,
+                                  forked=uses_forked_workers(scheduler, workers)))
+        return tasks
+
+    stats = run_tasks(plan, store, scheduler=scheduler, workers=workers, progress=progress,
                       label="pareto")
     store.compact()
     by_key = {r["key"]: r for r in store.records()}

@@ -62,6 +62,10 @@ class RecordStore:
             return []
         return sorted(self.path.glob("part-*.parquet"), key=lambda p: p.stat().st_mtime_ns)
 
+    def empty(self) -> bool:
+        """True when the store holds no part (no record)."""
+        return not self._parts()
+
     def append(self, records: Iterable[Mapping[str, Any]]) -> None:
         """Write ``records`` as one new part, atomically.
 

@@ -237,3 +237,46 @@ def test_starting_the_worker_server_imports_no_pandas(tmp_path) -> None:
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=300,
                    check=True)
     assert json.loads(result.read_text()) == [False, []]
+
+
+def test_a_fresh_sweep_starts_its_cluster_while_the_tasks_are_made(tmp_path,
+                                                                   monkeypatch) -> None:
+    from concurrent.futures import Future
+
+    order: list[str] = []
+
+    def connect(*args):
+        order.append("connect")
+        done: Future = Future()
+        done.set_result(("client", None))
+        return done
+
+    def plan():
+        order.append("plan")
+        raise _Stop
+
+    monkeypatch.setattr(engine, "_connect", connect)
+    monkeypatch.setattr(engine, "_close", lambda client, cluster: order.append("close"))
+    empty = RecordStore(tmp_path / "empty")
+    with pytest.raises(_Stop):
+        run_tasks(plan, empty, workers=2, progress=False)
+    assert order == ["connect", "plan", "close"]  # started first, closed on the error
+    # a store with records: read first, and no cluster before the tasks are known
+    order.clear()
+    used = RecordStore(tmp_path / "used")
+    run_tasks(_tasks(1), used, workers=0, progress=False, runner=_fake_run)
+    with pytest.raises(_Stop):
+        run_tasks(plan, used, workers=2, progress=False)
+    assert order == ["plan"]
+
+
+@pytest.mark.parametrize("command", [["montecarlo"], ["pareto", "--controllers", "lqr"]])
+def test_a_bad_run_length_is_refused_before_the_worker_server_starts(
+        command, tmp_path, monkeypatch, capsys) -> None:
+    import ehas.sweep.forkserver as forkserver
+
+    monkeypatch.setattr(forkserver, "start_worker_server",
+                        lambda: pytest.fail("the server started for a refused call"))
+    assert main([*command, "--bump-duration", "-1", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--bump-duration" in err, err
