@@ -28,7 +28,7 @@
   CPU time of the command's own process, in this process's environment and with bytecode
   (``with_bytecode``: without ``PYTHONDONTWRITEBYTECODE``, the bytecode in a folder of the
   benchmark's own, as a user's installation has it);
-- the resume ratio again at a larger size (``resume_at_<N>_samples``, 384 samples by
+- the resume ratio again at a larger size (``resume_at_<N>_samples``, 320 samples by
   default; the target is judged at the benchmark's own size, ``--samples``);
 - peak resident memory of each worker (ru_maxrss), under a 1.5 GiB memory limit;
 - the two closed-loop routes side by side on the same tasks: tasks/s on the CasADi VM and
@@ -427,8 +427,10 @@ def resume(samples: int, bump_duration: float, root: Path,
     fresh_wall, fresh, own = _resume_figures(samples, bump_duration, root / "own", None)
     large = None
     if large_samples:
-        _, _, large = _resume_figures(large_samples, bump_duration, root / "large", None)
-        large["samples"] = large_samples
+        large_fresh, _, large = _resume_figures(large_samples, bump_duration,
+                                                root / "large", None)
+        large.update(samples=large_samples, tasks=3 * large_samples,
+                     fresh_wall_seconds=large_fresh)
     cluster = local_cluster(2, DEFAULT_MEMORY_LIMIT)
     try:
         address = cluster.scheduler_address
@@ -460,8 +462,9 @@ def main() -> None:
     ap.add_argument("--plain-loop", type=int, metavar="N", help=argparse.SUPPRESS)
     ap.add_argument("--plain-seed", type=int, default=0, help=argparse.SUPPRESS)
     ap.add_argument("--route-tasks", type=int, default=24)
-    # 384 samples: fresh, killed and rerun take about 2 x 90 s on a quiet 2-core machine
-    ap.add_argument("--resume-large-samples", type=int, default=384,
+    # 320 samples (960 runs): fresh, killed and rerun about 80 + 2 x 45 s at the quiet
+    # run of record's 12 runs/s, within 3 extra minutes
+    ap.add_argument("--resume-large-samples", type=int, default=320,
                     help="samples of the larger resume measurement (0: skip it)")
     ap.add_argument("--quick", action="store_true",
                     help="16 samples, 12 scaling tasks, 6 route tasks, 32 large samples")
