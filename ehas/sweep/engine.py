@@ -52,6 +52,7 @@ import math
 import os
 import statistics
 import sys
+import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
@@ -286,6 +287,12 @@ def _connect(scheduler: str | None, workers: int, memory_limit: str,
         pool.shutdown(wait=False)
 
 
+def _prepare_in_background(store: RecordStore) -> None:
+    """:meth:`RecordStore.prepare` in a thread: done while this process mostly waits (for
+    the cluster, the sample, the first results)."""
+    threading.Thread(target=store.prepare, name="ehas-store-prepare", daemon=True).start()
+
+
 def _close(client: Any, cluster: Any) -> None:
     try:
         client.close()
@@ -354,6 +361,7 @@ def run_tasks(tasks: Sequence[Task] | Callable[[], Sequence[Task]], store: Recor
     if callable(tasks) and distributed and store.empty():
         # a fresh sweep has work: the cluster starts while the tasks are made
         connecting = _connect(scheduler, workers, memory_limit, start_method)
+        _prepare_in_background(store)
     try:
         # otherwise the store first (a few milliseconds a part, ~0.15 ms a key): a sweep
         # with nothing left to do starts no cluster and no worker, and joins none
@@ -366,6 +374,7 @@ def run_tasks(tasks: Sequence[Task] | Callable[[], Sequence[Task]], store: Recor
     todo = interleaved([t for t in unique if t.key not in finished])
     if connecting is None and todo and distributed:
         connecting = _connect(scheduler, workers, memory_limit, start_method)
+        _prepare_in_background(store)
     stats = SweepStats(skipped=len(unique) - len(todo))
     bar = ProgressBar(len(todo), label, progress)
 

@@ -62,6 +62,16 @@ class RecordStore:
             return []
         return sorted(self.path.glob("part-*.parquet"), key=lambda p: p.stat().st_mtime_ns)
 
+    def prepare(self) -> None:
+        """Do once in this process what the first :meth:`append` would: pyarrow converts
+        Python values through pandas' API when pandas is installed, and imports it then
+        (about 0.4 s).  A sweep calls this in a thread while its cluster starts, so that
+        the import is not paid when the first records arrive."""
+        try:
+            pa.array(["key"])
+        except Exception:  # the first append meets it again, and reports it
+            return
+
     def empty(self) -> bool:
         """True when the store holds no part (no record)."""
         return not self._parts()
