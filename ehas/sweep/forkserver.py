@@ -18,9 +18,12 @@ before the workbench.
 
 from __future__ import annotations
 
+import importlib.util
 import multiprocessing
 import multiprocessing.forkserver
 import os
+import sys
+from pathlib import Path
 
 __all__ = ["WORKER_PRELOAD", "available", "start_worker_server"]
 
@@ -33,14 +36,38 @@ _DASK_HASH_SEED = "6640"
 # the server's, so the server is started with the same one
 
 
+_PRE_SPAWN = "distributed.nanny.pre-spawn-environ"
+
+
+def _configured_pre_spawn() -> dict[str, object]:
+    """Dask's ``distributed.nanny.pre-spawn-environ`` setting, without importing
+    ``distributed`` (about 0.7 s, which would delay the server's start by as much):
+    distributed's own default (its ``distributed.yaml``, the file ``distributed.config``
+    loads as Dask's defaults) updated by what the user's Dask configuration sets.  Once
+    ``distributed`` is imported, Dask's configuration holds both already."""
+    import dask.config
+
+    configured = dask.config.get(_PRE_SPAWN, default=None) or {}
+    if "distributed.config" in sys.modules:
+        return dict(configured)
+    spec = importlib.util.find_spec("distributed")
+    if spec is None or spec.origin is None:
+        return dict(configured)
+    import yaml  # a dependency of Dask's configuration
+
+    with open(Path(spec.origin).parent / "distributed.yaml", encoding="utf-8") as handle:
+        defaults = yaml.safe_load(handle) or {}
+    value = dict(defaults.get("distributed", {}).get("nanny", {}).get("pre-spawn-environ")
+                 or {})
+    value.update(configured)
+    return value
+
+
 def _pre_spawn_environ() -> dict[str, str]:
     """What Dask's nanny puts in the environment before it starts a worker process
     (``distributed.nanny.pre-spawn-environ``: one thread for OpenMP, MKL and OpenBLAS,
     the malloc trim threshold), an existing variable taking precedence, as in Dask."""
-    import dask
-    import distributed  # noqa: F401  loads Dask's distributed configuration defaults
-
-    configured = dask.config.get("distributed.nanny.pre-spawn-environ", default={})
+    configured = _configured_pre_spawn()
     environ = {k: os.environ.get(k, str(v)) for k, v in configured.items() if v is not None}
     if os.environ.get("PYTHONHASHSEED") in (None, "0"):
         environ["PYTHONHASHSEED"] = _DASK_HASH_SEED
@@ -63,19 +90,19 @@ def start_worker_server() -> bool:
     """
     if not available():
         return False
-    import distributed.utils
-
     # The first ``distributed.utils.get_mp_context()`` with the forkserver method (the
     # nanny's, as it starts a worker) builds the server's preload list by importing, in
     # this process, every package of Dask's version report that is installed (numpy,
     # pandas, lz4: pandas alone ~0.8 s) and sets that list.  The list is set here
     # (``distributed`` and the task code) and Dask's flag marked, so none of that is
     # imported here; both are without effect once the server runs (multiprocessing
-    # starts it once).
+    # starts it once).  ``distributed`` itself is not imported here: the flag is marked
+    # by the call that comes once it is (the local cluster's start calls this again).
     context = multiprocessing.get_context("forkserver")
     context.set_forkserver_preload(["distributed", WORKER_PRELOAD])
-    if hasattr(distributed.utils, "_forkserver_preload_set"):
-        distributed.utils._forkserver_preload_set = True
+    utils = sys.modules.get("distributed.utils")
+    if utils is not None and hasattr(utils, "_forkserver_preload_set"):
+        utils._forkserver_preload_set = True
     os.environ.update(_pre_spawn_environ())
     multiprocessing.forkserver.ensure_running()
     return True

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import subprocess
 import sys
 
@@ -221,22 +222,46 @@ def test_the_command_process_imports_neither_pandas_nor_scipy_stats(tmp_path,
 
 @needs_pandas
 def test_starting_the_worker_server_imports_no_pandas(tmp_path) -> None:
-    """Dask's first forkserver context would import pandas (and numpy, lz4) here to list
-    the server's preload; the worker server sets that list itself, and the nanny's later
-    call imports nothing new."""
+    """The server starts before this process imports distributed (Dask's pre-spawn
+    environment is read from its configuration files), and Dask's first forkserver
+    context, which would import pandas (and numpy, lz4) here to list the server's preload,
+    imports nothing: the worker server sets that list itself (marked again by the local
+    cluster's own call, once distributed is imported)."""
     result = tmp_path / "modules.json"
     code = ("import json, sys, dask; from ehas.sweep.forkserver import start_worker_server; "
-            "assert start_worker_server(); "
-            "from distributed.utils import get_mp_context; before = set(sys.modules); "
+            "assert start_worker_server(); early = 'distributed' in sys.modules; "
+            "from distributed.utils import get_mp_context; start_worker_server(); "
+            "before = set(sys.modules); "
             "dask.config.set({'distributed.worker.multiprocessing-method': 'forkserver'}); "
             "get_mp_context(); "
-            f"open({str(result)!r}, 'w').write(json.dumps(['pandas' in sys.modules, "
+            f"open({str(result)!r}, 'w').write(json.dumps([early, 'pandas' in sys.modules, "
             "sorted(set(sys.modules) - before)]))")
     # no pipes: the server inherits them and lives until its own imports are done
     subprocess.run([sys.executable, "-c", code], stdin=subprocess.DEVNULL,
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=300,
                    check=True)
-    assert json.loads(result.read_text()) == [False, []]
+    assert json.loads(result.read_text()) == [False, False, []]
+
+
+def test_the_pre_spawn_environment_read_without_distributed_is_dasks(tmp_path) -> None:
+    """The worker server's environment is set before distributed is imported: the
+    setting read from Dask's configuration and distributed's defaults file must be what
+    Dask itself holds once distributed is imported, a user's override included."""
+    code = ("import json, sys; from ehas.sweep.forkserver import _configured_pre_spawn; "
+            "early = _configured_pre_spawn(); assert 'distributed' not in sys.modules; "
+            "import dask, distributed; "
+            "late = dask.config.get('distributed.nanny.pre-spawn-environ'); "
+            "print(json.dumps([early, dict(late)]))")
+    folder = tmp_path / "dask"  # a user's Dask configuration file overriding one value
+    folder.mkdir()
+    (folder / "user.yaml").write_text(
+        "distributed:\n  nanny:\n    pre-spawn-environ:\n      OMP_NUM_THREADS: 3\n")
+    env = {**os.environ, "DASK_CONFIG": str(folder)}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300, check=True, env=env).stdout
+    early, late = json.loads(out)
+    assert early == late
+    assert str(early["OMP_NUM_THREADS"]) == "3" and "MALLOC_TRIM_THRESHOLD_" in early
 
 
 def test_a_fresh_sweep_starts_its_cluster_while_the_tasks_are_made(tmp_path,
