@@ -25,8 +25,8 @@ the FLS output is comparable with the nominal rate command.
 Written: ``docs/design/rmpc-paper-robust.csv`` (one row per preset and gain) and
 ``docs/design/rmpc-paper-robust.png`` (tracking-error reduction against the figures it
 costs).  Usage: ``python benchmarks/robust_rmpc_paper.py [--preset NAME ...] [--tuning
-NAME]`` (the figures of ``docs/design/rmpc-paper.md`` §3a: ``--tuning ideal-forces``; about
-40 s per point and preset on 2 loaded cores); prints JSON.
+NAME]`` (the figures of ``docs/design/rmpc-paper.md`` §3a: the default, the shipped
+``force-lag`` tuning; about 10 s per point and preset on 2 loaded cores); prints JSON.
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ __all__ = ["GAINS", "ACCELERATIONS", "controller", "measure", "main"]
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "design"
 ACCELERATIONS = ("heave_acc", "pitch_acc", "roll_acc")
-GAINS = (5e7, 1e8, 1.5e8, 1.75e8, 2e8, 3e8, 6e8)
+GAINS = (5e7, 1e8, 1.5e8, 1.75e8, 2e8, 3e8, 4e8, 6e8)
 """Adaptation gains Γ of the family [(m/s³) per unit φ per s]."""
 LEAK_RATE = 0.5
 """σ-modification leak Γσ [1/s] of the family's weights: without it every FLS weight that
@@ -176,10 +176,11 @@ def _plot(rows: list[dict[str, object]]) -> None:
     import matplotlib.pyplot as plt
 
     panels = (("bump.peak_heave_acc", "bump peak heave reduction [%]", 32.5),
-              ("bump-paper.peak_heave_acc", "bump-paper peak heave reduction [%]", 32.5),
+              ("bump.peak_pitch_acc", "bump peak pitch reduction [%]", 31.8),
               ("iso-C.rms_heave_acc", "ISO-C RMS heave reduction [%]", 30.0),
+              ("bump-paper.unload_vs_passive", "bump-paper tyre unloading / passive", 1.1),
               ("iso-C.tyre_rms", "ISO-C RMS tyre load / static", 1 / 3))
-    fig, axes = plt.subplots(1, 4, figsize=(15, 3.8))
+    fig, axes = plt.subplots(1, 5, figsize=(18, 3.8))
     for ax, (key, label, target) in zip(axes, panels, strict=True):
         for preset, marker in (("alleyne-hedrick", "o"), ("seed-consistent", "s")):
             sel = [r for r in rows if r["preset"] == preset]
@@ -208,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", nargs="+", default=["alleyne-hedrick", "seed-consistent"])
     ap.add_argument("--tuning", default="force-lag", choices=list(TUNINGS),
-                    help="the paper_design tuning (docs/design/rmpc-paper.md §3a: ideal-forces)")
+                    help="the paper_design tuning (docs/design/rmpc-paper.md §3a: the default)")
     ap.add_argument("--plot-only", action="store_true",
                     help="redraw the PNG from the CSV written by an earlier run")
     args = ap.parse_args(argv)

@@ -76,6 +76,16 @@ MODULES: dict[str, Target] = {
         "ehas/design/rmpc.py", ("tests/design/test_rmpc.py", "tests/design/test_rmpc_contract.py"),
         ("_pi_exact", "_pi", "cost_matrix", "_solve_fraction", "chen_gains_exact",
          "chen_gains", "companion_matrix", "error_dynamics_roots")),
+    # the rest of rmpc.py: the law's derivation, its weights, limits and Hessian check, the
+    # symbolic LDL solve, saturation and the RMPCLaw methods (reference_offsets is a
+    # property, which mutmut does not mutate)
+    "rmpc-law": Target(
+        "ehas/design/rmpc.py",
+        ("tests/design/test_rmpc.py", "tests/design/test_rmpc_contract.py",
+         "tests/design/test_rmpc_law_contract.py"),
+        ("DerivationSettings.__post_init__", "RMPCLaw.block", "RMPCLaw._vector",
+         "RMPCLaw.evaluate", "_weight", "_limits", "saturate", "_ldl_solve", "_opts",
+         "_check_hessian", "derive_rmpc", "law_with_limits")),
     # the check runner's decision and output functions (the rows of a derived design are
     # computed by lyapunov/lie/rmpc, measured there; _lyapunov_checks, _lmi_check and the
     # runs need a derivation and closed-loop runs per mutant and are left out)
@@ -116,6 +126,35 @@ MODULES: dict[str, Target] = {
          "test_fault_rows_of_a_real_controller_fail_a_stuck_spool_and_pass_a_closed_valve"),
         ("_rms", "rest_ratio", "decay_ratio", "_change_text", "fault_check_row",
          "fault_checks")),
+    # the check runner's rows that need a derived design or closed-loop runs: the modes of
+    # the design loop and of the EH loop, the RK4 row, the Lyapunov rows over the vertices,
+    # the LMI row and its interior test, the constraint runs, and run_checks itself (the
+    # runs, the LMI solves and the derivation stubbed where a row only decides and words)
+    "checks-rows": Target(
+        "ehas/checks.py",
+        ("tests/ehas/test_check_runner_contract.py", "tests/ehas/test_check_rows_fail.py",
+         "tests/ehas/test_checks.py::test_singular_derivation_error_is_reported",
+         "tests/ehas/test_checks.py::test_run_checks_rejects_bad_arguments"),
+        ("_modes_check", "_eh_modes_check", "_rk4_check", "_lyapunov_checks", "_margin",
+         "_vertex_matrices", "_interior_test", "_lmi_check", "_constraint_checks",
+         "run_checks")),
+    # the rest of the runner: another controller's rows, the design model the rows read,
+    # the force loop of the EH rows, the monitor's words, the LMI row alone
+    "checks-other": Target(
+        "ehas/checks.py",
+        ("tests/ehas/test_check_runner_contract.py", "tests/ehas/test_check_rows_fail.py",
+         "tests/ehas/test_checks.py::test_singular_derivation_error_is_reported",
+         "tests/ehas/test_checks.py::test_run_checks_rejects_bad_arguments"),
+        ("_controller_checks", "_force_feedback", "monitor_text", "build_design",
+         "DesignModel.nominal", "DesignModel.plant", "robust_margin_check")),
+    # the law the Lyapunov, LMI and sampled-data rows analyse when the road is not measured,
+    # and the nominal force law of the EH rows
+    "checks-blind": Target(
+        "ehas/checks.py",
+        ("tests/ehas/test_check_runner_contract.py",
+         "tests/ehas/test_checks.py::test_road_blind_law_ignores_the_road"),
+        ("_blind", "road_blind", "NominalForceLaw.initial_law_state",
+         "NominalForceLaw.force_law", "NominalForceLaw.block")),
     # compare's faults section
     "fault-report": Target(
         "ehas/report.py",
@@ -184,6 +223,28 @@ MODULES: dict[str, Target] = {
          "_quadratic_roots", "oustaloup_refined", "zpk_freqresp", "sos_freqresp",
          "discretize_zpk", "FOPID.__init__", "FOPID._operator", "FOPID._kernel",
          "FOPID.continuous_freqresp", "FOPID.approx_freqresp", "FOPID.discrete_freqresp")),
+    # the rest of fopid.py: the argument checks, the FOPID's runtime (the section cascade,
+    # step, casadi_step, block, state and reset), the PID and the GL stepper's set-up
+    # (properties such as FOPIDSettings.warp are not mutated by mutmut: its trampoline needs
+    # a plain function)
+    "fopid-runtime": Target(
+        "ehas/design/fopid.py",
+        ("tests/design/test_fopid.py", "tests/design/test_fopid_contract.py",
+         "tests/design/test_fopid_runtime_contract.py"),
+        ("_check_band", "_check_alpha", "GLDifferintegrator.__init__",
+         "GLDifferintegrator.reset", "FOPIDGains.__post_init__", "FOPIDSettings.__post_init__",
+         "_FloatOps.where", "_FloatOps.logical_and", "_FloatOps.logical_or", "_CasadiOps.where",
+         "FOPID.initial_state", "FOPID.reset", "FOPID.integral_zpk", "FOPID.derivative_zpk",
+         "FOPID._cascade", "FOPID.step", "FOPID.casadi_step", "FOPID.block", "PID.__init__")),
+    # the rest of road.py: the validation of the settings and the profile, the shorthand
+    # generators, the CSV writer and parser (RoadProfile.duration is a property: not mutated)
+    "road-input": Target(
+        "ehas/models/road.py",
+        ("tests/models/test_road.py", "tests/models/test_road_contract.py",
+         "tests/models/test_road_input_contract.py"),
+        ("_seed", "_road_class", "RoadProfile.__post_init__", "RoadProfile._check_t",
+         "RoadProfile.save_csv", "Iso8608Road.__post_init__", "iso8608_road",
+         "BumpTest.__post_init__", "bump_road", "paper_bump_road", "_read_csv")),
     "fuzzy": Target(
         "ehas/design/fuzzy.py", ("tests/design/test_fuzzy.py",
                                  "tests/design/test_fuzzy_contract.py"),
@@ -195,8 +256,9 @@ MODULES: dict[str, Target] = {
 }
 """The modules this script knows, by name."""
 
-DEFAULT_RUN = ("checks-runner", "limits", "compare-headline", "lmi", "qp-mpc", "lie",
-               "metrics", "rmpc-gains", "lyapunov-checks")
+DEFAULT_RUN = ("checks-runner", "checks-rows", "checks-other", "checks-blind", "limits",
+               "compare-headline", "lmi", "qp-mpc", "lie", "metrics", "rmpc-gains",
+               "rmpc-law", "lyapunov-checks", "fopid-runtime", "road-input")
 """What ``make mutation`` runs."""
 
 
