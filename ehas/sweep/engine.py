@@ -22,7 +22,8 @@
   the chunks it still has in flight.
 - **Resume:** tasks whose key is in the store are skipped.  Failed tasks are finished
   tasks too (a diverging design diverges again); delete the store to rerun them.  A killed
-  sweep loses at most the chunks in flight.
+  sweep loses at most the chunks in flight.  The store is read before any cluster is
+  started or joined: a sweep with nothing left to do starts none.
 - **Faults:** a chunk whose worker dies is rescheduled by the Dask scheduler (up to
   ``distributed.scheduler.allowed-failures`` times, 3 by default); if it still fails (e.g.
   ``KilledWorker``), its runs are submitted again one per Dask task, one at a time with
@@ -51,6 +52,7 @@ import math
 import os
 import statistics
 import sys
+import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
@@ -61,6 +63,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 from ehas.errors import ParameterError
 from ehas.sweep.forkserver import WORKER_PRELOAD, start_worker_server
+from ehas.sweep.forkserver import available as forkserver_available
 from ehas.sweep.task import Task, run_task
 
 if TYPE_CHECKING:  # the store lives in the client: a worker never imports pyarrow for it
@@ -69,7 +72,7 @@ if TYPE_CHECKING:  # the store lives in the client: a worker never imports pyarr
 __all__ = ["SweepStats", "ProgressBar", "run_tasks", "run_chunk", "timed_run",
            "interleaved", "chunk_size", "DEFAULT_MEMORY_LIMIT", "DEFAULT_CHUNK_SECONDS",
            "CHUNKS_IN_FLIGHT_PER_THREAD", "MAX_CHUNK", "START_METHODS", "LOCAL_CLUSTER_CONFIG",
-           "local_cluster"]
+           "local_cluster", "check_scheduler_address", "uses_forked_workers"]
 
 DEFAULT_MEMORY_LIMIT = "1.5GiB"
 """Memory limit of each LocalCluster worker (a 10 s EH run needs ~250 MB)."""
@@ -183,6 +186,13 @@ START_METHODS: tuple[str, ...] = ("forkserver", "spawn")
 """How a LocalCluster starts its worker processes (:func:`run_tasks`, module docstring)."""
 
 
+def uses_forked_workers(scheduler: str | None, workers: int | None) -> bool:
+    """True when :func:`run_tasks` with these arguments (and the default start method)
+    starts a local cluster whose workers fork from the worker server
+    (:mod:`ehas.sweep.forkserver`): no ``scheduler``, ``workers`` not 0, a forkserver."""
+    return not scheduler and workers != 0 and forkserver_available()
+
+
 def _check_start_method(start_method: str) -> None:
     if start_method not in START_METHODS:
         raise ParameterError(f"start_method {start_method!r}: allowed: "
@@ -242,14 +252,22 @@ def local_cluster(workers: int, memory_limit: str = DEFAULT_MEMORY_LIMIT,
                             preload=[WORKER_PRELOAD], env=environ)
 
 
+def check_scheduler_address(scheduler: str | None) -> None:
+    """Refuse a ``--scheduler`` that is not a Dask address (``tcp://host:port``, ...);
+    whether it answers is found out when the sweep joins it."""
+    if scheduler is not None and not (
+            isinstance(scheduler, str)
+            and scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://"))):
+        raise ParameterError(f"--scheduler {scheduler!r}: allowed: an address such as "
+                             "tcp://host:8786")
+
+
 def _client(scheduler: str | None, workers: int, memory_limit: str,
             start_method: str = "forkserver") -> tuple[Any, Any]:
     from distributed import Client
 
     if scheduler:
-        if not scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
-            raise ParameterError(f"--scheduler {scheduler!r}: allowed: an address such as "
-                                 "tcp://host:8786")
+        check_scheduler_address(scheduler)
         try:
             return Client(scheduler, timeout="20s"), None
         except OSError as exc:
@@ -269,6 +287,12 @@ def _connect(scheduler: str | None, workers: int, memory_limit: str,
         pool.shutdown(wait=False)
 
 
+def _prepare_in_background(store: RecordStore) -> None:
+    """:meth:`RecordStore.prepare` in a thread: done while this process mostly waits (for
+    the cluster, the sample, the first results)."""
+    threading.Thread(target=store.prepare, name="ehas-store-prepare", daemon=True).start()
+
+
 def _close(client: Any, cluster: Any) -> None:
     try:
         client.close()
@@ -277,7 +301,8 @@ def _close(client: Any, cluster: Any) -> None:
             cluster.close()
 
 
-def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | None = None,
+def run_tasks(tasks: Sequence[Task] | Callable[[], Sequence[Task]], store: RecordStore, *,
+              scheduler: str | None = None,
               workers: int | None = None, progress: bool = True, label: str = "sweep",
               memory_limit: str = DEFAULT_MEMORY_LIMIT,
               runner: Callable[[Task], dict[str, Any]] = run_task,
@@ -288,8 +313,11 @@ def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | Non
 
     Parameters
     ----------
-    tasks : sequence of Task
-        Duplicates (equal keys) count once.
+    tasks : sequence of Task, or a function returning them
+        Duplicates (equal keys) count once.  A function is called once, here: when the
+        store is empty (a fresh sweep, which has work) the cluster starts while it runs
+        (e.g. while the sample is drawn); otherwise the store is read first and a cluster
+        is started only for a sweep with work left.
     store : RecordStore
     scheduler : str, optional
         Address of a running Dask scheduler; default: a LocalCluster.
@@ -327,17 +355,26 @@ def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | Non
             and math.isfinite(chunk_seconds)):
         raise ParameterError(f"chunk_seconds {chunk_seconds!r}: allowed: a number > 0 [s]")
     _check_start_method(start_method)
-    distributed = bool(tasks) and (workers > 0 or bool(scheduler))
-    connecting = (_connect(scheduler, workers, memory_limit, start_method) if distributed
-                  else None)
+    check_scheduler_address(scheduler or None)
+    distributed = workers > 0 or bool(scheduler)
+    connecting = None
+    if callable(tasks) and distributed and store.empty():
+        # a fresh sweep has work: the cluster starts while the tasks are made
+        connecting = _connect(scheduler, workers, memory_limit, start_method)
+        _prepare_in_background(store)
     try:
-        unique = list({t.key: t for t in tasks}.values())
+        # otherwise the store first (a few milliseconds a part, ~0.15 ms a key): a sweep
+        # with nothing left to do starts no cluster and no worker, and joins none
+        unique = list({t.key: t for t in (tasks() if callable(tasks) else tasks)}.values())
         finished = store.keys()
     except BaseException:
         if connecting is not None and connecting.exception() is None:
             _close(*connecting.result())
         raise
     todo = interleaved([t for t in unique if t.key not in finished])
+    if connecting is None and todo and distributed:
+        connecting = _connect(scheduler, workers, memory_limit, start_method)
+        _prepare_in_background(store)
     stats = SweepStats(skipped=len(unique) - len(todo))
     bar = ProgressBar(len(todo), label, progress)
 
@@ -356,7 +393,7 @@ def run_tasks(tasks: Sequence[Task], store: RecordStore, *, scheduler: str | Non
 
     try:
         if connecting is not None:
-            client, cluster = connecting.result()  # a bad --scheduler raises here
+            client, cluster = connecting.result()  # an unreachable --scheduler raises here
             try:
                 if todo:
                     _run_distributed(client, todo, bool(scheduler), workers, runner, record,
