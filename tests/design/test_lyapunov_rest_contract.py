@@ -385,9 +385,10 @@ def test_non_hurwitz_channel_names_its_output() -> None:
 
 
 def test_totals_of_two_channels_by_hand(two) -> None:
+    """Channel 0: ε̄ = 0, δ̄ = 0.5 (one Young term); channel 1: ε̄ = 0.3, δ̄ = 0.1 (two)."""
     law, plant = two
     res = estimate_residual(law, plant, ([-1.0] * 3, [1.0] * 3), n_fit=5, n_check=5)
-    res = dataclasses.replace(res, eps_bar=np.array([0.2, 0.3]))
+    res = dataclasses.replace(res, eps_bar=np.array([0.0, 0.3]), delta_bar=np.array([0.5, 0.1]))
     b = lyapunov_bound(law, res)
     K = 3.0  # channel 0: A = -K, Q_L = 1 / (2K), λ = 1/(2K)
     ql0 = 1.0 / (2 * K)
@@ -395,23 +396,37 @@ def test_totals_of_two_channels_by_hand(two) -> None:
     assert c0.lam_min_QL == pytest.approx(ql0, rel=1e-12)
     assert c0.lam_max_QL == pytest.approx(ql0, rel=1e-12)
     assert c0.c_e == pytest.approx(0.5 / ql0, rel=1e-12)    # a Young term halves the rate
-    assert c0.c2 == pytest.approx((ql0 * 0.2) ** 2, rel=1e-12)
+    y0 = 1 * (0.0 + 0.5**2) / 1.0                            # n_y ((‖Q_L B‖ε)² + δ̄²)/λ(Q0)
+    assert c0.c2 == pytest.approx(y0, rel=1e-12)
     ch1 = error_dynamics(law)[1]
     ql1 = solve_continuous_lyapunov(ch1.A.T, -np.eye(2))
     ev = np.linalg.eigvalsh(ql1)
     c1 = b.channels[1]
+    y1 = 2 * ((np.linalg.norm(ql1[:, 1]) * 0.3) ** 2 + 0.1**2) / 1.0
     assert c1.lam_min_QL == pytest.approx(ev[0], rel=1e-10)
     assert c1.lam_max_QL == pytest.approx(ev[-1], rel=1e-10)
     assert c1.c1 == pytest.approx(0.5 / ev[-1], rel=1e-10)
-    assert c1.c2 == pytest.approx((np.linalg.norm(ql1[:, 1]) * 0.3) ** 2, rel=1e-10)
+    assert c1.c2 == pytest.approx(y1, rel=1e-10)
     assert b.c1 == pytest.approx(min(0.5 / ql0, 0.5 / ev[-1]), rel=1e-10)
-    assert b.c2 == pytest.approx((ql0 * 0.2) ** 2 + (np.linalg.norm(ql1[:, 1]) * 0.3) ** 2,
-                                 rel=1e-10)
+    assert b.c2 == pytest.approx(y0 + y1, rel=1e-10)
     lmin = min(ql0, ev[0])
     assert b.ultimate_bound == pytest.approx(math.sqrt(2 * b.c2 / (b.c1 * lmin)), rel=1e-12)
     assert c1.ultimate_bound == pytest.approx(math.sqrt(2 * c1.c2 / (c1.c1 * ev[0])), rel=1e-12)
-    np.testing.assert_array_equal(b.eps_bar, [0.2, 0.3])
-    assert c0.terms == {"young": c0.c2, "weights": 0.0, "robust": 0.0, "bounded_blocks": 0.0}
+    np.testing.assert_array_equal(b.eps_bar, [0.0, 0.3])
+    assert c0.terms == {"young": y0, "weights": 0.0, "robust": 0.0, "bounded_blocks": 0.0}
+
+
+def test_sigma_weights_constant_is_half_sigma_times_the_weight_norm_squared() -> None:
+    d = 0.4
+    sys, plant = _scalar_plant(lambda x: d + 0 * x)
+    law = derive_rmpc(sys, 0.5)
+    st = FuzzySettings(input_ranges=((-1.0, 1.0),), n_sets=3, weight_mode="sigma",
+                       weight_sigma=0.5, weight_gain=2.0, eta=0.01)
+    robust = build_robust_law(law, st, dt=DT)
+    res = estimate_residual(robust, plant, ([-1.0], [1.0]), n_fit=50, n_check=50)
+    (cb,) = lyapunov_bound(robust, res).channels
+    # ‖ω*‖² = 3 d² (the basis sums to 1): σ‖ω*‖²/2
+    assert cb.terms["weights"] == pytest.approx(0.5 * 0.5 * 3 * d**2, rel=1e-9)
 
 
 def test_projection_block_of_a_robust_law_by_hand() -> None:
@@ -420,7 +435,7 @@ def test_projection_block_of_a_robust_law_by_hand() -> None:
     law = derive_rmpc(sys, 0.5)
     st = FuzzySettings(input_ranges=((-1.0, 1.0),), n_sets=3, weight_mode="projection",
                        weight_bound=2.0, weight_gain=4.0, alpha_bound=0.5, alpha_gain=2.0,
-                       alpha_sigma=3.0, eta=0.01)
+                       alpha_sigma=1.0, eta=0.01)
     robust = build_robust_law(law, st, dt=DT, Q0=2.0)
     res = estimate_residual(robust, plant, ([-1.0], [1.0]), n_fit=50, n_check=50)
     res = dataclasses.replace(res, eps_bar=np.array([0.3]))
@@ -432,12 +447,13 @@ def test_projection_block_of_a_robust_law_by_hand() -> None:
     assert cb.Q0[0, 0] == pytest.approx(2.0, rel=1e-12)
     assert cb.alpha_star == pytest.approx(0.3, rel=1e-12)          # min(ε̄ = 0.3, ᾱ = 0.5)
     c_e = 2.0 / ql                                                  # ε̄ - α* = 0: no Young
-    r_a = 3.0 * 2.0                                                 # σ_α γ_α
+    r_a = 1.0 * 2.0                                                 # σ_α γ_α < c1
     c1 = c_e                                                        # projection: bounded
     w_w = (2.0 + wn) ** 2 / (2 * 4.0)                               # (M + ‖ω*‖)² / (2Γ)
     w_a = max(0.3, 0.5 - 0.3) ** 2 / (2 * 2.0)
     bounded = max(c1 - 0.0, 0.0) * w_w + max(c1 - r_a, 0.0) * w_a
-    robust_const = 0.5 * 3.0 * 0.3**2 + KAPPA * 0.01                # σ_α α*²/2 + κη
+    assert c1 > r_a  # the α block is a bounded one that adds (c1 - r_a) W_α
+    robust_const = 0.5 * 1.0 * 0.3**2 + KAPPA * 0.01                # σ_α α*²/2 + κη
     assert cb.c1 == pytest.approx(c1, rel=1e-12)
     assert cb.terms["young"] == 0.0
     assert cb.terms["weights"] == 0.0
@@ -651,10 +667,11 @@ def test_a_loop_with_a_pole_at_one_has_no_discrete_lyapunov_matrix(chain2) -> No
 def test_linearisation_not_finite_word_for_word() -> None:
     sys, plant = _scalar_plant(lambda x: ca.sqrt(x))
     law = derive_rmpc(sys, 0.5)
-    with pytest.raises(DesignError) as exc:
-        sampled_data_analysis(law, plant, DT, x0=[-1.0])
-    assert str(exc.value) == ("linearisation at x0 = [-1.0]: not finite; allowed: an operating "
-                              "point inside the model's domain")
+    for x0 in ([-1.0], [[-1.0]]):  # the operating point flattened, whatever its shape
+        with pytest.raises(DesignError) as exc:
+            sampled_data_analysis(law, plant, DT, x0=x0)
+        assert str(exc.value) == ("linearisation at x0 = [-1.0]: not finite; allowed: an "
+                                  "operating point inside the model's domain")
 
 
 def test_closed_loop_matrix_of_the_double_integrator_by_hand(chain2) -> None:
@@ -706,6 +723,14 @@ def test_lyapunov_matrix_at_by_hand() -> None:
     np.testing.assert_allclose(got, p0 + p1, rtol=1e-12)
     got = lyapunov_matrix_at([p0, p1], [-(1.0 + 1e-12)])
     np.testing.assert_allclose(got, p0 - (1.0 + 1e-12) * p1, rtol=1e-12, atol=1e-15)
+
+
+def test_lyapunov_matrix_at_flattens_sigma() -> None:
+    p0, p1 = np.eye(2), np.array([[1.0, 2.0], [2.0, 0.0]])
+    np.testing.assert_array_equal(lyapunov_matrix_at([p0, p1], 0.5), p0 + 0.5 * p1)
+    with pytest.raises(ParameterError) as exc:
+        lyapunov_matrix_at([p0, p1], [[2.0]])
+    assert str(exc.value) == "sigma: got [2.0]; allowed: 1 numbers in [-1, 1]"
 
 
 @pytest.mark.parametrize(("sigma", "text"), [
