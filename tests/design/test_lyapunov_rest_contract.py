@@ -132,6 +132,7 @@ def test_error_dynamics_of_a_chain_of_three_typed_out() -> None:
     ((1e-12, 1.0), False),      # a root at -1e-12, inside the 1e-10 relative margin
     ((1e-8, 1.0), True),        # a root at -1e-8, outside it
     ((1.0, -0.5), False),       # s^2 - 0.5 s + 1: right half plane pair
+    ((1e-9, 100.0), False),     # roots -1e-11 and -100: the margin is 1e-10 * 100 = 1e-8
 ])
 def test_hurwitz_margin_is_relative_to_the_largest_root(chain2, gains, hurwitz) -> None:
     law, _ = chain2
@@ -368,6 +369,17 @@ def test_q0_per_channel_and_as_one_matrix_against_scipy(two) -> None:
         error_dynamics(law2)[0].A.T, -q_b), rtol=1e-10)
     (cs,) = lyapunov_bound(law2, r2, Q0=2.5).channels
     np.testing.assert_allclose(cs.Q0, 2.5 * np.eye(2), rtol=0)
+    (ch,) = lyapunov_bound(law2, r2, Q0=0.5).channels  # any number > 0, below 1 too
+    np.testing.assert_allclose(ch.Q0, 0.5 * np.eye(2), rtol=0)
+
+
+def test_a_channel_of_relative_degree_zero_has_no_bound_word_for_word(chain2) -> None:
+    law, _ = chain2
+    law = dataclasses.replace(law, relative_degrees=(0,), gains=(np.zeros(0),))
+    with pytest.raises(DesignError) as exc:
+        lyapunov_bound(law, None)  # type: ignore[arg-type]
+    assert str(exc.value) == ("output 0: relative degree 0 has no error dynamics; allowed: "
+                              "rho_i >= 1 for the Lyapunov bound")
 
 
 @pytest.mark.parametrize("q0", [0.0, -1.0, math.inf, math.nan])
