@@ -142,8 +142,9 @@ def test_hurwitz_margin_is_relative_to_the_largest_root(chain2, gains, hurwitz) 
     assert ch.hurwitz is hurwitz
     res = hurwitz_check(law)
     assert res.passed is hurwitz
-    # 1e-6 relative + 1e-15 absolute: the tiny root of s(s + 1e-12) is ill-conditioned
-    assert res.figure == pytest.approx(float(np.max(roots.real)), rel=1e-6, abs=1e-15)
+    # 1e-6 relative + 1e-13 absolute: a tiny root next to a large one is known only to
+    # ~machine epsilon times the largest root (100 here: ~2e-14)
+    assert res.figure == pytest.approx(float(np.max(roots.real)), rel=1e-6, abs=1e-13)
 
 
 def test_hurwitz_row_names_the_worst_channel_word_for_word(two) -> None:
