@@ -244,7 +244,7 @@ def _frozen(arr: np.ndarray) -> np.ndarray:
 def _check_psd(name: str, M: np.ndarray, strict: bool) -> None:
     if M.shape[0] != M.shape[1]:
         raise ParameterError(f"{name}: must be square, received shape {M.shape}")
-    scale = max(1.0, float(np.max(np.abs(M))))
+    scale = max(1.0, float(np.max(np.abs(M), initial=0.0)))  # 0 x 0: no entry
     if not np.allclose(M, M.T, rtol=1e-10, atol=1e-12 * scale):
         raise ParameterError(f"{name}: must be symmetric, received {M}")
     lam_min = float(np.min(np.linalg.eigvalsh(M))) if M.size else 1.0

@@ -55,6 +55,28 @@ class Target:
     functions: tuple[str, ...] = ()
 
 
+_QP_REST_NUMERIC = ("discretize_zoh", "stage_weights", "discrete_lqr", "QPMPC._reduce",
+                    "QPMPC._theta_reduction", "QPMPC._violations", "QPMPC._rollout",
+                    "_as_matrix", "_as_vector", "_check_finite", "_check_psd")
+"""The numeric part of ``qp-mpc-rest``, measured first (``qp-mpc-rest-numeric``)."""
+_QP_REST_OTHER = ("MPCWeights.__post_init__", "MPCConstraints.__post_init__",
+                  "MPCSettings.__post_init__", "_osqp_accepts", "_frozen",
+                  "MPCSolution.__init__", "MPCSolution._of_step", "MPCSolution._fill",
+                  "StepBackend.reset", "StepBackend.step", "QPMPC.__init__",
+                  "QPMPC.attach_step", "QPMPC.first_move_map", "QPMPC._setup_daqp",
+                  "QPMPC._daqp_cold", "QPMPC._daqp_vectors", "QPMPC._setup_osqp",
+                  "QPMPC._vectors_reduced", "QPMPC.qp_matrices", "QPMPC.daqp_data",
+                  "QPMPC.theta", "QPMPC.reset", "QPMPC._solve_backend")
+"""The rest of ``qp-mpc-rest``: the settings classes, the solution, the solver set-up."""
+_QP_REST_FUNCTIONS = (*_QP_REST_NUMERIC, *_QP_REST_OTHER)
+"""Every function of qp_mpc.py in neither ``qp-mpc-solve`` nor ``qp-mpc-build``."""
+_QP_REST_TESTS = ("tests/solvers/test_qp_mpc.py", "tests/solvers/test_qp_mpc_contract.py",
+                  "tests/solvers/test_qp_mpc_fallback.py",
+                  "tests/solvers/test_qp_mpc_step_contract.py",
+                  "tests/solvers/test_qp_mpc_rest_contract.py")
+"""The fast files of ``qp-mpc-rest`` (test_cvx.py, 21 s, and test_qp_mpc_build_contract.py,
+which imports it, are left out: each adds its run time to every surviving mutant)."""
+
 _QP_RUNTIME_TESTS = (
     "tests/design/test_qp_runtime.py::test_c_route_equals_the_python_route_on_stored_states",
     "tests/design/test_qp_runtime.py::"
@@ -199,6 +221,17 @@ MODULES: dict[str, Target] = {
                                    "tests/solvers/test_qp_mpc_step_contract.py",
                                    "tests/solvers/test_qp_mpc_build_contract.py"),
         ("QPMPC._build_sparse", "QPMPC._condense")),
+    # the rest of qp_mpc.py: the helpers and validators, the settings classes, the solution
+    # object, the discretisation, the stage weights and LQR, the controller's construction,
+    # reduction, solver set-up, accessors, rollout and violations (properties: not mutated)
+    "qp-mpc-rest": Target("ehas/solvers/qp_mpc.py", _QP_REST_TESTS, _QP_REST_FUNCTIONS),
+    # in two parts: the numeric one with the two fast files (measured first), the others
+    "qp-mpc-rest-numeric": Target(
+        "ehas/solvers/qp_mpc.py", ("tests/solvers/test_qp_mpc.py",
+                                   "tests/solvers/test_qp_mpc_contract.py",
+                                   "tests/solvers/test_qp_mpc_rest_contract.py"),
+        _QP_REST_NUMERIC),
+    "qp-mpc-rest-other": Target("ehas/solvers/qp_mpc.py", _QP_REST_TESTS, _QP_REST_OTHER),
     "lie": Target(
         "ehas/design/lie.py",
         ("tests/design/test_lie.py", "tests/design/test_dynamic_extension.py",
@@ -258,7 +291,7 @@ MODULES: dict[str, Target] = {
 
 DEFAULT_RUN = ("checks-runner", "checks-rows", "checks-other", "checks-blind", "limits",
                "compare-headline", "lmi", "qp-mpc", "lie", "metrics", "rmpc-gains",
-               "rmpc-law", "lyapunov-checks", "fopid-runtime", "road-input")
+               "rmpc-law", "lyapunov-checks", "fopid-runtime", "road-input", "qp-mpc-rest")
 """What ``make mutation`` runs."""
 
 

@@ -1,0 +1,298 @@
+"""Contract of the rest of ehas.solvers.qp_mpc (target ``qp-mpc-rest``): the input
+helpers and their word-for-word messages, the ZOH against scipy's ``cont2discrete``, the
+LQR against ``scipy.linalg.solve_discrete_are``, the stage weights against the expanded
+cost, the held-road θ map, the soft rows the reduction keeps, the rollout against
+``scipy.signal.dlsim`` and the violations computed by hand."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+import scipy.signal as sig
+from quarter_car import quarter_car
+
+from ehas.errors import DesignError, ParameterError
+from ehas.solvers.qp_mpc import (
+    QPMPC,
+    MPCConstraints,
+    MPCSettings,
+    MPCWeights,
+    _as_matrix,
+    _as_vector,
+    _check_finite,
+    _check_psd,
+    discrete_lqr,
+    discretize_zoh,
+    stage_weights,
+)
+
+# a small system with two road inputs and an input feedthrough into the soft limit
+A2 = np.array([[0.0, 1.0], [-4.0, -0.4]])
+B2 = np.array([[0.0], [1.0]])
+E2 = np.array([[0.0, 0.0], [1.0, 0.5]])
+CZ2, DZU2, DZQ2 = np.eye(2), np.zeros((2, 1)), np.zeros((2, 2))
+W2 = MPCWeights(np.eye(2), np.array([[0.1]]))
+
+
+def small(horizon: int = 5, stride: int = 1, d_cu=((0.2,),), preview: bool = False,
+          nc2: bool = False) -> QPMPC:
+    C_c = np.array([[1.0, 0.0], [0.0, 1.0]]) if nc2 else np.array([[1.0, 0.0]])
+    d_cu = None if d_cu is None else np.array(d_cu * (2 if nc2 else 1))
+    D_cq = np.array([[0.1, -0.3]] * (2 if nc2 else 1))
+    cons = MPCConstraints(5.0, None, C_c, d_cu, D_cq, [0.5] * C_c.shape[0])
+    st = MPCSettings(dt=0.05, horizon=horizon, constraint_stride=stride, preview=preview)
+    return QPMPC(A2, B2, E2, CZ2, DZU2, DZQ2, W2, cons, st)
+
+
+# ----------------------------------------------------------------------------- helpers
+def test_as_matrix_converts_reshapes_and_names_every_refusal():
+    np.testing.assert_array_equal(_as_matrix("M", 2.5, (1, 1)), [[2.5]])
+    out = _as_matrix("M", [[1, 2], [3, 4]], (2, None))
+    assert out.dtype == float and out.shape == (2, 2)
+    with pytest.raises(ParameterError, match=re.escape(
+            "M: expected a 2-D matrix, received shape ()")):
+        _as_matrix("M", 2.5, (None, None))
+    with pytest.raises(ParameterError, match=re.escape(
+            "M: expected a 2-D matrix, received shape (3,)")):
+        _as_matrix("M", [1.0, 2.0, 3.0], (None, None))
+    with pytest.raises(ParameterError, match=re.escape(
+            "M: received shape (2, 3), expected (3, None) (None = any)")):
+        _as_matrix("M", np.ones((2, 3)), (3, None))
+    with pytest.raises(ParameterError, match=re.escape(
+            "M: received shape (2, 3), expected (None, 2) (None = any)")):
+        _as_matrix("M", np.ones((2, 3)), (None, 2))
+    with pytest.raises(ParameterError, match=re.escape(
+            "M: contains NaN or inf; all entries must be finite")):
+        _as_matrix("M", [[1.0, np.inf]], (1, 2))
+    with pytest.raises(ParameterError, match=re.escape(
+            "M: cannot convert 'ab' to a float matrix")):
+        _as_matrix("M", "ab", (None, None))
+
+
+def test_as_vector_broadcasts_a_scalar_and_names_every_refusal():
+    np.testing.assert_array_equal(_as_vector("v", 3.0, 4), [3.0, 3.0, 3.0, 3.0])
+    np.testing.assert_array_equal(_as_vector("v", 3.0), [3.0])
+    np.testing.assert_array_equal(_as_vector("v", [1, 2]), [1.0, 2.0])
+    assert np.isnan(_as_vector("v", [np.nan, 1.0], 2, finite=False)[0])
+    with pytest.raises(ParameterError, match=re.escape(
+            "v: received [nan  1.], all entries must be finite")):
+        _as_vector("v", [np.nan, 1.0], 2)
+    with pytest.raises(ParameterError, match=re.escape(
+            "v: expected a 1-D vector, received shape (1, 2)")):
+        _as_vector("v", [[1.0, 2.0]])
+    with pytest.raises(ParameterError, match=re.escape("v: received length 2, expected 3")):
+        _as_vector("v", [1.0, 2.0], 3)
+    with pytest.raises(ParameterError, match=re.escape(
+            "v: cannot convert 'ab' to a float vector")):
+        _as_vector("v", "ab")
+    _check_finite("v", np.array([1.0, -2.0]))
+    with pytest.raises(ParameterError, match=re.escape(
+            "v: received [ 1. inf], all entries must be finite")):
+        _check_finite("v", np.array([1.0, np.inf]))
+
+
+def test_check_psd_tolerances_at_their_edges():
+    """Symmetry: |M − Mᵀ| ≤ 1e-12·max(1, max|M|) off a zero entry (rtol·0 adds nothing);
+    PSD: λmin ≥ −1e-10·max(1, max|M|); PD: λmin > 0.  Each case sits 1.5x beyond or 0.5x
+    inside its bound, on a matrix with max|M| < 1 (scale 1) and one with max|M| = 100."""
+    _check_psd("M", np.array([[0.5, 0.5e-12], [0.0, 0.5]]), strict=False)
+    with pytest.raises(ParameterError, match=re.escape("M: must be symmetric, received")):
+        _check_psd("M", np.array([[0.5, 1.5e-12], [0.0, 0.5]]), strict=False)
+    _check_psd("M", np.array([[100.0, 0.5e-10], [0.0, 100.0]]), strict=False)
+    with pytest.raises(ParameterError, match="must be symmetric"):
+        _check_psd("M", np.array([[100.0, 1.5e-10], [0.0, 100.0]]), strict=False)
+    _check_psd("M", np.diag([0.5, -0.5e-10]), strict=False)
+    with pytest.raises(ParameterError, match=re.escape(
+            "M: must be positive semidefinite, received smallest eigenvalue -1.500e-10")):
+        _check_psd("M", np.diag([0.5, -1.5e-10]), strict=False)
+    _check_psd("M", np.diag([100.0, -0.5e-8]), strict=False)
+    with pytest.raises(ParameterError, match="semidefinite"):
+        _check_psd("M", np.diag([100.0, -1.5e-8]), strict=False)
+    _check_psd("M", np.diag([1.0, 0.0]), strict=False)
+    _check_psd("M", np.diag([2.0, 0.5]), strict=True)
+    _check_psd("M", np.diag([2.0, 1e-300]), strict=True)
+    with pytest.raises(ParameterError, match=re.escape(
+            "M: must be positive definite, received smallest eigenvalue 0.000e+00")):
+        _check_psd("M", np.diag([1.0, 0.0]), strict=True)
+    with pytest.raises(ParameterError, match=re.escape(
+            "M: must be square, received shape (2, 3)")):
+        _check_psd("M", np.zeros((2, 3)), strict=False)
+    _check_psd("M", np.zeros((0, 0)), strict=True)  # no eigenvalue: nothing to refuse
+
+
+# ----------------------------------------------------------------------------- ZOH, LQR
+def test_discretize_zoh_equals_scipy_cont2discrete_and_splits_b_from_e():
+    rng = np.random.default_rng(7)
+    A = rng.normal(size=(4, 4))
+    B = rng.normal(size=(4, 2))
+    E = rng.normal(size=(4, 3))
+    dt = 0.03
+    Ad, Bd, Ed = discretize_zoh(A, B, E, dt)
+    # second method: scipy's ZOH of each input matrix separately; 1e-12: expm round-off
+    Ad_ref, Bd_ref, *_ = sig.cont2discrete((A, B, np.eye(4), np.zeros((4, 2))), dt, "zoh")
+    _, Ed_ref, *_ = sig.cont2discrete((A, E, np.eye(4), np.zeros((4, 3))), dt, "zoh")
+    np.testing.assert_allclose(Ad, Ad_ref, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(Bd, Bd_ref, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(Ed, Ed_ref, rtol=1e-12, atol=1e-14)
+    assert Bd.shape == (4, 2) and Ed.shape == (4, 3)
+    Bd[0, 0] = 99.0  # the returned blocks are copies, not views of one array
+    assert Ed[0, 0] == pytest.approx(Ed_ref[0, 0], rel=1e-12)
+    with pytest.raises(ParameterError, match=re.escape(
+            "B: received shape (3, 2), expected (4, None) (None = any)")):
+        discretize_zoh(A, B[:3], E, dt)
+    with pytest.raises(ParameterError, match=re.escape(
+            "E: received shape (3, 3), expected (4, None) (None = any)")):
+        discretize_zoh(A, B, E[:3], dt)
+    with pytest.raises(ParameterError, match=re.escape(
+            "A: expected a 2-D matrix, received shape (4,)")):
+        discretize_zoh(A[0], B, E, dt)
+
+
+def test_stage_weights_reproduce_the_expanded_stage_cost():
+    rng = np.random.default_rng(3)
+    C = rng.normal(size=(3, 4))
+    D = rng.normal(size=(3, 2))
+    M = rng.normal(size=(3, 3))
+    Qz = M @ M.T + np.diag([1.0, 2.0, 0.5])
+    R = np.diag([0.3, 0.7])
+    Qx, Ru, S = stage_weights(C, D, Qz, R)
+    for _ in range(3):
+        x, u = rng.normal(size=4), rng.normal(size=2)
+        z = C @ x + D @ u
+        expected = z @ Qz @ z + u @ R @ u
+        got = x @ Qx @ x + 2.0 * x @ S @ u + u @ Ru @ u
+        assert got == pytest.approx(expected, rel=1e-12)  # round-off of a few products
+    np.testing.assert_allclose(S, C.T @ Qz @ D, rtol=1e-13, atol=1e-13)
+    # a non-symmetric Q_z: the quadratic forms use its symmetric part
+    Qa = Qz + np.triu(np.ones((3, 3)), 1)
+    Qx, Ru, S = stage_weights(C, D, Qa, R)
+    Qs = 0.5 * (Qa + Qa.T)
+    np.testing.assert_allclose(Qx, C.T @ Qs @ C, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(Ru, R + D.T @ Qs @ D, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(Qx, Qx.T)
+    np.testing.assert_array_equal(Ru, Ru.T)
+
+
+def test_discrete_lqr_equals_scipy_dare_with_cross_term():
+    s = quarter_car()
+    Ad, Bd, _ = discretize_zoh(s["A"], s["B"], s["E"], 0.005)
+    Qx, Ru, S = stage_weights(s["C_z"], s["D_zu"], np.diag([1.0, 1.0e2, 1.0e4]),
+                              np.array([[1.0e-7]]))
+    K, P = discrete_lqr(Ad, Bd, Qx, Ru, S)
+    P_ref = sla.solve_discrete_are(Ad, Bd, Qx, Ru, s=S)
+    K_ref = np.linalg.solve(Ru + Bd.T @ P_ref @ Bd, Bd.T @ P_ref @ Ad + S.T)
+    # 1e-8: the DARE solved twice by the same Schur method, conditioning of P
+    np.testing.assert_allclose(P, P_ref, rtol=1e-8, atol=1e-8 * np.abs(P_ref).max())
+    np.testing.assert_allclose(K, K_ref, rtol=1e-8, atol=1e-8 * np.abs(K_ref).max())
+    K0, P0 = discrete_lqr(Ad, Bd, Qx, Ru)
+    P0_ref = sla.solve_discrete_are(Ad, Bd, Qx, Ru)
+    np.testing.assert_allclose(P0, P0_ref, rtol=1e-8, atol=1e-8 * np.abs(P0_ref).max())
+    assert not np.allclose(K0, K, rtol=1e-3)  # the cross term matters here
+    with pytest.raises(ParameterError, match=re.escape(
+            "Bd: received shape (3, 1), expected (4, None) (None = any)")):
+        discrete_lqr(Ad, Bd[:3], Qx, Ru, S)
+    with pytest.raises(ParameterError, match=re.escape(
+            "Qx: received shape (3, 3), expected (4, 4) (None = any)")):
+        discrete_lqr(Ad, Bd, Qx[:3, :3], Ru, S)
+    with pytest.raises(ParameterError, match=re.escape(
+            "R: received shape (2, 2), expected (1, 1) (None = any)")):
+        discrete_lqr(Ad, Bd, Qx, np.eye(2), S)
+    with pytest.raises(ParameterError, match=re.escape(
+            "S: received shape (3, 1), expected (4, 1) (None = any)")):
+        discrete_lqr(Ad, Bd, Qx, Ru, S[:3])
+    with pytest.raises(ParameterError, match=re.escape(
+            "Ad: contains NaN or inf; all entries must be finite")):
+        discrete_lqr(np.full((1, 1), np.nan), [[1.0]], [[1.0]], [[1.0]])
+    # an unstable mode the input cannot reach: no stabilising solution
+    with pytest.raises(DesignError, match=r"^discrete_lqr: "):
+        discrete_lqr([[2.0]], [[0.0]], [[1.0]], [[1.0]])
+
+
+# ----------------------------------------------------------------------------- controller
+def test_theta_reduction_repeats_the_held_road_and_is_identity_with_preview():
+    m = small(horizon=3)
+    x, q, u = np.array([1.0, 2.0]), np.array([3.0, 4.0]), np.array([5.0])
+    R = m._theta_reduction().toarray()
+    assert R.shape == (2 + 4 * 2 + 1, 2 + 2 + 1)
+    np.testing.assert_array_equal(R @ np.concatenate([x, q, u]),
+                                  np.concatenate([x, np.tile(q, 4), u]))
+    p = small(horizon=3, preview=True)
+    np.testing.assert_array_equal(p._theta_reduction().toarray(), np.eye(2 + 4 * 2 + 1))
+
+
+@pytest.mark.parametrize(("horizon", "stride", "d_cu", "nc2", "steps"), [
+    (5, 1, None, False, [1, 2, 3, 4, 5]),     # no feedthrough: k = 0 is fixed by x_0
+    (5, 1, ((0.2,),), False, [0, 1, 2, 3, 4, 5]),
+    (6, 4, None, False, [4, 6]),              # k = stride·j and k = N
+    (6, 4, ((0.2,),), False, [0, 4, 6]),
+    (6, 4, None, True, [4, 6]),               # two limits per step
+    (6, 2, ((0.2,),), True, [0, 2, 4, 6]),
+])
+def test_reduction_keeps_the_soft_rows_the_inputs_move(horizon, stride, d_cu, nc2, steps):
+    m = small(horizon=horizon, stride=stride, d_cu=d_cu, nc2=nc2)
+    nc = 2 if nc2 else 1
+    kept = len(steps) * nc
+    expected = np.array([k * nc + i for k in steps for i in range(nc)])
+    np.testing.assert_array_equal(m._soft_keep, expected)
+    assert m.n_variables == horizon + kept          # U (nu = 1 per step) and the slacks
+    assert m.n_constraints == horizon + 3 * kept    # bounds of U; soft rows, upper, lower
+    d = m.qp_matrices()
+    assert d.P.shape == (horizon + kept, horizon + kept)
+    assert d.A.shape == (horizon + 3 * kept, horizon + kept)
+    assert m.daqp_data().rate_rows == 0
+
+
+def test_reduced_qp_has_the_minimiser_of_the_full_qp_on_the_osqp_route():
+    """The DAQP route solves the reduced QP; the OSQP route keeps every soft row.  Their
+    first moves agree to OSQP's tolerance (1e-7 abs/rel, polished) scaled by u_max."""
+    d_route = small(horizon=5)
+    cons = d_route.constraints
+    o_route = QPMPC(A2, B2, E2, CZ2, DZU2, DZQ2, W2, cons,
+                    MPCSettings(dt=0.05, horizon=5, solver="osqp", time_budget=60.0,
+                                eps_abs=1e-9, eps_rel=1e-9, polish=True, max_iter=200000))
+    for x0 in ([0.6, 0.0], [0.3, -2.0], [-0.1, 0.5]):
+        a = d_route.solve(np.array(x0), np.array([0.2, -0.1]))
+        b = o_route.solve(np.array(x0), np.array([0.2, -0.1]))
+        assert not a.used_fallback and not b.used_fallback
+        np.testing.assert_allclose(a.u0, b.u0, atol=1e-5 * 5.0)
+
+
+def test_rate_rows_are_counted_with_a_rate_limit():
+    s = quarter_car()
+    cons = MPCConstraints(3000.0, 500.0, s["C_c"], None, s["D_cq"], s["c_max"])
+    m = QPMPC(s["A"], s["B"], s["E"], s["C_z"], s["D_zu"], s["D_zq"],
+              MPCWeights(np.diag([1.0, 1.0e2, 1.0e4]), np.array([[1.0e-7]])), cons,
+              MPCSettings(horizon=4))
+    assert m.daqp_data().rate_rows == 4
+    assert m.n_variables == 4 + 4 * 2              # k = 0 rows dropped (no feedthrough)
+    assert m.n_constraints == 4 + 4 + 3 * 4 * 2
+
+
+def test_rollout_equals_dlsim_and_violations_are_computed_by_hand():
+    m = small(horizon=6)
+    rng = np.random.default_rng(11)
+    x0 = np.array([0.4, -0.3])
+    U = rng.normal(size=(6, 1))
+    Q = rng.normal(size=(7, 2))
+    X = m._rollout(x0, U, Q)
+    # second method: scipy's discrete simulation of [u, q] as one input
+    _, _, x_ref = sig.dlsim((m.Ad, np.hstack([m.Bd, m.Ed]), np.eye(2), np.zeros((2, 3)),
+                             m.settings.dt), np.hstack([U, Q[:6]]), x0=x0)
+    x_next = m.Ad @ x_ref[-1] + m.Bd @ U[-1] + m.Ed @ Q[5]
+    np.testing.assert_allclose(X, np.vstack([x_ref, x_next]), rtol=1e-12, atol=1e-14)
+    V = m._violations(X, U, Q)
+    Uext = np.vstack([U, [[0.0]]])
+    c = X[:, 0] + 0.2 * Uext[:, 0] + 0.1 * Q[:, 0] - 0.3 * Q[:, 1]
+    np.testing.assert_allclose(V[:, 0], np.maximum(np.abs(c) / 0.5 - 1.0, 0.0),
+                               rtol=1e-12, atol=1e-15)
+    assert V.shape == (7, 1) and (V > 0).any() and (V == 0).any()
+
+
+def test_violations_without_soft_limits_are_an_empty_column_block():
+    m = QPMPC(A2, B2, E2, CZ2, DZU2, DZQ2, W2, MPCConstraints(5.0),
+              MPCSettings(dt=0.05, horizon=4))
+    V = m._violations(np.ones((5, 2)), np.ones((4, 1)), np.ones((5, 2)))
+    assert V.shape == (5, 0)
