@@ -296,3 +296,114 @@ def test_violations_without_soft_limits_are_an_empty_column_block():
               MPCSettings(dt=0.05, horizon=4))
     V = m._violations(np.ones((5, 2)), np.ones((4, 1)), np.ones((5, 2)))
     assert V.shape == (5, 0)
+
+
+# ----------------------------------------------------------------------------- settings
+def _refused(message: str, make_it) -> None:
+    with pytest.raises(ParameterError, match="^" + re.escape(message) + "$"):
+        make_it()
+
+
+def test_weights_are_symmetrised_frozen_floats_and_refusals_name_the_field():
+    w = MPCWeights([[2.0, 1.0], [1.0 + 1e-13, 3.0]], [[4]], slack_l1=5, slack_l2=0)
+    np.testing.assert_array_equal(w.Q_z, w.Q_z.T)
+    assert w.Q_z[0, 1] == pytest.approx(1.0 + 0.5e-13, rel=0, abs=1e-16)
+    assert w.R.dtype == float and not w.R.flags.writeable and not w.Q_z.flags.writeable
+    assert type(w.slack_l1) is float and type(w.slack_l2) is float
+    assert (w.slack_l1, w.slack_l2) == (5.0, 0.0)
+    _refused("MPCWeights.Q_z: must be symmetric, received [[0. 1.]\n [0. 0.]]",
+             lambda: MPCWeights([[0.0, 1.0], [0.0, 0.0]], [[1.0]]))
+    _refused("MPCWeights.Q_z: must be positive semidefinite, received smallest eigenvalue "
+             "-1.000e+00", lambda: MPCWeights([[-1.0]], [[1.0]]))
+    _refused("MPCWeights.R: must be positive definite, received smallest eigenvalue "
+             "0.000e+00", lambda: MPCWeights([[1.0]], [[0.0]]))
+    _refused("MPCWeights.R: expected a 2-D matrix, received shape (2,)",
+             lambda: MPCWeights([[1.0]], [1.0, 2.0]))
+    _refused("MPCWeights.Q_z: contains NaN or inf; all entries must be finite",
+             lambda: MPCWeights([[np.nan]], [[1.0]]))
+    _refused("MPCWeights.slack_l1 = 0: allowed a finite number > 0",
+             lambda: MPCWeights([[1.0]], [[1.0]], slack_l1=0))
+    _refused("MPCWeights.slack_l2 = -1: allowed a finite number >= 0",
+             lambda: MPCWeights([[1.0]], [[1.0]], slack_l2=-1))
+    MPCWeights(np.zeros((1, 1)), [[1e-9]])  # Q_z may be zero (PSD), R need only be > 0
+
+
+def test_constraints_normalise_and_refuse_each_field_by_name():
+    c = MPCConstraints(3, 2, [[1.0, 0.0]], [[0.5]], [[0.1, 0.2]], 0.4)
+    np.testing.assert_array_equal(c.u_max, [3.0])
+    np.testing.assert_array_equal(c.du_max, [2.0])
+    np.testing.assert_array_equal(c.c_max, [0.4])
+    for arr in (c.u_max, c.du_max, c.C_c, c.D_cu, c.D_cq, c.c_max):
+        assert arr.dtype == float and not arr.flags.writeable
+    c = MPCConstraints([1.0, 2.0], [1.0, 0.5], [[1.0], [2.0]], None, None, [1.0, 2.0])
+    assert c.D_cu is None and c.D_cq is None
+    np.testing.assert_array_equal(c.c_max, [1.0, 2.0])
+    for bad in (0.0, -1.0, np.inf, [[1.0]], [1.0, 0.0]):
+        _refused(f"MPCConstraints.u_max: received {bad}, allowed finite values > 0",
+                 lambda bad=bad: MPCConstraints(bad))
+    for bad in (0.0, -1.0, np.nan, [[1.0]], [1.0, 0.0]):
+        _refused(f"MPCConstraints.du_max: received {bad}, allowed None or finite > 0",
+                 lambda bad=bad: MPCConstraints(1.0, bad))
+    for name, kw in (("D_cu", dict(D_cu=[[1.0]])), ("D_cq", dict(D_cq=[[1.0]])),
+                     ("c_max", dict(c_max=1.0))):
+        _refused(f"MPCConstraints.{name}: received a value without C_c; give C_c too",
+                 lambda kw=kw: MPCConstraints(1.0, **kw))
+    _refused("MPCConstraints.c_max: received None, required with C_c",
+             lambda: MPCConstraints(1.0, None, [[1.0]]))
+    _refused("MPCConstraints.c_max: received [0.5 0. ], allowed values > 0",
+             lambda: MPCConstraints(1.0, None, [[1.0], [2.0]], c_max=[0.5, 0.0]))
+    _refused("MPCConstraints.c_max: received length 1, expected 2",
+             lambda: MPCConstraints(1.0, None, [[1.0], [2.0]], c_max=[0.5]))
+    _refused("MPCConstraints.C_c: expected a 2-D matrix, received shape (2,)",
+             lambda: MPCConstraints(1.0, None, [1.0, 2.0], c_max=1.0))
+    _refused("MPCConstraints.D_cu: received shape (2, 1), expected (1, None) (None = any)",
+             lambda: MPCConstraints(1.0, None, [[1.0]], [[1.0], [1.0]], c_max=1.0))
+    _refused("MPCConstraints.D_cq: received shape (2, 1), expected (1, None) (None = any)",
+             lambda: MPCConstraints(1.0, None, [[1.0]], None, [[1.0], [1.0]], c_max=1.0))
+
+
+def test_settings_normalise_and_refuse_each_field_by_name():
+    s = MPCSettings(dt=1, horizon=np.int64(7), max_iter=np.int32(9), constraint_stride=np.int8(2),
+                    input_blocks=[np.int64(3), 4], time_budget=1)
+    assert (type(s.dt), type(s.horizon), type(s.max_iter), type(s.constraint_stride),
+            type(s.time_budget)) == (float, int, int, int, float)
+    assert s.input_blocks == (3, 4) and all(type(b) is int for b in s.input_blocks)
+    assert s.solve_budget == 1.0 and MPCSettings(dt=0.01).solve_budget == 0.005
+    MPCSettings(horizon=1)
+    MPCSettings(horizon=100)
+    MPCSettings(eps_rel=0.0, solver="osqp", form="sparse")
+    for bad in (0, 101, True, 2.0):
+        _refused(f"MPCSettings.horizon: received {bad!r}, allowed integer in [1, 100]",
+                 lambda bad=bad: MPCSettings(horizon=bad))
+    _refused("MPCSettings.form: received 'dense', allowed ('sparse', 'condensed')",
+             lambda: MPCSettings(form="dense"))
+    _refused("MPCSettings.solver: received 'qp', allowed ('daqp', 'osqp')",
+             lambda: MPCSettings(solver="qp"))
+    _refused("MPCSettings.dt = 0 s: allowed a finite number > 0 s", lambda: MPCSettings(dt=0))
+    _refused("MPCSettings.time_budget = 0 s: allowed a finite number > 0 s",
+             lambda: MPCSettings(time_budget=0))
+    _refused("MPCSettings.eps_abs = 0.0: allowed 0 < eps_abs < 1",
+             lambda: MPCSettings(eps_abs=0.0))
+    _refused("MPCSettings.eps_abs = 1.0: allowed 0 < eps_abs < 1",
+             lambda: MPCSettings(eps_abs=1.0))
+    _refused("MPCSettings.eps_rel = 1.0: allowed 0 <= eps_rel < 1",
+             lambda: MPCSettings(eps_rel=1.0))
+    _refused("MPCSettings.max_iter = 0: allowed an integer >= 1",
+             lambda: MPCSettings(max_iter=0))
+    _refused("MPCSettings.check_termination = 0: allowed an integer >= 1",
+             lambda: MPCSettings(check_termination=0))
+    _refused("MPCSettings.constraint_stride = 0: allowed an integer >= 1",
+             lambda: MPCSettings(constraint_stride=0))
+    for name in ("warm_start", "polish", "preview"):
+        _refused(f"MPCSettings.{name}: received 1, allowed True/False",
+                 lambda name=name: MPCSettings(**{name: 1}))
+    for bad in ((), (3, 2), (6, 0), (7, -1), (5, True), (5.0, 1)):
+        _refused(f"MPCSettings.input_blocks: received {bad!r}, allowed None or integers >= 1 "
+                 "summing to the horizon 6",
+                 lambda bad=bad: MPCSettings(horizon=6, input_blocks=bad))
+    _refused("MPCSettings.solver: received 'osqp' with input_blocks or constraint_stride; "
+             "allowed: 'daqp' (the OSQP route keeps ehas 0.1's QP)",
+             lambda: MPCSettings(solver="osqp", horizon=2, input_blocks=(1, 1)))
+    _refused("MPCSettings.solver: received 'osqp' with input_blocks or constraint_stride; "
+             "allowed: 'daqp' (the OSQP route keeps ehas 0.1's QP)",
+             lambda: MPCSettings(solver="osqp", constraint_stride=2))
