@@ -17,13 +17,17 @@ from quarter_car import quarter_car
 from ehas.errors import DesignError, ParameterError
 from ehas.solvers.qp_mpc import (
     QPMPC,
+    BackendStep,
     MPCConstraints,
     MPCSettings,
+    MPCSolution,
     MPCWeights,
     _as_matrix,
     _as_vector,
     _check_finite,
     _check_psd,
+    _frozen,
+    _osqp_accepts,
     discrete_lqr,
     discretize_zoh,
     stage_weights,
@@ -407,3 +411,201 @@ def test_settings_normalise_and_refuse_each_field_by_name():
     _refused("MPCSettings.solver: received 'osqp' with input_blocks or constraint_stride; "
              "allowed: 'daqp' (the OSQP route keeps ehas 0.1's QP)",
              lambda: MPCSettings(solver="osqp", constraint_stride=2))
+
+
+# ----------------------------------------------------------------------------- the rest
+def test_osqp_accepts_what_its_data_check_accepts():
+    q, lo, up = np.zeros(2), np.array([-1.0, 2.0]), np.array([1.0, 2.0])
+    assert _osqp_accepts(q, lo, up)                          # lower = upper is allowed
+    assert _osqp_accepts(q, np.full(2, -np.inf), np.full(2, np.inf))
+    assert not _osqp_accepts(np.array([0.0, np.nan]), lo, up)
+    assert not _osqp_accepts(np.array([np.inf, 0.0]), lo, up)
+    assert not _osqp_accepts(q, np.array([-1.0, 2.5]), up)
+    # both bounds below −1e30: OSQP clips the lower one up to −1e30, above the upper one
+    assert not _osqp_accepts(q[:1], np.array([-1e40]), np.array([-1e35]))
+    assert _osqp_accepts(q[:1], np.array([-1e40]), np.array([-1e30]))
+    assert _osqp_accepts(q[:1], np.array([1e30]), np.array([1e40]))
+
+
+def test_frozen_is_a_read_only_float_copy():
+    src = np.array([1, 2])
+    out = _frozen(src)
+    assert out.dtype == float and not out.flags.writeable
+    src[0] = 5
+    assert out[0] == 1.0
+
+
+def test_solution_built_by_hand_keeps_its_fields_and_refuses_missing_diagnostics():
+    x = np.ones((3, 2))
+    sol = MPCSolution(np.array([1.0]), np.array([[1.0], [2.0]]), x, 0.25, "solved", 7, 0.5,
+                      True)
+    assert sol.x_plan is x and sol.slack_max == 0.25 and sol.slack.shape == (0, 0)
+    assert (sol.status, sol.iterations, sol.solve_time, sol.used_fallback) == (
+        "solved", 7, 0.5, True)
+    sl = np.zeros((3, 1))
+    assert MPCSolution(sol.u0, sol.u_plan, x, 0.0, slack=sl).slack is sl
+    for kw in (dict(slack_max=0.0), dict(x_plan=x)):
+        with pytest.raises(ValueError, match=r"^MPCSolution: give x_plan and slack_max$"):
+            MPCSolution(sol.u0, sol.u_plan, **kw)
+
+
+def test_lazy_diagnostics_of_a_step_are_those_of_its_plan():
+    m = small(horizon=6)
+    x0, q0 = np.array([0.6, 1.0]), np.array([0.3, -0.2])
+    sol = m.solve(x0, q0)
+    assert sol.status == "solved" and sol.solve_time > 0.0
+    Q = np.tile(q0, (7, 1))
+    X = m._rollout(x0, sol.u_plan, Q)
+    m.solve(np.zeros(2), np.zeros(2))          # a later step must not change this one's
+    np.testing.assert_allclose(sol.x_plan, X, rtol=1e-9, atol=1e-12)
+    V = m._violations(X, sol.u_plan, Q)
+    np.testing.assert_allclose(sol.slack, V * m.c_max, rtol=1e-6, atol=1e-9)
+    assert sol.slack_max == pytest.approx(float(V.max()), rel=1e-6, abs=1e-9)
+    assert sol.x_plan is sol.x_plan             # computed once
+
+
+class _Backend:
+    """A step backend that replays given outcomes (the C route's protocol)."""
+
+    name = "fake"
+
+    def __init__(self, steps):
+        self.steps, self.resets, self.calls = list(steps), 0, []
+
+    def reset(self) -> None:
+        self.resets += 1
+
+    def step(self, x0, road, u_prev, injected):
+        self.calls.append((np.array(x0), np.array(road), u_prev, injected))
+        return self.steps.pop(0)
+
+
+def test_an_attached_backend_gets_the_step_and_the_controller_keeps_the_counts():
+    m = small(horizon=3)
+    plan = np.array([[1.0], [2.0], [3.0]])
+    steps = [BackendStep(plan[0], plan, "solved", 1, 4),
+             BackendStep(plan[0] * 2, plan * 2, "solver exit flag", -4, 9),
+             BackendStep(plan[0] * 3, plan * 3, "solver exit flag", -99, 2),
+             BackendStep(plan[0], plan, "injected failure", 1, 3),
+             BackendStep(plan[0], plan, "time budget exceeded", 1, 5),
+             BackendStep(plan[0], plan, "injected failure", 1, 1)]
+    be = _Backend(steps)
+    m.attach_step(be)
+    assert m.runtime == "fake" and m.step_backend is be and be.resets == 1
+    x0, q0 = np.array([0.1, 0.0]), np.array([0.0, 0.0])
+    statuses = [m.solve(x0, q0).status for _ in range(3)]
+    s4 = m.solve(x0, q0, fail_status="forced")
+    s5 = m.solve(x0, q0, u_prev=np.array([0.5]))
+    s6 = m.solve(x0, q0)
+    assert statuses == ["solved", "iteration limit reached", "daqp exit flag -99"]
+    assert (s4.status, s5.status, s6.status) == ("forced", "time budget exceeded",
+                                                 "injected failure")
+    assert [c[3] for c in be.calls] == [False, False, False, True, False, False]
+    assert be.calls[4][2] is not None and be.calls[0][2] is None
+    assert m.fallback_count == 5 and m.iterations_max == 9
+    assert m.fallback_reasons == {"iteration limit reached": 1, "daqp exit flag -99": 1,
+                                  "forced": 1, "time budget exceeded": 1,
+                                  "injected failure": 1}
+    # θ's previous command defaults to the last move applied (the backend's u0)
+    np.testing.assert_array_equal(m.theta(x0, q0)[0], [0.1, 0.0, 0.0, 0.0, 1.0])
+    m.reset()
+    assert be.resets == 2 and m.fallback_count == 0 and m.fallback_reasons == {}
+    assert m.iterations_max == 0
+    m.attach_step(None)
+    assert m.runtime == "python" and m.step_backend is None
+    assert m.solve(x0, q0).status == "solved"
+    o = QPMPC(A2, B2, E2, CZ2, DZU2, DZQ2, W2, MPCConstraints(5.0),
+              MPCSettings(dt=0.05, horizon=3, solver="osqp"))
+    _refused("attach_step: received a step backend for solver='osqp'; allowed: the 'daqp' "
+             "route", lambda: o.attach_step(be))
+    o.attach_step(None)
+    _refused("first_move_map: solver 'osqp'; allowed: 'daqp'", o.first_move_map)
+    _refused("MPCSettings.solver: received 'osqp'; daqp_data needs the 'daqp' route",
+             o.daqp_data)
+
+
+def test_a_solved_backend_plan_has_the_states_of_its_moves_and_a_fallback_is_simulated():
+    m = small(horizon=3)
+    plan = np.array([[0.5], [-0.5], [0.25]])
+    m.attach_step(_Backend([BackendStep(plan[0], plan, "solved", 1, 2),
+                            BackendStep(plan[0], plan, "time budget exceeded", 1, 2)]))
+    x0, q0 = np.array([0.2, 0.1]), np.array([0.1, 0.3])
+    X = m._rollout(x0, plan, np.tile(q0, (4, 1)))
+    for sol in (m.solve(x0, q0), m.solve(x0, q0)):
+        np.testing.assert_allclose(sol.x_plan, X, rtol=1e-9, atol=1e-12)
+        np.testing.assert_array_equal(sol.u0, plan[0])
+
+
+def test_first_move_map_is_the_lqr_gain_without_road_and_previous_move():
+    m = small(horizon=8)
+    G, g = m.first_move_map()
+    # with a terminal weight of the DARE's P, the unconstrained first move is −K x_0
+    np.testing.assert_allclose(G[:, :2], -m.lqr_gain, rtol=1e-8, atol=1e-10)
+    np.testing.assert_array_equal(g, [0.0])
+    K_ref = discrete_lqr(m.Ad, m.Bd, m.Qx, m.Ru, m.S)[0]
+    np.testing.assert_allclose(m.lqr_gain, K_ref, rtol=1e-12)
+    theta, rate_active = m.theta([0.1, 0.2], [0.3, 0.4], u_prev=[0.7])
+    np.testing.assert_array_equal(theta, [0.1, 0.2, 0.3, 0.4, 0.7])
+    assert rate_active is False
+
+
+def test_daqp_data_carries_the_weights_settings_and_scales():
+    m = QPMPC(A2, B2, E2, CZ2, DZU2, DZQ2, MPCWeights(np.eye(2), [[0.1]], 300.0, 4.0),
+              MPCConstraints(5.0, None, [[1.0, 0.0]], [[0.2]], [[0.1, -0.3]], 0.5),
+              MPCSettings(dt=0.05, horizon=4, max_iter=77, input_blocks=(1, 3)))
+    d = m.daqp_data()
+    n = 2                                   # two input blocks, one input each
+    kept = 5                                # k = 0..4 (feedthrough)
+    np.testing.assert_array_equal(d.input_scale, [5.0, 5.0])
+    np.testing.assert_array_equal(d.sense, [0] * n + [8] * kept)
+    np.testing.assert_array_equal(d.soft["rho_l"], np.full(n + kept, 1.0 / 8.0))
+    np.testing.assert_array_equal(d.soft["w_u"], np.full(n + kept, 300.0))
+    assert d.settings["iter_limit"] == 77 and d.settings["time_limit"] == 0.025
+    np.testing.assert_array_equal(d.lower_const[:n], [-1.0, -1.0])
+    np.testing.assert_array_equal(d.upper_const[n:], np.ones(kept))
+    np.testing.assert_array_equal(d.H, d.H.T)
+    assert d.input_blocks == (1, 3) and d.horizon == 4 and d.nq == 2
+
+
+def test_controller_refuses_inconsistent_parts_by_name():
+    s = MPCSettings(dt=0.05, horizon=3)
+    c1 = MPCConstraints(5.0)
+
+    def build(A=A2, B=B2, E=E2, C=CZ2, D=DZU2, Dq=DZQ2, w=W2, c=c1, st=s):
+        return QPMPC(A, B, E, C, D, Dq, w, c, st)
+
+    _refused("weights: received dict, need MPCWeights", lambda: build(w={}))
+    _refused("constraints: received float, need MPCConstraints", lambda: build(c=5.0))
+    _refused("settings: received dict, need MPCSettings", lambda: build(st={}))
+    _refused("A: must be square, received shape (2, 3)", lambda: build(A=np.ones((2, 3))))
+    _refused("weights.Q_z: received shape (1, 1), need 2²",
+             lambda: build(w=MPCWeights([[1.0]], [[0.1]])))
+    _refused("weights.R: received shape (2, 2), need 1²",
+             lambda: build(w=MPCWeights(np.eye(2), np.eye(2))))
+    _refused("constraints.u_max: received length 2, need 1",
+             lambda: build(c=MPCConstraints([1.0, 2.0])))
+    _refused("constraints.du_max: received length 2, need 1",
+             lambda: build(c=MPCConstraints(1.0, [1.0, 2.0])))
+    _refused("constraints.C_c: received shape (1, 3), need (nc, 2)",
+             lambda: build(c=MPCConstraints(1.0, None, [[1.0, 0.0, 0.0]], c_max=1.0)))
+    _refused("constraints.D_cu: received (1, 2), need (1, 1)",
+             lambda: build(c=MPCConstraints(1.0, None, [[1.0, 0.0]], [[1.0, 1.0]], c_max=1.0)))
+    _refused("constraints.D_cq: received (1, 1), need (1, 2)",
+             lambda: build(c=MPCConstraints(1.0, None, [[1.0, 0.0]], None, [[1.0]], c_max=1.0)))
+    _refused("MPCSettings.input_blocks: received blocks with a rate limit du_max; allowed: "
+             "no rate limit with move blocking",
+             lambda: build(c=MPCConstraints(1.0, 1.0), st=MPCSettings(horizon=2,
+                                                                      input_blocks=(1, 1))))
+    _refused("MPCWeights.slack_l2: received 0, the daqp route needs > 0 (DAQP's soft rows "
+             "carry the quadratic slack weight as 1/(2 rho_2))",
+             lambda: build(w=MPCWeights(np.eye(2), [[0.1]], slack_l2=0.0)))
+    _refused("C_z: received shape (2, 3), expected (None, 2) (None = any)",
+             lambda: build(C=np.ones((2, 3))))
+    _refused("D_zq: received shape (2, 1), expected (2, 2) (None = any)",
+             lambda: build(Dq=np.ones((2, 1))))
+    # a scalar limit applies to every input of a two-input plant
+    m = QPMPC(A2, np.hstack([B2, B2]), E2, CZ2, np.zeros((2, 2)), DZQ2,
+              MPCWeights(np.eye(2), np.eye(2)), MPCConstraints(5.0, 2.0), s)
+    np.testing.assert_array_equal(m.u_max, [5.0, 5.0])
+    np.testing.assert_array_equal(m.du_max, [2.0, 2.0])
+    assert (m.nx, m.nu, m.nq, m.nz, m.nc, m.N) == (2, 2, 2, 2, 0, 3)
