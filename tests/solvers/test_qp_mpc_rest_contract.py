@@ -247,6 +247,21 @@ def test_reduction_keeps_the_soft_rows_the_inputs_move(horizon, stride, d_cu, nc
     assert d.P.shape == (horizon + kept, horizon + kept)
     assert d.A.shape == (horizon + 3 * kept, horizon + kept)
     assert m.daqp_data().rate_rows == 0
+    # the reduced QP is the full condensed one (the OSQP route's) with only the rows and
+    # slacks of the dropped soft limits taken out, at a step where every vector is nonzero
+    full = QPMPC(A2, B2, E2, CZ2, DZU2, DZQ2, W2, m.constraints,
+                 MPCSettings(dt=0.05, horizon=horizon, solver="osqp", form="condensed"))
+    x0, q0, up = [0.3, -0.7], [0.2, 0.5], [0.4]
+    r, f = m.qp_matrices(x0, q0, u_prev=up), full.qp_matrices(x0, q0, u_prev=up)
+    nS = (horizon + 1) * nc
+    cols = np.concatenate([np.arange(horizon), horizon + expected])
+    rows = np.concatenate([np.arange(horizon), horizon + expected, horizon + nS + expected,
+                           horizon + 2 * nS + expected])
+    np.testing.assert_array_equal(r.P.toarray(), f.P.toarray()[np.ix_(cols, cols)])
+    np.testing.assert_array_equal(r.A.toarray(), f.A.toarray()[np.ix_(rows, cols)])
+    np.testing.assert_array_equal(r.q, f.q[cols])
+    np.testing.assert_array_equal(r.l, f.l[rows])
+    np.testing.assert_array_equal(r.u, f.u[rows])
 
 
 def test_reduced_qp_has_the_minimiser_of_the_full_qp_on_the_osqp_route():
