@@ -108,6 +108,10 @@ def test_check_psd_tolerances_at_their_edges():
     _check_psd("M", np.array([[100.0, 0.5e-10], [0.0, 100.0]]), strict=False)
     with pytest.raises(ParameterError, match="must be symmetric"):
         _check_psd("M", np.array([[100.0, 1.5e-10], [0.0, 100.0]]), strict=False)
+    # relative symmetry: 1e-10 of the entry (0.5e-10 accepted, 1e-7 refused at 1)
+    _check_psd("M", np.array([[1.0, 1.0 + 0.5e-10], [1.0, 3.0]]), strict=False)
+    with pytest.raises(ParameterError, match="must be symmetric"):
+        _check_psd("M", np.array([[1.0, 1.0 + 1e-7], [1.0, 3.0]]), strict=False)
     _check_psd("M", np.diag([0.5, -0.5e-10]), strict=False)
     with pytest.raises(ParameterError, match=re.escape(
             "M: must be positive semidefinite, received smallest eigenvalue -1.500e-10")):
