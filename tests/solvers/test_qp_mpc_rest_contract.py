@@ -80,6 +80,7 @@ def test_as_vector_broadcasts_a_scalar_and_names_every_refusal():
     np.testing.assert_array_equal(_as_vector("v", 3.0, 4), [3.0, 3.0, 3.0, 3.0])
     np.testing.assert_array_equal(_as_vector("v", 3.0), [3.0])
     np.testing.assert_array_equal(_as_vector("v", [1, 2]), [1.0, 2.0])
+    assert _as_vector("v", [1, 2]).dtype == float and _as_vector("v", 1, 2).dtype == float
     assert np.isnan(_as_vector("v", [np.nan, 1.0], 2, finite=False)[0])
     with pytest.raises(ParameterError, match=re.escape(
             "v: received [nan  1.], all entries must be finite")):
