@@ -114,6 +114,7 @@ def test_check_psd_tolerances_at_their_edges():
     with pytest.raises(ParameterError, match="must be symmetric"):
         _check_psd("M", np.array([[1.0, 1.0 + 1e-7], [1.0, 3.0]]), strict=False)
     _check_psd("M", np.diag([0.5, -0.5e-10]), strict=False)
+    _check_psd("M", np.diag([0.5, -1e-10]), strict=False)  # the bound itself is accepted
     with pytest.raises(ParameterError, match=re.escape(
             "M: must be positive semidefinite, received smallest eigenvalue -1.500e-10")):
         _check_psd("M", np.diag([0.5, -1.5e-10]), strict=False)
@@ -158,6 +159,10 @@ def test_discretize_zoh_equals_scipy_cont2discrete_and_splits_b_from_e():
     with pytest.raises(ParameterError, match=re.escape(
             "A: expected a 2-D matrix, received shape (4,)")):
         discretize_zoh(A[0], B, E, dt)
+    # a non-square A: B and E are checked against its rows, the square test comes after
+    with pytest.raises(ParameterError, match=re.escape(
+            "A: got shape (4, 3); allowed: a finite square matrix")):
+        discretize_zoh(A[:, :3], B, E, dt)
 
 
 def test_stage_weights_reproduce_the_expanded_stage_cost():
@@ -215,6 +220,9 @@ def test_discrete_lqr_equals_scipy_dare_with_cross_term():
     with pytest.raises(ParameterError, match=re.escape(
             "Ad: contains NaN or inf; all entries must be finite")):
         discrete_lqr(np.full((1, 1), np.nan), [[1.0]], [[1.0]], [[1.0]])
+    # a non-square Ad: Bd is checked against its rows, the Riccati solver refuses it
+    with pytest.raises(DesignError, match=r"^discrete_lqr: .*square"):
+        discrete_lqr(Ad[:, :3], Bd, Qx, Ru, S)
     # an unstable mode the input cannot reach: no stabilising solution
     with pytest.raises(DesignError, match=r"^discrete_lqr: "):
         discrete_lqr([[2.0]], [[0.0]], [[1.0]], [[1.0]])
