@@ -411,21 +411,16 @@ def test_settings_normalise_and_refuse_each_field_by_name():
              lambda: MPCSettings(form="dense"))
     _refused("MPCSettings.solver: received 'qp', allowed ('daqp', 'osqp')",
              lambda: MPCSettings(solver="qp"))
-    _refused("MPCSettings.dt = 0 s: allowed a finite number > 0 s", lambda: MPCSettings(dt=0))
-    _refused("MPCSettings.time_budget = 0 s: allowed a finite number > 0 s",
-             lambda: MPCSettings(time_budget=0))
-    _refused("MPCSettings.eps_abs = 0.0: allowed 0 < eps_abs < 1",
-             lambda: MPCSettings(eps_abs=0.0))
-    _refused("MPCSettings.eps_abs = 1.0: allowed 0 < eps_abs < 1",
-             lambda: MPCSettings(eps_abs=1.0))
-    _refused("MPCSettings.eps_rel = 1.0: allowed 0 <= eps_rel < 1",
-             lambda: MPCSettings(eps_rel=1.0))
-    _refused("MPCSettings.max_iter = 0: allowed an integer >= 1",
-             lambda: MPCSettings(max_iter=0))
-    _refused("MPCSettings.check_termination = 0: allowed an integer >= 1",
-             lambda: MPCSettings(check_termination=0))
-    _refused("MPCSettings.constraint_stride = 0: allowed an integer >= 1",
-             lambda: MPCSettings(constraint_stride=0))
+    for message, kw in (
+            ("dt = 0 s: allowed a finite number > 0 s", dict(dt=0)),
+            ("time_budget = 0 s: allowed a finite number > 0 s", dict(time_budget=0)),
+            ("eps_abs = 0.0: allowed 0 < eps_abs < 1", dict(eps_abs=0.0)),
+            ("eps_abs = 1.0: allowed 0 < eps_abs < 1", dict(eps_abs=1.0)),
+            ("eps_rel = 1.0: allowed 0 <= eps_rel < 1", dict(eps_rel=1.0)),
+            ("max_iter = 0: allowed an integer >= 1", dict(max_iter=0)),
+            ("check_termination = 0: allowed an integer >= 1", dict(check_termination=0)),
+            ("constraint_stride = 0: allowed an integer >= 1", dict(constraint_stride=0))):
+        _refused("MPCSettings." + message, lambda kw=kw: MPCSettings(**kw))
     for name in ("warm_start", "polish", "preview"):
         _refused(f"MPCSettings.{name}: received 1, allowed True/False",
                  lambda name=name: MPCSettings(**{name: 1}))
