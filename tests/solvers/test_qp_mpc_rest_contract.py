@@ -465,6 +465,8 @@ def test_solution_built_by_hand_keeps_its_fields_and_refuses_missing_diagnostics
     assert sol.x_plan is x and sol.slack_max == 0.25 and sol.slack.shape == (0, 0)
     assert (sol.status, sol.iterations, sol.solve_time, sol.used_fallback) == (
         "solved", 7, 0.5, True)
+    d = MPCSolution(sol.u0, sol.u_plan, x, 0.0)
+    assert (d.status, d.iterations, d.solve_time, d.used_fallback) == ("", 0, 0.0, False)
     sl = np.zeros((3, 1))
     assert MPCSolution(sol.u0, sol.u_plan, x, 0.0, slack=sl).slack is sl
     for kw in (dict(slack_max=0.0), dict(x_plan=x)):
@@ -511,7 +513,8 @@ def test_an_attached_backend_gets_the_step_and_the_controller_keeps_the_counts()
              BackendStep(plan[0] * 3, plan * 3, "solver exit flag", -99, 2),
              BackendStep(plan[0], plan, "injected failure", 1, 3),
              BackendStep(plan[0], plan, "time budget exceeded", 1, 5),
-             BackendStep(plan[0], plan, "injected failure", 1, 1)]
+             BackendStep(plan[0], plan, "injected failure", 1, 1),
+             BackendStep(plan[0], plan, "time budget exceeded", 1, 6)]
     be = _Backend(steps)
     m.attach_step(be)
     assert m.runtime == "fake" and m.step_backend is be and be.resets == 1
@@ -520,14 +523,16 @@ def test_an_attached_backend_gets_the_step_and_the_controller_keeps_the_counts()
     s4 = m.solve(x0, q0, fail_status="forced")
     s5 = m.solve(x0, q0, u_prev=np.array([0.5]))
     s6 = m.solve(x0, q0)
+    s7 = m.solve(x0, q0)
+    assert [s4.iterations, s5.iterations, s6.iterations, s7.iterations] == [3, 5, 1, 6]
     assert statuses == ["solved", "iteration limit reached", "daqp exit flag -99"]
     assert (s4.status, s5.status, s6.status) == ("forced", "time budget exceeded",
                                                  "injected failure")
-    assert [c[3] for c in be.calls] == [False, False, False, True, False, False]
+    assert [c[3] for c in be.calls] == [False, False, False, True, False, False, False]
     assert be.calls[4][2] is not None and be.calls[0][2] is None
-    assert m.fallback_count == 5 and m.iterations_max == 9
+    assert m.fallback_count == 6 and m.iterations_max == 9
     assert m.fallback_reasons == {"iteration limit reached": 1, "daqp exit flag -99": 1,
-                                  "forced": 1, "time budget exceeded": 1,
+                                  "forced": 1, "time budget exceeded": 2,
                                   "injected failure": 1}
     # θ's previous command defaults to the last move applied (the backend's u0)
     np.testing.assert_array_equal(m.theta(x0, q0)[0], [0.1, 0.0, 0.0, 0.0, 1.0])
@@ -562,6 +567,7 @@ def test_a_solved_backend_plan_has_the_states_of_its_moves_and_a_fallback_is_sim
 def test_first_move_map_is_the_lqr_gain_without_road_and_previous_move():
     m = small(horizon=8)
     G, g = m.first_move_map()
+    assert G.shape == (1, 2 + 2 + 1) and g.shape == (1,)
     # with a terminal weight of the DARE's P, the unconstrained first move is −K x_0
     np.testing.assert_allclose(G[:, :2], -m.lqr_gain, rtol=1e-8, atol=1e-10)
     np.testing.assert_array_equal(g, [0.0])
@@ -570,6 +576,27 @@ def test_first_move_map_is_the_lqr_gain_without_road_and_previous_move():
     theta, rate_active = m.theta([0.1, 0.2], [0.3, 0.4], u_prev=[0.7])
     np.testing.assert_array_equal(theta, [0.1, 0.2, 0.3, 0.4, 0.7])
     assert rate_active is False
+    p = small(horizon=2, preview=True)
+    road = np.array([[0.1, 0.2], [0.3, 0.4], [0.5, 0.6]])
+    np.testing.assert_array_equal(p.theta([1.0, 2.0], road[0], q_preview=road)[0],
+                                  [1.0, 2.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.0])
+
+
+def test_reset_forgets_the_plan_and_the_last_step():
+    m = small(horizon=4)
+    x0, q0 = np.array([0.3, 0.2]), np.array([0.1, 0.0])
+    fresh = m.qp_matrices()
+    m.solve(x0, q0)
+    m.solve(x0, q0, fail_status="forced")
+    assert m.fallback_count == 1
+    m.reset()
+    assert m.fallback_count == 0 and m.fallback_reasons == {} and m.iterations_max == 0
+    after = m.qp_matrices()                     # the vectors of θ = 0, as before any step
+    np.testing.assert_array_equal(after.q, fresh.q)
+    np.testing.assert_array_equal(after.l, fresh.l)
+    # no plan to shift after a reset: a failed step applies the saturated LQR move
+    sol = m.solve(x0, q0, fail_status="forced")
+    np.testing.assert_allclose(sol.u0, np.clip(-m.lqr_gain @ x0, -5.0, 5.0), rtol=1e-12)
 
 
 def test_daqp_data_carries_the_weights_settings_and_scales():
