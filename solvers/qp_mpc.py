@@ -731,11 +731,15 @@ def discrete_lqr(
 
     Raises
     ------
+    ParameterError
+        A matrix of the wrong shape (``Ad`` not square, the others not matching it) or with
+        a non-finite entry.
     DesignError
         If the DARE has no stabilising solution.
     """
     Ad = _as_matrix("Ad", Ad, (None, None))
     nx = Ad.shape[0]
+    Ad = _as_matrix("Ad", Ad, (nx, nx))  # square: the state maps to itself
     Bd = _as_matrix("Bd", Bd, (nx, None))
     nu = Bd.shape[1]
     Qx = _as_matrix("Qx", Qx, (nx, nx))

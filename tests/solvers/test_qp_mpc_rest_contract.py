@@ -220,8 +220,9 @@ def test_discrete_lqr_equals_scipy_dare_with_cross_term():
     with pytest.raises(ParameterError, match=re.escape(
             "Ad: contains NaN or inf; all entries must be finite")):
         discrete_lqr(np.full((1, 1), np.nan), [[1.0]], [[1.0]], [[1.0]])
-    # a non-square Ad: Bd is checked against its rows, the Riccati solver refuses it
-    with pytest.raises(DesignError, match=r"^discrete_lqr: .*square"):
+    # a non-square Ad is refused by its shape, before any Riccati solve
+    with pytest.raises(ParameterError, match=re.escape(
+            "Ad: received shape (4, 3), expected (4, 4) (None = any)")):
         discrete_lqr(Ad[:, :3], Bd, Qx, Ru, S)
     # an unstable mode the input cannot reach: no stabilising solution
     with pytest.raises(DesignError, match=r"^discrete_lqr: "):
