@@ -97,23 +97,17 @@ def test_serial_equals_distributed_record_by_record(tmp_path, cluster) -> None:
 
 
 @pytest.mark.parametrize("chunk", [None, 3])  # adaptive (first chunks of one run), three
-def test_killed_worker_task_is_retried_and_every_record_present(tmp_path, cluster,
+def test_killed_worker_task_is_retried_and_every_record_present(tmp_path, cluster, by_value,
                                                                  chunk) -> None:
-    import cloudpickle
-
     # The marker's path travels with the runner, not in the workers' environment: a worker
     # the nanny restarted after the previous case's kill would not have a variable set by
     # client.run if it registered after that call (seen under load: the kill never came).
     marker = tmp_path / "marker"
     runner = functools.partial(_killing_runner, marker_path=str(marker))
-    cloudpickle.register_pickle_by_value(sys.modules[__name__])
-    try:
-        tasks = small_tasks()
-        store = RecordStore(tmp_path / "k")
-        stats = run_tasks(tasks, store, scheduler=cluster.scheduler_address,
-                          progress=False, runner=runner, chunk=chunk)
-    finally:
-        cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    tasks = small_tasks()
+    store = RecordStore(tmp_path / "k")
+    stats = run_tasks(tasks, store, scheduler=cluster.scheduler_address,
+                      progress=False, runner=runner, chunk=chunk)
     assert marker.read_text() == "killed"  # a worker really died mid-sweep
     assert stats.as_dict() == {"done": 6, "failed": 0, "skipped": 0}
     assert store.keys() == {t.key for t in tasks}
