@@ -395,7 +395,10 @@ def _q_matrices(nominal: RMPCLaw, robust: RobustRMPCLaw | None,
                               "rho_i >= 1 for the Lyapunov bound")
         if Q0 is None:
             q = np.eye(ch.rho)
-        elif isinstance(Q0, int | float) and not isinstance(Q0, bool):
+        elif isinstance(Q0, bool | np.bool_):
+            raise ParameterError(f"Q0: got {Q0!r}; allowed: None, a number > 0, a matrix or "
+                                 "a sequence of matrices (one per output)")
+        elif isinstance(Q0, int | float):
             if not (math.isfinite(Q0) and Q0 > 0):
                 raise ParameterError(f"Q0: got {Q0!r}; allowed: a number > 0")
             q = float(Q0) * np.eye(ch.rho)
@@ -1093,12 +1096,13 @@ def polytope_vertices(ranges: Mapping[str, float], scale: float) -> list[dict[st
     list of dict
         2^len(ranges) dicts of factors.
     """
-    if not (math.isfinite(scale) and scale >= 0):
+    if isinstance(scale, bool | np.bool_) or not (math.isfinite(scale) and scale >= 0):
         raise ParameterError(f"scale: got {scale!r}; allowed: a finite number >= 0")
     names = list(ranges)
     for k in names:
         r = ranges[k]
-        if not (isinstance(r, int | float) and math.isfinite(r) and r > 0):
+        if isinstance(r, bool | np.bool_) or not (isinstance(r, int | float)
+                                                  and math.isfinite(r) and r > 0):
             raise ParameterError(f"ranges[{k!r}]: got {r!r}; allowed: a number > 0")
         if scale * r >= 1.0:
             raise ParameterError(f"scale: got {scale!r}; with ranges[{k!r}] = {r} the factor "

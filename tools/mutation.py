@@ -85,6 +85,24 @@ _QP_RUNTIME_TESTS = (
 """The step through the compiled DAQP runtime against the Python route (needs gcc; each C
 step is compiled once into ``EHAS_CACHE_DIR`` and attached from there for every mutant)."""
 
+_LYAP_REST_NUMERIC = ("_law_parts", "error_dynamics", "hurwitz_check", "_box", "_q_matrices",
+                      "_low_offset", "lyapunov_bound", "Trajectory.road_samples",
+                      "_HeldInput.at", "sampled_data_analysis", "sampled_data_check",
+                      "closed_loop_matrix", "lyapunov_matrix_at", "polytope_vertices")
+"""The numeric half of ``lyapunov-rest`` (``lyapunov-rest-numeric``)."""
+_LYAP_REST_SYMBOLIC = ("_plant_function", "_symbolic_pieces", "_evaluate", "estimate_residual",
+                       "law_block", "simulate_closed_loop", "_linear_pieces")
+"""The symbolic half of ``lyapunov-rest`` (``lyapunov-rest-symbolic``)."""
+_LYAP_REST_TESTS = ("tests/design/test_lyapunov.py", "tests/design/test_check_anchors.py",
+                    "tests/design/test_lmi_row_contract.py",
+                    "tests/design/test_lyapunov_check_contract.py",
+                    "tests/design/test_lyapunov_rest_contract.py")
+"""The fast files of the numeric half (8–16 s together)."""
+_LYAP_REST_SYMBOLIC_TESTS = (*_LYAP_REST_TESTS, "tests/design/test_trajectory_margin.py",
+                             "tests/design/test_lyapunov_symbolic_contract.py")
+"""The symbolic half's: the numeric half's, the trajectory margin's closed forms (3 s, runs
+and residual samples of scalar loops) and the symbolic half's own contract file."""
+
 MODULES: dict[str, Target] = {
     "metrics": Target("ehas/metrics.py", ("tests/ehas/test_metrics.py",
                                           "tests/ehas/test_metrics_contract.py")),
@@ -96,18 +114,15 @@ MODULES: dict[str, Target] = {
          "robust_lmi_check")),
     # the rest of lyapunov.py: the error dynamics and Hurwitz row, the residual estimate and
     # the Lyapunov constants, the closed-loop run, the sampled-data row, the linearised loop,
-    # P(σ) and the polytope's vertices (_HeldInput.duration is a property: not mutated)
-    "lyapunov-rest": Target(
-        "ehas/design/lyapunov.py",
-        ("tests/design/test_lyapunov.py", "tests/design/test_check_anchors.py",
-         "tests/design/test_lmi_row_contract.py", "tests/design/test_lyapunov_check_contract.py",
-         "tests/design/test_lyapunov_rest_contract.py"),
-        ("_law_parts", "error_dynamics", "hurwitz_check", "_plant_function", "_box",
-         "_q_matrices", "_symbolic_pieces", "_evaluate", "estimate_residual", "_low_offset",
-         "lyapunov_bound", "Trajectory.road_samples", "law_block", "_HeldInput.at",
-         "simulate_closed_loop", "_linear_pieces", "sampled_data_analysis",
-         "sampled_data_check", "closed_loop_matrix", "lyapunov_matrix_at",
-         "polytope_vertices")),
+    # P(σ) and the polytope's vertices (_HeldInput.duration is a property: not mutated), in
+    # two halves: the numeric one and the symbolic one (the CasADi pieces of the residual, its
+    # sample, the law's block, the run, the linearised loop)
+    "lyapunov-rest": Target("ehas/design/lyapunov.py", _LYAP_REST_SYMBOLIC_TESTS,
+                            (*_LYAP_REST_NUMERIC, *_LYAP_REST_SYMBOLIC)),
+    "lyapunov-rest-numeric": Target("ehas/design/lyapunov.py", _LYAP_REST_TESTS,
+                                    _LYAP_REST_NUMERIC),
+    "lyapunov-rest-symbolic": Target("ehas/design/lyapunov.py", _LYAP_REST_SYMBOLIC_TESTS,
+                                     _LYAP_REST_SYMBOLIC),
     "rmpc-gains": Target(
         "ehas/design/rmpc.py", ("tests/design/test_rmpc.py", "tests/design/test_rmpc_contract.py"),
         ("_pi_exact", "_pi", "cost_matrix", "_solve_fraction", "chen_gains_exact",

@@ -795,3 +795,107 @@ def test_hurwitz_row_of_a_channel_without_error_states(chain2) -> None:
     res = hurwitz_check(law)
     assert res.passed is True and res.figure == -math.inf
     assert res.detail == "(rho, r) = (0,), 0; T = 0.5 s; worst channel -1"
+
+
+# --------------------------------------------------------------------------------------------
+# The survivors of the numeric half's first runs, one test each
+# --------------------------------------------------------------------------------------------
+
+
+def test_region_given_as_columns_is_flattened(chain2) -> None:
+    """A region of column bounds ([[lo0], [lo1]], ...) is the flat box: the same sample and
+    the same figures as the flat region (the documented draw on a length-2 box)."""
+    law, _ = chain2
+    x = ca.SX.sym("x", 2)
+    u = ca.SX.sym("u", 1)
+    plant = ca.Function("plant", [x, u, P0], [ca.vertcat(x[1], u + x[0] ** 2)])
+    flat = estimate_residual(law, plant, ([-1.0, -0.5], [1.0, 2.0]), n_fit=3, n_check=7)
+    cols = estimate_residual(law, plant, ([[-1.0], [-0.5]], [[1.0], [2.0]]), n_fit=3,
+                             n_check=7)
+    assert cols.region[0].shape == (2,) and cols.region[1].shape == (2,)
+    np.testing.assert_array_equal(cols.region[0], [-1.0, -0.5])
+    np.testing.assert_array_equal(cols.region[1], [1.0, 2.0])
+    # P = ẋ1 + K e = x0² on this plant (model ẍ = u): the largest x0² of the check draw
+    pts = np.array([-1.0, -0.5]) + np.array([2.0, 2.5]) * np.random.default_rng(1).random((7, 2))
+    assert cols.residual_max[0] == pytest.approx(float(np.max(pts[:, 0] ** 2)), rel=1e-12)
+    assert cols.residual_max[0] == flat.residual_max[0]
+
+
+def test_closed_loop_matrix_reads_an_x0_of_two_states_and_a_p0_of_two_entries(chain2) -> None:
+    # plant ẍ = u + x0³: A_cl = [[0, 1], [3 x0² - K0, -K1]] at the operating point x0
+    law, _ = chain2
+    K0, K1 = chen_gains(2, 0, 0.5)
+    x = ca.SX.sym("x", 2)
+    u = ca.SX.sym("u", 1)
+    plant = ca.Function("plant", [x, u, P0], [ca.vertcat(x[1], u + x[0] ** 3)])
+    np.testing.assert_allclose(closed_loop_matrix(law, plant, x0=[0.4, -2.0]),
+                               [[0.0, 1.0], [3 * 0.16 - K0, -K1]], rtol=1e-12, atol=1e-13)
+    # ẋ = u + p0 x + p1: A_cl = p0 - K = 0.5 - 3 whatever p1
+    xs = ca.SX.sym("x", 1)
+    us = ca.SX.sym("u", 1)
+    p = ca.SX.sym("p", 2)
+    law2 = derive_rmpc(ControlAffineSystem.from_dynamics(xs, us, us, xs, p), 0.5)
+    plant2 = ca.Function("plant", [xs, us, p], [us + p[0] * xs + p[1]])
+    assert closed_loop_matrix(law2, plant2, p0=[0.5, 7.0])[0, 0] == pytest.approx(
+        -2.5, rel=1e-12)
+
+
+def test_robust_term_alone_has_its_constant_in_terms() -> None:
+    """A robust law without the FLS term: one adaptive block (the robust gain), so
+    terms["robust"] = σ_α α*²/2 + κη and terms["weights"] = 0."""
+    sys, plant = _scalar_plant(lambda x: 0.2 + 0 * x)
+    law = derive_rmpc(sys, 0.5)
+    st = FuzzySettings(input_ranges=((-1.0, 1.0),), n_sets=3, alpha_bound=0.5, alpha_gain=2.0,
+                       alpha_sigma=1.0, eta=0.01)
+    robust = build_robust_law(law, st, dt=DT, use_fls=False)
+    res = estimate_residual(robust, plant, ([-1.0], [1.0]), n_fit=5, n_check=5)
+    res = dataclasses.replace(res, eps_bar=np.array([0.3]))
+    (cb,) = lyapunov_bound(robust, res).channels
+    assert cb.alpha_star == pytest.approx(0.3, rel=1e-12)          # min(ε̄ = 0.3, ᾱ = 0.5)
+    assert cb.terms["weights"] == 0.0
+    assert cb.terms["robust"] == pytest.approx(0.5 * 1.0 * 0.3**2 + KAPPA * 0.01, rel=1e-12)
+
+
+def test_zero_gains_leave_a_double_root_at_zero_that_is_not_hurwitz(chain2) -> None:
+    """Gains (0, 0): A = [[0, 1], [0, 0]], both roots exactly 0 and the largest |root| 0, so
+    the margin -1e-10 max|root| is 0 itself: Re = 0 is not below it."""
+    law, _ = chain2
+    law = dataclasses.replace(law, gains=(np.zeros(2),))
+    (ch,) = error_dynamics(law)
+    np.testing.assert_array_equal(ch.roots, [0.0, 0.0])
+    assert ch.hurwitz is False
+    res = hurwitz_check(law)
+    assert res.passed is False and res.figure == 0.0
+
+
+# --------------------------------------------------------------------------------------------
+# Booleans are not numbers here (refused as elsewhere in the project)
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("ranges", "scale", "message"), [
+    ({"m": True}, 0.5, "ranges['m']: got True; allowed: a number > 0"),
+    ({"m": 0.3, "k": np.True_}, 0.5, "ranges['k']: got np.True_; allowed: a number > 0"),
+    ({"m": 0.3}, True, "scale: got True; allowed: a finite number >= 0"),
+    ({"m": 0.3}, np.False_, "scale: got np.False_; allowed: a finite number >= 0"),
+])
+def test_polytope_vertices_refuse_booleans_word_for_word(ranges, scale, message) -> None:
+    # without the refusal True reads as 1 (factors 0.5 and 1.5) and False as the scale 0
+    with pytest.raises(ParameterError) as exc:
+        polytope_vertices(ranges, scale)
+    assert str(exc.value) == message
+
+
+@pytest.mark.parametrize("q0", [True, False, np.True_])
+def test_q0_boolean_refused_word_for_word(chain2, q0) -> None:
+    # without the refusal True reads as the matrix [[1]] and False as [[0]]
+    law, plant = chain2
+    message = (f"Q0: got {q0!r}; allowed: None, a number > 0, a matrix or a sequence of "
+               "matrices (one per output)")
+    with pytest.raises(ParameterError) as exc:
+        estimate_residual(law, plant, ([-1, -1], [1, 1]), n_fit=5, n_check=5, Q0=q0)
+    assert str(exc.value) == message
+    res = estimate_residual(law, plant, ([-1, -1], [1, 1]), n_fit=5, n_check=5)
+    with pytest.raises(ParameterError) as exc:
+        lyapunov_bound(law, res, Q0=q0)
+    assert str(exc.value) == message

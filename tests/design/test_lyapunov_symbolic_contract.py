@@ -1,0 +1,124 @@
+"""Contract of the symbolic half of ehas.design.lyapunov: the closed-loop run
+(``simulate_closed_loop``), the plant's checks, the CasADi pieces of the residual and its
+sample (``estimate_residual``), the law's block and the linearised loop.
+
+Every expectation is independent of the code under test: classical RK4 of an affine scalar
+ODE written out by hand, residuals of scalar and two-state loops in closed form, the
+documented ``default_rng(seed)`` / ``default_rng(seed + 1)`` draws, least squares by
+``numpy.linalg.lstsq`` on a basis written out, loops linearised by hand.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from ehas.design.fuzzy import FuzzySettings, build_robust_law
+from ehas.design.lie import ControlAffineSystem
+from ehas.design.lyapunov import simulate_closed_loop
+from ehas.design.rmpc import derive_rmpc
+from ehas.errors import ParameterError, SimulationError
+from ehas.solvers.plant import CasadiPlant
+
+P0 = ca.SX.sym("p", 0)
+DT = 1e-3  # controller sample time [s]
+K = 3.0  # Chen's (1, 0) gain 1.5 / T at T = 0.5 s [1/s]
+
+
+def _scalar_plant(expr):
+    """Model ẋ = u; plant ẋ = u + expr(x)."""
+    x = ca.SX.sym("x", 1)
+    u = ca.SX.sym("u", 1)
+    sys = ControlAffineSystem.from_dynamics(x, u, u, x, ca.SX(0, 1))
+    return derive_rmpc(sys, 0.5), ca.Function("plant", [x, u, P0], [u + expr(x)])
+
+
+def _scalar_with_two_roads():
+    """Model ẋ = u with two exogenous inputs the model ignores; plant ẋ = u + p0 x + p1."""
+    x = ca.SX.sym("x", 1)
+    u = ca.SX.sym("u", 1)
+    p = ca.SX.sym("p", 2)
+    law = derive_rmpc(ControlAffineSystem.from_dynamics(x, u, u, x, p), 0.5)
+    return law, ca.Function("plant", [x, u, p], [u + p[0] * x + p[1]])
+
+
+def _rk4_affine(x: float, lam: float, c: float, h: float, n: int) -> float:
+    """n classical RK4 steps of ẋ = lam x + c (c constant), written out stage by stage."""
+    for _ in range(n):
+        k1 = lam * x + c
+        k2 = lam * (x + 0.5 * h * k1) + c
+        k3 = lam * (x + 0.5 * h * k2) + c
+        k4 = lam * (x + h * k3) + c
+        x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+# --------------------------------------------------------------------------------------------
+# The closed-loop run
+# --------------------------------------------------------------------------------------------
+
+
+def test_default_substeps_are_four_rk4_steps_per_sample() -> None:
+    """ẋ = u - 250 x with u = -K x_k held over dt = 8 ms: four RK4 steps of h = 2 ms per
+    sample (λh = -0.5, where four and five steps differ by ~1e-4 relative)."""
+    law, plant = _scalar_plant(lambda x: -250.0 * x)
+    dt, x0 = 8e-3, 0.3
+    traj = simulate_closed_loop(law, plant, [x0], 3 * dt, dt=dt)
+    want, five = [x0], [x0]
+    for _ in range(2):
+        want.append(_rk4_affine(want[-1], -250.0, -K * want[-1], dt / 4, 4))
+        five.append(_rk4_affine(five[-1], -250.0, -K * five[-1], dt / 5, 5))
+    assert abs(five[2] - want[2]) > 1e-6 * abs(want[2])  # the test tells 4 from 5 apart
+    # 1e-12: the same arithmetic as the simulator's RK4 up to the order of the sums
+    np.testing.assert_allclose(traj.states[:, 0], want, rtol=1e-12)
+    np.testing.assert_allclose(traj.inputs[:, 0], -K * np.array(want), rtol=1e-12)
+
+
+def test_robust_law_dt_is_matched_to_one_part_in_1e12() -> None:
+    law, plant = _scalar_plant(lambda x: 0 * x)
+    robust = build_robust_law(law, FuzzySettings(input_ranges=((-1.0, 1.0),), n_sets=3),
+                              dt=DT)
+    # 1e-10 relative is 1e-13 s off: more than 1e-12 dt (1e-15 s), refused
+    dt = DT * (1 + 1e-10)
+    with pytest.raises(ParameterError) as exc:
+        simulate_closed_loop(robust, plant, [0.1], 0.01, dt=dt)
+    assert str(exc.value) == f"dt: got {dt!r}; allowed: the robust law's own dt = 0.001"
+
+
+def test_a_run_of_exactly_one_sample() -> None:
+    law, plant = _scalar_plant(lambda x: 0 * x)
+    traj = simulate_closed_loop(law, plant, [0.2], DT, dt=DT)
+    np.testing.assert_array_equal(traj.time, [0.0])
+    np.testing.assert_array_equal(traj.states, [[0.2]])
+    np.testing.assert_allclose(traj.inputs[:, 0], [-K * 0.2], rtol=1e-12)
+
+
+def test_p_given_as_a_column_or_as_integers_is_the_flat_float_p() -> None:
+    law, plant = _scalar_with_two_roads()
+    # ẋ = u + p0 x + p1 with u = -K x_k held: the sample after x0 = 0 is set by p1 alone
+    flat = simulate_closed_loop(law, plant, [0.0], 0.002, dt=DT, p=[1.0, 2.0])
+    col = simulate_closed_loop(law, plant, [0.0], 0.002, dt=DT, p=[[1.0], [2.0]])
+    ints = simulate_closed_loop(law, plant, [0.0], 0.002, dt=DT, p=[1, 2])
+    for traj in (flat, col, ints):
+        assert traj.p.shape == (2,) and traj.p.dtype == np.float64
+        np.testing.assert_array_equal(traj.p, [1.0, 2.0])
+        # x(dt) = (e^{dt} - 1) p1 from x = 0 with u = 0 over the first sample (p0 = 1);
+        # RK4 of a linear ODE over a millisecond: 1e-12 relative
+        assert traj.states[1, 0] == pytest.approx(math.expm1(DT) * 2.0, rel=1e-12)
+    np.testing.assert_array_equal(col.states, flat.states)
+
+
+def test_an_odeplant_keeps_its_own_runaway_check() -> None:
+    """An ODEPlant (a displacement in m) is simulated as it is: its state beyond the
+    simulator's runaway limit (1 m) stops the run, where the plain function would not."""
+    law, f = _scalar_plant(lambda x: 10.0 * x)  # ẋ = (10 - K) x: unstable
+    plant = CasadiPlant("heave", f, ("z",), ("m",))
+    assert plant.runaway_indices == (0,)
+    with pytest.raises(SimulationError, match=r"z \(state index 0\) = .* exceeds the runaway "
+                                              r"limit 1 "):
+        simulate_closed_loop(law, plant, [0.5], 0.5, dt=DT)
+    traj = simulate_closed_loop(law, f, [0.5], 0.5, dt=DT)  # the function: no runaway check
+    assert traj.states[-1, 0] > 1.0
