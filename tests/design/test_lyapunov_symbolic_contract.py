@@ -122,3 +122,25 @@ def test_an_odeplant_keeps_its_own_runaway_check() -> None:
         simulate_closed_loop(law, plant, [0.5], 0.5, dt=DT)
     traj = simulate_closed_loop(law, f, [0.5], 0.5, dt=DT)  # the function: no runaway check
     assert traj.states[-1, 0] > 1.0
+
+
+def test_a_road_longer_than_the_run_is_cut_at_the_run_duration() -> None:
+    """The run lasts ``duration``, not the road's own duration: a held road of 1 s under a
+    2 ms run gives two samples, the road's value at each."""
+    x = ca.SX.sym("x", 1)
+    u = ca.SX.sym("u", 1)
+    p = ca.SX.sym("p", 1)
+    law = derive_rmpc(ControlAffineSystem.from_dynamics(x, u, u, x, p), 0.5)
+    plant = ca.Function("plant", [x, u, p], [u + p])
+
+    class Held:
+        duration = 1.0
+
+        def at(self, t):
+            return np.full((np.asarray(t).size, 1), 0.25)
+
+    traj = simulate_closed_loop(law, plant, [0.0], 0.002, dt=DT, road=Held())
+    np.testing.assert_allclose(traj.time, [0.0, DT], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(traj.road_samples(), [[0.25], [0.25]])
+    # ẋ = u + 0.25 from x = 0, u = 0 over the first sample: x(dt) = 0.25 dt exactly
+    assert traj.states[1, 0] == pytest.approx(0.25 * DT, rel=1e-12)
