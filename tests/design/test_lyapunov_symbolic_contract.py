@@ -144,3 +144,18 @@ def test_a_road_longer_than_the_run_is_cut_at_the_run_duration() -> None:
     np.testing.assert_array_equal(traj.road_samples(), [[0.25], [0.25]])
     # ẋ = u + 0.25 from x = 0, u = 0 over the first sample: x(dt) = 0.25 dt exactly
     assert traj.states[1, 0] == pytest.approx(0.25 * DT, rel=1e-12)
+
+
+def test_a_run_that_blows_up_names_the_law_block_and_the_state() -> None:
+    """ẋ = u + x³ from x = 5 escapes in finite time (about 1/(2·25) s): the simulator stops
+    at the first non-finite state and names the controller block "law" and the state x0,
+    for the nominal law and for the robust one."""
+    law, plant = _scalar_plant(lambda x: x**3)
+    robust = build_robust_law(law, FuzzySettings(input_ranges=((-1.0, 1.0),), n_sets=3),
+                              dt=DT)
+    for which in (law, robust):
+        with pytest.raises(SimulationError) as exc:
+            simulate_closed_loop(which, plant, [5.0], 0.2, dt=DT)
+        text = str(exc.value)
+        assert text.startswith("simulation of controller 'law' stopped at t = ")
+        assert "non-finite value: x0 (state index 0) became" in text
