@@ -124,26 +124,30 @@ def test_an_odeplant_keeps_its_own_runaway_check() -> None:
     assert traj.states[-1, 0] > 1.0
 
 
-def test_a_road_longer_than_the_run_is_cut_at_the_run_duration() -> None:
-    """The run lasts ``duration``, not the road's own duration: a held road of 1 s under a
-    2 ms run gives two samples, the road's value at each."""
+def test_a_road_longer_than_the_run_is_cut_at_the_run_duration_and_sampled() -> None:
+    """The run lasts ``duration``, not the road's own duration: a ramp road p = 1 + t of 1 s
+    under a 2 ms run gives two samples; p is the road at t = 0, the road samples are the
+    ramp at the ticks."""
     x = ca.SX.sym("x", 1)
     u = ca.SX.sym("u", 1)
     p = ca.SX.sym("p", 1)
     law = derive_rmpc(ControlAffineSystem.from_dynamics(x, u, u, x, p), 0.5)
     plant = ca.Function("plant", [x, u, p], [u + p])
 
-    class Held:
+    class Ramp:
         duration = 1.0
 
         def at(self, t):
-            return np.full((np.asarray(t).size, 1), 0.25)
+            return 1.0 + np.asarray(t, float).reshape(-1, 1)
 
-    traj = simulate_closed_loop(law, plant, [0.0], 0.002, dt=DT, road=Held())
+    traj = simulate_closed_loop(law, plant, [0.0], 0.002, dt=DT, road=Ramp())
     np.testing.assert_allclose(traj.time, [0.0, DT], rtol=0, atol=1e-15)
-    np.testing.assert_array_equal(traj.road_samples(), [[0.25], [0.25]])
-    # ẋ = u + 0.25 from x = 0, u = 0 over the first sample: x(dt) = 0.25 dt exactly
-    assert traj.states[1, 0] == pytest.approx(0.25 * DT, rel=1e-12)
+    np.testing.assert_array_equal(traj.p, [1.0])
+    # 1e-12: the tick times are sums of the plant step
+    np.testing.assert_allclose(traj.road_samples(), [[1.0], [1.0 + DT]], rtol=1e-12)
+    # ẋ = u + 1 + t from x = 0, u = 0 over the first sample: x(dt) = dt + dt²/2 (the road
+    # held at the plant-step midpoints integrates a ramp exactly)
+    assert traj.states[1, 0] == pytest.approx(DT + DT**2 / 2, rel=1e-12)
 
 
 def test_a_run_that_blows_up_names_the_law_block_and_the_state() -> None:
