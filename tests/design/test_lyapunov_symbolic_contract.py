@@ -18,7 +18,7 @@ import pytest
 
 from ehas.design.fuzzy import FuzzySettings, build_robust_law
 from ehas.design.lie import ControlAffineSystem
-from ehas.design.lyapunov import simulate_closed_loop
+from ehas.design.lyapunov import estimate_residual, simulate_closed_loop
 from ehas.design.rmpc import derive_rmpc
 from ehas.errors import ParameterError, SimulationError
 from ehas.solvers.plant import CasadiPlant
@@ -163,3 +163,22 @@ def test_a_run_that_blows_up_names_the_law_block_and_the_state() -> None:
         text = str(exc.value)
         assert text.startswith("simulation of controller 'law' stopped at t = ")
         assert "non-finite value: x0 (state index 0) became" in text
+
+
+# --------------------------------------------------------------------------------------------
+# The residual's pieces and its sample
+# --------------------------------------------------------------------------------------------
+
+
+def test_residual_of_a_loop_with_two_exogenous_inputs_by_hand() -> None:
+    """Model ẋ = u, plant ẋ = u + p0 x + p1, law u = -K x: P = ẋ + K x = p0 x + p1 at every
+    point [x, p0, p1] of the box; the check sample is the documented default_rng(seed + 1)
+    draw."""
+    law, plant = _scalar_with_two_roads()
+    lo, hi = np.array([-1.0, 0.0, -2.0]), np.array([1.0, 1.0, 2.0])
+    res = estimate_residual(law, plant, (lo, hi), n_fit=4, n_check=9, seed=3)
+    pts = lo + (hi - lo) * np.random.default_rng(4).random((9, 3))
+    want = np.max(np.abs(pts[:, 1] * pts[:, 0] + pts[:, 2]))
+    # 1e-12: a product and a sum per point
+    assert res.residual_max[0] == pytest.approx(want, rel=1e-12)
+    assert res.eps_bar[0] == pytest.approx(want, rel=1e-12)
