@@ -15,11 +15,12 @@ import math
 import casadi as ca
 import numpy as np
 import pytest
+from scipy.linalg import solve_continuous_lyapunov
 
 from ehas.design.fuzzy import FuzzySettings, build_robust_law
 from ehas.design.lie import ControlAffineSystem
 from ehas.design.lyapunov import estimate_residual, simulate_closed_loop
-from ehas.design.rmpc import derive_rmpc
+from ehas.design.rmpc import chen_gains, derive_rmpc
 from ehas.errors import ParameterError, SimulationError
 from ehas.solvers.plant import CasadiPlant
 
@@ -182,3 +183,67 @@ def test_residual_of_a_loop_with_two_exogenous_inputs_by_hand() -> None:
     # 1e-12: a product and a sum per point
     assert res.residual_max[0] == pytest.approx(want, rel=1e-12)
     assert res.eps_bar[0] == pytest.approx(want, rel=1e-12)
+
+
+def test_residual_of_the_third_of_three_channels_reads_its_own_error_states() -> None:
+    """Channels ρ = (2, 1, 1) on x = [x0, x1, x2, x3] (ẍ0 = u0, ẋ2 = u1, ẋ3 = u2); the plant
+    adds x3² to the third: P = (0, 0, x3²) and the third channel's δ block is empty."""
+    x = ca.SX.sym("x", 4)
+    u = ca.SX.sym("u", 3)
+    f = ca.vertcat(x[1], u[0], u[1], u[2])
+    sys = ControlAffineSystem.from_dynamics(x, u, f, ca.vertcat(x[0], x[2], x[3]), ca.SX(0, 1))
+    law = derive_rmpc(sys, 0.5)
+    plant = ca.Function("plant", [x, u, P0], [ca.vertcat(x[1], u[0], u[1], u[2] + x[3] ** 2)])
+    lo, hi = np.array([-1.0, -1.0, -1.0, -0.5]), np.array([1.0, 1.0, 1.0, 1.5])
+    res = estimate_residual(law, plant, (lo, hi), n_fit=3, n_check=11, seed=5)
+    pts = lo + (hi - lo) * np.random.default_rng(6).random((11, 4))
+    # 1e-12: one square per point; the two exact channels cancel to round-off (1e-14)
+    np.testing.assert_allclose(res.residual_max, [0.0, 0.0, np.max(pts[:, 3] ** 2)],
+                               rtol=1e-12, atol=1e-13)
+    np.testing.assert_array_equal(res.delta_bar, [0.0, 0.0, 0.0])
+
+
+def test_defaults_are_two_thousand_points_each_from_seed_zero() -> None:
+    law, plant = _scalar_plant(lambda x: x * x)
+    res = estimate_residual(law, plant, ([-1.0], [1.0]))
+    assert (res.n_fit, res.n_check, res.seed) == (2000, 2000, 0)
+    # P = x² over the documented check draw: 2000 points of default_rng(0 + 1)
+    xs = -1.0 + 2.0 * np.random.default_rng(1).random((2000, 1))
+    assert res.residual_max[0] == pytest.approx(float(np.max(xs**2)), rel=1e-12)
+
+
+def test_delta_of_a_robust_law_uses_its_own_q0() -> None:
+    """Model ẍ = u, plant position rate 1.2 v: δ = [0.2 v, 0]; a robust law built with
+    Q0 = 2 I has Q_L = 2 × that of I, so δ̄ = max ‖Q_L δ‖ doubles."""
+    x = ca.SX.sym("x", 2)
+    u = ca.SX.sym("u", 1)
+    sys = ControlAffineSystem.from_dynamics(x, u, ca.vertcat(x[1], u), x[0:1], ca.SX(0, 1))
+    law = derive_rmpc(sys, 0.5)
+    plant = ca.Function("plant", [x, u, P0], [ca.vertcat(1.2 * x[1], u)])
+    st = FuzzySettings(input_ranges=((-1.0, 1.0), (-2.0, 2.0)), n_sets=3)
+    robust = build_robust_law(law, st, dt=DT, use_fls=False, Q0=2.0)
+    lo, hi = np.array([-1.0, -2.0]), np.array([1.0, 2.0])
+    res = estimate_residual(robust, plant, (lo, hi), n_fit=3, n_check=13, seed=0)
+    K0, K1 = chen_gains(2, 0, 0.5)
+    A = np.array([[0.0, 1.0], [-K0, -K1]])
+    ql = solve_continuous_lyapunov(A.T, -2.0 * np.eye(2))  # Aᵀ Q_L + Q_L A = -2 I
+    v = (lo + (hi - lo) * np.random.default_rng(1).random((13, 2)))[:, 1]
+    want = max(np.linalg.norm(ql @ np.array([0.2 * vk, 0.0])) for vk in v)
+    # 1e-9: a 2 x 2 Lyapunov solve by two routes
+    assert res.delta_bar[0] == pytest.approx(want, rel=1e-9)
+
+
+def test_fit_sample_is_drawn_from_seed_over_the_box() -> None:
+    """The least-squares weights are those of the documented fit draw default_rng(seed):
+    P = x² against the law's basis λ at those points, solved by numpy.linalg.lstsq."""
+    law, plant = _scalar_plant(lambda x: x * x)
+    st = FuzzySettings(input_ranges=((-1.0, 1.0),), n_sets=3, weight_bound=100.0)
+    robust = build_robust_law(law, st, dt=DT)
+    res = estimate_residual(robust, plant, ([-1.0], [1.0]), n_fit=25, n_check=5, seed=7)
+    xs = -1.0 + 2.0 * np.random.default_rng(7).random(25)
+    lam = np.array([np.asarray(robust.basis(xk, ca.DM(0, 1)), float).reshape(-1)
+                    for xk in xs])
+    w, *_ = np.linalg.lstsq(lam, xs**2, rcond=None)
+    # 1e-9: a 25 x 3 least-squares problem of moderate condition, two evaluations of λ
+    assert res.omega_ls_norm[0] == pytest.approx(float(np.linalg.norm(w)), rel=1e-9)
+    np.testing.assert_allclose(res.omega_star[:, 0], w, rtol=1e-9)  # ‖w‖ < M: not projected
