@@ -19,9 +19,13 @@ from scipy.linalg import solve_continuous_lyapunov
 
 from ehas.design.fuzzy import FuzzySettings, build_robust_law
 from ehas.design.lie import ControlAffineSystem
-from ehas.design.lyapunov import estimate_residual, simulate_closed_loop
+from ehas.design.lyapunov import (
+    estimate_residual,
+    sampled_data_analysis,
+    simulate_closed_loop,
+)
 from ehas.design.rmpc import chen_gains, derive_rmpc
-from ehas.errors import ParameterError, SimulationError
+from ehas.errors import DesignError, ParameterError, SimulationError
 from ehas.solvers.plant import CasadiPlant
 
 P0 = ca.SX.sym("p", 0)
@@ -247,3 +251,67 @@ def test_fit_sample_is_drawn_from_seed_over_the_box() -> None:
     # 1e-9: a 25 x 3 least-squares problem of moderate condition, two evaluations of λ
     assert res.omega_ls_norm[0] == pytest.approx(float(np.linalg.norm(w)), rel=1e-9)
     np.testing.assert_allclose(res.omega_star[:, 0], w, rtol=1e-9)  # ‖w‖ < M: not projected
+
+
+def test_eps_bar_adds_the_decoupling_mismatch_to_the_fit_error() -> None:
+    """Model ẋ = u, plant ẋ = u / 1.3, robust term alone (M = 0, ᾱ = 0.5): P = K x (1 - 1/1.3)
+    at u_m = -K x and the mismatch |1 - 1/1.3| ᾱ at every point; ε̄ is their sum's maximum."""
+    x = ca.SX.sym("x", 1)
+    u = ca.SX.sym("u", 1)
+    law = derive_rmpc(ControlAffineSystem.from_dynamics(x, u, u, x, ca.SX(0, 1)), 0.5)
+    plant = ca.Function("plant", [x, u, P0], [u / 1.3])
+    st = FuzzySettings(input_ranges=((-1.0, 1.0),), n_sets=3, alpha_bound=0.5)
+    robust = build_robust_law(law, st, dt=DT, use_fls=False)
+    res = estimate_residual(robust, plant, ([-1.0], [1.0]), n_fit=3, n_check=17, seed=2)
+    xs = -1.0 + 2.0 * np.random.default_rng(3).random(17)
+    g = 1.0 - 1.0 / 1.3
+    # 1e-12: a product per point
+    assert res.fit_error[0] == pytest.approx(K * g * float(np.max(np.abs(xs))), rel=1e-12)
+    assert res.mismatch[0] == pytest.approx(g * 0.5, rel=1e-12)
+    assert res.eps_bar[0] == pytest.approx(K * g * float(np.max(np.abs(xs))) + g * 0.5,
+                                           rel=1e-12)
+
+
+def _rate_plant(model_rate, plant_rate):
+    """Model ẋ0 = model_rate(x1), ẋ1 = u, y = x0; the plant's position rate plant_rate(x1)."""
+    x = ca.SX.sym("x", 2)
+    u = ca.SX.sym("u", 1)
+    sys = ControlAffineSystem.from_dynamics(x, u, ca.vertcat(model_rate(x[1]), u), x[0:1],
+                                            ca.SX(0, 1))
+    plant = ca.Function("plant", [x, u, P0], [ca.vertcat(plant_rate(x[1]), u)])
+    return derive_rmpc(sys, 0.5), plant
+
+
+def test_delta_round_off_is_zero_relative_to_the_run_scale() -> None:
+    """Model rate x1/10, plant rate 0.1·x1: δ = 0.1 x1 - x1/10 is round-off (~1e-16 of the
+    upper error states ~1e5 here), below 1e-10 of their scale: δ̄ = 0 exactly."""
+    law, plant = _rate_plant(lambda v: v / 10, lambda v: 0.1 * v)
+    lo, hi = np.array([-1.0, -1e6]), np.array([1.0, 1e6])
+    res = estimate_residual(law, plant, (lo, hi), n_fit=3, n_check=50, seed=0)
+    v = (lo + (hi - lo) * np.random.default_rng(1).random((50, 2)))[:, 1]
+    assert np.max(np.abs(0.1 * v - v / 10)) > 0  # the draw does hold round-off
+    assert res.delta_bar[0] == 0.0
+
+
+def test_delta_above_the_floor_of_the_worst_sample_is_kept() -> None:
+    """Plant rate (1 + 3e-10) x1: δ = 3e-10 x1, three times the floor 1e-10 max_k ‖Q_L ê_up‖
+    of the worst sample (not of all samples at once, which would be ~10 times larger over
+    400 points and zero it)."""
+    law, plant = _rate_plant(lambda v: v, lambda v: (1 + 3e-10) * v)
+    lo, hi = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    res = estimate_residual(law, plant, (lo, hi), n_fit=3, n_check=400, seed=0)
+    K0, K1 = chen_gains(2, 0, 0.5)
+    ql = solve_continuous_lyapunov(np.array([[0.0, 1.0], [-K0, -K1]]).T, -np.eye(2))
+    v = (lo + (hi - lo) * np.random.default_rng(1).random((400, 2)))[:, 1]
+    want = 3e-10 * float(np.max(np.abs(v))) * float(np.linalg.norm(ql[:, 0]))
+    # 1e-5: δ is (1 + 3e-10) v - v, exact to ~1e-16 / 3e-10 ~ 1e-6 relative
+    assert res.delta_bar[0] == pytest.approx(want, rel=1e-5)
+
+
+def test_linearisation_not_finite_names_the_law_and_the_plant_in_its_cause() -> None:
+    law, plant = _scalar_plant(lambda x: ca.sqrt(x))
+    with pytest.raises(DesignError) as exc:
+        sampled_data_analysis(law, plant, DT, x0=[-1.0])
+    assert str(exc.value.__cause__) == ("mode analysis of 'law' on 'plant': the Jacobian df/dx "
+                                        "at the operating point is not finite; allowed: a loop "
+                                        "differentiable there")
