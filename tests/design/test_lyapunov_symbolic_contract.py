@@ -20,6 +20,7 @@ from scipy.linalg import solve_continuous_lyapunov
 from ehas.design.fuzzy import FuzzySettings, build_robust_law
 from ehas.design.lie import ControlAffineSystem
 from ehas.design.lyapunov import (
+    closed_loop_matrix,
     estimate_residual,
     sampled_data_analysis,
     simulate_closed_loop,
@@ -315,3 +316,23 @@ def test_linearisation_not_finite_names_the_law_and_the_plant_in_its_cause() -> 
     assert str(exc.value.__cause__) == ("mode analysis of 'law' on 'plant': the Jacobian df/dx "
                                         "at the operating point is not finite; allowed: a loop "
                                         "differentiable there")
+
+
+def test_law_and_input_jacobians_not_finite_are_refused_word_for_word() -> None:
+    """At x0 = 0: a law u = -(√x + K x) (model ẋ = u + √x) has dU/dx = -∞; a plant
+    ẋ = u + √u has df/du = +∞ at u0 = 0, while its df/dx = 0 is finite."""
+    x = ca.SX.sym("x", 1)
+    u = ca.SX.sym("u", 1)
+    law = derive_rmpc(ControlAffineSystem.from_dynamics(x, u, u + ca.sqrt(x), x, ca.SX(0, 1)),
+                      0.5)
+    with pytest.raises(DesignError) as exc:
+        closed_loop_matrix(law, ca.Function("plant", [x, u, P0], [u]), x0=[0.0])
+    assert str(exc.value) == ("mode analysis of 'law' on 'plant': the Jacobian dU/dx at the "
+                              "operating point is not finite; allowed: a loop differentiable "
+                              "there")
+    law2, _ = _scalar_plant(lambda v: 0 * v)
+    with pytest.raises(DesignError) as exc:
+        closed_loop_matrix(law2, ca.Function("plant", [x, u, P0], [u + ca.sqrt(u)]), x0=[0.0])
+    assert str(exc.value) == ("mode analysis of 'law' on 'plant': the Jacobian df/du at the "
+                              "operating point is not finite; allowed: a loop differentiable "
+                              "there")
