@@ -241,6 +241,21 @@ def _frozen(arr: np.ndarray) -> np.ndarray:
     return out
 
 
+def _limits(name: str, value: object, allowed: str) -> np.ndarray:
+    """``value`` as a 1-D array of finite limits > 0 (a scalar is one entry); anything else,
+    a text, a truth value, a complex number, a missing (None) entry, a matrix or a ragged
+    nesting among them, is refused by ``name`` with what is ``allowed``."""
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError):  # a ragged nesting
+        raw = None
+    if (raw is None or raw.dtype.kind not in "iuf" or raw.ndim > 1
+            or any(isinstance(v, bool | np.bool_) for v in np.ravel(np.asarray(value, object)))
+            or not np.all(np.isfinite(raw)) or np.any(raw <= 0)):
+        raise ParameterError(f"{name}: received {value}, allowed {allowed}")
+    return np.atleast_1d(raw.astype(float))
+
+
 def _check_psd(name: str, M: np.ndarray, strict: bool) -> None:
     if M.shape[0] != M.shape[1]:
         raise ParameterError(f"{name}: must be square, received shape {M.shape}")
@@ -304,18 +319,10 @@ class MPCConstraints:
     """Limits |c| ≤ c_max (units of c, > 0), required with C_c."""
 
     def __post_init__(self) -> None:
-        u_max = np.atleast_1d(np.array(self.u_max, dtype=float))
-        if u_max.ndim != 1 or not np.all(np.isfinite(u_max)) or np.any(u_max <= 0):
-            raise ParameterError(
-                f"MPCConstraints.u_max: received {self.u_max}, allowed finite values > 0"
-            )
+        u_max = _limits("MPCConstraints.u_max", self.u_max, "finite values > 0")
         object.__setattr__(self, "u_max", _frozen(u_max))
         if self.du_max is not None:
-            du = np.atleast_1d(np.array(self.du_max, dtype=float))
-            if du.ndim != 1 or not np.all(np.isfinite(du)) or np.any(du <= 0):
-                raise ParameterError(
-                    f"MPCConstraints.du_max: received {self.du_max}, allowed None or finite > 0"
-                )
+            du = _limits("MPCConstraints.du_max", self.du_max, "None or finite > 0")
             object.__setattr__(self, "du_max", _frozen(du))
         if self.C_c is None:
             for name in ("D_cu", "D_cq", "c_max"):

@@ -62,9 +62,10 @@ _QP_REST_NUMERIC = ("discretize_zoh", "stage_weights", "discrete_lqr", "QPMPC._r
 _QP_REST_SETTINGS = ("MPCWeights.__post_init__", "MPCConstraints.__post_init__",
                      "MPCSettings.__post_init__", "_osqp_accepts", "_frozen",
                      "MPCSolution.__init__", "MPCSolution._of_step", "MPCSolution._fill",
-                     "StepBackend.reset", "StepBackend.step")
-"""The settings classes' checks, OSQP's vector check, the solution object and the step
-backend's protocol (``qp-mpc-rest-settings``)."""
+                     "StepBackend.reset", "StepBackend.step", "_limits")
+"""The settings classes' checks (with ``_limits``, the input and rate limits' check), OSQP's
+vector check, the solution object and the step backend's protocol
+(``qp-mpc-rest-settings``)."""
 _QP_REST_SETUP = ("QPMPC.__init__", "QPMPC.attach_step", "QPMPC.first_move_map",
                   "QPMPC._setup_daqp", "QPMPC._daqp_cold", "QPMPC._daqp_vectors",
                   "QPMPC._setup_osqp", "QPMPC._vectors_reduced", "QPMPC.qp_matrices",

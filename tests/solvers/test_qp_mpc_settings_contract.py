@@ -74,3 +74,13 @@ def test_osqp_diagnostics_are_the_solvers_own_slacks_in_the_documented_layout():
     v = np.maximum(np.abs(c) - c_max, 0.0)
     gap = np.abs(sol.slack[:, 0] - v).max()
     assert 1e-7 < gap < 5e-4
+
+
+@pytest.mark.parametrize("bad", ["abc", "3", 1 + 1j, True, [True, 2.0], [[1.0], [1.0, 2.0]]])
+def test_limits_that_are_not_real_numbers_are_refused_by_name(bad):
+    # a text, a complex number or a truth value is not a force: the typed error names the
+    # field (numpy's own ValueError / TypeError, or a silent 3.0 N or 1.0 N, before the fix)
+    _refused(f"MPCConstraints.u_max: received {bad}, allowed finite values > 0",
+             lambda: MPCConstraints(bad))
+    _refused(f"MPCConstraints.du_max: received {bad}, allowed None or finite > 0",
+             lambda: MPCConstraints(1.0, bad))
