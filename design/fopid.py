@@ -166,6 +166,31 @@ def gl_derivative(
     return _scale_by_step(y, a, h)
 
 
+def _channel_samples(name: str, value: Any, n_channels: int) -> np.ndarray:
+    """``value`` as ``n_channels`` finite floats (a scalar is one channel), else a
+    ParameterError that shows the value as a list (``[1.0, nan]``).  Booleans, strings,
+    complex numbers and ``None`` are refused, as everywhere in ehas (:mod:`ehas.validation`);
+    other real numbers (a ``Fraction``) are read as floats."""
+    arr = np.asarray(value)
+    samples = None
+    if arr.dtype.kind in "iuf":
+        samples = arr.astype(float).reshape(-1)
+    elif arr.dtype.kind == "O":
+        try:
+            samples = np.array([float(v) for v in arr.reshape(-1)
+                                if not isinstance(v, (bool, str, bytes))])
+        except (TypeError, ValueError):
+            samples = None
+        if samples is not None and samples.size != arr.size:
+            samples = None
+    if samples is None:
+        raise ParameterError(f"{name} must be {n_channels} finite value(s), got {value!r}")
+    if samples.shape != (n_channels,) or not np.all(np.isfinite(samples)):
+        raise ParameterError(
+            f"{name} must be {n_channels} finite value(s), got {samples.tolist()}")
+    return samples
+
+
 class GLDifferintegrator:
     r"""Real-time short-memory Grünwald–Letnikov operator :math:`D^\alpha`.
 
@@ -212,11 +237,7 @@ class GLDifferintegrator:
         float or numpy.ndarray
             A float for one channel, else an array of shape ``(n_channels,)``.
         """
-        xv = np.asarray(x, dtype=float).reshape(-1)
-        if xv.shape != (self.n_channels,) or not np.all(np.isfinite(xv)):
-            raise ParameterError(
-                f"x must be {self.n_channels} finite value(s), got {np.asarray(x)!r}"
-            )
+        xv = _channel_samples("x", x, self.n_channels)
         L = self.memory
         self._head = (self._head - 1) % L
         self._hist[:, self._head] = xv
@@ -927,11 +948,7 @@ class FOPID:
         float or numpy.ndarray
             Saturated command u_k (a float for one channel) [unit of u].
         """
-        e = np.asarray(error, dtype=float).reshape(-1)
-        if e.shape != (self.n_channels,) or not np.all(np.isfinite(e)):
-            raise ParameterError(
-                f"error must be {self.n_channels} finite value(s), got {np.asarray(error)!r}"
-            )
+        e = _channel_samples("error", error, self.n_channels)
         # One channel at a time on Python floats: for these small filters this is faster
         # than NumPy arrays over four channels, and it is the arithmetic of casadi_step.
         u = np.empty(self.n_channels)

@@ -44,9 +44,9 @@ def test_gl_messages_name_the_argument_and_value() -> None:
         (lambda: gl_derivative(np.array([1.0, np.inf]), 0.5, 0.1),
          r"^signal must be finite, got NaN or inf samples$"),
         (lambda: GLDifferintegrator(0.5, 0.1, 2).step(np.nan),
-         r"^x must be 1 finite value\(s\), got array\(nan\)$"),
+         r"^x must be 1 finite value\(s\), got \[nan\]$"),
         (lambda: GLDifferintegrator(0.5, 0.1, 2, n_channels=2).step([1.0]),
-         r"^x must be 2 finite value\(s\), got array\(\[1\.\]\)$"),
+         r"^x must be 2 finite value\(s\), got \[1\.0\]$"),
     ]
     for call, message in cases:
         with pytest.raises(ParameterError, match=message):

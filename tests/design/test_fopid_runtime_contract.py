@@ -270,11 +270,19 @@ def test_step_types_and_messages() -> None:
     assert isinstance(u2, np.ndarray) and u2.shape == (2,) and u2[0] == u2[1] == u
     assert FOPID(FRACTIONAL).step(Fraction(1, 2)) == u   # a real number, read as a float
     with pytest.raises(ParameterError,
-                       match=_exact("error must be 1 finite value(s), got array([1., 2.])")):
+                       match=_exact("error must be 1 finite value(s), got [1.0, 2.0]")):
         one.step([1.0, 2.0])
     with pytest.raises(ParameterError,
-                       match=_exact("error must be 2 finite value(s), got array([ 1., nan])")):
+                       match=_exact("error must be 2 finite value(s), got [1.0, nan]")):
         two.step([1.0, math.nan])
+    state_before = one.state.copy()
+    for bad in ("0.5", None, True, 0.5 + 0.0j, [None]):
+        # a boolean, a string (even one that reads as a number), a complex number or None
+        # is not an error sample: refused with the value as given, not as NaN or 1.0
+        with pytest.raises(ParameterError,
+                           match=_exact(f"error must be 1 finite value(s), got {bad!r}")):
+            one.step(bad)
+    np.testing.assert_array_equal(one.state, state_before)   # a refused step changes nothing
 
 
 def test_state_reset_and_initial_state() -> None:
