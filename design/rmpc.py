@@ -328,6 +328,9 @@ class RMPCLaw:
         Saturation bounds (lo, hi) applied by ``law``, input units.
     Q, R : numpy.ndarray
         Output weight (m × m) and input weight (n_u × n_u) used.
+    cse : bool
+        Whether the functions were built with common-subexpression elimination
+        (:attr:`DerivationSettings.cse`); :func:`law_with_limits` builds its law the same way.
     """
 
     law: ca.Function
@@ -352,6 +355,7 @@ class RMPCLaw:
     u_limits: tuple[np.ndarray, np.ndarray] | None
     Q: np.ndarray = field(repr=False)
     R: np.ndarray = field(repr=False)
+    cse: bool = True
 
     def block(self, sample_time: float, *, state: Signal | None = None,
               road: Signal | None = None, command: Signal | None = None,
@@ -752,6 +756,7 @@ def derive_rmpc(
         u_limits=limits,
         Q=Qa,
         R=Ra,
+        cse=settings.cse,
     )
 
 
@@ -777,5 +782,5 @@ def law_with_limits(
     w = ca.SX.sym("w", law.n_w)
     p = ca.SX.sym("p", law.n_p)
     u = saturate(fun(x, w, p), limits)
-    new = ca.Function("rmpc_law", [x, w, p], [u], ["x", "w", "p"], ["u"], {"cse": True})
+    new = ca.Function("rmpc_law", [x, w, p], [u], ["x", "w", "p"], ["u"], _opts(law.cse))
     return replace(law, law=new, u_limits=limits, n_operations=int(new.n_instructions()))

@@ -328,6 +328,23 @@ def test_saturate_clips_each_entry_by_hand_and_skips_infinite_bounds():
     assert one.n_instructions() == ident.n_instructions() + 2  # one fmax and its constant
 
 
+@pytest.mark.parametrize("cse", [True, False])
+def test_law_with_limits_builds_the_law_as_the_derivation_did(cse):
+    # the same law with the same limits by two routes: derived with them, or derived without
+    # and given them afterwards.  The linear plant's law has subexpressions only CSE merges
+    # (test_cse_option_reaches_the_generated_functions), so the instruction counts of the
+    # two routes agree only if both build it with the same option
+    system, limits = _linear_system(), ([-0.5, -1.0], [0.5, 0.1])
+    settings = rmpc.DerivationSettings(cse=cse)
+    direct = rmpc.derive_rmpc(system, 0.3, 1, R=0.01, u_limits=limits, settings=settings)
+    later = rmpc.law_with_limits(
+        rmpc.derive_rmpc(system, 0.3, 1, R=0.01, settings=settings), limits)
+    assert direct.cse is later.cse is cse
+    assert later.n_operations == direct.n_operations
+    xn, pn = np.array([0.3, -0.2, 0.5, 0.1]), np.array([0.2])
+    np.testing.assert_array_equal(later.evaluate(xn, None, pn), direct.evaluate(xn, None, pn))
+
+
 def test_law_with_limits_replaces_only_the_saturation():
     T = 0.25
     law = rmpc.derive_rmpc(_scalar_system(), T, u_limits=(-1.0, 1.0))
