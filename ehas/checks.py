@@ -564,7 +564,10 @@ def _lmi_coordinates(dm: DesignModel) -> tuple[np.ndarray, str]:
     forces as states: S expresses them in kN, and the SDP is solved by SCS, because CLARABEL
     fails numerically on that 18-state loop (measured: "solver error" at s = 0.1 to 1 in N
     and in kN, while SCS certifies s = 1, t* = −2.1e-4).  The interior test then checks the
-    certificate with A from the model, so SCS's lower accuracy cannot pass a false one."""
+    certificate with A from the model, so SCS's lower accuracy cannot pass a false one.  The
+    common margin beside it uses the same solver: on the default force-rate design both
+    solvers give s = 0.5 (measured: CLARABEL "optimal_inaccurate" at s = 0.5625, SCS's
+    answer there rejected by the vertex inequalities' own check), SCS in 41 s against 136 s."""
     n = dm.law.n_x if isinstance(dm.law, RMPCLaw) else dm.law.nominal.n_x
     if not dm.extended:
         return np.eye(n), "CLARABEL"
@@ -637,7 +640,8 @@ def _lmi_check(dm: DesignModel, config: CheckConfig, settings: CheckSettings, qu
     else:
         margin = lyap.robust_lmi_margin(verts, s_max=settings.lmi_s_max, tol=settings.lmi_tol,
                                         method="parameter-dependent", solver=solver)
-        common = lyap.robust_lmi_margin(verts, s_max=settings.lmi_s_max, tol=settings.lmi_tol)
+        common = lyap.robust_lmi_margin(verts, s_max=settings.lmi_s_max, tol=settings.lmi_tol,
+                                        solver=solver)
         result = lyap.robust_lmi_check(margin)
         result = dataclasses.replace(result, detail=(
             f"{result.detail}; a common quadratic one (which would also cover parameters "

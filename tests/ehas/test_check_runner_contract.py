@@ -735,7 +735,8 @@ def test_lmi_row_of_a_force_rate_design_scales_the_forces_and_uses_scs(monkeypat
     assert row.passed and row.detail == (
         "quick: design box only (s = 1): parameter-dependent Lyapunov function optimal, "
         "t* = -0.5 (feasible iff < -1e-7); " + _interior(f"{worst:.3g}", "1"))
-    # the full row: the parameter-dependent bisection with SCS, then the common one
+    # the full row: the parameter-dependent bisection with SCS, then the common one, also
+    # with SCS (the scalar family above: both with CLARABEL)
     calls = []
 
     def margin(verts, *, s_max, tol, method="common", solver="CLARABEL"):
@@ -747,7 +748,7 @@ def test_lmi_row_of_a_force_rate_design_scales_the_forces_and_uses_scs(monkeypat
     row = checks._lmi_check(_lmi_design(n, extended=True), _cfg(), dataclasses.replace(
         LMI_SETTINGS, lmi_s_max=2.5, lmi_tol=0.05), False)
     assert calls[0] == ("parameter-dependent", "SCS", 2.5, 0.05)
-    assert calls[1][0] == "common" and calls[1][2:] == (2.5, 0.05)
+    assert calls[1] == ("common", "SCS", 2.5, 0.05)
     assert row.passed and row.figure == 2.0 and "only up to s = 0.5;" in row.detail
 
 
