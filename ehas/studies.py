@@ -922,10 +922,10 @@ def mpc_sequence(controller: QPMPCController, plant: Plant, config: StudyConfig,
     original = mpc.solve
 
     def recording(x0: np.ndarray, q0: np.ndarray, q_preview: np.ndarray | None = None,
-                  u_prev: np.ndarray | None = None) -> Any:
+                  u_prev: np.ndarray | None = None, fail_status: str | None = None) -> Any:
         calls.append((np.array(x0, dtype=float), np.array(q0, dtype=float),
                       None if q_preview is None else np.array(q_preview, dtype=float)))
-        return original(x0, q0, q_preview=q_preview, u_prev=u_prev)
+        return original(x0, q0, q_preview=q_preview, u_prev=u_prev, fail_status=fail_status)
 
     mpc.solve = recording  # type: ignore[method-assign]
     try:

@@ -191,6 +191,14 @@ MODULES: dict[str, Target] = {
          "tests/ehas/test_checks.py::test_road_blind_law_ignores_the_road"),
         ("_blind", "road_blind", "NominalForceLaw.initial_law_state",
          "NominalForceLaw.force_law", "NominalForceLaw.block")),
+    # the two codegen rows of `ehas check`: a CasADi law exported, compiled and compared
+    # with the law in CasADi's VM; a QP-MPC's DAQP route in C beside its Python route (each
+    # mutant exports C; the compile cache of EHAS_CACHE_DIR makes the rebuilds hits)
+    "checks-codegen": Target(
+        "ehas/checks.py",
+        ("tests/ehas/test_codegen_rows_contract.py", "tests/ehas/test_codegen_check.py",
+         "tests/ehas/test_checks.py::test_codegen_hook_is_called_and_default_hook_verifies"),
+        ("default_codegen_check", "mpc_codegen_check")),
     # compare's faults section
     "fault-report": Target(
         "ehas/report.py",
@@ -335,7 +343,7 @@ MODULES: dict[str, Target] = {
 DEFAULT_RUN = ("checks-runner", "checks-rows", "checks-other", "checks-blind", "limits",
                "compare-headline", "lmi", "qp-mpc", "lie", "metrics", "rmpc-gains",
                "rmpc-law", "lyapunov-checks", "lyapunov-rest", "fopid-runtime",
-               "road-input", "fuzzy-rest", "qp-mpc-rest")
+               "road-input", "fuzzy-rest", "qp-mpc-rest", "checks-codegen")
 """What ``make mutation`` runs."""
 
 
