@@ -193,11 +193,13 @@ MODULES: dict[str, Target] = {
          "NominalForceLaw.force_law", "NominalForceLaw.block")),
     # the two codegen rows of `ehas check`: a CasADi law exported, compiled and compared
     # with the law in CasADi's VM; a QP-MPC's DAQP route in C beside its Python route (each
-    # mutant exports C; the compile cache of EHAS_CACHE_DIR makes the rebuilds hits)
+    # mutant exports C; the compile cache of EHAS_CACHE_DIR makes the rebuilds hits).
+    # test_checks.py::test_codegen_hook_is_called_and_default_hook_verifies is left out: 18 s,
+    # and its run_checks solves the LMI with Clarabel, whose thread pool (started in mutmut's
+    # parent by the stats run) deadlocks the forked mutant processes
     "checks-codegen": Target(
         "ehas/checks.py",
-        ("tests/ehas/test_codegen_rows_contract.py", "tests/ehas/test_codegen_check.py",
-         "tests/ehas/test_checks.py::test_codegen_hook_is_called_and_default_hook_verifies"),
+        ("tests/ehas/test_codegen_rows_contract.py", "tests/ehas/test_codegen_check.py"),
         ("default_codegen_check", "mpc_codegen_check")),
     # compare's faults section
     "fault-report": Target(
