@@ -110,10 +110,9 @@ def test_law_row_passes_for_the_right_library_on_draws_from_the_region(monkeypat
     assert n_instr == exports[0].n_instructions > 0
     # max |force| over the region is below 2e4 * 0.14 + 1.5e3 + 10 < 5e3 N
     assert abs_err <= 1e-12 * 5e3
-    # the reference is the law itself (SX), not the function the exporter prepared
-    (reference, kwargs), = spy.calls
-    assert reference is law and reference is not exports[0].function
-    assert kwargs["rtol"] == 1e-12 and kwargs["raise_on_fail"] is False
+    # the reference is the law as an SX function, not the function the exporter prepared
+    (reference, _), = spy.calls
+    assert reference.is_a("SXFunction") and reference is not exports[0].function
     # 40 draws: law state in [-1, 1], body state and road in +-HALF, each entry its own
     # width; with 40 uniform draws the largest |value| falls below 0.7 of the half-width
     # with probability 0.7^40 < 1e-6 per entry (and the seed is fixed)
@@ -164,6 +163,20 @@ def test_law_row_fails_for_a_mismatched_output_with_the_implied_figure(monkeypat
     forces = np.array([np.asarray(law(*d)[1]).ravel() for d in spy.draws])
     abs_err, _ = _detail_figures(row.detail, 30)
     assert abs_err == pytest.approx(1e-9 * np.abs(forces).max(), rel=5e-3)  # printed %.3g
+
+
+@pytest.mark.parametrize(("change", "passed"), [(0.5e-12, True), (3e-12, False)])
+def test_law_row_tolerance_is_1e_12_relative(monkeypatch, change, passed) -> None:
+    """verify's test is |c - r| <= atol + rtol |r| with atol = rtol max|r| of the output, so at
+    the largest force a relative change passes up to 2 rtol: 0.5e-12 passes, 3e-12 fails
+    (the rounding of the scaled force, 1.1e-16 relative, moves neither across).  The figure
+    is the change to 1e-3 of itself: 1 + 0.5e-12 is stored to 1.1e-16, 2.2e-4 of the change,
+    and the product rounds once more."""
+    real = cg.export_c
+    monkeypatch.setattr(cg, "export_c",
+                        lambda law, out, **kw: real(_law(1.0 + change), out, **kw))
+    row = checks.default_codegen_check(_law(), CheckSettings(codegen_samples=20))
+    assert row.passed is passed and row.figure == pytest.approx(change, rel=1e-3), row
 
 
 def test_law_row_fails_for_a_wrong_library(monkeypatch, tmp_path) -> None:
