@@ -297,9 +297,16 @@ def export_daqp(mpc: QPMPC, out_dir: str | os.PathLike[str], *, prefix: str = "e
     Raises
     ------
     ParameterError
-        ``mpc`` is not a QPMPC on the DAQP route, a bad prefix or folder.
+        ``mpc`` is not a QPMPC on the DAQP route, a bad prefix or folder.  A prefix without
+        a lower-case letter is refused: the headers' macros are named by its upper case
+        (``PREFIX_H``, ``PREFIX_N``) and would replace the arrays ``prefix_H``, ``prefix_N``.
     """
     check_identifier("prefix", prefix)
+    if prefix == prefix.upper():
+        raise ParameterError(f"prefix = {prefix!r} is not allowed; expected a C identifier "
+                             "with a lower-case letter (the macros of the export are named "
+                             f"by its upper case, {prefix.upper()}_H, {prefix.upper()}_N, ..., "
+                             "and would replace its arrays of the same names)")
     if not isinstance(mpc, QPMPC):
         raise ParameterError(f"mpc: received {type(mpc).__name__}, need a QPMPC (the "
                              "controller's .mpc)")

@@ -26,6 +26,7 @@ from ehas.checks import CheckResult, CheckSettings
 from ehas.design import codegen as cg
 from ehas.design.codegen.daqp import DAQPVerificationReport
 from ehas.design.fullcar.mpc import DAQP_MAX_ITER, QPMPCController
+from ehas.errors import ParameterError
 from ehas.models.plant import Plant
 from ehas.solvers.qp_mpc import MPCSettings
 from ehas.studies import MPCSequence, StudyConfig
@@ -307,6 +308,20 @@ def test_mpc_row_reports_a_controller_off_the_daqp_route(study) -> None:
                               "'daqp' route")
 
 
+def test_an_upper_case_prefix_is_refused_before_any_c_is_written(study, tmp_path) -> None:
+    """Found by the row's mutant that exports with the prefix in upper case: the data header's
+    include guard ``EHAS_CHECK_MPC_H`` then replaced the Hessian array ``EHAS_CHECK_MPC_H``
+    and gcc failed on the export (``expected identifier before '[' token``)."""
+    ctl = _qp_mpc(study)
+    with pytest.raises(ParameterError) as err:
+        cg.export_daqp(ctl.mpc, tmp_path / "upper", prefix="EHAS_CHECK_MPC")
+    assert str(err.value) == (
+        "prefix = 'EHAS_CHECK_MPC' is not allowed; expected a C identifier with a lower-case "
+        "letter (the macros of the export are named by its upper case, EHAS_CHECK_MPC_H, "
+        "EHAS_CHECK_MPC_N, ..., and would replace its arrays of the same names)")
+    assert not (tmp_path / "upper").exists()
+
+
 def _report(steps: int, err: float, active: int, fallback: int, soft: int,
             iterations: tuple[int, int], passed: bool) -> DAQPVerificationReport:
     return DAQPVerificationReport(
@@ -329,11 +344,12 @@ def test_mpc_row_adds_up_its_two_reports(monkeypatch, passed) -> None:
     monkeypatch.setattr(cg, "export_daqp", lambda mpc, out, **kw: calls.append(
         ("export", mpc)) or export)
     monkeypatch.setattr(cg, "compile_daqp", lambda export: calls.append(("compile", export)))
-    monkeypatch.setattr(checks, "mpc_sequence", lambda *a, **kw: seq)
+    monkeypatch.setattr(checks, "mpc_sequence",
+                        lambda *a, **kw: calls.append(("sequence", a, kw)) or seq)
 
     def verify(export, mpc, states, roads, **kwargs):
         calls.append(("verify", export, mpc, states, roads, kwargs))
-        return reports[len(calls) - 3]
+        return reports[len(calls) - 4]
 
     monkeypatch.setattr(cg, "verify_daqp", verify)
     ctl = type("Ctl", (), {"mpc": "the-mpc"})()
@@ -342,10 +358,13 @@ def test_mpc_row_adds_up_its_two_reports(monkeypatch, passed) -> None:
         "codegen", all(passed), 5e-7, MPC_LIMIT,
         "DAQP route in C against Python on 18 MPC steps (recorded and scaled x2.5, 10 with "
         "a soft limit active): 10 active-set or fallback mismatches, iterations max 8")
-    assert calls[:2] == [("export", "the-mpc"), ("compile", export)]
-    for (what, got_export, mpc, states, roads, kwargs), factor in zip(calls[2:], (1.0, 2.5),
+    assert calls[:3] == [("export", "the-mpc"), ("compile", export),
+                         ("sequence", (ctl, "plant", "study"),
+                          {"runs": (("bump", 1.0), ("iso-C", 1.0))})]
+    for (what, got_export, mpc, states, roads, kwargs), factor in zip(calls[3:], (1.0, 2.5),
                                                                         strict=True):
         assert (what, got_export, mpc) == ("verify", export, "the-mpc")
         np.testing.assert_array_equal(states, np.full((3, 14), 0.01 * factor))
         np.testing.assert_array_equal(roads, np.full((3, 4), 0.02 * factor))
-        assert kwargs == {"previews": None, "raise_on_fail": False}
+        # no previews recorded: none handed on; a report asked for, not an exception
+        assert kwargs["previews"] is None and not kwargs.get("raise_on_fail", True)
