@@ -109,7 +109,8 @@ def test_law_row_passes_for_the_right_library_on_draws_from_the_region(monkeypat
     assert row.limit == LAW_LIMIT
     abs_err, n_instr = _detail_figures(row.detail, 40)
     assert n_instr == exports[0].n_instructions > 0
-    # max |force| over the region is below 2e4 * 0.14 + 1.5e3 + 10 < 5e3 N
+    # the velocities x[7:11] lie within 0.11, so |force| <= 2e4 * 0.11 + 1.5e3 + 10 < 5e3 N:
+    # the largest error is within 1e-12 of that bound
     assert abs_err <= 1e-12 * 5e3
     # the reference is the law as an SX function, not the function the exporter prepared
     (reference, _), = spy.calls
@@ -144,6 +145,8 @@ def test_law_row_expands_an_mx_law_for_its_reference(monkeypatch) -> None:
     assert row.passed and row.figure <= 1e-12, row
     (reference, _), = spy.calls
     assert reference.is_a("SXFunction") and not law.is_a("SXFunction")
+    # the same law: the expansion performs the MX graph's operations (1e-14 leaves room for
+    # a sum taken in another order)
     point = [np.linspace(-0.5, 0.5, 2), np.linspace(-0.05, 0.05, 14), np.full(4, 0.01)]
     for got, want in zip(reference(*point), law(*point), strict=True):
         np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-14, atol=0)
