@@ -85,6 +85,19 @@ _QP_RUNTIME_TESTS = (
 """The step through the compiled DAQP runtime against the Python route (needs gcc; each C
 step is compiled once into ``EHAS_CACHE_DIR`` and attached from there for every mutant)."""
 
+_BASELINE_TESTS = tuple(f"tests/design/test_baselines.py::{t}" for t in (
+    "test_passive_law_is_zero_and_has_no_state",
+    "test_skyhook_uses_the_absolute_corner_velocity", "test_critical_skyhook_gain_of_the_seed",
+    "test_skyhook_on_the_eh_plant_is_a_cascade",
+    "test_performance_weights_are_the_quadratic_form_of_the_outputs",
+    "test_continuous_lqr_solves_the_riccati_equation_and_its_cost_is_lyapunov",
+    "test_lqr_on_casadi_matrices_equals_lqr_on_hand_built_matrices",
+    "test_discrete_lqr_tends_to_the_continuous_gain", "test_lqr_law_is_minus_k_x",
+    "test_stationary_rms_equals_the_frequency_domain_integral",
+    "test_bad_inputs_raise_typed_errors",
+    "test_casadi_law_of_lqr_through_for_plant_matches_gain"))
+"""test_baselines.py without its two long simulations (13-15 s each under load)."""
+
 MODULES: dict[str, Target] = {
     "metrics": Target("ehas/metrics.py", ("tests/ehas/test_metrics.py",
                                           "tests/ehas/test_metrics_contract.py")),
@@ -329,13 +342,24 @@ MODULES: dict[str, Target] = {
          "FuzzyApproximator.basis", "FuzzyApproximator._samples",
          "FuzzyApproximator.sample_region", "RobustRMPCLaw.block", "RobustRMPCLaw.split_state",
          "_q0_list")),
+    # the full-car baselines of `ehas compare` (passive, skyhook, LQR, the stationary RMS;
+    # the abstract _StaticForceLaw._force is left out) and the EH force loop every EH row
+    # runs through (test_baselines.py's two long simulations, 13-15 s each, left out)
+    "fullcar-baselines": Target(
+        "ehas/design/fullcar/baselines.py",
+        (*_BASELINE_TESTS, "tests/design/test_fullcar_baselines_contract.py"),
+        ("_StaticForceLaw.initial_law_state", "_StaticForceLaw.force_law",
+         "_StaticForceLaw.block", "Passive._force", "critical_skyhook", "Skyhook.__init__",
+         "Skyhook._force", "RideWeights.__post_init__", "RideWeights.vector",
+         "performance_weights", "lqr_gain", "discrete_lqr_gain", "LQR.__init__",
+         "LQR._force", "LQR.closed_loop", "stationary_rms")),
 }
 """The modules this script knows, by name."""
 
 DEFAULT_RUN = ("checks-runner", "checks-rows", "checks-other", "checks-blind", "limits",
                "compare-headline", "lmi", "qp-mpc", "lie", "metrics", "rmpc-gains",
                "rmpc-law", "lyapunov-checks", "lyapunov-rest", "fopid-runtime",
-               "road-input", "fuzzy-rest", "qp-mpc-rest")
+               "road-input", "fuzzy-rest", "qp-mpc-rest", "fullcar-baselines")
 """What ``make mutation`` runs."""
 
 
