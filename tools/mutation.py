@@ -344,7 +344,9 @@ MODULES: dict[str, Target] = {
          "_q0_list")),
     # the full-car baselines of `ehas compare` (passive, skyhook, LQR, the stationary RMS;
     # the abstract _StaticForceLaw._force is left out) and the EH force loop every EH row
-    # runs through (test_baselines.py's two long simulations, 13-15 s each, left out)
+    # runs through (test_baselines.py's two long simulations, 13-15 s each, test_fopid_loop.py,
+    # 12-40 s per loop test, and the simulations of test_plant.py and test_integrate.py, which
+    # compile a new native loop for every mutant, left out)
     "fullcar-baselines": Target(
         "ehas/design/fullcar/baselines.py",
         (*_BASELINE_TESTS, "tests/design/test_fullcar_baselines_contract.py"),
@@ -353,13 +355,24 @@ MODULES: dict[str, Target] = {
          "Skyhook._force", "RideWeights.__post_init__", "RideWeights.vector",
          "performance_weights", "lqr_gain", "discrete_lqr_gain", "LQR.__init__",
          "LQR._force", "LQR.closed_loop", "stationary_rms")),
+    "fullcar-force-loop": Target(
+        "ehas/design/fullcar/force_loop.py",
+        ("tests/design/test_baselines.py::test_skyhook_on_the_eh_plant_is_a_cascade",
+         "tests/design/test_baselines.py::test_casadi_law_of_lqr_through_for_plant_matches_gain",
+         "tests/design/test_fullcar_force_loop_contract.py"),
+        ("force_law_block", "force_block", "force_law_function",
+         "PIForceLoopSettings.__post_init__", "PIForceLoop.__init__",
+         "PIForceLoop.initial_state", "PIForceLoop.casadi_step", "ValveServo.__post_init__",
+         "ValveServo.command", "_cname", "body_state_block", "feedback_block",
+         "force_loop_block", "for_plant")),
 }
 """The modules this script knows, by name."""
 
 DEFAULT_RUN = ("checks-runner", "checks-rows", "checks-other", "checks-blind", "limits",
                "compare-headline", "lmi", "qp-mpc", "lie", "metrics", "rmpc-gains",
                "rmpc-law", "lyapunov-checks", "lyapunov-rest", "fopid-runtime",
-               "road-input", "fuzzy-rest", "qp-mpc-rest", "fullcar-baselines")
+               "road-input", "fuzzy-rest", "qp-mpc-rest", "fullcar-baselines",
+               "fullcar-force-loop")
 """What ``make mutation`` runs."""
 
 
