@@ -183,6 +183,9 @@ def test_pi_step_takes_each_anti_windup_branch_by_hand() -> None:
         (np.array([0.1, 0.0, 0.8, 0.0]), np.array([1e5, big, -1e5, -big])),
         (np.array([0.0, -0.9, 0.5, 0.0]), np.array([-big, 1e5, -0.4 / loop.kp, 0.0])),
         (np.array([3.0, -3.0, 0.0, 0.0]), np.array([-1e4, 1e4, 1e3, -1e3])),
+        # errors of ±0.5 N and 0 beyond the limit: a sub-newton error is still an error
+        (np.array([2.0, -2.0, 2.0, -2.0]), np.array([0.5, -0.5, -0.5, 0.5])),
+        (np.array([2.0, -2.0, 0.0, 0.0]), np.array([0.0, 0.0, 0.0, 0.0])),
     ]
     for s, e in cases:
         s_next, cmd = step(s, e)
@@ -306,6 +309,8 @@ def test_feedback_block_ports_units_and_start() -> None:
     assert block.outputs[0].name == "feedback" and block.outputs[0].unit == "A"
     assert block.outputs[0].size == 4
     assert feedback_block(Accumulate(), 3e-3, "N").outputs[0].unit == "N"
+    # the block takes the feedback's name, not its step function's ("pi_force_loop")
+    assert feedback_block(PIForceLoop(H), 1e-3).name == "pi"
     np.testing.assert_array_equal(block.initial_state(), [1.0, 2.0, 3.0, 4.0])
 
 
@@ -336,6 +341,20 @@ def test_force_loop_refuses_ideal_actuators_word_for_word() -> None:
                               "plant ('eh' or 'two-chamber')")
 
 
+class Named(Accumulate):
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+
+@pytest.mark.parametrize("taken", ["force_error", "valve_servo"])
+def test_force_loop_pieces_have_fixed_names_a_feedback_cannot_take(taken: str) -> None:
+    with pytest.raises(ParameterError) as err:
+        force_loop_block(EH, Named(taken), 1e-3)
+    assert str(err.value) == (f"connect: block names ['{taken}'] repeat; allowed: distinct "
+                              "names")
+    assert force_loop_block(EH, Named("fb"), 1e-3).n_states == 4
+
+
 # ---------------------------------------------------------------------------------------
 # for_plant
 # ---------------------------------------------------------------------------------------
@@ -353,6 +372,15 @@ def test_for_plant_on_ideal_actuators_commands_the_force() -> None:
     x_next, cmd = counted.step(counted.initial_state(), x, np.ones(4))
     np.testing.assert_array_equal(x_next, [1.5, 1.0])
     np.testing.assert_allclose(cmd, 0.5 + x[7], rtol=1e-15)
+
+
+def test_for_plant_pieces_have_fixed_names_a_law_cannot_take() -> None:
+    law = force_law_block("force_command", 0, lambda c, xb, q: (c, q), 1e-3)
+    with pytest.raises(ParameterError) as err:
+        for_plant(law, IDEAL)
+    assert str(err.value) == ("connect: block names ['force_command'] repeat; allowed: "
+                              "distinct names")
+    assert for_plant(law, EH, PIForceLoop(H)).name == "force_command"
 
 
 def test_for_plant_refuses_a_law_without_sample_time_word_for_word() -> None:
