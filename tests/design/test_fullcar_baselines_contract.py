@@ -350,6 +350,24 @@ def test_stationary_rms_refusals_word_for_word() -> None:
         stationary_rms(SEED, slow, "C", 20.0)
 
 
+def test_stationary_rms_refuses_a_loop_on_the_stability_boundary() -> None:
+    # A car of powers of two (every matrix entry exact) with U_i = k z: the heave position
+    # drives nothing, the column of z in A − B K is exactly zero and 0.0 is an eigenvalue:
+    # marginal, no stationary RMS (the covariance equation is singular).
+    dyadic = SEED.replace(vehicle={
+        "sprung_mass": 1024.0, "pitch_inertia": 2048.0, "roll_inertia": 512.0,
+        "front_distance": 1.0, "rear_distance": 2.0, "track_width": 1.0,
+        "unsprung_mass": 32.0, "spring_stiffness": 16384.0, "damping": 1024.0,
+        "tyre_stiffness": 262144.0})
+    free = np.zeros((4, 14))
+    free[:, 0] = -16384.0
+    lin = FullCar(dyadic.vehicle).linear()
+    a_cl = lin.A - lin.B @ free
+    assert np.all(a_cl[:, 0] == 0.0) and np.max(np.linalg.eigvals(a_cl).real) == 0.0
+    with pytest.raises(DesignError, match="^stationary_rms: the closed loop is not stable$"):
+        stationary_rms(dyadic, free, "C", 20.0)
+
+
 def test_stationary_rms_takes_a_gain_given_as_nested_lists() -> None:
     gain = LQR(SEED, discrete=False).gain
     a = stationary_rms(SEED, gain.tolist(), "B", 25.0)
