@@ -1522,7 +1522,13 @@ class QPMPC:
 
     # ------------------------------------------------------------------ stepping
     def reset(self) -> None:
-        """Forget the previous plan, the last command, the warm start and the fallback counts."""
+        """Forget the previous plan, the last command, the warm start and the fallback counts.
+
+        The steps after a reset are those of a new controller: DAQP's workspace is built
+        anew (a cold start); on the OSQP route the warm start is zeroed and the step size ρ
+        that OSQP adapted during the earlier solves goes back to the set-up's (with the warm
+        start alone zeroed, a step after a reset could take 3x the iterations of the same
+        step on a new controller)."""
         self._plan = None
         self._plan_shift = 0
         self._u_last = None
@@ -1536,6 +1542,7 @@ class QPMPC:
         elif self.settings.solver == "daqp":
             self._daqp_cold()
         else:
+            self._prob.update_settings(rho=self._prob.settings.rho)  # the set-up's ρ
             self._prob.warm_start(x=np.zeros(self._n_var), y=np.zeros(self._m))
 
     def _violations(self, X: np.ndarray, U: np.ndarray, Q: np.ndarray) -> np.ndarray:

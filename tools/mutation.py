@@ -59,14 +59,18 @@ _QP_REST_NUMERIC = ("discretize_zoh", "stage_weights", "discrete_lqr", "QPMPC._r
                     "QPMPC._theta_reduction", "QPMPC._violations", "QPMPC._rollout",
                     "_as_matrix", "_as_vector", "_check_finite", "_check_psd")
 """The numeric part of ``qp-mpc-rest``, measured first (``qp-mpc-rest-numeric``)."""
-_QP_REST_OTHER = ("MPCWeights.__post_init__", "MPCConstraints.__post_init__",
-                  "MPCSettings.__post_init__", "_osqp_accepts", "_frozen",
-                  "MPCSolution.__init__", "MPCSolution._of_step", "MPCSolution._fill",
-                  "StepBackend.reset", "StepBackend.step", "QPMPC.__init__",
-                  "QPMPC.attach_step", "QPMPC.first_move_map", "QPMPC._setup_daqp",
-                  "QPMPC._daqp_cold", "QPMPC._daqp_vectors", "QPMPC._setup_osqp",
-                  "QPMPC._vectors_reduced", "QPMPC.qp_matrices", "QPMPC.daqp_data",
-                  "QPMPC.theta", "QPMPC.reset", "QPMPC._solve_backend")
+_QP_REST_SETTINGS = ("MPCWeights.__post_init__", "MPCConstraints.__post_init__",
+                     "MPCSettings.__post_init__", "_osqp_accepts", "_frozen",
+                     "MPCSolution.__init__", "MPCSolution._of_step", "MPCSolution._fill",
+                     "StepBackend.reset", "StepBackend.step")
+"""The settings classes' checks, OSQP's vector check, the solution object and the step
+backend's protocol (``qp-mpc-rest-settings``)."""
+_QP_REST_SETUP = ("QPMPC.__init__", "QPMPC.attach_step", "QPMPC.first_move_map",
+                  "QPMPC._setup_daqp", "QPMPC._daqp_cold", "QPMPC._daqp_vectors",
+                  "QPMPC._setup_osqp", "QPMPC._vectors_reduced", "QPMPC.qp_matrices",
+                  "QPMPC.daqp_data", "QPMPC.theta", "QPMPC.reset", "QPMPC._solve_backend")
+"""The controller's set-up, accessors, reset and backend solve (``qp-mpc-rest-setup``)."""
+_QP_REST_OTHER = (*_QP_REST_SETTINGS, *_QP_REST_SETUP)
 """The rest of ``qp-mpc-rest``: the settings classes, the solution, the solver set-up."""
 _QP_REST_FUNCTIONS = (*_QP_REST_NUMERIC, *_QP_REST_OTHER)
 """Every function of qp_mpc.py in neither ``qp-mpc-solve`` nor ``qp-mpc-build``."""
@@ -238,7 +242,9 @@ MODULES: dict[str, Target] = {
     # the rest of qp_mpc.py: the helpers and validators, the settings classes, the solution
     # object, the discretisation, the stage weights and LQR, the controller's construction,
     # reduction, solver set-up, accessors, rollout and violations (properties: not mutated)
-    "qp-mpc-rest": Target("ehas/solvers/qp_mpc.py", _QP_REST_TESTS, _QP_REST_FUNCTIONS),
+    "qp-mpc-rest": Target("ehas/solvers/qp_mpc.py",
+                          (*_QP_REST_TESTS, "tests/solvers/test_qp_mpc_setup_contract.py"),
+                          _QP_REST_FUNCTIONS),
     # in two parts: the numeric one with the two fast files (measured first), the others
     "qp-mpc-rest-numeric": Target(
         "ehas/solvers/qp_mpc.py", ("tests/solvers/test_qp_mpc.py",
@@ -246,6 +252,12 @@ MODULES: dict[str, Target] = {
                                    "tests/solvers/test_qp_mpc_rest_contract.py"),
         _QP_REST_NUMERIC),
     "qp-mpc-rest-other": Target("ehas/solvers/qp_mpc.py", _QP_REST_TESTS, _QP_REST_OTHER),
+    # the controller's set-up (construction, DAQP and OSQP workspaces, the step's vectors),
+    # its accessors (first_move_map, qp_matrices, daqp_data, theta), reset, attach_step and
+    # the step through an attached backend
+    "qp-mpc-rest-setup": Target(
+        "ehas/solvers/qp_mpc.py",
+        (*_QP_REST_TESTS, "tests/solvers/test_qp_mpc_setup_contract.py"), _QP_REST_SETUP),
     "lie": Target(
         "ehas/design/lie.py",
         ("tests/design/test_lie.py", "tests/design/test_dynamic_extension.py",

@@ -1,0 +1,300 @@
+"""Contract of the QP controller's set-up, accessors, reset and backend step (target
+``qp-mpc-rest-setup`` of tools/mutation.py): the DAQP data of a scalar plant against the
+condensed QP typed out by hand (the ZOH, the scalar Riccati equation and the two-step cost
+written in closed form), the first move against that QP's minimiser, the OSQP route's
+workspace against the same QP, a reset against a fresh controller, and the step through an
+attached backend against what the controller is documented to keep."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ehas.solvers.qp_mpc import (
+    QPMPC,
+    BackendStep,
+    MPCConstraints,
+    MPCSettings,
+    MPCWeights,
+)
+
+# the scalar plant x' = a x + b u + e q, z = x, soft limit |x| <= C_MAX
+A_S, B_S, E_S = -1.0, 2.0, 0.5
+DT = 0.1
+QZ, R_U = 3.0, 0.2
+U_MAX, DU_MAX, C_MAX = 4.0, 1.5, 0.8
+L1, L2 = 50.0, 7.0
+
+
+def scalar(solver: str = "daqp", du_max: float | None = DU_MAX, preview: bool = False,
+           horizon: int = 2, **settings) -> QPMPC:
+    return QPMPC([[A_S]], [[B_S]], [[E_S]], [[1.0]], [[0.0]], [[0.0]],
+                 MPCWeights([[QZ]], [[R_U]], L1, L2),
+                 MPCConstraints(U_MAX, du_max, [[1.0]], None, None, C_MAX),
+                 MPCSettings(dt=DT, horizon=horizon, solver=solver, preview=preview,
+                             **settings))
+
+
+def by_hand() -> dict[str, float]:
+    """ZOH, the scalar DARE's positive root and the LQR gain of the scalar plant."""
+    ad = math.exp(A_S * DT)
+    bd = B_S * (ad - 1.0) / A_S
+    ed = E_S * (ad - 1.0) / A_S
+    # P (r + bd² P) = qz (r + bd² P) + ad² P r  <=>  bd² P² + (r − qz bd² − ad² r) P − qz r = 0
+    b_coef = R_U - QZ * bd**2 - ad**2 * R_U
+    p = (-b_coef + math.sqrt(b_coef**2 + 4.0 * bd**2 * QZ * R_U)) / (2.0 * bd**2)
+    k = bd * p * ad / (R_U + bd**2 * p)
+    return dict(ad=ad, bd=bd, ed=ed, p=p, k=k)
+
+
+def two_step_qp(preview: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """∇²J and the θ-map of ∇J at U = 0 for N = 2, J = Σ_{k<2} (qz x_k² + r u_k²) + P x_2²:
+    the QP ½ Uᵀ H U + (F θ)ᵀ U, θ = (x0, q0, u_prev) or (x0, q0, q1, q2, u_prev)."""
+    h = by_hand()
+    ad, bd, ed, p = h["ad"], h["bd"], h["ed"], h["p"]
+    H = np.array([[2 * R_U + 2 * QZ * bd**2 + 2 * p * (ad * bd) ** 2, 2 * p * ad * bd**2],
+                  [2 * p * ad * bd**2, 2 * R_U + 2 * p * bd**2]])
+    # x1 = ad x0 + bd u0 + ed q0, x2 = ad x1 + bd u1 + ed q1:  ∂J/∂u0 = 2 qz x1 bd +
+    # 2 P x2 ad bd, ∂J/∂u1 = 2 P x2 bd, at U = 0
+    f_x = [2 * QZ * ad * bd + 2 * p * ad**3 * bd, 2 * p * ad**2 * bd]
+    f_q0 = [2 * QZ * ed * bd + 2 * p * ad * ed * ad * bd, 2 * p * ad * ed * bd]
+    f_q1 = [2 * p * ed * ad * bd, 2 * p * ed * bd]
+    if preview:
+        F = np.column_stack([f_x, f_q0, f_q1, [0.0, 0.0], [0.0, 0.0]])
+    else:  # the road held: q1 = q0
+        F = np.column_stack([f_x, np.add(f_q0, f_q1), [0.0, 0.0]])
+    return H, F
+
+
+# ----------------------------------------------------------------------------- DAQP data
+def test_daqp_data_of_a_scalar_plant_is_the_condensed_qp_typed_by_hand():
+    m = scalar(max_iter=123)
+    d = m.daqp_data()
+    h = by_hand()
+    ad, bd, ed = h["ad"], h["bd"], h["ed"]
+    H, F = two_step_qp()
+    # x̄ = U / u_max: H and f scale by u_max² and u_max
+    np.testing.assert_allclose(d.H, U_MAX**2 * H, rtol=1e-10)
+    np.testing.assert_allclose(d.f_theta, U_MAX * F, rtol=1e-10, atol=1e-12)
+    np.testing.assert_array_equal(d.f_const, [0.0, 0.0])   # no reference: no constant term
+    # rows: the two rate rows (u0 − u_prev, u1 − u0), then the soft rows x1, x2 over c_max
+    # (x0's row has no input in it and is dropped)
+    A = np.array([[1.0, 0.0], [-1.0, 1.0], [bd / C_MAX, 0.0], [ad * bd / C_MAX, bd / C_MAX]])
+    np.testing.assert_allclose(d.A, A * U_MAX, rtol=1e-12)
+    np.testing.assert_array_equal(d.lower_const, [-1, -1, -DU_MAX, -DU_MAX, -1, -1])
+    np.testing.assert_array_equal(d.upper_const, [1, 1, DU_MAX, DU_MAX, 1, 1])
+    # θ = (x0, q0, u_prev): the rate row of u0 moves with u_prev, the soft rows with the
+    # free response x1 = ad x0 + ed q0, x2 = ad² x0 + (ad + 1) ed q0
+    th = np.array([[0, 0, 0], [0, 0, 0], [0, 0, 1.0], [0, 0, 0],
+                   [-ad / C_MAX, -ed / C_MAX, 0], [-ad**2 / C_MAX, -(ad + 1) * ed / C_MAX, 0]])
+    np.testing.assert_allclose(d.lower_theta, th, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(d.upper_theta, th, rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(d.sense, [0, 0, 0, 0, 8, 8])
+    assert d.sense.dtype == np.int32
+    for side in ("rho_l", "rho_u"):
+        np.testing.assert_array_equal(d.soft[side], np.full(6, 1.0 / (2.0 * L2)))
+    for side in ("w_l", "w_u"):
+        np.testing.assert_array_equal(d.soft[side], np.full(6, L1))
+    assert d.settings["iter_limit"] == 123
+    assert d.settings["time_limit"] == pytest.approx(DT / 2, rel=1e-15)
+    np.testing.assert_array_equal(d.input_scale, [U_MAX, U_MAX])
+    assert d.rate_rows == 2 and type(d.rate_rows) is int
+    np.testing.assert_allclose(d.lqr_gain, [[h["k"]]], rtol=1e-9)
+    np.testing.assert_array_equal(d.u_max, [U_MAX])
+    np.testing.assert_array_equal(d.du_max, [DU_MAX])
+    assert d.time_budget == DT / 2 and type(d.time_budget) is float
+    assert (d.nx, d.nu, d.nq, d.horizon) == (1, 1, 1, 2)
+    assert d.preview is False and d.input_blocks is None
+
+
+def test_daqp_data_with_preview_and_without_a_rate_limit():
+    m = scalar(du_max=None, preview=True, time_budget=0.01)
+    d = m.daqp_data()
+    H, F = two_step_qp(preview=True)
+    np.testing.assert_allclose(d.H, U_MAX**2 * H, rtol=1e-10)
+    np.testing.assert_allclose(d.f_theta, U_MAX * F, rtol=1e-10, atol=1e-12)
+    assert d.rate_rows == 0 and d.du_max is None
+    assert d.preview is True and d.time_budget == 0.01
+    np.testing.assert_array_equal(d.sense, [0, 0, 8, 8])
+    assert d.lower_theta.shape == (4, 5) and d.upper_theta.shape == (4, 5)
+
+
+def test_daqp_data_is_a_copy_of_the_workspace():
+    m = scalar()
+    d = m.daqp_data()
+    for arr in (d.H, d.f_const, d.f_theta, d.A, d.lower_const, d.upper_const, d.lower_theta,
+                d.upper_theta, d.input_scale, d.lqr_gain, d.u_max, d.du_max,
+                *d.soft.values()):
+        arr[...] = 99.0
+    again = m.daqp_data()
+    assert again.H[0, 0] != 99.0 and again.f_theta[0, 0] != 99.0 and again.A[0, 0] != 99.0
+    assert again.lower_theta[2, 2] == 1.0 and again.upper_theta[2, 2] == 1.0
+    assert again.lower_const[0] == -1.0 and again.upper_const[0] == 1.0
+    assert again.f_const[0] == 0.0 and again.input_scale[0] == U_MAX
+    assert again.lqr_gain[0, 0] != 99.0 and again.u_max[0] == U_MAX
+    assert again.du_max[0] == DU_MAX and again.soft["w_l"][0] == L1
+    # and the controller still solves its own QP
+    sol = m.solve([0.3], [0.0])
+    assert sol.status == "solved"
+
+
+# ----------------------------------------------------------------------------- first move
+def test_first_move_map_is_the_first_row_of_the_hand_qps_minimiser():
+    for preview in (False, True):
+        m = scalar(du_max=None, preview=preview)
+        H, F = two_step_qp(preview=preview)
+        G, g = m.first_move_map()
+        np.testing.assert_allclose(G, -np.linalg.solve(H, F)[:1], rtol=1e-9, atol=1e-12)
+        np.testing.assert_array_equal(g, [0.0])
+
+
+def test_theta_and_its_rate_flag_on_a_rate_limited_controller():
+    m = scalar()
+    theta, active = m.theta([0.3], [0.1], u_prev=[0.5])
+    np.testing.assert_array_equal(theta, [0.3, 0.1, 0.5])
+    assert active is True
+    theta, active = m.theta([0.3], [0.1])        # no previous command yet: no rate row
+    np.testing.assert_array_equal(theta, [0.3, 0.1, 0.0])
+    assert active is False
+
+
+# ----------------------------------------------------------------------------- qp_matrices
+def _qp_by_hand(x0: float, road: tuple[float, ...], u_prev: float | None,
+                osqp_route: bool) -> tuple[np.ndarray, ...]:
+    """The physical QP (P, q, A, l, u) of the scalar plant, N = 2, typed out: w = [u0, u1,
+    slacks] (DAQP route: the slacks of x1, x2; OSQP route: of x0, x1, x2), rows: input box,
+    rate rows, the soft rows W c − s ≤ 1, then W c + s ≥ −1, then s ≥ 0."""
+    h = by_hand()
+    ad, bd, ed = h["ad"], h["bd"], h["ed"]
+    preview = len(road) == 3
+    H, F = two_step_qp(preview=preview)
+    up = 0.0 if u_prev is None else u_prev
+    theta = np.array([x0, *road, up])
+    q0, q1 = road[0], road[1] if preview else road[0]
+    free = [x0, ad * x0 + ed * q0, ad**2 * x0 + ad * ed * q0 + ed * q1]   # x_k at U = 0
+    gain = [[0.0, 0.0], [bd, 0.0], [ad * bd, bd]]                          # ∂x_k/∂U
+    ks = (0, 1, 2) if osqp_route else (1, 2)
+    ns = len(ks)
+    P = np.zeros((2 + ns, 2 + ns))
+    P[:2, :2] = H
+    P[2:, 2:] = 2.0 * L2 * np.eye(ns)
+    q = np.concatenate([F @ theta, np.full(ns, L1)])
+    inf = np.inf
+    rows = [[1, 0] + [0] * ns, [0, 1] + [0] * ns, [1, 0] + [0] * ns, [-1, 1] + [0] * ns]
+    lo = [-U_MAX, -U_MAX, up - DU_MAX if u_prev is not None else -inf, -DU_MAX]
+    hi = [U_MAX, U_MAX, up + DU_MAX if u_prev is not None else inf, DU_MAX]
+    for sign in (+1.0, -1.0):
+        for j, k in enumerate(ks):
+            s = [0.0] * ns
+            s[j] = -sign
+            rows.append([gain[k][0] / C_MAX, gain[k][1] / C_MAX] + s)
+            lo.append(-inf if sign > 0 else -1.0 - free[k] / C_MAX)
+            hi.append(1.0 - free[k] / C_MAX if sign > 0 else inf)
+    for j in range(ns):
+        s = [0.0] * ns
+        s[j] = 1.0
+        rows.append([0.0, 0.0] + s)
+        lo.append(0.0)
+        hi.append(inf)
+    return P, q, np.array(rows, dtype=float), np.array(lo), np.array(hi)
+
+
+def _assert_qp(data, ref) -> None:
+    P, q, A, lo, hi = ref
+    np.testing.assert_allclose(data.P.toarray(), P, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(data.q, q, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(data.A.toarray(), A, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(data.l, lo, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(data.u, hi, rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("solver", ["daqp", "osqp"])
+def test_qp_matrices_of_a_step_are_the_qp_typed_by_hand(solver):
+    m = scalar(solver)
+    osqp_route = solver == "osqp"
+    _assert_qp(m.qp_matrices([0.3], [0.1]), _qp_by_hand(0.3, (0.1,), None, osqp_route))
+    _assert_qp(m.qp_matrices([0.3], [0.1], u_prev=[0.5]),
+               _qp_by_hand(0.3, (0.1,), 0.5, osqp_route))
+    p = scalar(solver, preview=True)
+    road = (0.1, -0.2, 0.4)
+    _assert_qp(p.qp_matrices([0.3], [0.1], q_preview=np.array(road)[:, None], u_prev=[0.5]),
+               _qp_by_hand(0.3, road, 0.5, osqp_route))
+    # without arguments: the vectors of the last step (its θ and its rate flag)
+    m.solve([0.3], [0.1], u_prev=[0.5])
+    _assert_qp(m.qp_matrices(), _qp_by_hand(0.3, (0.1,), 0.5, osqp_route))
+
+
+# ----------------------------------------------------------------------------- reset
+STEPS = [([0.9], [0.05]), ([-2.5], [0.2]), ([1.7], [-0.1]), ([0.4], [0.0])]
+"""A few steps of the scalar plant, some of them with the soft limit and the input bound
+active."""
+
+
+@pytest.mark.parametrize("solver", ["daqp", "osqp"])
+def test_a_reset_controller_repeats_a_new_controllers_steps(solver):
+    """After a reset the steps are those of a new controller, to the bit and to the
+    iteration: no plan, no previous command, no warm start, and on the OSQP route the
+    step size ρ of the set-up (OSQP adapts ρ during the solves; with only the warm start
+    zeroed, STEPS[0] took 105 iterations here instead of a new controller's 35)."""
+    new = scalar(solver)
+    fresh = [new.solve(x, q) for x, q in STEPS]
+    m = scalar(solver)
+    for x, q in STEPS[::-1]:
+        m.solve(x, q)
+    m.solve([0.2], [0.0], fail_status="forced")
+    m.reset()
+    assert (m.fallback_count, m.fallback_reasons, m.iterations_max) == (0, {}, 0)
+    # the vectors of θ = 0 with the first rate row inactive, as before any step
+    _assert_qp(m.qp_matrices(), _qp_by_hand(0.0, (0.0,), None, solver == "osqp"))
+    again = [m.solve(x, q) for x, q in STEPS]
+    for a, b in zip(fresh, again, strict=True):
+        assert (a.status, a.iterations, a.used_fallback) == (b.status, b.iterations,
+                                                             b.used_fallback)
+        np.testing.assert_array_equal(a.u_plan, b.u_plan)
+
+
+# ----------------------------------------------------------------------------- backend
+class _Replay:
+    """A step backend (the protocol of the exported C route) that replays given steps and
+    records what it was handed."""
+
+    name = "replay"
+
+    def __init__(self, steps: list[BackendStep]) -> None:
+        self.steps, self.calls, self.resets = list(steps), [], 0
+
+    def reset(self) -> None:
+        self.resets += 1
+
+    def step(self, x0, road, u_prev, injected):
+        self.calls.append((x0, road, u_prev, injected))
+        return self.steps.pop(0)
+
+
+def test_the_backend_gets_the_steps_inputs_and_the_controller_its_verdicts():
+    m = scalar()
+    plan = np.array([[0.5], [-0.25]])
+    be = _Replay([BackendStep(plan[0], plan, "solved", 1, 3),
+                  BackendStep(plan[0] * 2, plan * 2, "time budget exceeded", 1, 4)])
+    m.attach_step(be)
+    a = m.solve([0.3], [0.1], u_prev=[0.5])
+    np.testing.assert_array_equal(be.calls[0][0], [0.3])       # x0 as given
+    np.testing.assert_array_equal(be.calls[0][1], [0.1])       # the held road q0
+    np.testing.assert_array_equal(be.calls[0][2], [0.5])
+    assert a.used_fallback is False and a.status == "solved"
+    # the QP of the last step is the backend step's: its θ and its active rate row
+    _assert_qp(m.qp_matrices(), _qp_by_hand(0.3, (0.1,), 0.5, False))
+    b = m.solve([-0.2], [0.0])
+    assert b.used_fallback is True and b.status == "time budget exceeded"
+    np.testing.assert_array_equal(b.u0, [1.0])
+    # no u_prev given: the backend uses its own last move, θ the controller's (a's u0)
+    assert be.calls[1][2] is None
+    _assert_qp(m.qp_matrices(), _qp_by_hand(-0.2, (0.0,), 0.5, False))
+    p = scalar(preview=True)
+    bp = _Replay([BackendStep(plan[0], plan, "solved", 1, 3)])
+    p.attach_step(bp)
+    road = np.array([[0.1], [-0.2], [0.4]])
+    p.solve([0.3], [0.1], q_preview=road)
+    np.testing.assert_array_equal(bp.calls[0][1], road)        # the preview, (N+1, nq)
