@@ -7,11 +7,16 @@ attached backend against what the controller is documented to keep."""
 
 from __future__ import annotations
 
+import itertools
 import math
+import re
+import types
 
 import numpy as np
 import pytest
 
+import ehas.solvers.qp_mpc as qp_mpc_module
+from ehas.errors import DesignError
 from ehas.solvers.qp_mpc import (
     QPMPC,
     BackendStep,
@@ -224,6 +229,93 @@ def test_qp_matrices_of_a_step_are_the_qp_typed_by_hand(solver):
     # without arguments: the vectors of the last step (its θ and its rate flag)
     m.solve([0.3], [0.1], u_prev=[0.5])
     _assert_qp(m.qp_matrices(), _qp_by_hand(0.3, (0.1,), 0.5, osqp_route))
+
+
+def _qp_minimiser(P, q, A, lo, hi) -> np.ndarray:
+    """The minimiser of ½ wᵀPw + qᵀw, lo ≤ Aw ≤ hi (P ≻ 0), by enumeration of the active
+    sets: the one whose KKT point is feasible with multipliers of the right signs (exact to
+    round-off; a second method, independent of DAQP and OSQP)."""
+    n = P.shape[0]
+    sides = [[None] + (["l"] if np.isfinite(lo[i]) else []) + (["u"] if np.isfinite(hi[i])
+                                                                 else [])
+             for i in range(A.shape[0])]
+    for choice in itertools.product(*sides):
+        act = [i for i, c in enumerate(choice) if c is not None]
+        Aa = A[act]
+        b = np.array([lo[i] if choice[i] == "l" else hi[i] for i in act])
+        K = np.block([[P, Aa.T], [Aa, np.zeros((len(act), len(act)))]])
+        try:
+            sol = np.linalg.solve(K, np.concatenate([-q, b]))
+        except np.linalg.LinAlgError:
+            continue
+        w, lam = sol[:n], sol[n:]                 # P w + q + Aaᵀ λ = 0
+        viol = np.maximum(A @ w - hi, 0.0) + np.maximum(lo - A @ w, 0.0)
+        signs = [lam[j] <= 1e-9 if choice[i] == "l" else lam[j] >= -1e-9
+                 for j, i in enumerate(act)]
+        if viol.max() <= 1e-9 and all(signs):
+            return w
+    raise AssertionError("no KKT point found")
+
+
+def test_the_minimiser_of_the_hand_qp_by_enumeration_is_its_kkt_point():
+    # the enumeration itself, on a box-constrained pair with one bound active: the
+    # unconstrained minimiser (2, -1) of (w0 − 2)² + (w1 + 1)² clipped to w0 <= 1
+    w = _qp_minimiser(2.0 * np.eye(2), np.array([-4.0, 2.0]), np.eye(2),
+                      np.array([-5.0, -5.0]), np.array([1.0, 5.0]))
+    np.testing.assert_allclose(w, [1.0, -1.0], atol=1e-12)
+
+
+SOLVE_CASES = [((0.9,), (0.05,), None), ((-2.5,), (0.2,), None), ((1.7,), (-0.1,), 0.5),
+               ((0.4,), (0.0,), -3.9), ((-0.2,), (0.3,), 2.0)]
+"""(x0, q0, u_prev): the first two without a previous command (the rate row of u0
+inactive: u0 = −2.08 in the first is 2.1 N from 0), the others with it.  At the hand
+minimiser the second has the input bound and the soft row of x1 active, the third the two
+rate rows and x1's soft row, the last two the rate row of u0."""
+
+
+@pytest.mark.parametrize("solver", ["daqp", "osqp"])
+def test_the_step_solves_the_qp_typed_by_hand(solver):
+    """DAQP's plan (u0, u1) to 1e-9 N (an exact active set), OSQP's at eps 1e-9 to 1e-6 N,
+    of the hand QP's minimiser (the QP without x0's soft row: its slack is fixed by x0, so
+    the OSQP route's minimiser in U is the same)."""
+    extra = dict(eps_abs=1e-9, eps_rel=1e-9, max_iter=100000, time_budget=10.0) \
+        if solver == "osqp" else dict(time_budget=10.0)
+    tol = 1e-9 if solver == "daqp" else 1e-6
+    m = scalar(solver, **extra)
+    binding = set()
+    for x0, q0, up in SOLVE_CASES:
+        sol = m.solve(x0, q0, u_prev=None if up is None else [up])
+        ref = _qp_by_hand(x0[0], q0, up, False)
+        w = _qp_minimiser(*ref)
+        assert sol.status == "solved" and sol.used_fallback is False
+        np.testing.assert_allclose(sol.u_plan[:, 0], w[:2], rtol=0, atol=tol)
+        A, lo, hi = ref[2], ref[3], ref[4]
+        binding |= {i for i in range(A.shape[0])
+                    if min(abs(A[i] @ w - lo[i]), abs(A[i] @ w - hi[i])) < 1e-9}
+        m.reset()
+    # the cases bind the input bound (rows 0, 1), the rate rows (2, 3) and a soft row
+    assert {0, 2} <= binding and (binding & {4, 5, 6, 7})
+
+
+class _FailingModel:
+    """Stands in for ``daqp.Model``: its setup returns the exit flag it is given (DAQP's
+    own setup returns 1, or −1 for crossed bounds, −5 for a nonconvex H: the controller's
+    H and bounds never give those, so the refusal is reached only this way)."""
+
+    flag = -5
+
+    def setup(self, *args):
+        return type(self).flag, 0.0
+
+
+@pytest.mark.parametrize(("flag", "name"), [(-5, "nonconvex"), (-1, "primal infeasible"),
+                                            (-42, "unknown")])
+def test_a_failed_daqp_setup_is_a_design_error_naming_the_flag(monkeypatch, flag, name):
+    monkeypatch.setattr(_FailingModel, "flag", flag)
+    monkeypatch.setattr(qp_mpc_module, "daqp", types.SimpleNamespace(Model=_FailingModel))
+    with pytest.raises(DesignError, match="^" + re.escape(
+            f"DAQP setup failed with exit flag {flag} ({name})") + "$"):
+        scalar()
 
 
 # ----------------------------------------------------------------------------- reset
