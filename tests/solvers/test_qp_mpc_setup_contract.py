@@ -318,6 +318,28 @@ def test_a_failed_daqp_setup_is_a_design_error_naming_the_flag(monkeypatch, flag
         scalar()
 
 
+# ----------------------------------------------------------------------------- OSQP set-up
+def test_osqp_is_set_up_with_the_controllers_settings(capfd):
+    """Each setting reaches OSQP: its termination check every ``check_termination``
+    iterations (so every count is a multiple of 7, and not all of 25, OSQP's default), the
+    warm start (a repeated step is quicker warm-started, the same cold), the time budget
+    (OSQP's own limit stops the solve: OSQP's status, not the controller's after-check),
+    and no output (OSQP prints its banner and a table per solve when verbose)."""
+    m = scalar("osqp", check_termination=7)
+    counts = [m.solve(x, [0.05]).iterations for x in ([0.9], [0.3], [-2.5], [1.7])]
+    assert all(c % 7 == 0 for c in counts) and any(c % 25 for c in counts)
+    cold = scalar("osqp", warm_start=False)
+    first, again = cold.solve([0.9], [0.05]), cold.solve([0.9], [0.05])
+    assert first.iterations == again.iterations
+    warm = scalar("osqp")
+    first, again = warm.solve([0.9], [0.05]), warm.solve([0.9], [0.05])
+    assert again.iterations < first.iterations
+    late = scalar("osqp", time_budget=1e-7).solve([0.9], [0.05])
+    assert (late.status, late.used_fallback) == ("run time limit reached", True)
+    out, err = capfd.readouterr()
+    assert (out, err) == ("", "")
+
+
 # ----------------------------------------------------------------------------- reset
 STEPS = [([0.9], [0.05]), ([-2.5], [0.2]), ([1.7], [-0.1]), ([0.4], [0.0])]
 """A few steps of the scalar plant, some of them with the soft limit and the input bound
