@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import ehas.solvers.qp_mpc as qp_mpc_module
-from ehas.errors import DesignError
+from ehas.errors import DesignError, ParameterError
 from ehas.solvers.qp_mpc import (
     QPMPC,
     BackendStep,
@@ -71,6 +71,31 @@ def two_step_qp(preview: bool = False) -> tuple[np.ndarray, np.ndarray]:
     else:  # the road held: q1 = q0
         F = np.column_stack([f_x, np.add(f_q0, f_q1), [0.0, 0.0]])
     return H, F
+
+
+# ----------------------------------------------------------------------------- construction
+def test_each_model_matrix_is_refused_by_its_own_name():
+    a, b, e, cz, dzu, dzq = [[A_S]], [[B_S]], [[E_S]], [[1.0]], [[0.0]], [[0.0]]
+    w, c = MPCWeights([[QZ]], [[R_U]]), MPCConstraints(U_MAX)
+
+    def refused(message, *args):
+        with pytest.raises(ParameterError, match="^" + re.escape(message) + "$"):
+            QPMPC(*args, w, c)
+
+    refused("A: expected a 2-D matrix, received shape (1,)", [A_S], b, e, cz, dzu, dzq)
+    refused("B: received shape (2, 1), expected (1, None) (None = any)",
+            a, [[B_S], [B_S]], e, cz, dzu, dzq)
+    refused("E: received shape (2, 1), expected (1, None) (None = any)",
+            a, b, [[E_S], [E_S]], cz, dzu, dzq)
+    refused("D_zu: received shape (1, 2), expected (1, 1) (None = any)",
+            a, b, e, cz, [[0.0, 0.0]], dzq)
+
+
+def test_settings_none_are_the_default_settings():
+    m = QPMPC([[A_S]], [[B_S]], [[E_S]], [[1.0]], [[0.0]], [[0.0]], MPCWeights([[QZ]], [[R_U]]),
+              MPCConstraints(U_MAX))
+    assert m.settings == MPCSettings() and m.N == 20
+    np.testing.assert_allclose(m.Ad, [[math.exp(A_S * 0.005)]], rtol=1e-14)
 
 
 # ----------------------------------------------------------------------------- DAQP data
