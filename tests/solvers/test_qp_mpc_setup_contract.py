@@ -98,6 +98,26 @@ def test_settings_none_are_the_default_settings():
     np.testing.assert_allclose(m.Ad, [[math.exp(A_S * 0.005)]], rtol=1e-14)
 
 
+def test_a_numerically_singular_input_weight_is_refused_by_its_name():
+    """R = 1e-20·I is positive definite, but R + D_zuᵀ Q_z D_zu = [[1, 1], [1, 1]] + 1e-20·I
+    rounds to the singular [[1, 1], [1, 1]] (smallest eigenvalue 0 to round-off)."""
+    with pytest.raises(ParameterError, match="^" + re.escape(
+            "R + D_zuᵀ Q_z D_zu: must be positive definite, received smallest eigenvalue ")
+            + r"-?\d\.\d{3}e[+-]\d{2}$"):
+        QPMPC([[A_S]], [[B_S, B_S]], [[E_S]], [[1.0]], [[1.0, 1.0]], [[0.0]],
+              MPCWeights([[1.0]], 1e-20 * np.eye(2)), MPCConstraints(U_MAX))
+
+
+def test_without_soft_limits_the_limit_matrices_are_empty_with_the_models_widths():
+    m = QPMPC([[A_S]], [[B_S]], [[E_S, E_S]], [[1.0]], [[0.0]], [[0.0, 0.0]],
+              MPCWeights([[QZ]], [[R_U]]), MPCConstraints(U_MAX),
+              MPCSettings(dt=DT, horizon=2))
+    assert (m.nc, m.C_c.shape, m.D_cu.shape, m.D_cq.shape, m.c_max.shape) == (
+        0, (0, 1), (0, 1), (0, 2), (0,))
+    sol = m.solve([0.3], [0.0, 0.0], fail_status="forced")     # a plan simulated
+    assert sol.slack.shape == (3, 0) and sol.slack_max == 0.0
+
+
 # ----------------------------------------------------------------------------- DAQP data
 def test_daqp_data_of_a_scalar_plant_is_the_condensed_qp_typed_by_hand():
     m = scalar(max_iter=123)
