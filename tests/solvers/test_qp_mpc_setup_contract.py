@@ -118,6 +118,28 @@ def test_without_soft_limits_the_limit_matrices_are_empty_with_the_models_widths
     assert sol.slack.shape == (3, 0) and sol.slack_max == 0.0
 
 
+def test_a_new_controller_has_no_history():
+    for solver in ("daqp", "osqp"):
+        m = scalar(solver)
+        assert (m.fallback_count, m.fallback_reasons, m.iterations_max) == (0, {}, 0)
+        # the vectors of θ = 0 with the first rate row inactive (no previous command)
+        _assert_qp(m.qp_matrices(), _qp_by_hand(0.0, (0.0,), None, solver == "osqp"))
+
+
+def test_the_daqp_route_condenses_whatever_the_osqp_form_and_takes_any_positive_l2():
+    """``form`` is the OSQP route's; the DAQP route always solves the condensed QP.  Any
+    slack_l2 > 0 is accepted there (0.5: DAQP's rho = 1/(2·0.5) = 1)."""
+    sparse = scalar(form="sparse").daqp_data()
+    H, F = two_step_qp()
+    np.testing.assert_allclose(sparse.H, U_MAX**2 * H, rtol=1e-10)
+    np.testing.assert_allclose(sparse.f_theta, U_MAX * F, rtol=1e-10, atol=1e-12)
+    m = QPMPC([[A_S]], [[B_S]], [[E_S]], [[1.0]], [[0.0]], [[0.0]],
+              MPCWeights([[QZ]], [[R_U]], L1, 0.5),
+              MPCConstraints(U_MAX, None, [[1.0]], None, None, C_MAX),
+              MPCSettings(dt=DT, horizon=2))
+    np.testing.assert_array_equal(m.daqp_data().soft["rho_u"], np.ones(4))
+
+
 # ----------------------------------------------------------------------------- DAQP data
 def test_daqp_data_of_a_scalar_plant_is_the_condensed_qp_typed_by_hand():
     m = scalar(max_iter=123)
