@@ -62,9 +62,10 @@ _QP_REST_NUMERIC = ("discretize_zoh", "stage_weights", "discrete_lqr", "QPMPC._r
 _QP_REST_SETTINGS = ("MPCWeights.__post_init__", "MPCConstraints.__post_init__",
                      "MPCSettings.__post_init__", "_osqp_accepts", "_frozen",
                      "MPCSolution.__init__", "MPCSolution._of_step", "MPCSolution._fill",
-                     "StepBackend.reset", "StepBackend.step")
-"""The settings classes' checks, OSQP's vector check, the solution object and the step
-backend's protocol (``qp-mpc-rest-settings``)."""
+                     "StepBackend.reset", "StepBackend.step", "_limits")
+"""The settings classes' checks (with ``_limits``, the input and rate limits' check), OSQP's
+vector check, the solution object and the step backend's protocol
+(``qp-mpc-rest-settings``)."""
 _QP_REST_SETUP = ("QPMPC.__init__", "QPMPC.attach_step", "QPMPC.first_move_map",
                   "QPMPC._setup_daqp", "QPMPC._daqp_cold", "QPMPC._daqp_vectors",
                   "QPMPC._setup_osqp", "QPMPC._vectors_reduced", "QPMPC.qp_matrices",
@@ -88,6 +89,19 @@ _QP_RUNTIME_TESTS = (
     "tests/design/test_qp_runtime.py::test_qp_of_the_last_step_is_the_same_on_both_routes")
 """The step through the compiled DAQP runtime against the Python route (needs gcc; each C
 step is compiled once into ``EHAS_CACHE_DIR`` and attached from there for every mutant)."""
+
+_BASELINE_TESTS = tuple(f"tests/design/test_baselines.py::{t}" for t in (
+    "test_passive_law_is_zero_and_has_no_state",
+    "test_skyhook_uses_the_absolute_corner_velocity", "test_critical_skyhook_gain_of_the_seed",
+    "test_skyhook_on_the_eh_plant_is_a_cascade",
+    "test_performance_weights_are_the_quadratic_form_of_the_outputs",
+    "test_continuous_lqr_solves_the_riccati_equation_and_its_cost_is_lyapunov",
+    "test_lqr_on_casadi_matrices_equals_lqr_on_hand_built_matrices",
+    "test_discrete_lqr_tends_to_the_continuous_gain", "test_lqr_law_is_minus_k_x",
+    "test_stationary_rms_equals_the_frequency_domain_integral",
+    "test_bad_inputs_raise_typed_errors",
+    "test_casadi_law_of_lqr_through_for_plant_matches_gain"))
+"""test_baselines.py without its two long simulations (13-15 s each under load)."""
 
 MODULES: dict[str, Target] = {
     "metrics": Target("ehas/metrics.py", ("tests/ehas/test_metrics.py",
@@ -195,6 +209,16 @@ MODULES: dict[str, Target] = {
          "tests/ehas/test_checks.py::test_road_blind_law_ignores_the_road"),
         ("_blind", "road_blind", "NominalForceLaw.initial_law_state",
          "NominalForceLaw.force_law", "NominalForceLaw.block")),
+    # the two codegen rows of `ehas check`: a CasADi law exported, compiled and compared
+    # with the law in CasADi's VM; a QP-MPC's DAQP route in C beside its Python route (each
+    # mutant exports C; the compile cache of EHAS_CACHE_DIR makes the rebuilds hits).
+    # test_checks.py::test_codegen_hook_is_called_and_default_hook_verifies is left out: 18 s,
+    # and its run_checks solves the LMI with Clarabel, whose thread pool (started in mutmut's
+    # parent by the stats run) deadlocks the forked mutant processes
+    "checks-codegen": Target(
+        "ehas/checks.py",
+        ("tests/ehas/test_codegen_rows_contract.py", "tests/ehas/test_codegen_check.py"),
+        ("default_codegen_check", "mpc_codegen_check")),
     # compare's faults section
     "fault-report": Target(
         "ehas/report.py",
@@ -243,7 +267,8 @@ MODULES: dict[str, Target] = {
     # object, the discretisation, the stage weights and LQR, the controller's construction,
     # reduction, solver set-up, accessors, rollout and violations (properties: not mutated)
     "qp-mpc-rest": Target("ehas/solvers/qp_mpc.py",
-                          (*_QP_REST_TESTS, "tests/solvers/test_qp_mpc_setup_contract.py"),
+                          (*_QP_REST_TESTS, "tests/solvers/test_qp_mpc_settings_contract.py",
+                           "tests/solvers/test_qp_mpc_setup_contract.py"),
                           _QP_REST_FUNCTIONS),
     # in two parts: the numeric one with the two fast files (measured first), the others
     "qp-mpc-rest-numeric": Target(
@@ -252,6 +277,11 @@ MODULES: dict[str, Target] = {
                                    "tests/solvers/test_qp_mpc_rest_contract.py"),
         _QP_REST_NUMERIC),
     "qp-mpc-rest-other": Target("ehas/solvers/qp_mpc.py", _QP_REST_TESTS, _QP_REST_OTHER),
+    # the other part in two: the settings classes, OSQP's vector check, MPCSolution and the
+    # StepBackend protocol (with their contract file), and the controller's set-up
+    "qp-mpc-rest-settings": Target(
+        "ehas/solvers/qp_mpc.py",
+        (*_QP_REST_TESTS, "tests/solvers/test_qp_mpc_settings_contract.py"), _QP_REST_SETTINGS),
     # the controller's set-up (construction, DAQP and OSQP workspaces, the step's vectors),
     # its accessors (first_move_map, qp_matrices, daqp_data, theta), reset, attach_step and
     # the step through an attached backend
@@ -341,13 +371,37 @@ MODULES: dict[str, Target] = {
          "FuzzyApproximator.basis", "FuzzyApproximator._samples",
          "FuzzyApproximator.sample_region", "RobustRMPCLaw.block", "RobustRMPCLaw.split_state",
          "_q0_list")),
+    # the full-car baselines of `ehas compare` (passive, skyhook, LQR, the stationary RMS;
+    # the abstract _StaticForceLaw._force is left out) and the EH force loop every EH row
+    # runs through (test_baselines.py's two long simulations, 13-15 s each, test_fopid_loop.py,
+    # 12-40 s per loop test, and the simulations of test_plant.py and test_integrate.py, which
+    # compile a new native loop for every mutant, left out)
+    "fullcar-baselines": Target(
+        "ehas/design/fullcar/baselines.py",
+        (*_BASELINE_TESTS, "tests/design/test_fullcar_baselines_contract.py"),
+        ("_StaticForceLaw.initial_law_state", "_StaticForceLaw.force_law",
+         "_StaticForceLaw.block", "Passive._force", "critical_skyhook", "Skyhook.__init__",
+         "Skyhook._force", "RideWeights.__post_init__", "RideWeights.vector",
+         "performance_weights", "lqr_gain", "discrete_lqr_gain", "LQR.__init__",
+         "LQR._force", "LQR.closed_loop", "stationary_rms")),
+    "fullcar-force-loop": Target(
+        "ehas/design/fullcar/force_loop.py",
+        ("tests/design/test_baselines.py::test_skyhook_on_the_eh_plant_is_a_cascade",
+         "tests/design/test_baselines.py::test_casadi_law_of_lqr_through_for_plant_matches_gain",
+         "tests/design/test_fullcar_force_loop_contract.py"),
+        ("force_law_block", "force_block", "force_law_function",
+         "PIForceLoopSettings.__post_init__", "PIForceLoop.__init__",
+         "PIForceLoop.initial_state", "PIForceLoop.casadi_step", "ValveServo.__post_init__",
+         "ValveServo.command", "_cname", "body_state_block", "feedback_block",
+         "force_loop_block", "for_plant")),
 }
 """The modules this script knows, by name."""
 
 DEFAULT_RUN = ("checks-runner", "checks-rows", "checks-other", "checks-blind", "limits",
                "compare-headline", "lmi", "qp-mpc", "lie", "metrics", "rmpc-gains",
                "rmpc-law", "lyapunov-checks", "lyapunov-rest", "fopid-runtime",
-               "road-input", "fuzzy-rest", "qp-mpc-rest")
+               "road-input", "fuzzy-rest", "qp-mpc-rest", "checks-codegen",
+               "fullcar-baselines", "fullcar-force-loop")
 """What ``make mutation`` runs."""
 
 
