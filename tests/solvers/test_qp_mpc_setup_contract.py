@@ -332,12 +332,14 @@ def test_the_minimiser_of_the_hand_qp_by_enumeration_is_its_kkt_point():
     np.testing.assert_allclose(w, [1.0, -1.0], atol=1e-12)
 
 
-SOLVE_CASES = [((0.9,), (0.05,), None), ((-2.5,), (0.2,), None), ((1.7,), (-0.1,), 0.5),
-               ((0.4,), (0.0,), -3.9), ((-0.2,), (0.3,), 2.0)]
-"""(x0, q0, u_prev): the first two without a previous command (the rate row of u0
+SOLVE_CASES = [((0.9,), (0.05,), None), ((-2.5,), (0.2,), None), ((1.7,), (0.0,), None),
+               ((1.7,), (-0.1,), 0.5), ((0.4,), (0.0,), -3.9), ((-0.2,), (0.3,), 2.0)]
+"""(x0, q0, u_prev): the first three without a previous command (the rate row of u0
 inactive: u0 = −2.08 in the first is 2.1 N from 0), the others with it.  At the hand
-minimiser the second has the input bound and the soft row of x1 active, the third the two
-rate rows and x1's soft row, the last two the rate row of u0."""
+minimiser the second has the input bound and the soft row of x1 active, the third x1's
+soft row at its limit with u0 = −3.88 inside the bound (without the soft rows it would be
+−3.64) and the rate row of u1, the fourth the two rate rows and x1's soft row, the last two
+the rate row of u0."""
 
 
 @pytest.mark.parametrize("solver", ["daqp", "osqp"])
