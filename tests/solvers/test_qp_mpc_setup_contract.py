@@ -1,9 +1,18 @@
 """Contract of the QP controller's set-up, accessors, reset and backend step (target
-``qp-mpc-rest-setup`` of tools/mutation.py): the DAQP data of a scalar plant against the
-condensed QP typed out by hand (the ZOH, the scalar Riccati equation and the two-step cost
-written in closed form), the first move against that QP's minimiser, the OSQP route's
-workspace against the same QP, a reset against a fresh controller, and the step through an
-attached backend against what the controller is documented to keep."""
+``qp-mpc-rest-setup`` of tools/mutation.py): the DAQP data, the first move and
+``qp_matrices`` of a scalar plant against its condensed QP typed out by hand (the ZOH, the
+scalar Riccati equation and the two-step cost in closed form); the step on both routes
+against that QP's minimiser found by enumerating its active sets; the OSQP settings by
+their effects; a reset against a new controller; the step through an attached backend
+against what the controller is documented to keep; the refusals word for word.
+
+Tolerances: exact where the controller copies a value (bounds, weights, flags, the DAQP
+settings); 1e-12 relative for rows that are one product of the ZOH factors (round-off);
+1e-10 for the Hessian and the θ-map, which go through the DARE (it agrees with the
+closed-form root to 4e-16 here; 1e-10 leaves room for other LAPACK builds and is far below
+any wrong factor or sign); 1e-9 for the LQR gain and for DAQP's plan (an exact active set,
+the round-off of a small solve), 1e-6 N for OSQP's at eps 1e-9 (ADMM stops within its
+tolerance, not at the vertex)."""
 
 from __future__ import annotations
 
