@@ -81,10 +81,13 @@ def test_full_compare_equals_the_pre_refactor_figures() -> None:
     # the controllers whose defaults the paper-RMPC issue did not change
     config = StudyConfig()
     assert list(config.controllers) == FIXTURE["meta"]["controllers"]
-    assert list(config.scenarios) == FIXTURE["meta"]["scenarios"]
-    out = compare(config)
+    # the default scenarios have grown since (bump-paper, the paper-RMPC issue): the
+    # fixture's own two are run, in their order
+    scenarios = FIXTURE["meta"]["scenarios"]
+    assert scenarios == ["bump", "iso-C"] and set(scenarios) <= set(config.scenarios)
+    out = compare(config, scenarios=scenarios)
     changed = ("skyhook", "lqr", "rmpc")
-    for scenario in config.scenarios:
+    for scenario in scenarios:
         # the QP-MPC changed on purpose after the refactor (issue #13: actuator-aware model,
         # its own weights, DAQP; docs/design/qp-mpc.md); skyhook, lqr and rmpc too (the
         # paper-RMPC issue: docs/design/rmpc-paper.md)
