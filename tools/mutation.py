@@ -282,7 +282,8 @@ MODULES: dict[str, Target] = {
     # object, the discretisation, the stage weights and LQR, the controller's construction,
     # reduction, solver set-up, accessors, rollout and violations (properties: not mutated)
     "qp-mpc-rest": Target("ehas/solvers/qp_mpc.py",
-                          (*_QP_REST_TESTS, "tests/solvers/test_qp_mpc_settings_contract.py"),
+                          (*_QP_REST_TESTS, "tests/solvers/test_qp_mpc_settings_contract.py",
+                           "tests/solvers/test_qp_mpc_setup_contract.py"),
                           _QP_REST_FUNCTIONS),
     # in two parts: the numeric one with the two fast files (measured first), the others
     "qp-mpc-rest-numeric": Target(
@@ -296,6 +297,12 @@ MODULES: dict[str, Target] = {
     "qp-mpc-rest-settings": Target(
         "ehas/solvers/qp_mpc.py",
         (*_QP_REST_TESTS, "tests/solvers/test_qp_mpc_settings_contract.py"), _QP_REST_SETTINGS),
+    # the controller's set-up (construction, DAQP and OSQP workspaces, the step's vectors),
+    # its accessors (first_move_map, qp_matrices, daqp_data, theta), reset, attach_step and
+    # the step through an attached backend
+    "qp-mpc-rest-setup": Target(
+        "ehas/solvers/qp_mpc.py",
+        (*_QP_REST_TESTS, "tests/solvers/test_qp_mpc_setup_contract.py"), _QP_REST_SETUP),
     "lie": Target(
         "ehas/design/lie.py",
         ("tests/design/test_lie.py", "tests/design/test_dynamic_extension.py",
