@@ -383,27 +383,36 @@ class ResidualEstimate:
     region: tuple[np.ndarray, np.ndarray] = field(repr=False)
 
 
+def _q0_refusal(Q0: object, n_outputs: int) -> str:
+    return (f"Q0: got {Q0!r}; allowed: None, a number > 0, a matrix or a sequence of "
+            f"matrices (one per output, {n_outputs} here)")
+
+
 def _q_matrices(nominal: RMPCLaw, robust: RobustRMPCLaw | None,
                 Q0: object) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """(Q0_i, Q_L,i) per channel: the robust law's own, or from ``Q0`` (None: identity)."""
     if robust is not None:
         return list(robust.Q0_matrices), list(robust.P_matrices)
     q0s, qls = [], []
-    for i, ch in enumerate(error_dynamics(nominal)):
+    channels = error_dynamics(nominal)
+    for i, ch in enumerate(channels):
         if ch.rho < 1:
             raise DesignError(f"output {i}: relative degree 0 has no error dynamics; allowed: "
                               "rho_i >= 1 for the Lyapunov bound")
         if Q0 is None:
             q = np.eye(ch.rho)
         elif isinstance(Q0, bool | np.bool_):
-            raise ParameterError(f"Q0: got {Q0!r}; allowed: None, a number > 0, a matrix or "
-                                 "a sequence of matrices (one per output)")
+            raise ParameterError(_q0_refusal(Q0, len(channels)))
         elif isinstance(Q0, int | float):
             if not (math.isfinite(Q0) and Q0 > 0):
                 raise ParameterError(f"Q0: got {Q0!r}; allowed: a number > 0")
             q = float(Q0) * np.eye(ch.rho)
         else:
-            q = np.atleast_2d(np.asarray(Q0[i] if isinstance(Q0, Sequence) else Q0, float))
+            per_output = isinstance(Q0, Sequence) and not isinstance(Q0, str | bytes)
+            try:
+                q = np.atleast_2d(np.asarray(Q0[i] if per_output else Q0, float))
+            except (TypeError, ValueError, IndexError):
+                raise ParameterError(_q0_refusal(Q0, len(channels))) from None
         try:
             ql = lyapunov_matrix(ch.A, q)
         except DesignError as exc:
@@ -1096,7 +1105,8 @@ def polytope_vertices(ranges: Mapping[str, float], scale: float) -> list[dict[st
     list of dict
         2^len(ranges) dicts of factors.
     """
-    if isinstance(scale, bool | np.bool_) or not (math.isfinite(scale) and scale >= 0):
+    if (isinstance(scale, bool | np.bool_) or not isinstance(scale, int | float | np.number)
+            or not (math.isfinite(scale) and scale >= 0)):
         raise ParameterError(f"scale: got {scale!r}; allowed: a finite number >= 0")
     names = list(ranges)
     for k in names:

@@ -878,6 +878,8 @@ def test_zero_gains_leave_a_double_root_at_zero_that_is_not_hurwitz(chain2) -> N
     ({"m": 0.3, "k": np.True_}, 0.5, "ranges['k']: got np.True_; allowed: a number > 0"),
     ({"m": 0.3}, True, "scale: got True; allowed: a finite number >= 0"),
     ({"m": 0.3}, np.False_, "scale: got np.False_; allowed: a finite number >= 0"),
+    ({"m": 0.3}, "0.5", "scale: got '0.5'; allowed: a finite number >= 0"),
+    ({"m": 0.3}, None, "scale: got None; allowed: a finite number >= 0"),
 ])
 def test_polytope_vertices_refuse_booleans_word_for_word(ranges, scale, message) -> None:
     # without the refusal True reads as 1 (factors 0.5 and 1.5) and False as the scale 0
@@ -886,12 +888,13 @@ def test_polytope_vertices_refuse_booleans_word_for_word(ranges, scale, message)
     assert str(exc.value) == message
 
 
-@pytest.mark.parametrize("q0", [True, False, np.True_])
+@pytest.mark.parametrize("q0", [True, False, np.True_, "abc", [np.eye(2)] * 0])
 def test_q0_boolean_refused_word_for_word(chain2, q0) -> None:
-    # without the refusal True reads as the matrix [[1]] and False as [[0]]
+    # without the refusal True reads as the matrix [[1]] and False as [[0]]; a text, an
+    # empty list raised numpy's or Python's own errors
     law, plant = chain2
     message = (f"Q0: got {q0!r}; allowed: None, a number > 0, a matrix or a sequence of "
-               "matrices (one per output)")
+               "matrices (one per output, 1 here)")
     with pytest.raises(ParameterError) as exc:
         estimate_residual(law, plant, ([-1, -1], [1, 1]), n_fit=5, n_check=5, Q0=q0)
     assert str(exc.value) == message
