@@ -409,6 +409,25 @@ MODULES: dict[str, Target] = {
          "PIForceLoop.initial_state", "PIForceLoop.casadi_step", "ValveServo.__post_init__",
          "ValveServo.command", "_cname", "body_state_block", "feedback_block",
          "force_loop_block", "for_plant")),
+    # the mode analysis behind the modes.* rows of `ehas check` and the linearised loop (the
+    # properties of ModeReport, worst_damping, worst_mode, stable and all_damped, are not
+    # mutated by mutmut; the contract file reads them)
+    "modes": Target(
+        "ehas/solvers/modes.py",
+        ("tests/ehas/test_analysis.py",
+         "tests/test_quarter_car_end_to_end.py::"
+         "test_rmpc_law_and_modes_against_the_hand_derived_closed_loop",
+         "tests/ehas/test_check_runner_contract.py::test_design_loop_modes_figure_by_scipy_zoh",
+         "tests/solvers/test_modes_contract.py"),
+        ("damping", "map_to_continuous", "ModeReport.from_matrices", "ModeReport.poorly_damped",
+         "ModeReport.table", "_operating_point", "sampled_loop_matrix", "linear_loop",
+         "zoh_loop_matrix", "loop_modes")),
+    # the linear algebra behind ZOH, LQR and the Lyapunov solves
+    "linalg": Target(
+        "ehas/solvers/linalg.py",
+        ("tests/solvers/test_linalg.py", "tests/solvers/test_linalg_contract.py"),
+        ("_square", "_rows", "zoh", "van_loan", "_arrays", "_riccati", "lqr", "dlqr",
+         "continuous_lyapunov", "discrete_lyapunov")),
 }
 """The modules this script knows, by name."""
 
@@ -416,7 +435,7 @@ DEFAULT_RUN = ("checks-runner", "checks-rows", "checks-other", "checks-blind", "
                "compare-headline", "lmi", "qp-mpc", "lie", "metrics", "rmpc-gains",
                "rmpc-law", "lyapunov-checks", "lyapunov-rest", "fopid-runtime",
                "road-input", "fuzzy-rest", "qp-mpc-rest", "checks-codegen",
-               "fullcar-baselines", "fullcar-force-loop")
+               "fullcar-baselines", "fullcar-force-loop", "modes", "linalg")
 """What ``make mutation`` runs."""
 
 
