@@ -178,6 +178,10 @@ def test_riccati_failures_are_design_errors_word_for_word() -> None:
     assert str(err.value) == ("my car: the Riccati equation has no stabilising solution "
                               "(Failed to find a finite solution.)")
     with pytest.raises(DesignError) as err:
+        lqr([[1.0]], [[0.0]], [[1.0]], [[1.0]])
+    assert str(err.value) == ("continuous LQR: the Riccati equation has no stabilising "
+                              "solution (Failed to find a finite solution.)")
+    with pytest.raises(DesignError) as err:
         dlqr([[2.0]], [[0.0]], [[1.0]], [[1.0]])
     assert str(err.value) == ("discrete LQR: the Riccati equation has no stabilising "
                               "solution (Failed to find a finite solution.)")

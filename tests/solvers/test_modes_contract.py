@@ -13,6 +13,7 @@ compared (ten chained substeps, each exact to a few ulps).
 from __future__ import annotations
 
 import math
+import warnings
 
 import casadi as ca
 import numpy as np
@@ -57,13 +58,13 @@ def _oscillator(k: float, c: float) -> CasadiPlant:
 
 
 def _law(command, next_state=None, *, n_x: int = 1, n_c: int = 0, c0=None,
-         sample_time: float | None = None, name: str = "law") -> CasadiBlock:
+         sample_time: float | None = None, name: str = "law", n_q: int = 1) -> CasadiBlock:
     """A controller block ``(c, plant_state, road) -> (c_next, command)`` from two
     expressions in (c, x, q)."""
-    c, x, q = ca.SX.sym("c", n_c), ca.SX.sym("x", n_x), ca.SX.sym("q", 1)
+    c, x, q = ca.SX.sym("c", n_c), ca.SX.sym("x", n_x), ca.SX.sym("q", n_q)
     nxt = ca.SX(n_c, 1) if next_state is None else ca.vertcat(next_state(c, x, q))
     fun = ca.Function(name, [c, x, q], [nxt, command(c, x, q)])
-    return CasadiBlock(fun, [Signal("plant_state", n_x, "-"), Signal("road", 1, "m")],
+    return CasadiBlock(fun, [Signal("plant_state", n_x, "-"), Signal("road", n_q, "m")],
                        [Signal("command", 1, "N")], sample_time, x0=c0, name=name)
 
 
@@ -95,6 +96,16 @@ def test_damping_of_the_origin_and_of_tiny_eigenvalues_is_zero() -> None:
     assert list(z) == [1.0, 0.0, 1.0]
     f, z = damping(np.array([]))
     assert f.shape == (0,) and z.shape == (0,)
+    # the boundary itself is the origin: |λ| = 1e-12 · 1 exactly
+    assert list(damping(np.array([-1e-12, -0.5]))[1]) == [0.0, 1.0]
+
+
+def test_damping_of_a_pure_integrator_divides_by_no_zero() -> None:
+    # ζ of λ = 0 is set, not computed: no division by |λ| = 0 (no RuntimeWarning)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        f, z = damping(np.array([0.0, 0.0j, -2.0]))
+    assert list(z) == [0.0, 0.0, 1.0] and list(f) == [0.0, 0.0, 1 / math.pi]
 
 
 def test_map_to_continuous_is_log_over_dt_on_every_branch() -> None:
@@ -166,6 +177,13 @@ def test_poorly_damped_merges_pairs_within_its_tolerances_and_sorts_by_zeta() ->
     assert rep.poorly_damped() == [(0.0, 0.0), (2.5e-9, 0.0), (7.0, 0.01), (10.0, 0.05),
                                    (10.0 + 1.1e-5, 0.05), (3.0, 0.05 + 1.1e-6)]
     assert all(type(f) is float and type(z) is float for f, z in rep.poorly_damped())
+    # the tolerances are inclusive: 1e-6·max(f, 1e-9) + 1e-9 in frequency, 1e-6 in ζ; two
+    # ζ 0.05 apart at one frequency are two modes
+    t = 1e-6 * 1e-9 + 1e-9
+    assert _report(None, [(t, 0.0), (0.0, 0.0)], 0.1).poorly_damped() == [(t, 0.0)]
+    assert _report(None, [(5.0, 0.0), (5.0, 1e-6)], 0.1).poorly_damped() == [(5.0, 0.0)]
+    assert _report(None, [(6.0, 0.01), (6.0, 0.06)], 0.1).poorly_damped() == [(6.0, 0.01),
+                                                                              (6.0, 0.06)]
     # a sampled mode equal to a continuous one is not listed twice
     assert _report([(4.0, 0.02)], [(4.0, 0.02)], 0.1).poorly_damped() == [(4.0, 0.02)]
     assert _report(None, [(4.0, 0.02)], 0.02).poorly_damped() == []
@@ -173,19 +191,30 @@ def test_poorly_damped_merges_pairs_within_its_tolerances_and_sorts_by_zeta() ->
 
 
 def test_table_lists_distinct_modes_side_by_side() -> None:
-    rep = _report([(2.0, 0.5), (2.0, 0.5), (1.0, 0.25)],
+    rep = _report([(2.0, 0.5), (2.0, 0.5), (1.0, 0.75)],
                   [(3.0, 0.125), (3.0 + 1e-12, 0.125), (3.0, 0.125 + 1e-12), (5.0, 1.0),
                    (5.0, 0.75)], 0.1)
     head = "  f [Hz]     zeta   (continuous)     f [Hz]     zeta   (sampled)"
     pad = " " * 16
     assert rep.table().split("\n") == [
         head,
-        "    1.000    0.250" + pad + "    3.000    0.125",
+        "    1.000    0.750" + pad + "    3.000    0.125",
         "    2.000    0.500" + pad + "    5.000    0.750",
         " " * 18 + pad + "    5.000    1.000"]
     # a sampled mode 1e-8 away in frequency, or 1e-8 in ζ, is a row of its own
     rep = _report(None, [(3.0, 0.125), (3.0 + 1e-8, 0.125), (3.0 + 1e-8, 0.125 + 1e-8)], 0.1)
     assert rep.table().split("\n") == [head] + [" " * 18 + pad + "    3.000    0.125"] * 3
+    # more continuous rows than sampled: the right column ends empty
+    rep = _report([(1.0, 0.5), (2.0, 0.5)], [(3.0, 0.5)], 0.1)
+    assert rep.table().split("\n") == [head, "    1.000    0.500" + pad + "    3.000    0.500",
+                                       "    2.000    0.500" + pad]
+    # the tolerances, 1e-9 · max(f, 1) in frequency and 1e-9 in ζ, are inclusive: exactly
+    # 1e-9 apart is the same row; 1.5e-9 Hz apart at 1 Hz is another (1e-9 · 1 Hz)
+    rep = _report(None, [(0.0, 0.5), (1e-9, 0.5), (1.0, 0.0), (1.0, 1e-9), (1.0 + 1.5e-9, 1e-9)],
+                  0.1)
+    assert rep.table().split("\n") == [head] + [
+        " " * 18 + pad + row for row in ("    0.000    0.500", "    1.000    0.000",
+                                         "    1.000    0.000")]
     # the frequency tolerance is relative above 1 Hz: 1e-8 apart at 1e3 Hz is one mode
     rep = _report([(1e3, 0.5), (1e3 + 1e-7, 0.5)], [(1e3 + 2e-6, 0.5)], 0.1)
     assert rep.table().split("\n") == [head, " 1000.000    0.500" + pad + " 1000.000    0.500"]
@@ -434,3 +463,72 @@ def test_loop_modes_zoh_without_any_sample_time_is_refused() -> None:
     law = _law(lambda c, x, q: -x, sample_time=DT)
     assert loop_modes(_plant(), law, threshold=0).threshold == 0.0
     assert loop_modes(_plant(), law, threshold=1.0).threshold == 1.0
+
+
+def test_an_operating_point_given_as_columns_is_the_same_point() -> None:
+    alpha, beta, gamma = 0.7, 0.3, 1.1
+    plant = _plant(alpha=alpha, beta=beta, gamma=gamma)
+    law = _law(lambda c, x, q: 0.3 + x + c[0] * c[1] + x * q,
+               lambda c, x, q: ca.vertcat(c[0] * q, c[1] * x), n_c=2, sample_time=DT)
+    flat = {"x0": np.array([0.4]), "q0": np.array([-0.2]), "c0": np.array([0.6, 0.1])}
+    cols = {k: v.reshape(-1, 1) for k, v in flat.items()}
+    lin, lin_cols = linear_loop(plant, law, **flat), linear_loop(plant, law, **cols)
+    for key in ("A", "B", "Kx", "Kc", "Fx", "Fc", "u0"):
+        assert np.array_equal(getattr(lin, key), getattr(lin_cols, key))
+    u0 = 0.3 + 0.4 + 0.6 * 0.1 + 0.4 * -0.2
+    assert lin.u0.shape == (1,) and lin.u0[0] == pytest.approx(u0, rel=1e-14)
+    np.testing.assert_allclose(lin.Kc, [[0.1, 0.6]], rtol=1e-14, atol=0)
+    np.testing.assert_allclose(lin.Fx, [[0.0], [0.1]], rtol=1e-14, atol=0)
+    np.testing.assert_allclose(lin.Fc, [[-0.2, 0.0], [0.0, 0.4]], rtol=1e-14, atol=0)
+    assert np.array_equal(sampled_loop_matrix(plant, law, **flat),
+                          sampled_loop_matrix(plant, law, **cols))
+    # the ZOH loop at that point, by hand: [x; c] order
+    a_lin = A + 2 * alpha * 0.4 + gamma * -0.2
+    b_lin = B + 2 * beta * u0
+    ad, bd = math.exp(a_lin * DT), b_lin * math.expm1(a_lin * DT) / a_lin
+    kx = 1.0 - 0.2
+    big, cont = zoh_loop_matrix(plant, law, DT, **flat)
+    np.testing.assert_allclose(big, [[ad + bd * kx, bd * 0.1, bd * 0.6], [0.0, -0.2, 0.0],
+                                     [0.1, 0.0, 0.4]], rtol=1e-12, atol=1e-15)
+    assert cont is None
+
+
+def test_loop_modes_linearise_at_the_given_plant_state() -> None:
+    alpha, x0 = 0.7, np.array([0.4])
+    plant = _plant(alpha=alpha)
+    law = _law(lambda c, x, q: -1.5 * x, sample_time=DT)
+    a_lin = A + 2 * alpha * 0.4
+    z = math.exp(a_lin * DT) + B * math.expm1(a_lin * DT) / a_lin * -1.5
+    rep = loop_modes(plant, law, x0=x0)
+    _close(rep.sampled_eigenvalues_z, [z])
+    _close(rep.eigenvalues, [a_lin + B * -1.5], rel=1e-14)
+    # tick: the eigenvalue of the simulator's Jacobian at x0 (not at rest)
+    tick = loop_modes(plant, law, method="tick", x0=x0)
+    settings = SimulationSettings(control_dt=DT)
+    _close(tick.sampled_eigenvalues_z, np.linalg.eigvals(
+        sampled_loop_matrix(plant, law, settings, x0=x0)), rel=1e-14)
+    rest = np.linalg.eigvals(sampled_loop_matrix(plant, law, settings))
+    assert abs(tick.sampled_eigenvalues_z[0] - rest[0]) > 1e-4
+
+
+def test_sampled_loop_matrix_holds_each_road_input_over_the_tick() -> None:
+    # two road inputs: ẋ = a x + b u + (γ1 q1 + γ2 q2) x
+    x, u, q = ca.SX.sym("x"), ca.SX.sym("u"), ca.SX.sym("q", 2)
+    f = A * x + B * u + (0.5 * q[0] - 0.25 * q[1]) * x
+    plant = CasadiPlant("two_roads", ca.Function("f", [x, u, q], [f]), ("p",), ("m",))
+    law = _law(lambda c, x, q: -1.5 * x, n_q=2)
+    settings = SimulationSettings(plant_dt=DT / 10, control_dt=DT)
+    a_eff = A + 0.5 * 2.0 - 0.25 * -4.0
+    rn = _rk4(a_eff * DT / 10) ** 10
+    jac = sampled_loop_matrix(plant, law, settings, q0=np.array([2.0, -4.0]))
+    assert jac.shape == (1, 1)
+    assert jac[0, 0] == pytest.approx(rn + (rn - 1) * B / a_eff * -1.5, rel=1e-9)
+
+
+def test_a_controller_sized_for_another_plant_is_refused_word_for_word() -> None:
+    law = _law(lambda c, x, q: -x[0], n_x=2)
+    msg = "controller 'law': input 'plant_state' has size 2, plant 'lag' needs 1"
+    for call in (lambda: sampled_loop_matrix(_plant(), law), lambda: linear_loop(_plant(), law)):
+        with pytest.raises(ParameterError) as err:
+            call()
+        assert str(err.value) == msg
