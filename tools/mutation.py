@@ -70,6 +70,12 @@ _QP_REST_OTHER = ("MPCWeights.__post_init__", "MPCConstraints.__post_init__",
 """The rest of ``qp-mpc-rest``: the settings classes, the solution, the solver set-up."""
 _QP_REST_FUNCTIONS = (*_QP_REST_NUMERIC, *_QP_REST_OTHER)
 """Every function of qp_mpc.py in neither ``qp-mpc-solve`` nor ``qp-mpc-build``."""
+_FULLCAR_MPC_QP = ("MPCRideWeights.__post_init__", "MPCRideWeights.damping_vector",
+                   "ForceLag.__post_init__", "mpc_model", "build_qp_mpc", "design_model_modes",
+                   "_state_gain", "QPMPCForceLaw.__init__", "QPMPCForceLaw.reset",
+                   "QPMPCForceLaw.evaluation_times", "QPMPCForceLaw._road_preview",
+                   "QPMPCForceLaw.step")
+"""The part of ``fullcar-mpc`` that decides the figures (``fullcar-mpc-qp``)."""
 _QP_REST_TESTS = ("tests/solvers/test_qp_mpc.py", "tests/solvers/test_qp_mpc_contract.py",
                   "tests/solvers/test_qp_mpc_fallback.py",
                   "tests/solvers/test_qp_mpc_step_contract.py",
@@ -329,13 +335,34 @@ MODULES: dict[str, Target] = {
          "FuzzyApproximator.basis", "FuzzyApproximator._samples",
          "FuzzyApproximator.sample_region", "RobustRMPCLaw.block", "RobustRMPCLaw.split_state",
          "_q0_list")),
+    # the full-car QP-MPC (design/fullcar/mpc.py): every function (the properties are not
+    # mutated); test_qp_runtime.py and test_codegen_daqp.py are left out (they compile the
+    # exported C of the QP, again for every mutant that changes its data)
+    "fullcar-mpc": Target(
+        "ehas/design/fullcar/mpc.py",
+        ("tests/design/test_fullcar_mpc.py", "tests/design/test_fullcar_mpc_lqr.py",
+         "tests/ehas/test_faults.py::test_qp_fail_window_counts_one_fallback_per_failed_solve",
+         "tests/design/test_fullcar_mpc_contract.py"),
+        (*_FULLCAR_MPC_QP, "_demand_player", "identify_force_lag", "compiled_force_loop",
+         "QPMPCController.__init__", "QPMPCController.reset", "QPMPCController.step",
+         "QPMPCController.evaluation_times", "QPMPCController.inject_failures",
+         "QPMPCController.run_meta", "_unconstrained_law_block", "closed_loop_modes")),
+    # the part of fullcar-mpc that decides the figures, measured first: weights, force lag,
+    # prediction model and limits, the QP's construction, the design-model modes, the MPC
+    # block (what it feeds the QP: state, force state, preview; the hold, the failures)
+    "fullcar-mpc-qp": Target(
+        "ehas/design/fullcar/mpc.py",
+        ("tests/design/test_fullcar_mpc.py", "tests/design/test_fullcar_mpc_lqr.py",
+         "tests/ehas/test_faults.py::test_qp_fail_window_counts_one_fallback_per_failed_solve",
+         "tests/design/test_fullcar_mpc_contract.py"),
+        _FULLCAR_MPC_QP),
 }
 """The modules this script knows, by name."""
 
 DEFAULT_RUN = ("checks-runner", "checks-rows", "checks-other", "checks-blind", "limits",
                "compare-headline", "lmi", "qp-mpc", "lie", "metrics", "rmpc-gains",
                "rmpc-law", "lyapunov-checks", "lyapunov-rest", "fopid-runtime",
-               "road-input", "fuzzy-rest", "qp-mpc-rest")
+               "road-input", "fuzzy-rest", "qp-mpc-rest", "fullcar-mpc")
 """What ``make mutation`` runs."""
 
 
