@@ -404,6 +404,11 @@ def test_preview_feeds_the_rear_track_ahead_and_holds_the_front(bench):
                             -0.02 + 0.25 * t])
     np.testing.assert_allclose(rec.calls[0]["q_preview"], want, rtol=1e-15)
     np.testing.assert_array_equal(rec.calls[0]["q0"], road)
+    # a road of integers (a flat road typed as [0, 0, 0, 0]) keeps the rear's decimals
+    law.reset()
+    law.step(np.zeros(0), np.zeros(14), [0, 0, 0, 0], ahead)
+    want[:, :2] = 0.0
+    np.testing.assert_allclose(rec.calls[1]["q_preview"], want, rtol=1e-15)
 
 
 def test_failure_windows_fail_the_solves_in_start_inclusive_end_exclusive(bench):
