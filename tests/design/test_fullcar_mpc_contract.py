@@ -428,6 +428,14 @@ def test_failure_windows_fail_the_solves_in_start_inclusive_end_exclusive(bench)
     for _ in range(31):
         law.step(np.zeros(0), np.zeros(14), np.zeros(4))
     assert [c["fail_status"] for c in rec.calls[7:]] == [None] * 6 + [INJECTED_FAILURE]
+    # the comparison is start <= t + 1e-9·tick < end, at its edges exactly (t = 10 ms)
+    edge = 10 * 1e-3 + 1e-9 * 1e-3
+    for window, fails in (((edge, 1.0), True), ((0.0, edge), False)):
+        law.reset()
+        law.failure_windows = (window,)
+        for _ in range(11):
+            law.step(np.zeros(0), np.zeros(14), np.zeros(4))
+        assert (rec.calls[-1]["fail_status"] == INJECTED_FAILURE) is fails, window
 
 
 def test_measured_force_state_is_the_plant_force(bench):
