@@ -59,14 +59,19 @@ _QP_REST_NUMERIC = ("discretize_zoh", "stage_weights", "discrete_lqr", "QPMPC._r
                     "QPMPC._theta_reduction", "QPMPC._violations", "QPMPC._rollout",
                     "_as_matrix", "_as_vector", "_check_finite", "_check_psd")
 """The numeric part of ``qp-mpc-rest``, measured first (``qp-mpc-rest-numeric``)."""
-_QP_REST_OTHER = ("MPCWeights.__post_init__", "MPCConstraints.__post_init__",
-                  "MPCSettings.__post_init__", "_osqp_accepts", "_frozen",
-                  "MPCSolution.__init__", "MPCSolution._of_step", "MPCSolution._fill",
-                  "StepBackend.reset", "StepBackend.step", "QPMPC.__init__",
-                  "QPMPC.attach_step", "QPMPC.first_move_map", "QPMPC._setup_daqp",
-                  "QPMPC._daqp_cold", "QPMPC._daqp_vectors", "QPMPC._setup_osqp",
-                  "QPMPC._vectors_reduced", "QPMPC.qp_matrices", "QPMPC.daqp_data",
-                  "QPMPC.theta", "QPMPC.reset", "QPMPC._solve_backend")
+_QP_REST_SETTINGS = ("MPCWeights.__post_init__", "MPCConstraints.__post_init__",
+                     "MPCSettings.__post_init__", "_osqp_accepts", "_frozen",
+                     "MPCSolution.__init__", "MPCSolution._of_step", "MPCSolution._fill",
+                     "StepBackend.reset", "StepBackend.step", "_limits")
+"""The settings classes' checks (with ``_limits``, the input and rate limits' check), OSQP's
+vector check, the solution object and the step backend's protocol
+(``qp-mpc-rest-settings``)."""
+_QP_REST_SETUP = ("QPMPC.__init__", "QPMPC.attach_step", "QPMPC.first_move_map",
+                  "QPMPC._setup_daqp", "QPMPC._daqp_cold", "QPMPC._daqp_vectors",
+                  "QPMPC._setup_osqp", "QPMPC._vectors_reduced", "QPMPC.qp_matrices",
+                  "QPMPC.daqp_data", "QPMPC.theta", "QPMPC.reset", "QPMPC._solve_backend")
+"""The controller's set-up, accessors, reset and backend solve (``qp-mpc-rest-setup``)."""
+_QP_REST_OTHER = (*_QP_REST_SETTINGS, *_QP_REST_SETUP)
 """The rest of ``qp-mpc-rest``: the settings classes, the solution, the solver set-up."""
 _QP_REST_FUNCTIONS = (*_QP_REST_NUMERIC, *_QP_REST_OTHER)
 """Every function of qp_mpc.py in neither ``qp-mpc-solve`` nor ``qp-mpc-build``."""
@@ -91,6 +96,37 @@ _QP_RUNTIME_TESTS = (
 """The step through the compiled DAQP runtime against the Python route (needs gcc; each C
 step is compiled once into ``EHAS_CACHE_DIR`` and attached from there for every mutant)."""
 
+_LYAP_REST_NUMERIC = ("_law_parts", "error_dynamics", "hurwitz_check", "_box", "_q_matrices",
+                      "_low_offset", "lyapunov_bound", "Trajectory.road_samples",
+                      "_HeldInput.at", "sampled_data_analysis", "sampled_data_check",
+                      "closed_loop_matrix", "lyapunov_matrix_at", "polytope_vertices")
+"""The numeric half of ``lyapunov-rest`` (``lyapunov-rest-numeric``)."""
+_LYAP_REST_SYMBOLIC = ("_plant_function", "_symbolic_pieces", "_evaluate", "estimate_residual",
+                       "law_block", "simulate_closed_loop", "_linear_pieces")
+"""The symbolic half of ``lyapunov-rest`` (``lyapunov-rest-symbolic``)."""
+_LYAP_REST_TESTS = ("tests/design/test_lyapunov.py", "tests/design/test_check_anchors.py",
+                    "tests/design/test_lmi_row_contract.py",
+                    "tests/design/test_lyapunov_check_contract.py",
+                    "tests/design/test_lyapunov_rest_contract.py")
+"""The fast files of the numeric half (8–16 s together)."""
+_LYAP_REST_SYMBOLIC_TESTS = (*_LYAP_REST_TESTS, "tests/design/test_trajectory_margin.py",
+                             "tests/design/test_lyapunov_symbolic_contract.py")
+"""The symbolic half's: the numeric half's, the trajectory margin's closed forms (3 s, runs
+and residual samples of scalar loops) and the symbolic half's own contract file."""
+
+_BASELINE_TESTS = tuple(f"tests/design/test_baselines.py::{t}" for t in (
+    "test_passive_law_is_zero_and_has_no_state",
+    "test_skyhook_uses_the_absolute_corner_velocity", "test_critical_skyhook_gain_of_the_seed",
+    "test_skyhook_on_the_eh_plant_is_a_cascade",
+    "test_performance_weights_are_the_quadratic_form_of_the_outputs",
+    "test_continuous_lqr_solves_the_riccati_equation_and_its_cost_is_lyapunov",
+    "test_lqr_on_casadi_matrices_equals_lqr_on_hand_built_matrices",
+    "test_discrete_lqr_tends_to_the_continuous_gain", "test_lqr_law_is_minus_k_x",
+    "test_stationary_rms_equals_the_frequency_domain_integral",
+    "test_bad_inputs_raise_typed_errors",
+    "test_casadi_law_of_lqr_through_for_plant_matches_gain"))
+"""test_baselines.py without its two long simulations (13-15 s each under load)."""
+
 MODULES: dict[str, Target] = {
     "metrics": Target("ehas/metrics.py", ("tests/ehas/test_metrics.py",
                                           "tests/ehas/test_metrics_contract.py")),
@@ -102,18 +138,15 @@ MODULES: dict[str, Target] = {
          "robust_lmi_check")),
     # the rest of lyapunov.py: the error dynamics and Hurwitz row, the residual estimate and
     # the Lyapunov constants, the closed-loop run, the sampled-data row, the linearised loop,
-    # P(σ) and the polytope's vertices (_HeldInput.duration is a property: not mutated)
-    "lyapunov-rest": Target(
-        "ehas/design/lyapunov.py",
-        ("tests/design/test_lyapunov.py", "tests/design/test_check_anchors.py",
-         "tests/design/test_lmi_row_contract.py", "tests/design/test_lyapunov_check_contract.py",
-         "tests/design/test_lyapunov_rest_contract.py"),
-        ("_law_parts", "error_dynamics", "hurwitz_check", "_plant_function", "_box",
-         "_q_matrices", "_symbolic_pieces", "_evaluate", "estimate_residual", "_low_offset",
-         "lyapunov_bound", "Trajectory.road_samples", "law_block", "_HeldInput.at",
-         "simulate_closed_loop", "_linear_pieces", "sampled_data_analysis",
-         "sampled_data_check", "closed_loop_matrix", "lyapunov_matrix_at",
-         "polytope_vertices")),
+    # P(σ) and the polytope's vertices (_HeldInput.duration is a property: not mutated), in
+    # two halves: the numeric one and the symbolic one (the CasADi pieces of the residual, its
+    # sample, the law's block, the run, the linearised loop)
+    "lyapunov-rest": Target("ehas/design/lyapunov.py", _LYAP_REST_SYMBOLIC_TESTS,
+                            (*_LYAP_REST_NUMERIC, *_LYAP_REST_SYMBOLIC)),
+    "lyapunov-rest-numeric": Target("ehas/design/lyapunov.py", _LYAP_REST_TESTS,
+                                    _LYAP_REST_NUMERIC),
+    "lyapunov-rest-symbolic": Target("ehas/design/lyapunov.py", _LYAP_REST_SYMBOLIC_TESTS,
+                                     _LYAP_REST_SYMBOLIC),
     "rmpc-gains": Target(
         "ehas/design/rmpc.py", ("tests/design/test_rmpc.py", "tests/design/test_rmpc_contract.py"),
         ("_pi_exact", "_pi", "cost_matrix", "_solve_fraction", "chen_gains_exact",
@@ -197,6 +230,16 @@ MODULES: dict[str, Target] = {
          "tests/ehas/test_checks.py::test_road_blind_law_ignores_the_road"),
         ("_blind", "road_blind", "NominalForceLaw.initial_law_state",
          "NominalForceLaw.force_law", "NominalForceLaw.block")),
+    # the two codegen rows of `ehas check`: a CasADi law exported, compiled and compared
+    # with the law in CasADi's VM; a QP-MPC's DAQP route in C beside its Python route (each
+    # mutant exports C; the compile cache of EHAS_CACHE_DIR makes the rebuilds hits).
+    # test_checks.py::test_codegen_hook_is_called_and_default_hook_verifies is left out: 18 s,
+    # and its run_checks solves the LMI with Clarabel, whose thread pool (started in mutmut's
+    # parent by the stats run) deadlocks the forked mutant processes
+    "checks-codegen": Target(
+        "ehas/checks.py",
+        ("tests/ehas/test_codegen_rows_contract.py", "tests/ehas/test_codegen_check.py"),
+        ("default_codegen_check", "mpc_codegen_check")),
     # compare's faults section
     "fault-report": Target(
         "ehas/report.py",
@@ -244,7 +287,10 @@ MODULES: dict[str, Target] = {
     # the rest of qp_mpc.py: the helpers and validators, the settings classes, the solution
     # object, the discretisation, the stage weights and LQR, the controller's construction,
     # reduction, solver set-up, accessors, rollout and violations (properties: not mutated)
-    "qp-mpc-rest": Target("ehas/solvers/qp_mpc.py", _QP_REST_TESTS, _QP_REST_FUNCTIONS),
+    "qp-mpc-rest": Target("ehas/solvers/qp_mpc.py",
+                          (*_QP_REST_TESTS, "tests/solvers/test_qp_mpc_settings_contract.py",
+                           "tests/solvers/test_qp_mpc_setup_contract.py"),
+                          _QP_REST_FUNCTIONS),
     # in two parts: the numeric one with the two fast files (measured first), the others
     "qp-mpc-rest-numeric": Target(
         "ehas/solvers/qp_mpc.py", ("tests/solvers/test_qp_mpc.py",
@@ -252,6 +298,17 @@ MODULES: dict[str, Target] = {
                                    "tests/solvers/test_qp_mpc_rest_contract.py"),
         _QP_REST_NUMERIC),
     "qp-mpc-rest-other": Target("ehas/solvers/qp_mpc.py", _QP_REST_TESTS, _QP_REST_OTHER),
+    # the other part in two: the settings classes, OSQP's vector check, MPCSolution and the
+    # StepBackend protocol (with their contract file), and the controller's set-up
+    "qp-mpc-rest-settings": Target(
+        "ehas/solvers/qp_mpc.py",
+        (*_QP_REST_TESTS, "tests/solvers/test_qp_mpc_settings_contract.py"), _QP_REST_SETTINGS),
+    # the controller's set-up (construction, DAQP and OSQP workspaces, the step's vectors),
+    # its accessors (first_move_map, qp_matrices, daqp_data, theta), reset, attach_step and
+    # the step through an attached backend
+    "qp-mpc-rest-setup": Target(
+        "ehas/solvers/qp_mpc.py",
+        (*_QP_REST_TESTS, "tests/solvers/test_qp_mpc_setup_contract.py"), _QP_REST_SETUP),
     "lie": Target(
         "ehas/design/lie.py",
         ("tests/design/test_lie.py", "tests/design/test_dynamic_extension.py",
@@ -356,13 +413,37 @@ MODULES: dict[str, Target] = {
          "tests/ehas/test_faults.py::test_qp_fail_window_counts_one_fallback_per_failed_solve",
          "tests/design/test_fullcar_mpc_contract.py"),
         _FULLCAR_MPC_QP),
+    # the full-car baselines of `ehas compare` (passive, skyhook, LQR, the stationary RMS;
+    # the abstract _StaticForceLaw._force is left out) and the EH force loop every EH row
+    # runs through (test_baselines.py's two long simulations, 13-15 s each, test_fopid_loop.py,
+    # 12-40 s per loop test, and the simulations of test_plant.py and test_integrate.py, which
+    # compile a new native loop for every mutant, left out)
+    "fullcar-baselines": Target(
+        "ehas/design/fullcar/baselines.py",
+        (*_BASELINE_TESTS, "tests/design/test_fullcar_baselines_contract.py"),
+        ("_StaticForceLaw.initial_law_state", "_StaticForceLaw.force_law",
+         "_StaticForceLaw.block", "Passive._force", "critical_skyhook", "Skyhook.__init__",
+         "Skyhook._force", "RideWeights.__post_init__", "RideWeights.vector",
+         "performance_weights", "lqr_gain", "discrete_lqr_gain", "LQR.__init__",
+         "LQR._force", "LQR.closed_loop", "stationary_rms")),
+    "fullcar-force-loop": Target(
+        "ehas/design/fullcar/force_loop.py",
+        ("tests/design/test_baselines.py::test_skyhook_on_the_eh_plant_is_a_cascade",
+         "tests/design/test_baselines.py::test_casadi_law_of_lqr_through_for_plant_matches_gain",
+         "tests/design/test_fullcar_force_loop_contract.py"),
+        ("force_law_block", "force_block", "force_law_function",
+         "PIForceLoopSettings.__post_init__", "PIForceLoop.__init__",
+         "PIForceLoop.initial_state", "PIForceLoop.casadi_step", "ValveServo.__post_init__",
+         "ValveServo.command", "_cname", "body_state_block", "feedback_block",
+         "force_loop_block", "for_plant")),
 }
 """The modules this script knows, by name."""
 
 DEFAULT_RUN = ("checks-runner", "checks-rows", "checks-other", "checks-blind", "limits",
                "compare-headline", "lmi", "qp-mpc", "lie", "metrics", "rmpc-gains",
                "rmpc-law", "lyapunov-checks", "lyapunov-rest", "fopid-runtime",
-               "road-input", "fuzzy-rest", "qp-mpc-rest", "fullcar-mpc")
+               "road-input", "fuzzy-rest", "qp-mpc-rest", "checks-codegen",
+               "fullcar-baselines", "fullcar-force-loop", "fullcar-mpc")
 """What ``make mutation`` runs."""
 
 
