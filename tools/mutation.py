@@ -413,6 +413,15 @@ MODULES: dict[str, Target] = {
          "tests/ehas/test_faults.py::test_qp_fail_window_counts_one_fallback_per_failed_solve",
          "tests/design/test_fullcar_mpc_contract.py"),
         _FULLCAR_MPC_QP),
+    # its second part: the controller's run-time methods and the compiled force loop
+    "fullcar-mpc-controller": Target(
+        "ehas/design/fullcar/mpc.py",
+        ("tests/design/test_fullcar_mpc.py", "tests/design/test_fullcar_mpc_lqr.py",
+         "tests/ehas/test_faults.py::test_qp_fail_window_counts_one_fallback_per_failed_solve",
+         "tests/design/test_fullcar_mpc_contract.py"),
+        ("compiled_force_loop", "QPMPCController.reset", "QPMPCController.step",
+         "QPMPCController.evaluation_times", "QPMPCController.inject_failures",
+         "QPMPCController.run_meta")),
     # the full-car baselines of `ehas compare` (passive, skyhook, LQR, the stationary RMS;
     # the abstract _StaticForceLaw._force is left out) and the EH force loop every EH row
     # runs through (test_baselines.py's two long simulations, 13-15 s each, test_fopid_loop.py,
