@@ -646,6 +646,17 @@ def test_compiled_force_loop_is_the_force_loop_block(bench, feedback):
         np.testing.assert_allclose(g, np.asarray(w, float).reshape(-1), rtol=1e-12,
                                    atol=1e-12)
 
+    class Offset(PIForceLoop):
+        """A feedback whose initial state is not zero (the shipped ones start at rest)."""
+
+        def initial_state(self) -> np.ndarray:
+            return super().initial_state() + 1.0
+
+    offset = Offset(PARAMS.hydraulics)
+    np.testing.assert_array_equal(compiled_force_loop(plant, offset, 1e-3).initial_state(),
+                                  force_loop_block(plant, offset, 1e-3).initial_state())
+    assert np.all(force_loop_block(plant, offset, 1e-3).initial_state() == 1.0)
+
 
 # ----------------------------------------------------------------------------- identification
 class _PassLoop:
