@@ -159,12 +159,18 @@ def lqr(A: object, B: object, Q: object, R: object, S: object | None = None, *,
     Raises
     ------
     DesignError
-        If the Riccati equation has no stabilising solution (the message starts with
-        ``name``).
+        If the CARE has no solution, or its gain does not make every eigenvalue of
+        :math:`A - BK` have a negative real part (the message starts with ``name``).
     """
     a, b, q, r, s = _arrays(A, B, Q, R, S)
     p = _riccati(sla.solve_continuous_are, name, a, b, q, r, s)
-    return np.linalg.solve(r, b.T @ p + s.T), p
+    k = np.linalg.solve(r, b.T @ p + s.T)
+    abscissa = (float(np.max(np.linalg.eigvals(a - b @ k).real)) if np.all(np.isfinite(k))
+                else math.inf)
+    if not abscissa < 0.0:
+        raise DesignError(f"{name}: the Riccati equation has no stabilising solution "
+                          f"(closed-loop spectral abscissa {abscissa:.6g}, must be < 0)")
+    return k, p
 
 
 def dlqr(Ad: object, Bd: object, Q: object, R: object, S: object | None = None, *,

@@ -696,6 +696,11 @@ def main(argv: list[str] | None = None) -> int:
         for k, t in MODULES.items():
             print(f"{k}: {t.source} <- {', '.join(t.tests)}")
         return 0
+    swallowed = [f for f in args.exclude_tests if f in MODULES]
+    if swallowed:  # `--exclude-tests FILE limits` reads `limits` as a file to leave out
+        print(f"--exclude-tests takes test files, got the module name(s) {swallowed}; put "
+              "-- before the module names: --exclude-tests FILE -- MODULE", file=sys.stderr)
+        return 2
     names = args.modules or list(DEFAULT_RUN)
     unknown = [n for n in names if n not in MODULES]
     if unknown:

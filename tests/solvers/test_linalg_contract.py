@@ -190,6 +190,16 @@ def test_riccati_failures_are_design_errors_word_for_word() -> None:
         dlqr([[1.0]], [[1.0]], [[0.0]], [[1.0]], name="edge")
     assert str(err.value) == ("edge: the Riccati equation has no stabilising solution "
                               "(closed-loop spectral radius 1, must be < 1)")
+    # the continuous twin: ẋ = u with Q = 0 gives P = 0, K = 0 and the eigenvalue 0 of
+    # A - BK on the imaginary axis (returned as a "stabilising" gain before the check)
+    with pytest.raises(DesignError) as err:
+        lqr([[0.0]], [[1.0]], [[0.0]], [[1.0]], name="edge")
+    assert str(err.value) == ("edge: the Riccati equation has no stabilising solution "
+                              "(closed-loop spectral abscissa 0, must be < 0)")
+    # with Q = 1 the CARE 1 - P² = 0 has the stabilising root P = 1: K = 1, eigenvalue -1
+    # (to the Schur solver's round-off: 1 + 2e-16 measured)
+    k, p = lqr([[0.0]], [[1.0]], [[1.0]], [[1.0]])
+    np.testing.assert_allclose(np.r_[k.ravel(), p.ravel()], [1.0, 1.0], rtol=1e-12, atol=0)
 
 
 def _kron_lyapunov(a: np.ndarray, q: np.ndarray, discrete: bool) -> np.ndarray:
