@@ -409,6 +409,14 @@ MODULES: dict[str, Target] = {
          "PIForceLoop.initial_state", "PIForceLoop.casadi_step", "ValveServo.__post_init__",
          "ValveServo.command", "_cname", "body_state_block", "feedback_block",
          "force_loop_block", "for_plant")),
+    # the cvxpy twin of the QP-MPC and the normalised common-Lyapunov LMI (test_cvx.py takes
+    # 11-21 s; test_qp_mpc_build_contract.py, test_fullcar_mpc.py and test_codegen_daqp.py,
+    # which also build a CvxMPC, are slower and left out)
+    "cvx": Target(
+        "ehas/solvers/cvx.py",
+        ("tests/solvers/test_cvx.py", "tests/solvers/test_cvx_contract.py"),
+        ("_psd_factor", "CvxMPC.__init__", "CvxMPC.reset", "CvxMPC.solve",
+         "common_lyapunov_lmi")),
 }
 """The modules this script knows, by name."""
 
@@ -416,7 +424,7 @@ DEFAULT_RUN = ("checks-runner", "checks-rows", "checks-other", "checks-blind", "
                "compare-headline", "lmi", "qp-mpc", "lie", "metrics", "rmpc-gains",
                "rmpc-law", "lyapunov-checks", "lyapunov-rest", "fopid-runtime",
                "road-input", "fuzzy-rest", "qp-mpc-rest", "checks-codegen",
-               "fullcar-baselines", "fullcar-force-loop")
+               "fullcar-baselines", "fullcar-force-loop", "cvx")
 """What ``make mutation`` runs."""
 
 
