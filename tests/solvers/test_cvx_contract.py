@@ -178,12 +178,29 @@ def test_without_rate_limit_or_soft_rows():
     assert b.u0[0] == pytest.approx(-1.0, abs=1e-8)  # the bound, from 0.5 in one step
 
 
-def test_horizon_one_with_rate_limit():
-    m, c = pair(scalar_plant(horizon=1))
-    for up in (None, np.array([0.0])):
-        a = m.solve(np.array([1.0]), np.array([0.0]), u_prev=up)
-        b = c.solve(np.array([1.0]), np.array([0.0]), u_prev=up)
+@pytest.mark.parametrize("horizon", [1, 2])
+def test_short_horizons_with_rate_limit(horizon):
+    # N = 2 has one rate row between the planned moves, N = 1 none
+    m, c = pair(scalar_plant(horizon=horizon, soft=False))
+    for x0, up in ((1.0, None), (1.0, np.array([0.0])), (3.0, np.array([1.0]))):
+        a = m.solve(np.array([x0]), np.array([0.0]), u_prev=up)
+        b = c.solve(np.array([x0]), np.array([0.0]), u_prev=up)
         assert_same_step(a, b, 1.0)
+    if horizon == 2:  # from u0 = 0.7 the next move is limited to 0.7 - 0.3
+        assert b.u_plan[:, 0] == pytest.approx([0.7, 0.4], abs=1e-7)
+
+
+def test_problem_names_its_parameters_and_variables_and_times_the_step():
+    import time
+
+    c = CvxMPC(*scalar_plant(), solver_options=CLARABEL_OPTS)
+    assert sorted(p.name() for p in c.problem.parameters()) == [
+        "du_first", "q_road", "u_prev", "x0"]
+    assert sorted(v.name() for v in c.problem.variables()) == ["slack", "u_scaled", "x"]
+    t0 = time.perf_counter()
+    sol = c.solve(np.array([0.2]), np.array([0.0]))
+    wall = time.perf_counter() - t0
+    assert 0.0 < sol.solve_time <= wall
 
 
 def test_soft_row_with_input_feedthrough():
@@ -336,8 +353,8 @@ def test_lmi_certificate_is_normalised_and_its_figures_are_its_own():
 
 
 def test_lmi_infeasible_status_names_t_star_and_the_solvers_status():
-    ok, P, info = common_lyapunov_lmi([np.array([[1.0]])])
-    assert not ok and P is None
+    ok, P, info = common_lyapunov_lmi([np.array([[1.0]])], margin=0)
+    assert not ok and P is None and type(info["margin"]) is float
     lmi = info["lmi"]
     assert lmi["t_opt"] >= 0.0
     assert info["status"] == f"infeasible (t* = {lmi['t_opt']:.3g} >= 0; {lmi['status']})"
@@ -356,3 +373,12 @@ def test_lmi_kappa_max_message_word_for_word(kappa_max):
     with pytest.raises(ParameterError) as err:
         common_lyapunov_lmi([np.array([[-1.0]])], kappa_max=kappa_max)
     assert str(err.value) == f"kappa_max: received {kappa_max}, allowed finite > 1"
+
+
+def test_lmi_solver_is_handed_on():
+    ok, P, info = common_lyapunov_lmi([np.array([[-1.0]])], solver="SCS")
+    assert ok and info["lmi"]["solver"] == "SCS"
+    np.testing.assert_allclose(P, [[1.0]], rtol=1e-12)
+    with pytest.raises(ParameterError) as err:
+        common_lyapunov_lmi([np.array([[-1.0]])], solver="MOSEK")
+    assert str(err.value) == "solver: got 'MOSEK'; allowed: 'CLARABEL', 'SCS'"
