@@ -145,7 +145,7 @@ def test_steps_equal_the_qp_mpcs_plan_with_memory_of_the_last_command(x0):
     for _ in range(3):
         a = m.solve(x, np.array([0.1]))
         b = c.solve(x, np.array([0.1]))
-        assert b.status == "optimal" and not b.used_fallback and b.iterations > 0
+        assert b.status == "optimal" and b.used_fallback is False and b.iterations > 0
         assert_same_step(a, b, 1.0)
         x = b.x_plan[1]
     np.testing.assert_allclose(
@@ -299,7 +299,49 @@ def test_fallback_clips_the_first_move_to_the_rate_and_reports_its_slacks():
 def test_fallback_without_soft_rows_has_empty_slacks():
     c = CvxMPC(*scalar_plant(soft=False), solver_options=dict(max_iter=1))
     sol = c.solve(np.array([0.2]), np.array([0.0]))
-    assert sol.used_fallback and sol.slack.shape == (4, 0) and sol.slack_max == 0.0
+    assert sol.used_fallback is True and sol.slack.shape == (4, 0) and sol.slack_max == 0.0
+    # a first step without a previous command: no rate clip of the LQR move −0.2 k
+    k = float(c.lqr_gain[0, 0])
+    assert 0.2 * k > 0.3
+    np.testing.assert_allclose(sol.u_plan, np.full((3, 1), -0.2 * k), rtol=1e-12)
+    # the clip from above: the LQR move +0.2 k from −0.2, limited to −0.1 + 0.3
+    c.reset()
+    sol = c.solve(np.array([-0.2]), np.array([0.0]), u_prev=np.array([-0.1]))
+    U = np.full((3, 1), 0.2 * k)
+    U[0] = 0.2
+    np.testing.assert_allclose(sol.u_plan, U, rtol=1e-12)
+    # and the LQR move clipped at +u_max
+    c.reset()
+    sol = c.solve(np.array([-5.0]), np.array([0.0]))
+    np.testing.assert_array_equal(sol.u_plan, np.full((3, 1), 1.0))
+
+
+def test_fallback_rate_clip_of_a_shifted_plan():
+    # the shifted plan's first move (the old plan's second) is clipped to u_prev ± du_max
+    c = CvxMPC(*scalar_plant(soft=False), solver_options=CLARABEL_OPTS)
+    P = c.solve(np.array([0.5]), np.array([0.0]), u_prev=np.array([0.0])).u_plan.copy()
+    assert abs(P[1, 0] - 0.6) > 0.3 + 1e-6
+    c.solver_options = dict(max_iter=1)
+    sol = c.solve(np.array([0.5]), np.array([0.0]), u_prev=np.array([0.6]))
+    U = np.vstack([P[1:], P[-1:]])
+    U[0] = np.clip(U[0], 0.3, 0.9)
+    np.testing.assert_allclose(sol.u_plan, U, rtol=1e-12)
+
+
+def test_fallback_slacks_with_input_and_road_feedthrough():
+    args = two_input_plant()
+    c = CvxMPC(*args, solver_options=dict(max_iter=1))
+    x0, road = np.array([0.3, -0.2]), np.linspace(0.5, 1.0, 5)[:, None]
+    sol = c.solve(x0, road[0], q_preview=road, u_prev=np.array([0.0, 0.0]))
+    assert sol.used_fallback
+    U = sol.u_plan
+    X = rollout(c.Ad, c.Bd, c.Ed, x0, U, road)
+    cons = args[7]
+    Uext = np.vstack([U, np.zeros((1, 2))])
+    C = X @ cons.C_c.T + Uext @ cons.D_cu.T + road @ cons.D_cq.T
+    over = np.maximum(np.abs(C) - cons.c_max, 0.0)
+    assert np.max(over) > 0.0
+    np.testing.assert_allclose(sol.slack, over, rtol=1e-9, atol=1e-12)
 
 
 def test_a_solver_error_is_a_counted_fallback(monkeypatch):
@@ -322,7 +364,9 @@ def test_lmi_of_scalar_vertices_in_closed_form():
     # a 1×1 vertex a < 0: P = 1 after normalisation, aP + Pa + 2αP = 2(a + α)
     ok, P, info = common_lyapunov_lmi([np.array([[-1.0]]), np.array([[-3.0]])], margin=0.25)
     assert ok and info["status"] == "optimal"
+    assert set(info) == {"status", "margin", "kappa", "max_eig", "lmi"}
     np.testing.assert_allclose(P, [[1.0]], rtol=1e-12)
+    assert common_lyapunov_lmi([np.array([[-1.0]])], kappa_max=1.5)[0]  # κ = 1 ≤ 1.5
     assert info["kappa"] == pytest.approx(1.0, rel=1e-12)
     np.testing.assert_allclose(info["max_eig"], [-1.5, -5.5], rtol=1e-9)
     assert info["margin"] == 0.25 and type(info["margin"]) is float
@@ -350,6 +394,7 @@ def test_lmi_certificate_is_normalised_and_its_figures_are_its_own():
     assert info_bad["kappa"] == pytest.approx(kappa, rel=1e-9)
     np.testing.assert_allclose(info_bad["max_eig"], want, rtol=1e-9)
     assert common_lyapunov_lmi(A_list, margin=0.1, kappa_max=1.001 * kappa)[0]
+    assert common_lyapunov_lmi(A_list, margin=0.1, kappa_max=kappa)[0]  # κ = κmax: accepted
 
 
 def test_lmi_infeasible_status_names_t_star_and_the_solvers_status():
