@@ -320,11 +320,12 @@ def test_fallback_rate_clip_of_a_shifted_plan():
     # the shifted plan's first move (the old plan's second) is clipped to u_prev ± du_max
     c = CvxMPC(*scalar_plant(soft=False), solver_options=CLARABEL_OPTS)
     P = c.solve(np.array([0.5]), np.array([0.0]), u_prev=np.array([0.0])).u_plan.copy()
-    assert abs(P[1, 0] - 0.6) > 0.3 + 1e-6
+    up = P[1, 0] + 0.1  # the old second move is inside the rate band, the third is not
+    assert abs(P[2, 0] - up) > 0.3 + 1e-6
     c.solver_options = dict(max_iter=1)
-    sol = c.solve(np.array([0.5]), np.array([0.0]), u_prev=np.array([0.6]))
+    sol = c.solve(np.array([0.5]), np.array([0.0]), u_prev=np.array([up]))
     U = np.vstack([P[1:], P[-1:]])
-    U[0] = np.clip(U[0], 0.3, 0.9)
+    U[0] = np.clip(U[0], up - 0.3, up + 0.3)
     np.testing.assert_allclose(sol.u_plan, U, rtol=1e-12)
 
 
