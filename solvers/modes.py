@@ -237,8 +237,10 @@ def linear_loop(plant: ODEPlant, controller: Block, *, x0: np.ndarray | None = N
     Raises
     ------
     DesignError
-        A Jacobian named in ``required`` is not finite at the operating point (an adaptive
-        law's state Jacobians are not defined at zero weights; leave them out then).
+        A Jacobian named in ``required`` is not finite at the operating point (e.g. a law
+        with a norm ‖v‖ of its state, whose Jacobian is 0/0 at v = 0; leave those out then.
+        ehas's own adaptive laws project with a norm that is differentiable at rest,
+        :func:`ehas.design.fuzzy.radial_projection`, so they linearise at zero weights).
     """
     plant = check_plant(plant, "linear_loop")
     check_controller(controller, plant, python_inputs=False)

@@ -1327,7 +1327,6 @@ class QPMPC:
         A = sp.csc_matrix(self._A_phys) @ D
         A = sp.csc_matrix(A)
         A.eliminate_zeros()
-        self._A_osqp = A
         # θ-maps; with a held road, q_0..q_N = q0 collapses onto one block
         nx, nq = self.nx, self.nq
         if self.settings.preview:
