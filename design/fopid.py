@@ -174,7 +174,7 @@ def _channel_samples(name: str, value: Any, n_channels: int) -> np.ndarray:
     arr = np.asarray(value)
     samples = None
     if arr.dtype.kind in "iuf":
-        samples = arr.astype(float).reshape(-1)
+        samples = arr.astype(float, copy=False).reshape(-1)  # as np.asarray(x, float)
     elif arr.dtype.kind == "O":
         try:
             samples = np.array([float(v) for v in arr.reshape(-1)
