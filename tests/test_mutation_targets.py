@@ -113,3 +113,20 @@ def test_exclude_tests_does_not_swallow_a_module_name(capsys, monkeypatch) -> No
         "the module names: --exclude-tests FILE -- MODULE\n")
     assert TOOL.main(["no-such-module"]) == 2
     assert capsys.readouterr().err.startswith("unknown module(s) ['no-such-module']; allowed: ")
+
+
+def test_selection_marks_the_rest_and_refuses_a_missing_function(tmp_path) -> None:
+    pytest.importorskip("libcst")  # mutmut's own dependency (the `mutation` extra)
+    source = tmp_path / "m.py"
+    text = ("def kept(x):\n    return x + 1\n\n\ndef other(x):\n    return x - 1\n\n\n"
+            "class C:\n    def method(self):\n        return 2\n")
+    source.write_text(text)
+    assert TOOL._skip_unselected(source, ("kept", "C.method")) == 1
+    lines = source.read_text().splitlines()
+    assert lines[4] == "def other(x):  # pragma: no mutate block"
+    assert lines[0] == "def kept(x):" and lines[9] == "    def method(self):"
+    source.write_text(text)
+    with pytest.raises(ValueError, match=r"^m\.py: no function or method \['C\.gone', "
+                                         r"'renamed'\] to mutate$"):
+        TOOL._skip_unselected(source, ("kept", "renamed", "C.gone"))
+    assert source.read_text() == text  # nothing written

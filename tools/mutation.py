@@ -510,7 +510,8 @@ def _skip_unselected(path: Path, functions: tuple[str, ...]) -> int:
     ``# pragma: no mutate block`` (on the line of its colon), so that mutmut neither
     generates nor runs their mutants; returns how many were marked.  The file is a
     throw-away copy: a comment already on that line is replaced, nothing else changes (the
-    line numbers stay those of the repository's file)."""
+    line numbers stay those of the repository's file).  A name of ``functions`` that the
+    file does not define is a ValueError."""
     import libcst as cst  # mutmut's own dependency: present wherever mutmut runs
 
     wanted = set(functions)
@@ -520,6 +521,7 @@ def _skip_unselected(path: Path, functions: tuple[str, ...]) -> int:
             self.stack: list[str] = []
             self.depth = 0
             self.marked = 0
+            self.seen: set[str] = set()
 
         def visit_ClassDef(self, node: cst.ClassDef) -> bool:
             self.stack.append(node.name.value)
@@ -539,6 +541,7 @@ def _skip_unselected(path: Path, functions: tuple[str, ...]) -> int:
             if self.depth > 0 or len(self.stack) > 1:  # nested: part of its outer function
                 return updated
             name = ".".join([*self.stack, updated.name.value])
+            self.seen.add(name)
             if name in wanted or not isinstance(updated.body, cst.IndentedBlock):
                 return updated
             self.marked += 1
@@ -549,7 +552,11 @@ def _skip_unselected(path: Path, functions: tuple[str, ...]) -> int:
 
     mark = Mark()
     tree = cst.parse_module(path.read_text())
-    path.write_text(tree.visit(mark).code)
+    code = tree.visit(mark).code
+    missing = sorted(wanted - mark.seen)
+    if missing:  # a renamed or moved function would silently leave the selection
+        raise ValueError(f"{path.name}: no function or method {missing} to mutate")
+    path.write_text(code)
     return mark.marked
 
 
